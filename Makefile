@@ -1,0 +1,47 @@
+# spc: set-up, tests and the experiments. `make help` lists the targets.
+# On a fresh machine with only python3, `make reproduce` and `make test` do all set-up.
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+SPC    := $(BIN)/spc
+STAMP  := $(VENV)/.installed
+DATA   := data
+REPORTS :=
+# results depend on the code too: a changed source file reruns the stages (each stage
+# also checks the code hash in its manifest before skipping itself)
+SOURCES := $(shell find spc_cli -name '*.py' 2>/dev/null)
+
+.DEFAULT_GOAL := help
+.PHONY: help venv test test-all lint smoke reproduce clean
+
+help: ## list the targets
+	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-12s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $@
+
+venv: $(STAMP) ## create .venv and install the package with its dev extra
+
+test: $(STAMP) ## run the fast test suite (includes the smoke pipeline)
+	$(BIN)/pytest -q
+
+test-all: $(STAMP) ## run every test, including the slow end-to-end ones
+	$(BIN)/pytest -q -m ""
+
+lint: $(STAMP) ## ruff on the package and the tests
+	$(BIN)/ruff check spc_cli tests
+
+smoke: $(STAMP) ## the whole pipeline on configs/smoke.yaml (seconds)
+	$(SPC) run --config configs/smoke.yaml --seeds 0 --out $(DATA)/smoke/report
+
+include pipelines/experiment.mk
+include pipelines/linear.mk
+
+reproduce: $(REPORTS) ## run every experiment in pipelines/ and write reports/
+
+clean: ## remove data/ and the venv (reports/ is committed output and stays)
+	rm -rf $(DATA) $(VENV) .pytest_cache .ruff_cache

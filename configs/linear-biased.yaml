@@ -1,0 +1,47 @@
+# Truth inside the model class; least squares made inconsistent by closed-loop
+# data (LQR on the true plant plus white excitation) under a coloured (AR(1))
+# and biased disturbance. The bias is absorbed into (A, B) by LS without intercept,
+# and the AR(1) noise correlates with the regressors through the feedback.
+experiment: linear-biased
+description: "3-state, 2-input LTI plant; AR(1) biased disturbance; closed-loop data."
+system:
+  kind: linear
+  A: [[1.02, 0.10, 0.00],
+      [0.00, 0.97, 0.12],
+      [0.04, 0.00, 0.94]]
+  B: [[0.00, 0.06],
+      [0.10, 0.00],
+      [0.02, 0.10]]
+  actuator_lag: 0.0
+  x0_std: 1.0
+  disturbance:
+    mean: [0.04, -0.03, 0.02]
+    std: 0.05
+    correlation: 0.9
+data:
+  n_trajectories: 50
+  train_fraction: 0.8
+  horizon: 40
+  policy:
+    kind: lqr
+    excitation_std: 0.3
+cost:
+  Q: 1.0
+  R: 0.1
+  P: dare
+refine:
+  methods: [f-spc, u-spc, plan-only]
+  iterations: 100
+  step_size: null      # null: η = 1 / L̂_∇, estimated and recorded
+  tau: 10
+  box: {radius: 0.1}   # Θ = θ_TPC ± 0.1 in every entry
+  lipschitz_samples: 8
+evaluate:
+  methods: [tpc, f-spc, u-spc, plan-only, oracle]
+  n_deploy: 400
+  closed_loop:
+    n_runs: 20
+    horizon: 10
+    u_max: 1.0
+report:
+  seeds: [0, 1, 2]

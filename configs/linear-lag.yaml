@@ -1,0 +1,46 @@
+# A plant with an unmodeled first-order actuator lag: the model class
+# x+ = A x + B u is misspecified. V is still defined: the true plant (with
+# the lag) runs the inputs each model induces.
+experiment: linear-lag
+description: "Same plant with an unmodeled first-order actuator lag (misspecified model class)."
+system:
+  kind: linear
+  A: [[1.02, 0.10, 0.00],
+      [0.00, 0.97, 0.12],
+      [0.04, 0.00, 0.94]]
+  B: [[0.00, 0.06],
+      [0.10, 0.00],
+      [0.02, 0.10]]
+  actuator_lag: 0.6    # a_t = 0.6 a_{t-1} + 0.4 u_t reaches the dynamics
+  x0_std: 1.0
+  disturbance:
+    mean: [0.04, -0.03, 0.02]
+    std: 0.05
+    correlation: 0.9
+data:
+  n_trajectories: 50
+  train_fraction: 0.8
+  horizon: 40
+  policy:
+    kind: lqr
+    excitation_std: 0.3
+cost:
+  Q: 1.0
+  R: 0.1
+  P: dare
+refine:
+  methods: [f-spc, u-spc, plan-only]
+  iterations: 100
+  step_size: null      # null: η = 1 / L̂_∇, estimated and recorded
+  tau: 10
+  box: {radius: 0.1}   # Θ = θ_TPC ± 0.1 in every entry
+  lipschitz_samples: 8
+evaluate:
+  methods: [tpc, f-spc, u-spc, plan-only, oracle]
+  n_deploy: 400
+  closed_loop:
+    n_runs: 20
+    horizon: 10
+    u_max: 1.0
+report:
+  seeds: [0, 1, 2]

@@ -1,0 +1,31 @@
+# Tiny experiment for the test suite: runs the whole CLI in seconds.
+experiment: smoke
+system:
+  kind: linear
+  A: [[1.01, 0.10],
+      [0.00, 0.95]]
+  B: [[0.00],
+      [0.10]]
+  x0_std: 1.0
+  disturbance:
+    mean: [0.03, -0.02]
+    std: 0.05
+    correlation: 0.8
+data:
+  n_trajectories: 10
+  train_fraction: 0.8
+  horizon: 12
+cost:
+  Q: 1.0
+  R: 0.1
+  P: dare
+refine:
+  iterations: 10
+  tau: 5
+  box: {radius: 0.1}
+  lipschitz_samples: 2
+evaluate:
+  n_deploy: 40
+  closed_loop: {n_runs: 2, horizon: 5, u_max: 1.0}
+report:
+  seeds: [0, 1]

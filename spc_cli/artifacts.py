@@ -1,0 +1,209 @@
+"""Atomic artifact writes, manifests and checked reads (DESIGN §3).
+
+A stage writes every output to a temporary file in the same folder and
+renames it into place, then writes ``manifest.json`` last. A reader accepts an
+artifact only if its folder's manifest exists, was produced under the same
+config hash, and records the SHA-256 the file has on disk; otherwise it
+raises StaleArtifactError naming the command to rerun.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from .errors import ArtifactError, DataError, StaleArtifactError
+
+__all__ = [
+    "sha256_file",
+    "code_hash",
+    "atomic_write_bytes",
+    "write_json",
+    "write_npz",
+    "write_parquet",
+    "write_manifest",
+    "read_manifest",
+    "require_artifact",
+    "read_npz",
+    "read_parquet",
+]
+
+MANIFEST = "manifest.json"
+
+
+_CODE_HASH: str | None = None
+
+
+def code_hash() -> str:
+    """SHA-256 over the package's own source files: a stage whose code changed is not up to date."""
+    global _CODE_HASH
+    if _CODE_HASH is None:
+        h = hashlib.sha256()
+        root = Path(__file__).parent
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root)).encode())
+            h.update(path.read_bytes())
+        _CODE_HASH = h.hexdigest()
+    return _CODE_HASH
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _atomic(path: Path, writer) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    def w(tmp):
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    _atomic(path, w)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    return obj
+
+
+def write_json(path: Path, payload: dict) -> None:
+    """Write JSON atomically (non-finite floats become null)."""
+    atomic_write_bytes(path, (json.dumps(_jsonable(payload), indent=2, sort_keys=True) + "\n").encode())
+
+
+def write_npz(path: Path, **arrays: np.ndarray) -> None:
+    def w(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    _atomic(path, w)
+
+
+def write_parquet(path: Path, frame: pd.DataFrame) -> None:
+    _atomic(path, lambda tmp: frame.to_parquet(tmp, index=False))
+
+
+def write_manifest(
+    directory: Path,
+    stage: str,
+    config_hash: str,
+    seed: int,
+    inputs: Iterable[Path],
+    outputs: Iterable[Path],
+    started: float,
+    extra: dict | None = None,
+) -> dict:
+    """Write ``manifest.json`` beside a stage's outputs (last, atomically)."""
+    manifest = {
+        "stage": stage,
+        "config_hash": config_hash,
+        "seed": seed,
+        "package_version": __version__,
+        "code_hash": code_hash(),
+        "inputs": {str(p): sha256_file(p) for p in inputs},
+        "outputs": {Path(p).name: sha256_file(p) for p in outputs},
+        "wall_time_s": round(time.perf_counter() - started, 4),
+        **(extra or {}),
+    }
+    write_json(directory / MANIFEST, manifest)
+    return manifest
+
+
+def read_manifest(directory: Path) -> dict:
+    path = directory / MANIFEST
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ArtifactError(f"{path}: missing manifest") from None
+    except json.JSONDecodeError as exc:
+        raise ArtifactError(f"{path}: unreadable manifest ({exc})") from None
+
+
+def require_artifact(path: Path, config_hash: str, rerun: str) -> dict:
+    """Check an upstream artifact and return its manifest.
+
+    Raises ArtifactError if it is missing, StaleArtifactError if its manifest
+    comes from another config or does not record the file's current hash.
+    ``rerun`` is the command that would regenerate it.
+    """
+    if not path.is_file():
+        raise ArtifactError(f"{path}: missing; run `{rerun}` first")
+    try:
+        manifest = read_manifest(path.parent)
+    except ArtifactError as exc:
+        raise StaleArtifactError(f"{exc}; rerun `{rerun}`") from None
+    if manifest.get("config_hash") != config_hash:
+        raise StaleArtifactError(f"{path}: was made from a different config; rerun `{rerun}`")
+    recorded = manifest.get("outputs", {}).get(path.name)
+    if recorded != sha256_file(path):
+        raise StaleArtifactError(f"{path}: changed since its manifest was written; rerun `{rerun}`")
+    return manifest
+
+
+def read_npz(path: Path, expected: dict[str, int | tuple | None]) -> dict[str, np.ndarray]:
+    """Load an npz and check keys, ranks/shapes (None entries in a shape are free) and finiteness."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError) as exc:
+        raise ArtifactError(f"{path}: unreadable npz ({exc})") from None
+    for key, shape in expected.items():
+        if key not in arrays:
+            raise ArtifactError(f"{path}: missing array '{key}'")
+        arr = arrays[key]
+        if shape is not None:
+            if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape, strict=True)):
+                raise ArtifactError(f"{path}: array '{key}' has shape {arr.shape}, expected {shape}")
+        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            raise DataError(f"{path}: array '{key}' contains NaN or Inf")
+    return arrays
+
+
+def read_parquet(path: Path, columns: Iterable[str]) -> pd.DataFrame:
+    try:
+        frame = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types
+        raise ArtifactError(f"{path}: unreadable parquet ({exc})") from None
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        raise ArtifactError(f"{path}: missing columns {missing}")
+    return frame

@@ -1,0 +1,226 @@
+"""The `spc` command line: one command per stage, plus `run`. No numerics here.
+
+Exit codes: 0 success, 2 user error (config, missing/stale artifact, bad data),
+3 numerical failure (solver not solved, non-finite iterate).
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .config import load_config
+from .errors import SpcError
+
+app = typer.Typer(
+    name="spc",
+    help=(
+        "Smart Predict-Then-Control experiment pipeline.\n\n"
+        "Stages, each reading the previous one's artifacts under the run directory "
+        "(default data/<experiment>/seed-<seed>):\n\n"
+        "collect -> identify -> build-scenarios -> refine -> evaluate, then report over seeds.\n\n"
+        "Exit codes: 0 ok, 2 user error (config, missing or stale input), 3 numerical failure."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+ConfigOpt = Annotated[Path, typer.Option("--config", "-c", help="Experiment YAML (configs/*.yaml).")]
+SeedOpt = Annotated[int, typer.Option("--seed", "-s", min=0, help="Seed of noise, excitation and initial states.")]
+WorkdirOpt = Annotated[
+    Path | None, typer.Option("--workdir", "-w", help="Run directory. Default: data/<experiment>/seed-<seed>.")
+]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Recompute even if the outputs are up to date.")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")]
+DebugOpt = Annotated[bool, typer.Option("--debug", help="Show the full traceback on errors.")]
+MethodOpt = Annotated[
+    list[str] | None, typer.Option("--method", "-m", help="Only this method (repeatable). Default: the config's list.")
+]
+SeedsOpt = Annotated[
+    str | None, typer.Option("--seeds", help="Comma list or range, e.g. 0,1,2 or 0-9. Default: report.seeds.")
+]
+
+
+def _guard(debug: bool, fn, *args, **kwargs):
+    """Run a stage; map SpcError to its exit code and a one-line message on stderr."""
+    try:
+        return fn(*args, **kwargs)
+    except SpcError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"spc: error: {exc}", file=sys.stderr)
+        raise typer.Exit(code=exc.exit_code) from None
+
+
+def _context(config: Path, seed: int, workdir: Path | None, force: bool, quiet: bool):
+    from .stages.common import RunContext
+
+    return RunContext.create(load_config(config), config, seed, workdir, force=force, quiet=quiet)
+
+
+def _stage(module: str, config, seed, workdir, force, quiet, debug, **kw):
+    import importlib
+
+    stage = importlib.import_module(f".stages.{module}", __package__)
+    _guard(debug, lambda: stage.run(_context(config, seed, workdir, force, quiet), **kw))
+
+
+@app.command()
+def collect(
+    config: ConfigOpt,
+    seed: SeedOpt = 0,
+    workdir: WorkdirOpt = None,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    debug: DebugOpt = False,
+):
+    """Fly the plant under the data policy. Reads: the config. Writes: collect/trajectories.parquet."""
+    _stage("collect", config, seed, workdir, force, quiet, debug)
+
+
+@app.command()
+def identify(
+    config: ConfigOpt,
+    seed: SeedOpt = 0,
+    workdir: WorkdirOpt = None,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    debug: DebugOpt = False,
+):
+    """θ_TPC by least squares, eq. (init). Reads: collect/trajectories.parquet. Writes: identify/model.npz."""
+    _stage("identify", config, seed, workdir, force, quiet, debug)
+
+
+@app.command("build-scenarios")
+def build_scenarios(
+    config: ConfigOpt,
+    seed: SeedOpt = 0,
+    workdir: WorkdirOpt = None,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    debug: DebugOpt = False,
+):
+    """Residual scenarios eq. (dist_est) and θ_emp eq. (emp_init_revised).
+
+    Reads: collect/trajectories.parquet, identify/model.npz. Writes: scenarios/scenarios.npz.
+    """
+    _stage("build_scenarios", config, seed, workdir, force, quiet, debug)
+
+
+@app.command()
+def refine(
+    config: ConfigOpt,
+    seed: SeedOpt = 0,
+    workdir: WorkdirOpt = None,
+    method: MethodOpt = None,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    debug: DebugOpt = False,
+):
+    """Projected-gradient refinement (f-spc, u-spc, plan-only) with theory diagnostics.
+
+    Reads: scenarios/scenarios.npz. Writes: refine/<method>/model.npz, trace.parquet.
+    """
+    _stage("refine", config, seed, workdir, force, quiet, debug, methods=method)
+
+
+@app.command()
+def evaluate(
+    config: ConfigOpt,
+    seed: SeedOpt = 0,
+    workdir: WorkdirOpt = None,
+    method: MethodOpt = None,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    debug: DebugOpt = False,
+):
+    """Deployment metric V, test prediction MSE and closed-loop Clarabel MPC per method.
+
+    Reads: trajectories, scenarios, identify/ and refine/ models.
+    Writes: evaluate/<method>/metrics.json, rollout.parquet.
+    """
+    _stage("evaluate", config, seed, workdir, force, quiet, debug, methods=method)
+
+
+def parse_seeds(text: str | None, default: list[int]) -> list[int]:
+    if not text:
+        return list(default)
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part:
+            lo, hi = part.split("-", 1)
+            seeds.extend(range(int(lo), int(hi) + 1))
+        elif part:
+            seeds.append(int(part))
+    return seeds
+
+
+def _report(config: Path, seeds: str | None, data_root: Path, out: Path | None, quiet: bool):
+    from .stages import report as report_stage
+
+    cfg = load_config(config)
+    try:
+        seed_list = parse_seeds(seeds, cfg.report.seeds)
+    except ValueError:
+        from .errors import ConfigError
+
+        raise ConfigError(f"--seeds: got {seeds!r}; expected a comma list or range such as 0,1,2 or 0-9") from None
+    return report_stage.run(cfg, config, seed_list, data_root, out, quiet=quiet)
+
+
+@app.command()
+def report(
+    config: ConfigOpt,
+    seeds: SeedsOpt = None,
+    data_root: Annotated[Path, typer.Option(help="Folder holding <experiment>/seed-<s>.")] = Path("data"),
+    out: Annotated[Path | None, typer.Option(help="Output folder. Default: reports/<experiment>.")] = None,
+    quiet: QuietOpt = False,
+    debug: DebugOpt = False,
+):
+    """Tables and figures over seeds. Reads: every seed's evaluate/ and refine/. Writes: reports/<experiment>/."""
+    _guard(debug, _report, config, seeds, data_root, out, quiet)
+
+
+@app.command()
+def run(
+    config: ConfigOpt,
+    seeds: SeedsOpt = None,
+    data_root: Annotated[Path, typer.Option(help="Folder holding <experiment>/seed-<s>.")] = Path("data"),
+    out: Annotated[Path | None, typer.Option(help="Report folder. Default: reports/<experiment>.")] = None,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    debug: DebugOpt = False,
+):
+    """All stages for every seed, then the report. Up-to-date stages are skipped."""
+    from .stages import build_scenarios as s_scen
+    from .stages import collect as s_collect
+    from .stages import evaluate as s_eval
+    from .stages import identify as s_ident
+    from .stages import refine as s_refine
+    from .stages.common import RunContext
+
+    def everything():
+        cfg = load_config(config)
+        for seed in parse_seeds(seeds, cfg.report.seeds):
+            ctx = RunContext.create(
+                cfg, config, seed, data_root / cfg.experiment / f"seed-{seed}", force=force, quiet=quiet
+            )
+            for stage in (s_collect, s_ident, s_scen, s_refine, s_eval):
+                stage.run(ctx)
+        return _report(config, seeds, data_root, out, quiet)
+
+    _guard(debug, everything)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

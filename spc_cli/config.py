@@ -1,0 +1,314 @@
+"""Load and validate an experiment YAML into frozen, typed settings.
+
+Every error is a :class:`~spc_cli.errors.ConfigError` that names the file,
+the dotted field path, the value given and what was expected; malformed YAML
+gives the line and column.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import scipy.linalg
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .errors import ConfigError
+
+__all__ = [
+    "ExperimentConfig",
+    "load_config",
+    "config_hash",
+    "REFINE_METHODS",
+    "EVALUATE_METHODS",
+]
+
+#: methods produced by `spc refine`
+REFINE_METHODS = ("f-spc", "u-spc", "plan-only")
+#: methods `spc evaluate` knows: TPC, the refined ones, and the truth where it is known
+EVALUATE_METHODS = ("tpc", *REFINE_METHODS, "oracle")
+
+Matrix = list[list[float]]
+Weight = float | list[float] | Matrix
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class DisturbanceConfig(_Strict):
+    """AR(1) process noise ``w_t = mean + e_t`` (stationary std ``std``, coefficient ``correlation``)."""
+
+    mean: list[float]
+    std: Annotated[float, Field(ge=0)]
+    correlation: Annotated[float, Field(ge=0, lt=1)]
+
+
+class LinearSystemConfig(_Strict):
+    """A linear plant with a known truth (θ_true = concat(A.ravel(), B.ravel()))."""
+
+    kind: Literal["linear"]
+    A: Matrix
+    B: Matrix
+    actuator_lag: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    x0_std: Annotated[float, Field(gt=0)] = 1.0
+    disturbance: DisturbanceConfig
+
+
+class PolicyConfig(_Strict):
+    """Data-collection policy: LQR on the true plant (cost below) plus white excitation."""
+
+    kind: Literal["lqr"] = "lqr"
+    excitation_std: Annotated[float, Field(ge=0)] = 0.3
+
+
+class DataConfig(_Strict):
+    n_trajectories: Annotated[int, Field(ge=2)] = 50
+    train_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.8
+    horizon: Annotated[int, Field(ge=1)]
+    policy: PolicyConfig = PolicyConfig()
+
+
+class CostConfig(_Strict):
+    """Weights of eq. (cost_explicit): a number (× identity), a list (diagonal) or a matrix; P may be ``dare``."""
+
+    Q: Weight
+    R: Weight
+    P: Weight | Literal["dare"] = "dare"
+
+
+class BoxConfig(_Strict):
+    """Θ: either ``radius`` around θ_TPC or explicit ``lower``/``upper`` (length p)."""
+
+    radius: Annotated[float, Field(gt=0)] | None = None
+    lower: list[float] | None = None
+    upper: list[float] | None = None
+
+
+class RefineConfig(_Strict):
+    methods: list[Literal["f-spc", "u-spc", "plan-only"]] = list(REFINE_METHODS)
+    iterations: Annotated[int, Field(ge=1)] = 100
+    step_size: Annotated[float, Field(gt=0)] | None = None
+    tau: Annotated[int, Field(ge=1)] = 10
+    box: BoxConfig = BoxConfig(radius=0.2)
+    lipschitz_samples: Annotated[int, Field(ge=1)] = 8
+
+
+class ClosedLoopConfig(_Strict):
+    """Receding-horizon Clarabel MPC on the true plant from the first ``n_runs`` deployment scenarios."""
+
+    n_runs: Annotated[int, Field(ge=1)] = 20
+    horizon: Annotated[int, Field(ge=1)] = 10
+    u_max: Annotated[float, Field(gt=0)] | list[float] | None = None
+
+
+class EvaluateConfig(_Strict):
+    methods: list[Literal["tpc", "f-spc", "u-spc", "plan-only", "oracle"]] = list(EVALUATE_METHODS)
+    n_deploy: Annotated[int, Field(ge=1)] = 400
+    closed_loop: ClosedLoopConfig = ClosedLoopConfig()
+
+
+class ReportConfig(_Strict):
+    seeds: list[Annotated[int, Field(ge=0)]] = [0, 1, 2]
+
+
+class ExperimentConfig(_Strict):
+    """A whole experiment. ``source`` is the file it was read from (not part of the hash)."""
+
+    experiment: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]*$")]
+    description: str = ""
+    system: LinearSystemConfig
+    data: DataConfig
+    cost: CostConfig
+    refine: RefineConfig = RefineConfig()
+    evaluate: EvaluateConfig = EvaluateConfig()
+    report: ReportConfig = ReportConfig()
+
+    # -- resolved arrays -------------------------------------------------
+    def true_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array(self.system.A, dtype=float), np.array(self.system.B, dtype=float)
+
+    def weights(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Q, R, P); P = ``dare`` is the infinite-horizon Riccati solution for the true plant."""
+        A, B = self.true_matrices()
+        n, m = B.shape
+        Q = _weight_matrix(self.cost.Q, n)
+        R = _weight_matrix(self.cost.R, m)
+        if self.cost.P == "dare":
+            P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+            P = 0.5 * (P + P.T)
+        else:
+            P = _weight_matrix(self.cost.P, n)
+        return Q, R, P
+
+    def input_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        u_max = self.evaluate.closed_loop.u_max
+        if u_max is None:
+            return None
+        m = len(self.system.B[0])
+        hi = np.broadcast_to(np.asarray(u_max, dtype=float), (m,)).copy()
+        return -hi, hi
+
+    @property
+    def n_train(self) -> int:
+        """Number of training trajectories (the rest are the test split)."""
+        return int(round(self.data.n_trajectories * self.data.train_fraction))
+
+
+def _weight_matrix(value: Any, size: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return float(arr) * np.eye(size)
+    if arr.ndim == 1:
+        return np.diag(arr)
+    return arr
+
+
+def config_hash(config: ExperimentConfig) -> str:
+    """SHA-256 of the canonical JSON of the validated config (what a stage's output depends on)."""
+    payload = json.dumps(config.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def _fail(source: str, field: str, value: Any, expected: str) -> ConfigError:
+    shown = json.dumps(value) if not isinstance(value, np.ndarray) else np.array2string(value)
+    if len(shown) > 80:
+        shown = shown[:77] + "..."
+    return ConfigError(f"{source}: {field}: got {shown}; expected {expected}")
+
+
+def _matrix_shape(source: str, field: str, value: Any, rows: int | None = None, cols: int | None = None):
+    if not value or any(not isinstance(r, list) for r in value):
+        raise _fail(source, field, value, "a non-empty list of rows")
+    widths = {len(r) for r in value}
+    if len(widths) != 1:
+        raise _fail(source, field, value, "rows of equal length")
+    shape = (len(value), widths.pop())
+    if (rows is not None and shape[0] != rows) or (cols is not None and shape[1] != cols):
+        want = f"a {rows if rows is not None else 'any'} x {cols if cols is not None else 'any'} matrix"
+        raise _fail(source, field, f"{shape[0]} x {shape[1]} matrix", want)
+    return shape
+
+
+def _check_weight(source: str, field: str, value: Any, size: int, positive_definite: bool) -> None:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 1 and arr.shape != (size,):
+        raise _fail(source, field, value, f"a diagonal of length {size}")
+    if arr.ndim == 2 and arr.shape != (size, size):
+        raise _fail(source, field, f"{arr.shape[0]} x {arr.shape[1]} matrix", f"a {size} x {size} matrix")
+    M = _weight_matrix(value, size)
+    if not np.allclose(M, M.T, atol=1e-12):
+        raise _fail(source, field, value, "a symmetric matrix")
+    eig = np.linalg.eigvalsh(M)
+    if positive_definite and eig.min() <= 0:
+        raise _fail(source, field, value, f"positive definite (smallest eigenvalue {eig.min():.3g})")
+    if not positive_definite and eig.min() < -1e-12:
+        raise _fail(source, field, value, f"positive semidefinite (smallest eigenvalue {eig.min():.3g})")
+
+
+def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
+    s = cfg.system
+    n, _ = _matrix_shape(source, "system.A", s.A)
+    _matrix_shape(source, "system.A", s.A, rows=n, cols=n)
+    _, m = _matrix_shape(source, "system.B", s.B, rows=n)
+    if len(s.disturbance.mean) != n:
+        raise _fail(source, "system.disturbance.mean", s.disturbance.mean, f"a list of length n = {n}")
+    _check_weight(source, "cost.Q", cfg.cost.Q, n, positive_definite=False)
+    _check_weight(source, "cost.R", cfg.cost.R, m, positive_definite=True)
+    if cfg.cost.P != "dare":
+        _check_weight(source, "cost.P", cfg.cost.P, n, positive_definite=False)
+    else:
+        A, B = cfg.true_matrices()
+        try:
+            scipy.linalg.solve_discrete_are(A, B, _weight_matrix(cfg.cost.Q, n), _weight_matrix(cfg.cost.R, m))
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise _fail(source, "cost.P", "dare", f"a stabilizable (system.A, system.B) for the DARE ({exc})") from None
+    n_train = cfg.n_train
+    if n_train < 1 or cfg.data.n_trajectories - n_train < 1:
+        raise _fail(
+            source,
+            "data.train_fraction",
+            cfg.data.train_fraction,
+            f"a fraction leaving at least one train and one test trajectory of {cfg.data.n_trajectories}",
+        )
+    p = n * n + n * m
+    box = cfg.refine.box
+    if (box.radius is None) == (box.lower is None and box.upper is None):
+        raise _fail(source, "refine.box", box.model_dump(), "either radius, or lower and upper")
+    if box.radius is None:
+        if box.lower is None or box.upper is None:
+            raise _fail(source, "refine.box", box.model_dump(), "both lower and upper")
+        for name, vec in (("lower", box.lower), ("upper", box.upper)):
+            if len(vec) != p:
+                raise _fail(source, f"refine.box.{name}", vec, f"a list of length p = {p}")
+        bad = [k for k in range(p) if box.lower[k] > box.upper[k]]
+        if bad:
+            raise _fail(
+                source, "refine.box.lower", box.lower[bad[0]], f"<= refine.box.upper[{bad[0]}] = {box.upper[bad[0]]}"
+            )
+    if cfg.refine.tau > cfg.refine.iterations and "u-spc" in cfg.refine.methods:
+        raise _fail(source, "refine.tau", cfg.refine.tau, f"<= refine.iterations = {cfg.refine.iterations}")
+    u_max = cfg.evaluate.closed_loop.u_max
+    if isinstance(u_max, list):
+        if len(u_max) != m or any(v <= 0 for v in u_max):
+            raise _fail(
+                source, "evaluate.closed_loop.u_max", u_max, f"a positive number or a list of {m} positive numbers"
+            )
+    unknown = [mth for mth in cfg.evaluate.methods if mth in REFINE_METHODS and mth not in cfg.refine.methods]
+    if unknown:
+        raise _fail(source, "evaluate.methods", unknown, f"methods that refine.methods produces ({cfg.refine.methods})")
+
+
+def _format_validation_error(source: str, exc: ValidationError, raw: Any) -> ConfigError:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return ConfigError(f"{source}: {loc}: unknown key; remove it or check its spelling")
+    if kind == "missing":
+        return ConfigError(f"{source}: {loc}: required field is missing")
+    value = err.get("input")
+    try:
+        shown = json.dumps(value)
+    except TypeError:
+        shown = repr(value)
+    if len(shown) > 80:
+        shown = shown[:77] + "..."
+    return ConfigError(f"{source}: {loc}: got {shown}; {err['msg']}")
+
+
+def parse_config(raw: Any, source: str = "<config>") -> ExperimentConfig:
+    """Validate an already-parsed mapping (used by tests and sweeps)."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: expected a mapping at the top level, got {type(raw).__name__}")
+    try:
+        cfg = ExperimentConfig.model_validate(raw)
+    except ValidationError as exc:
+        raise _format_validation_error(source, exc, raw) from None
+    _check_consistency(cfg, source)
+    return cfg
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Read and validate a YAML experiment config.
+
+    Raises
+    ------
+    ConfigError naming the file, the field path, the value and what was expected.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    text = path.read_text()
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{path}: invalid YAML at {where}{problem}") from None
+    return parse_config(raw, str(path))

@@ -1,0 +1,187 @@
+"""Receding-horizon MPC as a sparse QP solved by Clarabel.
+
+The QP over ``z = [u_0 … u_{N-1}, x_1 … x_N]`` is
+
+.. math:: \\min_z \\tfrac12 z^T P z
+          \\;\\text{s.t.}\\; x_{k+1} = A x_k + B u_k + w_k,\\; u_{lo,k} ≤ u_k ≤ u_{hi,k},
+
+with ``P = 2 blkdiag(R…R, Q…Q, P_N)``, i.e. the cost of eq. (cost_explicit)
+without the constant ``x_0^T Q x_0``. Only the right-hand side ``b``
+changes between steps (initial state, disturbance preview, input bounds), so
+one solver is built with presolve off and updated with ``solver.update(b=…)``.
+Every status is checked; the solution is read only when it is Solved.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import ShapeError, SolverError
+from .lq import QuadraticCost
+
+__all__ = ["MPCSolution", "LinearMPC", "ClosedLoopResult", "run_closed_loop"]
+
+
+@dataclass(frozen=True)
+class MPCSolution:
+    """One QP solve.
+
+    Attributes
+    ----------
+    U : (N, m) planned inputs; X : (N+1, n) planned states (X[0] = x0).
+    status : Clarabel status name; iterations : interior-point iterations;
+    solve_time_s : Clarabel's own solve time.
+    """
+
+    U: np.ndarray
+    X: np.ndarray
+    status: str
+    iterations: int
+    solve_time_s: float
+
+
+class LinearMPC:
+    """Finite-horizon LQ-MPC with input bounds, one persistent Clarabel solver.
+
+    Parameters
+    ----------
+    A : (n, n), B : (n, m) prediction model.
+    cost : Q, R, P (P is the terminal weight on x_N).
+    horizon : N.
+    with_bounds : include the input-bound rows (bounds are given per solve).
+    """
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon: int, with_bounds: bool = True):
+        n, m = B.shape
+        if A.shape != (n, n):
+            raise ShapeError(f"MPC: A {A.shape} does not match B {B.shape}")
+        self.A, self.B, self.cost, self.horizon, self.with_bounds = A, B, cost, horizon, with_bounds
+        self.n, self.m = n, m
+        N = horizon
+        nu, nx = N * m, N * n
+        # objective: 2 blkdiag(R x N, Q x (N-1), P), upper triangle in CSC
+        blocks = [cost.R] * N + [cost.Q] * (N - 1) + [cost.P]
+        self._P = sp.triu(2.0 * sp.block_diag(blocks, format="csc"), format="csc")
+        # dynamics rows k = 0..N-1:  x_{k+1} - A x_k - B u_k = w_k   (x_0 enters b)
+        Au = sp.kron(sp.eye(N), -B)
+        Ax = sp.eye(nx) - sp.kron(sp.eye(N, k=-1), A)
+        A_eq = sp.hstack([Au, Ax])
+        cones = [clarabel.ZeroConeT(nx)]
+        rows = [A_eq]
+        if with_bounds:
+            # u_k <= u_hi,k  and  -u_k <= -u_lo,k
+            Iu = sp.hstack([sp.eye(nu), sp.csc_matrix((nu, nx))])
+            rows += [Iu, -Iu]
+            cones.append(clarabel.NonnegativeConeT(2 * nu))
+        self._A = sp.vstack(rows, format="csc")
+        self._nx, self._nu = nx, nu
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.presolve_enable = False  # required for update()
+        settings.input_sparse_dropzeros = False
+        settings.tol_gap_abs = 1e-9
+        settings.tol_gap_rel = 1e-9
+        settings.tol_feas = 1e-9
+        self._settings = settings
+        b0 = np.zeros(self._A.shape[0])
+        if with_bounds:
+            b0[nx:] = 1.0
+        self._solver = clarabel.DefaultSolver(self._P, np.zeros(nu + nx), self._A, b0, cones, settings)
+
+    def rhs(
+        self, x0: np.ndarray, w_preview: np.ndarray | None, u_lower: np.ndarray | None, u_upper: np.ndarray | None
+    ) -> np.ndarray:
+        """Right-hand side b for one solve (shapes: x0 (n,), w (N, n), bounds (N, m) or (m,))."""
+        N, n, m = self.horizon, self.n, self.m
+        w = np.zeros((N, n)) if w_preview is None else np.asarray(w_preview, dtype=float)
+        if w.shape != (N, n):
+            raise ShapeError(f"MPC: disturbance preview must be ({N}, {n}), got {w.shape}")
+        beq = w.copy()
+        beq[0] += self.A @ x0
+        parts = [beq.ravel()]
+        if self.with_bounds:
+            if u_lower is None or u_upper is None:
+                raise ShapeError("MPC built with input bounds needs u_lower and u_upper")
+            lo = np.broadcast_to(u_lower, (N, m)).ravel()
+            hi = np.broadcast_to(u_upper, (N, m)).ravel()
+            parts += [hi, -lo]
+        return np.concatenate(parts)
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        w_preview: np.ndarray | None = None,
+        u_lower: np.ndarray | None = None,
+        u_upper: np.ndarray | None = None,
+    ) -> MPCSolution:
+        """Solve the QP from x0; raises SolverError unless Clarabel reports Solved."""
+        b = self.rhs(np.asarray(x0, dtype=float), w_preview, u_lower, u_upper)
+        self._solver.update(b=b)
+        sol = self._solver.solve()
+        status = str(sol.status)
+        if sol.status != clarabel.SolverStatus.Solved:
+            raise SolverError(f"MPC QP not solved: status {status}", status=status)
+        z = np.asarray(sol.x)
+        U = z[: self._nu].reshape(self.horizon, self.m)
+        X = np.vstack([x0, z[self._nu :].reshape(self.horizon, self.n)])
+        return MPCSolution(U=U, X=X, status=status, iterations=int(sol.iterations), solve_time_s=float(sol.solve_time))
+
+
+@dataclass
+class ClosedLoopResult:
+    """One receding-horizon run on the plant.
+
+    Attributes
+    ----------
+    X : (T+1, n) plant states; U : (T, m) applied inputs.
+    statuses : status name -> count; solve_time_s : total Clarabel time.
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    statuses: dict[str, int] = field(default_factory=dict)
+    solve_time_s: float = 0.0
+
+
+def run_closed_loop(
+    simulate: Callable,
+    mpc: LinearMPC,
+    x0: np.ndarray,
+    disturbances: np.ndarray,
+    preview: Callable[[int], np.ndarray | None],
+    u_lower: np.ndarray | None,
+    u_upper: np.ndarray | None,
+) -> ClosedLoopResult:
+    """Receding horizon: at each step solve the QP from the measured state, apply u_0.
+
+    Parameters
+    ----------
+    simulate : the plant's ``simulate(x0 (1, n), policy, disturbances (1, T, n))``.
+    mpc : the controller.
+    x0 : (n,) initial state; disturbances : (T, n) true disturbance.
+    preview : ``t -> (N, n)`` disturbance preview for the prediction model (or None).
+    u_lower, u_upper : input bounds.
+
+    Raises
+    ------
+    SolverError with the time step when a QP is not solved.
+    """
+    statuses: dict[str, int] = {}
+    total = [0.0]
+
+    def policy(t: int, x: np.ndarray) -> np.ndarray:
+        try:
+            sol = mpc.solve(x[0], preview(t), u_lower, u_upper)
+        except SolverError as exc:
+            raise SolverError(f"{exc} at time step {t}", status=exc.status, step=t) from None
+        statuses[sol.status] = statuses.get(sol.status, 0) + 1
+        total[0] += sol.solve_time_s
+        return sol.U[:1]
+
+    X, U = simulate(np.asarray(x0)[None, :], policy, np.asarray(disturbances)[None])
+    return ClosedLoopResult(X=X[0], U=U[0], statuses=statuses, solve_time_s=total[0])

@@ -1,0 +1,162 @@
+"""Tables, figures and the computed prose of a report. Pure: frames in, strings and Figures out."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+__all__ = [
+    "METHOD_LABELS",
+    "METRIC_LABELS",
+    "aggregate",
+    "format_mean_std",
+    "metrics_table",
+    "figure_surrogate_and_bound",
+    "figure_deployment_path",
+    "figure_bias_decomposition",
+]
+
+#: the paper's names for the methods
+METHOD_LABELS = {
+    "tpc": "TPC",
+    "f-spc": "F-SPC",
+    "u-spc": "U-SPC",
+    "plan-only": "plan-only",
+    "oracle": "oracle (θ_true)",
+    "cw-reg": "CW-Reg",
+    "diffctrl": "DiffCtrl",
+}
+
+METRIC_LABELS = {
+    "deployment_cost": "V (deployment cost)",
+    "V_rel_tpc": "V / V(TPC)",
+    "V_rel_oracle": "V / V(oracle)",
+    "cl_cost": "closed-loop cost",
+    "rmse": "closed-loop RMS ‖x‖",
+    "control_effort": "control effort Σ‖u‖²",
+    "pred_mse": "test one-step MSE",
+}
+
+_SEED_STYLES = ("-", "--", ":", "-.")
+
+_COLORS = {"tpc": "0.3", "f-spc": "tab:blue", "u-spc": "tab:green", "plan-only": "tab:orange", "oracle": "tab:red"}
+
+
+def aggregate(per_seed: pd.DataFrame) -> pd.DataFrame:
+    """Long per-seed frame (seed, method, metric, value) -> results.csv rows (method, metric, mean, std, n_seeds)."""
+    g = per_seed.groupby(["method", "metric"], sort=False)["value"]
+    out = g.agg(mean="mean", std=lambda v: float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, n_seeds="count")
+    return out.reset_index()
+
+
+def format_mean_std(mean: float, std: float) -> str:
+    if not np.isfinite(mean):
+        return "n/a"
+    digits = 4
+    return f"{mean:.{digits}g} ± {std:.2g}"
+
+
+def metrics_table(results: pd.DataFrame, methods: list[str], metrics: list[str]) -> str:
+    """Markdown table: methods as rows, metrics as columns, mean ± std."""
+    head = "| method | " + " | ".join(METRIC_LABELS.get(m, m) for m in metrics) + " |"
+    sep = "|---|" + "---|" * len(metrics)
+    rows = [head, sep]
+    for method in methods:
+        cells = []
+        for metric in metrics:
+            r = results[(results.method == method) & (results.metric == metric)]
+            cells.append(format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "n/a")
+        rows.append(f"| {METHOD_LABELS.get(method, method)} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def _per_method_axes(methods: list[str], height: float = 3.2):
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), height), squeeze=False)
+    return fig, axes[0]
+
+
+def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
+    """Top: surrogate L̃(θ^(k)) per seed. Bottom: min_{j<k} ‖G_η‖² against Theorem 1's bound."""
+    methods = list(traces)
+    fig, axes = plt.subplots(2, len(methods), figsize=(4.2 * len(methods), 6.0), squeeze=False)
+    for c, method in enumerate(methods):
+        top, bottom = axes[0, c], axes[1, c]
+        for s, tr in enumerate(traces[method]):
+            ls = _SEED_STYLES[s % len(_SEED_STYLES)]
+            top.plot(tr["iter"], tr["loss"], color=_COLORS.get(method), ls=ls, lw=1.2, label=f"seed {s}")
+            bottom.semilogy(
+                tr["iter"],
+                tr["min_gm_sq"],
+                color=_COLORS.get(method),
+                lw=1.2,
+                label="min_{j<k} ‖G_η(θ^(j))‖²" if s == 0 else None,
+            )
+            bottom.semilogy(
+                tr["iter"],
+                tr["gm_bound"],
+                color="k",
+                ls="--",
+                lw=1.0,
+                label="bound 2(L̃(θ⁰)−L̃_best)/(ηk)" if s == 0 else None,
+            )
+            upd = tr[tr["theta_emp_updated"]]
+            if len(upd):
+                top.plot(upd["iter"], upd["loss"], "k|", ms=8, label="θ_emp update" if s == 0 else None)
+        top.set_title(METHOD_LABELS.get(method, method))
+        top.set_xlabel("iteration k")
+        top.set_ylabel("surrogate L̃(θ^(k))")
+        bottom.set_xlabel("iteration k")
+        bottom.set_ylabel("squared gradient mapping")
+        top.legend(fontsize=7)
+        bottom.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def figure_deployment_path(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
+    """V(θ^(k)) / V(θ^(0)) over k for every refine method and seed."""
+    fig, ax = plt.subplots(figsize=(6.0, 3.8))
+    for method, trs in traces.items():
+        for s, tr in enumerate(trs):
+            V = tr["deployment_cost"].to_numpy()
+            ax.plot(
+                tr["iter"],
+                V / V[0],
+                color=_COLORS.get(method),
+                lw=1.2,
+                alpha=0.85,
+                label=METHOD_LABELS.get(method, method) if s == 0 else None,
+            )
+    ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel("V(θ^(k)) / V(θ_TPC)")
+    ax.set_title("Deployment cost along the refine path (line style = seed)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def figure_bias_decomposition(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
+    """Proposition 2 along the path: V(θ^(k)) − V(θ^(0)) = ΔL̃ + ΔB (first seed)."""
+    methods = list(traces)
+    fig, axes = _per_method_axes(methods)
+    for ax, method in zip(axes, methods, strict=True):
+        tr = traces[method][0]
+        k = tr["iter"]
+        dV = tr["deployment_cost"] - tr["deployment_cost"].iloc[0]
+        dL = tr["loss"] - tr["loss"].iloc[0]
+        dB = tr["bias"] - tr["bias"].iloc[0]
+        ax.plot(k, dV, color="k", lw=1.6, label="ΔV")
+        ax.plot(k, dL, color=_COLORS.get(method), lw=1.2, label="ΔL̃ (surrogate)")
+        ax.plot(k, dB, color="tab:purple", lw=1.2, ls="--", label="ΔB (bias)")
+        ax.axhline(0, color="0.6", lw=0.8)
+        ax.set_title(f"{METHOD_LABELS.get(method, method)} (seed 0)")
+        ax.set_xlabel("iteration k")
+        ax.set_ylabel("change from θ_TPC")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

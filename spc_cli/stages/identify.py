@@ -1,0 +1,41 @@
+"""Stage identify: θ_TPC by least squares, eq. (init); write identify/model.npz."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..artifacts import write_manifest, write_npz
+from ..sysid import least_squares, prediction_mse
+from .common import RunContext, build_model, load_trajectories
+
+
+def run(ctx: RunContext) -> dict:
+    out, src = ctx.model_path, ctx.trajectories_path
+    if ctx.up_to_date([out], [src]):
+        ctx.log(f"identify: up to date ({out})")
+        return {}
+    started = time.perf_counter()
+    data = load_trajectories(ctx)
+    model = build_model(ctx.config)
+    X_tr, U_tr = data.split("train")
+    X_te, U_te = data.split("test")
+    fit = least_squares(model, X_tr, U_tr)
+    mse_train = prediction_mse(model, fit.theta, X_tr, U_tr)
+    mse_test = prediction_mse(model, fit.theta, X_te, U_te)
+    write_npz(out, theta=fit.theta, names=np.array(model.names))
+    write_manifest(
+        out.parent,
+        "identify",
+        ctx.hash,
+        ctx.seed,
+        [src],
+        [out],
+        started,
+        {"pred_mse_train": mse_train, "pred_mse_test": mse_test, "rank": fit.rank, "n_params": model.n_params},
+    )
+    ctx.log(
+        f"identify: wrote {out} (θ_TPC, p={model.n_params}; one-step MSE train {mse_train:.3g}, test {mse_test:.3g})"
+    )
+    return {"pred_mse_test": mse_test}

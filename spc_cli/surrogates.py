@@ -1,0 +1,237 @@
+"""Scenario objectives and control-aware surrogates: values and exact gradients.
+
+For dynamics linear in (x, u) the scenario objective of eq. (Fi_method)
+decomposes (DESIGN §4.2): with ``W̄`` the mean residual sequence and
+``δ^j`` the zero-input rollout of ``W_j - W̄``,
+
+.. math:: F_i(U, θ) = J(x_{0,i}, U; θ, W̄) + c(A),
+          \\quad c(A) = \\frac{1}{N} \\sum_j J(0, 0; θ, W_j - W̄),
+
+because the cross terms average to zero. So ``U_i^*(θ)`` needs only ``W̄``
+and ``F`` costs ``O(N)`` rollouts, not ``O(N²)``.
+
+Gradients are exact: the envelope identity for ``F_i(U_i^*(θ), θ)`` and, for
+the evaluation term, eq. (DUstar) applied as an adjoint: one extra LQ solve
+per scenario gives ``v = H_UU^{-1} ∂_U F_i(U^*, θ_emp)``, then a directional
+derivative ``∇_θ (∇_U J · v)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ShapeError
+from .lq import QuadraticCost, cost_gradient_wrt_dynamics, costate, lq_cost, riccati_factor, rollout, solve_affine_lq
+from .systems.base import AffineParametricModel
+
+__all__ = [
+    "ScenarioSet",
+    "SurrogateEvaluation",
+    "scenario_optimal_control",
+    "disturbance_spread_cost",
+    "scenario_objective",
+    "scenario_objective_bruteforce",
+    "spc_surrogate",
+    "plan_only_objective",
+]
+
+
+@dataclass(frozen=True)
+class ScenarioSet:
+    """Training scenarios: initial states and residual disturbance sequences.
+
+    Attributes
+    ----------
+    x0 : (N_tr, n) initial states ``x_{0,i}``.
+    W : (N_tr, T, n) residuals ``w_{t,i}`` of eq. (dist_est).
+    """
+
+    x0: np.ndarray
+    W: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.W.ndim != 3 or self.x0.shape != (self.W.shape[0], self.W.shape[2]):
+            raise ShapeError(f"scenarios need x0 (N, n) and W (N, T, n); got x0 {self.x0.shape}, W {self.W.shape}")
+
+    @property
+    def count(self) -> int:
+        return self.W.shape[0]
+
+    @property
+    def horizon(self) -> int:
+        return self.W.shape[1]
+
+    @property
+    def w_bar(self) -> np.ndarray:
+        """(T, n) mean residual sequence W̄."""
+        return self.W.mean(axis=0)
+
+    @property
+    def deviations(self) -> np.ndarray:
+        """(N, T, n) ``W_j - W̄``."""
+        return self.W - self.w_bar
+
+
+@dataclass(frozen=True)
+class SurrogateEvaluation:
+    """Value and gradient of an objective at one θ.
+
+    Attributes
+    ----------
+    value : objective value.
+    gradient : (p,) exact gradient in θ.
+    self_cost : mean_i F_i(U_i^*(θ), θ).
+    emp_cost : mean_i F_i(U_i^*(θ), θ_emp), NaN where no θ_emp is involved.
+    """
+
+    value: float
+    gradient: np.ndarray
+    self_cost: float
+    emp_cost: float = float("nan")
+
+
+def scenario_optimal_control(
+    A: np.ndarray, B: np.ndarray, cost: QuadraticCost, w_bar: np.ndarray, x0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (mpc): ``U_i^*(θ) = argmin_U F_i(U, θ)`` for a batch of initial states.
+
+    Parameters
+    ----------
+    A : (n, n), B : (n, m) model matrices A(θ), B(θ).
+    w_bar : (T, n) mean residual sequence.
+    x0 : (N, n) initial states.
+
+    Returns
+    -------
+    U : (N, T, m) scenario-optimal inputs; X : (N, T+1, n) their model rollout under W̄.
+    """
+    factor = riccati_factor(A, B, cost, w_bar.shape[0])
+    return solve_affine_lq(factor, x0, w=w_bar)
+
+
+def disturbance_spread_cost(A: np.ndarray, deviations: np.ndarray, cost: QuadraticCost) -> tuple[float, np.ndarray]:
+    """``c(A) = mean_j J(0, 0; A, W_j - W̄)`` and its gradient in A (DESIGN §4.2).
+
+    Parameters
+    ----------
+    A : (n, n); deviations : (N, T, n).
+
+    Returns
+    -------
+    c : float; dA : (n, n).
+    """
+    N, T, n = deviations.shape
+    zeros_u = np.zeros((N, T, 0))
+    D = rollout(A, np.zeros((n, 0)), np.zeros((N, n)), zeros_u, deviations)
+    c = lq_cost(D, zeros_u, QuadraticCost(cost.Q, np.zeros((0, 0)), cost.P))
+    dA, _, _ = cost_gradient_wrt_dynamics(A, D, zeros_u, cost)
+    return float(c.mean()), dA / N
+
+
+def scenario_objective(
+    A: np.ndarray, B: np.ndarray, U: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
+) -> np.ndarray:
+    """Eq. (Fi_method) for every i, by the W̄ decomposition: ``J(x0_i, U_i; θ, W̄) + c(A)``.
+
+    Parameters
+    ----------
+    U : (N, T, m) one input sequence per training scenario i.
+
+    Returns
+    -------
+    F : (N,) values ``F_i(U_i, θ)``.
+    """
+    X = rollout(A, B, scenarios.x0, U, scenarios.w_bar)
+    c, _ = disturbance_spread_cost(A, scenarios.deviations, cost)
+    return lq_cost(X, U, cost) + c
+
+
+def scenario_objective_bruteforce(
+    A: np.ndarray, B: np.ndarray, U: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
+) -> np.ndarray:
+    """Eq. (Fi_method) literally: the average over all j of ``J(x0_i, U_i; θ, W_j)``. O(N²) rollouts."""
+    N = scenarios.count
+    x0 = np.repeat(scenarios.x0, N, axis=0)  # (i, j) pairs, i-major
+    Ui = np.repeat(U, N, axis=0)
+    Wj = np.tile(scenarios.W, (N, 1, 1))
+    X = rollout(A, B, x0, Ui, Wj)
+    return lq_cost(X, Ui, cost).reshape(N, N).mean(axis=1)
+
+
+def _self_cost_and_gradient(A, B, cost, scenarios, U, X):
+    """mean_i F_i(U_i^*, θ) and its partial gradient in (A, B) at fixed U (envelope)."""
+    N = scenarios.count
+    c, dc_dA = disturbance_spread_cost(A, scenarios.deviations, cost)
+    value = float(lq_cost(X, U, cost).mean()) + c
+    dA, dB, _ = cost_gradient_wrt_dynamics(A, X, U, cost)
+    return value, dA / N + dc_dA, dB / N
+
+
+def plan_only_objective(
+    model: AffineParametricModel, theta: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
+) -> SurrogateEvaluation:
+    """The `plan-only` ablation: ``mean_i F_i(U_i^*(θ), θ)`` with its exact gradient.
+
+    By the envelope identity (appendix, eq. app_envelope) the gradient is the
+    partial gradient in θ at fixed ``U^*``.
+    """
+    A, B = model.matrices(theta)
+    U, X = scenario_optimal_control(A, B, cost, scenarios.w_bar, scenarios.x0)
+    value, dA, dB = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    return SurrogateEvaluation(value=value, gradient=model.chain_gradient(dA, dB), self_cost=value)
+
+
+def spc_surrogate(
+    model: AffineParametricModel,
+    theta: np.ndarray,
+    theta_emp: np.ndarray,
+    scenarios: ScenarioSet,
+    cost: QuadraticCost,
+) -> SurrogateEvaluation:
+    """Eq. (tildeL_method): ``mean_i [2 F_i(U_i^*(θ), θ) - F_i(U_i^*(θ), θ_emp)]`` and its gradient.
+
+    Parameters
+    ----------
+    model : parametric model, θ of shape (p,).
+    theta, theta_emp : (p,).
+    scenarios : training scenarios (N, T, n).
+    cost : Q, R, P.
+
+    Returns
+    -------
+    SurrogateEvaluation with the exact gradient (p,): the envelope term for
+    the self-evaluation and eq. (DUstar) as an adjoint for the evaluation term.
+    """
+    A, B = model.matrices(theta)
+    Ae, Be = model.matrices(theta_emp)
+    factor = riccati_factor(A, B, cost, scenarios.horizon)
+    w_bar = scenarios.w_bar
+    U, X = solve_affine_lq(factor, scenarios.x0, w=w_bar)
+    self_cost, dA_self, dB_self = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+
+    # evaluation term F_i(U_i^*(θ), θ_emp) = J(x0_i, U_i^*; θ_emp, W̄) + c(A_emp)
+    X_emp = rollout(Ae, Be, scenarios.x0, U, w_bar)
+    c_emp, _ = disturbance_spread_cost(Ae, scenarios.deviations, cost)
+    emp_cost = float(lq_cost(X_emp, U, cost).mean()) + c_emp
+    # λ_i = ∂_U F_i(U_i^*, θ_emp): (N, T, m)
+    mu_emp = costate(Ae, X_emp, cost)
+    lam = 2.0 * U @ cost.R + mu_emp[:, 1:] @ Be
+    # v_i = H_UU(θ)^{-1} λ_i by one LQ solve with the same Riccati factor
+    V, Xi = solve_affine_lq(factor, np.zeros_like(scenarios.x0), w=None, r=-0.5 * lam)
+    # ∇_θ φ_i with φ_i(θ) = ∇_U J(x0_i, U_i^*; θ, W̄) · v_i at fixed (U_i^*, v_i)
+    alpha = costate(A, X, cost)
+    beta = costate(A, Xi, cost)
+    dA_phi = np.einsum("nti,ntj->ij", alpha[:, 1:], Xi[:, :-1]) + np.einsum("nti,ntj->ij", beta[:, 1:], X[:, :-1])
+    dB_phi = np.einsum("nti,ntj->ij", alpha[:, 1:], V) + np.einsum("nti,ntj->ij", beta[:, 1:], U)
+    N = scenarios.count
+    # ∇ mean_i F_i(U_i^*(θ), θ_emp) = mean_i (DU_i^*)^T λ_i = -mean_i ∇_θ φ_i
+    dA = 2.0 * dA_self + dA_phi / N
+    dB = 2.0 * dB_self + dB_phi / N
+    return SurrogateEvaluation(
+        value=2.0 * self_cost - emp_cost,
+        gradient=model.chain_gradient(dA, dB),
+        self_cost=self_cost,
+        emp_cost=emp_cost,
+    )

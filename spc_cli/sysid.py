@@ -1,0 +1,132 @@
+"""Least squares (TPC), residual scenarios and the auxiliary evaluation parameter θ_emp."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DataError
+from .lq import QuadraticCost
+from .surrogates import ScenarioSet, scenario_optimal_control
+from .systems.base import AffineParametricModel
+
+__all__ = [
+    "LeastSquaresFit",
+    "least_squares",
+    "prediction_mse",
+    "residuals",
+    "counterfactual_rollout",
+    "EmpiricalParameter",
+    "empirical_evaluation_parameter",
+]
+
+#: ‖θ_emp − θ0‖ below this multiple of machine epsilon × (1 + ‖θ0‖) is called rounding level.
+ROUNDING_LEVEL_FACTOR = 1e4
+
+
+@dataclass(frozen=True)
+class LeastSquaresFit:
+    """Result of eq. (init).
+
+    Attributes
+    ----------
+    theta : (p,) minimizer.
+    rank : numerical rank of the regressor matrix.
+    n_samples : number of scalar equations (N T n).
+    """
+
+    theta: np.ndarray
+    rank: int
+    n_samples: int
+
+
+def least_squares(
+    model: AffineParametricModel, X: np.ndarray, U: np.ndarray, target: np.ndarray | None = None
+) -> LeastSquaresFit:
+    """Eq. (init): ``argmin_θ Σ_i Σ_t ‖x_{t+1,i} - f(x_{t,i}, u_{t,i}; θ)‖²``.
+
+    Parameters
+    ----------
+    model : affine parametric model (p parameters).
+    X : (N, T+1, n) states; U : (N, T, m) inputs.
+    target : optional (N, T, n) to replace ``x_{t+1}`` (eq. emp_init_revised
+        regresses ``x̂_{t+1} - w_t``).
+
+    Returns
+    -------
+    LeastSquaresFit; raises DataError if the data are non-finite or do not
+    determine θ (rank-deficient regressors).
+    """
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+        raise DataError("least squares: states or inputs contain NaN or Inf")
+    Phi, y = model.regressors(X, U, target)
+    theta, _, rank, _ = np.linalg.lstsq(Phi, y, rcond=None)
+    if rank < model.n_params:
+        raise DataError(
+            f"least squares: the data determine only {rank} of {model.n_params} parameters "
+            "(add excitation or trajectories)"
+        )
+    return LeastSquaresFit(theta=theta, rank=int(rank), n_samples=y.size)
+
+
+def prediction_mse(model: AffineParametricModel, theta: np.ndarray, X: np.ndarray, U: np.ndarray) -> float:
+    """One-step prediction MSE, mean over trajectories, steps and state components."""
+    return float(np.mean((X[:, 1:] - model.predict(theta, X, U)) ** 2))
+
+
+def residuals(model: AffineParametricModel, theta0: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """Eq. (dist_est): ``w_{t,i} = x_{t+1,i} - f(x_{t,i}, u_{t,i}; θ0)``, shape (N, T, n)."""
+    return X[:, 1:] - model.predict(theta0, X, U)
+
+
+def counterfactual_rollout(
+    model: AffineParametricModel, theta0: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (counterfactual_rollout): apply ``U_i^*(θ0)`` to the model θ0 with each scenario's own W_i.
+
+    Returns
+    -------
+    X_hat : (N, T+1, n) counterfactual states; U_star : (N, T, m) the optimized inputs.
+    """
+    A, B = model.matrices(theta0)
+    U_star, _ = scenario_optimal_control(A, B, cost, scenarios.w_bar, scenarios.x0)
+    N, T, n = scenarios.W.shape
+    X_hat = np.empty((N, T + 1, n))
+    X_hat[:, 0] = scenarios.x0
+    for t in range(T):
+        X_hat[:, t + 1] = X_hat[:, t] @ A.T + U_star[:, t] @ B.T + scenarios.W[:, t]
+    return X_hat, U_star
+
+
+@dataclass(frozen=True)
+class EmpiricalParameter:
+    """θ_emp of eq. (emp_init_revised) with the diagnostic the design asks for.
+
+    Attributes
+    ----------
+    theta_emp : (p,).
+    distance : ‖θ_emp − θ_ref‖ (θ_ref is the model the counterfactual data came from).
+    at_rounding_level : True when the distance is indistinguishable from rounding error.
+    """
+
+    theta_emp: np.ndarray
+    distance: float
+    at_rounding_level: bool
+
+
+def empirical_evaluation_parameter(
+    model: AffineParametricModel, theta_ref: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
+) -> EmpiricalParameter:
+    """Eq. (emp_init_revised): least squares on the counterfactual rollout of θ_ref.
+
+    The counterfactual states satisfy ``x̂_{t+1} = f(x̂_t, u_t^*; θ_ref) + w_t``
+    exactly, so θ_ref fits them with zero residual and θ_emp equals θ_ref up
+    to rounding whenever the regressors have full rank (DESIGN §4.1). This
+    function computes it anyway and reports the distance.
+    """
+    X_hat, U_star = counterfactual_rollout(model, theta_ref, scenarios, cost)
+    fit = least_squares(model, X_hat, U_star, target=X_hat[:, 1:] - scenarios.W)
+    distance = float(np.linalg.norm(fit.theta - theta_ref))
+    threshold = ROUNDING_LEVEL_FACTOR * np.finfo(float).eps * (1.0 + float(np.linalg.norm(theta_ref)))
+    return EmpiricalParameter(theta_emp=fit.theta, distance=distance, at_rounding_level=distance <= threshold)

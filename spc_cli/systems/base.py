@@ -1,0 +1,114 @@
+"""Protocols shared by every system: a plant to fly and a model to identify."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from ..errors import ShapeError
+
+__all__ = ["AffineParametricModel", "Plant", "Policy"]
+
+#: A feedback law ``(t, X (N, n)) -> U (N, m)`` applied to a batch of plants.
+Policy = Callable[[int, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class AffineParametricModel:
+    """Prediction model ``x+ = A(θ) x + B(θ) u`` with A, B affine in θ.
+
+    ``A(θ) = A_const + Σ_k θ_k A_basis[k]``, ``B(θ) = B_const + Σ_k θ_k B_basis[k]``.
+    The full linear parametrization θ = concat(A.ravel(), B.ravel()) is the
+    special case of unit basis matrices; structured models (the quadrotor)
+    use a few physically meaningful entries.
+
+    Attributes
+    ----------
+    A_const : (n, n); B_const : (n, m).
+    A_basis : (p, n, n); B_basis : (p, n, m).
+    names : (p,) parameter names.
+    """
+
+    A_const: np.ndarray
+    B_const: np.ndarray
+    A_basis: np.ndarray
+    B_basis: np.ndarray
+    names: tuple[str, ...]
+
+    @property
+    def n_params(self) -> int:
+        return len(self.names)
+
+    @property
+    def state_dim(self) -> int:
+        return self.A_const.shape[0]
+
+    @property
+    def input_dim(self) -> int:
+        return self.B_const.shape[1]
+
+    def matrices(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(A(θ) (n, n), B(θ) (n, m))`` for θ of shape (p,)."""
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (self.n_params,):
+            raise ShapeError(f"theta must have shape ({self.n_params},), got {theta.shape}")
+        A = self.A_const + np.tensordot(theta, self.A_basis, axes=1)
+        B = self.B_const + np.tensordot(theta, self.B_basis, axes=1)
+        return A, B
+
+    def chain_gradient(self, dA: np.ndarray, dB: np.ndarray) -> np.ndarray:
+        """Map gradients in (A, B) to a gradient in θ: ``g_k = <dA, A_k> + <dB, B_k>``."""
+        return np.tensordot(self.A_basis, dA, axes=([1, 2], [0, 1])) + np.tensordot(
+            self.B_basis, dB, axes=([1, 2], [0, 1])
+        )
+
+    def regressors(
+        self, X: np.ndarray, U: np.ndarray, target: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Linear regression form of eq. (init): ``x+ - f_const = Φ θ``.
+
+        Parameters
+        ----------
+        X : (N, T+1, n) states; U : (N, T, m) inputs.
+        target : optional (N, T, n) regressed instead of ``x_{t+1}``.
+
+        Returns
+        -------
+        Phi : (N*T*n, p) regressor matrix.
+        y : (N*T*n,) targets ``x_{t+1} - A_const x_t - B_const u_t``.
+        """
+        xt, ut = X[:, :-1], U
+        xn = X[:, 1:] if target is None else target
+        y = xn - xt @ self.A_const.T - ut @ self.B_const.T
+        # column k: A_k x_t + B_k u_t, for every (i, t)
+        Phi = np.einsum("kab,ntb->ntak", self.A_basis, xt) + np.einsum("kab,ntb->ntak", self.B_basis, ut)
+        p = self.n_params
+        return Phi.reshape(-1, p), y.reshape(-1)
+
+    def predict(self, theta: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """One-step predictions ``A x_t + B u_t`` of shape (N, T, n)."""
+        A, B = self.matrices(theta)
+        return X[:, :-1] @ A.T + U @ B.T
+
+
+class Plant(Protocol):
+    """The true simulator. Models never see its internals.
+
+    ``state_dim`` and ``input_dim`` are the measured state and the input the
+    models see. ``simulate`` runs a batch in closed loop; ``apply_inputs``
+    runs an open-loop input sequence (used by the deployment metric V).
+    """
+
+    state_dim: int
+    input_dim: int
+
+    def sample_initial_states(self, rng: np.random.Generator, count: int) -> np.ndarray: ...
+
+    def sample_disturbances(self, rng: np.random.Generator, count: int, horizon: int) -> np.ndarray: ...
+
+    def simulate(self, x0: np.ndarray, policy: Policy, disturbances: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def apply_inputs(self, x0: np.ndarray, U: np.ndarray, disturbances: np.ndarray) -> np.ndarray: ...

@@ -1,0 +1,84 @@
+"""Config validation: every error names the file, the field and what was expected."""
+
+import copy
+
+import pytest
+import yaml
+
+from spc_cli.config import load_config, parse_config
+from spc_cli.errors import ConfigError
+
+from .conftest import SMOKE
+
+
+@pytest.fixture
+def raw():
+    return yaml.safe_load(SMOKE.read_text())
+
+
+def expect_error(raw, pattern):
+    with pytest.raises(ConfigError, match=pattern) as info:
+        parse_config(raw, "cfg.yaml")
+    assert str(info.value).startswith("cfg.yaml: ")
+    assert "\n" not in str(info.value)
+
+
+def test_smoke_config_loads():
+    cfg = load_config(SMOKE)
+    Q, R, P = cfg.weights()
+    assert Q.shape == (2, 2) and R.shape == (1, 1) and P.shape == (2, 2)
+    assert cfg.n_train == 8
+
+
+def test_unknown_key(raw):
+    raw["refine"]["stepsize"] = 0.1
+    expect_error(raw, r"refine\.stepsize: unknown key")
+
+
+def test_wrong_matrix_shape(raw):
+    raw["system"]["B"] = [[0.0], [0.1], [0.2]]
+    expect_error(raw, r"system\.B: .*expected a 2 x any matrix")
+    raw2 = copy.deepcopy(raw)
+    raw2["system"]["B"] = [[0.0], [0.1]]
+    raw2["system"]["A"] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    expect_error(raw2, r"system\.A")
+
+
+def test_non_positive_definite_R(raw):
+    raw["cost"]["R"] = -0.1
+    expect_error(raw, r"cost\.R: .*positive definite")
+
+
+def test_indefinite_Q(raw):
+    raw["cost"]["Q"] = [1.0, -1.0]
+    expect_error(raw, r"cost\.Q: .*positive semidefinite")
+
+
+def test_non_finite_number(raw):
+    raw["system"]["disturbance"]["std"] = float("nan")
+    expect_error(raw, r"system\.disturbance\.std")
+
+
+def test_box_lower_above_upper(raw):
+    raw["refine"]["box"] = {"lower": [0.0] * 6, "upper": [0.0] * 5 + [-1.0]}
+    expect_error(raw, r"refine\.box\.lower")
+
+
+def test_wrong_type_and_unknown_method(raw):
+    raw["data"]["horizon"] = "long"
+    expect_error(raw, r"data\.horizon: got \"long\"")
+    raw["data"]["horizon"] = 12
+    raw["evaluate"]["methods"] = ["tpc", "magic"]
+    expect_error(raw, r"evaluate\.methods\.1")
+
+
+def test_invalid_yaml_gives_line_and_column(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("experiment: x\nsystem:\n  A: [[1, 2]\n  B: 3\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: invalid YAML at line \d+, column \d+"):
+        load_config(bad)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "nope.yaml")

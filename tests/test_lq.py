@@ -1,0 +1,74 @@
+"""The LQ core against closed forms, dense solves and python-control's dlqr."""
+
+import control
+import numpy as np
+import scipy.linalg
+
+from spc_cli.lq import QuadraticCost, dense_lq_matrices, lq_cost, riccati_factor, rollout, solve_affine_lq
+
+
+def dense_optimal_inputs(A, B, cost, T, x0, w):
+    H, Gx, Phi, Ew, Qbar = dense_lq_matrices(A, B, cost, T)
+    free = Phi @ x0 + Ew @ w.ravel()
+    return np.linalg.solve(H, -2.0 * Gx.T @ Qbar @ free).reshape(T, -1)
+
+
+def test_riccati_equals_dense_solution(small_problem):
+    A, B, cost, sc = small_problem
+    T = sc.horizon
+    U, X = solve_affine_lq(riccati_factor(A, B, cost, T), sc.x0, w=sc.w_bar)
+    for i in range(sc.count):
+        np.testing.assert_allclose(
+            U[i], dense_optimal_inputs(A, B, cost, T, sc.x0[i], sc.w_bar), rtol=1e-10, atol=1e-12
+        )
+    np.testing.assert_allclose(X, rollout(A, B, sc.x0, U, sc.w_bar), atol=1e-12)
+
+
+def test_riccati_per_scenario_disturbance_equals_dense(small_problem):
+    A, B, cost, sc = small_problem
+    U, _ = solve_affine_lq(riccati_factor(A, B, cost, sc.horizon), sc.x0, w=sc.W)
+    for i in range(sc.count):
+        np.testing.assert_allclose(U[i], dense_optimal_inputs(A, B, cost, sc.horizon, sc.x0[i], sc.W[i]), atol=1e-10)
+
+
+def test_linear_input_term_solves_hessian_system(small_problem):
+    A, B, cost, sc = small_problem
+    T, m = sc.horizon, B.shape[1]
+    H = dense_lq_matrices(A, B, cost, T)[0]
+    lam = np.random.default_rng(1).normal(size=(2, T, m))
+    V, _ = solve_affine_lq(riccati_factor(A, B, cost, T), np.zeros((2, A.shape[0])), r=-0.5 * lam)
+    for i in range(2):
+        np.testing.assert_allclose(H @ V[i].ravel(), lam[i].ravel(), atol=1e-10)
+
+
+def test_infinite_horizon_limit_matches_dlqr(small_problem):
+    A, B, cost, _ = small_problem
+    K_dlqr, S_dlqr, _ = control.dlqr(A, B, cost.Q, cost.R)
+    long_horizon = QuadraticCost(cost.Q, cost.R, np.zeros_like(cost.Q))
+    f = riccati_factor(A, B, long_horizon, 300)
+    np.testing.assert_allclose(f.K[0], K_dlqr, rtol=1e-8)
+    np.testing.assert_allclose(f.S[0], S_dlqr, rtol=1e-8)
+    # with the DARE solution as terminal weight every stage is the stationary LQR
+    P = scipy.linalg.solve_discrete_are(A, B, cost.Q, cost.R)
+    f = riccati_factor(A, B, QuadraticCost(cost.Q, cost.R, P), 20)
+    for t in range(20):
+        np.testing.assert_allclose(f.K[t], K_dlqr, rtol=1e-8)
+
+
+def test_scalar_closed_form():
+    # a = 0, b = 1: S = q + ... reduces to S = q + r s/(r + s) -> s = (q + sqrt(q^2 + 4 q r))/2
+    q, r = 2.0, 0.5
+    cost = QuadraticCost(np.array([[q]]), np.array([[r]]), np.zeros((1, 1)))
+    f = riccati_factor(np.array([[1.0]]), np.array([[1.0]]), cost, 400)
+    s = (q + np.sqrt(q**2 + 4 * q * r)) / 2
+    np.testing.assert_allclose(f.S[0, 0, 0], s, rtol=1e-10)
+
+
+def test_lq_cost_matches_definition(small_problem):
+    A, B, cost, sc = small_problem
+    U = np.ones((sc.count, sc.horizon, B.shape[1]))
+    X = rollout(A, B, sc.x0, U, sc.W)
+    i = 2
+    explicit = sum(X[i, t] @ cost.Q @ X[i, t] + U[i, t] @ cost.R @ U[i, t] for t in range(sc.horizon))
+    explicit += X[i, -1] @ cost.P @ X[i, -1]
+    np.testing.assert_allclose(lq_cost(X, U, cost)[i], explicit)
