@@ -177,6 +177,13 @@ def run(
     for method, row in diag_mean.iterrows():
         diag_md.append(f"| {rp.METHOD_LABELS.get(method, method)} | " + " | ".join(f"{v:.4g}" for v in row) + " |")
 
+    box = cfg.refine.box
+    box_text = f"θ_TPC ± {box.radius} in every entry" if box.radius is not None else "explicit bounds"
+    step_text = (
+        f"1/L̂_∇, L̂_∇ the largest of {cfg.refine.lipschitz_samples} random gradient secants in Θ"
+        if cfg.refine.step_size is None
+        else str(cfg.refine.step_size)
+    )
     md = [
         f"# {cfg.experiment}: results",
         "",
@@ -184,6 +191,18 @@ def run(
         "",
         f"Seeds {', '.join(map(str, seeds))} (mean ± sample std over seeds). Regenerate with "
         f"`spc run --config {config_path} --seeds {','.join(map(str, seeds))}` (or `make reproduce`).",
+        "",
+        "## Methods",
+        "",
+        "- **TPC**: θ_TPC, least squares on the training trajectories, eq. (init).",
+        f"- **F-SPC**: Algorithm 1 from θ_TPC, K = {cfg.refine.iterations}, projected gradient on Θ, θ_emp of "
+        "eq. (emp_init_revised) held fixed.",
+        f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} iterations θ_emp is recomputed by eq. "
+        "(emp_init_revised) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of U*(θ^(k)) "
+        "through θ^(k) with the fixed residuals W_i); the residuals stay those of θ_TPC.",
+        "- **plan-only**: the ablation minimizing mean_i F_i(U_i*(θ), θ), the self-evaluation alone.",
+        "- **oracle**: θ_true, with the same scenarios W̄ (where the system has a known truth).",
+        f"- Θ: {box_text}; η: {step_text}.",
         "",
         "## Metrics",
         "",
