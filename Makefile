@@ -11,6 +11,7 @@ REPORTS :=
 # results depend on the code too: a changed source file reruns the stages (each stage
 # also checks the code hash in its manifest before skipping itself)
 SOURCES := $(shell find spc_cli -name '*.py' 2>/dev/null)
+# (stages skip themselves unless a computing module changed; see artifacts.code_hash)
 
 .DEFAULT_GOAL := help
 .PHONY: help venv test test-all lint smoke reproduce clean
@@ -40,8 +41,12 @@ smoke: $(STAMP) ## the whole pipeline on configs/smoke.yaml (seconds)
 
 include pipelines/experiment.mk
 include pipelines/linear.mk
+include pipelines/quadrotor.mk
 
-reproduce: $(REPORTS) ## run every experiment in pipelines/ and write reports/
+# two seeds at a time on two cores; --output-sync keeps each stage's log lines together
+JOBS ?= 2
+reproduce: $(STAMP) ## run every experiment in pipelines/ and write reports/
+	$(MAKE) --no-print-directory --jobs=$(JOBS) --output-sync=target $(REPORTS)
 
 clean: ## remove data/ and the venv (reports/ is committed output and stays)
 	rm -rf $(DATA) $(VENV) .pytest_cache .ruff_cache

@@ -44,13 +44,19 @@ MANIFEST = "manifest.json"
 _CODE_HASH: str | None = None
 
 
+#: modules that only present results (the report always reruns) or parse arguments
+_PRESENTATION = {"report.py", "stages/report.py", "cli.py"}
+
+
 def code_hash() -> str:
-    """SHA-256 over the package's own source files: a stage whose code changed is not up to date."""
+    """SHA-256 over the package's computing source files: a stage whose code changed is not up to date."""
     global _CODE_HASH
     if _CODE_HASH is None:
         h = hashlib.sha256()
         root = Path(__file__).parent
         for path in sorted(root.rglob("*.py")):
+            if str(path.relative_to(root)) in _PRESENTATION:
+                continue
             h.update(str(path.relative_to(root)).encode())
             h.update(path.read_bytes())
         _CODE_HASH = h.hexdigest()

@@ -59,11 +59,58 @@ class LinearSystemConfig(_Strict):
     disturbance: DisturbanceConfig
 
 
+class WindConfig(_Strict):
+    """Wind force ``mean + amplitude ⊙ sin(2π f t + phase)`` in N, each a list of 3 (x, y, z)."""
+
+    mean_n: list[float]
+    amplitude_n: list[float]
+    frequency_hz: list[float]
+    phase_rad: list[float]
+
+
+class ReferenceConfig(_Strict):
+    """Arc, S-descent and figure-8 (lengths in m, angles in rad, durations in s)."""
+
+    arc_radius_m: Annotated[float, Field(gt=0)] = 2.5
+    arc_angle_rad: Annotated[float, Field(gt=0)] = 3.141592653589793
+    descent_depth_m: Annotated[float, Field(ge=0)] = 2.5
+    descent_sway_m: Annotated[float, Field(ge=0)] = 1.0
+    descent_advance_m: float = 2.0
+    eight_x_m: Annotated[float, Field(gt=0)] = 2.5
+    eight_y_m: Annotated[float, Field(gt=0)] = 1.25
+    durations_s: list[Annotated[float, Field(gt=0)]] = [5.0, 6.0, 13.0]
+
+
+class QuadrotorSystemConfig(_Strict):
+    """The wind-disturbed quadrotor of the paper's section V (SI units)."""
+
+    kind: Literal["quadrotor"]
+    mass_kg: Annotated[float, Field(gt=0)] = 1.0
+    gravity_m_s2: Annotated[float, Field(gt=0)] = 9.81
+    drag_linear_n_s_m: Annotated[float, Field(ge=0)] = 0.10
+    drag_quadratic_n_s2_m2: Annotated[float, Field(ge=0)] = 0.03
+    attitude_lag_s: Annotated[float, Field(gt=0)] = 0.15
+    dt_s: Annotated[float, Field(gt=0)] = 0.02
+    rk4_substeps: Annotated[int, Field(ge=1)] = 4
+    measurement_noise_std: Annotated[float, Field(ge=0)] = 0.0
+    tilt_max_rad: Annotated[float, Field(gt=0, lt=1.5)] = 0.5
+    thrust_bounds_weight: list[Annotated[float, Field(ge=0)]] = [0.3, 2.0]
+    initial_position_std_m: Annotated[float, Field(ge=0)] = 0.1
+    initial_velocity_std_m_s: Annotated[float, Field(ge=0)] = 0.05
+    wind: WindConfig
+    reference: ReferenceConfig = ReferenceConfig()
+
+    @property
+    def flight_steps(self) -> int:
+        return int(round(sum(self.reference.durations_s) / self.dt_s))
+
+
 class PolicyConfig(_Strict):
-    """Data-collection policy: LQR on the true plant (cost below) plus white excitation."""
+    """Data-collection policy: LQR (on the true plant for linear systems, on the nominal
+    model for the quadrotor) plus white excitation (a number, or one per input)."""
 
     kind: Literal["lqr"] = "lqr"
-    excitation_std: Annotated[float, Field(ge=0)] = 0.3
+    excitation_std: Annotated[float, Field(ge=0)] | list[Annotated[float, Field(ge=0)]] = 0.3
 
 
 class DataConfig(_Strict):
@@ -82,9 +129,10 @@ class CostConfig(_Strict):
 
 
 class BoxConfig(_Strict):
-    """Θ: either ``radius`` around θ_TPC or explicit ``lower``/``upper`` (length p)."""
+    """Θ: ``radius`` around θ_TPC (θ0 ± radius), ``relative`` (θ0 ± relative·|θ0|), or ``lower``/``upper``."""
 
     radius: Annotated[float, Field(gt=0)] | None = None
+    relative: Annotated[float, Field(gt=0)] | None = None
     lower: list[float] | None = None
     upper: list[float] | None = None
 
@@ -108,6 +156,8 @@ class ClosedLoopConfig(_Strict):
 
 class EvaluateConfig(_Strict):
     methods: list[Literal["tpc", "f-spc", "u-spc", "plan-only", "oracle"]] = list(EVALUATE_METHODS)
+    #: methods whose MPC gets the time-aligned mean residual W̄ as a preview (None: all)
+    preview_methods: list[Literal["tpc", "f-spc", "u-spc", "plan-only", "oracle"]] | None = None
     n_deploy: Annotated[int, Field(ge=1)] = 400
     closed_loop: ClosedLoopConfig = ClosedLoopConfig()
 
@@ -121,7 +171,7 @@ class ExperimentConfig(_Strict):
 
     experiment: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]*$")]
     description: str = ""
-    system: LinearSystemConfig
+    system: Annotated[LinearSystemConfig | QuadrotorSystemConfig, Field(discriminator="kind")]
     data: DataConfig
     cost: CostConfig
     refine: RefineConfig = RefineConfig()
@@ -129,12 +179,20 @@ class ExperimentConfig(_Strict):
     report: ReportConfig = ReportConfig()
 
     # -- resolved arrays -------------------------------------------------
+    @property
+    def dims(self) -> tuple[int, int, int]:
+        """(n, m, p): state and input sizes of the model, number of parameters."""
+        if self.system.kind == "linear":
+            n, m = len(self.system.A), len(self.system.B[0])
+            return n, m, n * n + n * m
+        return 8, 3, 16
+
     def true_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """System.A and system.B of a linear benchmark."""
         return np.array(self.system.A, dtype=float), np.array(self.system.B, dtype=float)
 
-    def weights(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(Q, R, P); P = ``dare`` is the infinite-horizon Riccati solution for the true plant."""
-        A, B = self.true_matrices()
+    def weights(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Q, R, P); P = ``dare`` is the infinite-horizon Riccati solution of the given (A, B)."""
         n, m = B.shape
         Q = _weight_matrix(self.cost.Q, n)
         R = _weight_matrix(self.cost.R, m)
@@ -146,12 +204,24 @@ class ExperimentConfig(_Strict):
         return Q, R, P
 
     def input_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Input bounds of the closed loop (lower, upper), each (m,), or None."""
+        if self.system.kind == "quadrotor":
+            s = self.system
+            weight = s.mass_kg * s.gravity_m_s2
+            lo, hi = s.thrust_bounds_weight
+            return np.array([-s.tilt_max_rad, -s.tilt_max_rad, lo * weight]), np.array(
+                [s.tilt_max_rad, s.tilt_max_rad, hi * weight]
+            )
         u_max = self.evaluate.closed_loop.u_max
         if u_max is None:
             return None
-        m = len(self.system.B[0])
+        m = self.dims[1]
         hi = np.broadcast_to(np.asarray(u_max, dtype=float), (m,)).copy()
         return -hi, hi
+
+    def uses_preview(self, method: str) -> bool:
+        pm = self.evaluate.preview_methods
+        return pm is None or method in pm
 
     @property
     def n_train(self) -> int:
@@ -210,23 +280,87 @@ def _check_weight(source: str, field: str, value: Any, size: int, positive_defin
         raise _fail(source, field, value, f"positive semidefinite (smallest eigenvalue {eig.min():.3g})")
 
 
-def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
+def _check_linear(cfg: ExperimentConfig, source: str) -> None:
     s = cfg.system
     n, _ = _matrix_shape(source, "system.A", s.A)
     _matrix_shape(source, "system.A", s.A, rows=n, cols=n)
-    _, m = _matrix_shape(source, "system.B", s.B, rows=n)
+    _matrix_shape(source, "system.B", s.B, rows=n)
     if len(s.disturbance.mean) != n:
         raise _fail(source, "system.disturbance.mean", s.disturbance.mean, f"a list of length n = {n}")
+
+
+def _check_quadrotor(cfg: ExperimentConfig, source: str) -> None:
+    from .systems.references import ReferenceSpec, build_reference, feedforward_from_acceleration
+
+    s = cfg.system
+    for name in ("mean_n", "amplitude_n", "frequency_hz", "phase_rad"):
+        value = getattr(s.wind, name)
+        if len(value) != 3:
+            raise _fail(source, f"system.wind.{name}", value, "a list of 3 numbers (x, y, z)")
+    if len(s.reference.durations_s) != 3:
+        raise _fail(
+            source, "system.reference.durations_s", s.reference.durations_s, "3 durations (arc, descent, figure-8)"
+        )
+    if len(s.thrust_bounds_weight) != 2 or s.thrust_bounds_weight[0] >= s.thrust_bounds_weight[1]:
+        raise _fail(source, "system.thrust_bounds_weight", s.thrust_bounds_weight, "[lower, upper] with lower < upper")
+    if cfg.data.horizon > s.flight_steps:
+        raise _fail(
+            source,
+            "data.horizon",
+            cfg.data.horizon,
+            f"at most the flight's {s.flight_steps} steps (sum of system.reference.durations_s / system.dt_s)",
+        )
+    if cfg.evaluate.closed_loop.horizon >= cfg.data.horizon:
+        raise _fail(
+            source,
+            "evaluate.closed_loop.horizon",
+            cfg.evaluate.closed_loop.horizon,
+            f"an MPC horizon shorter than the flight (data.horizon = {cfg.data.horizon})",
+        )
+    ref = build_reference(
+        ReferenceSpec(**{**s.reference.model_dump(), "durations_s": tuple(s.reference.durations_s)}),
+        s.dt_s,
+        cfg.data.horizon + 1,
+    )
+    roll, pitch, thrust = feedforward_from_acceleration(ref.acceleration, s.mass_kg)
+    tilt = float(max(np.abs(roll).max(), np.abs(pitch).max()))
+    if tilt > s.tilt_max_rad:
+        raise _fail(
+            source,
+            "system.reference",
+            f"needs a tilt of {tilt:.3f} rad",
+            f"a geometry and timing within system.tilt_max_rad = {s.tilt_max_rad} (lengthen the durations)",
+        )
+    lo, hi = cfg.input_bounds()
+    if thrust.min() < lo[2] or thrust.max() > hi[2]:
+        raise _fail(
+            source,
+            "system.thrust_bounds_weight",
+            s.thrust_bounds_weight,
+            f"bounds containing the reference's thrust [{thrust.min():.2f}, {thrust.max():.2f}] N "
+            "(otherwise the QP is infeasible from the start)",
+        )
+
+
+def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
+    if cfg.system.kind == "linear":
+        _check_linear(cfg, source)
+    else:
+        _check_quadrotor(cfg, source)
+    n, m, p = cfg.dims
     _check_weight(source, "cost.Q", cfg.cost.Q, n, positive_definite=False)
     _check_weight(source, "cost.R", cfg.cost.R, m, positive_definite=True)
     if cfg.cost.P != "dare":
         _check_weight(source, "cost.P", cfg.cost.P, n, positive_definite=False)
-    else:
+    elif cfg.system.kind == "linear":
         A, B = cfg.true_matrices()
         try:
             scipy.linalg.solve_discrete_are(A, B, _weight_matrix(cfg.cost.Q, n), _weight_matrix(cfg.cost.R, m))
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise _fail(source, "cost.P", "dare", f"a stabilizable (system.A, system.B) for the DARE ({exc})") from None
+    exc_std = cfg.data.policy.excitation_std
+    if isinstance(exc_std, list) and len(exc_std) != m:
+        raise _fail(source, "data.policy.excitation_std", exc_std, f"a number or a list of {m}")
     n_train = cfg.n_train
     if n_train < 1 or cfg.data.n_trajectories - n_train < 1:
         raise _fail(
@@ -235,11 +369,16 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             cfg.data.train_fraction,
             f"a fraction leaving at least one train and one test trajectory of {cfg.data.n_trajectories}",
         )
-    p = n * n + n * m
     box = cfg.refine.box
-    if (box.radius is None) == (box.lower is None and box.upper is None):
-        raise _fail(source, "refine.box", box.model_dump(), "either radius, or lower and upper")
-    if box.radius is None:
+    kinds = [box.radius is not None, box.relative is not None, box.lower is not None or box.upper is not None]
+    if sum(kinds) != 1:
+        raise _fail(
+            source,
+            "refine.box",
+            box.model_dump(exclude_none=True),
+            "exactly one of radius, relative, or lower and upper",
+        )
+    if kinds[2]:
         if box.lower is None or box.upper is None:
             raise _fail(source, "refine.box", box.model_dump(), "both lower and upper")
         for name, vec in (("lower", box.lower), ("upper", box.upper)):
@@ -253,11 +392,18 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
     if cfg.refine.tau > cfg.refine.iterations and "u-spc" in cfg.refine.methods:
         raise _fail(source, "refine.tau", cfg.refine.tau, f"<= refine.iterations = {cfg.refine.iterations}")
     u_max = cfg.evaluate.closed_loop.u_max
-    if isinstance(u_max, list):
+    if isinstance(u_max, list) and cfg.system.kind == "linear":
         if len(u_max) != m or any(v <= 0 for v in u_max):
             raise _fail(
                 source, "evaluate.closed_loop.u_max", u_max, f"a positive number or a list of {m} positive numbers"
             )
+    if "oracle" in cfg.evaluate.methods and cfg.system.kind != "linear":
+        raise _fail(
+            source,
+            "evaluate.methods",
+            cfg.evaluate.methods,
+            "no 'oracle': this system has no true θ in the model class",
+        )
     unknown = [mth for mth in cfg.evaluate.methods if mth in REFINE_METHODS and mth not in cfg.refine.methods]
     if unknown:
         raise _fail(source, "evaluate.methods", unknown, f"methods that refine.methods produces ({cfg.refine.methods})")
@@ -265,7 +411,10 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
 
 def _format_validation_error(source: str, exc: ValidationError, raw: Any) -> ConfigError:
     err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
+    parts = [p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-"))]
+    if len(parts) > 1 and parts[0] == "system" and parts[1] in ("linear", "quadrotor"):
+        del parts[1]  # the discriminator tag is not a key the user wrote
+    loc = ".".join(str(p) for p in parts)
     kind = err["type"]
     if kind == "extra_forbidden":
         return ConfigError(f"{source}: {loc}: unknown key; remove it or check its spelling")

@@ -36,22 +36,27 @@ def deployment_cost(
     return float(lq_cost(X, U, cost).mean())
 
 
-def closed_loop_metrics(X: np.ndarray, U: np.ndarray, R_ref: np.ndarray, cost: QuadraticCost) -> dict[str, float]:
+def closed_loop_metrics(
+    X: np.ndarray, U: np.ndarray, R_ref: np.ndarray, cost: QuadraticCost, tracked: tuple[int, ...] | None = None
+) -> dict[str, float]:
     """Metrics of closed-loop runs, averaged over runs.
 
     Parameters
     ----------
-    X : (runs, T+1, n) states; U : (runs, T, m) inputs; R_ref : (runs, T+1, n) reference states.
+    X : (runs, T+1, n) states; U : (runs, T, m) inputs in model coordinates; R_ref : (runs, T+1, n)
+    reference states; tracked : state components entering the RMSE (all when None).
 
     Returns
     -------
-    rmse : sqrt of the mean over runs and steps of ‖x_t − r_t‖² (all tracked components).
+    rmse : sqrt of the mean over runs and steps of ‖x_t − r_t‖² over the tracked components
+        (for the quadrotor: the Euclidean position error).
     cl_cost : mean over runs of eq. (cost_explicit) on the error x − r.
     control_effort : mean over runs of Σ_t ‖u_t‖².
     """
     E = X - R_ref
+    Et = E if tracked is None else E[..., list(tracked)]
     return {
-        "rmse": float(np.sqrt(np.mean(np.sum(E**2, axis=-1)))),
+        "rmse": float(np.sqrt(np.mean(np.sum(Et**2, axis=-1)))),
         "cl_cost": float(lq_cost(E, U, cost).mean()),
         "control_effort": float(np.mean(np.sum(U**2, axis=(1, 2)))),
     }

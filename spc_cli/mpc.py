@@ -151,21 +151,18 @@ class ClosedLoopResult:
 def run_closed_loop(
     simulate: Callable,
     mpc: LinearMPC,
-    x0: np.ndarray,
-    disturbances: np.ndarray,
-    preview: Callable[[int], np.ndarray | None],
-    u_lower: np.ndarray | None,
-    u_upper: np.ndarray | None,
+    problem: Callable[[int, np.ndarray], tuple],
+    to_input: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> ClosedLoopResult:
-    """Receding horizon: at each step solve the QP from the measured state, apply u_0.
+    """Receding horizon: at each step solve the QP from the measured state and apply its first input.
 
     Parameters
     ----------
-    simulate : the plant's ``simulate(x0 (1, n), policy, disturbances (1, T, n))``.
+    simulate : ``policy -> (X (1, T+1, n), U (1, T, m))``, the plant run with a feedback policy.
     mpc : the controller.
-    x0 : (n,) initial state; disturbances : (T, n) true disturbance.
-    preview : ``t -> (N, n)`` disturbance preview for the prediction model (or None).
-    u_lower, u_upper : input bounds.
+    problem : ``(t, x (n,)) -> (x0_model (n,), preview (N, n) or None, u_lower, u_upper)``: the QP's
+        initial state in model coordinates, the disturbance preview and the input bounds at step t.
+    to_input : ``(t, u_0 (m,)) -> plant input (m,)``; identity when None.
 
     Raises
     ------
@@ -175,13 +172,15 @@ def run_closed_loop(
     total = [0.0]
 
     def policy(t: int, x: np.ndarray) -> np.ndarray:
+        x_model, preview, lo, hi = problem(t, x[0])
         try:
-            sol = mpc.solve(x[0], preview(t), u_lower, u_upper)
+            sol = mpc.solve(x_model, preview, lo, hi)
         except SolverError as exc:
             raise SolverError(f"{exc} at time step {t}", status=exc.status, step=t) from None
         statuses[sol.status] = statuses.get(sol.status, 0) + 1
         total[0] += sol.solve_time_s
-        return sol.U[:1]
+        u0 = sol.U[0]
+        return (u0 if to_input is None else to_input(t, u0))[None, :]
 
-    X, U = simulate(np.asarray(x0)[None, :], policy, np.asarray(disturbances)[None])
+    X, U = simulate(policy)
     return ClosedLoopResult(X=X[0], U=U[0], statuses=statuses, solve_time_s=total[0])

@@ -160,3 +160,109 @@ def figure_bias_decomposition(traces: dict[str, list[pd.DataFrame]]) -> plt.Figu
         ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+#: Table I of the paper (mean, std over 3 seeds), quoted for comparison only; never used as a result.
+PAPER_TABLE_I = {
+    "rmse": {
+        "tpc": (0.199, 0.008),
+        "cw-reg": (0.376, 0.015),
+        "diffctrl": (0.084, 0.007),
+        "f-spc": (0.073, 0.005),
+        "u-spc": (0.060, 0.004),
+    },
+    "cl_cost": {
+        "tpc": (28.7, 1.2),
+        "cw-reg": (35.4, 1.8),
+        "diffctrl": (19.2, 0.9),
+        "f-spc": (18.1, 0.7),
+        "u-spc": (16.5, 0.6),
+    },
+    "control_effort": {
+        "tpc": (44.8, 0.9),
+        "cw-reg": (37.2, 1.1),
+        "diffctrl": (42.1, 0.8),
+        "f-spc": (43.3, 0.7),
+        "u-spc": (41.6, 0.6),
+    },
+    "pred_mse": {
+        "tpc": (0.0015, 0.0002),
+        "cw-reg": (0.0021, 0.0003),
+        "diffctrl": (0.0028, 0.0003),
+        "f-spc": (0.0024, 0.0002),
+        "u-spc": (0.0026, 0.0003),
+    },
+}
+
+TABLE_I_METRICS = {"rmse": "RMSE (m)", "cl_cost": "CL cost", "control_effort": "Ctrl eff.", "pred_mse": "Pred MSE"}
+TABLE_I_METHODS = ["tpc", "cw-reg", "diffctrl", "f-spc", "u-spc"]
+
+
+def table_one(results: pd.DataFrame, methods: list[str]) -> str:
+    """Markdown table shaped like Table I: metrics as rows, methods as columns, mean ± std ('not run' if absent)."""
+    head = "| metric | " + " | ".join(METHOD_LABELS.get(m, m) for m in methods) + " |"
+    rows = [head, "|---|" + "---|" * len(methods)]
+    for metric, label in TABLE_I_METRICS.items():
+        cells = []
+        for method in methods:
+            r = results[(results.method == method) & (results.metric == metric)]
+            cells.append(format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "not run")
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def paper_table_one() -> str:
+    methods = TABLE_I_METHODS
+    rows = [
+        "| metric (paper) | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+        "|---|" + "---|" * len(methods),
+    ]
+    for metric, label in TABLE_I_METRICS.items():
+        rows.append(
+            f"| {label} | "
+            + " | ".join(f"{PAPER_TABLE_I[metric][m][0]:g} ± {PAPER_TABLE_I[metric][m][1]:g}" for m in methods)
+            + " |"
+        )
+    return "\n".join(rows)
+
+
+def figure_trajectories(rollouts: dict[str, pd.DataFrame]) -> plt.Figure:
+    """Closed-loop positions of every method against the reference: 3-D and top view (one flight)."""
+    fig = plt.figure(figsize=(11.5, 4.8))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    ax2 = fig.add_subplot(1, 2, 2)
+    first = next(iter(rollouts.values()))
+    ax3.plot(first.r0, first.r1, first.r2, color="k", ls="--", lw=1.4, label="reference")
+    ax2.plot(first.r0, first.r1, color="k", ls="--", lw=1.4, label="reference")
+    for method, roll in rollouts.items():
+        color = _COLORS.get(method)
+        ax3.plot(roll.x0, roll.x1, roll.x2, color=color, lw=1.0, label=METHOD_LABELS.get(method, method))
+        ax2.plot(roll.x0, roll.x1, color=color, lw=1.0, label=METHOD_LABELS.get(method, method))
+    ax3.set_xlabel("x (m)")
+    ax3.set_ylabel("y (m)")
+    ax3.set_zlabel("z (m)")
+    ax3.set_title("closed loop, 3-D")
+    ax2.set_xlabel("x (m)")
+    ax2.set_ylabel("y (m)")
+    ax2.set_aspect("equal", adjustable="datalim")
+    ax2.set_title("top view")
+    ax2.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    return fig
+
+
+def figure_position_error(rollouts: dict[str, list[pd.DataFrame]], dt_s: float) -> plt.Figure:
+    """‖p − p_ref‖ over time: mean over the test flights (line) and their range (band)."""
+    fig, ax = plt.subplots(figsize=(8.0, 3.6))
+    for method, runs in rollouts.items():
+        err = np.stack([np.sqrt((r.x0 - r.r0) ** 2 + (r.x1 - r.r1) ** 2 + (r.x2 - r.r2) ** 2).to_numpy() for r in runs])
+        t = np.arange(err.shape[1]) * dt_s
+        color = _COLORS.get(method)
+        ax.plot(t, err.mean(0), color=color, lw=1.2, label=METHOD_LABELS.get(method, method))
+        ax.fill_between(t, err.min(0), err.max(0), color=color, alpha=0.15, lw=0)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position error ‖p − p_ref‖ (m)")
+    ax.set_title("Tracking error over the flight (mean and range over test flights, seed 0)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

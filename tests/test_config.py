@@ -25,7 +25,7 @@ def expect_error(raw, pattern):
 
 def test_smoke_config_loads():
     cfg = load_config(SMOKE)
-    Q, R, P = cfg.weights()
+    Q, R, P = cfg.weights(*cfg.true_matrices())
     assert Q.shape == (2, 2) and R.shape == (1, 1) and P.shape == (2, 2)
     assert cfg.n_train == 8
 

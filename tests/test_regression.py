@@ -19,8 +19,18 @@ def run_and_compare(experiment: str, seeds: str, tmp_path) -> None:
     out = tmp_path / "report"
     result = CliRunner().invoke(
         app,
-        ["run", "--config", str(ROOT / "configs" / f"{experiment}.yaml"), "--seeds", seeds,
-         "--data-root", str(tmp_path / "data"), "--out", str(out), "--quiet"],
+        [
+            "run",
+            "--config",
+            str(ROOT / "configs" / f"{experiment}.yaml"),
+            "--seeds",
+            seeds,
+            "--data-root",
+            str(tmp_path / "data"),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
     )
     assert result.exit_code == 0, result.stderr
     stored = pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv")

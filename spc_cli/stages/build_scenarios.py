@@ -7,7 +7,7 @@ import time
 from ..artifacts import write_manifest, write_npz
 from ..surrogates import ScenarioSet
 from ..sysid import empirical_evaluation_parameter, residuals
-from .common import RunContext, build_cost, build_model, load_theta, load_trajectories
+from .common import RunContext, load_theta, load_trajectories
 
 
 def run(ctx: RunContext) -> dict:
@@ -19,10 +19,10 @@ def run(ctx: RunContext) -> dict:
     started = time.perf_counter()
     data = load_trajectories(ctx)
     theta0 = load_theta(ctx, ctx.model_path, "identify")
-    model = build_model(ctx.config)
-    X_tr, U_tr = data.split("train")
+    model = ctx.task.model
+    X_tr, U_tr = ctx.task.model_coordinates(*data.split("train"))
     scenarios = ScenarioSet(x0=X_tr[:, 0].copy(), W=residuals(model, theta0, X_tr, U_tr))
-    emp = empirical_evaluation_parameter(model, theta0, scenarios, build_cost(ctx.config))
+    emp = empirical_evaluation_parameter(model, theta0, scenarios, ctx.task.cost)
     write_npz(out, W=scenarios.W, x0=scenarios.x0, theta0=theta0, theta_emp=emp.theta_emp)
     write_manifest(
         out.parent,

@@ -15,12 +15,10 @@ import pandas as pd
 from ..artifacts import MANIFEST, code_hash, read_manifest, read_npz, read_parquet, require_artifact, sha256_file
 from ..config import ExperimentConfig, config_hash
 from ..errors import ArtifactError, DataError
-from ..lq import QuadraticCost
 from ..surrogates import ScenarioSet
-from ..systems import AR1Disturbance, LinearPlant, full_linear_model
-from ..systems.base import AffineParametricModel
+from ..systems import Task, build_task
 
-__all__ = ["RunContext", "Trajectories", "rng_stream", "build_plant", "build_model", "build_cost"]
+__all__ = ["RunContext", "Trajectories", "rng_stream"]
 
 
 @dataclass
@@ -37,6 +35,14 @@ class RunContext:
 
     def __post_init__(self) -> None:
         self.hash = config_hash(self.config)
+        self._task: Task | None = None
+
+    @property
+    def task(self) -> Task:
+        """The system the config describes (built once per context)."""
+        if self._task is None:
+            self._task = build_task(self.config)
+        return self._task
 
     @classmethod
     def create(cls, config: ExperimentConfig, config_path: Path, seed: int, workdir: Path | None, **kw) -> RunContext:
@@ -115,42 +121,22 @@ def rng_stream(seed: int, stream: str) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(stream.encode())])
 
 
-def build_plant(config: ExperimentConfig) -> LinearPlant:
-    A, B = config.true_matrices()
-    d = config.system.disturbance
-    return LinearPlant(
-        A=A,
-        B=B,
-        disturbance=AR1Disturbance(mean=np.array(d.mean, dtype=float), std=d.std, correlation=d.correlation),
-        x0_std=config.system.x0_std,
-        actuator_lag=config.system.actuator_lag,
-    )
-
-
-def build_model(config: ExperimentConfig) -> AffineParametricModel:
-    A, B = config.true_matrices()
-    return full_linear_model(*B.shape)
-
-
-def build_cost(config: ExperimentConfig) -> QuadraticCost:
-    return QuadraticCost(*config.weights())
-
-
 @dataclass(frozen=True)
 class Trajectories:
-    """Collected data as arrays: X (N, T+1, n), U (N, T, m), is_train (N,)."""
+    """Collected data as arrays: X (N, T+1, n) plant states, U (N, T, m), R (N, T+1, n) references, is_train (N,)."""
 
     X: np.ndarray
     U: np.ndarray
+    R: np.ndarray
     is_train: np.ndarray
 
-    def split(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+    def split(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         mask = self.is_train if name == "train" else ~self.is_train
-        return self.X[mask], self.U[mask]
+        return self.X[mask], self.U[mask], self.R[mask]
 
 
-def trajectories_frame(X: np.ndarray, U: np.ndarray, is_train: np.ndarray) -> pd.DataFrame:
-    """Long format of DESIGN §3: one row per (traj, t); u is NaN on the last step."""
+def trajectories_frame(X: np.ndarray, U: np.ndarray, is_train: np.ndarray, R: np.ndarray | None = None) -> pd.DataFrame:
+    """Long format of DESIGN §3: one row per (traj, t); u is NaN on the last step; r only for tracking tasks."""
     N, T1, n = X.shape
     m = U.shape[2]
     Upad = np.concatenate([U, np.full((N, 1, m), np.nan)], axis=1)
@@ -165,6 +151,9 @@ def trajectories_frame(X: np.ndarray, U: np.ndarray, is_train: np.ndarray) -> pd
         frame[f"x{j}"] = X[:, :, j].ravel()
     for j in range(m):
         frame[f"u{j}"] = Upad[:, :, j].ravel()
+    if R is not None:
+        for j in range(n):
+            frame[f"r{j}"] = R[:, :, j].ravel()
     return frame
 
 
@@ -172,26 +161,27 @@ def load_trajectories(ctx: RunContext) -> Trajectories:
     """Read and check collect/trajectories.parquet."""
     path = ctx.trajectories_path
     require_artifact(path, ctx.hash, ctx.command("collect"))
-    A, B = ctx.config.true_matrices()
-    n, m = B.shape
+    n, m, _ = ctx.config.dims
     xcols = [f"x{j}" for j in range(n)]
     ucols = [f"u{j}" for j in range(m)]
-    frame = read_parquet(path, ["traj", "split", "t", *xcols, *ucols]).sort_values(["traj", "t"])
+    rcols = [f"r{j}" for j in range(n)] if ctx.config.system.kind != "linear" else []
+    frame = read_parquet(path, ["traj", "split", "t", *xcols, *ucols, *rcols]).sort_values(["traj", "t"])
     N = frame["traj"].nunique()
     T1 = ctx.config.data.horizon + 1
     if len(frame) != N * T1:
         raise ArtifactError(f"{path}: expected {T1} steps per trajectory, got {len(frame)} rows for {N} trajectories")
     X = frame[xcols].to_numpy().reshape(N, T1, n)
     U = frame[ucols].to_numpy().reshape(N, T1, m)[:, :-1]
-    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+    R = frame[rcols].to_numpy().reshape(N, T1, n) if rcols else np.zeros_like(X)
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U)) and np.all(np.isfinite(R))):
         raise DataError(f"{path}: states or inputs contain NaN or Inf (u may be NaN only on the last step)")
     is_train = frame.groupby("traj")["split"].first().to_numpy() == "train"
-    return Trajectories(X=X, U=U, is_train=is_train)
+    return Trajectories(X=X, U=U, R=R, is_train=is_train)
 
 
 def load_theta(ctx: RunContext, path: Path, stage: str) -> np.ndarray:
     require_artifact(path, ctx.hash, ctx.command(stage))
-    p = build_model(ctx.config).n_params
+    p = ctx.config.dims[2]
     return read_npz(path, {"theta": (p,), "names": (p,)})["theta"]
 
 
@@ -199,9 +189,7 @@ def load_scenarios(ctx: RunContext) -> tuple[ScenarioSet, np.ndarray, np.ndarray
     """(scenarios, theta0, theta_emp) from scenarios/scenarios.npz."""
     path = ctx.scenarios_path
     require_artifact(path, ctx.hash, ctx.command("build-scenarios"))
-    A, B = ctx.config.true_matrices()
-    n, m = B.shape
-    p = build_model(ctx.config).n_params
+    n, _, p = ctx.config.dims
     arrays = read_npz(
         path,
         {"W": (None, ctx.config.data.horizon, n), "x0": (None, n), "theta0": (p,), "theta_emp": (p,)},
@@ -209,12 +197,10 @@ def load_scenarios(ctx: RunContext) -> tuple[ScenarioSet, np.ndarray, np.ndarray
     return ScenarioSet(x0=arrays["x0"], W=arrays["W"]), arrays["theta0"], arrays["theta_emp"]
 
 
-def deployment_scenarios(ctx: RunContext, plant: LinearPlant) -> tuple[np.ndarray, np.ndarray]:
-    """Fresh deployment scenarios (x0_dep (N_dep, n), W_true (N_dep, T, n)) of Definition 1.
+def deployment_scenarios(ctx: RunContext):
+    """Fresh deployment scenarios of Definition 1 (None when the system has no truth).
 
     Drawn from their own RNG stream, independent of the training data; the
     refine stage uses the same draw for its V(θ^(k)) diagnostics.
     """
-    rng = ctx.rng("deploy")
-    count = ctx.config.evaluate.n_deploy
-    return plant.sample_initial_states(rng, count), plant.sample_disturbances(rng, count, ctx.config.data.horizon)
+    return ctx.task.deployment_scenarios(ctx.rng("deploy"))

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..artifacts import write_manifest, write_npz
 from ..sysid import least_squares, prediction_mse
-from .common import RunContext, build_model, load_trajectories
+from .common import RunContext, load_trajectories
 
 
 def run(ctx: RunContext) -> dict:
@@ -18,9 +18,10 @@ def run(ctx: RunContext) -> dict:
         return {}
     started = time.perf_counter()
     data = load_trajectories(ctx)
-    model = build_model(ctx.config)
-    X_tr, U_tr = data.split("train")
-    X_te, U_te = data.split("test")
+    task = ctx.task
+    model = task.model
+    X_tr, U_tr = task.model_coordinates(*data.split("train"))
+    X_te, U_te = task.model_coordinates(*data.split("test"))
     fit = least_squares(model, X_tr, U_tr)
     mse_train = prediction_mse(model, fit.theta, X_tr, U_tr)
     mse_test = prediction_mse(model, fit.theta, X_te, U_te)

@@ -9,19 +9,30 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_manifest, write_npz, write_parquet
-from ..metrics import deployment_cost
 from ..refine import Box, RefineSettings, projected_gradient
 from ..surrogates import disturbance_spread_cost, plan_only_objective, spc_surrogate
 from ..sysid import empirical_evaluation_parameter
 from ..theory import gradient_mapping_bound, path_diagnostics
-from .common import RunContext, build_cost, build_model, build_plant, deployment_scenarios, load_scenarios
+from .common import RunContext, deployment_scenarios, load_scenarios
 
 
 def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
+    """Θ from the config, intersected with the model's physically admissible range."""
     spec = ctx.config.refine.box
     if spec.radius is not None:
-        return Box.around(theta0, spec.radius)
-    return Box(np.array(spec.lower, dtype=float), np.array(spec.upper, dtype=float))
+        lo, hi = theta0 - spec.radius, theta0 + spec.radius
+    elif spec.relative is not None:
+        half = spec.relative * np.abs(theta0)
+        lo, hi = theta0 - half, theta0 + half
+    else:
+        lo, hi = np.array(spec.lower, dtype=float), np.array(spec.upper, dtype=float)
+    adm_lo, adm_hi = ctx.task.model.admissible_range()
+    lo, hi = np.maximum(lo, adm_lo), np.minimum(hi, adm_hi)
+    # where the config box misses the admissible range entirely, Θ is the admissible value nearest θ_TPC
+    empty = lo > hi
+    nearest = np.clip(theta0, adm_lo, adm_hi)
+    lo, hi = np.where(empty, nearest, lo), np.where(empty, nearest, hi)
+    return Box(lo, hi)
 
 
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
@@ -34,16 +45,15 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     if not todo:
         return {}
     scenarios, theta0, theta_emp0 = load_scenarios(ctx)
-    model = build_model(cfg)
-    cost = build_cost(cfg)
-    plant = build_plant(cfg)
+    task = ctx.task
+    model, cost = task.model, task.cost
     box = _box(ctx, theta0)
-    x0_dep, W_dep = deployment_scenarios(ctx, plant)
+    deploy = deployment_scenarios(ctx)
     w_bar = scenarios.w_bar
 
     def V(theta: np.ndarray) -> float:
         # analytical reference only: never seen by the algorithm
-        return deployment_cost(plant, *model.matrices(theta), cost, w_bar, x0_dep, W_dep)
+        return task.deployment_cost(theta, w_bar, deploy)
 
     results = {}
     # Many small (n+m)-sized solves per iteration: multithreaded BLAS on 2 cores only adds
@@ -88,7 +98,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 settings,
                 ctx.rng(f"refine-{method}"),
                 update_theta_emp=update,
-                deployment_cost=V,
+                deployment_cost=V if deploy is not None else None,
                 progress=progress,
             )
             diag = path_diagnostics(res.trace, res.thetas, res.step_size, res.lipschitz_estimate, method != "u-spc")
@@ -106,15 +116,21 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             for label, th, k in (("initial", theta0, 0), ("final", res.theta, K)):
                 c, _ = disturbance_spread_cost(model.matrices(th)[0], scenarios.deviations, cost)
                 diag[f"spread_share_{label}"] = c / float(res.trace["self_cost"][k])
+            # θ_TPC outside Θ (physically inadmissible): refine starts from its projection
+            diag["theta0_projection_distance"] = float(np.linalg.norm(box.project(theta0) - theta0))
             diag["elapsed_s"] = time.perf_counter() - started
-            results[method] = (res, frame, diag, started)
+            results[method] = (res, frame, diag, time.perf_counter() - started)
             ctx.log(
                 f"refine {method}: L̃ {diag['surrogate_initial']:.4g} -> {diag['surrogate_final']:.4g}, "
-                f"V {diag['deployment_cost_initial']:.4g} -> {diag['deployment_cost_final']:.4g}, "
-                f"boundary {diag['boundary_fraction_final']:.0%}"
+                + (
+                    f"V {diag['deployment_cost_initial']:.4g} -> {diag['deployment_cost_final']:.4g}, "
+                    if deploy
+                    else ""
+                )
+                + f"boundary {diag['boundary_fraction_final']:.0%}"
             )
     # write only after every method succeeded
-    for method, (res, frame, diag, started) in results.items():
+    for method, (res, frame, diag, elapsed) in results.items():
         mp, tp = ctx.refined_model_path(method), ctx.trace_path(method)
         write_npz(mp, theta=res.theta, names=np.array(model.names))
         write_parquet(tp, frame)
@@ -125,8 +141,8 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             ctx.seed,
             inputs,
             [mp, tp],
-            started,
-            {"method": method, "diagnostics": diag, "box_radius": cfg.refine.box.radius},
+            time.perf_counter() - elapsed,  # this method's own wall time
+            {"method": method, "diagnostics": diag, "box": cfg.refine.box.model_dump(exclude_none=True)},
         )
         ctx.log(f"refine {method}: wrote {mp} and {tp.name}")
     return {m: r[2] for m, r in results.items()}

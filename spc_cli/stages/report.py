@@ -22,6 +22,7 @@ from ..errors import ArtifactError
 from .common import RunContext
 
 METRICS = ["deployment_cost", "V_rel_tpc", "V_rel_oracle", "cl_cost", "rmse", "control_effort", "pred_mse"]
+TRACKING_METRICS = ["rmse", "cl_cost", "control_effort", "pred_mse"]
 
 
 def _save_figure(fig, path: Path) -> None:
@@ -36,6 +37,10 @@ def _save_figure(fig, path: Path) -> None:
 
 def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_root: Path):
     rows, diag_rows, traces = [], [], {m: [] for m in cfg.refine.methods}
+    has_truth = cfg.system.kind == "linear"
+    metric_names = METRICS if has_truth else TRACKING_METRICS
+    rollouts: dict[str, list[pd.DataFrame]] = {}
+    thetas: dict[str, np.ndarray] = {}
     for seed in seeds:
         ctx = RunContext.create(cfg, config_path, seed, data_root / cfg.experiment / f"seed-{seed}")
         metrics = {}
@@ -43,21 +48,32 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
             path = ctx.metrics_path(method)
             require_artifact(path, ctx.hash, ctx.command("evaluate"))
             metrics[method] = json.loads(path.read_text())
-        V_tpc = metrics.get("tpc", {}).get("deployment_cost", np.nan)
-        V_orc = metrics.get("oracle", {}).get("deployment_cost", np.nan)
+        V_tpc = metrics.get("tpc", {}).get("deployment_cost") or np.nan
+        V_orc = metrics.get("oracle", {}).get("deployment_cost") or np.nan
         for method, m in metrics.items():
             m = dict(m)
-            m["V_rel_tpc"] = m["deployment_cost"] / V_tpc
-            m["V_rel_oracle"] = m["deployment_cost"] / V_orc
-            for metric in METRICS:
-                rows.append({"seed": seed, "method": method, "metric": metric, "value": m.get(metric, np.nan)})
+            if has_truth:
+                m["V_rel_tpc"] = m["deployment_cost"] / V_tpc
+                m["V_rel_oracle"] = m["deployment_cost"] / V_orc
+            for metric in metric_names:
+                value = m.get(metric)
+                rows.append(
+                    {"seed": seed, "method": method, "metric": metric, "value": np.nan if value is None else value}
+                )
+        if seed == seeds[0] and not has_truth:
+            for method in cfg.evaluate.methods:
+                path = ctx.rollout_path(method)
+                require_artifact(path, ctx.hash, ctx.command("evaluate"))
+                frame = read_parquet(path, ["run", "t", "x0", "x1", "x2", "r0", "r1", "r2"])
+                rollouts[method] = [g for _, g in frame.groupby("run", sort=True)]
+            thetas["tpc"] = np.load(ctx.model_path)["theta"]
+            for method in cfg.refine.methods:
+                thetas[method] = np.load(ctx.refined_model_path(method))["theta"]
         scen = read_manifest(ctx.scenarios_path.parent)
         for method in cfg.refine.methods:
             tpath = ctx.trace_path(method)
             require_artifact(tpath, ctx.hash, ctx.command("refine"))
-            traces[method].append(
-                read_parquet(tpath, ["iter", "loss", "deployment_cost", "bias", "gm_bound", "min_gm_sq"])
-            )
+            traces[method].append(read_parquet(tpath, ["iter", "loss", "gm_bound", "min_gm_sq"]))
             d = dict(read_manifest(tpath.parent)["diagnostics"])
             d.pop("elapsed_s", None)  # wall time: in the manifest, not in a reproducible report
             diag_rows.append(
@@ -69,7 +85,7 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
                     **d,
                 }
             )
-    return pd.DataFrame(rows), pd.DataFrame(diag_rows), traces
+    return pd.DataFrame(rows), pd.DataFrame(diag_rows), traces, rollouts, thetas
 
 
 def _count(flags) -> str:
@@ -135,6 +151,42 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
     return out
 
 
+def _methods_section(cfg: ExperimentConfig) -> list[str]:
+    box = cfg.refine.box
+    if box.radius is not None:
+        box_text = f"θ_TPC ± {box.radius} in every entry"
+    elif box.relative is not None:
+        box_text = f"θ_TPC ± {box.relative:g}·|θ_TPC| entry by entry"
+    else:
+        box_text = "explicit bounds"
+    step_text = (
+        f"1/L̂_∇, L̂_∇ the largest of {cfg.refine.lipschitz_samples} random gradient secants in Θ"
+        if cfg.refine.step_size is None
+        else str(cfg.refine.step_size)
+    )
+    preview = [rp.METHOD_LABELS.get(m, m) for m in cfg.evaluate.methods if cfg.uses_preview(m)]
+    lines = [
+        "## Methods",
+        "",
+        "- **TPC**: θ_TPC, least squares on the training trajectories, eq. (init).",
+        f"- **F-SPC**: Algorithm 1 from θ_TPC, K = {cfg.refine.iterations}, projected gradient on Θ, θ_emp of "
+        "eq. (emp_init_revised) held fixed.",
+        f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} iterations θ_emp is recomputed by eq. "
+        "(emp_init_revised) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of U*(θ^(k)) "
+        "through θ^(k) with the fixed residuals W_i); the residuals stay those of θ_TPC.",
+    ]
+    if "plan-only" in cfg.refine.methods:
+        lines.append("- **plan-only**: the ablation minimizing mean_i F_i(U_i*(θ), θ), the self-evaluation alone.")
+    if "oracle" in cfg.evaluate.methods:
+        lines.append("- **oracle**: θ_true, with the same scenarios W̄.")
+    lines += [
+        f"- Θ: {box_text}; η: {step_text}.",
+        f"- MPC preview of the time-aligned mean training residual W̄: {', '.join(preview) or 'none'}.",
+        "",
+    ]
+    return lines
+
+
 def run(
     cfg: ExperimentConfig,
     config_path: Path,
@@ -145,13 +197,9 @@ def run(
 ) -> dict:
     started = time.perf_counter()
     out = Path(out) if out is not None else Path("reports") / cfg.experiment
-    per_seed, diag, traces = _collect(cfg, Path(config_path), seeds, Path(data_root))
+    per_seed, diag, traces, rollouts, thetas = _collect(cfg, Path(config_path), seeds, Path(data_root))
     results = rp.aggregate(per_seed)
-    methods = list(cfg.evaluate.methods)
     figs = out / "figures"
-    _save_figure(rp.figure_surrogate_and_bound(traces), figs / "surrogate_and_bound.png")
-    _save_figure(rp.figure_deployment_path(traces), figs / "deployment_path.png")
-    _save_figure(rp.figure_bias_decomposition(traces), figs / "bias_decomposition.png")
 
     def csv(frame: pd.DataFrame) -> bytes:
         return frame.to_csv(index=False, float_format="%.10g").encode()
@@ -159,7 +207,44 @@ def run(
     atomic_write_bytes(out / "results.csv", csv(results))
     atomic_write_bytes(out / "per_seed.csv", csv(per_seed))
     atomic_write_bytes(out / "diagnostics.csv", csv(diag))
+    _save_figure(rp.figure_surrogate_and_bound(traces), figs / "surrogate_and_bound.png")
+    header = [
+        f"# {cfg.experiment}: results",
+        "",
+        cfg.description,
+        "",
+        f"Seeds {', '.join(map(str, seeds))} (mean ± sample std over seeds). Regenerate with "
+        f"`spc run --config {config_path} --seeds {','.join(map(str, seeds))}` (or `make reproduce`).",
+        "",
+        *_methods_section(cfg),
+    ]
+    if cfg.system.kind == "linear":
+        body = _linear_sections(cfg, results, per_seed, diag, traces, figs)
+    else:
+        body = _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs)
+    atomic_write_bytes(out / "results.md", "\n".join(header + body).encode())
+    _write_index(out.parent)
+    if not quiet:
+        print(
+            f"[{cfg.experiment}] report: wrote {out}/results.md, results.csv and figures "
+            f"({time.perf_counter() - started:.1f} s)",
+            file=sys.stderr,
+        )
+    return {"results": results}
 
+
+def _diagnostics_table(diag: pd.DataFrame, cols: list[str]) -> list[str]:
+    cols = [c for c in cols if c in diag.columns]
+    mean = diag.groupby("method", sort=False)[cols].mean()
+    lines = ["| method | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for method, row in mean.iterrows():
+        lines.append(f"| {rp.METHOD_LABELS.get(method, method)} | " + " | ".join(f"{v:.4g}" for v in row) + " |")
+    return lines
+
+
+def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
+    _save_figure(rp.figure_deployment_path(traces), figs / "deployment_path.png")
+    _save_figure(rp.figure_bias_decomposition(traces), figs / "bias_decomposition.png")
     diag_cols = [
         "lipschitz_estimate",
         "step_size",
@@ -172,38 +257,7 @@ def run(
         "deployment_cost_final",
         "bias_lipschitz_empirical",
     ]
-    diag_mean = diag.groupby("method", sort=False)[diag_cols].mean()
-    diag_md = ["| method | " + " | ".join(diag_cols) + " |", "|---|" + "---|" * len(diag_cols)]
-    for method, row in diag_mean.iterrows():
-        diag_md.append(f"| {rp.METHOD_LABELS.get(method, method)} | " + " | ".join(f"{v:.4g}" for v in row) + " |")
-
-    box = cfg.refine.box
-    box_text = f"θ_TPC ± {box.radius} in every entry" if box.radius is not None else "explicit bounds"
-    step_text = (
-        f"1/L̂_∇, L̂_∇ the largest of {cfg.refine.lipschitz_samples} random gradient secants in Θ"
-        if cfg.refine.step_size is None
-        else str(cfg.refine.step_size)
-    )
-    md = [
-        f"# {cfg.experiment}: results",
-        "",
-        cfg.description,
-        "",
-        f"Seeds {', '.join(map(str, seeds))} (mean ± sample std over seeds). Regenerate with "
-        f"`spc run --config {config_path} --seeds {','.join(map(str, seeds))}` (or `make reproduce`).",
-        "",
-        "## Methods",
-        "",
-        "- **TPC**: θ_TPC, least squares on the training trajectories, eq. (init).",
-        f"- **F-SPC**: Algorithm 1 from θ_TPC, K = {cfg.refine.iterations}, projected gradient on Θ, θ_emp of "
-        "eq. (emp_init_revised) held fixed.",
-        f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} iterations θ_emp is recomputed by eq. "
-        "(emp_init_revised) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of U*(θ^(k)) "
-        "through θ^(k) with the fixed residuals W_i); the residuals stay those of θ_TPC.",
-        "- **plan-only**: the ablation minimizing mean_i F_i(U_i*(θ), θ), the self-evaluation alone.",
-        "- **oracle**: θ_true, with the same scenarios W̄ (where the system has a known truth).",
-        f"- Θ: {box_text}; η: {step_text}.",
-        "",
+    return [
         "## Metrics",
         "",
         "- **V**: the deployment metric of Definition 1, eq. (deploy): the scenario-optimal open-loop inputs of each "
@@ -211,13 +265,13 @@ def run(
         f"{cfg.evaluate.n_deploy} fresh (x0, W) deployment scenarios; exact, no approximation.",
         "- **V / V(TPC)**, **V / V(oracle)**: the same, per seed relative to TPC and to θ_true.",
         f"- **closed-loop cost**: eq. (cost_explicit) along a receding-horizon Clarabel MPC (horizon "
-        f"{cfg.evaluate.closed_loop.horizon}, |u| ≤ {cfg.evaluate.closed_loop.u_max}, W̄ preview) on the true plant, "
+        f"{cfg.evaluate.closed_loop.horizon}, |u| ≤ {cfg.evaluate.closed_loop.u_max}) on the true plant, "
         f"mean over {cfg.evaluate.closed_loop.n_runs} deployment scenarios.",
         "- **closed-loop RMS ‖x‖**: root mean square of the state norm along those runs (the reference is 0).",
         "- **control effort**: Σ_t ‖u_t‖² along those runs, mean over runs.",
         "- **test one-step MSE**: one-step prediction error of the model on the test trajectories.",
         "",
-        rp.metrics_table(results, methods, METRICS),
+        rp.metrics_table(results, list(cfg.evaluate.methods), METRICS),
         "",
         "## What the numbers show",
         "",
@@ -229,7 +283,7 @@ def run(
         "posteriori on the path itself (Assumption 3 asks for it on all of Θ), so the transfer condition is a "
         "consistency check, not a prediction. Per-seed values: `diagnostics.csv`.",
         "",
-        *diag_md,
+        *_diagnostics_table(diag, diag_cols),
         "",
         "## Figures",
         "",
@@ -240,15 +294,143 @@ def run(
         "![bias decomposition](figures/bias_decomposition.png)",
         "",
     ]
-    atomic_write_bytes(out / "results.md", "\n".join(md).encode())
-    _write_index(out.parent)
-    if not quiet:
-        print(
-            f"[{cfg.experiment}] report: wrote {out}/results.md, results.csv and 3 figures "
-            f"({time.perf_counter() - started:.1f} s)",
-            file=sys.stderr,
+
+
+def _mean_of(results: pd.DataFrame, method: str, metric: str) -> float:
+    r = results[(results.method == method) & (results.metric == metric)]
+    return float(r["mean"].iloc[0]) if len(r) else np.nan
+
+
+def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
+    out = []
+    seeds = sorted(per_seed.seed.unique())
+    rmse = per_seed[per_seed.metric == "rmse"].pivot(index="seed", columns="method", values="value")
+    paper = rp.PAPER_TABLE_I
+    for method in [m for m in cfg.evaluate.methods if m != "tpc"]:
+        ours = _mean_of(results, method, "rmse") / _mean_of(results, "tpc", "rmse") - 1
+        ours_cost = _mean_of(results, method, "cl_cost") / _mean_of(results, "tpc", "cl_cost") - 1
+        line = (
+            f"**{rp.METHOD_LABELS.get(method, method)}** vs TPC: RMSE {ours:+.1%}, closed-loop cost {ours_cost:+.1%} "
+            f"(lower RMSE on {int((rmse[method] < rmse['tpc']).sum())}/{len(seeds)} seeds)"
         )
-    return {"results": results}
+        if method in paper["rmse"]:
+            p_rmse = paper["rmse"][method][0] / paper["rmse"]["tpc"][0] - 1
+            p_cost = paper["cl_cost"][method][0] / paper["cl_cost"]["tpc"][0] - 1
+            agree = "agrees in sign" if np.sign(p_rmse) == np.sign(ours) else "disagrees in sign"
+            line += f"; the paper reports RMSE {p_rmse:+.1%} and cost {p_cost:+.1%}: ours {agree}, "
+            line += f"{'smaller' if abs(ours) < abs(p_rmse) else 'larger'} in size."
+        else:
+            line += "."
+        out.append(line)
+    best_pred = results[results.metric == "pred_mse"].sort_values("mean").method.iloc[0]
+    out.append(
+        f"Lowest test one-step prediction MSE: {rp.METHOD_LABELS.get(best_pred, best_pred)}"
+        + (" (as in the paper, TPC predicts best)." if best_pred == "tpc" else " (the paper has TPC lowest).")
+    )
+    d0 = diag.drop_duplicates("seed")
+    out.append(
+        f"‖θ_emp − θ0‖ ≤ {d0.theta_emp_distance.max():.1e}, at rounding level on "
+        f"{_count(d0.theta_emp_at_rounding_level)} seeds, so F-SPC's surrogate is 2F(θ) − F(θ_TPC)."
+    )
+    moved = {}
+    for method in cfg.refine.methods:
+        dm = diag[diag.method == method]
+        if method in thetas:
+            moved[method] = float(np.linalg.norm(thetas[method] - thetas["tpc"]) / np.linalg.norm(thetas["tpc"]))
+        out.append(
+            f"**{rp.METHOD_LABELS.get(method, method)} path**: L̃ {dm.surrogate_initial.mean():.4g} → "
+            f"{dm.surrogate_final.mean():.4g} (below zero on {int((dm.surrogate_final < 0).sum())}/{len(dm)} seeds, "
+            f"still falling at K on {_count(dm.surrogate_still_falling)}); box-boundary fraction at K "
+            f"{dm.boundary_fraction_final.mean():.0%}; ‖θ_K − θ_TPC‖/‖θ_TPC‖ = {moved.get(method, np.nan):.2e} "
+            f"(seed {seeds[0]}); c(A) is {dm.spread_share_initial.mean():.0%} of the self-evaluation at θ_TPC."
+        )
+    if "eta_times_path_lipschitz" in diag:
+        ratio = diag.eta_times_path_lipschitz.max()
+        out.append(
+            f"η = 1/L̂_∇ with L̂_∇ sampled over Θ: the largest gradient secant met along the path is {ratio:.1e} of "
+            "L̂_∇, so the theory's step rule is that much more cautious than the path needed; with it the "
+            f"{cfg.refine.iterations} iterations barely move θ."
+        )
+    if moved:
+        out.append(
+            f"With θ moved by at most {max(moved.values()):.1e} (relative) from θ_TPC, the SPC columns differ from "
+            "TPC mainly through the wind preview their MPC receives rather than through the refined θ; the ablation "
+            "that separates the two (TPC + preview) belongs to the baselines-and-ablations issue."
+        )
+    return out
+
+
+def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs) -> list[str]:
+    from ..systems.quadrotor import _PARAMETERS, nominal_theta
+
+    methods = list(cfg.evaluate.methods)
+    _save_figure(rp.figure_trajectories({m: runs[0] for m, runs in rollouts.items()}), figs / "trajectories.png")
+    _save_figure(rp.figure_position_error(rollouts, cfg.system.dt_s), figs / "position_error.png")
+    table_methods = rp.TABLE_I_METHODS + [m for m in methods if m not in rp.TABLE_I_METHODS]
+    s = cfg.system
+    nominal = nominal_theta(s.mass_kg, s.attitude_lag_s, s.dt_s, s.gravity_m_s2)
+    cols = ["nominal physics", *[rp.METHOD_LABELS.get(m, m) for m in thetas]]
+    theta_lines = ["| parameter | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for k, (name, *_) in enumerate(_PARAMETERS):
+        values = " | ".join(f"{t[k]:.5g}" for t in thetas.values())
+        theta_lines.append(f"| {name} | {nominal[k]:.5g} | {values} |")
+    diag_cols = [
+        "lipschitz_estimate",
+        "max_path_lipschitz",
+        "step_size",
+        "surrogate_initial",
+        "surrogate_final",
+        "spread_share_initial",
+        "boundary_fraction_final",
+        "theta_displacement",
+        "theta_emp_distance",
+    ]
+    return [
+        "## Metrics",
+        "",
+        "- **RMSE (m)**: sqrt of the mean over test flights and steps of ‖p − p_ref‖², the Euclidean position error "
+        "along the closed loop.",
+        "- **CL cost**: eq. (cost_explicit) in error coordinates along the closed loop, "
+        "Σ_t (eᵀQe + δuᵀRδu) + e_TᵀPe_T, δu the deviation from the nominal feedforward; mean over test flights.",
+        "- **Ctrl eff.**: Σ_t ‖δu_t‖² (rad², rad², N²), mean over test flights.",
+        "- **Pred MSE**: one-step prediction MSE of the error model on the test flights, mean over the 8 components.",
+        f"- Closed loop: Clarabel MPC (horizon {cfg.evaluate.closed_loop.horizon}, the plant's input bounds) on the "
+        "true nonlinear plant from each test flight's initial condition, under the same wind as the data.",
+        "",
+        "## Table I: ours",
+        "",
+        rp.table_one(results, table_methods),
+        "",
+        "CW-Reg and DiffCtrl are 'not run': they are built in the baselines issue.",
+        "",
+        "## Table I: the paper's numbers (quoted for comparison, not produced here)",
+        "",
+        rp.paper_table_one(),
+        "",
+        "Absolute scales differ (the paper does not define its cost and effort in full); compare changes relative "
+        "to TPC.",
+        "",
+        "## Where we agree with the paper and where not",
+        "",
+        *[f"- {line}" for line in _tracking_findings(cfg, results, per_seed, diag, thetas)],
+        "",
+        "## Diagnostics, mean over seeds",
+        "",
+        *_diagnostics_table(diag, diag_cols),
+        "",
+        f"Parameters of seed {int(per_seed.seed.min())} (the error model's 16 entries):",
+        "",
+        *theta_lines,
+        "",
+        "## Figures",
+        "",
+        "![closed-loop trajectories](figures/trajectories.png)",
+        "",
+        "![position error over time](figures/position_error.png)",
+        "",
+        "![surrogate and gradient-mapping bound](figures/surrogate_and_bound.png)",
+        "",
+    ]
 
 
 def _write_index(root: Path) -> None:

@@ -30,6 +30,9 @@ class AffineParametricModel:
     A_const : (n, n); B_const : (n, m).
     A_basis : (p, n, n); B_basis : (p, n, m).
     names : (p,) parameter names.
+    admissible_lower, admissible_upper : (p,) physically admissible range of each parameter
+        (e.g. a velocity damping factor in [0, 1]); ±inf where the physics sets no limit.
+        The refine box Θ is intersected with it.
     """
 
     A_const: np.ndarray
@@ -37,6 +40,14 @@ class AffineParametricModel:
     A_basis: np.ndarray
     B_basis: np.ndarray
     names: tuple[str, ...]
+    admissible_lower: np.ndarray | None = None
+    admissible_upper: np.ndarray | None = None
+
+    def admissible_range(self) -> tuple[np.ndarray, np.ndarray]:
+        p = self.n_params
+        lo = np.full(p, -np.inf) if self.admissible_lower is None else self.admissible_lower
+        hi = np.full(p, np.inf) if self.admissible_upper is None else self.admissible_upper
+        return lo, hi
 
     @property
     def n_params(self) -> int:
@@ -112,3 +123,57 @@ class Plant(Protocol):
     def simulate(self, x0: np.ndarray, policy: Policy, disturbances: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
     def apply_inputs(self, x0: np.ndarray, U: np.ndarray, disturbances: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass
+class Flight:
+    """One closed-loop run on the plant.
+
+    Attributes
+    ----------
+    X : (T+1, n) plant states; U : (T, m) applied inputs; R : (T+1, n) reference states;
+    E : (T+1, n) tracking error X − R; dU : (T, m) input deviation from the nominal feedforward;
+    statuses : QP status name -> count; solve_time_s : Clarabel's own time.
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    R: np.ndarray
+    E: np.ndarray
+    dU: np.ndarray
+    statuses: dict
+    solve_time_s: float
+
+
+class Task(Protocol):
+    """An experiment's system: what the stages need, with no I/O.
+
+    ``model`` and ``cost`` live in the model's coordinates (tracking error and
+    input deviation for tracking tasks; the plain state and input for
+    regulation). ``theta_true`` is None when the truth is not in the model class
+    (the deployment metric V is then undefined).
+    """
+
+    model: AffineParametricModel
+    horizon: int
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    tracked: tuple[int, ...]
+
+    @property
+    def cost(self): ...
+
+    @property
+    def theta_true(self) -> np.ndarray | None: ...
+
+    def collect(self, rng: np.random.Generator, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def model_coordinates(self, X: np.ndarray, U: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def deployment_scenarios(self, rng: np.random.Generator): ...
+
+    def deployment_cost(self, theta: np.ndarray, w_bar: np.ndarray, scenarios) -> float | None: ...
+
+    def closed_loop_cases(self, test_X: np.ndarray, scenarios) -> list: ...
+
+    def closed_loop(self, theta: np.ndarray, w_bar: np.ndarray | None, case) -> Flight: ...

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import AffineParametricModel, Policy
+from .base import AffineParametricModel, Flight, Policy
 
-__all__ = ["AR1Disturbance", "LinearPlant", "full_linear_model"]
+__all__ = ["AR1Disturbance", "LinearPlant", "LinearBenchmark", "full_linear_model"]
 
 
 @dataclass(frozen=True)
@@ -123,3 +123,89 @@ def full_linear_model(n: int, m: int) -> AffineParametricModel:
     return AffineParametricModel(
         A_const=np.zeros((n, n)), B_const=np.zeros((n, m)), A_basis=A_basis, B_basis=B_basis, names=tuple(names)
     )
+
+
+@dataclass
+class LinearBenchmark:
+    """Regulation of a linear plant with a known truth: the task the linear configs describe.
+
+    Attributes
+    ----------
+    plant : the true plant; cost : Q, R, P; horizon : T (data and scenario horizon).
+    excitation_std : data-policy excitation; n_deploy : deployment scenarios for V.
+    mpc_horizon, n_closed_loop, u_bounds : the bounded closed-loop MPC of evaluate.
+    """
+
+    plant: LinearPlant
+    cost: object
+    horizon: int
+    excitation_std: float
+    n_deploy: int
+    mpc_horizon: int
+    n_closed_loop: int
+    u_bounds: tuple[np.ndarray, np.ndarray] | None
+
+    def __post_init__(self) -> None:
+        n, m = self.plant.B.shape
+        self.model = full_linear_model(n, m)
+        self.state_names = tuple(f"x{j}" for j in range(n))
+        self.input_names = tuple(f"u{j}" for j in range(m))
+        self.tracked = tuple(range(n))
+
+    @property
+    def theta_true(self) -> np.ndarray:
+        return self.plant.theta_true
+
+    def collect(self, rng: np.random.Generator, count: int):
+        """LQR on the true plant plus white excitation: closed-loop data make LS inconsistent."""
+        import control
+
+        K, _, _ = control.dlqr(self.plant.A, self.plant.B, self.cost.Q, self.cost.R)
+        K = np.asarray(K)
+        T, m = self.horizon, self.plant.input_dim
+        excitation = rng.standard_normal((count, T, m)) * self.excitation_std
+        x0 = self.plant.sample_initial_states(rng, count)
+        W = self.plant.sample_disturbances(rng, count, T)
+        X, U = self.plant.simulate(x0, lambda t, x: -x @ K.T + excitation[:, t], W)
+        return X, U, np.zeros_like(X)
+
+    def model_coordinates(self, X, U, R):
+        return X - R, U
+
+    def deployment_scenarios(self, rng: np.random.Generator):
+        """(x0_dep (N_dep, n), W_true (N_dep, T, n)) of Definition 1."""
+        return (
+            self.plant.sample_initial_states(rng, self.n_deploy),
+            self.plant.sample_disturbances(rng, self.n_deploy, self.horizon),
+        )
+
+    def deployment_cost(self, theta, w_bar, scenarios) -> float:
+        from ..metrics import deployment_cost
+
+        return deployment_cost(self.plant, *self.model.matrices(theta), self.cost, w_bar, *scenarios)
+
+    def closed_loop_cases(self, test_X, scenarios):
+        x0, W = scenarios
+        runs = min(self.n_closed_loop, x0.shape[0])
+        return [(x0[r], W[r]) for r in range(runs)]
+
+    def closed_loop(self, theta, w_bar, case):
+        """Receding-horizon Clarabel MPC on the true plant; the preview is W̄ (zero past T) or none."""
+        from ..mpc import LinearMPC, run_closed_loop
+
+        A, B = self.model.matrices(theta)
+        N = self.mpc_horizon
+        n = A.shape[0]
+        preview = np.zeros((self.horizon + N, n))
+        if w_bar is not None:
+            preview[: self.horizon] = w_bar
+        mpc = LinearMPC(A, B, self.cost, N, with_bounds=self.u_bounds is not None)
+        lo, hi = self.u_bounds if self.u_bounds is not None else (None, None)
+        x0, W = case
+        res = run_closed_loop(
+            lambda policy: self.plant.simulate(x0[None, :], policy, W[None]),
+            mpc,
+            lambda t, x: (x, preview[t : t + N], lo, hi),
+        )
+        R = np.zeros_like(res.X)
+        return Flight(X=res.X, U=res.U, R=R, E=res.X, dU=res.U, statuses=res.statuses, solve_time_s=res.solve_time_s)

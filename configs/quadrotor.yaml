@@ -1,0 +1,60 @@
+# The paper's experiment (section V): wind-disturbed quadrotor trajectory tracking.
+# Every number of the task is here; the code has defaults only for convenience.
+experiment: quadrotor
+description: "Wind-disturbed quadrotor tracking (arc, S-descent, figure-8) with Clarabel MPC on an identified 16-parameter error model."
+system:
+  kind: quadrotor
+  mass_kg: 1.0
+  gravity_m_s2: 9.81
+  drag_linear_n_s_m: 0.10        # F_drag = -(k1 v + k2 |v| v), per axis
+  drag_quadratic_n_s2_m2: 0.03
+  attitude_lag_s: 0.15           # roll and pitch follow their commands through a first-order lag
+  dt_s: 0.02
+  rk4_substeps: 4
+  measurement_noise_std: 0.0
+  tilt_max_rad: 0.5
+  thrust_bounds_weight: [0.3, 2.0]
+  initial_position_std_m: 0.1    # initial offset from the reference, per axis
+  initial_velocity_std_m_s: 0.05
+  wind:
+    mean_n: [0.35, -0.15, 0.0]
+    amplitude_n: [0.20, 0.25, 0.0]
+    frequency_hz: [0.05, 0.08, 0.0]
+    phase_rad: [0.0, 1.0471975511965976, 0.0]   # [0, π/3, 0]
+  reference:
+    arc_radius_m: 2.5
+    arc_angle_rad: 3.141592653589793
+    descent_depth_m: 2.5         # S-descent down to z = -2.5 m
+    descent_sway_m: 1.0
+    descent_advance_m: 2.0
+    eight_x_m: 2.5
+    eight_y_m: 1.25
+    durations_s: [5.0, 6.0, 13.0]  # 24 s; the figure-8 needs 13 s to stay within ~0.4 rad of tilt
+data:
+  n_trajectories: 40
+  train_fraction: 0.8
+  horizon: 1200                  # 24 s at 0.02 s
+  policy:
+    kind: lqr                    # LQR on the nominal-physics error model (the prior)
+    excitation_std: [0.02, 0.02, 0.3]   # rad, rad, N of white excitation on the commands
+cost:
+  # Bryson's rule, chosen once for every method: weight = 1 / (largest acceptable value)².
+  # Position error 0.1 m -> 100; velocity error 0.5 m/s -> 4; attitude error 0.2 rad -> 25;
+  # tilt-command deviation 0.3 rad -> 11.1; thrust deviation 5 N -> 0.04.
+  Q: [100, 100, 100, 4, 4, 4, 25, 25]
+  R: [11.1, 11.1, 0.04]
+  P: dare                        # DARE of the nominal-physics error model
+refine:
+  methods: [f-spc, u-spc]
+  iterations: 100
+  step_size: null                # η = 1 / L̂_∇
+  tau: 10
+  box: {relative: 0.5}           # Θ = θ_TPC ± 50 % of |θ_TPC|, entry by entry
+  lipschitz_samples: 8
+evaluate:
+  methods: [tpc, f-spc, u-spc]
+  preview_methods: [f-spc, u-spc]   # as in the paper: SPC's MPC gets the time-aligned wind preview
+  closed_loop:
+    horizon: 50
+report:
+  seeds: [0, 1, 2]

@@ -1,0 +1,350 @@
+"""Wind-disturbed quadrotor tracking (paper, section V): plant, wind, structured linear model.
+
+The plant (what the models never see): translational rigid-body dynamics with
+thrust rotated by the actual roll φ and pitch ϑ (full rotation, yaw 0), linear
+plus quadratic drag, first-order attitude lag, wind force, RK4 with sub-steps.
+State x = [p (3), v (3), φ, ϑ] (8, SI units), input u = [φ_cmd, ϑ_cmd, T] (rad, rad, N).
+
+The prediction model is linear in tracking-error coordinates
+``e = x − r``, ``δu = u − u_ff`` with 16 physically meaningful parameters
+(see :func:`quadrotor_error_model`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import AffineParametricModel, Flight
+from .references import GRAVITY_M_S2
+
+__all__ = ["QuadrotorParams", "Wind", "QuadrotorPlant", "QuadrotorTracking", "quadrotor_error_model", "nominal_theta"]
+
+STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "roll", "pitch")
+INPUT_NAMES = ("roll_cmd", "pitch_cmd", "thrust")
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Physical constants of the true plant.
+
+    Attributes
+    ----------
+    mass_kg; gravity_m_s2; drag_linear_n_s_m (N s/m); drag_quadratic_n_s2_m2 (N s²/m², per axis);
+    attitude_lag_s : time constant τ of roll and pitch; dt_s : sampling interval; substeps : RK4 steps per sample.
+    """
+
+    mass_kg: float = 1.0
+    gravity_m_s2: float = GRAVITY_M_S2
+    drag_linear_n_s_m: float = 0.10
+    drag_quadratic_n_s2_m2: float = 0.03
+    attitude_lag_s: float = 0.15
+    dt_s: float = 0.02
+    substeps: int = 4
+
+
+@dataclass(frozen=True)
+class Wind:
+    """Force ``F(t) = mean + amplitude ⊙ sin(2π f t + phase)`` in N, each (3,)."""
+
+    mean_n: np.ndarray
+    amplitude_n: np.ndarray
+    frequency_hz: np.ndarray
+    phase_rad: np.ndarray
+
+    def force(self, t_s: np.ndarray | float) -> np.ndarray:
+        t = np.asarray(t_s, dtype=float)[..., None]
+        return self.mean_n + self.amplitude_n * np.sin(2 * np.pi * self.frequency_hz * t + self.phase_rad)
+
+
+@dataclass(frozen=True)
+class QuadrotorPlant:
+    """The true simulator, batched over flights.
+
+    Attributes
+    ----------
+    params : physical constants; wind : the wind; measurement_noise_std : std of additive
+        Gaussian noise on the measured state (0 = none), per component or scalar.
+    """
+
+    params: QuadrotorParams
+    wind: Wind
+    measurement_noise_std: float = 0.0
+    state_dim: int = 8
+    input_dim: int = 3
+
+    def derivative(self, x: np.ndarray, u: np.ndarray, t_s: float) -> np.ndarray:
+        """Continuous-time dynamics ẋ = f(x, u, t) for a batch x (N, 8), u (N, 3)."""
+        p = self.params
+        v = x[:, 3:6]
+        roll, pitch = x[:, 6], x[:, 7]
+        thrust_dir = np.stack([np.cos(roll) * np.sin(pitch), -np.sin(roll), np.cos(roll) * np.cos(pitch)], -1)
+        drag = p.drag_linear_n_s_m * v + p.drag_quadratic_n_s2_m2 * np.abs(v) * v
+        force = u[:, 2:3] * thrust_dir - drag + self.wind.force(t_s)
+        acc = force / p.mass_kg - np.array([0.0, 0.0, p.gravity_m_s2])
+        att_rate = (u[:, :2] - x[:, 6:8]) / p.attitude_lag_s
+        return np.concatenate([v, acc, att_rate], axis=1)
+
+    def step(self, x: np.ndarray, u: np.ndarray, t_s: float) -> np.ndarray:
+        """One sample interval with the input held (zero-order hold), RK4 with ``substeps`` sub-steps."""
+        h = self.params.dt_s / self.params.substeps
+        t = t_s
+        for _ in range(self.params.substeps):
+            k1 = self.derivative(x, u, t)
+            k2 = self.derivative(x + 0.5 * h * k1, u, t + 0.5 * h)
+            k3 = self.derivative(x + 0.5 * h * k2, u, t + 0.5 * h)
+            k4 = self.derivative(x + h * k3, u, t + h)
+            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+            t += h
+        return x
+
+    def simulate(self, x0: np.ndarray, policy, steps: int, rng: np.random.Generator | None = None):
+        """Closed loop: measured state -> policy -> plant, for ``steps`` samples.
+
+        Parameters
+        ----------
+        x0 : (N, 8); policy : ``(t, measured X (N, 8)) -> U (N, 3)``; rng : for measurement noise.
+
+        Returns
+        -------
+        X : (N, steps+1, 8) measured states; U : (N, steps, 3) applied inputs.
+        """
+        N = x0.shape[0]
+        X = np.empty((N, steps + 1, 8))
+        U = np.empty((N, steps, 3))
+        x = np.array(x0, dtype=float)
+
+        def measure(state):
+            if self.measurement_noise_std > 0 and rng is not None:
+                return state + self.measurement_noise_std * rng.standard_normal(state.shape)
+            return state
+
+        X[:, 0] = measure(x)
+        for t in range(steps):
+            U[:, t] = policy(t, X[:, t])
+            x = self.step(x, U[:, t], t * self.params.dt_s)
+            X[:, t + 1] = measure(x)
+        return X, U
+
+
+# parameter layout of the error model: (name, matrix, row, column, admissible lower, upper).
+# The admissible range is physics: positions integrate velocity forward, drag cannot push
+# (damping factor in [0, 1]), the attitude lag is stable and its gain a fraction, and each
+# tilt/thrust coupling keeps the sign of R e3 = [cos φ sin ϑ, −sin φ, cos φ cos ϑ].
+_INF = np.inf
+_PARAMETERS = (
+    ("pos_vel_x", "A", 0, 3, 0.0, _INF),
+    ("pos_vel_y", "A", 1, 4, 0.0, _INF),
+    ("pos_vel_z", "A", 2, 5, 0.0, _INF),
+    ("pos_pitch_x", "A", 0, 7, 0.0, _INF),
+    ("pos_roll_y", "A", 1, 6, -_INF, 0.0),
+    ("pos_thrust_z", "B", 2, 2, 0.0, _INF),
+    ("vel_damping_x", "A", 3, 3, 0.0, 1.0),
+    ("vel_damping_y", "A", 4, 4, 0.0, 1.0),
+    ("vel_damping_z", "A", 5, 5, 0.0, 1.0),
+    ("vel_pitch_x", "A", 3, 7, 0.0, _INF),
+    ("vel_roll_y", "A", 4, 6, -_INF, 0.0),
+    ("vel_thrust_z", "B", 5, 2, 0.0, _INF),
+    ("roll_lag", "A", 6, 6, 0.0, 1.0),
+    ("pitch_lag", "A", 7, 7, 0.0, 1.0),
+    ("roll_gain", "B", 6, 0, 0.0, 1.0),
+    ("pitch_gain", "B", 7, 1, 0.0, 1.0),
+)
+
+
+def quadrotor_error_model() -> AffineParametricModel:
+    """Position-level linear model ``e⁺ = A(θ) e + B(θ) δu`` with 16 parameters.
+
+    Positions integrate velocity (pos_vel_*) and, within a sample, tilt and thrust
+    (pos_pitch_x, pos_roll_y, pos_thrust_z); velocities decay (vel_damping_*) and are
+    driven by tilt and thrust (vel_pitch_x, vel_roll_y, vel_thrust_z); roll and pitch
+    follow their commands through a lag (roll_lag, pitch_lag, roll_gain, pitch_gain).
+    The position diagonal is fixed at 1; every other entry is zero.
+    """
+    n, m, p = 8, 3, len(_PARAMETERS)
+    A_const = np.zeros((n, n))
+    A_const[0, 0] = A_const[1, 1] = A_const[2, 2] = 1.0
+    A_basis = np.zeros((p, n, n))
+    B_basis = np.zeros((p, n, m))
+    for k, (_, which, row, col, _lo, _hi) in enumerate(_PARAMETERS):
+        (A_basis if which == "A" else B_basis)[k, row, col] = 1.0
+    return AffineParametricModel(
+        A_const=A_const,
+        B_const=np.zeros((n, m)),
+        A_basis=A_basis,
+        B_basis=B_basis,
+        names=tuple(name for name, *_ in _PARAMETERS),
+        admissible_lower=np.array([p[4] for p in _PARAMETERS]),
+        admissible_upper=np.array([p[5] for p in _PARAMETERS]),
+    )
+
+
+def nominal_theta(mass_kg: float, attitude_lag_s: float, dt_s: float, gravity_m_s2: float = GRAVITY_M_S2) -> np.ndarray:
+    """The prior (nominal-physics) θ: hover linearization, no drag, exact zero-order hold of the lag."""
+    g, dt = gravity_m_s2, dt_s
+    lag = np.exp(-dt / attitude_lag_s)
+    values = {
+        "pos_vel_x": dt,
+        "pos_vel_y": dt,
+        "pos_vel_z": dt,
+        "pos_pitch_x": 0.5 * dt * dt * g,
+        "pos_roll_y": -0.5 * dt * dt * g,
+        "pos_thrust_z": 0.5 * dt * dt / mass_kg,
+        "vel_damping_x": 1.0,
+        "vel_damping_y": 1.0,
+        "vel_damping_z": 1.0,
+        "vel_pitch_x": dt * g,
+        "vel_roll_y": -dt * g,
+        "vel_thrust_z": dt / mass_kg,
+        "roll_lag": lag,
+        "pitch_lag": lag,
+        "roll_gain": 1.0 - lag,
+        "pitch_gain": 1.0 - lag,
+    }
+    return np.array([values[name] for name, *_ in _PARAMETERS])
+
+
+@dataclass
+class QuadrotorTracking:
+    """The paper's task: track the reference under wind with MPC on an identified error model.
+
+    Attributes
+    ----------
+    plant : true simulator; reference : sampled over horizon + mpc_horizon + 1 steps;
+    cost : Q, R, P in error coordinates; horizon : T flight steps; mpc_horizon : N;
+    u_lower, u_upper : (3,) plant input bounds; excitation_std : (3,) data-policy excitation;
+    initial_std : (8,) std of the initial offset from the reference.
+    """
+
+    plant: QuadrotorPlant
+    reference: object
+    cost: object
+    horizon: int
+    mpc_horizon: int
+    u_lower: np.ndarray
+    u_upper: np.ndarray
+    excitation_std: np.ndarray
+    initial_std: np.ndarray
+
+    def __post_init__(self) -> None:
+        from .references import feedforward_from_acceleration
+
+        p = self.plant.params
+        self.model = quadrotor_error_model()
+        self.state_names = STATE_NAMES
+        self.input_names = INPUT_NAMES
+        self.tracked = (0, 1, 2)
+        self.theta_nominal = nominal_theta(p.mass_kg, p.attitude_lag_s, p.dt_s, p.gravity_m_s2)
+        ref = self.reference
+        roll, pitch, thrust = feedforward_from_acceleration(ref.acceleration, p.mass_kg)
+        self.u_ff = np.stack([roll, pitch, thrust], -1)  # (T+N+1, 3)
+        self.r = np.concatenate([ref.position, ref.velocity, roll[:, None], pitch[:, None]], axis=1)
+
+    @property
+    def theta_true(self) -> None:
+        return None  # the plant is nonlinear: no θ in the model class is "true"
+
+    # -- data ------------------------------------------------------------------
+    def baseline_gain(self) -> np.ndarray:
+        """LQR on the prior (nominal-physics) model: the data-collection controller."""
+        import control
+
+        A, B = self.model.matrices(self.theta_nominal)
+        K, _, _ = control.dlqr(A, B, self.cost.Q, self.cost.R)
+        return np.asarray(K)
+
+    def collect(self, rng: np.random.Generator, count: int):
+        T = self.horizon
+        K = self.baseline_gain()
+        x0 = self.r[0] + rng.standard_normal((count, 8)) * self.initial_std
+        excitation = rng.standard_normal((count, T, 3)) * self.excitation_std
+
+        def policy(t, x):
+            du = -(x - self.r[t]) @ K.T + excitation[:, t]
+            return np.clip(self.u_ff[t] + du, self.u_lower, self.u_upper)
+
+        X, U = self.plant.simulate(x0, policy, T, rng)
+        R = np.broadcast_to(self.r[: T + 1], X.shape).copy()
+        return X, U, R
+
+    def model_coordinates(self, X, U, R):
+        """Tracking error e = x − r and input deviation δu = u − u_ff (nominal feedforward)."""
+        return X - R, U - self.u_ff[: U.shape[1]]
+
+    # -- deployment metric: undefined without a truth in the model class ---------
+    def deployment_scenarios(self, rng):
+        return None
+
+    def deployment_cost(self, theta, w_bar, scenarios):
+        return None
+
+    # -- closed loop --------------------------------------------------------------
+    def closed_loop_cases(self, test_X, scenarios):
+        """Closed-loop metrics start from the test flights' initial conditions."""
+        return [x0 for x0 in test_X[:, 0]]
+
+    def preview_references(self, theta: np.ndarray, w_bar: np.ndarray):
+        """Wind preview in the prediction model and in the feedforward tilt reference.
+
+        The estimated wind acceleration is the mean residual of the velocity rows / dt,
+        time-aligned. Feedforward roll/pitch/thrust are recomputed to cancel it
+        (``f = a_ref + g e3 − â_w``), the attitude reference follows them, and the
+        preview in the shifted coordinates is ``w̄_t + A Δr_t + B Δu_t − Δr_{t+1}``
+        so the linear model's prediction is unchanged by the change of coordinates.
+
+        Returns
+        -------
+        r_w : (T+N+1, 8) reference, u_ff_w : (T+N+1, 3) feedforward, preview : (T+N, 8).
+        """
+        from .references import feedforward_from_acceleration
+
+        A, B = self.model.matrices(theta)
+        steps = self.r.shape[0]
+        dt = self.plant.params.dt_s
+        w_pad = np.vstack([w_bar, np.repeat(w_bar[-1:], steps - w_bar.shape[0], axis=0)])
+        wind_acc = w_pad[:, 3:6] / dt
+        roll, pitch, thrust = feedforward_from_acceleration(
+            self.reference.acceleration, self.plant.params.mass_kg, extra_acceleration=wind_acc
+        )
+        u_ff_w = np.stack([roll, pitch, thrust], -1)
+        r_w = self.r.copy()
+        r_w[:, 6], r_w[:, 7] = roll, pitch
+        dr, du = r_w - self.r, u_ff_w - self.u_ff
+        preview = w_pad[:-1] + dr[:-1] @ A.T + du[:-1] @ B.T - dr[1:]
+        return r_w, u_ff_w, preview
+
+    def closed_loop(self, theta, w_bar, case):
+        """One test flight under Clarabel MPC (horizon N, plant input bounds) on the true plant."""
+        from ..mpc import LinearMPC, run_closed_loop
+
+        A, B = self.model.matrices(theta)
+        N, T = self.mpc_horizon, self.horizon
+        if w_bar is None:
+            r, u_ff, preview = self.r, self.u_ff, None
+        else:
+            r, u_ff, preview = self.preview_references(theta, w_bar)
+        lo = self.u_lower - u_ff
+        hi = self.u_upper - u_ff
+        mpc = LinearMPC(A, B, self.cost, N, with_bounds=True)
+        x0 = np.asarray(case)
+
+        def problem(t, x):
+            return x - r[t], (None if preview is None else preview[t : t + N]), lo[t : t + N], hi[t : t + N]
+
+        res = run_closed_loop(
+            lambda policy: self.plant.simulate(x0[None, :], policy, T),
+            mpc,
+            problem,
+            lambda t, du: np.clip(u_ff[t] + du, self.u_lower, self.u_upper),  # clip only trims solver tolerance
+        )
+        R = self.r[: T + 1]
+        return Flight(
+            X=res.X,
+            U=res.U,
+            R=R,
+            E=res.X - R,
+            dU=res.U - self.u_ff[:T],
+            statuses=res.statuses,
+            solve_time_s=res.solve_time_s,
+        )

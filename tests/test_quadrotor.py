@@ -1,0 +1,226 @@
+"""The quadrotor task: simulator physics, reference geometry, structured model, MPC bounds, smoke CLI."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from spc_cli.cli import app
+from spc_cli.config import load_config, parse_config
+from spc_cli.errors import ConfigError
+from spc_cli.lq import QuadraticCost
+from spc_cli.surrogates import ScenarioSet, spc_surrogate
+from spc_cli.sysid import least_squares
+from spc_cli.systems import build_task
+from spc_cli.systems.quadrotor import (
+    QuadrotorParams,
+    QuadrotorPlant,
+    Wind,
+    nominal_theta,
+    quadrotor_error_model,
+)
+from spc_cli.systems.references import ReferenceSpec, build_reference, feedforward_from_acceleration
+
+from .conftest import ROOT, central_difference
+
+SMOKE_QUAD = ROOT / "configs" / "smoke-quadrotor.yaml"
+ZERO = np.zeros(3)
+
+
+def still_air(**kw) -> QuadrotorPlant:
+    return QuadrotorPlant(QuadrotorParams(**kw), Wind(ZERO, ZERO, ZERO, ZERO))
+
+
+def test_hover_with_trim_thrust_stays_put():
+    plant = still_air()
+    trim = np.array([[0.0, 0.0, plant.params.mass_kg * plant.params.gravity_m_s2]])
+    X, _ = plant.simulate(np.zeros((1, 8)), lambda t, x: trim, 500)
+    assert np.abs(X).max() < 1e-12
+
+
+def test_constant_wind_gives_expected_acceleration():
+    force = np.array([0.35, -0.15, 0.0])
+    plant = QuadrotorPlant(
+        QuadrotorParams(drag_linear_n_s_m=0.0, drag_quadratic_n_s2_m2=0.0), Wind(force, ZERO, ZERO, ZERO)
+    )
+    trim = np.array([[0.0, 0.0, plant.params.mass_kg * plant.params.gravity_m_s2]])
+    steps = 100
+    X, _ = plant.simulate(np.zeros((1, 8)), lambda t, x: trim, steps)
+    t = steps * plant.params.dt_s
+    acc = force / plant.params.mass_kg
+    np.testing.assert_allclose(X[0, -1, 3:6], acc * t, atol=1e-12)
+    np.testing.assert_allclose(X[0, -1, 0:3], 0.5 * acc * t**2, atol=1e-12)
+
+
+def test_drag_opposes_motion_and_attitude_follows_its_lag():
+    plant = still_air()
+    trim = np.array([[0.0, 0.0, plant.params.mass_kg * plant.params.gravity_m_s2]])
+    x0 = np.zeros((1, 8))
+    x0[0, 3] = 2.0
+    X, _ = plant.simulate(x0, lambda t, x: trim, 50)
+    assert 0 < X[0, -1, 3] < 2.0
+    cmd = np.array([[0.1, 0.0, 9.81]])
+    X, _ = plant.simulate(np.zeros((1, 8)), lambda t, x: cmd, 1)
+    lag = np.exp(-plant.params.dt_s / plant.params.attitude_lag_s)
+    np.testing.assert_allclose(X[0, 1, 6], 0.1 * (1 - lag), rtol=1e-6)
+
+
+def test_reference_is_continuous_and_hits_its_waypoints():
+    spec = ReferenceSpec(durations_s=(5.0, 6.0, 13.0))
+    dt = 0.02
+    ref = build_reference(spec, dt, 1300)
+    # continuity of position and velocity: central differences match the analytic velocity/acceleration
+    np.testing.assert_allclose((ref.position[2:] - ref.position[:-2]) / (2 * dt), ref.velocity[1:-1], atol=2e-3)
+    np.testing.assert_allclose((ref.velocity[2:] - ref.velocity[:-2]) / (2 * dt), ref.acceleration[1:-1], atol=2e-2)
+    arc = ref.phase == 0
+    np.testing.assert_allclose(np.hypot(ref.position[arc, 0], ref.position[arc, 1] - 2.5), 2.5, atol=1e-12)
+    descent = ref.phase == 1
+    assert np.isclose(ref.position[descent, 2].min(), -2.5, atol=1e-4)
+    eight = ref.phase == 2
+    centre = ref.position[eight][0]
+    assert np.isclose(np.abs(ref.position[eight, 0] - centre[0]).max(), 2.5, atol=1e-3)
+    assert np.isclose(np.abs(ref.position[eight, 1] - centre[1]).max(), 1.25, atol=1e-3)
+    assert np.allclose(ref.position[eight, 2], -2.5)
+    assert np.allclose(ref.velocity[ref.phase == 3], 0.0)  # holds the last point after 24 s
+
+
+def test_feedforward_inverts_the_full_rotation():
+    rng = np.random.default_rng(0)
+    acc = rng.normal(scale=3.0, size=(50, 3))
+    roll, pitch, thrust = feedforward_from_acceleration(acc, 1.3)
+    direction = np.stack([np.cos(roll) * np.sin(pitch), -np.sin(roll), np.cos(roll) * np.cos(pitch)], -1)
+    np.testing.assert_allclose(thrust[:, None] * direction / 1.3 - [0, 0, 9.81], acc, atol=1e-12)
+
+
+def test_least_squares_recovers_structured_theta_from_noise_free_model_data():
+    model = quadrotor_error_model()
+    theta = nominal_theta(1.0, 0.15, 0.02) * (1 + 0.1 * np.random.default_rng(1).normal(size=16))
+    A, B = model.matrices(theta)
+    rng = np.random.default_rng(2)
+    N, T = 4, 60
+    U = rng.normal(size=(N, T, 3))
+    X = np.empty((N, T + 1, 8))
+    X[:, 0] = rng.normal(size=(N, 8))
+    for t in range(T):
+        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T
+    np.testing.assert_allclose(least_squares(model, X, U).theta, theta, rtol=1e-9, atol=1e-12)
+
+
+def test_structured_surrogate_gradient_matches_finite_differences():
+    model = quadrotor_error_model()
+    theta = nominal_theta(1.0, 0.15, 0.02)
+    rng = np.random.default_rng(3)
+    cost = QuadraticCost(np.diag([100, 100, 100, 4, 4, 4, 25, 25.0]), np.diag([11.1, 11.1, 0.04]), np.eye(8))
+    scenarios = ScenarioSet(x0=0.1 * rng.normal(size=(3, 8)), W=0.01 * rng.normal(size=(3, 15, 8)) + 0.002)
+    theta_emp = theta * (1 + 0.05 * rng.normal(size=16))
+    analytic = spc_surrogate(model, theta, theta_emp, scenarios, cost).gradient
+    numeric = central_difference(lambda th: spc_surrogate(model, th, theta_emp, scenarios, cost).value, theta, h=1e-7)
+    assert np.linalg.norm(analytic - numeric) / np.linalg.norm(numeric) < 1e-6
+
+
+def test_nominal_theta_is_admissible():
+    lo, hi = quadrotor_error_model().admissible_range()
+    theta = nominal_theta(1.0, 0.15, 0.02)
+    assert np.all(theta >= lo) and np.all(theta <= hi)
+
+
+def test_preview_change_of_coordinates_leaves_the_prediction_unchanged():
+    task = build_task(load_config(SMOKE_QUAD))
+    theta = task.theta_nominal
+    A, B = task.model.matrices(theta)
+    w_bar = 0.003 * np.random.default_rng(4).normal(size=(task.horizon, 8))
+    r_w, u_w, preview = task.preview_references(theta, w_bar)
+    e = 0.05 * np.ones(8)
+    du = np.array([0.01, -0.02, 0.3])
+    for t in (0, 40, task.horizon - 1):
+        plain = A @ e + B @ du + w_bar[t]  # next error in nominal coordinates
+        e_w, du_w = e - (r_w[t] - task.r[t]), du - (u_w[t] - task.u_ff[t])
+        shifted = A @ e_w + B @ du_w + preview[t]
+        np.testing.assert_allclose(shifted + (r_w[t + 1] - task.r[t + 1]), plain, atol=1e-12)
+
+
+def test_mpc_closed_loop_respects_the_plant_bounds():
+    cfg = load_config(SMOKE_QUAD)
+    task = build_task(cfg)
+    theta = task.theta_nominal.copy()
+    theta[9] *= 0.05  # a poor tilt gain makes the controller push against its bounds
+    flight = task.closed_loop(theta, None, task.r[0] + 0.5)
+    lo, hi = cfg.input_bounds()
+    assert np.all(flight.U >= lo - 1e-9) and np.all(flight.U <= hi + 1e-9)
+    assert np.isclose(flight.U, lo, atol=1e-6).any() or np.isclose(flight.U, hi, atol=1e-6).any()
+    assert set(flight.statuses) == {"Solved"}
+
+
+def test_smoke_quadrotor_runs_through_the_cli(tmp_path):
+    result = CliRunner().invoke(
+        app,
+        [
+            "run",
+            "--config",
+            str(SMOKE_QUAD),
+            "--data-root",
+            str(tmp_path / "data"),
+            "--out",
+            str(tmp_path / "rep"),
+            "--quiet",
+        ],
+    )
+    assert result.exit_code == 0, result.stderr
+    run = tmp_path / "data" / "smoke-quadrotor" / "seed-0"
+    traj = pd.read_parquet(run / "collect" / "trajectories.parquet")
+    assert {f"r{j}" for j in range(8)} <= set(traj.columns)
+    lo, hi = load_config(SMOKE_QUAD).input_bounds()
+    for method in ("tpc", "f-spc", "u-spc"):
+        roll = pd.read_parquet(run / "evaluate" / method / "rollout.parquet")
+        U = roll[["u0", "u1", "u2"]].dropna().to_numpy()
+        assert np.all(U >= lo - 1e-9) and np.all(U <= hi + 1e-9)
+    md = (tmp_path / "rep" / "results.md").read_text()
+    assert "Table I: ours" in md and "the paper's numbers" in md
+    for fig in ("trajectories", "position_error", "surrogate_and_bound"):
+        assert (tmp_path / "rep" / "figures" / f"{fig}.png").stat().st_size > 1000
+
+
+@pytest.fixture
+def raw_quad():
+    return yaml.safe_load(SMOKE_QUAD.read_text())
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda c: c["system"].setdefault("reference", {}).update(durations_s=[1.0, 1.0, 2.0]), "system.reference"),
+        (lambda c: c["system"]["wind"].update(mean_n=[0.35, -0.15]), "system.wind.mean_n"),
+        (lambda c: c["data"].update(horizon=5000), "data.horizon"),
+        (lambda c: c["system"].update(thrust_bounds_weight=[0.3, 0.9]), "system.thrust_bounds_weight"),
+        (lambda c: c["evaluate"]["closed_loop"].update(horizon=100), "evaluate.closed_loop.horizon"),
+        (lambda c: c["evaluate"].update(methods=["tpc", "oracle"]), "evaluate.methods"),
+    ],
+    ids=[
+        "impossible-geometry",
+        "wind-shape",
+        "horizon-longer-than-flight",
+        "qp-infeasible-bounds",
+        "mpc-horizon",
+        "no-oracle",
+    ],
+)
+def test_bad_quadrotor_config_names_the_field(raw_quad, edit, field):
+    cfg = copy.deepcopy(raw_quad)
+    edit(cfg)
+    with pytest.raises(ConfigError, match=rf"q\.yaml: {field}\b"):
+        parse_config(cfg, "q.yaml")
+
+
+def test_bad_quadrotor_config_through_the_cli_writes_nothing(tmp_path, raw_quad):
+    raw_quad["system"]["wind"]["phase_rad"] = [0.0]
+    path = tmp_path / "q.yaml"
+    path.write_text(yaml.safe_dump(raw_quad))
+    result = CliRunner().invoke(app, ["collect", "--config", str(path), "--workdir", str(tmp_path / "run")])
+    assert result.exit_code == 2
+    assert "system.wind.phase_rad" in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "run").exists()
