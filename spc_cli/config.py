@@ -151,6 +151,8 @@ class ClosedLoopConfig(_Strict):
 
     n_runs: Annotated[int, Field(ge=1)] = 20
     horizon: Annotated[int, Field(ge=1)] = 10
+    #: take the unconstrained LQ solution when it satisfies the bounds (exact); solve the QP otherwise
+    fast_path: bool = True
     u_max: Annotated[float, Field(gt=0)] | list[float] | None = None
 
 

@@ -19,12 +19,16 @@ from dataclasses import dataclass, field
 
 import clarabel
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 
 from .errors import ShapeError, SolverError
-from .lq import QuadraticCost
+from .lq import QuadraticCost, dense_lq_matrices
 
-__all__ = ["MPCSolution", "LinearMPC", "ClosedLoopResult", "run_closed_loop"]
+__all__ = ["MPCSolution", "LinearMPC", "ClosedLoopResult", "run_closed_loop", "UNCONSTRAINED"]
+
+#: status of a step answered by the exact unconstrained fast path
+UNCONSTRAINED = "Unconstrained"
 
 
 @dataclass(frozen=True)
@@ -34,8 +38,8 @@ class MPCSolution:
     Attributes
     ----------
     U : (N, m) planned inputs; X : (N+1, n) planned states (X[0] = x0).
-    status : Clarabel status name; iterations : interior-point iterations;
-    solve_time_s : Clarabel's own solve time.
+    status : Clarabel status name, or ``Unconstrained`` when the fast path gave the optimum;
+    iterations : interior-point iterations; solve_time_s : Clarabel's own solve time.
     """
 
     U: np.ndarray
@@ -43,6 +47,10 @@ class MPCSolution:
     status: str
     iterations: int
     solve_time_s: float
+
+    @property
+    def fast_path(self) -> bool:
+        return self.status == UNCONSTRAINED
 
 
 class LinearMPC:
@@ -56,12 +64,25 @@ class LinearMPC:
     with_bounds : include the input-bound rows (bounds are given per solve).
     """
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon: int, with_bounds: bool = True):
+    def __init__(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        cost: QuadraticCost,
+        horizon: int,
+        with_bounds: bool = True,
+        fast_path: bool = False,
+    ):
         n, m = B.shape
         if A.shape != (n, n):
             raise ShapeError(f"MPC: A {A.shape} does not match B {B.shape}")
         self.A, self.B, self.cost, self.horizon, self.with_bounds = A, B, cost, horizon, with_bounds
         self.n, self.m = n, m
+        # Fast path: the QP is convex and its cost equals the finite-horizon LQ cost, so when the
+        # unconstrained LQ minimizer satisfies the input bounds it is the QP optimum (KKT with zero
+        # multipliers): exact, not an approximation. That minimizer is affine in (x0, preview),
+        # U = Gx0 x0 + Gw w, so two gain matrices computed once serve every step.
+        self._fast = self._unconstrained_gains() if fast_path else None
         N = horizon
         nu, nx = N * m, N * n
         # objective: 2 blkdiag(R x N, Q x (N-1), P), upper triangle in CSC
@@ -93,6 +114,17 @@ class LinearMPC:
             b0[nx:] = 1.0
         self._solver = clarabel.DefaultSolver(self._P, np.zeros(nu + nx), self._A, b0, cones, settings)
 
+    def _unconstrained_gains(self):
+        H, Gx, Phi, Ew, Qbar = dense_lq_matrices(self.A, self.B, self.cost, self.horizon)
+        n = self.n
+        # the cost's linear term in U is 2 Gx^T Qbar (Phi x0 + Ew w); U* = -H^{-1} times it
+        chol = scipy.linalg.cho_factor(H)
+        lin = 2.0 * Gx.T @ Qbar
+        gain_x0 = -scipy.linalg.cho_solve(chol, lin @ Phi)
+        gain_w = -scipy.linalg.cho_solve(chol, lin @ Ew)
+        # states x_1..x_N of the plan: Phi x0 + Gx U + Ew w
+        return gain_x0, gain_w, Phi[n:], Gx[n:], Ew[n:]
+
     def rhs(
         self, x0: np.ndarray, w_preview: np.ndarray | None, u_lower: np.ndarray | None, u_upper: np.ndarray | None
     ) -> np.ndarray:
@@ -120,7 +152,19 @@ class LinearMPC:
         u_upper: np.ndarray | None = None,
     ) -> MPCSolution:
         """Solve the QP from x0; raises SolverError unless Clarabel reports Solved."""
-        b = self.rhs(np.asarray(x0, dtype=float), w_preview, u_lower, u_upper)
+        x0 = np.asarray(x0, dtype=float)
+        if self._fast is not None:
+            gain_x0, gain_w, Phi, Gx, Ew = self._fast
+            u = gain_x0 @ x0
+            w = None if w_preview is None else np.asarray(w_preview, dtype=float).ravel()
+            if w is not None:
+                u = u + gain_w @ w
+            U = u.reshape(self.horizon, self.m)
+            if not self.with_bounds or (np.all(U >= u_lower) and np.all(U <= u_upper)):
+                xs = Phi @ x0 + Gx @ u + (0.0 if w is None else Ew @ w)
+                X = np.vstack([x0, xs.reshape(self.horizon, self.n)])
+                return MPCSolution(U=U, X=X, status=UNCONSTRAINED, iterations=0, solve_time_s=0.0)
+        b = self.rhs(x0, w_preview, u_lower, u_upper)
         self._solver.update(b=b)
         sol = self._solver.solve()
         status = str(sol.status)

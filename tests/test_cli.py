@@ -84,7 +84,8 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
         metrics = json.loads((run / "evaluate" / method / "metrics.json").read_text())
         for key in ("rmse", "cl_cost", "control_effort", "pred_mse", "deployment_cost", "solver_statuses"):
             assert key in metrics
-        assert metrics["solver_statuses"] == {"Solved": 2 * 12}
+        assert sum(metrics["solver_statuses"].values()) == 2 * 12
+        assert set(metrics["solver_statuses"]) <= {"Solved", "Unconstrained"}
         assert {"t", "x0", "u0", "r0"} <= set(pd.read_parquet(run / "evaluate" / method / "rollout.parquet").columns)
     report = smoke_run / "reports" / "smoke"
     results = pd.read_csv(report / "results.csv")

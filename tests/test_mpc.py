@@ -55,3 +55,19 @@ def test_infeasible_qp_raises_with_status(small_problem):
     with pytest.raises(SolverError) as info:
         mpc.solve(np.ones(3), None, np.ones(2), -np.ones(2))
     assert "Infeasible" in info.value.status
+
+
+def test_fast_path_equals_the_qp_and_falls_back_when_bounds_bind(small_problem):
+    A, B, cost, sc = small_problem
+    N = sc.horizon
+    qp = LinearMPC(A, B, cost, N)
+    fast = LinearMPC(A, B, cost, N, fast_path=True)
+    wide, tight = 1e3 * np.ones(2), 0.05 * np.ones(2)
+    for i in range(sc.count):
+        a = qp.solve(sc.x0[i], sc.w_bar, -wide, wide)
+        b = fast.solve(sc.x0[i], sc.w_bar, -wide, wide)
+        assert b.fast_path and not a.fast_path
+        np.testing.assert_allclose(b.U, a.U, atol=1e-7)
+        c = fast.solve(sc.x0[i], sc.w_bar, -tight, tight)  # bounds bind: the QP answers
+        assert not c.fast_path and c.status == "Solved"
+        np.testing.assert_allclose(c.U, qp.solve(sc.x0[i], sc.w_bar, -tight, tight).U, atol=1e-9)

@@ -153,7 +153,8 @@ def test_mpc_closed_loop_respects_the_plant_bounds():
     lo, hi = cfg.input_bounds()
     assert np.all(flight.U >= lo - 1e-9) and np.all(flight.U <= hi + 1e-9)
     assert np.isclose(flight.U, lo, atol=1e-6).any() or np.isclose(flight.U, hi, atol=1e-6).any()
-    assert set(flight.statuses) == {"Solved"}
+    assert flight.statuses.get("Solved", 0) > 0  # bound-active steps went to Clarabel
+    assert set(flight.statuses) <= {"Solved", "Unconstrained"}
 
 
 def test_smoke_quadrotor_runs_through_the_cli(tmp_path):

@@ -54,6 +54,7 @@ def build_task(config) -> Task:
             mpc_horizon=cl.horizon,
             n_closed_loop=cl.n_runs,
             u_bounds=config.input_bounds(),
+            fast_path=cl.fast_path,
         )
     params = QuadrotorParams(
         mass_kg=s.mass_kg,
@@ -84,4 +85,5 @@ def build_task(config) -> Task:
         u_upper=hi,
         excitation_std=_excitation(config, 3),
         initial_std=initial_std,
+        fast_path=config.evaluate.closed_loop.fast_path,
     )

@@ -144,6 +144,7 @@ class LinearBenchmark:
     mpc_horizon: int
     n_closed_loop: int
     u_bounds: tuple[np.ndarray, np.ndarray] | None
+    fast_path: bool = True
 
     def __post_init__(self) -> None:
         n, m = self.plant.B.shape
@@ -199,7 +200,7 @@ class LinearBenchmark:
         preview = np.zeros((self.horizon + N, n))
         if w_bar is not None:
             preview[: self.horizon] = w_bar
-        mpc = LinearMPC(A, B, self.cost, N, with_bounds=self.u_bounds is not None)
+        mpc = LinearMPC(A, B, self.cost, N, with_bounds=self.u_bounds is not None, fast_path=self.fast_path)
         lo, hi = self.u_bounds if self.u_bounds is not None else (None, None)
         x0, W = case
         res = run_closed_loop(

@@ -226,6 +226,7 @@ class QuadrotorTracking:
     u_upper: np.ndarray
     excitation_std: np.ndarray
     initial_std: np.ndarray
+    fast_path: bool = True
 
     def __post_init__(self) -> None:
         from .references import feedforward_from_acceleration
@@ -326,7 +327,7 @@ class QuadrotorTracking:
             r, u_ff, preview = self.preview_references(theta, w_bar)
         lo = self.u_lower - u_ff
         hi = self.u_upper - u_ff
-        mpc = LinearMPC(A, B, self.cost, N, with_bounds=True)
+        mpc = LinearMPC(A, B, self.cost, N, with_bounds=True, fast_path=self.fast_path)
         x0 = np.asarray(case)
 
         def problem(t, x):
