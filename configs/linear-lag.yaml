@@ -29,14 +29,19 @@ cost:
   R: 0.1
   P: dare
 refine:
-  methods: [f-spc, u-spc, plan-only]
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
   iterations: 100
   step_size: null      # null: η = 1 / L̂_∇, estimated and recorded
   tau: 10
   box: {radius: 0.1}   # Θ = θ_TPC ± 0.1 in every entry
   lipschitz_samples: 8
+  cw_reg:
+    lambda: 1.0                  # L_pred/L_pred(θ_TPC) + λ F̄/F̄(θ_TPC): both terms weigh 1 at θ_TPC
+    sweep: [0.1, 10.0]           # appendix
+  diffctrl:
+    log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
 evaluate:
-  methods: [tpc, f-spc, u-spc, plan-only, oracle]
+  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, oracle]
   n_deploy: 400
   closed_loop:
     n_runs: 20

@@ -45,16 +45,30 @@ cost:
   R: [11.1, 11.1, 0.04]
   P: dare                        # DARE of the nominal-physics error model
 refine:
-  methods: [f-spc, u-spc]
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
   iterations: 100
   step_size: null                # η = 1 / L̂_∇
   tau: 10
   box: {relative: 0.5}           # Θ = θ_TPC ± 50 % of |θ_TPC|, entry by entry
   lipschitz_samples: 8
+  cw_reg:
+    lambda: 1.0                  # L_pred/L_pred(θ_TPC) + λ F̄/F̄(θ_TPC): both terms weigh 1 at θ_TPC
+    sweep: [0.1, 10.0]           # appendix
+  diffctrl:
+    window_stride: 100           # a 50-step window every 2 s of every training flight
+    log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
 evaluate:
-  methods: [tpc, f-spc, u-spc]
+  # Table I's methods, then the ablations: the preview alone (tpc+preview), the refined θ
+  # without the preview (*-nopreview), and an online disturbance observer (tpc+dob).
+  methods: [tpc, cw-reg, diffctrl, f-spc, u-spc, tpc+preview, f-spc-nopreview, u-spc-nopreview, plan-only, tpc+dob]
   preview_methods: [f-spc, u-spc]   # as in the paper: SPC's MPC gets the time-aligned wind preview
+  dob_window: 10                    # steps of residuals averaged by the observer (0.2 s)
   closed_loop:
     horizon: 50
+  conditions:                       # generalization: the training data keep the nominal wind
+    - {name: nominal}
+    - {name: random-phase, random_phase: true}
+    - {name: wind-0.5, wind_scale: 0.5}
+    - {name: wind-1.5, wind_scale: 1.5}
 report:
   seeds: [0, 1, 2]

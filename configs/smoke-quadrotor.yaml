@@ -18,14 +18,20 @@ cost:
   R: [11.1, 11.1, 0.04]
   P: dare
 refine:
-  methods: [f-spc, u-spc]
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
   iterations: 4
   tau: 2
   box: {relative: 0.5}
   lipschitz_samples: 2
+  cw_reg: {lambda: 1.0, sweep: [0.1]}
+  diffctrl: {window_stride: 30}
 evaluate:
-  methods: [tpc, f-spc, u-spc]
+  methods: [tpc, cw-reg, diffctrl, f-spc, u-spc, tpc+preview, f-spc-nopreview, u-spc-nopreview, plan-only, tpc+dob]
   preview_methods: [f-spc, u-spc]
+  conditions:
+    - {name: nominal}
+    - {name: random-phase, random_phase: true}
+    - {name: wind-1.5, wind_scale: 1.5}
   closed_loop:
     horizon: 10
 report:

@@ -20,11 +20,14 @@ cost:
   R: 0.1
   P: dare
 refine:
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
+  cw_reg: {lambda: 1.0, sweep: [0.1]}
   iterations: 10
   tau: 5
   box: {radius: 0.1}
   lipschitz_samples: 2
 evaluate:
+  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, oracle, tpc+dob]
   n_deploy: 40
   closed_loop: {n_runs: 2, horizon: 5, u_max: 1.0}
 report:

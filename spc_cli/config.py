@@ -28,9 +28,31 @@ __all__ = [
 ]
 
 #: methods produced by `spc refine`
-REFINE_METHODS = ("f-spc", "u-spc", "plan-only")
-#: methods `spc evaluate` knows: TPC, the refined ones, and the truth where it is known
-EVALUATE_METHODS = ("tpc", *REFINE_METHODS, "oracle")
+REFINE_METHODS = ("f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl")
+#: models `spc evaluate` knows: TPC, the refined ones, and the truth where it is known
+BASE_METHODS = ("tpc", *REFINE_METHODS, "oracle")
+EVALUATE_METHODS = ("tpc", "f-spc", "u-spc", "plan-only", "oracle")
+#: controller variants of an evaluated model: the suffix sets how the MPC treats the disturbance
+VARIANTS = {"+preview": "preview", "-nopreview": "none", "+dob": "dob"}
+
+RefineMethod = Literal["f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl"]
+
+
+def split_method(name: str) -> tuple[str, str | None]:
+    """``"tpc+preview"`` -> ``("tpc", "preview")``; a plain name -> ``(name, None)``.
+
+    ``cw-reg@<λ>`` names a point of the CW-Reg λ sweep.
+    """
+    for suffix, mode in VARIANTS.items():
+        if name.endswith(suffix):
+            return name[: -len(suffix)], mode
+    return name, None
+
+
+def base_method(name: str) -> str:
+    base, _ = split_method(name)
+    return "cw-reg" if base.startswith("cw-reg@") else base
+
 
 Matrix = list[list[float]]
 Weight = float | list[float] | Matrix
@@ -137,13 +159,40 @@ class BoxConfig(_Strict):
     upper: list[float] | None = None
 
 
+class CWRegConfig(_Strict):
+    """CW-Reg: ``L_pred(θ)/L_pred(θ_TPC) + λ F̄(θ)/F̄(θ_TPC)`` (both terms normalized at θ_TPC)."""
+
+    lam: Annotated[float, Field(ge=0, alias="lambda")] = 1.0
+    #: extra λ values run for the report's appendix (each becomes method cw-reg@<λ>)
+    sweep: list[Annotated[float, Field(ge=0)]] = []
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
+
+
+class DiffCtrlConfig(_Strict):
+    """DiffCtrl: learn θ and log diag(Q), log diag(R) through the MPC layer."""
+
+    #: training windows start every ``window_stride`` steps of each training trajectory (tracking tasks)
+    window_stride: Annotated[int, Field(ge=1)] = 100
+    #: the log weights may move this far from log diag of cost.Q / cost.R (2.3 = a factor 10)
+    log_weight_radius: Annotated[float, Field(gt=0)] = 2.3
+
+
 class RefineConfig(_Strict):
-    methods: list[Literal["f-spc", "u-spc", "plan-only"]] = list(REFINE_METHODS)
+    methods: list[RefineMethod] = ["f-spc", "u-spc", "plan-only"]
     iterations: Annotated[int, Field(ge=1)] = 100
     step_size: Annotated[float, Field(gt=0)] | None = None
     tau: Annotated[int, Field(ge=1)] = 10
     box: BoxConfig = BoxConfig(radius=0.2)
     lipschitz_samples: Annotated[int, Field(ge=1)] = 8
+    cw_reg: CWRegConfig = CWRegConfig()
+    diffctrl: DiffCtrlConfig = DiffCtrlConfig()
+
+    @property
+    def all_methods(self) -> list[str]:
+        """refine.methods plus the CW-Reg sweep points (cw-reg@<λ>)."""
+        extra = [f"cw-reg@{lam:g}" for lam in self.cw_reg.sweep] if "cw-reg" in self.methods else []
+        return [*self.methods, *extra]
 
 
 class ClosedLoopConfig(_Strict):
@@ -156,12 +205,26 @@ class ClosedLoopConfig(_Strict):
     u_max: Annotated[float, Field(gt=0)] | list[float] | None = None
 
 
+class ConditionConfig(_Strict):
+    """An evaluation condition for the wind (quadrotor); the training data are unchanged."""
+
+    name: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_.-]*$")]
+    wind_scale: Annotated[float, Field(ge=0)] = 1.0
+    random_phase: bool = False
+
+
 class EvaluateConfig(_Strict):
-    methods: list[Literal["tpc", "f-spc", "u-spc", "plan-only", "oracle"]] = list(EVALUATE_METHODS)
-    #: methods whose MPC gets the time-aligned mean residual W̄ as a preview (None: all)
-    preview_methods: list[Literal["tpc", "f-spc", "u-spc", "plan-only", "oracle"]] | None = None
+    #: evaluated controllers: a model name (tpc, oracle, a refine method) with an optional suffix
+    #: +preview, -nopreview or +dob that sets how its MPC treats the disturbance
+    methods: list[str] = list(EVALUATE_METHODS)
+    #: plain method names whose MPC gets the time-aligned mean residual W̄ as a preview (None: all)
+    preview_methods: list[str] | None = None
     n_deploy: Annotated[int, Field(ge=1)] = 400
     closed_loop: ClosedLoopConfig = ClosedLoopConfig()
+    #: disturbance observer window of the +dob variants (steps)
+    dob_window: Annotated[int, Field(ge=1)] = 10
+    #: evaluation conditions; the first must be the nominal one (the data's wind)
+    conditions: list[ConditionConfig] = [ConditionConfig(name="nominal")]
 
 
 class ReportConfig(_Strict):
@@ -221,9 +284,16 @@ class ExperimentConfig(_Strict):
         hi = np.broadcast_to(np.asarray(u_max, dtype=float), (m,)).copy()
         return -hi, hi
 
-    def uses_preview(self, method: str) -> bool:
+    def disturbance_mode(self, method: str) -> str:
+        """How the MPC of an evaluated method treats the disturbance: none, preview or dob."""
+        base, variant = split_method(method)
+        if variant is not None:
+            return variant
         pm = self.evaluate.preview_methods
-        return pm is None or method in pm
+        return "preview" if pm is None or base in pm else "none"
+
+    def uses_preview(self, method: str) -> bool:
+        return self.disturbance_mode(method) == "preview"
 
     @property
     def n_train(self) -> int:
@@ -399,16 +469,54 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             raise _fail(
                 source, "evaluate.closed_loop.u_max", u_max, f"a positive number or a list of {m} positive numbers"
             )
-    if "oracle" in cfg.evaluate.methods and cfg.system.kind != "linear":
+    for k, name in enumerate(cfg.evaluate.methods):
+        base = base_method(name)
+        if base not in BASE_METHODS:
+            raise _fail(
+                source,
+                f"evaluate.methods.{k}",
+                name,
+                f"one of {', '.join(BASE_METHODS)}, optionally with +preview, -nopreview or +dob",
+            )
+        if base == "oracle" and cfg.system.kind != "linear":
+            raise _fail(
+                source, f"evaluate.methods.{k}", name, "no 'oracle': this system has no true θ in the model class"
+            )
+        if base in REFINE_METHODS and base not in cfg.refine.methods:
+            raise _fail(
+                source, f"evaluate.methods.{k}", name, f"a method that refine.methods produces ({cfg.refine.methods})"
+            )
+    for k, name in enumerate(cfg.evaluate.preview_methods or []):
+        if name not in BASE_METHODS:
+            raise _fail(source, f"evaluate.preview_methods.{k}", name, f"one of {', '.join(BASE_METHODS)}")
+    conds = cfg.evaluate.conditions
+    if not conds or conds[0].wind_scale != 1.0 or conds[0].random_phase:
         raise _fail(
             source,
-            "evaluate.methods",
-            cfg.evaluate.methods,
-            "no 'oracle': this system has no true θ in the model class",
+            "evaluate.conditions.0",
+            conds[0].model_dump() if conds else None,
+            "the nominal condition first (wind_scale 1, random_phase false)",
         )
-    unknown = [mth for mth in cfg.evaluate.methods if mth in REFINE_METHODS and mth not in cfg.refine.methods]
-    if unknown:
-        raise _fail(source, "evaluate.methods", unknown, f"methods that refine.methods produces ({cfg.refine.methods})")
+    if len({c.name for c in conds}) != len(conds):
+        raise _fail(source, "evaluate.conditions", [c.name for c in conds], "unique names")
+    if cfg.system.kind == "linear" and len(conds) > 1:
+        raise _fail(
+            source,
+            "evaluate.conditions",
+            [c.name for c in conds],
+            "only the nominal condition (the wind conditions are a quadrotor feature)",
+        )
+    if "diffctrl" in cfg.refine.methods:
+        for field, value, size in (("cost.Q", cfg.cost.Q, n), ("cost.R", cfg.cost.R, m)):
+            M = _weight_matrix(value, size)
+            if not np.allclose(M, np.diag(np.diag(M))) or np.any(np.diag(M) <= 0):
+                raise _fail(
+                    source,
+                    field,
+                    value,
+                    "a diagonal with positive entries: diffctrl learns log diag(Q) and "
+                    "log diag(R), which must stay positive definite",
+                )
 
 
 def _format_validation_error(source: str, exc: ValidationError, raw: Any) -> ConfigError:

@@ -19,6 +19,7 @@ def deployment_cost(
     w_bar: np.ndarray,
     x0_deploy: np.ndarray,
     W_deploy: np.ndarray,
+    controller_cost: QuadraticCost | None = None,
 ) -> float:
     """Eq. (deploy): ``V(θ) = mean_i J(x0_i^dep, U^*(x0_i^dep; θ); θ_true, W_i^true)``.
 
@@ -30,8 +31,9 @@ def deployment_cost(
     ----------
     A, B : (n, n), (n, m) model matrices; w_bar : (T, n).
     x0_deploy : (N_dep, n); W_deploy : (N_dep, T, n).
+    controller_cost : weights the controller plans with, when they differ from the task's (DiffCtrl).
     """
-    U, _ = scenario_optimal_control(A, B, cost, w_bar, x0_deploy)
+    U, _ = scenario_optimal_control(A, B, controller_cost or cost, w_bar, x0_deploy)
     X = plant.apply_inputs(x0_deploy, U, W_deploy)
     return float(lq_cost(X, U, cost).mean())
 

@@ -25,7 +25,7 @@ import scipy.sparse as sp
 from .errors import ShapeError, SolverError
 from .lq import QuadraticCost, dense_lq_matrices
 
-__all__ = ["MPCSolution", "LinearMPC", "ClosedLoopResult", "run_closed_loop", "UNCONSTRAINED"]
+__all__ = ["MPCSolution", "LinearMPC", "ClosedLoopResult", "first_inputs", "run_closed_loop", "UNCONSTRAINED"]
 
 #: status of a step answered by the exact unconstrained fast path
 UNCONSTRAINED = "Unconstrained"
@@ -178,12 +178,12 @@ class LinearMPC:
 
 @dataclass
 class ClosedLoopResult:
-    """One receding-horizon run on the plant.
+    """A batch of receding-horizon runs on the plant.
 
     Attributes
     ----------
-    X : (T+1, n) plant states; U : (T, m) applied inputs.
-    statuses : status name -> count; solve_time_s : total Clarabel time.
+    X : (R, T+1, n) plant states; U : (R, T, m) applied inputs.
+    statuses : status name -> count (``Unconstrained`` = exact fast path); solve_time_s : total Clarabel time.
     """
 
     X: np.ndarray
@@ -192,21 +192,72 @@ class ClosedLoopResult:
     solve_time_s: float = 0.0
 
 
+def first_inputs(
+    mpc: LinearMPC,
+    X0: np.ndarray,
+    previews: np.ndarray | None,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    statuses: dict[str, int],
+) -> tuple[np.ndarray, float]:
+    """Solve one QP per row of X0 (R, n) and return the first inputs (R, m).
+
+    ``previews`` is (N, n) shared, (R, N, n) per run, or None; ``lower``/``upper`` are (N, m)
+    shared or (R, N, m). With the fast path, all runs are answered by one batched product and
+    only the runs whose unconstrained plan leaves the bounds go to Clarabel.
+    """
+    R = X0.shape[0]
+    N, m = mpc.horizon, mpc.m
+
+    def per_run(arr, r):
+        if arr is None or arr.ndim < 3:
+            return arr
+        return arr[r] if arr.shape[0] > 1 else arr[0]  # a leading axis of 1 is shared by every run
+
+    U0 = np.empty((R, m))
+    todo = range(R)
+    if mpc._fast is not None:
+        gain_x0, gain_w, *_ = mpc._fast
+        plans = X0 @ gain_x0.T
+        if previews is not None:
+            flat = previews.reshape(previews.shape[0], -1) if previews.ndim == 3 else previews.reshape(1, -1)
+            plans = plans + flat @ gain_w.T
+        plans = plans.reshape(R, N, m)
+        if mpc.with_bounds:
+            feasible = np.all((plans >= lower) & (plans <= upper), axis=(1, 2))
+        else:
+            feasible = np.ones(R, dtype=bool)
+        U0[feasible] = plans[feasible, 0]
+        statuses[UNCONSTRAINED] = statuses.get(UNCONSTRAINED, 0) + int(feasible.sum())
+        todo = np.flatnonzero(~feasible)
+    solve_time = 0.0
+    for r in todo:
+        try:
+            sol = mpc.solve(X0[r], per_run(previews, r), per_run(lower, r), per_run(upper, r))
+        except SolverError as exc:
+            raise SolverError(f"run {r}: {exc}", status=exc.status) from None
+        statuses[sol.status] = statuses.get(sol.status, 0) + 1
+        solve_time += sol.solve_time_s
+        U0[r] = sol.U[0]
+    return U0, solve_time
+
+
 def run_closed_loop(
     simulate: Callable,
     mpc: LinearMPC,
     problem: Callable[[int, np.ndarray], tuple],
     to_input: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> ClosedLoopResult:
-    """Receding horizon: at each step solve the QP from the measured state and apply its first input.
+    """Receding horizon for a batch of runs: at each step solve every run's QP, apply the first inputs.
 
     Parameters
     ----------
-    simulate : ``policy -> (X (1, T+1, n), U (1, T, m))``, the plant run with a feedback policy.
+    simulate : ``policy -> (X (R, T+1, n), U (R, T, m))``, the plant run with a feedback policy.
     mpc : the controller.
-    problem : ``(t, x (n,)) -> (x0_model (n,), preview (N, n) or None, u_lower, u_upper)``: the QP's
-        initial state in model coordinates, the disturbance preview and the input bounds at step t.
-    to_input : ``(t, u_0 (m,)) -> plant input (m,)``; identity when None.
+    problem : ``(t, X (R, n)) -> (X_model (R, n), previews, lower, upper)``: the QPs' initial states
+        in model coordinates, the disturbance previews ((N, n), (R, N, n) or None) and the input bounds
+        ((N, m) or (R, N, m)) at step t.
+    to_input : ``(t, U0 (R, m)) -> plant inputs (R, m)``; identity when None.
 
     Raises
     ------
@@ -215,16 +266,14 @@ def run_closed_loop(
     statuses: dict[str, int] = {}
     total = [0.0]
 
-    def policy(t: int, x: np.ndarray) -> np.ndarray:
-        x_model, preview, lo, hi = problem(t, x[0])
+    def policy(t: int, X: np.ndarray) -> np.ndarray:
+        X_model, previews, lo, hi = problem(t, X)
         try:
-            sol = mpc.solve(x_model, preview, lo, hi)
+            U0, solve_time = first_inputs(mpc, X_model, previews, lo, hi, statuses)
         except SolverError as exc:
             raise SolverError(f"{exc} at time step {t}", status=exc.status, step=t) from None
-        statuses[sol.status] = statuses.get(sol.status, 0) + 1
-        total[0] += sol.solve_time_s
-        u0 = sol.U[0]
-        return (u0 if to_input is None else to_input(t, u0))[None, :]
+        total[0] += solve_time
+        return U0 if to_input is None else to_input(t, U0)
 
     X, U = simulate(policy)
-    return ClosedLoopResult(X=X[0], U=U[0], statuses=statuses, solve_time_s=total[0])
+    return ClosedLoopResult(X=X, U=U, statuses=statuses, solve_time_s=total[0])

@@ -29,6 +29,10 @@ METHOD_LABELS = {
     "oracle": "oracle (θ_true)",
     "cw-reg": "CW-Reg",
     "diffctrl": "DiffCtrl",
+    "tpc+preview": "TPC+preview",
+    "tpc+dob": "TPC+DOB",
+    "f-spc-nopreview": "F-SPC (no preview)",
+    "u-spc-nopreview": "U-SPC (no preview)",
 }
 
 METRIC_LABELS = {
@@ -43,7 +47,19 @@ METRIC_LABELS = {
 
 _SEED_STYLES = ("-", "--", ":", "-.")
 
-_COLORS = {"tpc": "0.3", "f-spc": "tab:blue", "u-spc": "tab:green", "plan-only": "tab:orange", "oracle": "tab:red"}
+_COLORS = {
+    "tpc": "0.3",
+    "f-spc": "tab:blue",
+    "u-spc": "tab:green",
+    "plan-only": "tab:orange",
+    "oracle": "tab:red",
+    "cw-reg": "tab:purple",
+    "diffctrl": "tab:brown",
+    "tpc+preview": "tab:cyan",
+    "tpc+dob": "tab:olive",
+    "f-spc-nopreview": "tab:pink",
+    "u-spc-nopreview": "0.6",
+}
 
 
 def aggregate(per_seed: pd.DataFrame) -> pd.DataFrame:
@@ -266,3 +282,16 @@ def figure_position_error(rollouts: dict[str, list[pd.DataFrame]], dt_s: float) 
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def condition_table(results: pd.DataFrame, methods: list[str], conditions: list[str], metric: str = "rmse") -> str:
+    """Markdown table: methods as rows, evaluation conditions as columns (``metric@condition``)."""
+    rows = ["| method | " + " | ".join(conditions) + " |", "|---|" + "---|" * len(conditions)]
+    for method in methods:
+        cells = []
+        for k, cond in enumerate(conditions):
+            name = metric if k == 0 else f"{metric}@{cond}"
+            r = results[(results.method == method) & (results.metric == name)]
+            cells.append(format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "n/a")
+        rows.append(f"| {METHOD_LABELS.get(method, method)} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)

@@ -35,6 +35,7 @@ __all__ = [
     "scenario_objective_bruteforce",
     "spc_surrogate",
     "plan_only_objective",
+    "cw_reg_objective",
 ]
 
 
@@ -235,3 +236,30 @@ def spc_surrogate(
         self_cost=self_cost,
         emp_cost=emp_cost,
     )
+
+
+def cw_reg_objective(
+    model: AffineParametricModel,
+    theta: np.ndarray,
+    scenarios: ScenarioSet,
+    cost: QuadraticCost,
+    prediction_loss,
+    lam: float,
+    scale_prediction: float,
+    scale_control: float,
+) -> SurrogateEvaluation:
+    """CW-Reg (Remark 1): ``L_pred(θ)/s_pred + λ · mean_i F_i(U_i^*(θ), θ)/s_ctrl``.
+
+    A reweighted prediction loss: the control term is the plan-only objective. The scales
+    (the two terms at θ_TPC) make λ dimensionless; the literal form
+    ``L_pred + λ' F̄`` is the same minimizer with ``λ' = λ s_pred / s_ctrl``. With λ = 0 the
+    minimizer is θ_TPC (the gradient vanishes there).
+
+    Parameters
+    ----------
+    prediction_loss : :class:`~spc_cli.sysid.PredictionLoss` of the training data.
+    """
+    control = plan_only_objective(model, theta, scenarios, cost)
+    value = prediction_loss.value(theta) / scale_prediction + lam * control.value / scale_control
+    grad = prediction_loss.gradient(theta) / scale_prediction + lam * control.gradient / scale_control
+    return SurrogateEvaluation(value=value, gradient=grad, self_cost=control.value)

@@ -19,6 +19,7 @@ __all__ = [
     "counterfactual_rollout",
     "EmpiricalParameter",
     "empirical_evaluation_parameter",
+    "PredictionLoss",
 ]
 
 #: ‖θ_emp − θ0‖ below this multiple of machine epsilon × (1 + ‖θ0‖) is called rounding level.
@@ -130,3 +131,29 @@ def empirical_evaluation_parameter(
     distance = float(np.linalg.norm(fit.theta - theta_ref))
     threshold = ROUNDING_LEVEL_FACTOR * np.finfo(float).eps * (1.0 + float(np.linalg.norm(theta_ref)))
     return EmpiricalParameter(theta_emp=fit.theta, distance=distance, at_rounding_level=distance <= threshold)
+
+
+@dataclass(frozen=True)
+class PredictionLoss:
+    """The one-step prediction loss of eq. (init) as a quadratic in θ: ``(θᵀGθ − 2bᵀθ + c) / M``.
+
+    Attributes
+    ----------
+    gram : (p, p) ΦᵀΦ; moment : (p,) Φᵀy; offset : yᵀy; n_samples : M (scalar equations).
+    """
+
+    gram: np.ndarray
+    moment: np.ndarray
+    offset: float
+    n_samples: int
+
+    @classmethod
+    def from_data(cls, model: AffineParametricModel, X: np.ndarray, U: np.ndarray) -> PredictionLoss:
+        Phi, y = model.regressors(X, U)
+        return cls(gram=Phi.T @ Phi, moment=Phi.T @ y, offset=float(y @ y), n_samples=y.size)
+
+    def value(self, theta: np.ndarray) -> float:
+        return float((theta @ self.gram @ theta - 2 * self.moment @ theta + self.offset) / self.n_samples)
+
+    def gradient(self, theta: np.ndarray) -> np.ndarray:
+        return 2.0 * (self.gram @ theta - self.moment) / self.n_samples

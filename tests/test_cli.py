@@ -199,7 +199,7 @@ def test_solver_failure_exits_3_and_writes_no_evaluation(tmp_path, monkeypatch):
     monkeypatch.setattr(mpc.LinearMPC, "solve", failing)
     result = stage("evaluate", tmp_path / "run")
     assert_user_error(result, "status MaxIterations at time step 0", code=3)
-    assert "evaluate tpc, seed 0, run 0" in result.stderr
+    assert "evaluate tpc, seed 0, condition nominal: run " in result.stderr
     assert not (tmp_path / "run" / "evaluate").exists()
     debug = stage("evaluate", tmp_path / "run", SMOKE, "--debug")
     assert debug.exit_code == 3 and "Traceback" in debug.stderr

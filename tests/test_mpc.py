@@ -43,6 +43,7 @@ def test_bounded_closed_loop_is_feasible_and_respects_bounds(small_problem):
     W = 0.05 * np.random.default_rng(0).normal(size=(20, 3))
     x0 = 3 * sc.x0[0]
     res = run_closed_loop(lambda policy: plant.simulate(x0[None], policy, W[None]), mpc, lambda t, x: (x, None, lo, hi))
+    res.X, res.U = res.X[0], res.U[0]  # a batch of one run
     assert res.U.shape == (20, 2)
     assert np.all(res.U <= hi + 1e-7) and np.all(res.U >= lo - 1e-7)
     assert np.isclose(np.abs(res.U), 0.3, atol=1e-6).any()  # the bounds were active

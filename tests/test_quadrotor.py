@@ -131,17 +131,21 @@ def test_nominal_theta_is_admissible():
 
 def test_preview_change_of_coordinates_leaves_the_prediction_unchanged():
     task = build_task(load_config(SMOKE_QUAD))
-    theta = task.theta_nominal
-    A, B = task.model.matrices(theta)
-    w_bar = 0.003 * np.random.default_rng(4).normal(size=(task.horizon, 8))
-    r_w, u_w, preview = task.preview_references(theta, w_bar)
+    A, B = task.model.matrices(task.theta_nominal)
+    N = task.mpc_horizon
+    rng = np.random.default_rng(4)
     e = 0.05 * np.ones(8)
     du = np.array([0.01, -0.02, 0.3])
-    for t in (0, 40, task.horizon - 1):
-        plain = A @ e + B @ du + w_bar[t]  # next error in nominal coordinates
-        e_w, du_w = e - (r_w[t] - task.r[t]), du - (u_w[t] - task.u_ff[t])
-        shifted = A @ e_w + B @ du_w + preview[t]
-        np.testing.assert_allclose(shifted + (r_w[t + 1] - task.r[t + 1]), plain, atol=1e-12)
+    for t in (0, 40, task.horizon - N):
+        w = 0.003 * rng.normal(size=(2, N + 1, 8))  # two runs, each its own disturbance estimate
+        r_w, u_w, preview = task.shifted_references(A, B, w, t)
+        for run in range(2):
+            for k in (0, N - 1):
+                plain = A @ e + B @ du + w[run, k]  # next error in nominal coordinates
+                e_w = e - (r_w[run, k] - task.r[t + k])
+                du_w = du - (u_w[run, k] - task.u_ff[t + k])
+                shifted = A @ e_w + B @ du_w + preview[run, k]
+                np.testing.assert_allclose(shifted + (r_w[run, k + 1] - task.r[t + k + 1]), plain, atol=1e-12)
 
 
 def test_mpc_closed_loop_respects_the_plant_bounds():
@@ -149,12 +153,13 @@ def test_mpc_closed_loop_respects_the_plant_bounds():
     task = build_task(cfg)
     theta = task.theta_nominal.copy()
     theta[9] *= 0.05  # a poor tilt gain makes the controller push against its bounds
-    flight = task.closed_loop(theta, None, task.r[0] + 0.5)
+    flight = task.closed_loop(theta, [task.r[0] + 0.5], mode="none").flights[0]
     lo, hi = cfg.input_bounds()
     assert np.all(flight.U >= lo - 1e-9) and np.all(flight.U <= hi + 1e-9)
     assert np.isclose(flight.U, lo, atol=1e-6).any() or np.isclose(flight.U, hi, atol=1e-6).any()
-    assert flight.statuses.get("Solved", 0) > 0  # bound-active steps went to Clarabel
-    assert set(flight.statuses) <= {"Solved", "Unconstrained"}
+    batch = task.closed_loop(theta, [task.r[0] + 0.5], mode="none")
+    assert batch.statuses.get("Solved", 0) > 0  # bound-active steps went to Clarabel
+    assert set(batch.statuses) <= {"Solved", "Unconstrained"}
 
 
 def test_smoke_quadrotor_runs_through_the_cli(tmp_path):

@@ -6,30 +6,35 @@ Writes evaluate/<method>/metrics.json and rollout.parquet.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from ..artifacts import write_json, write_manifest, write_parquet
-from ..config import REFINE_METHODS
+from ..artifacts import read_npz, require_artifact, write_json, write_manifest, write_parquet
+from ..config import split_method
 from ..errors import SolverError
+from ..lq import QuadraticCost
 from ..metrics import closed_loop_metrics
 from ..sysid import prediction_mse
 from .common import RunContext, deployment_scenarios, load_scenarios, load_theta, load_trajectories
 
 
-def method_theta(ctx: RunContext, method: str) -> tuple[np.ndarray, list[Path]]:
-    """θ of a method and the artifacts it came from."""
-    if method == "oracle":
-        return ctx.task.theta_true, []
-    if method == "tpc":
-        return load_theta(ctx, ctx.model_path, "identify"), [ctx.model_path]
-    if method in REFINE_METHODS:
-        path = ctx.refined_model_path(method)
-        return load_theta(ctx, path, "refine"), [path]
-    raise ValueError(f"unknown method {method}")
+def method_model(ctx: RunContext, method: str):
+    """(θ, controller cost or None, the artifacts they came from) of an evaluated method."""
+    base, _ = split_method(method)
+    if base == "oracle":
+        return ctx.task.theta_true, None, []
+    if base == "tpc":
+        return load_theta(ctx, ctx.model_path, "identify"), None, [ctx.model_path]
+    path = ctx.refined_model_path(base)
+    require_artifact(path, ctx.hash, ctx.command("refine"))
+    p = ctx.config.dims[2]
+    arrays = read_npz(path, {"theta": (p,), "names": (p,)})
+    ctrl = None
+    if "q_diag" in arrays:
+        ctrl = QuadraticCost(np.diag(arrays["q_diag"]), np.diag(arrays["r_diag"]), ctx.task.cost.P)
+    return arrays["theta"], ctrl, [path]
 
 
 def _rollout_frame(flights, state_names) -> pd.DataFrame:
@@ -50,15 +55,25 @@ def _rollout_frame(flights, state_names) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
+def _conditions(cfg, seed: int):
+    from ..systems.quadrotor import WindCondition
+
+    return [
+        WindCondition(name=c.name, wind_scale=c.wind_scale, random_phase=c.random_phase, seed=seed)
+        for c in cfg.evaluate.conditions
+    ]
+
+
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
-    methods = list(methods or cfg.evaluate.methods)
-    sources = {m: method_theta(ctx, m) for m in methods}  # checks every input before any work
+    sweep = [m for m in cfg.refine.all_methods if m.startswith("cw-reg@")]
+    methods = list(methods or [*cfg.evaluate.methods, *sweep])
+    sources = {m: method_model(ctx, m) for m in methods}  # checks every input before any work
     base_inputs = [ctx.trajectories_path, ctx.scenarios_path]
     todo = [
         m
         for m in methods
-        if not ctx.up_to_date([ctx.metrics_path(m), ctx.rollout_path(m)], base_inputs + sources[m][1])
+        if not ctx.up_to_date([ctx.metrics_path(m), ctx.rollout_path(m)], base_inputs + sources[m][2])
     ]
     for m in set(methods) - set(todo):
         ctx.log(f"evaluate {m}: up to date")
@@ -71,37 +86,51 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     X_te, U_te = task.model_coordinates(*data.split("test"))
     cases = task.closed_loop_cases(data.split("test")[0], deploy)
     w_bar = scenarios.w_bar
+    bounds = cfg.input_bounds()
+    conditions = _conditions(cfg, ctx.seed)
 
     results = {}
     with threadpool_limits(limits=1):  # small dense solves: one BLAS thread is fastest (see refine)
         for method in todo:
             started = time.perf_counter()
-            theta, _ = sources[method]
-            preview = w_bar if cfg.uses_preview(method) else None
+            theta, ctrl, _ = sources[method]
+            mode = cfg.disturbance_mode(method)
             metrics = {
                 "method": method,
-                "deployment_cost": task.deployment_cost(theta, w_bar, deploy) if deploy is not None else None,
+                "disturbance_mode": mode,
+                "deployment_cost": (
+                    task.deployment_cost(theta, w_bar, deploy, controller_cost=ctrl) if deploy is not None else None
+                ),
                 "pred_mse": prediction_mse(task.model, theta, X_te, U_te),
-                "preview": preview is not None,
             }
-            flights, statuses, solve_time = [], {}, 0.0
-            for r, case in enumerate(cases):
+            by_condition, statuses, solve_time, nominal = {}, {}, 0.0, None
+            # the λ-sweep points are an appendix: nominal condition only
+            for condition in conditions[:1] if method.startswith("cw-reg@") else conditions:
                 try:
-                    flight = task.closed_loop(theta, preview, case)
+                    batch = task.closed_loop(
+                        theta,
+                        cases,
+                        mode=mode,
+                        w_bar=w_bar,
+                        controller_cost=ctrl,
+                        condition=None if condition.is_nominal else condition,
+                    )
                 except SolverError as exc:
                     raise SolverError(
-                        f"evaluate {method}, seed {ctx.seed}, run {r}: {exc}", exc.status, exc.step
+                        f"evaluate {method}, seed {ctx.seed}, condition {condition.name}: {exc}", exc.status, exc.step
                     ) from None
-                flights.append(flight)
-                solve_time += flight.solve_time_s
-                for k, v in flight.statuses.items():
+                E = np.stack([f.E for f in batch.flights])
+                dU = np.stack([f.dU for f in batch.flights])
+                by_condition[condition.name] = closed_loop_metrics(E, dU, np.zeros_like(E), task.cost, task.tracked)
+                solve_time += batch.solve_time_s
+                for k, v in batch.statuses.items():
                     statuses[k] = statuses.get(k, 0) + v
-            E = np.stack([f.E for f in flights])
-            dU = np.stack([f.dU for f in flights])
-            metrics.update(closed_loop_metrics(E, dU, np.zeros_like(E), task.cost, task.tracked))
-            bounds = cfg.input_bounds()
-            U = np.stack([f.U for f in flights])
+                if nominal is None:
+                    nominal = batch
+            metrics.update(by_condition[conditions[0].name])
+            U = np.stack([f.U for f in nominal.flights])
             metrics.update(
+                conditions=by_condition,
                 solver_statuses=statuses,
                 qp_solves=int(sum(statuses.values())),
                 qp_solve_time_s=solve_time,
@@ -115,13 +144,14 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 wall_time_s=time.perf_counter() - started,
             )
             elapsed = time.perf_counter() - started
-            results[method] = (metrics, _rollout_frame(flights, task.state_names), elapsed, sources[method][1])
+            results[method] = (metrics, _rollout_frame(nominal.flights, task.state_names), elapsed, sources[method][2])
             V = metrics["deployment_cost"]
             ctx.log(
                 f"evaluate {method}: "
                 + (f"V {V:.4g}, " if V is not None else "")
                 + f"RMSE {metrics['rmse']:.4g}, closed-loop cost {metrics['cl_cost']:.4g}, "
-                f"pred MSE {metrics['pred_mse']:.3g} ({len(cases)} runs, {metrics['wall_time_s']:.1f} s)"
+                f"pred MSE {metrics['pred_mse']:.3g} ({len(cases)} runs x {len(by_condition)} conditions, "
+                f"{elapsed:.1f} s)"
             )
     for method, (metrics, frame, elapsed, extra_inputs) in results.items():
         mp, rp = ctx.metrics_path(method), ctx.rollout_path(method)

@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_manifest, write_npz, write_parquet
+from ..config import base_method
+from ..diffctrl import controller_cost, diffctrl_loss
 from ..refine import Box, RefineSettings, projected_gradient
-from ..surrogates import disturbance_spread_cost, plan_only_objective, spc_surrogate
-from ..sysid import empirical_evaluation_parameter
+from ..surrogates import cw_reg_objective, disturbance_spread_cost, plan_only_objective, spc_surrogate
+from ..sysid import PredictionLoss, empirical_evaluation_parameter
 from ..theory import gradient_mapping_bound, path_diagnostics
-from .common import RunContext, deployment_scenarios, load_scenarios
+from .common import RunContext, deployment_scenarios, load_scenarios, load_trajectories
 
 
 def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
@@ -35,11 +39,83 @@ def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
     return Box(lo, hi)
 
 
+@dataclass
+class MethodSetup:
+    """What the projected-gradient loop needs for one method.
+
+    ``start`` and ``box`` live in the method's own parameter space (θ, or θ plus log weights for
+    DiffCtrl); ``split`` maps a point of it to (θ, controller cost or None).
+    """
+
+    objective: Callable
+    start: np.ndarray
+    box: Box
+    split: Callable
+    update_theta_emp: Callable | None = None
+    tau: int = 0
+
+
+def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> MethodSetup:
+    cfg, task = ctx.config, ctx.task
+    model, cost = task.model, task.cost
+    p = model.n_params
+
+    def theta_only(params):
+        return params, None
+
+    base = base_method(method)
+    if base == "plan-only":
+        return MethodSetup(lambda th, _emp: plan_only_objective(model, th, scenarios, cost), theta0, box, theta_only)
+    if base in ("f-spc", "u-spc"):
+        setup = MethodSetup(lambda th, emp: spc_surrogate(model, th, emp, scenarios, cost), theta0, box, theta_only)
+        if base == "u-spc":
+
+            def update(th):
+                emp = empirical_evaluation_parameter(model, th, scenarios, cost)
+                return emp.theta_emp, emp.distance
+
+            setup.update_theta_emp, setup.tau = update, cfg.refine.tau
+        return setup
+    E_tr, U_tr = needs_data()
+    if base == "cw-reg":
+        lam = cfg.refine.cw_reg.lam if method == "cw-reg" else float(method.split("@", 1)[1])
+        pred = PredictionLoss.from_data(model, E_tr, U_tr)
+        scale_pred = max(pred.value(theta0), 1e-300)
+        scale_ctrl = plan_only_objective(model, theta0, scenarios, cost).value
+
+        def objective(th, _emp):
+            return cw_reg_objective(model, th, scenarios, cost, pred, lam, scale_pred, scale_ctrl)
+
+        return MethodSetup(objective, theta0, box, theta_only)
+    # diffctrl: θ plus log diag(Q), log diag(R), starting from the task weights
+    windows = task.diffctrl_windows(
+        E_tr, scenarios.W, scenarios.w_bar, cfg.refine.diffctrl.window_stride, cfg.uses_preview("diffctrl")
+    )
+    log_w = np.log(np.concatenate([np.diag(cost.Q), np.diag(cost.R)]))
+    radius = cfg.refine.diffctrl.log_weight_radius
+    start = np.concatenate([theta0, log_w])
+    full_box = Box(np.concatenate([box.lower, log_w - radius]), np.concatenate([box.upper, log_w + radius]))
+    n = model.state_dim
+
+    def split(params):
+        return params[:p], controller_cost(params[p : p + n], params[p + n :], cost.P)
+
+    def objective(params, _emp):
+        return diffctrl_loss(model, params, theta0, cost, windows)
+
+    return MethodSetup(objective, start, full_box, split)
+
+
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
-    methods = list(methods or cfg.refine.methods)
-    inputs = [ctx.scenarios_path]
-    todo = [m for m in methods if not ctx.up_to_date([ctx.refined_model_path(m), ctx.trace_path(m)], inputs)]
+    methods = list(methods or cfg.refine.all_methods)
+    data_methods = {"cw-reg", "diffctrl"}
+
+    def inputs_of(method):
+        extra = [ctx.trajectories_path] if base_method(method) in data_methods else []
+        return [ctx.scenarios_path, *extra]
+
+    todo = [m for m in methods if not ctx.up_to_date([ctx.refined_model_path(m), ctx.trace_path(m)], inputs_of(m))]
     for m in set(methods) - set(todo):
         ctx.log(f"refine {m}: up to date")
     if not todo:
@@ -50,10 +126,13 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     box = _box(ctx, theta0)
     deploy = deployment_scenarios(ctx)
     w_bar = scenarios.w_bar
+    cache = {}
 
-    def V(theta: np.ndarray) -> float:
-        # analytical reference only: never seen by the algorithm
-        return task.deployment_cost(theta, w_bar, deploy)
+    def training_data():
+        if "data" not in cache:
+            data = load_trajectories(ctx)
+            cache["data"] = task.model_coordinates(*data.split("train"))
+        return cache["data"]
 
     results = {}
     # Many small (n+m)-sized solves per iteration: multithreaded BLAS on 2 cores only adds
@@ -61,26 +140,17 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     with threadpool_limits(limits=1):
         for method in todo:
             started = time.perf_counter()
-            if method == "plan-only":
+            setup = _setup(ctx, method, scenarios, theta0, box, training_data)
 
-                def objective(th, _emp):
-                    return plan_only_objective(model, th, scenarios, cost)
-            else:
-
-                def objective(th, emp):
-                    return spc_surrogate(model, th, emp, scenarios, cost)
-
-            update = None
-            if method == "u-spc":
-
-                def update(th):
-                    emp = empirical_evaluation_parameter(model, th, scenarios, cost)
-                    return emp.theta_emp, emp.distance
+            def V(params, setup=setup):
+                # analytical reference only: never seen by the algorithm
+                theta, ctrl = setup.split(params)
+                return task.deployment_cost(theta, w_bar, deploy, controller_cost=ctrl)
 
             settings = RefineSettings(
                 iterations=cfg.refine.iterations,
                 step_size=cfg.refine.step_size,
-                tau=cfg.refine.tau if method == "u-spc" else 0,
+                tau=setup.tau,
                 lipschitz_samples=cfg.refine.lipschitz_samples,
             )
             K = settings.iterations
@@ -90,14 +160,15 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 if k % every == 0 or k == total:
                     ctx.log(f"refine {method}: iteration {k}/{total}")
 
+            emp0 = theta_emp0 if setup.start.size == theta0.size else setup.start
             res = projected_gradient(
-                objective,
-                theta0,
-                theta_emp0,
-                box,
+                setup.objective,
+                setup.start,
+                emp0,
+                setup.box,
                 settings,
                 ctx.rng(f"refine-{method}"),
-                update_theta_emp=update,
+                update_theta_emp=setup.update_theta_emp,
                 deployment_cost=V if deploy is not None else None,
                 progress=progress,
             )
@@ -112,14 +183,16 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 frame[f"theta{k}"] = res.thetas[:, k]
             updates = frame.loc[frame["theta_emp_updated"], "theta_emp_distance"]
             diag["theta_emp_update_distance_max"] = float(updates.max()) if len(updates) else None
+            theta_final, ctrl_final = setup.split(res.theta)
             # share of the self-evaluation F that is the input-independent spread term c(A) (DESIGN §4.2)
-            for label, th, k in (("initial", theta0, 0), ("final", res.theta, K)):
+            for label, th in (("initial", theta0), ("final", theta_final)):
                 c, _ = disturbance_spread_cost(model.matrices(th)[0], scenarios.deviations, cost)
-                diag[f"spread_share_{label}"] = c / float(res.trace["self_cost"][k])
+                self_cost = plan_only_objective(model, th, scenarios, cost).value
+                diag[f"spread_share_{label}"] = c / self_cost
             # θ_TPC outside Θ (physically inadmissible): refine starts from its projection
             diag["theta0_projection_distance"] = float(np.linalg.norm(box.project(theta0) - theta0))
-            diag["elapsed_s"] = time.perf_counter() - started
-            results[method] = (res, frame, diag, time.perf_counter() - started)
+            diag["theta_relative_change"] = float(np.linalg.norm(theta_final - theta0) / np.linalg.norm(theta0))
+            results[method] = (theta_final, ctrl_final, frame, diag, time.perf_counter() - started)
             ctx.log(
                 f"refine {method}: L̃ {diag['surrogate_initial']:.4g} -> {diag['surrogate_final']:.4g}, "
                 + (
@@ -127,22 +200,25 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                     if deploy
                     else ""
                 )
-                + f"boundary {diag['boundary_fraction_final']:.0%}"
+                + f"‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}, boundary {diag['boundary_fraction_final']:.0%}"
             )
     # write only after every method succeeded
-    for method, (res, frame, diag, elapsed) in results.items():
+    for method, (theta, ctrl, frame, diag, elapsed) in results.items():
         mp, tp = ctx.refined_model_path(method), ctx.trace_path(method)
-        write_npz(mp, theta=res.theta, names=np.array(model.names))
+        arrays = {"theta": theta, "names": np.array(model.names)}
+        if ctrl is not None:
+            arrays.update(q_diag=np.diag(ctrl.Q), r_diag=np.diag(ctrl.R))
+        write_npz(mp, **arrays)
         write_parquet(tp, frame)
         write_manifest(
             mp.parent,
             "refine",
             ctx.hash,
             ctx.seed,
-            inputs,
+            inputs_of(method),
             [mp, tp],
             time.perf_counter() - elapsed,  # this method's own wall time
             {"method": method, "diagnostics": diag, "box": cfg.refine.box.model_dump(exclude_none=True)},
         )
         ctx.log(f"refine {method}: wrote {mp} and {tp.name}")
-    return {m: r[2] for m, r in results.items()}
+    return {m: r[3] for m, r in results.items()}

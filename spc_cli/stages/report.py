@@ -44,7 +44,7 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
     for seed in seeds:
         ctx = RunContext.create(cfg, config_path, seed, data_root / cfg.experiment / f"seed-{seed}")
         metrics = {}
-        for method in cfg.evaluate.methods:
+        for method in _evaluated(cfg):
             path = ctx.metrics_path(method)
             require_artifact(path, ctx.hash, ctx.command("evaluate"))
             metrics[method] = json.loads(path.read_text())
@@ -60,8 +60,11 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
                 rows.append(
                     {"seed": seed, "method": method, "metric": metric, "value": np.nan if value is None else value}
                 )
+            for cond, cm in list((m.get("conditions") or {}).items())[1:]:
+                for metric in ("rmse", "cl_cost", "control_effort"):
+                    rows.append({"seed": seed, "method": method, "metric": f"{metric}@{cond}", "value": cm[metric]})
         if seed == seeds[0] and not has_truth:
-            for method in cfg.evaluate.methods:
+            for method in [m for m in cfg.evaluate.methods if m in FIGURE_METHODS]:
                 path = ctx.rollout_path(method)
                 require_artifact(path, ctx.hash, ctx.command("evaluate"))
                 frame = read_parquet(path, ["run", "t", "x0", "x1", "x2", "r0", "r1", "r2"])
@@ -86,6 +89,15 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
                 }
             )
     return pd.DataFrame(rows), pd.DataFrame(diag_rows), traces, rollouts, thetas
+
+
+#: controllers drawn in the trajectory figures (the rest are in the tables)
+FIGURE_METHODS = ("tpc", "cw-reg", "diffctrl", "f-spc", "u-spc", "tpc+preview", "tpc+dob")
+
+
+def _evaluated(cfg: ExperimentConfig) -> list[str]:
+    """The config's evaluated methods plus the CW-Reg λ sweep points."""
+    return [*cfg.evaluate.methods, *[m for m in cfg.refine.all_methods if m.startswith("cw-reg@")]]
 
 
 def _count(flags) -> str:
@@ -177,6 +189,31 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
     ]
     if "plan-only" in cfg.refine.methods:
         lines.append("- **plan-only**: the ablation minimizing mean_i F_i(U_i*(θ), θ), the self-evaluation alone.")
+    if "cw-reg" in cfg.refine.methods:
+        lines.append(
+            f"- **CW-Reg** (Remark 1): minimizes L_pred(θ)/L_pred(θ_TPC) + λ·F̄(θ)/F̄(θ_TPC), λ = {cfg.refine.cw_reg.lam:g}, "
+            "with L_pred the one-step prediction loss of eq. (init) and F̄ = mean_i F_i(U_i*(θ), θ); both terms are "
+            "normalized at θ_TPC so λ is dimensionless (the literal L_pred + λ'F̄ with λ' = λ·L_pred(θ_TPC)/F̄(θ_TPC)). "
+            "Same projected-gradient machinery and Θ."
+        )
+    if "diffctrl" in cfg.refine.methods:
+        lines.append(
+            "- **DiffCtrl** (Amos et al., 2018): learns θ and log diag(Q), log diag(R) (within "
+            f"±{cfg.refine.diffctrl.log_weight_radius:g} of the task weights' logs) by back-propagating through the "
+            "MPC layer the loss mean_s J_task(x_{0,s}, U_s*(θ, Q, R); θ_TPC, W_s): each window s starts at a recorded "
+            "state of a training trajectory, U_s* is the controller's QP solution there (input bounds included), and "
+            "the plan is scored with the task weights under θ_TPC driven by that window's recorded residuals W_s (the "
+            "data SPC uses, no more). Gradients by implicit differentiation of the QP's KKT conditions at the solution "
+            "with the active bounds held. Its controller keeps the learned weights at evaluation."
+        )
+    variants = [m for m in cfg.evaluate.methods if m not in rp.TABLE_I_METHODS and m not in ("plan-only", "oracle")]
+    if variants:
+        lines.append(
+            "- Ablations: **TPC+preview** is θ_TPC with exactly the preview and feedforward F-SPC and U-SPC get; "
+            "**… (no preview)** is the refined θ without it; **TPC+DOB** is θ_TPC with an online disturbance observer "
+            f"(offset-free MPC: the mean of the last {cfg.evaluate.dob_window} one-step residuals, held over the "
+            "horizon, with the same feedforward correction), which needs no memorized wind."
+        )
     if "oracle" in cfg.evaluate.methods:
         lines.append("- **oracle**: θ_true, with the same scenarios W̄.")
     lines += [
@@ -273,6 +310,7 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
         "",
         rp.metrics_table(results, list(cfg.evaluate.methods), METRICS),
         "",
+        *_sweep_section(cfg, results, ["deployment_cost", "V_rel_tpc", "pred_mse"]),
         "## What the numbers show",
         "",
         *[f"- {line}" for line in _findings(cfg, results, per_seed, diag)],
@@ -306,7 +344,7 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
     seeds = sorted(per_seed.seed.unique())
     rmse = per_seed[per_seed.metric == "rmse"].pivot(index="seed", columns="method", values="value")
     paper = rp.PAPER_TABLE_I
-    for method in [m for m in cfg.evaluate.methods if m != "tpc"]:
+    for method in [m for m in cfg.evaluate.methods if m in rp.TABLE_I_METHODS and m != "tpc"]:
         ours = _mean_of(results, method, "rmse") / _mean_of(results, "tpc", "rmse") - 1
         ours_cost = _mean_of(results, method, "cl_cost") / _mean_of(results, "tpc", "cl_cost") - 1
         line = (
@@ -322,7 +360,8 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         else:
             line += "."
         out.append(line)
-    best_pred = results[results.metric == "pred_mse"].sort_values("mean").method.iloc[0]
+    table = results[results.method.isin(rp.TABLE_I_METHODS)]
+    best_pred = table[table.metric == "pred_mse"].sort_values("mean").method.iloc[0]
     out.append(
         f"Lowest test one-step prediction MSE: {rp.METHOD_LABELS.get(best_pred, best_pred)}"
         + (" (as in the paper, TPC predicts best)." if best_pred == "tpc" else " (the paper has TPC lowest).")
@@ -346,18 +385,114 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         )
     if "eta_times_path_lipschitz" in diag:
         ratio = diag.eta_times_path_lipschitz.max()
-        out.append(
-            f"η = 1/L̂_∇ with L̂_∇ sampled over Θ: the largest gradient secant met along the path is {ratio:.1e} of "
-            "L̂_∇, so the theory's step rule is that much more cautious than the path needed; with it the "
-            f"{cfg.refine.iterations} iterations barely move θ."
-        )
+        if ratio < 1:
+            out.append(
+                f"η = 1/L̂_∇ with L̂_∇ sampled over Θ: the largest gradient secant met along any path is {ratio:.1e} of "
+                "L̂_∇, so the theory's step rule is that much more cautious than the paths needed."
+            )
+        else:
+            out.append(
+                f"η = 1/L̂_∇ with L̂_∇ sampled over Θ: a path met a gradient secant {ratio:.2g}× L̂_∇, so η exceeded "
+                "1/L_∇ there and Theorem 1's premise did not hold on that path."
+            )
     if moved:
+        out.append(f"The refined θ moved by at most {max(moved.values()):.1e} (relative) from θ_TPC.")
+    return out
+
+
+def _attribution(cfg, results) -> list[str]:
+    """Where the RMSE change from TPC comes from, computed from the ablation rows."""
+    methods = set(cfg.evaluate.methods)
+    out = []
+
+    def rm(method, cond=None):
+        return _mean_of(results, method, "rmse" if cond is None else f"rmse@{cond}")
+
+    def rel(a, b, cond=None):
+        return rm(a, cond) / rm(b, cond) - 1
+
+    if {"tpc", "tpc+preview"} <= methods:
         out.append(
-            f"With θ moved by at most {max(moved.values()):.1e} (relative) from θ_TPC, the SPC columns differ from "
-            "TPC mainly through the wind preview their MPC receives rather than through the refined θ; the ablation "
-            "that separates the two (TPC + preview) belongs to the baselines-and-ablations issue."
+            f"**The preview alone** (TPC+preview against TPC, same θ_TPC): RMSE {rel('tpc+preview', 'tpc'):+.1%}."
+        )
+    for spc in ("f-spc", "u-spc"):
+        if {spc, "tpc+preview"} <= methods:
+            line = (
+                f"**Refining θ, given the preview** ({rp.METHOD_LABELS[spc]} against TPC+preview): RMSE "
+                f"{rel(spc, 'tpc+preview'):+.1%}"
+            )
+            if f"{spc}-nopreview" in methods:
+                line += (
+                    f"; **refining θ without the preview** ({rp.METHOD_LABELS[spc]} (no preview) against TPC): "
+                    f"{rel(spc + '-nopreview', 'tpc'):+.1%}"
+                )
+            gain = rm("tpc") - rm(spc)
+            if abs(gain) > 0:
+                line += f". The preview accounts for {(rm('tpc') - rm('tpc+preview')) / gain:.0%} of {rp.METHOD_LABELS[spc]}'s RMSE change."
+            out.append(line)
+    conds = [c.name for c in cfg.evaluate.conditions]
+    random = next((c.name for c in cfg.evaluate.conditions if c.random_phase), None)
+    if random and "f-spc" in methods:
+        nominal_gain = -rel("f-spc", "tpc")
+        random_gain = -rel("f-spc", "tpc", random)
+        line = (
+            f"**With randomized gust phases** the time-aligned preview no longer matches the wind: F-SPC's RMSE "
+            f"reduction against TPC goes from {nominal_gain:+.1%} (nominal) to {random_gain:+.1%}"
+        )
+        if nominal_gain > 0:
+            line += f", so {max(random_gain, 0) / nominal_gain:.0%} of it survives"
+        if "tpc+dob" in methods:
+            cost = _mean_of(results, "tpc+dob", "cl_cost") / _mean_of(results, "tpc", "cl_cost") - 1
+            line += (
+                f". The observer (TPC+DOB, no memorized wind) changes RMSE by {rel('tpc+dob', 'tpc'):+.1%} "
+                f"nominally and {rel('tpc+dob', 'tpc', random):+.1%} with random phases, and the closed-loop cost "
+                f"by {cost:+.1%} nominally (see the per-seed spread in the ablation table)"
+            )
+        out.append(line + ".")
+    for cond in conds[1:]:
+        if cond == random:
+            continue
+        best = min((m for m in cfg.evaluate.methods), key=lambda m: rm(m, cond))
+        out.append(
+            f"Wind condition **{cond}**: lowest RMSE {rp.METHOD_LABELS.get(best, best)} ({rm(best, cond):.4g} m); "
+            f"TPC {rm('tpc', cond):.4g} m."
         )
     return out
+
+
+def _conditions_section(cfg, results) -> list[str]:
+    conds = [c.name for c in cfg.evaluate.conditions]
+    if len(conds) < 2:
+        return []
+    described = ", ".join(
+        f"{c.name} (wind × {c.wind_scale:g}{', random gust phases' if c.random_phase else ''})"
+        for c in cfg.evaluate.conditions
+    )
+    return [
+        "## Generalization: RMSE (m) under other winds",
+        "",
+        f"Evaluation conditions, training data unchanged: {described}.",
+        "",
+        rp.condition_table(results, list(cfg.evaluate.methods), conds),
+        "",
+    ]
+
+
+def _sweep_section(cfg, results, metrics) -> list[str]:
+    points = [m for m in cfg.refine.all_methods if m.startswith("cw-reg@")]
+    if not points:
+        return []
+    rows = sorted([(cfg.refine.cw_reg.lam, "cw-reg"), *[(float(m.split("@")[1]), m) for m in points]])
+    labels = rp.METRIC_LABELS if cfg.system.kind == "linear" else rp.TABLE_I_METRICS
+    head = "| λ | " + " | ".join(labels.get(m, m) for m in metrics) + " |"
+    lines = ["## Appendix: CW-Reg λ sweep (nominal condition)", "", head, "|---|" + "---|" * len(metrics)]
+    for lam, name in rows:
+        cells = []
+        for metric in metrics:
+            r = results[(results.method == name) & (results.metric == metric)]
+            cells.append(rp.format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "n/a")
+        lines.append(f"| {lam:g} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
 
 
 def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs) -> list[str]:
@@ -366,7 +501,7 @@ def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs) -> 
     methods = list(cfg.evaluate.methods)
     _save_figure(rp.figure_trajectories({m: runs[0] for m, runs in rollouts.items()}), figs / "trajectories.png")
     _save_figure(rp.figure_position_error(rollouts, cfg.system.dt_s), figs / "position_error.png")
-    table_methods = rp.TABLE_I_METHODS + [m for m in methods if m not in rp.TABLE_I_METHODS]
+    ablations = [m for m in methods if m not in rp.TABLE_I_METHODS]
     s = cfg.system
     nominal = nominal_theta(s.mass_kg, s.attitude_lag_s, s.dt_s, s.gravity_m_s2)
     cols = ["nominal physics", *[rp.METHOD_LABELS.get(m, m) for m in thetas]]
@@ -399,9 +534,18 @@ def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs) -> 
         "",
         "## Table I: ours",
         "",
-        rp.table_one(results, table_methods),
+        rp.table_one(results, rp.TABLE_I_METHODS),
         "",
-        "CW-Reg and DiffCtrl are 'not run': they are built in the baselines issue.",
+        "## Ablations (same metrics)",
+        "",
+        rp.table_one(results, ablations) if ablations else "none configured",
+        "",
+        "## Where the change from TPC comes from",
+        "",
+        *[f"- {line}" for line in _attribution(cfg, results)],
+        "",
+        *_conditions_section(cfg, results),
+        *_sweep_section(cfg, results, ["rmse", "cl_cost", "pred_mse"]),
         "",
         "## Table I: the paper's numbers (quoted for comparison, not produced here)",
         "",

@@ -55,6 +55,7 @@ def build_task(config) -> Task:
             n_closed_loop=cl.n_runs,
             u_bounds=config.input_bounds(),
             fast_path=cl.fast_path,
+            dob_window=config.evaluate.dob_window,
         )
     params = QuadrotorParams(
         mass_kg=s.mass_kg,
@@ -86,4 +87,5 @@ def build_task(config) -> Task:
         excitation_std=_excitation(config, 3),
         initial_std=initial_std,
         fast_path=config.evaluate.closed_loop.fast_path,
+        dob_window=config.evaluate.dob_window,
     )

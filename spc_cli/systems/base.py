@@ -132,8 +132,7 @@ class Flight:
     Attributes
     ----------
     X : (T+1, n) plant states; U : (T, m) applied inputs; R : (T+1, n) reference states;
-    E : (T+1, n) tracking error X − R; dU : (T, m) input deviation from the nominal feedforward;
-    statuses : QP status name -> count; solve_time_s : Clarabel's own time.
+    E : (T+1, n) tracking error X − R; dU : (T, m) input deviation from the nominal feedforward.
     """
 
     X: np.ndarray
@@ -141,6 +140,13 @@ class Flight:
     R: np.ndarray
     E: np.ndarray
     dU: np.ndarray
+
+
+@dataclass
+class ClosedLoopBatch:
+    """Closed-loop runs of one controller: the flights and the QP statuses over all of them."""
+
+    flights: list[Flight]
     statuses: dict
     solve_time_s: float
 
@@ -172,8 +178,24 @@ class Task(Protocol):
 
     def deployment_scenarios(self, rng: np.random.Generator): ...
 
-    def deployment_cost(self, theta: np.ndarray, w_bar: np.ndarray, scenarios) -> float | None: ...
+    def deployment_cost(
+        self, theta: np.ndarray, w_bar: np.ndarray, scenarios, controller_cost=None
+    ) -> float | None: ...
 
     def closed_loop_cases(self, test_X: np.ndarray, scenarios) -> list: ...
 
-    def closed_loop(self, theta: np.ndarray, w_bar: np.ndarray | None, case) -> Flight: ...
+    def closed_loop(
+        self,
+        theta: np.ndarray,
+        cases: list,
+        mode: str = "none",
+        w_bar: np.ndarray | None = None,
+        controller_cost=None,
+        condition=None,
+    ) -> ClosedLoopBatch:
+        """Run the MPC of model θ on the plant for every case; ``mode`` is none, preview or dob."""
+        ...
+
+    def diffctrl_windows(self, E_train: np.ndarray, W_train: np.ndarray, w_bar: np.ndarray, stride: int, preview: bool):
+        """DiffCtrl's training windows (a :class:`~spc_cli.diffctrl.DiffCtrlWindows`)."""
+        ...

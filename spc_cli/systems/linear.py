@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import AffineParametricModel, Flight, Policy
+from .base import AffineParametricModel, ClosedLoopBatch, Flight, Policy
 
-__all__ = ["AR1Disturbance", "LinearPlant", "LinearBenchmark", "full_linear_model"]
+__all__ = ["AR1Disturbance", "LinearPlant", "LinearBenchmark", "ResidualObserver", "full_linear_model"]
 
 
 @dataclass(frozen=True)
@@ -145,6 +145,7 @@ class LinearBenchmark:
     n_closed_loop: int
     u_bounds: tuple[np.ndarray, np.ndarray] | None
     fast_path: bool = True
+    dob_window: int = 10
 
     def __post_init__(self) -> None:
         n, m = self.plant.B.shape
@@ -180,33 +181,91 @@ class LinearBenchmark:
             self.plant.sample_disturbances(rng, self.n_deploy, self.horizon),
         )
 
-    def deployment_cost(self, theta, w_bar, scenarios) -> float:
+    def deployment_cost(self, theta, w_bar, scenarios, controller_cost=None) -> float:
         from ..metrics import deployment_cost
 
-        return deployment_cost(self.plant, *self.model.matrices(theta), self.cost, w_bar, *scenarios)
+        A, B = self.model.matrices(theta)
+        return deployment_cost(self.plant, A, B, self.cost, w_bar, *scenarios, controller_cost=controller_cost)
+
+    def diffctrl_windows(self, E_train, W_train, w_bar, stride, preview):
+        """DiffCtrl's training windows: each whole training trajectory, unconstrained like V's U*."""
+        from ..diffctrl import DiffCtrlWindows
+
+        return DiffCtrlWindows(
+            x0=E_train[:, 0], W=W_train, preview=np.broadcast_to(w_bar, W_train.shape).copy() if preview else None
+        )
 
     def closed_loop_cases(self, test_X, scenarios):
         x0, W = scenarios
         runs = min(self.n_closed_loop, x0.shape[0])
         return [(x0[r], W[r]) for r in range(runs)]
 
-    def closed_loop(self, theta, w_bar, case):
-        """Receding-horizon Clarabel MPC on the true plant; the preview is W̄ (zero past T) or none."""
+    def closed_loop(self, theta, cases, mode="preview", w_bar=None, controller_cost=None, condition=None):
+        """Receding-horizon Clarabel MPC on the true plant for a batch of cases (x0, W_true).
+
+        mode: ``preview`` plans with W̄ (zero past T), ``none`` with no disturbance, ``dob`` with
+        the mean of the last ``dob_window`` one-step residuals held over the horizon (offset-free MPC).
+        controller_cost: the controller's own weights (DiffCtrl); the task cost otherwise.
+        """
         from ..mpc import LinearMPC, run_closed_loop
 
+        if condition is not None and not condition.is_nominal:
+            raise ValueError("linear benchmarks have no wind conditions")
         A, B = self.model.matrices(theta)
-        N = self.mpc_horizon
+        N, T = self.mpc_horizon, self.horizon
         n = A.shape[0]
-        preview = np.zeros((self.horizon + N, n))
-        if w_bar is not None:
-            preview[: self.horizon] = w_bar
-        mpc = LinearMPC(A, B, self.cost, N, with_bounds=self.u_bounds is not None, fast_path=self.fast_path)
-        lo, hi = self.u_bounds if self.u_bounds is not None else (None, None)
-        x0, W = case
-        res = run_closed_loop(
-            lambda policy: self.plant.simulate(x0[None, :], policy, W[None]),
-            mpc,
-            lambda t, x: (x, preview[t : t + N], lo, hi),
+        preview = np.zeros((T + N, n))
+        if mode == "preview":
+            preview[:T] = w_bar
+        mpc = LinearMPC(
+            A, B, controller_cost or self.cost, N, with_bounds=self.u_bounds is not None, fast_path=self.fast_path
         )
-        R = np.zeros_like(res.X)
-        return Flight(X=res.X, U=res.U, R=R, E=res.X, dU=res.U, statuses=res.statuses, solve_time_s=res.solve_time_s)
+        lo, hi = self.u_bounds if self.u_bounds is not None else (None, None)
+        X0 = np.stack([c[0] for c in cases])
+        W = np.stack([c[1] for c in cases])
+        observer = ResidualObserver(A, B, self.dob_window, X0.shape[0], n) if mode == "dob" else None
+
+        def problem(t, X):
+            if observer is not None:
+                d = observer.update(t, X)
+                return X, np.repeat(d[:, None, :], N, axis=1), lo, hi
+            return X, (preview[t : t + N] if mode == "preview" else None), lo, hi
+
+        def to_input(t, U0):
+            if observer is not None:
+                observer.applied(U0)
+            return U0
+
+        res = run_closed_loop(lambda policy: self.plant.simulate(X0, policy, W), mpc, problem, to_input)
+        flights = [
+            Flight(X=res.X[r], U=res.U[r], R=np.zeros_like(res.X[r]), E=res.X[r], dU=res.U[r])
+            for r in range(X0.shape[0])
+        ]
+        return ClosedLoopBatch(flights=flights, statuses=res.statuses, solve_time_s=res.solve_time_s)
+
+
+class ResidualObserver:
+    """Disturbance observer of offset-free MPC: the mean of the last ``window`` one-step residuals.
+
+    ``d_t = mean_{k} (e_k − A e_{k−1} − B δu_{k−1})`` over the last ``window`` steps, in the
+    model's coordinates; zero before the first step.
+    """
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, window: int, runs: int, n: int):
+        self.A, self.B, self.window = A, B, window
+        self.history: list[np.ndarray] = []
+        self.prev_e: np.ndarray | None = None
+        self.prev_du: np.ndarray | None = None
+        self.runs, self.n = runs, n
+
+    def update(self, t: int, e: np.ndarray) -> np.ndarray:
+        if self.prev_e is not None:
+            self.history.append(e - self.prev_e @ self.A.T - self.prev_du @ self.B.T)
+            self.history = self.history[-self.window :]
+        self.prev_e = e.copy()
+        if not self.history:
+            return np.zeros((self.runs, self.n))
+        return np.mean(self.history, axis=0)
+
+    def applied(self, du: np.ndarray) -> None:
+        self.prev_du = du.copy()

@@ -16,10 +16,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import AffineParametricModel, Flight
+from .base import AffineParametricModel, ClosedLoopBatch, Flight
 from .references import GRAVITY_M_S2
 
-__all__ = ["QuadrotorParams", "Wind", "QuadrotorPlant", "QuadrotorTracking", "quadrotor_error_model", "nominal_theta"]
+__all__ = [
+    "QuadrotorParams",
+    "Wind",
+    "QuadrotorPlant",
+    "QuadrotorTracking",
+    "WindCondition",
+    "quadrotor_error_model",
+    "nominal_theta",
+]
 
 STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "roll", "pitch")
 INPUT_NAMES = ("roll_cmd", "pitch_cmd", "thrust")
@@ -227,6 +235,7 @@ class QuadrotorTracking:
     excitation_std: np.ndarray
     initial_std: np.ndarray
     fast_path: bool = True
+    dob_window: int = 10
 
     def __post_init__(self) -> None:
         from .references import feedforward_from_acceleration
@@ -285,67 +294,130 @@ class QuadrotorTracking:
         """Closed-loop metrics start from the test flights' initial conditions."""
         return [x0 for x0 in test_X[:, 0]]
 
-    def preview_references(self, theta: np.ndarray, w_bar: np.ndarray):
-        """Wind preview in the prediction model and in the feedforward tilt reference.
+    def shifted_references(self, A: np.ndarray, B: np.ndarray, w_window: np.ndarray, t: int):
+        """Disturbance estimate in the prediction model and in the feedforward tilt reference.
 
-        The estimated wind acceleration is the mean residual of the velocity rows / dt,
-        time-aligned. Feedforward roll/pitch/thrust are recomputed to cancel it
-        (``f = a_ref + g e3 − â_w``), the attitude reference follows them, and the
-        preview in the shifted coordinates is ``w̄_t + A Δr_t + B Δu_t − Δr_{t+1}``
-        so the linear model's prediction is unchanged by the change of coordinates.
+        For the window t..t+N, the estimated wind acceleration is the velocity rows of the
+        disturbance estimate / dt. Feedforward roll, pitch and thrust are recomputed to cancel
+        it (``f = a_ref + g e3 − â_w``), the attitude reference follows them, and the preview
+        in the shifted coordinates is ``w_k + A Δr_k + B Δu_k − Δr_{k+1}``, so the linear
+        model's prediction is unchanged by the change of coordinates.
+
+        Parameters
+        ----------
+        A, B : model matrices; w_window : (R, N+1, 8) disturbance estimate per run for steps t..t+N;
+        t : first step of the window.
 
         Returns
         -------
-        r_w : (T+N+1, 8) reference, u_ff_w : (T+N+1, 3) feedforward, preview : (T+N, 8).
+        r_w : (R, N+1, 8) reference; u_ff_w : (R, N+1, 3) feedforward; preview : (R, N, 8).
         """
         from .references import feedforward_from_acceleration
 
-        A, B = self.model.matrices(theta)
-        steps = self.r.shape[0]
-        dt = self.plant.params.dt_s
-        w_pad = np.vstack([w_bar, np.repeat(w_bar[-1:], steps - w_bar.shape[0], axis=0)])
-        wind_acc = w_pad[:, 3:6] / dt
+        K = w_window.shape[1]
+        acc = self.reference.acceleration[t : t + K]
         roll, pitch, thrust = feedforward_from_acceleration(
-            self.reference.acceleration, self.plant.params.mass_kg, extra_acceleration=wind_acc
+            acc, self.plant.params.mass_kg, extra_acceleration=w_window[..., 3:6] / self.plant.params.dt_s
         )
         u_ff_w = np.stack([roll, pitch, thrust], -1)
-        r_w = self.r.copy()
-        r_w[:, 6], r_w[:, 7] = roll, pitch
-        dr, du = r_w - self.r, u_ff_w - self.u_ff
-        preview = w_pad[:-1] + dr[:-1] @ A.T + du[:-1] @ B.T - dr[1:]
+        r_w = np.broadcast_to(self.r[t : t + K], w_window.shape).copy()
+        r_w[..., 6], r_w[..., 7] = roll, pitch
+        dr, du = r_w - self.r[t : t + K], u_ff_w - self.u_ff[t : t + K]
+        preview = w_window[:, :-1] + dr[:, :-1] @ A.T + du[:, :-1] @ B.T - dr[:, 1:]
         return r_w, u_ff_w, preview
 
-    def closed_loop(self, theta, w_bar, case):
-        """One test flight under Clarabel MPC (horizon N, plant input bounds) on the true plant."""
+    def diffctrl_windows(self, E_train, W_train, w_bar, stride, preview):
+        """DiffCtrl's training windows: MPC-horizon stretches of every training flight, every ``stride`` steps.
+
+        Each window starts at a recorded error state, carries that flight's recorded residuals, and
+        has the plant's input bounds around the nominal feedforward, like the MPC at that step.
+        """
+        from ..diffctrl import DiffCtrlWindows
+
+        N = self.mpc_horizon
+        starts = range(0, self.horizon - N + 1, stride)
+        x0 = np.concatenate([E_train[:, t] for t in starts])
+        W = np.concatenate([W_train[:, t : t + N] for t in starts])
+        reps = E_train.shape[0]
+        lower = np.concatenate([np.repeat((self.u_lower - self.u_ff[t : t + N])[None], reps, 0) for t in starts])
+        upper = np.concatenate([np.repeat((self.u_upper - self.u_ff[t : t + N])[None], reps, 0) for t in starts])
+        prev = np.concatenate([np.repeat(w_bar[None, t : t + N], reps, 0) for t in starts]) if preview else None
+        return DiffCtrlWindows(x0=x0, W=W, preview=prev, lower=lower, upper=upper)
+
+    def closed_loop(self, theta, cases, mode="none", w_bar=None, controller_cost=None, condition=None):
+        """Test flights under Clarabel MPC (horizon N, plant input bounds) on the true plant, as one batch.
+
+        mode: ``none`` (nominal reference and feedforward, no disturbance in the model),
+        ``preview`` (the time-aligned mean training residual W̄, as the paper's SPC MPC), or
+        ``dob`` (an online disturbance observer: the mean of the last ``dob_window`` residuals,
+        held over the horizon, with the same feedforward correction as the preview).
+        condition: a :class:`WindCondition` for the plant's wind (the models are unchanged).
+        """
         from ..mpc import LinearMPC, run_closed_loop
+        from .linear import ResidualObserver
 
         A, B = self.model.matrices(theta)
         N, T = self.mpc_horizon, self.horizon
-        if w_bar is None:
-            r, u_ff, preview = self.r, self.u_ff, None
-        else:
-            r, u_ff, preview = self.preview_references(theta, w_bar)
-        lo = self.u_lower - u_ff
-        hi = self.u_upper - u_ff
-        mpc = LinearMPC(A, B, self.cost, N, with_bounds=True, fast_path=self.fast_path)
-        x0 = np.asarray(case)
+        X0 = np.stack([np.asarray(c) for c in cases])
+        R = X0.shape[0]
+        plant = self.plant if condition is None else condition.apply(self.plant, R)
+        mpc = LinearMPC(A, B, controller_cost or self.cost, N, with_bounds=True, fast_path=self.fast_path)
+        if mode == "preview":
+            steps = self.r.shape[0]
+            w_pad = np.vstack([w_bar, np.repeat(w_bar[-1:], steps - w_bar.shape[0], axis=0)])
+        observer = ResidualObserver(A, B, self.dob_window, R, 8) if mode == "dob" else None
+        current = {}
 
-        def problem(t, x):
-            return x - r[t], (None if preview is None else preview[t : t + N]), lo[t : t + N], hi[t : t + N]
+        def problem(t, X):
+            e = X - self.r[t]
+            if mode == "none":
+                current["u_ff"] = self.u_ff[t]
+                return e, None, self.u_lower - self.u_ff[t : t + N], self.u_upper - self.u_ff[t : t + N]
+            if mode == "preview":
+                w_window = w_pad[None, t : t + N + 1]
+            else:
+                w_window = np.repeat(observer.update(t, e)[:, None, :], N + 1, axis=1)
+            r_w, u_ff_w, preview = self.shifted_references(A, B, w_window, t)
+            current["u_ff"] = u_ff_w[:, 0]
+            lo = self.u_lower - u_ff_w[:, :-1]
+            hi = self.u_upper - u_ff_w[:, :-1]
+            return X - r_w[:, 0], preview, lo, hi
 
-        res = run_closed_loop(
-            lambda policy: self.plant.simulate(x0[None, :], policy, T),
-            mpc,
-            problem,
-            lambda t, du: np.clip(u_ff[t] + du, self.u_lower, self.u_upper),  # clip only trims solver tolerance
-        )
-        R = self.r[: T + 1]
-        return Flight(
-            X=res.X,
-            U=res.U,
-            R=R,
-            E=res.X - R,
-            dU=res.U - self.u_ff[:T],
-            statuses=res.statuses,
-            solve_time_s=res.solve_time_s,
-        )
+        def to_input(t, dU0):
+            u = np.clip(current["u_ff"] + dU0, self.u_lower, self.u_upper)  # clip trims solver tolerance only
+            if observer is not None:
+                observer.applied(u - self.u_ff[t])
+            return u
+
+        res = run_closed_loop(lambda policy: plant.simulate(X0, policy, T), mpc, problem, to_input)
+        Rf = self.r[: T + 1]
+        flights = [Flight(X=res.X[r], U=res.U[r], R=Rf, E=res.X[r] - Rf, dU=res.U[r] - self.u_ff[:T]) for r in range(R)]
+        return ClosedLoopBatch(flights=flights, statuses=res.statuses, solve_time_s=res.solve_time_s)
+
+
+@dataclass(frozen=True)
+class WindCondition:
+    """An evaluation condition for the wind (the training data are unchanged).
+
+    Attributes
+    ----------
+    name : label in the tables; wind_scale : factor on the mean and gust amplitudes;
+    random_phase : draw the gust phases of each flight uniformly in [0, 2π) from ``seed``.
+    """
+
+    name: str
+    wind_scale: float = 1.0
+    random_phase: bool = False
+    seed: int = 0
+
+    @property
+    def is_nominal(self) -> bool:
+        return self.wind_scale == 1.0 and not self.random_phase
+
+    def apply(self, plant: QuadrotorPlant, runs: int) -> QuadrotorPlant:
+        wind = plant.wind
+        phase = wind.phase_rad
+        if self.random_phase:
+            phase = np.random.default_rng(self.seed).uniform(0.0, 2 * np.pi, size=(runs, 3))
+        new = Wind(wind.mean_n * self.wind_scale, wind.amplitude_n * self.wind_scale, wind.frequency_hz, phase)
+        return QuadrotorPlant(plant.params, new, plant.measurement_noise_std)

@@ -1,0 +1,186 @@
+"""DiffCtrl baseline: differentiable MPC in the sense of Amos et al. (2018).
+
+The controller is the box-constrained finite-horizon LQ-MPC with learnable
+dynamics θ and learnable diagonal weights (log scale). Its loss back-propagates
+a fixed task cost through the optimization layer:
+
+.. math:: \\mathcal L(θ, q, r) = \\frac{1}{S} \\sum_s J_{task}\\bigl(x_{0,s}, U_s^*(θ, q, r); θ_{TPC}, W_s\\bigr),
+
+where each window s is a stretch of a training trajectory (its recorded
+initial state and recorded residuals W_s), ``U_s^*`` is the controller's QP
+solution from that state, and the plan is scored under the identified model
+θ_TPC driven by the window's own residuals with the task weights: the same
+data SPC uses, and no more.
+
+Gradients are exact: implicit differentiation of the QP's KKT conditions at
+the solution, with the active input bounds held (strict complementarity
+assumed): ``dU_free = −H_ff⁻¹ ∂_p(∇_U J)_free``, ``dU_active = 0``, applied as
+an adjoint ``v = [H_ff⁻¹ ∂L/∂U_free; 0]`` and a directional derivative of
+``∇_U J · v`` in (θ, q, r).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .errors import NumericalError
+from .lq import QuadraticCost, costate, dense_lq_matrices, lq_cost, riccati_factor, rollout, solve_affine_lq
+from .surrogates import SurrogateEvaluation
+from .systems.base import AffineParametricModel
+
+__all__ = ["DiffCtrlWindows", "controller_cost", "box_qp_solution", "diffctrl_loss"]
+
+#: Clarabel's solution within this of a bound starts that bound as active; the active-set loop corrects it
+ACTIVE_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class DiffCtrlWindows:
+    """Training windows of the DiffCtrl loss.
+
+    Attributes
+    ----------
+    x0 : (S, n) recorded states where each window starts.
+    W : (S, N, n) the recorded residuals over the window (what the world adds).
+    preview : (S, N, n) disturbance preview each window's controller plans with, or None.
+    lower, upper : (S, N, m) input bounds of each window's QP, or None (unconstrained).
+    """
+
+    x0: np.ndarray
+    W: np.ndarray
+    preview: np.ndarray | None = None
+    lower: np.ndarray | None = None
+    upper: np.ndarray | None = None
+
+    @property
+    def horizon(self) -> int:
+        return self.W.shape[1]
+
+
+def controller_cost(log_q: np.ndarray, log_r: np.ndarray, P: np.ndarray) -> QuadraticCost:
+    """Diagonal Q = diag(exp log_q), R = diag(exp log_r) with the fixed terminal weight P."""
+    return QuadraticCost(np.diag(np.exp(log_q)), np.diag(np.exp(log_r)), P)
+
+
+def box_qp_solution(
+    A: np.ndarray,
+    B: np.ndarray,
+    cost: QuadraticCost,
+    x0: np.ndarray,
+    w: np.ndarray | None,
+    lower: np.ndarray | None,
+    upper: np.ndarray | None,
+    dense=None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact solution of one box-constrained LQ-MPC QP and its active set.
+
+    The unconstrained Riccati solution is returned when it is feasible (it is then the
+    optimum). Otherwise Clarabel finds the active set and the solution is polished by
+    solving the reduced KKT system exactly, with a KKT sign check on the multipliers.
+
+    Returns
+    -------
+    U : (N, m); active : (N, m) bool.
+    """
+    from .mpc import LinearMPC
+
+    N, m = (w.shape[0] if w is not None else lower.shape[0]), B.shape[1]
+    factor = riccati_factor(A, B, cost, N)
+    U, _ = solve_affine_lq(factor, x0[None, :], w=w)
+    U = U[0]
+    if lower is None or (np.all(U >= lower) and np.all(U <= upper)):
+        return U, np.zeros((N, m), dtype=bool)
+    mpc = LinearMPC(A, B, cost, N, with_bounds=True)
+    U = mpc.solve(x0, w, lower, upper).U
+    H, Gx, Phi, Ew, Qbar = dense if dense is not None else dense_lq_matrices(A, B, cost, N)
+    free_state = Phi @ x0 + (Ew @ w.ravel() if w is not None else 0.0)
+    g = 2.0 * Gx.T @ Qbar @ free_state
+    lo, hi = lower.ravel(), upper.ravel()
+    # start from Clarabel's active set, then a primal-dual active-set loop to the exact KKT point
+    at_lo = np.abs(U.ravel() - lo) < ACTIVE_TOL
+    at_hi = (np.abs(U.ravel() - hi) < ACTIVE_TOL) & ~at_lo
+    for _ in range(4 * N * m):
+        active = at_lo | at_hi
+        u = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+        f = ~active
+        if f.any():
+            u[f] = np.linalg.solve(H[np.ix_(f, f)], -(g[f] + H[np.ix_(f, active)] @ u[active]))
+        grad = H @ u + g
+        scale = 1e-9 * max(1.0, np.abs(grad).max())
+        wrong_lo = at_lo & (grad < -scale)  # the cost wants to move up from a lower bound: release
+        wrong_hi = at_hi & (grad > scale)
+        over = f & (u > hi + 1e-12)
+        under = f & (u < lo - 1e-12)
+        if not (wrong_lo.any() or wrong_hi.any() or over.any() or under.any()):
+            return u.reshape(N, m), active.reshape(N, m)
+        at_lo = (at_lo & ~wrong_lo) | under
+        at_hi = (at_hi & ~wrong_hi) | over
+    raise NumericalError("DiffCtrl: no exact KKT point found for a box-constrained QP (active-set loop did not settle)")
+
+
+def diffctrl_loss(
+    model: AffineParametricModel,
+    params: np.ndarray,
+    theta_world: np.ndarray,
+    task_cost: QuadraticCost,
+    windows: DiffCtrlWindows,
+) -> SurrogateEvaluation:
+    """DiffCtrl loss and its exact gradient in ``params = [θ (p), log q (n), log r (m)]``.
+
+    Parameters
+    ----------
+    model : parametric model of the controller's dynamics.
+    params : (p + n + m,).
+    theta_world : (p,) θ_TPC, the model that scores the plans together with the recorded residuals.
+    task_cost : the fixed task weights (also supplies the controller's terminal weight P).
+    windows : training windows.
+    """
+    p, n, m = model.n_params, model.state_dim, model.input_dim
+    theta, log_q, log_r = params[:p], params[p : p + n], params[p + n :]
+    A, B = model.matrices(theta)
+    ctrl = controller_cost(log_q, log_r, task_cost.P)
+    S, N = windows.x0.shape[0], windows.horizon
+    w = windows.preview
+    # controller solutions: batched Riccati where feasible, polished QP elsewhere
+    factor = riccati_factor(A, B, ctrl, N)
+    U, X = solve_affine_lq(factor, windows.x0, w=w)
+    active = np.zeros(U.shape, dtype=bool)
+    if windows.lower is not None:
+        dense = None
+        for s in range(S):
+            if np.all(U[s] >= windows.lower[s]) and np.all(U[s] <= windows.upper[s]):
+                continue
+            dense = dense or dense_lq_matrices(A, B, ctrl, N)
+            ws = None if w is None else w[s]
+            U[s], active[s] = box_qp_solution(A, B, ctrl, windows.x0[s], ws, windows.lower[s], windows.upper[s], dense)
+        X = rollout(A, B, windows.x0, U, w)
+    # task loss under the world model with each window's recorded residuals
+    Aw, Bw = model.matrices(theta_world)
+    Xw = rollout(Aw, Bw, windows.x0, U, windows.W)
+    value = float(lq_cost(Xw, U, task_cost).mean())
+    mu = costate(Aw, Xw, task_cost)
+    lam = (2.0 * U @ task_cost.R + mu[:, 1:] @ Bw) / S  # ∂L/∂U_s
+    # adjoint v_s = [H_ff⁻¹ λ_f; 0]
+    if not active.any():
+        V, Xi = solve_affine_lq(factor, np.zeros_like(windows.x0), r=-0.5 * lam)
+    else:
+        V, _ = solve_affine_lq(factor, np.zeros_like(windows.x0), r=-0.5 * lam)
+        H = dense_lq_matrices(A, B, ctrl, N)[0]
+        for s in np.flatnonzero(active.reshape(S, -1).any(axis=1)):
+            f = ~active[s].ravel()
+            v = np.zeros(N * m)
+            v[f] = scipy.linalg.solve(H[np.ix_(f, f)], lam[s].ravel()[f], assume_a="pos")
+            V[s] = v.reshape(N, m)
+        Xi = rollout(A, B, np.zeros_like(windows.x0), V, None)
+    # φ = Σ_s ∇_U J_ctrl(U_s; θ, q, r) · v_s at fixed (U, v); dL/dparams = −∇φ
+    alpha = costate(A, X, ctrl)
+    beta = costate(A, Xi, ctrl)
+    dA = np.einsum("sti,stj->ij", alpha[:, 1:], Xi[:, :-1]) + np.einsum("sti,stj->ij", beta[:, 1:], X[:, :-1])
+    dB = np.einsum("sti,stj->ij", alpha[:, 1:], V) + np.einsum("sti,stj->ij", beta[:, 1:], U)
+    dQ = 2.0 * np.einsum("sti,sti->i", X[:, 1:-1], Xi[:, 1:-1])  # stage weights act on x_1..x_{N-1}
+    dR = 2.0 * np.einsum("sti,sti->i", U, V)
+    grad = -np.concatenate([model.chain_gradient(dA, dB), dQ * np.exp(log_q), dR * np.exp(log_r)])
+    return SurrogateEvaluation(value=value, gradient=grad, self_cost=value)
