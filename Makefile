@@ -14,7 +14,7 @@ SOURCES := $(shell find spc_cli -name '*.py' 2>/dev/null)
 # (stages skip themselves unless a computing module changed; see artifacts.code_hash)
 
 .DEFAULT_GOAL := help
-.PHONY: help venv test test-all lint smoke reproduce clean
+.PHONY: help venv test test-all lint smoke reproduce bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-12s %s\n", $$1, $$2}'
@@ -47,6 +47,9 @@ include pipelines/quadrotor.mk
 JOBS ?= 2
 reproduce: $(STAMP) ## run every experiment in pipelines/ and write reports/
 	$(MAKE) --no-print-directory --jobs=$(JOBS) --output-sync=target $(REPORTS)
+
+bench: $(STAMP) ## time the hot paths side by side; writes reports/bench/ (run after reproduce for stage times)
+	$(SPC) bench --out reports/bench
 
 clean: ## remove data/ and the venv (reports/ is committed output and stays)
 	rm -rf $(DATA) $(VENV) .pytest_cache .ruff_cache

@@ -57,13 +57,14 @@ class RiccatiFactor:
     ----------
     S : (T+1, n, n) value-function Hessians, ``S[T] = P``.
     K : (T, m, n) feedback gains, ``u_t = -K_t x_t - k_t``.
-    G_cho : list of T Cholesky factors of ``G_t = R + B^T S_{t+1} B``.
+    G_inv : (T, m, m) inverses of ``G_t = R + B^T S_{t+1} B`` (m×m, positive definite; formed once
+        from a Cholesky factor so the many batched affine solves are plain matrix products).
     A, B : the dynamics the factor was computed for.
     """
 
     S: np.ndarray
     K: np.ndarray
-    G_cho: list
+    G_inv: np.ndarray
     A: np.ndarray
     B: np.ndarray
 
@@ -90,22 +91,22 @@ def riccati_factor(A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon: i
         raise ShapeError(f"A must be ({n}, {n}) to match B {B.shape}, got {A.shape}")
     S = np.empty((horizon + 1, n, n))
     K = np.empty((horizon, m, n))
-    chol = [None] * horizon
+    G_inv = np.empty((horizon, m, m))
     S[horizon] = cost.P
     for t in range(horizon - 1, -1, -1):
         SB = S[t + 1] @ B
         G = cost.R + B.T @ SB
         try:
-            c = scipy.linalg.cho_factor(G, check_finite=False)
+            L_inv = np.linalg.inv(np.linalg.cholesky(G))  # numpy's small-matrix path: less call overhead
         except np.linalg.LinAlgError as exc:
             raise NumericalError(f"Riccati step t={t}: R + B'SB is not positive definite") from exc
-        chol[t] = c
-        K[t] = scipy.linalg.cho_solve(c, SB.T @ A, check_finite=False)
+        G_inv[t] = L_inv.T @ L_inv
+        K[t] = G_inv[t] @ (SB.T @ A)
         St = cost.Q + A.T @ S[t + 1] @ (A - B @ K[t])
         S[t] = 0.5 * (St + St.T)
     if not np.all(np.isfinite(S)):
         raise NumericalError("Riccati recursion produced non-finite values")
-    return RiccatiFactor(S=S, K=K, G_cho=chol, A=A, B=B)
+    return RiccatiFactor(S=S, K=K, G_inv=G_inv, A=A, B=B)
 
 
 def solve_affine_lq(
@@ -159,7 +160,7 @@ def solve_affine_lq(
         rhs = Sw_s @ B
         if r is not None:
             rhs = rhs + r[:, t, :]
-        k[t] = scipy.linalg.cho_solve(factor.G_cho[t], rhs.T, check_finite=False).T
+        k[t] = rhs @ factor.G_inv[t]  # G_inv symmetric
         s_next = (Sw_s - k[t] @ (S[t + 1] @ B).T) @ A
     # forward pass
     X = np.empty((N, T + 1, n))
@@ -212,9 +213,9 @@ def lq_cost(X: np.ndarray, U: np.ndarray, cost: QuadraticCost) -> np.ndarray:
     -------
     (N,) costs.
     """
-    stage_x = np.einsum("ntj,jk,ntk->n", X[:, :-1], cost.Q, X[:, :-1])
-    stage_u = np.einsum("ntj,jk,ntk->n", U, cost.R, U)
-    terminal = np.einsum("nj,jk,nk->n", X[:, -1], cost.P, X[:, -1])
+    stage_x = np.sum((X[:, :-1] @ cost.Q) * X[:, :-1], axis=(1, 2))
+    stage_u = np.sum((U @ cost.R) * U, axis=(1, 2))
+    terminal = np.sum((X[:, -1] @ cost.P) * X[:, -1], axis=1)
     return stage_x + stage_u + terminal
 
 
@@ -254,8 +255,8 @@ def cost_gradient_wrt_dynamics(
     mu : (N, T+1, n) costate; ``∂J/∂u_t = 2 R u_t + B^T μ_{t+1}``.
     """
     mu = costate(A, X, cost)
-    dA = np.einsum("nti,ntj->ij", mu[:, 1:], X[:, :-1])
-    dB = np.einsum("nti,ntj->ij", mu[:, 1:], U)
+    dA = np.tensordot(mu[:, 1:], X[:, :-1], axes=([0, 1], [0, 1]))
+    dB = np.tensordot(mu[:, 1:], U, axes=([0, 1], [0, 1]))
     return dA, dB, mu
 
 

@@ -14,6 +14,7 @@ Every status is checked; the solution is read only when it is Solved.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -39,7 +40,8 @@ class MPCSolution:
     ----------
     U : (N, m) planned inputs; X : (N+1, n) planned states (X[0] = x0).
     status : Clarabel status name, or ``Unconstrained`` when the fast path gave the optimum;
-    iterations : interior-point iterations; solve_time_s : Clarabel's own solve time.
+    iterations : interior-point iterations; solve_time_s : Clarabel's own solve time;
+    solver_wall_s : wall time of the Clarabel call measured around it (0 on the fast path).
     """
 
     U: np.ndarray
@@ -47,6 +49,7 @@ class MPCSolution:
     status: str
     iterations: int
     solve_time_s: float
+    solver_wall_s: float = 0.0
 
     @property
     def fast_path(self) -> bool:
@@ -166,14 +169,23 @@ class LinearMPC:
                 return MPCSolution(U=U, X=X, status=UNCONSTRAINED, iterations=0, solve_time_s=0.0)
         b = self.rhs(x0, w_preview, u_lower, u_upper)
         self._solver.update(b=b)
+        started = time.perf_counter()
         sol = self._solver.solve()
+        wall = time.perf_counter() - started
         status = str(sol.status)
         if sol.status != clarabel.SolverStatus.Solved:
             raise SolverError(f"MPC QP not solved: status {status}", status=status)
         z = np.asarray(sol.x)
         U = z[: self._nu].reshape(self.horizon, self.m)
         X = np.vstack([x0, z[self._nu :].reshape(self.horizon, self.n)])
-        return MPCSolution(U=U, X=X, status=status, iterations=int(sol.iterations), solve_time_s=float(sol.solve_time))
+        return MPCSolution(
+            U=U,
+            X=X,
+            status=status,
+            iterations=int(sol.iterations),
+            solve_time_s=float(sol.solve_time),
+            solver_wall_s=wall,
+        )
 
 
 @dataclass

@@ -112,7 +112,9 @@ def scenario_optimal_control(
     return solve_affine_lq(factor, x0, w=w_bar)
 
 
-def disturbance_spread_cost(A: np.ndarray, deviations: np.ndarray, cost: QuadraticCost) -> tuple[float, np.ndarray]:
+def disturbance_spread_cost(
+    A: np.ndarray, deviations: np.ndarray, cost: QuadraticCost, with_gradient: bool = True
+) -> tuple[float, np.ndarray | None]:
     """``c(A) = mean_j J(0, 0; A, W_j - W̄)`` and its gradient in A (DESIGN §4.2).
 
     Parameters
@@ -127,6 +129,8 @@ def disturbance_spread_cost(A: np.ndarray, deviations: np.ndarray, cost: Quadrat
     zeros_u = np.zeros((N, T, 0))
     D = rollout(A, np.zeros((n, 0)), np.zeros((N, n)), zeros_u, deviations)
     c = lq_cost(D, zeros_u, QuadraticCost(cost.Q, np.zeros((0, 0)), cost.P))
+    if not with_gradient:
+        return float(c.mean()), None
     dA, _, _ = cost_gradient_wrt_dynamics(A, D, zeros_u, cost)
     return float(c.mean()), dA / N
 
@@ -145,7 +149,7 @@ def scenario_objective(
     F : (N,) values ``F_i(U_i, θ)``.
     """
     X = rollout(A, B, scenarios.x0, U, scenarios.w_bar)
-    c, _ = disturbance_spread_cost(A, scenarios.deviations, cost)
+    c, _ = disturbance_spread_cost(A, scenarios.deviations, cost, with_gradient=False)
     return lq_cost(X, U, cost) + c
 
 
@@ -214,7 +218,7 @@ def spc_surrogate(
 
     # evaluation term F_i(U_i^*(θ), θ_emp) = J(x0_i, U_i^*; θ_emp, W̄) + c(A_emp)
     X_emp = rollout(Ae, Be, scenarios.x0, U, w_bar)
-    c_emp, _ = disturbance_spread_cost(Ae, scenarios.deviations, cost)
+    c_emp, _ = disturbance_spread_cost(Ae, scenarios.deviations, cost, with_gradient=False)
     emp_cost = float(lq_cost(X_emp, U, cost).mean()) + c_emp
     # λ_i = ∂_U F_i(U_i^*, θ_emp): (N, T, m)
     mu_emp = costate(Ae, X_emp, cost)

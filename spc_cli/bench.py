@@ -1,0 +1,277 @@
+"""`spc bench`: side-by-side timings of the hot paths, as ratios measured in one run.
+
+Every figure is the median of repeated runs. The machine (cores, BLAS and its threads) is
+printed at the top of the report. Nothing here asserts a time; the tests check correctness.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import scipy.linalg
+from threadpoolctl import threadpool_info, threadpool_limits
+
+from .lq import QuadraticCost, costate, dense_lq_matrices, rollout
+from .surrogates import (
+    ScenarioSet,
+    _self_cost_and_gradient,
+    scenario_objective,
+    scenario_objective_bruteforce,
+    spc_surrogate,
+)
+from .systems.quadrotor import nominal_theta, quadrotor_error_model
+
+__all__ = ["run_benchmarks"]
+
+
+def _median_time(fn: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def _slope(x, y) -> float:
+    """Least-squares slope of log y against log x."""
+    return float(np.polyfit(np.log(x), np.log(y), 1)[0])
+
+
+def _quadrotor_problem(horizon: int, count: int, seed: int = 0):
+    model = quadrotor_error_model()
+    theta = nominal_theta(1.0, 0.15, 0.02)
+    rng = np.random.default_rng(seed)
+    cost = QuadraticCost(np.diag([100, 100, 100, 4, 4, 4, 25, 25.0]), np.diag([11.1, 11.1, 0.04]), np.eye(8) * 50)
+    scenarios = ScenarioSet(x0=0.1 * rng.normal(size=(count, 8)), W=1e-3 * rng.normal(size=(count, horizon, 8)))
+    theta_emp = theta * (1 + 0.01 * rng.normal(size=theta.size))
+    return model, theta, theta_emp, scenarios, cost
+
+
+def dense_reference_gradient(model, theta, theta_emp, scenarios, cost) -> np.ndarray:
+    """(p,) gradient of eq. (tildeL_method) with the dense reference for the H_UU solves."""
+    """∇L̃ with U* and H_UU⁻¹λ from the dense (mT × mT) system: the reference the adjoint path avoids."""
+    A, B = model.matrices(theta)
+    Ae, Be = model.matrices(theta_emp)
+    T, N = scenarios.horizon, scenarios.count
+    H, Gx, Phi, Ew, Qbar = dense_lq_matrices(A, B, cost, T)
+    chol = scipy.linalg.cho_factor(H)
+    free = scenarios.x0 @ Phi.T + scenarios.w_bar.ravel() @ Ew.T  # (N, (T+1) n)
+    U = -scipy.linalg.cho_solve(chol, 2.0 * Gx.T @ Qbar @ free.T).T.reshape(N, T, -1)
+    X = rollout(A, B, scenarios.x0, U, scenarios.w_bar)
+    X_emp = rollout(Ae, Be, scenarios.x0, U, scenarios.w_bar)
+    lam = 2.0 * U @ cost.R + costate(Ae, X_emp, cost)[:, 1:] @ Be
+    V = scipy.linalg.cho_solve(chol, lam.reshape(N, -1).T).T.reshape(U.shape)
+    Xi = rollout(A, B, np.zeros_like(scenarios.x0), V, None)
+    alpha, beta = costate(A, X, cost), costate(A, Xi, cost)
+    dA = np.einsum("nti,ntj->ij", alpha[:, 1:], Xi[:, :-1]) + np.einsum("nti,ntj->ij", beta[:, 1:], X[:, :-1])
+    dB = np.einsum("nti,ntj->ij", alpha[:, 1:], V) + np.einsum("nti,ntj->ij", beta[:, 1:], U)
+    # the self-evaluation part needs no solve with H_UU (envelope identity): the same in both paths
+    _, dA_self, dB_self = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    return model.chain_gradient(2.0 * dA_self + dA / N, 2.0 * dB_self + dB / N)
+
+
+def bench_refine_gradient(horizons, count: int, dense_max: int, repeats: int) -> list[dict]:
+    rows = []
+    for T in horizons:
+        model, theta, theta_emp, sc, cost = _quadrotor_problem(T, count)
+        args = (model, theta, theta_emp, sc, cost)
+        fast = _median_time(lambda args=args: spc_surrogate(*args), repeats)
+        row = {"benchmark": "refine_gradient", "size": T, "fast_s": fast, "reference_s": np.nan, "ratio": np.nan}
+        if T <= dense_max:
+            row["reference_s"] = _median_time(lambda args=args: dense_reference_gradient(*args), max(1, repeats // 2))
+            row["ratio"] = row["reference_s"] / fast
+        rows.append(row)
+    return rows
+
+
+def bench_scenario_objective(counts, horizon: int, repeats: int) -> list[dict]:
+    rows = []
+    for N in counts:
+        model, theta, _, sc, cost = _quadrotor_problem(horizon, N)
+        A, B = model.matrices(theta)
+        U = 0.01 * np.random.default_rng(1).normal(size=(N, horizon, 3))
+        args = (A, B, U, sc, cost)
+        fast = _median_time(lambda args=args: scenario_objective(*args), repeats)
+        brute = _median_time(lambda args=args: scenario_objective_bruteforce(*args), max(1, repeats // 2))
+        rows.append(
+            {"benchmark": "scenario_objective", "size": N, "fast_s": fast, "reference_s": brute, "ratio": brute / fast}
+        )
+    return rows
+
+
+def bench_mpc_step(config_path: Path, repeats: int) -> list[dict]:
+    """A 1200-step quadrotor closed loop three ways: a new Clarabel solver per step, one solver with
+    ``update``, and the exact fast path (Clarabel only when a bound binds)."""
+    from .config import load_config
+    from .mpc import UNCONSTRAINED, LinearMPC
+    from .systems import build_task
+
+    task = build_task(load_config(config_path))
+    theta = task.theta_nominal
+    A, B = task.model.matrices(theta)
+    N, T = task.mpc_horizon, task.horizon
+    x0 = task.r[0] + 0.05
+
+    def fly(kind: str):
+        persistent = LinearMPC(A, B, task.cost, N, with_bounds=True, fast_path=(kind == "fast path"))
+        solve_time, qp_steps = [0.0], [0]
+
+        def policy(t, X):
+            mpc = LinearMPC(A, B, task.cost, N, with_bounds=True) if kind == "new solver per step" else persistent
+            lo, hi = task.u_lower - task.u_ff[t : t + N], task.u_upper - task.u_ff[t : t + N]
+            sol = mpc.solve(X[0] - task.r[t], None, lo, hi)
+            solve_time[0] += sol.solver_wall_s
+            qp_steps[0] += sol.status != UNCONSTRAINED
+            return np.clip(task.u_ff[t] + sol.U[:1], task.u_lower, task.u_upper)
+
+        X, U = task.plant.simulate(x0[None], policy, T)
+        return U[0], solve_time[0], qp_steps[0]
+
+    # the plant alone (feedforward only): every variant pays this
+    plant_s = _median_time(lambda: task.plant.simulate(x0[None], lambda t, X: task.u_ff[t][None], T), repeats)
+    rows, inputs = [], {}
+    for kind in ("new solver per step", "clarabel update", "fast path"):
+        times, result = [], None
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            result = fly(kind)
+            times.append(time.perf_counter() - t0)
+        total = float(np.median(times))
+        U, solver_s, qp_steps = result
+        inputs[kind] = U
+        rows.append(
+            {
+                "benchmark": "mpc_step",
+                "variant": kind,
+                "size": T,
+                "fast_s": total / T,
+                "closed_loop_s": total,
+                "clarabel_share": solver_s / total,
+                "python_overhead_share": 1 - solver_s / total,
+                "overhead_excluding_plant_share": (total - solver_s - plant_s) / (total - plant_s),
+                "plant_s": plant_s,
+                "qp_step_share": qp_steps / T,
+            }
+        )
+    ref = inputs["clarabel update"]
+    for row in rows:
+        row["max_du_vs_update"] = float(np.abs(inputs[row["variant"]] - ref).max())
+    base = rows[1]["fast_s"]
+    for row in rows:
+        row["ratio"] = row["fast_s"] / base  # time per step relative to "clarabel update"
+    return rows
+
+
+def stage_times(data_root: Path) -> list[dict]:
+    """Wall time per stage from the manifests of the last `make reproduce` (sum over seeds and methods)."""
+    rows = []
+    for manifest in sorted(data_root.glob("*/seed-*/**/manifest.json")):
+        d = json.loads(manifest.read_text())
+        experiment = manifest.relative_to(data_root).parts[0]
+        rows.append({"experiment": experiment, "stage": d["stage"], "wall_time_s": d["wall_time_s"]})
+    if not rows:
+        return []
+    frame = pd.DataFrame(rows).groupby(["experiment", "stage"], sort=False)["wall_time_s"].sum().reset_index()
+    return frame.to_dict("records")
+
+
+def machine() -> dict:
+    blas = sorted({f"{i.get('internal_api')} ({i.get('num_threads')} threads by default)" for i in threadpool_info()})
+    return {
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "blas": ", ".join(blas) or "unknown",
+        "platform": platform.platform(),
+    }
+
+
+def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = False, log=print) -> Path:
+    """Run every benchmark and write ``bench.csv`` and ``bench.md`` into ``out``."""
+    from .artifacts import atomic_write_bytes
+
+    repeats = 2 if quick else 5
+    horizons = [50, 100, 200] if quick else [50, 100, 200, 400, 800, 1200]
+    counts = [10, 20, 40] if quick else [10, 20, 40, 80, 160]
+    info = machine()
+    rows = []
+    # pinned as in the refine stage: many small solves, one BLAS thread (oversubscription on 2 cores)
+    with threadpool_limits(limits=1):
+        log("bench: refine gradient (Riccati/adjoint vs dense H_UU)")
+        rows += bench_refine_gradient(horizons, 40, dense_max=1200, repeats=repeats)
+        log("bench: scenario objective (W̄ decomposition vs brute force)")
+        rows += bench_scenario_objective(counts, 100, repeats)
+        log("bench: closed-loop MPC step (1200 steps)")
+        rows += bench_mpc_step(config_path, max(1, repeats // 2))
+    frame = pd.DataFrame(rows)
+    stages = stage_times(data_root)
+    atomic_write_bytes(out / "bench.csv", frame.to_csv(index=False, float_format="%.6g").encode())
+    grad = frame[frame.benchmark == "refine_gradient"]
+    scen = frame[frame.benchmark == "scenario_objective"]
+    mpc = frame[frame.benchmark == "mpc_step"]
+    dense = grad.dropna(subset=["ratio"])
+    md = [
+        "# Benchmarks",
+        "",
+        f"Machine: {info['cores']} cores, Python {info['python']}, NumPy {info['numpy']}, BLAS {info['blas']}; "
+        f"{info['platform']}; BLAS pinned to 1 thread inside the benchmarks, as in the stages. Every figure is the median of {repeats} runs (the slow references: fewer); "
+        "ratios are measured side by side in the same run. Regenerate: `make bench`.",
+        "",
+        "## Refine gradient: SPC surrogate ∇L̃, quadrotor model (n=8, m=3, p=16), N_tr = 40",
+        "",
+        "| T | Riccati/adjoint (s) | dense H_UU reference (s) | ratio |",
+        "|---|---|---|---|",
+        *[f"| {int(r.size)} | {r.fast_s:.4g} | {r.reference_s:.4g} | {r.ratio:.1f}× |" for r in grad.itertuples()],
+        "",
+        f"Log-log slope in T: adjoint {_slope(grad['size'], grad.fast_s):.2f}"
+        + (f", dense {_slope(dense['size'], dense.reference_s):.2f}" if len(dense) > 1 else "")
+        + ".",
+        "",
+        "## Scenario objective F_i for all i: W̄ decomposition vs the average over all j, T = 100",
+        "",
+        "| N_tr | decomposition (s) | brute force (s) | ratio |",
+        "|---|---|---|---|",
+        *[f"| {int(r.size)} | {r.fast_s:.4g} | {r.reference_s:.4g} | {r.ratio:.1f}× |" for r in scen.itertuples()],
+        "",
+        f"Log-log slope in N_tr: decomposition {_slope(scen['size'], scen.fast_s):.2f}, brute force "
+        f"{_slope(scen['size'], scen.reference_s):.2f}.",
+        "",
+        "## Closed-loop MPC step: quadrotor, 1200 steps, horizon 50, nominal θ",
+        "",
+        "| variant | time per step (ms) | closed loop (s) | vs update | Clarabel's share | Python overhead | "
+        "overhead without the plant | steps needing the QP | max |Δu| vs update |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *[
+            f"| {r.variant} | {1e3 * r.fast_s:.3f} | {r.closed_loop_s:.2f} | {r.ratio:.2f}× | {r.clarabel_share:.0%} | "
+            f"{r.python_overhead_share:.0%} | {r.overhead_excluding_plant_share:.0%} | {r.qp_step_share:.1%} | "
+            f"{r.max_du_vs_update:.1e} |"
+            for r in mpc.itertuples()
+        ],
+        "",
+        f"The plant alone (RK4, feedforward inputs) takes {mpc.plant_s.iloc[0]:.2f} s for the 1200 steps.",
+        "",
+        "Clarabel's share is the wall time of its `solve()` calls (timed around them: Clarabel's own `solve_time` "
+        "reads higher than the wall time around the call on this build, so it is not used). The rest is Python: "
+        "building the right-hand side, `update`, reading the solution, and the RK4 plant simulation (4 sub-steps per "
+        "sample), which every variant pays.",
+        "",
+        "## `make reproduce`: wall time per stage (sum over seeds and methods, from the manifests)",
+        "",
+    ]
+    if stages:
+        md += ["| experiment | stage | wall time (s) |", "|---|---|---|"]
+        md += [f"| {s['experiment']} | {s['stage']} | {s['wall_time_s']:.1f} |" for s in stages]
+        total = sum(s["wall_time_s"] for s in stages)
+        md += ["", f"Sum of stage times: {total:.0f} s (make reproduce runs two jobs at a time)."]
+    else:
+        md.append("No run directories found: run `make reproduce` first.")
+    atomic_write_bytes(out / "bench.md", ("\n".join(md) + "\n").encode())
+    return out / "bench.md"

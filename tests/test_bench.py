@@ -1,0 +1,22 @@
+"""The benchmark's references compute the same numbers as the fast paths (timings live in `make bench`)."""
+
+import numpy as np
+
+from spc_cli.bench import _quadrotor_problem, bench_mpc_step, dense_reference_gradient
+from spc_cli.surrogates import spc_surrogate
+
+from .conftest import ROOT
+
+
+def test_dense_reference_gradient_equals_the_adjoint_path():
+    model, theta, theta_emp, sc, cost = _quadrotor_problem(30, 5)
+    fast = spc_surrogate(model, theta, theta_emp, sc, cost).gradient
+    dense = dense_reference_gradient(model, theta, theta_emp, sc, cost)
+    np.testing.assert_allclose(dense, fast, rtol=1e-8, atol=1e-10 * np.abs(fast).max())
+
+
+def test_mpc_step_variants_agree_at_solver_tolerance():
+    rows = bench_mpc_step(ROOT / "configs" / "smoke-quadrotor.yaml", repeats=1)
+    assert {r["variant"] for r in rows} == {"new solver per step", "clarabel update", "fast path"}
+    for r in rows:
+        assert r["max_du_vs_update"] < 1e-6
