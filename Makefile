@@ -40,13 +40,16 @@ smoke: $(STAMP) ## the whole pipeline on configs/smoke.yaml (seconds)
 	$(SPC) run --config configs/smoke.yaml --seeds 0 --out $(DATA)/smoke/report
 
 include pipelines/experiment.mk
-include pipelines/linear.mk
+# longest experiment first, so the short linear jobs fill the second core at the end
 include pipelines/quadrotor.mk
+include pipelines/linear.mk
 
 # two seeds at a time on two cores; --output-sync keeps each stage's log lines together
 JOBS ?= 2
 reproduce: $(STAMP) ## run every experiment in pipelines/ and write reports/
-	$(MAKE) --no-print-directory --jobs=$(JOBS) --output-sync=target $(REPORTS)
+	@mkdir -p $(DATA); start=$$(date +%s); \
+	$(MAKE) --no-print-directory --jobs=$(JOBS) --output-sync=target $(REPORTS) && \
+	echo $$(( $$(date +%s) - start )) > $(DATA)/reproduce_wall_s.txt
 
 bench: $(STAMP) ## time the hot paths side by side; writes reports/bench/ (run after reproduce for stage times)
 	$(SPC) bench --out reports/bench

@@ -185,8 +185,12 @@ def require_artifact(path: Path, config_hash: str, rerun: str) -> dict:
     return manifest
 
 
+#: arrays and columns that hold text; everything else an artifact holds must be numeric
+TEXT_FIELDS = ("names", "split")
+
+
 def read_npz(path: Path, expected: dict[str, int | tuple | None]) -> dict[str, np.ndarray]:
-    """Load an npz and check keys, ranks/shapes (None entries in a shape are free) and finiteness."""
+    """Load an npz and check keys, ranks/shapes (None entries in a shape are free), dtypes and finiteness."""
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
@@ -199,6 +203,11 @@ def read_npz(path: Path, expected: dict[str, int | tuple | None]) -> dict[str, n
         if shape is not None:
             if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape, strict=True)):
                 raise ArtifactError(f"{path}: array '{key}' has shape {arr.shape}, expected {shape}")
+        want_text = key in TEXT_FIELDS
+        if want_text != (arr.dtype.kind in "US"):
+            raise ArtifactError(
+                f"{path}: array '{key}' has dtype {arr.dtype}, expected {'text' if want_text else 'numbers'}"
+            )
         if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
             raise DataError(f"{path}: array '{key}' contains NaN or Inf")
     return arrays
@@ -209,7 +218,11 @@ def read_parquet(path: Path, columns: Iterable[str]) -> pd.DataFrame:
         frame = pd.read_parquet(path)
     except Exception as exc:  # pyarrow raises several types
         raise ArtifactError(f"{path}: unreadable parquet ({exc})") from None
+    columns = list(columns)
     missing = [c for c in columns if c not in frame.columns]
     if missing:
         raise ArtifactError(f"{path}: missing columns {missing}")
+    wrong = [c for c in columns if c not in TEXT_FIELDS and not pd.api.types.is_numeric_dtype(frame[c])]
+    if wrong:
+        raise ArtifactError(f"{path}: columns {wrong} are not numeric ({frame[wrong[0]].dtype})")
     return frame

@@ -271,6 +271,11 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
         md += [f"| {s['experiment']} | {s['stage']} | {s['wall_time_s']:.1f} |" for s in stages]
         total = sum(s["wall_time_s"] for s in stages)
         md += ["", f"Sum of stage times: {total:.0f} s (make reproduce runs two jobs at a time)."]
+        wall = data_root / "reproduce_wall_s.txt"
+        if wall.exists():
+            md.append(
+                f"Wall time of the last `make reproduce` (all stages, skipped ones included): {wall.read_text().strip()} s."
+            )
     else:
         md.append("No run directories found: run `make reproduce` first.")
     atomic_write_bytes(out / "bench.md", ("\n".join(md) + "\n").encode())

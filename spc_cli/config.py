@@ -202,6 +202,9 @@ class ClosedLoopConfig(_Strict):
     horizon: Annotated[int, Field(ge=1)] = 10
     #: take the unconstrained LQ solution when it satisfies the bounds (exact); solve the QP otherwise
     fast_path: bool = True
+    #: a QP Clarabel does not solve: abort the stage (exit 3), or apply the run's previous input
+    #: and record the failure (step, status) in metrics.json
+    on_solver_failure: Literal["abort", "hold-last-input"] = "abort"
     u_max: Annotated[float, Field(gt=0)] | list[float] | None = None
 
 

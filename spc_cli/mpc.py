@@ -202,6 +202,7 @@ class ClosedLoopResult:
     U: np.ndarray
     statuses: dict[str, int] = field(default_factory=dict)
     solve_time_s: float = 0.0
+    failures: list[dict] = field(default_factory=list)
 
 
 def first_inputs(
@@ -211,12 +212,16 @@ def first_inputs(
     lower: np.ndarray,
     upper: np.ndarray,
     statuses: dict[str, int],
+    failures: list[dict] | None = None,
 ) -> tuple[np.ndarray, float]:
     """Solve one QP per row of X0 (R, n) and return the first inputs (R, m).
 
     ``previews`` is (N, n) shared, (R, N, n) per run, or None; ``lower``/``upper`` are (N, m)
     shared or (R, N, m). With the fast path, all runs are answered by one batched product and
     only the runs whose unconstrained plan leaves the bounds go to Clarabel.
+
+    A QP that is not solved raises SolverError, unless ``failures`` is a list: then the run's
+    row is NaN and ``{"run", "status"}`` is appended (the caller applies its fallback).
     """
     R = X0.shape[0]
     N, m = mpc.horizon, mpc.m
@@ -247,7 +252,12 @@ def first_inputs(
         try:
             sol = mpc.solve(X0[r], per_run(previews, r), per_run(lower, r), per_run(upper, r))
         except SolverError as exc:
-            raise SolverError(f"run {r}: {exc}", status=exc.status) from None
+            if failures is None:
+                raise SolverError(f"run {r}: {exc}", status=exc.status) from None
+            failures.append({"run": int(r), "status": exc.status})
+            statuses[exc.status] = statuses.get(exc.status, 0) + 1
+            U0[r] = np.nan
+            continue
         statuses[sol.status] = statuses.get(sol.status, 0) + 1
         solve_time += sol.solve_time_s
         U0[r] = sol.U[0]
@@ -259,6 +269,7 @@ def run_closed_loop(
     mpc: LinearMPC,
     problem: Callable[[int, np.ndarray], tuple],
     to_input: Callable[[int, np.ndarray], np.ndarray] | None = None,
+    on_failure: str = "abort",
 ) -> ClosedLoopResult:
     """Receding horizon for a batch of runs: at each step solve every run's QP, apply the first inputs.
 
@@ -270,22 +281,38 @@ def run_closed_loop(
         in model coordinates, the disturbance previews ((N, n), (R, N, n) or None) and the input bounds
         ((N, m) or (R, N, m)) at step t.
     to_input : ``(t, U0 (R, m)) -> plant inputs (R, m)``; identity when None.
+    on_failure : ``abort`` raises at the first QP that is not solved; ``hold-last-input`` applies
+        the run's previous plant input instead (at t = 0: the input of a zero plan) and records
+        ``{"run", "step", "status"}`` in ``failures``.
 
     Raises
     ------
-    SolverError with the time step when a QP is not solved.
+    SolverError with the time step when a QP is not solved and the policy is ``abort``.
     """
     statuses: dict[str, int] = {}
     total = [0.0]
+    failures: list[dict] = []
+    last: dict[str, np.ndarray] = {}
+    hold = on_failure == "hold-last-input"
 
     def policy(t: int, X: np.ndarray) -> np.ndarray:
         X_model, previews, lo, hi = problem(t, X)
+        step_failures: list[dict] | None = [] if hold else None
         try:
-            U0, solve_time = first_inputs(mpc, X_model, previews, lo, hi, statuses)
+            U0, solve_time = first_inputs(mpc, X_model, previews, lo, hi, statuses, step_failures)
         except SolverError as exc:
             raise SolverError(f"{exc} at time step {t}", status=exc.status, step=t) from None
         total[0] += solve_time
-        return U0 if to_input is None else to_input(t, U0)
+        failed = np.isnan(U0).any(axis=1)
+        if failed.any():
+            U0[failed] = 0.0
+        U = U0 if to_input is None else to_input(t, U0)
+        if failed.any():
+            if "u" in last:  # hold the previous plant input of the failed runs
+                U[failed] = last["u"][failed]
+            failures.extend({**f, "step": t} for f in step_failures)
+        last["u"] = np.array(U, dtype=float)
+        return U
 
     X, U = simulate(policy)
-    return ClosedLoopResult(X=X, U=U, statuses=statuses, solve_time_s=total[0])
+    return ClosedLoopResult(X=X, U=U, statuses=statuses, solve_time_s=total[0], failures=failures)

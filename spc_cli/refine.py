@@ -19,7 +19,14 @@ import numpy as np
 from .errors import NumericalError, ShapeError
 from .surrogates import SurrogateEvaluation
 
-__all__ = ["Box", "RefineSettings", "RefineResult", "estimate_gradient_lipschitz", "projected_gradient"]
+__all__ = [
+    "Box",
+    "RefineSettings",
+    "RefineResult",
+    "RefineDiverged",
+    "estimate_gradient_lipschitz",
+    "projected_gradient",
+]
 
 #: ``objective(theta, theta_emp) -> SurrogateEvaluation``
 Objective = Callable[[np.ndarray, np.ndarray], SurrogateEvaluation]
@@ -98,6 +105,15 @@ class RefineResult:
     lipschitz_estimate: float
     trace: dict[str, np.ndarray] = field(default_factory=dict)
     thetas: np.ndarray | None = None
+
+
+class RefineDiverged(NumericalError):
+    """The loss or gradient became non-finite; carries the trace of the iterations before it."""
+
+    def __init__(self, message: str, iteration: int, trace: dict[str, np.ndarray]):
+        super().__init__(message)
+        self.iteration = iteration
+        self.trace = trace
 
 
 def _checked(evaluation: SurrogateEvaluation, iteration: int) -> SurrogateEvaluation:
@@ -204,7 +220,14 @@ def projected_gradient(
             theta_emp, distance = update_theta_emp(theta)
             updated[k] = True
             cols["theta_emp_distance"][k] = distance
-        ev = _checked(objective(theta, theta_emp), k)
+        try:
+            ev = _checked(objective(theta, theta_emp), k)
+        except NumericalError as exc:
+            partial = {"iter": np.arange(k), **{name: col[:k] for name, col in cols.items()}}
+            partial["theta_emp_updated"] = updated[:k]
+            for j in range(theta.size):
+                partial[f"theta{j}"] = thetas[:k, j]
+            raise RefineDiverged(str(exc), k, partial) from None
         grad = ev.gradient
         nxt = box.project(theta - eta * grad)
         thetas[k] = theta

@@ -103,7 +103,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 ),
                 "pred_mse": prediction_mse(task.model, theta, X_te, U_te),
             }
-            by_condition, statuses, solve_time, nominal = {}, {}, 0.0, None
+            by_condition, statuses, solve_time, nominal, failures = {}, {}, 0.0, None, []
             # the λ-sweep points are an appendix: nominal condition only
             for condition in conditions[:1] if method.startswith("cw-reg@") else conditions:
                 try:
@@ -123,6 +123,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 dU = np.stack([f.dU for f in batch.flights])
                 by_condition[condition.name] = closed_loop_metrics(E, dU, np.zeros_like(E), task.cost, task.tracked)
                 solve_time += batch.solve_time_s
+                failures.extend({**f, "condition": condition.name} for f in batch.failures)
                 for k, v in batch.statuses.items():
                     statuses[k] = statuses.get(k, 0) + v
                 if nominal is None:
@@ -132,6 +133,9 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             metrics.update(
                 conditions=by_condition,
                 solver_statuses=statuses,
+                solver_failures=len(failures),
+                solver_failure_policy=cfg.evaluate.closed_loop.on_solver_failure,
+                solver_failure_records=failures[:50],
                 qp_solves=int(sum(statuses.values())),
                 qp_solve_time_s=solve_time,
                 n_closed_loop_runs=len(cases),
@@ -145,6 +149,11 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             )
             elapsed = time.perf_counter() - started
             results[method] = (metrics, _rollout_frame(nominal.flights, task.state_names), elapsed, sources[method][2])
+            if failures:
+                ctx.log(
+                    f"evaluate {method}: {len(failures)} QP(s) not solved, handled by {metrics['solver_failure_policy']} "
+                    f"(first: run {failures[0]['run']}, step {failures[0]['step']}, status {failures[0]['status']})"
+                )
             V = metrics["deployment_cost"]
             ctx.log(
                 f"evaluate {method}: "

@@ -13,7 +13,8 @@ from threadpoolctl import threadpool_limits
 from ..artifacts import write_manifest, write_npz, write_parquet
 from ..config import base_method
 from ..diffctrl import controller_cost, diffctrl_loss
-from ..refine import Box, RefineSettings, projected_gradient
+from ..errors import NumericalError
+from ..refine import Box, RefineDiverged, RefineSettings, projected_gradient
 from ..surrogates import cw_reg_objective, disturbance_spread_cost, plan_only_objective, spc_surrogate
 from ..sysid import PredictionLoss, empirical_evaluation_parameter
 from ..theory import gradient_mapping_bound, path_diagnostics
@@ -161,17 +162,28 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                     ctx.log(f"refine {method}: iteration {k}/{total}")
 
             emp0 = theta_emp0 if setup.start.size == theta0.size else setup.start
-            res = projected_gradient(
-                setup.objective,
-                setup.start,
-                emp0,
-                setup.box,
-                settings,
-                ctx.rng(f"refine-{method}"),
-                update_theta_emp=setup.update_theta_emp,
-                deployment_cost=V if deploy is not None else None,
-                progress=progress,
-            )
+            try:
+                res = projected_gradient(
+                    setup.objective,
+                    setup.start,
+                    emp0,
+                    setup.box,
+                    settings,
+                    ctx.rng(f"refine-{method}"),
+                    update_theta_emp=setup.update_theta_emp,
+                    deployment_cost=V if deploy is not None else None,
+                    progress=progress,
+                )
+            except RefineDiverged as exc:
+                # keep the path up to the failure for diagnosis; without a manifest no stage accepts it
+                failed = ctx.trace_path(method).with_name("trace.failed.parquet")
+                write_parquet(failed, pd.DataFrame(exc.trace))
+                raise NumericalError(
+                    f"refine {method}, seed {ctx.seed}: {exc}; the trace of iterations 0..{exc.iteration - 1} is in "
+                    f"{failed} (kept for diagnosis, not an artifact)"
+                ) from None
+            except NumericalError as exc:
+                raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
             diag = path_diagnostics(res.trace, res.thetas, res.step_size, res.lipschitz_estimate, method != "u-spc")
             bound, min_gm_sq = gradient_mapping_bound(
                 res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size

@@ -56,6 +56,7 @@ def build_task(config) -> Task:
             u_bounds=config.input_bounds(),
             fast_path=cl.fast_path,
             dob_window=config.evaluate.dob_window,
+            on_solver_failure=cl.on_solver_failure,
         )
     params = QuadrotorParams(
         mass_kg=s.mass_kg,
@@ -88,4 +89,5 @@ def build_task(config) -> Task:
         initial_std=initial_std,
         fast_path=config.evaluate.closed_loop.fast_path,
         dob_window=config.evaluate.dob_window,
+        on_solver_failure=config.evaluate.closed_loop.on_solver_failure,
     )

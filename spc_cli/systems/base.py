@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -149,6 +149,7 @@ class ClosedLoopBatch:
     flights: list[Flight]
     statuses: dict
     solve_time_s: float
+    failures: list = field(default_factory=list)
 
 
 class Task(Protocol):

@@ -145,6 +145,7 @@ class LinearBenchmark:
     n_closed_loop: int
     u_bounds: tuple[np.ndarray, np.ndarray] | None
     fast_path: bool = True
+    on_solver_failure: str = "abort"
     dob_window: int = 10
 
     def __post_init__(self) -> None:
@@ -236,12 +237,16 @@ class LinearBenchmark:
                 observer.applied(U0)
             return U0
 
-        res = run_closed_loop(lambda policy: self.plant.simulate(X0, policy, W), mpc, problem, to_input)
+        res = run_closed_loop(
+            lambda policy: self.plant.simulate(X0, policy, W), mpc, problem, to_input, on_failure=self.on_solver_failure
+        )
         flights = [
             Flight(X=res.X[r], U=res.U[r], R=np.zeros_like(res.X[r]), E=res.X[r], dU=res.U[r])
             for r in range(X0.shape[0])
         ]
-        return ClosedLoopBatch(flights=flights, statuses=res.statuses, solve_time_s=res.solve_time_s)
+        return ClosedLoopBatch(
+            flights=flights, statuses=res.statuses, solve_time_s=res.solve_time_s, failures=res.failures
+        )
 
 
 class ResidualObserver:

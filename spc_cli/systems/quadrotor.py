@@ -235,6 +235,7 @@ class QuadrotorTracking:
     excitation_std: np.ndarray
     initial_std: np.ndarray
     fast_path: bool = True
+    on_solver_failure: str = "abort"
     dob_window: int = 10
 
     def __post_init__(self) -> None:
@@ -389,10 +390,14 @@ class QuadrotorTracking:
                 observer.applied(u - self.u_ff[t])
             return u
 
-        res = run_closed_loop(lambda policy: plant.simulate(X0, policy, T), mpc, problem, to_input)
+        res = run_closed_loop(
+            lambda policy: plant.simulate(X0, policy, T), mpc, problem, to_input, on_failure=self.on_solver_failure
+        )
         Rf = self.r[: T + 1]
         flights = [Flight(X=res.X[r], U=res.U[r], R=Rf, E=res.X[r] - Rf, dU=res.U[r] - self.u_ff[:T]) for r in range(R)]
-        return ClosedLoopBatch(flights=flights, statuses=res.statuses, solve_time_s=res.solve_time_s)
+        return ClosedLoopBatch(
+            flights=flights, statuses=res.statuses, solve_time_s=res.solve_time_s, failures=res.failures
+        )
 
 
 @dataclass(frozen=True)
