@@ -219,6 +219,53 @@ def run(
 
 
 @app.command()
+def sweep(
+    config: ConfigOpt,
+    seeds: SeedsOpt = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override grid, e.g. refine.tau=5,10,20 (repeatable; values are YAML)."),
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Address of an existing Dask scheduler, e.g. tcp://host:8786.")
+    ] = None,
+    workers: Annotated[int, typer.Option(min=1, help="Processes of the local cluster (without --scheduler).")] = 2,
+    data_root: Annotated[Path, typer.Option(help="Folder for <experiment>/sweep/<label>/seed-<s>.")] = Path("data"),
+    quiet: QuietOpt = False,
+    debug: DebugOpt = False,
+):
+    """Run the grid (seeds × overrides) on Dask. Writes each task's run directory and sweep/summary.csv.
+
+    Each task is the stage chain collect → evaluate for one seed with one override combination, with the
+    same artifacts as the CLI; a failed task is reported with its seed and error and the others finish.
+    """
+    from .stages.sweep import parse_overrides, run_sweep
+
+    def go():
+        cfg = load_config(config)
+        seed_list = parse_seeds(seeds, cfg.report.seeds)
+        log = (lambda _m: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+        summary = run_sweep(config, seed_list, parse_overrides(set_ or []), data_root, scheduler, workers, log)
+        return summary
+
+    summary = _guard(debug, go)
+    if (summary.status != "ok").any():
+        raise typer.Exit(code=3)
+
+
+@app.command()
+def show(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory, e.g. data/<experiment>/seed-0.")],
+    debug: DebugOpt = False,
+):
+    """What a run directory holds: stages done, their manifests' status and wall time, the key numbers."""
+    from .stages.show import describe
+
+    for line in _guard(debug, describe, run_dir):
+        print(line)
+
+
+@app.command()
 def bench(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("reports/bench"),
     config: Annotated[Path, typer.Option(help="Quadrotor config for the MPC benchmark.")] = Path(

@@ -127,6 +127,28 @@ class QuadrotorSystemConfig(_Strict):
         return int(round(sum(self.reference.durations_s) / self.dt_s))
 
 
+class PythonSystemConfig(_Strict):
+    """A user's system: ``target`` is ``package.module:ClassName``, constructed with ``params``
+    (the protocol is in :mod:`spc_cli.systems.plugin`)."""
+
+    kind: Literal["python"]
+    target: Annotated[str, Field(pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")]
+    params: dict[str, Any] = {}
+
+
+_PLUGINS: dict[str, Any] = {}
+
+
+def plugin_instance(system: PythonSystemConfig, source: str = "<config>"):
+    """The plugin object of a python system (constructed once per target and params)."""
+    from .systems.plugin import load_plugin
+
+    key = json.dumps([system.target, system.params], sort_keys=True, default=str)
+    if key not in _PLUGINS:
+        _PLUGINS[key] = load_plugin(system.target, system.params, source)
+    return _PLUGINS[key]
+
+
 class PolicyConfig(_Strict):
     """Data-collection policy: LQR (on the true plant for linear systems, on the nominal
     model for the quadrotor) plus white excitation (a number, or one per input)."""
@@ -239,7 +261,7 @@ class ExperimentConfig(_Strict):
 
     experiment: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]*$")]
     description: str = ""
-    system: Annotated[LinearSystemConfig | QuadrotorSystemConfig, Field(discriminator="kind")]
+    system: Annotated[LinearSystemConfig | QuadrotorSystemConfig | PythonSystemConfig, Field(discriminator="kind")]
     data: DataConfig
     cost: CostConfig
     refine: RefineConfig = RefineConfig()
@@ -253,6 +275,9 @@ class ExperimentConfig(_Strict):
         if self.system.kind == "linear":
             n, m = len(self.system.A), len(self.system.B[0])
             return n, m, n * n + n * m
+        if self.system.kind == "python":
+            plugin = plugin_instance(self.system)
+            return int(plugin.state_dim), int(plugin.input_dim), len(plugin.nominal_theta)
         return 8, 3, 16
 
     def true_matrices(self) -> tuple[np.ndarray, np.ndarray]:
@@ -280,6 +305,10 @@ class ExperimentConfig(_Strict):
             return np.array([-s.tilt_max_rad, -s.tilt_max_rad, lo * weight]), np.array(
                 [s.tilt_max_rad, s.tilt_max_rad, hi * weight]
             )
+        if self.system.kind == "python":
+            bounds = getattr(plugin_instance(self.system), "input_bounds", None)
+            if bounds is not None:
+                return np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
         u_max = self.evaluate.closed_loop.u_max
         if u_max is None:
             return None
@@ -417,9 +446,29 @@ def _check_quadrotor(cfg: ExperimentConfig, source: str) -> None:
         )
 
 
+def _check_python(cfg: ExperimentConfig, source: str) -> None:
+    from .systems.plugin import affine_model
+
+    plugin = plugin_instance(cfg.system, source)
+    model = affine_model(plugin, source)
+    truth = getattr(plugin, "theta_true", None)
+    if truth is not None and np.asarray(truth).shape != (model.n_params,):
+        raise _fail(source, "system.target", cfg.system.target, f"a theta_true of shape ({model.n_params},)")
+    bounds = getattr(plugin, "input_bounds", None)
+    if bounds is not None:
+        lo, hi = (np.asarray(b, dtype=float) for b in bounds)
+        m = int(plugin.input_dim)
+        if lo.shape != (m,) or hi.shape != (m,) or np.any(lo >= hi):
+            raise _fail(
+                source, "system.target", cfg.system.target, f"input_bounds as two ({m},) arrays with lower < upper"
+            )
+
+
 def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
     if cfg.system.kind == "linear":
         _check_linear(cfg, source)
+    elif cfg.system.kind == "python":
+        _check_python(cfg, source)
     else:
         _check_quadrotor(cfg, source)
     n, m, p = cfg.dims
@@ -481,7 +530,10 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
                 name,
                 f"one of {', '.join(BASE_METHODS)}, optionally with +preview, -nopreview or +dob",
             )
-        if base == "oracle" and cfg.system.kind != "linear":
+        has_truth = cfg.system.kind == "linear" or (
+            cfg.system.kind == "python" and getattr(plugin_instance(cfg.system), "theta_true", None) is not None
+        )
+        if base == "oracle" and not has_truth:
             raise _fail(
                 source, f"evaluate.methods.{k}", name, "no 'oracle': this system has no true θ in the model class"
             )
@@ -502,7 +554,7 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
         )
     if len({c.name for c in conds}) != len(conds):
         raise _fail(source, "evaluate.conditions", [c.name for c in conds], "unique names")
-    if cfg.system.kind == "linear" and len(conds) > 1:
+    if cfg.system.kind != "quadrotor" and len(conds) > 1:
         raise _fail(
             source,
             "evaluate.conditions",
@@ -525,7 +577,7 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
 def _format_validation_error(source: str, exc: ValidationError, raw: Any) -> ConfigError:
     err = exc.errors()[0]
     parts = [p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-"))]
-    if len(parts) > 1 and parts[0] == "system" and parts[1] in ("linear", "quadrotor"):
+    if len(parts) > 1 and parts[0] == "system" and parts[1] in ("linear", "quadrotor", "python"):
         del parts[1]  # the discriminator tag is not a key the user wrote
     loc = ".".join(str(p) for p in parts)
     kind = err["type"]

@@ -5,6 +5,7 @@ Writes evaluate/<method>/metrics.json and rollout.parquet.
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -16,6 +17,7 @@ from ..config import split_method
 from ..errors import SolverError
 from ..lq import QuadraticCost
 from ..metrics import closed_loop_metrics
+from ..progress import Progress
 from ..sysid import prediction_mse
 from .common import RunContext, deployment_scenarios, load_scenarios, load_theta, load_trajectories
 
@@ -90,8 +92,9 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     conditions = _conditions(cfg, ctx.seed)
 
     results = {}
-    with threadpool_limits(limits=1):  # small dense solves: one BLAS thread is fastest (see refine)
-        for method in todo:
+    bar = Progress("evaluate: methods", len(todo), ctx.log, quiet=True if not sys.stderr.isatty() else ctx.quiet)
+    with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
+        for done, method in enumerate(todo, start=1):
             started = time.perf_counter()
             theta, ctrl, _ = sources[method]
             mode = cfg.disturbance_mode(method)
@@ -162,6 +165,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 f"pred MSE {metrics['pred_mse']:.3g} ({len(cases)} runs x {len(by_condition)} conditions, "
                 f"{elapsed:.1f} s)"
             )
+            bar.update(done)
     for method, (metrics, frame, elapsed, extra_inputs) in results.items():
         mp, rp = ctx.metrics_path(method), ctx.rollout_path(method)
         write_json(mp, metrics)

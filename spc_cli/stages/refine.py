@@ -14,6 +14,7 @@ from ..artifacts import write_manifest, write_npz, write_parquet
 from ..config import base_method
 from ..diffctrl import controller_cost, diffctrl_loss
 from ..errors import NumericalError
+from ..progress import Progress
 from ..refine import Box, RefineDiverged, RefineSettings, projected_gradient
 from ..surrogates import cw_reg_objective, disturbance_spread_cost, plan_only_objective, spc_surrogate
 from ..sysid import PredictionLoss, empirical_evaluation_parameter
@@ -154,26 +155,22 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 tau=setup.tau,
                 lipschitz_samples=cfg.refine.lipschitz_samples,
             )
-            K = settings.iterations
-            every = max(1, K // 5)
-
-            def progress(k, total, method=method, every=every):
-                if k % every == 0 or k == total:
-                    ctx.log(f"refine {method}: iteration {k}/{total}")
+            bar = Progress(f"refine {method}: iterations", settings.iterations, ctx.log, ctx.quiet)
 
             emp0 = theta_emp0 if setup.start.size == theta0.size else setup.start
             try:
-                res = projected_gradient(
-                    setup.objective,
-                    setup.start,
-                    emp0,
-                    setup.box,
-                    settings,
-                    ctx.rng(f"refine-{method}"),
-                    update_theta_emp=setup.update_theta_emp,
-                    deployment_cost=V if deploy is not None else None,
-                    progress=progress,
-                )
+                with bar:
+                    res = projected_gradient(
+                        setup.objective,
+                        setup.start,
+                        emp0,
+                        setup.box,
+                        settings,
+                        ctx.rng(f"refine-{method}"),
+                        update_theta_emp=setup.update_theta_emp,
+                        deployment_cost=V if deploy is not None else None,
+                        progress=lambda k, total, bar=bar: bar.update(k),
+                    )
             except RefineDiverged as exc:
                 # keep the path up to the failure for diagnosis; without a manifest no stage accepts it
                 failed = ctx.trace_path(method).with_name("trace.failed.parquet")

@@ -37,7 +37,7 @@ def _save_figure(fig, path: Path) -> None:
 
 def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_root: Path):
     rows, diag_rows, traces = [], [], {m: [] for m in cfg.refine.methods}
-    has_truth = cfg.system.kind == "linear"
+    has_truth = cfg.system.kind != "quadrotor"  # regulation tasks have the deployment metric V
     metric_names = METRICS if has_truth else TRACKING_METRICS
     rollouts: dict[str, list[pd.DataFrame]] = {}
     thetas: dict[str, np.ndarray] = {}
@@ -255,7 +255,7 @@ def run(
         "",
         *_methods_section(cfg),
     ]
-    if cfg.system.kind == "linear":
+    if cfg.system.kind != "quadrotor":
         body = _linear_sections(cfg, results, per_seed, diag, traces, figs)
     else:
         body = _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs)
@@ -483,7 +483,7 @@ def _sweep_section(cfg, results, metrics) -> list[str]:
     if not points:
         return []
     rows = sorted([(cfg.refine.cw_reg.lam, "cw-reg"), *[(float(m.split("@")[1]), m) for m in points]])
-    labels = rp.METRIC_LABELS if cfg.system.kind == "linear" else rp.TABLE_I_METRICS
+    labels = rp.METRIC_LABELS if cfg.system.kind != "quadrotor" else rp.TABLE_I_METRICS
     head = "| λ | " + " | ".join(labels.get(m, m) for m in metrics) + " |"
     lines = ["## Appendix: CW-Reg λ sweep (nominal condition)", "", head, "|---|" + "---|" * len(metrics)]
     for lam, name in rows:

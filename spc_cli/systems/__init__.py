@@ -58,6 +58,8 @@ def build_task(config) -> Task:
             dob_window=config.evaluate.dob_window,
             on_solver_failure=cl.on_solver_failure,
         )
+    if s.kind == "python":
+        return _plugin_task(config)
     params = QuadrotorParams(
         mass_kg=s.mass_kg,
         gravity_m_s2=s.gravity_m_s2,
@@ -90,4 +92,32 @@ def build_task(config) -> Task:
         fast_path=config.evaluate.closed_loop.fast_path,
         dob_window=config.evaluate.dob_window,
         on_solver_failure=config.evaluate.closed_loop.on_solver_failure,
+    )
+
+
+def _plugin_task(config) -> LinearBenchmark:
+    """A user's system (``system.kind: python``) as a regulation task."""
+    from ..config import plugin_instance
+    from .plugin import PluginPlant, affine_model
+
+    system = plugin_instance(config.system)
+    model = affine_model(system)
+    nominal = np.asarray(system.nominal_theta, dtype=float)
+    truth = getattr(system, "theta_true", None)
+    cl = config.evaluate.closed_loop
+    return LinearBenchmark(
+        plant=PluginPlant(system),
+        cost=QuadraticCost(*config.weights(*model.matrices(nominal))),
+        horizon=config.data.horizon,
+        excitation_std=float(np.max(_excitation(config, model.input_dim))),
+        n_deploy=config.evaluate.n_deploy,
+        mpc_horizon=cl.horizon,
+        n_closed_loop=cl.n_runs,
+        u_bounds=config.input_bounds(),
+        fast_path=cl.fast_path,
+        dob_window=config.evaluate.dob_window,
+        on_solver_failure=cl.on_solver_failure,
+        model=model,
+        policy_theta=nominal,
+        truth=None if truth is None else np.asarray(truth, dtype=float),
     )

@@ -127,16 +127,20 @@ def full_linear_model(n: int, m: int) -> AffineParametricModel:
 
 @dataclass
 class LinearBenchmark:
-    """Regulation of a linear plant with a known truth: the task the linear configs describe.
+    """Regulation of a plant by a linear model: the task of the linear configs and of plugin systems.
 
     Attributes
     ----------
-    plant : the true plant; cost : Q, R, P; horizon : T (data and scenario horizon).
+    plant : the true plant (``simulate``, ``apply_inputs``, ``sample_initial_states``,
+        ``sample_disturbances``); cost : Q, R, P; horizon : T (data and scenario horizon).
     excitation_std : data-policy excitation; n_deploy : deployment scenarios for V.
     mpc_horizon, n_closed_loop, u_bounds : the bounded closed-loop MPC of evaluate.
+    model : the parametric model (default: the full parametrization of a linear plant).
+    policy_theta : θ whose LQR collects the data (default: the plant's true θ).
+    truth : θ_true when the truth is in the model class (default: the linear plant's), else None.
     """
 
-    plant: LinearPlant
+    plant: object
     cost: object
     horizon: int
     excitation_std: float
@@ -147,23 +151,32 @@ class LinearBenchmark:
     fast_path: bool = True
     on_solver_failure: str = "abort"
     dob_window: int = 10
+    model: AffineParametricModel | None = None
+    policy_theta: np.ndarray | None = None
+    truth: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        n, m = self.plant.B.shape
-        self.model = full_linear_model(n, m)
+        n, m = self.plant.state_dim, self.plant.input_dim
+        if self.model is None:
+            self.model = full_linear_model(n, m)
+        if self.truth is None and isinstance(self.plant, LinearPlant):
+            self.truth = self.plant.theta_true
+        if self.policy_theta is None:
+            self.policy_theta = self.truth
         self.state_names = tuple(f"x{j}" for j in range(n))
         self.input_names = tuple(f"u{j}" for j in range(m))
         self.tracked = tuple(range(n))
 
     @property
-    def theta_true(self) -> np.ndarray:
-        return self.plant.theta_true
+    def theta_true(self) -> np.ndarray | None:
+        return self.truth
 
     def collect(self, rng: np.random.Generator, count: int):
-        """LQR on the true plant plus white excitation: closed-loop data make LS inconsistent."""
+        """LQR (on policy_theta) plus white excitation: closed-loop data make LS inconsistent."""
         import control
 
-        K, _, _ = control.dlqr(self.plant.A, self.plant.B, self.cost.Q, self.cost.R)
+        A_pol, B_pol = self.model.matrices(self.policy_theta)
+        K, _, _ = control.dlqr(A_pol, B_pol, self.cost.Q, self.cost.R)
         K = np.asarray(K)
         T, m = self.horizon, self.plant.input_dim
         excitation = rng.standard_normal((count, T, m)) * self.excitation_std

@@ -1,0 +1,139 @@
+"""`spc sweep`: the grid of (seed × config overrides) on a Dask cluster.
+
+Each task is one stage chain (collect → evaluate) for one seed and one override combination,
+written to ``data/<experiment>/sweep/<label>/seed-<s>`` with exactly the artifacts the CLI
+writes. A task that fails is reported with its seed and error; the others finish. By default a
+local cluster of processes runs the tasks; ``--scheduler tcp://host:port`` uses an existing one.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import json
+import traceback
+from pathlib import Path
+
+import pandas as pd
+import yaml
+
+from ..artifacts import atomic_write_bytes
+from ..config import parse_config
+from ..errors import ConfigError, SpcError
+
+__all__ = ["parse_overrides", "sweep_tasks", "run_task", "run_sweep"]
+
+
+def parse_overrides(items: list[str]) -> dict[str, list]:
+    """``["refine.tau=5,10", "cost.R=0.1"]`` -> ``{"refine.tau": [5, 10], "cost.R": [0.1]}`` (YAML values)."""
+    out: dict[str, list] = {}
+    for item in items:
+        key, sep, values = item.partition("=")
+        if not sep or not key or not values:
+            raise ConfigError(f"--set: got {item!r}; expected field.path=value1,value2")
+        out[key.strip()] = [yaml.safe_load(v) for v in values.split(",")]
+    return out
+
+
+def _apply(raw: dict, path: str, value, source: str) -> None:
+    node = raw
+    keys = path.split(".")
+    for key in keys[:-1]:
+        if not isinstance(node.get(key, {}), dict):
+            raise ConfigError(f"{source}: --set {path}: {key} is not a section")
+        node = node.setdefault(key, {})
+    node[keys[-1]] = value
+
+
+def sweep_tasks(raw: dict, source: str, seeds: list[int], overrides: dict[str, list]) -> list[dict]:
+    """Every (override combination, seed): its label, seed and validated raw config."""
+    keys = list(overrides)
+    combos = list(itertools.product(*(overrides[k] for k in keys))) or [()]
+    tasks = []
+    for combo in combos:
+        variant = copy.deepcopy(raw)
+        for key, value in zip(keys, combo, strict=True):
+            _apply(variant, key, value, source)
+        label = ",".join(f"{k}={v}" for k, v in zip(keys, combo, strict=True)) or "base"
+        parse_config(copy.deepcopy(variant), f"{source} [{label}]")  # every variant is valid before any runs
+        tasks += [{"label": label, "seed": seed, "raw": variant} for seed in seeds]
+    return tasks
+
+
+def run_task(task: dict, source: str, data_root: str) -> dict:
+    """One stage chain for one seed (runs in a Dask worker). Never raises: returns a status."""
+    from threadpoolctl import threadpool_limits
+
+    from . import build_scenarios, collect, evaluate, identify, refine
+    from .common import RunContext
+
+    label, seed = task["label"], task["seed"]
+    try:
+        cfg = parse_config(copy.deepcopy(task["raw"]), f"{source} [{label}]")
+        workdir = Path(data_root) / cfg.experiment / "sweep" / label / f"seed-{seed}"
+        ctx = RunContext.create(cfg, Path(source), seed, workdir, quiet=True)
+        with threadpool_limits(limits=1):
+            for stage in (collect, identify, build_scenarios, refine, evaluate):
+                stage.run(ctx)
+        row = {"label": label, "seed": seed, "status": "ok", "error": "", "workdir": str(workdir)}
+        for method in cfg.evaluate.methods:
+            metrics = json.loads(ctx.metrics_path(method).read_text())
+            for key in ("deployment_cost", "rmse", "cl_cost"):
+                if metrics.get(key) is not None:
+                    row[f"{method}:{key}"] = metrics[key]
+        return row
+    except SpcError as exc:
+        return {"label": label, "seed": seed, "status": "failed", "error": str(exc)}
+    except Exception as exc:  # a bug must not take the other tasks down; keep its traceback
+        return {
+            "label": label,
+            "seed": seed,
+            "status": "failed",
+            "error": f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}",
+        }
+
+
+def run_sweep(
+    config_path: Path,
+    seeds: list[int],
+    overrides: dict[str, list],
+    data_root: Path,
+    scheduler: str | None = None,
+    workers: int = 2,
+    log=print,
+) -> pd.DataFrame:
+    """Run the grid on Dask; write ``<data_root>/<experiment>/sweep/summary.csv``; return it."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    source = str(config_path)
+    try:
+        raw = yaml.safe_load(Path(config_path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{config_path}: cannot read the config ({exc})") from None
+    tasks = sweep_tasks(raw, source, seeds, overrides)
+    cfg = parse_config(copy.deepcopy(raw), source)
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        log(f"sweep: {len(tasks)} tasks on {scheduler or f'a local cluster of {workers} processes'}")
+        futures = [client.submit(run_task, task, source, str(data_root), pure=False) for task in tasks]
+        rows = []
+        for done, future in enumerate(as_completed(futures), start=1):
+            row = future.result()
+            rows.append(row)
+            state = "ok" if row["status"] == "ok" else f"FAILED: {row['error'].splitlines()[0]}"
+            log(f"sweep: {done}/{len(tasks)} [{row['label']}] seed {row['seed']}: {state}")
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    summary = pd.DataFrame(rows).sort_values(["label", "seed"]).reset_index(drop=True)
+    out = Path(data_root) / cfg.experiment / "sweep" / "summary.csv"
+    atomic_write_bytes(out, summary.to_csv(index=False, float_format="%.10g").encode())
+    failed = summary[summary.status != "ok"]
+    log(f"sweep: wrote {out} ({len(summary) - len(failed)} ok, {len(failed)} failed)")
+    return summary

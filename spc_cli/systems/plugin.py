@@ -1,0 +1,142 @@
+"""Bring your own system: load a user's plant and parametric model from ``package.module:ClassName``.
+
+A plugin class is constructed as ``ClassName(**params)`` and provides:
+
+=====================================  ==============================================================
+``state_dim``, ``input_dim``           n and m (ints)
+``parameter_names``                    p names of θ
+``nominal_theta``                      (p,) prior θ (the data-collection LQR uses it)
+``matrices(theta)``                    (A (n, n), B (n, m)) of the prediction model x⁺ = A x + B u
+``derivatives(theta)``                 (dA (p, n, n), dB (p, n, m)): ∂A/∂θ_k, ∂B/∂θ_k
+``sample_initial_states(rng, count)``  (count, n) initial states of the true plant
+``step(x, u, t, noise)``               the true plant: x (N, n), u (N, m), step t, noise (N, n)
+                                       standard normal drawn by the pipeline → x⁺ (N, n)
+``input_bounds`` (optional)            (lower (m,), upper (m,)) or None
+``theta_true`` (optional)              (p,) when the truth lies in the model class, else None
+=====================================  ==============================================================
+
+The target is imported from the working directory or the installed environment. The model
+must be affine in θ (then the least squares of eq. (init) is linear and the
+derivatives are constant); :func:`affine_model` checks it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+from .base import AffineParametricModel, Policy
+
+__all__ = ["load_plugin", "affine_model", "PluginPlant"]
+
+REQUIRED = (
+    "state_dim",
+    "input_dim",
+    "parameter_names",
+    "nominal_theta",
+    "matrices",
+    "derivatives",
+    "sample_initial_states",
+    "step",
+)
+
+
+def load_plugin(target: str, params: dict, source: str = "<config>"):
+    """Import ``package.module:ClassName`` and construct it with ``params``."""
+    module_name, _, class_name = target.partition(":")
+    if not module_name or not class_name:
+        raise ConfigError(f"{source}: system.target: got {target!r}; expected 'package.module:ClassName'")
+    cwd = os.getcwd()
+    if cwd not in sys.path:  # like `python -m`: a package in the working directory is importable
+        sys.path.insert(0, cwd)
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ConfigError(f"{source}: system.target: cannot import module {module_name!r} ({exc})") from None
+    cls = getattr(module, class_name, None)
+    if cls is None:
+        raise ConfigError(f"{source}: system.target: module {module_name!r} has no {class_name!r}")
+    try:
+        system = cls(**params)
+    except TypeError as exc:
+        raise ConfigError(f"{source}: system.params: {class_name}(**params) failed: {exc}") from None
+    missing = [name for name in REQUIRED if not hasattr(system, name)]
+    if missing:
+        raise ConfigError(f"{source}: system.target: {target} lacks {', '.join(missing)} (see the plugin protocol)")
+    return system
+
+
+def affine_model(system, source: str = "<config>", rng: np.random.Generator | None = None) -> AffineParametricModel:
+    """The plugin's model as an :class:`AffineParametricModel`, after checking shapes and affinity in θ."""
+    n, m = int(system.state_dim), int(system.input_dim)
+    theta0 = np.asarray(system.nominal_theta, dtype=float)
+    p = theta0.size
+    names = tuple(str(x) for x in system.parameter_names)
+    if len(names) != p:
+        raise ConfigError(f"{source}: system.target: {len(names)} parameter_names for a nominal_theta of length {p}")
+    A0, B0 = (np.asarray(M, dtype=float) for M in system.matrices(theta0))
+    dA, dB = (np.asarray(M, dtype=float) for M in system.derivatives(theta0))
+    for label, arr, shape in (("A", A0, (n, n)), ("B", B0, (n, m)), ("dA", dA, (p, n, n)), ("dB", dB, (p, n, m))):
+        if arr.shape != shape:
+            raise ConfigError(f"{source}: system.target: {label} has shape {arr.shape}, expected {shape}")
+    model = AffineParametricModel(
+        A_const=A0 - np.tensordot(theta0, dA, axes=1),
+        B_const=B0 - np.tensordot(theta0, dB, axes=1),
+        A_basis=dA,
+        B_basis=dB,
+        names=names,
+    )
+    rng = rng or np.random.default_rng(0)
+    probe = theta0 + (0.1 * np.abs(theta0) + 0.1) * rng.standard_normal(p)
+    A1, B1 = (np.asarray(M, dtype=float) for M in system.matrices(probe))
+    A2, B2 = model.matrices(probe)
+    scale = 1.0 + max(np.abs(A1).max(), np.abs(B1).max())
+    if max(np.abs(A1 - A2).max(), np.abs(B1 - B2).max()) > 1e-9 * scale:
+        raise ConfigError(
+            f"{source}: system.target: matrices(θ) is not affine in θ with the given derivatives "
+            "(the pipeline's least squares needs A(θ), B(θ) affine in θ)"
+        )
+    return model
+
+
+@dataclass
+class PluginPlant:
+    """Adapter giving a plugin's true plant the interface the regulation task uses.
+
+    The pipeline draws the plant's noise as standard normal arrays (so runs are reproducible
+    from the seed); the plugin's ``step`` decides what the noise does.
+    """
+
+    system: object
+
+    @property
+    def state_dim(self) -> int:
+        return int(self.system.state_dim)
+
+    @property
+    def input_dim(self) -> int:
+        return int(self.system.input_dim)
+
+    def sample_initial_states(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        return np.asarray(self.system.sample_initial_states(rng, count), dtype=float)
+
+    def sample_disturbances(self, rng: np.random.Generator, count: int, horizon: int) -> np.ndarray:
+        return rng.standard_normal((count, horizon, self.state_dim))
+
+    def simulate(self, x0: np.ndarray, policy: Policy, disturbances: np.ndarray):
+        N, T, n = disturbances.shape
+        X = np.empty((N, T + 1, n))
+        U = np.empty((N, T, self.input_dim))
+        X[:, 0] = x0
+        for t in range(T):
+            U[:, t] = policy(t, X[:, t])
+            X[:, t + 1] = self.system.step(X[:, t], U[:, t], t, disturbances[:, t])
+        return X, U
+
+    def apply_inputs(self, x0: np.ndarray, U: np.ndarray, disturbances: np.ndarray) -> np.ndarray:
+        return self.simulate(x0, lambda t, _x: U[:, t], disturbances)[0]

@@ -1,0 +1,146 @@
+"""For the people who use it: their own system through the CLI, `spc show`, sweeps on Dask, quiet output."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from spc_cli.cli import app
+from spc_cli.config import parse_config
+from spc_cli.errors import ConfigError
+
+from .conftest import ROOT, SMOKE
+
+PLUGIN = ROOT / "tests" / "plugins" / "msd.yaml"
+runner = CliRunner()
+
+
+def test_plugin_system_runs_through_the_whole_cli(tmp_path):
+    result = runner.invoke(
+        app, ["run", "--config", str(PLUGIN), "--data-root", str(tmp_path / "d"), "--out", str(tmp_path / "rep"), "-q"]
+    )
+    assert result.exit_code == 0, result.stderr
+    run = tmp_path / "d" / "msd-plugin" / "seed-0"
+    theta = np.load(run / "identify" / "model.npz")
+    assert list(theta["names"]) == ["stiffness_per_mass", "damping_per_mass", "inverse_mass"]
+    for method in ("tpc", "f-spc", "u-spc", "diffctrl", "tpc+dob"):
+        metrics = json.loads((run / "evaluate" / method / "metrics.json").read_text())
+        assert np.isfinite(metrics["deployment_cost"]) and np.isfinite(metrics["rmse"])
+        U = pd.read_parquet(run / "evaluate" / method / "rollout.parquet")["u0"].dropna()
+        assert U.abs().max() <= 5.0 + 1e-9  # the plugin's input bounds
+    assert "V (deployment cost)" in (tmp_path / "rep" / "results.md").read_text()
+
+
+@pytest.mark.parametrize(
+    "target, message",
+    [
+        ("tests.plugins.nope:X", "cannot import module 'tests.plugins.nope'"),
+        ("tests.plugins.msd:Missing", "has no 'Missing'"),
+        ("tests.plugins.msd:MassSpringDamper", "system.params"),
+    ],
+)
+def test_bad_plugin_is_named(target, message):
+    raw = yaml.safe_load(PLUGIN.read_text())
+    raw["system"]["target"] = target
+    if message == "system.params":
+        raw["system"]["params"] = {"no_such_parameter": 1}
+    with pytest.raises(ConfigError, match=message):
+        parse_config(raw, "p.yaml")
+
+
+def test_non_affine_plugin_is_refused(monkeypatch):
+    from tests.plugins import msd
+
+    original = msd.MassSpringDamper.matrices
+
+    def curved(self, theta):
+        A, B = original(self, theta)
+        return A + 0.1 * theta[0] ** 2, B
+
+    monkeypatch.setattr(msd.MassSpringDamper, "matrices", curved)
+    raw = yaml.safe_load(PLUGIN.read_text())
+    raw["system"]["params"] = {"friction_n": 0.31}  # a fresh instance, not the cached one
+    with pytest.raises(ConfigError, match="not affine in θ"):
+        parse_config(raw, "p.yaml")
+
+
+def test_show_lists_every_stage_and_its_numbers(tmp_path):
+    run = tmp_path / "run"
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert runner.invoke(app, [stage, "--config", str(SMOKE), "--workdir", str(run), "-q"]).exit_code == 0
+    result = runner.invoke(app, ["show", str(run)])
+    assert result.exit_code == 0
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith(f"{run}: seed 0")
+    assert [ln.split()[0] for ln in lines[1:]] == ["collect", "identify", "build-scenarios"]
+    assert "pred_mse_test=" in result.stdout and "theta_emp_at_rounding_level=True" in result.stdout
+    (run / "identify" / "model.npz").write_bytes(b"tampered")
+    assert "CHANGED since its manifest" in runner.invoke(app, ["show", str(run)]).stdout
+    empty = runner.invoke(app, ["show", str(tmp_path / "nothing")])
+    assert empty.exit_code == 2 and "not a run directory" in empty.stderr
+
+
+def test_progress_goes_to_stderr_and_quiet_prints_only_errors(tmp_path):
+    run = tmp_path / "run"
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert runner.invoke(app, [stage, "--config", str(SMOKE), "--workdir", str(run), "-q"]).exit_code == 0
+    loud = runner.invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), "-m", "f-spc"])
+    assert loud.exit_code == 0 and loud.stdout == ""
+    assert "refine f-spc: iterations: 10/10" in loud.stderr and "refine f-spc: wrote" in loud.stderr
+    quiet = runner.invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), "-m", "u-spc", "-q"])
+    assert quiet.exit_code == 0 and quiet.stdout == "" and quiet.stderr == ""
+    failing = runner.invoke(app, ["evaluate", "--config", str(SMOKE), "--workdir", str(run), "-q"])
+    assert failing.exit_code == 2 and failing.stdout == ""
+    assert failing.stderr.count("\n") == 1 and failing.stderr.startswith("spc: error: ")
+
+
+def test_sweep_on_a_local_cluster_equals_sequential_runs(tmp_path):
+    from spc_cli.stages.sweep import run_task, sweep_tasks
+
+    raw = yaml.safe_load(PLUGIN.read_text())
+    raw["evaluate"]["methods"] = ["tpc", "f-spc", "u-spc"]
+    raw["refine"]["methods"] = ["f-spc", "u-spc"]
+    config = tmp_path / "sweep.yaml"
+    config.write_text(yaml.safe_dump(raw))
+    result = runner.invoke(
+        app,
+        [
+            "sweep",
+            "--config",
+            str(config),
+            "--seeds",
+            "0",
+            "--set",
+            "refine.tau=2,4",
+            "--set",
+            "system.params.fail_at_step=null,5",
+            "--data-root",
+            str(tmp_path / "d"),
+            "--workers",
+            "2",
+        ],
+    )
+    assert result.exit_code == 3  # one combination's plant breaks down: reported, the rest finish
+    summary = pd.read_csv(tmp_path / "d" / "msd-plugin" / "sweep" / "summary.csv")
+    assert len(summary) == 4
+    failed = summary[summary.status == "failed"]
+    assert set(failed.label.str.contains("fail_at_step=5")) == {True} and len(failed) == 2
+    assert failed.error.str.contains("plant broke down at step 5").all()
+    assert "seed 0: FAILED" in result.stderr
+    # the ok tasks equal the same chains run sequentially in this process
+    for task in sweep_tasks(raw, str(config), [0], {"refine.tau": [2, 4]}):
+        seq = run_task(task, str(config), str(tmp_path / "seq"))
+        assert seq["status"] == "ok"
+        label = f"{task['label']},system.params.fail_at_step=None"
+        row = summary[(summary.label == label) & (summary.seed == 0)].iloc[0]
+        for method in ("tpc", "f-spc", "u-spc"):
+            swept = json.loads((Path(row.workdir) / "evaluate" / method / "metrics.json").read_text())
+            sequential = json.loads((Path(seq["workdir"]) / "evaluate" / method / "metrics.json").read_text())
+            for key in ("deployment_cost", "rmse", "cl_cost", "control_effort", "pred_mse"):
+                assert swept[key] == sequential[key], (method, key)
