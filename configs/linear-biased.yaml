@@ -30,7 +30,7 @@ cost:
   R: 0.1
   P: dare
 refine:
-  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls]
   iterations: 100
   step_size: null      # null: η = 1 / L̂_∇, estimated and recorded
   tau: 10
@@ -41,12 +41,15 @@ refine:
     sweep: [0.1, 10.0]           # appendix
   diffctrl:
     log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
+  onpolicy:
+    flights_per_update: 4        # new plant flights every τ iterations (10 updates: 40 more flights)
+    rho: 0.0                     # r-spc proximal weight; the box Θ already bounds the step
 evaluate:
-  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, oracle]
+  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, oracle]
   n_deploy: 400
   closed_loop:
     n_runs: 20
     horizon: 10
     u_max: 1.0
 report:
-  seeds: [0, 1, 2]
+  seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]

@@ -45,7 +45,7 @@ cost:
   R: [11.1, 11.1, 0.04]
   P: dare                        # DARE of the nominal-physics error model
 refine:
-  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls]
   iterations: 100
   step_size: null                # η = 1 / L̂_∇
   tau: 10
@@ -57,10 +57,14 @@ refine:
   diffctrl:
     window_stride: 100           # a 50-step window every 2 s of every training flight
     log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
+  onpolicy:
+    flights_per_update: 4        # new flights every τ iterations (10 updates: 40 more flights)
+    rho: 0.0
 evaluate:
   # Table I's methods, then the ablations: the preview alone (tpc+preview), the refined θ
   # without the preview (*-nopreview), and an online disturbance observer (tpc+dob).
-  methods: [tpc, cw-reg, diffctrl, f-spc, u-spc, tpc+preview, f-spc-nopreview, u-spc-nopreview, plan-only, tpc+dob]
+  methods: [tpc, cw-reg, diffctrl, f-spc, u-spc, tpc+preview, f-spc-nopreview, u-spc-nopreview, plan-only, tpc+dob,
+            u-spc-onpolicy, r-spc, iter-ls]
   preview_methods: [f-spc, u-spc]   # as in the paper: SPC's MPC gets the time-aligned wind preview
   dob_window: 10                    # steps of residuals averaged by the observer (0.2 s)
   closed_loop:

@@ -28,14 +28,16 @@ __all__ = [
 ]
 
 #: methods produced by `spc refine`
-REFINE_METHODS = ("f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl")
+REFINE_METHODS = ("f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "u-spc-onpolicy", "r-spc", "iter-ls")
+#: methods that fly new plant flights during refine (issue: on-policy θ_emp)
+ONPOLICY_METHODS = ("u-spc-onpolicy", "r-spc", "iter-ls")
 #: models `spc evaluate` knows: TPC, the refined ones, and the truth where it is known
 BASE_METHODS = ("tpc", *REFINE_METHODS, "oracle")
 EVALUATE_METHODS = ("tpc", "f-spc", "u-spc", "plan-only", "oracle")
 #: controller variants of an evaluated model: the suffix sets how the MPC treats the disturbance
 VARIANTS = {"+preview": "preview", "-nopreview": "none", "+dob": "dob"}
 
-RefineMethod = Literal["f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl"]
+RefineMethod = Literal["f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "u-spc-onpolicy", "r-spc", "iter-ls"]
 
 
 def split_method(name: str) -> tuple[str, str | None]:
@@ -200,6 +202,15 @@ class DiffCtrlConfig(_Strict):
     log_weight_radius: Annotated[float, Field(gt=0)] = 2.3
 
 
+class OnPolicyConfig(_Strict):
+    """On-policy evaluation model: every refine.tau iterations, fly the LQR of the current θ."""
+
+    #: new plant flights per update (same seeds policy as collect)
+    flights_per_update: Annotated[int, Field(ge=1)] = 4
+    #: proximal weight ρ of r-spc: regret + ρ‖θ − θ_TPC‖²
+    rho: Annotated[float, Field(ge=0)] = 0.0
+
+
 class RefineConfig(_Strict):
     methods: list[RefineMethod] = ["f-spc", "u-spc", "plan-only"]
     iterations: Annotated[int, Field(ge=1)] = 100
@@ -209,6 +220,12 @@ class RefineConfig(_Strict):
     lipschitz_samples: Annotated[int, Field(ge=1)] = 8
     cw_reg: CWRegConfig = CWRegConfig()
     diffctrl: DiffCtrlConfig = DiffCtrlConfig()
+    onpolicy: OnPolicyConfig = OnPolicyConfig()
+
+    @property
+    def n_updates(self) -> int:
+        """Number of on-policy updates in K iterations (at k = τ, 2τ, …, K)."""
+        return self.iterations // self.tau
 
     @property
     def all_methods(self) -> list[str]:
@@ -513,7 +530,7 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             raise _fail(
                 source, "refine.box.lower", box.lower[bad[0]], f"<= refine.box.upper[{bad[0]}] = {box.upper[bad[0]]}"
             )
-    if cfg.refine.tau > cfg.refine.iterations and "u-spc" in cfg.refine.methods:
+    if cfg.refine.tau > cfg.refine.iterations and any(m in cfg.refine.methods for m in ("u-spc", *ONPOLICY_METHODS)):
         raise _fail(source, "refine.tau", cfg.refine.tau, f"<= refine.iterations = {cfg.refine.iterations}")
     u_max = cfg.evaluate.closed_loop.u_max
     if isinstance(u_max, list) and cfg.system.kind == "linear":

@@ -18,6 +18,7 @@ __all__ = [
     "figure_surrogate_and_bound",
     "figure_deployment_path",
     "figure_bias_decomposition",
+    "figure_deployment_vs_flights",
 ]
 
 #: the paper's names for the methods
@@ -33,6 +34,9 @@ METHOD_LABELS = {
     "tpc+dob": "TPC+DOB",
     "f-spc-nopreview": "F-SPC (no preview)",
     "u-spc-nopreview": "U-SPC (no preview)",
+    "u-spc-onpolicy": "U-SPC (on-policy)",
+    "r-spc": "R-SPC",
+    "iter-ls": "iter-LS",
 }
 
 METRIC_LABELS = {
@@ -43,6 +47,7 @@ METRIC_LABELS = {
     "rmse": "closed-loop RMS ‖x‖",
     "control_effort": "control effort Σ‖u‖²",
     "pred_mse": "test one-step MSE",
+    "n_plant_flights": "plant flights",
 }
 
 _SEED_STYLES = ("-", "--", ":", "-.")
@@ -59,6 +64,9 @@ _COLORS = {
     "tpc+dob": "tab:olive",
     "f-spc-nopreview": "tab:pink",
     "u-spc-nopreview": "0.6",
+    "u-spc-onpolicy": "tab:olive",
+    "r-spc": "tab:red",
+    "iter-ls": "k",
 }
 
 
@@ -295,3 +303,31 @@ def condition_table(results: pd.DataFrame, methods: list[str], conditions: list[
             cells.append(format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "n/a")
         rows.append(f"| {METHOD_LABELS.get(method, method)} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
+
+
+def figure_deployment_vs_flights(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
+    """V(θ) / V(θ_TPC) against the number of plant flights used, for the on-policy methods (every seed)."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for method, trs in traces.items():
+        for s, tr in enumerate(trs):
+            at = tr[tr["theta_emp_updated"] | (tr["iter"] == 0)]  # the iterates right after each new batch
+            if method != "iter-ls":  # SPC-type paths: the iterate just before the next batch arrives
+                at = tr.groupby("flights", sort=True).tail(1)
+            V = at["deployment_cost"].to_numpy() / tr["deployment_cost"].iloc[0]
+            ax.plot(
+                at["flights"],
+                V,
+                marker="o",
+                ms=3,
+                color=_COLORS.get(method),
+                ls=_SEED_STYLES[s % len(_SEED_STYLES)],
+                lw=1.1,
+                label=METHOD_LABELS.get(method, method) if s == 0 else None,
+            )
+    ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
+    ax.set_xlabel("plant flights used (training + on-policy)")
+    ax.set_ylabel("V(θ) / V(θ_TPC)")
+    ax.set_title("Deployment cost against the flight budget (line style = seed)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -36,6 +36,7 @@ __all__ = [
     "spc_surrogate",
     "plan_only_objective",
     "cw_reg_objective",
+    "regret_objective",
 ]
 
 
@@ -210,13 +211,26 @@ def spc_surrogate(
     the self-evaluation and eq. (DUstar) as an adjoint for the evaluation term.
     """
     A, B = model.matrices(theta)
-    Ae, Be = model.matrices(theta_emp)
     factor = riccati_factor(A, B, cost, scenarios.horizon)
-    w_bar = scenarios.w_bar
-    U, X = solve_affine_lq(factor, scenarios.x0, w=w_bar)
+    U, X = solve_affine_lq(factor, scenarios.x0, w=scenarios.w_bar)
     self_cost, dA_self, dB_self = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    emp_cost, dA_emp, dB_emp = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost)
+    return SurrogateEvaluation(
+        value=2.0 * self_cost - emp_cost,
+        gradient=model.chain_gradient(2.0 * dA_self - dA_emp, 2.0 * dB_self - dB_emp),
+        self_cost=self_cost,
+        emp_cost=emp_cost,
+    )
 
-    # evaluation term F_i(U_i^*(θ), θ_emp) = J(x0_i, U_i^*; θ_emp, W̄) + c(A_emp)
+
+def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost):
+    """mean_i F_i(U_i^*(θ), θ_emp) and its total gradient in (A, B) by eq. (DUstar) as an adjoint.
+
+    ``U, X`` are U^*(θ) and its model rollout; ``factor`` is θ's Riccati factor (H_UU(θ)).
+    """
+    Ae, Be = model.matrices(theta_emp)
+    w_bar = scenarios.w_bar
+    # F_i(U_i^*(θ), θ_emp) = J(x0_i, U_i^*; θ_emp, W̄) + c(A_emp)
     X_emp = rollout(Ae, Be, scenarios.x0, U, w_bar)
     c_emp, _ = disturbance_spread_cost(Ae, scenarios.deviations, cost, with_gradient=False)
     emp_cost = float(lq_cost(X_emp, U, cost).mean()) + c_emp
@@ -230,14 +244,37 @@ def spc_surrogate(
     beta = costate(A, Xi, cost)
     dA_phi = np.einsum("nti,ntj->ij", alpha[:, 1:], Xi[:, :-1]) + np.einsum("nti,ntj->ij", beta[:, 1:], X[:, :-1])
     dB_phi = np.einsum("nti,ntj->ij", alpha[:, 1:], V) + np.einsum("nti,ntj->ij", beta[:, 1:], U)
-    N = scenarios.count
     # ∇ mean_i F_i(U_i^*(θ), θ_emp) = mean_i (DU_i^*)^T λ_i = -mean_i ∇_θ φ_i
-    dA = 2.0 * dA_self + dA_phi / N
-    dB = 2.0 * dB_self + dB_phi / N
+    N = scenarios.count
+    return emp_cost, -dA_phi / N, -dB_phi / N
+
+
+def regret_objective(
+    model: AffineParametricModel,
+    theta: np.ndarray,
+    theta_emp: np.ndarray,
+    scenarios: ScenarioSet,
+    cost: QuadraticCost,
+    theta0: np.ndarray,
+    rho: float,
+) -> SurrogateEvaluation:
+    """The bounded `r-spc` surrogate: regret under θ_emp plus a proximal term.
+
+    .. math:: R(θ) = \\frac{1}{N} \\sum_i [F_i(U_i^*(θ), θ_emp) − F_i(U_i^*(θ_emp), θ_emp)] + ρ ‖θ − θ_0‖²
+
+    ``R ≥ 0`` (U_i^*(θ_emp) minimizes F_i(·, θ_emp)) and the regret is zero at θ = θ_emp. The
+    gradient is the evaluation-term adjoint of eq. (DUstar) plus ``2ρ(θ − θ0)``.
+    """
+    A, B = model.matrices(theta)
+    factor = riccati_factor(A, B, cost, scenarios.horizon)
+    U, X = solve_affine_lq(factor, scenarios.x0, w=scenarios.w_bar)
+    emp_cost, dA, dB = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost)
+    best = plan_only_objective(model, theta_emp, scenarios, cost).value  # mean_i F_i(U_i^*(θ_emp), θ_emp)
+    diff = theta - theta0
     return SurrogateEvaluation(
-        value=2.0 * self_cost - emp_cost,
-        gradient=model.chain_gradient(dA, dB),
-        self_cost=self_cost,
+        value=emp_cost - best + rho * float(diff @ diff),
+        gradient=model.chain_gradient(dA, dB) + 2.0 * rho * diff,
+        self_cost=best,
         emp_cost=emp_cost,
     )
 

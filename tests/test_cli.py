@@ -91,8 +91,8 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
     results = pd.read_csv(report / "results.csv")
     assert list(results.columns) == ["method", "metric", "mean", "std", "n_seeds"]
     assert (results.n_seeds == 2).all()
-    assert (report / "results.md").read_text().count("![") == 3
-    for fig in ("surrogate_and_bound", "deployment_path", "bias_decomposition"):
+    assert (report / "results.md").read_text().count("![") == 4
+    for fig in ("surrogate_and_bound", "deployment_path", "bias_decomposition", "deployment_vs_flights"):
         assert (report / "figures" / f"{fig}.png").stat().st_size > 1000
 
 

@@ -57,6 +57,17 @@ def _rollout_frame(flights, state_names) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
+def _flights(cfg, method: str) -> int:
+    """Plant flights behind a method's model: the training flights, plus the on-policy ones."""
+    from ..config import ONPOLICY_METHODS
+
+    base = split_method(method)[0]
+    if base == "oracle":
+        return 0
+    extra = cfg.refine.onpolicy.flights_per_update * cfg.refine.n_updates if base in ONPOLICY_METHODS else 0
+    return cfg.n_train + extra
+
+
 def _conditions(cfg, seed: int):
     from ..systems.quadrotor import WindCondition
 
@@ -105,6 +116,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                     task.deployment_cost(theta, w_bar, deploy, controller_cost=ctrl) if deploy is not None else None
                 ),
                 "pred_mse": prediction_mse(task.model, theta, X_te, U_te),
+                "n_plant_flights": _flights(cfg, method),
             }
             by_condition, statuses, solve_time, nominal, failures = {}, {}, 0.0, None, []
             # the λ-sweep points are an appendix: nominal condition only

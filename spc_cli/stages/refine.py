@@ -11,15 +11,22 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_manifest, write_npz, write_parquet
-from ..config import base_method
+from ..config import ONPOLICY_METHODS, base_method
 from ..diffctrl import controller_cost, diffctrl_loss
 from ..errors import NumericalError
 from ..progress import Progress
 from ..refine import Box, RefineDiverged, RefineSettings, projected_gradient
-from ..surrogates import cw_reg_objective, disturbance_spread_cost, plan_only_objective, spc_surrogate
-from ..sysid import PredictionLoss, empirical_evaluation_parameter
+from ..surrogates import (
+    ScenarioSet,
+    cw_reg_objective,
+    disturbance_spread_cost,
+    plan_only_objective,
+    regret_objective,
+    spc_surrogate,
+)
+from ..sysid import PredictionLoss, empirical_evaluation_parameter, least_squares, prediction_mse, residuals
 from ..theory import gradient_mapping_bound, path_diagnostics
-from .common import RunContext, deployment_scenarios, load_scenarios, load_trajectories
+from .common import RunContext, deployment_scenarios, load_scenarios, load_trajectories, trajectories_frame
 
 
 def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
@@ -41,6 +48,39 @@ def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
     return Box(lo, hi)
 
 
+class OnPolicyData:
+    """Pooled training data that grows with on-policy flights (all in model coordinates).
+
+    Each update flies ``budget`` new flights with the LQR of the current θ through the task's
+    collect (the same plant code as `spc collect`), pools them, refits θ_emp by least squares on
+    the pool, and refreshes the residual scenarios from the pool (residuals under θ_emp).
+    """
+
+    def __init__(self, ctx: RunContext, method: str, E: np.ndarray, U: np.ndarray, budget: int):
+        self.ctx, self.task, self.budget = ctx, ctx.task, budget
+        self.E, self.U = E, U
+        self.rng = ctx.rng(f"onpolicy-{method}")
+        self.batches: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+
+    @property
+    def flights(self) -> int:
+        return self.E.shape[0]
+
+    def fly(self, theta: np.ndarray) -> None:
+        X, U, R = self.task.collect(self.rng, self.budget, policy_theta=theta)
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+            raise NumericalError("on-policy flights with the current θ produced NaN or Inf (unstable controller)")
+        E, dU = self.task.model_coordinates(X, U, R)
+        self.batches.append((X, U, R, theta.copy()))
+        self.E, self.U = np.concatenate([self.E, E]), np.concatenate([self.U, dU])
+
+    def refit(self):
+        """(θ_emp, scenarios) from the pool: LS, then the pool's residuals under θ_emp."""
+        model = self.task.model
+        theta_emp = least_squares(model, self.E, self.U).theta
+        return theta_emp, ScenarioSet(x0=self.E[:, 0].copy(), W=residuals(model, theta_emp, self.E, self.U))
+
+
 @dataclass
 class MethodSetup:
     """What the projected-gradient loop needs for one method.
@@ -55,6 +95,7 @@ class MethodSetup:
     split: Callable
     update_theta_emp: Callable | None = None
     tau: int = 0
+    onpolicy: OnPolicyData | None = None
 
 
 def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> MethodSetup:
@@ -79,6 +120,25 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
             setup.update_theta_emp, setup.tau = update, cfg.refine.tau
         return setup
     E_tr, U_tr = needs_data()
+    if base in ("u-spc-onpolicy", "r-spc"):
+        pool = OnPolicyData(ctx, method, E_tr, U_tr, cfg.refine.onpolicy.flights_per_update)
+        state = {"scenarios": scenarios}
+        rho = cfg.refine.onpolicy.rho
+        if base == "r-spc":
+
+            def objective(th, emp):
+                return regret_objective(model, th, emp, state["scenarios"], cost, theta0, rho)
+        else:
+
+            def objective(th, emp):
+                return spc_surrogate(model, th, emp, state["scenarios"], cost)
+
+        def update(th):
+            pool.fly(th)
+            emp, state["scenarios"] = pool.refit()
+            return emp, float(np.linalg.norm(emp - th))
+
+        return MethodSetup(objective, theta0, box, theta_only, update, cfg.refine.tau, pool)
     if base == "cw-reg":
         lam = cfg.refine.cw_reg.lam if method == "cw-reg" else float(method.split("@", 1)[1])
         pred = PredictionLoss.from_data(model, E_tr, U_tr)
@@ -108,10 +168,90 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
     return MethodSetup(objective, start, full_box, split)
 
 
+def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFrame, dict, OnPolicyData]:
+    """The `iter-ls` baseline: the same flight budget as the on-policy methods, plain repeated least squares.
+
+    At each of the K/τ updates: fly the LQR of the current θ, pool, θ ← LS(pool). Trace rows sit at
+    the iterations k = 0, τ, 2τ, … where the other on-policy methods update, so their flights align.
+    """
+    cfg = ctx.config
+    pool = OnPolicyData(ctx, "iter-ls", E_tr, U_tr, cfg.refine.onpolicy.flights_per_update)
+    theta, thetas, rows = theta0.copy(), [theta0.copy()], []
+    for j in range(cfg.refine.n_updates + 1):
+        if j > 0:
+            pool.fly(theta)
+            theta = least_squares(ctx.task.model, pool.E, pool.U).theta
+            thetas.append(theta.copy())
+        rows.append(
+            {
+                "iter": j * cfg.refine.tau,
+                "loss": prediction_mse(ctx.task.model, theta, pool.E, pool.U),
+                "grad_norm": np.nan,
+                "gradient_mapping_norm": np.nan,
+                "step": float(np.linalg.norm(thetas[-1] - thetas[-2])) if j > 0 else np.nan,
+                "on_boundary_fraction": 0.0,
+                "theta_emp_updated": j > 0,
+                "theta_emp_distance": np.nan,
+                "deployment_cost": V(theta) if V is not None else np.nan,
+                "flights": pool.flights,
+            }
+        )
+    frame = pd.DataFrame(rows)
+    frame["bias"] = np.nan
+    for k in range(theta.size):
+        frame[f"theta{k}"] = np.array(thetas)[:, k]
+    Vs = frame["deployment_cost"].to_numpy()
+    diag = {
+        "covered_by_theory": False,
+        "step_size": np.nan,
+        "lipschitz_estimate": np.nan,
+        "max_path_lipschitz": np.nan,
+        "eta_times_path_lipschitz": np.nan,
+        "theorem1_bound_holds": None,
+        "surrogate_initial": float(frame.loss.iloc[0]),
+        "surrogate_final": float(frame.loss.iloc[-1]),
+        "surrogate_decrease": float(frame.loss.iloc[0] - frame.loss.iloc[-1]),
+        "surrogate_still_falling": False,
+        "boundary_fraction_final": 0.0,
+        "theta_displacement": float(np.linalg.norm(theta - theta0)),
+    }
+    if V is not None:
+        diag.update(
+            deployment_cost_initial=float(Vs[0]),
+            deployment_cost_final=float(Vs[-1]),
+            deployment_cost_fell=bool(Vs[-1] < Vs[0]),
+            bias_lipschitz_empirical=np.nan,
+            transfer_condition_holds=None,
+        )
+    return theta, frame, diag, pool
+
+
+def _write_flights(ctx: RunContext, method: str, pool: OnPolicyData, inputs: list) -> list:
+    """Each on-policy update's flights as an artifact of its own (trajectories.parquet + manifest)."""
+    paths = []
+    for j, (X, U, R, theta) in enumerate(pool.batches, start=1):
+        started = time.perf_counter()
+        path = ctx.workdir / "refine" / method / "flights" / f"update-{j}" / "trajectories.parquet"
+        tracking = ctx.config.system.kind == "quadrotor"
+        write_parquet(path, trajectories_frame(X, U, np.ones(X.shape[0], dtype=bool), R if tracking else None))
+        write_manifest(
+            path.parent,
+            "onpolicy-collect",
+            ctx.hash,
+            ctx.seed,
+            inputs,
+            [path],
+            started,
+            {"method": method, "update": j, "n_flights": int(X.shape[0]), "policy_theta": theta},
+        )
+        paths.append(path)
+    return paths
+
+
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
     methods = list(methods or cfg.refine.all_methods)
-    data_methods = {"cw-reg", "diffctrl"}
+    data_methods = {"cw-reg", "diffctrl", *ONPOLICY_METHODS}
 
     def inputs_of(method):
         extra = [ctx.trajectories_path] if base_method(method) in data_methods else []
@@ -142,6 +282,18 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     with threadpool_limits(limits=1):
         for method in todo:
             started = time.perf_counter()
+            if method == "iter-ls":
+                V_ls = (lambda th: task.deployment_cost(th, w_bar, deploy)) if deploy is not None else None
+                try:
+                    theta_ls, frame, diag, pool = _iter_ls(ctx, theta0, *training_data(), V_ls)
+                except NumericalError as exc:
+                    raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
+                diag["spread_share_initial"] = np.nan
+                diag["theta_relative_change"] = float(np.linalg.norm(theta_ls - theta0) / np.linalg.norm(theta0))
+                diag["n_plant_flights"] = pool.flights
+                results[method] = (theta_ls, None, frame, diag, time.perf_counter() - started, pool)
+                ctx.log(f"refine {method}: {pool.flights} flights, ‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}")
+                continue
             setup = _setup(ctx, method, scenarios, theta0, box, training_data)
 
             def V(params, setup=setup):
@@ -201,7 +353,12 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             # θ_TPC outside Θ (physically inadmissible): refine starts from its projection
             diag["theta0_projection_distance"] = float(np.linalg.norm(box.project(theta0) - theta0))
             diag["theta_relative_change"] = float(np.linalg.norm(theta_final - theta0) / np.linalg.norm(theta0))
-            results[method] = (theta_final, ctrl_final, frame, diag, time.perf_counter() - started)
+            pool = setup.onpolicy
+            n_train = training_data()[0].shape[0] if pool is not None else None
+            if pool is not None:  # cumulative plant flights behind each iterate
+                frame["flights"] = n_train + pool.budget * np.cumsum(frame["theta_emp_updated"].to_numpy())
+                diag["n_plant_flights"] = pool.flights
+            results[method] = (theta_final, ctrl_final, frame, diag, time.perf_counter() - started, pool)
             ctx.log(
                 f"refine {method}: L̃ {diag['surrogate_initial']:.4g} -> {diag['surrogate_final']:.4g}, "
                 + (
@@ -212,8 +369,10 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 + f"‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}, boundary {diag['boundary_fraction_final']:.0%}"
             )
     # write only after every method succeeded
-    for method, (theta, ctrl, frame, diag, elapsed) in results.items():
+    for method, (theta, ctrl, frame, diag, elapsed, pool) in results.items():
         mp, tp = ctx.refined_model_path(method), ctx.trace_path(method)
+        if pool is not None:
+            _write_flights(ctx, method, pool, inputs_of(method))
         arrays = {"theta": theta, "names": np.array(model.names)}
         if ctrl is not None:
             arrays.update(q_diag=np.diag(ctrl.Q), r_diag=np.diag(ctrl.R))

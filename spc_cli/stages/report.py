@@ -21,8 +21,17 @@ from ..config import REFINE_METHODS, ExperimentConfig
 from ..errors import ArtifactError
 from .common import RunContext
 
-METRICS = ["deployment_cost", "V_rel_tpc", "V_rel_oracle", "cl_cost", "rmse", "control_effort", "pred_mse"]
-TRACKING_METRICS = ["rmse", "cl_cost", "control_effort", "pred_mse"]
+METRICS = [
+    "deployment_cost",
+    "V_rel_tpc",
+    "V_rel_oracle",
+    "cl_cost",
+    "rmse",
+    "control_effort",
+    "pred_mse",
+    "n_plant_flights",
+]
+TRACKING_METRICS = ["rmse", "cl_cost", "control_effort", "pred_mse", "n_plant_flights"]
 
 
 def _save_figure(fig, path: Path) -> None:
@@ -76,7 +85,10 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
         for method in cfg.refine.methods:
             tpath = ctx.trace_path(method)
             require_artifact(tpath, ctx.hash, ctx.command("refine"))
-            traces[method].append(read_parquet(tpath, ["iter", "loss", "gm_bound", "min_gm_sq"]))
+            trace = read_parquet(tpath, ["iter", "loss"])
+            if "flights" not in trace:
+                trace["flights"] = np.nan
+            traces[method].append(trace)
             d = dict(read_manifest(tpath.parent)["diagnostics"])
             d.pop("elapsed_s", None)  # wall time: in the manifest, not in a reproducible report
             diag_rows.append(
@@ -142,7 +154,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
         f"{_count(d0.theta_emp_at_rounding_level)} seeds. With θ_emp = θ0 the F-SPC surrogate is "
         "L̃(θ) = mean_i [2 F_i(U_i*(θ), θ) − F_i(U_i*(θ), θ_TPC)], a self-evaluation term that the data never check."
     )
-    for method in cfg.refine.methods:
+    for method in [m for m in cfg.refine.methods if m != "iter-ls"]:
         dm = diag[diag.method == method]
         neg = int((dm.surrogate_final < 0).sum())
         out.append(
@@ -244,7 +256,8 @@ def run(
     atomic_write_bytes(out / "results.csv", csv(results))
     atomic_write_bytes(out / "per_seed.csv", csv(per_seed))
     atomic_write_bytes(out / "diagnostics.csv", csv(diag))
-    _save_figure(rp.figure_surrogate_and_bound(traces), figs / "surrogate_and_bound.png")
+    gradient_paths = {m: t for m, t in traces.items() if m != "iter-ls"}  # iter-LS has no surrogate path
+    _save_figure(rp.figure_surrogate_and_bound(gradient_paths), figs / "surrogate_and_bound.png")
     header = [
         f"# {cfg.experiment}: results",
         "",
@@ -311,6 +324,7 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
         rp.metrics_table(results, list(cfg.evaluate.methods), METRICS),
         "",
         *_sweep_section(cfg, results, ["deployment_cost", "V_rel_tpc", "pred_mse"]),
+        *_onpolicy_section(cfg, results, per_seed, traces, figs),
         "## What the numbers show",
         "",
         *[f"- {line}" for line in _findings(cfg, results, per_seed, diag)],
@@ -372,7 +386,7 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         f"{_count(d0.theta_emp_at_rounding_level)} seeds, so F-SPC's surrogate is 2F(θ) − F(θ_TPC)."
     )
     moved = {}
-    for method in cfg.refine.methods:
+    for method in [m for m in cfg.refine.methods if m != "iter-ls"]:
         dm = diag[diag.method == method]
         if method in thetas:
             moved[method] = float(np.linalg.norm(thetas[method] - thetas["tpc"]) / np.linalg.norm(thetas["tpc"]))
@@ -460,6 +474,67 @@ def _attribution(cfg, results) -> list[str]:
     return out
 
 
+def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
+    """Issue 5's comparison at equal flight budgets: R-SPC and U-SPC (on-policy) against iter-LS."""
+    methods = [m for m in ("u-spc-onpolicy", "r-spc", "iter-ls") if m in cfg.evaluate.methods]
+    if "iter-ls" not in methods or len(methods) < 2:
+        return []
+    linear = cfg.system.kind != "quadrotor"
+    metric = "deployment_cost" if linear else "rmse"
+    name = "V" if linear else "RMSE"
+    piv = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
+    flights = _mean_of(results, "iter-ls", "n_plant_flights")
+    budget = (
+        int(flights)
+        if np.isfinite(flights)
+        else cfg.n_train + cfg.refine.onpolicy.flights_per_update * cfg.refine.n_updates
+    )
+    lines = [
+        "## On-policy refinement at an equal flight budget",
+        "",
+        f"Every τ = {cfg.refine.tau} iterations each on-policy method flies {cfg.refine.onpolicy.flights_per_update} new "
+        "flights with the LQR of its current θ (the collect code), pools them, refits θ_emp by least squares on the "
+        "pool and refreshes the residual scenarios from it. R-SPC minimizes the regret under θ_emp, "
+        "mean_i [F_i(U_i*(θ), θ_emp) − F_i(U_i*(θ_emp), θ_emp)] ≥ 0, plus ρ‖θ − θ_TPC‖² "
+        f"(ρ = {cfg.refine.onpolicy.rho:g}); U-SPC (on-policy) is the paper's surrogate with that θ_emp; iter-LS "
+        f"spends the same {budget} flights on repeated least squares. TPC uses {cfg.n_train}.",
+        "",
+    ]
+    for m in methods:
+        if m == "iter-ls":
+            continue
+        diff = _mean_of(results, m, metric) / _mean_of(results, "iter-ls", metric) - 1
+        wins = int((piv[m] < piv["iter-ls"]).sum())
+        # a verdict needs the mean and the per-seed majority to agree
+        if diff < 0 and wins > len(piv) / 2:
+            verdict = "beats"
+        elif diff >= 0 and wins < len(piv) / 2:
+            verdict = "does not beat"
+        else:
+            verdict = "is mixed against"
+        lines.append(
+            f"- **{rp.METHOD_LABELS[m]} {verdict} iter-LS**: {name} {diff:+.1%} on average (lower on {wins}/{len(piv)} "
+            f"seeds), both with {budget} plant flights; against TPC: "
+            f"{_mean_of(results, m, metric) / _mean_of(results, 'tpc', metric) - 1:+.1%} and iter-LS "
+            f"{_mean_of(results, 'iter-ls', metric) / _mean_of(results, 'tpc', metric) - 1:+.1%}."
+        )
+    moved = per_seed[(per_seed.metric == metric) & per_seed.method.isin(["tpc", "r-spc"])]
+    if "r-spc" in methods and len(moved):
+        same = np.allclose(piv["r-spc"], piv["tpc"], rtol=1e-3)
+        if same:
+            lines.append(
+                f"- R-SPC's {name} equals TPC's to 0.1% on every seed: with η = 1/L̂_∇ its θ barely moves, so any "
+                "difference from iter-LS is iter-LS's own change from TPC."
+            )
+    if linear and any(traces.get(m) for m in methods):
+        _save_figure(
+            rp.figure_deployment_vs_flights({m: traces[m] for m in methods if traces.get(m)}),
+            figs / "deployment_vs_flights.png",
+        )
+        lines += ["", "![V against plant flights](figures/deployment_vs_flights.png)"]
+    return [*lines, ""]
+
+
 def _conditions_section(cfg, results) -> list[str]:
     conds = [c.name for c in cfg.evaluate.conditions]
     if len(conds) < 2:
@@ -545,6 +620,7 @@ def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs) -> 
         *[f"- {line}" for line in _attribution(cfg, results)],
         "",
         *_conditions_section(cfg, results),
+        *_onpolicy_section(cfg, results, per_seed, {}, figs),
         *_sweep_section(cfg, results, ["rmse", "cl_cost", "pred_mse"]),
         "",
         "## Table I: the paper's numbers (quoted for comparison, not produced here)",

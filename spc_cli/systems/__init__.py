@@ -44,20 +44,7 @@ def build_task(config) -> Task:
             x0_std=s.x0_std,
             actuator_lag=s.actuator_lag,
         )
-        cl = config.evaluate.closed_loop
-        return LinearBenchmark(
-            plant=plant,
-            cost=QuadraticCost(*config.weights(A, B)),
-            horizon=config.data.horizon,
-            excitation_std=float(np.max(_excitation(config, B.shape[1]))),
-            n_deploy=config.evaluate.n_deploy,
-            mpc_horizon=cl.horizon,
-            n_closed_loop=cl.n_runs,
-            u_bounds=config.input_bounds(),
-            fast_path=cl.fast_path,
-            dob_window=config.evaluate.dob_window,
-            on_solver_failure=cl.on_solver_failure,
-        )
+        return _regulation_task(config, plant, QuadraticCost(*config.weights(A, B)))
     if s.kind == "python":
         return _plugin_task(config)
     params = QuadrotorParams(
@@ -104,12 +91,24 @@ def _plugin_task(config) -> LinearBenchmark:
     model = affine_model(system)
     nominal = np.asarray(system.nominal_theta, dtype=float)
     truth = getattr(system, "theta_true", None)
+    return _regulation_task(
+        config,
+        PluginPlant(system),
+        QuadraticCost(*config.weights(*model.matrices(nominal))),
+        model=model,
+        policy_theta=nominal,
+        truth=None if truth is None else np.asarray(truth, dtype=float),
+    )
+
+
+def _regulation_task(config, plant, cost: QuadraticCost, **model_fields) -> LinearBenchmark:
+    """The regulation task (linear benchmarks and plugins) with the config's data and evaluation settings."""
     cl = config.evaluate.closed_loop
     return LinearBenchmark(
-        plant=PluginPlant(system),
-        cost=QuadraticCost(*config.weights(*model.matrices(nominal))),
+        plant=plant,
+        cost=cost,
         horizon=config.data.horizon,
-        excitation_std=float(np.max(_excitation(config, model.input_dim))),
+        excitation_std=float(np.max(_excitation(config, plant.input_dim))),
         n_deploy=config.evaluate.n_deploy,
         mpc_horizon=cl.horizon,
         n_closed_loop=cl.n_runs,
@@ -117,7 +116,5 @@ def _plugin_task(config) -> LinearBenchmark:
         fast_path=cl.fast_path,
         dob_window=config.evaluate.dob_window,
         on_solver_failure=cl.on_solver_failure,
-        model=model,
-        policy_theta=nominal,
-        truth=None if truth is None else np.asarray(truth, dtype=float),
+        **model_fields,
     )

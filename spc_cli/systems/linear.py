@@ -171,11 +171,14 @@ class LinearBenchmark:
     def theta_true(self) -> np.ndarray | None:
         return self.truth
 
-    def collect(self, rng: np.random.Generator, count: int):
-        """LQR (on policy_theta) plus white excitation: closed-loop data make LS inconsistent."""
+    def collect(self, rng: np.random.Generator, count: int, policy_theta: np.ndarray | None = None):
+        """LQR on ``policy_theta`` (default: the configured data policy) plus white excitation.
+
+        Closed-loop data make LS inconsistent. The on-policy methods fly the LQR of their current θ.
+        """
         import control
 
-        A_pol, B_pol = self.model.matrices(self.policy_theta)
+        A_pol, B_pol = self.model.matrices(self.policy_theta if policy_theta is None else policy_theta)
         K, _, _ = control.dlqr(A_pol, B_pol, self.cost.Q, self.cost.R)
         K = np.asarray(K)
         T, m = self.horizon, self.plant.input_dim

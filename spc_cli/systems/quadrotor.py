@@ -257,17 +257,18 @@ class QuadrotorTracking:
         return None  # the plant is nonlinear: no θ in the model class is "true"
 
     # -- data ------------------------------------------------------------------
-    def baseline_gain(self) -> np.ndarray:
-        """LQR on the prior (nominal-physics) model: the data-collection controller."""
+    def baseline_gain(self, theta: np.ndarray | None = None) -> np.ndarray:
+        """LQR on the prior (nominal-physics) model, or on ``theta``: the data-collection controller."""
         import control
 
-        A, B = self.model.matrices(self.theta_nominal)
+        A, B = self.model.matrices(self.theta_nominal if theta is None else theta)
         K, _, _ = control.dlqr(A, B, self.cost.Q, self.cost.R)
         return np.asarray(K)
 
-    def collect(self, rng: np.random.Generator, count: int):
+    def collect(self, rng: np.random.Generator, count: int, policy_theta: np.ndarray | None = None):
+        """Flights of the reference by the LQR of ``policy_theta`` (default: nominal physics) plus excitation."""
         T = self.horizon
-        K = self.baseline_gain()
+        K = self.baseline_gain(policy_theta)
         x0 = self.r[0] + rng.standard_normal((count, 8)) * self.initial_std
         excitation = rng.standard_normal((count, T, 3)) * self.excitation_std
 
