@@ -306,28 +306,32 @@ def condition_table(results: pd.DataFrame, methods: list[str], conditions: list[
 
 
 def figure_deployment_vs_flights(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
-    """V(θ) / V(θ_TPC) against the number of plant flights used, for the on-policy methods (every seed)."""
+    """V(θ) / V(θ_TPC) against the plant flights used: the median over seeds (bold) and each seed (faint)."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     for method, trs in traces.items():
-        for s, tr in enumerate(trs):
-            at = tr[tr["theta_emp_updated"] | (tr["iter"] == 0)]  # the iterates right after each new batch
-            if method != "iter-ls":  # SPC-type paths: the iterate just before the next batch arrives
-                at = tr.groupby("flights", sort=True).tail(1)
-            V = at["deployment_cost"].to_numpy() / tr["deployment_cost"].iloc[0]
-            ax.plot(
-                at["flights"],
-                V,
-                marker="o",
-                ms=3,
-                color=_COLORS.get(method),
-                ls=_SEED_STYLES[s % len(_SEED_STYLES)],
-                lw=1.1,
-                label=METHOD_LABELS.get(method, method) if s == 0 else None,
-            )
+        color = _COLORS.get(method)
+        curves = []
+        for tr in trs:
+            # the iterate in force when each batch of flights arrives (and at the start)
+            at = tr.groupby("flights", sort=True).tail(1) if method != "iter-ls" else tr
+            curve = at.set_index("flights")["deployment_cost"] / tr["deployment_cost"].iloc[0]
+            curves.append(curve)
+            ax.plot(curve.index, curve.to_numpy(), color=color, lw=0.7, alpha=0.25)
+        median = pd.concat(curves, axis=1).median(axis=1)
+        ax.plot(
+            median.index,
+            median.to_numpy(),
+            color=color,
+            lw=2.0,
+            marker="o",
+            ms=3,
+            label=f"{METHOD_LABELS.get(method, method)} (median of {len(trs)} seeds)",
+        )
     ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
+    ax.set_yscale("log")
     ax.set_xlabel("plant flights used (training + on-policy)")
-    ax.set_ylabel("V(θ) / V(θ_TPC)")
-    ax.set_title("Deployment cost against the flight budget (line style = seed)")
+    ax.set_ylabel("V(θ) / V(θ_TPC)  (log scale)")
+    ax.set_title("Deployment cost against the flight budget")
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
