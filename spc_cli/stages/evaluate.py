@@ -103,7 +103,8 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     conditions = _conditions(cfg, ctx.seed)
 
     results = {}
-    bar = Progress("evaluate: methods", len(todo), ctx.log, quiet=True if not sys.stderr.isatty() else ctx.quiet)
+    # off a terminal each method already logs its own summary line, so only the terminal gets a bar
+    bar = Progress("evaluate: methods", len(todo), ctx.log, quiet=ctx.quiet or not sys.stderr.isatty())
     with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
         for done, method in enumerate(todo, start=1):
             started = time.perf_counter()
