@@ -131,10 +131,19 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
         rel = mean_of(method, "V_rel_tpc")
         better = int((V[method] < V["tpc"]).sum())
         verdict = "lower" if rel < 1 else "higher"
+        worse_seeds = len(seeds) - better
+        if rel > 1:
+            who = "SPC" if method in ("f-spc", "u-spc", "u-spc-onpolicy", "r-spc") else rp.METHOD_LABELS[method]
+            tail = (
+                f" {who} made V worse here."
+                if worse_seeds > len(seeds) / 2
+                else f" {who} made V worse on average, carried by {worse_seeds} seed(s) of {len(seeds)}."
+            )
+        else:
+            tail = ""
         out.append(
             f"**{rp.METHOD_LABELS[method]}**: V is {abs(rel - 1):.1%} {verdict} than TPC on average "
-            f"(V/V_TPC = {rel:.3f}); V fell below TPC's on {better}/{len(seeds)} seeds."
-            + (" SPC made V worse here." if rel > 1 and method != "plan-only" else "")
+            f"(V/V_TPC = {rel:.3f}); V fell below TPC's on {better}/{len(seeds)} seeds." + tail
         )
     if "oracle" in V:
         gap = (V["tpc"] - V["oracle"]).mean()
@@ -660,4 +669,6 @@ def _write_index(root: Path) -> None:
         raise ArtifactError(f"{root}: no results.md found")
     lines = ["# Reports", "", "Committed output of `make reproduce`. One folder per experiment:", ""]
     lines += [f"- [{name}]({name}/results.md)" for name in entries]
+    if (root / "bench" / "bench.md").exists():
+        lines += ["", "Speed: [benchmarks](bench/bench.md) (`make bench`)."]
     atomic_write_bytes(root / "index.md", ("\n".join(lines) + "\n").encode())
