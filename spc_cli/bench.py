@@ -18,7 +18,7 @@ import pandas as pd
 import scipy.linalg
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from .lq import QuadraticCost, costate, dense_lq_matrices, rollout
+from .lq import QuadraticCost, costate, dense_lq_matrices, input_gradient_sensitivity, rollout
 from .surrogates import (
     ScenarioSet,
     _self_cost_and_gradient,
@@ -70,9 +70,7 @@ def dense_reference_gradient(model, theta, theta_emp, scenarios, cost) -> np.nda
     lam = 2.0 * U @ cost.R + costate(Ae, X_emp, cost)[:, 1:] @ Be
     V = scipy.linalg.cho_solve(chol, lam.reshape(N, -1).T).T.reshape(U.shape)
     Xi = rollout(A, B, np.zeros_like(scenarios.x0), V, None)
-    alpha, beta = costate(A, X, cost), costate(A, Xi, cost)
-    dA = np.einsum("nti,ntj->ij", alpha[:, 1:], Xi[:, :-1]) + np.einsum("nti,ntj->ij", beta[:, 1:], X[:, :-1])
-    dB = np.einsum("nti,ntj->ij", alpha[:, 1:], V) + np.einsum("nti,ntj->ij", beta[:, 1:], U)
+    dA, dB = input_gradient_sensitivity(A, X, U, Xi, V, cost)
     # the self-evaluation part needs no solve with H_UU (envelope identity): the same in both paths
     _, dA_self, dB_self = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
     return model.chain_gradient(2.0 * dA_self + dA / N, 2.0 * dB_self + dB / N)

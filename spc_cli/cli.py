@@ -198,11 +198,7 @@ def run(
     debug: DebugOpt = False,
 ):
     """All stages for every seed, then the report. Up-to-date stages are skipped."""
-    from .stages import build_scenarios as s_scen
-    from .stages import collect as s_collect
-    from .stages import evaluate as s_eval
-    from .stages import identify as s_ident
-    from .stages import refine as s_refine
+    from .stages import run_chain
     from .stages.common import RunContext
 
     def everything():
@@ -211,8 +207,7 @@ def run(
             ctx = RunContext.create(
                 cfg, config, seed, data_root / cfg.experiment / f"seed-{seed}", force=force, quiet=quiet
             )
-            for stage in (s_collect, s_ident, s_scen, s_refine, s_eval):
-                stage.run(ctx)
+            run_chain(ctx)
         return _report(config, seeds, data_root, out, quiet)
 
     _guard(debug, everything)

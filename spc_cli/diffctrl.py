@@ -27,7 +27,16 @@ import numpy as np
 import scipy.linalg
 
 from .errors import NumericalError
-from .lq import QuadraticCost, costate, dense_lq_matrices, lq_cost, riccati_factor, rollout, solve_affine_lq
+from .lq import (
+    QuadraticCost,
+    costate,
+    dense_lq_matrices,
+    input_gradient_sensitivity,
+    lq_cost,
+    riccati_factor,
+    rollout,
+    solve_affine_lq,
+)
 from .surrogates import SurrogateEvaluation
 from .systems.base import AffineParametricModel
 
@@ -176,10 +185,7 @@ def diffctrl_loss(
             V[s] = v.reshape(N, m)
         Xi = rollout(A, B, np.zeros_like(windows.x0), V, None)
     # φ = Σ_s ∇_U J_ctrl(U_s; θ, q, r) · v_s at fixed (U, v); dL/dparams = −∇φ
-    alpha = costate(A, X, ctrl)
-    beta = costate(A, Xi, ctrl)
-    dA = np.einsum("sti,stj->ij", alpha[:, 1:], Xi[:, :-1]) + np.einsum("sti,stj->ij", beta[:, 1:], X[:, :-1])
-    dB = np.einsum("sti,stj->ij", alpha[:, 1:], V) + np.einsum("sti,stj->ij", beta[:, 1:], U)
+    dA, dB = input_gradient_sensitivity(A, X, U, Xi, V, ctrl)
     dQ = 2.0 * np.einsum("sti,sti->i", X[:, 1:-1], Xi[:, 1:-1])  # stage weights act on x_1..x_{N-1}
     dR = 2.0 * np.einsum("sti,sti->i", U, V)
     grad = -np.concatenate([model.chain_gradient(dA, dB), dQ * np.exp(log_q), dR * np.exp(log_r)])

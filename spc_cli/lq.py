@@ -29,6 +29,7 @@ __all__ = [
     "costate",
     "lq_cost",
     "cost_gradient_wrt_dynamics",
+    "input_gradient_sensitivity",
     "dense_lq_matrices",
 ]
 
@@ -258,6 +259,27 @@ def cost_gradient_wrt_dynamics(
     dA = np.tensordot(mu[:, 1:], X[:, :-1], axes=([0, 1], [0, 1]))
     dB = np.tensordot(mu[:, 1:], U, axes=([0, 1], [0, 1]))
     return dA, dB, mu
+
+
+def input_gradient_sensitivity(
+    A: np.ndarray, X: np.ndarray, U: np.ndarray, Xi: np.ndarray, V: np.ndarray, cost: QuadraticCost
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient in (A, B) of ``φ = Σ_i ∇_U J(x0_i, U_i; A, B, W) · v_i`` at fixed inputs U and directions V.
+
+    This is ``(∇²_{θU} J) v`` of eq. (DUstar) as an adjoint: with ξ the rollout of v (ξ_0 = 0),
+    ``φ = 2 Σ_t (x_tᵀQ ξ_t + u_tᵀR v_t) + 2 x_Tᵀ P ξ_T``, and the two costates of x and ξ give
+
+    ``∂φ/∂A = Σ_t (α_{t+1} ξ_tᵀ + β_{t+1} x_tᵀ)``, ``∂φ/∂B = Σ_t (α_{t+1} v_tᵀ + β_{t+1} u_tᵀ)``.
+
+    Parameters
+    ----------
+    A : (n, n); X : (N, T+1, n) rollout of U; U : (N, T, m); Xi : (N, T+1, n) rollout of V from 0; V : (N, T, m).
+    """
+    alpha = costate(A, X, cost)
+    beta = costate(A, Xi, cost)
+    dA = np.einsum("nti,ntj->ij", alpha[:, 1:], Xi[:, :-1]) + np.einsum("nti,ntj->ij", beta[:, 1:], X[:, :-1])
+    dB = np.einsum("nti,ntj->ij", alpha[:, 1:], V) + np.einsum("nti,ntj->ij", beta[:, 1:], U)
+    return dA, dB
 
 
 def dense_lq_matrices(A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon: int):

@@ -23,7 +23,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ShapeError
-from .lq import QuadraticCost, cost_gradient_wrt_dynamics, costate, lq_cost, riccati_factor, rollout, solve_affine_lq
+from .lq import (
+    QuadraticCost,
+    cost_gradient_wrt_dynamics,
+    costate,
+    input_gradient_sensitivity,
+    lq_cost,
+    riccati_factor,
+    rollout,
+    solve_affine_lq,
+)
 from .systems.base import AffineParametricModel
 
 __all__ = [
@@ -240,10 +249,7 @@ def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost):
     # v_i = H_UU(θ)^{-1} λ_i by one LQ solve with the same Riccati factor
     V, Xi = solve_affine_lq(factor, np.zeros_like(scenarios.x0), w=None, r=-0.5 * lam)
     # ∇_θ φ_i with φ_i(θ) = ∇_U J(x0_i, U_i^*; θ, W̄) · v_i at fixed (U_i^*, v_i)
-    alpha = costate(A, X, cost)
-    beta = costate(A, Xi, cost)
-    dA_phi = np.einsum("nti,ntj->ij", alpha[:, 1:], Xi[:, :-1]) + np.einsum("nti,ntj->ij", beta[:, 1:], X[:, :-1])
-    dB_phi = np.einsum("nti,ntj->ij", alpha[:, 1:], V) + np.einsum("nti,ntj->ij", beta[:, 1:], U)
+    dA_phi, dB_phi = input_gradient_sensitivity(A, X, U, Xi, V, cost)
     # ∇ mean_i F_i(U_i^*(θ), θ_emp) = mean_i (DU_i^*)^T λ_i = -mean_i ∇_θ φ_i
     N = scenarios.count
     return emp_cost, -dA_phi / N, -dB_phi / N

@@ -1,0 +1,9 @@
+"""Stages: read artifacts, call the numerical core, write artifacts."""
+
+
+def run_chain(ctx) -> None:
+    """collect → identify → build-scenarios → refine → evaluate for one run context (each skips if up to date)."""
+    from . import build_scenarios, collect, evaluate, identify, refine
+
+    for stage in (collect, identify, build_scenarios, refine, evaluate):
+        stage.run(ctx)

@@ -179,10 +179,15 @@ def load_trajectories(ctx: RunContext) -> Trajectories:
     return Trajectories(X=X, U=U, R=R, is_train=is_train)
 
 
-def load_theta(ctx: RunContext, path: Path, stage: str) -> np.ndarray:
+def load_model(ctx: RunContext, path: Path, stage: str) -> dict[str, np.ndarray]:
+    """A checked model.npz (θ, names, and DiffCtrl's weight diagonals when present)."""
     require_artifact(path, ctx.hash, ctx.command(stage))
     p = ctx.config.dims[2]
-    return read_npz(path, {"theta": (p,), "names": (p,)})["theta"]
+    return read_npz(path, {"theta": (p,), "names": (p,)})
+
+
+def load_theta(ctx: RunContext, path: Path, stage: str) -> np.ndarray:
+    return load_model(ctx, path, stage)["theta"]
 
 
 def load_scenarios(ctx: RunContext) -> tuple[ScenarioSet, np.ndarray, np.ndarray]:

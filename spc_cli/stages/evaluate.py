@@ -12,14 +12,14 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from ..artifacts import read_npz, require_artifact, write_json, write_manifest, write_parquet
+from ..artifacts import write_json, write_manifest, write_parquet
 from ..config import split_method
 from ..errors import SolverError
 from ..lq import QuadraticCost
 from ..metrics import closed_loop_metrics
 from ..progress import Progress
 from ..sysid import prediction_mse
-from .common import RunContext, deployment_scenarios, load_scenarios, load_theta, load_trajectories
+from .common import RunContext, deployment_scenarios, load_model, load_scenarios, load_theta, load_trajectories
 
 
 def method_model(ctx: RunContext, method: str):
@@ -30,9 +30,7 @@ def method_model(ctx: RunContext, method: str):
     if base == "tpc":
         return load_theta(ctx, ctx.model_path, "identify"), None, [ctx.model_path]
     path = ctx.refined_model_path(base)
-    require_artifact(path, ctx.hash, ctx.command("refine"))
-    p = ctx.config.dims[2]
-    arrays = read_npz(path, {"theta": (p,), "names": (p,)})
+    arrays = load_model(ctx, path, "refine")
     ctrl = None
     if "q_diag" in arrays:
         ctrl = QuadraticCost(np.diag(arrays["q_diag"]), np.diag(arrays["r_diag"]), ctx.task.cost.P)

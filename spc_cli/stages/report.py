@@ -121,14 +121,10 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
     """Plain statements computed from the numbers (no hand-written results)."""
     out = []
 
-    def mean_of(method, metric):
-        r = results[(results.method == method) & (results.metric == metric)]
-        return float(r["mean"].iloc[0]) if len(r) else np.nan
-
     seeds = sorted(per_seed.seed.unique())
     V = per_seed[per_seed.metric == "deployment_cost"].pivot(index="seed", columns="method", values="value")
     for method in [m for m in cfg.evaluate.methods if m in REFINE_METHODS]:
-        rel = mean_of(method, "V_rel_tpc")
+        rel = _mean_of(results, method, "V_rel_tpc")
         better = int((V[method] < V["tpc"]).sum())
         verdict = "lower" if rel < 1 else "higher"
         worse_seeds = len(seeds) - better
@@ -148,7 +144,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
     if "oracle" in V:
         gap = (V["tpc"] - V["oracle"]).mean()
         out.append(
-            f"The oracle (θ_true, same scenarios) has V/V_TPC = {mean_of('oracle', 'V_rel_tpc'):.3f}; "
+            f"The oracle (θ_true, same scenarios) has V/V_TPC = {_mean_of(results, 'oracle', 'V_rel_tpc'):.3f}; "
             f"the room for improvement over TPC is {gap:.4g} in V on average."
         )
     d0 = diag.drop_duplicates("seed")

@@ -62,9 +62,7 @@ def sweep_tasks(raw: dict, source: str, seeds: list[int], overrides: dict[str, l
 
 def run_task(task: dict, source: str, data_root: str) -> dict:
     """One stage chain for one seed (runs in a Dask worker). Never raises: returns a status."""
-    from threadpoolctl import threadpool_limits
-
-    from . import build_scenarios, collect, evaluate, identify, refine
+    from . import run_chain
     from .common import RunContext
 
     label, seed = task["label"], task["seed"]
@@ -72,9 +70,7 @@ def run_task(task: dict, source: str, data_root: str) -> dict:
         cfg = parse_config(copy.deepcopy(task["raw"]), f"{source} [{label}]")
         workdir = Path(data_root) / cfg.experiment / "sweep" / label / f"seed-{seed}"
         ctx = RunContext.create(cfg, Path(source), seed, workdir, quiet=True)
-        with threadpool_limits(limits=1):
-            for stage in (collect, identify, build_scenarios, refine, evaluate):
-                stage.run(ctx)
+        run_chain(ctx)  # exactly the CLI's chain (refine and evaluate pin BLAS themselves)
         row = {"label": label, "seed": seed, "status": "ok", "error": "", "workdir": str(workdir)}
         for method in cfg.evaluate.methods:
             metrics = json.loads(ctx.metrics_path(method).read_text())
