@@ -72,8 +72,155 @@ def dense_reference_gradient(model, theta, theta_emp, scenarios, cost) -> np.nda
     Xi = rollout(A, B, np.zeros_like(scenarios.x0), V, None)
     dA, dB = input_gradient_sensitivity(A, X, U, Xi, V, cost)
     # the self-evaluation part needs no solve with H_UU (envelope identity): the same in both paths
-    _, dA_self, dB_self = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    _, dA_self, dB_self, _ = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
     return model.chain_gradient(2.0 * dA_self + dA / N, 2.0 * dB_self + dB / N)
+
+
+# -- the NumPy loops the compiled kernels replaced (kept here as the benchmark's baseline) ---------
+
+
+def _numpy_riccati(A, B, cost, T):
+    n, m = B.shape
+    S, K, G_inv = np.empty((T + 1, n, n)), np.empty((T, m, n)), np.empty((T, m, m))
+    S[T] = cost.P
+    for t in range(T - 1, -1, -1):
+        SB = S[t + 1] @ B
+        L_inv = np.linalg.inv(np.linalg.cholesky(cost.R + B.T @ SB))
+        G_inv[t] = L_inv.T @ L_inv
+        K[t] = G_inv[t] @ (SB.T @ A)
+        St = cost.Q + A.T @ S[t + 1] @ (A - B @ K[t])
+        S[t] = 0.5 * (St + St.T)
+    return S, K, G_inv
+
+
+def _numpy_affine_solve(A, B, S, K, G_inv, x0, w=None, r=None):
+    T, m, n = K.shape
+    N = x0.shape[0]
+    width = N if r is not None else 1
+    s_next, k = np.zeros((width, n)), np.empty((T, width, m))
+    for t in range(T - 1, -1, -1):
+        Sw_s = (w[t][None, :] @ S[t + 1] if w is not None else 0.0) + s_next
+        rhs = Sw_s @ B + (r[:, t, :] if r is not None else 0.0)
+        k[t] = rhs @ G_inv[t]
+        s_next = (Sw_s - k[t] @ (S[t + 1] @ B).T) @ A
+    X, U = np.empty((N, T + 1, n)), np.empty((N, T, m))
+    X[:, 0] = x0
+    for t in range(T):
+        U[:, t] = -X[:, t] @ K[t].T - k[t]
+        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + (w[t] if w is not None else 0.0)
+    return U, X
+
+
+def _numpy_rollout(A, B, x0, U, W):
+    X = np.empty((x0.shape[0], U.shape[1] + 1, x0.shape[1]))
+    X[:, 0] = x0
+    for t in range(U.shape[1]):
+        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + (W[..., t, :] if W is not None else 0.0)
+    return X
+
+
+def _numpy_costate(A, X, cost):
+    mu = np.empty_like(X)
+    mu[:, -1] = 2.0 * X[:, -1] @ cost.P
+    for t in range(X.shape[1] - 2, -1, -1):
+        mu[:, t] = 2.0 * X[:, t] @ cost.Q + mu[:, t + 1] @ A
+    return mu
+
+
+def _numpy_lq_cost(X, U, cost):
+    return (
+        np.sum((X[:, :-1] @ cost.Q) * X[:, :-1], axis=(1, 2))
+        + np.sum((U @ cost.R) * U, axis=(1, 2))
+        + np.sum((X[:, -1] @ cost.P) * X[:, -1], axis=1)
+    )
+
+
+def numpy_loop_gradient(model, theta, theta_emp, scenarios, cost) -> tuple[float, np.ndarray]:
+    """Value and (p,) gradient of eq. (tildeL_method) by the same Riccati/adjoint algorithm as
+    :func:`~spc_cli.surrogates.spc_surrogate`, with per-step NumPy calls instead of the compiled
+    kernels: the implementation before the speed work, the baseline of the kernel ratio."""
+    A, B = model.matrices(theta)
+    Ae, Be = model.matrices(theta_emp)
+    N, w_bar, dev = scenarios.count, scenarios.w_bar, scenarios.deviations
+    zeros = np.zeros_like(scenarios.x0)
+    S, K, G_inv = _numpy_riccati(A, B, cost, scenarios.horizon)
+    U, X = _numpy_affine_solve(A, B, S, K, G_inv, scenarios.x0, w=w_bar)
+    # self term (envelope): costates of the plan and of the residual spread c(A)
+    mu = _numpy_costate(A, X, cost)
+    D = _numpy_rollout(A, np.zeros((A.shape[0], 0)), zeros, np.zeros(U.shape[:2] + (0,)), dev)
+    mu_D = _numpy_costate(A, D, cost)
+    spread = QuadraticCost(cost.Q, np.zeros((0, 0)), cost.P)
+    self_cost = _numpy_lq_cost(X, U, cost).mean() + _numpy_lq_cost(D, np.zeros(U.shape[:2] + (0,)), spread).mean()
+    dA_self = (
+        np.tensordot(mu[:, 1:], X[:, :-1], ([0, 1], [0, 1])) + np.tensordot(mu_D[:, 1:], D[:, :-1], ([0, 1], [0, 1]))
+    ) / N
+    dB_self = np.tensordot(mu[:, 1:], U, ([0, 1], [0, 1])) / N
+    # evaluation term: eq. (DUstar) as an adjoint
+    X_emp = _numpy_rollout(Ae, Be, scenarios.x0, U, w_bar)
+    D_emp = _numpy_rollout(Ae, np.zeros((A.shape[0], 0)), zeros, np.zeros(U.shape[:2] + (0,)), dev)
+    emp_cost = (
+        _numpy_lq_cost(X_emp, U, cost).mean() + _numpy_lq_cost(D_emp, np.zeros(U.shape[:2] + (0,)), spread).mean()
+    )
+    lam = 2.0 * U @ cost.R + _numpy_costate(Ae, X_emp, cost)[:, 1:] @ Be
+    V, Xi = _numpy_affine_solve(A, B, S, K, G_inv, zeros, r=-0.5 * lam)
+    beta = _numpy_costate(A, Xi, cost)
+    dA = np.einsum("nti,ntj->ij", mu[:, 1:], Xi[:, :-1]) + np.einsum("nti,ntj->ij", beta[:, 1:], X[:, :-1])
+    dB = np.einsum("nti,ntj->ij", mu[:, 1:], V) + np.einsum("nti,ntj->ij", beta[:, 1:], U)
+    return 2.0 * self_cost - emp_cost, model.chain_gradient(2.0 * dA_self + dA / N, 2.0 * dB_self + dB / N)
+
+
+def numpy_rk4_step(plant, x, u, t_s):
+    """The quadrotor sample with NumPy RK4 over ``plant.derivative``: the plant before the compiled kernel."""
+    h = plant.params.dt_s / plant.params.substeps
+    t = t_s
+    for _ in range(plant.params.substeps):
+        k1 = plant.derivative(x, u, t)
+        k2 = plant.derivative(x + 0.5 * h * k1, u, t + 0.5 * h)
+        k3 = plant.derivative(x + 0.5 * h * k2, u, t + 0.5 * h)
+        k4 = plant.derivative(x + h * k3, u, t + h)
+        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        t += h
+    return x
+
+
+def bench_kernels(config_path: Path, horizon: int, count: int, repeats: int) -> list[dict]:
+    """Compiled kernels against the NumPy loops they replaced: one refine gradient, one plant flight batch."""
+    from .config import load_config
+    from .systems import build_task
+
+    args = _quadrotor_problem(horizon, count)
+    compiled = _median_time(lambda: spc_surrogate(*args), repeats)
+    loops = _median_time(lambda: numpy_loop_gradient(*args), repeats)
+    plant = build_task(load_config(config_path)).plant
+    x0 = np.tile(np.array([0.0, 0, 0, 0, 0, 0, 0.01, -0.01]), (8, 1))
+    u = np.array([[0.01, -0.02, 9.9]] * 8)
+
+    def fly(step):
+        x = x0
+        for t in range(horizon):
+            x = step(x, u, t * plant.params.dt_s)
+        return x
+
+    compiled_plant = _median_time(lambda: fly(plant.step), repeats)
+    loops_plant = _median_time(lambda: fly(lambda x, u, t: numpy_rk4_step(plant, x, u, t)), repeats)
+    return [
+        {
+            "benchmark": "kernels",
+            "variant": "refine gradient",
+            "size": horizon,
+            "fast_s": compiled,
+            "reference_s": loops,
+            "ratio": loops / compiled,
+        },
+        {
+            "benchmark": "kernels",
+            "variant": "plant, 8 flights",
+            "size": horizon,
+            "fast_s": compiled_plant,
+            "reference_s": loops_plant,
+            "ratio": loops_plant / compiled_plant,
+        },
+    ]
 
 
 def bench_refine_gradient(horizons, count: int, dense_max: int, repeats: int) -> list[dict]:
@@ -209,12 +356,15 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
         rows += bench_scenario_objective(counts, 100, repeats)
         log("bench: closed-loop MPC step (1200 steps)")
         rows += bench_mpc_step(config_path, max(1, repeats // 2))
+        log("bench: compiled kernels vs the NumPy loops they replaced")
+        rows += bench_kernels(config_path, horizons[-1], 40, repeats)
     frame = pd.DataFrame(rows)
     stages = stage_times(data_root)
     atomic_write_bytes(out / "bench.csv", frame.to_csv(index=False, float_format="%.6g").encode())
     grad = frame[frame.benchmark == "refine_gradient"]
     scen = frame[frame.benchmark == "scenario_objective"]
     mpc = frame[frame.benchmark == "mpc_step"]
+    kern = frame[frame.benchmark == "kernels"]
     dense = grad.dropna(subset=["ratio"])
     md = [
         "# Benchmarks",
@@ -260,6 +410,16 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
         "reads higher than the wall time around the call on this build, so it is not used). The rest is Python: "
         "building the right-hand side, `update`, reading the solution, and the RK4 plant simulation (4 sub-steps per "
         "sample), which every variant pays.",
+        "",
+        f"## Compiled kernels against the NumPy loops they replaced, T = {int(kern['size'].iloc[0])}",
+        "",
+        "The LQ recursions (Riccati, affine solves, rollouts, costates, costs) and the quadrotor RK4 run as "
+        "compiled loops (`spc_cli/kernels.py`, numba); the baseline is the same algorithm with one NumPy call per "
+        "matrix product per time step, as before the speed work (`spc_cli/bench.py`). Tests hold the two to rounding.",
+        "",
+        "| path | compiled (s) | NumPy loops (s) | ratio |",
+        "|---|---|---|---|",
+        *[f"| {r.variant} | {r.fast_s:.4g} | {r.reference_s:.4g} | {r.ratio:.1f}× |" for r in kern.itertuples()],
         "",
         "## `make reproduce`: wall time per stage (sum over seeds and methods, from the manifests)",
         "",

@@ -44,6 +44,14 @@ MethodOpt = Annotated[
 SeedsOpt = Annotated[
     str | None, typer.Option("--seeds", help="Comma list or range, e.g. 0,1,2 or 0-9. Default: report.seeds.")
 ]
+StageSeedsOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--seeds",
+        help="Run the stage for each of these seeds in turn, in one process (comma list or range, e.g. 0-9); "
+        "each seed uses its default run directory. Overrides --seed.",
+    ),
+]
 
 
 def _guard(debug: bool, fn, *args, **kwargs):
@@ -63,43 +71,69 @@ def _context(config: Path, seed: int, workdir: Path | None, force: bool, quiet: 
     return RunContext.create(load_config(config), config, seed, workdir, force=force, quiet=quiet)
 
 
-def _stage(module: str, config, seed, workdir, force, quiet, debug, **kw):
+def _stage(module: str, config, seed, workdir, force, quiet, debug, seeds=None, **kw):
+    """One stage for ``seed``, or for every seed of ``seeds`` in this process (one start-up, not many)."""
     import importlib
 
     stage = importlib.import_module(f".stages.{module}", __package__)
-    _guard(debug, lambda: stage.run(_context(config, seed, workdir, force, quiet), **kw))
+
+    def go():
+        seed_list = [seed] if seeds is None else _parse_stage_seeds(seeds, workdir)
+        for s in seed_list:
+            stage.run(_context(config, s, workdir, force, quiet), **kw)
+
+    _guard(debug, go)
+
+
+def _parse_stage_seeds(seeds: str, workdir: Path | None) -> list[int]:
+    from .errors import ConfigError
+
+    if workdir is not None:
+        raise ConfigError("--workdir names one run directory: use it with --seed, not with --seeds")
+    try:
+        seed_list = parse_seeds(seeds, [])
+    except ValueError:
+        seed_list = []
+    if not seed_list or min(seed_list) < 0:
+        raise ConfigError(
+            f"--seeds: got {seeds!r}; expected non-negative seeds as a comma list or range, e.g. 0,1,2 or 0-9"
+        )
+    return seed_list
 
 
 @app.command()
 def collect(
     config: ConfigOpt,
     seed: SeedOpt = 0,
+    seeds: StageSeedsOpt = None,
     workdir: WorkdirOpt = None,
     force: ForceOpt = False,
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
     """Fly the plant under the data policy. Reads: the config. Writes: collect/trajectories.parquet."""
-    _stage("collect", config, seed, workdir, force, quiet, debug)
+    _stage("collect", config, seed, workdir, force, quiet, debug, seeds=seeds)
 
 
 @app.command()
 def identify(
     config: ConfigOpt,
     seed: SeedOpt = 0,
+    seeds: StageSeedsOpt = None,
     workdir: WorkdirOpt = None,
     force: ForceOpt = False,
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
     """θ_TPC by least squares, eq. (init). Reads: collect/trajectories.parquet. Writes: identify/model.npz."""
-    _stage("identify", config, seed, workdir, force, quiet, debug)
+    _stage("identify", config, seed, workdir, force, quiet, debug, seeds=seeds)
 
 
 @app.command("build-scenarios")
 def build_scenarios(
     config: ConfigOpt,
     seed: SeedOpt = 0,
+    seeds: StageSeedsOpt = None,
     workdir: WorkdirOpt = None,
     force: ForceOpt = False,
     quiet: QuietOpt = False,
@@ -109,13 +143,14 @@ def build_scenarios(
 
     Reads: collect/trajectories.parquet, identify/model.npz. Writes: scenarios/scenarios.npz.
     """
-    _stage("build_scenarios", config, seed, workdir, force, quiet, debug)
+    _stage("build_scenarios", config, seed, workdir, force, quiet, debug, seeds=seeds)
 
 
 @app.command()
 def refine(
     config: ConfigOpt,
     seed: SeedOpt = 0,
+    seeds: StageSeedsOpt = None,
     workdir: WorkdirOpt = None,
     method: MethodOpt = None,
     force: ForceOpt = False,
@@ -126,13 +161,14 @@ def refine(
 
     Reads: scenarios/scenarios.npz. Writes: refine/<method>/model.npz, trace.parquet.
     """
-    _stage("refine", config, seed, workdir, force, quiet, debug, methods=method)
+    _stage("refine", config, seed, workdir, force, quiet, debug, seeds=seeds, methods=method)
 
 
 @app.command()
 def evaluate(
     config: ConfigOpt,
     seed: SeedOpt = 0,
+    seeds: StageSeedsOpt = None,
     workdir: WorkdirOpt = None,
     method: MethodOpt = None,
     force: ForceOpt = False,
@@ -144,7 +180,7 @@ def evaluate(
     Reads: trajectories, scenarios, identify/ and refine/ models.
     Writes: evaluate/<method>/metrics.json, rollout.parquet.
     """
-    _stage("evaluate", config, seed, workdir, force, quiet, debug, methods=method)
+    _stage("evaluate", config, seed, workdir, force, quiet, debug, seeds=seeds, methods=method)
 
 
 def parse_seeds(text: str | None, default: list[int]) -> list[int]:

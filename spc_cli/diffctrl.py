@@ -83,12 +83,16 @@ def box_qp_solution(
     lower: np.ndarray | None,
     upper: np.ndarray | None,
     dense=None,
+    mpc=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact solution of one box-constrained LQ-MPC QP and its active set.
 
     The unconstrained Riccati solution is returned when it is feasible (it is then the
     optimum). Otherwise Clarabel finds the active set and the solution is polished by
     solving the reduced KKT system exactly, with a KKT sign check on the multipliers.
+    ``dense`` (:func:`~spc_cli.lq.dense_lq_matrices`) and ``mpc`` (a bounded
+    :class:`~spc_cli.mpc.LinearMPC` of the same A, B, cost and horizon) may be passed in
+    when many windows share them; the solver's data are updated per window, not rebuilt.
 
     Returns
     -------
@@ -102,7 +106,7 @@ def box_qp_solution(
     U = U[0]
     if lower is None or (np.all(U >= lower) and np.all(U <= upper)):
         return U, np.zeros((N, m), dtype=bool)
-    mpc = LinearMPC(A, B, cost, N, with_bounds=True)
+    mpc = mpc if mpc is not None else LinearMPC(A, B, cost, N, with_bounds=True)
     U = mpc.solve(x0, w, lower, upper).U
     H, Gx, Phi, Ew, Qbar = dense if dense is not None else dense_lq_matrices(A, B, cost, N)
     free_state = Phi @ x0 + (Ew @ w.ravel() if w is not None else 0.0)
@@ -157,14 +161,18 @@ def diffctrl_loss(
     factor = riccati_factor(A, B, ctrl, N)
     U, X = solve_affine_lq(factor, windows.x0, w=w)
     active = np.zeros(U.shape, dtype=bool)
+    dense, mpc = None, None  # built at the first window that needs the QP, shared by the others
     if windows.lower is not None:
-        dense = None
+        from .mpc import LinearMPC
+
         for s in range(S):
             if np.all(U[s] >= windows.lower[s]) and np.all(U[s] <= windows.upper[s]):
                 continue
             dense = dense or dense_lq_matrices(A, B, ctrl, N)
+            mpc = mpc or LinearMPC(A, B, ctrl, N, with_bounds=True)
             ws = None if w is None else w[s]
-            U[s], active[s] = box_qp_solution(A, B, ctrl, windows.x0[s], ws, windows.lower[s], windows.upper[s], dense)
+            lo, hi = windows.lower[s], windows.upper[s]
+            U[s], active[s] = box_qp_solution(A, B, ctrl, windows.x0[s], ws, lo, hi, dense, mpc)
         X = rollout(A, B, windows.x0, U, w)
     # task loss under the world model with each window's recorded residuals
     Aw, Bw = model.matrices(theta_world)
@@ -177,7 +185,7 @@ def diffctrl_loss(
         V, Xi = solve_affine_lq(factor, np.zeros_like(windows.x0), r=-0.5 * lam)
     else:
         V, _ = solve_affine_lq(factor, np.zeros_like(windows.x0), r=-0.5 * lam)
-        H = dense_lq_matrices(A, B, ctrl, N)[0]
+        H = (dense or dense_lq_matrices(A, B, ctrl, N))[0]
         for s in np.flatnonzero(active.reshape(S, -1).any(axis=1)):
             f = ~active[s].ravel()
             v = np.zeros(N * m)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from . import kernels
 from .errors import NumericalError, ShapeError
 
 __all__ = [
@@ -31,7 +32,13 @@ __all__ = [
     "cost_gradient_wrt_dynamics",
     "input_gradient_sensitivity",
     "dense_lq_matrices",
+    "lqr_gain",
 ]
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    """C-contiguous float64 view or copy: the one memory layout the compiled kernels take."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -60,18 +67,44 @@ class RiccatiFactor:
     K : (T, m, n) feedback gains, ``u_t = -K_t x_t - k_t``.
     G_inv : (T, m, m) inverses of ``G_t = R + B^T S_{t+1} B`` (m×m, positive definite; formed once
         from a Cholesky factor so the many batched affine solves are plain matrix products).
+    SB : (T, n, m) products ``S_{t+1} B``, reused by every affine solve.
     A, B : the dynamics the factor was computed for.
     """
 
     S: np.ndarray
     K: np.ndarray
     G_inv: np.ndarray
+    SB: np.ndarray
     A: np.ndarray
     B: np.ndarray
 
     @property
     def horizon(self) -> int:
         return self.K.shape[0]
+
+
+def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Stationary discrete-time LQR gain ``K`` (``u = -K x``) from the DARE.
+
+    The same computation as python-control's ``dlqr`` on its SciPy path (the DARE by
+    ``scipy.linalg.solve_discrete_are``, then ``K = (R + BᵀXB)⁻¹ BᵀXA`` by ``scipy.linalg.solve``); a test
+    holds the two bit-for-bit equal, without importing python-control (about a second per process) in every stage that flies.
+
+    Parameters
+    ----------
+    A : (n, n), B : (n, m), Q : (n, n) symmetric PSD, R : (m, m) symmetric PD.
+
+    Returns
+    -------
+    K : (m, n).
+    """
+    try:
+        X = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise NumericalError(
+            f"LQR: the discrete algebraic Riccati equation has no stabilizing solution ({exc})"
+        ) from exc
+    return scipy.linalg.solve(B.T @ X @ B + R, B.T @ X @ A)
 
 
 def riccati_factor(A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon: int) -> RiccatiFactor:
@@ -90,24 +123,14 @@ def riccati_factor(A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon: i
     n, m = B.shape
     if A.shape != (n, n):
         raise ShapeError(f"A must be ({n}, {n}) to match B {B.shape}, got {A.shape}")
-    S = np.empty((horizon + 1, n, n))
-    K = np.empty((horizon, m, n))
-    G_inv = np.empty((horizon, m, m))
-    S[horizon] = cost.P
-    for t in range(horizon - 1, -1, -1):
-        SB = S[t + 1] @ B
-        G = cost.R + B.T @ SB
-        try:
-            L_inv = np.linalg.inv(np.linalg.cholesky(G))  # numpy's small-matrix path: less call overhead
-        except np.linalg.LinAlgError as exc:
-            raise NumericalError(f"Riccati step t={t}: R + B'SB is not positive definite") from exc
-        G_inv[t] = L_inv.T @ L_inv
-        K[t] = G_inv[t] @ (SB.T @ A)
-        St = cost.Q + A.T @ S[t + 1] @ (A - B @ K[t])
-        S[t] = 0.5 * (St + St.T)
+    S, K, G_inv, SB, failed_at = kernels.riccati_recursion(
+        _f64(A), _f64(B), _f64(cost.Q), _f64(cost.R), _f64(cost.P), int(horizon)
+    )
+    if failed_at >= 0:
+        raise NumericalError(f"Riccati step t={failed_at}: R + B'SB is not positive definite")
     if not np.all(np.isfinite(S)):
         raise NumericalError("Riccati recursion produced non-finite values")
-    return RiccatiFactor(S=S, K=K, G_inv=G_inv, A=A, B=B)
+    return RiccatiFactor(S=S, K=K, G_inv=G_inv, SB=SB, A=A, B=B)
 
 
 def solve_affine_lq(
@@ -139,39 +162,24 @@ def solve_affine_lq(
     U : (N, T, m) optimal inputs.
     X : (N, T+1, n) the states they produce under (A, B, w).
     """
-    A, B, S, K = factor.A, factor.B, factor.S, factor.K
+    A, B = factor.A, factor.B
     T = factor.horizon
     n, m = B.shape
     x0 = np.atleast_2d(x0)
     N = x0.shape[0]
     if w is None:
-        w = np.zeros((T, n))
-    if w.shape[-2:] != (T, n):
-        raise ShapeError(f"disturbance must be (T={T}, n={n}) or (N, T, n), got {w.shape}")
+        w = np.empty((0, T, n))
+    if w.shape[-2:] != (T, n) or (w.ndim == 3 and w.shape[0] not in (0, 1, N)) or w.ndim not in (2, 3):
+        raise ShapeError(f"disturbance must be (T={T}, n={n}) or (N={N}, T, n), got {w.shape}")
+    if x0.shape != (N, n):
+        raise ShapeError(f"initial states must be (N, n={n}), got {x0.shape}")
     if r is not None and r.shape != (N, T, m):
         raise ShapeError(f"linear input term must be (N={N}, T={T}, m={m}), got {r.shape}")
-    batched_w = w.ndim == 3
-    # backward pass for the affine terms: s_t (N or 1, n), k_t (N or 1, m)
-    width = N if (batched_w or r is not None) else 1
-    s_next = np.zeros((width, n))
-    k = np.empty((T, width, m))
-    for t in range(T - 1, -1, -1):
-        wt = w[:, t, :] if batched_w else w[t][None, :]
-        Sw_s = wt @ S[t + 1] + s_next  # S symmetric: (S w)^T = w^T S
-        rhs = Sw_s @ B
-        if r is not None:
-            rhs = rhs + r[:, t, :]
-        k[t] = rhs @ factor.G_inv[t]  # G_inv symmetric
-        s_next = (Sw_s - k[t] @ (S[t + 1] @ B).T) @ A
-    # forward pass
-    X = np.empty((N, T + 1, n))
-    U = np.empty((N, T, m))
-    X[:, 0] = x0
-    for t in range(T):
-        U[:, t] = -X[:, t] @ K[t].T - k[t]
-        wt = w[:, t, :] if batched_w else w[t][None, :]
-        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + wt
-    return U, X
+    w3 = w[None] if w.ndim == 2 else w
+    r3 = np.empty((0, T, m)) if r is None else r
+    return kernels.affine_lq_solve(
+        _f64(A), _f64(B), factor.S, factor.K, factor.G_inv, factor.SB, _f64(x0), _f64(w3), _f64(r3)
+    )
 
 
 def rollout(A: np.ndarray, B: np.ndarray, x0: np.ndarray, U: np.ndarray, W: np.ndarray | None = None) -> np.ndarray:
@@ -190,17 +198,19 @@ def rollout(A: np.ndarray, B: np.ndarray, x0: np.ndarray, U: np.ndarray, W: np.n
     """
     x0 = np.atleast_2d(x0)
     N, n = x0.shape
-    if U.ndim == 2:
-        U = np.broadcast_to(U, (N,) + U.shape)
-    T = U.shape[1]
-    X = np.empty((N, T + 1, n))
-    X[:, 0] = x0
-    for t in range(T):
-        nxt = X[:, t] @ A.T + U[:, t] @ B.T
-        if W is not None:
-            nxt += W[..., t, :]
-        X[:, t + 1] = nxt
-    return X
+    U3 = U[None] if U.ndim == 2 else U
+    if U3.ndim != 3 or U3.shape[0] not in (1, N) or B.shape != (n, U3.shape[2]) or A.shape != (n, n):
+        raise ShapeError(
+            f"rollout needs A ({n}, {n}), B ({n}, m), U (N={N}, T, m) or (T, m); got {A.shape}, {B.shape}, {U.shape}"
+        )
+    T = U3.shape[1]
+    if W is None:
+        W3 = np.empty((0, T, n))
+    else:
+        W3 = W[None] if W.ndim == 2 else W
+        if W3.ndim != 3 or W3.shape[0] not in (1, N) or W3.shape[1:] != (T, n):
+            raise ShapeError(f"disturbances must be (N={N}, T={T}, n={n}) or (T, n), got {W.shape}")
+    return kernels.linear_rollout(_f64(A), _f64(B), _f64(x0), _f64(U3), _f64(W3))
 
 
 def lq_cost(X: np.ndarray, U: np.ndarray, cost: QuadraticCost) -> np.ndarray:
@@ -214,10 +224,9 @@ def lq_cost(X: np.ndarray, U: np.ndarray, cost: QuadraticCost) -> np.ndarray:
     -------
     (N,) costs.
     """
-    stage_x = np.sum((X[:, :-1] @ cost.Q) * X[:, :-1], axis=(1, 2))
-    stage_u = np.sum((U @ cost.R) * U, axis=(1, 2))
-    terminal = np.sum((X[:, -1] @ cost.P) * X[:, -1], axis=1)
-    return stage_x + stage_u + terminal
+    if X.ndim != 3 or U.ndim != 3 or X.shape[0] != U.shape[0] or X.shape[1] != U.shape[1] + 1:
+        raise ShapeError(f"cost needs X (N, T+1, n) and U (N, T, m); got {X.shape}, {U.shape}")
+    return kernels.quadratic_cost(_f64(X), _f64(U), _f64(cost.Q), _f64(cost.R), _f64(cost.P))
 
 
 def costate(A: np.ndarray, X: np.ndarray, cost: QuadraticCost) -> np.ndarray:
@@ -233,12 +242,9 @@ def costate(A: np.ndarray, X: np.ndarray, cost: QuadraticCost) -> np.ndarray:
     -------
     mu : (N, T+1, n).
     """
-    T = X.shape[1] - 1
-    mu = np.empty_like(X)
-    mu[:, T] = 2.0 * X[:, T] @ cost.P
-    for t in range(T - 1, -1, -1):
-        mu[:, t] = 2.0 * X[:, t] @ cost.Q + mu[:, t + 1] @ A
-    return mu
+    if X.ndim != 3 or A.shape != (X.shape[2], X.shape[2]):
+        raise ShapeError(f"costate needs X (N, T+1, n) and A (n, n); got {X.shape}, {A.shape}")
+    return kernels.costate_recursion(_f64(A), _f64(X), _f64(cost.Q), _f64(cost.P))
 
 
 def cost_gradient_wrt_dynamics(
@@ -256,13 +262,20 @@ def cost_gradient_wrt_dynamics(
     mu : (N, T+1, n) costate; ``∂J/∂u_t = 2 R u_t + B^T μ_{t+1}``.
     """
     mu = costate(A, X, cost)
-    dA = np.tensordot(mu[:, 1:], X[:, :-1], axes=([0, 1], [0, 1]))
-    dB = np.tensordot(mu[:, 1:], U, axes=([0, 1], [0, 1]))
+    T = U.shape[1]
+    dA = kernels.sum_outer(mu, 1, X, 0, T)
+    dB = kernels.sum_outer(mu, 1, _f64(U), 0, T)
     return dA, dB, mu
 
 
 def input_gradient_sensitivity(
-    A: np.ndarray, X: np.ndarray, U: np.ndarray, Xi: np.ndarray, V: np.ndarray, cost: QuadraticCost
+    A: np.ndarray,
+    X: np.ndarray,
+    U: np.ndarray,
+    Xi: np.ndarray,
+    V: np.ndarray,
+    cost: QuadraticCost,
+    alpha: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gradient in (A, B) of ``φ = Σ_i ∇_U J(x0_i, U_i; A, B, W) · v_i`` at fixed inputs U and directions V.
 
@@ -274,11 +287,16 @@ def input_gradient_sensitivity(
     Parameters
     ----------
     A : (n, n); X : (N, T+1, n) rollout of U; U : (N, T, m); Xi : (N, T+1, n) rollout of V from 0; V : (N, T, m).
+    alpha : (N, T+1, n) costate of X when the caller already has it (``cost_gradient_wrt_dynamics``
+        returns it); computed here otherwise.
     """
-    alpha = costate(A, X, cost)
+    if alpha is None:
+        alpha = costate(A, X, cost)
     beta = costate(A, Xi, cost)
-    dA = np.einsum("nti,ntj->ij", alpha[:, 1:], Xi[:, :-1]) + np.einsum("nti,ntj->ij", beta[:, 1:], X[:, :-1])
-    dB = np.einsum("nti,ntj->ij", alpha[:, 1:], V) + np.einsum("nti,ntj->ij", beta[:, 1:], U)
+    T = U.shape[1]
+    U, V = _f64(U), _f64(V)
+    dA = kernels.sum_outer(alpha, 1, Xi, 0, T) + kernels.sum_outer(beta, 1, X, 0, T)
+    dB = kernels.sum_outer(alpha, 1, V, 0, T) + kernels.sum_outer(beta, 1, U, 0, T)
     return dA, dB
 
 

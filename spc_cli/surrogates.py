@@ -19,6 +19,7 @@ derivative ``∇_θ (∇_U J · v)``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -46,6 +47,7 @@ __all__ = [
     "plan_only_objective",
     "cw_reg_objective",
     "regret_objective",
+    "regret_baseline",
 ]
 
 
@@ -74,12 +76,12 @@ class ScenarioSet:
     def horizon(self) -> int:
         return self.W.shape[1]
 
-    @property
+    @cached_property
     def w_bar(self) -> np.ndarray:
-        """(T, n) mean residual sequence W̄."""
+        """(T, n) mean residual sequence W̄ (computed once: every objective evaluation needs it)."""
         return self.W.mean(axis=0)
 
-    @property
+    @cached_property
     def deviations(self) -> np.ndarray:
         """(N, T, n) ``W_j - W̄``."""
         return self.W - self.w_bar
@@ -176,12 +178,12 @@ def scenario_objective_bruteforce(
 
 
 def _self_cost_and_gradient(A, B, cost, scenarios, U, X):
-    """mean_i F_i(U_i^*, θ) and its partial gradient in (A, B) at fixed U (envelope)."""
+    """mean_i F_i(U_i^*, θ), its partial gradient in (A, B) at fixed U (envelope), and the costate of X."""
     N = scenarios.count
     c, dc_dA = disturbance_spread_cost(A, scenarios.deviations, cost)
     value = float(lq_cost(X, U, cost).mean()) + c
-    dA, dB, _ = cost_gradient_wrt_dynamics(A, X, U, cost)
-    return value, dA / N + dc_dA, dB / N
+    dA, dB, mu = cost_gradient_wrt_dynamics(A, X, U, cost)
+    return value, dA / N + dc_dA, dB / N, mu
 
 
 def plan_only_objective(
@@ -194,7 +196,7 @@ def plan_only_objective(
     """
     A, B = model.matrices(theta)
     U, X = scenario_optimal_control(A, B, cost, scenarios.w_bar, scenarios.x0)
-    value, dA, dB = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    value, dA, dB, _ = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
     return SurrogateEvaluation(value=value, gradient=model.chain_gradient(dA, dB), self_cost=value)
 
 
@@ -222,8 +224,8 @@ def spc_surrogate(
     A, B = model.matrices(theta)
     factor = riccati_factor(A, B, cost, scenarios.horizon)
     U, X = solve_affine_lq(factor, scenarios.x0, w=scenarios.w_bar)
-    self_cost, dA_self, dB_self = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
-    emp_cost, dA_emp, dB_emp = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost)
+    self_cost, dA_self, dB_self, mu = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    emp_cost, dA_emp, dB_emp = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=mu)
     return SurrogateEvaluation(
         value=2.0 * self_cost - emp_cost,
         gradient=model.chain_gradient(2.0 * dA_self - dA_emp, 2.0 * dB_self - dB_emp),
@@ -232,10 +234,11 @@ def spc_surrogate(
     )
 
 
-def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost):
+def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=None):
     """mean_i F_i(U_i^*(θ), θ_emp) and its total gradient in (A, B) by eq. (DUstar) as an adjoint.
 
-    ``U, X`` are U^*(θ) and its model rollout; ``factor`` is θ's Riccati factor (H_UU(θ)).
+    ``U, X`` are U^*(θ) and its model rollout; ``factor`` is θ's Riccati factor (H_UU(θ));
+    ``alpha`` is the costate of X under θ when the caller has it already.
     """
     Ae, Be = model.matrices(theta_emp)
     w_bar = scenarios.w_bar
@@ -249,7 +252,7 @@ def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost):
     # v_i = H_UU(θ)^{-1} λ_i by one LQ solve with the same Riccati factor
     V, Xi = solve_affine_lq(factor, np.zeros_like(scenarios.x0), w=None, r=-0.5 * lam)
     # ∇_θ φ_i with φ_i(θ) = ∇_U J(x0_i, U_i^*; θ, W̄) · v_i at fixed (U_i^*, v_i)
-    dA_phi, dB_phi = input_gradient_sensitivity(A, X, U, Xi, V, cost)
+    dA_phi, dB_phi = input_gradient_sensitivity(A, X, U, Xi, V, cost, alpha=alpha)
     # ∇ mean_i F_i(U_i^*(θ), θ_emp) = mean_i (DU_i^*)^T λ_i = -mean_i ∇_θ φ_i
     N = scenarios.count
     return emp_cost, -dA_phi / N, -dB_phi / N
@@ -263,6 +266,7 @@ def regret_objective(
     cost: QuadraticCost,
     theta0: np.ndarray,
     rho: float,
+    best: float | None = None,
 ) -> SurrogateEvaluation:
     """The bounded `r-spc` surrogate: regret under θ_emp plus a proximal term.
 
@@ -270,12 +274,16 @@ def regret_objective(
 
     ``R ≥ 0`` (U_i^*(θ_emp) minimizes F_i(·, θ_emp)) and the regret is zero at θ = θ_emp. The
     gradient is the evaluation-term adjoint of eq. (DUstar) plus ``2ρ(θ − θ0)``.
+
+    ``best`` is ``mean_i F_i(U_i^*(θ_emp), θ_emp)`` when the caller has it: it depends on θ_emp and
+    the scenarios only, so a refinement loop computes it once per θ_emp (:func:`regret_baseline`).
     """
     A, B = model.matrices(theta)
     factor = riccati_factor(A, B, cost, scenarios.horizon)
     U, X = solve_affine_lq(factor, scenarios.x0, w=scenarios.w_bar)
     emp_cost, dA, dB = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost)
-    best = plan_only_objective(model, theta_emp, scenarios, cost).value  # mean_i F_i(U_i^*(θ_emp), θ_emp)
+    if best is None:
+        best = regret_baseline(model, theta_emp, scenarios, cost)
     diff = theta - theta0
     return SurrogateEvaluation(
         value=emp_cost - best + rho * float(diff @ diff),
@@ -283,6 +291,13 @@ def regret_objective(
         self_cost=best,
         emp_cost=emp_cost,
     )
+
+
+def regret_baseline(
+    model: AffineParametricModel, theta_emp: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
+) -> float:
+    """``mean_i F_i(U_i^*(θ_emp), θ_emp)``: the smallest value the regret's first term can take."""
+    return plan_only_objective(model, theta_emp, scenarios, cost).value
 
 
 def cw_reg_objective(

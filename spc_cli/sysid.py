@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from .errors import DataError
 from .lq import QuadraticCost
@@ -14,6 +15,7 @@ from .systems.base import AffineParametricModel
 __all__ = [
     "LeastSquaresFit",
     "least_squares",
+    "PooledLeastSquares",
     "prediction_mse",
     "residuals",
     "counterfactual_rollout",
@@ -69,6 +71,46 @@ def least_squares(
             "(add excitation or trajectories)"
         )
     return LeastSquaresFit(theta=theta, rank=int(rank), n_samples=y.size)
+
+
+class PooledLeastSquares:
+    """Eq. (init) on a pool of flights that grows batch by batch, without refitting the whole pool.
+
+    The on-policy methods refit θ after every batch of new flights. Instead of a fresh
+    ``lstsq`` over all pooled regressors (O(pool size) per refit), the pool is kept as the
+    triangular factor of a QR factorization of ``[Φ y]``: a new batch updates it by one QR of
+    ``[R z; Φ_new y_new]`` (O(batch size)). Both are backward-stable least-squares solvers, so
+    the fits agree to a few multiples of cond(Φ)·ε (a test checks them against ``lstsq``).
+    """
+
+    def __init__(self, model: AffineParametricModel):
+        self.model = model
+        self._factor = np.zeros((0, model.n_params + 1))  # rows of [R z]
+        self.n_samples = 0
+
+    def add(self, X: np.ndarray, U: np.ndarray) -> None:
+        """Pool flights X (N, T+1, n), U (N, T, m)."""
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+            raise DataError("least squares: states or inputs contain NaN or Inf")
+        Phi, y = self.model.regressors(X, U)
+        stacked = np.vstack([self._factor, np.column_stack([Phi, y])])
+        self._factor = np.linalg.qr(stacked, mode="r")[: self.model.n_params + 1]
+        self.n_samples += y.size
+
+    def fit(self) -> LeastSquaresFit:
+        """The pool's least-squares θ; DataError when the pooled data do not determine it."""
+        p = self.model.n_params
+        R, z = self._factor[:p, :p], self._factor[:p, p]
+        singular = np.linalg.svd(R, compute_uv=False) if R.size else np.zeros(0)  # R has < p rows if few data
+        # lstsq's default cut-off (rcond=None): ε · max(rows, p) relative to the largest singular value
+        tol = (singular.max() if singular.size else 0.0) * max(self.n_samples, p) * np.finfo(float).eps
+        rank = int(np.sum(singular > tol))
+        if rank < p:
+            raise DataError(
+                f"least squares: the data determine only {rank} of {p} parameters (add excitation or trajectories)"
+            )
+        theta = scipy.linalg.solve_triangular(R, z)
+        return LeastSquaresFit(theta=theta, rank=rank, n_samples=self.n_samples)
 
 
 def prediction_mse(model: AffineParametricModel, theta: np.ndarray, X: np.ndarray, U: np.ndarray) -> float:

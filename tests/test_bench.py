@@ -2,7 +2,12 @@
 
 import numpy as np
 
-from spc_cli.bench import _quadrotor_problem, bench_mpc_step, dense_reference_gradient
+from spc_cli.bench import (
+    _quadrotor_problem,
+    bench_mpc_step,
+    dense_reference_gradient,
+    numpy_loop_gradient,
+)
 from spc_cli.surrogates import spc_surrogate
 
 from .conftest import ROOT
@@ -20,3 +25,11 @@ def test_mpc_step_variants_agree_at_solver_tolerance():
     assert {r["variant"] for r in rows} == {"new solver per step", "clarabel update", "fast path"}
     for r in rows:
         assert r["max_du_vs_update"] < 1e-6
+
+
+def test_numpy_loop_baseline_equals_the_compiled_kernels():
+    model, theta, theta_emp, sc, cost = _quadrotor_problem(40, 6)
+    compiled = spc_surrogate(model, theta, theta_emp, sc, cost)
+    value, gradient = numpy_loop_gradient(model, theta, theta_emp, sc, cost)
+    np.testing.assert_allclose(value, compiled.value, rtol=1e-12)
+    np.testing.assert_allclose(gradient, compiled.gradient, rtol=1e-10, atol=1e-12 * np.abs(gradient).max())

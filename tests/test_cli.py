@@ -210,3 +210,36 @@ def test_force_recomputes_identically(tmp_path):
     first = (tmp_path / "run" / "collect" / "trajectories.parquet").read_bytes()
     assert stage("collect", tmp_path / "run", SMOKE, "--force").exit_code == 0
     assert (tmp_path / "run" / "collect" / "trajectories.parquet").read_bytes() == first
+
+
+def test_stage_with_seeds_runs_each_seed_like_the_chain(smoke_run, tmp_path, monkeypatch):
+    # `spc <stage> --seeds` (one process for several seeds, as the linear Makefile rules use it)
+    # writes each seed's default run directory exactly as the per-seed chain does
+    monkeypatch.chdir(tmp_path)
+    for name, seeds in (("collect", "0,1"), ("identify", "0-1")):
+        result = invoke(name, "--config", SMOKE.resolve(), "--seeds", seeds, "--quiet")
+        assert result.exit_code == 0, result.stderr
+    experiment = yaml.safe_load(SMOKE.read_text())["experiment"]
+    for seed in (0, 1):
+        ours, chain = tmp_path / "data" / experiment / f"seed-{seed}", smoke_run / "data" / experiment / f"seed-{seed}"
+        pd.testing.assert_frame_equal(
+            pd.read_parquet(ours / "collect" / "trajectories.parquet"),
+            pd.read_parquet(chain / "collect" / "trajectories.parquet"),
+        )
+        np.testing.assert_array_equal(
+            np.load(ours / "identify" / "model.npz")["theta"], np.load(chain / "identify" / "model.npz")["theta"]
+        )
+
+
+@pytest.mark.parametrize(
+    "args, pattern",
+    [
+        (["--seeds", "0,1", "--workdir", "somewhere"], "use it with --seed, not with --seeds"),
+        (["--seeds", "zero"], "--seeds: got 'zero'"),
+    ],
+)
+def test_stage_seeds_errors_name_the_option(tmp_path, monkeypatch, args, pattern):
+    monkeypatch.chdir(tmp_path)
+    result = invoke("collect", "--config", SMOKE.resolve(), *args)
+    assert_user_error(result, pattern)
+    assert not (tmp_path / "data").exists() and not (tmp_path / "somewhere").exists()

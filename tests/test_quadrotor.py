@@ -10,6 +10,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
+from spc_cli.bench import numpy_rk4_step
 from spc_cli.cli import app
 from spc_cli.config import load_config, parse_config
 from spc_cli.errors import ConfigError
@@ -68,6 +69,20 @@ def test_drag_opposes_motion_and_attitude_follows_its_lag():
     X, _ = plant.simulate(np.zeros((1, 8)), lambda t, x: cmd, 1)
     lag = np.exp(-plant.params.dt_s / plant.params.attitude_lag_s)
     np.testing.assert_allclose(X[0, 1, 6], 0.1 * (1 - lag), rtol=1e-6)
+
+
+@pytest.mark.parametrize("per_flight_phase", [False, True])
+def test_compiled_plant_step_equals_numpy_rk4_of_the_derivative(per_flight_phase):
+    # the benchmark's baseline: NumPy RK4 over QuadrotorPlant.derivative, the readable reference
+    rng = np.random.default_rng(3)
+    runs = 5
+    phase = rng.uniform(0, 2 * np.pi, size=(runs, 3)) if per_flight_phase else np.array([0.0, 1.0, 0.0])
+    wind = Wind(np.array([0.35, -0.15, 0.1]), np.array([0.2, 0.25, 0.05]), np.array([0.05, 0.08, 0.02]), phase)
+    plant = QuadrotorPlant(QuadrotorParams(), wind)
+    x = rng.normal(scale=[1, 1, 1, 0.5, 0.5, 0.5, 0.2, 0.2], size=(runs, 8))
+    u = np.column_stack([rng.normal(scale=0.2, size=(runs, 2)), rng.uniform(5, 15, size=runs)])
+    for t_s in (0.0, 3.7):
+        np.testing.assert_allclose(plant.step(x, u, t_s), numpy_rk4_step(plant, x, u, t_s), rtol=1e-13, atol=1e-13)
 
 
 def test_reference_is_continuous_and_hits_its_waypoints():

@@ -87,3 +87,85 @@ def test_theta_emp_update_schedule():
     )
     assert list(np.flatnonzero(res.trace["theta_emp_updated"])) == [10, 20]
     assert len(calls) == 2
+
+
+class ProbeContext:
+    """The two things the rounding probe needs from a RunContext: named random streams and a log."""
+
+    def __init__(self):
+        self.messages = []
+
+    def rng(self, stream):
+        from spc_cli.stages.common import rng_stream
+
+        return rng_stream(0, stream)
+
+    def log(self, message):
+        self.messages.append(message)
+
+
+def probe(objective, start, box, settings, ratio):
+    from spc_cli.stages.refine import MethodSetup, _rounding_probe
+
+    def setup_again():
+        return MethodSetup(objective, start, box, lambda p: (p, None))
+
+    res = projected_gradient(objective, start, start, box, settings, np.random.default_rng(0))
+    ctx = ProbeContext()
+    diag = {"eta_times_path_lipschitz": ratio}
+    return _rounding_probe(ctx, "m", diag, res, settings, start, lambda th: float(1 + th @ th), setup_again), ctx
+
+
+def test_rounding_probe_runs_only_beyond_the_stability_limit():
+    out, ctx = probe(
+        quadratic(np.eye(2), np.ones(2)),
+        np.zeros(2),
+        Box(-np.ones(2) * 5, np.ones(2) * 5),
+        RefineSettings(iterations=20, step_size=0.5),
+        ratio=0.5,
+    )
+    assert np.isnan(out["rounding_probe_parameter_change"]) and not ctx.messages
+
+
+def test_rounding_probe_separates_a_contraction_from_a_chaotic_iteration():
+    settings = RefineSettings(iterations=100, step_size=1.0)
+    # a contraction: the perturbation dies out
+    out, _ = probe(
+        quadratic(np.diag([1.5, 0.5]), np.ones(2)),
+        np.zeros(2),
+        Box(-np.ones(2) * 5, np.ones(2) * 5),
+        settings,
+        ratio=3.0,
+    )
+    assert out["rounding_probe_parameter_change"] < 1e-11
+    assert out["rounding_probe_deployment_change"] < 1e-11
+
+    # gradient steps that are the logistic map θ ← 3.9 θ (1 − θ): chaotic, so 1e-12 grows to O(1)
+    def logistic(theta, _emp):
+        g = theta - 3.9 * theta * (1 - theta)
+        return SurrogateEvaluation(value=0.0, gradient=g, self_cost=0.0)
+
+    out, ctx = probe(logistic, np.array([0.3]), Box(np.zeros(1), np.ones(1)), settings, ratio=3.0)
+    assert out["rounding_probe_parameter_change"] > 1e-3
+    assert "rounding probe" in ctx.messages[0]
+
+
+def test_report_states_whether_a_probed_method_is_reproducible():
+    import pandas as pd
+
+    from spc_cli.stages.report import _rounding_probe_lines
+
+    diag = pd.DataFrame(
+        {
+            "seed": [4, 5, 4],
+            "method": ["r-spc", "r-spc", "f-spc"],
+            "eta_times_path_lipschitz": [1e9, 50.0, 0.1],
+            "rounding_probe_parameter_change": [2e-2, 1e-11, np.nan],
+            "rounding_probe_deployment_change": [5e-2, 1e-10, np.nan],
+        }
+    )
+    (line,) = _rounding_probe_lines(diag)  # f-spc stayed below the limit: no probe, no line
+    assert "on 2/2 seeds" in line and "On 1 of them (seed 4) a result moved by more than 0.1%" in line
+    diag.loc[0, ["rounding_probe_parameter_change", "rounding_probe_deployment_change"]] = [1e-8, 1e-8]
+    (line,) = _rounding_probe_lines(diag)
+    assert "No result moved by more than 0.1%" in line

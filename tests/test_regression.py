@@ -14,8 +14,15 @@ from .conftest import ROOT
 # allows for BLAS differences across machines, far below any effect a report discusses.
 RTOL = 1e-7
 
+# Methods whose iterates amplify rounding: r-spc's step exceeds the stability limit on its path
+# (η·L_path ≫ 2 on every linear seed, reports/*/diagnostics.csv), so a change in the last bit of
+# θ_emp moves its result far beyond RTOL (measured: 1e-13 in θ_emp moved linear-lag seed 4's V
+# by a factor of 8). Its numbers are reproducible only with the same code, so it is held to the
+# committed reports (same code) but not to the reference from before the compiled kernels.
+ROUNDING_SENSITIVE = {"r-spc"}
 
-def run_and_compare(experiment: str, seeds: str, tmp_path) -> None:
+
+def run_seeds(experiment: str, seeds: str, tmp_path) -> pd.DataFrame:
     out = tmp_path / "report"
     result = CliRunner().invoke(
         app,
@@ -33,19 +40,43 @@ def run_and_compare(experiment: str, seeds: str, tmp_path) -> None:
         ],
     )
     assert result.exit_code == 0, result.stderr
-    stored = pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv")
-    fresh = pd.read_csv(out / "per_seed.csv")
-    wanted = [int(s) for s in seeds.split(",")]
-    stored = stored[stored.seed.isin(wanted)].reset_index(drop=True)
+    return pd.read_csv(out / "per_seed.csv")
+
+
+def compare(fresh: pd.DataFrame, stored: pd.DataFrame, seeds: list[int], skip: set[str] = frozenset()) -> None:
+    stored = stored[stored.seed.isin(seeds) & ~stored.method.isin(skip)].reset_index(drop=True)
+    fresh = fresh[~fresh.method.isin(skip)].reset_index(drop=True)
     pd.testing.assert_frame_equal(fresh, stored, rtol=RTOL, check_exact=False)
 
 
-@pytest.mark.parametrize("experiment", ["linear-biased", "linear-lag"])
-def test_seed0_reproduces_committed_report(experiment, tmp_path):
-    run_and_compare(experiment, "0", tmp_path)
+@pytest.fixture(scope="module", params=["linear-biased", "linear-lag"])
+def seed0_run(request, tmp_path_factory):
+    experiment = request.param
+    return experiment, run_seeds(experiment, "0", tmp_path_factory.mktemp(experiment))
+
+
+def test_seed0_reproduces_committed_report(seed0_run):
+    experiment, fresh = seed0_run
+    compare(fresh, pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv"), [0])
+
+
+def test_seed0_matches_the_results_from_before_the_compiled_kernels(seed0_run):
+    # tests/reference/: seed 0 of the reports as the NumPy-loop code wrote them (commit 60157d2),
+    # before the speed work; the compiled kernels must give the same results at RTOL
+    experiment, fresh = seed0_run
+    before = pd.read_csv(ROOT / "tests" / "reference" / f"{experiment}-seed0-before-compiled-kernels.csv")
+    assert set(before.method) - ROUNDING_SENSITIVE <= set(fresh.method)
+    compare(fresh, before, [0], skip=ROUNDING_SENSITIVE)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["linear-biased", "linear-lag"])
 def test_all_seeds_reproduce_committed_report(experiment, tmp_path):
-    run_and_compare(experiment, "0,1,2", tmp_path)
+    fresh = run_seeds(experiment, "0,1,2", tmp_path)
+    compare(fresh, pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv"), [0, 1, 2])
+
+
+@pytest.mark.slow
+def test_quadrotor_seed0_reproduces_committed_report(tmp_path):
+    fresh = run_seeds("quadrotor", "0", tmp_path)
+    compare(fresh, pd.read_csv(ROOT / "reports" / "quadrotor" / "per_seed.csv"), [0])

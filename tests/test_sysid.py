@@ -5,7 +5,13 @@ import pytest
 
 from spc_cli.errors import DataError
 from spc_cli.surrogates import ScenarioSet
-from spc_cli.sysid import empirical_evaluation_parameter, least_squares, prediction_mse, residuals
+from spc_cli.sysid import (
+    PooledLeastSquares,
+    empirical_evaluation_parameter,
+    least_squares,
+    prediction_mse,
+    residuals,
+)
 from spc_cli.systems import full_linear_model
 
 
@@ -67,3 +73,35 @@ def test_scenario_set_checks_shapes():
 
     with pytest.raises(ShapeError):
         ScenarioSet(x0=np.zeros((3, 2)), W=np.zeros((4, 5, 2)))
+
+
+def test_pooled_least_squares_equals_lstsq_on_the_whole_pool(small_problem):
+    A, B, _, _ = small_problem
+    rng = np.random.default_rng(11)
+    model = full_linear_model(*B.shape)
+    batches = []
+    pooled = PooledLeastSquares(model)
+    for _ in range(4):
+        X, U = noise_free_data(A, B, rng, N=3)
+        X[:, 1:] += 0.05 * rng.normal(size=X[:, 1:].shape)  # noisy: the fit is not the truth
+        batches.append((X, U))
+        pooled.add(X, U)
+        X_all = np.concatenate([b[0] for b in batches])
+        U_all = np.concatenate([b[1] for b in batches])
+        reference = least_squares(model, X_all, U_all)
+        fit = pooled.fit()
+        np.testing.assert_allclose(fit.theta, reference.theta, rtol=1e-11, atol=1e-13)
+        assert (fit.rank, fit.n_samples) == (reference.rank, reference.n_samples)
+
+
+def test_pooled_least_squares_refuses_nan_and_undetermined_parameters(small_problem):
+    A, B, _, _ = small_problem
+    model = full_linear_model(*B.shape)
+    pooled = PooledLeastSquares(model)
+    X, U = noise_free_data(A, B, np.random.default_rng(2), N=1, T=3)  # 9 equations, 15 parameters
+    pooled.add(X, U)
+    with pytest.raises(DataError, match="determine only 9 of 15"):
+        pooled.fit()
+    X[0, 1, 0] = np.nan
+    with pytest.raises(DataError, match="NaN"):
+        pooled.add(X, U)

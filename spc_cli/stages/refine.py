@@ -21,10 +21,17 @@ from ..surrogates import (
     cw_reg_objective,
     disturbance_spread_cost,
     plan_only_objective,
+    regret_baseline,
     regret_objective,
     spc_surrogate,
 )
-from ..sysid import PredictionLoss, empirical_evaluation_parameter, least_squares, prediction_mse, residuals
+from ..sysid import (
+    PooledLeastSquares,
+    PredictionLoss,
+    empirical_evaluation_parameter,
+    prediction_mse,
+    residuals,
+)
 from ..theory import gradient_mapping_bound, path_diagnostics
 from .common import RunContext, deployment_scenarios, load_scenarios, load_trajectories, trajectories_frame
 
@@ -59,6 +66,8 @@ class OnPolicyData:
     def __init__(self, ctx: RunContext, method: str, E: np.ndarray, U: np.ndarray, budget: int):
         self.ctx, self.task, self.budget = ctx, ctx.task, budget
         self.E, self.U = E, U
+        self.least_squares = PooledLeastSquares(ctx.task.model)
+        self.least_squares.add(E, U)
         self.rng = ctx.rng(f"onpolicy-{method}")
         self.batches: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
 
@@ -73,11 +82,12 @@ class OnPolicyData:
         E, dU = self.task.model_coordinates(X, U, R)
         self.batches.append((X, U, R, theta.copy()))
         self.E, self.U = np.concatenate([self.E, E]), np.concatenate([self.U, dU])
+        self.least_squares.add(E, dU)
 
     def refit(self):
         """(θ_emp, scenarios) from the pool: LS, then the pool's residuals under θ_emp."""
         model = self.task.model
-        theta_emp = least_squares(model, self.E, self.U).theta
+        theta_emp = self.least_squares.fit().theta
         return theta_emp, ScenarioSet(x0=self.E[:, 0].copy(), W=residuals(model, theta_emp, self.E, self.U))
 
 
@@ -124,10 +134,14 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
         pool = OnPolicyData(ctx, method, E_tr, U_tr, cfg.refine.onpolicy.flights_per_update)
         state = {"scenarios": scenarios}
         rho = cfg.refine.onpolicy.rho
+        baseline: dict[bytes, float] = {}  # r-spc: the regret's floor per θ_emp; emptied with new scenarios
         if base == "r-spc":
 
             def objective(th, emp):
-                return regret_objective(model, th, emp, state["scenarios"], cost, theta0, rho)
+                key = emp.tobytes()
+                if key not in baseline:
+                    baseline[key] = regret_baseline(model, emp, state["scenarios"], cost)
+                return regret_objective(model, th, emp, state["scenarios"], cost, theta0, rho, best=baseline[key])
         else:
 
             def objective(th, emp):
@@ -136,6 +150,7 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
         def update(th):
             pool.fly(th)
             emp, state["scenarios"] = pool.refit()
+            baseline.clear()
             return emp, float(np.linalg.norm(emp - th))
 
         return MethodSetup(objective, theta0, box, theta_only, update, cfg.refine.tau, pool)
@@ -180,7 +195,7 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
     for j in range(cfg.refine.n_updates + 1):
         if j > 0:
             pool.fly(theta)
-            theta = least_squares(ctx.task.model, pool.E, pool.U).theta
+            theta = pool.least_squares.fit().theta
             thetas.append(theta.copy())
         rows.append(
             {
@@ -224,6 +239,55 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
             transfer_condition_holds=None,
         )
     return theta, frame, diag, pool
+
+
+#: The rounding probe runs when η·(largest gradient secant on the path) exceeds this: beyond 2/L a
+#: gradient step is no longer a contraction, and the iteration can amplify any perturbation.
+ROUNDING_PROBE_TRIGGER = 2.0
+#: Relative size of the probe's perturbation of the start and θ_emp: a few units in the last place.
+ROUNDING_PROBE_SIZE = 1e-12
+
+
+def _rounding_probe(ctx, method, diag, res, settings, emp0, V, setup_again) -> dict:
+    """Is this method's result reproducible beyond rounding? Rerun it from a perturbed start.
+
+    Only where the path left the step-size regime of Proposition 1 (η·L_path > 2). The rerun starts
+    from the same point and θ_emp times (1 ± 1e-12), with the same random streams (the on-policy
+    flights are flown again, with the same noise), and nothing of it is written. Returns the
+    relative change of the final parameters and, where the task has one, of the final V.
+    """
+    out = {"rounding_probe_parameter_change": np.nan, "rounding_probe_deployment_change": np.nan}
+    ratio = diag.get("eta_times_path_lipschitz", np.nan)
+    if not (np.isfinite(ratio) and ratio > ROUNDING_PROBE_TRIGGER):
+        return out
+    setup = setup_again()
+    signs = np.where(ctx.rng(f"rounding-probe-{method}").random(setup.start.shape) < 0.5, -1.0, 1.0)
+    start = setup.start * (1.0 + ROUNDING_PROBE_SIZE * signs)
+    emp = emp0 * (1.0 + ROUNDING_PROBE_SIZE * signs[: emp0.size])
+    try:
+        probe = projected_gradient(
+            setup.objective,
+            start,
+            emp,
+            setup.box,
+            settings,
+            ctx.rng(f"refine-{method}"),
+            update_theta_emp=setup.update_theta_emp,
+        )
+    except (RefineDiverged, NumericalError) as exc:
+        ctx.log(f"refine {method}: rounding probe (η·L_path = {ratio:.2g}) failed: {exc}")
+        return {**out, "rounding_probe_parameter_change": np.inf}
+    change = float(np.linalg.norm(probe.theta - res.theta) / np.linalg.norm(res.theta))
+    out["rounding_probe_parameter_change"] = change
+    if V is not None:
+        v, v_probe = V(res.theta), V(probe.theta)
+        out["rounding_probe_deployment_change"] = float(abs(v_probe - v) / abs(v))
+    ctx.log(
+        f"refine {method}: rounding probe (η·L_path = {ratio:.2g} > {ROUNDING_PROBE_TRIGGER:g}): a {ROUNDING_PROBE_SIZE:g} "
+        f"perturbation moved the result by {change:.1e}"
+        + (f" and V by {out['rounding_probe_deployment_change']:.1e}" if V is not None else "")
+    )
+    return out
 
 
 def _write_flights(ctx: RunContext, method: str, pool: OnPolicyData, inputs: list) -> list:
@@ -296,6 +360,9 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 continue
             setup = _setup(ctx, method, scenarios, theta0, box, training_data)
 
+            def setup_again(method=method):
+                return _setup(ctx, method, scenarios, theta0, box, training_data)
+
             def V(params, setup=setup):
                 # analytical reference only: never seen by the algorithm
                 theta, ctrl = setup.split(params)
@@ -323,6 +390,12 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                         deployment_cost=V if deploy is not None else None,
                         progress=lambda k, total, bar=bar: bar.update(k),
                     )
+                diag = path_diagnostics(res.trace, res.thetas, res.step_size, res.lipschitz_estimate, method != "u-spc")
+                diag.update(
+                    _rounding_probe(
+                        ctx, method, diag, res, settings, emp0, V if deploy is not None else None, setup_again
+                    )
+                )
             except RefineDiverged as exc:
                 # keep the path up to the failure for diagnosis; without a manifest no stage accepts it
                 failed = ctx.trace_path(method).with_name("trace.failed.parquet")
@@ -333,7 +406,6 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 ) from None
             except NumericalError as exc:
                 raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
-            diag = path_diagnostics(res.trace, res.thetas, res.step_size, res.lipschitz_estimate, method != "u-spc")
             bound, min_gm_sq = gradient_mapping_bound(
                 res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size
             )

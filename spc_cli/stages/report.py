@@ -117,6 +117,51 @@ def _count(flags) -> str:
     return f"{sum(flags)}/{len(flags)}"
 
 
+#: A relative change a reader would see in the tables (they print 3-4 significant digits).
+VISIBLE_CHANGE = 1e-3
+
+
+def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
+    """What the refine stage's rounding probe found, per method that needed one (see stages/refine.py)."""
+    from .refine import ROUNDING_PROBE_SIZE, ROUNDING_PROBE_TRIGGER
+
+    if "rounding_probe_parameter_change" not in diag:
+        return []
+    out = []
+    for method, dm in diag.groupby("method", sort=False):
+        probed = dm[np.isfinite(dm.eta_times_path_lipschitz) & (dm.eta_times_path_lipschitz > ROUNDING_PROBE_TRIGGER)]
+        if probed.empty:
+            continue
+        dtheta = probed.rounding_probe_parameter_change
+        dV = probed.get("rounding_probe_deployment_change", pd.Series(dtype=float)).dropna()
+        changes = pd.concat([dtheta, dV], axis=1).max(axis=1)
+        visible_seeds = probed.seed[(changes > VISIBLE_CHANGE).to_numpy()].astype(int).tolist()
+        visible = len(visible_seeds)
+        text = (
+            f"**{rp.METHOD_LABELS.get(method, method)} rounding probe**: on {len(probed)}/{len(dm)} seeds the step "
+            f"exceeded the stability limit on the path (η·L_path > {ROUNDING_PROBE_TRIGGER:g}, up to "
+            f"{probed.eta_times_path_lipschitz.max():.2g}), so the method was rerun from its start and θ_emp perturbed "
+            f"by {ROUNDING_PROBE_SIZE:g} (relative). The final parameters moved by a median of {dtheta.median():.1e} "
+            f"(at most {dtheta.max():.1e})"
+            + (f", V by a median of {dV.median():.1e} (at most {dV.max():.1e})" if len(dV) else "")
+            + f", an amplification of up to {changes.max() / ROUNDING_PROBE_SIZE:.1e}×. "
+        )
+        if visible:
+            text += (
+                f"On {visible} of them (seed{'s' if visible > 1 else ''} {', '.join(map(str, visible_seeds))}) a "
+                f"result moved by more than {VISIBLE_CHANGE:.1%}: there this method's per-seed "
+                "numbers are not reproducible beyond rounding (another BLAS, compiler or summation order gives other "
+                "values), and only their spread over seeds carries information."
+            )
+        else:
+            text += (
+                f"No result moved by more than {VISIBLE_CHANGE:.1%}: the per-seed numbers are reproducible at the "
+                "precision of the tables (the digits beyond it are not)."
+            )
+        out.append(text)
+    return out
+
+
 def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
     """Plain statements computed from the numbers (no hand-written results)."""
     out = []
@@ -177,6 +222,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
                 else " (U-SPC changes its surrogate at each θ_emp update: outside the theory.)"
             )
         )
+    out.extend(_rounding_probe_lines(diag))
     return out
 
 
@@ -416,6 +462,7 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
             )
     if moved:
         out.append(f"The refined θ moved by at most {max(moved.values()):.1e} (relative) from θ_TPC.")
+    out.extend(_rounding_probe_lines(diag))
     return out
 
 

@@ -94,10 +94,33 @@ class AffineParametricModel:
         xt, ut = X[:, :-1], U
         xn = X[:, 1:] if target is None else target
         y = xn - xt @ self.A_const.T - ut @ self.B_const.T
-        # column k: A_k x_t + B_k u_t, for every (i, t)
-        Phi = np.einsum("kab,ntb->ntak", self.A_basis, xt) + np.einsum("kab,ntb->ntak", self.B_basis, ut)
         p = self.n_params
+        entries = self._unit_entries()
+        if entries is None:
+            # column k: A_k x_t + B_k u_t, for every (i, t)
+            Phi = np.einsum("kab,ntb->ntak", self.A_basis, xt) + np.einsum("kab,ntb->ntak", self.B_basis, ut)
+        else:
+            # every A_k, B_k is one unit entry: the column is a copy of one state or input series,
+            # exactly what the sums above give (1·x plus zeros), without the dense sums
+            columns = np.zeros((p,) + xt.shape[:2] + (self.state_dim,))
+            for k, (in_A, a, b) in enumerate(entries):
+                columns[k, :, :, a] = (xt if in_A else ut)[:, :, b]
+            return columns.reshape(p, -1).T, y.reshape(-1)  # (N T n, p), column-major like LAPACK wants
         return Phi.reshape(-1, p), y.reshape(-1)
+
+    def _unit_entries(self) -> list[tuple[bool, int, int]] | None:
+        """``[(in A?, row, column)]`` when every parameter moves exactly one entry of A or B by 1·θ_k; else None."""
+        entries = []
+        for k in range(self.n_params):
+            nz_A, nz_B = np.argwhere(self.A_basis[k] != 0), np.argwhere(self.B_basis[k] != 0)
+            if len(nz_A) + len(nz_B) != 1:
+                return None
+            in_A = len(nz_A) == 1
+            a, b = (nz_A if in_A else nz_B)[0]
+            if (self.A_basis[k] if in_A else self.B_basis[k])[a, b] != 1.0:
+                return None
+            entries.append((in_A, int(a), int(b)))
+        return entries
 
     def predict(self, theta: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """One-step predictions ``A x_t + B u_t`` of shape (N, T, n)."""

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..lq import lqr_gain
 from .base import AffineParametricModel, ClosedLoopBatch, Flight, Policy
 
 __all__ = ["AR1Disturbance", "LinearPlant", "LinearBenchmark", "ResidualObserver", "full_linear_model"]
@@ -176,11 +177,8 @@ class LinearBenchmark:
 
         Closed-loop data make LS inconsistent. The on-policy methods fly the LQR of their current θ.
         """
-        import control
-
         A_pol, B_pol = self.model.matrices(self.policy_theta if policy_theta is None else policy_theta)
-        K, _, _ = control.dlqr(A_pol, B_pol, self.cost.Q, self.cost.R)
-        K = np.asarray(K)
+        K = lqr_gain(A_pol, B_pol, self.cost.Q, self.cost.R)
         T, m = self.horizon, self.plant.input_dim
         excitation = rng.standard_normal((count, T, m)) * self.excitation_std
         x0 = self.plant.sample_initial_states(rng, count)

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import kernels
+from ..lq import lqr_gain
 from .base import AffineParametricModel, ClosedLoopBatch, Flight
 from .references import GRAVITY_M_S2
 
@@ -61,6 +63,10 @@ class Wind:
     frequency_hz: np.ndarray
     phase_rad: np.ndarray
 
+    def fields(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(mean, amplitude, frequency, phase), each (3,) or, for per-flight gusts, (N, 3)."""
+        return self.mean_n, self.amplitude_n, self.frequency_hz, self.phase_rad
+
     def force(self, t_s: np.ndarray | float) -> np.ndarray:
         t = np.asarray(t_s, dtype=float)[..., None]
         return self.mean_n + self.amplitude_n * np.sin(2 * np.pi * self.frequency_hz * t + self.phase_rad)
@@ -95,17 +101,26 @@ class QuadrotorPlant:
         return np.concatenate([v, acc, att_rate], axis=1)
 
     def step(self, x: np.ndarray, u: np.ndarray, t_s: float) -> np.ndarray:
-        """One sample interval with the input held (zero-order hold), RK4 with ``substeps`` sub-steps."""
-        h = self.params.dt_s / self.params.substeps
-        t = t_s
-        for _ in range(self.params.substeps):
-            k1 = self.derivative(x, u, t)
-            k2 = self.derivative(x + 0.5 * h * k1, u, t + 0.5 * h)
-            k3 = self.derivative(x + 0.5 * h * k2, u, t + 0.5 * h)
-            k4 = self.derivative(x + h * k3, u, t + h)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-            t += h
-        return x
+        """One sample interval with the input held (zero-order hold), RK4 with ``substeps`` sub-steps.
+
+        The compiled kernel evaluates :meth:`derivative` term by term in the same order; a test holds
+        the two to rounding.
+        """
+        x = np.ascontiguousarray(x, dtype=float)
+        return self._step(x, u, t_s, self._kernel_constants(x.shape[0]))
+
+    def _kernel_constants(self, runs: int) -> tuple:
+        """(dt, substeps, physics (5,), wind (runs, 4, 3)): the compiled step's constants for ``runs`` flights."""
+        p = self.params
+        physics = np.array(
+            [p.mass_kg, p.gravity_m_s2, p.drag_linear_n_s_m, p.drag_quadratic_n_s2_m2, p.attitude_lag_s], dtype=float
+        )
+        wind = np.ascontiguousarray(np.stack([np.broadcast_to(a, (runs, 3)) for a in self.wind.fields()], axis=1))
+        return float(p.dt_s), int(p.substeps), physics, wind.astype(float)
+
+    @staticmethod
+    def _step(x: np.ndarray, u: np.ndarray, t_s: float, constants: tuple) -> np.ndarray:
+        return kernels.quadrotor_rk4_step(x, np.ascontiguousarray(u, dtype=float), float(t_s), *constants)
 
     def simulate(self, x0: np.ndarray, policy, steps: int, rng: np.random.Generator | None = None):
         """Closed loop: measured state -> policy -> plant, for ``steps`` samples.
@@ -128,10 +143,11 @@ class QuadrotorPlant:
                 return state + self.measurement_noise_std * rng.standard_normal(state.shape)
             return state
 
+        constants = self._kernel_constants(N)  # the wind rows of every flight, built once per flight batch
         X[:, 0] = measure(x)
         for t in range(steps):
             U[:, t] = policy(t, X[:, t])
-            x = self.step(x, U[:, t], t * self.params.dt_s)
+            x = self._step(x, U[:, t], t * self.params.dt_s, constants)
             X[:, t + 1] = measure(x)
         return X, U
 
@@ -259,11 +275,8 @@ class QuadrotorTracking:
     # -- data ------------------------------------------------------------------
     def baseline_gain(self, theta: np.ndarray | None = None) -> np.ndarray:
         """LQR on the prior (nominal-physics) model, or on ``theta``: the data-collection controller."""
-        import control
-
         A, B = self.model.matrices(self.theta_nominal if theta is None else theta)
-        K, _, _ = control.dlqr(A, B, self.cost.Q, self.cost.R)
-        return np.asarray(K)
+        return lqr_gain(A, B, self.cost.Q, self.cost.R)
 
     def collect(self, rng: np.random.Generator, count: int, policy_theta: np.ndarray | None = None):
         """Flights of the reference by the LQR of ``policy_theta`` (default: nominal physics) plus excitation."""

@@ -1,0 +1,427 @@
+"""Compiled inner loops of the LQ core and the quadrotor plant (numba, no I/O).
+
+The numerics of :mod:`spc_cli.lq` and of the quadrotor RK4 are sequential
+recursions over time with tiny matrices (n ≤ 8, m ≤ 3) and a batch of ~30
+scenarios. In NumPy every step costs several ~1 µs library calls whose
+arithmetic is a few hundred flops, so the Python/NumPy call overhead, not
+arithmetic, set the run time (a quadrotor gradient: ~12 000 NumPy calls).
+These kernels run the same recursions as plain loops compiled once by numba
+and cached on disk (``cache=True``), without BLAS, so they need no thread
+pinning either.
+
+Each kernel keeps the arithmetic of the NumPy code it replaced, term by term
+and in the same order where the order is visible; the results agree with the
+earlier NumPy loops to rounding (the regression test holds them to the
+committed reports at rtol 1e-7). ``fastmath`` stays off: IEEE semantics, no
+reassociation.
+
+Shapes follow :mod:`spc_cli.lq`: a leading batch axis ``N``; a batch axis of
+length 1 broadcasts (a disturbance shared by every scenario); a batch axis of
+length 0 means "absent" (no disturbance, no linear input term), which keeps
+every kernel to one compiled signature per dtype layout.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "riccati_recursion",
+    "affine_lq_solve",
+    "linear_rollout",
+    "costate_recursion",
+    "sum_outer",
+    "quadratic_cost",
+    "quadrotor_rk4_step",
+]
+
+_JIT = {"cache": True, "nogil": True, "fastmath": False}
+
+
+@njit(**_JIT)
+def riccati_recursion(A, B, Q, R, P, horizon):  # pragma: no cover - compiled
+    """Backward Riccati recursion; see :func:`spc_cli.lq.riccati_factor`.
+
+    Parameters
+    ----------
+    A : (n, n), B : (n, m), Q : (n, n), R : (m, m), P : (n, n); horizon : T.
+
+    Returns
+    -------
+    S : (T+1, n, n), K : (T, m, n), G_inv : (T, m, m), SB : (T, n, m) with ``SB[t] = S[t+1] B``,
+    failed_at : the step t where ``R + Bᵀ S_{t+1} B`` was not positive definite, or -1.
+    """
+    n, m = B.shape
+    T = horizon
+    S = np.empty((T + 1, n, n))
+    K = np.empty((T, m, n))
+    G_inv = np.empty((T, m, m))
+    SB = np.empty((T, n, m))
+    S[T] = P
+    G = np.empty((m, m))
+    L_inv = np.zeros((m, m))
+    SBtA = np.empty((m, n))
+    ABK = np.empty((n, n))
+    AtS = np.empty((n, n))
+    for t in range(T - 1, -1, -1):
+        Sn = S[t + 1]
+        for i in range(n):
+            for j in range(m):
+                acc = 0.0
+                for k in range(n):
+                    acc += Sn[i, k] * B[k, j]
+                SB[t, i, j] = acc
+        for i in range(m):
+            for j in range(m):
+                acc = 0.0
+                for k in range(n):
+                    acc += B[k, i] * SB[t, k, j]
+                G[i, j] = R[i, j] + acc
+        # Cholesky G = L Lᵀ, then L⁻¹ by forward substitution and G⁻¹ = L⁻ᵀ L⁻¹
+        L = np.zeros((m, m))
+        for j in range(m):
+            d = G[j, j]
+            for k in range(j):
+                d -= L[j, k] * L[j, k]
+            if not d > 0.0:
+                return S, K, G_inv, SB, t
+            L[j, j] = math.sqrt(d)
+            for i in range(j + 1, m):
+                acc = G[i, j]
+                for k in range(j):
+                    acc -= L[i, k] * L[j, k]
+                L[i, j] = acc / L[j, j]
+        L_inv[:, :] = 0.0
+        for j in range(m):
+            L_inv[j, j] = 1.0 / L[j, j]
+            for i in range(j + 1, m):
+                acc = 0.0
+                for k in range(j, i):
+                    acc -= L[i, k] * L_inv[k, j]
+                L_inv[i, j] = acc / L[i, i]
+        for i in range(m):
+            for j in range(m):
+                acc = 0.0
+                for k in range(m):
+                    acc += L_inv[k, i] * L_inv[k, j]
+                G_inv[t, i, j] = acc
+        # K = G⁻¹ (SBᵀ A)
+        for i in range(m):
+            for j in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += SB[t, k, i] * A[k, j]
+                SBtA[i, j] = acc
+        for i in range(m):
+            for j in range(n):
+                acc = 0.0
+                for k in range(m):
+                    acc += G_inv[t, i, k] * SBtA[k, j]
+                K[t, i, j] = acc
+        # S_t = sym(Q + Aᵀ S_{t+1} (A − B K))
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for k in range(m):
+                    acc += B[i, k] * K[t, k, j]
+                ABK[i, j] = A[i, j] - acc
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += A[k, i] * Sn[k, j]
+                AtS[i, j] = acc
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += AtS[i, k] * ABK[k, j]
+                S[t, i, j] = Q[i, j] + acc
+        for i in range(n):
+            for j in range(i + 1, n):
+                s = 0.5 * (S[t, i, j] + S[t, j, i])
+                S[t, i, j] = s
+                S[t, j, i] = s
+    return S, K, G_inv, SB, -1
+
+
+@njit(inline="always", **_JIT)
+def _next_state(x, u, A, B, w, with_w, out):  # pragma: no cover - compiled
+    """``out = A x + B u (+ w if with_w)``: one step of the dynamics, x (n,), u (m,), w (n,)."""
+    n = x.shape[0]
+    m = u.shape[0]
+    for i in range(n):
+        ax = 0.0
+        for j in range(n):
+            ax += x[j] * A[i, j]
+        bu = 0.0
+        for j in range(m):
+            bu += u[j] * B[i, j]
+        nxt = ax + bu
+        if with_w:
+            nxt += w[i]
+        out[i] = nxt
+
+
+@njit(**_JIT)
+def affine_lq_solve(A, B, S, K, G_inv, SB, x0, w, r):  # pragma: no cover - compiled
+    """Affine LQ solve for a batch; see :func:`spc_cli.lq.solve_affine_lq`.
+
+    Parameters
+    ----------
+    A : (n, n), B : (n, m); S, K, G_inv, SB : from :func:`riccati_recursion`.
+    x0 : (N, n). w : (Nw, T, n) with Nw ∈ {0 (none), 1 (shared), N}. r : (Nr, T, m), Nr ∈ {0, N}.
+
+    Returns
+    -------
+    U : (N, T, m), X : (N, T+1, n).
+    """
+    T, m, n = K.shape
+    N = x0.shape[0]
+    Nw = w.shape[0]
+    Nr = r.shape[0]
+    width = N if (Nw > 1 or Nr > 0) else 1
+    k = np.empty((width, T, m))
+    s = np.empty(n)
+    Sws = np.empty(n)
+    rhs = np.empty(m)
+    for b in range(width):
+        iw = b if Nw > 1 else 0
+        s[:] = 0.0
+        for t in range(T - 1, -1, -1):
+            Sn = S[t + 1]
+            for i in range(n):
+                acc = 0.0
+                if Nw > 0:
+                    for j in range(n):
+                        acc += w[iw, t, j] * Sn[j, i]
+                Sws[i] = acc + s[i]
+            for j in range(m):
+                acc = 0.0
+                for i in range(n):
+                    acc += Sws[i] * B[i, j]
+                if Nr > 0:
+                    acc += r[b, t, j]
+                rhs[j] = acc
+            for j in range(m):
+                acc = 0.0
+                for i in range(m):
+                    acc += rhs[i] * G_inv[t, i, j]
+                k[b, t, j] = acc
+            for i in range(n):
+                acc = 0.0
+                for j in range(m):
+                    acc += k[b, t, j] * SB[t, i, j]
+                Sws[i] -= acc
+            for j in range(n):
+                acc = 0.0
+                for i in range(n):
+                    acc += Sws[i] * A[i, j]
+                s[j] = acc
+    X = np.empty((N, T + 1, n))
+    U = np.empty((N, T, m))
+    for b in range(N):
+        kb = b if width > 1 else 0
+        iw = b if Nw > 1 else 0
+        for i in range(n):
+            X[b, 0, i] = x0[b, i]
+        for t in range(T):
+            for j in range(m):
+                acc = 0.0
+                for i in range(n):
+                    acc += X[b, t, i] * K[t, j, i]
+                U[b, t, j] = -acc - k[kb, t, j]
+            _next_state(X[b, t], U[b, t], A, B, w[iw, t] if Nw > 0 else X[b, t], Nw > 0, X[b, t + 1])
+    return U, X
+
+
+@njit(**_JIT)
+def linear_rollout(A, B, x0, U, W):  # pragma: no cover - compiled
+    """``x_{t+1} = A x_t + B u_t + w_t`` for a batch; see :func:`spc_cli.lq.rollout`.
+
+    Parameters
+    ----------
+    x0 : (N, n); U : (Nu, T, m) with Nu ∈ {1 (shared), N}; W : (Nw, T, n), Nw ∈ {0, 1, N}.
+
+    Returns
+    -------
+    X : (N, T+1, n).
+    """
+    N, n = x0.shape
+    Nu, T, m = U.shape
+    Nw = W.shape[0]
+    X = np.empty((N, T + 1, n))
+    for b in range(N):
+        iu = b if Nu > 1 else 0
+        iw = b if Nw > 1 else 0
+        for i in range(n):
+            X[b, 0, i] = x0[b, i]
+        for t in range(T):
+            _next_state(X[b, t], U[iu, t], A, B, W[iw, t] if Nw > 0 else X[b, t], Nw > 0, X[b, t + 1])
+    return X
+
+
+@njit(**_JIT)
+def costate_recursion(A, X, Q, P):  # pragma: no cover - compiled
+    """``μ_T = 2 P x_T``, ``μ_t = 2 Q x_t + Aᵀ μ_{t+1}``; see :func:`spc_cli.lq.costate`.
+
+    Parameters
+    ----------
+    A : (n, n); X : (N, T+1, n); Q, P : (n, n).
+
+    Returns
+    -------
+    mu : (N, T+1, n).
+    """
+    N, T1, n = X.shape
+    T = T1 - 1
+    mu = np.empty((N, T1, n))
+    for b in range(N):
+        for j in range(n):
+            acc = 0.0
+            for i in range(n):
+                acc += X[b, T, i] * P[i, j]
+            mu[b, T, j] = 2.0 * acc
+        for t in range(T - 1, -1, -1):
+            for j in range(n):
+                qx = 0.0
+                for i in range(n):
+                    qx += X[b, t, i] * Q[i, j]
+                am = 0.0
+                for i in range(n):
+                    am += mu[b, t + 1, i] * A[i, j]
+                mu[b, t, j] = 2.0 * qx + am
+    return mu
+
+
+@njit(**_JIT)
+def sum_outer(a, a_start, b, b_start, steps):  # pragma: no cover - compiled
+    """``Σ_i Σ_{t<steps} a[i, a_start+t] b[i, b_start+t]ᵀ``: the (p, q) sum of outer products.
+
+    Parameters
+    ----------
+    a : (N, Ta, p), b : (N, Tb, q); a_start, b_start : time offsets; steps : number of terms in t.
+    """
+    N = a.shape[0]
+    p = a.shape[2]
+    q = b.shape[2]
+    out = np.zeros((p, q))
+    for i in range(N):
+        for t in range(steps):
+            for j in range(p):
+                aj = a[i, a_start + t, j]
+                for k in range(q):
+                    out[j, k] += aj * b[i, b_start + t, k]
+    return out
+
+
+@njit(**_JIT)
+def quadratic_cost(X, U, Q, R, P):  # pragma: no cover - compiled
+    """Eq. (cost_explicit) per scenario; see :func:`spc_cli.lq.lq_cost`.
+
+    Parameters
+    ----------
+    X : (N, T+1, n), U : (N, T, m), Q (n, n), R (m, m), P (n, n).
+
+    Returns
+    -------
+    (N,) costs ``Σ_t (x_tᵀ Q x_t + u_tᵀ R u_t) + x_Tᵀ P x_T``.
+    """
+    N, T1, n = X.shape
+    T = T1 - 1
+    m = U.shape[2]
+    out = np.empty(N)
+    for b in range(N):
+        stage_x = 0.0
+        stage_u = 0.0
+        for t in range(T):
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += X[b, t, j] * Q[j, i]
+                stage_x += acc * X[b, t, i]
+            for i in range(m):
+                acc = 0.0
+                for j in range(m):
+                    acc += U[b, t, j] * R[j, i]
+                stage_u += acc * U[b, t, i]
+        terminal = 0.0
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += X[b, T, j] * P[j, i]
+            terminal += acc * X[b, T, i]
+        out[b] = stage_x + stage_u + terminal
+    return out
+
+
+@njit(**_JIT)
+def _quadrotor_derivative(x, u, t_s, physics, wind, out):  # pragma: no cover - compiled
+    """ẋ = f(x, u, t) of one flight, written into ``out`` (8,); see ``QuadrotorPlant.derivative``.
+
+    physics = (mass, gravity, linear drag, quadratic drag, attitude lag); wind (4, 3): the rows
+    mean, amplitude, frequency and phase of ``F = mean + amplitude · sin(2π f t + phase)``.
+    """
+    mass, gravity, drag_lin, drag_quad, lag = physics[0], physics[1], physics[2], physics[3], physics[4]
+    roll = x[6]
+    pitch = x[7]
+    cr = math.cos(roll)
+    direction0 = cr * math.sin(pitch)
+    direction1 = -math.sin(roll)
+    direction2 = cr * math.cos(pitch)
+    thrust = u[2]
+    for a in range(3):
+        v = x[3 + a]
+        drag = drag_lin * v + drag_quad * abs(v) * v
+        direction = direction0 if a == 0 else (direction1 if a == 1 else direction2)
+        gust = wind[0, a] + wind[1, a] * math.sin(2 * math.pi * wind[2, a] * t_s + wind[3, a])
+        acc = (thrust * direction - drag + gust) / mass
+        if a == 2:
+            acc -= gravity
+        out[a] = v
+        out[3 + a] = acc
+    out[6] = (u[0] - x[6]) / lag
+    out[7] = (u[1] - x[7]) / lag
+
+
+@njit(**_JIT)
+def quadrotor_rk4_step(x, u, t_s, dt, substeps, physics, wind):  # pragma: no cover - compiled
+    """One sample of the true quadrotor with the input held: RK4 with ``substeps`` sub-steps.
+
+    Parameters
+    ----------
+    x : (N, 8) states, u : (N, 3) inputs, t_s : time at the start of the sample (s), dt : sample (s).
+    physics : (5,) mass, gravity, linear drag, quadratic drag, attitude lag
+        (:class:`~spc_cli.systems.quadrotor.QuadrotorParams`).
+    wind : (N, 4, 3) per flight: mean, amplitude, frequency, phase (:class:`~spc_cli.systems.quadrotor.Wind`).
+
+    Returns
+    -------
+    (N, 8) states one sample later.
+    """
+    N = x.shape[0]
+    h = dt / substeps
+    out = np.empty((N, 8))
+    k = np.empty((4, 8))  # the four RK4 slopes
+    xs = np.empty(8)
+    xi = np.empty(8)
+    for b in range(N):
+        for i in range(8):
+            xi[i] = x[b, i]
+        t = t_s
+        for _ in range(substeps):
+            _quadrotor_derivative(xi, u[b], t, physics, wind[b], k[0])
+            for stage in range(1, 4):
+                node = 0.5 if stage < 3 else 1.0  # RK4 nodes 1/2, 1/2, 1
+                for i in range(8):
+                    xs[i] = xi[i] + node * h * k[stage - 1, i]
+                _quadrotor_derivative(xs, u[b], t + node * h, physics, wind[b], k[stage])
+            for i in range(8):
+                xi[i] = xi[i] + (h / 6.0) * (k[0, i] + 2 * k[1, i] + 2 * k[2, i] + k[3, i])
+            t += h
+        for i in range(8):
+            out[b, i] = xi[i]
+    return out
