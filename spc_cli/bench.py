@@ -315,6 +315,51 @@ def bench_mpc_step(config_path: Path, repeats: int) -> list[dict]:
     return rows
 
 
+def bench_bounded_qp(config_path: Path, count: int, repeats: int) -> list[dict]:
+    """QPs whose bounds bind (quadrotor, horizon 50, errors of 1–2 m): Clarabel against the opt-in
+    exact active-set step (``evaluate.closed_loop.exact_active_set``), cold-started from the bounds
+    the unconstrained plan violates (a closed loop warm-starts it from the previous step)."""
+    from .config import load_config
+    from .mpc import ACTIVE_SET, LinearMPC
+    from .systems import build_task
+
+    task = build_task(load_config(config_path))
+    A, B = task.model.matrices(task.theta_nominal)
+    N = task.mpc_horizon
+    lo, hi = task.u_lower - task.u_ff[:N], task.u_upper - task.u_ff[:N]
+    rng = np.random.default_rng(0)
+    errors = rng.normal(size=(count, 8)) * np.array([1.5, 1.5, 1.5, 0.5, 0.5, 0.5, 0.1, 0.1])
+    clarabel_mpc = LinearMPC(A, B, task.cost, N, with_bounds=True)
+    exact_mpc = LinearMPC(A, B, task.cost, N, with_bounds=True, fast_path=True, active_set=True)
+    exact = [exact_mpc.solve(e, None, lo, hi) for e in errors]
+    binding = [i for i, sol in enumerate(exact) if sol.status == ACTIVE_SET]
+    H, gain_x0 = exact_mpc._H, exact_mpc._fast[0]
+    du, not_higher = 0.0, 0
+    for i in binding:
+        theirs = clarabel_mpc.solve(errors[i], None, lo, hi).U.ravel()
+        ours = exact[i].U.ravel()
+        g = -H @ (gain_x0 @ errors[i])  # the QP's linear term: the unconstrained plan is −H⁻¹g
+        cost = [0.5 * u @ H @ u + g @ u for u in (ours, theirs)]
+        du = max(du, float(np.abs(ours - theirs).max()))
+        not_higher += cost[0] <= cost[1] + 1e-12 * abs(cost[1])
+    per_qp = {}
+    for name, mpc in (("clarabel update", clarabel_mpc), ("exact active set", exact_mpc)):
+        total = _median_time(lambda mpc=mpc: [mpc.solve(errors[i], None, lo, hi) for i in binding], repeats)
+        per_qp[name] = total / len(binding)
+    return [
+        {
+            "benchmark": "bounded_qp",
+            "variant": name,
+            "size": len(binding),
+            "fast_s": t,
+            "ratio": per_qp["clarabel update"] / t,
+            "max_du_vs_update": du if name != "clarabel update" else 0.0,
+            "exact_cost_not_higher_share": not_higher / len(binding),
+        }
+        for name, t in per_qp.items()
+    ]
+
+
 def stage_times(data_root: Path) -> list[dict]:
     """Wall time per stage from the manifests of the last `make reproduce` (sum over seeds and methods)."""
     rows = []
@@ -356,6 +401,8 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
         rows += bench_scenario_objective(counts, 100, repeats)
         log("bench: closed-loop MPC step (1200 steps)")
         rows += bench_mpc_step(config_path, max(1, repeats // 2))
+        log("bench: QPs with binding bounds (Clarabel vs the exact active-set step)")
+        rows += bench_bounded_qp(config_path, 20 if quick else 100, max(1, repeats // 2))
         log("bench: compiled kernels vs the NumPy loops they replaced")
         rows += bench_kernels(config_path, horizons[-1], 40, repeats)
     frame = pd.DataFrame(rows)
@@ -365,6 +412,7 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
     scen = frame[frame.benchmark == "scenario_objective"]
     mpc = frame[frame.benchmark == "mpc_step"]
     kern = frame[frame.benchmark == "kernels"]
+    bounded = frame[frame.benchmark == "bounded_qp"]
     dense = grad.dropna(subset=["ratio"])
     md = [
         "# Benchmarks",
@@ -410,6 +458,24 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
         "reads higher than the wall time around the call on this build, so it is not used). The rest is Python: "
         "building the right-hand side, `update`, reading the solution, and the RK4 plant simulation (4 sub-steps per "
         "sample), which every variant pays.",
+        "",
+        f"## QPs with binding bounds: quadrotor, horizon 50, {int(bounded['size'].iloc[0])} error states whose "
+        "unconstrained plan leaves the bounds",
+        "",
+        "Clarabel (the default; tolerance 1e-9) against the opt-in exact active-set step "
+        "(`evaluate.closed_loop.exact_active_set`), here cold-started; in a closed loop it starts from the previous "
+        "step's active set. Its answers are the exact KKT points. Where the cost is flat in an input, Clarabel's "
+        "answer, which stops at a relative duality gap of 1e-9, can lie measurably inside a bound the optimum sits "
+        f"on (the largest |Δu| below); the exact point's cost was not higher on "
+        f"{bounded.exact_cost_not_higher_share.iloc[0]:.0%} of these QPs. This is why the option is off in the "
+        "committed runs: it would move closed-loop metrics beyond the 1e-7 tolerance of the regression tests.",
+        "",
+        "| solver | time per QP (ms) | speed-up | max |Δu| vs Clarabel |",
+        "|---|---|---|---|",
+        *[
+            f"| {r.variant} | {1e3 * r.fast_s:.3f} | {r.ratio:.1f}× | {r.max_du_vs_update:.1e} |"
+            for r in bounded.itertuples()
+        ],
         "",
         f"## Compiled kernels against the NumPy loops they replaced, T = {int(kern['size'].iloc[0])}",
         "",

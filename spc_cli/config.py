@@ -241,6 +241,11 @@ class ClosedLoopConfig(_Strict):
     horizon: Annotated[int, Field(ge=1)] = 10
     #: take the unconstrained LQ solution when it satisfies the bounds (exact); solve the QP otherwise
     fast_path: bool = True
+    #: with the fast path: when a bound binds, solve the QP exactly by an active-set method warm-started
+    #: from the previous step (Clarabel only if it does not settle). Faster where bounds bind often, but
+    #: the answers are exact instead of Clarabel's (tolerance 1e-9), which moves closed-loop metrics at
+    #: the 1e-7 level, so the committed reports keep it off.
+    exact_active_set: bool = False
     #: a QP Clarabel does not solve: abort the stage (exit 3), or apply the run's previous input
     #: and record the failure (step, status) in metrics.json
     on_solver_failure: Literal["abort", "hold-last-input"] = "abort"
@@ -499,6 +504,14 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             scipy.linalg.solve_discrete_are(A, B, _weight_matrix(cfg.cost.Q, n), _weight_matrix(cfg.cost.R, m))
         except (np.linalg.LinAlgError, ValueError) as exc:
             raise _fail(source, "cost.P", "dare", f"a stabilizable (system.A, system.B) for the DARE ({exc})") from None
+    closed_loop = cfg.evaluate.closed_loop
+    if closed_loop.exact_active_set and not closed_loop.fast_path:
+        raise _fail(
+            source,
+            "evaluate.closed_loop.exact_active_set",
+            True,
+            "false, or fast_path: true (the active-set step starts from the fast path's unconstrained plan)",
+        )
     exc_std = cfg.data.policy.excitation_std
     if isinstance(exc_std, list) and len(exc_std) != m:
         raise _fail(source, "data.policy.excitation_std", exc_std, f"a number or a list of {m}")

@@ -98,7 +98,7 @@ def box_qp_solution(
     -------
     U : (N, m); active : (N, m) bool.
     """
-    from .mpc import LinearMPC
+    from .mpc import LinearMPC, box_qp_active_set
 
     N, m = (w.shape[0] if w is not None else lower.shape[0]), B.shape[1]
     factor = riccati_factor(A, B, cost, N)
@@ -112,26 +112,16 @@ def box_qp_solution(
     free_state = Phi @ x0 + (Ew @ w.ravel() if w is not None else 0.0)
     g = 2.0 * Gx.T @ Qbar @ free_state
     lo, hi = lower.ravel(), upper.ravel()
-    # start from Clarabel's active set, then a primal-dual active-set loop to the exact KKT point
+    # start from Clarabel's active set, then the primal-dual active-set method to the exact KKT point
     at_lo = np.abs(U.ravel() - lo) < ACTIVE_TOL
     at_hi = (np.abs(U.ravel() - hi) < ACTIVE_TOL) & ~at_lo
-    for _ in range(4 * N * m):
-        active = at_lo | at_hi
-        u = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
-        f = ~active
-        if f.any():
-            u[f] = np.linalg.solve(H[np.ix_(f, f)], -(g[f] + H[np.ix_(f, active)] @ u[active]))
-        grad = H @ u + g
-        scale = 1e-9 * max(1.0, np.abs(grad).max())
-        wrong_lo = at_lo & (grad < -scale)  # the cost wants to move up from a lower bound: release
-        wrong_hi = at_hi & (grad > scale)
-        over = f & (u > hi + 1e-12)
-        under = f & (u < lo - 1e-12)
-        if not (wrong_lo.any() or wrong_hi.any() or over.any() or under.any()):
-            return u.reshape(N, m), active.reshape(N, m)
-        at_lo = (at_lo & ~wrong_lo) | under
-        at_hi = (at_hi & ~wrong_hi) | over
-    raise NumericalError("DiffCtrl: no exact KKT point found for a box-constrained QP (active-set loop did not settle)")
+    found = box_qp_active_set(H, g, lo, hi, at_lo, at_hi, iterations=4 * N * m)
+    if found is None:
+        raise NumericalError(
+            "DiffCtrl: no exact KKT point found for a box-constrained QP (active-set loop did not settle)"
+        )
+    u, at_lo, at_hi = found
+    return u.reshape(N, m), (at_lo | at_hi).reshape(N, m)
 
 
 def diffctrl_loss(

@@ -32,6 +32,7 @@ __all__ = [
     "riccati_recursion",
     "affine_lq_solve",
     "linear_rollout",
+    "lagged_input_rollout",
     "costate_recursion",
     "sum_outer",
     "quadratic_cost",
@@ -149,18 +150,27 @@ def riccati_recursion(A, B, Q, R, P, horizon):  # pragma: no cover - compiled
 
 
 @njit(inline="always", **_JIT)
-def _next_state(x, u, A, B, w, with_w, out):  # pragma: no cover - compiled
-    """``out = A x + B u (+ w if with_w)``: one step of the dynamics, x (n,), u (m,), w (n,)."""
+def _next_state(x, u, AT, BT, w, with_w, out, ax, bu):  # pragma: no cover - compiled
+    """``out = A x + B u (+ w if with_w)``: one step of the dynamics, x (n,), u (m,), w (n,).
+
+    ``AT``, ``BT`` are Aᵀ and Bᵀ (contiguous); ``ax``, ``bu`` (n,) scratch. Each output's sum runs
+    over j in order, as ``x @ A.T`` does, but the loops are interchanged so that the inner loop
+    updates n independent accumulators from contiguous rows (it vectorizes; the bits are the same).
+    """
     n = x.shape[0]
     m = u.shape[0]
+    ax[:] = 0.0
+    bu[:] = 0.0
+    for j in range(n):
+        xj = x[j]
+        for i in range(n):
+            ax[i] += xj * AT[j, i]
+    for j in range(m):
+        uj = u[j]
+        for i in range(n):
+            bu[i] += uj * BT[j, i]
     for i in range(n):
-        ax = 0.0
-        for j in range(n):
-            ax += x[j] * A[i, j]
-        bu = 0.0
-        for j in range(m):
-            bu += u[j] * B[i, j]
-        nxt = ax + bu
+        nxt = ax[i] + bu[i]
         if with_w:
             nxt += w[i]
         out[i] = nxt
@@ -223,6 +233,10 @@ def affine_lq_solve(A, B, S, K, G_inv, SB, x0, w, r):  # pragma: no cover - comp
                 s[j] = acc
     X = np.empty((N, T + 1, n))
     U = np.empty((N, T, m))
+    AT = np.ascontiguousarray(A.T)
+    BT = np.ascontiguousarray(B.T)
+    ax = np.empty(n)
+    bu = np.empty(n)
     for b in range(N):
         kb = b if width > 1 else 0
         iw = b if Nw > 1 else 0
@@ -234,7 +248,7 @@ def affine_lq_solve(A, B, S, K, G_inv, SB, x0, w, r):  # pragma: no cover - comp
                 for i in range(n):
                     acc += X[b, t, i] * K[t, j, i]
                 U[b, t, j] = -acc - k[kb, t, j]
-            _next_state(X[b, t], U[b, t], A, B, w[iw, t] if Nw > 0 else X[b, t], Nw > 0, X[b, t + 1])
+            _next_state(X[b, t], U[b, t], AT, BT, w[iw, t] if Nw > 0 else X[b, t], Nw > 0, X[b, t + 1], ax, bu)
     return U, X
 
 
@@ -254,13 +268,50 @@ def linear_rollout(A, B, x0, U, W):  # pragma: no cover - compiled
     Nu, T, m = U.shape
     Nw = W.shape[0]
     X = np.empty((N, T + 1, n))
+    AT = np.ascontiguousarray(A.T)
+    BT = np.ascontiguousarray(B.T)
+    ax = np.empty(n)
+    bu = np.empty(n)
     for b in range(N):
         iu = b if Nu > 1 else 0
         iw = b if Nw > 1 else 0
         for i in range(n):
             X[b, 0, i] = x0[b, i]
         for t in range(T):
-            _next_state(X[b, t], U[iu, t], A, B, W[iw, t] if Nw > 0 else X[b, t], Nw > 0, X[b, t + 1])
+            _next_state(X[b, t], U[iu, t], AT, BT, W[iw, t] if Nw > 0 else X[b, t], Nw > 0, X[b, t + 1], ax, bu)
+    return X
+
+
+@njit(**_JIT)
+def lagged_input_rollout(A, B, lag, x0, U, W):  # pragma: no cover - compiled
+    """The linear plant with a first-order actuator lag, open loop; see ``LinearPlant.apply_inputs``.
+
+    ``a_t = lag · a_{t−1} + (1 − lag) · u_t`` (a_{−1} = 0), ``x_{t+1} = A x_t + B a_t + w_t``.
+
+    Parameters
+    ----------
+    A : (n, n), B : (n, m), lag : scalar in [0, 1); x0 : (N, n); U : (N, T, m); W : (N, T, n).
+
+    Returns
+    -------
+    X : (N, T+1, n).
+    """
+    N, n = x0.shape
+    T, m = U.shape[1], U.shape[2]
+    X = np.empty((N, T + 1, n))
+    AT = np.ascontiguousarray(A.T)
+    BT = np.ascontiguousarray(B.T)
+    ax = np.empty(n)
+    bu = np.empty(n)
+    applied = np.empty(m)
+    for b in range(N):
+        applied[:] = 0.0
+        for i in range(n):
+            X[b, 0, i] = x0[b, i]
+        for t in range(T):
+            for j in range(m):
+                applied[j] = lag * applied[j] + (1.0 - lag) * U[b, t, j]
+            _next_state(X[b, t], applied, AT, BT, W[b, t], True, X[b, t + 1], ax, bu)
     return X
 
 

@@ -10,6 +10,11 @@ without the constant ``x_0^T Q x_0``. Only the right-hand side ``b``
 changes between steps (initial state, disturbance preview, input bounds), so
 one solver is built with presolve off and updated with ``solver.update(b=…)``.
 Every status is checked; the solution is read only when it is Solved.
+
+With ``fast_path`` a step whose unconstrained LQ plan satisfies the bounds takes
+it (the QP's exact optimum); with ``active_set`` as well, a step where a bound
+binds is solved exactly by :func:`box_qp_active_set`, and goes to Clarabel only
+if that does not settle.
 """
 
 from __future__ import annotations
@@ -26,10 +31,67 @@ import scipy.sparse as sp
 from .errors import ShapeError, SolverError
 from .lq import QuadraticCost, dense_lq_matrices
 
-__all__ = ["MPCSolution", "LinearMPC", "ClosedLoopResult", "first_inputs", "run_closed_loop", "UNCONSTRAINED"]
+__all__ = [
+    "MPCSolution",
+    "LinearMPC",
+    "ClosedLoopResult",
+    "first_inputs",
+    "run_closed_loop",
+    "box_qp_active_set",
+    "UNCONSTRAINED",
+    "ACTIVE_SET",
+]
 
 #: status of a step answered by the exact unconstrained fast path
 UNCONSTRAINED = "Unconstrained"
+#: status of a step answered exactly by the active-set method (bounds active, no Clarabel call)
+ACTIVE_SET = "ActiveSet"
+#: iterations the active-set method may take before the step goes to Clarabel
+ACTIVE_SET_ITERATIONS = 25
+
+
+def box_qp_active_set(
+    H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray, iterations: int
+):
+    """Exact minimizer of ``½ uᵀHu + gᵀu`` s.t. ``lo ≤ u ≤ hi`` by a primal-dual active-set method.
+
+    Starting from the guess (at_lo, at_hi) of the bounds that bind, each iteration fixes those
+    inputs at their bounds, solves the reduced KKT system ``H_ff u_f = −(g_f + H_fa u_a)`` for the
+    rest, then releases bounds whose multiplier has the wrong sign and fixes free inputs that left
+    their box. When nothing changes the point satisfies the KKT conditions of the convex QP, so it
+    is the optimum exactly (no solver tolerance).
+
+    Parameters
+    ----------
+    H : (d, d) positive definite; g, lo, hi : (d,); at_lo, at_hi : (d,) bool, the starting guess.
+    iterations : the most iterations to try.
+
+    Returns
+    -------
+    (u (d,), at_lo, at_hi) at the optimum, or None if the active set did not settle.
+    """
+    at_lo, at_hi = at_lo.copy(), at_hi.copy() & ~at_lo
+    for _ in range(iterations):
+        active = at_lo | at_hi
+        u = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+        free = ~active
+        if free.any():
+            rhs = -(g[free] + H[np.ix_(free, active)] @ u[active])
+            try:
+                u[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+            except np.linalg.LinAlgError:
+                return None
+        grad = H @ u + g  # = the bound multipliers on the active set (sign tells which side holds)
+        scale = 1e-9 * max(1.0, float(np.abs(grad).max()))
+        wrong_lo = at_lo & (grad < -scale)
+        wrong_hi = at_hi & (grad > scale)
+        over = free & (u > hi + 1e-12)
+        under = free & (u < lo - 1e-12)
+        if not (wrong_lo.any() or wrong_hi.any() or over.any() or under.any()):
+            return u, at_lo, at_hi
+        at_lo = (at_lo & ~wrong_lo) | under
+        at_hi = (at_hi & ~wrong_hi) | over
+    return None
 
 
 @dataclass(frozen=True)
@@ -75,6 +137,7 @@ class LinearMPC:
         horizon: int,
         with_bounds: bool = True,
         fast_path: bool = False,
+        active_set: bool = False,
     ):
         n, m = B.shape
         if A.shape != (n, n):
@@ -85,6 +148,10 @@ class LinearMPC:
         # unconstrained LQ minimizer satisfies the input bounds it is the QP optimum (KKT with zero
         # multipliers): exact, not an approximation. That minimizer is affine in (x0, preview),
         # U = Gx0 x0 + Gw w, so two gain matrices computed once serve every step.
+        if active_set and not fast_path:
+            raise ShapeError("MPC: the exact active-set step starts from the fast path's plan; enable fast_path")
+        self.active_set = active_set
+        self._last_active: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # per closed-loop run
         self._fast = self._unconstrained_gains() if fast_path else None
         N = horizon
         nu, nx = N * m, N * n
@@ -125,8 +192,36 @@ class LinearMPC:
         lin = 2.0 * Gx.T @ Qbar
         gain_x0 = -scipy.linalg.cho_solve(chol, lin @ Phi)
         gain_w = -scipy.linalg.cho_solve(chol, lin @ Ew)
+        self._H = H  # for the exact active-set step when a bound binds
         # states x_1..x_N of the plan: Phi x0 + Gx U + Ew w
         return gain_x0, gain_w, Phi[n:], Gx[n:], Ew[n:]
+
+    def active_set_plan(self, u_unconstrained: np.ndarray, lower, upper, run: int | None = None):
+        """The exact bounded optimum from the unconstrained one (fast path only), or None.
+
+        The QP's cost in U is ``½ Uᵀ H U + gᵀ U`` with ``g = −H U_unc``, so the unconstrained plan
+        gives everything the active-set method needs. ``run`` names a closed-loop run: its last
+        active set, shifted by one step, is the starting guess (the receding horizon moves the
+        binding bounds one step earlier); otherwise the guess is the bounds the unconstrained plan
+        violates. Returns U (N, m), or None when the method did not settle (then Clarabel solves).
+        """
+        N, m = self.horizon, self.m
+        u = np.asarray(u_unconstrained, dtype=float).ravel()
+        lo = np.broadcast_to(lower, (N, m)).ravel()
+        hi = np.broadcast_to(upper, (N, m)).ravel()
+        guess = self._last_active.get(run) if run is not None else None
+        if guess is None:
+            at_lo, at_hi = u < lo, u > hi
+        else:
+            at_lo = np.concatenate([guess[0][m:], np.zeros(m, dtype=bool)])
+            at_hi = np.concatenate([guess[1][m:], np.zeros(m, dtype=bool)])
+        found = box_qp_active_set(self._H, -self._H @ u, lo, hi, at_lo, at_hi, ACTIVE_SET_ITERATIONS)
+        if found is None:
+            self._last_active.pop(run, None)
+            return None
+        if run is not None:
+            self._last_active[run] = (found[1], found[2])
+        return found[0].reshape(N, m)
 
     def rhs(
         self, x0: np.ndarray, w_preview: np.ndarray | None, u_lower: np.ndarray | None, u_upper: np.ndarray | None
@@ -163,10 +258,13 @@ class LinearMPC:
             if w is not None:
                 u = u + gain_w @ w
             U = u.reshape(self.horizon, self.m)
-            if not self.with_bounds or (np.all(U >= u_lower) and np.all(U <= u_upper)):
-                xs = Phi @ x0 + Gx @ u + (0.0 if w is None else Ew @ w)
+            status = UNCONSTRAINED
+            if self.with_bounds and not (np.all(U >= u_lower) and np.all(U <= u_upper)):
+                U, status = (self.active_set_plan(u, u_lower, u_upper) if self.active_set else None), ACTIVE_SET
+            if U is not None:
+                xs = Phi @ x0 + Gx @ U.ravel() + (0.0 if w is None else Ew @ w)
                 X = np.vstack([x0, xs.reshape(self.horizon, self.n)])
-                return MPCSolution(U=U, X=X, status=UNCONSTRAINED, iterations=0, solve_time_s=0.0)
+                return MPCSolution(U=U, X=X, status=status, iterations=0, solve_time_s=0.0)
         b = self.rhs(x0, w_preview, u_lower, u_upper)
         self._solver.update(b=b)
         started = time.perf_counter()
@@ -246,7 +344,14 @@ def first_inputs(
             feasible = np.ones(R, dtype=bool)
         U0[feasible] = plans[feasible, 0]
         statuses[UNCONSTRAINED] = statuses.get(UNCONSTRAINED, 0) + int(feasible.sum())
-        todo = np.flatnonzero(~feasible)
+        todo = [] if mpc.active_set else list(np.flatnonzero(~feasible))
+        for r in np.flatnonzero(~feasible) if mpc.active_set else []:  # a bound binds: exact step, else Clarabel
+            plan = mpc.active_set_plan(plans[r], per_run(lower, r), per_run(upper, r), run=int(r))
+            if plan is None:
+                todo.append(r)
+                continue
+            U0[r] = plan[0]
+            statuses[ACTIVE_SET] = statuses.get(ACTIVE_SET, 0) + 1
     solve_time = 0.0
     for r in todo:
         try:

@@ -33,3 +33,12 @@ def test_numpy_loop_baseline_equals_the_compiled_kernels():
     value, gradient = numpy_loop_gradient(model, theta, theta_emp, sc, cost)
     np.testing.assert_allclose(value, compiled.value, rtol=1e-12)
     np.testing.assert_allclose(gradient, compiled.gradient, rtol=1e-10, atol=1e-12 * np.abs(gradient).max())
+
+
+def test_exact_active_set_never_costs_more_than_clarabel_on_binding_qps():
+    from spc_cli.bench import bench_bounded_qp
+
+    rows = bench_bounded_qp(ROOT / "configs" / "smoke-quadrotor.yaml", count=15, repeats=1)
+    assert {r["variant"] for r in rows} == {"clarabel update", "exact active set"}
+    assert rows[0]["size"] > 0  # some QPs had binding bounds
+    assert all(r["exact_cost_not_higher_share"] == 1.0 for r in rows)

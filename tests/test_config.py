@@ -82,3 +82,10 @@ def test_invalid_yaml_gives_line_and_column(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "nope.yaml")
+
+
+def test_exact_active_set_needs_the_fast_path(raw):
+    raw["evaluate"].setdefault("closed_loop", {}).update(exact_active_set=True, fast_path=False)
+    expect_error(raw, r"evaluate\.closed_loop\.exact_active_set: got true; expected false, or fast_path: true")
+    raw["evaluate"]["closed_loop"]["fast_path"] = True
+    assert parse_config(raw, "cfg.yaml").evaluate.closed_loop.exact_active_set

@@ -146,3 +146,17 @@ def test_compiled_loops_refuse_mismatched_batches(small_problem):
         costate(A[:-1, :-1], np.zeros((1, 3, A.shape[0])), cost)
     with pytest.raises(ShapeError):
         lq_cost(np.zeros((2, 4, A.shape[0])), np.zeros((2, 4, B.shape[1])), cost)
+
+
+def test_compiled_open_loop_plant_equals_its_closed_loop_simulation(small_problem):
+    from spc_cli.systems import AR1Disturbance, LinearPlant
+
+    A, B, _, sc = small_problem
+    rng = np.random.default_rng(9)
+    U = rng.normal(size=(sc.count, sc.horizon, B.shape[1]))
+    for lag in (0.0, 0.6):
+        plant = LinearPlant(A, B, AR1Disturbance(np.zeros(3), 0.05, 0.5), x0_std=1.0, actuator_lag=lag)
+        closed_loop, _ = plant.simulate(sc.x0, lambda t, _x: U[:, t], sc.W)
+        np.testing.assert_allclose(plant.apply_inputs(sc.x0, U, sc.W), closed_loop, rtol=1e-14, atol=1e-14)
+    with pytest.raises(ShapeError):
+        plant.apply_inputs(sc.x0, U[:, :-1], sc.W)

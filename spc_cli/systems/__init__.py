@@ -77,6 +77,7 @@ def build_task(config) -> Task:
         excitation_std=_excitation(config, 3),
         initial_std=initial_std,
         fast_path=config.evaluate.closed_loop.fast_path,
+        exact_active_set=config.evaluate.closed_loop.exact_active_set,
         dob_window=config.evaluate.dob_window,
         on_solver_failure=config.evaluate.closed_loop.on_solver_failure,
     )
@@ -114,6 +115,7 @@ def _regulation_task(config, plant, cost: QuadraticCost, **model_fields) -> Line
         n_closed_loop=cl.n_runs,
         u_bounds=config.input_bounds(),
         fast_path=cl.fast_path,
+        exact_active_set=cl.exact_active_set,
         dob_window=config.evaluate.dob_window,
         on_solver_failure=cl.on_solver_failure,
         **model_fields,

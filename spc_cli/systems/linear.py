@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import kernels
+from ..errors import ShapeError
 from ..lq import lqr_gain
 from .base import AffineParametricModel, ClosedLoopBatch, Flight, Policy
 
@@ -105,8 +107,18 @@ class LinearPlant:
         return X, U
 
     def apply_inputs(self, x0: np.ndarray, U: np.ndarray, disturbances: np.ndarray) -> np.ndarray:
-        """Open-loop run of input sequences U (N, T, m); returns X (N, T+1, n)."""
-        return self.simulate(x0, lambda t, _x: U[:, t], disturbances)[0]
+        """Open-loop run of input sequences U (N, T, m); returns X (N, T+1, n).
+
+        The same recursion as :meth:`simulate` with the inputs fixed, compiled (the deployment
+        metric V runs it at every refine iteration); a test holds the two equal.
+        """
+        N, T, n = disturbances.shape
+        if x0.shape != (N, n) or U.shape != (N, T, self.input_dim):
+            raise ShapeError(
+                f"apply_inputs needs x0 (N={N}, n={n}) and U (N, T={T}, m={self.input_dim}); got {x0.shape}, {U.shape}"
+            )
+        A, B, x0, U, W = (np.ascontiguousarray(a, dtype=float) for a in (self.A, self.B, x0, U, disturbances))
+        return kernels.lagged_input_rollout(A, B, float(self.actuator_lag), x0, U, W)
 
 
 def full_linear_model(n: int, m: int) -> AffineParametricModel:
@@ -150,6 +162,7 @@ class LinearBenchmark:
     n_closed_loop: int
     u_bounds: tuple[np.ndarray, np.ndarray] | None
     fast_path: bool = True
+    exact_active_set: bool = False
     on_solver_failure: str = "abort"
     dob_window: int = 10
     model: AffineParametricModel | None = None
@@ -233,7 +246,13 @@ class LinearBenchmark:
         if mode == "preview":
             preview[:T] = w_bar
         mpc = LinearMPC(
-            A, B, controller_cost or self.cost, N, with_bounds=self.u_bounds is not None, fast_path=self.fast_path
+            A,
+            B,
+            controller_cost or self.cost,
+            N,
+            with_bounds=self.u_bounds is not None,
+            fast_path=self.fast_path,
+            active_set=self.exact_active_set,
         )
         lo, hi = self.u_bounds if self.u_bounds is not None else (None, None)
         X0 = np.stack([c[0] for c in cases])

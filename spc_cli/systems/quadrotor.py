@@ -251,6 +251,7 @@ class QuadrotorTracking:
     excitation_std: np.ndarray
     initial_std: np.ndarray
     fast_path: bool = True
+    exact_active_set: bool = False
     on_solver_failure: str = "abort"
     dob_window: int = 10
 
@@ -376,7 +377,15 @@ class QuadrotorTracking:
         X0 = np.stack([np.asarray(c) for c in cases])
         R = X0.shape[0]
         plant = self.plant if condition is None else condition.apply(self.plant, R)
-        mpc = LinearMPC(A, B, controller_cost or self.cost, N, with_bounds=True, fast_path=self.fast_path)
+        mpc = LinearMPC(
+            A,
+            B,
+            controller_cost or self.cost,
+            N,
+            with_bounds=True,
+            fast_path=self.fast_path,
+            active_set=self.exact_active_set,
+        )
         if mode == "preview":
             steps = self.r.shape[0]
             w_pad = np.vstack([w_bar, np.repeat(w_bar[-1:], steps - w_bar.shape[0], axis=0)])
