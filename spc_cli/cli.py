@@ -90,15 +90,7 @@ def _parse_stage_seeds(seeds: str, workdir: Path | None) -> list[int]:
 
     if workdir is not None:
         raise ConfigError("--workdir names one run directory: use it with --seed, not with --seeds")
-    try:
-        seed_list = parse_seeds(seeds, [])
-    except ValueError:
-        seed_list = []
-    if not seed_list or min(seed_list) < 0:
-        raise ConfigError(
-            f"--seeds: got {seeds!r}; expected non-negative seeds as a comma list or range, e.g. 0,1,2 or 0-9"
-        )
-    return seed_list
+    return parse_seeds(seeds, [])
 
 
 @app.command()
@@ -184,16 +176,29 @@ def evaluate(
 
 
 def parse_seeds(text: str | None, default: list[int]) -> list[int]:
+    """``0,1,2`` or ``0-9`` (or both, comma-separated) as a list; ``default`` when empty.
+
+    Raises ConfigError naming the option when the text is not such a list.
+    """
+    from .errors import ConfigError
+
     if not text:
         return list(default)
     seeds: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        if "-" in part:
-            lo, hi = part.split("-", 1)
-            seeds.extend(range(int(lo), int(hi) + 1))
-        elif part:
-            seeds.append(int(part))
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                lo, hi = part.split("-", 1)
+                seeds.extend(range(int(lo), int(hi) + 1))
+            elif part:
+                seeds.append(int(part))
+    except ValueError:
+        seeds = []
+    if not seeds or min(seeds) < 0:
+        raise ConfigError(
+            f"--seeds: got {text!r}; expected non-negative seeds as a comma list or range, e.g. 0,1,2 or 0-9"
+        )
     return seeds
 
 
@@ -201,13 +206,7 @@ def _report(config: Path, seeds: str | None, data_root: Path, out: Path | None, 
     from .stages import report as report_stage
 
     cfg = load_config(config)
-    try:
-        seed_list = parse_seeds(seeds, cfg.report.seeds)
-    except ValueError:
-        from .errors import ConfigError
-
-        raise ConfigError(f"--seeds: got {seeds!r}; expected a comma list or range such as 0,1,2 or 0-9") from None
-    return report_stage.run(cfg, config, seed_list, data_root, out, quiet=quiet)
+    return report_stage.run(cfg, config, parse_seeds(seeds, cfg.report.seeds), data_root, out, quiet=quiet)
 
 
 @app.command()

@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 __all__ = [
+    "f64",
     "riccati_recursion",
     "affine_lq_solve",
     "linear_rollout",
@@ -40,6 +41,22 @@ __all__ = [
 ]
 
 _JIT = {"cache": True, "nogil": True, "fastmath": False}
+
+
+def f64(a) -> np.ndarray:
+    """C-contiguous float64 view or copy: the one memory layout the kernels are compiled for."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+@njit(inline="always", **_JIT)
+def _matmul(a, b, out):  # pragma: no cover - compiled
+    """``out = a @ b`` for small matrices, each entry summed over k in order from 0.0."""
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
 
 
 @njit(**_JIT)
@@ -62,25 +79,19 @@ def riccati_recursion(A, B, Q, R, P, horizon):  # pragma: no cover - compiled
     G_inv = np.empty((T, m, m))
     SB = np.empty((T, n, m))
     S[T] = P
+    AT = np.ascontiguousarray(A.T)
+    BT = np.ascontiguousarray(B.T)
     G = np.empty((m, m))
     L_inv = np.zeros((m, m))
+    SBT = np.empty((m, n))
     SBtA = np.empty((m, n))
     ABK = np.empty((n, n))
     AtS = np.empty((n, n))
     for t in range(T - 1, -1, -1):
         Sn = S[t + 1]
-        for i in range(n):
-            for j in range(m):
-                acc = 0.0
-                for k in range(n):
-                    acc += Sn[i, k] * B[k, j]
-                SB[t, i, j] = acc
-        for i in range(m):
-            for j in range(m):
-                acc = 0.0
-                for k in range(n):
-                    acc += B[k, i] * SB[t, k, j]
-                G[i, j] = R[i, j] + acc
+        _matmul(Sn, B, SB[t])
+        _matmul(BT, SB[t], G)
+        G += R
         # Cholesky G = L Lᵀ, then L⁻¹ by forward substitution and G⁻¹ = L⁻ᵀ L⁻¹
         L = np.zeros((m, m))
         for j in range(m):
@@ -103,44 +114,19 @@ def riccati_recursion(A, B, Q, R, P, horizon):  # pragma: no cover - compiled
                 for k in range(j, i):
                     acc -= L[i, k] * L_inv[k, j]
                 L_inv[i, j] = acc / L[i, i]
-        for i in range(m):
-            for j in range(m):
-                acc = 0.0
-                for k in range(m):
-                    acc += L_inv[k, i] * L_inv[k, j]
-                G_inv[t, i, j] = acc
+        _matmul(L_inv.T, L_inv, G_inv[t])
         # K = G⁻¹ (SBᵀ A)
-        for i in range(m):
-            for j in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += SB[t, k, i] * A[k, j]
-                SBtA[i, j] = acc
-        for i in range(m):
-            for j in range(n):
-                acc = 0.0
-                for k in range(m):
-                    acc += G_inv[t, i, k] * SBtA[k, j]
-                K[t, i, j] = acc
+        SBT[:, :] = SB[t].T
+        _matmul(SBT, A, SBtA)
+        _matmul(G_inv[t], SBtA, K[t])
         # S_t = sym(Q + Aᵀ S_{t+1} (A − B K))
+        _matmul(B, K[t], ABK)
         for i in range(n):
             for j in range(n):
-                acc = 0.0
-                for k in range(m):
-                    acc += B[i, k] * K[t, k, j]
-                ABK[i, j] = A[i, j] - acc
-        for i in range(n):
-            for j in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += A[k, i] * Sn[k, j]
-                AtS[i, j] = acc
-        for i in range(n):
-            for j in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += AtS[i, k] * ABK[k, j]
-                S[t, i, j] = Q[i, j] + acc
+                ABK[i, j] = A[i, j] - ABK[i, j]
+        _matmul(AT, Sn, AtS)
+        _matmul(AtS, ABK, S[t])
+        S[t] += Q
         for i in range(n):
             for j in range(i + 1, n):
                 s = 0.5 * (S[t, i, j] + S[t, j, i])

@@ -20,6 +20,7 @@ import scipy.linalg
 
 from . import kernels
 from .errors import NumericalError, ShapeError
+from .kernels import f64
 
 __all__ = [
     "QuadraticCost",
@@ -34,11 +35,6 @@ __all__ = [
     "dense_lq_matrices",
     "lqr_gain",
 ]
-
-
-def _f64(a: np.ndarray) -> np.ndarray:
-    """C-contiguous float64 view or copy: the one memory layout the compiled kernels take."""
-    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -124,7 +120,7 @@ def riccati_factor(A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon: i
     if A.shape != (n, n):
         raise ShapeError(f"A must be ({n}, {n}) to match B {B.shape}, got {A.shape}")
     S, K, G_inv, SB, failed_at = kernels.riccati_recursion(
-        _f64(A), _f64(B), _f64(cost.Q), _f64(cost.R), _f64(cost.P), int(horizon)
+        f64(A), f64(B), f64(cost.Q), f64(cost.R), f64(cost.P), int(horizon)
     )
     if failed_at >= 0:
         raise NumericalError(f"Riccati step t={failed_at}: R + B'SB is not positive definite")
@@ -178,7 +174,7 @@ def solve_affine_lq(
     w3 = w[None] if w.ndim == 2 else w
     r3 = np.empty((0, T, m)) if r is None else r
     return kernels.affine_lq_solve(
-        _f64(A), _f64(B), factor.S, factor.K, factor.G_inv, factor.SB, _f64(x0), _f64(w3), _f64(r3)
+        f64(A), f64(B), factor.S, factor.K, factor.G_inv, factor.SB, f64(x0), f64(w3), f64(r3)
     )
 
 
@@ -210,7 +206,7 @@ def rollout(A: np.ndarray, B: np.ndarray, x0: np.ndarray, U: np.ndarray, W: np.n
         W3 = W[None] if W.ndim == 2 else W
         if W3.ndim != 3 or W3.shape[0] not in (1, N) or W3.shape[1:] != (T, n):
             raise ShapeError(f"disturbances must be (N={N}, T={T}, n={n}) or (T, n), got {W.shape}")
-    return kernels.linear_rollout(_f64(A), _f64(B), _f64(x0), _f64(U3), _f64(W3))
+    return kernels.linear_rollout(f64(A), f64(B), f64(x0), f64(U3), f64(W3))
 
 
 def lq_cost(X: np.ndarray, U: np.ndarray, cost: QuadraticCost) -> np.ndarray:
@@ -226,7 +222,7 @@ def lq_cost(X: np.ndarray, U: np.ndarray, cost: QuadraticCost) -> np.ndarray:
     """
     if X.ndim != 3 or U.ndim != 3 or X.shape[0] != U.shape[0] or X.shape[1] != U.shape[1] + 1:
         raise ShapeError(f"cost needs X (N, T+1, n) and U (N, T, m); got {X.shape}, {U.shape}")
-    return kernels.quadratic_cost(_f64(X), _f64(U), _f64(cost.Q), _f64(cost.R), _f64(cost.P))
+    return kernels.quadratic_cost(f64(X), f64(U), f64(cost.Q), f64(cost.R), f64(cost.P))
 
 
 def costate(A: np.ndarray, X: np.ndarray, cost: QuadraticCost) -> np.ndarray:
@@ -244,7 +240,7 @@ def costate(A: np.ndarray, X: np.ndarray, cost: QuadraticCost) -> np.ndarray:
     """
     if X.ndim != 3 or A.shape != (X.shape[2], X.shape[2]):
         raise ShapeError(f"costate needs X (N, T+1, n) and A (n, n); got {X.shape}, {A.shape}")
-    return kernels.costate_recursion(_f64(A), _f64(X), _f64(cost.Q), _f64(cost.P))
+    return kernels.costate_recursion(f64(A), f64(X), f64(cost.Q), f64(cost.P))
 
 
 def cost_gradient_wrt_dynamics(
@@ -264,7 +260,7 @@ def cost_gradient_wrt_dynamics(
     mu = costate(A, X, cost)
     T = U.shape[1]
     dA = kernels.sum_outer(mu, 1, X, 0, T)
-    dB = kernels.sum_outer(mu, 1, _f64(U), 0, T)
+    dB = kernels.sum_outer(mu, 1, f64(U), 0, T)
     return dA, dB, mu
 
 
@@ -294,7 +290,7 @@ def input_gradient_sensitivity(
         alpha = costate(A, X, cost)
     beta = costate(A, Xi, cost)
     T = U.shape[1]
-    U, V = _f64(U), _f64(V)
+    U, V = f64(U), f64(V)
     dA = kernels.sum_outer(alpha, 1, Xi, 0, T) + kernels.sum_outer(beta, 1, X, 0, T)
     dB = kernels.sum_outer(alpha, 1, V, 0, T) + kernels.sum_outer(beta, 1, U, 0, T)
     return dA, dB

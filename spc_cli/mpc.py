@@ -249,22 +249,38 @@ class LinearMPC:
         u_lower: np.ndarray | None = None,
         u_upper: np.ndarray | None = None,
     ) -> MPCSolution:
-        """Solve the QP from x0; raises SolverError unless Clarabel reports Solved."""
+        """Solve the QP from x0: the exact fast path where it applies, Clarabel otherwise.
+
+        Raises SolverError unless Clarabel reports Solved.
+        """
         x0 = np.asarray(x0, dtype=float)
-        if self._fast is not None:
-            gain_x0, gain_w, Phi, Gx, Ew = self._fast
-            u = gain_x0 @ x0
-            w = None if w_preview is None else np.asarray(w_preview, dtype=float).ravel()
-            if w is not None:
-                u = u + gain_w @ w
-            U = u.reshape(self.horizon, self.m)
-            status = UNCONSTRAINED
-            if self.with_bounds and not (np.all(U >= u_lower) and np.all(U <= u_upper)):
-                U, status = (self.active_set_plan(u, u_lower, u_upper) if self.active_set else None), ACTIVE_SET
-            if U is not None:
-                xs = Phi @ x0 + Gx @ U.ravel() + (0.0 if w is None else Ew @ w)
-                X = np.vstack([x0, xs.reshape(self.horizon, self.n)])
-                return MPCSolution(U=U, X=X, status=status, iterations=0, solve_time_s=0.0)
+        exact = self._exact_plan(x0, w_preview, u_lower, u_upper) if self._fast is not None else None
+        return exact if exact is not None else self.solve_qp(x0, w_preview, u_lower, u_upper)
+
+    def _exact_plan(self, x0, w_preview, u_lower, u_upper) -> MPCSolution | None:
+        """The unconstrained plan if it satisfies the bounds; with ``active_set``, else the exact
+        bounded plan; None where neither applies (Clarabel solves)."""
+        gain_x0, gain_w, Phi, Gx, Ew = self._fast
+        w = None if w_preview is None else np.asarray(w_preview, dtype=float).ravel()
+        u = gain_x0 @ x0 if w is None else gain_x0 @ x0 + gain_w @ w
+        U, status = u.reshape(self.horizon, self.m), UNCONSTRAINED
+        if self.with_bounds and not (np.all(U >= u_lower) and np.all(U <= u_upper)):
+            U, status = (self.active_set_plan(u, u_lower, u_upper) if self.active_set else None), ACTIVE_SET
+            if U is None:
+                return None
+        xs = Phi @ x0 + Gx @ U.ravel() + (0.0 if w is None else Ew @ w)
+        X = np.vstack([x0, xs.reshape(self.horizon, self.n)])
+        return MPCSolution(U=U, X=X, status=status, iterations=0, solve_time_s=0.0)
+
+    def solve_qp(
+        self,
+        x0: np.ndarray,
+        w_preview: np.ndarray | None = None,
+        u_lower: np.ndarray | None = None,
+        u_upper: np.ndarray | None = None,
+    ) -> MPCSolution:
+        """The QP by Clarabel (no fast path); raises SolverError unless Clarabel reports Solved."""
+        x0 = np.asarray(x0, dtype=float)
         b = self.rhs(x0, w_preview, u_lower, u_upper)
         self._solver.update(b=b)
         started = time.perf_counter()
@@ -344,18 +360,22 @@ def first_inputs(
             feasible = np.ones(R, dtype=bool)
         U0[feasible] = plans[feasible, 0]
         statuses[UNCONSTRAINED] = statuses.get(UNCONSTRAINED, 0) + int(feasible.sum())
-        todo = [] if mpc.active_set else list(np.flatnonzero(~feasible))
-        for r in np.flatnonzero(~feasible) if mpc.active_set else []:  # a bound binds: exact step, else Clarabel
-            plan = mpc.active_set_plan(plans[r], per_run(lower, r), per_run(upper, r), run=int(r))
+        todo = []
+        for r in np.flatnonzero(~feasible):  # a bound binds: the exact active-set step if enabled, else Clarabel
+            plan = (
+                mpc.active_set_plan(plans[r], per_run(lower, r), per_run(upper, r), run=int(r))
+                if mpc.active_set
+                else None
+            )
             if plan is None:
                 todo.append(r)
                 continue
             U0[r] = plan[0]
             statuses[ACTIVE_SET] = statuses.get(ACTIVE_SET, 0) + 1
     solve_time = 0.0
-    for r in todo:
+    for r in todo:  # the fast path was tried above: straight to Clarabel
         try:
-            sol = mpc.solve(X0[r], per_run(previews, r), per_run(lower, r), per_run(upper, r))
+            sol = mpc.solve_qp(X0[r], per_run(previews, r), per_run(lower, r), per_run(upper, r))
         except SolverError as exc:
             if failures is None:
                 raise SolverError(f"run {r}: {exc}", status=exc.status) from None

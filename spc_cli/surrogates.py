@@ -18,7 +18,8 @@ derivative ``∇_θ (∇_U J · v)``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -47,7 +48,6 @@ __all__ = [
     "plan_only_objective",
     "cw_reg_objective",
     "regret_objective",
-    "regret_baseline",
 ]
 
 
@@ -63,6 +63,7 @@ class ScenarioSet:
 
     x0: np.ndarray
     W: np.ndarray
+    _fixed_terms: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.W.ndim != 3 or self.x0.shape != (self.W.shape[0], self.W.shape[2]):
@@ -85,6 +86,20 @@ class ScenarioSet:
     def deviations(self) -> np.ndarray:
         """(N, T, n) ``W_j - W̄``."""
         return self.W - self.w_bar
+
+    def fixed_term(self, name: str, key: tuple[np.ndarray, ...], compute: Callable[[], float]) -> float:
+        """A value that depends only on these scenarios and the arrays in ``key``, computed once.
+
+        The evaluation terms under θ_emp (its spread cost c(A_emp), the regret's floor) do not change
+        while θ_emp is held, which is most of a refinement run; keyed by the matrices, they are
+        computed once per θ_emp instead of at every iteration.
+        """
+        full_key = (name, *(np.asarray(a).tobytes() for a in key))
+        if full_key not in self._fixed_terms:
+            if len(self._fixed_terms) >= 16:  # θ_emp moved on: the old entries are not needed again
+                self._fixed_terms.clear()
+            self._fixed_terms[full_key] = compute()
+        return self._fixed_terms[full_key]
 
 
 @dataclass(frozen=True)
@@ -244,7 +259,11 @@ def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=N
     w_bar = scenarios.w_bar
     # F_i(U_i^*(θ), θ_emp) = J(x0_i, U_i^*; θ_emp, W̄) + c(A_emp)
     X_emp = rollout(Ae, Be, scenarios.x0, U, w_bar)
-    c_emp, _ = disturbance_spread_cost(Ae, scenarios.deviations, cost, with_gradient=False)
+    c_emp = scenarios.fixed_term(
+        "spread cost",
+        (Ae, cost.Q, cost.P),
+        lambda: disturbance_spread_cost(Ae, scenarios.deviations, cost, with_gradient=False)[0],
+    )
     emp_cost = float(lq_cost(X_emp, U, cost).mean()) + c_emp
     # λ_i = ∂_U F_i(U_i^*, θ_emp): (N, T, m)
     mu_emp = costate(Ae, X_emp, cost)
@@ -266,24 +285,25 @@ def regret_objective(
     cost: QuadraticCost,
     theta0: np.ndarray,
     rho: float,
-    best: float | None = None,
 ) -> SurrogateEvaluation:
     """The bounded `r-spc` surrogate: regret under θ_emp plus a proximal term.
 
     .. math:: R(θ) = \\frac{1}{N} \\sum_i [F_i(U_i^*(θ), θ_emp) − F_i(U_i^*(θ_emp), θ_emp)] + ρ ‖θ − θ_0‖²
 
     ``R ≥ 0`` (U_i^*(θ_emp) minimizes F_i(·, θ_emp)) and the regret is zero at θ = θ_emp. The
-    gradient is the evaluation-term adjoint of eq. (DUstar) plus ``2ρ(θ − θ0)``.
-
-    ``best`` is ``mean_i F_i(U_i^*(θ_emp), θ_emp)`` when the caller has it: it depends on θ_emp and
-    the scenarios only, so a refinement loop computes it once per θ_emp (:func:`regret_baseline`).
+    gradient is the evaluation-term adjoint of eq. (DUstar) plus ``2ρ(θ − θ0)``. The floor
+    ``mean_i F_i(U_i^*(θ_emp), θ_emp)`` depends on θ_emp only and is computed once per θ_emp.
     """
     A, B = model.matrices(theta)
     factor = riccati_factor(A, B, cost, scenarios.horizon)
     U, X = solve_affine_lq(factor, scenarios.x0, w=scenarios.w_bar)
     emp_cost, dA, dB = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost)
-    if best is None:
-        best = regret_baseline(model, theta_emp, scenarios, cost)
+    Ae, Be = model.matrices(theta_emp)
+    best = scenarios.fixed_term(
+        "regret floor",
+        (Ae, Be, cost.Q, cost.R, cost.P),
+        lambda: plan_only_objective(model, theta_emp, scenarios, cost).value,
+    )
     diff = theta - theta0
     return SurrogateEvaluation(
         value=emp_cost - best + rho * float(diff @ diff),
@@ -291,13 +311,6 @@ def regret_objective(
         self_cost=best,
         emp_cost=emp_cost,
     )
-
-
-def regret_baseline(
-    model: AffineParametricModel, theta_emp: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
-) -> float:
-    """``mean_i F_i(U_i^*(θ_emp), θ_emp)``: the smallest value the regret's first term can take."""
-    return plan_only_objective(model, theta_emp, scenarios, cost).value
 
 
 def cw_reg_objective(

@@ -196,7 +196,7 @@ def test_solver_failure_exits_3_and_writes_no_evaluation(tmp_path, monkeypatch):
     def failing(self, *a, **k):
         raise SolverError("MPC QP not solved: status MaxIterations", status="MaxIterations")
 
-    monkeypatch.setattr(mpc.LinearMPC, "solve", failing)
+    monkeypatch.setattr(mpc.LinearMPC, "solve_qp", failing)
     result = stage("evaluate", tmp_path / "run")
     assert_user_error(result, "status MaxIterations at time step 0", code=3)
     assert "evaluate tpc, seed 0, condition nominal: run " in result.stderr

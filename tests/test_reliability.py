@@ -128,7 +128,7 @@ def test_solver_failure_policy(tmp_path, monkeypatch, policy, code):
             CliRunner().invoke(app, [name, "--config", str(config), "--workdir", str(tmp_path / "run"), "-q"]).exit_code
             == 0
         )
-    real = mpc.LinearMPC.solve
+    real = mpc.LinearMPC.solve_qp  # the Clarabel call
     calls = {"n": 0}
 
     def flaky(self, *a, **k):
@@ -137,7 +137,7 @@ def test_solver_failure_policy(tmp_path, monkeypatch, policy, code):
             raise SolverError("MPC QP not solved: status NumericalError", status="NumericalError")
         return real(self, *a, **k)
 
-    monkeypatch.setattr(mpc.LinearMPC, "solve", flaky)
+    monkeypatch.setattr(mpc.LinearMPC, "solve_qp", flaky)
     result = CliRunner().invoke(app, ["evaluate", "--config", str(config), "--workdir", str(tmp_path / "run")])
     assert result.exit_code == code, result.stderr
     if code == 0:

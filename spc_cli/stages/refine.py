@@ -21,7 +21,6 @@ from ..surrogates import (
     cw_reg_objective,
     disturbance_spread_cost,
     plan_only_objective,
-    regret_baseline,
     regret_objective,
     spc_surrogate,
 )
@@ -134,14 +133,10 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
         pool = OnPolicyData(ctx, method, E_tr, U_tr, cfg.refine.onpolicy.flights_per_update)
         state = {"scenarios": scenarios}
         rho = cfg.refine.onpolicy.rho
-        baseline: dict[bytes, float] = {}  # r-spc: the regret's floor per θ_emp; emptied with new scenarios
         if base == "r-spc":
 
             def objective(th, emp):
-                key = emp.tobytes()
-                if key not in baseline:
-                    baseline[key] = regret_baseline(model, emp, state["scenarios"], cost)
-                return regret_objective(model, th, emp, state["scenarios"], cost, theta0, rho, best=baseline[key])
+                return regret_objective(model, th, emp, state["scenarios"], cost, theta0, rho)
         else:
 
             def objective(th, emp):
@@ -150,7 +145,6 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
         def update(th):
             pool.fly(th)
             emp, state["scenarios"] = pool.refit()
-            baseline.clear()
             return emp, float(np.linalg.norm(emp - th))
 
         return MethodSetup(objective, theta0, box, theta_only, update, cfg.refine.tau, pool)

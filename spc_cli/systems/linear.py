@@ -117,8 +117,10 @@ class LinearPlant:
             raise ShapeError(
                 f"apply_inputs needs x0 (N={N}, n={n}) and U (N, T={T}, m={self.input_dim}); got {x0.shape}, {U.shape}"
             )
-        A, B, x0, U, W = (np.ascontiguousarray(a, dtype=float) for a in (self.A, self.B, x0, U, disturbances))
-        return kernels.lagged_input_rollout(A, B, float(self.actuator_lag), x0, U, W)
+        f64 = kernels.f64
+        return kernels.lagged_input_rollout(
+            f64(self.A), f64(self.B), float(self.actuator_lag), f64(x0), f64(U), f64(disturbances)
+        )
 
 
 def full_linear_model(n: int, m: int) -> AffineParametricModel:

@@ -106,7 +106,7 @@ class QuadrotorPlant:
         The compiled kernel evaluates :meth:`derivative` term by term in the same order; a test holds
         the two to rounding.
         """
-        x = np.ascontiguousarray(x, dtype=float)
+        x = kernels.f64(x)
         return self._step(x, u, t_s, self._kernel_constants(x.shape[0]))
 
     def _kernel_constants(self, runs: int) -> tuple:
@@ -115,12 +115,12 @@ class QuadrotorPlant:
         physics = np.array(
             [p.mass_kg, p.gravity_m_s2, p.drag_linear_n_s_m, p.drag_quadratic_n_s2_m2, p.attitude_lag_s], dtype=float
         )
-        wind = np.ascontiguousarray(np.stack([np.broadcast_to(a, (runs, 3)) for a in self.wind.fields()], axis=1))
-        return float(p.dt_s), int(p.substeps), physics, wind.astype(float)
+        wind = kernels.f64(np.stack([np.broadcast_to(a, (runs, 3)) for a in self.wind.fields()], axis=1))
+        return float(p.dt_s), int(p.substeps), physics, wind
 
     @staticmethod
     def _step(x: np.ndarray, u: np.ndarray, t_s: float, constants: tuple) -> np.ndarray:
-        return kernels.quadrotor_rk4_step(x, np.ascontiguousarray(u, dtype=float), float(t_s), *constants)
+        return kernels.quadrotor_rk4_step(x, kernels.f64(u), float(t_s), *constants)
 
     def simulate(self, x0: np.ndarray, policy, steps: int, rng: np.random.Generator | None = None):
         """Closed loop: measured state -> policy -> plant, for ``steps`` samples.
