@@ -40,6 +40,7 @@ refine:
     sweep: [0.1, 10.0]           # appendix
   diffctrl:
     log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
+    disturbance: preview         # its controller plans with W̄ in training, as V's U*(θ) does
   onpolicy:
     flights_per_update: 4        # new plant flights every τ iterations (10 updates: 40 more flights)
     rho: 0.0                     # r-spc proximal weight; the box Θ already bounds the step

@@ -49,7 +49,8 @@ refine:
   iterations: 100
   step_size: null                # η = 1 / L̂_∇
   tau: 10
-  box: {relative: 0.5}           # Θ = θ_TPC ± 50 % of |θ_TPC|, entry by entry
+  start: tpc                     # every method starts from θ_TPC (nominal: from the physics prior)
+  box: {relative: 0.5, center: nominal}   # Θ = θ_nominal ± 50 % of |θ_nominal| entry by entry, ∩ the physical ranges
   lipschitz_samples: 8
   cw_reg:
     lambda: 1.0                  # L_pred/L_pred(θ_TPC) + λ F̄/F̄(θ_TPC): both terms weigh 1 at θ_TPC
@@ -61,11 +62,13 @@ refine:
     flights_per_update: 4        # new flights every τ iterations (10 updates: 40 more flights)
     rho: 0.0
 evaluate:
-  # Table I's methods, then the ablations: the preview alone (tpc+preview), the refined θ
-  # without the preview (*-nopreview), and an online disturbance observer (tpc+dob).
-  methods: [tpc, cw-reg, diffctrl, f-spc, u-spc, tpc+preview, f-spc-nopreview, u-spc-nopreview, plan-only, tpc+dob,
-            u-spc-onpolicy, r-spc, iter-ls]
-  preview_methods: [f-spc, u-spc]   # as in the paper: SPC's MPC gets the time-aligned wind preview
+  # A controller is a model with its disturbance treatment: plain (none), +preview (the wind rows
+  # of the time-aligned mean training residual W̄), +preview-full (all 8 rows of W̄), +dob (an
+  # online observer). Table I's methods first (the paper gives SPC the wind preview), then the
+  # physics prior, the ablations (the preview alone on θ_TPC, the refined θ without it), the
+  # observer, and the on-policy methods.
+  methods: [tpc, cw-reg, diffctrl, f-spc+preview, u-spc+preview, nominal, tpc+preview, tpc+preview-full, f-spc, u-spc,
+            plan-only, tpc+dob, nominal+preview, nominal+dob, u-spc-onpolicy, r-spc, iter-ls]
   dob_window: 10                    # steps of residuals averaged by the observer (0.2 s)
   closed_loop:
     horizon: 50

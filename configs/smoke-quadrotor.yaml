@@ -21,13 +21,13 @@ refine:
   methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
   iterations: 4
   tau: 2
-  box: {relative: 0.5}
+  box: {relative: 0.5, center: nominal}
   lipschitz_samples: 2
   cw_reg: {lambda: 1.0, sweep: [0.1]}
   diffctrl: {window_stride: 30}
 evaluate:
-  methods: [tpc, cw-reg, diffctrl, f-spc, u-spc, tpc+preview, f-spc-nopreview, u-spc-nopreview, plan-only, tpc+dob]
-  preview_methods: [f-spc, u-spc]
+  methods: [tpc, cw-reg, diffctrl, f-spc+preview, u-spc+preview, nominal, tpc+preview, tpc+preview-full, f-spc, u-spc,
+            plan-only, tpc+dob, nominal+preview, nominal+dob]
   conditions:
     - {name: nominal}
     - {name: random-phase, random_phase: true}

@@ -22,6 +22,7 @@ cost:
 refine:
   methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls]
   cw_reg: {lambda: 1.0, sweep: [0.1]}
+  diffctrl: {disturbance: preview}
   onpolicy: {flights_per_update: 2, rho: 0.0}
   iterations: 10
   tau: 5

@@ -1,4 +1,4 @@
-"""Atomic artifact writes, manifests and checked reads (DESIGN §3).
+"""Atomic artifact writes, manifests and checked reads (docs/design.md §3).
 
 A stage writes every output to a temporary file in the same folder and
 renames it into place, then writes ``manifest.json`` last. A reader accepts an

@@ -31,24 +31,31 @@ __all__ = [
 REFINE_METHODS = ("f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "u-spc-onpolicy", "r-spc", "iter-ls")
 #: methods that fly new plant flights during refine (issue: on-policy θ_emp)
 ONPOLICY_METHODS = ("u-spc-onpolicy", "r-spc", "iter-ls")
-#: models `spc evaluate` knows: TPC, the refined ones, and the truth where it is known
-BASE_METHODS = ("tpc", *REFINE_METHODS, "oracle")
+#: models `spc evaluate` knows: TPC, the physics prior, the refined ones, and the truth where it is known
+BASE_METHODS = ("tpc", "nominal", *REFINE_METHODS, "oracle")
 EVALUATE_METHODS = ("tpc", "f-spc", "u-spc", "plan-only", "oracle")
-#: controller variants of an evaluated model: the suffix sets how the MPC treats the disturbance
-VARIANTS = {"+preview": "preview", "-nopreview": "none", "+dob": "dob"}
+#: the disturbance treatments of a controller, the suffix of its name (a plain name: none):
+#: ``+preview`` plans with the wind rows of the mean training residual W̄ (the rows the task's
+#: disturbance enters), ``+preview-full`` with all rows of W̄, ``+dob`` with an online observer
+DISTURBANCE_TREATMENTS = ("preview", "preview-full", "dob")
 
 RefineMethod = Literal["f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "u-spc-onpolicy", "r-spc", "iter-ls"]
 
 
-def split_method(name: str) -> tuple[str, str | None]:
-    """``"tpc+preview"`` -> ``("tpc", "preview")``; a plain name -> ``(name, None)``.
+def split_method(name: str) -> tuple[str, str]:
+    """``"tpc+preview"`` -> ``("tpc", "preview")``; a plain name -> ``(name, "none")``.
 
-    ``cw-reg@<λ>`` names a point of the CW-Reg λ sweep.
+    ``cw-reg@<λ>`` names a point of the CW-Reg λ sweep. Raises ValueError for an unknown treatment.
     """
-    for suffix, mode in VARIANTS.items():
-        if name.endswith(suffix):
-            return name[: -len(suffix)], mode
-    return name, None
+    model, plus, treatment = name.partition("+")
+    if not plus:
+        return name, "none"
+    if treatment not in DISTURBANCE_TREATMENTS:
+        raise ValueError(
+            f"unknown disturbance treatment '+{treatment}'; expected a plain name (no disturbance model) or one of "
+            + ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS)
+        )
+    return model, treatment
 
 
 def base_method(name: str) -> str:
@@ -175,12 +182,15 @@ class CostConfig(_Strict):
 
 
 class BoxConfig(_Strict):
-    """Θ: ``radius`` around θ_TPC (θ0 ± radius), ``relative`` (θ0 ± relative·|θ0|), or ``lower``/``upper``."""
+    """The config box: ``radius`` around a centre c (c ± radius), ``relative`` (c ± relative·|c|), or
+    ``lower``/``upper``. The centre is θ_TPC or the physics prior θ_nominal (``center``). Θ is this
+    box intersected with each parameter's physically admissible range."""
 
     radius: Annotated[float, Field(gt=0)] | None = None
     relative: Annotated[float, Field(gt=0)] | None = None
     lower: list[float] | None = None
     upper: list[float] | None = None
+    center: Literal["tpc", "nominal"] = "tpc"
 
 
 class CWRegConfig(_Strict):
@@ -196,6 +206,9 @@ class CWRegConfig(_Strict):
 class DiffCtrlConfig(_Strict):
     """DiffCtrl: learn θ and log diag(Q), log diag(R) through the MPC layer."""
 
+    #: what its controller plans with during training (evaluate it with the same suffix to match):
+    #: none, preview (the wind rows of W̄) or preview-full (all rows of W̄)
+    disturbance: Literal["none", "preview", "preview-full"] = "none"
     #: training windows start every ``window_stride`` steps of each training trajectory (tracking tasks)
     window_stride: Annotated[int, Field(ge=1)] = 100
     #: the log weights may move this far from log diag of cost.Q / cost.R (2.3 = a factor 10)
@@ -213,6 +226,8 @@ class OnPolicyConfig(_Strict):
 
 class RefineConfig(_Strict):
     methods: list[RefineMethod] = ["f-spc", "u-spc", "plan-only"]
+    #: where every refine method starts: θ_TPC, or the physics prior θ_nominal (systems with a prior)
+    start: Literal["tpc", "nominal"] = "tpc"
     iterations: Annotated[int, Field(ge=1)] = 100
     step_size: Annotated[float, Field(gt=0)] | None = None
     tau: Annotated[int, Field(ge=1)] = 10
@@ -261,11 +276,9 @@ class ConditionConfig(_Strict):
 
 
 class EvaluateConfig(_Strict):
-    #: evaluated controllers: a model name (tpc, oracle, a refine method) with an optional suffix
-    #: +preview, -nopreview or +dob that sets how its MPC treats the disturbance
+    #: evaluated controllers: a model name (tpc, nominal, oracle, a refine method) with an optional
+    #: disturbance treatment +preview, +preview-full or +dob (a plain name: no disturbance model)
     methods: list[str] = list(EVALUATE_METHODS)
-    #: plain method names whose MPC gets the time-aligned mean residual W̄ as a preview (None: all)
-    preview_methods: list[str] | None = None
     n_deploy: Annotated[int, Field(ge=1)] = 400
     closed_loop: ClosedLoopConfig = ClosedLoopConfig()
     #: disturbance observer window of the +dob variants (steps)
@@ -339,15 +352,13 @@ class ExperimentConfig(_Strict):
         return -hi, hi
 
     def disturbance_mode(self, method: str) -> str:
-        """How the MPC of an evaluated method treats the disturbance: none, preview or dob."""
-        base, variant = split_method(method)
-        if variant is not None:
-            return variant
-        pm = self.evaluate.preview_methods
-        return "preview" if pm is None or base in pm else "none"
+        """How the MPC of an evaluated controller treats the disturbance: none, preview, preview-full or dob."""
+        return split_method(method)[1]
 
-    def uses_preview(self, method: str) -> bool:
-        return self.disturbance_mode(method) == "preview"
+    @property
+    def has_prior(self) -> bool:
+        """Whether the system has a physics prior θ_nominal (the quadrotor; a plugin's nominal_theta)."""
+        return self.system.kind != "linear"
 
     @property
     def n_train(self) -> int:
@@ -416,7 +427,7 @@ def _check_linear(cfg: ExperimentConfig, source: str) -> None:
 
 
 def _check_quadrotor(cfg: ExperimentConfig, source: str) -> None:
-    from .systems.references import ReferenceSpec, build_reference, feedforward_from_acceleration
+    from .systems.references import ReferenceSpec, build_reference, tracking_feedforward
 
     s = cfg.system
     for name in ("mean_n", "amplitude_n", "frequency_hz", "phase_rad"):
@@ -448,8 +459,9 @@ def _check_quadrotor(cfg: ExperimentConfig, source: str) -> None:
         s.dt_s,
         cfg.data.horizon + 1,
     )
-    roll, pitch, thrust = feedforward_from_acceleration(ref.acceleration, s.mass_kg)
-    tilt = float(max(np.abs(roll).max(), np.abs(pitch).max()))
+    ff = tracking_feedforward(ref.acceleration, s.mass_kg, s.gravity_m_s2, float(np.exp(-s.dt_s / s.attitude_lag_s)))
+    thrust = ff.command[:, 2]
+    tilt = float(np.abs(ff.command[:, :2]).max())  # the lag-inverting commands lead the attitude a little
     if tilt > s.tilt_max_rad:
         raise _fail(
             source,
@@ -523,7 +535,11 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             cfg.data.train_fraction,
             f"a fraction leaving at least one train and one test trajectory of {cfg.data.n_trajectories}",
         )
+    if cfg.refine.start == "nominal" and not cfg.has_prior:
+        raise _fail(source, "refine.start", "nominal", "tpc: this system has no physics prior θ_nominal to start from")
     box = cfg.refine.box
+    if box.center == "nominal" and not cfg.has_prior:
+        raise _fail(source, "refine.box.center", "nominal", "tpc: this system has no physics prior θ_nominal")
     kinds = [box.radius is not None, box.relative is not None, box.lower is not None or box.upper is not None]
     if sum(kinds) != 1:
         raise _fail(
@@ -543,6 +559,13 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             raise _fail(
                 source, "refine.box.lower", box.lower[bad[0]], f"<= refine.box.upper[{bad[0]}] = {box.upper[bad[0]]}"
             )
+    if kinds[2] and "center" in box.model_fields_set:
+        raise _fail(source, "refine.box.center", box.center, "no center with explicit lower and upper bounds")
+    prior = _prior(cfg, source)
+    if prior is not None and (kinds[2] or box.center == "nominal"):
+        theta_nominal, model = prior
+        # a box with no admissible value for some parameter fails here, before any stage runs
+        resolve_box(box, theta_nominal, *model.admissible_range(), source, model.names)
     if cfg.refine.tau > cfg.refine.iterations and any(m in cfg.refine.methods for m in ("u-spc", *ONPOLICY_METHODS)):
         raise _fail(source, "refine.tau", cfg.refine.tau, f"<= refine.iterations = {cfg.refine.iterations}")
     u_max = cfg.evaluate.closed_loop.u_max
@@ -552,13 +575,27 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
                 source, "evaluate.closed_loop.u_max", u_max, f"a positive number or a list of {m} positive numbers"
             )
     for k, name in enumerate(cfg.evaluate.methods):
-        base = base_method(name)
+        try:
+            base = base_method(name)
+        except ValueError:
+            raise _fail(
+                source,
+                f"evaluate.methods.{k}",
+                name,
+                "a model name, plain (no disturbance model) or with a known disturbance treatment "
+                + ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS),
+            ) from None
         if base not in BASE_METHODS:
             raise _fail(
                 source,
                 f"evaluate.methods.{k}",
                 name,
-                f"one of {', '.join(BASE_METHODS)}, optionally with +preview, -nopreview or +dob",
+                f"one of {', '.join(BASE_METHODS)}, optionally with "
+                + ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS),
+            )
+        if base == "nominal" and not cfg.has_prior:
+            raise _fail(
+                source, f"evaluate.methods.{k}", name, "no 'nominal': this system has no physics prior θ_nominal"
             )
         has_truth = cfg.system.kind == "linear" or (
             cfg.system.kind == "python" and getattr(plugin_instance(cfg.system), "theta_true", None) is not None
@@ -571,9 +608,6 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             raise _fail(
                 source, f"evaluate.methods.{k}", name, f"a method that refine.methods produces ({cfg.refine.methods})"
             )
-    for k, name in enumerate(cfg.evaluate.preview_methods or []):
-        if name not in BASE_METHODS:
-            raise _fail(source, f"evaluate.preview_methods.{k}", name, f"one of {', '.join(BASE_METHODS)}")
     conds = cfg.evaluate.conditions
     if not conds or conds[0].wind_scale != 1.0 or conds[0].random_phase:
         raise _fail(
@@ -602,6 +636,62 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
                     "a diagonal with positive entries: diffctrl learns log diag(Q) and "
                     "log diag(R), which must stay positive definite",
                 )
+
+
+def _prior(cfg: ExperimentConfig, source: str):
+    """(θ_nominal (p,), the model (its admissible range and names)) of a system with a physics prior, else None."""
+    if cfg.system.kind == "quadrotor":
+        from .systems.quadrotor import nominal_theta, quadrotor_error_model
+
+        s = cfg.system
+        return nominal_theta(s.mass_kg, s.attitude_lag_s, s.dt_s, s.gravity_m_s2), quadrotor_error_model()
+    if cfg.system.kind == "python":
+        from .systems.plugin import affine_model
+
+        plugin = plugin_instance(cfg.system, source)
+        return np.asarray(plugin.nominal_theta, dtype=float), affine_model(plugin, source)
+    return None
+
+
+def resolve_box(
+    box: BoxConfig,
+    center: np.ndarray,
+    admissible_lower: np.ndarray,
+    admissible_upper: np.ndarray,
+    source: str = "<config>",
+    names: tuple[str, ...] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Θ = the config box around ``center`` (θ_TPC or θ_nominal), intersected with the admissible range.
+
+    Returns
+    -------
+    (lower (p,), upper (p,)). Raises ConfigError naming ``refine.box`` when some parameter has no
+    admissible value in the box.
+    """
+    if box.radius is not None:
+        lo, hi = center - box.radius, center + box.radius
+    elif box.relative is not None:
+        half = box.relative * np.abs(center)
+        lo, hi = center - half, center + half
+    else:
+        lo, hi = np.array(box.lower, dtype=float), np.array(box.upper, dtype=float)
+    lo, hi = np.maximum(lo, admissible_lower), np.minimum(hi, admissible_upper)
+    empty = np.flatnonzero(lo > hi)
+    if empty.size:
+        k = int(empty[0])
+        label = names[k] if names is not None else f"parameter {k}"
+        explicit = box.lower is not None
+        raise _fail(
+            source,
+            "refine.box",
+            f"[{box.lower[k]:g}, {box.upper[k]:g}] for {label}" if explicit else box.model_dump(exclude_none=True),
+            f"a box that leaves every parameter an admissible value; {label}"
+            + (f" (and {empty.size - 1} more)" if empty.size > 1 else "")
+            + " has none: "
+            f"its physical range is [{admissible_lower[k]:g}, {admissible_upper[k]:g}]"
+            + (f" and the box around {center[k]:.4g} misses it" if box.lower is None else ""),
+        )
+    return lo, hi
 
 
 def _format_validation_error(source: str, exc: ValidationError, raw: Any) -> ConfigError:

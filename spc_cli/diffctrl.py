@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from .errors import NumericalError
+from .errors import NumericalError, ShapeError
 from .lq import (
     QuadraticCost,
     costate,
@@ -56,6 +56,8 @@ class DiffCtrlWindows:
     W : (S, N, n) the recorded residuals over the window (what the world adds).
     preview : (S, N, n) disturbance preview each window's controller plans with, or None.
     lower, upper : (S, N, m) input bounds of each window's QP, or None (unconstrained).
+    start : (S,) the reference step where each window starts (tracking models: the model's
+        reference propagation term d_t(θ) is taken from there), or None.
     """
 
     x0: np.ndarray
@@ -63,6 +65,7 @@ class DiffCtrlWindows:
     preview: np.ndarray | None = None
     lower: np.ndarray | None = None
     upper: np.ndarray | None = None
+    start: np.ndarray | None = None
 
     @property
     def horizon(self) -> int:
@@ -146,7 +149,10 @@ def diffctrl_loss(
     A, B = model.matrices(theta)
     ctrl = controller_cost(log_q, log_r, task_cost.P)
     S, N = windows.x0.shape[0], windows.horizon
-    w = windows.preview
+    if model.propagation is not None and windows.start is None:
+        raise ShapeError("DiffCtrl: a tracking model needs each window's start step on the reference")
+    drift = None if model.propagation is None else model.propagation.terms(A, B, N, windows.start)
+    w = _plus(windows.preview, drift)  # what the controller plans with
     # controller solutions: batched Riccati where feasible, polished QP elsewhere
     factor = riccati_factor(A, B, ctrl, N)
     U, X = solve_affine_lq(factor, windows.x0, w=w)
@@ -166,7 +172,8 @@ def diffctrl_loss(
         X = rollout(A, B, windows.x0, U, w)
     # task loss under the world model with each window's recorded residuals
     Aw, Bw = model.matrices(theta_world)
-    Xw = rollout(Aw, Bw, windows.x0, U, windows.W)
+    world_drift = None if drift is None else model.propagation.terms(Aw, Bw, N, windows.start)
+    Xw = rollout(Aw, Bw, windows.x0, U, _plus(windows.W, world_drift))
     value = float(lq_cost(Xw, U, task_cost).mean())
     mu = costate(Aw, Xw, task_cost)
     lam = (2.0 * U @ task_cost.R + mu[:, 1:] @ Bw) / S  # ∂L/∂U_s
@@ -183,8 +190,18 @@ def diffctrl_loss(
             V[s] = v.reshape(N, m)
         Xi = rollout(A, B, np.zeros_like(windows.x0), V, None)
     # φ = Σ_s ∇_U J_ctrl(U_s; θ, q, r) · v_s at fixed (U, v); dL/dparams = −∇φ
-    dA, dB = input_gradient_sensitivity(A, X, U, Xi, V, ctrl)
+    dA, dB, beta = input_gradient_sensitivity(A, X, U, Xi, V, ctrl)
+    grad_theta = model.chain_gradient(dA, dB)
+    if drift is not None:  # φ also depends on θ through the planned d(θ); its sensitivity is β
+        grad_theta = grad_theta + model.chain_drift(beta[:, 1:], windows.start)
     dQ = 2.0 * np.einsum("sti,sti->i", X[:, 1:-1], Xi[:, 1:-1])  # stage weights act on x_1..x_{N-1}
     dR = 2.0 * np.einsum("sti,sti->i", U, V)
-    grad = -np.concatenate([model.chain_gradient(dA, dB), dQ * np.exp(log_q), dR * np.exp(log_r)])
+    grad = -np.concatenate([grad_theta, dQ * np.exp(log_q), dR * np.exp(log_r)])
     return SurrogateEvaluation(value=value, gradient=grad, self_cost=value)
+
+
+def _plus(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+    """a + b where either may be None (no disturbance)."""
+    if a is None:
+        return b
+    return a if b is None else a + b

@@ -273,18 +273,23 @@ def input_gradient_sensitivity(
     cost: QuadraticCost,
     alpha: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Gradient in (A, B) of ``φ = Σ_i ∇_U J(x0_i, U_i; A, B, W) · v_i`` at fixed inputs U and directions V.
+    """Gradient in (A, B, W) of ``φ = Σ_i ∇_U J(x0_i, U_i; A, B, W) · v_i`` at fixed inputs U and directions V.
 
     This is ``(∇²_{θU} J) v`` of eq. (DUstar) as an adjoint: with ξ the rollout of v (ξ_0 = 0),
     ``φ = 2 Σ_t (x_tᵀQ ξ_t + u_tᵀR v_t) + 2 x_Tᵀ P ξ_T``, and the two costates of x and ξ give
 
-    ``∂φ/∂A = Σ_t (α_{t+1} ξ_tᵀ + β_{t+1} x_tᵀ)``, ``∂φ/∂B = Σ_t (α_{t+1} v_tᵀ + β_{t+1} u_tᵀ)``.
+    ``∂φ/∂A = Σ_t (α_{t+1} ξ_tᵀ + β_{t+1} x_tᵀ)``, ``∂φ/∂B = Σ_t (α_{t+1} v_tᵀ + β_{t+1} u_tᵀ)``,
+    ``∂φ/∂w_{t,i} = β_{t+1,i}`` (x depends on the disturbance, ξ does not).
 
     Parameters
     ----------
     A : (n, n); X : (N, T+1, n) rollout of U; U : (N, T, m); Xi : (N, T+1, n) rollout of V from 0; V : (N, T, m).
     alpha : (N, T+1, n) costate of X when the caller already has it (``cost_gradient_wrt_dynamics``
         returns it); computed here otherwise.
+
+    Returns
+    -------
+    dA : (n, n), dB : (n, m); beta : (N, T+1, n) the costate of Ξ (``beta[:, 1:]`` is ∂φ/∂W).
     """
     if alpha is None:
         alpha = costate(A, X, cost)
@@ -293,7 +298,7 @@ def input_gradient_sensitivity(
     U, V = f64(U), f64(V)
     dA = kernels.sum_outer(alpha, 1, Xi, 0, T) + kernels.sum_outer(beta, 1, X, 0, T)
     dB = kernels.sum_outer(alpha, 1, V, 0, T) + kernels.sum_outer(beta, 1, U, 0, T)
-    return dA, dB
+    return dA, dB, beta
 
 
 def dense_lq_matrices(A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon: int):

@@ -40,7 +40,11 @@ __all__ = [
     "box_qp_active_set",
     "UNCONSTRAINED",
     "ACTIVE_SET",
+    "QP_SOLVER",
 ]
+
+#: the QP solver behind every bounded MPC step, as recorded in each evaluation's metrics.json
+QP_SOLVER = f"clarabel {clarabel.__version__}"
 
 #: status of a step answered by the exact unconstrained fast path
 UNCONSTRAINED = "Unconstrained"

@@ -6,7 +6,7 @@ iterate θ^(k): the counterfactual rollout applies ``U_i^*(θ^(k))`` to the
 model θ^(k) with the fixed residuals W_i, and least squares is refitted on it.
 The residuals W_i stay those of eq. (dist_est) at θ_TPC ("computed once and
 held fixed"). The distance ‖θ_emp − θ^(k)‖ is recorded at every update; by
-construction it is at rounding level (DESIGN §4.1), which the trace shows.
+construction it is at rounding level (docs/design.md §4.1), which the trace shows.
 """
 
 from __future__ import annotations

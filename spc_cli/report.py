@@ -11,6 +11,8 @@ import pandas as pd  # noqa: E402
 
 __all__ = [
     "METHOD_LABELS",
+    "method_label",
+    "method_color",
     "METRIC_LABELS",
     "aggregate",
     "format_mean_std",
@@ -21,23 +23,33 @@ __all__ = [
     "figure_deployment_vs_flights",
 ]
 
-#: the paper's names for the methods
+#: the paper's names for the models (a controller's label adds its disturbance treatment: method_label)
 METHOD_LABELS = {
     "tpc": "TPC",
+    "nominal": "nominal (physics prior)",
     "f-spc": "F-SPC",
     "u-spc": "U-SPC",
     "plan-only": "plan-only",
     "oracle": "oracle (θ_true)",
     "cw-reg": "CW-Reg",
     "diffctrl": "DiffCtrl",
-    "tpc+preview": "TPC+preview",
-    "tpc+dob": "TPC+DOB",
-    "f-spc-nopreview": "F-SPC (no preview)",
-    "u-spc-nopreview": "U-SPC (no preview)",
     "u-spc-onpolicy": "U-SPC (on-policy)",
     "r-spc": "R-SPC",
     "iter-ls": "iter-LS",
 }
+
+#: how a label shows a controller's disturbance treatment (the suffix of its name)
+TREATMENT_LABELS = {"preview": "+preview", "preview-full": "+preview (all rows)", "dob": "+DOB"}
+
+
+def method_label(name: str) -> str:
+    """A controller's label: its model's label plus its disturbance treatment (``f-spc+preview`` -> F-SPC+preview)."""
+    model, plus, treatment = name.partition("+")
+    base = METHOD_LABELS.get(model, model)
+    if model == "nominal" and plus:
+        base = "nominal"
+    return base + (TREATMENT_LABELS.get(treatment, "+" + treatment) if plus else "")
+
 
 METRIC_LABELS = {
     "deployment_cost": "V (deployment cost)",
@@ -54,6 +66,7 @@ _SEED_STYLES = ("-", "--", ":", "-.")
 
 _COLORS = {
     "tpc": "0.3",
+    "nominal": "tab:gray",
     "f-spc": "tab:blue",
     "u-spc": "tab:green",
     "plan-only": "tab:orange",
@@ -61,13 +74,18 @@ _COLORS = {
     "cw-reg": "tab:purple",
     "diffctrl": "tab:brown",
     "tpc+preview": "tab:cyan",
+    "tpc+preview-full": "tab:pink",
     "tpc+dob": "tab:olive",
-    "f-spc-nopreview": "tab:pink",
-    "u-spc-nopreview": "0.6",
+    "nominal+dob": "gold",
     "u-spc-onpolicy": "tab:olive",
     "r-spc": "tab:red",
     "iter-ls": "k",
 }
+
+
+def method_color(name: str):
+    """The plot colour of a controller: its own, else its model's."""
+    return _COLORS.get(name, _COLORS.get(name.partition("+")[0]))
 
 
 def aggregate(per_seed: pd.DataFrame) -> pd.DataFrame:
@@ -94,7 +112,7 @@ def metrics_table(results: pd.DataFrame, methods: list[str], metrics: list[str])
         for metric in metrics:
             r = results[(results.method == method) & (results.metric == metric)]
             cells.append(format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "n/a")
-        rows.append(f"| {METHOD_LABELS.get(method, method)} | " + " | ".join(cells) + " |")
+        rows.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
@@ -111,11 +129,11 @@ def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Fig
         top, bottom = axes[0, c], axes[1, c]
         for s, tr in enumerate(traces[method]):
             ls = _SEED_STYLES[s % len(_SEED_STYLES)]
-            top.plot(tr["iter"], tr["loss"], color=_COLORS.get(method), ls=ls, lw=1.2, label=f"seed {s}")
+            top.plot(tr["iter"], tr["loss"], color=method_color(method), ls=ls, lw=1.2, label=f"seed {s}")
             bottom.semilogy(
                 tr["iter"],
                 tr["min_gm_sq"],
-                color=_COLORS.get(method),
+                color=method_color(method),
                 lw=1.2,
                 label="min_{j<k} ‖G_η(θ^(j))‖²" if s == 0 else None,
             )
@@ -130,7 +148,7 @@ def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Fig
             upd = tr[tr["theta_emp_updated"]]
             if len(upd):
                 top.plot(upd["iter"], upd["loss"], "k|", ms=8, label="θ_emp update" if s == 0 else None)
-        top.set_title(METHOD_LABELS.get(method, method))
+        top.set_title(method_label(method))
         top.set_xlabel("iteration k")
         top.set_ylabel("surrogate L̃(θ^(k))")
         bottom.set_xlabel("iteration k")
@@ -150,10 +168,10 @@ def figure_deployment_path(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
             ax.plot(
                 tr["iter"],
                 V / V[0],
-                color=_COLORS.get(method),
+                color=method_color(method),
                 lw=1.2,
                 alpha=0.85,
-                label=METHOD_LABELS.get(method, method) if s == 0 else None,
+                label=method_label(method) if s == 0 else None,
             )
     ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
     ax.set_xlabel("iteration k")
@@ -175,10 +193,10 @@ def figure_bias_decomposition(traces: dict[str, list[pd.DataFrame]]) -> plt.Figu
         dL = tr["loss"] - tr["loss"].iloc[0]
         dB = tr["bias"] - tr["bias"].iloc[0]
         ax.plot(k, dV, color="k", lw=1.6, label="ΔV")
-        ax.plot(k, dL, color=_COLORS.get(method), lw=1.2, label="ΔL̃ (surrogate)")
+        ax.plot(k, dL, color=method_color(method), lw=1.2, label="ΔL̃ (surrogate)")
         ax.plot(k, dB, color="tab:purple", lw=1.2, ls="--", label="ΔB (bias)")
         ax.axhline(0, color="0.6", lw=0.8)
-        ax.set_title(f"{METHOD_LABELS.get(method, method)} (seed 0)")
+        ax.set_title(f"{method_label(method)} (seed 0)")
         ax.set_xlabel("iteration k")
         ax.set_ylabel("change from θ_TPC")
         ax.legend(fontsize=7)
@@ -219,12 +237,19 @@ PAPER_TABLE_I = {
 }
 
 TABLE_I_METRICS = {"rmse": "RMSE (m)", "cl_cost": "CL cost", "control_effort": "Ctrl eff.", "pred_mse": "Pred MSE"}
-TABLE_I_METHODS = ["tpc", "cw-reg", "diffctrl", "f-spc", "u-spc"]
+#: Table I's columns: the paper gives F-SPC and U-SPC the wind preview ("injects a preview of the estimated
+#: wind disturbance into the position-level prediction model and the feedforward tilt reference")
+TABLE_I_METHODS = ["tpc", "cw-reg", "diffctrl", "f-spc+preview", "u-spc+preview"]
+
+
+def paper_column(method: str) -> str:
+    """The key of a Table I column in PAPER_TABLE_I (the paper names its SPC columns without the preview)."""
+    return method.partition("+")[0]
 
 
 def table_one(results: pd.DataFrame, methods: list[str]) -> str:
     """Markdown table shaped like Table I: metrics as rows, methods as columns, mean ± std ('not run' if absent)."""
-    head = "| metric | " + " | ".join(METHOD_LABELS.get(m, m) for m in methods) + " |"
+    head = "| metric | " + " | ".join(method_label(m) for m in methods) + " |"
     rows = [head, "|---|" + "---|" * len(methods)]
     for metric, label in TABLE_I_METRICS.items():
         cells = []
@@ -238,13 +263,16 @@ def table_one(results: pd.DataFrame, methods: list[str]) -> str:
 def paper_table_one() -> str:
     methods = TABLE_I_METHODS
     rows = [
-        "| metric (paper) | " + " | ".join(METHOD_LABELS[m] for m in methods) + " |",
+        "| metric (paper) | " + " | ".join(METHOD_LABELS[paper_column(m)] for m in methods) + " |",
         "|---|" + "---|" * len(methods),
     ]
     for metric, label in TABLE_I_METRICS.items():
         rows.append(
             f"| {label} | "
-            + " | ".join(f"{PAPER_TABLE_I[metric][m][0]:g} ± {PAPER_TABLE_I[metric][m][1]:g}" for m in methods)
+            + " | ".join(
+                f"{PAPER_TABLE_I[metric][paper_column(m)][0]:g} ± {PAPER_TABLE_I[metric][paper_column(m)][1]:g}"
+                for m in methods
+            )
             + " |"
         )
     return "\n".join(rows)
@@ -259,9 +287,9 @@ def figure_trajectories(rollouts: dict[str, pd.DataFrame]) -> plt.Figure:
     ax3.plot(first.r0, first.r1, first.r2, color="k", ls="--", lw=1.4, label="reference")
     ax2.plot(first.r0, first.r1, color="k", ls="--", lw=1.4, label="reference")
     for method, roll in rollouts.items():
-        color = _COLORS.get(method)
-        ax3.plot(roll.x0, roll.x1, roll.x2, color=color, lw=1.0, label=METHOD_LABELS.get(method, method))
-        ax2.plot(roll.x0, roll.x1, color=color, lw=1.0, label=METHOD_LABELS.get(method, method))
+        color = method_color(method)
+        ax3.plot(roll.x0, roll.x1, roll.x2, color=color, lw=1.0, label=method_label(method))
+        ax2.plot(roll.x0, roll.x1, color=color, lw=1.0, label=method_label(method))
     ax3.set_xlabel("x (m)")
     ax3.set_ylabel("y (m)")
     ax3.set_zlabel("z (m)")
@@ -281,8 +309,8 @@ def figure_position_error(rollouts: dict[str, list[pd.DataFrame]], dt_s: float) 
     for method, runs in rollouts.items():
         err = np.stack([np.sqrt((r.x0 - r.r0) ** 2 + (r.x1 - r.r1) ** 2 + (r.x2 - r.r2) ** 2).to_numpy() for r in runs])
         t = np.arange(err.shape[1]) * dt_s
-        color = _COLORS.get(method)
-        ax.plot(t, err.mean(0), color=color, lw=1.2, label=METHOD_LABELS.get(method, method))
+        color = method_color(method)
+        ax.plot(t, err.mean(0), color=color, lw=1.2, label=method_label(method))
         ax.fill_between(t, err.min(0), err.max(0), color=color, alpha=0.15, lw=0)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position error ‖p − p_ref‖ (m)")
@@ -301,7 +329,7 @@ def condition_table(results: pd.DataFrame, methods: list[str], conditions: list[
             name = metric if k == 0 else f"{metric}@{cond}"
             r = results[(results.method == method) & (results.metric == name)]
             cells.append(format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "n/a")
-        rows.append(f"| {METHOD_LABELS.get(method, method)} | " + " | ".join(cells) + " |")
+        rows.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
@@ -309,7 +337,7 @@ def figure_deployment_vs_flights(traces: dict[str, list[pd.DataFrame]]) -> plt.F
     """V(θ) / V(θ_TPC) against the plant flights used: the median over seeds (bold) and each seed (faint)."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     for method, trs in traces.items():
-        color = _COLORS.get(method)
+        color = method_color(method)
         curves = []
         for tr in trs:
             # the iterate in force when each batch of flights arrives (and at the start)
@@ -325,7 +353,7 @@ def figure_deployment_vs_flights(traces: dict[str, list[pd.DataFrame]]) -> plt.F
             lw=2.0,
             marker="o",
             ms=3,
-            label=f"{METHOD_LABELS.get(method, method)} (median of {len(trs)} seeds)",
+            label=f"{method_label(method)} (median of {len(trs)} seeds)",
         )
     ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
     ax.set_yscale("log")

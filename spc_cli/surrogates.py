@@ -1,7 +1,7 @@
 """Scenario objectives and control-aware surrogates: values and exact gradients.
 
 For dynamics linear in (x, u) the scenario objective of eq. (Fi_method)
-decomposes (DESIGN §4.2): with ``W̄`` the mean residual sequence and
+decomposes (docs/design.md §4.2): with ``W̄`` the mean residual sequence and
 ``δ^j`` the zero-input rollout of ``W_j - W̄``,
 
 .. math:: F_i(U, θ) = J(x_{0,i}, U; θ, W̄) + c(A),
@@ -9,6 +9,12 @@ decomposes (DESIGN §4.2): with ``W̄`` the mean residual sequence and
 
 because the cross terms average to zero. So ``U_i^*(θ)`` needs only ``W̄``
 and ``F`` costs ``O(N)`` rollouts, not ``O(N²)``.
+
+For a tracking model every scenario also carries the model's reference propagation term
+``d_t(θ)`` (:mod:`spc_cli.reference_propagation`): it is the same for every j, so it joins W̄ in
+the planning disturbance ``W̄ + d(θ)`` and drops out of the deviations. Its θ-dependence enters
+each gradient through the objective's sensitivity to its disturbance (a costate), mapped to θ by
+:meth:`~spc_cli.systems.base.AffineParametricModel.chain_drift`.
 
 Gradients are exact: the envelope identity for ``F_i(U_i^*(θ), θ)`` and, for
 the evaluation term, eq. (DUstar) applied as an adjoint: one extra LQ solve
@@ -41,6 +47,7 @@ __all__ = [
     "ScenarioSet",
     "SurrogateEvaluation",
     "scenario_optimal_control",
+    "planning_disturbance",
     "disturbance_spread_cost",
     "scenario_objective",
     "scenario_objective_bruteforce",
@@ -142,7 +149,7 @@ def scenario_optimal_control(
 def disturbance_spread_cost(
     A: np.ndarray, deviations: np.ndarray, cost: QuadraticCost, with_gradient: bool = True
 ) -> tuple[float, np.ndarray | None]:
-    """``c(A) = mean_j J(0, 0; A, W_j - W̄)`` and its gradient in A (DESIGN §4.2).
+    """``c(A) = mean_j J(0, 0; A, W_j - W̄)`` and its gradient in A (docs/design.md §4.2).
 
     Parameters
     ----------
@@ -162,32 +169,49 @@ def disturbance_spread_cost(
     return float(c.mean()), dA / N
 
 
+def planning_disturbance(model: AffineParametricModel, A: np.ndarray, B: np.ndarray, scenarios: ScenarioSet):
+    """``W̄_t + d_t(θ)`` (T, n): the disturbance U_i^*(θ) plans with (W̄ alone for a regulation model)."""
+    drift = model.drift(A, B, scenarios.horizon)
+    return scenarios.w_bar if drift is None else scenarios.w_bar + drift
+
+
 def scenario_objective(
-    A: np.ndarray, B: np.ndarray, U: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
+    A: np.ndarray,
+    B: np.ndarray,
+    U: np.ndarray,
+    scenarios: ScenarioSet,
+    cost: QuadraticCost,
+    drift: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Eq. (Fi_method) for every i, by the W̄ decomposition: ``J(x0_i, U_i; θ, W̄) + c(A)``.
+    """Eq. (Fi_method) for every i, by the W̄ decomposition: ``J(x0_i, U_i; θ, W̄ + d) + c(A)``.
 
     Parameters
     ----------
     U : (N, T, m) one input sequence per training scenario i.
+    drift : (T, n) the model's reference propagation term d_t(θ), or None.
 
     Returns
     -------
     F : (N,) values ``F_i(U_i, θ)``.
     """
-    X = rollout(A, B, scenarios.x0, U, scenarios.w_bar)
+    X = rollout(A, B, scenarios.x0, U, scenarios.w_bar if drift is None else scenarios.w_bar + drift)
     c, _ = disturbance_spread_cost(A, scenarios.deviations, cost, with_gradient=False)
     return lq_cost(X, U, cost) + c
 
 
 def scenario_objective_bruteforce(
-    A: np.ndarray, B: np.ndarray, U: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
+    A: np.ndarray,
+    B: np.ndarray,
+    U: np.ndarray,
+    scenarios: ScenarioSet,
+    cost: QuadraticCost,
+    drift: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Eq. (Fi_method) literally: the average over all j of ``J(x0_i, U_i; θ, W_j)``. O(N²) rollouts."""
+    """Eq. (Fi_method) literally: the average over all j of ``J(x0_i, U_i; θ, W_j + d)``. O(N²) rollouts."""
     N = scenarios.count
     x0 = np.repeat(scenarios.x0, N, axis=0)  # (i, j) pairs, i-major
     Ui = np.repeat(U, N, axis=0)
-    Wj = np.tile(scenarios.W, (N, 1, 1))
+    Wj = np.tile(scenarios.W, (N, 1, 1)) + (0.0 if drift is None else drift)
     X = rollout(A, B, x0, Ui, Wj)
     return lq_cost(X, Ui, cost).reshape(N, N).mean(axis=1)
 
@@ -210,9 +234,18 @@ def plan_only_objective(
     partial gradient in θ at fixed ``U^*``.
     """
     A, B = model.matrices(theta)
-    U, X = scenario_optimal_control(A, B, cost, scenarios.w_bar, scenarios.x0)
-    value, dA, dB, _ = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
-    return SurrogateEvaluation(value=value, gradient=model.chain_gradient(dA, dB), self_cost=value)
+    U, X = scenario_optimal_control(A, B, cost, planning_disturbance(model, A, B, scenarios), scenarios.x0)
+    value, dA, dB, mu = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    gradient = model.chain_gradient(dA, dB) + _drift_gradient(model, mu, scenarios.count)
+    return SurrogateEvaluation(value=value, gradient=gradient, self_cost=value)
+
+
+def _drift_gradient(model: AffineParametricModel, costates: np.ndarray, count: int) -> np.ndarray:
+    """θ-gradient through d(θ) of a mean over ``count`` scenarios whose disturbance sensitivities are
+    ``costates[:, 1:]`` (∂J/∂w_t = μ_{t+1})."""
+    if model.propagation is None:
+        return np.zeros(model.n_params)
+    return model.chain_drift(costates[:, 1:].sum(axis=0) / count)
 
 
 def spc_surrogate(
@@ -238,27 +271,31 @@ def spc_surrogate(
     """
     A, B = model.matrices(theta)
     factor = riccati_factor(A, B, cost, scenarios.horizon)
-    U, X = solve_affine_lq(factor, scenarios.x0, w=scenarios.w_bar)
+    U, X = solve_affine_lq(factor, scenarios.x0, w=planning_disturbance(model, A, B, scenarios))
     self_cost, dA_self, dB_self, mu = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
-    emp_cost, dA_emp, dB_emp = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=mu)
+    grad_self = model.chain_gradient(dA_self, dB_self) + _drift_gradient(model, mu, scenarios.count)
+    emp_cost, grad_emp = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=mu)
     return SurrogateEvaluation(
         value=2.0 * self_cost - emp_cost,
-        gradient=model.chain_gradient(2.0 * dA_self - dA_emp, 2.0 * dB_self - dB_emp),
+        gradient=2.0 * grad_self - grad_emp,
         self_cost=self_cost,
         emp_cost=emp_cost,
     )
 
 
 def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=None):
-    """mean_i F_i(U_i^*(θ), θ_emp) and its total gradient in (A, B) by eq. (DUstar) as an adjoint.
+    """mean_i F_i(U_i^*(θ), θ_emp) and its total gradient in θ by eq. (DUstar) as an adjoint.
 
     ``U, X`` are U^*(θ) and its model rollout; ``factor`` is θ's Riccati factor (H_UU(θ));
     ``alpha`` is the costate of X under θ when the caller has it already.
+
+    Returns
+    -------
+    emp_cost : float; gradient : (p,).
     """
     Ae, Be = model.matrices(theta_emp)
-    w_bar = scenarios.w_bar
-    # F_i(U_i^*(θ), θ_emp) = J(x0_i, U_i^*; θ_emp, W̄) + c(A_emp)
-    X_emp = rollout(Ae, Be, scenarios.x0, U, w_bar)
+    # F_i(U_i^*(θ), θ_emp) = J(x0_i, U_i^*; θ_emp, W̄ + d(θ_emp)) + c(A_emp)
+    X_emp = rollout(Ae, Be, scenarios.x0, U, planning_disturbance(model, Ae, Be, scenarios))
     c_emp = scenarios.fixed_term(
         "spread cost",
         (Ae, cost.Q, cost.P),
@@ -270,11 +307,12 @@ def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=N
     lam = 2.0 * U @ cost.R + mu_emp[:, 1:] @ Be
     # v_i = H_UU(θ)^{-1} λ_i by one LQ solve with the same Riccati factor
     V, Xi = solve_affine_lq(factor, np.zeros_like(scenarios.x0), w=None, r=-0.5 * lam)
-    # ∇_θ φ_i with φ_i(θ) = ∇_U J(x0_i, U_i^*; θ, W̄) · v_i at fixed (U_i^*, v_i)
-    dA_phi, dB_phi = input_gradient_sensitivity(A, X, U, Xi, V, cost, alpha=alpha)
+    # ∇_θ φ_i with φ_i(θ) = ∇_U J(x0_i, U_i^*; θ, W̄ + d(θ)) · v_i at fixed (U_i^*, v_i); φ_i depends on
+    # θ through (A, B) and through d(θ), whose sensitivity is the costate β of Ξ
+    dA_phi, dB_phi, beta = input_gradient_sensitivity(A, X, U, Xi, V, cost, alpha=alpha)
     # ∇ mean_i F_i(U_i^*(θ), θ_emp) = mean_i (DU_i^*)^T λ_i = -mean_i ∇_θ φ_i
     N = scenarios.count
-    return emp_cost, -dA_phi / N, -dB_phi / N
+    return emp_cost, -(model.chain_gradient(dA_phi, dB_phi) / N + _drift_gradient(model, beta, N))
 
 
 def regret_objective(
@@ -296,8 +334,8 @@ def regret_objective(
     """
     A, B = model.matrices(theta)
     factor = riccati_factor(A, B, cost, scenarios.horizon)
-    U, X = solve_affine_lq(factor, scenarios.x0, w=scenarios.w_bar)
-    emp_cost, dA, dB = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost)
+    U, X = solve_affine_lq(factor, scenarios.x0, w=planning_disturbance(model, A, B, scenarios))
+    emp_cost, grad_emp = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost)
     Ae, Be = model.matrices(theta_emp)
     best = scenarios.fixed_term(
         "regret floor",
@@ -307,7 +345,7 @@ def regret_objective(
     diff = theta - theta0
     return SurrogateEvaluation(
         value=emp_cost - best + rho * float(diff @ diff),
-        gradient=model.chain_gradient(dA, dB) + 2.0 * rho * diff,
+        gradient=grad_emp + 2.0 * rho * diff,
         self_cost=best,
         emp_cost=emp_cost,
     )

@@ -9,7 +9,7 @@ import scipy.linalg
 
 from .errors import DataError
 from .lq import QuadraticCost
-from .surrogates import ScenarioSet, scenario_optimal_control
+from .surrogates import ScenarioSet, planning_disturbance, scenario_optimal_control
 from .systems.base import AffineParametricModel
 
 __all__ = [
@@ -119,7 +119,10 @@ def prediction_mse(model: AffineParametricModel, theta: np.ndarray, X: np.ndarra
 
 
 def residuals(model: AffineParametricModel, theta0: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-    """Eq. (dist_est): ``w_{t,i} = x_{t+1,i} - f(x_{t,i}, u_{t,i}; θ0)``, shape (N, T, n)."""
+    """Eq. (dist_est): ``w_{t,i} = x_{t+1,i} - f(x_{t,i}, u_{t,i}; θ0)``, shape (N, T, n).
+
+    For a tracking model f includes the reference propagation term d_t(θ0).
+    """
     return X[:, 1:] - model.predict(theta0, X, U)
 
 
@@ -133,12 +136,14 @@ def counterfactual_rollout(
     X_hat : (N, T+1, n) counterfactual states; U_star : (N, T, m) the optimized inputs.
     """
     A, B = model.matrices(theta0)
-    U_star, _ = scenario_optimal_control(A, B, cost, scenarios.w_bar, scenarios.x0)
+    U_star, _ = scenario_optimal_control(A, B, cost, planning_disturbance(model, A, B, scenarios), scenarios.x0)
     N, T, n = scenarios.W.shape
+    drift = model.drift(A, B, T)
+    W = scenarios.W if drift is None else scenarios.W + drift  # the model's own reference propagation term
     X_hat = np.empty((N, T + 1, n))
     X_hat[:, 0] = scenarios.x0
     for t in range(T):
-        X_hat[:, t + 1] = X_hat[:, t] @ A.T + U_star[:, t] @ B.T + scenarios.W[:, t]
+        X_hat[:, t + 1] = X_hat[:, t] @ A.T + U_star[:, t] @ B.T + W[:, t]
     return X_hat, U_star
 
 
@@ -165,7 +170,7 @@ def empirical_evaluation_parameter(
 
     The counterfactual states satisfy ``x̂_{t+1} = f(x̂_t, u_t^*; θ_ref) + w_t``
     exactly, so θ_ref fits them with zero residual and θ_emp equals θ_ref up
-    to rounding whenever the regressors have full rank (DESIGN §4.1). This
+    to rounding whenever the regressors have full rank (docs/design.md §4.1). This
     function computes it anyway and reports the distance.
     """
     X_hat, U_star = counterfactual_rollout(model, theta_ref, scenarios, cost)

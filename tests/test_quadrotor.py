@@ -145,22 +145,39 @@ def test_nominal_theta_is_admissible():
 
 
 def test_preview_change_of_coordinates_leaves_the_prediction_unchanged():
+    # the preview moves the wind estimate into the feedforward; the model's prediction of the plant's
+    # next state must not depend on that change of coordinates, except through the thrust's
+    # linearization point: the model measures thrust along the reference's tilt (its vertical
+    # share T cos φ cos ϑ), and the shifted reference tilts a little differently
     task = build_task(load_config(SMOKE_QUAD))
     A, B = task.model.matrices(task.theta_nominal)
     N = task.mpc_horizon
+    p = task.plant.params
+    d = task.model.drift(A, B, task.horizon + N)
     rng = np.random.default_rng(4)
     e = 0.05 * np.ones(8)
     du = np.array([0.01, -0.02, 0.3])
+    vertical_rows = [2, 5]
+    other_rows = [0, 1, 3, 4, 6, 7]
     for t in (0, 40, task.horizon - N):
         w = 0.003 * rng.normal(size=(2, N + 1, 8))  # two runs, each its own disturbance estimate
         r_w, u_w, preview = task.shifted_references(A, B, w, t)
+        acc = task.reference.acceleration[t : t + N + 1]
+        _, _, thrust = feedforward_from_acceleration(acc, p.mass_kg, gravity_m_s2=p.gravity_m_s2)
+        spent = thrust - (acc[:, 2] + p.gravity_m_s2) * p.mass_kg  # T (1 − cos φ cos ϑ): thrust spent on tilting
         for run in range(2):
+            _, _, thrust_w = feedforward_from_acceleration(
+                acc, p.mass_kg, w[run, :, 3:6] / p.dt_s, gravity_m_s2=p.gravity_m_s2
+            )
+            spent_w = thrust_w - (acc[:, 2] - w[run, :, 5] / p.dt_s + p.gravity_m_s2) * p.mass_kg
             for k in (0, N - 1):
-                plain = A @ e + B @ du + w[run, k]  # next error in nominal coordinates
+                plain = A @ e + B @ du + d[t + k] + w[run, k]  # next error in nominal coordinates
                 e_w = e - (r_w[run, k] - task.r[t + k])
                 du_w = du - (u_w[run, k] - task.u_ff[t + k])
-                shifted = A @ e_w + B @ du_w + preview[run, k]
-                np.testing.assert_allclose(shifted + (r_w[run, k + 1] - task.r[t + k + 1]), plain, atol=1e-12)
+                shifted = A @ e_w + B @ du_w + preview[run, k] + (r_w[run, k + 1] - task.r[t + k + 1])
+                np.testing.assert_allclose(shifted[other_rows], plain[other_rows], atol=1e-12)
+                moved = B[vertical_rows, 2] * (spent[k] - spent_w[k])
+                np.testing.assert_allclose(shifted[vertical_rows] - plain[vertical_rows], moved, atol=1e-12)
 
 
 def test_mpc_closed_loop_respects_the_plant_bounds():
@@ -245,3 +262,36 @@ def test_bad_quadrotor_config_through_the_cli_writes_nothing(tmp_path, raw_quad)
     assert result.exit_code == 2
     assert "system.wind.phase_rad" in result.stderr and "Traceback" not in result.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_metrics_name_the_qp_solver_and_count_the_exact_steps(tmp_path):
+    import json
+
+    import clarabel
+
+    args = ["--config", str(SMOKE_QUAD), "--seed", "0", "--workdir", str(tmp_path / "run"), "--quiet"]
+    runner = CliRunner()
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert runner.invoke(app, [stage, *args]).exit_code == 0
+    assert runner.invoke(app, ["evaluate", *args, "--method", "tpc"]).exit_code == 0
+    metrics = json.loads((tmp_path / "run" / "evaluate" / "tpc" / "metrics.json").read_text())
+    assert metrics["qp_solver"] == f"clarabel {clarabel.__version__}"
+    assert metrics["unconstrained_steps"] == metrics["solver_statuses"].get("Unconstrained", 0) > 0
+    assert metrics["qp_solves"] == sum(metrics["solver_statuses"].values())
+
+
+def test_refine_can_start_from_the_physics_prior(tmp_path, raw_quad):
+    raw_quad["refine"]["start"] = "nominal"
+    path = tmp_path / "q.yaml"
+    path.write_text(yaml.safe_dump(raw_quad))
+    args = ["--config", str(path), "--seed", "0", "--workdir", str(tmp_path / "run"), "--quiet"]
+    runner = CliRunner()
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert runner.invoke(app, [stage, *args]).exit_code == 0
+    result = runner.invoke(app, ["refine", *args, "--method", "plan-only", "--method", "cw-reg"])
+    assert result.exit_code == 0, result.stderr
+    nominal = build_task(parse_config(raw_quad)).theta_nominal
+    for method in ("plan-only", "cw-reg"):
+        trace = pd.read_parquet(tmp_path / "run" / "refine" / method / "trace.parquet")
+        start = trace.loc[trace["iter"] == 0, [f"theta{k}" for k in range(16)]].to_numpy()[0]
+        np.testing.assert_allclose(start, nominal, rtol=1e-12)  # θ_nominal lies in the committed Θ

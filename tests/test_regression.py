@@ -43,9 +43,22 @@ def run_seeds(experiment: str, seeds: str, tmp_path) -> pd.DataFrame:
     return pd.read_csv(out / "per_seed.csv")
 
 
-def compare(fresh: pd.DataFrame, stored: pd.DataFrame, seeds: list[int], skip: set[str] = frozenset()) -> None:
-    stored = stored[stored.seed.isin(seeds) & ~stored.method.isin(skip)].reset_index(drop=True)
-    fresh = fresh[~fresh.method.isin(skip)].reset_index(drop=True)
+#: Since the quadrotor identification issue a plain controller name plans with no disturbance model; the
+#: linear closed loops of the reference below planned with W̄. Their closed-loop metrics changed by that
+#: design choice, not by the numerics; V, the prediction error and the flights are compared as before.
+CLOSED_LOOP_METRICS = {"cl_cost", "rmse", "control_effort"}
+
+
+def compare(
+    fresh: pd.DataFrame,
+    stored: pd.DataFrame,
+    seeds: list[int],
+    skip: set[str] = frozenset(),
+    skip_metrics: set[str] = frozenset(),
+) -> None:
+    stored = stored[stored.seed.isin(seeds) & ~stored.method.isin(skip) & ~stored.metric.isin(skip_metrics)]
+    fresh = fresh[~fresh.method.isin(skip) & ~fresh.metric.isin(skip_metrics)]
+    stored, fresh = stored.reset_index(drop=True), fresh.reset_index(drop=True)
     pd.testing.assert_frame_equal(fresh, stored, rtol=RTOL, check_exact=False)
 
 
@@ -66,7 +79,7 @@ def test_seed0_matches_the_results_from_before_the_compiled_kernels(seed0_run):
     experiment, fresh = seed0_run
     before = pd.read_csv(ROOT / "tests" / "reference" / f"{experiment}-seed0-before-compiled-kernels.csv")
     assert set(before.method) - ROUNDING_SENSITIVE <= set(fresh.method)
-    compare(fresh, before, [0], skip=ROUNDING_SENSITIVE)
+    compare(fresh, before, [0], skip=ROUNDING_SENSITIVE, skip_metrics=CLOSED_LOOP_METRICS)
 
 
 @pytest.mark.slow

@@ -136,7 +136,7 @@ class Trajectories:
 
 
 def trajectories_frame(X: np.ndarray, U: np.ndarray, is_train: np.ndarray, R: np.ndarray | None = None) -> pd.DataFrame:
-    """Long format of DESIGN §3: one row per (traj, t); u is NaN on the last step; r only for tracking tasks."""
+    """Long format of docs/design.md §3: one row per (traj, t); u is NaN on the last step; r only for tracking tasks."""
     N, T1, n = X.shape
     m = U.shape[2]
     Upad = np.concatenate([U, np.full((N, 1, m), np.nan)], axis=1)

@@ -17,8 +17,9 @@ from ..config import split_method
 from ..errors import SolverError
 from ..lq import QuadraticCost
 from ..metrics import closed_loop_metrics
+from ..mpc import QP_SOLVER, UNCONSTRAINED
 from ..progress import Progress
-from ..sysid import prediction_mse
+from ..sysid import prediction_mse, residuals
 from .common import RunContext, deployment_scenarios, load_model, load_scenarios, load_theta, load_trajectories
 
 
@@ -27,6 +28,8 @@ def method_model(ctx: RunContext, method: str):
     base, _ = split_method(method)
     if base == "oracle":
         return ctx.task.theta_true, None, []
+    if base == "nominal":
+        return ctx.task.theta_nominal, None, []
     if base == "tpc":
         return load_theta(ctx, ctx.model_path, "identify"), None, [ctx.model_path]
     path = ctx.refined_model_path(base)
@@ -60,7 +63,7 @@ def _flights(cfg, method: str) -> int:
     from ..config import ONPOLICY_METHODS
 
     base = split_method(method)[0]
-    if base == "oracle":
+    if base in ("oracle", "nominal"):
         return 0
     extra = cfg.refine.onpolicy.flights_per_update * cfg.refine.n_updates if base in ONPOLICY_METHODS else 0
     return cfg.n_train + extra
@@ -95,6 +98,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     scenarios, _, _ = load_scenarios(ctx)
     deploy = deployment_scenarios(ctx)
     X_te, U_te = task.model_coordinates(*data.split("test"))
+    X_tr, U_tr = task.model_coordinates(*data.split("train"))
     cases = task.closed_loop_cases(data.split("test")[0], deploy)
     w_bar = scenarios.w_bar
     bounds = cfg.input_bounds()
@@ -108,6 +112,9 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             started = time.perf_counter()
             theta, ctrl, _ = sources[method]
             mode = cfg.disturbance_mode(method)
+            # a preview is the mean training residual of the controller's own model, eq. (dist_est) with
+            # its θ (for θ_TPC exactly the scenarios' W̄); V keeps Definition 1's W̄ of θ_TPC for every model
+            preview = residuals(task.model, theta, X_tr, U_tr).mean(axis=0) if mode.startswith("preview") else w_bar
             metrics = {
                 "method": method,
                 "disturbance_mode": mode,
@@ -125,7 +132,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                         theta,
                         cases,
                         mode=mode,
-                        w_bar=w_bar,
+                        w_bar=preview,
                         controller_cost=ctrl,
                         condition=None if condition.is_nominal else condition,
                     )
@@ -151,6 +158,8 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 solver_failure_policy=cfg.evaluate.closed_loop.on_solver_failure,
                 solver_failure_records=failures[:50],
                 qp_solves=int(sum(statuses.values())),
+                qp_solver=QP_SOLVER,
+                unconstrained_steps=int(statuses.get(UNCONSTRAINED, 0)),
                 qp_solve_time_s=solve_time,
                 n_closed_loop_runs=len(cases),
                 mpc_horizon=cfg.evaluate.closed_loop.horizon,

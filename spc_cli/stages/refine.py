@@ -11,7 +11,7 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_manifest, write_npz, write_parquet
-from ..config import ONPOLICY_METHODS, base_method
+from ..config import ONPOLICY_METHODS, base_method, resolve_box
 from ..diffctrl import controller_cost, diffctrl_loss
 from ..errors import NumericalError
 from ..progress import Progress
@@ -36,22 +36,34 @@ from .common import RunContext, deployment_scenarios, load_scenarios, load_traje
 
 
 def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
-    """Θ from the config, intersected with the model's physically admissible range."""
+    """Θ: the config box (around θ_TPC or θ_nominal) intersected with the model's admissible range.
+
+    A box that leaves some parameter no admissible value is a ConfigError naming ``refine.box``.
+    """
     spec = ctx.config.refine.box
-    if spec.radius is not None:
-        lo, hi = theta0 - spec.radius, theta0 + spec.radius
-    elif spec.relative is not None:
-        half = spec.relative * np.abs(theta0)
-        lo, hi = theta0 - half, theta0 + half
-    else:
-        lo, hi = np.array(spec.lower, dtype=float), np.array(spec.upper, dtype=float)
-    adm_lo, adm_hi = ctx.task.model.admissible_range()
-    lo, hi = np.maximum(lo, adm_lo), np.minimum(hi, adm_hi)
-    # where the config box misses the admissible range entirely, Θ is the admissible value nearest θ_TPC
-    empty = lo > hi
-    nearest = np.clip(theta0, adm_lo, adm_hi)
-    lo, hi = np.where(empty, nearest, lo), np.where(empty, nearest, hi)
+    model = ctx.task.model
+    center = ctx.task.theta_nominal if spec.center == "nominal" else theta0
+    lo, hi = resolve_box(spec, center, *model.admissible_range(), str(ctx.config_path), model.names)
     return Box(lo, hi)
+
+
+def _box_membership(ctx: RunContext, box: Box, theta0: np.ndarray) -> dict:
+    """Which entries of θ_TPC and of θ_nominal (where the system has one) lie outside Θ, by name ("" = none)."""
+    names = np.array(ctx.task.model.names)
+
+    def outside(theta):
+        return ",".join(names[(theta < box.lower) | (theta > box.upper)])
+
+    nominal = ctx.task.theta_nominal
+    return {
+        "tpc_outside_theta": outside(theta0),
+        "nominal_outside_theta": None if nominal is None else outside(nominal),
+    }
+
+
+def refine_start(ctx: RunContext, theta0: np.ndarray) -> np.ndarray:
+    """θ^(0) of every refine method: θ_TPC, or the physics prior (``refine.start: nominal``)."""
+    return ctx.task.theta_nominal.copy() if ctx.config.refine.start == "nominal" else theta0
 
 
 class OnPolicyData:
@@ -108,7 +120,9 @@ class MethodSetup:
 
 
 def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> MethodSetup:
+    """The objective, start and box of one method; θ0 is θ_TPC (CW-Reg's scales, DiffCtrl's world model)."""
     cfg, task = ctx.config, ctx.task
+    start = refine_start(ctx, theta0)
     model, cost = task.model, task.cost
     p = model.n_params
 
@@ -117,9 +131,9 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
 
     base = base_method(method)
     if base == "plan-only":
-        return MethodSetup(lambda th, _emp: plan_only_objective(model, th, scenarios, cost), theta0, box, theta_only)
+        return MethodSetup(lambda th, _emp: plan_only_objective(model, th, scenarios, cost), start, box, theta_only)
     if base in ("f-spc", "u-spc"):
-        setup = MethodSetup(lambda th, emp: spc_surrogate(model, th, emp, scenarios, cost), theta0, box, theta_only)
+        setup = MethodSetup(lambda th, emp: spc_surrogate(model, th, emp, scenarios, cost), start, box, theta_only)
         if base == "u-spc":
 
             def update(th):
@@ -147,7 +161,7 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
             emp, state["scenarios"] = pool.refit()
             return emp, float(np.linalg.norm(emp - th))
 
-        return MethodSetup(objective, theta0, box, theta_only, update, cfg.refine.tau, pool)
+        return MethodSetup(objective, start, box, theta_only, update, cfg.refine.tau, pool)
     if base == "cw-reg":
         lam = cfg.refine.cw_reg.lam if method == "cw-reg" else float(method.split("@", 1)[1])
         pred = PredictionLoss.from_data(model, E_tr, U_tr)
@@ -157,14 +171,14 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
         def objective(th, _emp):
             return cw_reg_objective(model, th, scenarios, cost, pred, lam, scale_pred, scale_ctrl)
 
-        return MethodSetup(objective, theta0, box, theta_only)
+        return MethodSetup(objective, start, box, theta_only)
     # diffctrl: θ plus log diag(Q), log diag(R), starting from the task weights
     windows = task.diffctrl_windows(
-        E_tr, scenarios.W, scenarios.w_bar, cfg.refine.diffctrl.window_stride, cfg.uses_preview("diffctrl")
+        E_tr, scenarios.W, scenarios.w_bar, cfg.refine.diffctrl.window_stride, cfg.refine.diffctrl.disturbance
     )
     log_w = np.log(np.concatenate([np.diag(cost.Q), np.diag(cost.R)]))
     radius = cfg.refine.diffctrl.log_weight_radius
-    start = np.concatenate([theta0, log_w])
+    start = np.concatenate([start, log_w])
     full_box = Box(np.concatenate([box.lower, log_w - radius]), np.concatenate([box.upper, log_w + radius]))
     n = model.state_dim
 
@@ -185,7 +199,8 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
     """
     cfg = ctx.config
     pool = OnPolicyData(ctx, "iter-ls", E_tr, U_tr, cfg.refine.onpolicy.flights_per_update)
-    theta, thetas, rows = theta0.copy(), [theta0.copy()], []
+    start = refine_start(ctx, theta0)
+    theta, thetas, rows = start.copy(), [start.copy()], []
     for j in range(cfg.refine.n_updates + 1):
         if j > 0:
             pool.fly(theta)
@@ -222,7 +237,7 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
         "surrogate_decrease": float(frame.loss.iloc[0] - frame.loss.iloc[-1]),
         "surrogate_still_falling": False,
         "boundary_fraction_final": 0.0,
-        "theta_displacement": float(np.linalg.norm(theta - theta0)),
+        "theta_displacement": float(np.linalg.norm(theta - start)),
     }
     if V is not None:
         diag.update(
@@ -334,6 +349,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             cache["data"] = task.model_coordinates(*data.split("train"))
         return cache["data"]
 
+    membership = _box_membership(ctx, box, theta0)
     results = {}
     # Many small (n+m)-sized solves per iteration: multithreaded BLAS on 2 cores only adds
     # synchronisation overhead (measured 15-50x slower), so pin it to one thread here.
@@ -349,6 +365,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 diag["spread_share_initial"] = np.nan
                 diag["theta_relative_change"] = float(np.linalg.norm(theta_ls - theta0) / np.linalg.norm(theta0))
                 diag["n_plant_flights"] = pool.flights
+                diag.update(membership)
                 results[method] = (theta_ls, None, frame, diag, time.perf_counter() - started, pool)
                 ctx.log(f"refine {method}: {pool.flights} flights, ‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}")
                 continue
@@ -411,19 +428,21 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             updates = frame.loc[frame["theta_emp_updated"], "theta_emp_distance"]
             diag["theta_emp_update_distance_max"] = float(updates.max()) if len(updates) else None
             theta_final, ctrl_final = setup.split(res.theta)
-            # share of the self-evaluation F that is the input-independent spread term c(A) (DESIGN §4.2)
+            # share of the self-evaluation F that is the input-independent spread term c(A) (docs/design.md §4.2)
             for label, th in (("initial", theta0), ("final", theta_final)):
                 c, _ = disturbance_spread_cost(model.matrices(th)[0], scenarios.deviations, cost)
                 self_cost = plan_only_objective(model, th, scenarios, cost).value
                 diag[f"spread_share_{label}"] = c / self_cost
-            # θ_TPC outside Θ (physically inadmissible): refine starts from its projection
-            diag["theta0_projection_distance"] = float(np.linalg.norm(box.project(theta0) - theta0))
+            # a start outside Θ (e.g. a physically inadmissible θ_TPC): refine starts from its projection
+            start = refine_start(ctx, theta0)
+            diag["theta0_projection_distance"] = float(np.linalg.norm(box.project(start) - start))
             diag["theta_relative_change"] = float(np.linalg.norm(theta_final - theta0) / np.linalg.norm(theta0))
             pool = setup.onpolicy
             n_train = training_data()[0].shape[0] if pool is not None else None
             if pool is not None:  # cumulative plant flights behind each iterate
                 frame["flights"] = n_train + pool.budget * np.cumsum(frame["theta_emp_updated"].to_numpy())
                 diag["n_plant_flights"] = pool.flights
+            diag.update(membership)
             results[method] = (theta_final, ctrl_final, frame, diag, time.perf_counter() - started, pool)
             ctx.log(
                 f"refine {method}: L̃ {diag['surrogate_initial']:.4g} -> {diag['surrogate_final']:.4g}, "

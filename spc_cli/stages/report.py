@@ -1,6 +1,6 @@
 """Stage report: every seed's evaluate/ and refine/ artifacts -> reports/<experiment>/.
 
-Writes results.csv (DESIGN §3 contract), per_seed.csv, diagnostics.csv,
+Writes results.csv (docs/design.md §3 contract), per_seed.csv, diagnostics.csv,
 results.md and figures/*.png, and refreshes reports/index.md.
 """
 
@@ -17,9 +17,9 @@ import pandas as pd
 
 from .. import report as rp
 from ..artifacts import atomic_write_bytes, read_manifest, read_parquet, require_artifact
-from ..config import REFINE_METHODS, ExperimentConfig
+from ..config import REFINE_METHODS, ExperimentConfig, base_method
 from ..errors import ArtifactError
-from .common import RunContext
+from .common import RunContext, load_theta
 
 METRICS = [
     "deployment_cost",
@@ -50,6 +50,7 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
     metric_names = METRICS if has_truth else TRACKING_METRICS
     rollouts: dict[str, list[pd.DataFrame]] = {}
     thetas: dict[str, np.ndarray] = {}
+    residual_rows: dict[int, list[float] | None] = {}
     for seed in seeds:
         ctx = RunContext.create(cfg, config_path, seed, data_root / cfg.experiment / f"seed-{seed}")
         metrics = {}
@@ -78,10 +79,11 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
                 require_artifact(path, ctx.hash, ctx.command("evaluate"))
                 frame = read_parquet(path, ["run", "t", "x0", "x1", "x2", "r0", "r1", "r2"])
                 rollouts[method] = [g for _, g in frame.groupby("run", sort=True)]
-            thetas["tpc"] = np.load(ctx.model_path)["theta"]
+            thetas["tpc"] = load_theta(ctx, ctx.model_path, "identify")
             for method in cfg.refine.methods:
-                thetas[method] = np.load(ctx.refined_model_path(method))["theta"]
+                thetas[method] = load_theta(ctx, ctx.refined_model_path(method), "refine")
         scen = read_manifest(ctx.scenarios_path.parent)
+        residual_rows[seed] = scen.get("mean_residual_max_by_row")
         for method in cfg.refine.methods:
             tpath = ctx.trace_path(method)
             require_artifact(tpath, ctx.hash, ctx.command("refine"))
@@ -100,11 +102,21 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
                     **d,
                 }
             )
-    return pd.DataFrame(rows), pd.DataFrame(diag_rows), traces, rollouts, thetas
+    return pd.DataFrame(rows), pd.DataFrame(diag_rows), traces, rollouts, thetas, residual_rows
 
 
 #: controllers drawn in the trajectory figures (the rest are in the tables)
-FIGURE_METHODS = ("tpc", "cw-reg", "diffctrl", "f-spc", "u-spc", "tpc+preview", "tpc+dob")
+FIGURE_METHODS = (
+    "tpc",
+    "nominal",
+    "cw-reg",
+    "diffctrl",
+    "f-spc+preview",
+    "u-spc+preview",
+    "tpc+preview",
+    "tpc+dob",
+    "nominal+dob",
+)
 
 
 def _evaluated(cfg: ExperimentConfig) -> list[str]:
@@ -138,7 +150,7 @@ def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
         visible_seeds = probed.seed[(changes > VISIBLE_CHANGE).to_numpy()].astype(int).tolist()
         visible = len(visible_seeds)
         text = (
-            f"**{rp.METHOD_LABELS.get(method, method)} rounding probe**: on {len(probed)}/{len(dm)} seeds the step "
+            f"**{rp.method_label(method)} rounding probe**: on {len(probed)}/{len(dm)} seeds the step "
             f"exceeded the stability limit on the path (η·L_path > {ROUNDING_PROBE_TRIGGER:g}, up to "
             f"{probed.eta_times_path_lipschitz.max():.2g}), so the method was rerun from its start and θ_emp perturbed "
             f"by {ROUNDING_PROBE_SIZE:g} (relative). The final parameters moved by a median of {dtheta.median():.1e} "
@@ -174,7 +186,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
         verdict = "lower" if rel < 1 else "higher"
         worse_seeds = len(seeds) - better
         if rel > 1:
-            who = "SPC" if method in ("f-spc", "u-spc", "u-spc-onpolicy", "r-spc") else rp.METHOD_LABELS[method]
+            who = "SPC" if method in ("f-spc", "u-spc", "u-spc-onpolicy", "r-spc") else rp.method_label(method)
             tail = (
                 f" {who} made V worse here."
                 if worse_seeds > len(seeds) / 2
@@ -183,7 +195,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
         else:
             tail = ""
         out.append(
-            f"**{rp.METHOD_LABELS[method]}**: V is {abs(rel - 1):.1%} {verdict} than TPC on average "
+            f"**{rp.method_label(method)}**: V is {abs(rel - 1):.1%} {verdict} than TPC on average "
             f"(V/V_TPC = {rel:.3f}); V fell below TPC's on {better}/{len(seeds)} seeds." + tail
         )
     if "oracle" in V:
@@ -196,7 +208,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
     share = diag[diag.method == cfg.refine.methods[0]].spread_share_initial
     out.append(
         f"At θ_TPC, {share.mean():.0%} of the self-evaluation mean_i F_i(U_i*, θ) is c(A), the open-loop spread of the "
-        "residual deviations W_j − W̄ through the model's A (DESIGN §4.2): it does not depend on the inputs, so its "
+        "residual deviations W_j − W̄ through the model's A (docs/design.md §4.2): it does not depend on the inputs, so its "
         "gradient pulls A (towards open-loop contraction) whatever the controls do."
     )
     out.append(
@@ -208,7 +220,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
         dm = diag[diag.method == method]
         neg = int((dm.surrogate_final < 0).sum())
         out.append(
-            f"**{rp.METHOD_LABELS[method]} diagnostics**: surrogate still falling at K={cfg.refine.iterations} on "
+            f"**{rp.method_label(method)} diagnostics**: surrogate still falling at K={cfg.refine.iterations} on "
             f"{_count(dm.surrogate_still_falling)} seeds; final box-boundary fraction "
             f"{dm.boundary_fraction_final.mean():.0%}; L̃ ended below zero (so it cannot be a cost bound) on "
             f"{neg}/{len(dm)}; Theorem 1 bound held on "
@@ -226,25 +238,50 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
     return out
 
 
-def _methods_section(cfg: ExperimentConfig) -> list[str]:
+def _box_text(cfg: ExperimentConfig) -> str:
     box = cfg.refine.box
+    center = "θ_nominal" if box.center == "nominal" else "θ_TPC"
     if box.radius is not None:
-        box_text = f"θ_TPC ± {box.radius} in every entry"
+        text = f"{center} ± {box.radius} in every entry"
     elif box.relative is not None:
-        box_text = f"θ_TPC ± {box.relative:g}·|θ_TPC| entry by entry"
+        text = f"{center} ± {box.relative:g}·|{center}| entry by entry"
     else:
-        box_text = "explicit bounds"
+        text = "explicit bounds"
+    return text + (", intersected with each parameter's physically admissible range" if cfg.has_prior else "")
+
+
+def _treatment_text(cfg: ExperimentConfig) -> str:
+    """How the evaluated controllers treat the disturbance, from their names."""
+    tracking = cfg.system.kind == "quadrotor"
+    rows = "its wind rows (the velocities)" if tracking else "every row (the disturbance enters every state)"
+    return (
+        "A controller's name is its model plus its disturbance treatment: a plain name plans with no disturbance "
+        f"model; **+preview** with the time-aligned mean training residual W̄ in {rows}"
+        + (
+            ", moved into the feedforward tilt and thrust; **+preview (all rows)** (`+preview-full`) with all 8 rows "
+            "of W̄"
+            if tracking
+            else ""
+        )
+        + f"; **+DOB** with an online disturbance observer (offset-free MPC: the mean of the last "
+        f"{cfg.evaluate.dob_window} one-step residuals, held over the horizon"
+        + (", with the same feedforward correction" if tracking else "")
+        + ")."
+    )
+
+
+def _methods_section(cfg: ExperimentConfig) -> list[str]:
     step_text = (
         f"1/L̂_∇, L̂_∇ the largest of {cfg.refine.lipschitz_samples} random gradient secants in Θ"
         if cfg.refine.step_size is None
         else str(cfg.refine.step_size)
     )
-    preview = [rp.METHOD_LABELS.get(m, m) for m in cfg.evaluate.methods if cfg.uses_preview(m)]
+    start = "θ_nominal (the physics prior)" if cfg.refine.start == "nominal" else "θ_TPC"
     lines = [
         "## Methods",
         "",
         "- **TPC**: θ_TPC, least squares on the training trajectories, eq. (init).",
-        f"- **F-SPC**: Algorithm 1 from θ_TPC, K = {cfg.refine.iterations}, projected gradient on Θ, θ_emp of "
+        f"- **F-SPC**: Algorithm 1 from {start}, K = {cfg.refine.iterations}, projected gradient on Θ, θ_emp of "
         "eq. (emp_init_revised) held fixed.",
         f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} iterations θ_emp is recomputed by eq. "
         "(emp_init_revised) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of U*(θ^(k)) "
@@ -260,30 +297,34 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
             "Same projected-gradient machinery and Θ."
         )
     if "diffctrl" in cfg.refine.methods:
+        plans = {"none": "no disturbance model", "preview": "the +preview rows of W̄", "preview-full": "all rows of W̄"}
         lines.append(
             "- **DiffCtrl** (Amos et al., 2018): learns θ and log diag(Q), log diag(R) (within "
             f"±{cfg.refine.diffctrl.log_weight_radius:g} of the task weights' logs) by back-propagating through the "
             "MPC layer the loss mean_s J_task(x_{0,s}, U_s*(θ, Q, R); θ_TPC, W_s): each window s starts at a recorded "
-            "state of a training trajectory, U_s* is the controller's QP solution there (input bounds included), and "
-            "the plan is scored with the task weights under θ_TPC driven by that window's recorded residuals W_s (the "
-            "data SPC uses, no more). Gradients by implicit differentiation of the QP's KKT conditions at the solution "
-            "with the active bounds held. Its controller keeps the learned weights at evaluation."
+            "state of a training trajectory, U_s* is the controller's QP solution there (input bounds included; it "
+            f"plans with {plans[cfg.refine.diffctrl.disturbance]}), and the plan is scored with the task weights under "
+            "θ_TPC driven by that window's recorded residuals W_s (the data SPC uses, no more). Gradients by implicit "
+            "differentiation of the QP's KKT conditions at the solution with the active bounds held. Its controller "
+            "keeps the learned weights at evaluation."
         )
-    variants = [m for m in cfg.evaluate.methods if m not in rp.TABLE_I_METHODS and m not in ("plan-only", "oracle")]
-    if variants:
+    if any(base_method(m) == "nominal" for m in cfg.evaluate.methods):
         lines.append(
-            "- Ablations: **TPC+preview** is θ_TPC with exactly the preview and feedforward F-SPC and U-SPC get; "
-            "**… (no preview)** is the refined θ without it; **TPC+DOB** is θ_TPC with an online disturbance observer "
-            f"(offset-free MPC: the mean of the last {cfg.evaluate.dob_window} one-step residuals, held over the "
-            "horizon, with the same feedforward correction), which needs no memorized wind."
+            "- **nominal** (a reference, not a method): the physics prior θ_nominal, the hover linearization of the "
+            "drag-free plant with the configured mass, gravity and attitude lag (the exact zero-order hold "
+            "exp(−dt/τ) of the lag). It uses knowledge of the physics that the identified methods are not given."
         )
     if "oracle" in cfg.evaluate.methods:
-        lines.append("- **oracle**: θ_true, with the same scenarios W̄.")
-    lines += [
-        f"- Θ: {box_text}; η: {step_text}.",
-        f"- MPC preview of the time-aligned mean training residual W̄: {', '.join(preview) or 'none'}.",
-        "",
-    ]
+        lines.append("- **oracle** (a reference): θ_true, with the same scenarios W̄.")
+    lines += [f"- {_treatment_text(cfg)}", f"- Θ: {_box_text(cfg)}; η: {step_text}.", ""]
+    if cfg.system.kind == "quadrotor":
+        lines += [
+            "The error model is e⁺ = A(θ)e + B(θ)δu + d_t(θ) with the reference propagation term "
+            "d_t(θ) = A(θ)r_t + B(θ)ū_t − r_{t+1} (`docs/design.md` §4, item 5): least squares, the surrogates and "
+            "their gradients, DiffCtrl and the MPC all carry it. The feedforward tilt commands invert the attitude "
+            "lag of the prior, so d_t(θ_nominal) is zero in the attitude rows.",
+            "",
+        ]
     return lines
 
 
@@ -297,7 +338,7 @@ def run(
 ) -> dict:
     started = time.perf_counter()
     out = Path(out) if out is not None else Path("reports") / cfg.experiment
-    per_seed, diag, traces, rollouts, thetas = _collect(cfg, Path(config_path), seeds, Path(data_root))
+    per_seed, diag, traces, rollouts, thetas, residual_rows = _collect(cfg, Path(config_path), seeds, Path(data_root))
     results = rp.aggregate(per_seed)
     figs = out / "figures"
 
@@ -322,7 +363,7 @@ def run(
     if cfg.system.kind != "quadrotor":
         body = _linear_sections(cfg, results, per_seed, diag, traces, figs)
     else:
-        body = _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs)
+        body = _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, residual_rows, figs)
     atomic_write_bytes(out / "results.md", "\n".join(header + body).encode())
     _write_index(out.parent)
     if not quiet:
@@ -339,7 +380,7 @@ def _diagnostics_table(diag: pd.DataFrame, cols: list[str]) -> list[str]:
     mean = diag.groupby("method", sort=False)[cols].mean()
     lines = ["| method | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for method, row in mean.iterrows():
-        lines.append(f"| {rp.METHOD_LABELS.get(method, method)} | " + " | ".join(f"{v:.4g}" for v in row) + " |")
+        lines.append(f"| {rp.method_label(method)} | " + " | ".join(f"{v:.4g}" for v in row) + " |")
     return lines
 
 
@@ -413,12 +454,13 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         ours = _mean_of(results, method, "rmse") / _mean_of(results, "tpc", "rmse") - 1
         ours_cost = _mean_of(results, method, "cl_cost") / _mean_of(results, "tpc", "cl_cost") - 1
         line = (
-            f"**{rp.METHOD_LABELS.get(method, method)}** vs TPC: RMSE {ours:+.1%}, closed-loop cost {ours_cost:+.1%} "
+            f"**{rp.method_label(method)}** vs TPC: RMSE {ours:+.1%}, closed-loop cost {ours_cost:+.1%} "
             f"(lower RMSE on {int((rmse[method] < rmse['tpc']).sum())}/{len(seeds)} seeds)"
         )
-        if method in paper["rmse"]:
-            p_rmse = paper["rmse"][method][0] / paper["rmse"]["tpc"][0] - 1
-            p_cost = paper["cl_cost"][method][0] / paper["cl_cost"]["tpc"][0] - 1
+        column = rp.paper_column(method)
+        if column in paper["rmse"]:
+            p_rmse = paper["rmse"][column][0] / paper["rmse"]["tpc"][0] - 1
+            p_cost = paper["cl_cost"][column][0] / paper["cl_cost"]["tpc"][0] - 1
             agree = "agrees in sign" if np.sign(p_rmse) == np.sign(ours) else "disagrees in sign"
             line += f"; the paper reports RMSE {p_rmse:+.1%} and cost {p_cost:+.1%}: ours {agree}, "
             line += f"{'smaller' if abs(ours) < abs(p_rmse) else 'larger'} in size."
@@ -428,7 +470,7 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
     table = results[results.method.isin(rp.TABLE_I_METHODS)]
     best_pred = table[table.metric == "pred_mse"].sort_values("mean").method.iloc[0]
     out.append(
-        f"Lowest test one-step prediction MSE: {rp.METHOD_LABELS.get(best_pred, best_pred)}"
+        f"Lowest test one-step prediction MSE: {rp.method_label(best_pred)}"
         + (" (as in the paper, TPC predicts best)." if best_pred == "tpc" else " (the paper has TPC lowest).")
     )
     d0 = diag.drop_duplicates("seed")
@@ -442,7 +484,7 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         if method in thetas:
             moved[method] = float(np.linalg.norm(thetas[method] - thetas["tpc"]) / np.linalg.norm(thetas["tpc"]))
         out.append(
-            f"**{rp.METHOD_LABELS.get(method, method)} path**: L̃ {dm.surrogate_initial.mean():.4g} → "
+            f"**{rp.method_label(method)} path**: L̃ {dm.surrogate_initial.mean():.4g} → "
             f"{dm.surrogate_final.mean():.4g} (below zero on {int((dm.surrogate_final < 0).sum())}/{len(dm)} seeds, "
             f"still falling at K on {_count(dm.surrogate_still_falling)}); box-boundary fraction at K "
             f"{dm.boundary_fraction_final.mean():.0%}; ‖θ_K − θ_TPC‖/‖θ_TPC‖ = {moved.get(method, np.nan):.2e} "
@@ -466,10 +508,11 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
     return out
 
 
-def _attribution(cfg, results) -> list[str]:
+def _attribution(cfg, results, per_seed) -> list[str]:
     """Where the RMSE change from TPC comes from, computed from the ablation rows."""
     methods = set(cfg.evaluate.methods)
     out = []
+    rmse = per_seed[per_seed.metric == "rmse"].pivot(index="seed", columns="method", values="value")
 
     def rm(method, cond=None):
         return _mean_of(results, method, "rmse" if cond is None else f"rmse@{cond}")
@@ -477,51 +520,144 @@ def _attribution(cfg, results) -> list[str]:
     def rel(a, b, cond=None):
         return rm(a, cond) / rm(b, cond) - 1
 
-    if {"tpc", "tpc+preview"} <= methods:
-        out.append(
-            f"**The preview alone** (TPC+preview against TPC, same θ_TPC): RMSE {rel('tpc+preview', 'tpc'):+.1%}."
-        )
-    for spc in ("f-spc", "u-spc"):
-        if {spc, "tpc+preview"} <= methods:
-            line = (
-                f"**Refining θ, given the preview** ({rp.METHOD_LABELS[spc]} against TPC+preview): RMSE "
-                f"{rel(spc, 'tpc+preview'):+.1%}"
+    def seeds_lower(a, b):
+        return f"lower on {int((rmse[a] < rmse[b]).sum())}/{len(rmse)} seeds"
+
+    def compare(label, a, b):
+        if {a, b} <= methods:
+            out.append(
+                f"**{label}** ({rp.method_label(a)} against {rp.method_label(b)}): RMSE {rel(a, b):+.1%} "
+                f"({seeds_lower(a, b)})."
             )
-            if f"{spc}-nopreview" in methods:
-                line += (
-                    f"; **refining θ without the preview** ({rp.METHOD_LABELS[spc]} (no preview) against TPC): "
-                    f"{rel(spc + '-nopreview', 'tpc'):+.1%}"
-                )
-            gain = rm("tpc") - rm(spc)
+
+    compare("The wind preview alone, same θ_TPC", "tpc+preview", "tpc")
+    compare("All 8 rows of W̄ instead of the wind rows", "tpc+preview-full", "tpc+preview")
+    compare("The observer instead of no disturbance model", "tpc+dob", "tpc")
+    for spc in ("f-spc", "u-spc"):
+        with_preview = f"{spc}+preview"
+        compare(f"Refining θ by {rp.method_label(spc)}, given the preview", with_preview, "tpc+preview")
+        compare(f"Refining θ by {rp.method_label(spc)}, without a disturbance model", spc, "tpc")
+        if {with_preview, "tpc", "tpc+preview"} <= methods:
+            gain = rm("tpc") - rm(with_preview)
             if abs(gain) > 0:
-                line += f". The preview accounts for {(rm('tpc') - rm('tpc+preview')) / gain:.0%} of {rp.METHOD_LABELS[spc]}'s RMSE change."
-            out.append(line)
-    conds = [c.name for c in cfg.evaluate.conditions]
+                out.append(
+                    f"Of {rp.method_label(with_preview)}'s RMSE change against TPC ({-gain / rm('tpc'):+.1%}), the "
+                    f"preview accounts for {(rm('tpc') - rm('tpc+preview')) / gain:.0%}."
+                )
+    for treatment in ("", "+preview", "+dob"):
+        compare(
+            f"The physics prior instead of least squares{', with ' + treatment if treatment else ''}",
+            "nominal" + treatment,
+            "tpc" + treatment,
+        )
     random = next((c.name for c in cfg.evaluate.conditions if c.random_phase), None)
-    if random and "f-spc" in methods:
-        nominal_gain = -rel("f-spc", "tpc")
-        random_gain = -rel("f-spc", "tpc", random)
+    spc = "f-spc+preview"
+    if random and spc in methods:
+        nominal_gain = -rel(spc, "tpc")
+        random_gain = -rel(spc, "tpc", random)
         line = (
-            f"**With randomized gust phases** the time-aligned preview no longer matches the wind: F-SPC's RMSE "
-            f"reduction against TPC goes from {nominal_gain:+.1%} (nominal) to {random_gain:+.1%}"
+            f"**With randomized gust phases** the time-aligned preview no longer matches the wind: "
+            f"{rp.method_label(spc)}'s RMSE reduction against TPC goes from {nominal_gain:+.1%} (nominal) to "
+            f"{random_gain:+.1%}"
         )
         if nominal_gain > 0:
             line += f", so {max(random_gain, 0) / nominal_gain:.0%} of it survives"
-        if "tpc+dob" in methods:
-            cost = _mean_of(results, "tpc+dob", "cl_cost") / _mean_of(results, "tpc", "cl_cost") - 1
-            line += (
-                f". The observer (TPC+DOB, no memorized wind) changes RMSE by {rel('tpc+dob', 'tpc'):+.1%} "
-                f"nominally and {rel('tpc+dob', 'tpc', random):+.1%} with random phases, and the closed-loop cost "
-                f"by {cost:+.1%} nominally (see the per-seed spread in the ablation table)"
-            )
+        for dob in ("tpc+dob", "nominal+dob"):
+            if dob in methods:
+                line += (
+                    f". {rp.method_label(dob)} (no memorized wind) changes RMSE against TPC by {rel(dob, 'tpc'):+.1%} "
+                    f"nominally and {rel(dob, 'tpc', random):+.1%} with random phases"
+                )
         out.append(line + ".")
-    for cond in conds[1:]:
+    for cond in [c.name for c in cfg.evaluate.conditions][1:]:
         if cond == random:
             continue
         best = min((m for m in cfg.evaluate.methods), key=lambda m: rm(m, cond))
         out.append(
-            f"Wind condition **{cond}**: lowest RMSE {rp.METHOD_LABELS.get(best, best)} ({rm(best, cond):.4g} m); "
+            f"Wind condition **{cond}**: lowest RMSE {rp.method_label(best)} ({rm(best, cond):.4g} m); "
             f"TPC {rm('tpc', cond):.4g} m."
+        )
+    return out
+
+
+def _reference_lines(cfg, results, per_seed) -> list[str]:
+    """Each disturbance treatment's best identified controller against the physics prior with the same treatment."""
+    rmse = per_seed[per_seed.metric == "rmse"].pivot(index="seed", columns="method", values="value")
+    out = []
+    for treatment in ("none", "preview", "dob"):
+        ref = "nominal" if treatment == "none" else f"nominal+{treatment}"
+        if ref not in rmse:
+            continue
+        rivals = [
+            m
+            for m in cfg.evaluate.methods
+            if base_method(m) not in ("nominal", "oracle") and cfg.disturbance_mode(m) == treatment
+        ]
+        if not rivals:
+            continue
+        best = min(rivals, key=lambda m: _mean_of(results, m, "rmse"))
+        gap = _mean_of(results, "tpc" if treatment == "none" else f"tpc+{treatment}", "rmse")
+        ref_rmse, best_rmse = _mean_of(results, ref, "rmse"), _mean_of(results, best, "rmse")
+        closed = ""
+        tpc_s = "tpc" if treatment == "none" else f"tpc+{treatment}"
+        if tpc_s in rmse and np.isfinite(gap) and gap > ref_rmse:
+            closed = (
+                f"; it closes {(gap - best_rmse) / (gap - ref_rmse):.0%} of the gap from {rp.method_label(tpc_s)} to it"
+            )
+        elif tpc_s in rmse and np.isfinite(gap):
+            closed = f" ({rp.method_label(tpc_s)} itself is already below the prior: there is no gap to close)"
+        verdict = "beats" if best_rmse < ref_rmse else "does not beat"
+        out.append(
+            f"**{rp.method_label(ref)}** (RMSE {ref_rmse:.4g} m): the best identified controller with the same "
+            f"treatment, {rp.method_label(best)} ({best_rmse:.4g} m, lower on "
+            f"{int((rmse[best] < rmse[ref]).sum())}/{len(rmse)} seeds), {verdict} it{closed}."
+        )
+    return out
+
+
+def _identification_lines(cfg, diag, thetas, residual_rows) -> list[str]:
+    """Θ against θ_nominal and θ_TPC, and the size of W̄'s rows (the non-wind rows should be about zero)."""
+    from ..systems.quadrotor import STATE_NAMES, WIND_ROWS
+
+    out = []
+    d0 = diag.drop_duplicates("seed")
+    for column, name in (("nominal_outside_theta", "θ_nominal"), ("tpc_outside_theta", "θ_TPC")):
+        if column not in d0:
+            continue
+        outside = {int(r.seed): r[column] for _, r in d0.iterrows() if isinstance(r[column], str) and r[column]}
+        if not outside:
+            out.append(f"{name} lies in Θ on every seed.")
+        else:
+            listed = "; ".join(f"seed {seed}: {entries.replace(',', ', ')}" for seed, entries in outside.items())
+            flag = " **The box excludes the physics prior: no method can reach it.**" if name == "θ_nominal" else ""
+            out.append(f"{name} lies outside Θ in these entries ({listed}).{flag}")
+    rows = [r for r in residual_rows.values() if r is not None]
+    if rows:
+        worst = np.max(np.array(rows), axis=0)
+        wind = [STATE_NAMES[k] for k in WIND_ROWS]
+        other = [k for k in range(len(STATE_NAMES)) if k not in WIND_ROWS]
+        largest_other = max(other, key=lambda k: worst[k])
+        out.append(
+            f"W̄, the mean training residual, largest |entry| over the flight and the seeds: wind rows "
+            f"({', '.join(wind)}) up to {max(worst[k] for k in WIND_ROWS):.2e}; the other rows up to "
+            f"{worst[largest_other]:.2e} ({STATE_NAMES[largest_other]}); attitude rows up to "
+            f"{max(worst[6], worst[7]):.1e}. With the reference propagation term the attitude rows carry nothing "
+            "(no wind acts on the attitude lag), so +preview and +preview (all rows) differ only by the position rows."
+        )
+    if "tpc" in thetas:
+        s = cfg.system
+        from ..systems.quadrotor import _PARAMETERS, nominal_theta
+
+        nominal = nominal_theta(s.mass_kg, s.attitude_lag_s, s.dt_s, s.gravity_m_s2)
+        rel = np.abs(thetas["tpc"] / nominal - 1)
+        k = int(np.argmax(rel))
+        attitude = ", ".join(f"{thetas['tpc'][j]:.5f}" for j in (12, 13, 14, 15))
+        out.append(
+            f"θ_TPC against the physics prior (seed {int(d0.seed.min())}): the attitude lags and gains "
+            f"{attitude} against "
+            f"{nominal[12]:.5f} and {nominal[14]:.5f}; the largest relative difference is {_PARAMETERS[k][0]} "
+            f"({rel[k]:.1%}), where the wind, the drag and the tilt nonlinearity the hover model leaves out enter "
+            "least squares."
         )
     return out
 
@@ -565,7 +701,7 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
         else:
             verdict = "is mixed against"
         lines.append(
-            f"- **{rp.METHOD_LABELS[m]} {verdict} iter-LS**: {name} {diff:+.1%} on average (lower on {wins}/{len(piv)} "
+            f"- **{rp.method_label(m)} {verdict} iter-LS**: {name} {diff:+.1%} on average (lower on {wins}/{len(piv)} "
             f"seeds), both with {budget} plant flights; against TPC: "
             f"{_mean_of(results, m, metric) / _mean_of(results, 'tpc', metric) - 1:+.1%} and iter-LS "
             f"{_mean_of(results, 'iter-ls', metric) / _mean_of(results, 'tpc', metric) - 1:+.1%}."
@@ -622,16 +758,17 @@ def _sweep_section(cfg, results, metrics) -> list[str]:
     return [*lines, ""]
 
 
-def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs) -> list[str]:
+def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, residual_rows, figs) -> list[str]:
     from ..systems.quadrotor import _PARAMETERS, nominal_theta
 
     methods = list(cfg.evaluate.methods)
     _save_figure(rp.figure_trajectories({m: runs[0] for m, runs in rollouts.items()}), figs / "trajectories.png")
     _save_figure(rp.figure_position_error(rollouts, cfg.system.dt_s), figs / "position_error.png")
-    ablations = [m for m in methods if m not in rp.TABLE_I_METHODS]
+    references = [m for m in methods if base_method(m) == "nominal"]
+    ablations = [m for m in methods if m not in rp.TABLE_I_METHODS and m not in references]
     s = cfg.system
     nominal = nominal_theta(s.mass_kg, s.attitude_lag_s, s.dt_s, s.gravity_m_s2)
-    cols = ["nominal physics", *[rp.METHOD_LABELS.get(m, m) for m in thetas]]
+    cols = ["nominal physics", *[rp.method_label(m) for m in thetas]]
     theta_lines = ["| parameter | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for k, (name, *_) in enumerate(_PARAMETERS):
         values = " | ".join(f"{t[k]:.5g}" for t in thetas.values())
@@ -655,13 +792,27 @@ def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs) -> 
         "- **CL cost**: eq. (cost_explicit) in error coordinates along the closed loop, "
         "Σ_t (eᵀQe + δuᵀRδu) + e_TᵀPe_T, δu the deviation from the nominal feedforward; mean over test flights.",
         "- **Ctrl eff.**: Σ_t ‖δu_t‖² (rad², rad², N²), mean over test flights.",
-        "- **Pred MSE**: one-step prediction MSE of the error model on the test flights, mean over the 8 components.",
+        "- **Pred MSE**: one-step prediction MSE of the error model (with its reference propagation term) on the "
+        "test flights, mean over the 8 components.",
         f"- Closed loop: Clarabel MPC (horizon {cfg.evaluate.closed_loop.horizon}, the plant's input bounds) on the "
         "true nonlinear plant from each test flight's initial condition, under the same wind as the data.",
         "",
         "## Table I: ours",
         "",
+        "The paper's F-SPC and U-SPC inject the wind preview into the prediction model and the feedforward tilt "
+        "reference, so their columns here are F-SPC+preview and U-SPC+preview; TPC, CW-Reg and DiffCtrl plan with no "
+        "disturbance model, as in the paper.",
+        "",
         rp.table_one(results, rp.TABLE_I_METHODS),
+        "",
+        "## References: the physics prior",
+        "",
+        "θ_nominal uses the plant's physics (mass, gravity, attitude lag), which no identified method is given; a "
+        "method is judged by how much of the gap to it, at the same disturbance treatment, it closes.",
+        "",
+        rp.table_one(results, references) if references else "none configured",
+        "",
+        *[f"- {line}" for line in _reference_lines(cfg, results, per_seed)],
         "",
         "## Ablations (same metrics)",
         "",
@@ -669,7 +820,11 @@ def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, figs) -> 
         "",
         "## Where the change from TPC comes from",
         "",
-        *[f"- {line}" for line in _attribution(cfg, results)],
+        *[f"- {line}" for line in _attribution(cfg, results, per_seed)],
+        "",
+        "## Identification",
+        "",
+        *[f"- {line}" for line in _identification_lines(cfg, diag, thetas, residual_rows)],
         "",
         *_conditions_section(cfg, results),
         *_onpolicy_section(cfg, results, per_seed, {}, figs),

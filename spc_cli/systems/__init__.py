@@ -99,6 +99,7 @@ def _plugin_task(config) -> LinearBenchmark:
         model=model,
         policy_theta=nominal,
         truth=None if truth is None else np.asarray(truth, dtype=float),
+        prior=nominal,
     )
 
 

@@ -9,6 +9,7 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import ShapeError
+from ..reference_propagation import ReferencePropagation
 
 __all__ = ["AffineParametricModel", "Plant", "Policy"]
 
@@ -18,7 +19,7 @@ Policy = Callable[[int, np.ndarray], np.ndarray]
 
 @dataclass(frozen=True)
 class AffineParametricModel:
-    """Prediction model ``x+ = A(θ) x + B(θ) u`` with A, B affine in θ.
+    """Prediction model ``x+ = A(θ) x + B(θ) u + d_t(θ)`` with A, B affine in θ.
 
     ``A(θ) = A_const + Σ_k θ_k A_basis[k]``, ``B(θ) = B_const + Σ_k θ_k B_basis[k]``.
     The full linear parametrization θ = concat(A.ravel(), B.ravel()) is the
@@ -33,6 +34,10 @@ class AffineParametricModel:
     admissible_lower, admissible_upper : (p,) physically admissible range of each parameter
         (e.g. a velocity damping factor in [0, 1]); ±inf where the physics sets no limit.
         The refine box Θ is intersected with it.
+    propagation : for a tracking model in error coordinates, the reference it is taken around;
+        then ``d_t(θ) = A(θ) r_t + B(θ) ū_t − r_{t+1}`` (:mod:`spc_cli.reference_propagation`).
+        None for a regulation model (d = 0). Every array of states the model sees starts at step 0
+        of this reference unless a start is given.
     """
 
     A_const: np.ndarray
@@ -42,6 +47,17 @@ class AffineParametricModel:
     names: tuple[str, ...]
     admissible_lower: np.ndarray | None = None
     admissible_upper: np.ndarray | None = None
+    propagation: ReferencePropagation | None = None
+
+    def drift(self, A: np.ndarray, B: np.ndarray, steps: int, start: int = 0) -> np.ndarray | None:
+        """``d_t`` of the matrices (A, B) for t = start .. start+steps−1, (steps, n); None without a reference."""
+        return None if self.propagation is None else self.propagation.term(A, B, steps, start)
+
+    def chain_drift(self, g: np.ndarray, starts: np.ndarray | None = None) -> np.ndarray:
+        """θ-gradient of ``Σ_t g_t · d_t(θ)`` for sensitivities g (T, n) (or (S, T, n) from ``starts``); zero without a reference."""
+        if self.propagation is None:
+            return np.zeros(self.n_params)
+        return self.chain_gradient(*self.propagation.chain(g, starts))
 
     def admissible_range(self) -> tuple[np.ndarray, np.ndarray]:
         p = self.n_params
@@ -81,9 +97,12 @@ class AffineParametricModel:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Linear regression form of eq. (init): ``x+ - f_const = Φ θ``.
 
+        With a reference (``propagation``) the regression runs in the model's linear coordinates
+        ``e + r``, ``δu + ū``, which is eq. (init) with the term d_t(θ) on the right-hand side.
+
         Parameters
         ----------
-        X : (N, T+1, n) states; U : (N, T, m) inputs.
+        X : (N, T+1, n) states; U : (N, T, m) inputs (from step 0 of the reference, if any).
         target : optional (N, T, n) regressed instead of ``x_{t+1}``.
 
         Returns
@@ -91,6 +110,10 @@ class AffineParametricModel:
         Phi : (N*T*n, p) regressor matrix.
         y : (N*T*n,) targets ``x_{t+1} - A_const x_t - B_const u_t``.
         """
+        if self.propagation is not None:
+            if target is not None:
+                target = target + self.propagation.states[1 : U.shape[1] + 1]
+            X, U = self.propagation.linear_coordinates(X, U)
         xt, ut = X[:, :-1], U
         xn = X[:, 1:] if target is None else target
         y = xn - xt @ self.A_const.T - ut @ self.B_const.T
@@ -123,9 +146,11 @@ class AffineParametricModel:
         return entries
 
     def predict(self, theta: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """One-step predictions ``A x_t + B u_t`` of shape (N, T, n)."""
+        """One-step predictions ``A x_t + B u_t + d_t`` of shape (N, T, n)."""
         A, B = self.matrices(theta)
-        return X[:, :-1] @ A.T + U @ B.T
+        prediction = X[:, :-1] @ A.T + U @ B.T
+        drift = self.drift(A, B, U.shape[1])
+        return prediction if drift is None else prediction + drift
 
 
 class Plant(Protocol):
@@ -193,10 +218,20 @@ class Task(Protocol):
     @property
     def cost(self): ...
 
+    #: the rows of the model a disturbance enters (the rows ``+preview`` plans with)
+    disturbance_rows: tuple[int, ...]
+
     @property
     def theta_true(self) -> np.ndarray | None: ...
 
-    def collect(self, rng: np.random.Generator, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+    @property
+    def theta_nominal(self) -> np.ndarray | None:
+        """The physics prior θ_nominal, or None for a system without one."""
+        ...
+
+    def collect(
+        self, rng: np.random.Generator, count: int, policy_theta: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
     def model_coordinates(self, X: np.ndarray, U: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -217,7 +252,7 @@ class Task(Protocol):
         controller_cost=None,
         condition=None,
     ) -> ClosedLoopBatch:
-        """Run the MPC of model θ on the plant for every case; ``mode`` is none, preview or dob."""
+        """Run the MPC of model θ on the plant for every case; ``mode`` is none, preview, preview-full or dob."""
         ...
 
     def diffctrl_windows(self, E_train: np.ndarray, W_train: np.ndarray, w_bar: np.ndarray, stride: int, preview: bool):

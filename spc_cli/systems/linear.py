@@ -153,6 +153,7 @@ class LinearBenchmark:
     model : the parametric model (default: the full parametrization of a linear plant).
     policy_theta : θ whose LQR collects the data (default: the plant's true θ).
     truth : θ_true when the truth is in the model class (default: the linear plant's), else None.
+    prior : the physics prior θ_nominal where the system has one (a plugin's nominal_theta), else None.
     """
 
     plant: object
@@ -170,6 +171,7 @@ class LinearBenchmark:
     model: AffineParametricModel | None = None
     policy_theta: np.ndarray | None = None
     truth: np.ndarray | None = None
+    prior: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n, m = self.plant.state_dim, self.plant.input_dim
@@ -182,10 +184,15 @@ class LinearBenchmark:
         self.state_names = tuple(f"x{j}" for j in range(n))
         self.input_names = tuple(f"u{j}" for j in range(m))
         self.tracked = tuple(range(n))
+        self.disturbance_rows = tuple(range(n))  # the process noise enters every state
 
     @property
     def theta_true(self) -> np.ndarray | None:
         return self.truth
+
+    @property
+    def theta_nominal(self) -> np.ndarray | None:
+        return self.prior
 
     def collect(self, rng: np.random.Generator, count: int, policy_theta: np.ndarray | None = None):
         """LQR on ``policy_theta`` (default: the configured data policy) plus white excitation.
@@ -217,24 +224,28 @@ class LinearBenchmark:
         A, B = self.model.matrices(theta)
         return deployment_cost(self.plant, A, B, self.cost, w_bar, *scenarios, controller_cost=controller_cost)
 
-    def diffctrl_windows(self, E_train, W_train, w_bar, stride, preview):
-        """DiffCtrl's training windows: each whole training trajectory, unconstrained like V's U*."""
+    def diffctrl_windows(self, E_train, W_train, w_bar, stride, treatment):
+        """DiffCtrl's training windows: each whole training trajectory, unconstrained like V's U*.
+
+        ``treatment`` none plans with no disturbance; preview and preview-full (the same here: the
+        disturbance enters every row) with W̄.
+        """
         from ..diffctrl import DiffCtrlWindows
 
-        return DiffCtrlWindows(
-            x0=E_train[:, 0], W=W_train, preview=np.broadcast_to(w_bar, W_train.shape).copy() if preview else None
-        )
+        preview = np.broadcast_to(w_bar, W_train.shape).copy() if treatment != "none" else None
+        return DiffCtrlWindows(x0=E_train[:, 0], W=W_train, preview=preview)
 
     def closed_loop_cases(self, test_X, scenarios):
         x0, W = scenarios
         runs = min(self.n_closed_loop, x0.shape[0])
         return [(x0[r], W[r]) for r in range(runs)]
 
-    def closed_loop(self, theta, cases, mode="preview", w_bar=None, controller_cost=None, condition=None):
+    def closed_loop(self, theta, cases, mode="none", w_bar=None, controller_cost=None, condition=None):
         """Receding-horizon Clarabel MPC on the true plant for a batch of cases (x0, W_true).
 
-        mode: ``preview`` plans with W̄ (zero past T), ``none`` with no disturbance, ``dob`` with
-        the mean of the last ``dob_window`` one-step residuals held over the horizon (offset-free MPC).
+        mode: ``preview`` (or ``preview-full``: the disturbance enters every row) plans with W̄ (zero
+        past T), ``none`` with no disturbance, ``dob`` with the mean of the last ``dob_window``
+        one-step residuals held over the horizon (offset-free MPC).
         controller_cost: the controller's own weights (DiffCtrl); the task cost otherwise.
         """
         from ..mpc import LinearMPC, run_closed_loop
@@ -245,7 +256,7 @@ class LinearBenchmark:
         N, T = self.mpc_horizon, self.horizon
         n = A.shape[0]
         preview = np.zeros((T + N, n))
-        if mode == "preview":
+        if mode in ("preview", "preview-full"):
             preview[:T] = w_bar
         mpc = LinearMPC(
             A,
@@ -265,7 +276,7 @@ class LinearBenchmark:
             if observer is not None:
                 d = observer.update(t, X)
                 return X, np.repeat(d[:, None, :], N, axis=1), lo, hi
-            return X, (preview[t : t + N] if mode == "preview" else None), lo, hi
+            return X, (preview[t : t + N] if mode in ("preview", "preview-full") else None), lo, hi
 
         def to_input(t, U0):
             if observer is not None:
@@ -287,12 +298,13 @@ class LinearBenchmark:
 class ResidualObserver:
     """Disturbance observer of offset-free MPC: the mean of the last ``window`` one-step residuals.
 
-    ``d_t = mean_{k} (e_k − A e_{k−1} − B δu_{k−1})`` over the last ``window`` steps, in the
-    model's coordinates; zero before the first step.
+    ``d_t = mean_{k} (e_k − A e_{k−1} − B δu_{k−1} − d_{k−1})`` over the last ``window`` steps, in
+    the model's coordinates, with ``d`` (T, n) the model's reference propagation term (None: zero);
+    zero before the first step.
     """
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, window: int, runs: int, n: int):
-        self.A, self.B, self.window = A, B, window
+    def __init__(self, A: np.ndarray, B: np.ndarray, window: int, runs: int, n: int, drift: np.ndarray | None = None):
+        self.A, self.B, self.window, self.drift = A, B, window, drift
         self.history: list[np.ndarray] = []
         self.prev_e: np.ndarray | None = None
         self.prev_du: np.ndarray | None = None
@@ -300,7 +312,8 @@ class ResidualObserver:
 
     def update(self, t: int, e: np.ndarray) -> np.ndarray:
         if self.prev_e is not None:
-            self.history.append(e - self.prev_e @ self.A.T - self.prev_du @ self.B.T)
+            residual = e - self.prev_e @ self.A.T - self.prev_du @ self.B.T
+            self.history.append(residual if self.drift is None else residual - self.drift[t - 1])
             self.history = self.history[-self.window :]
         self.prev_e = e.copy()
         if not self.history:

@@ -7,7 +7,9 @@ State x = [p (3), v (3), φ, ϑ] (8, SI units), input u = [φ_cmd, ϑ_cmd, T] (r
 
 The prediction model is linear in tracking-error coordinates
 ``e = x − r``, ``δu = u − u_ff`` with 16 physically meaningful parameters
-(see :func:`quadrotor_error_model`).
+(see :func:`quadrotor_error_model`) and the reference propagation term
+``d_t(θ) = A(θ) r_t + B(θ) ū_t − r_{t+1}`` (:mod:`spc_cli.reference_propagation`):
+``e⁺ = A(θ) e + B(θ) δu + d_t(θ) + w_t``.
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ import numpy as np
 
 from .. import kernels
 from ..lq import lqr_gain
+from ..reference_propagation import ReferencePropagation, propagation_term
 from .base import AffineParametricModel, ClosedLoopBatch, Flight
-from .references import GRAVITY_M_S2
+from .references import GRAVITY_M_S2, tracking_feedforward
 
 __all__ = [
     "QuadrotorParams",
@@ -33,6 +36,8 @@ __all__ = [
 
 STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "roll", "pitch")
 INPUT_NAMES = ("roll_cmd", "pitch_cmd", "thrust")
+#: the rows of the error model the wind force enters: the velocities (the `+preview` rows)
+WIND_ROWS = (3, 4, 5)
 
 
 @dataclass(frozen=True)
@@ -177,14 +182,15 @@ _PARAMETERS = (
 )
 
 
-def quadrotor_error_model() -> AffineParametricModel:
-    """Position-level linear model ``e⁺ = A(θ) e + B(θ) δu`` with 16 parameters.
+def quadrotor_error_model(propagation: ReferencePropagation | None = None) -> AffineParametricModel:
+    """Position-level linear model ``e⁺ = A(θ) e + B(θ) δu + d_t(θ)`` with 16 parameters.
 
     Positions integrate velocity (pos_vel_*) and, within a sample, tilt and thrust
     (pos_pitch_x, pos_roll_y, pos_thrust_z); velocities decay (vel_damping_*) and are
     driven by tilt and thrust (vel_pitch_x, vel_roll_y, vel_thrust_z); roll and pitch
     follow their commands through a lag (roll_lag, pitch_lag, roll_gain, pitch_gain).
-    The position diagonal is fixed at 1; every other entry is zero.
+    The position diagonal is fixed at 1; every other entry is zero. ``propagation`` is the
+    reference the error is taken around (its term d_t(θ)); None gives the model without it.
     """
     n, m, p = 8, 3, len(_PARAMETERS)
     A_const = np.zeros((n, n))
@@ -201,6 +207,7 @@ def quadrotor_error_model() -> AffineParametricModel:
         names=tuple(name for name, *_ in _PARAMETERS),
         admissible_lower=np.array([p[4] for p in _PARAMETERS]),
         admissible_upper=np.array([p[5] for p in _PARAMETERS]),
+        propagation=propagation,
     )
 
 
@@ -256,18 +263,22 @@ class QuadrotorTracking:
     dob_window: int = 10
 
     def __post_init__(self) -> None:
-        from .references import feedforward_from_acceleration
-
         p = self.plant.params
-        self.model = quadrotor_error_model()
         self.state_names = STATE_NAMES
         self.input_names = INPUT_NAMES
         self.tracked = (0, 1, 2)
+        self.disturbance_rows = WIND_ROWS
         self.theta_nominal = nominal_theta(p.mass_kg, p.attitude_lag_s, p.dt_s, p.gravity_m_s2)
-        ref = self.reference
-        roll, pitch, thrust = feedforward_from_acceleration(ref.acceleration, p.mass_kg)
-        self.u_ff = np.stack([roll, pitch, thrust], -1)  # (T+N+1, 3)
-        self.r = np.concatenate([ref.position, ref.velocity, roll[:, None], pitch[:, None]], axis=1)
+        ff = self._feedforward(self.reference.acceleration)
+        self.u_ff = ff.command  # (T+N+1, 3) applied feedforward
+        self.r = np.concatenate([self.reference.position, self.reference.velocity, ff.attitude], axis=1)
+        self.model = quadrotor_error_model(ReferencePropagation(self.r, ff.model_input[:-1]))
+
+    def _feedforward(self, acceleration: np.ndarray, extra_acceleration: np.ndarray | None = None):
+        """The feedforward of the physics prior (mass, gravity, attitude lag) for these accelerations."""
+        p = self.plant.params
+        lag = float(np.exp(-p.dt_s / p.attitude_lag_s))
+        return tracking_feedforward(acceleration, p.mass_kg, p.gravity_m_s2, lag, extra_acceleration)
 
     @property
     def theta_true(self) -> None:
@@ -310,14 +321,19 @@ class QuadrotorTracking:
         """Closed-loop metrics start from the test flights' initial conditions."""
         return [x0 for x0 in test_X[:, 0]]
 
+    def disturbance_rows_of(self, treatment: str) -> tuple[int, ...]:
+        """The rows of W̄ a disturbance treatment uses: ``preview`` the wind rows, ``preview-full`` and ``dob`` all."""
+        return self.disturbance_rows if treatment == "preview" else tuple(range(len(STATE_NAMES)))
+
     def shifted_references(self, A: np.ndarray, B: np.ndarray, w_window: np.ndarray, t: int):
         """Disturbance estimate in the prediction model and in the feedforward tilt reference.
 
         For the window t..t+N, the estimated wind acceleration is the velocity rows of the
         disturbance estimate / dt. Feedforward roll, pitch and thrust are recomputed to cancel
-        it (``f = a_ref + g e3 − â_w``), the attitude reference follows them, and the preview
-        in the shifted coordinates is ``w_k + A Δr_k + B Δu_k − Δr_{k+1}``, so the linear
-        model's prediction is unchanged by the change of coordinates.
+        it (``f = a_ref + g e3 − â_w``), the attitude reference follows them, and the model plans in
+        the shifted coordinates with ``w_k + d^w_k(θ)``, where ``d^w`` is the reference propagation
+        term of the shifted reference: the model's prediction is the same in both coordinates, to
+        the change of linearization point.
 
         Parameters
         ----------
@@ -326,47 +342,51 @@ class QuadrotorTracking:
 
         Returns
         -------
-        r_w : (R, N+1, 8) reference; u_ff_w : (R, N+1, 3) feedforward; preview : (R, N, 8).
+        r_w : (R, N+1, 8) reference; u_ff_w : (R, N, 3) applied feedforward; preview : (R, N, 8).
         """
-        from .references import feedforward_from_acceleration
-
         K = w_window.shape[1]
-        acc = self.reference.acceleration[t : t + K]
-        roll, pitch, thrust = feedforward_from_acceleration(
-            acc, self.plant.params.mass_kg, extra_acceleration=w_window[..., 3:6] / self.plant.params.dt_s
-        )
-        u_ff_w = np.stack([roll, pitch, thrust], -1)
+        acc = np.broadcast_to(self.reference.acceleration[t : t + K], w_window[..., 3:6].shape)
+        ff = self._feedforward(acc, extra_acceleration=w_window[..., 3:6] / self.plant.params.dt_s)
         r_w = np.broadcast_to(self.r[t : t + K], w_window.shape).copy()
-        r_w[..., 6], r_w[..., 7] = roll, pitch
-        dr, du = r_w - self.r[t : t + K], u_ff_w - self.u_ff[t : t + K]
-        preview = w_window[:, :-1] + dr[:, :-1] @ A.T + du[:, :-1] @ B.T - dr[:, 1:]
-        return r_w, u_ff_w, preview
+        r_w[..., 6:8] = ff.attitude
+        preview = w_window[:, :-1] + propagation_term(A, B, r_w, ff.model_input[:, :-1])
+        return r_w, ff.command[:, :-1], preview
 
-    def diffctrl_windows(self, E_train, W_train, w_bar, stride, preview):
+    def diffctrl_windows(self, E_train, W_train, w_bar, stride, treatment):
         """DiffCtrl's training windows: MPC-horizon stretches of every training flight, every ``stride`` steps.
 
         Each window starts at a recorded error state, carries that flight's recorded residuals, and
         has the plant's input bounds around the nominal feedforward, like the MPC at that step.
+        ``treatment`` (none, preview, preview-full) sets the rows of W̄ the controller plans with.
         """
         from ..diffctrl import DiffCtrlWindows
 
         N = self.mpc_horizon
-        starts = range(0, self.horizon - N + 1, stride)
+        starts = list(range(0, self.horizon - N + 1, stride))
         x0 = np.concatenate([E_train[:, t] for t in starts])
         W = np.concatenate([W_train[:, t : t + N] for t in starts])
         reps = E_train.shape[0]
         lower = np.concatenate([np.repeat((self.u_lower - self.u_ff[t : t + N])[None], reps, 0) for t in starts])
         upper = np.concatenate([np.repeat((self.u_upper - self.u_ff[t : t + N])[None], reps, 0) for t in starts])
-        prev = np.concatenate([np.repeat(w_bar[None, t : t + N], reps, 0) for t in starts]) if preview else None
-        return DiffCtrlWindows(x0=x0, W=W, preview=prev, lower=lower, upper=upper)
+        prev = None
+        if treatment != "none":
+            rows = list(self.disturbance_rows_of(treatment))
+            masked = np.zeros_like(w_bar)
+            masked[:, rows] = w_bar[:, rows]
+            prev = np.concatenate([np.repeat(masked[None, t : t + N], reps, 0) for t in starts])
+        return DiffCtrlWindows(
+            x0=x0, W=W, preview=prev, lower=lower, upper=upper, start=np.repeat(np.array(starts), reps)
+        )
 
     def closed_loop(self, theta, cases, mode="none", w_bar=None, controller_cost=None, condition=None):
         """Test flights under Clarabel MPC (horizon N, plant input bounds) on the true plant, as one batch.
 
-        mode: ``none`` (nominal reference and feedforward, no disturbance in the model),
-        ``preview`` (the time-aligned mean training residual W̄, as the paper's SPC MPC), or
-        ``dob`` (an online disturbance observer: the mean of the last ``dob_window`` residuals,
-        held over the horizon, with the same feedforward correction as the preview).
+        The MPC's model always carries its reference propagation term d_t(θ). ``mode`` is the
+        disturbance treatment: ``none`` (nominal reference and feedforward, no disturbance model),
+        ``preview`` (the wind rows of the time-aligned mean training residual W̄, as the paper's SPC
+        MPC), ``preview-full`` (all 8 rows of W̄), or ``dob`` (an online disturbance observer: the
+        mean of the last ``dob_window`` residuals, held over the horizon). Preview and observer move
+        their wind estimate into the feedforward tilt and thrust (:meth:`shifted_references`).
         condition: a :class:`WindCondition` for the plant's wind (the models are unchanged).
         """
         from ..mpc import LinearMPC, run_closed_loop
@@ -374,6 +394,7 @@ class QuadrotorTracking:
 
         A, B = self.model.matrices(theta)
         N, T = self.mpc_horizon, self.horizon
+        drift = self.model.drift(A, B, T + N)  # (T+N, 8): the reference covers T+N+1 states
         X0 = np.stack([np.asarray(c) for c in cases])
         R = X0.shape[0]
         plant = self.plant if condition is None else condition.apply(self.plant, R)
@@ -386,26 +407,27 @@ class QuadrotorTracking:
             fast_path=self.fast_path,
             active_set=self.exact_active_set,
         )
-        if mode == "preview":
+        if mode in ("preview", "preview-full"):
+            rows = list(self.disturbance_rows_of(mode))
             steps = self.r.shape[0]
-            w_pad = np.vstack([w_bar, np.repeat(w_bar[-1:], steps - w_bar.shape[0], axis=0)])
-        observer = ResidualObserver(A, B, self.dob_window, R, 8) if mode == "dob" else None
+            w_pad = np.zeros((steps, w_bar.shape[1]))
+            w_pad[: w_bar.shape[0], rows] = w_bar[:, rows]
+            w_pad[w_bar.shape[0] :, rows] = w_bar[-1, rows]
+        observer = ResidualObserver(A, B, self.dob_window, R, 8, drift=drift) if mode == "dob" else None
         current = {}
 
         def problem(t, X):
             e = X - self.r[t]
             if mode == "none":
                 current["u_ff"] = self.u_ff[t]
-                return e, None, self.u_lower - self.u_ff[t : t + N], self.u_upper - self.u_ff[t : t + N]
-            if mode == "preview":
-                w_window = w_pad[None, t : t + N + 1]
-            else:
+                return e, drift[t : t + N], self.u_lower - self.u_ff[t : t + N], self.u_upper - self.u_ff[t : t + N]
+            if mode == "dob":
                 w_window = np.repeat(observer.update(t, e)[:, None, :], N + 1, axis=1)
+            else:
+                w_window = w_pad[None, t : t + N + 1]
             r_w, u_ff_w, preview = self.shifted_references(A, B, w_window, t)
             current["u_ff"] = u_ff_w[:, 0]
-            lo = self.u_lower - u_ff_w[:, :-1]
-            hi = self.u_upper - u_ff_w[:, :-1]
-            return X - r_w[:, 0], preview, lo, hi
+            return X - r_w[:, 0], preview, self.u_lower - u_ff_w, self.u_upper - u_ff_w
 
         def to_input(t, dU0):
             u = np.clip(current["u_ff"] + dU0, self.u_lower, self.u_upper)  # clip trims solver tolerance only

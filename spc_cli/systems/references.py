@@ -12,7 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ReferenceSpec", "Reference", "build_reference", "feedforward_from_acceleration"]
+__all__ = [
+    "ReferenceSpec",
+    "Reference",
+    "build_reference",
+    "feedforward_from_acceleration",
+    "TrackingFeedforward",
+    "tracking_feedforward",
+]
 
 GRAVITY_M_S2 = 9.81
 
@@ -118,7 +125,10 @@ def build_reference(spec: ReferenceSpec, dt_s: float, steps: int) -> Reference:
 
 
 def feedforward_from_acceleration(
-    acceleration: np.ndarray, mass_kg: float, extra_acceleration: np.ndarray | None = None
+    acceleration: np.ndarray,
+    mass_kg: float,
+    extra_acceleration: np.ndarray | None = None,
+    gravity_m_s2: float = GRAVITY_M_S2,
 ):
     """Roll, pitch and thrust that produce a desired acceleration (yaw 0), inverting the full rotation.
 
@@ -135,10 +145,55 @@ def feedforward_from_acceleration(
     -------
     roll_rad, pitch_rad, thrust_n : each (K,).
     """
-    f = acceleration + np.array([0.0, 0.0, GRAVITY_M_S2])
+    f = acceleration + np.array([0.0, 0.0, gravity_m_s2])
     if extra_acceleration is not None:
         f = f - extra_acceleration
     thrust = mass_kg * np.linalg.norm(f, axis=-1)
     pitch = np.arctan2(f[..., 0], f[..., 2])
     roll = np.arctan2(-f[..., 1], np.hypot(f[..., 0], f[..., 2]))
     return roll, pitch, thrust
+
+
+@dataclass(frozen=True)
+class TrackingFeedforward:
+    """The attitude reference and inputs that make a reference acceleration, for a lagged attitude.
+
+    Attributes
+    ----------
+    attitude : (..., K, 2) reference roll and pitch (rad): the tilt that points the thrust along f.
+    command : (..., K, 3) applied feedforward [roll_cmd, pitch_cmd, thrust (N)]. The tilt commands
+        invert the discrete first-order lag, ``cmd_t = (att_{t+1} − λ att_t) / (1 − λ)``, so the
+        lagged attitude follows the reference exactly (the last command holds the attitude).
+    model_input : (..., K, 3) the same inputs in the error model's coordinates (thrust relative to
+        hover, along the vertical: ``T cos φ cos ϑ − m g = m (f_z − g)``), the ū of the reference
+        propagation term.
+    """
+
+    attitude: np.ndarray
+    command: np.ndarray
+    model_input: np.ndarray
+
+
+def tracking_feedforward(
+    acceleration: np.ndarray,
+    mass_kg: float,
+    gravity_m_s2: float,
+    lag_factor: float,
+    extra_acceleration: np.ndarray | None = None,
+) -> TrackingFeedforward:
+    """Feedforward of a reference acceleration for a quadrotor whose attitude lags its command.
+
+    Parameters
+    ----------
+    acceleration : (..., K, 3) reference accelerations at consecutive samples.
+    lag_factor : λ = exp(−dt/τ) of the attitude lag the reference is built for (the physics prior).
+    extra_acceleration : (..., K, 3) known external acceleration to compensate, or None.
+    """
+    roll, pitch, thrust = feedforward_from_acceleration(acceleration, mass_kg, extra_acceleration, gravity_m_s2)
+    attitude = np.stack([roll, pitch], -1)
+    tilt_command = attitude.copy()
+    tilt_command[..., :-1, :] = (attitude[..., 1:, :] - lag_factor * attitude[..., :-1, :]) / (1.0 - lag_factor)
+    vertical = thrust * np.cos(roll) * np.cos(pitch) - mass_kg * gravity_m_s2
+    command = np.concatenate([tilt_command, thrust[..., None]], axis=-1)
+    model_input = np.concatenate([tilt_command, vertical[..., None]], axis=-1)
+    return TrackingFeedforward(attitude=attitude, command=command, model_input=model_input)
