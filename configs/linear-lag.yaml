@@ -27,14 +27,26 @@ data:
 cost:
   Q: 1.0
   R: 0.1
-  P: dare
+  P: dare             # the DARE of θ_TPC, held fixed for every model (not of the truth)
 refine:
-  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls]
-  iterations: 100
-  step_size: null      # null: η = 1 / L̂_∇, estimated and recorded
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, ceiling]
+  optimizer:                     # every method (override per method in optimizer_by_method)
+    rule: armijo                 # projected gradient, backtracking along the projection arc
+    scaling: box                 # in z = D⁻¹(θ − θ_start), D the box half-widths
+    max_iterations: 100
+    tol: 1.0e-6                  # stop: gradient mapping in z ≤ tol × its start value
+    window: 10                   # stop: relative decrease over 10 accepted steps ≤ 1e-9
+    min_relative_decrease: 1.0e-9
+    sigma: 1.0e-4
+    beta: 0.5
+    lipschitz_samples: 8          # the <method>@lipschitz reading: η = 1/L̂_∇ from 8 secants
+    lipschitz_probe: 0.01        #   of length 1 % of each coordinate's width
+  lipschitz_ablation: true       # run every method also as <method>@lipschitz (the paper's rule)
+  optimizer_by_method:            # the on-policy methods optimize between their 10 data updates:
+    u-spc-onpolicy: {max_iterations: 10}   # at most 10 accepted steps per round (110 in all)
+    r-spc: {max_iterations: 10}
   tau: 10
   box: {radius: 0.1}   # Θ = θ_TPC ± 0.1 in every entry
-  lipschitz_samples: 8
   cw_reg:
     lambda: 1.0                  # L_pred/L_pred(θ_TPC) + λ F̄/F̄(θ_TPC): both terms weigh 1 at θ_TPC
     sweep: [0.1, 10.0]           # appendix
@@ -42,14 +54,16 @@ refine:
     log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
     disturbance: preview         # its controller plans with W̄ in training, as V's U*(θ) does
   onpolicy:
-    flights_per_update: 4        # new plant flights every τ iterations (10 updates: 40 more flights)
+    flights_per_update: 4        # new plant flights per update
+    updates: 10                  # 10 updates: 40 more flights; between them, optimize to the stopping rule
     rho: 0.0                     # r-spc proximal weight; the box Θ already bounds the step
 evaluate:
-  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, oracle]
+  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, ceiling, oracle]
   n_deploy: 400
   closed_loop:
     n_runs: 20
     horizon: 10
     u_max: 1.0
+    exact_active_set: true   # a step where a bound binds: the exact QP optimum (Clarabel the fallback)
 report:
   seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]

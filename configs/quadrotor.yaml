@@ -43,35 +43,51 @@ cost:
   # tilt-command deviation 0.3 rad -> 11.1; thrust deviation 5 N -> 0.04.
   Q: [100, 100, 100, 4, 4, 4, 25, 25]
   R: [11.1, 11.1, 0.04]
-  P: dare                        # DARE of the nominal-physics error model
+  P: dare                        # the DARE of θ_TPC, held fixed for every model
 refine:
   methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls]
-  iterations: 100
-  step_size: null                # η = 1 / L̂_∇
+  optimizer:                     # every method (override per method in optimizer_by_method)
+    rule: armijo                 # projected gradient, backtracking along the projection arc
+    scaling: box                 # in z = D⁻¹(θ − θ_start), D the box half-widths
+    max_iterations: 80
+    tol: 1.0e-6                  # stop: gradient mapping in z ≤ tol × its start value
+    window: 10                   # stop: relative decrease over 10 accepted steps ≤ 1e-9
+    min_relative_decrease: 1.0e-9
+    sigma: 1.0e-4
+    beta: 0.5
+    lipschitz_samples: 8          # the <method>@lipschitz reading: η = 1/L̂_∇ from 8 secants
+    lipschitz_probe: 0.01        #   of length 1 % of each coordinate's width
+  lipschitz_ablation: true       # run every method also as <method>@lipschitz (the paper's rule)
+  rounding_probe: false          # not rerun from a perturbed start here: it would double the costliest readings
+  optimizer_by_method:            # the on-policy methods optimize between their 5 data updates:
+    u-spc-onpolicy: {max_iterations: 6}    # at most 6 accepted steps per round (36 in all)
+    r-spc: {max_iterations: 6}
+    diffctrl: {max_iterations: 40}   # its QPs make it the costliest objective
   tau: 10
   start: tpc                     # every method starts from θ_TPC (nominal: from the physics prior)
   box: {relative: 0.5, center: nominal}   # Θ = θ_nominal ± 50 % of |θ_nominal| entry by entry, ∩ the physical ranges
-  lipschitz_samples: 8
   cw_reg:
     lambda: 1.0                  # L_pred/L_pred(θ_TPC) + λ F̄/F̄(θ_TPC): both terms weigh 1 at θ_TPC
     sweep: [0.1, 10.0]           # appendix
   diffctrl:
-    window_stride: 100           # a 50-step window every 2 s of every training flight
+    window_stride: 400           # a 50-step window every 8 s of every training flight
     log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
   onpolicy:
-    flights_per_update: 4        # new flights every τ iterations (10 updates: 40 more flights)
+    flights_per_update: 8        # new plant flights per update
+    updates: 5                   # 5 updates: 40 more flights; between them, optimize to the stopping rule
     rho: 0.0
 evaluate:
   # A controller is a model with its disturbance treatment: plain (none), +preview (the wind rows
   # of the time-aligned mean training residual W̄), +preview-full (all 8 rows of W̄), +dob (an
   # online observer). Table I's methods first (the paper gives SPC the wind preview), then the
-  # physics prior, the ablations (the preview alone on θ_TPC, the refined θ without it), the
+  # physics prior, the ablations (the preview alone on θ_TPC, F-SPC's θ without it), the
   # observer, and the on-policy methods.
-  methods: [tpc, cw-reg, diffctrl, f-spc+preview, u-spc+preview, nominal, tpc+preview, tpc+preview-full, f-spc, u-spc,
+  methods: [tpc, cw-reg, diffctrl, f-spc+preview, u-spc+preview, nominal, tpc+preview, tpc+preview-full, f-spc,
             plan-only, tpc+dob, nominal+preview, nominal+dob, u-spc-onpolicy, r-spc, iter-ls]
   dob_window: 10                    # steps of residuals averaged by the observer (0.2 s)
   closed_loop:
     horizon: 50
+    exact_active_set: true          # a step where a bound binds: the exact QP optimum (Clarabel the fallback)
   conditions:                       # generalization: the training data keep the nominal wind
     - {name: nominal}
     - {name: random-phase, random_phase: true}

@@ -19,10 +19,9 @@ cost:
   P: dare
 refine:
   methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
-  iterations: 4
+  optimizer: {max_iterations: 4, lipschitz_samples: 2}
   tau: 2
   box: {relative: 0.5, center: nominal}
-  lipschitz_samples: 2
   cw_reg: {lambda: 1.0, sweep: [0.1]}
   diffctrl: {window_stride: 30}
 evaluate:

@@ -20,16 +20,15 @@ cost:
   R: 0.1
   P: dare
 refine:
-  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls]
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, ceiling]
   cw_reg: {lambda: 1.0, sweep: [0.1]}
   diffctrl: {disturbance: preview}
-  onpolicy: {flights_per_update: 2, rho: 0.0}
-  iterations: 10
+  onpolicy: {flights_per_update: 2, rho: 0.0, updates: 2}
+  optimizer: {max_iterations: 10, lipschitz_samples: 2}
   tau: 5
   box: {radius: 0.1}
-  lipschitz_samples: 2
 evaluate:
-  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, oracle, tpc+dob, u-spc-onpolicy, r-spc, iter-ls]
+  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, oracle, ceiling, tpc+dob, u-spc-onpolicy, r-spc, iter-ls]
   n_deploy: 40
   closed_loop: {n_runs: 2, horizon: 5, u_max: 1.0}
 report:

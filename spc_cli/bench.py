@@ -373,6 +373,44 @@ def stage_times(data_root: Path) -> list[dict]:
     return frame.to_dict("records")
 
 
+def refine_rule_costs(data_root: Path) -> pd.DataFrame:
+    """Per experiment and refine method: the converged rule beside @lipschitz, from the last run's manifests.
+
+    Columns: experiment, method, rule, iterations, evaluations (objective evaluations, including the L̂_∇
+    probe and line-search trials), wall_time_s (the method's own), seeds; medians over seeds except the
+    time, which is summed.
+    """
+    rows = []
+    for manifest in sorted(data_root.glob("*/seed-*/refine/*/manifest.json")):
+        d = json.loads(manifest.read_text())
+        diag = d.get("diagnostics") or {}
+        method = d.get("method", manifest.parent.name)
+        if method == "iter-ls" or "evaluations" not in diag:
+            continue
+        rows.append(
+            {
+                "experiment": manifest.relative_to(data_root).parts[0],
+                "method": method.removesuffix("@lipschitz"),
+                "reading": "@lipschitz" if method.endswith("@lipschitz") else "converged",
+                "rule": diag.get("rule"),
+                "iterations": diag.get("iterations"),
+                "evaluations": diag.get("evaluations"),
+                "wall_time_s": d["wall_time_s"],
+            }
+        )
+    if not rows:
+        return pd.DataFrame()
+    frame = pd.DataFrame(rows)
+    keys = ["experiment", "method", "reading", "rule"]
+    out = frame.groupby(keys, sort=False).agg(
+        iterations=("iterations", "median"),
+        evaluations=("evaluations", "median"),
+        wall_time_s=("wall_time_s", "sum"),
+        seeds=("wall_time_s", "size"),
+    )
+    return out.reset_index()
+
+
 def machine() -> dict:
     blas = sorted({f"{i.get('internal_api')} ({i.get('num_threads')} threads by default)" for i in threadpool_info()})
     return {
@@ -467,8 +505,8 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
         "step's active set. Its answers are the exact KKT points. Where the cost is flat in an input, Clarabel's "
         "answer, which stops at a relative duality gap of 1e-9, can lie measurably inside a bound the optimum sits "
         f"on (the largest |Δu| below); the exact point's cost was not higher on "
-        f"{bounded.exact_cost_not_higher_share.iloc[0]:.0%} of these QPs. This is why the option is off in the "
-        "committed runs: it would move closed-loop metrics beyond the 1e-7 tolerance of the regression tests.",
+        f"{bounded.exact_cost_not_higher_share.iloc[0]:.0%} of these QPs. The experiment configs turn it on (their "
+        "models, optimized to convergence, often sit where bounds bind); the smoke configs keep Clarabel alone.",
         "",
         "| solver | time per QP (ms) | speed-up | max |Δu| vs Clarabel |",
         "|---|---|---|---|",
@@ -490,6 +528,31 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
         "## `make reproduce`: wall time per stage (sum over seeds and methods, from the manifests)",
         "",
     ]
+    rules = refine_rule_costs(data_root)
+    if len(rules):  # before the stage times section (the last two lines so far)
+        md_rules = [
+            "## Refine: the converged rule beside the paper's step rule (from the manifests of `make reproduce`)",
+            "",
+            "Median iterations and objective evaluations per seed (evaluations include the L̂_∇ probe and every "
+            "line-search trial); wall time summed over the seeds.",
+            "",
+            "| experiment | method | converged: rule | iterations | evaluations | time (s) | @lipschitz: iterations | "
+            "evaluations | time (s) |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for (experiment, method), group in rules.groupby(["experiment", "method"], sort=False):
+            conv = group[group.reading == "converged"]
+            lip = group[group.reading == "@lipschitz"]
+
+            def cells(g):
+                if not len(g):
+                    return ["", "", ""]
+                r = g.iloc[0]
+                return [f"{r.iterations:.0f}", f"{r.evaluations:.0f}", f"{r.wall_time_s:.1f}"]
+
+            rule = conv.rule.iloc[0] if len(conv) else ""
+            md_rules.append(f"| {experiment} | {method} | {rule} | " + " | ".join(cells(conv) + cells(lip)) + " |")
+        md[-2:-2] = [*md_rules, ""]
     if stages:
         md += ["| experiment | stage | wall time (s) |", "|---|---|---|"]
         md += [f"| {s['experiment']} | {s['stage']} | {s['wall_time_s']:.1f} |" for s in stages]

@@ -25,21 +25,38 @@ __all__ = [
     "config_hash",
     "REFINE_METHODS",
     "EVALUATE_METHODS",
+    "STEP_RULE_METHODS",
 ]
 
-#: methods produced by `spc refine`
-REFINE_METHODS = ("f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "u-spc-onpolicy", "r-spc", "iter-ls")
+#: methods produced by `spc refine` (``ceiling``: the reference argmin_Θ V, on systems with a known truth)
+REFINE_METHODS = (
+    "f-spc",
+    "u-spc",
+    "plan-only",
+    "cw-reg",
+    "diffctrl",
+    "u-spc-onpolicy",
+    "r-spc",
+    "iter-ls",
+    "ceiling",
+)
 #: methods that fly new plant flights during refine (issue: on-policy θ_emp)
 ONPOLICY_METHODS = ("u-spc-onpolicy", "r-spc", "iter-ls")
+#: refine methods with a step rule (the others: iter-ls, a repeated least squares)
+STEP_RULE_METHODS = tuple(m for m in REFINE_METHODS if m != "iter-ls")
 #: models `spc evaluate` knows: TPC, the physics prior, the refined ones, and the truth where it is known
 BASE_METHODS = ("tpc", "nominal", *REFINE_METHODS, "oracle")
+#: the suffix of a refine method run with the paper's step rule η = 1/L̂_∇ (the inert reading)
+LIPSCHITZ_SUFFIX = "@lipschitz"
 EVALUATE_METHODS = ("tpc", "f-spc", "u-spc", "plan-only", "oracle")
 #: the disturbance treatments of a controller, the suffix of its name (a plain name: none):
 #: ``+preview`` plans with the wind rows of the mean training residual W̄ (the rows the task's
 #: disturbance enters), ``+preview-full`` with all rows of W̄, ``+dob`` with an online observer
 DISTURBANCE_TREATMENTS = ("preview", "preview-full", "dob")
 
-RefineMethod = Literal["f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "u-spc-onpolicy", "r-spc", "iter-ls"]
+RefineMethod = Literal[
+    "f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "u-spc-onpolicy", "r-spc", "iter-ls", "ceiling"
+]
 
 
 def split_method(name: str) -> tuple[str, str]:
@@ -59,8 +76,14 @@ def split_method(name: str) -> tuple[str, str]:
 
 
 def base_method(name: str) -> str:
+    """The method a controller name belongs to: ``cw-reg@0.1@lipschitz+preview`` -> ``cw-reg``."""
     base, _ = split_method(name)
-    return "cw-reg" if base.startswith("cw-reg@") else base
+    return base.split("@", 1)[0]
+
+
+def uses_lipschitz_rule(name: str) -> bool:
+    """Whether a name is the ``@lipschitz`` ablation of a refine method."""
+    return split_method(name)[0].endswith(LIPSCHITZ_SUFFIX)
 
 
 Matrix = list[list[float]]
@@ -216,37 +239,83 @@ class DiffCtrlConfig(_Strict):
 
 
 class OnPolicyConfig(_Strict):
-    """On-policy evaluation model: every refine.tau iterations, fly the LQR of the current θ."""
+    """On-policy evaluation model: ``updates`` times, fly the LQR of the current θ and refit θ_emp on the pool."""
 
     #: new plant flights per update (same seeds policy as collect)
     flights_per_update: Annotated[int, Field(ge=1)] = 4
     #: proximal weight ρ of r-spc: regret + ρ‖θ − θ_TPC‖²
     rho: Annotated[float, Field(ge=0)] = 0.0
+    #: data updates: each flies the new flights, refits θ_emp and the scenarios; between them the
+    #: method optimizes to its stopping rule (the @lipschitz ablation: max_iterations / updates steps)
+    updates: Annotated[int, Field(ge=1)] = 10
+
+
+class OptimizerConfig(_Strict):
+    """The refine optimizer (:class:`spc_cli.refine.OptimizerSettings`; every field is documented there)."""
+
+    rule: Literal["armijo", "lipschitz", "fixed", "adam"] = "armijo"
+    scaling: Literal["box", "none"] = "box"
+    max_iterations: Annotated[int, Field(ge=1)] = 100
+    tol: Annotated[float, Field(gt=0)] = 1e-6
+    window: Annotated[int, Field(ge=0)] = 10
+    min_relative_decrease: Annotated[float, Field(ge=0)] = 1e-9
+    sigma: Annotated[float, Field(gt=0, lt=0.5)] = 1e-4
+    beta: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    initial_step: Annotated[float, Field(gt=0)] = 1.0
+    step_size: Annotated[float, Field(gt=0)] | None = None
+    learning_rate: Annotated[float, Field(gt=0)] = 0.05
+    betas: Annotated[list[Annotated[float, Field(ge=0, lt=1)]], Field(min_length=2, max_length=2)] = [0.9, 0.999]
+    lipschitz_samples: Annotated[int, Field(ge=1)] = 8
+    lipschitz_probe: Annotated[float, Field(gt=0, le=1)] = 1e-2
+    lipschitz_probe_mode: Literal["per-coordinate", "isotropic"] = "per-coordinate"
 
 
 class RefineConfig(_Strict):
     methods: list[RefineMethod] = ["f-spc", "u-spc", "plan-only"]
     #: where every refine method starts: θ_TPC, or the physics prior θ_nominal (systems with a prior)
     start: Literal["tpc", "nominal"] = "tpc"
-    iterations: Annotated[int, Field(ge=1)] = 100
-    step_size: Annotated[float, Field(gt=0)] | None = None
+    #: the optimizer every method uses, and per-method overrides of its fields ({method: {field: value}})
+    optimizer: OptimizerConfig = OptimizerConfig()
+    optimizer_by_method: dict[str, dict[str, Any]] = {}
+    #: also run every method with the paper's step rule η = 1/L̂_∇ (no scaling, no early stop), as
+    #: the ablation <method>@lipschitz beside the converged row
+    lipschitz_ablation: bool = True
+    #: rerun a constant-step path that exceeded the stability limit (η·L_path > 2) from a start perturbed by
+    #: 1e-12, to tell whether its per-seed numbers are reproducible beyond rounding (costs one more run)
+    rounding_probe: bool = True
     tau: Annotated[int, Field(ge=1)] = 10
     box: BoxConfig = BoxConfig(radius=0.2)
-    lipschitz_samples: Annotated[int, Field(ge=1)] = 8
     cw_reg: CWRegConfig = CWRegConfig()
     diffctrl: DiffCtrlConfig = DiffCtrlConfig()
     onpolicy: OnPolicyConfig = OnPolicyConfig()
 
     @property
     def n_updates(self) -> int:
-        """Number of on-policy updates in K iterations (at k = τ, 2τ, …, K)."""
-        return self.iterations // self.tau
+        """Number of on-policy data updates (each flies ``onpolicy.flights_per_update`` new flights)."""
+        return self.onpolicy.updates
 
     @property
     def all_methods(self) -> list[str]:
-        """refine.methods plus the CW-Reg sweep points (cw-reg@<λ>)."""
-        extra = [f"cw-reg@{lam:g}" for lam in self.cw_reg.sweep] if "cw-reg" in self.methods else []
-        return [*self.methods, *extra]
+        """refine.methods, their @lipschitz ablations, and the CW-Reg sweep points (cw-reg@<λ>)."""
+        lipschitz = [f"{m}{LIPSCHITZ_SUFFIX}" for m in self.methods if m in STEP_RULE_METHODS and m != "ceiling"]
+        sweep = [f"cw-reg@{lam:g}" for lam in self.cw_reg.sweep] if "cw-reg" in self.methods else []
+        return [*self.methods, *(lipschitz if self.lipschitz_ablation else []), *sweep]
+
+    def optimizer_for(self, method: str) -> OptimizerConfig:
+        """The optimizer of a refine method: the block with the method's overrides; @lipschitz: the paper's rule.
+
+        The @lipschitz reading takes η = 1/L̂_∇ in θ's own units for ``max_iterations`` steps with no early stop
+        (the premise of Theorem 1, as the first builds ran it). An on-policy method's ``max_iterations`` counts
+        per data round; its @lipschitz reading takes the block's ``max_iterations`` in all, updating its data every
+        ``max_iterations / updates`` steps (the first builds' schedule).
+        """
+        base = method.split("@", 1)[0]
+        fields = {**self.optimizer.model_dump(), **self.optimizer_by_method.get(base, {})}
+        if method.endswith(LIPSCHITZ_SUFFIX):
+            fields.update(rule="lipschitz", scaling="none", window=0)
+            if base in ONPOLICY_METHODS:
+                fields["max_iterations"] = self.optimizer.max_iterations
+        return OptimizerConfig.model_validate(fields)
 
 
 class ClosedLoopConfig(_Strict):
@@ -259,7 +328,7 @@ class ClosedLoopConfig(_Strict):
     #: with the fast path: when a bound binds, solve the QP exactly by an active-set method warm-started
     #: from the previous step (Clarabel only if it does not settle). Faster where bounds bind often, but
     #: the answers are exact instead of Clarabel's (tolerance 1e-9), which moves closed-loop metrics at
-    #: the 1e-7 level, so the committed reports keep it off.
+    #: the 1e-7 level; the experiment configs turn it on.
     exact_active_set: bool = False
     #: a QP Clarabel does not solve: abort the stage (exit 3), or apply the run's previous input
     #: and record the failure (step, status) in metrics.json
@@ -354,6 +423,29 @@ class ExperimentConfig(_Strict):
     def disturbance_mode(self, method: str) -> str:
         """How the MPC of an evaluated controller treats the disturbance: none, preview, preview-full or dob."""
         return split_method(method)[1]
+
+    @property
+    def sweep_points(self) -> list[str]:
+        """The CW-Reg λ sweep's refine methods, cw-reg@<λ> (an appendix)."""
+        return [m for m in self.refine.all_methods if m.startswith("cw-reg@") and not uses_lipschitz_rule(m)]
+
+    @property
+    def evaluated_methods(self) -> list[str]:
+        """evaluate.methods, then the @lipschitz reading of each evaluated refine controller, then the λ sweep."""
+        out = list(self.evaluate.methods)
+        if self.refine.lipschitz_ablation:
+            for name in self.evaluate.methods:
+                model, treatment = split_method(name)
+                if model in STEP_RULE_METHODS and model != "ceiling":
+                    reading = model + LIPSCHITZ_SUFFIX + ("" if treatment == "none" else f"+{treatment}")
+                    if reading not in out:
+                        out.append(reading)
+        return out + [m for m in self.sweep_points if m not in out]
+
+    @staticmethod
+    def nominal_condition_only(method: str) -> bool:
+        """The appendix controllers (λ sweep points, @lipschitz readings) are evaluated under the nominal wind only."""
+        return "@" in split_method(method)[0]
 
     @property
     def has_prior(self) -> bool:
@@ -566,8 +658,14 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
         theta_nominal, model = prior
         # a box with no admissible value for some parameter fails here, before any stage runs
         resolve_box(box, theta_nominal, *model.admissible_range(), source, model.names)
-    if cfg.refine.tau > cfg.refine.iterations and any(m in cfg.refine.methods for m in ("u-spc", *ONPOLICY_METHODS)):
-        raise _fail(source, "refine.tau", cfg.refine.tau, f"<= refine.iterations = {cfg.refine.iterations}")
+    _check_optimizers(cfg, source)
+    if "ceiling" in cfg.refine.methods and cfg.system.kind != "linear":
+        raise _fail(
+            source,
+            "refine.methods",
+            "ceiling",
+            "no 'ceiling' here: it minimizes V itself, which needs a known truth and a linear plant's gradient",
+        )
     u_max = cfg.evaluate.closed_loop.u_max
     if isinstance(u_max, list) and cfg.system.kind == "linear":
         if len(u_max) != m or any(v <= 0 for v in u_max):
@@ -604,6 +702,19 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             raise _fail(
                 source, f"evaluate.methods.{k}", name, "no 'oracle': this system has no true θ in the model class"
             )
+        if (
+            uses_lipschitz_rule(name)
+            and base not in STEP_RULE_METHODS
+            or (uses_lipschitz_rule(name) and base == "ceiling")
+        ):
+            raise _fail(
+                source,
+                f"evaluate.methods.{k}",
+                name,
+                f"@lipschitz only on a refine method with a step rule ({', '.join(m for m in STEP_RULE_METHODS if m != 'ceiling')})",
+            )
+        if uses_lipschitz_rule(name) and not cfg.refine.lipschitz_ablation:
+            raise _fail(source, f"evaluate.methods.{k}", name, "refine.lipschitz_ablation: true to evaluate @lipschitz")
         if base in REFINE_METHODS and base not in cfg.refine.methods:
             raise _fail(
                 source, f"evaluate.methods.{k}", name, f"a method that refine.methods produces ({cfg.refine.methods})"
@@ -636,6 +747,38 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
                     "a diagonal with positive entries: diffctrl learns log diag(Q) and "
                     "log diag(R), which must stay positive definite",
                 )
+
+
+def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:
+    """The optimizer block and its per-method overrides, merged as each method will use them."""
+    refine = cfg.refine
+    for method, override in refine.optimizer_by_method.items():
+        if method not in refine.methods:
+            raise _fail(
+                source, f"refine.optimizer_by_method.{method}", method, f"one of refine.methods ({refine.methods})"
+            )
+        try:
+            OptimizerConfig.model_validate({**refine.optimizer.model_dump(), **override})
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            field = f"refine.optimizer_by_method.{method}." + ".".join(str(p) for p in err["loc"])
+            raise _fail(source, field, err.get("input"), err["msg"]) from None
+    for method in refine.methods:
+        opt = refine.optimizer_for(method)
+        where = f"refine.optimizer_by_method.{method}" if method in refine.optimizer_by_method else "refine.optimizer"
+        if opt.rule == "fixed" and opt.step_size is None:
+            raise _fail(source, f"{where}.step_size", None, "a positive step size for rule: fixed")
+        if method == "u-spc" and refine.tau > opt.max_iterations:
+            raise _fail(source, "refine.tau", refine.tau, f"<= {where}.max_iterations = {opt.max_iterations}")
+        reading = refine.optimizer.max_iterations
+        if method in ONPOLICY_METHODS and refine.lipschitz_ablation and reading < refine.onpolicy.updates:
+            raise _fail(
+                source,
+                "refine.optimizer.max_iterations",
+                reading,
+                f">= refine.onpolicy.updates = {refine.onpolicy.updates} (the @lipschitz reading updates every "
+                "max_iterations / updates steps)",
+            )
 
 
 def _prior(cfg: ExperimentConfig, source: str):

@@ -91,8 +91,10 @@ def box_qp_solution(
     """Exact solution of one box-constrained LQ-MPC QP and its active set.
 
     The unconstrained Riccati solution is returned when it is feasible (it is then the
-    optimum). Otherwise Clarabel finds the active set and the solution is polished by
-    solving the reduced KKT system exactly, with a KKT sign check on the multipliers.
+    optimum). Otherwise the primal-dual active-set method starts from the bounds that plan
+    violates; only if it does not settle does Clarabel find the active set, which the same
+    method then polishes to the exact KKT point (a KKT sign check on the multipliers). Either
+    way the answer is the QP's unique optimum, to rounding.
     ``dense`` (:func:`~spc_cli.lq.dense_lq_matrices`) and ``mpc`` (a bounded
     :class:`~spc_cli.mpc.LinearMPC` of the same A, B, cost and horizon) may be passed in
     when many windows share them; the solver's data are updated per window, not rebuilt.
@@ -101,7 +103,7 @@ def box_qp_solution(
     -------
     U : (N, m); active : (N, m) bool.
     """
-    from .mpc import LinearMPC, box_qp_active_set
+    from .mpc import ACTIVE_SET_ITERATIONS, LinearMPC, box_qp_active_set
 
     N, m = (w.shape[0] if w is not None else lower.shape[0]), B.shape[1]
     factor = riccati_factor(A, B, cost, N)
@@ -109,16 +111,18 @@ def box_qp_solution(
     U = U[0]
     if lower is None or (np.all(U >= lower) and np.all(U <= upper)):
         return U, np.zeros((N, m), dtype=bool)
-    mpc = mpc if mpc is not None else LinearMPC(A, B, cost, N, with_bounds=True)
-    U = mpc.solve(x0, w, lower, upper).U
     H, Gx, Phi, Ew, Qbar = dense if dense is not None else dense_lq_matrices(A, B, cost, N)
     free_state = Phi @ x0 + (Ew @ w.ravel() if w is not None else 0.0)
     g = 2.0 * Gx.T @ Qbar @ free_state
     lo, hi = lower.ravel(), upper.ravel()
-    # start from Clarabel's active set, then the primal-dual active-set method to the exact KKT point
-    at_lo = np.abs(U.ravel() - lo) < ACTIVE_TOL
-    at_hi = (np.abs(U.ravel() - hi) < ACTIVE_TOL) & ~at_lo
-    found = box_qp_active_set(H, g, lo, hi, at_lo, at_hi, iterations=4 * N * m)
+    # the active-set method from the bounds the unconstrained plan violates (usually a few iterations)
+    found = box_qp_active_set(H, g, lo, hi, U.ravel() < lo, U.ravel() > hi, iterations=ACTIVE_SET_ITERATIONS)
+    if found is None:  # from Clarabel's active set instead, then the same method to the exact KKT point
+        mpc = mpc if mpc is not None else LinearMPC(A, B, cost, N, with_bounds=True)
+        U = mpc.solve(x0, w, lower, upper).U
+        at_lo = np.abs(U.ravel() - lo) < ACTIVE_TOL
+        at_hi = (np.abs(U.ravel() - hi) < ACTIVE_TOL) & ~at_lo
+        found = box_qp_active_set(H, g, lo, hi, at_lo, at_hi, iterations=4 * N * m)
     if found is None:
         raise NumericalError(
             "DiffCtrl: no exact KKT point found for a box-constrained QP (active-set loop did not settle)"
@@ -157,15 +161,12 @@ def diffctrl_loss(
     factor = riccati_factor(A, B, ctrl, N)
     U, X = solve_affine_lq(factor, windows.x0, w=w)
     active = np.zeros(U.shape, dtype=bool)
-    dense, mpc = None, None  # built at the first window that needs the QP, shared by the others
+    dense, mpc = None, None  # the dense matrices: built at the first window that needs them, shared by the others
     if windows.lower is not None:
-        from .mpc import LinearMPC
-
         for s in range(S):
             if np.all(U[s] >= windows.lower[s]) and np.all(U[s] <= windows.upper[s]):
                 continue
             dense = dense or dense_lq_matrices(A, B, ctrl, N)
-            mpc = mpc or LinearMPC(A, B, ctrl, N, with_bounds=True)
             ws = None if w is None else w[s]
             lo, hi = windows.lower[s], windows.upper[s]
             U[s], active[s] = box_qp_solution(A, B, ctrl, windows.x0[s], ws, lo, hi, dense, mpc)

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .lq import QuadraticCost, lq_cost
-from .surrogates import scenario_optimal_control
-from .systems.base import Plant
+from .lq import QuadraticCost, input_gradient_sensitivity, lq_cost, riccati_factor, solve_affine_lq
+from .surrogates import SurrogateEvaluation, scenario_optimal_control
+from .systems.base import AffineParametricModel, Plant
 
-__all__ = ["deployment_cost", "closed_loop_metrics"]
+__all__ = ["deployment_cost", "deployment_objective", "closed_loop_metrics"]
 
 
 def deployment_cost(
@@ -36,6 +36,41 @@ def deployment_cost(
     U, _ = scenario_optimal_control(A, B, controller_cost or cost, w_bar, x0_deploy)
     X = plant.apply_inputs(x0_deploy, U, W_deploy)
     return float(lq_cost(X, U, cost).mean())
+
+
+def deployment_objective(
+    model: AffineParametricModel,
+    theta: np.ndarray,
+    plant,
+    cost: QuadraticCost,
+    w_bar: np.ndarray,
+    x0_deploy: np.ndarray,
+    W_deploy: np.ndarray,
+) -> SurrogateEvaluation:
+    """V(θ) of eq. (deploy) with its exact gradient: the objective of the ``ceiling`` reference.
+
+    ``∇V = mean_i (DU_i^*)ᵀ λ_i`` with ``λ_i = ∂J_true/∂U`` from the true plant's adjoint
+    (``plant.cost_and_input_gradient``) and ``DU^*`` by eq. (DUstar) as an adjoint, as in the
+    surrogates' evaluation term: ``v_i = H_UU⁻¹ λ_i`` by one LQ solve, then the directional
+    derivative of ``∇_U J · v`` in θ. It needs the truth; only the reference uses it.
+
+    Parameters
+    ----------
+    plant : has ``cost_and_input_gradient(x0, U, W, cost) -> (J (N,), ∂J/∂U (N, T, m))``.
+    w_bar : (T, n) the training W̄ U^*(θ) plans with; x0_deploy : (N, n); W_deploy : (N, T, n).
+    """
+    A, B = model.matrices(theta)
+    T = w_bar.shape[0]
+    factor = riccati_factor(A, B, cost, T)
+    drift = model.drift(A, B, T)
+    U, X = solve_affine_lq(factor, x0_deploy, w=w_bar if drift is None else w_bar + drift)
+    J, lam = plant.cost_and_input_gradient(x0_deploy, U, W_deploy, cost)
+    N = x0_deploy.shape[0]
+    V, Xi = solve_affine_lq(factor, np.zeros_like(x0_deploy), w=None, r=-0.5 * lam)
+    dA, dB, beta = input_gradient_sensitivity(A, X, U, Xi, V, cost)
+    gradient = -(model.chain_gradient(dA, dB) + model.chain_drift(beta[:, 1:].sum(axis=0))) / N
+    value = float(J.mean())
+    return SurrogateEvaluation(value=value, gradient=gradient, self_cost=value)
 
 
 def closed_loop_metrics(

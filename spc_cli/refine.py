@@ -1,11 +1,25 @@
-"""Projected-gradient refinement: Algorithm 1 (F-SPC), Remark 2 (U-SPC) and objectives like plan-only.
+"""Refinement optimizers: Algorithm 1 (F-SPC), Remark 2 (U-SPC) and every other refine objective.
 
-Reading of Remark 2 implemented here (U-SPC): every τ iterations, θ_emp is
-recomputed by eq. (emp_init_revised) with θ^(0) replaced by the current
-iterate θ^(k): the counterfactual rollout applies ``U_i^*(θ^(k))`` to the
-model θ^(k) with the fixed residuals W_i, and least squares is refitted on it.
-The residuals W_i stay those of eq. (dist_est) at θ_TPC ("computed once and
-held fixed"). The distance ‖θ_emp − θ^(k)‖ is recorded at every update; by
+One loop, four step rules (``OptimizerSettings.rule``):
+
+- ``armijo`` (the default): projected gradient with backtracking along the projection arc,
+  ``z(α) = Π(z − α g)``, accepted when ``f(z(α)) ≤ f(z) + σ gᵀ(z(α) − z)``; every accepted step
+  lowers the objective. The first trial of an iteration is the last accepted α grown by 1/β.
+- ``lipschitz``: ``η = 1/L̂_∇`` with L̂_∇ the largest of a few random gradient secants in Θ, the
+  premise of Theorem 1 (the paper's rule; kept as the ablation ``<method>@lipschitz``).
+- ``fixed``: a given step size.
+- ``adam``: Adam's moments with a projection after each step (DiffCtrl-style training).
+
+All of them work in scaled coordinates ``z = D⁻¹(θ − θ_start)``, D = diag(box half-widths)
+(``scaling: box``) or D = I (``scaling: none``), so a parameter's units do not set its step.
+They stop when the gradient-mapping norm in z, ``‖z − Π(z − ∇_z f)‖``, falls to ``tol`` × its
+initial value (``converged``), when the relative decrease over ``window`` accepted iterations
+falls below ``min_relative_decrease`` (``stalled``), when no trial step decreases the objective
+(``no-decrease``, armijo), or at ``max_iterations`` (``iteration-limit``); the trace says which.
+
+Reading of Remark 2 implemented here (U-SPC): every τ accepted iterations θ_emp is recomputed
+by eq. (emp_init_revised) with θ^(0) replaced by the current iterate θ^(k); the residuals stay
+those of eq. (dist_est) at θ_TPC. The distance ‖θ_emp − θ^(k)‖ is recorded at every update; by
 construction it is at rounding level (docs/design.md §4.1), which the trace shows.
 """
 
@@ -21,15 +35,17 @@ from .surrogates import SurrogateEvaluation
 
 __all__ = [
     "Box",
-    "RefineSettings",
+    "OptimizerSettings",
     "RefineResult",
     "RefineDiverged",
+    "STEP_RULES",
     "estimate_gradient_lipschitz",
-    "projected_gradient",
+    "optimize",
 ]
 
 #: ``objective(theta, theta_emp) -> SurrogateEvaluation``
 Objective = Callable[[np.ndarray, np.ndarray], SurrogateEvaluation]
+STEP_RULES = ("armijo", "lipschitz", "fixed", "adam")
 
 
 @dataclass(frozen=True)
@@ -56,11 +72,14 @@ class Box:
         """Euclidean projection Π_Θ onto the box."""
         return np.clip(theta, self.lower, self.upper)
 
-    def on_boundary_fraction(self, theta: np.ndarray) -> float:
-        """Share of coordinates at a bound (to relative tolerance 1e-9 of the box width)."""
+    def at_bound(self, theta: np.ndarray) -> np.ndarray:
+        """(p,) bool: the coordinates at a bound (to relative tolerance 1e-9 of the box width)."""
         tol = 1e-9 * np.maximum(self.upper - self.lower, 1.0)
-        at = (theta <= self.lower + tol) | (theta >= self.upper - tol)
-        return float(np.mean(at))
+        return (theta <= self.lower + tol) | (theta >= self.upper - tol)
+
+    def on_boundary_fraction(self, theta: np.ndarray) -> float:
+        """Share of coordinates at a bound."""
+        return float(np.mean(self.at_bound(theta)))
 
     @property
     def width(self) -> np.ndarray:
@@ -68,43 +87,81 @@ class Box:
 
 
 @dataclass(frozen=True)
-class RefineSettings:
-    """Settings of the projected-gradient loop.
+class OptimizerSettings:
+    """One refine optimizer (the ``refine.optimizer`` block of a config).
 
     Attributes
     ----------
-    iterations : K.
-    step_size : η, or None for η = 1/L̂_∇.
-    tau : θ_emp update period of U-SPC (iterations); 0 means never (fixed surrogate).
-    lipschitz_samples : number of random secant pairs for L̂_∇.
-    lipschitz_probe : secant length as a fraction of the box width.
+    rule : armijo, lipschitz, fixed or adam (module docstring).
+    scaling : ``box`` (z = D⁻¹(θ − θ_start), D the box half-widths) or ``none`` (z = θ − θ_start).
+    max_iterations : accepted iterations at most (K).
+    tol : stop when the gradient-mapping norm in z is ≤ tol × its value at the start.
+    window, min_relative_decrease : stop when the objective fell by less than this share of its
+        magnitude over the last ``window`` accepted iterations (``window = 0``: never).
+    sigma, beta : Armijo's sufficient-decrease constant σ ∈ (0, ½) and backtracking factor β ∈ (0, 1).
+    initial_step : Armijo's first trial step (in z).
+    max_backtracks : trials per iteration before ``no-decrease``.
+    step_size : the fixed rule's step (in z).
+    learning_rate, betas : Adam's step and moment decay rates (in z).
+    lipschitz_samples, lipschitz_probe : the lipschitz rule's L̂_∇: random secant pairs and the secant
+        length as a fraction of the box width; ``lipschitz_probe_mode`` ``per-coordinate`` scales each
+        coordinate's displacement by its own width, ``isotropic`` uses the mean width for all (the
+        first builds' probe).
+    tau : θ_emp update period of U-SPC, in accepted iterations (0: never).
     """
 
-    iterations: int
+    rule: str = "armijo"
+    scaling: str = "box"
+    max_iterations: int = 100
+    tol: float = 1e-6
+    window: int = 10
+    min_relative_decrease: float = 1e-9
+    sigma: float = 1e-4
+    beta: float = 0.5
+    initial_step: float = 1.0
+    max_backtracks: int = 40
     step_size: float | None = None
-    tau: int = 0
+    learning_rate: float = 0.05
+    betas: tuple[float, float] = (0.9, 0.999)
     lipschitz_samples: int = 8
     lipschitz_probe: float = 1e-2
+    lipschitz_probe_mode: str = "per-coordinate"
+    tau: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rule not in STEP_RULES:
+            raise ValueError(f"unknown step rule {self.rule!r}; expected one of {', '.join(STEP_RULES)}")
+        if self.rule == "fixed" and (self.step_size is None or self.step_size <= 0):
+            raise ValueError("the fixed rule needs a positive step_size")
 
 
 @dataclass
 class RefineResult:
-    """Output of :func:`projected_gradient`.
+    """Output of :func:`optimize`.
 
     Attributes
     ----------
-    theta : (p,) final iterate θ^(K).
-    step_size : η used.
-    lipschitz_estimate : L̂_∇ (NaN when η was given and no estimate was made).
-    trace : column name -> (K+1,) array; row k describes θ^(k).
+    theta : (p,) final iterate.
+    step_size : η of the lipschitz and fixed rules (θ units for lipschitz with scaling none); for
+        armijo the smallest accepted step α_min (z units), for adam the learning rate.
+    lipschitz_estimate : L̂_∇ (NaN unless the lipschitz rule estimated it).
+    stop_reason : converged, stalled, no-decrease or iteration-limit.
+    evaluations : objective evaluations spent.
+    trace : column name -> (K+1,) array; row k describes the k-th accepted iterate.
     thetas : (K+1, p) the iterates.
+    scale : (p,) D, the scaling of z.
+    last_step : the last accepted Armijo step (a warm start for a following run), NaN for the other rules.
     """
 
     theta: np.ndarray
     step_size: float
     lipschitz_estimate: float
+    stop_reason: str
+    evaluations: int
     trace: dict[str, np.ndarray] = field(default_factory=dict)
     thetas: np.ndarray | None = None
+    scale: np.ndarray | None = None
+    last_step: float = float("nan")
 
 
 class RefineDiverged(NumericalError):
@@ -129,15 +186,16 @@ def estimate_gradient_lipschitz(
     rng: np.random.Generator,
     samples: int,
     probe: float,
+    mode: str = "per-coordinate",
 ) -> float:
     """L̂_∇: the largest gradient secant ``‖∇L(a) − ∇L(b)‖ / ‖a − b‖`` over random short pairs in Θ.
 
-    ``a`` is uniform in the box, ``b = Π(a + h d)`` with d a random unit
-    direction and ``h = probe × mean box width``. A lower estimate of the
-    constant L_∇ of Proposition 1 over Θ; the trace also records the secants
-    along the path so a reader can see whether η ≤ 1/L_∇ held there.
+    ``a`` is uniform in the box, ``b = Π(a + h ⊙ d)`` with d a random unit direction and
+    ``h = probe × width`` per coordinate (``per-coordinate``) or ``probe × mean width`` for every
+    coordinate (``isotropic``, which on badly scaled parameters steps far out of the narrow
+    coordinates' boxes). A lower estimate of the constant L_∇ of Proposition 1 over Θ.
     """
-    h = probe * float(np.mean(box.width))
+    h = probe * (box.width if mode == "per-coordinate" else float(np.mean(box.width)))
     best = 0.0
     for _ in range(samples):
         a = box.lower + rng.random(box.lower.shape) * box.width
@@ -153,102 +211,238 @@ def estimate_gradient_lipschitz(
     return best
 
 
-def projected_gradient(
+_COLUMNS = (
+    "loss",
+    "grad_norm",
+    "gradient_mapping_norm",
+    "gradient_mapping_z",
+    "step",
+    "accepted_step",
+    "evaluations",
+    "displacement_box",
+    "on_boundary_fraction",
+    "theta_emp_distance",
+    "self_cost",
+    "emp_cost",
+    "local_lipschitz",
+    "deployment_cost",
+)
+
+
+class _Trace:
+    """Rows of the accepted iterates, grown as the loop goes (its length is not known in advance)."""
+
+    def __init__(self):
+        self.rows: dict[str, list] = {name: [] for name in _COLUMNS}
+        self.updated: list[bool] = []
+        self.thetas: list[np.ndarray] = []
+
+    def add(self, theta, updated, **values) -> None:
+        for name in _COLUMNS:
+            self.rows[name].append(values.get(name, np.nan))
+        self.updated.append(updated)
+        self.thetas.append(np.array(theta, dtype=float))
+
+    def set_last(self, name: str, value: float) -> None:
+        self.rows[name][-1] = value
+
+    def columns(self) -> dict[str, np.ndarray]:
+        cols = {name: np.array(values, dtype=float) for name, values in self.rows.items()}
+        out = {"iter": np.arange(len(self.updated)), **cols, "theta_emp_updated": np.array(self.updated, dtype=bool)}
+        out["bias"] = out["deployment_cost"] - out["loss"]
+        return out
+
+    def partial(self) -> dict[str, np.ndarray]:
+        out = self.columns()
+        for j, col in enumerate(np.array(self.thetas).T if self.thetas else []):
+            out[f"theta{j}"] = col
+        return out
+
+
+def _scale(box: Box, scaling: str) -> np.ndarray:
+    """D: the box half-widths (1 where a coordinate's box is a point), or ones."""
+    if scaling == "none":
+        return np.ones_like(box.lower)
+    half = 0.5 * box.width
+    return np.where(half > 0, half, 1.0)
+
+
+def optimize(
     objective: Objective,
     theta0: np.ndarray,
     theta_emp: np.ndarray,
     box: Box,
-    settings: RefineSettings,
+    settings: OptimizerSettings,
     rng: np.random.Generator,
     update_theta_emp: Callable[[np.ndarray], tuple[np.ndarray, float]] | None = None,
     deployment_cost: Callable[[np.ndarray], float] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    lipschitz: float | None = None,
 ) -> RefineResult:
-    """Algorithm 1: ``θ^(k+1) = Π_Θ[θ^(k) − η ∇L(θ^(k); θ_emp)]``, with diagnostics.
+    """Minimize ``objective(θ, θ_emp)`` over Θ from θ0 by the configured rule, with diagnostics.
 
     Parameters
     ----------
     objective : ``(θ, θ_emp) -> SurrogateEvaluation``.
-    theta0 : (p,) start θ^(0) = θ_TPC.
+    theta0 : (p,) start θ^(0) (projected onto Θ).
     theta_emp : (p,) initial auxiliary parameter.
     box : Θ.
-    settings : K, η, τ.
-    rng : used only for the L̂_∇ estimate.
-    update_theta_emp : for U-SPC, ``θ -> (θ_emp_new, ‖θ_emp_new − θ‖)``,
-        called at every k > 0 with k mod τ = 0.
-    deployment_cost : optional ``θ -> V(θ)`` (Definition 1); an analytical
-        reference that the algorithm never uses, recorded for the theory
-        diagnostics.
+    settings : rule, scaling, stopping rule, τ.
+    rng : used only for the L̂_∇ estimate of the lipschitz rule.
+    update_theta_emp : for U-SPC, ``θ -> (θ_emp_new, ‖θ_emp_new − θ‖)``, called after every
+        τ accepted iterations.
+    deployment_cost : optional ``θ -> V(θ)`` (Definition 1); an analytical reference the
+        algorithm never uses, recorded for the theory diagnostics.
     progress : optional ``(k, K)`` callback.
+    lipschitz : a known L̂_∇ for the lipschitz rule (the on-policy rounds reuse the first estimate).
 
     Returns
     -------
-    RefineResult. Trace columns: iter, loss, grad_norm, gradient_mapping_norm,
-    step, on_boundary_fraction, theta_emp_updated, theta_emp_distance,
-    self_cost, emp_cost, local_lipschitz, deployment_cost, bias.
+    RefineResult. Trace columns: iter, loss, grad_norm, gradient_mapping_norm (of the step the
+    rule took, ``‖z − z⁺‖/η``; with scaling none ``‖θ − θ⁺‖/η``), gradient_mapping_z (unit step in z: the stopping
+    measure), step (‖θ⁺ − θ‖), accepted_step (α or η), evaluations (cumulative), displacement_box
+    (‖z‖∞: θ's displacement from the start in box half-widths), on_boundary_fraction,
+    theta_emp_updated, theta_emp_distance, self_cost, emp_cost, local_lipschitz, deployment_cost, bias.
     """
-    K = settings.iterations
-    theta = box.project(np.asarray(theta0, dtype=float))
-    if settings.step_size is None:
-        lipschitz = estimate_gradient_lipschitz(
-            objective, theta_emp, box, rng, settings.lipschitz_samples, settings.lipschitz_probe
-        )
-        eta = 1.0 / lipschitz
-    else:
-        lipschitz = float("nan")
-        eta = float(settings.step_size)
-    cols = {
-        name: np.full(K + 1, np.nan)
-        for name in (
-            "loss",
-            "grad_norm",
-            "gradient_mapping_norm",
-            "step",
-            "on_boundary_fraction",
-            "theta_emp_distance",
-            "self_cost",
-            "emp_cost",
-            "local_lipschitz",
-            "deployment_cost",
-        )
-    }
-    updated = np.zeros(K + 1, dtype=bool)
-    thetas = np.empty((K + 1, theta.size))
-    prev_grad = None
-    for k in range(K + 1):
-        if update_theta_emp is not None and settings.tau > 0 and k > 0 and k % settings.tau == 0:
-            theta_emp, distance = update_theta_emp(theta)
-            updated[k] = True
-            cols["theta_emp_distance"][k] = distance
+    s = settings
+    K = s.max_iterations
+    start = box.project(np.asarray(theta0, dtype=float))
+    D = _scale(box, s.scaling)
+    # z = D⁻¹(θ − origin): the origin is θ_start when scaled; unscaled, z is θ itself, so the lipschitz
+    # rule takes exactly the steps Π(θ − η∇L) of Algorithm 1 (bit for bit, as the first builds did)
+    origin = start if s.scaling == "box" else np.zeros_like(start)
+    z_lo, z_hi = (box.lower - origin) / D, (box.upper - origin) / D
+    evaluations = [0]
+    trace = _Trace()
+
+    def theta_of(z):
+        return origin + D * z if s.scaling == "box" else z
+
+    def project(z):
+        return np.clip(z, z_lo, z_hi)
+
+    def evaluate(z, k):
+        evaluations[0] += 1
         try:
-            ev = _checked(objective(theta, theta_emp), k)
+            return _checked(objective(theta_of(z), theta_emp), k)
         except NumericalError as exc:
-            partial = {"iter": np.arange(k), **{name: col[:k] for name, col in cols.items()}}
-            partial["theta_emp_updated"] = updated[:k]
-            for j in range(theta.size):
-                partial[f"theta{j}"] = thetas[:k, j]
-            raise RefineDiverged(str(exc), k, partial) from None
-        grad = ev.gradient
-        nxt = box.project(theta - eta * grad)
-        thetas[k] = theta
-        cols["loss"][k] = ev.value
-        cols["self_cost"][k] = ev.self_cost
-        cols["emp_cost"][k] = ev.emp_cost
-        cols["grad_norm"][k] = np.linalg.norm(grad)
-        cols["gradient_mapping_norm"][k] = np.linalg.norm(theta - nxt) / eta
-        cols["on_boundary_fraction"][k] = box.on_boundary_fraction(theta)
-        if prev_grad is not None:
-            dist = np.linalg.norm(theta - thetas[k - 1])
+            raise RefineDiverged(str(exc), k, trace.partial()) from None
+
+    eta = float("nan")
+    if s.rule == "lipschitz":
+        if lipschitz is None:
+            lipschitz = estimate_gradient_lipschitz(
+                objective, theta_emp, box, rng, s.lipschitz_samples, s.lipschitz_probe, s.lipschitz_probe_mode
+            )
+            evaluations[0] += 2 * s.lipschitz_samples
+        # η = 1/L̂ for the gradient in θ; in z (gradient D g, step D) it is the same step when D = 1
+        eta = 1.0 / lipschitz
+    elif s.rule == "fixed":
+        eta = float(s.step_size)
+
+    z = (start - origin) / D
+    ev = evaluate(z, 0)
+    alpha = s.initial_step
+    m1 = np.zeros_like(z)
+    m2 = np.zeros_like(z)
+    alphas: list[float] = []
+    gm_z0 = None
+    stop = "iteration-limit"
+    prev_grad_theta, prev_theta = None, None
+    accepted, updated, distance = 0, False, np.nan
+    while True:
+        theta = theta_of(z)
+        g = D * ev.gradient  # ∇_z f
+        gm_z = float(np.linalg.norm(z - project(z - g)))
+        gm_z0 = gm_z if gm_z0 is None else gm_z0
+        local = np.nan
+        if prev_grad_theta is not None:
+            dist = np.linalg.norm(theta - prev_theta)
             if dist > 0:
-                cols["local_lipschitz"][k] = np.linalg.norm(grad - prev_grad) / dist
-        if deployment_cost is not None:
-            cols["deployment_cost"][k] = deployment_cost(theta)
-        if k < K:
-            cols["step"][k] = np.linalg.norm(nxt - theta)
-            prev_grad = grad
-            theta = nxt
+                local = float(np.linalg.norm(ev.gradient - prev_grad_theta) / dist)
+        trace.add(
+            theta,
+            updated,
+            loss=ev.value,
+            grad_norm=float(np.linalg.norm(ev.gradient)),
+            gradient_mapping_z=gm_z,
+            evaluations=evaluations[0],
+            displacement_box=float(np.max(np.abs((theta - start) / _scale(box, "box")))) if z.size else 0.0,
+            on_boundary_fraction=box.on_boundary_fraction(theta),
+            theta_emp_distance=distance if updated else np.nan,
+            self_cost=ev.self_cost,
+            emp_cost=ev.emp_cost,
+            local_lipschitz=local,
+            deployment_cost=deployment_cost(theta) if deployment_cost is not None else np.nan,
+        )
         if progress is not None:
-            progress(k, K)
-    cols["bias"] = cols["deployment_cost"] - cols["loss"]
-    trace = {"iter": np.arange(K + 1), **cols, "theta_emp_updated": updated}
-    return RefineResult(theta=theta, step_size=eta, lipschitz_estimate=lipschitz, trace=trace, thetas=thetas)
+            progress(accepted, K)
+        if s.rule in ("lipschitz", "fixed"):  # the rule's own step, from which its gradient mapping is measured
+            z_next = project(z - eta * g)
+            trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / eta))
+        if accepted >= K:
+            break
+        if gm_z <= s.tol * gm_z0:
+            stop = "converged"
+            break
+        losses = trace.rows["loss"]
+        if s.window > 0 and accepted >= s.window:
+            old = losses[-1 - s.window]
+            if old - losses[-1] <= s.min_relative_decrease * max(abs(old), 1e-300):
+                stop = "stalled"
+                break
+        ev_next = None
+        if s.rule == "armijo":
+            found = None
+            trial = alpha / s.beta if alphas else s.initial_step
+            for _ in range(s.max_backtracks):
+                z_try = project(z - trial * g)
+                if np.array_equal(z_try, z):
+                    break
+                ev_try = evaluate(z_try, accepted + 1)
+                if ev_try.value <= ev.value + s.sigma * float(g @ (z_try - z)):
+                    found = (trial, z_try, ev_try)
+                    break
+                trial *= s.beta
+            if found is None:
+                stop = "no-decrease"
+                break
+            alpha, z_next, ev_next = found
+            alphas.append(alpha)
+            trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / alpha))
+            trace.set_last("accepted_step", alpha)
+        elif s.rule == "adam":
+            b1, b2 = s.betas
+            m1 = b1 * m1 + (1 - b1) * g
+            m2 = b2 * m2 + (1 - b2) * g * g
+            t = accepted + 1
+            direction = (m1 / (1 - b1**t)) / (np.sqrt(m2 / (1 - b2**t)) + 1e-12)
+            z_next = project(z - s.learning_rate * direction)
+            trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / s.learning_rate))
+            trace.set_last("accepted_step", s.learning_rate)
+        else:
+            trace.set_last("accepted_step", eta)
+        trace.set_last("step", float(np.linalg.norm(theta_of(z_next) - theta)))
+        prev_grad_theta, prev_theta = ev.gradient, theta
+        z = z_next
+        accepted += 1
+        updated = update_theta_emp is not None and s.tau > 0 and accepted % s.tau == 0
+        if updated:
+            theta_emp, distance = update_theta_emp(theta_of(z))
+            ev_next = None  # the objective changed: evaluate the new one at the iterate
+        ev = ev_next if ev_next is not None else evaluate(z, accepted)
+    if progress is not None:
+        progress(K, K)
+    rule_step = {"armijo": min(alphas) if alphas else float("nan"), "adam": s.learning_rate}.get(s.rule, eta)
+    thetas = np.array(trace.thetas)
+    return RefineResult(
+        theta=thetas[-1],
+        step_size=rule_step,
+        lipschitz_estimate=float("nan") if lipschitz is None else float(lipschitz),
+        stop_reason=stop,
+        evaluations=evaluations[0],
+        trace=trace.columns(),
+        thetas=thetas,
+        scale=D,
+        last_step=alphas[-1] if alphas else float("nan"),
+    )

@@ -21,6 +21,7 @@ __all__ = [
     "figure_deployment_path",
     "figure_bias_decomposition",
     "figure_deployment_vs_flights",
+    "figure_paths",
 ]
 
 #: the paper's names for the models (a controller's label adds its disturbance treatment: method_label)
@@ -31,6 +32,7 @@ METHOD_LABELS = {
     "u-spc": "U-SPC",
     "plan-only": "plan-only",
     "oracle": "oracle (θ_true)",
+    "ceiling": "ceiling (argmin_Θ V)",
     "cw-reg": "CW-Reg",
     "diffctrl": "DiffCtrl",
     "u-spc-onpolicy": "U-SPC (on-policy)",
@@ -42,13 +44,25 @@ METHOD_LABELS = {
 TREATMENT_LABELS = {"preview": "+preview", "preview-full": "+preview (all rows)", "dob": "+DOB"}
 
 
+#: the models that use knowledge no method has (the truth, the physics); their labels carry a †
+REFERENCES = ("oracle", "ceiling", "nominal")
+REFERENCE_NOTE = "† a reference, not a method: it uses knowledge no method has (the true plant, or the physics)."
+
+
 def method_label(name: str) -> str:
-    """A controller's label: its model's label plus its disturbance treatment (``f-spc+preview`` -> F-SPC+preview)."""
+    """A controller's label: its model's label plus its disturbance treatment (``f-spc+preview`` -> F-SPC+preview).
+
+    ``<method>@lipschitz`` is labelled ``<label> @lipschitz``; references get a †.
+    """
     model, plus, treatment = name.partition("+")
-    base = METHOD_LABELS.get(model, model)
-    if model == "nominal" and plus:
+    base_name, at, variant = model.partition("@")
+    base = METHOD_LABELS.get(base_name, base_name)
+    if base_name == "nominal" and plus:
         base = "nominal"
-    return base + (TREATMENT_LABELS.get(treatment, "+" + treatment) if plus else "")
+    if at:
+        base += " @lipschitz" if variant == "lipschitz" else f"@{variant}"
+    dagger = "†" if base_name in REFERENCES else ""
+    return base + (TREATMENT_LABELS.get(treatment, "+" + treatment) if plus else "") + dagger
 
 
 METRIC_LABELS = {
@@ -60,6 +74,7 @@ METRIC_LABELS = {
     "control_effort": "control effort Σ‖u‖²",
     "pred_mse": "test one-step MSE",
     "n_plant_flights": "plant flights",
+    "gap_closed": "gap closed (median)",
 }
 
 _SEED_STYLES = ("-", "--", ":", "-.")
@@ -80,6 +95,7 @@ _COLORS = {
     "u-spc-onpolicy": "tab:olive",
     "r-spc": "tab:red",
     "iter-ls": "k",
+    "ceiling": "k",
 }
 
 
@@ -89,10 +105,25 @@ def method_color(name: str):
 
 
 def aggregate(per_seed: pd.DataFrame) -> pd.DataFrame:
-    """Long per-seed frame (seed, method, metric, value) -> results.csv rows (method, metric, mean, std, n_seeds)."""
+    """Long per-seed frame (seed, method, metric, value) -> results.csv rows (method, metric, mean, std, n_seeds,
+    median): the sample std (ddof 1) over the seeds with a value, 0 for one seed."""
     g = per_seed.groupby(["method", "metric"], sort=False)["value"]
-    out = g.agg(mean="mean", std=lambda v: float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, n_seeds="count")
+    out = g.agg(
+        mean="mean",
+        std=lambda v: float(np.std(v.dropna(), ddof=1)) if v.count() > 1 else 0.0,
+        n_seeds="count",
+        median="median",
+    )
     return out.reset_index()
+
+
+def gap_closed(baseline: pd.Series, method: pd.Series, reference: pd.Series) -> pd.Series:
+    """``(M_base − M_method) / (M_base − M_ref)`` per seed; NaN where M_base ≤ M_ref (no gap to close).
+
+    1 means the method reached the reference, 0 that it did no better than the baseline, < 0 worse.
+    """
+    gap = baseline - reference
+    return ((baseline - method) / gap).where(gap > 0)
 
 
 def format_mean_std(mean: float, std: float) -> str:
@@ -111,9 +142,27 @@ def metrics_table(results: pd.DataFrame, methods: list[str], metrics: list[str])
         cells = []
         for metric in metrics:
             r = results[(results.method == method) & (results.metric == metric)]
-            cells.append(format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "n/a")
+            cells.append(_cell(r, metric))
         rows.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
+
+
+def format_gap(share: float) -> str:
+    """A gap closed: a percentage, or a multiple of the gap where the method made it many times wider."""
+    if not np.isfinite(share):
+        return "n/a"
+    return f"{share:.0%}" if abs(share) <= 10 else f"{share:.3g}×"
+
+
+def _cell(r: pd.DataFrame, metric: str) -> str:
+    """One table cell: mean ± std, or for the gap closed its median and mean over the seeds that had a gap."""
+    if not len(r):
+        return "n/a"
+    if metric == "gap_closed":
+        if not int(r["n_seeds"].iloc[0]):
+            return "no gap"
+        return f"{format_gap(float(r['median'].iloc[0]))} (mean {format_gap(float(r['mean'].iloc[0]))})"
+    return format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]))
 
 
 def _per_method_axes(methods: list[str], height: float = 3.2):
@@ -135,7 +184,7 @@ def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Fig
                 tr["min_gm_sq"],
                 color=method_color(method),
                 lw=1.2,
-                label="min_{j<k} ‖G_η(θ^(j))‖²" if s == 0 else None,
+                label="min_{j<k} ‖G(θ^(j))‖²" if s == 0 else None,
             )
             bottom.semilogy(
                 tr["iter"],
@@ -143,7 +192,7 @@ def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Fig
                 color="k",
                 ls="--",
                 lw=1.0,
-                label="bound 2(L̃(θ⁰)−L̃_best)/(ηk)" if s == 0 else None,
+                label="Theorem 1's bound (the form of the step rule)" if s == 0 else None,
             )
             upd = tr[tr["theta_emp_updated"]]
             if len(upd):
@@ -155,6 +204,60 @@ def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Fig
         bottom.set_ylabel("squared gradient mapping")
         top.legend(fontsize=7)
         bottom.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def _carried(curves: list[pd.Series]) -> pd.DataFrame:
+    """Seeds' curves on one index, each carried forward past its own end (a stopped method stays where it is)."""
+    frame = pd.concat(curves, axis=1).sort_index()
+    return frame.ffill()
+
+
+def figure_paths(
+    traces: dict[str, list[pd.DataFrame]], column: str, ylabel: str, title: str, relative_to_start: bool = True
+) -> plt.Figure:
+    """A trace column along the refine paths: rows converged / @lipschitz, columns against iterations / evaluations.
+
+    Each seed faint, the median over seeds bold (seeds that stopped early carry their last value). The
+    y axis is logarithmic; a column that changes sign (a surrogate that goes below zero) gets a
+    symmetric log scale.
+    """
+    groups = {
+        "converged (step rule of refine.optimizer)": {m: t for m, t in traces.items() if not m.endswith("@lipschitz")},
+        "@lipschitz (η = 1/L̂_∇, the paper's rule)": {m: t for m, t in traces.items() if m.endswith("@lipschitz")},
+    }
+    groups = {k: v for k, v in groups.items() if v}
+    fig, axes = plt.subplots(len(groups), 2, figsize=(12.0, 3.8 * len(groups)), squeeze=False)
+    signed = False
+    for row, (group, methods) in enumerate(groups.items()):
+        for col, x in enumerate(("iter", "evaluations")):
+            ax = axes[row, col]
+            for method, trs in methods.items():
+                color = method_color(method.removesuffix("@lipschitz"))
+                curves = []
+                for tr in trs:
+                    y = tr[column].to_numpy(dtype=float)
+                    if relative_to_start:
+                        y = y / abs(y[0]) if y[0] != 0 else y
+                    signed = signed or bool(np.nanmin(y) <= 0)
+                    curve = pd.Series(y, index=tr[x].to_numpy(dtype=float)).groupby(level=0).last()
+                    curves.append(curve)
+                    ax.plot(curve.index, curve.to_numpy(), color=color, lw=0.7, alpha=0.25)
+                median = _carried(curves).median(axis=1)
+                ax.plot(median.index, median.to_numpy(), color=color, lw=2.0, label=method_label(method))
+            ax.set_xlabel("iteration k" if x == "iter" else "objective evaluations")
+            ax.set_ylabel(ylabel)
+            ax.set_title(f"{group}", fontsize=9)
+            if relative_to_start:
+                ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
+            ax.legend(fontsize=7, ncol=2)
+    for ax in axes.ravel():
+        if signed:
+            ax.set_yscale("symlog", linthresh=1e-2)
+        else:
+            ax.set_yscale("log")
+    fig.suptitle(title + " (median over seeds bold, each seed faint)", fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -237,6 +340,8 @@ PAPER_TABLE_I = {
 }
 
 TABLE_I_METRICS = {"rmse": "RMSE (m)", "cl_cost": "CL cost", "control_effort": "Ctrl eff.", "pred_mse": "Pred MSE"}
+#: the rows of our Table I: the paper's metrics plus the share of the gap to the physics prior closed
+OUR_TABLE_METRICS = {**TABLE_I_METRICS, "gap_closed": "gap closed (RMSE, median)"}
 #: Table I's columns: the paper gives F-SPC and U-SPC the wind preview ("injects a preview of the estimated
 #: wind disturbance into the position-level prediction model and the feedforward tilt reference")
 TABLE_I_METHODS = ["tpc", "cw-reg", "diffctrl", "f-spc+preview", "u-spc+preview"]
@@ -251,11 +356,13 @@ def table_one(results: pd.DataFrame, methods: list[str]) -> str:
     """Markdown table shaped like Table I: metrics as rows, methods as columns, mean ± std ('not run' if absent)."""
     head = "| metric | " + " | ".join(method_label(m) for m in methods) + " |"
     rows = [head, "|---|" + "---|" * len(methods)]
-    for metric, label in TABLE_I_METRICS.items():
+    for metric, label in OUR_TABLE_METRICS.items():
+        if metric == "gap_closed" and not (results.metric == "gap_closed").any():
+            continue
         cells = []
         for method in methods:
             r = results[(results.method == method) & (results.metric == metric)]
-            cells.append(format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "not run")
+            cells.append(_cell(r, metric) if len(r) else ("n/a" if metric == "gap_closed" else "not run"))
         rows.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 

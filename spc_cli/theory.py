@@ -4,20 +4,27 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["gradient_mapping_bound", "path_diagnostics"]
+__all__ = ["gradient_mapping_bound", "diagnosis", "path_diagnostics"]
 
 
-def gradient_mapping_bound(loss: np.ndarray, gradient_mapping_norm: np.ndarray, step_size: float):
+def gradient_mapping_bound(
+    loss: np.ndarray, gradient_mapping_norm: np.ndarray, step_size: float, rule: str = "lipschitz", sigma: float = 0.0
+):
     """Theorem 1 along the path, with L̃_best (the best iterate) standing in for L̃*.
 
-    For k = 1..K: ``bound_k = 2 (L̃(θ0) − L̃_best) / (η k)`` and
-    ``min_{j<k} ‖G_η(θ^(j))‖²``. The telescoped proof bounds the latter by
-    ``2 (L̃(θ0) − L̃(θ^(k))) / (η k)`` ≤ the bound with L̃_best, so the check is
-    valid whenever η ≤ 1/L_∇, and a violation shows that η exceeded 1/L_∇.
+    For k = 1..K, against ``min_{j<k} ‖G(θ^(j))‖²`` (G the gradient mapping of the step taken):
+
+    - ``lipschitz``, ``fixed`` (a constant step η): ``bound_k = 2 (L̃(θ0) − L̃_best) / (η k)``, the
+      telescoped descent lemma, valid whenever η ≤ 1/L_∇; a violation shows η exceeded 1/L_∇.
+    - ``armijo`` (steps α_j, each accepted with ``L̃⁺ ≤ L̃ + σ gᵀ(z⁺ − z)``, which with the projection
+      gives ``L̃ − L̃⁺ ≥ σ α_j ‖G_j‖²``): ``bound_k = (L̃(θ0) − L̃_best) / (σ α_min k)``, the form with the
+      smallest accepted step α_min. It holds for any L_∇ by construction of the line search.
+    - ``adam``: no descent guarantee; the bound is NaN.
 
     Parameters
     ----------
     loss, gradient_mapping_norm : (K+1,) trace columns.
+    step_size : η, or α_min for armijo.
 
     Returns
     -------
@@ -27,12 +34,38 @@ def gradient_mapping_bound(loss: np.ndarray, gradient_mapping_norm: np.ndarray, 
     best = float(np.nanmin(loss))
     k = np.arange(K + 1, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
-        bound = 2.0 * (loss[0] - best) / (step_size * k)
+        if rule == "armijo":
+            bound = (loss[0] - best) / (sigma * step_size * k)
+        elif rule == "adam":
+            bound = np.full(K + 1, np.nan)
+        else:
+            bound = 2.0 * (loss[0] - best) / (step_size * k)
     bound[0] = np.nan
     min_gm_sq = np.full(K + 1, np.nan)
-    running = np.minimum.accumulate(gradient_mapping_norm**2)
+    running = np.fmin.accumulate(gradient_mapping_norm**2)
     min_gm_sq[1:] = running[:-1]
     return bound, min_gm_sq
+
+
+def diagnosis(stop_reason: str, still_falling: bool, at_bound_fraction: float, displacement_box: float) -> str:
+    """One line on where a refine path ended: stationary inside Θ, at the box, or still falling at the limit."""
+    where = "inside Θ" if at_bound_fraction == 0 else f"at the box ({at_bound_fraction:.0%} of coordinates at a bound)"
+    text = {
+        "converged": f"stationary {where}",
+        "stalled": f"stalled (no relative decrease over the window) {where}",
+        "no-decrease": f"stationary to rounding (no trial step decreased the objective) {where}",
+    }.get(stop_reason)
+    if text is None and "failed" in stop_reason:  # an on-policy run whose flights least squares could not use
+        text = f"ended early ({stop_reason.split('; ', 1)[-1]}), {where}"
+    elif text is None and "rounds:" in stop_reason:
+        text = f"{stop_reason}, {where}"
+    if text is None:
+        text = (
+            f"still falling at the iteration limit, {where}"
+            if still_falling
+            else f"flat at the iteration limit, {where}"
+        )
+    return f"{text}; ‖Δz‖∞ = {displacement_box:.3g} box half-widths"
 
 
 def path_diagnostics(
@@ -41,7 +74,10 @@ def path_diagnostics(
     step_size: float,
     lipschitz_estimate: float,
     fixed_surrogate: bool,
-) -> dict[str, float | bool | None]:
+    rule: str = "lipschitz",
+    sigma: float = 0.0,
+    stop_reason: str = "iteration-limit",
+) -> dict[str, float | bool | str | None]:
     """Scalar diagnostics of one refine path.
 
     Parameters
@@ -50,8 +86,10 @@ def path_diagnostics(
     thetas : (K+1, p) iterates.
     step_size : η.
     lipschitz_estimate : L̂_∇ used for η (NaN if η was given).
-    fixed_surrogate : False for U-SPC, whose loss changes definition at each θ_emp update
-        (Theorem 1 and 2 do not cover it; the numbers are reported but marked).
+    fixed_surrogate : False for U-SPC and the on-policy methods, whose loss changes at each θ_emp
+        or data update (Theorem 1 and 2 do not cover them; the numbers are reported but marked).
+    rule, sigma : the step rule and Armijo's σ (the form of Theorem 1's bound).
+    stop_reason : why the optimizer stopped.
 
     Returns
     -------
@@ -62,8 +100,11 @@ def path_diagnostics(
     """
     loss = trace["loss"]
     K = loss.size - 1
-    bound, min_gm_sq = gradient_mapping_bound(loss, trace["gradient_mapping_norm"], step_size)
-    holds = bool(np.all(min_gm_sq[1:] <= bound[1:] * (1 + 1e-9) + 1e-12)) if K > 0 else True
+    bound, min_gm_sq = gradient_mapping_bound(loss, trace["gradient_mapping_norm"], step_size, rule, sigma)
+    if rule == "adam" or K == 0:
+        holds = None if rule == "adam" else True
+    else:
+        holds = bool(np.all(min_gm_sq[1:] <= bound[1:] * (1 + 1e-9) + 1e-12))
     path_lip = (
         float(np.nanmax(trace["local_lipschitz"]))
         if K > 0 and np.any(np.isfinite(trace["local_lipschitz"]))
@@ -73,12 +114,21 @@ def path_diagnostics(
     scale = max(abs(loss[0]), 1e-12)
     still_falling = bool(K > 0 and (loss[K - tail] - loss[K]) / scale > 1e-6)
     displacement = np.linalg.norm(thetas - thetas[0], axis=1)
-    out: dict[str, float | bool | None] = {
+    at_bound = float(trace["on_boundary_fraction"][K])
+    box_units = float(trace["displacement_box"][K]) if "displacement_box" in trace else float("nan")
+    out: dict[str, float | bool | str | None] = {
+        "rule": rule,
+        "stop_reason": stop_reason,
+        "iterations": K,
+        "evaluations": float(trace["evaluations"][K]) if "evaluations" in trace else float("nan"),
+        "displacement_box_final": box_units,
+        "diagnosis": diagnosis(stop_reason, still_falling, at_bound, box_units),
         "covered_by_theory": fixed_surrogate,
         "step_size": step_size,
         "lipschitz_estimate": lipschitz_estimate,
         "max_path_lipschitz": path_lip,
-        "eta_times_path_lipschitz": step_size * path_lip,
+        # η·L_path: a constant step against the secants met on the path (Armijo's α is in z and varies: no such product)
+        "eta_times_path_lipschitz": step_size * path_lip if rule in ("lipschitz", "fixed") else float("nan"),
         "theorem1_bound_holds": holds,
         "surrogate_initial": float(loss[0]),
         "surrogate_final": float(loss[K]),

@@ -15,7 +15,7 @@ from spc_cli.diffctrl import DiffCtrlWindows, box_qp_solution, diffctrl_loss
 from spc_cli.errors import ConfigError
 from spc_cli.lq import QuadraticCost
 from spc_cli.mpc import LinearMPC
-from spc_cli.refine import Box, RefineSettings, projected_gradient
+from spc_cli.refine import Box, OptimizerSettings, optimize
 from spc_cli.surrogates import ScenarioSet, cw_reg_objective, plan_only_objective
 from spc_cli.sysid import PredictionLoss, least_squares
 from spc_cli.systems import build_task, full_linear_model
@@ -98,12 +98,14 @@ def test_cw_reg_with_zero_lambda_stays_at_tpc(small_problem):
     def objective(lam):
         return lambda th, _e: cw_reg_objective(model, th, scenarios, cost, pred, lam, pred.value(theta_tpc), scale_ctrl)
 
-    settings = RefineSettings(iterations=20, lipschitz_samples=4)
+    settings = OptimizerSettings(max_iterations=50)
     box = Box.around(theta_tpc, 0.2)
-    res = projected_gradient(objective(0.0), theta_tpc, theta_tpc, box, settings, np.random.default_rng(0))
+    res = optimize(objective(0.0), theta_tpc, theta_tpc, box, settings, np.random.default_rng(0))
     np.testing.assert_allclose(res.theta, theta_tpc, atol=1e-10)
-    moved = projected_gradient(objective(5.0), theta_tpc, theta_tpc, box, settings, np.random.default_rng(0))
-    assert np.linalg.norm(moved.theta - theta_tpc) > 1e-6  # the control term does pull θ away
+    moved = optimize(objective(5.0), theta_tpc, theta_tpc, box, settings, np.random.default_rng(0))
+    # the control term pulls θ away from θ_TPC, to a point where CW-Reg is lower than at θ_TPC
+    assert np.linalg.norm(moved.theta - theta_tpc) > 1e-3 * np.linalg.norm(theta_tpc)
+    assert objective(5.0)(moved.theta, None).value < objective(5.0)(theta_tpc, None).value - 1e-6
 
 
 def test_tpc_plus_preview_differs_from_tpc_only_in_the_preview():

@@ -63,7 +63,7 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
     scen = np.load(run / "scenarios" / "scenarios.npz")
     assert scen["W"].shape == (8, 12, 2)
     assert json.loads((run / "scenarios" / "manifest.json").read_text())["theta_emp_at_rounding_level"]
-    for method in ("f-spc", "u-spc", "plan-only"):
+    for method in ("f-spc", "u-spc", "plan-only", "f-spc@lipschitz", "u-spc@lipschitz", "plan-only@lipschitz"):
         trace = pd.read_parquet(run / "refine" / method / "trace.parquet")
         for col in (
             "iter",
@@ -71,6 +71,9 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
             "grad_norm",
             "gradient_mapping_norm",
             "step",
+            "accepted_step",
+            "evaluations",
+            "displacement_box",
             "on_boundary_fraction",
             "theta_emp_updated",
             "deployment_cost",
@@ -78,8 +81,23 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
             "gm_bound",
         ):
             assert col in trace.columns
-        assert len(trace) == 11
-    assert list(pd.read_parquet(run / "refine" / "u-spc" / "trace.parquet").query("theta_emp_updated").iter) == [5, 10]
+        stop = json.loads((run / "refine" / method / "manifest.json").read_text())["diagnostics"]["stop_reason"]
+        if method.endswith("@lipschitz"):  # the paper's rule: max_iterations steps, no early stop
+            assert len(trace) == 11 and stop == "iteration-limit"
+        else:  # at most max_iterations accepted steps; the armijo steps never raise the objective
+            assert len(trace) <= 11 and stop in ("converged", "stalled", "no-decrease", "iteration-limit")
+            assert method == "u-spc" or np.all(np.diff(trace["loss"]) <= 0)
+        assert np.all(np.diff(trace["evaluations"]) >= 1)
+    updates = pd.read_parquet(run / "refine" / "u-spc@lipschitz" / "trace.parquet").query("theta_emp_updated").iter
+    assert list(updates) == [5, 10]
+    # Theorem 1 is about a fixed objective: U-SPC and the on-policy methods change theirs during the run
+    for method, covered in (("f-spc", True), ("plan-only", True), ("u-spc", False), ("r-spc", False)):
+        diag = json.loads((run / "refine" / method / "manifest.json").read_text())["diagnostics"]
+        assert diag["covered_by_theory"] is covered, method
+    for method in ("u-spc-onpolicy", "u-spc-onpolicy@lipschitz", "r-spc@lipschitz"):
+        assert not json.loads((run / "refine" / method / "manifest.json").read_text())["diagnostics"][
+            "covered_by_theory"
+        ]
     for method in ("tpc", "f-spc", "u-spc", "plan-only", "oracle"):
         metrics = json.loads((run / "evaluate" / method / "metrics.json").read_text())
         for key in ("rmse", "cl_cost", "control_effort", "pred_mse", "deployment_cost", "solver_statuses"):
@@ -89,10 +107,16 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
         assert {"t", "x0", "u0", "r0"} <= set(pd.read_parquet(run / "evaluate" / method / "rollout.parquet").columns)
     report = smoke_run / "reports" / "smoke"
     results = pd.read_csv(report / "results.csv")
-    assert list(results.columns) == ["method", "metric", "mean", "std", "n_seeds"]
-    assert (results.n_seeds == 2).all()
-    assert (report / "results.md").read_text().count("![") == 4
-    for fig in ("surrogate_and_bound", "deployment_path", "bias_decomposition", "deployment_vs_flights"):
+    assert list(results.columns) == ["method", "metric", "mean", "std", "n_seeds", "median"]
+    assert (results[results.metric != "gap_closed"].n_seeds == 2).all()
+    assert (report / "results.md").read_text().count("![") == 5
+    for fig in (
+        "surrogate_and_bound",
+        "deployment_path",
+        "surrogate_path",
+        "bias_decomposition",
+        "deployment_vs_flights",
+    ):
         assert (report / "figures" / f"{fig}.png").stat().st_size > 1000
 
 

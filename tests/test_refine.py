@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from spc_cli.refine import Box, RefineSettings, estimate_gradient_lipschitz, projected_gradient
+from spc_cli.refine import Box, OptimizerSettings, estimate_gradient_lipschitz, optimize
 from spc_cli.surrogates import SurrogateEvaluation
 from spc_cli.theory import gradient_mapping_bound, path_diagnostics
 
@@ -25,50 +25,164 @@ def test_projection_keeps_theta_in_box():
     np.testing.assert_array_equal(box.project(inside), inside)
 
 
-def test_projected_gradient_finds_box_constrained_minimum():
-    H = np.diag([2.0, 1.0])
-    c = np.array([3.0, -0.5])  # unconstrained minimum outside the box in coordinate 0
-    box = Box(np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
-    res = projected_gradient(
-        quadratic(H, c),
-        np.zeros(2),
-        np.zeros(2),
+def run(objective, start, box, rng_seed=0, update=None, **settings):
+    return optimize(
+        objective,
+        start,
+        start,
         box,
-        RefineSettings(iterations=200, step_size=0.4),
-        np.random.default_rng(0),
+        OptimizerSettings(**settings),
+        np.random.default_rng(rng_seed),
+        update_theta_emp=update,
     )
-    np.testing.assert_allclose(res.theta, [1.0, -0.5], atol=1e-8)
-    assert res.trace["on_boundary_fraction"][-1] == 0.5
-    bound, min_gm_sq = gradient_mapping_bound(res.trace["loss"], res.trace["gradient_mapping_norm"], 0.4)
-    assert np.all(min_gm_sq[1:] <= bound[1:] + 1e-12)
 
 
-def test_lipschitz_estimate_of_quadratic_is_at_most_largest_eigenvalue():
+def known_box_qp(rng, p=5):
+    """A convex quadratic ½(θ − c)ᵀH(θ − c) on a box whose minimizer θ* is known by construction (KKT)."""
+    M = rng.normal(size=(p, p))
+    H = M @ M.T + 0.5 * np.eye(p)  # SPD, ill-conditioned enough to need many steps
+    H[0] *= 30.0
+    H[:, 0] *= 30.0
+    lower, upper = -np.ones(p), np.ones(p) * 2.0
+    theta_star = np.array([-1.0, 2.0, 0.3, -0.2, 1.1])[:p]  # coordinate 0 at its lower bound, 1 at its upper
+    g_star = np.zeros(p)
+    g_star[0], g_star[1] = 2.5, -1.5  # ∇f ≥ 0 at an active lower bound, ≤ 0 at an active upper bound, 0 elsewhere
+    c = theta_star - np.linalg.solve(H, g_star)
+    return quadratic(H, c), Box(lower, upper), theta_star
+
+
+def test_armijo_reaches_the_known_projected_minimizer_and_never_increases_the_objective():
+    objective, box, theta_star = known_box_qp(np.random.default_rng(0))
+    res = run(
+        objective, np.array([1.5, -0.5, 1.0, 1.0, -1.0]), box, rule="armijo", max_iterations=5000, tol=1e-12, window=0
+    )
+    np.testing.assert_allclose(res.theta, theta_star, atol=1e-8)
+    assert res.stop_reason in ("converged", "no-decrease")
+    assert np.all(np.diff(res.trace["loss"]) <= 0.0)
+    assert np.all(res.trace["accepted_step"][:-1] > 0)
+
+
+def test_box_scaling_makes_the_iterates_invariant_to_a_parameter_s_units():
+    objective, box, _ = known_box_qp(np.random.default_rng(1))
+    start = np.array([1.5, -0.5, 1.0, 1.0, -1.0])
+    unit = np.array([1.0, 1.0, 1e4, 1.0, 1.0])  # parameter 2 measured in units 1e4 smaller
+
+    def rescaled(theta, emp):
+        ev = objective(theta / unit, emp)
+        return SurrogateEvaluation(value=ev.value, gradient=ev.gradient / unit, self_cost=ev.value)
+
+    scaled_box = Box(box.lower * unit, box.upper * unit)
+    a = run(objective, start, box, max_iterations=40, window=0)
+    b = run(rescaled, start * unit, scaled_box, max_iterations=40, window=0)
+    za = (a.thetas - start) / a.scale
+    zb = (b.thetas - start * unit) / b.scale
+    np.testing.assert_allclose(za, zb, atol=1e-10)
+    np.testing.assert_allclose(a.trace["loss"], b.trace["loss"], rtol=1e-10)
+    # without the scaling the same change of units changes the path
+    c = run(objective, start, box, max_iterations=40, window=0, scaling="none")
+    d = run(rescaled, start * unit, scaled_box, max_iterations=40, window=0, scaling="none")
+    assert np.abs(c.thetas[-1] - d.thetas[-1] / unit).max() > 1e-3
+
+
+def test_armijo_and_adam_stay_in_the_box():
+    rng = np.random.default_rng(3)
+    box = Box(np.array([-1.0, 0.0, 2.0]), np.array([1.0, 0.5, 3.0]))
+
+    def bumpy(theta, _emp):  # non-convex, with its minimum outside the box
+        value = float(np.sum(np.sin(3 * theta)) - 2.0 * theta @ np.array([1.0, -1.0, 1.0]))
+        gradient = 3 * np.cos(3 * theta) - 2.0 * np.array([1.0, -1.0, 1.0])
+        return SurrogateEvaluation(value=value, gradient=gradient, self_cost=value)
+
+    for rule, extra in (("armijo", {}), ("adam", {"learning_rate": 0.3})):
+        for _ in range(5):
+            start = box.lower + rng.random(3) * box.width
+            res = run(bumpy, start, box, rule=rule, max_iterations=60, **extra)
+            assert np.all(res.thetas >= box.lower - 1e-15) and np.all(res.thetas <= box.upper + 1e-15), rule
+
+
+def test_lipschitz_estimate_of_a_quadratic_approaches_its_largest_eigenvalue_from_below():
+    # every gradient secant of ½θᵀHθ is ‖H d‖/‖d‖ ∈ [λ_min, λ_max]; 200 random directions in 3-D find most of λ_max
     H = np.diag([5.0, 1.0, 0.1])
     box = Box.around(np.zeros(3), 1.0)
-    L = estimate_gradient_lipschitz(quadratic(H, np.ones(3)), np.zeros(3), box, np.random.default_rng(1), 50, 1e-2)
-    assert 0.1 <= L <= 5.0 + 1e-9
-    assert L > 2.0  # 50 random directions find most of the top eigenvalue
+    for mode in ("per-coordinate", "isotropic"):
+        L = estimate_gradient_lipschitz(
+            quadratic(H, np.ones(3)), np.zeros(3), box, np.random.default_rng(1), 200, 1e-2, mode
+        )
+        assert 4.5 <= L <= 5.0 * (1 + 1e-9), mode
 
 
-def test_default_step_size_is_inverse_lipschitz_and_bound_holds():
+def test_the_gradient_mapping_equals_the_gradient_at_an_interior_point():
+    # G_η(θ) = (θ − Π(θ − η∇L)) / η is ∇L wherever the step stays inside Θ, for any η (here η = 0.3)
+    H = np.diag([2.0, 0.5, 1.0])
+    box = Box.around(np.zeros(3), 100.0)
+    res = run(
+        quadratic(H, np.ones(3)),
+        np.array([0.2, -0.3, 0.1]),
+        box,
+        rule="fixed",
+        step_size=0.3,
+        max_iterations=3,
+        scaling="none",
+    )
+    np.testing.assert_allclose(res.trace["gradient_mapping_norm"], res.trace["grad_norm"], rtol=1e-12)
+
+
+def test_lipschitz_rule_takes_eta_one_over_the_estimate_and_theorem1_holds():
     H = np.diag([4.0, 1.0])
     box = Box.around(np.zeros(2), 10.0)
-    res = projected_gradient(
+    res = run(
         quadratic(H, np.array([1.0, 2.0])),
         np.zeros(2),
-        np.zeros(2),
         box,
-        RefineSettings(iterations=30),
-        np.random.default_rng(2),
+        rng_seed=2,
+        rule="lipschitz",
+        scaling="none",
+        max_iterations=30,
+        window=0,
     )
     np.testing.assert_allclose(res.step_size, 1.0 / res.lipschitz_estimate)
-    diag = path_diagnostics(res.trace, res.thetas, res.step_size, res.lipschitz_estimate, True)
+    assert res.stop_reason == "iteration-limit" and len(res.trace["loss"]) == 31
+    diag = path_diagnostics(res.trace, res.thetas, res.step_size, res.lipschitz_estimate, True, "lipschitz")
     assert diag["theorem1_bound_holds"]
     assert diag["surrogate_decrease"] > 0
 
 
-def test_theta_emp_update_schedule():
+def test_theorem1_bound_in_its_armijo_form_holds_and_catches_a_wrong_step():
+    objective, box, _ = known_box_qp(np.random.default_rng(4))
+    res = run(objective, np.array([1.5, -0.5, 1.0, 1.0, -1.0]), box, max_iterations=50, window=0, sigma=1e-4)
+    bound, min_gm_sq = gradient_mapping_bound(
+        res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size, "armijo", 1e-4
+    )
+    assert np.all(min_gm_sq[1:] <= bound[1:] * (1 + 1e-9))
+    # the lipschitz form with a step 10x the accepted ones does not hold on the same path
+    wrong, _ = gradient_mapping_bound(res.trace["loss"], res.trace["gradient_mapping_norm"], 1e6, "lipschitz")
+    assert np.any(min_gm_sq[1:] > wrong[1:])
+
+
+def test_the_stopping_rules_say_why_they_stopped():
+    H = np.diag([1.0, 2.0])
+    box = Box.around(np.zeros(2), 5.0)
+    converged = run(quadratic(H, np.ones(2)), np.zeros(2), box, tol=1e-8, max_iterations=500, window=0)
+    assert converged.stop_reason in ("converged", "no-decrease")
+    assert converged.trace["gradient_mapping_z"][-1] <= 1e-8 * converged.trace["gradient_mapping_z"][0] or (
+        converged.stop_reason == "no-decrease"
+    )
+    limited = run(quadratic(H, np.ones(2)), np.zeros(2), box, rule="fixed", step_size=1e-4, max_iterations=7, window=0)
+    assert limited.stop_reason == "iteration-limit" and len(limited.trace["loss"]) == 8
+    stalled = run(
+        quadratic(H, np.ones(2)),
+        np.zeros(2),
+        box,
+        rule="fixed",
+        step_size=1e-12,
+        max_iterations=50,
+        window=5,
+        min_relative_decrease=1e-9,
+    )
+    assert stalled.stop_reason == "stalled" and len(stalled.trace["loss"]) == 6
+
+
+def test_theta_emp_update_schedule_counts_accepted_iterations():
     calls = []
 
     def update(theta):
@@ -76,14 +190,16 @@ def test_theta_emp_update_schedule():
         return theta.copy(), 0.0
 
     box = Box.around(np.zeros(2), 1.0)
-    res = projected_gradient(
+    res = run(
         quadratic(np.eye(2), np.ones(2)),
         np.zeros(2),
-        np.zeros(2),
         box,
-        RefineSettings(iterations=25, step_size=0.1, tau=10),
-        np.random.default_rng(0),
-        update_theta_emp=update,
+        update=update,
+        rule="fixed",
+        step_size=0.1,
+        max_iterations=25,
+        tau=10,
+        window=0,
     )
     assert list(np.flatnonzero(res.trace["theta_emp_updated"])) == [10, 20]
     assert len(calls) == 2
@@ -110,7 +226,7 @@ def probe(objective, start, box, settings, ratio):
     def setup_again():
         return MethodSetup(objective, start, box, lambda p: (p, None))
 
-    res = projected_gradient(objective, start, start, box, settings, np.random.default_rng(0))
+    res = optimize(objective, start, start, box, settings, np.random.default_rng(0))
     ctx = ProbeContext()
     diag = {"eta_times_path_lipschitz": ratio}
     return _rounding_probe(ctx, "m", diag, res, settings, start, lambda th: float(1 + th @ th), setup_again), ctx
@@ -121,14 +237,14 @@ def test_rounding_probe_runs_only_beyond_the_stability_limit():
         quadratic(np.eye(2), np.ones(2)),
         np.zeros(2),
         Box(-np.ones(2) * 5, np.ones(2) * 5),
-        RefineSettings(iterations=20, step_size=0.5),
+        OptimizerSettings(rule="fixed", scaling="none", step_size=0.5, max_iterations=20, window=0),
         ratio=0.5,
     )
     assert np.isnan(out["rounding_probe_parameter_change"]) and not ctx.messages
 
 
 def test_rounding_probe_separates_a_contraction_from_a_chaotic_iteration():
-    settings = RefineSettings(iterations=100, step_size=1.0)
+    settings = OptimizerSettings(rule="fixed", scaling="none", step_size=1.0, max_iterations=100, window=0, tol=1e-300)
     # a contraction: the perturbation dies out
     out, _ = probe(
         quadratic(np.diag([1.5, 0.5]), np.ones(2)),

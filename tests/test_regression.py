@@ -43,22 +43,9 @@ def run_seeds(experiment: str, seeds: str, tmp_path) -> pd.DataFrame:
     return pd.read_csv(out / "per_seed.csv")
 
 
-#: Since the quadrotor identification issue a plain controller name plans with no disturbance model; the
-#: linear closed loops of the reference below planned with W̄. Their closed-loop metrics changed by that
-#: design choice, not by the numerics; V, the prediction error and the flights are compared as before.
-CLOSED_LOOP_METRICS = {"cl_cost", "rmse", "control_effort"}
-
-
-def compare(
-    fresh: pd.DataFrame,
-    stored: pd.DataFrame,
-    seeds: list[int],
-    skip: set[str] = frozenset(),
-    skip_metrics: set[str] = frozenset(),
-) -> None:
-    stored = stored[stored.seed.isin(seeds) & ~stored.method.isin(skip) & ~stored.metric.isin(skip_metrics)]
-    fresh = fresh[~fresh.method.isin(skip) & ~fresh.metric.isin(skip_metrics)]
-    stored, fresh = stored.reset_index(drop=True), fresh.reset_index(drop=True)
+def compare(fresh: pd.DataFrame, stored: pd.DataFrame, seeds: list[int], skip: set[str] = frozenset()) -> None:
+    stored = stored[stored.seed.isin(seeds) & ~stored.method.isin(skip)].reset_index(drop=True)
+    fresh = fresh[~fresh.method.isin(skip)].reset_index(drop=True)
     pd.testing.assert_frame_equal(fresh, stored, rtol=RTOL, check_exact=False)
 
 
@@ -73,15 +60,6 @@ def test_seed0_reproduces_committed_report(seed0_run):
     compare(fresh, pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv"), [0])
 
 
-def test_seed0_matches_the_results_from_before_the_compiled_kernels(seed0_run):
-    # tests/reference/: seed 0 of the reports as the NumPy-loop code wrote them (commit 60157d2),
-    # before the speed work; the compiled kernels must give the same results at RTOL
-    experiment, fresh = seed0_run
-    before = pd.read_csv(ROOT / "tests" / "reference" / f"{experiment}-seed0-before-compiled-kernels.csv")
-    assert set(before.method) - ROUNDING_SENSITIVE <= set(fresh.method)
-    compare(fresh, before, [0], skip=ROUNDING_SENSITIVE, skip_metrics=CLOSED_LOOP_METRICS)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["linear-biased", "linear-lag"])
 def test_all_seeds_reproduce_committed_report(experiment, tmp_path):
@@ -93,3 +71,39 @@ def test_all_seeds_reproduce_committed_report(experiment, tmp_path):
 def test_quadrotor_seed0_reproduces_committed_report(tmp_path):
     fresh = run_seeds("quadrotor", "0", tmp_path)
     compare(fresh, pd.read_csv(ROOT / "reports" / "quadrotor" / "per_seed.csv"), [0])
+
+
+@pytest.mark.parametrize("experiment", ["linear-biased", "linear-lag"])
+def test_the_lipschitz_reading_reproduces_the_first_builds_rows(experiment, tmp_path):
+    # tests/reference/: seed 0 of the reports as the NumPy-loop code wrote them (commit 60157d2), before the
+    # compiled kernels and before the converged optimizer. Then every method ran η = 1/L̂_∇ with an isotropic
+    # probe, and cost.P: dare meant the DARE of the true (A, B). With those two settings given explicitly, each
+    # <method>@lipschitz row must give the V and the prediction error its plain row had then.
+    import numpy as np
+    import scipy.linalg
+    import yaml
+
+    raw = yaml.safe_load((ROOT / "configs" / f"{experiment}.yaml").read_text())
+    A, B = np.array(raw["system"]["A"]), np.array(raw["system"]["B"])
+    n, m = B.shape
+    P = scipy.linalg.solve_discrete_are(A, B, raw["cost"]["Q"] * np.eye(n), raw["cost"]["R"] * np.eye(m))
+    raw["cost"]["P"] = (0.5 * (P + P.T)).tolist()
+    raw["refine"]["optimizer"]["lipschitz_probe_mode"] = "isotropic"
+    raw["refine"]["methods"].remove("ceiling")
+    raw["evaluate"]["methods"].remove("ceiling")
+    path = tmp_path / f"{experiment}.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    out = tmp_path / "report"
+    args = ["run", "--config", str(path), "--seeds", "0", "--data-root", str(tmp_path / "data"), "--out", str(out)]
+    result = CliRunner().invoke(app, [*args, "--quiet"])
+    assert result.exit_code == 0, result.stderr
+    fresh = pd.read_csv(out / "per_seed.csv").set_index(["method", "metric"])["value"]
+    before = pd.read_csv(ROOT / "tests" / "reference" / f"{experiment}-seed0-before-compiled-kernels.csv")
+    compared = 0
+    for row in before[before.metric.isin(["deployment_cost", "pred_mse"])].itertuples():
+        if row.method in ROUNDING_SENSITIVE or row.method.startswith("cw-reg@"):
+            continue  # the λ sweep points now run the converged optimizer only
+        name = row.method if row.method in ("tpc", "oracle", "iter-ls") else f"{row.method}@lipschitz"
+        np.testing.assert_allclose(fresh[(name, row.metric)], row.value, rtol=RTOL, err_msg=f"{name} {row.metric}")
+        compared += 1
+    assert compared == 2 * 9  # tpc, oracle, iter-ls and six refine methods

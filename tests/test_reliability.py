@@ -100,13 +100,15 @@ def test_refine_stops_on_a_non_finite_loss_and_keeps_the_trace(tmp_path, monkeyp
     monkeypatch.setattr(refine_stage, "spc_surrogate", poisoned)
     run = tmp_path / "run"
     before = sorted(p.name for p in (run).rglob("*"))
-    result = CliRunner().invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), "-m", "f-spc"])
+    # the @lipschitz reading: 4 evaluations for L̂_∇, then one per iteration
+    method = "f-spc@lipschitz"
+    result = CliRunner().invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), "-m", method])
     assert result.exit_code == 3
-    assert "refine f-spc, seed 0: refine: non-finite loss or gradient at iteration 2" in result.stderr
-    failed = run / "refine" / "f-spc" / "trace.failed.parquet"
+    assert f"refine {method}, seed 0: refine: non-finite loss or gradient at iteration 2" in result.stderr
+    failed = run / "refine" / method / "trace.failed.parquet"
     assert len(pd.read_parquet(failed)) == 2 and np.isfinite(pd.read_parquet(failed).loss).all()
-    assert not (run / "refine" / "f-spc" / "model.npz").exists()
-    assert sorted(p.name for p in run.rglob("*")) == sorted([*before, "refine", "f-spc", "trace.failed.parquet"])
+    assert not (run / "refine" / method / "model.npz").exists()
+    assert sorted(p.name for p in run.rglob("*")) == sorted([*before, "refine", method, "trace.failed.parquet"])
 
 
 @pytest.mark.parametrize("policy, code", [("abort", 3), ("hold-last-input", 0)])

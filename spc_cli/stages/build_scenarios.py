@@ -21,6 +21,7 @@ def run(ctx: RunContext) -> dict:
     started = time.perf_counter()
     data = load_trajectories(ctx)
     theta0 = load_theta(ctx, ctx.model_path, "identify")
+    ctx.bind_terminal_weight(theta0)
     model = ctx.task.model
     X_tr, U_tr = ctx.task.model_coordinates(*data.split("train"))
     scenarios = ScenarioSet(x0=X_tr[:, 0].copy(), W=residuals(model, theta0, X_tr, U_tr))

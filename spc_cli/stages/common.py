@@ -14,7 +14,8 @@ import pandas as pd
 
 from ..artifacts import MANIFEST, code_hash, read_manifest, read_npz, read_parquet, require_artifact, sha256_file
 from ..config import ExperimentConfig, config_hash
-from ..errors import ArtifactError, DataError
+from ..errors import ArtifactError, DataError, NumericalError
+from ..lq import QuadraticCost
 from ..surrogates import ScenarioSet
 from ..systems import Task, build_task
 
@@ -43,6 +44,23 @@ class RunContext:
         if self._task is None:
             self._task = build_task(self.config)
         return self._task
+
+    def bind_terminal_weight(self, theta0: np.ndarray) -> None:
+        """``cost.P: dare`` is the DARE of θ_TPC, held fixed for every model of this run (known after identify).
+
+        Only the oracle and the ceiling may use the truth, so the terminal weight every model's surrogate,
+        MPC and V use comes from the identified model, the same for all of them.
+        """
+        if self.config.cost.P != "dare":
+            return
+        task = self.task
+        try:
+            Q, R, P = self.config.weights(*task.model.matrices(theta0))
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise NumericalError(
+                f"cost.P: dare: the DARE of θ_TPC has no stabilizing solution ({exc}); give cost.P explicitly"
+            ) from None
+        task.cost = QuadraticCost(Q, R, P)
 
     @classmethod
     def create(cls, config: ExperimentConfig, config_path: Path, seed: int, workdir: Path | None, **kw) -> RunContext:

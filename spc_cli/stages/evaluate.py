@@ -80,8 +80,8 @@ def _conditions(cfg, seed: int):
 
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
-    sweep = [m for m in cfg.refine.all_methods if m.startswith("cw-reg@")]
-    methods = list(methods or [*cfg.evaluate.methods, *sweep])
+    methods = list(methods or cfg.evaluated_methods)
+    ctx.bind_terminal_weight(load_theta(ctx, ctx.model_path, "identify"))
     sources = {m: method_model(ctx, m) for m in methods}  # checks every input before any work
     base_inputs = [ctx.trajectories_path, ctx.scenarios_path]
     todo = [
@@ -125,8 +125,8 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 "n_plant_flights": _flights(cfg, method),
             }
             by_condition, statuses, solve_time, nominal, failures = {}, {}, 0.0, None, []
-            # the λ-sweep points are an appendix: nominal condition only
-            for condition in conditions[:1] if method.startswith("cw-reg@") else conditions:
+            # the λ-sweep points and the @lipschitz readings are an appendix: nominal condition only
+            for condition in conditions[:1] if cfg.nominal_condition_only(method) else conditions:
                 try:
                     batch = task.closed_loop(
                         theta,

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_manifest, write_npz, write_parquet
-from ..config import ONPOLICY_METHODS, base_method, resolve_box
+from ..config import LIPSCHITZ_SUFFIX, ONPOLICY_METHODS, base_method, resolve_box
 from ..diffctrl import controller_cost, diffctrl_loss
-from ..errors import NumericalError
+from ..errors import DataError, NumericalError
 from ..progress import Progress
-from ..refine import Box, RefineDiverged, RefineSettings, projected_gradient
+from ..refine import Box, OptimizerSettings, RefineDiverged, RefineResult, optimize
 from ..surrogates import (
     ScenarioSet,
     cw_reg_objective,
@@ -61,6 +61,10 @@ def _box_membership(ctx: RunContext, box: Box, theta0: np.ndarray) -> dict:
     }
 
 
+def _terminal_weight_text(cfg) -> str:
+    return "DARE of θ_TPC (held fixed)" if cfg.cost.P == "dare" else "given in cost.P"
+
+
 def refine_start(ctx: RunContext, theta0: np.ndarray) -> np.ndarray:
     """θ^(0) of every refine method: θ_TPC, or the physics prior (``refine.start: nominal``)."""
     return ctx.task.theta_nominal.copy() if ctx.config.refine.start == "nominal" else theta0
@@ -79,7 +83,7 @@ class OnPolicyData:
         self.E, self.U = E, U
         self.least_squares = PooledLeastSquares(ctx.task.model)
         self.least_squares.add(E, U)
-        self.rng = ctx.rng(f"onpolicy-{method}")
+        self.rng = ctx.rng(f"onpolicy-{_stream(method)}")
         self.batches: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
 
     @property
@@ -117,10 +121,15 @@ class MethodSetup:
     update_theta_emp: Callable | None = None
     tau: int = 0
     onpolicy: OnPolicyData | None = None
+    #: Theorem 1 is about a fixed objective: U-SPC's changes at every θ_emp update, the on-policy ones with the data
+    covered_by_theory: bool = True
 
 
-def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> MethodSetup:
-    """The objective, start and box of one method; θ0 is θ_TPC (CW-Reg's scales, DiffCtrl's world model)."""
+def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data, deployment=None) -> MethodSetup:
+    """The objective, start and box of one method; θ0 is θ_TPC (CW-Reg's scales, DiffCtrl's world model).
+
+    ``deployment`` (the deployment scenarios of Definition 1) only for the ``ceiling`` reference.
+    """
     cfg, task = ctx.config, ctx.task
     start = refine_start(ctx, theta0)
     model, cost = task.model, task.cost
@@ -140,8 +149,14 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
                 emp = empirical_evaluation_parameter(model, th, scenarios, cost)
                 return emp.theta_emp, emp.distance
 
-            setup.update_theta_emp, setup.tau = update, cfg.refine.tau
+            setup.update_theta_emp, setup.tau, setup.covered_by_theory = update, cfg.refine.tau, False
         return setup
+    if base == "ceiling":  # the reference: V itself, with the truth (deployment scenarios and the plant)
+
+        def objective(th, _emp):
+            return task.deployment_objective(th, scenarios.w_bar, deployment)
+
+        return MethodSetup(objective, start, box, theta_only)
     E_tr, U_tr = needs_data()
     if base in ("u-spc-onpolicy", "r-spc"):
         pool = OnPolicyData(ctx, method, E_tr, U_tr, cfg.refine.onpolicy.flights_per_update)
@@ -161,9 +176,10 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
             emp, state["scenarios"] = pool.refit()
             return emp, float(np.linalg.norm(emp - th))
 
-        return MethodSetup(objective, start, box, theta_only, update, cfg.refine.tau, pool)
+        return MethodSetup(objective, start, box, theta_only, update, 0, pool, covered_by_theory=False)
     if base == "cw-reg":
-        lam = cfg.refine.cw_reg.lam if method == "cw-reg" else float(method.split("@", 1)[1])
+        points = [part for part in method.split("@")[1:] if part != LIPSCHITZ_SUFFIX[1:]]
+        lam = float(points[0]) if points else cfg.refine.cw_reg.lam  # cw-reg@<λ>: a point of the sweep
         pred = PredictionLoss.from_data(model, E_tr, U_tr)
         scale_pred = max(pred.value(theta0), 1e-300)
         scale_ctrl = plan_only_objective(model, theta0, scenarios, cost).value
@@ -194,8 +210,8 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data) -> 
 def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFrame, dict, OnPolicyData]:
     """The `iter-ls` baseline: the same flight budget as the on-policy methods, plain repeated least squares.
 
-    At each of the K/τ updates: fly the LQR of the current θ, pool, θ ← LS(pool). Trace rows sit at
-    the iterations k = 0, τ, 2τ, … where the other on-policy methods update, so their flights align.
+    At each of the ``refine.onpolicy.updates`` updates: fly the LQR of the current θ, pool, θ ← LS(pool).
+    One trace row per update; the ``flights`` column aligns it with the other on-policy methods.
     """
     cfg = ctx.config
     pool = OnPolicyData(ctx, "iter-ls", E_tr, U_tr, cfg.refine.onpolicy.flights_per_update)
@@ -208,7 +224,7 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
             thetas.append(theta.copy())
         rows.append(
             {
-                "iter": j * cfg.refine.tau,
+                "iter": j,
                 "loss": prediction_mse(ctx.task.model, theta, pool.E, pool.U),
                 "grad_norm": np.nan,
                 "gradient_mapping_norm": np.nan,
@@ -226,6 +242,12 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
         frame[f"theta{k}"] = np.array(thetas)[:, k]
     Vs = frame["deployment_cost"].to_numpy()
     diag = {
+        "rule": "least squares",
+        "stop_reason": "updates done",
+        "iterations": cfg.refine.n_updates,
+        "evaluations": float(cfg.refine.n_updates + 1),
+        "displacement_box_final": np.nan,
+        "diagnosis": f"{cfg.refine.n_updates} least-squares refits on the growing pool (no step rule)",
         "covered_by_theory": False,
         "step_size": np.nan,
         "lipschitz_estimate": np.nan,
@@ -273,16 +295,9 @@ def _rounding_probe(ctx, method, diag, res, settings, emp0, V, setup_again) -> d
     signs = np.where(ctx.rng(f"rounding-probe-{method}").random(setup.start.shape) < 0.5, -1.0, 1.0)
     start = setup.start * (1.0 + ROUNDING_PROBE_SIZE * signs)
     emp = emp0 * (1.0 + ROUNDING_PROBE_SIZE * signs[: emp0.size])
+    setup.start = start
     try:
-        probe = projected_gradient(
-            setup.objective,
-            start,
-            emp,
-            setup.box,
-            settings,
-            ctx.rng(f"refine-{method}"),
-            update_theta_emp=setup.update_theta_emp,
-        )
+        probe = _run_method(ctx, method, setup, settings, emp, None)
     except (RefineDiverged, NumericalError) as exc:
         ctx.log(f"refine {method}: rounding probe (η·L_path = {ratio:.2g}) failed: {exc}")
         return {**out, "rounding_probe_parameter_change": np.inf}
@@ -297,6 +312,103 @@ def _rounding_probe(ctx, method, diag, res, settings, emp0, V, setup_again) -> d
         + (f" and V by {out['rounding_probe_deployment_change']:.1e}" if V is not None else "")
     )
     return out
+
+
+def optimizer_settings(ctx: RunContext, method: str, setup: MethodSetup) -> OptimizerSettings:
+    """The optimizer of one method: the config block with its overrides, and the method's τ.
+
+    The @lipschitz reading of an on-policy method updates its data every max_iterations / updates steps
+    (the first builds' schedule); the converged one optimizes to its stopping rule between updates.
+    """
+    refine = ctx.config.refine
+    opt = refine.optimizer_for(method)
+    tau = setup.tau
+    if setup.onpolicy is not None and opt.rule == "lipschitz":
+        tau = opt.max_iterations // refine.n_updates
+    fields = opt.model_dump()
+    fields["betas"] = tuple(fields["betas"])
+    return OptimizerSettings(**fields, tau=tau)
+
+
+def _stream(method: str) -> str:
+    """The random stream of a method: its @lipschitz reading shares the converged one's (same probes, same flights)."""
+    return method.removesuffix(LIPSCHITZ_SUFFIX)
+
+
+def _run_method(ctx, method, setup: MethodSetup, settings: OptimizerSettings, emp0, V, progress=None) -> RefineResult:
+    """Optimize one method: a single run, or for the converged on-policy methods one run per data round."""
+    rng = ctx.rng(f"refine-{_stream(method)}")
+    if setup.onpolicy is None or settings.rule == "lipschitz":
+        return optimize(
+            setup.objective,
+            setup.start,
+            emp0,
+            setup.box,
+            settings,
+            rng,
+            update_theta_emp=setup.update_theta_emp,
+            deployment_cost=V,
+            progress=progress,
+        )
+    updates = ctx.config.refine.n_updates
+    theta, emp, rounds, failure = setup.start, emp0, [], None
+    for r in range(updates + 1):
+        distance = np.nan
+        if r > 0:  # new flights with the current θ, θ_emp and the scenarios refitted on the pool
+            try:
+                emp, distance = setup.update_theta_emp(theta)
+            except (DataError, NumericalError) as exc:
+                # the current θ's controller made flights least squares cannot use (it destabilized the plant):
+                # the method ends here, with the θ that flew them; the flights are counted, the report says so
+                failure = f"update {r} failed: {exc}"
+                ctx.log(f"refine {method}: {failure}")
+                break
+        # each round's line search starts from the step the previous round last accepted
+        warm = (
+            settings
+            if not rounds or not np.isfinite(rounds[-1].last_step)
+            else replace(settings, initial_step=rounds[-1].last_step)
+        )
+        res = optimize(setup.objective, theta, emp, setup.box, warm, rng, deployment_cost=V)
+        res.trace["theta_emp_updated"][0] = r > 0
+        res.trace["theta_emp_distance"][0] = distance
+        rounds.append(res)
+        theta = res.theta
+        if progress is not None:
+            progress(r, updates)
+    combined = _concatenate_rounds(rounds, setup)
+    if failure is not None:
+        combined.stop_reason = f"{combined.stop_reason}; {failure}"
+    return combined
+
+
+def _concatenate_rounds(rounds: list[RefineResult], setup: MethodSetup) -> RefineResult:
+    """One result of the on-policy rounds: their traces end to end, evaluations and displacement from the start."""
+    trace = {}
+    offset = 0
+    for res in rounds:
+        res.trace["evaluations"] = res.trace["evaluations"] + offset
+        offset = res.trace["evaluations"][-1]
+    for name in rounds[0].trace:
+        trace[name] = np.concatenate([res.trace[name] for res in rounds])
+    trace["iter"] = np.arange(trace["loss"].size)
+    trace["round"] = np.concatenate([np.full(res.trace["loss"].size, r) for r, res in enumerate(rounds)])
+    thetas = np.concatenate([res.thetas for res in rounds])
+    half = 0.5 * setup.box.width
+    trace["displacement_box"] = np.max(np.abs(thetas - setup.start) / np.where(half > 0, half, 1.0), axis=1)
+    steps = [res.step_size for res in rounds if np.isfinite(res.step_size)]
+    reasons = [res.stop_reason for res in rounds]
+    summary = ", ".join(f"{reason} ×{reasons.count(reason)}" for reason in dict.fromkeys(reasons))
+    return RefineResult(
+        theta=rounds[-1].theta,
+        step_size=min(steps) if steps else float("nan"),
+        lipschitz_estimate=float("nan"),
+        stop_reason=f"{len(rounds)} rounds: {summary}",
+        evaluations=int(offset),
+        trace=trace,
+        thetas=thetas,
+        scale=rounds[0].scale,
+    )
 
 
 def _write_flights(ctx: RunContext, method: str, pool: OnPolicyData, inputs: list) -> list:
@@ -321,6 +433,104 @@ def _write_flights(ctx: RunContext, method: str, pool: OnPolicyData, inputs: lis
     return paths
 
 
+@dataclass
+class RefineInputs:
+    """What every method of one run shares: the scenarios, θ_TPC, θ_emp, Θ and, where defined, V's scenarios."""
+
+    scenarios: ScenarioSet
+    theta0: np.ndarray
+    theta_emp0: np.ndarray
+    box: Box
+    deploy: tuple | None
+    training_data: Callable
+    membership: dict
+
+
+def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
+    """One method with a step rule: optimize, diagnose (Theorem 1, the rounding probe), and its trace frame."""
+    task = ctx.task
+    model, cost = task.model, task.cost
+    scenarios, theta0, box, deploy = inputs.scenarios, inputs.theta0, inputs.box, inputs.deploy
+
+    def setup_again():
+        return _setup(ctx, method, scenarios, theta0, box, inputs.training_data, deploy)
+
+    setup = setup_again()
+
+    def V(params):
+        # analytical reference only: never seen by the algorithm (the ceiling's objective is V itself)
+        theta, ctrl = setup.split(params)
+        return task.deployment_cost(theta, scenarios.w_bar, deploy, controller_cost=ctrl)
+
+    settings = optimizer_settings(ctx, method, setup)
+    V_path = V if deploy is not None else None
+    emp0 = inputs.theta_emp0 if setup.start.size == theta0.size else setup.start
+    total = ctx.config.refine.n_updates if setup.onpolicy is not None and settings.rule != "lipschitz" else None
+    bar = Progress(
+        f"refine {method}: " + ("data rounds" if total else "iterations"),
+        total or settings.max_iterations,
+        ctx.log,
+        ctx.quiet,
+    )
+    try:
+        with bar:
+            res = _run_method(ctx, method, setup, settings, emp0, V_path, lambda k, _total: bar.update(k))
+        diag = path_diagnostics(
+            res.trace,
+            res.thetas,
+            res.step_size,
+            res.lipschitz_estimate,
+            setup.covered_by_theory,
+            settings.rule,
+            settings.sigma,
+            res.stop_reason,
+        )
+        if settings.rule in ("lipschitz", "fixed") and ctx.config.refine.rounding_probe:
+            diag.update(_rounding_probe(ctx, method, diag, res, settings, emp0, V_path, setup_again))
+    except RefineDiverged as exc:
+        # keep the path up to the failure for diagnosis; without a manifest no stage accepts it
+        failed = ctx.trace_path(method).with_name("trace.failed.parquet")
+        write_parquet(failed, pd.DataFrame(exc.trace))
+        raise NumericalError(
+            f"refine {method}, seed {ctx.seed}: {exc}; the trace of iterations 0..{exc.iteration - 1} is in "
+            f"{failed} (kept for diagnosis, not an artifact)"
+        ) from None
+    except NumericalError as exc:
+        raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
+    bound, min_gm_sq = gradient_mapping_bound(
+        res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size, settings.rule, settings.sigma
+    )
+    frame = pd.DataFrame(res.trace)
+    frame["gm_bound"] = bound
+    frame["min_gm_sq"] = min_gm_sq
+    for k in range(res.thetas.shape[1]):
+        frame[f"theta{k}"] = res.thetas[:, k]
+    updates = frame.loc[frame["theta_emp_updated"], "theta_emp_distance"]
+    diag["theta_emp_update_distance_max"] = float(updates.max()) if len(updates) else None
+    theta_final, ctrl_final = setup.split(res.theta)
+    # share of the self-evaluation F that is the input-independent spread term c(A) (docs/design.md §4.2)
+    for label, th in (("initial", theta0), ("final", theta_final)):
+        c, _ = disturbance_spread_cost(model.matrices(th)[0], scenarios.deviations, cost)
+        self_cost = plan_only_objective(model, th, scenarios, cost).value
+        diag[f"spread_share_{label}"] = c / self_cost
+    # a start outside Θ (e.g. a physically inadmissible θ_TPC): refine starts from its projection
+    start = refine_start(ctx, theta0)
+    diag["theta0_projection_distance"] = float(np.linalg.norm(box.project(start) - start))
+    diag["theta_relative_change"] = float(np.linalg.norm(theta_final - theta0) / np.linalg.norm(theta0))
+    pool = setup.onpolicy
+    if pool is not None:  # cumulative plant flights behind each iterate
+        n_train = inputs.training_data()[0].shape[0]
+        frame["flights"] = n_train + pool.budget * np.cumsum(frame["theta_emp_updated"].to_numpy())
+        diag["n_plant_flights"] = pool.flights
+    ctx.log(
+        f"refine {method}: {settings.rule}, {res.stop_reason} after {diag['iterations']} iterations "
+        f"({res.evaluations} evaluations); L̃ {diag['surrogate_initial']:.4g} -> {diag['surrogate_final']:.4g}, "
+        + (f"V {diag['deployment_cost_initial']:.4g} -> {diag['deployment_cost_final']:.4g}, " if deploy else "")
+        + f"{diag['diagnosis']}"
+    )
+    return theta_final, ctrl_final, frame, diag, pool
+
+
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
     methods = list(methods or cfg.refine.all_methods)
@@ -336,11 +546,10 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     if not todo:
         return {}
     scenarios, theta0, theta_emp0 = load_scenarios(ctx)
+    ctx.bind_terminal_weight(theta0)
     task = ctx.task
-    model, cost = task.model, task.cost
     box = _box(ctx, theta0)
     deploy = deployment_scenarios(ctx)
-    w_bar = scenarios.w_bar
     cache = {}
 
     def training_data():
@@ -349,7 +558,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             cache["data"] = task.model_coordinates(*data.split("train"))
         return cache["data"]
 
-    membership = _box_membership(ctx, box, theta0)
+    inputs = RefineInputs(scenarios, theta0, theta_emp0, box, deploy, training_data, _box_membership(ctx, box, theta0))
     results = {}
     # Many small (n+m)-sized solves per iteration: multithreaded BLAS on 2 cores only adds
     # synchronisation overhead (measured 15-50x slower), so pin it to one thread here.
@@ -357,108 +566,26 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
         for method in todo:
             started = time.perf_counter()
             if method == "iter-ls":
-                V_ls = (lambda th: task.deployment_cost(th, w_bar, deploy)) if deploy is not None else None
+                V_ls = (lambda th: task.deployment_cost(th, scenarios.w_bar, deploy)) if deploy is not None else None
                 try:
-                    theta_ls, frame, diag, pool = _iter_ls(ctx, theta0, *training_data(), V_ls)
+                    theta, frame, diag, pool = _iter_ls(ctx, theta0, *training_data(), V_ls)
                 except NumericalError as exc:
                     raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
+                ctrl = None
                 diag["spread_share_initial"] = np.nan
-                diag["theta_relative_change"] = float(np.linalg.norm(theta_ls - theta0) / np.linalg.norm(theta0))
+                diag["theta_relative_change"] = float(np.linalg.norm(theta - theta0) / np.linalg.norm(theta0))
                 diag["n_plant_flights"] = pool.flights
-                diag.update(membership)
-                results[method] = (theta_ls, None, frame, diag, time.perf_counter() - started, pool)
                 ctx.log(f"refine {method}: {pool.flights} flights, ‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}")
-                continue
-            setup = _setup(ctx, method, scenarios, theta0, box, training_data)
-
-            def setup_again(method=method):
-                return _setup(ctx, method, scenarios, theta0, box, training_data)
-
-            def V(params, setup=setup):
-                # analytical reference only: never seen by the algorithm
-                theta, ctrl = setup.split(params)
-                return task.deployment_cost(theta, w_bar, deploy, controller_cost=ctrl)
-
-            settings = RefineSettings(
-                iterations=cfg.refine.iterations,
-                step_size=cfg.refine.step_size,
-                tau=setup.tau,
-                lipschitz_samples=cfg.refine.lipschitz_samples,
-            )
-            bar = Progress(f"refine {method}: iterations", settings.iterations, ctx.log, ctx.quiet)
-
-            emp0 = theta_emp0 if setup.start.size == theta0.size else setup.start
-            try:
-                with bar:
-                    res = projected_gradient(
-                        setup.objective,
-                        setup.start,
-                        emp0,
-                        setup.box,
-                        settings,
-                        ctx.rng(f"refine-{method}"),
-                        update_theta_emp=setup.update_theta_emp,
-                        deployment_cost=V if deploy is not None else None,
-                        progress=lambda k, total, bar=bar: bar.update(k),
-                    )
-                diag = path_diagnostics(res.trace, res.thetas, res.step_size, res.lipschitz_estimate, method != "u-spc")
-                diag.update(
-                    _rounding_probe(
-                        ctx, method, diag, res, settings, emp0, V if deploy is not None else None, setup_again
-                    )
-                )
-            except RefineDiverged as exc:
-                # keep the path up to the failure for diagnosis; without a manifest no stage accepts it
-                failed = ctx.trace_path(method).with_name("trace.failed.parquet")
-                write_parquet(failed, pd.DataFrame(exc.trace))
-                raise NumericalError(
-                    f"refine {method}, seed {ctx.seed}: {exc}; the trace of iterations 0..{exc.iteration - 1} is in "
-                    f"{failed} (kept for diagnosis, not an artifact)"
-                ) from None
-            except NumericalError as exc:
-                raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
-            bound, min_gm_sq = gradient_mapping_bound(
-                res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size
-            )
-            frame = pd.DataFrame(res.trace)
-            frame["gm_bound"] = bound
-            frame["min_gm_sq"] = min_gm_sq
-            for k in range(res.thetas.shape[1]):
-                frame[f"theta{k}"] = res.thetas[:, k]
-            updates = frame.loc[frame["theta_emp_updated"], "theta_emp_distance"]
-            diag["theta_emp_update_distance_max"] = float(updates.max()) if len(updates) else None
-            theta_final, ctrl_final = setup.split(res.theta)
-            # share of the self-evaluation F that is the input-independent spread term c(A) (docs/design.md §4.2)
-            for label, th in (("initial", theta0), ("final", theta_final)):
-                c, _ = disturbance_spread_cost(model.matrices(th)[0], scenarios.deviations, cost)
-                self_cost = plan_only_objective(model, th, scenarios, cost).value
-                diag[f"spread_share_{label}"] = c / self_cost
-            # a start outside Θ (e.g. a physically inadmissible θ_TPC): refine starts from its projection
-            start = refine_start(ctx, theta0)
-            diag["theta0_projection_distance"] = float(np.linalg.norm(box.project(start) - start))
-            diag["theta_relative_change"] = float(np.linalg.norm(theta_final - theta0) / np.linalg.norm(theta0))
-            pool = setup.onpolicy
-            n_train = training_data()[0].shape[0] if pool is not None else None
-            if pool is not None:  # cumulative plant flights behind each iterate
-                frame["flights"] = n_train + pool.budget * np.cumsum(frame["theta_emp_updated"].to_numpy())
-                diag["n_plant_flights"] = pool.flights
-            diag.update(membership)
-            results[method] = (theta_final, ctrl_final, frame, diag, time.perf_counter() - started, pool)
-            ctx.log(
-                f"refine {method}: L̃ {diag['surrogate_initial']:.4g} -> {diag['surrogate_final']:.4g}, "
-                + (
-                    f"V {diag['deployment_cost_initial']:.4g} -> {diag['deployment_cost_final']:.4g}, "
-                    if deploy
-                    else ""
-                )
-                + f"‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}, boundary {diag['boundary_fraction_final']:.0%}"
-            )
+            else:
+                theta, ctrl, frame, diag, pool = _refine_gradient_method(ctx, method, inputs)
+            diag.update(inputs.membership)
+            results[method] = (theta, ctrl, frame, diag, time.perf_counter() - started, pool)
     # write only after every method succeeded
     for method, (theta, ctrl, frame, diag, elapsed, pool) in results.items():
         mp, tp = ctx.refined_model_path(method), ctx.trace_path(method)
         if pool is not None:
             _write_flights(ctx, method, pool, inputs_of(method))
-        arrays = {"theta": theta, "names": np.array(model.names)}
+        arrays = {"theta": theta, "names": np.array(ctx.task.model.names)}
         if ctrl is not None:
             arrays.update(q_diag=np.diag(ctrl.Q), r_diag=np.diag(ctrl.R))
         write_npz(mp, **arrays)
@@ -471,7 +598,13 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             inputs_of(method),
             [mp, tp],
             time.perf_counter() - elapsed,  # this method's own wall time
-            {"method": method, "diagnostics": diag, "box": cfg.refine.box.model_dump(exclude_none=True)},
+            {
+                "method": method,
+                "diagnostics": diag,
+                "box": cfg.refine.box.model_dump(exclude_none=True),
+                "optimizer": None if method == "iter-ls" else cfg.refine.optimizer_for(method).model_dump(),
+                "terminal_weight": _terminal_weight_text(cfg),
+            },
         )
         ctx.log(f"refine {method}: wrote {mp} and {tp.name}")
     return {m: r[3] for m, r in results.items()}

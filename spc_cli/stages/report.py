@@ -17,7 +17,7 @@ import pandas as pd
 
 from .. import report as rp
 from ..artifacts import atomic_write_bytes, read_manifest, read_parquet, require_artifact
-from ..config import REFINE_METHODS, ExperimentConfig, base_method
+from ..config import LIPSCHITZ_SUFFIX, REFINE_METHODS, STEP_RULE_METHODS, ExperimentConfig, base_method, split_method
 from ..errors import ArtifactError
 from .common import RunContext, load_theta
 
@@ -44,8 +44,13 @@ def _save_figure(fig, path: Path) -> None:
     plt.close(fig)
 
 
+def _refine_names(cfg: ExperimentConfig) -> list[str]:
+    """The refine artifacts a report reads: every method and its @lipschitz reading (not the λ sweep)."""
+    return [m for m in cfg.refine.all_methods if m not in cfg.sweep_points]
+
+
 def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_root: Path):
-    rows, diag_rows, traces = [], [], {m: [] for m in cfg.refine.methods}
+    rows, diag_rows, traces = [], [], {m: [] for m in _refine_names(cfg)}
     has_truth = cfg.system.kind != "quadrotor"  # regulation tasks have the deployment metric V
     metric_names = METRICS if has_truth else TRACKING_METRICS
     rollouts: dict[str, list[pd.DataFrame]] = {}
@@ -84,10 +89,12 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
                 thetas[method] = load_theta(ctx, ctx.refined_model_path(method), "refine")
         scen = read_manifest(ctx.scenarios_path.parent)
         residual_rows[seed] = scen.get("mean_residual_max_by_row")
-        for method in cfg.refine.methods:
+        for method in _refine_names(cfg):
             tpath = ctx.trace_path(method)
             require_artifact(tpath, ctx.hash, ctx.command("refine"))
             trace = read_parquet(tpath, ["iter", "loss"])
+            if "evaluations" not in trace:  # iter-LS: one least-squares fit per update
+                trace["evaluations"] = trace["iter"] + 1
             if "flights" not in trace:
                 trace["flights"] = np.nan
             traces[method].append(trace)
@@ -119,9 +126,42 @@ FIGURE_METHODS = (
 )
 
 
+def gap_reference(cfg: ExperimentConfig, method: str) -> tuple[str, str] | None:
+    """(baseline, reference) of a controller's gap closed: TPC and the ceiling (V), or TPC and the physics prior
+    at the controller's own disturbance treatment (RMSE); None where the experiment has no such reference."""
+    treatment = cfg.disturbance_mode(method)
+    suffix = "" if treatment == "none" else f"+{treatment}"
+    if cfg.system.kind != "quadrotor":
+        return ("tpc" + suffix, "ceiling" + suffix) if "ceiling" in cfg.refine.methods else None
+    names = set(cfg.evaluated_methods)
+    for baseline, reference in (("tpc" + suffix, "nominal" + suffix), ("tpc", "nominal")):
+        if {baseline, reference} <= names:
+            return baseline, reference
+    return None
+
+
+def _gap_closed_rows(cfg: ExperimentConfig, per_seed: pd.DataFrame) -> pd.DataFrame:
+    """Per seed and controller: (M_TPC − M_method) / (M_TPC − M_ref), the share of the achievable gap closed.
+
+    M is V on systems with a truth (M_ref: the ceiling) and the RMSE on the quadrotor (M_ref: the physics
+    prior with the same disturbance treatment). NaN where M_TPC ≤ M_ref: no gap to close.
+    """
+    metric = "deployment_cost" if cfg.system.kind != "quadrotor" else "rmse"
+    table = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
+    rows = []
+    for method in table.columns:
+        pair = gap_reference(cfg, method)
+        if pair is None or not set(pair) <= set(table.columns):
+            continue
+        values = rp.gap_closed(table[pair[0]], table[method], table[pair[1]])
+        rows += [{"seed": seed, "method": method, "metric": "gap_closed", "value": v} for seed, v in values.items()]
+    frame = pd.DataFrame(rows, columns=["seed", "method", "metric", "value"])
+    return frame.astype({"seed": per_seed.seed.dtype, "value": float})
+
+
 def _evaluated(cfg: ExperimentConfig) -> list[str]:
     """The config's evaluated methods plus the CW-Reg λ sweep points."""
-    return [*cfg.evaluate.methods, *[m for m in cfg.refine.all_methods if m.startswith("cw-reg@")]]
+    return cfg.evaluated_methods
 
 
 def _count(flags) -> str:
@@ -138,7 +178,17 @@ def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
     from .refine import ROUNDING_PROBE_SIZE, ROUNDING_PROBE_TRIGGER
 
     if "rounding_probe_parameter_change" not in diag:
-        return []
+        beyond = diag[
+            np.isfinite(diag.eta_times_path_lipschitz) & (diag.eta_times_path_lipschitz > ROUNDING_PROBE_TRIGGER)
+        ]
+        if not len(beyond):
+            return []
+        names = ", ".join(dict.fromkeys(rp.method_label(m) for m in beyond.method))
+        return [
+            f"**Rounding probe off** (`refine.rounding_probe: false`): {names} exceeded the stability limit on their "
+            f"path (η·L_path > {ROUNDING_PROBE_TRIGGER:g}) on some seed; whether their per-seed numbers reproduce "
+            "beyond rounding was not checked in this run."
+        ]
     out = []
     for method, dm in diag.groupby("method", sort=False):
         probed = dm[np.isfinite(dm.eta_times_path_lipschitz) & (dm.eta_times_path_lipschitz > ROUNDING_PROBE_TRIGGER)]
@@ -194,9 +244,10 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
             )
         else:
             tail = ""
+        size = f"{abs(rel - 1):.1%} {verdict} than TPC's" if rel < 3 else f"{rel:.3g}× TPC's"
         out.append(
-            f"**{rp.method_label(method)}**: V is {abs(rel - 1):.1%} {verdict} than TPC on average "
-            f"(V/V_TPC = {rel:.3f}); V fell below TPC's on {better}/{len(seeds)} seeds." + tail
+            f"**{rp.method_label(method)}**: V is {size} on average (V/V_TPC = {rel:.4g}); V fell below TPC's on "
+            f"{better}/{len(seeds)} seeds." + tail
         )
     if "oracle" in V:
         gap = (V["tpc"] - V["oracle"]).mean()
@@ -216,25 +267,162 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
         f"{_count(d0.theta_emp_at_rounding_level)} seeds. With θ_emp = θ0 the F-SPC surrogate is "
         "L̃(θ) = mean_i [2 F_i(U_i*(θ), θ) − F_i(U_i*(θ), θ_TPC)], a self-evaluation term that the data never check."
     )
-    for method in [m for m in cfg.refine.methods if m != "iter-ls"]:
+    for method in [m for m in _refine_names(cfg) if m != "iter-ls"]:
         dm = diag[diag.method == method]
         neg = int((dm.surrogate_final < 0).sum())
         out.append(
-            f"**{rp.method_label(method)} diagnostics**: surrogate still falling at K={cfg.refine.iterations} on "
+            f"**{rp.method_label(method)} diagnostics**: surrogate still falling at the iteration limit on "
             f"{_count(dm.surrogate_still_falling)} seeds; final box-boundary fraction "
             f"{dm.boundary_fraction_final.mean():.0%}; L̃ ended below zero (so it cannot be a cost bound) on "
             f"{neg}/{len(dm)}; Theorem 1 bound held on "
-            f"{_count(dm.theorem1_bound_holds)}; η·max path secant = {dm.eta_times_path_lipschitz.max():.2f} "
-            f"({'η ≤ 1/L on the path' if dm.eta_times_path_lipschitz.max() <= 1 else 'η exceeded 1/L on the path'}); "
-            f"transfer condition held on {_count(dm.transfer_condition_holds)}, "
+            f"{_count(dm.theorem1_bound_holds)}"
+            + (
+                f" ({'the armijo form' if str(dm.rule.iloc[0]) == 'armijo' else 'the constant-step form'})"
+                if "rule" in dm
+                else ""
+            )
+            + (
+                f"; η·max path secant = {dm.eta_times_path_lipschitz.max():.2f} "
+                f"({'η ≤ 1/L on the path' if dm.eta_times_path_lipschitz.max() <= 1 else 'η exceeded 1/L on the path'})"
+                if np.isfinite(dm.eta_times_path_lipschitz.max())
+                else ""
+            )
+            + f"; transfer condition held on {_count(dm.transfer_condition_holds)}, "
             f"V fell on {_count(dm.deployment_cost_fell)}."
             + (
                 ""
                 if bool(dm.covered_by_theory.iloc[0])
-                else " (U-SPC changes its surrogate at each θ_emp update: outside the theory.)"
+                else " (its objective changes during the run: outside the theory.)"
             )
         )
     out.extend(_rounding_probe_lines(diag))
+    return out
+
+
+def _ratio_summary(piv: pd.DataFrame, method: str, baseline: str) -> tuple[float, int, int]:
+    """(median over seeds of M_method / M_baseline, seeds where the method is lower, seeds)."""
+    both = piv[[method, baseline]].dropna()
+    ratio = both[method] / both[baseline]
+    return float(ratio.median()), int((both[method] < both[baseline]).sum()), len(both)
+
+
+def _short_stop(reason: str) -> str:
+    """A stop reason for a table cell: an on-policy run's rounds summarized, a failed data update named."""
+    if "; update" in reason and "failed" in reason:
+        return "flights unusable"
+    if "rounds:" in reason:
+        return "all rounds done"
+    return reason
+
+
+def _stop_counts(dm: pd.DataFrame) -> str:
+    reasons = [_short_stop(r) for r in dm.stop_reason.astype(str)] if "stop_reason" in dm else []
+    return ", ".join(f"{reason} {reasons.count(reason)}/{len(reasons)}" for reason in dict.fromkeys(reasons)) or "n/a"
+
+
+def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
+    """Every refine method at its optimizer's stopping rule beside its @lipschitz reading, with the diagnosis."""
+    linear = cfg.system.kind != "quadrotor"
+    metric, name = ("deployment_cost", "V") if linear else ("rmse", "RMSE")
+    piv = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
+    gaps = per_seed[per_seed.metric == "gap_closed"].pivot(index="seed", columns="method", values="value")
+    opt = cfg.refine.optimizer
+    lines = [
+        "## Optimized to convergence, and the paper's step rule",
+        "",
+        f"Each method runs twice. **Converged**: `refine.optimizer` (rule {opt.rule}, scaling {opt.scaling}): it stops "
+        f"when the gradient mapping in box-scaled coordinates falls to {opt.tol:g} × its start value, when the "
+        f"objective falls by less than {opt.min_relative_decrease:g} of itself over {opt.window} accepted steps, or "
+        f"after {opt.max_iterations} iterations. **@lipschitz**: η = 1/L̂_∇ (Theorem 1's premise), L̂_∇ the largest of "
+        f"{opt.lipschitz_samples} random gradient secants of length {opt.lipschitz_probe:g} × each coordinate's width, "
+        f"{opt.max_iterations} steps, no early stop: the reading of the first builds, where a tiny η leaves θ where it "
+        f"started. {name} ratios are medians over seeds of the per-seed ratio to TPC with the same disturbance "
+        "treatment; gap closed is the median share of the gap to the "
+        + (
+            "ceiling (argmin_Θ V)."
+            if linear
+            else "physics prior with the same treatment (where TPC is already within a fraction of a percent of "
+            "the prior, any change is many times that gap: read it beside the RMSE ratio)."
+        )
+        + (" Per-seed numbers: `per_seed.csv`, `diagnostics.csv`." if linear else ""),
+        "",
+        f"| method | converged: {name}/{name}(TPC) | lower than TPC | gap closed | stopped | @lipschitz: "
+        f"{name}/{name}(TPC) | lower than TPC | gap closed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    notes, noted = [], set()
+    for controller in cfg.evaluate.methods:
+        model, treatment = split_method(controller)
+        if model not in STEP_RULE_METHODS or model == "ceiling":
+            continue
+        suffix = "" if treatment == "none" else f"+{treatment}"
+        reading = f"{model}{LIPSCHITZ_SUFFIX}{suffix}"
+        baseline = "tpc" + suffix if "tpc" + suffix in piv else "tpc"
+        if controller not in piv or baseline not in piv:
+            continue
+        cells = []
+        for m in (controller, reading):
+            if m not in piv:
+                cells += ["not run", "", ""]
+                continue
+            ratio, lower, n = _ratio_summary(piv, m, baseline)
+            gap = gaps[m].median() if m in gaps else np.nan
+            cells += [f"{ratio:.3g}", f"{lower}/{n}", rp.format_gap(gap)]
+        dm, dl = diag[diag.method == model], diag[diag.method == model + LIPSCHITZ_SUFFIX]
+        lines.append(
+            f"| {rp.method_label(controller)} | {cells[0]} | {cells[1]} | {cells[2]} | {_stop_counts(dm)} | "
+            f"{cells[3]} | {cells[4]} | {cells[5]} |"
+        )
+        if len(dm) and model not in noted:
+            noted.add(model)
+            first = dm.iloc[0]
+            text = (
+                f"**{rp.method_label(model)}** ({first.get('rule', '?')}, seed {int(first.seed)}): "
+                f"{first.get('diagnosis', 'n/a')}; {int(first.get('iterations', 0))} iterations, "
+                f"{int(first.get('evaluations', 0))} objective evaluations"
+            )
+            if len(dl):
+                last = dl.iloc[0]
+                text += f". @lipschitz: {last.get('diagnosis', 'n/a')}"
+            if not bool(first.get("covered_by_theory", True)):
+                text += " (its objective changes during the run: outside Theorem 1)"
+            notes.append(text + ".")
+    lines += ["", *[f"- {note}" for note in notes], ""]
+    lines += [f"- {line}" for line in _convergence_findings(cfg, piv, name)]
+    return [*lines, ""]
+
+
+def _convergence_findings(cfg, piv, name) -> list[str]:
+    """What the paper's surrogate does when it is actually optimized, from the numbers."""
+    out = []
+    for controller in cfg.evaluate.methods:
+        model, treatment = split_method(controller)
+        if model != "f-spc":
+            continue
+        suffix = "" if treatment == "none" else f"+{treatment}"
+        baseline = "tpc" + suffix if "tpc" + suffix in piv else "tpc"
+        reading = f"{model}{LIPSCHITZ_SUFFIX}{suffix}"
+        if controller not in piv or reading not in piv:
+            continue
+        ratio, lower, n = _ratio_summary(piv, controller, baseline)
+        ratio_l, lower_l, _ = _ratio_summary(piv, reading, baseline)
+        if ratio > 1.5:
+            verdict = (
+                f"the paper's surrogate, optimized to convergence, drives {name} far above TPC's: a median "
+                f"{ratio:.3g}× TPC's, above it on {n - lower}/{n} seeds"
+            )
+        elif ratio > 1:
+            verdict = f"optimized to convergence, the paper's surrogate raises {name} to a median {ratio:.3g}× TPC's"
+        else:
+            verdict = (
+                f"optimized to convergence, the paper's surrogate lowers {name} to a median {ratio:.3g}× TPC's "
+                f"(lower on {lower}/{n} seeds)"
+            )
+        out.append(
+            f"**{rp.method_label(controller)}**: {verdict}. Under η = 1/L̂_∇ the same surrogate ends at {ratio_l:.3g}× "
+            f"TPC's (lower on {lower_l}/{n}) after {cfg.refine.optimizer.max_iterations} steps: where the two differ, "
+            "the @lipschitz row shows where the step rule stopped the method, not what its objective rewards."
+        )
     return out
 
 
@@ -271,19 +459,29 @@ def _treatment_text(cfg: ExperimentConfig) -> str:
 
 
 def _methods_section(cfg: ExperimentConfig) -> list[str]:
+    opt = cfg.refine.optimizer
     step_text = (
-        f"1/L̂_∇, L̂_∇ the largest of {cfg.refine.lipschitz_samples} random gradient secants in Θ"
-        if cfg.refine.step_size is None
-        else str(cfg.refine.step_size)
+        f"refine.optimizer, rule {opt.rule} in {'box-scaled' if opt.scaling == 'box' else 'unscaled'} coordinates, "
+        f"at most {opt.max_iterations} iterations (section 'Optimized to convergence')"
+        + (
+            f"; per-method overrides: {', '.join(cfg.refine.optimizer_by_method)}"
+            if cfg.refine.optimizer_by_method
+            else ""
+        )
+        + ("; each method also as <method> @lipschitz, η = 1/L̂_∇" if cfg.refine.lipschitz_ablation else "")
+    )
+    P_text = (
+        "P is the DARE of θ_TPC, held fixed for every model (only the oracle and the ceiling use the truth)"
+        if cfg.cost.P == "dare"
+        else "P as given in cost.P"
     )
     start = "θ_nominal (the physics prior)" if cfg.refine.start == "nominal" else "θ_TPC"
     lines = [
         "## Methods",
         "",
         "- **TPC**: θ_TPC, least squares on the training trajectories, eq. (init).",
-        f"- **F-SPC**: Algorithm 1 from {start}, K = {cfg.refine.iterations}, projected gradient on Θ, θ_emp of "
-        "eq. (emp_init_revised) held fixed.",
-        f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} iterations θ_emp is recomputed by eq. "
+        f"- **F-SPC**: Algorithm 1 from {start}, projected gradient on Θ, θ_emp of eq. (emp_init_revised) held fixed.",
+        f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} accepted iterations θ_emp is recomputed by eq. "
         "(emp_init_revised) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of U*(θ^(k)) "
         "through θ^(k) with the fixed residuals W_i); the residuals stay those of θ_TPC.",
     ]
@@ -315,8 +513,20 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
             "exp(−dt/τ) of the lag). It uses knowledge of the physics that the identified methods are not given."
         )
     if "oracle" in cfg.evaluate.methods:
-        lines.append("- **oracle** (a reference): θ_true, with the same scenarios W̄.")
-    lines += [f"- {_treatment_text(cfg)}", f"- Θ: {_box_text(cfg)}; η: {step_text}.", ""]
+        lines.append("- **oracle**† (a reference): θ_true, with the same scenarios W̄.")
+    if "ceiling" in cfg.refine.methods:
+        lines.append(
+            "- **ceiling**† (a reference): argmin over Θ of V(θ) itself (Definition 1 with the true plant and the "
+            "deployment scenarios), by the same optimizer, with V's exact gradient (the adjoint of eq. (DUstar) with "
+            "the true plant's input gradient in place of θ_emp's): the best any model in Θ does on this metric."
+        )
+    lines += [
+        f"- {_treatment_text(cfg)}",
+        f"- Θ: {_box_text(cfg)}; optimizer: {step_text}.",
+        f"- Terminal weight: {P_text}.",
+        f"- {rp.REFERENCE_NOTE}",
+        "",
+    ]
     if cfg.system.kind == "quadrotor":
         lines += [
             "The error model is e⁺ = A(θ)e + B(θ)δu + d_t(θ) with the reference propagation term "
@@ -339,6 +549,7 @@ def run(
     started = time.perf_counter()
     out = Path(out) if out is not None else Path("reports") / cfg.experiment
     per_seed, diag, traces, rollouts, thetas, residual_rows = _collect(cfg, Path(config_path), seeds, Path(data_root))
+    per_seed = pd.concat([per_seed, _gap_closed_rows(cfg, per_seed)], ignore_index=True)
     results = rp.aggregate(per_seed)
     figs = out / "figures"
 
@@ -348,7 +559,8 @@ def run(
     atomic_write_bytes(out / "results.csv", csv(results))
     atomic_write_bytes(out / "per_seed.csv", csv(per_seed))
     atomic_write_bytes(out / "diagnostics.csv", csv(diag))
-    gradient_paths = {m: t for m, t in traces.items() if m != "iter-ls"}  # iter-LS has no surrogate path
+    # Theorem 1's check per method at its converged rule (iter-LS has no surrogate path)
+    gradient_paths = {m: t for m, t in traces.items() if m != "iter-ls" and not m.endswith(LIPSCHITZ_SUFFIX)}
     _save_figure(rp.figure_surrogate_and_bound(gradient_paths), figs / "surrogate_and_bound.png")
     header = [
         f"# {cfg.experiment}: results",
@@ -363,7 +575,7 @@ def run(
     if cfg.system.kind != "quadrotor":
         body = _linear_sections(cfg, results, per_seed, diag, traces, figs)
     else:
-        body = _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, residual_rows, figs)
+        body = _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, residual_rows, figs)
     atomic_write_bytes(out / "results.md", "\n".join(header + body).encode())
     _write_index(out.parent)
     if not quiet:
@@ -385,9 +597,23 @@ def _diagnostics_table(diag: pd.DataFrame, cols: list[str]) -> list[str]:
 
 
 def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
-    _save_figure(rp.figure_deployment_path(traces), figs / "deployment_path.png")
-    _save_figure(rp.figure_bias_decomposition(traces), figs / "bias_decomposition.png")
+    paths = {m: t for m, t in traces.items() if m != "iter-ls"}
+    _save_figure(
+        rp.figure_paths(paths, "deployment_cost", "V(θ^(k)) / V(θ^(0))", "Deployment cost V along the refine paths"),
+        figs / "deployment_path.png",
+    )
+    _save_figure(
+        rp.figure_paths(paths, "loss", "L̃(θ^(k)) / |L̃(θ^(0))|", "The refine objective along the paths"),
+        figs / "surrogate_path.png",
+    )
+    _save_figure(
+        rp.figure_bias_decomposition({m: t for m, t in paths.items() if not m.endswith(LIPSCHITZ_SUFFIX)}),
+        figs / "bias_decomposition.png",
+    )
     diag_cols = [
+        "iterations",
+        "evaluations",
+        "displacement_box_final",
         "lipschitz_estimate",
         "step_size",
         "surrogate_initial",
@@ -413,8 +639,15 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
         "- **control effort**: Σ_t ‖u_t‖² along those runs, mean over runs.",
         "- **test one-step MSE**: one-step prediction error of the model on the test trajectories.",
         "",
-        rp.metrics_table(results, list(cfg.evaluate.methods), METRICS),
+        "- **gap closed**: per seed (V(TPC) − V(method)) / (V(TPC) − V(ceiling)), the share of the gap to the best "
+        "model in Θ the method closes (1: it reached the ceiling; negative: worse than TPC); the median over seeds, "
+        "the mean beside it.",
         "",
+        rp.metrics_table(results, list(cfg.evaluate.methods), [*METRICS, "gap_closed"]),
+        "",
+        rp.REFERENCE_NOTE,
+        "",
+        *_step_rule_section(cfg, results, per_seed, diag),
         *_sweep_section(cfg, results, ["deployment_cost", "V_rel_tpc", "pred_mse"]),
         *_onpolicy_section(cfg, results, per_seed, traces, figs),
         "## What the numbers show",
@@ -434,6 +667,8 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
         "![surrogate and gradient-mapping bound](figures/surrogate_and_bound.png)",
         "",
         "![deployment cost along the path](figures/deployment_path.png)",
+        "",
+        "![the objective along the path](figures/surrogate_path.png)",
         "",
         "![bias decomposition](figures/bias_decomposition.png)",
         "",
@@ -680,9 +915,11 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
     lines = [
         "## On-policy refinement at an equal flight budget",
         "",
-        f"Every τ = {cfg.refine.tau} iterations each on-policy method flies {cfg.refine.onpolicy.flights_per_update} new "
+        f"{cfg.refine.n_updates} times each on-policy method flies {cfg.refine.onpolicy.flights_per_update} new "
         "flights with the LQR of its current θ (the collect code), pools them, refits θ_emp by least squares on the "
-        "pool and refreshes the residual scenarios from it. R-SPC minimizes the regret under θ_emp, "
+        "pool and refreshes the residual scenarios from it; between updates it optimizes to its stopping rule "
+        "(its @lipschitz reading takes max_iterations / updates steps of η = 1/L̂_∇ instead). R-SPC minimizes the "
+        "regret under θ_emp, "
         "mean_i [F_i(U_i*(θ), θ_emp) − F_i(U_i*(θ_emp), θ_emp)] ≥ 0, plus ρ‖θ − θ_TPC‖² "
         f"(ρ = {cfg.refine.onpolicy.rho:g}); U-SPC (on-policy) is the paper's surrogate with that θ_emp; iter-LS "
         f"spends the same {budget} flights on repeated least squares. TPC uses {cfg.n_train}.",
@@ -711,8 +948,8 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
         same = np.allclose(piv["r-spc"], piv["tpc"], rtol=1e-3)
         if same:
             lines.append(
-                f"- R-SPC's {name} equals TPC's to 0.1% on every seed: with η = 1/L̂_∇ its θ barely moves, so any "
-                "difference from iter-LS is iter-LS's own change from TPC."
+                f"- R-SPC's {name} equals TPC's to 0.1% on every seed: its θ barely moves, so any difference from "
+                "iter-LS is iter-LS's own change from TPC."
             )
     if linear and any(traces.get(m) for m in methods):
         _save_figure(
@@ -742,7 +979,7 @@ def _conditions_section(cfg, results) -> list[str]:
 
 
 def _sweep_section(cfg, results, metrics) -> list[str]:
-    points = [m for m in cfg.refine.all_methods if m.startswith("cw-reg@")]
+    points = cfg.sweep_points
     if not points:
         return []
     rows = sorted([(cfg.refine.cw_reg.lam, "cw-reg"), *[(float(m.split("@")[1]), m) for m in points]])
@@ -758,12 +995,21 @@ def _sweep_section(cfg, results, metrics) -> list[str]:
     return [*lines, ""]
 
 
-def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, residual_rows, figs) -> list[str]:
+def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, residual_rows, figs) -> list[str]:
     from ..systems.quadrotor import _PARAMETERS, nominal_theta
 
     methods = list(cfg.evaluate.methods)
     _save_figure(rp.figure_trajectories({m: runs[0] for m, runs in rollouts.items()}), figs / "trajectories.png")
     _save_figure(rp.figure_position_error(rollouts, cfg.system.dt_s), figs / "position_error.png")
+    _save_figure(
+        rp.figure_paths(
+            {m: t for m, t in traces.items() if m != "iter-ls"},
+            "loss",
+            "L̃(θ^(k)) / |L̃(θ^(0))|",
+            "The refine objective along the paths",
+        ),
+        figs / "surrogate_path.png",
+    )
     references = [m for m in methods if base_method(m) == "nominal"]
     ablations = [m for m in methods if m not in rp.TABLE_I_METHODS and m not in references]
     s = cfg.system
@@ -818,6 +1064,9 @@ def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, residual_
         "",
         rp.table_one(results, ablations) if ablations else "none configured",
         "",
+        rp.REFERENCE_NOTE,
+        "",
+        *_step_rule_section(cfg, results, per_seed, diag),
         "## Where the change from TPC comes from",
         "",
         *[f"- {line}" for line in _attribution(cfg, results, per_seed)],
@@ -856,6 +1105,8 @@ def _tracking_sections(cfg, results, per_seed, diag, rollouts, thetas, residual_
         "![position error over time](figures/position_error.png)",
         "",
         "![surrogate and gradient-mapping bound](figures/surrogate_and_bound.png)",
+        "",
+        "![the objective along the path](figures/surrogate_path.png)",
         "",
     ]
 

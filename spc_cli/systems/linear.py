@@ -122,6 +122,33 @@ class LinearPlant:
             f64(self.A), f64(self.B), float(self.actuator_lag), f64(x0), f64(U), f64(disturbances)
         )
 
+    def cost_and_input_gradient(self, x0: np.ndarray, U: np.ndarray, W: np.ndarray, cost):
+        """Eq. (cost_explicit) of the open-loop run of U and its gradient in U, by the plant's adjoint.
+
+        With μ the costate of the states (``μ_T = 2P x_T``, ``μ_t = 2Q x_t + Aᵀ μ_{t+1}``) and the lag
+        ``a_t = α a_{t−1} + (1−α) u_t``: ``g_t = Bᵀ μ_{t+1} + α g_{t+1}`` is ∂J/∂a_t, and
+        ``∂J/∂u_t = 2 R u_t + (1 − α) g_t``.
+
+        Parameters
+        ----------
+        x0 : (N, n); U : (N, T, m); W : (N, T, n).
+
+        Returns
+        -------
+        J : (N,); dJ_dU : (N, T, m).
+        """
+        from ..lq import costate, lq_cost
+
+        X = self.apply_inputs(x0, U, W)
+        J = lq_cost(X, U, cost)
+        mu = costate(self.A, X, cost)
+        alpha = self.actuator_lag
+        T = U.shape[1]
+        grad_a = mu[:, 1:] @ self.B  # (N, T, m): Bᵀ μ_{t+1}
+        for t in range(T - 2, -1, -1):
+            grad_a[:, t] += alpha * grad_a[:, t + 1]
+        return J, 2.0 * U @ cost.R + (1.0 - alpha) * grad_a
+
 
 def full_linear_model(n: int, m: int) -> AffineParametricModel:
     """The full parametrization θ = concat(A.ravel(), B.ravel()), row-major, p = n² + n m."""
@@ -223,6 +250,12 @@ class LinearBenchmark:
 
         A, B = self.model.matrices(theta)
         return deployment_cost(self.plant, A, B, self.cost, w_bar, *scenarios, controller_cost=controller_cost)
+
+    def deployment_objective(self, theta, w_bar, scenarios):
+        """V(θ) with its exact gradient (the ``ceiling`` reference); only for a plant with an adjoint."""
+        from ..metrics import deployment_objective
+
+        return deployment_objective(self.model, theta, self.plant, self.cost, w_bar, *scenarios)
 
     def diffctrl_windows(self, E_train, W_train, w_bar, stride, treatment):
         """DiffCtrl's training windows: each whole training trajectory, unconstrained like V's U*.

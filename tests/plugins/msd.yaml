@@ -14,10 +14,9 @@ cost:
   P: dare
 refine:
   methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
-  iterations: 8
+  optimizer: {max_iterations: 8, lipschitz_samples: 2}
   tau: 4
   box: {relative: 0.5}
-  lipschitz_samples: 2
 evaluate:
   methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, tpc+dob]
   n_deploy: 50
