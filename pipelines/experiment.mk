@@ -34,7 +34,7 @@ endef
 # $(1) experiment, $(2) space-separated seeds
 define REPORT_RULE
 reports/$(1)/results.md: $(call seed_files,$(1),$(2),evaluate/.stamp) $(SOURCES)
-	$(SPC) report --config configs/$(1).yaml --seeds $(call seed_list,$(2))
+	$(SPC) report --config configs/$(1).yaml --seeds $(call seed_list,$(2)) --out reports/$(1) --index
 REPORTS += reports/$(1)/results.md
 endef
 

@@ -182,16 +182,20 @@ def parse_seeds(text: str | None, default: list[int]) -> list[int]:
     """
     from .errors import ConfigError
 
-    if not text:
+    if text is None:
         return list(default)
     seeds: list[int] = []
     try:
         for part in text.split(","):
             part = part.strip()
+            if not part:  # "" or "0,,1": an empty entry is a typo, not "the default"
+                raise ValueError(part)
             if "-" in part:
                 lo, hi = part.split("-", 1)
+                if int(hi) < int(lo):
+                    raise ValueError(part)
                 seeds.extend(range(int(lo), int(hi) + 1))
-            elif part:
+            else:
                 seeds.append(int(part))
     except ValueError:
         seeds = []
@@ -202,11 +206,24 @@ def parse_seeds(text: str | None, default: list[int]) -> list[int]:
     return seeds
 
 
-def _report(config: Path, seeds: str | None, data_root: Path, out: Path | None, quiet: bool):
+def _report(config: Path, seeds: str | None, data_root: Path, out: Path | None, quiet: bool, index: bool = False):
     from .stages import report as report_stage
 
     cfg = load_config(config)
-    return report_stage.run(cfg, config, parse_seeds(seeds, cfg.report.seeds), data_root, out, quiet=quiet)
+    out = out if out is not None else data_root / cfg.experiment / "report"
+    seed_list = parse_seeds(seeds, cfg.report.seeds)
+    return report_stage.run(cfg, config, seed_list, data_root, out, quiet=quiet, index=index)
+
+
+OutOpt = Annotated[
+    Path | None,
+    typer.Option(
+        help="Report folder. Default: <data-root>/<experiment>/report (reports/ is make reproduce's committed output)."
+    ),
+]
+IndexOpt = Annotated[
+    bool, typer.Option("--index", help="Also rebuild index.md in the report folder's parent (make reproduce does).")
+]
 
 
 @app.command()
@@ -214,12 +231,13 @@ def report(
     config: ConfigOpt,
     seeds: SeedsOpt = None,
     data_root: Annotated[Path, typer.Option(help="Folder holding <experiment>/seed-<s>.")] = Path("data"),
-    out: Annotated[Path | None, typer.Option(help="Output folder. Default: reports/<experiment>.")] = None,
+    out: OutOpt = None,
+    index: IndexOpt = False,
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
-    """Tables and figures over seeds. Reads: every seed's evaluate/ and refine/. Writes: reports/<experiment>/."""
-    _guard(debug, _report, config, seeds, data_root, out, quiet)
+    """Tables and figures over seeds. Reads: every seed's evaluate/ and refine/. Writes: results.md, CSVs, figures/."""
+    _guard(debug, _report, config, seeds, data_root, out, quiet, index)
 
 
 @app.command()
@@ -227,7 +245,8 @@ def run(
     config: ConfigOpt,
     seeds: SeedsOpt = None,
     data_root: Annotated[Path, typer.Option(help="Folder holding <experiment>/seed-<s>.")] = Path("data"),
-    out: Annotated[Path | None, typer.Option(help="Report folder. Default: reports/<experiment>.")] = None,
+    out: OutOpt = None,
+    index: IndexOpt = False,
     force: ForceOpt = False,
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
@@ -243,7 +262,7 @@ def run(
                 cfg, config, seed, data_root / cfg.experiment / f"seed-{seed}", force=force, quiet=quiet
             )
             run_chain(ctx)
-        return _report(config, seeds, data_root, out, quiet)
+        return _report(config, seeds, data_root, out, quiet, index)
 
     _guard(debug, everything)
 

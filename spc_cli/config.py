@@ -468,9 +468,34 @@ def _weight_matrix(value: Any, size: int) -> np.ndarray:
 
 
 def config_hash(config: ExperimentConfig) -> str:
-    """SHA-256 of the canonical JSON of the validated config (what a stage's output depends on)."""
+    """SHA-256 of the canonical JSON of the validated config (what a stage's output depends on).
+
+    For a plugin system (``kind: python``) the plugin's own source is part of it: editing the plugin's
+    module (or any file of its package) makes every stage's outputs stale.
+    """
     payload = json.dumps(config.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(payload.encode()).hexdigest()
+    h = hashlib.sha256(payload.encode())
+    if config.system.kind == "python":
+        h.update(plugin_source_hash(config.system).encode())
+    return h.hexdigest()
+
+
+def plugin_source_hash(system: PythonSystemConfig) -> str:
+    """SHA-256 over the plugin's source files: its module, and every .py file of its top-level package."""
+    import inspect
+    import sys
+
+    plugin = plugin_instance(system)
+    module = sys.modules[type(plugin).__module__]
+    path = Path(inspect.getfile(module)).resolve()
+    top = module.__name__.split(".")[0]
+    root = Path(inspect.getfile(sys.modules[top])).resolve().parent if "." in module.__name__ else None
+    files = sorted(root.rglob("*.py")) if root is not None else [path]
+    h = hashlib.sha256()
+    for file in files:
+        h.update(str(file.relative_to(root) if root is not None else file.name).encode())
+        h.update(file.read_bytes())
+    return h.hexdigest()
 
 
 def _fail(source: str, field: str, value: Any, expected: str) -> ConfigError:

@@ -14,7 +14,7 @@ import pandas as pd
 
 from ..artifacts import MANIFEST, code_hash, read_manifest, read_npz, read_parquet, require_artifact, sha256_file
 from ..config import ExperimentConfig, config_hash
-from ..errors import ArtifactError, DataError, NumericalError
+from ..errors import ArtifactError, ConfigError, DataError, NumericalError
 from ..lq import QuadraticCost
 from ..surrogates import ScenarioSet
 from ..systems import Task, build_task
@@ -132,6 +132,15 @@ class RunContext:
 
     def rng(self, stream: str) -> np.random.Generator:
         return rng_stream(self.seed, stream)
+
+
+def check_method_names(requested: list[str], known: list[str], field: str) -> None:
+    """Every ``--method`` must be one the config produces: an unknown name is an error, never a guess."""
+    unknown = [m for m in requested if m not in known]
+    if unknown:
+        raise ConfigError(
+            f"--method: got {unknown[0]!r}; expected one of the config's {field} (and their readings): {', '.join(known)}"
+        )
 
 
 def rng_stream(seed: int, stream: str) -> np.random.Generator:

@@ -20,7 +20,15 @@ from ..metrics import closed_loop_metrics
 from ..mpc import QP_SOLVER, UNCONSTRAINED
 from ..progress import Progress
 from ..sysid import prediction_mse, residuals
-from .common import RunContext, deployment_scenarios, load_model, load_scenarios, load_theta, load_trajectories
+from .common import (
+    RunContext,
+    check_method_names,
+    deployment_scenarios,
+    load_model,
+    load_scenarios,
+    load_theta,
+    load_trajectories,
+)
 
 
 def method_model(ctx: RunContext, method: str):
@@ -81,6 +89,7 @@ def _conditions(cfg, seed: int):
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
     methods = list(methods or cfg.evaluated_methods)
+    check_method_names(methods, cfg.evaluated_methods, "evaluate.methods")
     ctx.bind_terminal_weight(load_theta(ctx, ctx.model_path, "identify"))
     sources = {m: method_model(ctx, m) for m in methods}  # checks every input before any work
     base_inputs = [ctx.trajectories_path, ctx.scenarios_path]

@@ -13,7 +13,7 @@ from threadpoolctl import threadpool_limits
 from ..artifacts import write_manifest, write_npz, write_parquet
 from ..config import LIPSCHITZ_SUFFIX, ONPOLICY_METHODS, base_method, resolve_box
 from ..diffctrl import controller_cost, diffctrl_loss
-from ..errors import DataError, NumericalError
+from ..errors import ConfigError, DataError, NumericalError
 from ..progress import Progress
 from ..refine import Box, OptimizerSettings, RefineDiverged, RefineResult, optimize
 from ..surrogates import (
@@ -32,7 +32,14 @@ from ..sysid import (
     residuals,
 )
 from ..theory import gradient_mapping_bound, path_diagnostics
-from .common import RunContext, deployment_scenarios, load_scenarios, load_trajectories, trajectories_frame
+from .common import (
+    RunContext,
+    check_method_names,
+    deployment_scenarios,
+    load_scenarios,
+    load_trajectories,
+    trajectories_frame,
+)
 
 
 def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
@@ -188,6 +195,8 @@ def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data, dep
             return cw_reg_objective(model, th, scenarios, cost, pred, lam, scale_pred, scale_ctrl)
 
         return MethodSetup(objective, start, box, theta_only)
+    if base != "diffctrl":
+        raise ConfigError(f"refine: no method {method!r}")  # unreachable after run()'s check: never guess a method
     # diffctrl: θ plus log diag(Q), log diag(R), starting from the task weights
     windows = task.diffctrl_windows(
         E_tr, scenarios.W, scenarios.w_bar, cfg.refine.diffctrl.window_stride, cfg.refine.diffctrl.disturbance
@@ -534,6 +543,7 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
     methods = list(methods or cfg.refine.all_methods)
+    check_method_names(methods, cfg.refine.all_methods, "refine.methods")
     data_methods = {"cw-reg", "diffctrl", *ONPOLICY_METHODS}
 
     def inputs_of(method):

@@ -545,9 +545,12 @@ def run(
     data_root: Path,
     out: Path | None = None,
     quiet: bool = False,
+    index: bool = False,
 ) -> dict:
+    """Write the report of ``seeds`` into ``out`` (default: <data_root>/<experiment>/report); ``index``: also
+    rebuild ``index.md`` in out's parent (only make reproduce's committed reports/ want it)."""
     started = time.perf_counter()
-    out = Path(out) if out is not None else Path("reports") / cfg.experiment
+    out = Path(out) if out is not None else Path(data_root) / cfg.experiment / "report"
     per_seed, diag, traces, rollouts, thetas, residual_rows = _collect(cfg, Path(config_path), seeds, Path(data_root))
     per_seed = pd.concat([per_seed, _gap_closed_rows(cfg, per_seed)], ignore_index=True)
     results = rp.aggregate(per_seed)
@@ -577,7 +580,8 @@ def run(
     else:
         body = _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, residual_rows, figs)
     atomic_write_bytes(out / "results.md", "\n".join(header + body).encode())
-    _write_index(out.parent)
+    if index:
+        _write_index(out.parent)
     if not quiet:
         print(
             f"[{cfg.experiment}] report: wrote {out}/results.md, results.csv and figures "
@@ -1116,7 +1120,7 @@ def _write_index(root: Path) -> None:
     entries = sorted(p.parent.name for p in root.glob("*/results.md"))
     if not entries:
         raise ArtifactError(f"{root}: no results.md found")
-    lines = ["# Reports", "", "Committed output of `make reproduce`. One folder per experiment:", ""]
+    lines = ["# Reports", "", "One folder per experiment (`make reproduce` writes the committed ones):", ""]
     lines += [f"- [{name}]({name}/results.md)" for name in entries]
     if (root / "bench" / "bench.md").exists():
         lines += ["", "Speed: [benchmarks](bench/bench.md) (`make bench`)."]

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, DataError
 from .base import AffineParametricModel, Policy
 
 __all__ = ["load_plugin", "affine_model", "PluginPlant"]
@@ -79,11 +79,16 @@ def affine_model(system, source: str = "<config>", rng: np.random.Generator | No
     names = tuple(str(x) for x in system.parameter_names)
     if len(names) != p:
         raise ConfigError(f"{source}: system.target: {len(names)} parameter_names for a nominal_theta of length {p}")
-    A0, B0 = (np.asarray(M, dtype=float) for M in system.matrices(theta0))
-    dA, dB = (np.asarray(M, dtype=float) for M in system.derivatives(theta0))
+    try:
+        A0, B0 = (np.asarray(M, dtype=float) for M in system.matrices(theta0))
+        dA, dB = (np.asarray(M, dtype=float) for M in system.derivatives(theta0))
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{source}: system.target: matrices/derivatives must return numeric arrays ({exc})") from None
     for label, arr, shape in (("A", A0, (n, n)), ("B", B0, (n, m)), ("dA", dA, (p, n, n)), ("dB", dB, (p, n, m))):
         if arr.shape != shape:
             raise ConfigError(f"{source}: system.target: {label} has shape {arr.shape}, expected {shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ConfigError(f"{source}: system.target: {label} contains NaN or Inf")
     model = AffineParametricModel(
         A_const=A0 - np.tensordot(theta0, dA, axes=1),
         B_const=B0 - np.tensordot(theta0, dB, axes=1),
@@ -122,8 +127,25 @@ class PluginPlant:
     def input_dim(self) -> int:
         return int(self.system.input_dim)
 
+    def _checked(self, name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+        """A plugin output as float64 of exactly ``shape``, finite; a DataError naming the method otherwise.
+
+        Nothing is broadcast: a step() that returns (N, 1) for a 2-state system is an error, not x1 = x0.
+        """
+        target = f"{type(self.system).__module__}:{type(self.system).__name__}.{name}"
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise DataError(f"plugin {target} returned {type(value).__name__}, not a numeric array") from None
+        if arr.shape != shape:
+            raise DataError(f"plugin {target} returned shape {arr.shape}; expected {shape}")
+        if not np.all(np.isfinite(arr)):
+            raise DataError(f"plugin {target} returned NaN or Inf")
+        return arr
+
     def sample_initial_states(self, rng: np.random.Generator, count: int) -> np.ndarray:
-        return np.asarray(self.system.sample_initial_states(rng, count), dtype=float)
+        states = self.system.sample_initial_states(rng, count)
+        return self._checked("sample_initial_states", states, (count, self.state_dim))
 
     def sample_disturbances(self, rng: np.random.Generator, count: int, horizon: int) -> np.ndarray:
         return rng.standard_normal((count, horizon, self.state_dim))
@@ -135,7 +157,7 @@ class PluginPlant:
         X[:, 0] = x0
         for t in range(T):
             U[:, t] = policy(t, X[:, t])
-            X[:, t + 1] = self.system.step(X[:, t], U[:, t], t, disturbances[:, t])
+            X[:, t + 1] = self._checked("step", self.system.step(X[:, t], U[:, t], t, disturbances[:, t]), (N, n))
         return X, U
 
     def apply_inputs(self, x0: np.ndarray, U: np.ndarray, disturbances: np.ndarray) -> np.ndarray:

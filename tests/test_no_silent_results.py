@@ -1,0 +1,144 @@
+"""Nothing is wrong silently: a mistyped method, an edited plugin, a plugin output of the wrong shape."""
+
+from __future__ import annotations
+
+import shutil
+import textwrap
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from spc_cli.cli import app
+
+from .conftest import ROOT, SMOKE
+
+runner = CliRunner()
+
+
+def prepare(tmp_path):
+    run = tmp_path / "run"
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert runner.invoke(app, [stage, "--config", str(SMOKE), "--workdir", str(run), "-q"]).exit_code == 0
+    return run
+
+
+def test_a_mistyped_method_is_refused_and_nothing_is_written(tmp_path):
+    run = prepare(tmp_path)
+    for stage, name in (("refine", "fspc"), ("evaluate", "f_spc"), ("refine", "f-spc@lipshitz")):
+        res = runner.invoke(app, [stage, "--config", str(SMOKE), "--workdir", str(run), "-m", name])
+        assert res.exit_code == 2, (stage, name, res.stderr)
+        assert res.stderr.count("\n") == 1 and f"--method: got {name!r}" in res.stderr and "f-spc" in res.stderr
+    assert not (run / "refine").exists() and not (run / "evaluate").exists()
+
+
+@pytest.fixture(autouse=True)
+def fresh_plugin_modules(monkeypatch):
+    """Each test imports its own myplug package, as a new `spc` process would."""
+    import sys
+
+    from spc_cli import config as config_module
+
+    for name in [m for m in sys.modules if m == "myplug" or m.startswith("myplug.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setattr(config_module, "_PLUGINS", {})
+    yield
+    for name in [m for m in sys.modules if m == "myplug" or m.startswith("myplug.")]:
+        del sys.modules[name]
+
+
+def plugin_project(tmp_path, step_body: str):
+    """A package of its own (tmp/proj/myplug) holding a copy of the example plugin with another step()."""
+    project = tmp_path / "proj"
+    (project / "myplug").mkdir(parents=True)
+    (project / "myplug" / "__init__.py").write_text("")
+    source = (ROOT / "tests" / "plugins" / "msd.py").read_text()
+    head, _, _ = source.partition("    def step(self, x, u, t, noise):")
+    (project / "myplug" / "msd.py").write_text(
+        head + "    def step(self, x, u, t, noise):\n" + textwrap.indent(step_body, " " * 8)
+    )
+    raw = yaml.safe_load((ROOT / "tests" / "plugins" / "msd.yaml").read_text())
+    raw["system"]["target"] = "myplug.msd:MassSpringDamper"
+    (project / "plug.yaml").write_text(yaml.safe_dump(raw))
+    return project
+
+
+GOOD_STEP = """pos, vel = x[:, 0], x[:, 1]
+force = u[:, 0] - self.k * pos - self.c * vel
+return np.stack([pos + self.dt * vel, vel + self.dt * force / self.m + self.noise_std * noise[:, 1]], axis=1)
+"""
+
+
+def test_editing_a_plugin_makes_its_artifacts_stale(tmp_path, monkeypatch):
+    project = plugin_project(tmp_path, GOOD_STEP)
+    monkeypatch.chdir(project)
+    args = ["--config", "plug.yaml", "--workdir", "run"]
+    assert runner.invoke(app, ["collect", *args, "-q"]).exit_code == 0
+    first = (project / "run" / "collect" / "trajectories.parquet").read_bytes()
+    up_to_date = runner.invoke(app, ["collect", *args])
+    assert up_to_date.exit_code == 0 and "up to date" in up_to_date.stderr
+    # edit step(): a stiffer spring. The same process would keep the old module, so drop it the way a new
+    # `spc` process starts without it
+    monkeypatch.delitem(__import__("sys").modules, "myplug.msd")
+    from spc_cli import config as config_module
+
+    monkeypatch.setattr(config_module, "_PLUGINS", {})
+    body = GOOD_STEP.replace("self.k * pos", "3.0 * self.k * pos")
+    (project / "myplug" / "msd.py").write_text(
+        (project / "myplug" / "msd.py").read_text().replace(GOOD_STEP.splitlines()[1], body.splitlines()[1])
+    )
+    rerun = runner.invoke(app, ["collect", *args])
+    assert rerun.exit_code == 0 and "up to date" not in rerun.stderr, rerun.stderr
+    assert (project / "run" / "collect" / "trajectories.parquet").read_bytes() != first
+
+
+def test_a_plugin_step_of_the_wrong_shape_is_refused(tmp_path, monkeypatch):
+    # returns (N, 1) for a 2-state system: broadcasting would make x1 = x0 silently
+    project = plugin_project(tmp_path, "return x[:, :1] + self.dt\n")
+    monkeypatch.chdir(project)
+    res = runner.invoke(app, ["collect", "--config", "plug.yaml", "--workdir", "run", "-q"])
+    assert res.exit_code == 2, res.stderr
+    assert "myplug.msd:MassSpringDamper.step returned shape (10, 1); expected (10, 2)" in res.stderr
+    assert res.stderr.count("\n") == 1 and res.stderr.startswith("spc: error: ")
+    assert not (project / "run").exists()
+
+
+def test_a_plugin_step_that_returns_nan_is_refused(tmp_path, monkeypatch):
+    project = plugin_project(tmp_path, "return x * np.nan\n")
+    monkeypatch.chdir(project)
+    res = runner.invoke(app, ["collect", "--config", "plug.yaml", "--workdir", "run"])
+    assert res.exit_code == 2 and "returned NaN or Inf" in res.stderr
+    assert not (project / "run").exists()
+
+
+def test_the_example_plugin_still_runs(tmp_path):
+    shutil.copy(ROOT / "tests" / "plugins" / "msd.yaml", tmp_path / "msd.yaml")
+    res = runner.invoke(
+        app, ["collect", "--config", str(tmp_path / "msd.yaml"), "--workdir", str(tmp_path / "r"), "-q"]
+    )
+    assert res.exit_code == 0, res.stderr
+
+
+def test_empty_or_gappy_seed_lists_are_refused(tmp_path):
+    for seeds in ("", "0,,1", "3-1", "a"):
+        res = runner.invoke(app, ["collect", "--config", str(SMOKE), "--seeds", seeds])
+        assert res.exit_code == 2 and res.stderr.startswith("spc: error: --seeds: got"), (seeds, res.stderr)
+
+
+def test_a_quick_run_writes_under_data_only_and_no_index(tmp_path, monkeypatch):
+    # run as a new user would, from a checkout-like folder: nothing may land in reports/ (make reproduce's
+    # committed output) and no index.md is rebuilt unless asked
+    shutil.copy(SMOKE, tmp_path / "smoke.yaml")
+    (tmp_path / "reports").mkdir()
+    (tmp_path / "reports" / "index.md").write_text("committed\n")
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, ["run", "--config", "smoke.yaml", "--seeds", "0", "-q"])
+    assert res.exit_code == 0, res.stderr
+    assert (tmp_path / "data" / "smoke" / "report" / "results.md").exists()
+    assert sorted(p.name for p in (tmp_path / "reports").iterdir()) == ["index.md"]
+    assert (tmp_path / "reports" / "index.md").read_text() == "committed\n"
+    assert not (tmp_path / "data" / "smoke" / "index.md").exists()
+    asked = runner.invoke(
+        app, ["report", "--config", "smoke.yaml", "--seeds", "0", "--out", "x/smoke", "--index", "-q"]
+    )
+    assert asked.exit_code == 0 and "- [smoke](smoke/results.md)" in (tmp_path / "x" / "index.md").read_text()
