@@ -151,6 +151,7 @@ class RefineResult:
     thetas : (K+1, p) the iterates.
     scale : (p,) D, the scaling of z.
     last_step : the last accepted Armijo step (a warm start for a following run), NaN for the other rules.
+    steps : accepted iterations (the trace has one more row, the start).
     """
 
     theta: np.ndarray
@@ -162,6 +163,7 @@ class RefineResult:
     thetas: np.ndarray | None = None
     scale: np.ndarray | None = None
     last_step: float = float("nan")
+    steps: int = 0
 
 
 class RefineDiverged(NumericalError):
@@ -187,8 +189,12 @@ def estimate_gradient_lipschitz(
     samples: int,
     probe: float,
     mode: str = "per-coordinate",
+    scale: np.ndarray | None = None,
 ) -> float:
     """L̂_∇: the largest gradient secant ``‖∇L(a) − ∇L(b)‖ / ‖a − b‖`` over random short pairs in Θ.
+
+    With ``scale`` D (p,), the secant of the gradient in z = D⁻¹θ, ``‖D(∇L(a) − ∇L(b))‖ / ‖D⁻¹(a − b)‖``:
+    the constant of the coordinates the optimizer steps in (D = 1: θ's own).
 
     ``a`` is uniform in the box, ``b = Π(a + h ⊙ d)`` with d a random unit direction and
     ``h = probe × width`` per coordinate (``per-coordinate``) or ``probe × mean width`` for every
@@ -203,9 +209,10 @@ def estimate_gradient_lipschitz(
         b = box.project(a + h * d / np.linalg.norm(d))
         ga = _checked(objective(a, theta_emp), -1).gradient
         gb = _checked(objective(b, theta_emp), -1).gradient
-        dist = np.linalg.norm(b - a)
+        D = np.ones_like(a) if scale is None else scale
+        dist = np.linalg.norm((b - a) / D)
         if dist > 0:
-            best = max(best, float(np.linalg.norm(gb - ga) / dist))
+            best = max(best, float(np.linalg.norm(D * (gb - ga)) / dist))
     if best <= 0.0 or not np.isfinite(best):
         raise NumericalError("refine: could not estimate the gradient Lipschitz constant (flat or non-finite)")
     return best
@@ -328,14 +335,30 @@ def optimize(
         except NumericalError as exc:
             raise RefineDiverged(str(exc), k, trace.partial()) from None
 
+    def trial_evaluate(z):
+        """A line-search trial; a non-finite one (the model left where the objective is defined) is rejected."""
+        evaluations[0] += 1
+        try:
+            ev = objective(theta_of(z), theta_emp)
+        except NumericalError:
+            return None
+        return ev if np.isfinite(ev.value) and np.all(np.isfinite(ev.gradient)) else None
+
     eta = float("nan")
     if s.rule == "lipschitz":
         if lipschitz is None:
             lipschitz = estimate_gradient_lipschitz(
-                objective, theta_emp, box, rng, s.lipschitz_samples, s.lipschitz_probe, s.lipschitz_probe_mode
+                objective,
+                theta_emp,
+                box,
+                rng,
+                s.lipschitz_samples,
+                s.lipschitz_probe,
+                s.lipschitz_probe_mode,
+                scale=D,
             )
             evaluations[0] += 2 * s.lipschitz_samples
-        # η = 1/L̂ for the gradient in θ; in z (gradient D g, step D) it is the same step when D = 1
+        # η = 1/L̂ with L̂ the constant of the z-gradient: the step is in the coordinates it was measured in
         eta = 1.0 / lipschitz
     elif s.rule == "fixed":
         eta = float(s.step_size)
@@ -349,17 +372,17 @@ def optimize(
     gm_z0 = None
     stop = "iteration-limit"
     prev_grad_theta, prev_theta = None, None
-    accepted, updated, distance = 0, False, np.nan
+    accepted, updated, distance, last_update = 0, False, np.nan, 0
     while True:
         theta = theta_of(z)
         g = D * ev.gradient  # ∇_z f
         gm_z = float(np.linalg.norm(z - project(z - g)))
         gm_z0 = gm_z if gm_z0 is None else gm_z0
-        local = np.nan
+        local = np.nan  # the secant of the z-gradient since the last iterate (θ's own when unscaled)
         if prev_grad_theta is not None:
-            dist = np.linalg.norm(theta - prev_theta)
+            dist = np.linalg.norm((theta - prev_theta) / D)
             if dist > 0:
-                local = float(np.linalg.norm(ev.gradient - prev_grad_theta) / dist)
+                local = float(np.linalg.norm(D * (ev.gradient - prev_grad_theta)) / dist)
         trace.add(
             theta,
             updated,
@@ -386,7 +409,8 @@ def optimize(
             stop = "converged"
             break
         losses = trace.rows["loss"]
-        if s.window > 0 and accepted >= s.window:
+        # the window must lie within one objective: a θ_emp update changes it, so count from the last one
+        if s.window > 0 and accepted - last_update >= s.window:
             old = losses[-1 - s.window]
             if old - losses[-1] <= s.min_relative_decrease * max(abs(old), 1e-300):
                 stop = "stalled"
@@ -399,8 +423,8 @@ def optimize(
                 z_try = project(z - trial * g)
                 if np.array_equal(z_try, z):
                     break
-                ev_try = evaluate(z_try, accepted + 1)
-                if ev_try.value <= ev.value + s.sigma * float(g @ (z_try - z)):
+                ev_try = trial_evaluate(z_try)
+                if ev_try is not None and ev_try.value <= ev.value + s.sigma * float(g @ (z_try - z)):
                     found = (trial, z_try, ev_try)
                     break
                 trial *= s.beta
@@ -429,6 +453,7 @@ def optimize(
         updated = update_theta_emp is not None and s.tau > 0 and accepted % s.tau == 0
         if updated:
             theta_emp, distance = update_theta_emp(theta_of(z))
+            last_update = accepted
             ev_next = None  # the objective changed: evaluate the new one at the iterate
         ev = ev_next if ev_next is not None else evaluate(z, accepted)
     if progress is not None:
@@ -445,4 +470,5 @@ def optimize(
         thetas=thetas,
         scale=D,
         last_step=alphas[-1] if alphas else float("nan"),
+        steps=accepted,
     )

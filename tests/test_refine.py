@@ -1,6 +1,7 @@
 """Projected gradient, the box, L̂_∇ and Theorem 1's bound on problems with known answers."""
 
 import numpy as np
+import pytest
 
 from spc_cli.refine import Box, OptimizerSettings, estimate_gradient_lipschitz, optimize
 from spc_cli.surrogates import SurrogateEvaluation
@@ -285,3 +286,56 @@ def test_report_states_whether_a_probed_method_is_reproducible():
     diag.loc[0, ["rounding_probe_parameter_change", "rounding_probe_deployment_change"]] = [1e-8, 1e-8]
     (line,) = _rounding_probe_lines(diag)
     assert "No result moved by more than 0.1%" in line
+
+
+def test_a_theta_emp_update_does_not_end_the_run_as_stalled():
+    # the stall window must lie within one objective: an update that raises the objective is not a stall
+    state = {"shift": 0.0}
+
+    def shifted(theta, _emp):
+        d = theta - 1.0
+        value = float(d @ d) + state["shift"]
+        return SurrogateEvaluation(value=value, gradient=2 * d, self_cost=value)
+
+    def update(theta):
+        state["shift"] += 100.0
+        return theta.copy(), 0.0
+
+    box = Box.around(np.zeros(2), 10.0)
+    res = run(
+        shifted,
+        np.zeros(2) - 5.0,
+        box,
+        update=update,
+        rule="fixed",
+        step_size=1e-3,
+        scaling="none",
+        max_iterations=40,
+        tau=10,
+        window=10,
+        min_relative_decrease=1e-9,
+    )
+    assert res.stop_reason == "iteration-limit" and res.steps == 40
+
+
+@pytest.mark.parametrize("half_width", [10.0, 0.1])
+def test_the_lipschitz_rule_steps_in_the_coordinates_it_measured(half_width):
+    # f = ½ L ‖θ‖²: with box scaling L̂ is the z-gradient's constant (L·D²), so η = 1/L̂ is the exact step in z
+    L = 2.0
+
+    def bowl(theta, _emp):
+        return SurrogateEvaluation(value=0.5 * L * theta @ theta, gradient=L * theta, self_cost=0.0)
+
+    box = Box.around(np.zeros(3), half_width)
+    for scaling in ("box", "none"):
+        res = run(
+            bowl,
+            np.full(3, 0.5 * half_width),
+            box,
+            rule="lipschitz",
+            scaling=scaling,
+            max_iterations=5,
+            window=0,
+            lipschitz_samples=20,
+        )
+        assert res.trace["loss"][-1] < 1e-6 * res.trace["loss"][0], scaling

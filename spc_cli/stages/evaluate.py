@@ -13,7 +13,7 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_json, write_manifest, write_parquet
-from ..config import split_method
+from ..config import base_method, split_method
 from ..errors import SolverError
 from ..lq import QuadraticCost
 from ..metrics import closed_loop_metrics
@@ -66,15 +66,23 @@ def _rollout_frame(flights, state_names) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
-def _flights(cfg, method: str) -> int:
-    """Plant flights behind a method's model: the training flights, plus the on-policy ones."""
+def _flights(ctx: RunContext, method: str) -> int:
+    """Plant flights behind a method's model: the training flights, plus the on-policy ones it did fly.
+
+    An on-policy method whose data updates ended early flew fewer than its budget; its refine manifest
+    records the count.
+    """
+    from ..artifacts import read_manifest
     from ..config import ONPOLICY_METHODS
 
-    base = split_method(method)[0]
-    if base in ("oracle", "nominal"):
+    cfg = ctx.config
+    model = split_method(method)[0]
+    if model in ("oracle", "nominal"):
         return 0
-    extra = cfg.refine.onpolicy.flights_per_update * cfg.refine.n_updates if base in ONPOLICY_METHODS else 0
-    return cfg.n_train + extra
+    if base_method(method) not in ONPOLICY_METHODS:
+        return cfg.n_train
+    diag = read_manifest(ctx.refined_model_path(model).parent).get("diagnostics", {})
+    return int(diag.get("n_plant_flights", cfg.n_train + cfg.refine.onpolicy.flights_per_update * cfg.refine.n_updates))
 
 
 def _conditions(cfg, seed: int):
@@ -131,7 +139,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                     task.deployment_cost(theta, w_bar, deploy, controller_cost=ctrl) if deploy is not None else None
                 ),
                 "pred_mse": prediction_mse(task.model, theta, X_te, U_te),
-                "n_plant_flights": _flights(cfg, method),
+                "n_plant_flights": _flights(ctx, method),
             }
             by_condition, statuses, solve_time, nominal, failures = {}, {}, 0.0, None, []
             # the λ-sweep points and the @lipschitz readings are an appendix: nominal condition only

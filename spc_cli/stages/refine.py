@@ -101,6 +101,11 @@ class OnPolicyData:
         X, U, R = self.task.collect(self.rng, self.budget, policy_theta=theta)
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
             raise NumericalError("on-policy flights with the current θ produced NaN or Inf (unstable controller)")
+        grown = float(np.abs(X - R).max()) / (1.0 + float(np.abs(self.E).max()))
+        if grown > 1e6:  # the current θ's LQR destabilized the plant: the pool would lose its rank to rounding
+            raise NumericalError(
+                f"the LQR of the current θ destabilized the plant: its flights grew to {grown:.1e} × the training data"
+            )
         E, dU = self.task.model_coordinates(X, U, R)
         self.batches.append((X, U, R, theta.copy()))
         self.E, self.U = np.concatenate([self.E, E]), np.concatenate([self.U, dU])
@@ -417,6 +422,7 @@ def _concatenate_rounds(rounds: list[RefineResult], setup: MethodSetup) -> Refin
         trace=trace,
         thetas=thetas,
         scale=rounds[0].scale,
+        steps=sum(res.steps for res in rounds),
     )
 
 
@@ -494,6 +500,7 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
             settings.sigma,
             res.stop_reason,
         )
+        diag["iterations"] = res.steps  # accepted steps (the on-policy rounds repeat their start row)
         if settings.rule in ("lipschitz", "fixed") and ctx.config.refine.rounding_probe:
             diag.update(_rounding_probe(ctx, method, diag, res, settings, emp0, V_path, setup_again))
     except RefineDiverged as exc:

@@ -133,11 +133,8 @@ def gap_reference(cfg: ExperimentConfig, method: str) -> tuple[str, str] | None:
     suffix = "" if treatment == "none" else f"+{treatment}"
     if cfg.system.kind != "quadrotor":
         return ("tpc" + suffix, "ceiling" + suffix) if "ceiling" in cfg.refine.methods else None
-    names = set(cfg.evaluated_methods)
-    for baseline, reference in (("tpc" + suffix, "nominal" + suffix), ("tpc", "nominal")):
-        if {baseline, reference} <= names:
-            return baseline, reference
-    return None
+    baseline, reference = "tpc" + suffix, "nominal" + suffix  # the same treatment, or no gap is defined
+    return (baseline, reference) if {baseline, reference} <= set(cfg.evaluated_methods) else None
 
 
 def _gap_closed_rows(cfg: ExperimentConfig, per_seed: pd.DataFrame) -> pd.DataFrame:
@@ -330,13 +327,15 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
     lines = [
         "## Optimized to convergence, and the paper's step rule",
         "",
-        f"Each method runs twice. **Converged**: `refine.optimizer` (rule {opt.rule}, scaling {opt.scaling}): it stops "
-        f"when the gradient mapping in box-scaled coordinates falls to {opt.tol:g} × its start value, when the "
-        f"objective falls by less than {opt.min_relative_decrease:g} of itself over {opt.window} accepted steps, or "
-        f"after {opt.max_iterations} iterations. **@lipschitz**: η = 1/L̂_∇ (Theorem 1's premise), L̂_∇ the largest of "
-        f"{opt.lipschitz_samples} random gradient secants of length {opt.lipschitz_probe:g} × each coordinate's width, "
-        f"{opt.max_iterations} steps, no early stop: the reading of the first builds, where a tiny η leaves θ where it "
-        f"started. {name} ratios are medians over seeds of the per-seed ratio to TPC with the same disturbance "
+        f"Each method runs twice. **Optimized**: `refine.optimizer` (rule {opt.rule}, scaling {opt.scaling}): it stops "
+        f"when the gradient mapping in box-scaled coordinates falls to {opt.tol:g} × its start value (`converged`, a "
+        f"stationary point), when the objective falls by less than {opt.min_relative_decrease:g} of itself over "
+        f"{opt.window} accepted steps (`stalled`), when no trial step lowers it (`no-decrease`), or at its iteration "
+        "limit (`iteration-limit`: not converged; the diagnosis says whether it was still falling). **@lipschitz**: "
+        f"η = 1/L̂_∇ (Theorem 1's premise), L̂_∇ the largest of {opt.lipschitz_samples} random gradient secants of "
+        f"length {opt.lipschitz_probe:g} × each coordinate's width, as many steps as the method's iteration limit, no "
+        "early stop: the reading of the first builds, where a tiny η leaves θ where it started. "
+        f"{name} ratios are medians over seeds of the per-seed ratio to TPC with the same disturbance "
         "treatment; gap closed is the median share of the gap to the "
         + (
             "ceiling (argmin_Θ V)."
@@ -346,7 +345,7 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
         )
         + (" Per-seed numbers: `per_seed.csv`, `diagnostics.csv`." if linear else ""),
         "",
-        f"| method | converged: {name}/{name}(TPC) | lower than TPC | gap closed | stopped | @lipschitz: "
+        f"| method | optimized: {name}/{name}(TPC) | lower than TPC | gap closed | stopped | @lipschitz: "
         f"{name}/{name}(TPC) | lower than TPC | gap closed |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -388,11 +387,11 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
                 text += " (its objective changes during the run: outside Theorem 1)"
             notes.append(text + ".")
     lines += ["", *[f"- {note}" for note in notes], ""]
-    lines += [f"- {line}" for line in _convergence_findings(cfg, piv, name)]
+    lines += [f"- {line}" for line in _convergence_findings(cfg, piv, diag, name)]
     return [*lines, ""]
 
 
-def _convergence_findings(cfg, piv, name) -> list[str]:
+def _convergence_findings(cfg, piv, diag, name) -> list[str]:
     """What the paper's surrogate does when it is actually optimized, from the numbers."""
     out = []
     for controller in cfg.evaluate.methods:
@@ -406,22 +405,27 @@ def _convergence_findings(cfg, piv, name) -> list[str]:
             continue
         ratio, lower, n = _ratio_summary(piv, controller, baseline)
         ratio_l, lower_l, _ = _ratio_summary(piv, reading, baseline)
+        dm = diag[diag.method == model]
+        stops = _stop_counts(dm)
+        falling = int(dm.surrogate_still_falling.sum()) if "surrogate_still_falling" in dm else 0
+        how = f"optimized by the step rule of refine.optimizer (stopped: {stops})"
         if ratio > 1.5:
             verdict = (
-                f"the paper's surrogate, optimized to convergence, drives {name} far above TPC's: a median "
-                f"{ratio:.3g}× TPC's, above it on {n - lower}/{n} seeds"
+                f"the paper's surrogate, {how}, drives {name} far above TPC's: a median {ratio:.3g}× TPC's, above it "
+                f"on {n - lower}/{n} seeds"
             )
         elif ratio > 1:
-            verdict = f"optimized to convergence, the paper's surrogate raises {name} to a median {ratio:.3g}× TPC's"
+            verdict = f"the paper's surrogate, {how}, raises {name} to a median {ratio:.3g}× TPC's"
         else:
-            verdict = (
-                f"optimized to convergence, the paper's surrogate lowers {name} to a median {ratio:.3g}× TPC's "
-                f"(lower on {lower}/{n} seeds)"
+            verdict = f"the paper's surrogate, {how}, lowers {name} to a median {ratio:.3g}× TPC's (lower on {lower}/{n} seeds)"
+        if falling:
+            verdict += (
+                f"; it was still falling at its iteration limit on {falling}/{len(dm)} seeds, so it would go further"
             )
         out.append(
             f"**{rp.method_label(controller)}**: {verdict}. Under η = 1/L̂_∇ the same surrogate ends at {ratio_l:.3g}× "
-            f"TPC's (lower on {lower_l}/{n}) after {cfg.refine.optimizer.max_iterations} steps: where the two differ, "
-            "the @lipschitz row shows where the step rule stopped the method, not what its objective rewards."
+            f"TPC's (lower on {lower_l}/{n}): where the two differ, the @lipschitz row shows where the step rule "
+            "stopped the method, not what its objective rewards."
         )
     return out
 
@@ -451,6 +455,8 @@ def _treatment_text(cfg: ExperimentConfig) -> str:
             if tracking
             else ""
         )
+        + " (a preview is the mean training residual of the controller's own model, eq. (dist_est) with its θ; the "
+        "SPC surrogates and DiffCtrl's training plan with θ_TPC's W̄, as eq. (dist_est) defines the scenarios)"
         + f"; **+DOB** with an online disturbance observer (offset-free MPC: the mean of the last "
         f"{cfg.evaluate.dob_window} one-step residuals, held over the horizon"
         + (", with the same feedforward correction" if tracking else "")
@@ -926,7 +932,8 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
         "regret under θ_emp, "
         "mean_i [F_i(U_i*(θ), θ_emp) − F_i(U_i*(θ_emp), θ_emp)] ≥ 0, plus ρ‖θ − θ_TPC‖² "
         f"(ρ = {cfg.refine.onpolicy.rho:g}); U-SPC (on-policy) is the paper's surrogate with that θ_emp; iter-LS "
-        f"spends the same {budget} flights on repeated least squares. TPC uses {cfg.n_train}.",
+        f"spends the budget, {budget} flights, on repeated least squares; a method whose controller destabilized the "
+        f"plant stops flying there (its flights are counted as flown). TPC uses {cfg.n_train}.",
         "",
     ]
     for m in methods:
@@ -943,7 +950,8 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
             verdict = "is mixed against"
         lines.append(
             f"- **{rp.method_label(m)} {verdict} iter-LS**: {name} {diff:+.1%} on average (lower on {wins}/{len(piv)} "
-            f"seeds), both with {budget} plant flights; against TPC: "
+            f"seeds), with {_mean_of(results, m, 'n_plant_flights'):.3g} plant flights on average against iter-LS's "
+            f"{budget}; against TPC: "
             f"{_mean_of(results, m, metric) / _mean_of(results, 'tpc', metric) - 1:+.1%} and iter-LS "
             f"{_mean_of(results, 'iter-ls', metric) / _mean_of(results, 'tpc', metric) - 1:+.1%}."
         )
