@@ -49,7 +49,7 @@ refine:
   optimizer:                     # every method (override per method in optimizer_by_method)
     rule: armijo                 # projected gradient, backtracking along the projection arc
     scaling: box                 # in z = D⁻¹(θ − θ_start), D the box half-widths
-    max_iterations: 80
+    max_iterations: 60
     tol: 1.0e-6                  # stop: gradient mapping in z ≤ tol × its start value
     window: 10                   # stop: relative decrease over 10 accepted steps ≤ 1e-9
     min_relative_decrease: 1.0e-9
@@ -63,6 +63,7 @@ refine:
     u-spc-onpolicy: {max_iterations: 6}    # at most 6 accepted steps per round (36 in all)
     r-spc: {max_iterations: 6}
     diffctrl: {max_iterations: 40}   # its QPs make it the costliest objective
+    u-spc: {max_iterations: 40}      # its θ_emp updates change the objective every τ steps anyway
   tau: 10
   start: tpc                     # every method starts from θ_TPC (nominal: from the physics prior)
   box: {relative: 0.5, center: nominal}   # Θ = θ_nominal ± 50 % of |θ_nominal| entry by entry, ∩ the physical ranges
@@ -73,8 +74,8 @@ refine:
     window_stride: 400           # a 50-step window every 8 s of every training flight
     log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
   onpolicy:
-    flights_per_update: 8        # new plant flights per update
-    updates: 5                   # 5 updates: 40 more flights; between them, optimize to the stopping rule
+    flights_per_update: 4        # new plant flights per update
+    updates: 5                   # 5 updates: 20 more flights; between them, optimize to the stopping rule
     rho: 0.0
 evaluate:
   # A controller is a model with its disturbance treatment: plain (none), +preview (the wind rows
@@ -91,7 +92,6 @@ evaluate:
   conditions:                       # generalization: the training data keep the nominal wind
     - {name: nominal}
     - {name: random-phase, random_phase: true}
-    - {name: wind-0.5, wind_scale: 0.5}
     - {name: wind-1.5, wind_scale: 1.5}
 report:
   seeds: [0, 1, 2]

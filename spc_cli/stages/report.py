@@ -784,7 +784,7 @@ def _attribution(cfg, results, per_seed) -> list[str]:
         compare(f"Refining θ by {rp.method_label(spc)}, without a disturbance model", spc, "tpc")
         if {with_preview, "tpc", "tpc+preview"} <= methods:
             gain = rm("tpc") - rm(with_preview)
-            if abs(gain) > 0:
+            if gain > 0:  # a share of a decrease; where refining made it worse the two lines above say so
                 out.append(
                     f"Of {rp.method_label(with_preview)}'s RMSE change against TPC ({-gain / rm('tpc'):+.1%}), the "
                     f"preview accounts for {(rm('tpc') - rm('tpc+preview')) / gain:.0%}."
