@@ -28,7 +28,26 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        print(f"spc {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_print_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+) -> None:
+    """Smart Predict-Then-Control experiment pipeline."""
+
 
 ConfigOpt = Annotated[Path, typer.Option("--config", "-c", help="Experiment YAML (configs/*.yaml).")]
 SeedOpt = Annotated[int, typer.Option("--seed", "-s", min=0, help="Seed of noise, excitation and initial states.")]
@@ -149,9 +168,10 @@ def refine(
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
-    """Projected-gradient refinement (f-spc, u-spc, plan-only) with theory diagnostics.
+    """Refine every method of refine.methods by refine.optimizer (and as <method>@lipschitz), with diagnostics.
 
-    Reads: scenarios/scenarios.npz. Writes: refine/<method>/model.npz, trace.parquet.
+    Methods: f-spc, u-spc, plan-only, cw-reg (and cw-reg@<λ>), diffctrl, u-spc-onpolicy, r-spc, iter-ls, ceiling.
+    Reads: scenarios/scenarios.npz (and the trajectories). Writes: refine/<method>/model.npz, trace.parquet.
     """
     _stage("refine", config, seed, workdir, force, quiet, debug, seeds=seeds, methods=method)
 
@@ -167,7 +187,10 @@ def evaluate(
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
-    """Deployment metric V, test prediction MSE and closed-loop Clarabel MPC per method.
+    """Deployment metric V, test prediction MSE and closed-loop Clarabel MPC per controller.
+
+    Controllers: a model (tpc, nominal, oracle, a refine method) plus a disturbance treatment suffix: none,
+    +preview (the wind rows of W̄), +preview-full (all rows), +dob (an online observer).
 
     Reads: trajectories, scenarios, identify/ and refine/ models.
     Writes: evaluate/<method>/metrics.json, rollout.parquet.
@@ -339,7 +362,22 @@ def bench(
 
 
 def main() -> None:
-    app()
+    """The `spc` script and `python -m spc_cli`: a usage error is one `spc: error:` line and exit 2, like any other."""
+    # typer vendors click: its usage-error class is the base of typer.BadParameter
+    usage_error = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+    try:
+        code = app(standalone_mode=False)
+    except usage_error as exc:
+        if not exc.format_message().strip():  # `spc` alone: the help was the answer
+            sys.exit(0)
+        ctx = getattr(exc, "ctx", None)
+        where = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        print(f"spc: error: {exc.format_message()}{where}", file=sys.stderr)
+        sys.exit(2)
+    except typer.Abort:
+        print("spc: interrupted", file=sys.stderr)
+        sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

@@ -142,3 +142,20 @@ def test_a_quick_run_writes_under_data_only_and_no_index(tmp_path, monkeypatch):
         app, ["report", "--config", "smoke.yaml", "--seeds", "0", "--out", "x/smoke", "--index", "-q"]
     )
     assert asked.exit_code == 0 and "- [smoke](smoke/results.md)" in (tmp_path / "x" / "index.md").read_text()
+
+
+def test_cli_conventions_version_short_help_module_and_one_line_usage_errors():
+    import subprocess
+    import sys
+
+    from spc_cli import __version__
+
+    def spc(*args):
+        return subprocess.run([sys.executable, "-m", "spc_cli", *args], capture_output=True, text=True, cwd=ROOT)
+
+    assert spc("--version").stdout.strip() == f"spc {__version__}"
+    assert "Usage" in spc("-h").stdout and "--method" in spc("refine", "-h").stdout
+    for args in (("refine", "--bogus"), ("collect", "--config", str(SMOKE), "--seed", "-1"), ("nosuch",)):
+        res = spc(*args)
+        assert res.returncode == 2 and res.stderr.count("\n") == 1 and res.stderr.startswith("spc: error: "), args
+        assert "Traceback" not in res.stderr
