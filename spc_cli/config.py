@@ -891,8 +891,21 @@ def parse_config(raw: Any, source: str = "<config>") -> ExperimentConfig:
         cfg = ExperimentConfig.model_validate(raw)
     except ValidationError as exc:
         raise _format_validation_error(source, exc, raw) from None
+    if "methods" not in cfg.evaluate.model_fields_set:
+        cfg = cfg.model_copy(
+            update={"evaluate": cfg.evaluate.model_copy(update={"methods": _default_controllers(cfg)})}
+        )
     _check_consistency(cfg, source)
     return cfg
+
+
+def _default_controllers(cfg: ExperimentConfig) -> list[str]:
+    """evaluate.methods when the config gives none: TPC, every refine method, and the references the system has
+    (the truth where it is in the model class, the physics prior where there is one)."""
+    has_truth = cfg.system.kind == "linear" or (
+        cfg.system.kind == "python" and getattr(plugin_instance(cfg.system), "theta_true", None) is not None
+    )
+    return ["tpc", *cfg.refine.methods, *(["nominal"] if cfg.has_prior else []), *(["oracle"] if has_truth else [])]
 
 
 def load_config(path: str | Path) -> ExperimentConfig:

@@ -159,3 +159,20 @@ def test_cli_conventions_version_short_help_module_and_one_line_usage_errors():
         res = spc(*args)
         assert res.returncode == 2 and res.stderr.count("\n") == 1 and res.stderr.startswith("spc: error: "), args
         assert "Traceback" not in res.stderr
+
+
+def test_default_controllers_follow_what_the_system_provides(tmp_path):
+    # the README's plugin walkthrough: no evaluate section, theta_true = None (no oracle), a prior (nominal)
+    from spc_cli.config import load_config
+
+    raw = yaml.safe_load((ROOT / "tests" / "plugins" / "msd.yaml").read_text())
+    del raw["evaluate"]["methods"]
+    path = tmp_path / "walk.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    cfg = load_config(path)
+    assert cfg.evaluate.methods == ["tpc", *raw["refine"]["methods"], "nominal"]
+    linear = load_config(SMOKE)  # lists its own; without a list a linear system gets the oracle
+    raw = yaml.safe_load(SMOKE.read_text())
+    del raw["evaluate"]["methods"]
+    (tmp_path / "lin.yaml").write_text(yaml.safe_dump(raw))
+    assert load_config(tmp_path / "lin.yaml").evaluate.methods[-1] == "oracle" and linear.evaluate.methods
