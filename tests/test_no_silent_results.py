@@ -176,3 +176,20 @@ def test_default_controllers_follow_what_the_system_provides(tmp_path):
     del raw["evaluate"]["methods"]
     (tmp_path / "lin.yaml").write_text(yaml.safe_dump(raw))
     assert load_config(tmp_path / "lin.yaml").evaluate.methods[-1] == "oracle" and linear.evaluate.methods
+
+
+def test_overrides_take_list_values_and_refuse_broken_yaml():
+    import pytest as _pytest
+
+    from spc_cli.errors import ConfigError
+    from spc_cli.stages.sweep import parse_overrides
+
+    assert parse_overrides(["cost.Q=[10,1]"]) == {"cost.Q": [[10, 1]]}
+    assert parse_overrides(["cost.Q=[10,1],[1,1]", "refine.tau=5,10"]) == {
+        "cost.Q": [[10, 1], [1, 1]],
+        "refine.tau": [5, 10],
+    }
+    with _pytest.raises(ConfigError, match=r"--set: .*not a YAML value"):
+        parse_overrides(["cost.Q=[10,1"])
+    res = runner.invoke(app, ["sweep", "--config", str(SMOKE), "--set", "cost.Q=[10,1", "--seeds", "0"])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1 and "Traceback" not in res.stderr

@@ -24,14 +24,39 @@ from ..errors import ConfigError, SpcError
 __all__ = ["parse_overrides", "sweep_tasks", "run_task", "run_sweep"]
 
 
+def _top_level_split(text: str) -> list[str]:
+    """Split at the commas outside brackets: ``"[10,1],[1,1]"`` -> ``["[10,1]", "[1,1]"]``."""
+    parts, depth, current = [], 0, ""
+    for char in text:
+        depth += {"[": 1, "{": 1, "]": -1, "}": -1}.get(char, 0)
+        if char == "," and depth == 0:
+            parts.append(current)
+            current = ""
+        else:
+            current += char
+    return [*parts, current]
+
+
 def parse_overrides(items: list[str]) -> dict[str, list]:
-    """``["refine.tau=5,10", "cost.R=0.1"]`` -> ``{"refine.tau": [5, 10], "cost.R": [0.1]}`` (YAML values)."""
+    """``["refine.tau=5,10", "cost.Q=[10,1]"]`` -> ``{"refine.tau": [5, 10], "cost.Q": [[10, 1]]}`` (YAML values).
+
+    Commas inside brackets belong to a value (a list or mapping); a value that is not YAML is a ConfigError.
+    """
     out: dict[str, list] = {}
     for item in items:
         key, sep, values = item.partition("=")
         if not sep or not key or not values:
             raise ConfigError(f"--set: got {item!r}; expected field.path=value1,value2")
-        out[key.strip()] = [yaml.safe_load(v) for v in values.split(",")]
+        parsed = []
+        for value in _top_level_split(values):
+            try:
+                parsed.append(yaml.safe_load(value))
+            except yaml.YAMLError:
+                raise ConfigError(
+                    f"--set: got {item!r}; {value!r} is not a YAML value (a list is written [10,1], a grid of "
+                    "lists [10,1],[1,1])"
+                ) from None
+        out[key.strip()] = parsed
     return out
 
 
