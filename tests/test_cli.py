@@ -173,7 +173,7 @@ def test_bad_config_exits_2_and_writes_nothing(tmp_path, edit, pattern):
 
 def test_missing_upstream_artifact(tmp_path):
     result = stage("identify", tmp_path / "run")
-    assert_user_error(result, "missing; run `spc collect")
+    assert_user_error(result, "missing; the earliest stage not run for this seed is collect (`spc collect")
     assert not (tmp_path / "run" / "identify").exists()
 
 

@@ -193,3 +193,15 @@ def test_overrides_take_list_values_and_refuse_broken_yaml():
         parse_overrides(["cost.Q=[10,1"])
     res = runner.invoke(app, ["sweep", "--config", str(SMOKE), "--set", "cost.Q=[10,1", "--seeds", "0"])
     assert res.exit_code == 2 and res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
+
+
+def test_a_missing_input_names_the_earliest_missing_stage_and_the_one_command(tmp_path):
+    root = tmp_path / "d"
+    run = root / "smoke" / "seed-0"
+    assert runner.invoke(app, ["collect", "--config", str(SMOKE), "--workdir", str(run), "-q"]).exit_code == 0
+    res = runner.invoke(app, ["evaluate", "--config", str(SMOKE), "--workdir", str(run)])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1
+    assert "the earliest stage not run for this seed is identify" in res.stderr
+    assert f"`spc run --config {SMOKE} --seeds 0 --data-root {root}` runs them all" in res.stderr
+    report = runner.invoke(app, ["report", "--config", str(SMOKE), "--seeds", "0", "--data-root", str(root)])
+    assert report.exit_code == 2 and "earliest stage not run for this seed is identify" in report.stderr

@@ -45,7 +45,7 @@ def test_killed_stage_leaves_nothing_a_later_stage_accepts(tmp_path, delay_s):
         assert result.exit_code == 0, result.stderr
     else:
         assert result.exit_code == 2
-        assert "run `spc collect" in result.stderr or "rerun `spc collect" in result.stderr
+        assert "(`spc collect" in result.stderr or "rerun `spc collect" in result.stderr
         assert not (workdir / "identify").exists()
 
 

@@ -93,6 +93,32 @@ class RunContext:
     def rollout_path(self, method: str) -> Path:
         return self.workdir / "evaluate" / method / "rollout.parquet"
 
+    def require(self, path: Path, stage: str) -> dict:
+        """``require_artifact`` for an input of this run; a missing one names the earliest stage that has not run.
+
+        Instead of one stage back per error, the message names the first of collect, identify, build-scenarios,
+        refine, evaluate whose output is missing, and the one command that makes everything: ``spc run``.
+        """
+        if path.is_file():
+            return require_artifact(path, self.hash, self.command(stage))
+        chain = [
+            ("collect", self.trajectories_path),
+            ("identify", self.model_path),
+            ("build-scenarios", self.scenarios_path),
+            ("refine", path if stage == "refine" else None),
+            ("evaluate", path if stage == "evaluate" else None),
+        ]
+        earliest = next(name for name, out in chain if out is not None and not out.is_file())
+        hint = ""
+        if self.workdir.name == f"seed-{self.seed}" and self.workdir.parent.name == self.config.experiment:
+            root = self.workdir.parent.parent  # the layout spc run writes: <data-root>/<experiment>/seed-<s>
+            where = "" if root == Path("data") else f" --data-root {root}"
+            hint = f"; `spc run --config {self.config_path} --seeds {self.seed}{where}` runs them all"
+        raise ArtifactError(
+            f"{path}: missing; the earliest stage not run for this seed is {earliest} (`{self.command(earliest)}`)"
+            + hint
+        )
+
     def command(self, stage: str) -> str:
         return f"spc {stage} --config {self.config_path} --seed {self.seed} --workdir {self.workdir}"
 
@@ -187,7 +213,7 @@ def trajectories_frame(X: np.ndarray, U: np.ndarray, is_train: np.ndarray, R: np
 def load_trajectories(ctx: RunContext) -> Trajectories:
     """Read and check collect/trajectories.parquet."""
     path = ctx.trajectories_path
-    require_artifact(path, ctx.hash, ctx.command("collect"))
+    ctx.require(path, "collect")
     n, m, _ = ctx.config.dims
     xcols = [f"x{j}" for j in range(n)]
     ucols = [f"u{j}" for j in range(m)]
@@ -208,7 +234,7 @@ def load_trajectories(ctx: RunContext) -> Trajectories:
 
 def load_model(ctx: RunContext, path: Path, stage: str) -> dict[str, np.ndarray]:
     """A checked model.npz (θ, names, and DiffCtrl's weight diagonals when present)."""
-    require_artifact(path, ctx.hash, ctx.command(stage))
+    ctx.require(path, stage)
     p = ctx.config.dims[2]
     return read_npz(path, {"theta": (p,), "names": (p,)})
 
@@ -220,7 +246,7 @@ def load_theta(ctx: RunContext, path: Path, stage: str) -> np.ndarray:
 def load_scenarios(ctx: RunContext) -> tuple[ScenarioSet, np.ndarray, np.ndarray]:
     """(scenarios, theta0, theta_emp) from scenarios/scenarios.npz."""
     path = ctx.scenarios_path
-    require_artifact(path, ctx.hash, ctx.command("build-scenarios"))
+    ctx.require(path, "build-scenarios")
     n, _, p = ctx.config.dims
     arrays = read_npz(
         path,

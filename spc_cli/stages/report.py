@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from .. import report as rp
-from ..artifacts import atomic_write_bytes, read_manifest, read_parquet, require_artifact
+from ..artifacts import atomic_write_bytes, read_manifest, read_parquet
 from ..config import LIPSCHITZ_SUFFIX, REFINE_METHODS, STEP_RULE_METHODS, ExperimentConfig, base_method, split_method
 from ..errors import ArtifactError
 from .common import RunContext, load_theta
@@ -61,7 +61,7 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
         metrics = {}
         for method in _evaluated(cfg):
             path = ctx.metrics_path(method)
-            require_artifact(path, ctx.hash, ctx.command("evaluate"))
+            ctx.require(path, "evaluate")
             metrics[method] = json.loads(path.read_text())
         V_tpc = metrics.get("tpc", {}).get("deployment_cost") or np.nan
         V_orc = metrics.get("oracle", {}).get("deployment_cost") or np.nan
@@ -81,7 +81,7 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
         if seed == seeds[0] and not has_truth:
             for method in [m for m in cfg.evaluate.methods if m in FIGURE_METHODS]:
                 path = ctx.rollout_path(method)
-                require_artifact(path, ctx.hash, ctx.command("evaluate"))
+                ctx.require(path, "evaluate")
                 frame = read_parquet(path, ["run", "t", "x0", "x1", "x2", "r0", "r1", "r2"])
                 rollouts[method] = [g for _, g in frame.groupby("run", sort=True)]
             thetas["tpc"] = load_theta(ctx, ctx.model_path, "identify")
@@ -91,7 +91,7 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
         residual_rows[seed] = scen.get("mean_residual_max_by_row")
         for method in _refine_names(cfg):
             tpath = ctx.trace_path(method)
-            require_artifact(tpath, ctx.hash, ctx.command("refine"))
+            ctx.require(tpath, "refine")
             trace = read_parquet(tpath, ["iter", "loss"])
             if "evaluations" not in trace:  # iter-LS: one least-squares fit per update
                 trace["evaluations"] = trace["iter"] + 1
