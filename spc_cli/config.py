@@ -75,6 +75,11 @@ def split_method(name: str) -> tuple[str, str]:
     return model, treatment
 
 
+def controller_name(model: str, treatment: str) -> str:
+    """The inverse of :func:`split_method`: ``("tpc", "preview")`` -> ``"tpc+preview"``, ``("tpc", "none")`` -> ``"tpc"``."""
+    return model if treatment == "none" else f"{model}+{treatment}"
+
+
 def base_method(name: str) -> str:
     """The method a controller name belongs to: ``cw-reg@0.1@lipschitz+preview`` -> ``cw-reg``."""
     base, _ = split_method(name)
@@ -437,7 +442,7 @@ class ExperimentConfig(_Strict):
             for name in self.evaluate.methods:
                 model, treatment = split_method(name)
                 if model in STEP_RULE_METHODS and model != "ceiling":
-                    reading = model + LIPSCHITZ_SUFFIX + ("" if treatment == "none" else f"+{treatment}")
+                    reading = controller_name(model + LIPSCHITZ_SUFFIX, treatment)
                     if reading not in out:
                         out.append(reading)
         return out + [m for m in self.sweep_points if m not in out]
@@ -446,6 +451,13 @@ class ExperimentConfig(_Strict):
     def nominal_condition_only(method: str) -> bool:
         """The appendix controllers (λ sweep points, @lipschitz readings) are evaluated under the nominal wind only."""
         return "@" in split_method(method)[0]
+
+    @property
+    def has_truth(self) -> bool:
+        """Whether θ_true lies in the model class (a linear benchmark; a plugin that sets theta_true)."""
+        if self.system.kind == "python":
+            return getattr(plugin_instance(self.system), "theta_true", None) is not None
+        return self.system.kind == "linear"
 
     @property
     def has_prior(self) -> bool:
@@ -720,10 +732,7 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             raise _fail(
                 source, f"evaluate.methods.{k}", name, "no 'nominal': this system has no physics prior θ_nominal"
             )
-        has_truth = cfg.system.kind == "linear" or (
-            cfg.system.kind == "python" and getattr(plugin_instance(cfg.system), "theta_true", None) is not None
-        )
-        if base == "oracle" and not has_truth:
+        if base == "oracle" and not cfg.has_truth:
             raise _fail(
                 source, f"evaluate.methods.{k}", name, "no 'oracle': this system has no true θ in the model class"
             )
@@ -902,10 +911,7 @@ def parse_config(raw: Any, source: str = "<config>") -> ExperimentConfig:
 def _default_controllers(cfg: ExperimentConfig) -> list[str]:
     """evaluate.methods when the config gives none: TPC, every refine method, and the references the system has
     (the truth where it is in the model class, the physics prior where there is one)."""
-    has_truth = cfg.system.kind == "linear" or (
-        cfg.system.kind == "python" and getattr(plugin_instance(cfg.system), "theta_true", None) is not None
-    )
-    return ["tpc", *cfg.refine.methods, *(["nominal"] if cfg.has_prior else []), *(["oracle"] if has_truth else [])]
+    return ["tpc", *cfg.refine.methods, *(["nominal"] if cfg.has_prior else []), *(["oracle"] if cfg.has_truth else [])]
 
 
 def load_config(path: str | Path) -> ExperimentConfig:

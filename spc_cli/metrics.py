@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .lq import QuadraticCost, input_gradient_sensitivity, lq_cost, riccati_factor, solve_affine_lq
-from .surrogates import SurrogateEvaluation, scenario_optimal_control
+from .lq import QuadraticCost, lq_cost, riccati_factor, solve_affine_lq
+from .surrogates import SurrogateEvaluation, gradient_through_optimal_inputs, scenario_optimal_control
 from .systems.base import AffineParametricModel, Plant
 
 __all__ = ["deployment_cost", "deployment_objective", "closed_loop_metrics"]
@@ -65,10 +65,7 @@ def deployment_objective(
     drift = model.drift(A, B, T)
     U, X = solve_affine_lq(factor, x0_deploy, w=w_bar if drift is None else w_bar + drift)
     J, lam = plant.cost_and_input_gradient(x0_deploy, U, W_deploy, cost)
-    N = x0_deploy.shape[0]
-    V, Xi = solve_affine_lq(factor, np.zeros_like(x0_deploy), w=None, r=-0.5 * lam)
-    dA, dB, beta = input_gradient_sensitivity(A, X, U, Xi, V, cost)
-    gradient = -(model.chain_gradient(dA, dB) + model.chain_drift(beta[:, 1:].sum(axis=0))) / N
+    gradient = gradient_through_optimal_inputs(model, A, factor, U, X, lam, cost)
     value = float(J.mean())
     return SurrogateEvaluation(value=value, gradient=gradient, self_cost=value)
 

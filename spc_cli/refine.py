@@ -85,6 +85,12 @@ class Box:
     def width(self) -> np.ndarray:
         return self.upper - self.lower
 
+    @property
+    def half_widths(self) -> np.ndarray:
+        """(p,) the box half-widths, 1 where a coordinate's box is a point: the unit of box-scaled coordinates."""
+        half = 0.5 * self.width
+        return np.where(half > 0, half, 1.0)
+
 
 @dataclass(frozen=True)
 class OptimizerSettings:
@@ -202,6 +208,7 @@ def estimate_gradient_lipschitz(
     coordinates' boxes). A lower estimate of the constant L_∇ of Proposition 1 over Θ.
     """
     h = probe * (box.width if mode == "per-coordinate" else float(np.mean(box.width)))
+    D = np.ones_like(box.lower) if scale is None else scale
     best = 0.0
     for _ in range(samples):
         a = box.lower + rng.random(box.lower.shape) * box.width
@@ -209,7 +216,6 @@ def estimate_gradient_lipschitz(
         b = box.project(a + h * d / np.linalg.norm(d))
         ga = _checked(objective(a, theta_emp), -1).gradient
         gb = _checked(objective(b, theta_emp), -1).gradient
-        D = np.ones_like(a) if scale is None else scale
         dist = np.linalg.norm((b - a) / D)
         if dist > 0:
             best = max(best, float(np.linalg.norm(D * (gb - ga)) / dist))
@@ -267,11 +273,8 @@ class _Trace:
 
 
 def _scale(box: Box, scaling: str) -> np.ndarray:
-    """D: the box half-widths (1 where a coordinate's box is a point), or ones."""
-    if scaling == "none":
-        return np.ones_like(box.lower)
-    half = 0.5 * box.width
-    return np.where(half > 0, half, 1.0)
+    """D: the box half-widths, or ones."""
+    return np.ones_like(box.lower) if scaling == "none" else box.half_widths
 
 
 def optimize(
@@ -284,7 +287,6 @@ def optimize(
     update_theta_emp: Callable[[np.ndarray], tuple[np.ndarray, float]] | None = None,
     deployment_cost: Callable[[np.ndarray], float] | None = None,
     progress: Callable[[int, int], None] | None = None,
-    lipschitz: float | None = None,
 ) -> RefineResult:
     """Minimize ``objective(θ, θ_emp)`` over Θ from θ0 by the configured rule, with diagnostics.
 
@@ -301,7 +303,6 @@ def optimize(
     deployment_cost : optional ``θ -> V(θ)`` (Definition 1); an analytical reference the
         algorithm never uses, recorded for the theory diagnostics.
     progress : optional ``(k, K)`` callback.
-    lipschitz : a known L̂_∇ for the lipschitz rule (the on-policy rounds reuse the first estimate).
 
     Returns
     -------
@@ -344,20 +345,12 @@ def optimize(
             return None
         return ev if np.isfinite(ev.value) and np.all(np.isfinite(ev.gradient)) else None
 
-    eta = float("nan")
+    eta, lipschitz = float("nan"), None
     if s.rule == "lipschitz":
-        if lipschitz is None:
-            lipschitz = estimate_gradient_lipschitz(
-                objective,
-                theta_emp,
-                box,
-                rng,
-                s.lipschitz_samples,
-                s.lipschitz_probe,
-                s.lipschitz_probe_mode,
-                scale=D,
-            )
-            evaluations[0] += 2 * s.lipschitz_samples
+        lipschitz = estimate_gradient_lipschitz(
+            objective, theta_emp, box, rng, s.lipschitz_samples, s.lipschitz_probe, s.lipschitz_probe_mode, scale=D
+        )
+        evaluations[0] += 2 * s.lipschitz_samples
         # η = 1/L̂ with L̂ the constant of the z-gradient: the step is in the coordinates it was measured in
         eta = 1.0 / lipschitz
     elif s.rule == "fixed":
@@ -390,7 +383,7 @@ def optimize(
             grad_norm=float(np.linalg.norm(ev.gradient)),
             gradient_mapping_z=gm_z,
             evaluations=evaluations[0],
-            displacement_box=float(np.max(np.abs((theta - start) / _scale(box, "box")))) if z.size else 0.0,
+            displacement_box=float(np.max(np.abs((theta - start) / box.half_widths))) if z.size else 0.0,
             on_boundary_fraction=box.on_boundary_fraction(theta),
             theta_emp_distance=distance if updated else np.nan,
             self_cost=ev.self_cost,

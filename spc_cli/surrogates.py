@@ -48,6 +48,7 @@ __all__ = [
     "SurrogateEvaluation",
     "scenario_optimal_control",
     "planning_disturbance",
+    "gradient_through_optimal_inputs",
     "disturbance_spread_cost",
     "scenario_objective",
     "scenario_objective_bruteforce",
@@ -305,14 +306,34 @@ def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=N
     # λ_i = ∂_U F_i(U_i^*, θ_emp): (N, T, m)
     mu_emp = costate(Ae, X_emp, cost)
     lam = 2.0 * U @ cost.R + mu_emp[:, 1:] @ Be
-    # v_i = H_UU(θ)^{-1} λ_i by one LQ solve with the same Riccati factor
-    V, Xi = solve_affine_lq(factor, np.zeros_like(scenarios.x0), w=None, r=-0.5 * lam)
-    # ∇_θ φ_i with φ_i(θ) = ∇_U J(x0_i, U_i^*; θ, W̄ + d(θ)) · v_i at fixed (U_i^*, v_i); φ_i depends on
-    # θ through (A, B) and through d(θ), whose sensitivity is the costate β of Ξ
+    return emp_cost, gradient_through_optimal_inputs(model, A, factor, U, X, lam, cost, alpha=alpha)
+
+
+def gradient_through_optimal_inputs(
+    model: AffineParametricModel,
+    A: np.ndarray,
+    factor,
+    U: np.ndarray,
+    X: np.ndarray,
+    lam: np.ndarray,
+    cost: QuadraticCost,
+    alpha: np.ndarray | None = None,
+) -> np.ndarray:
+    """``mean_i (DU_i^*(θ))ᵀ λ_i`` (p,): eq. (DUstar) as an adjoint, for any sensitivity λ_i = ∂L/∂U_i at U^*(θ).
+
+    ``v_i = H_UU(θ)⁻¹ λ_i`` by one LQ solve with θ's Riccati factor; then ``−∇_θ φ_i`` with
+    ``φ_i(θ) = ∇_U J(x0_i, U_i^*; θ, W̄ + d(θ)) · v_i`` at fixed (U_i^*, v_i). φ_i depends on θ through (A, B) and
+    through d(θ), whose sensitivity is the costate β of Ξ.
+
+    Parameters
+    ----------
+    U, X : (N, T, m) U^*(θ), (N, T+1, n) its model rollout; lam : (N, T, m); factor : θ's RiccatiFactor;
+    alpha : (N, T+1, n) the costate of X when the caller has it.
+    """
+    N = U.shape[0]
+    V, Xi = solve_affine_lq(factor, np.zeros((N, A.shape[0])), w=None, r=-0.5 * lam)
     dA_phi, dB_phi, beta = input_gradient_sensitivity(A, X, U, Xi, V, cost, alpha=alpha)
-    # ∇ mean_i F_i(U_i^*(θ), θ_emp) = mean_i (DU_i^*)^T λ_i = -mean_i ∇_θ φ_i
-    N = scenarios.count
-    return emp_cost, -(model.chain_gradient(dA_phi, dB_phi) / N + _drift_gradient(model, beta, N))
+    return -(model.chain_gradient(dA_phi, dB_phi) / N + _drift_gradient(model, beta, N))
 
 
 def regret_objective(

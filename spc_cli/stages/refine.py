@@ -408,8 +408,7 @@ def _concatenate_rounds(rounds: list[RefineResult], setup: MethodSetup) -> Refin
     trace["iter"] = np.arange(trace["loss"].size)
     trace["round"] = np.concatenate([np.full(res.trace["loss"].size, r) for r, res in enumerate(rounds)])
     thetas = np.concatenate([res.thetas for res in rounds])
-    half = 0.5 * setup.box.width
-    trace["displacement_box"] = np.max(np.abs(thetas - setup.start) / np.where(half > 0, half, 1.0), axis=1)
+    trace["displacement_box"] = np.max(np.abs(thetas - setup.start) / setup.box.half_widths, axis=1)
     steps = [res.step_size for res in rounds if np.isfinite(res.step_size)]
     reasons = [res.stop_reason for res in rounds]
     summary = ", ".join(f"{reason} ×{reasons.count(reason)}" for reason in dict.fromkeys(reasons))
@@ -530,7 +529,7 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
         self_cost = plan_only_objective(model, th, scenarios, cost).value
         diag[f"spread_share_{label}"] = c / self_cost
     # a start outside Θ (e.g. a physically inadmissible θ_TPC): refine starts from its projection
-    start = refine_start(ctx, theta0)
+    start = setup.start[: theta0.size]  # θ's part (DiffCtrl's start also holds its log weights)
     diag["theta0_projection_distance"] = float(np.linalg.norm(box.project(start) - start))
     diag["theta_relative_change"] = float(np.linalg.norm(theta_final - theta0) / np.linalg.norm(theta0))
     pool = setup.onpolicy

@@ -17,7 +17,15 @@ import pandas as pd
 
 from .. import report as rp
 from ..artifacts import atomic_write_bytes, read_manifest, read_parquet
-from ..config import LIPSCHITZ_SUFFIX, REFINE_METHODS, STEP_RULE_METHODS, ExperimentConfig, base_method, split_method
+from ..config import (
+    LIPSCHITZ_SUFFIX,
+    REFINE_METHODS,
+    STEP_RULE_METHODS,
+    ExperimentConfig,
+    base_method,
+    controller_name,
+    split_method,
+)
 from ..errors import ArtifactError
 from .common import RunContext, load_theta
 
@@ -130,10 +138,10 @@ def gap_reference(cfg: ExperimentConfig, method: str) -> tuple[str, str] | None:
     """(baseline, reference) of a controller's gap closed: TPC and the ceiling (V), or TPC and the physics prior
     at the controller's own disturbance treatment (RMSE); None where the experiment has no such reference."""
     treatment = cfg.disturbance_mode(method)
-    suffix = "" if treatment == "none" else f"+{treatment}"
+    baseline = controller_name("tpc", treatment)
     if cfg.system.kind != "quadrotor":
-        return ("tpc" + suffix, "ceiling" + suffix) if "ceiling" in cfg.refine.methods else None
-    baseline, reference = "tpc" + suffix, "nominal" + suffix  # the same treatment, or no gap is defined
+        return (baseline, controller_name("ceiling", treatment)) if "ceiling" in cfg.refine.methods else None
+    reference = controller_name("nominal", treatment)  # the same treatment, or no gap is defined
     return (baseline, reference) if {baseline, reference} <= set(cfg.evaluated_methods) else None
 
 
@@ -354,9 +362,8 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
         model, treatment = split_method(controller)
         if model not in STEP_RULE_METHODS or model == "ceiling":
             continue
-        suffix = "" if treatment == "none" else f"+{treatment}"
-        reading = f"{model}{LIPSCHITZ_SUFFIX}{suffix}"
-        baseline = "tpc" + suffix if "tpc" + suffix in piv else "tpc"
+        reading = controller_name(model + LIPSCHITZ_SUFFIX, treatment)
+        baseline = controller_name("tpc", treatment) if controller_name("tpc", treatment) in piv else "tpc"
         if controller not in piv or baseline not in piv:
             continue
         cells = []
@@ -398,9 +405,8 @@ def _convergence_findings(cfg, piv, diag, name) -> list[str]:
         model, treatment = split_method(controller)
         if model != "f-spc":
             continue
-        suffix = "" if treatment == "none" else f"+{treatment}"
-        baseline = "tpc" + suffix if "tpc" + suffix in piv else "tpc"
-        reading = f"{model}{LIPSCHITZ_SUFFIX}{suffix}"
+        baseline = controller_name("tpc", treatment) if controller_name("tpc", treatment) in piv else "tpc"
+        reading = controller_name(model + LIPSCHITZ_SUFFIX, treatment)
         if controller not in piv or reading not in piv:
             continue
         ratio, lower, n = _ratio_summary(piv, controller, baseline)
@@ -830,7 +836,7 @@ def _reference_lines(cfg, results, per_seed) -> list[str]:
     rmse = per_seed[per_seed.metric == "rmse"].pivot(index="seed", columns="method", values="value")
     out = []
     for treatment in ("none", "preview", "dob"):
-        ref = "nominal" if treatment == "none" else f"nominal+{treatment}"
+        ref = controller_name("nominal", treatment)
         if ref not in rmse:
             continue
         rivals = [
@@ -841,10 +847,10 @@ def _reference_lines(cfg, results, per_seed) -> list[str]:
         if not rivals:
             continue
         best = min(rivals, key=lambda m: _mean_of(results, m, "rmse"))
-        gap = _mean_of(results, "tpc" if treatment == "none" else f"tpc+{treatment}", "rmse")
+        tpc_s = controller_name("tpc", treatment)
+        gap = _mean_of(results, tpc_s, "rmse")
         ref_rmse, best_rmse = _mean_of(results, ref, "rmse"), _mean_of(results, best, "rmse")
         closed = ""
-        tpc_s = "tpc" if treatment == "none" else f"tpc+{treatment}"
         if tpc_s in rmse and np.isfinite(gap) and gap > ref_rmse:
             closed = (
                 f"; it closes {(gap - best_rmse) / (gap - ref_rmse):.0%} of the gap from {rp.method_label(tpc_s)} to it"
