@@ -13,7 +13,6 @@ import hashlib
 import json
 import os
 import tempfile
-import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -135,10 +134,10 @@ def write_manifest(
     seed: int,
     inputs: Iterable[Path],
     outputs: Iterable[Path],
-    started: float,
+    wall_time_s: float,
     extra: dict | None = None,
 ) -> dict:
-    """Write ``manifest.json`` beside a stage's outputs (last, atomically)."""
+    """Write ``manifest.json`` beside a stage's outputs (last, atomically); ``wall_time_s``: the work's own time."""
     manifest = {
         "stage": stage,
         "config_hash": config_hash,
@@ -147,7 +146,7 @@ def write_manifest(
         "code_hash": code_hash(),
         "inputs": {str(p): sha256_file(p) for p in inputs},
         "outputs": {Path(p).name: sha256_file(p) for p in outputs},
-        "wall_time_s": round(time.perf_counter() - started, 4),
+        "wall_time_s": round(float(wall_time_s), 4),
         **(extra or {}),
     }
     write_json(directory / MANIFEST, manifest)
@@ -164,12 +163,17 @@ def read_manifest(directory: Path) -> dict:
         raise ArtifactError(f"{path}: unreadable manifest ({exc})") from None
 
 
-def require_artifact(path: Path, config_hash: str, rerun: str) -> dict:
+def _set_options(overrides) -> str:
+    return " ".join(f"--set '{item}'" for item in overrides) or "no --set"
+
+
+def require_artifact(path: Path, config_hash: str, rerun: str, overrides: tuple[str, ...] = ()) -> dict:
     """Check an upstream artifact and return its manifest.
 
     Raises ArtifactError if it is missing, StaleArtifactError if its manifest
     comes from another config or does not record the file's current hash.
-    ``rerun`` is the command that would regenerate it.
+    ``rerun`` is the command that would regenerate it; ``overrides`` the ``--set``
+    items of the command asking (named when the artifact was made with others).
     """
     if not path.is_file():
         raise ArtifactError(f"{path}: missing; run `{rerun}` first")
@@ -178,7 +182,13 @@ def require_artifact(path: Path, config_hash: str, rerun: str) -> dict:
     except ArtifactError as exc:
         raise StaleArtifactError(f"{exc}; rerun `{rerun}`") from None
     if manifest.get("config_hash") != config_hash:
-        raise StaleArtifactError(f"{path}: was made from a different config; rerun `{rerun}`")
+        made = manifest.get("overrides", [])
+        why = (
+            ""
+            if made == list(overrides)
+            else f" (made with {_set_options(made)}; this command has {_set_options(overrides)})"
+        )
+        raise StaleArtifactError(f"{path}: was made from a different config{why}; rerun `{rerun}`")
     recorded = manifest.get("outputs", {}).get(path.name)
     if recorded != sha256_file(path):
         raise StaleArtifactError(f"{path}: changed since its manifest was written; rerun `{rerun}`")

@@ -56,7 +56,7 @@ def _quadrotor_problem(horizon: int, count: int, seed: int = 0):
 
 
 def dense_reference_gradient(model, theta, theta_emp, scenarios, cost) -> np.ndarray:
-    """(p,) gradient of eq. (tildeL_method) with the dense reference for the H_UU solves."""
+    """(p,) gradient of eq. (10) with the dense reference for the H_UU solves."""
     """∇L̃ with U* and H_UU⁻¹λ from the dense (mT × mT) system: the reference the adjoint path avoids."""
     A, B = model.matrices(theta)
     Ae, Be = model.matrices(theta_emp)
@@ -136,7 +136,7 @@ def _numpy_lq_cost(X, U, cost):
 
 
 def numpy_loop_gradient(model, theta, theta_emp, scenarios, cost) -> tuple[float, np.ndarray]:
-    """Value and (p,) gradient of eq. (tildeL_method) by the same Riccati/adjoint algorithm as
+    """Value and (p,) gradient of eq. (10) by the same Riccati/adjoint algorithm as
     :func:`~spc_cli.surrogates.spc_surrogate`, with per-step NumPy calls instead of the compiled
     kernels: the implementation before the speed work, the baseline of the kernel ratio."""
     A, B = model.matrices(theta)
@@ -155,7 +155,7 @@ def numpy_loop_gradient(model, theta, theta_emp, scenarios, cost) -> tuple[float
         np.tensordot(mu[:, 1:], X[:, :-1], ([0, 1], [0, 1])) + np.tensordot(mu_D[:, 1:], D[:, :-1], ([0, 1], [0, 1]))
     ) / N
     dB_self = np.tensordot(mu[:, 1:], U, ([0, 1], [0, 1])) / N
-    # evaluation term: eq. (DUstar) as an adjoint
+    # evaluation term: eq. (16) as an adjoint
     X_emp = _numpy_rollout(Ae, Be, scenarios.x0, U, w_bar)
     D_emp = _numpy_rollout(Ae, np.zeros((A.shape[0], 0)), zeros, np.zeros(U.shape[:2] + (0,)), dev)
     emp_cost = (

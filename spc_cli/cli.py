@@ -26,7 +26,6 @@ app = typer.Typer(
         "Exit codes: 0 ok, 2 user error (config, missing or stale input), 3 numerical failure."
     ),
     no_args_is_help=True,
-    add_completion=False,
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
@@ -50,27 +49,37 @@ def _root(
 
 
 ConfigOpt = Annotated[Path, typer.Option("--config", "-c", help="Experiment YAML (configs/*.yaml).")]
-SeedOpt = Annotated[int, typer.Option("--seed", "-s", min=0, help="Seed of noise, excitation and initial states.")]
-WorkdirOpt = Annotated[
-    Path | None, typer.Option("--workdir", "-w", help="Run directory. Default: data/<experiment>/seed-<seed>.")
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        help="Override one config field for this command: field.path=value, the value in YAML, e.g. "
+        "--set refine.optimizer.max_iterations=20 or --set 'cost.Q=[10,1]' (repeatable). The effective config "
+        "is what the stages hash, and every manifest records the overrides.",
+    ),
 ]
+SeedOpt = Annotated[
+    int | None, typer.Option("--seed", "-s", min=0, help="One seed (noise, excitation, initial states).")
+]
+SeedsOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--seeds",
+        help="Several seeds, as a comma list or range, e.g. 0,1,2 or 0-9, run in turn in one process.",
+    ),
+]
+WorkdirOpt = Annotated[
+    Path | None,
+    typer.Option("--workdir", "-w", help="The run directory of one seed. Default: <data-root>/<experiment>/seed-<s>."),
+]
+DataRootOpt = Annotated[Path, typer.Option("--data-root", help="The folder of run directories <experiment>/seed-<s>.")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Recompute even if the outputs are up to date.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")]
 DebugOpt = Annotated[bool, typer.Option("--debug", help="Show the full traceback on errors.")]
 MethodOpt = Annotated[
     list[str] | None, typer.Option("--method", "-m", help="Only this method (repeatable). Default: the config's list.")
 ]
-SeedsOpt = Annotated[
-    str | None, typer.Option("--seeds", help="Comma list or range, e.g. 0,1,2 or 0-9. Default: report.seeds.")
-]
-StageSeedsOpt = Annotated[
-    str | None,
-    typer.Option(
-        "--seeds",
-        help="Run the stage for each of these seeds in turn, in one process (comma list or range, e.g. 0-9); "
-        "each seed uses its default run directory. Overrides --seed.",
-    ),
-]
+DATA = Path("data")
 
 
 def _guard(debug: bool, fn, *args, **kwargs):
@@ -84,118 +93,133 @@ def _guard(debug: bool, fn, *args, **kwargs):
         raise typer.Exit(code=exc.exit_code) from None
 
 
-def _context(config: Path, seed: int, workdir: Path | None, force: bool, quiet: bool):
-    from .stages.common import RunContext
+def run_directories(
+    experiment: str,
+    seed: int | None,
+    seeds: str | None,
+    workdir: Path | None,
+    data_root: Path,
+    default_seeds: list[int],
+) -> dict[int, Path]:
+    """{seed: run directory} from the options every command shares (--seed, --seeds, --workdir, --data-root).
 
-    return RunContext.create(load_config(config), config, seed, workdir, force=force, quiet=quiet)
+    Raises ConfigError when --seed and --seeds are both given, or --workdir names one run for several seeds.
+    """
+    from .errors import ConfigError
+
+    if seed is not None and seeds is not None:
+        raise ConfigError("--seed and --seeds: give one of them (--seed 3, or --seeds 0-9)")
+    seed_list = [seed] if seed is not None else parse_seeds(seeds, default_seeds)
+    if workdir is not None:
+        if len(seed_list) != 1:
+            raise ConfigError(
+                f"--workdir names one run directory, but {len(seed_list)} seeds were asked for: give one --seed, "
+                "or drop --workdir (each seed then uses <data-root>/<experiment>/seed-<s>)"
+            )
+        return {seed_list[0]: Path(workdir)}
+    return {s: Path(data_root) / experiment / f"seed-{s}" for s in seed_list}
 
 
-def _stage(module: str, config, seed, workdir, force, quiet, debug, seeds=None, **kw):
-    """One stage for ``seed``, or for every seed of ``seeds`` in this process (one start-up, not many)."""
+def _stage(module: str, config, overrides, seed, seeds, workdir, data_root, force, quiet, debug, **kw):
+    """One stage for every selected seed, in this process (one start-up, not many)."""
     import importlib
+
+    from .stages.common import RunContext
 
     stage = importlib.import_module(f".stages.{module}", __package__)
 
     def go():
-        seed_list = [seed] if seeds is None else _parse_stage_seeds(seeds, workdir)
-        for s in seed_list:
-            stage.run(_context(config, s, workdir, force, quiet), **kw)
+        cfg = load_config(config, overrides or ())
+        for s, run_dir in run_directories(cfg.experiment, seed, seeds, workdir, data_root, [0]).items():
+            ctx = RunContext.create(cfg, config, s, run_dir, force=force, quiet=quiet, overrides=tuple(overrides or ()))
+            stage.run(ctx, **kw)
 
     _guard(debug, go)
 
 
-def _parse_stage_seeds(seeds: str, workdir: Path | None) -> list[int]:
-    from .errors import ConfigError
+def _stage_command(name: str, module: str, help_text: str, with_methods: bool = False):
+    """Register one stage as a command with the options every command shares."""
+    if with_methods:
 
-    if workdir is not None:
-        raise ConfigError("--workdir names one run directory: use it with --seed, not with --seeds")
-    return parse_seeds(seeds, [])
+        def command(
+            config: ConfigOpt,
+            seed: SeedOpt = None,
+            seeds: SeedsOpt = None,
+            workdir: WorkdirOpt = None,
+            data_root: DataRootOpt = DATA,
+            set_: SetOpt = None,
+            method: MethodOpt = None,
+            force: ForceOpt = False,
+            quiet: QuietOpt = False,
+            debug: DebugOpt = False,
+        ):
+            _stage(module, config, set_, seed, seeds, workdir, data_root, force, quiet, debug, methods=method)
 
+    else:
 
-@app.command()
-def collect(
-    config: ConfigOpt,
-    seed: SeedOpt = 0,
-    seeds: StageSeedsOpt = None,
-    workdir: WorkdirOpt = None,
-    force: ForceOpt = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-):
-    """Fly the plant under the data policy. Reads: the config. Writes: collect/trajectories.parquet."""
-    _stage("collect", config, seed, workdir, force, quiet, debug, seeds=seeds)
+        def command(
+            config: ConfigOpt,
+            seed: SeedOpt = None,
+            seeds: SeedsOpt = None,
+            workdir: WorkdirOpt = None,
+            data_root: DataRootOpt = DATA,
+            set_: SetOpt = None,
+            force: ForceOpt = False,
+            quiet: QuietOpt = False,
+            debug: DebugOpt = False,
+        ):
+            _stage(module, config, set_, seed, seeds, workdir, data_root, force, quiet, debug)
 
-
-@app.command()
-def identify(
-    config: ConfigOpt,
-    seed: SeedOpt = 0,
-    seeds: StageSeedsOpt = None,
-    workdir: WorkdirOpt = None,
-    force: ForceOpt = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-):
-    """θ_TPC by least squares, eq. (init). Reads: collect/trajectories.parquet. Writes: identify/model.npz."""
-    _stage("identify", config, seed, workdir, force, quiet, debug, seeds=seeds)
-
-
-@app.command("build-scenarios")
-def build_scenarios(
-    config: ConfigOpt,
-    seed: SeedOpt = 0,
-    seeds: StageSeedsOpt = None,
-    workdir: WorkdirOpt = None,
-    force: ForceOpt = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-):
-    """Residual scenarios eq. (dist_est) and θ_emp eq. (emp_init_revised).
-
-    Reads: collect/trajectories.parquet, identify/model.npz. Writes: scenarios/scenarios.npz.
-    """
-    _stage("build_scenarios", config, seed, workdir, force, quiet, debug, seeds=seeds)
+    command.__name__ = module
+    app.command(name, help=help_text)(command)
 
 
-@app.command()
-def refine(
-    config: ConfigOpt,
-    seed: SeedOpt = 0,
-    seeds: StageSeedsOpt = None,
-    workdir: WorkdirOpt = None,
-    method: MethodOpt = None,
-    force: ForceOpt = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-):
-    """Refine every method of refine.methods by refine.optimizer (and as <method>@lipschitz), with diagnostics.
+def _method_help() -> tuple[str, str]:
+    """The refine methods and the controller grammar, from the one place that defines them."""
+    from .config import DISTURBANCE_TREATMENTS, LIPSCHITZ_SUFFIX, REFINE_METHODS
 
-    Methods: f-spc, u-spc, plan-only, cw-reg (and cw-reg@<λ>), diffctrl, u-spc-onpolicy, r-spc, iter-ls, ceiling.
-    Reads: scenarios/scenarios.npz (and the trajectories). Writes: refine/<method>/model.npz, trace.parquet.
-    """
-    _stage("refine", config, seed, workdir, force, quiet, debug, seeds=seeds, methods=method)
+    methods = ", ".join(REFINE_METHODS)
+    treatments = ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS)
+    refine_text = (
+        f"Methods: {methods}; cw-reg@<λ> is CW-Reg at weight λ; <method>{LIPSCHITZ_SUFFIX} is the method under "
+        "the paper's step rule η = 1/L̃."
+    )
+    evaluate_text = (
+        f"Controllers: <model>[{LIPSCHITZ_SUFFIX}][+treatment], the model one of tpc, nominal, oracle, {methods}; "
+        f"the disturbance treatment none, {treatments} (the wind rows of W̄, all rows of W̄, an online observer)."
+    )
+    return refine_text, evaluate_text
 
 
-@app.command()
-def evaluate(
-    config: ConfigOpt,
-    seed: SeedOpt = 0,
-    seeds: StageSeedsOpt = None,
-    workdir: WorkdirOpt = None,
-    method: MethodOpt = None,
-    force: ForceOpt = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-):
-    """Deployment metric V, test prediction MSE and closed-loop Clarabel MPC per controller.
-
-    Controllers: a model (tpc, nominal, oracle, a refine method) plus a disturbance treatment suffix: none,
-    +preview (the wind rows of W̄), +preview-full (all rows), +dob (an online observer).
-
-    Reads: trajectories, scenarios, identify/ and refine/ models.
-    Writes: evaluate/<method>/metrics.json, rollout.parquet.
-    """
-    _stage("evaluate", config, seed, workdir, force, quiet, debug, seeds=seeds, methods=method)
+_REFINE_HELP, _EVALUATE_HELP = _method_help()
+_stage_command("collect", "collect", "Fly the plant under the data policy.\n\nWrites: collect/trajectories.parquet.")
+_stage_command(
+    "identify",
+    "identify",
+    "θ_TPC by least squares, eq. (7).\n\nReads: collect/trajectories.parquet. Writes: identify/model.npz.",
+)
+_stage_command(
+    "build-scenarios",
+    "build_scenarios",
+    "Residual scenarios, eq. (8), and θ_emp, eq. (13).\n\n"
+    "Reads: collect/trajectories.parquet, identify/model.npz. Writes: scenarios/scenarios.npz.",
+)
+_stage_command(
+    "refine",
+    "refine",
+    "Refine every method of refine.methods by refine.optimizer (and as <method>@lipschitz), with diagnostics."
+    f"\n\n{_REFINE_HELP}\n\nReads: scenarios/scenarios.npz (and the trajectories). "
+    "Writes: refine/<method>/model.npz, trace.parquet, each as soon as the method is done.",
+    with_methods=True,
+)
+_stage_command(
+    "evaluate",
+    "evaluate",
+    "Deployment metric V, test prediction MSE and closed-loop Clarabel MPC per controller."
+    f"\n\n{_EVALUATE_HELP}\n\nReads: trajectories, scenarios, identify/ and refine/ models. "
+    "Writes: evaluate/<method>/metrics.json, rollout.parquet.",
+    with_methods=True,
+)
 
 
 def parse_seeds(text: str | None, default: list[int]) -> list[int]:
@@ -229,15 +253,6 @@ def parse_seeds(text: str | None, default: list[int]) -> list[int]:
     return seeds
 
 
-def _report(config: Path, seeds: str | None, data_root: Path, out: Path | None, quiet: bool, index: bool = False):
-    from .stages import report as report_stage
-
-    cfg = load_config(config)
-    out = out if out is not None else data_root / cfg.experiment / "report"
-    seed_list = parse_seeds(seeds, cfg.report.seeds)
-    return report_stage.run(cfg, config, seed_list, data_root, out, quiet=quiet, index=index)
-
-
 OutOpt = Annotated[
     Path | None,
     typer.Option(
@@ -249,50 +264,65 @@ IndexOpt = Annotated[
 ]
 
 
+def _report_runs(config, overrides, seed, seeds, workdir, data_root, out, force, quiet, index, chain: bool):
+    """The stage chain for every selected seed (when ``chain``), then the report over them."""
+    from .stages import report as report_stage
+    from .stages import run_chain
+    from .stages.common import RunContext
+
+    cfg = load_config(config, overrides or ())
+    runs = run_directories(cfg.experiment, seed, seeds, workdir, data_root, cfg.report.seeds)
+    if chain:
+        for s, run_dir in runs.items():
+            run_chain(
+                RunContext.create(cfg, config, s, run_dir, force=force, quiet=quiet, overrides=tuple(overrides or ()))
+            )
+    out = out if out is not None else Path(data_root) / cfg.experiment / "report"
+    return report_stage.run(cfg, config, runs, out, quiet=quiet, index=index, overrides=tuple(overrides or ()))
+
+
 @app.command()
 def report(
     config: ConfigOpt,
+    seed: SeedOpt = None,
     seeds: SeedsOpt = None,
-    data_root: Annotated[Path, typer.Option(help="Folder holding <experiment>/seed-<s>.")] = Path("data"),
+    workdir: WorkdirOpt = None,
+    data_root: DataRootOpt = DATA,
+    set_: SetOpt = None,
     out: OutOpt = None,
     index: IndexOpt = False,
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
-    """Tables and figures over seeds. Reads: every seed's evaluate/ and refine/. Writes: results.md, CSVs, figures/."""
-    _guard(debug, _report, config, seeds, data_root, out, quiet, index)
+    """Tables and figures over seeds (default: report.seeds).
+
+    Reads: every seed's evaluate/ and refine/. Writes: results.md, CSVs, figures/.
+    """
+    _guard(debug, _report_runs, config, set_, seed, seeds, workdir, data_root, out, False, quiet, index, False)
 
 
 @app.command()
 def run(
     config: ConfigOpt,
+    seed: SeedOpt = None,
     seeds: SeedsOpt = None,
-    data_root: Annotated[Path, typer.Option(help="Folder holding <experiment>/seed-<s>.")] = Path("data"),
+    workdir: WorkdirOpt = None,
+    data_root: DataRootOpt = DATA,
+    set_: SetOpt = None,
     out: OutOpt = None,
     index: IndexOpt = False,
     force: ForceOpt = False,
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
-    """All stages for every seed, then the report. Up-to-date stages are skipped."""
-    from .stages import run_chain
-    from .stages.common import RunContext
-
-    def everything():
-        cfg = load_config(config)
-        for seed in parse_seeds(seeds, cfg.report.seeds):
-            ctx = RunContext.create(
-                cfg, config, seed, data_root / cfg.experiment / f"seed-{seed}", force=force, quiet=quiet
-            )
-            run_chain(ctx)
-        return _report(config, seeds, data_root, out, quiet, index)
-
-    _guard(debug, everything)
+    """All stages for every seed (default: report.seeds), then the report. Up-to-date stages are skipped."""
+    _guard(debug, _report_runs, config, set_, seed, seeds, workdir, data_root, out, force, quiet, index, True)
 
 
 @app.command()
 def sweep(
     config: ConfigOpt,
+    seed: SeedOpt = None,
     seeds: SeedsOpt = None,
     set_: Annotated[
         list[str] | None,
@@ -302,22 +332,28 @@ def sweep(
         str | None, typer.Option(help="Address of an existing Dask scheduler, e.g. tcp://host:8786.")
     ] = None,
     workers: Annotated[int, typer.Option(min=1, help="Processes of the local cluster (without --scheduler).")] = 2,
-    data_root: Annotated[Path, typer.Option(help="Folder for <experiment>/sweep/<label>/seed-<s>.")] = Path("data"),
+    data_root: Annotated[
+        Path, typer.Option("--data-root", help="Folder for <experiment>/sweep/<label>/seed-<s>.")
+    ] = DATA,
+    force: ForceOpt = False,
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
     """Run the grid (seeds × overrides) on Dask. Writes each task's run directory and sweep/summary.csv.
 
     Each task is the stage chain collect → evaluate for one seed with one override combination, with the
-    same artifacts as the CLI; a failed task is reported with its seed and error and the others finish.
+    same artifacts as the CLI, in <data-root>/<experiment>/sweep/<label>/seed-<s> (so there is no --workdir);
+    a failed task is reported with its seed and error and the others finish.
     """
     from .stages.sweep import parse_overrides, run_sweep
 
     def go():
         cfg = load_config(config)
-        seed_list = parse_seeds(seeds, cfg.report.seeds)
+        seed_list = list(run_directories(cfg.experiment, seed, seeds, None, data_root, cfg.report.seeds))
         log = (lambda _m: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
-        summary = run_sweep(config, seed_list, parse_overrides(set_ or []), data_root, scheduler, workers, log)
+        summary = run_sweep(
+            config, seed_list, parse_overrides(set_ or []), data_root, scheduler, workers, log, force=force
+        )
         return summary
 
     summary = _guard(debug, go)
@@ -327,14 +363,28 @@ def sweep(
 
 @app.command()
 def show(
-    run_dir: Annotated[Path, typer.Argument(help="A run directory, e.g. data/<experiment>/seed-0.")],
+    run_dir: Annotated[
+        Path,
+        typer.Argument(help="A run directory (data/<experiment>/seed-0), or a folder of runs (data/<experiment>)."),
+    ],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the description as JSON on stdout.")] = False,
     debug: DebugOpt = False,
 ):
-    """What a run directory holds: stages done, their manifests' status and wall time, the key numbers."""
-    from .stages.show import describe
+    """What a run directory holds, run by run: stages done, their status and wall time, the key numbers.
 
-    for line in _guard(debug, describe, run_dir):
-        print(line)
+    On a folder of runs (an experiment, a sweep) each run gets its own heading; the on-policy flights of a
+    method are listed as numbered batches.
+    """
+    import json
+
+    from .stages.show import describe, describe_lines
+
+    records = _guard(debug, describe, run_dir)
+    if as_json:
+        print(json.dumps(records, indent=2))
+    else:
+        for line in describe_lines(records):
+            print(line)
 
 
 @app.command()
@@ -361,8 +411,28 @@ def bench(
     log(f"bench: wrote {path} and {path.with_name('bench.csv')}")
 
 
+class Interrupted(BaseException):
+    """Ctrl-C (SIGINT) or SIGTERM: stop now. Not a KeyboardInterrupt, so that click does not turn it into an Abort."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.exit_code = 128 + signum
+
+
+def _raise_interrupted(signum, _frame):
+    raise Interrupted(signum)
+
+
 def main() -> None:
-    """The `spc` script and `python -m spc_cli`: a usage error is one `spc: error:` line and exit 2, like any other."""
+    """The `spc` script and `python -m spc_cli`: a usage error is one `spc: error:` line and exit 2, like any other.
+
+    Ctrl-C or SIGTERM stops the command with one `spc: interrupted` line and exit 130 or 143; every method a
+    stage had finished is already written, so the same command resumes where it stopped.
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, _raise_interrupted)
+    signal.signal(signal.SIGTERM, _raise_interrupted)
     # typer vendors click: its usage-error class is the base of typer.BadParameter
     usage_error = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
     try:
@@ -374,9 +444,12 @@ def main() -> None:
         where = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
         print(f"spc: error: {exc.format_message()}{where}", file=sys.stderr)
         sys.exit(2)
-    except typer.Abort:
-        print("spc: interrupted", file=sys.stderr)
-        sys.exit(130)
+    except (Interrupted, typer.Abort) as exc:
+        print(
+            "spc: interrupted; the finished stages and methods are written, the same command resumes from there",
+            file=sys.stderr,
+        )
+        sys.exit(getattr(exc, "exit_code", 130))
     sys.exit(code if isinstance(code, int) else 0)
 
 

@@ -22,6 +22,10 @@ from .errors import ConfigError
 __all__ = [
     "ExperimentConfig",
     "load_config",
+    "apply_overrides",
+    "parse_override",
+    "set_field",
+    "read_raw_config",
     "config_hash",
     "REFINE_METHODS",
     "EVALUATE_METHODS",
@@ -202,7 +206,7 @@ class DataConfig(_Strict):
 
 
 class CostConfig(_Strict):
-    """Weights of eq. (cost_explicit): a number (× identity), a list (diagonal) or a matrix; P may be ``dare``."""
+    """Weights of eq. (2): a number (× identity), a list (diagonal) or a matrix; P may be ``dare``."""
 
     Q: Weight
     R: Weight
@@ -310,7 +314,7 @@ class RefineConfig(_Strict):
         """The optimizer of a refine method: the block with the method's overrides; @lipschitz: the paper's rule.
 
         The @lipschitz reading takes η = 1/L̂_∇ in θ's own units for ``max_iterations`` steps with no early stop
-        (the premise of Theorem 1, as the first builds ran it). An on-policy method's ``max_iterations`` counts
+        (the premise of Theorem 5, as the first builds ran it). An on-policy method's ``max_iterations`` counts
         per data round; its @lipschitz reading takes the block's ``max_iterations`` in all, updating its data every
         ``max_iterations / updates`` steps (the first builds' schedule).
         """
@@ -900,6 +904,8 @@ def parse_config(raw: Any, source: str = "<config>") -> ExperimentConfig:
         cfg = ExperimentConfig.model_validate(raw)
     except ValidationError as exc:
         raise _format_validation_error(source, exc, raw) from None
+    if cfg.system.kind == "python":
+        plugin_instance(cfg.system, source)  # first, so that a module beside the config file is importable
     if "methods" not in cfg.evaluate.model_fields_set:
         cfg = cfg.model_copy(
             update={"evaluate": cfg.evaluate.model_copy(update={"methods": _default_controllers(cfg)})}
@@ -914,12 +920,73 @@ def _default_controllers(cfg: ExperimentConfig) -> list[str]:
     return ["tpc", *cfg.refine.methods, *(["nominal"] if cfg.has_prior else []), *(["oracle"] if cfg.has_truth else [])]
 
 
-def load_config(path: str | Path) -> ExperimentConfig:
-    """Read and validate a YAML experiment config.
+def _top_level_split(text: str) -> list[str]:
+    """Split at the commas outside brackets: ``"[10,1],[1,1]"`` -> ``["[10,1]", "[1,1]"]``."""
+    parts, depth, current = [], 0, ""
+    for char in text:
+        depth += {"[": 1, "{": 1, "]": -1, "}": -1}.get(char, 0)
+        if char == "," and depth == 0:
+            parts.append(current)
+            current = ""
+        else:
+            current += char
+    return [*parts, current]
+
+
+def parse_override(item: str) -> tuple[str, list[Any]]:
+    """``"refine.tau=5,10"`` -> ``("refine.tau", [5, 10])``; ``"cost.Q=[10,1]"`` -> ``("cost.Q", [[10, 1]])``.
+
+    The values are YAML; commas inside brackets belong to a value (a list or a mapping).
 
     Raises
     ------
-    ConfigError naming the file, the field path, the value and what was expected.
+    ConfigError naming the ``--set`` item when it is not ``field.path=value`` or a value is not YAML.
+    """
+    key, sep, values = item.partition("=")
+    if not sep or not key.strip() or not values:
+        raise ConfigError(f"--set: got {item!r}; expected field.path=value, e.g. refine.tau=10")
+    parsed = []
+    for value in _top_level_split(values):
+        try:
+            parsed.append(yaml.safe_load(value))
+        except yaml.YAMLError:
+            raise ConfigError(
+                f"--set: got {item!r}; {value!r} is not a YAML value (a list is written [10,1], a grid of "
+                "lists [10,1],[1,1])"
+            ) from None
+    return key.strip(), parsed
+
+
+def set_field(raw: dict, path: str, value: Any, source: str) -> None:
+    """Set the dotted field ``path`` of a raw (not yet validated) config mapping to ``value``, in place."""
+    node = raw
+    keys = path.split(".")
+    for key in keys[:-1]:
+        if not isinstance(node.get(key, {}), dict):
+            raise ConfigError(f"{source}: --set {path}: {key} is not a section")
+        node = node.setdefault(key, {})
+    node[keys[-1]] = value
+
+
+def apply_overrides(raw: dict, overrides: list[str] | tuple[str, ...], source: str) -> dict:
+    """``raw`` with every ``--set field.path=value`` applied in order (one value each; a grid is `spc sweep`)."""
+    for item in overrides:
+        key, values = parse_override(item)
+        if len(values) != 1:
+            raise ConfigError(
+                f"--set: got {item!r}; one value per --set here (a list is written in brackets, e.g. "
+                f"{key}=[{values[0]},{values[1]}]; a grid of values is `spc sweep --set`)"
+            )
+        set_field(raw, key, values[0], source)
+    return raw
+
+
+def read_raw_config(path: str | Path) -> dict:
+    """The YAML mapping of a config file, unvalidated.
+
+    Raises
+    ------
+    ConfigError naming the file (and the line and column of a YAML error).
     """
     path = Path(path)
     if not path.is_file():
@@ -932,4 +999,23 @@ def load_config(path: str | Path) -> ExperimentConfig:
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
         raise ConfigError(f"{path}: invalid YAML at {where}{problem}") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(raw).__name__}")
+    return raw
+
+
+def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> ExperimentConfig:
+    """Read and validate a YAML experiment config, with ``--set field.path=value`` overrides applied.
+
+    Parameters
+    ----------
+    path : the YAML file.
+    overrides : items ``field.path=value`` (YAML values), applied in order before validation; the
+        effective config is what the stages hash, so an override makes a run of its own.
+
+    Raises
+    ------
+    ConfigError naming the file, the field path, the value and what was expected.
+    """
+    raw = apply_overrides(read_raw_config(path), overrides, str(path))
     return parse_config(raw, str(path))

@@ -357,7 +357,7 @@ def sum_outer(a, a_start, b, b_start, steps):  # pragma: no cover - compiled
 
 @njit(**_JIT)
 def quadratic_cost(X, U, Q, R, P):  # pragma: no cover - compiled
-    """Eq. (cost_explicit) per scenario; see :func:`spc_cli.lq.lq_cost`.
+    """Eq. (2) per scenario; see :func:`spc_cli.lq.lq_cost`.
 
     Parameters
     ----------

@@ -2,7 +2,7 @@
 
 Everything here is batched over scenarios: arrays with a leading axis ``N``.
 The dynamics are ``x_{t+1} = A x_t + B u_t + w_t`` and the cost is eq.
-(cost_explicit) of the paper,
+(2) of the paper,
 
 .. math::  J(x_0, U; \\theta, W) = \\sum_{t=0}^{T-1} (x_t^T Q x_t + u_t^T R u_t) + x_T^T P x_T.
 
@@ -39,7 +39,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class QuadraticCost:
-    """Stage and terminal weights of eq. (cost_explicit).
+    """Stage and terminal weights of eq. (2).
 
     Attributes
     ----------
@@ -142,7 +142,7 @@ def solve_affine_lq(
     .. math:: \\min_U \\sum_t (x_t^T Q x_t + u_t^T R u_t + 2 r_t^T u_t) + x_T^T P x_T,
               \\quad x_{t+1} = A x_t + B u_t + w_t,
 
-    which is eq. (mpc) when ``w`` is the mean residual sequence ``W̄`` and
+    which is eq. (9) when ``w`` is the mean residual sequence ``W̄`` and
     ``r = 0`` (see :func:`spc_cli.surrogates.scenario_objective`), and the
     adjoint solve ``H_UU v = λ`` when ``x0 = 0, w = 0, r = -λ/2``.
 
@@ -179,7 +179,7 @@ def solve_affine_lq(
 
 
 def rollout(A: np.ndarray, B: np.ndarray, x0: np.ndarray, U: np.ndarray, W: np.ndarray | None = None) -> np.ndarray:
-    """Open-loop rollout of eq. (dynamics) for a batch.
+    """Open-loop rollout of eq. (1) for a batch.
 
     Parameters
     ----------
@@ -210,7 +210,7 @@ def rollout(A: np.ndarray, B: np.ndarray, x0: np.ndarray, U: np.ndarray, W: np.n
 
 
 def lq_cost(X: np.ndarray, U: np.ndarray, cost: QuadraticCost) -> np.ndarray:
-    """Eq. (cost_explicit) per scenario.
+    """Eq. (2) per scenario.
 
     Parameters
     ----------
@@ -226,7 +226,7 @@ def lq_cost(X: np.ndarray, U: np.ndarray, cost: QuadraticCost) -> np.ndarray:
 
 
 def costate(A: np.ndarray, X: np.ndarray, cost: QuadraticCost) -> np.ndarray:
-    """Adjoint ``μ_t = ∂J/∂x_t`` (total) of eq. (cost_explicit) for fixed inputs.
+    """Adjoint ``μ_t = ∂J/∂x_t`` (total) of eq. (2) for fixed inputs.
 
     ``μ_T = 2 P x_T``, ``μ_t = 2 Q x_t + A^T μ_{t+1}``.
 
@@ -275,7 +275,7 @@ def input_gradient_sensitivity(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gradient in (A, B, W) of ``φ = Σ_i ∇_U J(x0_i, U_i; A, B, W) · v_i`` at fixed inputs U and directions V.
 
-    This is ``(∇²_{θU} J) v`` of eq. (DUstar) as an adjoint: with ξ the rollout of v (ξ_0 = 0),
+    This is ``(∇²_{θU} J) v`` of eq. (16) as an adjoint: with ξ the rollout of v (ξ_0 = 0),
     ``φ = 2 Σ_t (x_tᵀQ ξ_t + u_tᵀR v_t) + 2 x_Tᵀ P ξ_T``, and the two costates of x and ξ give
 
     ``∂φ/∂A = Σ_t (α_{t+1} ξ_tᵀ + β_{t+1} x_tᵀ)``, ``∂φ/∂B = Σ_t (α_{t+1} v_tᵀ + β_{t+1} u_tᵀ)``,

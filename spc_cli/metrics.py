@@ -21,9 +21,9 @@ def deployment_cost(
     W_deploy: np.ndarray,
     controller_cost: QuadraticCost | None = None,
 ) -> float:
-    """Eq. (deploy): ``V(θ) = mean_i J(x0_i^dep, U^*(x0_i^dep; θ); θ_true, W_i^true)``.
+    """Eq. (3): ``V(θ) = mean_i J(x0_i^dep, U^*(x0_i^dep; θ); θ_true, W_i^true)``.
 
-    ``U^*(x0; θ)`` solves the scenario problem of eq. (mpc) with the training
+    ``U^*(x0; θ)`` solves the scenario problem of eq. (9) with the training
     scenarios (their mean residual ``W̄``) and the model (A, B) = (A(θ), B(θ));
     the true plant then runs those inputs open loop under fresh disturbances.
 
@@ -47,10 +47,10 @@ def deployment_objective(
     x0_deploy: np.ndarray,
     W_deploy: np.ndarray,
 ) -> SurrogateEvaluation:
-    """V(θ) of eq. (deploy) with its exact gradient: the objective of the ``ceiling`` reference.
+    """V(θ) of eq. (3) with its exact gradient: the objective of the ``ceiling`` reference.
 
     ``∇V = mean_i (DU_i^*)ᵀ λ_i`` with ``λ_i = ∂J_true/∂U`` from the true plant's adjoint
-    (``plant.cost_and_input_gradient``) and ``DU^*`` by eq. (DUstar) as an adjoint, as in the
+    (``plant.cost_and_input_gradient``) and ``DU^*`` by eq. (16) as an adjoint, as in the
     surrogates' evaluation term: ``v_i = H_UU⁻¹ λ_i`` by one LQ solve, then the directional
     derivative of ``∇_U J · v`` in θ. It needs the truth; only the reference uses it.
 
@@ -84,7 +84,7 @@ def closed_loop_metrics(
     -------
     rmse : sqrt of the mean over runs and steps of ‖x_t − r_t‖² over the tracked components
         (for the quadrotor: the Euclidean position error).
-    cl_cost : mean over runs of eq. (cost_explicit) on the error x − r.
+    cl_cost : mean over runs of eq. (2) on the error x − r.
     control_effort : mean over runs of Σ_t ‖u_t‖².
     """
     E = X - R_ref

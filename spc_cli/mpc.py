@@ -5,7 +5,7 @@ The QP over ``z = [u_0 … u_{N-1}, x_1 … x_N]`` is
 .. math:: \\min_z \\tfrac12 z^T P z
           \\;\\text{s.t.}\\; x_{k+1} = A x_k + B u_k + w_k,\\; u_{lo,k} ≤ u_k ≤ u_{hi,k},
 
-with ``P = 2 blkdiag(R…R, Q…Q, P_N)``, i.e. the cost of eq. (cost_explicit)
+with ``P = 2 blkdiag(R…R, Q…Q, P_N)``, i.e. the cost of eq. (2)
 without the constant ``x_0^T Q x_0``. Only the right-hand side ``b``
 changes between steps (initial state, disturbance preview, input bounds), so
 one solver is built with presolve off and updated with ``solver.update(b=…)``.

@@ -15,7 +15,7 @@ makes least squares absorb it into θ (the quadrotor's identification issue: an 
 lag of 1.03 against the physics' 0.875 on wind-free data).
 
 Everything that evaluates the model carries the term: least squares and the residuals of eqs.
-(init) and (dist_est) (through :meth:`~spc_cli.systems.base.AffineParametricModel.regressors`,
+(4) and (5) (through :meth:`~spc_cli.systems.base.AffineParametricModel.regressors`,
 which regress in the linear coordinates ``e + r``, ``δu + ū``, the same equation), the scenario
 objectives (the planning disturbance is ``W̄_t + d_t(θ)``), their adjoint gradients
 (:meth:`ReferencePropagation.chain`), DiffCtrl and the MPC.

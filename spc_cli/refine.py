@@ -6,7 +6,7 @@ One loop, four step rules (``OptimizerSettings.rule``):
   ``z(α) = Π(z − α g)``, accepted when ``f(z(α)) ≤ f(z) + σ gᵀ(z(α) − z)``; every accepted step
   lowers the objective. The first trial of an iteration is the last accepted α grown by 1/β.
 - ``lipschitz``: ``η = 1/L̂_∇`` with L̂_∇ the largest of a few random gradient secants in Θ, the
-  premise of Theorem 1 (the paper's rule; kept as the ablation ``<method>@lipschitz``).
+  premise of Theorem 5 (the paper's rule; kept as the ablation ``<method>@lipschitz``).
 - ``fixed``: a given step size.
 - ``adam``: Adam's moments with a projection after each step (DiffCtrl-style training).
 
@@ -18,8 +18,8 @@ falls below ``min_relative_decrease`` (``stalled``), when no trial step decrease
 (``no-decrease``, armijo), or at ``max_iterations`` (``iteration-limit``); the trace says which.
 
 Reading of Remark 2 implemented here (U-SPC): every τ accepted iterations θ_emp is recomputed
-by eq. (emp_init_revised) with θ^(0) replaced by the current iterate θ^(k); the residuals stay
-those of eq. (dist_est) at θ_TPC. The distance ‖θ_emp − θ^(k)‖ is recorded at every update; by
+by eq. (7) with θ^(0) replaced by the current iterate θ^(k); the residuals stay
+those of eq. (5) at θ_TPC. The distance ‖θ_emp − θ^(k)‖ is recorded at every update; by
 construction it is at rounding level (docs/design.md §4.1), which the trace shows.
 """
 
@@ -50,7 +50,7 @@ STEP_RULES = ("armijo", "lipschitz", "fixed", "adam")
 
 @dataclass(frozen=True)
 class Box:
-    """The compact convex parameter set Θ = {lower ≤ θ ≤ upper} (Assumption 1).
+    """The compact convex parameter set Θ = {lower ≤ θ ≤ upper} (Assumption 2).
 
     Attributes
     ----------
@@ -205,7 +205,7 @@ def estimate_gradient_lipschitz(
     ``a`` is uniform in the box, ``b = Π(a + h ⊙ d)`` with d a random unit direction and
     ``h = probe × width`` per coordinate (``per-coordinate``) or ``probe × mean width`` for every
     coordinate (``isotropic``, which on badly scaled parameters steps far out of the narrow
-    coordinates' boxes). A lower estimate of the constant L_∇ of Proposition 1 over Θ.
+    coordinates' boxes). A lower estimate of the constant L_∇ of Proposition 4 over Θ.
     """
     h = probe * (box.width if mode == "per-coordinate" else float(np.mean(box.width)))
     D = np.ones_like(box.lower) if scale is None else scale

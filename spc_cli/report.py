@@ -171,7 +171,7 @@ def _per_method_axes(methods: list[str], height: float = 3.2):
 
 
 def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
-    """Top: surrogate L̃(θ^(k)) per seed. Bottom: min_{j<k} ‖G_η‖² against Theorem 1's bound."""
+    """Top: surrogate L̃(θ^(k)) per seed. Bottom: min_{j<k} ‖G_η‖² against Theorem 5's bound."""
     methods = list(traces)
     fig, axes = plt.subplots(2, len(methods), figsize=(4.2 * len(methods), 6.0), squeeze=False)
     for c, method in enumerate(methods):
@@ -192,7 +192,7 @@ def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Fig
                 color="k",
                 ls="--",
                 lw=1.0,
-                label="Theorem 1's bound (the form of the step rule)" if s == 0 else None,
+                label="Theorem 5's bound (the form of the step rule)" if s == 0 else None,
             )
             upd = tr[tr["theta_emp_updated"]]
             if len(upd):
@@ -286,7 +286,7 @@ def figure_deployment_path(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
 
 
 def figure_bias_decomposition(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
-    """Proposition 2 along the path: V(θ^(k)) − V(θ^(0)) = ΔL̃ + ΔB (first seed)."""
+    """Proposition 6 along the path: V(θ^(k)) − V(θ^(0)) = ΔL̃ + ΔB (first seed)."""
     methods = list(traces)
     fig, axes = _per_method_axes(methods)
     for ax, method in zip(axes, methods, strict=True):

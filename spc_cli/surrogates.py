@@ -1,6 +1,6 @@
 """Scenario objectives and control-aware surrogates: values and exact gradients.
 
-For dynamics linear in (x, u) the scenario objective of eq. (Fi_method)
+For dynamics linear in (x, u) the scenario objective of eq. (8)
 decomposes (docs/design.md §4.2): with ``W̄`` the mean residual sequence and
 ``δ^j`` the zero-input rollout of ``W_j - W̄``,
 
@@ -17,7 +17,7 @@ each gradient through the objective's sensitivity to its disturbance (a costate)
 :meth:`~spc_cli.systems.base.AffineParametricModel.chain_drift`.
 
 Gradients are exact: the envelope identity for ``F_i(U_i^*(θ), θ)`` and, for
-the evaluation term, eq. (DUstar) applied as an adjoint: one extra LQ solve
+the evaluation term, eq. (16) applied as an adjoint: one extra LQ solve
 per scenario gives ``v = H_UU^{-1} ∂_U F_i(U^*, θ_emp)``, then a directional
 derivative ``∇_θ (∇_U J · v)``.
 """
@@ -66,7 +66,7 @@ class ScenarioSet:
     Attributes
     ----------
     x0 : (N_tr, n) initial states ``x_{0,i}``.
-    W : (N_tr, T, n) residuals ``w_{t,i}`` of eq. (dist_est).
+    W : (N_tr, T, n) residuals ``w_{t,i}`` of eq. (5).
     """
 
     x0: np.ndarray
@@ -131,7 +131,7 @@ class SurrogateEvaluation:
 def scenario_optimal_control(
     A: np.ndarray, B: np.ndarray, cost: QuadraticCost, w_bar: np.ndarray, x0: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (mpc): ``U_i^*(θ) = argmin_U F_i(U, θ)`` for a batch of initial states.
+    """Eq. (9): ``U_i^*(θ) = argmin_U F_i(U, θ)`` for a batch of initial states.
 
     Parameters
     ----------
@@ -184,7 +184,7 @@ def scenario_objective(
     cost: QuadraticCost,
     drift: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Eq. (Fi_method) for every i, by the W̄ decomposition: ``J(x0_i, U_i; θ, W̄ + d) + c(A)``.
+    """Eq. (8) for every i, by the W̄ decomposition: ``J(x0_i, U_i; θ, W̄ + d) + c(A)``.
 
     Parameters
     ----------
@@ -208,7 +208,7 @@ def scenario_objective_bruteforce(
     cost: QuadraticCost,
     drift: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Eq. (Fi_method) literally: the average over all j of ``J(x0_i, U_i; θ, W_j + d)``. O(N²) rollouts."""
+    """Eq. (8) literally: the average over all j of ``J(x0_i, U_i; θ, W_j + d)``. O(N²) rollouts."""
     N = scenarios.count
     x0 = np.repeat(scenarios.x0, N, axis=0)  # (i, j) pairs, i-major
     Ui = np.repeat(U, N, axis=0)
@@ -256,7 +256,7 @@ def spc_surrogate(
     scenarios: ScenarioSet,
     cost: QuadraticCost,
 ) -> SurrogateEvaluation:
-    """Eq. (tildeL_method): ``mean_i [2 F_i(U_i^*(θ), θ) - F_i(U_i^*(θ), θ_emp)]`` and its gradient.
+    """Eq. (10): ``mean_i [2 F_i(U_i^*(θ), θ) - F_i(U_i^*(θ), θ_emp)]`` and its gradient.
 
     Parameters
     ----------
@@ -268,7 +268,7 @@ def spc_surrogate(
     Returns
     -------
     SurrogateEvaluation with the exact gradient (p,): the envelope term for
-    the self-evaluation and eq. (DUstar) as an adjoint for the evaluation term.
+    the self-evaluation and eq. (16) as an adjoint for the evaluation term.
     """
     A, B = model.matrices(theta)
     factor = riccati_factor(A, B, cost, scenarios.horizon)
@@ -285,7 +285,7 @@ def spc_surrogate(
 
 
 def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=None):
-    """mean_i F_i(U_i^*(θ), θ_emp) and its total gradient in θ by eq. (DUstar) as an adjoint.
+    """mean_i F_i(U_i^*(θ), θ_emp) and its total gradient in θ by eq. (16) as an adjoint.
 
     ``U, X`` are U^*(θ) and its model rollout; ``factor`` is θ's Riccati factor (H_UU(θ));
     ``alpha`` is the costate of X under θ when the caller has it already.
@@ -319,7 +319,7 @@ def gradient_through_optimal_inputs(
     cost: QuadraticCost,
     alpha: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``mean_i (DU_i^*(θ))ᵀ λ_i`` (p,): eq. (DUstar) as an adjoint, for any sensitivity λ_i = ∂L/∂U_i at U^*(θ).
+    """``mean_i (DU_i^*(θ))ᵀ λ_i`` (p,): eq. (16) as an adjoint, for any sensitivity λ_i = ∂L/∂U_i at U^*(θ).
 
     ``v_i = H_UU(θ)⁻¹ λ_i`` by one LQ solve with θ's Riccati factor; then ``−∇_θ φ_i`` with
     ``φ_i(θ) = ∇_U J(x0_i, U_i^*; θ, W̄ + d(θ)) · v_i`` at fixed (U_i^*, v_i). φ_i depends on θ through (A, B) and
@@ -350,7 +350,7 @@ def regret_objective(
     .. math:: R(θ) = \\frac{1}{N} \\sum_i [F_i(U_i^*(θ), θ_emp) − F_i(U_i^*(θ_emp), θ_emp)] + ρ ‖θ − θ_0‖²
 
     ``R ≥ 0`` (U_i^*(θ_emp) minimizes F_i(·, θ_emp)) and the regret is zero at θ = θ_emp. The
-    gradient is the evaluation-term adjoint of eq. (DUstar) plus ``2ρ(θ − θ0)``. The floor
+    gradient is the evaluation-term adjoint of eq. (16) plus ``2ρ(θ − θ0)``. The floor
     ``mean_i F_i(U_i^*(θ_emp), θ_emp)`` depends on θ_emp only and is computed once per θ_emp.
     """
     A, B = model.matrices(theta)

@@ -30,7 +30,7 @@ ROUNDING_LEVEL_FACTOR = 1e4
 
 @dataclass(frozen=True)
 class LeastSquaresFit:
-    """Result of eq. (init).
+    """Result of eq. (4).
 
     Attributes
     ----------
@@ -47,13 +47,13 @@ class LeastSquaresFit:
 def least_squares(
     model: AffineParametricModel, X: np.ndarray, U: np.ndarray, target: np.ndarray | None = None
 ) -> LeastSquaresFit:
-    """Eq. (init): ``argmin_θ Σ_i Σ_t ‖x_{t+1,i} - f(x_{t,i}, u_{t,i}; θ)‖²``.
+    """Eq. (4): ``argmin_θ Σ_i Σ_t ‖x_{t+1,i} - f(x_{t,i}, u_{t,i}; θ)‖²``.
 
     Parameters
     ----------
     model : affine parametric model (p parameters).
     X : (N, T+1, n) states; U : (N, T, m) inputs.
-    target : optional (N, T, n) to replace ``x_{t+1}`` (eq. emp_init_revised
+    target : optional (N, T, n) to replace ``x_{t+1}`` (eq. (7)
         regresses ``x̂_{t+1} - w_t``).
 
     Returns
@@ -74,7 +74,7 @@ def least_squares(
 
 
 class PooledLeastSquares:
-    """Eq. (init) on a pool of flights that grows batch by batch, without refitting the whole pool.
+    """Eq. (4) on a pool of flights that grows batch by batch, without refitting the whole pool.
 
     The on-policy methods refit θ after every batch of new flights. Instead of a fresh
     ``lstsq`` over all pooled regressors (O(pool size) per refit), the pool is kept as the
@@ -119,7 +119,7 @@ def prediction_mse(model: AffineParametricModel, theta: np.ndarray, X: np.ndarra
 
 
 def residuals(model: AffineParametricModel, theta0: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-    """Eq. (dist_est): ``w_{t,i} = x_{t+1,i} - f(x_{t,i}, u_{t,i}; θ0)``, shape (N, T, n).
+    """Eq. (5): ``w_{t,i} = x_{t+1,i} - f(x_{t,i}, u_{t,i}; θ0)``, shape (N, T, n).
 
     For a tracking model f includes the reference propagation term d_t(θ0).
     """
@@ -129,7 +129,7 @@ def residuals(model: AffineParametricModel, theta0: np.ndarray, X: np.ndarray, U
 def counterfactual_rollout(
     model: AffineParametricModel, theta0: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (counterfactual_rollout): apply ``U_i^*(θ0)`` to the model θ0 with each scenario's own W_i.
+    """Eq. (6): apply ``U_i^*(θ0)`` to the model θ0 with each scenario's own W_i.
 
     Returns
     -------
@@ -149,7 +149,7 @@ def counterfactual_rollout(
 
 @dataclass(frozen=True)
 class EmpiricalParameter:
-    """θ_emp of eq. (emp_init_revised) with the diagnostic the design asks for.
+    """θ_emp of eq. (7) with the diagnostic the design asks for.
 
     Attributes
     ----------
@@ -166,7 +166,7 @@ class EmpiricalParameter:
 def empirical_evaluation_parameter(
     model: AffineParametricModel, theta_ref: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost
 ) -> EmpiricalParameter:
-    """Eq. (emp_init_revised): least squares on the counterfactual rollout of θ_ref.
+    """Eq. (7): least squares on the counterfactual rollout of θ_ref.
 
     The counterfactual states satisfy ``x̂_{t+1} = f(x̂_t, u_t^*; θ_ref) + w_t``
     exactly, so θ_ref fits them with zero residual and θ_emp equals θ_ref up
@@ -182,7 +182,7 @@ def empirical_evaluation_parameter(
 
 @dataclass(frozen=True)
 class PredictionLoss:
-    """The one-step prediction loss of eq. (init) as a quadratic in θ: ``(θᵀGθ − 2bᵀθ + c) / M``.
+    """The one-step prediction loss of eq. (4) as a quadratic in θ: ``(θᵀGθ − 2bᵀθ + c) / M``.
 
     Attributes
     ----------

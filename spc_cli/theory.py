@@ -1,4 +1,4 @@
-"""Section IV made executable: the checks of Theorem 1, Proposition 2 and Theorem 2 along a refine path."""
+"""Section IV made executable: the checks of Theorem 5, Proposition 6 and Theorem 8 along a refine path."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ __all__ = ["gradient_mapping_bound", "diagnosis", "path_diagnostics"]
 def gradient_mapping_bound(
     loss: np.ndarray, gradient_mapping_norm: np.ndarray, step_size: float, rule: str = "lipschitz", sigma: float = 0.0
 ):
-    """Theorem 1 along the path, with L̃_best (the best iterate) standing in for L̃*.
+    """Theorem 5 along the path, with L̃_best (the best iterate) standing in for L̃*.
 
     For k = 1..K, against ``min_{j<k} ‖G(θ^(j))‖²`` (G the gradient mapping of the step taken):
 
@@ -87,8 +87,8 @@ def path_diagnostics(
     step_size : η.
     lipschitz_estimate : L̂_∇ used for η (NaN if η was given).
     fixed_surrogate : False for U-SPC and the on-policy methods, whose loss changes at each θ_emp
-        or data update (Theorem 1 and 2 do not cover them; the numbers are reported but marked).
-    rule, sigma : the step rule and Armijo's σ (the form of Theorem 1's bound).
+        or data update (Theorem 5 and 2 do not cover them; the numbers are reported but marked).
+    rule, sigma : the step rule and Armijo's σ (the form of Theorem 5's bound).
     stop_reason : why the optimizer stopped.
 
     Returns
@@ -150,7 +150,7 @@ def path_diagnostics(
             deployment_cost_fell=bool(V[K] < V[0]),
             bias_initial=float(B[0]),
             bias_final=float(B[K]),
-            # a posteriori: L_B measured on this very path (Assumption 3 needs it on all of Θ)
+            # a posteriori: L_B measured on this very path (Assumption 7 needs it on all of Θ)
             bias_lipschitz_empirical=L_B,
             transfer_condition_holds=bool(loss[0] - loss[K] > L_B * displacement[K]),
         )

@@ -90,7 +90,7 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
         assert np.all(np.diff(trace["evaluations"]) >= 1)
     updates = pd.read_parquet(run / "refine" / "u-spc@lipschitz" / "trace.parquet").query("theta_emp_updated").iter
     assert list(updates) == [5, 10]
-    # Theorem 1 is about a fixed objective: U-SPC and the on-policy methods change theirs during the run
+    # Theorem 5 is about a fixed objective: U-SPC and the on-policy methods change theirs during the run
     for method, covered in (("f-spc", True), ("plan-only", True), ("u-spc", False), ("r-spc", False)):
         diag = json.loads((run / "refine" / method / "manifest.json").read_text())["diagnostics"]
         assert diag["covered_by_theory"] is covered, method
@@ -258,7 +258,8 @@ def test_stage_with_seeds_runs_each_seed_like_the_chain(smoke_run, tmp_path, mon
 @pytest.mark.parametrize(
     "args, pattern",
     [
-        (["--seeds", "0,1", "--workdir", "somewhere"], "use it with --seed, not with --seeds"),
+        (["--seeds", "0,1", "--workdir", "somewhere"], "--workdir names one run directory, but 2 seeds"),
+        (["--seeds", "0,1", "--seed", "2"], "--seed and --seeds: give one"),
         (["--seeds", "zero"], "--seeds: got 'zero'"),
     ],
 )
@@ -267,3 +268,26 @@ def test_stage_seeds_errors_name_the_option(tmp_path, monkeypatch, args, pattern
     result = invoke("collect", "--config", SMOKE.resolve(), *args)
     assert_user_error(result, pattern)
     assert not (tmp_path / "data").exists() and not (tmp_path / "somewhere").exists()
+
+
+def test_show_groups_an_experiment_folder_by_run_numbers_batches_and_speaks_json(smoke_run):
+    folder = smoke_run / "data" / "smoke"
+    text = invoke("show", folder)
+    assert text.exit_code == 0, text.stderr
+    lines = text.stdout.splitlines()
+    headings = [line for line in lines if not line.startswith(" ")]
+    assert [h.split(":")[0] for h in headings] == [str(folder / "seed-0"), str(folder / "seed-1")]
+    # each run's block holds its own stages once: one collect line per heading
+    blocks = "\n".join(lines).split(str(folder / "seed-1") + ":")
+    assert all(block.count("  collect ") == 1 for block in blocks)
+    # on-policy flights as numbered batches right under their method (smoke: 2 updates)
+    at = lines.index(next(line for line in lines if line.startswith("  refine r-spc ")))
+    assert lines[at + 1].split()[:3] == ["on-policy", "flights", "1/2"]
+    assert lines[at + 2].split()[:3] == ["on-policy", "flights", "2/2"]
+    records = json.loads(invoke("show", folder, "--json").stdout)
+    assert [r["seed"] for r in records] == [0, 1]
+    stages = records[0]["stages"]
+    assert [s["stage"] for s in stages[:3]] == ["collect", "identify", "build-scenarios"]
+    assert {s["status"] for s in stages} == {"ok"}
+    batches = [s["batch"] for s in stages if s["method"] == "r-spc" and s["batch"] is not None]
+    assert batches == [1, 2]

@@ -205,3 +205,129 @@ def test_a_missing_input_names_the_earliest_missing_stage_and_the_one_command(tm
     assert f"`spc run --config {SMOKE} --seeds 0 --data-root {root}` runs them all" in res.stderr
     report = runner.invoke(app, ["report", "--config", str(SMOKE), "--seeds", "0", "--data-root", str(root)])
     assert report.exit_code == 2 and "earliest stage not run for this seed is identify" in report.stderr
+
+
+def test_set_overrides_a_field_on_every_command_and_the_manifest_records_it(tmp_path):
+    import json
+
+    base = tmp_path / "base"
+    changed = tmp_path / "changed"
+    for stage in ("collect", "identify"):
+        assert runner.invoke(app, [stage, "--config", str(SMOKE), "--workdir", str(base), "-q"]).exit_code == 0
+        res = runner.invoke(
+            app, [stage, "--config", str(SMOKE), "--workdir", str(changed), "--set", "data.horizon=8", "-q"]
+        )
+        assert res.exit_code == 0, res.stderr
+    manifest = json.loads((changed / "identify" / "manifest.json").read_text())
+    assert manifest["overrides"] == ["data.horizon=8"]
+    assert json.loads((base / "identify" / "manifest.json").read_text())["overrides"] == []
+    assert manifest["config_hash"] != json.loads((base / "identify" / "manifest.json").read_text())["config_hash"]
+    import pandas as pd
+
+    assert pd.read_parquet(changed / "collect" / "trajectories.parquet")["t"].max() == 8  # the override took
+    # the changed run is a run of its own: without the override its outputs are stale, not silently reused
+    stale = runner.invoke(app, ["build-scenarios", "--config", str(SMOKE), "--workdir", str(changed)])
+    assert stale.exit_code == 2 and stale.stderr.count("\n") == 1
+    assert "different config (made with --set 'data.horizon=8'; this command has no --set)" in stale.stderr
+    # run and report take it too, and the report's regenerate command carries it
+    root = tmp_path / "d"
+    args = ["--config", str(SMOKE), "--seed", "0", "--data-root", str(root), "--set", "refine.tau=3", "-q"]
+    assert runner.invoke(app, ["run", *args]).exit_code == 0
+    assert runner.invoke(app, ["report", *args]).exit_code == 0
+    assert "--set 'refine.tau=3'" in (root / "smoke" / "report" / "results.md").read_text()
+    assert json.loads((root / "smoke" / "seed-0" / "refine" / "f-spc" / "manifest.json").read_text())["overrides"] == [
+        "refine.tau=3"
+    ]
+
+
+@pytest.mark.parametrize(
+    ("item", "pattern"),
+    [
+        ("nosuch.key=1", "nosuch"),
+        ("refine.tau=5,10", "one value per --set here"),
+        ("refine.tau", "expected field.path=value"),
+        ("refine.tau=[1", "not a YAML value"),
+        ("refine.tau=-3", "refine.tau"),
+    ],
+)
+def test_a_bad_set_is_one_line_and_writes_nothing(tmp_path, item, pattern):
+    for command in ("collect", "run", "report"):
+        res = runner.invoke(app, [command, "--config", str(SMOKE), "--data-root", str(tmp_path / "d"), "--set", item])
+        assert res.exit_code == 2 and res.stderr.count("\n") == 1, (command, res.stderr)
+        assert res.stderr.startswith("spc: error: ") and pattern in res.stderr, (command, res.stderr)
+    assert not (tmp_path / "d").exists()
+
+
+def test_every_command_takes_the_same_run_options(tmp_path):
+    from spc_cli.cli import app as cli
+
+    commands = {c.name or c.callback.__name__: c for c in cli.registered_commands}
+    for name in ("collect", "identify", "build-scenarios", "refine", "evaluate", "report", "run"):
+        text = runner.invoke(app, [name, "--help"]).stdout
+        for option in ("--seed", "--seeds", "--workdir", "--data-root", "--set"):
+            assert option in text, (name, option)
+    assert "--force" in runner.invoke(app, ["sweep", "--help"]).stdout and "sweep" in commands
+    # --data-root moves a stage's default run directory; --seed picks one seed of run/report
+    root = tmp_path / "elsewhere"
+    assert (
+        runner.invoke(app, ["collect", "--config", str(SMOKE), "--seed", "4", "--data-root", str(root), "-q"]).exit_code
+        == 0
+    )
+    assert (root / "smoke" / "seed-4" / "collect" / "trajectories.parquet").is_file()
+    # --help lists every refine method and every disturbance treatment, from the one list that defines them
+    from spc_cli.config import DISTURBANCE_TREATMENTS, REFINE_METHODS
+
+    refine_help = " ".join(runner.invoke(app, ["refine", "--help"]).stdout.split())
+    evaluate_help = " ".join(runner.invoke(app, ["evaluate", "--help"]).stdout.split())
+    assert all(m in refine_help for m in REFINE_METHODS) and "@lipschitz" in refine_help
+    assert all(f"+{t}" in evaluate_help for t in DISTURBANCE_TREATMENTS)
+    # typer's shell completion is there
+    assert "--show-completion" in runner.invoke(app, ["--help"]).stdout
+
+
+def _interrupt_refine(tmp_path, signum):
+    """Start `spc refine` in a process, send ``signum`` once its first method is written; (result, run dir)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "run"
+    config = tmp_path / "slow.yaml"
+    raw = yaml.safe_load(SMOKE.read_text())
+    raw["refine"]["optimizer"].update(
+        max_iterations=400, tol=1e-300, min_relative_decrease=0.0
+    )  # long enough to be interrupted
+    raw["refine"]["methods"] = ["plan-only", "f-spc", "u-spc"]
+    raw["evaluate"]["methods"] = ["tpc"]
+    config.write_text(yaml.safe_dump(raw))
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert runner.invoke(app, [stage, "--config", str(config), "--workdir", str(run), "-q"]).exit_code == 0
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "spc_cli", "refine", "--config", str(config), "--workdir", str(run)],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    first = run / "refine" / "plan-only" / "manifest.json"
+    deadline = time.monotonic() + 120
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=60)
+    return proc.returncode, out, err, run, config, signal
+
+
+@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
+def test_an_interrupted_refine_keeps_finished_methods_and_resumes(tmp_path, name):
+    import signal
+
+    signum = getattr(signal, name)
+    code, out, err, run, config, _ = _interrupt_refine(tmp_path, signum)
+    assert code == 128 + signum, (code, err)
+    assert err.strip().splitlines()[-1].startswith("spc: interrupted"), err
+    assert sum(line.startswith("spc:") for line in err.splitlines()) == 1 and "Traceback" not in err
+    assert (run / "refine" / "plan-only" / "manifest.json").is_file()  # the finished method is kept
+    assert not (run / "refine" / "u-spc" / "manifest.json").exists()  # the unfinished ones are not written
+    again = runner.invoke(app, ["refine", "--config", str(config), "--workdir", str(run), "-m", "plan-only"])
+    assert again.exit_code == 0 and "refine plan-only: up to date" in again.stderr

@@ -1,4 +1,4 @@
-"""Projected gradient, the box, L̂_∇ and Theorem 1's bound on problems with known answers."""
+"""Projected gradient, the box, L̂_∇ and Theorem 5's bound on problems with known answers."""
 
 import numpy as np
 import pytest
@@ -219,6 +219,8 @@ class ProbeContext:
 
     def log(self, message):
         self.messages.append(message)
+
+    detail = log
 
 
 def probe(objective, start, box, settings, ratio):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -90,10 +91,17 @@ def test_progress_goes_to_stderr_and_quiet_prints_only_errors(tmp_path):
     run = tmp_path / "run"
     for stage in ("collect", "identify", "build-scenarios"):
         assert runner.invoke(app, [stage, "--config", str(SMOKE), "--workdir", str(run), "-q"]).exit_code == 0
-    loud = runner.invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), "-m", "f-spc"])
+    methods = ["u-spc", "f-spc", "plan-only"]  # not the config's order: the log follows the order asked for
+    ask = [arg for m in methods for arg in ("-m", m)]
+    loud = runner.invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), *ask])
     assert loud.exit_code == 0 and loud.stdout == ""
-    assert "refine f-spc: iterations: 10/10" in loud.stderr and "refine f-spc: wrote" in loud.stderr
-    quiet = runner.invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), "-m", "u-spc", "-q"])
+    # off a terminal: one line per method, in a stable order, and no progress lines
+    lines = loud.stderr.strip().splitlines()
+    assert [line.split(":")[0] for line in lines] == [f"[smoke seed 0] refine {m}" for m in methods], lines
+    assert not any(re.search(r"\d+/\d+", line) for line in lines), lines  # no "k/total" progress lines
+    again = runner.invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), *ask])
+    assert again.stderr.strip().splitlines() == [f"[smoke seed 0] refine {m}: up to date" for m in methods]
+    quiet = runner.invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), "-m", "cw-reg", "-q"])
     assert quiet.exit_code == 0 and quiet.stdout == "" and quiet.stderr == ""
     failing = runner.invoke(app, ["evaluate", "--config", str(SMOKE), "--workdir", str(run), "-q"])
     assert failing.exit_code == 2 and failing.stdout == ""

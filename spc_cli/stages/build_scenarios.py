@@ -1,4 +1,4 @@
-"""Stage build-scenarios: residuals eq. (dist_est) and θ_emp eq. (emp_init_revised); write scenarios/scenarios.npz."""
+"""Stage build-scenarios: residuals eq. (5) and θ_emp eq. (7); write scenarios/scenarios.npz."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from ..artifacts import write_manifest, write_npz
+from ..artifacts import write_npz
 from ..surrogates import ScenarioSet
 from ..sysid import empirical_evaluation_parameter, residuals
 from .common import RunContext, load_theta, load_trajectories
@@ -27,14 +27,12 @@ def run(ctx: RunContext) -> dict:
     scenarios = ScenarioSet(x0=X_tr[:, 0].copy(), W=residuals(model, theta0, X_tr, U_tr))
     emp = empirical_evaluation_parameter(model, theta0, scenarios, ctx.task.cost)
     write_npz(out, W=scenarios.W, x0=scenarios.x0, theta0=theta0, theta_emp=emp.theta_emp)
-    write_manifest(
+    ctx.write_manifest(
         out.parent,
         "build-scenarios",
-        ctx.hash,
-        ctx.seed,
         inputs,
         [out],
-        started,
+        time.perf_counter() - started,
         {
             "theta_emp_distance": emp.distance,
             "theta_emp_at_rounding_level": emp.at_rounding_level,

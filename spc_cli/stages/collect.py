@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from ..artifacts import write_manifest, write_parquet
+from ..artifacts import write_parquet
 from ..errors import DataError
 from .common import RunContext, trajectories_frame
 
@@ -20,7 +20,7 @@ def run(ctx: RunContext) -> dict:
     cfg = ctx.config
     rng = ctx.rng("collect")
     N, T = cfg.data.n_trajectories, cfg.data.horizon
-    ctx.log(f"collect: flying {N} trajectories x {T} steps")
+    ctx.detail(f"collect: flying {N} trajectories x {T} steps")
     X, U, R = ctx.task.collect(rng, N)
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         raise DataError("collect: the plant produced NaN or Inf under the data policy")
@@ -28,14 +28,12 @@ def run(ctx: RunContext) -> dict:
     is_train[rng.permutation(N)[: cfg.n_train]] = True
     tracking = cfg.system.kind == "quadrotor"
     write_parquet(out, trajectories_frame(X, U, is_train, R if tracking else None))
-    write_manifest(
+    ctx.write_manifest(
         out.parent,
         "collect",
-        ctx.hash,
-        ctx.seed,
         [],
         [out],
-        started,
+        time.perf_counter() - started,
         {"n_train": int(is_train.sum()), "n_test": int((~is_train).sum()), "horizon": T},
     )
     ctx.log(f"collect: wrote {out} ({N} trajectories x {T} steps, {int(is_train.sum())} train)")

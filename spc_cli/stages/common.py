@@ -12,7 +12,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..artifacts import MANIFEST, code_hash, read_manifest, read_npz, read_parquet, require_artifact, sha256_file
+from ..artifacts import (
+    MANIFEST,
+    code_hash,
+    read_manifest,
+    read_npz,
+    read_parquet,
+    require_artifact,
+    sha256_file,
+    write_manifest,
+)
 from ..config import ExperimentConfig, config_hash
 from ..errors import ArtifactError, ConfigError, DataError, NumericalError
 from ..lq import QuadraticCost
@@ -32,6 +41,8 @@ class RunContext:
     workdir: Path
     force: bool = False
     quiet: bool = False
+    #: the ``--set field.path=value`` items the config was loaded with (recorded in every manifest)
+    overrides: tuple[str, ...] = ()
     hash: str = field(init=False)
 
     def __post_init__(self) -> None:
@@ -100,7 +111,7 @@ class RunContext:
         refine, evaluate whose output is missing, and the one command that makes everything: ``spc run``.
         """
         if path.is_file():
-            return require_artifact(path, self.hash, self.command(stage))
+            return require_artifact(path, self.hash, self.command(stage), self.overrides)
         chain = [
             ("collect", self.trajectories_path),
             ("identify", self.model_path),
@@ -120,13 +131,35 @@ class RunContext:
         )
 
     def command(self, stage: str) -> str:
-        return f"spc {stage} --config {self.config_path} --seed {self.seed} --workdir {self.workdir}"
+        """The command that makes ``stage``'s output of this run (with this run's ``--set`` items)."""
+        sets = "".join(f" --set '{item}'" for item in self.overrides)
+        return f"spc {stage} --config {self.config_path} --seed {self.seed} --workdir {self.workdir}{sets}"
+
+    def write_manifest(
+        self, directory: Path, stage: str, inputs: list[Path], outputs: list[Path], wall_time_s: float, extra=None
+    ) -> dict:
+        """``manifest.json`` of one stage output of this run: config hash, seed, ``--set`` overrides, hashes, time."""
+        return write_manifest(
+            directory,
+            stage,
+            self.hash,
+            self.seed,
+            inputs,
+            outputs,
+            wall_time_s,
+            {"overrides": list(self.overrides), **(extra or {})},
+        )
 
     # -- logging ------------------------------------------------------------
     def log(self, message: str) -> None:
-        """Progress and summaries go to stderr, so stdout stays clean for data."""
+        """One summary line (per stage, or per method of a stage) on stderr, so stdout stays clean for data."""
         if not self.quiet:
             print(f"[{self.config.experiment} seed {self.seed}] {message}", file=sys.stderr, flush=True)
+
+    def detail(self, message: str) -> None:
+        """A line beyond the one summary per method: only on a terminal (logs of CI and pipes stay one per method)."""
+        if sys.stderr.isatty():
+            self.log(message)
 
     # -- up-to-date check ---------------------------------------------------
     def up_to_date(self, outputs: list[Path], inputs: list[Path]) -> bool:

@@ -5,14 +5,13 @@ Writes evaluate/<method>/metrics.json and rollout.parquet.
 
 from __future__ import annotations
 
-import sys
 import time
 
 import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from ..artifacts import write_json, write_manifest, write_parquet
+from ..artifacts import write_json, write_parquet
 from ..config import base_method, split_method
 from ..errors import SolverError
 from ..lq import QuadraticCost
@@ -106,8 +105,9 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
         for m in methods
         if not ctx.up_to_date([ctx.metrics_path(m), ctx.rollout_path(m)], base_inputs + sources[m][2])
     ]
-    for m in set(methods) - set(todo):
-        ctx.log(f"evaluate {m}: up to date")
+    for m in methods:
+        if m not in todo:
+            ctx.log(f"evaluate {m}: up to date")
     if not todo:
         return {}
     task = ctx.task
@@ -122,14 +122,13 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     conditions = _conditions(cfg, ctx.seed)
 
     results = {}
-    # off a terminal each method already logs its own summary line, so only the terminal gets a bar
-    bar = Progress("evaluate: methods", len(todo), ctx.log, quiet=ctx.quiet or not sys.stderr.isatty())
+    bar = Progress("evaluate: methods", len(todo), quiet=ctx.quiet)
     with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
         for done, method in enumerate(todo, start=1):
             started = time.perf_counter()
             theta, ctrl, _ = sources[method]
             mode = cfg.disturbance_mode(method)
-            # a preview is the mean training residual of the controller's own model, eq. (dist_est) with
+            # a preview is the mean training residual of the controller's own model, eq. (5) with
             # its θ (for θ_TPC exactly the scenarios' W̄); V keeps Definition 1's W̄ of θ_TPC for every model
             preview = residuals(task.model, theta, X_tr, U_tr).mean(axis=0) if mode.startswith("preview") else w_bar
             metrics = {
@@ -188,7 +187,6 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 wall_time_s=time.perf_counter() - started,
             )
             elapsed = time.perf_counter() - started
-            results[method] = (metrics, _rollout_frame(nominal.flights, task.state_names), elapsed, sources[method][2])
             if failures:
                 ctx.log(
                     f"evaluate {method}: {len(failures)} QP(s) not solved, handled by {metrics['solver_failure_policy']} "
@@ -202,19 +200,18 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 f"pred MSE {metrics['pred_mse']:.3g} ({len(cases)} runs x {len(by_condition)} conditions, "
                 f"{elapsed:.1f} s)"
             )
+            # written as soon as it is done: an interrupted run keeps every finished controller
+            mp, rp = ctx.metrics_path(method), ctx.rollout_path(method)
+            write_json(mp, metrics)
+            write_parquet(rp, _rollout_frame(nominal.flights, task.state_names))
+            ctx.write_manifest(
+                mp.parent,
+                "evaluate",
+                base_inputs + sources[method][2],
+                [mp, rp],
+                elapsed,  # the manifest's wall time is this method's own
+                {"method": method},
+            )
+            results[method] = metrics
             bar.update(done)
-    for method, (metrics, frame, elapsed, extra_inputs) in results.items():
-        mp, rp = ctx.metrics_path(method), ctx.rollout_path(method)
-        write_json(mp, metrics)
-        write_parquet(rp, frame)
-        write_manifest(
-            mp.parent,
-            "evaluate",
-            ctx.hash,
-            ctx.seed,
-            base_inputs + extra_inputs,
-            [mp, rp],
-            time.perf_counter() - elapsed,  # the manifest's wall time is this method's own
-            {"method": method},
-        )
-    return {m: r[0] for m, r in results.items()}
+    return results

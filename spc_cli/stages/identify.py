@@ -1,4 +1,4 @@
-"""Stage identify: θ_TPC by least squares, eq. (init); write identify/model.npz."""
+"""Stage identify: θ_TPC by least squares, eq. (4); write identify/model.npz."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from ..artifacts import write_manifest, write_npz
+from ..artifacts import write_npz
 from ..sysid import least_squares, prediction_mse
 from .common import RunContext, load_trajectories
 
@@ -26,14 +26,12 @@ def run(ctx: RunContext) -> dict:
     mse_train = prediction_mse(model, fit.theta, X_tr, U_tr)
     mse_test = prediction_mse(model, fit.theta, X_te, U_te)
     write_npz(out, theta=fit.theta, names=np.array(model.names))
-    write_manifest(
+    ctx.write_manifest(
         out.parent,
         "identify",
-        ctx.hash,
-        ctx.seed,
         [src],
         [out],
-        started,
+        time.perf_counter() - started,
         {"pred_mse_train": mse_train, "pred_mse_test": mse_test, "rank": fit.rank, "n_params": model.n_params},
     )
     ctx.log(

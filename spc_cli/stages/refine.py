@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from ..artifacts import write_manifest, write_npz, write_parquet
+from ..artifacts import write_npz, write_parquet
 from ..config import LIPSCHITZ_SUFFIX, ONPOLICY_METHODS, base_method, resolve_box
 from ..diffctrl import controller_cost, diffctrl_loss
 from ..errors import ConfigError, DataError, NumericalError
@@ -133,7 +133,7 @@ class MethodSetup:
     update_theta_emp: Callable | None = None
     tau: int = 0
     onpolicy: OnPolicyData | None = None
-    #: Theorem 1 is about a fixed objective: U-SPC's changes at every θ_emp update, the on-policy ones with the data
+    #: Theorem 5 is about a fixed objective: U-SPC's changes at every θ_emp update, the on-policy ones with the data
     covered_by_theory: bool = True
 
 
@@ -296,7 +296,7 @@ ROUNDING_PROBE_SIZE = 1e-12
 def _rounding_probe(ctx, method, diag, res, settings, emp0, V, setup_again) -> dict:
     """Is this method's result reproducible beyond rounding? Rerun it from a perturbed start.
 
-    Only where the path left the step-size regime of Proposition 1 (η·L_path > 2). The rerun starts
+    Only where the path left the step-size regime of Proposition 4 (η·L_path > 2). The rerun starts
     from the same point and θ_emp times (1 ± 1e-12), with the same random streams (the on-policy
     flights are flown again, with the same noise), and nothing of it is written. Returns the
     relative change of the final parameters and, where the task has one, of the final V.
@@ -313,14 +313,14 @@ def _rounding_probe(ctx, method, diag, res, settings, emp0, V, setup_again) -> d
     try:
         probe = _run_method(ctx, method, setup, settings, emp, None)
     except (RefineDiverged, NumericalError) as exc:
-        ctx.log(f"refine {method}: rounding probe (η·L_path = {ratio:.2g}) failed: {exc}")
+        ctx.detail(f"refine {method}: rounding probe (η·L_path = {ratio:.2g}) failed: {exc}")
         return {**out, "rounding_probe_parameter_change": np.inf}
     change = float(np.linalg.norm(probe.theta - res.theta) / np.linalg.norm(res.theta))
     out["rounding_probe_parameter_change"] = change
     if V is not None:
         v, v_probe = V(res.theta), V(probe.theta)
         out["rounding_probe_deployment_change"] = float(abs(v_probe - v) / abs(v))
-    ctx.log(
+    ctx.detail(
         f"refine {method}: rounding probe (η·L_path = {ratio:.2g} > {ROUNDING_PROBE_TRIGGER:g}): a {ROUNDING_PROBE_SIZE:g} "
         f"perturbation moved the result by {change:.1e}"
         + (f" and V by {out['rounding_probe_deployment_change']:.1e}" if V is not None else "")
@@ -433,14 +433,12 @@ def _write_flights(ctx: RunContext, method: str, pool: OnPolicyData, inputs: lis
         path = ctx.workdir / "refine" / method / "flights" / f"update-{j}" / "trajectories.parquet"
         tracking = ctx.config.system.kind == "quadrotor"
         write_parquet(path, trajectories_frame(X, U, np.ones(X.shape[0], dtype=bool), R if tracking else None))
-        write_manifest(
+        ctx.write_manifest(
             path.parent,
             "onpolicy-collect",
-            ctx.hash,
-            ctx.seed,
             inputs,
             [path],
-            started,
+            time.perf_counter() - started,
             {"method": method, "update": j, "n_flights": int(X.shape[0]), "policy_theta": theta},
         )
         paths.append(path)
@@ -461,7 +459,7 @@ class RefineInputs:
 
 
 def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
-    """One method with a step rule: optimize, diagnose (Theorem 1, the rounding probe), and its trace frame."""
+    """One method with a step rule: optimize, diagnose (Theorem 5, the rounding probe), and its trace frame."""
     task = ctx.task
     model, cost = task.model, task.cost
     scenarios, theta0, box, deploy = inputs.scenarios, inputs.theta0, inputs.box, inputs.deploy
@@ -483,7 +481,6 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
     bar = Progress(
         f"refine {method}: " + ("data rounds" if total else "iterations"),
         total or settings.max_iterations,
-        ctx.log,
         ctx.quiet,
     )
     try:
@@ -557,8 +554,9 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
         return [ctx.scenarios_path, *extra]
 
     todo = [m for m in methods if not ctx.up_to_date([ctx.refined_model_path(m), ctx.trace_path(m)], inputs_of(m))]
-    for m in set(methods) - set(todo):
-        ctx.log(f"refine {m}: up to date")
+    for m in methods:
+        if m not in todo:
+            ctx.log(f"refine {m}: up to date")
     if not todo:
         return {}
     scenarios, theta0, theta_emp0 = load_scenarios(ctx)
@@ -595,32 +593,36 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             else:
                 theta, ctrl, frame, diag, pool = _refine_gradient_method(ctx, method, inputs)
             diag.update(inputs.membership)
-            results[method] = (theta, ctrl, frame, diag, time.perf_counter() - started, pool)
-    # write only after every method succeeded
-    for method, (theta, ctrl, frame, diag, elapsed, pool) in results.items():
-        mp, tp = ctx.refined_model_path(method), ctx.trace_path(method)
-        if pool is not None:
-            _write_flights(ctx, method, pool, inputs_of(method))
-        arrays = {"theta": theta, "names": np.array(ctx.task.model.names)}
-        if ctrl is not None:
-            arrays.update(q_diag=np.diag(ctrl.Q), r_diag=np.diag(ctrl.R))
-        write_npz(mp, **arrays)
-        write_parquet(tp, frame)
-        write_manifest(
-            mp.parent,
-            "refine",
-            ctx.hash,
-            ctx.seed,
-            inputs_of(method),
-            [mp, tp],
-            time.perf_counter() - elapsed,  # this method's own wall time
-            {
-                "method": method,
-                "diagnostics": diag,
-                "box": cfg.refine.box.model_dump(exclude_none=True),
-                "optimizer": None if method == "iter-ls" else cfg.refine.optimizer_for(method).model_dump(),
-                "terminal_weight": _terminal_weight_text(cfg),
-            },
-        )
-        ctx.log(f"refine {method}: wrote {mp} and {tp.name}")
-    return {m: r[3] for m, r in results.items()}
+            # written as soon as it is done: an interrupted or failed run keeps every finished method (a rerun
+            # resumes from the first method not written)
+            _write_method(ctx, method, theta, ctrl, frame, diag, pool, inputs_of(method), time.perf_counter() - started)
+            results[method] = diag
+    return results
+
+
+def _write_method(ctx: RunContext, method, theta, ctrl, frame, diag, pool, inputs: list, wall_time_s: float) -> None:
+    """refine/<method>/: model.npz, trace.parquet, the on-policy flights, and the manifest last."""
+    cfg = ctx.config
+    mp, tp = ctx.refined_model_path(method), ctx.trace_path(method)
+    if pool is not None:
+        _write_flights(ctx, method, pool, inputs)
+    arrays = {"theta": theta, "names": np.array(ctx.task.model.names)}
+    if ctrl is not None:
+        arrays.update(q_diag=np.diag(ctrl.Q), r_diag=np.diag(ctrl.R))
+    write_npz(mp, **arrays)
+    write_parquet(tp, frame)
+    ctx.write_manifest(
+        mp.parent,
+        "refine",
+        inputs,
+        [mp, tp],
+        wall_time_s,
+        {
+            "method": method,
+            "diagnostics": diag,
+            "box": cfg.refine.box.model_dump(exclude_none=True),
+            "optimizer": None if method == "iter-ls" else cfg.refine.optimizer_for(method).model_dump(),
+            "terminal_weight": _terminal_weight_text(cfg),
+        },
+    )
+    ctx.detail(f"refine {method}: wrote {mp} and {tp.name}")

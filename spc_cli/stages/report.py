@@ -57,15 +57,15 @@ def _refine_names(cfg: ExperimentConfig) -> list[str]:
     return [m for m in cfg.refine.all_methods if m not in cfg.sweep_points]
 
 
-def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_root: Path):
+def _collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path]):
     rows, diag_rows, traces = [], [], {m: [] for m in _refine_names(cfg)}
     has_truth = cfg.system.kind != "quadrotor"  # regulation tasks have the deployment metric V
     metric_names = METRICS if has_truth else TRACKING_METRICS
     rollouts: dict[str, list[pd.DataFrame]] = {}
     thetas: dict[str, np.ndarray] = {}
     residual_rows: dict[int, list[float] | None] = {}
-    for seed in seeds:
-        ctx = RunContext.create(cfg, config_path, seed, data_root / cfg.experiment / f"seed-{seed}")
+    for seed, workdir in run_dirs.items():
+        ctx = RunContext.create(cfg, config_path, seed, workdir)
         metrics = {}
         for method in _evaluated(cfg):
             path = ctx.metrics_path(method)
@@ -86,7 +86,7 @@ def _collect(cfg: ExperimentConfig, config_path: Path, seeds: list[int], data_ro
             for cond, cm in list((m.get("conditions") or {}).items())[1:]:
                 for metric in ("rmse", "cl_cost", "control_effort"):
                     rows.append({"seed": seed, "method": method, "metric": f"{metric}@{cond}", "value": cm[metric]})
-        if seed == seeds[0] and not has_truth:
+        if seed == next(iter(run_dirs)) and not has_truth:
             for method in [m for m in cfg.evaluate.methods if m in FIGURE_METHODS]:
                 path = ctx.rollout_path(method)
                 ctx.require(path, "evaluate")
@@ -279,7 +279,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
             f"**{rp.method_label(method)} diagnostics**: surrogate still falling at the iteration limit on "
             f"{_count(dm.surrogate_still_falling)} seeds; final box-boundary fraction "
             f"{dm.boundary_fraction_final.mean():.0%}; L̃ ended below zero (so it cannot be a cost bound) on "
-            f"{neg}/{len(dm)}; Theorem 1 bound held on "
+            f"{neg}/{len(dm)}; Theorem 5 bound held on "
             f"{_count(dm.theorem1_bound_holds)}"
             + (
                 f" ({'the armijo form' if str(dm.rule.iloc[0]) == 'armijo' else 'the constant-step form'})"
@@ -340,7 +340,7 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
         f"stationary point), when the objective falls by less than {opt.min_relative_decrease:g} of itself over "
         f"{opt.window} accepted steps (`stalled`), when no trial step lowers it (`no-decrease`), or at its iteration "
         "limit (`iteration-limit`: not converged; the diagnosis says whether it was still falling). **@lipschitz**: "
-        f"η = 1/L̂_∇ (Theorem 1's premise), L̂_∇ the largest of {opt.lipschitz_samples} random gradient secants of "
+        f"η = 1/L̂_∇ (Theorem 5's premise), L̂_∇ the largest of {opt.lipschitz_samples} random gradient secants of "
         f"length {opt.lipschitz_probe:g} × each coordinate's width, as many steps as the method's iteration limit, no "
         "early stop: the reading of the first builds, where a tiny η leaves θ where it started. "
         f"{name} ratios are medians over seeds of the per-seed ratio to TPC with the same disturbance "
@@ -391,7 +391,7 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
                 last = dl.iloc[0]
                 text += f". @lipschitz: {last.get('diagnosis', 'n/a')}"
             if not bool(first.get("covered_by_theory", True)):
-                text += " (its objective changes during the run: outside Theorem 1)"
+                text += " (its objective changes during the run: outside Theorem 5)"
             notes.append(text + ".")
     lines += ["", *[f"- {note}" for note in notes], ""]
     lines += [f"- {line}" for line in _convergence_findings(cfg, piv, diag, name)]
@@ -461,8 +461,8 @@ def _treatment_text(cfg: ExperimentConfig) -> str:
             if tracking
             else ""
         )
-        + " (a preview is the mean training residual of the controller's own model, eq. (dist_est) with its θ; the "
-        "SPC surrogates and DiffCtrl's training plan with θ_TPC's W̄, as eq. (dist_est) defines the scenarios)"
+        + " (a preview is the mean training residual of the controller's own model, eq. (5) with its θ; the "
+        "SPC surrogates and DiffCtrl's training plan with θ_TPC's W̄, as eq. (5) defines the scenarios)"
         + f"; **+DOB** with an online disturbance observer (offset-free MPC: the mean of the last "
         f"{cfg.evaluate.dob_window} one-step residuals, held over the horizon"
         + (", with the same feedforward correction" if tracking else "")
@@ -491,10 +491,10 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
     lines = [
         "## Methods",
         "",
-        "- **TPC**: θ_TPC, least squares on the training trajectories, eq. (init).",
-        f"- **F-SPC**: Algorithm 1 from {start}, projected gradient on Θ, θ_emp of eq. (emp_init_revised) held fixed.",
+        "- **TPC**: θ_TPC, least squares on the training trajectories, eq. (4).",
+        f"- **F-SPC**: Algorithm 1 from {start}, projected gradient on Θ, θ_emp of eq. (7) held fixed.",
         f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} accepted iterations θ_emp is recomputed by eq. "
-        "(emp_init_revised) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of U*(θ^(k)) "
+        "(7) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of U*(θ^(k)) "
         "through θ^(k) with the fixed residuals W_i); the residuals stay those of θ_TPC.",
     ]
     if "plan-only" in cfg.refine.methods:
@@ -502,7 +502,7 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
     if "cw-reg" in cfg.refine.methods:
         lines.append(
             f"- **CW-Reg** (Remark 1): minimizes L_pred(θ)/L_pred(θ_TPC) + λ·F̄(θ)/F̄(θ_TPC), λ = {cfg.refine.cw_reg.lam:g}, "
-            "with L_pred the one-step prediction loss of eq. (init) and F̄ = mean_i F_i(U_i*(θ), θ); both terms are "
+            "with L_pred the one-step prediction loss of eq. (4) and F̄ = mean_i F_i(U_i*(θ), θ); both terms are "
             "normalized at θ_TPC so λ is dimensionless (the literal L_pred + λ'F̄ with λ' = λ·L_pred(θ_TPC)/F̄(θ_TPC)). "
             "Same projected-gradient machinery and Θ."
         )
@@ -529,7 +529,7 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
     if "ceiling" in cfg.refine.methods:
         lines.append(
             "- **ceiling**† (a reference): argmin over Θ of V(θ) itself (Definition 1 with the true plant and the "
-            "deployment scenarios), by the same optimizer, with V's exact gradient (the adjoint of eq. (DUstar) with "
+            "deployment scenarios), by the same optimizer, with V's exact gradient (the adjoint of eq. (16) with "
             "the true plant's input gradient in place of θ_emp's): the best any model in Θ does on this metric."
         )
     lines += [
@@ -553,17 +553,21 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
 def run(
     cfg: ExperimentConfig,
     config_path: Path,
-    seeds: list[int],
-    data_root: Path,
-    out: Path | None = None,
+    run_dirs: dict[int, Path],
+    out: Path,
     quiet: bool = False,
     index: bool = False,
+    overrides: tuple[str, ...] = (),
 ) -> dict:
-    """Write the report of ``seeds`` into ``out`` (default: <data_root>/<experiment>/report); ``index``: also
-    rebuild ``index.md`` in out's parent (only make reproduce's committed reports/ want it)."""
+    """Write the report of the runs ``run_dirs`` ({seed: run directory}) into ``out``.
+
+    ``index``: also rebuild ``index.md`` in out's parent (only make reproduce's committed reports/ want it);
+    ``overrides``: the ``--set`` items the config was loaded with (named in the regenerate command).
+    """
     started = time.perf_counter()
-    out = Path(out) if out is not None else Path(data_root) / cfg.experiment / "report"
-    per_seed, diag, traces, rollouts, thetas, residual_rows = _collect(cfg, Path(config_path), seeds, Path(data_root))
+    out = Path(out)
+    seeds = list(run_dirs)
+    per_seed, diag, traces, rollouts, thetas, residual_rows = _collect(cfg, Path(config_path), run_dirs)
     per_seed = pd.concat([per_seed, _gap_closed_rows(cfg, per_seed)], ignore_index=True)
     results = rp.aggregate(per_seed)
     figs = out / "figures"
@@ -574,7 +578,7 @@ def run(
     atomic_write_bytes(out / "results.csv", csv(results))
     atomic_write_bytes(out / "per_seed.csv", csv(per_seed))
     atomic_write_bytes(out / "diagnostics.csv", csv(diag))
-    # Theorem 1's check per method at its converged rule (iter-LS has no surrogate path)
+    # Theorem 5's check per method at its converged rule (iter-LS has no surrogate path)
     gradient_paths = {m: t for m, t in traces.items() if m != "iter-ls" and not m.endswith(LIPSCHITZ_SUFFIX)}
     _save_figure(rp.figure_surrogate_and_bound(gradient_paths), figs / "surrogate_and_bound.png")
     header = [
@@ -583,7 +587,9 @@ def run(
         cfg.description,
         "",
         f"Seeds {', '.join(map(str, seeds))} (mean ± sample std over seeds). Regenerate with "
-        f"`spc run --config {config_path} --seeds {','.join(map(str, seeds))}` (or `make reproduce`).",
+        f"`spc run --config {config_path} --seeds {','.join(map(str, seeds))}"
+        + "".join(f" --set '{item}'" for item in overrides)
+        + ("` (or `make reproduce`)." if not overrides else "`."),
         "",
         *_methods_section(cfg),
     ]
@@ -644,11 +650,11 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
     return [
         "## Metrics",
         "",
-        "- **V**: the deployment metric of Definition 1, eq. (deploy): the scenario-optimal open-loop inputs of each "
+        "- **V**: the deployment metric of Definition 1, eq. (3): the scenario-optimal open-loop inputs of each "
         f"model (horizon T = {cfg.data.horizon}, training W̄) applied to the true plant from "
         f"{cfg.evaluate.n_deploy} fresh (x0, W) deployment scenarios; exact, no approximation.",
         "- **V / V(TPC)**, **V / V(oracle)**: the same, per seed relative to TPC and to θ_true.",
-        f"- **closed-loop cost**: eq. (cost_explicit) along a receding-horizon Clarabel MPC (horizon "
+        f"- **closed-loop cost**: eq. (2) along a receding-horizon Clarabel MPC (horizon "
         f"{cfg.evaluate.closed_loop.horizon}, |u| ≤ {cfg.evaluate.closed_loop.u_max}) on the true plant, "
         f"mean over {cfg.evaluate.closed_loop.n_runs} deployment scenarios.",
         "- **closed-loop RMS ‖x‖**: root mean square of the state norm along those runs (the reference is 0).",
@@ -672,8 +678,8 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
         "",
         "## Theory diagnostics (section IV), mean over seeds",
         "",
-        "L̃_best (the best iterate's surrogate value) stands in for L̃* in Theorem 1's bound; L_B is measured a "
-        "posteriori on the path itself (Assumption 3 asks for it on all of Θ), so the transfer condition is a "
+        "L̃_best (the best iterate's surrogate value) stands in for L̃* in Theorem 5's bound; L_B is measured a "
+        "posteriori on the path itself (Assumption 7 asks for it on all of Θ), so the transfer condition is a "
         "consistency check, not a prediction. Per-seed values: `diagnostics.csv`.",
         "",
         *_diagnostics_table(diag, diag_cols),
@@ -751,7 +757,7 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         else:
             out.append(
                 f"η = 1/L̂_∇ with L̂_∇ sampled over Θ: a path met a gradient secant {ratio:.2g}× L̂_∇, so η exceeded "
-                "1/L_∇ there and Theorem 1's premise did not hold on that path."
+                "1/L_∇ there and Theorem 5's premise did not hold on that path."
             )
     if moved:
         out.append(f"The refined θ moved by at most {max(moved.values()):.1e} (relative) from θ_TPC.")
@@ -1053,7 +1059,7 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
         "",
         "- **RMSE (m)**: sqrt of the mean over test flights and steps of ‖p − p_ref‖², the Euclidean position error "
         "along the closed loop.",
-        "- **CL cost**: eq. (cost_explicit) in error coordinates along the closed loop, "
+        "- **CL cost**: eq. (2) in error coordinates along the closed loop, "
         "Σ_t (eᵀQe + δuᵀRδu) + e_TᵀPe_T, δu the deviation from the nominal feedforward; mean over test flights.",
         "- **Ctrl eff.**: Σ_t ‖δu_t‖² (rad², rad², N²), mean over test flights.",
         "- **Pred MSE**: one-step prediction MSE of the error model (with its reference propagation term) on the "

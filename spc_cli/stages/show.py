@@ -1,4 +1,4 @@
-"""`spc show <run-dir>`: what a run directory holds, stage by stage, with its key numbers."""
+"""`spc show <dir>`: what a run directory (or every run under a folder) holds, stage by stage, with key numbers."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ from pathlib import Path
 from ..artifacts import MANIFEST, sha256_file
 from ..errors import ArtifactError
 
+__all__ = ["describe", "describe_lines", "STAGE_ORDER"]
+
 STAGE_ORDER = ("collect", "identify", "build-scenarios", "refine", "evaluate")
 #: the headline numbers of each stage's manifest (or metrics.json for evaluate)
 KEYS = {
@@ -15,8 +17,11 @@ KEYS = {
     "identify": ("pred_mse_train", "pred_mse_test"),
     "build-scenarios": ("theta_emp_distance", "theta_emp_at_rounding_level"),
     "refine": ("surrogate_initial", "surrogate_final", "theta_relative_change", "deployment_cost_final"),
+    "onpolicy-collect": ("n_flights",),
     "evaluate": ("deployment_cost", "rmse", "cl_cost", "pred_mse", "solver_failures"),
 }
+#: how many folders a stage's manifest sits below its run directory
+DEPTH = {"refine": 2, "evaluate": 2, "onpolicy-collect": 4}
 
 
 def _fmt(value) -> str:
@@ -25,35 +30,106 @@ def _fmt(value) -> str:
     return str(value)
 
 
-def describe(run_dir: Path) -> list[str]:
-    """Lines describing every stage output under ``run_dir`` (no I/O beyond reading)."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise ArtifactError(f"{run_dir}: not a run directory")
-    manifests = sorted(run_dir.rglob(MANIFEST))
-    if not manifests:
-        raise ArtifactError(f"{run_dir}: no stage has written here yet (no manifest.json)")
-    entries = []
-    for path in manifests:
+def _entry(path: Path) -> tuple[Path, dict]:
+    """(run directory, the description of one stage output) from its manifest."""
+    try:
         m = json.loads(path.read_text())
-        outputs_ok = all(
-            (path.parent / name).is_file() and sha256_file(path.parent / name) == digest
-            for name, digest in m.get("outputs", {}).items()
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"{path}: unreadable manifest ({exc})") from None
+    stage = m.get("stage", "?")
+    outputs_ok = all(
+        (path.parent / name).is_file() and sha256_file(path.parent / name) == digest
+        for name, digest in m.get("outputs", {}).items()
+    )
+    source = m.get("diagnostics", {})
+    if stage == "evaluate" and (path.parent / "metrics.json").is_file():
+        source = json.loads((path.parent / "metrics.json").read_text())
+    numbers = {k: source.get(k, m.get(k)) for k in KEYS.get(stage, ())}
+    entry = {
+        "stage": stage,
+        "method": m.get("method"),
+        "batch": m.get("update"),
+        "status": "ok" if outputs_ok else "changed",
+        "wall_time_s": m.get("wall_time_s"),
+        "numbers": {k: v for k, v in numbers.items() if v is not None},
+        "seed": m.get("seed"),
+        "config_hash": m.get("config_hash", ""),
+        "package_version": m.get("package_version"),
+        "overrides": m.get("overrides", []),
+    }
+    return path.parents[DEPTH.get(stage, 1)], entry
+
+
+def describe(root: Path) -> list[dict]:
+    """Every run under ``root`` (``root`` itself, an experiment folder, a sweep): one record per run directory.
+
+    Each record holds ``run_dir``, ``seed``, ``config_hash``, ``package_version``, ``overrides`` and
+    ``stages``: one entry per stage output in pipeline order (refine and evaluate per method; the
+    on-policy flights of a method as numbered batches), with its status (``ok``, or ``changed`` when
+    an output no longer matches its manifest), wall time and headline numbers. Reads only.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise ArtifactError(f"{root}: not a run directory")
+    manifests = sorted(root.rglob(MANIFEST))
+    if not manifests:
+        raise ArtifactError(f"{root}: no stage has written here yet (no manifest.json)")
+    runs: dict[Path, list[dict]] = {}
+    for path in manifests:
+        run_dir, entry = _entry(path)
+        runs.setdefault(run_dir, []).append(entry)
+
+    def order(entry):
+        stage = "refine" if entry["stage"] == "onpolicy-collect" else entry["stage"]  # batches follow their method
+        return (
+            STAGE_ORDER.index(stage) if stage in STAGE_ORDER else len(STAGE_ORDER),
+            entry["method"] or "",
+            entry["batch"] or 0,
         )
-        source = m.get("diagnostics", {})
-        if m["stage"] == "evaluate" and (path.parent / "metrics.json").is_file():
-            source = json.loads((path.parent / "metrics.json").read_text())
-        numbers = {k: source.get(k, m.get(k)) for k in KEYS.get(m["stage"], ())}
-        entries.append((STAGE_ORDER.index(m["stage"]) if m["stage"] in STAGE_ORDER else 99, m, outputs_ok, numbers))
-    entries.sort(key=lambda e: (e[0], e[1].get("method", "")))
-    first = entries[0][1]
-    lines = [
-        f"{run_dir}: seed {first.get('seed')}, config {first.get('config_hash', '')[:12]}, "
-        f"package {first.get('package_version')}"
-    ]
-    for _, m, ok, numbers in entries:
-        name = m["stage"] + (f" {m['method']}" if "method" in m else "")
-        shown = ", ".join(f"{k}={_fmt(v)}" for k, v in numbers.items() if v is not None)
-        status = "ok" if ok else "CHANGED since its manifest (rerun this stage)"
-        lines.append(f"  {name:<28} {status:<6} {m.get('wall_time_s', 0):>8.2f} s  {shown}")
+
+    records = []
+    for run_dir in sorted(runs, key=lambda p: (str(p.parent), _seed_key(p))):
+        entries = sorted(runs[run_dir], key=order)
+        first = entries[0]
+        records.append(
+            {
+                "run_dir": str(run_dir),
+                "seed": first["seed"],
+                "config_hash": first["config_hash"],
+                "package_version": first["package_version"],
+                "overrides": first["overrides"],
+                "stages": [
+                    {k: e[k] for k in ("stage", "method", "batch", "status", "wall_time_s", "numbers")} for e in entries
+                ],
+            }
+        )
+    return records
+
+
+def _seed_key(path: Path) -> tuple[int, str]:
+    """seed-2 before seed-10."""
+    name = path.name
+    return (int(name[5:]), name) if name.startswith("seed-") and name[5:].isdigit() else (-1, name)
+
+
+def describe_lines(records: list[dict]) -> list[str]:
+    """The records of :func:`describe` as text: a heading per run, then one line per stage output."""
+    lines = []
+    for record in records:
+        sets = "".join(f" --set {item}" for item in record["overrides"])
+        lines.append(
+            f"{record['run_dir']}: seed {record['seed']}, config {record['config_hash'][:12]}{sets}, "
+            f"package {record['package_version']}"
+        )
+        batches: dict[str, int] = {}
+        for entry in record["stages"]:
+            if entry["batch"] is not None:
+                batches[entry["method"]] = batches.get(entry["method"], 0) + 1
+        for entry in record["stages"]:
+            name = entry["stage"] + (f" {entry['method']}" if entry["method"] else "")
+            if entry["batch"] is not None:
+                name = f"  on-policy flights {entry['batch']}/{batches[entry['method']]}"
+            shown = ", ".join(f"{k}={_fmt(v)}" for k, v in entry["numbers"].items())
+            status = "ok" if entry["status"] == "ok" else "CHANGED since its manifest (rerun this stage)"
+            lines.append(f"  {name:<34} {status:<6} {entry['wall_time_s'] or 0:>8.2f} s  {shown}")
     return lines

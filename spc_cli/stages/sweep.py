@@ -15,26 +15,12 @@ import traceback
 from pathlib import Path
 
 import pandas as pd
-import yaml
 
 from ..artifacts import atomic_write_bytes
-from ..config import parse_config
-from ..errors import ConfigError, SpcError
+from ..config import parse_config, parse_override, read_raw_config, set_field
+from ..errors import SpcError
 
 __all__ = ["parse_overrides", "sweep_tasks", "run_task", "run_sweep"]
-
-
-def _top_level_split(text: str) -> list[str]:
-    """Split at the commas outside brackets: ``"[10,1],[1,1]"`` -> ``["[10,1]", "[1,1]"]``."""
-    parts, depth, current = [], 0, ""
-    for char in text:
-        depth += {"[": 1, "{": 1, "]": -1, "}": -1}.get(char, 0)
-        if char == "," and depth == 0:
-            parts.append(current)
-            current = ""
-        else:
-            current += char
-    return [*parts, current]
 
 
 def parse_overrides(items: list[str]) -> dict[str, list]:
@@ -42,32 +28,7 @@ def parse_overrides(items: list[str]) -> dict[str, list]:
 
     Commas inside brackets belong to a value (a list or mapping); a value that is not YAML is a ConfigError.
     """
-    out: dict[str, list] = {}
-    for item in items:
-        key, sep, values = item.partition("=")
-        if not sep or not key or not values:
-            raise ConfigError(f"--set: got {item!r}; expected field.path=value1,value2")
-        parsed = []
-        for value in _top_level_split(values):
-            try:
-                parsed.append(yaml.safe_load(value))
-            except yaml.YAMLError:
-                raise ConfigError(
-                    f"--set: got {item!r}; {value!r} is not a YAML value (a list is written [10,1], a grid of "
-                    "lists [10,1],[1,1])"
-                ) from None
-        out[key.strip()] = parsed
-    return out
-
-
-def _apply(raw: dict, path: str, value, source: str) -> None:
-    node = raw
-    keys = path.split(".")
-    for key in keys[:-1]:
-        if not isinstance(node.get(key, {}), dict):
-            raise ConfigError(f"{source}: --set {path}: {key} is not a section")
-        node = node.setdefault(key, {})
-    node[keys[-1]] = value
+    return dict(parse_override(item) for item in items)
 
 
 def sweep_tasks(raw: dict, source: str, seeds: list[int], overrides: dict[str, list]) -> list[dict]:
@@ -78,14 +39,14 @@ def sweep_tasks(raw: dict, source: str, seeds: list[int], overrides: dict[str, l
     for combo in combos:
         variant = copy.deepcopy(raw)
         for key, value in zip(keys, combo, strict=True):
-            _apply(variant, key, value, source)
+            set_field(variant, key, value, source)
         label = ",".join(f"{k}={v}" for k, v in zip(keys, combo, strict=True)) or "base"
         parse_config(copy.deepcopy(variant), f"{source} [{label}]")  # every variant is valid before any runs
         tasks += [{"label": label, "seed": seed, "raw": variant} for seed in seeds]
     return tasks
 
 
-def run_task(task: dict, source: str, data_root: str) -> dict:
+def run_task(task: dict, source: str, data_root: str, force: bool = False) -> dict:
     """One stage chain for one seed (runs in a Dask worker). Never raises: returns a status."""
     from . import run_chain
     from .common import RunContext
@@ -94,7 +55,7 @@ def run_task(task: dict, source: str, data_root: str) -> dict:
     try:
         cfg = parse_config(copy.deepcopy(task["raw"]), f"{source} [{label}]")
         workdir = Path(data_root) / cfg.experiment / "sweep" / label / f"seed-{seed}"
-        ctx = RunContext.create(cfg, Path(source), seed, workdir, quiet=True)
+        ctx = RunContext.create(cfg, Path(source), seed, workdir, force=force, quiet=True)
         run_chain(ctx)  # exactly the CLI's chain (refine and evaluate pin BLAS themselves)
         row = {"label": label, "seed": seed, "status": "ok", "error": "", "workdir": str(workdir)}
         for method in cfg.evaluate.methods:
@@ -122,15 +83,16 @@ def run_sweep(
     scheduler: str | None = None,
     workers: int = 2,
     log=print,
+    force: bool = False,
 ) -> pd.DataFrame:
-    """Run the grid on Dask; write ``<data_root>/<experiment>/sweep/summary.csv``; return it."""
+    """Run the grid on Dask; write ``<data_root>/<experiment>/sweep/summary.csv``; return it.
+
+    ``force``: recompute every task's stages even where they are up to date.
+    """
     from dask.distributed import Client, LocalCluster, as_completed
 
     source = str(config_path)
-    try:
-        raw = yaml.safe_load(Path(config_path).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{config_path}: cannot read the config ({exc})") from None
+    raw = read_raw_config(config_path)
     tasks = sweep_tasks(raw, source, seeds, overrides)
     cfg = parse_config(copy.deepcopy(raw), source)
     cluster = None
@@ -141,7 +103,7 @@ def run_sweep(
         client = Client(scheduler)
     try:
         log(f"sweep: {len(tasks)} tasks on {scheduler or f'a local cluster of {workers} processes'}")
-        futures = [client.submit(run_task, task, source, str(data_root), pure=False) for task in tasks]
+        futures = [client.submit(run_task, task, source, str(data_root), force, pure=False) for task in tasks]
         rows = []
         for done, future in enumerate(as_completed(futures), start=1):
             row = future.result()

@@ -95,10 +95,10 @@ class AffineParametricModel:
     def regressors(
         self, X: np.ndarray, U: np.ndarray, target: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Linear regression form of eq. (init): ``x+ - f_const = Φ θ``.
+        """Linear regression form of eq. (4): ``x+ - f_const = Φ θ``.
 
         With a reference (``propagation``) the regression runs in the model's linear coordinates
-        ``e + r``, ``δu + ū``, which is eq. (init) with the term d_t(θ) on the right-hand side.
+        ``e + r``, ``δu + ū``, which is eq. (4) with the term d_t(θ) on the right-hand side.
 
         Parameters
         ----------

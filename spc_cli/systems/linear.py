@@ -1,4 +1,4 @@
-"""Linear benchmarks with a known truth: x+ = A x + B u + w (paper eq. dynamics)."""
+"""Linear benchmarks with a known truth: x+ = A x + B u + w (paper eq. (1), the dynamics)."""
 
 from __future__ import annotations
 
@@ -123,7 +123,7 @@ class LinearPlant:
         )
 
     def cost_and_input_gradient(self, x0: np.ndarray, U: np.ndarray, W: np.ndarray, cost):
-        """Eq. (cost_explicit) of the open-loop run of U and its gradient in U, by the plant's adjoint.
+        """Eq. (2) of the open-loop run of U and its gradient in U, by the plant's adjoint.
 
         With μ the costate of the states (``μ_T = 2P x_T``, ``μ_t = 2Q x_t + Aᵀ μ_{t+1}``) and the lag
         ``a_t = α a_{t−1} + (1−α) u_t``: ``g_t = Bᵀ μ_{t+1} + α g_{t+1}`` is ∂J/∂a_t, and

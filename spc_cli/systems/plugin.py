@@ -15,8 +15,9 @@ A plugin class is constructed as ``ClassName(**params)`` and provides:
 ``theta_true`` (optional)              (p,) when the truth lies in the model class, else None
 =====================================  ==============================================================
 
-The target is imported from the working directory or the installed environment. The model
-must be affine in θ (then the least squares of eq. (init) is linear and the
+The target is imported from the config file's folder (a module beside the config), the working
+directory, or the installed environment. The model
+must be affine in θ (then the least squares of eq. (4) is linear and the
 derivatives are constant); :func:`affine_model` checks it.
 """
 
@@ -26,6 +27,7 @@ import importlib
 import os
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -51,9 +53,11 @@ def load_plugin(target: str, params: dict, source: str = "<config>"):
     module_name, _, class_name = target.partition(":")
     if not module_name or not class_name:
         raise ConfigError(f"{source}: system.target: got {target!r}; expected 'package.module:ClassName'")
-    cwd = os.getcwd()
-    if cwd not in sys.path:  # like `python -m`: a package in the working directory is importable
-        sys.path.insert(0, cwd)
+    # a module beside the config, then (like `python -m`) a package in the working directory, is importable
+    beside = Path(source).resolve().parent if Path(source).is_file() else None
+    for folder in (os.getcwd(), *([str(beside)] if beside is not None else [])):
+        if folder not in sys.path:
+            sys.path.insert(0, folder)
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
