@@ -16,9 +16,10 @@ __all__ = [
     "METRIC_LABELS",
     "aggregate",
     "format_mean_std",
+    "format_number",
+    "format_change",
     "metrics_table",
     "figure_surrogate_and_bound",
-    "figure_deployment_path",
     "figure_bias_decomposition",
     "figure_deployment_vs_flights",
     "figure_paths",
@@ -126,11 +127,34 @@ def gap_closed(baseline: pd.Series, method: pd.Series, reference: pd.Series) -> 
     return ((baseline - method) / gap).where(gap > 0)
 
 
-def format_mean_std(mean: float, std: float) -> str:
+def format_number(value: float) -> str:
+    """A reported number: 4 significant digits (``1.318e+07``, never ``13175055.4``), ``n/a`` when undefined."""
+    if value is None or not np.isfinite(value):
+        return "n/a"
+    return f"{value:.4g}"
+
+
+def format_change(ratio: float) -> str:
+    """The change new/old − 1 in the report's one sign convention: ``+12.3%`` (higher), ``−4.5%`` (lower).
+
+    A change beyond ±1000% is a multiple instead (``×1.3e+05``), since a percentage of that size says less.
+    """
+    if ratio is None or not np.isfinite(ratio):
+        return "n/a"
+    change = ratio - 1.0
+    if abs(change) > 10:
+        return f"×{ratio:.3g}"
+    text = f"{change:+.1%}"
+    return text.replace("-", "−")
+
+
+def format_mean_std(mean: float, std: float, n_seeds: int = 2) -> str:
+    """``mean ± std`` over seeds; the mean alone for one seed or where every seed gave the same value."""
     if not np.isfinite(mean):
         return "n/a"
-    digits = 4
-    return f"{mean:.{digits}g} ± {std:.2g}"
+    if n_seeds <= 1 or not np.isfinite(std) or std == 0:
+        return format_number(mean)
+    return f"{mean:.4g} ± {std:.2g}"
 
 
 def metrics_table(results: pd.DataFrame, methods: list[str], metrics: list[str]) -> str:
@@ -151,7 +175,8 @@ def format_gap(share: float) -> str:
     """A gap closed: a percentage, or a multiple of the gap where the method made it many times wider."""
     if not np.isfinite(share):
         return "n/a"
-    return f"{share:.0%}" if abs(share) <= 10 else f"{share:.3g}×"
+    text = f"{share:.0%}" if abs(share) <= 10 else f"{share:.3g}×"
+    return text.replace("-", "−")
 
 
 def _cell(r: pd.DataFrame, metric: str) -> str:
@@ -162,23 +187,53 @@ def _cell(r: pd.DataFrame, metric: str) -> str:
         if not int(r["n_seeds"].iloc[0]):
             return "no gap"
         return f"{format_gap(float(r['median'].iloc[0]))} (mean {format_gap(float(r['mean'].iloc[0]))})"
-    return format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]))
+    return format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
 
 
-def _per_method_axes(methods: list[str], height: float = 3.2):
-    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), height), squeeze=False)
-    return fig, axes[0]
+#: panels per row of a per-method figure: a grid that fits the page width, not one long row
+GRID_COLUMNS = 4
+
+
+def _per_method_axes(methods: list[str], height: float = 3.2, rows_per_method: int = 1):
+    """A grid of panels, ``GRID_COLUMNS`` methods per row; each method gets ``rows_per_method`` stacked panels.
+
+    Returns the figure and, per method, its list of axes (top to bottom); unused panels are hidden.
+    """
+    columns = min(GRID_COLUMNS, max(len(methods), 1))
+    blocks = -(-len(methods) // columns)
+    fig, axes = plt.subplots(
+        blocks * rows_per_method, columns, figsize=(4.2 * columns, height * blocks * rows_per_method), squeeze=False
+    )
+    per_method = []
+    for index in range(blocks * columns):
+        block, column = divmod(index, columns)
+        stack = [axes[block * rows_per_method + r, column] for r in range(rows_per_method)]
+        if index < len(methods):
+            per_method.append(stack)
+        else:
+            for ax in stack:
+                ax.set_visible(False)
+    return fig, per_method
+
+
+def _spans_decades(values: np.ndarray, decades: float = 2.0) -> bool:
+    """True when the positive finite values span more than ``decades`` orders of magnitude (then plot on log)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    return v.size > 1 and np.log10(v.max() / v.min()) > decades
 
 
 def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
-    """Top: surrogate L̃(θ^(k)) per seed. Bottom: min_{j<k} ‖G_η‖² against Theorem 5's bound."""
+    """Per method: top, surrogate L̃(θ^(k)) per seed; bottom, min_{j<k} ‖G_η‖² against Theorem 5's bound."""
     methods = list(traces)
-    fig, axes = plt.subplots(2, len(methods), figsize=(4.2 * len(methods), 6.0), squeeze=False)
-    for c, method in enumerate(methods):
-        top, bottom = axes[0, c], axes[1, c]
+    fig, panels = _per_method_axes(methods, height=3.0, rows_per_method=2)
+    for method, (top, bottom) in zip(methods, panels, strict=True):
+        losses = []
         for s, tr in enumerate(traces[method]):
             ls = _SEED_STYLES[s % len(_SEED_STYLES)]
-            top.plot(tr["iter"], tr["loss"], color=method_color(method), ls=ls, lw=1.2, label=f"seed {s}")
+            label = "one line per seed" if s == 0 else None
+            top.plot(tr["iter"], tr["loss"], color=method_color(method), ls=ls, lw=1.2, label=label)
+            losses.append(tr["loss"].to_numpy(dtype=float))
             bottom.semilogy(
                 tr["iter"],
                 tr["min_gm_sq"],
@@ -197,6 +252,11 @@ def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Fig
             upd = tr[tr["theta_emp_updated"]]
             if len(upd):
                 top.plot(upd["iter"], upd["loss"], "k|", ms=8, label="θ_emp update" if s == 0 else None)
+        values = np.concatenate(losses) if losses else np.array([])
+        if np.nanmin(values, initial=np.inf) <= 0 and np.nanmax(np.abs(values), initial=0) > 1e2:
+            top.set_yscale("symlog", linthresh=1.0)  # a surrogate that falls far below zero
+        elif _spans_decades(values):
+            top.set_yscale("log")
         top.set_title(method_label(method))
         top.set_xlabel("iteration k")
         top.set_ylabel("surrogate L̃(θ^(k))")
@@ -262,34 +322,11 @@ def figure_paths(
     return fig
 
 
-def figure_deployment_path(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
-    """V(θ^(k)) / V(θ^(0)) over k for every refine method and seed."""
-    fig, ax = plt.subplots(figsize=(6.0, 3.8))
-    for method, trs in traces.items():
-        for s, tr in enumerate(trs):
-            V = tr["deployment_cost"].to_numpy()
-            ax.plot(
-                tr["iter"],
-                V / V[0],
-                color=method_color(method),
-                lw=1.2,
-                alpha=0.85,
-                label=method_label(method) if s == 0 else None,
-            )
-    ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
-    ax.set_xlabel("iteration k")
-    ax.set_ylabel("V(θ^(k)) / V(θ_TPC)")
-    ax.set_title("Deployment cost along the refine path (line style = seed)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
 def figure_bias_decomposition(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
     """Proposition 6 along the path: V(θ^(k)) − V(θ^(0)) = ΔL̃ + ΔB (first seed)."""
     methods = list(traces)
-    fig, axes = _per_method_axes(methods)
-    for ax, method in zip(axes, methods, strict=True):
+    fig, panels = _per_method_axes(methods)
+    for (ax,), method in zip(panels, methods, strict=True):
         tr = traces[method][0]
         k = tr["iter"]
         dV = tr["deployment_cost"] - tr["deployment_cost"].iloc[0]
@@ -385,44 +422,67 @@ def paper_table_one() -> str:
     return "\n".join(rows)
 
 
+def _position_error(roll: pd.DataFrame) -> np.ndarray:
+    """‖p − p_ref‖ along one flight (T+1,)."""
+    return np.sqrt((roll.x0 - roll.r0) ** 2 + (roll.x1 - roll.r1) ** 2 + (roll.x2 - roll.r2) ** 2).to_numpy()
+
+
 def figure_trajectories(rollouts: dict[str, pd.DataFrame]) -> plt.Figure:
-    """Closed-loop positions of every method against the reference: 3-D and top view (one flight)."""
-    fig = plt.figure(figsize=(11.5, 4.8))
-    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
-    ax2 = fig.add_subplot(1, 2, 2)
+    """One test flight of every controller: the top view against the reference, framed on the reference (a
+    controller that leaves the frame is named in the legend), and the position error along the path (log scale),
+    where the differences between controllers show."""
+    fig, (top, along) = plt.subplots(1, 2, figsize=(12.0, 4.8), gridspec_kw={"width_ratios": [1.0, 1.35]})
     first = next(iter(rollouts.values()))
-    ax3.plot(first.r0, first.r1, first.r2, color="k", ls="--", lw=1.4, label="reference")
-    ax2.plot(first.r0, first.r1, color="k", ls="--", lw=1.4, label="reference")
+    top.plot(first.r0, first.r1, color="k", ls="--", lw=1.4, label="reference")
+    span = np.array([[first.r0.min(), first.r0.max()], [first.r1.min(), first.r1.max()]])
+    margin = 0.15 * max(float(np.ptp(span[0])), float(np.ptp(span[1])), 1e-3)
+    path = np.concatenate(
+        [[0.0], np.cumsum(np.hypot(np.diff(first.r0), np.diff(first.r1)) + np.abs(np.diff(first.r2)))]
+    )
     for method, roll in rollouts.items():
         color = method_color(method)
-        ax3.plot(roll.x0, roll.x1, roll.x2, color=color, lw=1.0, label=method_label(method))
-        ax2.plot(roll.x0, roll.x1, color=color, lw=1.0, label=method_label(method))
-    ax3.set_xlabel("x (m)")
-    ax3.set_ylabel("y (m)")
-    ax3.set_zlabel("z (m)")
-    ax3.set_title("closed loop, 3-D")
-    ax2.set_xlabel("x (m)")
-    ax2.set_ylabel("y (m)")
-    ax2.set_aspect("equal", adjustable="datalim")
-    ax2.set_title("top view")
-    ax2.legend(fontsize=8, loc="best")
+        outside = bool(
+            (roll.x0 < span[0, 0] - margin).any()
+            or (roll.x0 > span[0, 1] + margin).any()
+            or (roll.x1 < span[1, 0] - margin).any()
+            or (roll.x1 > span[1, 1] + margin).any()
+        )
+        label = method_label(method) + (" (leaves the frame)" if outside else "")
+        top.plot(roll.x0, roll.x1, color=color, lw=1.0, label=label)
+        along.semilogy(path, np.maximum(_position_error(roll), 1e-4), color=color, lw=1.1, label=method_label(method))
+    top.set_xlim(span[0, 0] - margin, span[0, 1] + margin)
+    top.set_ylim(span[1, 0] - margin, span[1, 1] + margin)
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.set_aspect("equal", adjustable="box")
+    top.set_title("top view of one test flight (seed 0)", fontsize=10)
+    top.legend(fontsize=7, loc="best")
+    along.set_xlabel("distance along the reference path (m)")
+    along.set_ylabel("position error ‖p − p_ref‖ (m)")
+    along.set_title("the position error along the path, the same flight", fontsize=10)
+    along.grid(True, which="both", alpha=0.2)
     fig.tight_layout()
     return fig
 
 
 def figure_position_error(rollouts: dict[str, list[pd.DataFrame]], dt_s: float) -> plt.Figure:
-    """‖p − p_ref‖ over time: mean over the test flights (line) and their range (band)."""
+    """‖p − p_ref‖ over time: mean over the test flights (line) and their range (band); log scale where the
+    controllers' errors span decades, so that one diverging controller does not flatten the others."""
     fig, ax = plt.subplots(figsize=(8.0, 3.6))
+    means = []
     for method, runs in rollouts.items():
-        err = np.stack([np.sqrt((r.x0 - r.r0) ** 2 + (r.x1 - r.r1) ** 2 + (r.x2 - r.r2) ** 2).to_numpy() for r in runs])
+        err = np.stack([_position_error(r) for r in runs])
         t = np.arange(err.shape[1]) * dt_s
         color = method_color(method)
         ax.plot(t, err.mean(0), color=color, lw=1.2, label=method_label(method))
         ax.fill_between(t, err.min(0), err.max(0), color=color, alpha=0.15, lw=0)
+        means.append(err.mean(0))
+    if means and _spans_decades(np.concatenate(means)):
+        ax.set_yscale("log")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position error ‖p − p_ref‖ (m)")
     ax.set_title("Tracking error over the flight (mean and range over test flights, seed 0)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     return fig
 
@@ -435,7 +495,11 @@ def condition_table(results: pd.DataFrame, methods: list[str], conditions: list[
         for k, cond in enumerate(conditions):
             name = metric if k == 0 else f"{metric}@{cond}"
             r = results[(results.method == method) & (results.metric == name)]
-            cells.append(format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "n/a")
+            cells.append(
+                format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
+                if len(r)
+                else "n/a"
+            )
         rows.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 

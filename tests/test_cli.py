@@ -291,3 +291,34 @@ def test_show_groups_an_experiment_folder_by_run_numbers_batches_and_speaks_json
     assert {s["status"] for s in stages} == {"ok"}
     batches = [s["batch"] for s in stages if s["method"] == "r-spc" and s["batch"] is not None]
     assert batches == [1, 2]
+
+
+def _findings(text: str) -> list[str]:
+    block = text.split("**In short**", 1)[1].split("\n\n", 2)[1]
+    return [line for line in block.splitlines() if line.startswith("- ")]
+
+
+def test_reports_read_at_a_glance(smoke_run, tmp_path):
+    import re
+
+    from spc_cli import report as rp
+
+    text = (smoke_run / "reports" / "smoke" / "results.md").read_text()
+    findings = _findings(text)
+    assert 1 <= len(findings) <= 5 and text.index("**In short**") < text.index("## Methods")
+    assert not re.search(r"\d{6,}\.\d", text)  # no unformatted floats
+    for line in text.splitlines():
+        if line.startswith("| ") and not line.startswith("|---"):
+            header_cells = [c.strip() for c in line.strip("|").split("|")]
+            # plain words, not snake_case (parameter names are set as `code`)
+            assert not any(re.fullmatch(r"[a-z]+(_[a-z0-9]+)+", c) for c in header_cells), line
+    assert "−" in rp.format_change(0.5) and rp.format_change(1.25) == "+25.0%" and rp.format_change(50.0) == "×50"
+    assert rp.format_mean_std(3.0, 0.0, 1) == "3" and "±" in rp.format_mean_std(3.0, 0.1, 3)
+    assert rp.format_number(13175055.4) == "1.318e+07"
+    one = invoke(
+        "report", "--config", SMOKE, "--seed", "0", "--data-root", smoke_run / "data", "--out", tmp_path / "one", "-q"
+    )
+    assert one.exit_code == 0, one.stderr
+    single = (tmp_path / "one" / "results.md").read_text()
+    table = single[single.index("| method |") : single.index("\n\n", single.index("| method |"))]
+    assert "±" not in table  # one seed: a value, not "± 0"

@@ -25,6 +25,7 @@ from ..config import (
     base_method,
     controller_name,
     split_method,
+    uses_lipschitz_rule,
 )
 from ..errors import ArtifactError
 from .common import RunContext, load_theta
@@ -287,7 +288,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
                 else ""
             )
             + (
-                f"; η·max path secant = {dm.eta_times_path_lipschitz.max():.2f} "
+                f"; η·max path secant = {rp.format_number(dm.eta_times_path_lipschitz.max())} "
                 f"({'η ≤ 1/L on the path' if dm.eta_times_path_lipschitz.max() <= 1 else 'η exceeded 1/L on the path'})"
                 if np.isfinite(dm.eta_times_path_lipschitz.max())
                 else ""
@@ -492,11 +493,15 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
         "## Methods",
         "",
         "- **TPC**: θ_TPC, least squares on the training trajectories, eq. (4).",
-        f"- **F-SPC**: Algorithm 1 from {start}, projected gradient on Θ, θ_emp of eq. (7) held fixed.",
-        f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} accepted iterations θ_emp is recomputed by eq. "
-        "(7) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of U*(θ^(k)) "
-        "through θ^(k) with the fixed residuals W_i); the residuals stay those of θ_TPC.",
     ]
+    if "f-spc" in cfg.refine.methods:
+        lines.append(f"- **F-SPC**: Algorithm 1 from {start}, projected gradient on Θ, θ_emp of eq. (7) held fixed.")
+    if "u-spc" in cfg.refine.methods:
+        lines.append(
+            f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} accepted iterations θ_emp is "
+            "recomputed by eq. (7) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of "
+            "U*(θ^(k)) through θ^(k) with the fixed residuals W_i); the residuals stay those of θ_TPC."
+        )
     if "plan-only" in cfg.refine.methods:
         lines.append("- **plan-only**: the ablation minimizing mean_i F_i(U_i*(θ), θ), the self-evaluation alone.")
     if "cw-reg" in cfg.refine.methods:
@@ -519,10 +524,15 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
             "keeps the learned weights at evaluation."
         )
     if any(base_method(m) == "nominal" for m in cfg.evaluate.methods):
+        prior = (
+            "the hover linearization of the drag-free plant with the configured mass, gravity and attitude lag "
+            "(the exact zero-order hold exp(−dt/τ) of the lag)"
+            if cfg.system.kind == "quadrotor"
+            else "the plugin's `nominal_theta`"
+        )
         lines.append(
-            "- **nominal** (a reference, not a method): the physics prior θ_nominal, the hover linearization of the "
-            "drag-free plant with the configured mass, gravity and attitude lag (the exact zero-order hold "
-            "exp(−dt/τ) of the lag). It uses knowledge of the physics that the identified methods are not given."
+            f"- **nominal** (a reference, not a method): the physics prior θ_nominal, {prior}. It uses knowledge of "
+            "the physics that the identified methods are not given."
         )
     if "oracle" in cfg.evaluate.methods:
         lines.append("- **oracle**† (a reference): θ_true, with the same scenarios W̄.")
@@ -584,8 +594,8 @@ def run(
     header = [
         f"# {cfg.experiment}: results",
         "",
-        cfg.description,
-        "",
+        *([cfg.description, ""] if cfg.description else []),
+        *_summary(cfg, per_seed, diag),
         f"Seeds {', '.join(map(str, seeds))} (mean ± sample std over seeds). Regenerate with "
         f"`spc run --config {config_path} --seeds {','.join(map(str, seeds))}"
         + "".join(f" --set '{item}'" for item in overrides)
@@ -609,13 +619,128 @@ def run(
     return {"results": results}
 
 
+#: the diagnostics' columns in plain words (their diagnostics.csv names are the keys)
+DIAGNOSTIC_LABELS = {
+    "iterations": "iterations",
+    "evaluations": "objective evaluations",
+    "displacement_box_final": "final ‖Δz‖∞ (box half-widths)",
+    "lipschitz_estimate": "L̂_∇ (sampled over Θ)",
+    "max_path_lipschitz": "largest gradient secant on the path",
+    "step_size": "step size η",
+    "surrogate_initial": "objective at the start",
+    "surrogate_final": "objective at the end",
+    "spread_share_initial": "share of c(A) in F at θ_TPC",
+    "boundary_fraction_final": "share of θ at a bound of Θ",
+    "theta_displacement": "‖θ_K − θ_0‖",
+    "theta_emp_distance": "‖θ_emp − θ_TPC‖",
+    "deployment_cost_initial": "V at the start",
+    "deployment_cost_final": "V at the end",
+    "bias_lipschitz_empirical": "L_B measured on the path",
+}
+
+
 def _diagnostics_table(diag: pd.DataFrame, cols: list[str]) -> list[str]:
-    cols = [c for c in cols if c in diag.columns]
+    """Mean over seeds per method, columns named in plain words (a column no method has is left out)."""
+    cols = [c for c in cols if c in diag.columns and diag[c].notna().any()]
     mean = diag.groupby("method", sort=False)[cols].mean()
-    lines = ["| method | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    lines = [
+        "| method | " + " | ".join(DIAGNOSTIC_LABELS.get(c, c.replace("_", " ")) for c in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
     for method, row in mean.iterrows():
-        lines.append(f"| {rp.method_label(method)} | " + " | ".join(f"{v:.4g}" for v in row) + " |")
+        lines.append(f"| {rp.method_label(method)} | " + " | ".join(rp.format_number(v) for v in row) + " |")
     return lines
+
+
+def _summary(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
+    """At most 5 lines of findings, each computed from the per-seed numbers the tables below aggregate."""
+    linear = cfg.system.kind != "quadrotor"
+    metric, name = ("deployment_cost", "V") if linear else ("rmse", "RMSE")
+    table = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
+    gaps = per_seed[per_seed.metric == "gap_closed"].groupby("method")["value"].median()
+    n = len(table)
+
+    def ratio_to_tpc(method: str) -> float:
+        baseline = controller_name("tpc", cfg.disturbance_mode(method))
+        return float((table[method] / table[baseline]).median()) if baseline in table else np.inf
+
+    def times(ratio: float) -> str:
+        return f"{ratio:.3f}×" if 0.5 < ratio < 2 else f"{ratio:.3g}×"
+
+    def versus_tpc(method: str, with_gap: bool = True) -> str:
+        baseline = controller_name("tpc", cfg.disturbance_mode(method))
+        if baseline not in table or method not in table:
+            return ""
+        ratio = ratio_to_tpc(method)
+        lower = int((table[method] < table[baseline]).sum())
+        gap = gaps.get(method, np.nan) if with_gap else np.nan
+        closed = ""
+        if np.isfinite(gap) and abs(gap) < 0.005:
+            closed = ", the gap to the reference unchanged"
+        elif np.isfinite(gap):
+            closed = (
+                f", closing {rp.format_gap(gap)} of the gap to the reference"
+                if gap >= 0
+                else f", widening the gap to the reference instead (by {rp.format_gap(-gap)} of it)"
+            )
+        return f"{name} {times(ratio)} {rp.method_label(baseline)}'s (median), lower on {lower}/{n} seeds{closed}"
+
+    controllers = [
+        m
+        for m in cfg.evaluate.methods
+        if base_method(m) not in ("nominal", "oracle", "ceiling") and not uses_lipschitz_rule(m) and m in table
+    ]
+    refined = [m for m in controllers if base_method(m) != "tpc"]
+    lines = [f"**In short** ({n} seed{'s' if n != 1 else ''}; medians over seeds, from the tables below):", ""]
+    if controllers:
+        lowest = min(controllers, key=lambda m: table[m].median())
+        ratio = float((table[lowest] / table["tpc"]).median()) if "tpc" in table else np.nan
+        lines.append(
+            f"- Lowest {name} of the identified controllers: **{rp.method_label(lowest)}**, median "
+            f"{rp.format_number(table[lowest].median())}, {times(ratio)} TPC's."
+        )
+    if refined:
+        best = min(refined, key=ratio_to_tpc)
+        lines.append(
+            f"- The best refinement of θ, against TPC with the same disturbance treatment: "
+            f"**{rp.method_label(best)}**, {versus_tpc(best)}."
+        )
+    paper = next((m for m in ("f-spc+preview", "f-spc") if m in table), None)
+    if paper is not None:
+        at_rounding = diag.drop_duplicates("seed")["theta_emp_at_rounding_level"]
+        lines.append(
+            f"- The paper's surrogate, **{rp.method_label(paper)}**, optimized to its stopping rule: "
+            f"{versus_tpc(paper)}; θ_emp equals θ_TPC to rounding on {_count(at_rounding)} seeds."
+        )
+        lipschitz = controller_name(split_method(paper)[0] + LIPSCHITZ_SUFFIX, cfg.disturbance_mode(paper))
+        if lipschitz in table:
+            moved = diag.loc[diag.method == split_method(lipschitz)[0], "theta_relative_change"].median()
+            disagree = (ratio_to_tpc(paper) - 1) * (ratio_to_tpc(lipschitz) - 1) < 0
+            lines.append(
+                f"- Under the paper's step rule η = 1/L̂_∇ the same surrogate gives {versus_tpc(lipschitz)}, with "
+                f"θ moved by a median {moved:.2g} (relative)"
+                + (
+                    ": the two readings of one objective disagree, so the difference is the step rule's, not the "
+                    "method's."
+                    if disagree
+                    else "."
+                )
+            )
+    reference = "ceiling" if linear else "nominal+preview"
+    if reference in table:
+        lines.append(f"- The reference **{rp.method_label(reference)}**: {versus_tpc(reference, with_gap=False)}.")
+    return [*lines[:2], *lines[2:7], ""]  # the heading, a blank line and at most 5 findings
+
+
+def _bounds_text(cfg) -> str:
+    """The closed loop's input bounds in words."""
+    bounds = cfg.input_bounds()
+    if bounds is None:
+        return "no input bounds"
+    lo, hi = bounds
+    if np.allclose(lo, -hi) and np.allclose(hi, hi[0]):
+        return f"|u| ≤ {hi[0]:g}"
+    return "u within [" + ", ".join(f"{a:g}" for a in lo) + "] to [" + ", ".join(f"{b:g}" for b in hi) + "]"
 
 
 def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
@@ -655,7 +780,7 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
         f"{cfg.evaluate.n_deploy} fresh (x0, W) deployment scenarios; exact, no approximation.",
         "- **V / V(TPC)**, **V / V(oracle)**: the same, per seed relative to TPC and to θ_true.",
         f"- **closed-loop cost**: eq. (2) along a receding-horizon Clarabel MPC (horizon "
-        f"{cfg.evaluate.closed_loop.horizon}, |u| ≤ {cfg.evaluate.closed_loop.u_max}) on the true plant, "
+        f"{cfg.evaluate.closed_loop.horizon}, {_bounds_text(cfg)}) on the true plant, "
         f"mean over {cfg.evaluate.closed_loop.n_runs} deployment scenarios.",
         "- **closed-loop RMS ‖x‖**: root mean square of the state norm along those runs (the reference is 0).",
         "- **control effort**: Σ_t ‖u_t‖² along those runs, mean over runs.",
@@ -711,7 +836,8 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         ours = _mean_of(results, method, "rmse") / _mean_of(results, "tpc", "rmse") - 1
         ours_cost = _mean_of(results, method, "cl_cost") / _mean_of(results, "tpc", "cl_cost") - 1
         line = (
-            f"**{rp.method_label(method)}** vs TPC: RMSE {ours:+.1%}, closed-loop cost {ours_cost:+.1%} "
+            f"**{rp.method_label(method)}** vs TPC: RMSE {rp.format_change(ours + 1)}, closed-loop cost "
+            f"{rp.format_change(ours_cost + 1)} "
             f"(lower RMSE on {int((rmse[method] < rmse['tpc']).sum())}/{len(seeds)} seeds)"
         )
         column = rp.paper_column(method)
@@ -719,7 +845,10 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
             p_rmse = paper["rmse"][column][0] / paper["rmse"]["tpc"][0] - 1
             p_cost = paper["cl_cost"][column][0] / paper["cl_cost"]["tpc"][0] - 1
             agree = "agrees in sign" if np.sign(p_rmse) == np.sign(ours) else "disagrees in sign"
-            line += f"; the paper reports RMSE {p_rmse:+.1%} and cost {p_cost:+.1%}: ours {agree}, "
+            line += (
+                f"; the paper reports RMSE {rp.format_change(p_rmse + 1)} and cost {rp.format_change(p_cost + 1)}: "
+                f"ours {agree}, "
+            )
             line += f"{'smaller' if abs(ours) < abs(p_rmse) else 'larger'} in size."
         else:
             line += "."
@@ -783,7 +912,7 @@ def _attribution(cfg, results, per_seed) -> list[str]:
     def compare(label, a, b):
         if {a, b} <= methods:
             out.append(
-                f"**{label}** ({rp.method_label(a)} against {rp.method_label(b)}): RMSE {rel(a, b):+.1%} "
+                f"**{label}** ({rp.method_label(a)} against {rp.method_label(b)}): RMSE {rp.format_change(rel(a, b) + 1)} "
                 f"({seeds_lower(a, b)})."
             )
 
@@ -798,7 +927,7 @@ def _attribution(cfg, results, per_seed) -> list[str]:
             gain = rm("tpc") - rm(with_preview)
             if gain > 0:  # a share of a decrease; where refining made it worse the two lines above say so
                 out.append(
-                    f"Of {rp.method_label(with_preview)}'s RMSE change against TPC ({-gain / rm('tpc'):+.1%}), the "
+                    f"Of {rp.method_label(with_preview)}'s RMSE change against TPC ({rp.format_change(1 - gain / rm('tpc'))}), the "
                     f"preview accounts for {(rm('tpc') - rm('tpc+preview')) / gain:.0%}."
                 )
     for treatment in ("", "+preview", "+dob"):
@@ -814,16 +943,17 @@ def _attribution(cfg, results, per_seed) -> list[str]:
         random_gain = -rel(spc, "tpc", random)
         line = (
             f"**With randomized gust phases** the time-aligned preview no longer matches the wind: "
-            f"{rp.method_label(spc)}'s RMSE reduction against TPC goes from {nominal_gain:+.1%} (nominal) to "
-            f"{random_gain:+.1%}"
+            f"{rp.method_label(spc)}'s RMSE change against TPC goes from {rp.format_change(1 - nominal_gain)} (nominal) "
+            f"to {rp.format_change(1 - random_gain)}"
         )
         if nominal_gain > 0:
             line += f", so {max(random_gain, 0) / nominal_gain:.0%} of it survives"
         for dob in ("tpc+dob", "nominal+dob"):
             if dob in methods:
                 line += (
-                    f". {rp.method_label(dob)} (no memorized wind) changes RMSE against TPC by {rel(dob, 'tpc'):+.1%} "
-                    f"nominally and {rel(dob, 'tpc', random):+.1%} with random phases"
+                    f". {rp.method_label(dob)} (no memorized wind) changes RMSE against TPC by "
+                    f"{rp.format_change(rel(dob, 'tpc') + 1)} nominally and "
+                    f"{rp.format_change(rel(dob, 'tpc', random) + 1)} with random phases"
                 )
         out.append(line + ".")
     for cond in [c.name for c in cfg.evaluate.conditions][1:]:
@@ -961,11 +1091,11 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
         else:
             verdict = "is mixed against"
         lines.append(
-            f"- **{rp.method_label(m)} {verdict} iter-LS**: {name} {diff:+.1%} on average (lower on {wins}/{len(piv)} "
-            f"seeds), with {_mean_of(results, m, 'n_plant_flights'):.3g} plant flights on average against iter-LS's "
-            f"{budget}; against TPC: "
-            f"{_mean_of(results, m, metric) / _mean_of(results, 'tpc', metric) - 1:+.1%} and iter-LS "
-            f"{_mean_of(results, 'iter-ls', metric) / _mean_of(results, 'tpc', metric) - 1:+.1%}."
+            f"- **{rp.method_label(m)} {verdict} iter-LS**: {name} {rp.format_change(diff + 1)} on average (lower "
+            f"on {wins}/{len(piv)} seeds), with {_mean_of(results, m, 'n_plant_flights'):.3g} plant flights on "
+            f"average against iter-LS's {budget}; against TPC: "
+            f"{rp.format_change(_mean_of(results, m, metric) / _mean_of(results, 'tpc', metric))} and iter-LS "
+            f"{rp.format_change(_mean_of(results, 'iter-ls', metric) / _mean_of(results, 'tpc', metric))}."
         )
     moved = per_seed[(per_seed.metric == metric) & per_seed.method.isin(["tpc", "r-spc"])]
     if "r-spc" in methods and len(moved):
@@ -1014,7 +1144,11 @@ def _sweep_section(cfg, results, metrics) -> list[str]:
         cells = []
         for metric in metrics:
             r = results[(results.method == name) & (results.metric == metric)]
-            cells.append(rp.format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0])) if len(r) else "n/a")
+            cells.append(
+                rp.format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
+                if len(r)
+                else "n/a"
+            )
         lines.append(f"| {lam:g} | " + " | ".join(cells) + " |")
     return [*lines, ""]
 
@@ -1042,7 +1176,7 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
     theta_lines = ["| parameter | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for k, (name, *_) in enumerate(_PARAMETERS):
         values = " | ".join(f"{t[k]:.5g}" for t in thetas.values())
-        theta_lines.append(f"| {name} | {nominal[k]:.5g} | {values} |")
+        theta_lines.append(f"| `{name}` | {nominal[k]:.5g} | {values} |")
     diag_cols = [
         "lipschitz_estimate",
         "max_path_lipschitz",
