@@ -52,7 +52,7 @@ reproduce: $(STAMP) ## run every experiment in pipelines/ and write reports/
 	echo $$(( $$(date +%s) - start )) > $(DATA)/reproduce_wall_s.txt
 
 bench: $(STAMP) ## time the hot paths side by side; writes reports/bench/ (run after reproduce for stage times)
-	$(SPC) bench --out reports/bench
+	$(BIN)/python -m tests.benchmarks --out reports/bench
 
 clean: ## remove data/ and the venv (reports/ is committed output and stays)
 	rm -rf $(DATA) $(VENV) .pytest_cache .ruff_cache

@@ -16,6 +16,8 @@ import typer
 from .config import load_config
 from .errors import SpcError
 
+__all__ = ["app", "main", "run_directories", "parse_seeds", "Interrupted", "report", "run", "sweep", "show"]
+
 app = typer.Typer(
     name="spc",
     help=(
@@ -385,30 +387,6 @@ def show(
     else:
         for line in describe_lines(records):
             print(line)
-
-
-@app.command()
-def bench(
-    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("reports/bench"),
-    config: Annotated[Path, typer.Option(help="Quadrotor config for the MPC benchmark.")] = Path(
-        "configs/quadrotor.yaml"
-    ),
-    data_root: Annotated[Path, typer.Option(help="Run directories whose manifests give the stage times.")] = Path(
-        "data"
-    ),
-    quick: Annotated[bool, typer.Option(help="Fewer sizes and repeats (a smoke run of the benchmark).")] = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-):
-    """Time the hot paths side by side. Reads: a quadrotor config, data/ manifests. Writes: bench.csv, bench.md."""
-    from .bench import run_benchmarks
-
-    def log(message: str) -> None:
-        if not quiet:
-            print(message, file=sys.stderr, flush=True)
-
-    path = _guard(debug, run_benchmarks, out, config, data_root, quick, log)
-    log(f"bench: wrote {path} and {path.with_name('bench.csv')}")
 
 
 class Interrupted(BaseException):

@@ -30,6 +30,33 @@ __all__ = [
     "REFINE_METHODS",
     "EVALUATE_METHODS",
     "STEP_RULE_METHODS",
+    "split_method",
+    "controller_name",
+    "base_method",
+    "uses_lipschitz_rule",
+    "DisturbanceConfig",
+    "LinearSystemConfig",
+    "WindConfig",
+    "ReferenceConfig",
+    "QuadrotorSystemConfig",
+    "PythonSystemConfig",
+    "plugin_instance",
+    "PolicyConfig",
+    "DataConfig",
+    "CostConfig",
+    "BoxConfig",
+    "CWRegConfig",
+    "DiffCtrlConfig",
+    "OnPolicyConfig",
+    "OptimizerConfig",
+    "RefineConfig",
+    "ClosedLoopConfig",
+    "ConditionConfig",
+    "EvaluateConfig",
+    "ReportConfig",
+    "plugin_source_hash",
+    "resolve_box",
+    "parse_config",
 ]
 
 #: methods produced by `spc refine` (``ceiling``: the reference argmin_Θ V, on systems with a known truth)
@@ -177,17 +204,11 @@ class PythonSystemConfig(_Strict):
     params: dict[str, Any] = {}
 
 
-_PLUGINS: dict[str, Any] = {}
-
-
 def plugin_instance(system: PythonSystemConfig, source: str = "<config>"):
-    """The plugin object of a python system (constructed once per target and params)."""
-    from .systems.plugin import load_plugin
+    """The plugin object of a python system (:func:`spc_cli.systems.plugin.plugin_instance`)."""
+    from .systems.plugin import plugin_instance as instance
 
-    key = json.dumps([system.target, system.params], sort_keys=True, default=str)
-    if key not in _PLUGINS:
-        _PLUGINS[key] = load_plugin(system.target, system.params, source)
-    return _PLUGINS[key]
+    return instance(system.target, system.params, source)
 
 
 class PolicyConfig(_Strict):

@@ -37,8 +37,8 @@ from .lq import (
     rollout,
     solve_affine_lq,
 )
+from .model import AffineParametricModel
 from .surrogates import SurrogateEvaluation
-from .systems.base import AffineParametricModel
 
 __all__ = ["DiffCtrlWindows", "controller_cost", "box_qp_solution", "diffctrl_loss"]
 

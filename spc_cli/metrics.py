@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from .lq import QuadraticCost, lq_cost, riccati_factor, solve_affine_lq
+from .model import AffineParametricModel, Plant
 from .surrogates import SurrogateEvaluation, gradient_through_optimal_inputs, scenario_optimal_control
-from .systems.base import AffineParametricModel, Plant
 
 __all__ = ["deployment_cost", "deployment_objective", "closed_loop_metrics"]
 

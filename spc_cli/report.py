@@ -23,6 +23,14 @@ __all__ = [
     "figure_bias_decomposition",
     "figure_deployment_vs_flights",
     "figure_paths",
+    "gap_closed",
+    "format_gap",
+    "paper_column",
+    "table_one",
+    "paper_table_one",
+    "figure_trajectories",
+    "figure_position_error",
+    "condition_table",
 ]
 
 #: the paper's names for the models (a controller's label adds its disturbance treatment: method_label)

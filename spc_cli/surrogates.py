@@ -41,7 +41,7 @@ from .lq import (
     rollout,
     solve_affine_lq,
 )
-from .systems.base import AffineParametricModel
+from .model import AffineParametricModel
 
 __all__ = [
     "ScenarioSet",

@@ -9,8 +9,8 @@ import scipy.linalg
 
 from .errors import DataError
 from .lq import QuadraticCost
+from .model import AffineParametricModel
 from .surrogates import ScenarioSet, planning_disturbance, scenario_optimal_control
-from .systems.base import AffineParametricModel
 
 __all__ = [
     "LeastSquaresFit",

@@ -2,14 +2,14 @@
 
 import numpy as np
 
-from spc_cli.bench import (
+from spc_cli.surrogates import spc_surrogate
+
+from .benchmarks import (
     _quadrotor_problem,
     bench_mpc_step,
     dense_reference_gradient,
     numpy_loop_gradient,
 )
-from spc_cli.surrogates import spc_surrogate
-
 from .conftest import ROOT
 
 
@@ -36,7 +36,7 @@ def test_numpy_loop_baseline_equals_the_compiled_kernels():
 
 
 def test_exact_active_set_never_costs_more_than_clarabel_on_binding_qps():
-    from spc_cli.bench import bench_bounded_qp
+    from .benchmarks import bench_bounded_qp
 
     rows = bench_bounded_qp(ROOT / "configs" / "smoke-quadrotor.yaml", count=15, repeats=1)
     assert {r["variant"] for r in rows} == {"clarabel update", "exact active set"}

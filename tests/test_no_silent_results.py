@@ -37,11 +37,11 @@ def fresh_plugin_modules(monkeypatch):
     """Each test imports its own myplug package, as a new `spc` process would."""
     import sys
 
-    from spc_cli import config as config_module
+    from spc_cli.systems import plugin as plugin_module
 
     for name in [m for m in sys.modules if m == "myplug" or m.startswith("myplug.")]:
         monkeypatch.delitem(sys.modules, name)
-    monkeypatch.setattr(config_module, "_PLUGINS", {})
+    monkeypatch.setattr(plugin_module, "_PLUGINS", {})
     yield
     for name in [m for m in sys.modules if m == "myplug" or m.startswith("myplug.")]:
         del sys.modules[name]
@@ -80,9 +80,9 @@ def test_editing_a_plugin_makes_its_artifacts_stale(tmp_path, monkeypatch):
     # edit step(): a stiffer spring. The same process would keep the old module, so drop it the way a new
     # `spc` process starts without it
     monkeypatch.delitem(__import__("sys").modules, "myplug.msd")
-    from spc_cli import config as config_module
+    from spc_cli.systems import plugin as plugin_module
 
-    monkeypatch.setattr(config_module, "_PLUGINS", {})
+    monkeypatch.setattr(plugin_module, "_PLUGINS", {})
     body = GOOD_STEP.replace("self.k * pos", "3.0 * self.k * pos")
     (project / "myplug" / "msd.py").write_text(
         (project / "myplug" / "msd.py").read_text().replace(GOOD_STEP.splitlines()[1], body.splitlines()[1])

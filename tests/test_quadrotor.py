@@ -10,7 +10,6 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from spc_cli.bench import numpy_rk4_step
 from spc_cli.cli import app
 from spc_cli.config import load_config, parse_config
 from spc_cli.errors import ConfigError
@@ -28,6 +27,7 @@ from spc_cli.systems.quadrotor import (
 from spc_cli.systems.references import ReferenceSpec, build_reference, feedforward_from_acceleration
 
 from .conftest import ROOT, central_difference
+from .reference_implementations import numpy_rk4_step
 
 SMOKE_QUAD = ROOT / "configs" / "smoke-quadrotor.yaml"
 ZERO = np.zeros(3)

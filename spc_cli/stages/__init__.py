@@ -1,5 +1,7 @@
 """Stages: read artifacts, call the numerical core, write artifacts."""
 
+__all__ = ["run_chain"]
+
 
 def run_chain(ctx) -> None:
     """collect → identify → build-scenarios → refine → evaluate for one run context (each skips if up to date)."""

@@ -11,6 +11,8 @@ from ..surrogates import ScenarioSet
 from ..sysid import empirical_evaluation_parameter, residuals
 from .common import RunContext, load_theta, load_trajectories
 
+__all__ = ["run"]
+
 
 def run(ctx: RunContext) -> dict:
     out = ctx.scenarios_path

@@ -10,6 +10,8 @@ from ..artifacts import write_parquet
 from ..errors import DataError
 from .common import RunContext, trajectories_frame
 
+__all__ = ["run"]
+
 
 def run(ctx: RunContext) -> dict:
     out = ctx.trajectories_path

@@ -28,7 +28,18 @@ from ..lq import QuadraticCost
 from ..surrogates import ScenarioSet
 from ..systems import Task, build_task
 
-__all__ = ["RunContext", "Trajectories", "rng_stream"]
+__all__ = [
+    "RunContext",
+    "Trajectories",
+    "rng_stream",
+    "check_method_names",
+    "trajectories_frame",
+    "load_trajectories",
+    "load_model",
+    "load_theta",
+    "load_scenarios",
+    "deployment_scenarios",
+]
 
 
 @dataclass

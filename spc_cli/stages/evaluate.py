@@ -29,6 +29,8 @@ from .common import (
     load_trajectories,
 )
 
+__all__ = ["method_model", "run"]
+
 
 def method_model(ctx: RunContext, method: str):
     """(θ, controller cost or None, the artifacts they came from) of an evaluated method."""

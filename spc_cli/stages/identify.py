@@ -10,6 +10,8 @@ from ..artifacts import write_npz
 from ..sysid import least_squares, prediction_mse
 from .common import RunContext, load_trajectories
 
+__all__ = ["run"]
+
 
 def run(ctx: RunContext) -> dict:
     out, src = ctx.model_path, ctx.trajectories_path

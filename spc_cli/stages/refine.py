@@ -41,6 +41,8 @@ from .common import (
     trajectories_frame,
 )
 
+__all__ = ["refine_start", "OnPolicyData", "MethodSetup", "optimizer_settings", "RefineInputs", "run"]
+
 
 def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
     """Θ: the config box (around θ_TPC or θ_nominal) intersected with the model's admissible range.

@@ -30,6 +30,8 @@ from ..config import (
 from ..errors import ArtifactError
 from .common import RunContext, load_theta
 
+__all__ = ["gap_reference", "run"]
+
 METRICS = [
     "deployment_cost",
     "V_rel_tpc",

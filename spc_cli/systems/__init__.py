@@ -85,10 +85,9 @@ def build_task(config) -> Task:
 
 def _plugin_task(config) -> LinearBenchmark:
     """A user's system (``system.kind: python``) as a regulation task."""
-    from ..config import plugin_instance
-    from .plugin import PluginPlant, affine_model
+    from .plugin import PluginPlant, affine_model, plugin_instance
 
-    system = plugin_instance(config.system)
+    system = plugin_instance(config.system.target, config.system.params)
     model = affine_model(system)
     nominal = np.asarray(system.nominal_theta, dtype=float)
     truth = getattr(system, "theta_true", None)

@@ -34,7 +34,20 @@ import numpy as np
 from ..errors import ConfigError, DataError
 from .base import AffineParametricModel, Policy
 
-__all__ = ["load_plugin", "affine_model", "PluginPlant"]
+__all__ = ["load_plugin", "plugin_instance", "affine_model", "PluginPlant"]
+
+_PLUGINS: dict[str, object] = {}
+
+
+def plugin_instance(target: str, params: dict, source: str = "<config>"):
+    """The plugin object of ``target`` constructed with ``params``, once per (target, params) in a process."""
+    import json
+
+    key = json.dumps([target, params], sort_keys=True, default=str)
+    if key not in _PLUGINS:
+        _PLUGINS[key] = load_plugin(target, params, source)
+    return _PLUGINS[key]
+
 
 REQUIRED = (
     "state_dim",

@@ -1,7 +1,9 @@
-"""`spc bench`: side-by-side timings of the hot paths, as ratios measured in one run.
+"""`make bench`: side-by-side timings of the hot paths, as ratios measured in one run.
 
-Every figure is the median of repeated runs. The machine (cores, BLAS and its threads) is
-printed at the top of the report. Nothing here asserts a time; the tests check correctness.
+Run as ``python -m tests.benchmarks [--out reports/bench] [--quick]`` from the repository root (``make bench``
+does). Every figure is the median of repeated runs. The machine (cores, BLAS and its threads) is printed at
+the top of the report. Nothing here asserts a time; the tests check correctness. Not part of the runtime
+package: the CLI never imports it.
 """
 
 from __future__ import annotations
@@ -15,20 +17,20 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import scipy.linalg
 from threadpoolctl import threadpool_info, threadpool_limits
 
-from .lq import QuadraticCost, costate, dense_lq_matrices, input_gradient_sensitivity, rollout
-from .surrogates import (
+from spc_cli.lq import QuadraticCost
+from spc_cli.surrogates import (
     ScenarioSet,
-    _self_cost_and_gradient,
     scenario_objective,
     scenario_objective_bruteforce,
     spc_surrogate,
 )
-from .systems.quadrotor import nominal_theta, quadrotor_error_model
+from spc_cli.systems.quadrotor import nominal_theta, quadrotor_error_model
 
-__all__ = ["run_benchmarks"]
+__all__ = ["run_benchmarks", "main"]
+
+from .reference_implementations import dense_reference_gradient, numpy_loop_gradient, numpy_rk4_step
 
 
 def _median_time(fn: Callable[[], object], repeats: int) -> float:
@@ -55,138 +57,10 @@ def _quadrotor_problem(horizon: int, count: int, seed: int = 0):
     return model, theta, theta_emp, scenarios, cost
 
 
-def dense_reference_gradient(model, theta, theta_emp, scenarios, cost) -> np.ndarray:
-    """(p,) gradient of eq. (10) with the dense reference for the H_UU solves."""
-    """∇L̃ with U* and H_UU⁻¹λ from the dense (mT × mT) system: the reference the adjoint path avoids."""
-    A, B = model.matrices(theta)
-    Ae, Be = model.matrices(theta_emp)
-    T, N = scenarios.horizon, scenarios.count
-    H, Gx, Phi, Ew, Qbar = dense_lq_matrices(A, B, cost, T)
-    chol = scipy.linalg.cho_factor(H)
-    free = scenarios.x0 @ Phi.T + scenarios.w_bar.ravel() @ Ew.T  # (N, (T+1) n)
-    U = -scipy.linalg.cho_solve(chol, 2.0 * Gx.T @ Qbar @ free.T).T.reshape(N, T, -1)
-    X = rollout(A, B, scenarios.x0, U, scenarios.w_bar)
-    X_emp = rollout(Ae, Be, scenarios.x0, U, scenarios.w_bar)
-    lam = 2.0 * U @ cost.R + costate(Ae, X_emp, cost)[:, 1:] @ Be
-    V = scipy.linalg.cho_solve(chol, lam.reshape(N, -1).T).T.reshape(U.shape)
-    Xi = rollout(A, B, np.zeros_like(scenarios.x0), V, None)
-    dA, dB, _ = input_gradient_sensitivity(A, X, U, Xi, V, cost)
-    # the self-evaluation part needs no solve with H_UU (envelope identity): the same in both paths
-    _, dA_self, dB_self, _ = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
-    return model.chain_gradient(2.0 * dA_self + dA / N, 2.0 * dB_self + dB / N)
-
-
-# -- the NumPy loops the compiled kernels replaced (kept here as the benchmark's baseline) ---------
-
-
-def _numpy_riccati(A, B, cost, T):
-    n, m = B.shape
-    S, K, G_inv = np.empty((T + 1, n, n)), np.empty((T, m, n)), np.empty((T, m, m))
-    S[T] = cost.P
-    for t in range(T - 1, -1, -1):
-        SB = S[t + 1] @ B
-        L_inv = np.linalg.inv(np.linalg.cholesky(cost.R + B.T @ SB))
-        G_inv[t] = L_inv.T @ L_inv
-        K[t] = G_inv[t] @ (SB.T @ A)
-        St = cost.Q + A.T @ S[t + 1] @ (A - B @ K[t])
-        S[t] = 0.5 * (St + St.T)
-    return S, K, G_inv
-
-
-def _numpy_affine_solve(A, B, S, K, G_inv, x0, w=None, r=None):
-    T, m, n = K.shape
-    N = x0.shape[0]
-    width = N if r is not None else 1
-    s_next, k = np.zeros((width, n)), np.empty((T, width, m))
-    for t in range(T - 1, -1, -1):
-        Sw_s = (w[t][None, :] @ S[t + 1] if w is not None else 0.0) + s_next
-        rhs = Sw_s @ B + (r[:, t, :] if r is not None else 0.0)
-        k[t] = rhs @ G_inv[t]
-        s_next = (Sw_s - k[t] @ (S[t + 1] @ B).T) @ A
-    X, U = np.empty((N, T + 1, n)), np.empty((N, T, m))
-    X[:, 0] = x0
-    for t in range(T):
-        U[:, t] = -X[:, t] @ K[t].T - k[t]
-        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + (w[t] if w is not None else 0.0)
-    return U, X
-
-
-def _numpy_rollout(A, B, x0, U, W):
-    X = np.empty((x0.shape[0], U.shape[1] + 1, x0.shape[1]))
-    X[:, 0] = x0
-    for t in range(U.shape[1]):
-        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + (W[..., t, :] if W is not None else 0.0)
-    return X
-
-
-def _numpy_costate(A, X, cost):
-    mu = np.empty_like(X)
-    mu[:, -1] = 2.0 * X[:, -1] @ cost.P
-    for t in range(X.shape[1] - 2, -1, -1):
-        mu[:, t] = 2.0 * X[:, t] @ cost.Q + mu[:, t + 1] @ A
-    return mu
-
-
-def _numpy_lq_cost(X, U, cost):
-    return (
-        np.sum((X[:, :-1] @ cost.Q) * X[:, :-1], axis=(1, 2))
-        + np.sum((U @ cost.R) * U, axis=(1, 2))
-        + np.sum((X[:, -1] @ cost.P) * X[:, -1], axis=1)
-    )
-
-
-def numpy_loop_gradient(model, theta, theta_emp, scenarios, cost) -> tuple[float, np.ndarray]:
-    """Value and (p,) gradient of eq. (10) by the same Riccati/adjoint algorithm as
-    :func:`~spc_cli.surrogates.spc_surrogate`, with per-step NumPy calls instead of the compiled
-    kernels: the implementation before the speed work, the baseline of the kernel ratio."""
-    A, B = model.matrices(theta)
-    Ae, Be = model.matrices(theta_emp)
-    N, w_bar, dev = scenarios.count, scenarios.w_bar, scenarios.deviations
-    zeros = np.zeros_like(scenarios.x0)
-    S, K, G_inv = _numpy_riccati(A, B, cost, scenarios.horizon)
-    U, X = _numpy_affine_solve(A, B, S, K, G_inv, scenarios.x0, w=w_bar)
-    # self term (envelope): costates of the plan and of the residual spread c(A)
-    mu = _numpy_costate(A, X, cost)
-    D = _numpy_rollout(A, np.zeros((A.shape[0], 0)), zeros, np.zeros(U.shape[:2] + (0,)), dev)
-    mu_D = _numpy_costate(A, D, cost)
-    spread = QuadraticCost(cost.Q, np.zeros((0, 0)), cost.P)
-    self_cost = _numpy_lq_cost(X, U, cost).mean() + _numpy_lq_cost(D, np.zeros(U.shape[:2] + (0,)), spread).mean()
-    dA_self = (
-        np.tensordot(mu[:, 1:], X[:, :-1], ([0, 1], [0, 1])) + np.tensordot(mu_D[:, 1:], D[:, :-1], ([0, 1], [0, 1]))
-    ) / N
-    dB_self = np.tensordot(mu[:, 1:], U, ([0, 1], [0, 1])) / N
-    # evaluation term: eq. (16) as an adjoint
-    X_emp = _numpy_rollout(Ae, Be, scenarios.x0, U, w_bar)
-    D_emp = _numpy_rollout(Ae, np.zeros((A.shape[0], 0)), zeros, np.zeros(U.shape[:2] + (0,)), dev)
-    emp_cost = (
-        _numpy_lq_cost(X_emp, U, cost).mean() + _numpy_lq_cost(D_emp, np.zeros(U.shape[:2] + (0,)), spread).mean()
-    )
-    lam = 2.0 * U @ cost.R + _numpy_costate(Ae, X_emp, cost)[:, 1:] @ Be
-    V, Xi = _numpy_affine_solve(A, B, S, K, G_inv, zeros, r=-0.5 * lam)
-    beta = _numpy_costate(A, Xi, cost)
-    dA = np.einsum("nti,ntj->ij", mu[:, 1:], Xi[:, :-1]) + np.einsum("nti,ntj->ij", beta[:, 1:], X[:, :-1])
-    dB = np.einsum("nti,ntj->ij", mu[:, 1:], V) + np.einsum("nti,ntj->ij", beta[:, 1:], U)
-    return 2.0 * self_cost - emp_cost, model.chain_gradient(2.0 * dA_self + dA / N, 2.0 * dB_self + dB / N)
-
-
-def numpy_rk4_step(plant, x, u, t_s):
-    """The quadrotor sample with NumPy RK4 over ``plant.derivative``: the plant before the compiled kernel."""
-    h = plant.params.dt_s / plant.params.substeps
-    t = t_s
-    for _ in range(plant.params.substeps):
-        k1 = plant.derivative(x, u, t)
-        k2 = plant.derivative(x + 0.5 * h * k1, u, t + 0.5 * h)
-        k3 = plant.derivative(x + 0.5 * h * k2, u, t + 0.5 * h)
-        k4 = plant.derivative(x + h * k3, u, t + h)
-        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        t += h
-    return x
-
-
 def bench_kernels(config_path: Path, horizon: int, count: int, repeats: int) -> list[dict]:
     """Compiled kernels against the NumPy loops they replaced: one refine gradient, one plant flight batch."""
-    from .config import load_config
-    from .systems import build_task
+    from spc_cli.config import load_config
+    from spc_cli.systems import build_task
 
     args = _quadrotor_problem(horizon, count)
     compiled = _median_time(lambda: spc_surrogate(*args), repeats)
@@ -255,9 +129,9 @@ def bench_scenario_objective(counts, horizon: int, repeats: int) -> list[dict]:
 def bench_mpc_step(config_path: Path, repeats: int) -> list[dict]:
     """A 1200-step quadrotor closed loop three ways: a new Clarabel solver per step, one solver with
     ``update``, and the exact fast path (Clarabel only when a bound binds)."""
-    from .config import load_config
-    from .mpc import UNCONSTRAINED, LinearMPC
-    from .systems import build_task
+    from spc_cli.config import load_config
+    from spc_cli.mpc import UNCONSTRAINED, LinearMPC
+    from spc_cli.systems import build_task
 
     task = build_task(load_config(config_path))
     theta = task.theta_nominal
@@ -319,9 +193,9 @@ def bench_bounded_qp(config_path: Path, count: int, repeats: int) -> list[dict]:
     """QPs whose bounds bind (quadrotor, horizon 50, errors of 1–2 m): Clarabel against the opt-in
     exact active-set step (``evaluate.closed_loop.exact_active_set``), cold-started from the bounds
     the unconstrained plan violates (a closed loop warm-starts it from the previous step)."""
-    from .config import load_config
-    from .mpc import ACTIVE_SET, LinearMPC
-    from .systems import build_task
+    from spc_cli.config import load_config
+    from spc_cli.mpc import ACTIVE_SET, LinearMPC
+    from spc_cli.systems import build_task
 
     task = build_task(load_config(config_path))
     A, B = task.model.matrices(task.theta_nominal)
@@ -422,14 +296,10 @@ def machine() -> dict:
     }
 
 
-def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = False, log=print) -> Path:
-    """Run every benchmark and write ``bench.csv`` and ``bench.md`` into ``out``."""
-    from .artifacts import atomic_write_bytes
-
-    repeats = 2 if quick else 5
+def measure(config_path: Path, quick: bool, repeats: int, log=print) -> pd.DataFrame:
+    """Every benchmark's rows (one BLAS thread, as in the stages)."""
     horizons = [50, 100, 200] if quick else [50, 100, 200, 400, 800, 1200]
     counts = [10, 20, 40] if quick else [10, 20, 40, 80, 160]
-    info = machine()
     rows = []
     # pinned as in the refine stage: many small solves, one BLAS thread (oversubscription on 2 cores)
     with threadpool_limits(limits=1):
@@ -443,9 +313,27 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
         rows += bench_bounded_qp(config_path, 20 if quick else 100, max(1, repeats // 2))
         log("bench: compiled kernels vs the NumPy loops they replaced")
         rows += bench_kernels(config_path, horizons[-1], 40, repeats)
-    frame = pd.DataFrame(rows)
-    stages = stage_times(data_root)
+    return pd.DataFrame(rows)
+
+
+def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = False, log=print) -> Path:
+    """Run every benchmark and write ``bench.csv`` and ``bench.md`` into ``out``."""
+    from spc_cli.artifacts import atomic_write_bytes
+
+    repeats = 2 if quick else 5
+    frame = measure(config_path, quick, repeats, log)
     atomic_write_bytes(out / "bench.csv", frame.to_csv(index=False, float_format="%.6g").encode())
+    md = [
+        *_timing_sections(frame, machine(), repeats),
+        *_rule_section(refine_rule_costs(data_root)),
+        *_stage_section(stage_times(data_root), data_root),
+    ]
+    atomic_write_bytes(out / "bench.md", ("\n".join(md) + "\n").encode())
+    return out / "bench.md"
+
+
+def _timing_sections(frame: pd.DataFrame, info: dict, repeats: int) -> list[str]:
+    """The markdown of the side-by-side timings."""
     grad = frame[frame.benchmark == "refine_gradient"]
     scen = frame[frame.benchmark == "scenario_objective"]
     mpc = frame[frame.benchmark == "mpc_step"]
@@ -519,17 +407,20 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
         "",
         "The LQ recursions (Riccati, affine solves, rollouts, costates, costs) and the quadrotor RK4 run as "
         "compiled loops (`spc_cli/kernels.py`, numba); the baseline is the same algorithm with one NumPy call per "
-        "matrix product per time step, as before the speed work (`spc_cli/bench.py`). Tests hold the two to rounding.",
+        "matrix product per time step, as before the speed work (`tests/reference_implementations.py`). Tests hold the two to rounding.",
         "",
         "| path | compiled (s) | NumPy loops (s) | ratio |",
         "|---|---|---|---|",
         *[f"| {r.variant} | {r.fast_s:.4g} | {r.reference_s:.4g} | {r.ratio:.1f}× |" for r in kern.itertuples()],
         "",
-        "## `make reproduce`: wall time per stage (sum over seeds and methods, from the manifests)",
-        "",
     ]
-    rules = refine_rule_costs(data_root)
-    if len(rules):  # before the stage times section (the last two lines so far)
+    return md
+
+
+def _rule_section(rules: pd.DataFrame) -> list[str]:
+    """Refine's converged rule beside the paper's step rule, from the manifests (empty without runs)."""
+    md_rules: list[str] = []
+    if len(rules):
         md_rules = [
             "## Refine: the converged rule beside the paper's step rule (from the manifests of `make reproduce`)",
             "",
@@ -552,7 +443,13 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
 
             rule = conv.rule.iloc[0] if len(conv) else ""
             md_rules.append(f"| {experiment} | {method} | {rule} | " + " | ".join(cells(conv) + cells(lip)) + " |")
-        md[-2:-2] = [*md_rules, ""]
+        md_rules.append("")
+    return md_rules
+
+
+def _stage_section(stages: list[dict], data_root: Path) -> list[str]:
+    """Wall time per stage of the last `make reproduce`, from the manifests."""
+    md = ["## `make reproduce`: wall time per stage (sum over seeds and methods, from the manifests)", ""]
     if stages:
         md += ["| experiment | stage | wall time (s) |", "|---|---|---|"]
         md += [f"| {s['experiment']} | {s['stage']} | {s['wall_time_s']:.1f} |" for s in stages]
@@ -565,5 +462,27 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
             )
     else:
         md.append("No run directories found: run `make reproduce` first.")
-    atomic_write_bytes(out / "bench.md", ("\n".join(md) + "\n").encode())
-    return out / "bench.md"
+    return md
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m tests.benchmarks``: time the hot paths; write bench.csv and bench.md."""
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(prog="python -m tests.benchmarks", description=main.__doc__)
+    parser.add_argument("--out", type=Path, default=Path("reports/bench"), help="output folder")
+    parser.add_argument("--config", type=Path, default=Path("configs/quadrotor.yaml"), help="quadrotor config")
+    parser.add_argument("--data-root", type=Path, default=Path("data"), help="run directories for stage times")
+    parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
+    args = parser.parse_args(argv)
+
+    def log(message: str) -> None:
+        print(message, file=sys.stderr, flush=True)
+
+    path = run_benchmarks(args.out, args.config, args.data_root, args.quick, log)
+    log(f"bench: wrote {path} and {path.with_name('bench.csv')}")
+
+
+if __name__ == "__main__":
+    main()
