@@ -10,14 +10,16 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 import scipy.linalg
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import ConfigDict, Field, ValidationError
 
 from .errors import ConfigError
+from .schema import Strict, Weight, check_weight, config_error, weight_matrix
+from .systems import SYSTEM_KINDS, SystemKind
 
 __all__ = [
     "ExperimentConfig",
@@ -34,13 +36,6 @@ __all__ = [
     "controller_name",
     "base_method",
     "uses_lipschitz_rule",
-    "DisturbanceConfig",
-    "LinearSystemConfig",
-    "WindConfig",
-    "ReferenceConfig",
-    "QuadrotorSystemConfig",
-    "PythonSystemConfig",
-    "plugin_instance",
     "PolicyConfig",
     "DataConfig",
     "CostConfig",
@@ -54,10 +49,13 @@ __all__ = [
     "ConditionConfig",
     "EvaluateConfig",
     "ReportConfig",
-    "plugin_source_hash",
     "resolve_box",
     "parse_config",
 ]
+
+#: the config section of every registered system kind, one of which is ``system``
+SYSTEM_CONFIG_MODELS = tuple(kind.config_model for kind in SYSTEM_KINDS.values())
+SystemConfig = Union[SYSTEM_CONFIG_MODELS]  # type: ignore[valid-type]  # noqa: UP007 (built from the registry)
 
 #: methods produced by `spc refine` (``ceiling``: the reference argmin_Θ V, on systems with a known truth)
 REFINE_METHODS = (
@@ -122,96 +120,7 @@ def uses_lipschitz_rule(name: str) -> bool:
     return split_method(name)[0].endswith(LIPSCHITZ_SUFFIX)
 
 
-Matrix = list[list[float]]
-Weight = float | list[float] | Matrix
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-
-class DisturbanceConfig(_Strict):
-    """AR(1) process noise ``w_t = mean + e_t`` (stationary std ``std``, coefficient ``correlation``)."""
-
-    mean: list[float]
-    std: Annotated[float, Field(ge=0)]
-    correlation: Annotated[float, Field(ge=0, lt=1)]
-
-
-class LinearSystemConfig(_Strict):
-    """A linear plant with a known truth (θ_true = concat(A.ravel(), B.ravel()))."""
-
-    kind: Literal["linear"]
-    A: Matrix
-    B: Matrix
-    actuator_lag: Annotated[float, Field(ge=0, lt=1)] = 0.0
-    x0_std: Annotated[float, Field(gt=0)] = 1.0
-    disturbance: DisturbanceConfig
-
-
-class WindConfig(_Strict):
-    """Wind force ``mean + amplitude ⊙ sin(2π f t + phase)`` in N, each a list of 3 (x, y, z)."""
-
-    mean_n: list[float]
-    amplitude_n: list[float]
-    frequency_hz: list[float]
-    phase_rad: list[float]
-
-
-class ReferenceConfig(_Strict):
-    """Arc, S-descent and figure-8 (lengths in m, angles in rad, durations in s)."""
-
-    arc_radius_m: Annotated[float, Field(gt=0)] = 2.5
-    arc_angle_rad: Annotated[float, Field(gt=0)] = 3.141592653589793
-    descent_depth_m: Annotated[float, Field(ge=0)] = 2.5
-    descent_sway_m: Annotated[float, Field(ge=0)] = 1.0
-    descent_advance_m: float = 2.0
-    eight_x_m: Annotated[float, Field(gt=0)] = 2.5
-    eight_y_m: Annotated[float, Field(gt=0)] = 1.25
-    durations_s: list[Annotated[float, Field(gt=0)]] = [5.0, 6.0, 13.0]
-
-
-class QuadrotorSystemConfig(_Strict):
-    """The wind-disturbed quadrotor of the paper's section V (SI units)."""
-
-    kind: Literal["quadrotor"]
-    mass_kg: Annotated[float, Field(gt=0)] = 1.0
-    gravity_m_s2: Annotated[float, Field(gt=0)] = 9.81
-    drag_linear_n_s_m: Annotated[float, Field(ge=0)] = 0.10
-    drag_quadratic_n_s2_m2: Annotated[float, Field(ge=0)] = 0.03
-    attitude_lag_s: Annotated[float, Field(gt=0)] = 0.15
-    dt_s: Annotated[float, Field(gt=0)] = 0.02
-    rk4_substeps: Annotated[int, Field(ge=1)] = 4
-    measurement_noise_std: Annotated[float, Field(ge=0)] = 0.0
-    tilt_max_rad: Annotated[float, Field(gt=0, lt=1.5)] = 0.5
-    thrust_bounds_weight: list[Annotated[float, Field(ge=0)]] = [0.3, 2.0]
-    initial_position_std_m: Annotated[float, Field(ge=0)] = 0.1
-    initial_velocity_std_m_s: Annotated[float, Field(ge=0)] = 0.05
-    wind: WindConfig
-    reference: ReferenceConfig = ReferenceConfig()
-
-    @property
-    def flight_steps(self) -> int:
-        return int(round(sum(self.reference.durations_s) / self.dt_s))
-
-
-class PythonSystemConfig(_Strict):
-    """A user's system: ``target`` is ``package.module:ClassName``, constructed with ``params``
-    (the protocol is in :mod:`spc_cli.systems.plugin`)."""
-
-    kind: Literal["python"]
-    target: Annotated[str, Field(pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")]
-    params: dict[str, Any] = {}
-
-
-def plugin_instance(system: PythonSystemConfig, source: str = "<config>"):
-    """The plugin object of a python system (:func:`spc_cli.systems.plugin.plugin_instance`)."""
-    from .systems.plugin import plugin_instance as instance
-
-    return instance(system.target, system.params, source)
-
-
-class PolicyConfig(_Strict):
+class PolicyConfig(Strict):
     """Data-collection policy: LQR (on the true plant for linear systems, on the nominal
     model for the quadrotor) plus white excitation (a number, or one per input)."""
 
@@ -219,14 +128,14 @@ class PolicyConfig(_Strict):
     excitation_std: Annotated[float, Field(ge=0)] | list[Annotated[float, Field(ge=0)]] = 0.3
 
 
-class DataConfig(_Strict):
+class DataConfig(Strict):
     n_trajectories: Annotated[int, Field(ge=2)] = 50
     train_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.8
     horizon: Annotated[int, Field(ge=1)]
     policy: PolicyConfig = PolicyConfig()
 
 
-class CostConfig(_Strict):
+class CostConfig(Strict):
     """Weights of eq. (2): a number (× identity), a list (diagonal) or a matrix; P may be ``dare``."""
 
     Q: Weight
@@ -234,7 +143,7 @@ class CostConfig(_Strict):
     P: Weight | Literal["dare"] = "dare"
 
 
-class BoxConfig(_Strict):
+class BoxConfig(Strict):
     """The config box: ``radius`` around a centre c (c ± radius), ``relative`` (c ± relative·|c|), or
     ``lower``/``upper``. The centre is θ_TPC or the physics prior θ_nominal (``center``). Θ is this
     box intersected with each parameter's physically admissible range."""
@@ -246,7 +155,7 @@ class BoxConfig(_Strict):
     center: Literal["tpc", "nominal"] = "tpc"
 
 
-class CWRegConfig(_Strict):
+class CWRegConfig(Strict):
     """CW-Reg: ``L_pred(θ)/L_pred(θ_TPC) + λ F̄(θ)/F̄(θ_TPC)`` (both terms normalized at θ_TPC)."""
 
     lam: Annotated[float, Field(ge=0, alias="lambda")] = 1.0
@@ -256,7 +165,7 @@ class CWRegConfig(_Strict):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
 
 
-class DiffCtrlConfig(_Strict):
+class DiffCtrlConfig(Strict):
     """DiffCtrl: learn θ and log diag(Q), log diag(R) through the MPC layer."""
 
     #: what its controller plans with during training (evaluate it with the same suffix to match):
@@ -268,7 +177,7 @@ class DiffCtrlConfig(_Strict):
     log_weight_radius: Annotated[float, Field(gt=0)] = 2.3
 
 
-class OnPolicyConfig(_Strict):
+class OnPolicyConfig(Strict):
     """On-policy evaluation model: ``updates`` times, fly the LQR of the current θ and refit θ_emp on the pool."""
 
     #: new plant flights per update (same seeds policy as collect)
@@ -280,7 +189,7 @@ class OnPolicyConfig(_Strict):
     updates: Annotated[int, Field(ge=1)] = 10
 
 
-class OptimizerConfig(_Strict):
+class OptimizerConfig(Strict):
     """The refine optimizer (:class:`spc_cli.refine.OptimizerSettings`; every field is documented there)."""
 
     rule: Literal["armijo", "lipschitz", "fixed", "adam"] = "armijo"
@@ -300,7 +209,7 @@ class OptimizerConfig(_Strict):
     lipschitz_probe_mode: Literal["per-coordinate", "isotropic"] = "per-coordinate"
 
 
-class RefineConfig(_Strict):
+class RefineConfig(Strict):
     methods: list[RefineMethod] = ["f-spc", "u-spc", "plan-only"]
     #: where every refine method starts: θ_TPC, or the physics prior θ_nominal (systems with a prior)
     start: Literal["tpc", "nominal"] = "tpc"
@@ -348,7 +257,7 @@ class RefineConfig(_Strict):
         return OptimizerConfig.model_validate(fields)
 
 
-class ClosedLoopConfig(_Strict):
+class ClosedLoopConfig(Strict):
     """Receding-horizon Clarabel MPC on the true plant from the first ``n_runs`` deployment scenarios."""
 
     n_runs: Annotated[int, Field(ge=1)] = 20
@@ -366,7 +275,7 @@ class ClosedLoopConfig(_Strict):
     u_max: Annotated[float, Field(gt=0)] | list[float] | None = None
 
 
-class ConditionConfig(_Strict):
+class ConditionConfig(Strict):
     """An evaluation condition for the wind (quadrotor); the training data are unchanged."""
 
     name: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_.-]*$")]
@@ -374,7 +283,7 @@ class ConditionConfig(_Strict):
     random_phase: bool = False
 
 
-class EvaluateConfig(_Strict):
+class EvaluateConfig(Strict):
     #: evaluated controllers: a model name (tpc, nominal, oracle, a refine method) with an optional
     #: disturbance treatment +preview, +preview-full or +dob (a plain name: no disturbance model)
     methods: list[str] = list(EVALUATE_METHODS)
@@ -386,16 +295,17 @@ class EvaluateConfig(_Strict):
     conditions: list[ConditionConfig] = [ConditionConfig(name="nominal")]
 
 
-class ReportConfig(_Strict):
+class ReportConfig(Strict):
     seeds: list[Annotated[int, Field(ge=0)]] = [0, 1, 2]
 
 
-class ExperimentConfig(_Strict):
+class ExperimentConfig(Strict):
     """A whole experiment. ``source`` is the file it was read from (not part of the hash)."""
 
     experiment: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]*$")]
     description: str = ""
-    system: Annotated[LinearSystemConfig | QuadrotorSystemConfig | PythonSystemConfig, Field(discriminator="kind")]
+    #: one section per registered system kind (:data:`spc_cli.systems.SYSTEM_KINDS`), chosen by its ``kind``
+    system: Annotated[SystemConfig, Field(discriminator="kind")]
     data: DataConfig
     cost: CostConfig
     refine: RefineConfig = RefineConfig()
@@ -404,45 +314,32 @@ class ExperimentConfig(_Strict):
 
     # -- resolved arrays -------------------------------------------------
     @property
+    def system_kind(self) -> SystemKind:
+        """The registered kind of this config's system (what it tracks, whether V and a truth exist, ...)."""
+        return SYSTEM_KINDS[self.system.kind]
+
+    @property
     def dims(self) -> tuple[int, int, int]:
         """(n, m, p): state and input sizes of the model, number of parameters."""
-        if self.system.kind == "linear":
-            n, m = len(self.system.A), len(self.system.B[0])
-            return n, m, n * n + n * m
-        if self.system.kind == "python":
-            plugin = plugin_instance(self.system)
-            return int(plugin.state_dim), int(plugin.input_dim), len(plugin.nominal_theta)
-        return 8, 3, 16
-
-    def true_matrices(self) -> tuple[np.ndarray, np.ndarray]:
-        """System.A and system.B of a linear benchmark."""
-        return np.array(self.system.A, dtype=float), np.array(self.system.B, dtype=float)
+        return self.system_kind.dims(self.system)
 
     def weights(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Q, R, P); P = ``dare`` is the infinite-horizon Riccati solution of the given (A, B)."""
         n, m = B.shape
-        Q = _weight_matrix(self.cost.Q, n)
-        R = _weight_matrix(self.cost.R, m)
+        Q = weight_matrix(self.cost.Q, n)
+        R = weight_matrix(self.cost.R, m)
         if self.cost.P == "dare":
             P = scipy.linalg.solve_discrete_are(A, B, Q, R)
             P = 0.5 * (P + P.T)
         else:
-            P = _weight_matrix(self.cost.P, n)
+            P = weight_matrix(self.cost.P, n)
         return Q, R, P
 
     def input_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Input bounds of the closed loop (lower, upper), each (m,), or None."""
-        if self.system.kind == "quadrotor":
-            s = self.system
-            weight = s.mass_kg * s.gravity_m_s2
-            lo, hi = s.thrust_bounds_weight
-            return np.array([-s.tilt_max_rad, -s.tilt_max_rad, lo * weight]), np.array(
-                [s.tilt_max_rad, s.tilt_max_rad, hi * weight]
-            )
-        if self.system.kind == "python":
-            bounds = getattr(plugin_instance(self.system), "input_bounds", None)
-            if bounds is not None:
-                return np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
+        """Input bounds of the closed loop (lower, upper), each (m,): the system's own, else evaluate.closed_loop.u_max."""
+        own = self.system_kind.input_bounds(self.system)
+        if own is not None:
+            return own
         u_max = self.evaluate.closed_loop.u_max
         if u_max is None:
             return None
@@ -480,28 +377,17 @@ class ExperimentConfig(_Strict):
     @property
     def has_truth(self) -> bool:
         """Whether θ_true lies in the model class (a linear benchmark; a plugin that sets theta_true)."""
-        if self.system.kind == "python":
-            return getattr(plugin_instance(self.system), "theta_true", None) is not None
-        return self.system.kind == "linear"
+        return self.system_kind.has_truth(self.system)
 
     @property
     def has_prior(self) -> bool:
         """Whether the system has a physics prior θ_nominal (the quadrotor; a plugin's nominal_theta)."""
-        return self.system.kind != "linear"
+        return self.system_kind.has_prior(self.system)
 
     @property
     def n_train(self) -> int:
         """Number of training trajectories (the rest are the test split)."""
         return int(round(self.data.n_trajectories * self.data.train_fraction))
-
-
-def _weight_matrix(value: Any, size: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        return float(arr) * np.eye(size)
-    if arr.ndim == 1:
-        return np.diag(arr)
-    return arr
 
 
 def config_hash(config: ExperimentConfig) -> str:
@@ -512,167 +398,20 @@ def config_hash(config: ExperimentConfig) -> str:
     """
     payload = json.dumps(config.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
     h = hashlib.sha256(payload.encode())
-    if config.system.kind == "python":
-        h.update(plugin_source_hash(config.system).encode())
+    h.update(config.system_kind.source_hash(config.system).encode())  # '' unless code outside the package counts
     return h.hexdigest()
-
-
-def plugin_source_hash(system: PythonSystemConfig) -> str:
-    """SHA-256 over the plugin's source files: its module, and every .py file of its top-level package."""
-    import inspect
-    import sys
-
-    plugin = plugin_instance(system)
-    module = sys.modules[type(plugin).__module__]
-    path = Path(inspect.getfile(module)).resolve()
-    top = module.__name__.split(".")[0]
-    root = Path(inspect.getfile(sys.modules[top])).resolve().parent if "." in module.__name__ else None
-    files = sorted(root.rglob("*.py")) if root is not None else [path]
-    h = hashlib.sha256()
-    for file in files:
-        h.update(str(file.relative_to(root) if root is not None else file.name).encode())
-        h.update(file.read_bytes())
-    return h.hexdigest()
-
-
-def _fail(source: str, field: str, value: Any, expected: str) -> ConfigError:
-    shown = json.dumps(value) if not isinstance(value, np.ndarray) else np.array2string(value)
-    if len(shown) > 80:
-        shown = shown[:77] + "..."
-    return ConfigError(f"{source}: {field}: got {shown}; expected {expected}")
-
-
-def _matrix_shape(source: str, field: str, value: Any, rows: int | None = None, cols: int | None = None):
-    if not value or any(not isinstance(r, list) for r in value):
-        raise _fail(source, field, value, "a non-empty list of rows")
-    widths = {len(r) for r in value}
-    if len(widths) != 1:
-        raise _fail(source, field, value, "rows of equal length")
-    shape = (len(value), widths.pop())
-    if (rows is not None and shape[0] != rows) or (cols is not None and shape[1] != cols):
-        want = f"a {rows if rows is not None else 'any'} x {cols if cols is not None else 'any'} matrix"
-        raise _fail(source, field, f"{shape[0]} x {shape[1]} matrix", want)
-    return shape
-
-
-def _check_weight(source: str, field: str, value: Any, size: int, positive_definite: bool) -> None:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 1 and arr.shape != (size,):
-        raise _fail(source, field, value, f"a diagonal of length {size}")
-    if arr.ndim == 2 and arr.shape != (size, size):
-        raise _fail(source, field, f"{arr.shape[0]} x {arr.shape[1]} matrix", f"a {size} x {size} matrix")
-    M = _weight_matrix(value, size)
-    if not np.allclose(M, M.T, atol=1e-12):
-        raise _fail(source, field, value, "a symmetric matrix")
-    eig = np.linalg.eigvalsh(M)
-    if positive_definite and eig.min() <= 0:
-        raise _fail(source, field, value, f"positive definite (smallest eigenvalue {eig.min():.3g})")
-    if not positive_definite and eig.min() < -1e-12:
-        raise _fail(source, field, value, f"positive semidefinite (smallest eigenvalue {eig.min():.3g})")
-
-
-def _check_linear(cfg: ExperimentConfig, source: str) -> None:
-    s = cfg.system
-    n, _ = _matrix_shape(source, "system.A", s.A)
-    _matrix_shape(source, "system.A", s.A, rows=n, cols=n)
-    _matrix_shape(source, "system.B", s.B, rows=n)
-    if len(s.disturbance.mean) != n:
-        raise _fail(source, "system.disturbance.mean", s.disturbance.mean, f"a list of length n = {n}")
-
-
-def _check_quadrotor(cfg: ExperimentConfig, source: str) -> None:
-    from .systems.references import ReferenceSpec, build_reference, tracking_feedforward
-
-    s = cfg.system
-    for name in ("mean_n", "amplitude_n", "frequency_hz", "phase_rad"):
-        value = getattr(s.wind, name)
-        if len(value) != 3:
-            raise _fail(source, f"system.wind.{name}", value, "a list of 3 numbers (x, y, z)")
-    if len(s.reference.durations_s) != 3:
-        raise _fail(
-            source, "system.reference.durations_s", s.reference.durations_s, "3 durations (arc, descent, figure-8)"
-        )
-    if len(s.thrust_bounds_weight) != 2 or s.thrust_bounds_weight[0] >= s.thrust_bounds_weight[1]:
-        raise _fail(source, "system.thrust_bounds_weight", s.thrust_bounds_weight, "[lower, upper] with lower < upper")
-    if cfg.data.horizon > s.flight_steps:
-        raise _fail(
-            source,
-            "data.horizon",
-            cfg.data.horizon,
-            f"at most the flight's {s.flight_steps} steps (sum of system.reference.durations_s / system.dt_s)",
-        )
-    if cfg.evaluate.closed_loop.horizon >= cfg.data.horizon:
-        raise _fail(
-            source,
-            "evaluate.closed_loop.horizon",
-            cfg.evaluate.closed_loop.horizon,
-            f"an MPC horizon shorter than the flight (data.horizon = {cfg.data.horizon})",
-        )
-    ref = build_reference(
-        ReferenceSpec(**{**s.reference.model_dump(), "durations_s": tuple(s.reference.durations_s)}),
-        s.dt_s,
-        cfg.data.horizon + 1,
-    )
-    ff = tracking_feedforward(ref.acceleration, s.mass_kg, s.gravity_m_s2, float(np.exp(-s.dt_s / s.attitude_lag_s)))
-    thrust = ff.command[:, 2]
-    tilt = float(np.abs(ff.command[:, :2]).max())  # the lag-inverting commands lead the attitude a little
-    if tilt > s.tilt_max_rad:
-        raise _fail(
-            source,
-            "system.reference",
-            f"needs a tilt of {tilt:.3f} rad",
-            f"a geometry and timing within system.tilt_max_rad = {s.tilt_max_rad} (lengthen the durations)",
-        )
-    lo, hi = cfg.input_bounds()
-    if thrust.min() < lo[2] or thrust.max() > hi[2]:
-        raise _fail(
-            source,
-            "system.thrust_bounds_weight",
-            s.thrust_bounds_weight,
-            f"bounds containing the reference's thrust [{thrust.min():.2f}, {thrust.max():.2f}] N "
-            "(otherwise the QP is infeasible from the start)",
-        )
-
-
-def _check_python(cfg: ExperimentConfig, source: str) -> None:
-    from .systems.plugin import affine_model
-
-    plugin = plugin_instance(cfg.system, source)
-    model = affine_model(plugin, source)
-    truth = getattr(plugin, "theta_true", None)
-    if truth is not None and np.asarray(truth).shape != (model.n_params,):
-        raise _fail(source, "system.target", cfg.system.target, f"a theta_true of shape ({model.n_params},)")
-    bounds = getattr(plugin, "input_bounds", None)
-    if bounds is not None:
-        lo, hi = (np.asarray(b, dtype=float) for b in bounds)
-        m = int(plugin.input_dim)
-        if lo.shape != (m,) or hi.shape != (m,) or np.any(lo >= hi):
-            raise _fail(
-                source, "system.target", cfg.system.target, f"input_bounds as two ({m},) arrays with lower < upper"
-            )
 
 
 def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
-    if cfg.system.kind == "linear":
-        _check_linear(cfg, source)
-    elif cfg.system.kind == "python":
-        _check_python(cfg, source)
-    else:
-        _check_quadrotor(cfg, source)
+    cfg.system_kind.check(cfg, source)
     n, m, p = cfg.dims
-    _check_weight(source, "cost.Q", cfg.cost.Q, n, positive_definite=False)
-    _check_weight(source, "cost.R", cfg.cost.R, m, positive_definite=True)
+    check_weight(source, "cost.Q", cfg.cost.Q, n, positive_definite=False)
+    check_weight(source, "cost.R", cfg.cost.R, m, positive_definite=True)
     if cfg.cost.P != "dare":
-        _check_weight(source, "cost.P", cfg.cost.P, n, positive_definite=False)
-    elif cfg.system.kind == "linear":
-        A, B = cfg.true_matrices()
-        try:
-            scipy.linalg.solve_discrete_are(A, B, _weight_matrix(cfg.cost.Q, n), _weight_matrix(cfg.cost.R, m))
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise _fail(source, "cost.P", "dare", f"a stabilizable (system.A, system.B) for the DARE ({exc})") from None
+        check_weight(source, "cost.P", cfg.cost.P, n, positive_definite=False)
     closed_loop = cfg.evaluate.closed_loop
     if closed_loop.exact_active_set and not closed_loop.fast_path:
-        raise _fail(
+        raise config_error(
             source,
             "evaluate.closed_loop.exact_active_set",
             True,
@@ -680,23 +419,25 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
         )
     exc_std = cfg.data.policy.excitation_std
     if isinstance(exc_std, list) and len(exc_std) != m:
-        raise _fail(source, "data.policy.excitation_std", exc_std, f"a number or a list of {m}")
+        raise config_error(source, "data.policy.excitation_std", exc_std, f"a number or a list of {m}")
     n_train = cfg.n_train
     if n_train < 1 or cfg.data.n_trajectories - n_train < 1:
-        raise _fail(
+        raise config_error(
             source,
             "data.train_fraction",
             cfg.data.train_fraction,
             f"a fraction leaving at least one train and one test trajectory of {cfg.data.n_trajectories}",
         )
     if cfg.refine.start == "nominal" and not cfg.has_prior:
-        raise _fail(source, "refine.start", "nominal", "tpc: this system has no physics prior θ_nominal to start from")
+        raise config_error(
+            source, "refine.start", "nominal", "tpc: this system has no physics prior θ_nominal to start from"
+        )
     box = cfg.refine.box
     if box.center == "nominal" and not cfg.has_prior:
-        raise _fail(source, "refine.box.center", "nominal", "tpc: this system has no physics prior θ_nominal")
+        raise config_error(source, "refine.box.center", "nominal", "tpc: this system has no physics prior θ_nominal")
     kinds = [box.radius is not None, box.relative is not None, box.lower is not None or box.upper is not None]
     if sum(kinds) != 1:
-        raise _fail(
+        raise config_error(
             source,
             "refine.box",
             box.model_dump(exclude_none=True),
@@ -704,41 +445,35 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
         )
     if kinds[2]:
         if box.lower is None or box.upper is None:
-            raise _fail(source, "refine.box", box.model_dump(), "both lower and upper")
+            raise config_error(source, "refine.box", box.model_dump(), "both lower and upper")
         for name, vec in (("lower", box.lower), ("upper", box.upper)):
             if len(vec) != p:
-                raise _fail(source, f"refine.box.{name}", vec, f"a list of length p = {p}")
+                raise config_error(source, f"refine.box.{name}", vec, f"a list of length p = {p}")
         bad = [k for k in range(p) if box.lower[k] > box.upper[k]]
         if bad:
-            raise _fail(
+            raise config_error(
                 source, "refine.box.lower", box.lower[bad[0]], f"<= refine.box.upper[{bad[0]}] = {box.upper[bad[0]]}"
             )
     if kinds[2] and "center" in box.model_fields_set:
-        raise _fail(source, "refine.box.center", box.center, "no center with explicit lower and upper bounds")
-    prior = _prior(cfg, source)
+        raise config_error(source, "refine.box.center", box.center, "no center with explicit lower and upper bounds")
+    prior = cfg.system_kind.prior(cfg.system, source)
     if prior is not None and (kinds[2] or box.center == "nominal"):
         theta_nominal, model = prior
         # a box with no admissible value for some parameter fails here, before any stage runs
         resolve_box(box, theta_nominal, *model.admissible_range(), source, model.names)
     _check_optimizers(cfg, source)
-    if "ceiling" in cfg.refine.methods and cfg.system.kind != "linear":
-        raise _fail(
+    if "ceiling" in cfg.refine.methods and not cfg.system_kind.has_ceiling:
+        raise config_error(
             source,
             "refine.methods",
             "ceiling",
             "no 'ceiling' here: it minimizes V itself, which needs a known truth and a linear plant's gradient",
         )
-    u_max = cfg.evaluate.closed_loop.u_max
-    if isinstance(u_max, list) and cfg.system.kind == "linear":
-        if len(u_max) != m or any(v <= 0 for v in u_max):
-            raise _fail(
-                source, "evaluate.closed_loop.u_max", u_max, f"a positive number or a list of {m} positive numbers"
-            )
     for k, name in enumerate(cfg.evaluate.methods):
         try:
             base = base_method(name)
         except ValueError:
-            raise _fail(
+            raise config_error(
                 source,
                 f"evaluate.methods.{k}",
                 name,
@@ -746,7 +481,7 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
                 + ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS),
             ) from None
         if base not in BASE_METHODS:
-            raise _fail(
+            raise config_error(
                 source,
                 f"evaluate.methods.{k}",
                 name,
@@ -754,11 +489,11 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
                 + ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS),
             )
         if base == "nominal" and not cfg.has_prior:
-            raise _fail(
+            raise config_error(
                 source, f"evaluate.methods.{k}", name, "no 'nominal': this system has no physics prior θ_nominal"
             )
         if base == "oracle" and not cfg.has_truth:
-            raise _fail(
+            raise config_error(
                 source, f"evaluate.methods.{k}", name, "no 'oracle': this system has no true θ in the model class"
             )
         if (
@@ -766,30 +501,32 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             and base not in STEP_RULE_METHODS
             or (uses_lipschitz_rule(name) and base == "ceiling")
         ):
-            raise _fail(
+            raise config_error(
                 source,
                 f"evaluate.methods.{k}",
                 name,
                 f"@lipschitz only on a refine method with a step rule ({', '.join(m for m in STEP_RULE_METHODS if m != 'ceiling')})",
             )
         if uses_lipschitz_rule(name) and not cfg.refine.lipschitz_ablation:
-            raise _fail(source, f"evaluate.methods.{k}", name, "refine.lipschitz_ablation: true to evaluate @lipschitz")
+            raise config_error(
+                source, f"evaluate.methods.{k}", name, "refine.lipschitz_ablation: true to evaluate @lipschitz"
+            )
         if base in REFINE_METHODS and base not in cfg.refine.methods:
-            raise _fail(
+            raise config_error(
                 source, f"evaluate.methods.{k}", name, f"a method that refine.methods produces ({cfg.refine.methods})"
             )
     conds = cfg.evaluate.conditions
     if not conds or conds[0].wind_scale != 1.0 or conds[0].random_phase:
-        raise _fail(
+        raise config_error(
             source,
             "evaluate.conditions.0",
             conds[0].model_dump() if conds else None,
             "the nominal condition first (wind_scale 1, random_phase false)",
         )
     if len({c.name for c in conds}) != len(conds):
-        raise _fail(source, "evaluate.conditions", [c.name for c in conds], "unique names")
-    if cfg.system.kind != "quadrotor" and len(conds) > 1:
-        raise _fail(
+        raise config_error(source, "evaluate.conditions", [c.name for c in conds], "unique names")
+    if not cfg.system_kind.has_conditions and len(conds) > 1:
+        raise config_error(
             source,
             "evaluate.conditions",
             [c.name for c in conds],
@@ -797,9 +534,9 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
         )
     if "diffctrl" in cfg.refine.methods:
         for field, value, size in (("cost.Q", cfg.cost.Q, n), ("cost.R", cfg.cost.R, m)):
-            M = _weight_matrix(value, size)
+            M = weight_matrix(value, size)
             if not np.allclose(M, np.diag(np.diag(M))) or np.any(np.diag(M) <= 0):
-                raise _fail(
+                raise config_error(
                     source,
                     field,
                     value,
@@ -813,7 +550,7 @@ def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:
     refine = cfg.refine
     for method, override in refine.optimizer_by_method.items():
         if method not in refine.methods:
-            raise _fail(
+            raise config_error(
                 source, f"refine.optimizer_by_method.{method}", method, f"one of refine.methods ({refine.methods})"
             )
         try:
@@ -821,38 +558,23 @@ def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:
         except ValidationError as exc:
             err = exc.errors()[0]
             field = f"refine.optimizer_by_method.{method}." + ".".join(str(p) for p in err["loc"])
-            raise _fail(source, field, err.get("input"), err["msg"]) from None
+            raise config_error(source, field, err.get("input"), err["msg"]) from None
     for method in refine.methods:
         opt = refine.optimizer_for(method)
         where = f"refine.optimizer_by_method.{method}" if method in refine.optimizer_by_method else "refine.optimizer"
         if opt.rule == "fixed" and opt.step_size is None:
-            raise _fail(source, f"{where}.step_size", None, "a positive step size for rule: fixed")
+            raise config_error(source, f"{where}.step_size", None, "a positive step size for rule: fixed")
         if method == "u-spc" and refine.tau > opt.max_iterations:
-            raise _fail(source, "refine.tau", refine.tau, f"<= {where}.max_iterations = {opt.max_iterations}")
+            raise config_error(source, "refine.tau", refine.tau, f"<= {where}.max_iterations = {opt.max_iterations}")
         reading = refine.optimizer.max_iterations
         if method in ONPOLICY_METHODS and refine.lipschitz_ablation and reading < refine.onpolicy.updates:
-            raise _fail(
+            raise config_error(
                 source,
                 "refine.optimizer.max_iterations",
                 reading,
                 f">= refine.onpolicy.updates = {refine.onpolicy.updates} (the @lipschitz reading updates every "
                 "max_iterations / updates steps)",
             )
-
-
-def _prior(cfg: ExperimentConfig, source: str):
-    """(θ_nominal (p,), the model (its admissible range and names)) of a system with a physics prior, else None."""
-    if cfg.system.kind == "quadrotor":
-        from .systems.quadrotor import nominal_theta, quadrotor_error_model
-
-        s = cfg.system
-        return nominal_theta(s.mass_kg, s.attitude_lag_s, s.dt_s, s.gravity_m_s2), quadrotor_error_model()
-    if cfg.system.kind == "python":
-        from .systems.plugin import affine_model
-
-        plugin = plugin_instance(cfg.system, source)
-        return np.asarray(plugin.nominal_theta, dtype=float), affine_model(plugin, source)
-    return None
 
 
 def resolve_box(
@@ -883,7 +605,7 @@ def resolve_box(
         k = int(empty[0])
         label = names[k] if names is not None else f"parameter {k}"
         explicit = box.lower is not None
-        raise _fail(
+        raise config_error(
             source,
             "refine.box",
             f"[{box.lower[k]:g}, {box.upper[k]:g}] for {label}" if explicit else box.model_dump(exclude_none=True),
@@ -925,8 +647,8 @@ def parse_config(raw: Any, source: str = "<config>") -> ExperimentConfig:
         cfg = ExperimentConfig.model_validate(raw)
     except ValidationError as exc:
         raise _format_validation_error(source, exc, raw) from None
-    if cfg.system.kind == "python":
-        plugin_instance(cfg.system, source)  # first, so that a module beside the config file is importable
+    # first, with the config's path: a plugin module beside the config file is importable
+    cfg.system_kind.prior(cfg.system, source)
     if "methods" not in cfg.evaluate.model_fields_set:
         cfg = cfg.model_copy(
             update={"evaluate": cfg.evaluate.model_copy(update={"methods": _default_controllers(cfg)})}

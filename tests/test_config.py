@@ -7,6 +7,7 @@ import yaml
 
 from spc_cli.config import load_config, parse_config
 from spc_cli.errors import ConfigError
+from spc_cli.systems.linear import LINEAR
 
 from .conftest import SMOKE
 
@@ -25,7 +26,7 @@ def expect_error(raw, pattern):
 
 def test_smoke_config_loads():
     cfg = load_config(SMOKE)
-    Q, R, P = cfg.weights(*cfg.true_matrices())
+    Q, R, P = cfg.weights(*LINEAR.true_matrices(cfg.system))
     assert Q.shape == (2, 2) and R.shape == (1, 1) and P.shape == (2, 2)
     assert cfg.n_train == 8
 

@@ -28,7 +28,7 @@ def run(ctx: RunContext) -> dict:
         raise DataError("collect: the plant produced NaN or Inf under the data policy")
     is_train = np.zeros(N, dtype=bool)
     is_train[rng.permutation(N)[: cfg.n_train]] = True
-    tracking = cfg.system.kind == "quadrotor"
+    tracking = cfg.system_kind.tracks_reference
     write_parquet(out, trajectories_frame(X, U, is_train, R if tracking else None))
     ctx.write_manifest(
         out.parent,

@@ -261,7 +261,7 @@ def load_trajectories(ctx: RunContext) -> Trajectories:
     n, m, _ = ctx.config.dims
     xcols = [f"x{j}" for j in range(n)]
     ucols = [f"u{j}" for j in range(m)]
-    rcols = [f"r{j}" for j in range(n)] if ctx.config.system.kind == "quadrotor" else []
+    rcols = [f"r{j}" for j in range(n)] if ctx.config.system_kind.tracks_reference else []
     frame = read_parquet(path, ["traj", "split", "t", *xcols, *ucols, *rcols]).sort_values(["traj", "t"])
     N = frame["traj"].nunique()
     T1 = ctx.config.data.horizon + 1

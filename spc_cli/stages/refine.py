@@ -433,7 +433,7 @@ def _write_flights(ctx: RunContext, method: str, pool: OnPolicyData, inputs: lis
     for j, (X, U, R, theta) in enumerate(pool.batches, start=1):
         started = time.perf_counter()
         path = ctx.workdir / "refine" / method / "flights" / f"update-{j}" / "trajectories.parquet"
-        tracking = ctx.config.system.kind == "quadrotor"
+        tracking = ctx.config.system_kind.tracks_reference
         write_parquet(path, trajectories_frame(X, U, np.ones(X.shape[0], dtype=bool), R if tracking else None))
         ctx.write_manifest(
             path.parent,

@@ -28,6 +28,7 @@ from ..config import (
     uses_lipschitz_rule,
 )
 from ..errors import ArtifactError
+from ..systems import build_task
 from .common import RunContext, load_theta
 
 __all__ = ["gap_reference", "run"]
@@ -62,7 +63,7 @@ def _refine_names(cfg: ExperimentConfig) -> list[str]:
 
 def _collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path]):
     rows, diag_rows, traces = [], [], {m: [] for m in _refine_names(cfg)}
-    has_truth = cfg.system.kind != "quadrotor"  # regulation tasks have the deployment metric V
+    has_truth = cfg.system_kind.deployment_metric  # regulation tasks have the deployment metric V
     metric_names = METRICS if has_truth else TRACKING_METRICS
     rollouts: dict[str, list[pd.DataFrame]] = {}
     thetas: dict[str, np.ndarray] = {}
@@ -142,7 +143,7 @@ def gap_reference(cfg: ExperimentConfig, method: str) -> tuple[str, str] | None:
     at the controller's own disturbance treatment (RMSE); None where the experiment has no such reference."""
     treatment = cfg.disturbance_mode(method)
     baseline = controller_name("tpc", treatment)
-    if cfg.system.kind != "quadrotor":
+    if cfg.system_kind.deployment_metric:
         return (baseline, controller_name("ceiling", treatment)) if "ceiling" in cfg.refine.methods else None
     reference = controller_name("nominal", treatment)  # the same treatment, or no gap is defined
     return (baseline, reference) if {baseline, reference} <= set(cfg.evaluated_methods) else None
@@ -154,7 +155,7 @@ def _gap_closed_rows(cfg: ExperimentConfig, per_seed: pd.DataFrame) -> pd.DataFr
     M is V on systems with a truth (M_ref: the ceiling) and the RMSE on the quadrotor (M_ref: the physics
     prior with the same disturbance treatment). NaN where M_TPC ≤ M_ref: no gap to close.
     """
-    metric = "deployment_cost" if cfg.system.kind != "quadrotor" else "rmse"
+    metric = "deployment_cost" if cfg.system_kind.deployment_metric else "rmse"
     table = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
     rows = []
     for method in table.columns:
@@ -330,7 +331,7 @@ def _stop_counts(dm: pd.DataFrame) -> str:
 
 def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
     """Every refine method at its optimizer's stopping rule beside its @lipschitz reading, with the diagnosis."""
-    linear = cfg.system.kind != "quadrotor"
+    linear = cfg.system_kind.deployment_metric
     metric, name = ("deployment_cost", "V") if linear else ("rmse", "RMSE")
     piv = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
     gaps = per_seed[per_seed.metric == "gap_closed"].pivot(index="seed", columns="method", values="value")
@@ -453,7 +454,7 @@ def _box_text(cfg: ExperimentConfig) -> str:
 
 def _treatment_text(cfg: ExperimentConfig) -> str:
     """How the evaluated controllers treat the disturbance, from their names."""
-    tracking = cfg.system.kind == "quadrotor"
+    tracking = cfg.system_kind.tracks_reference
     rows = "its wind rows (the velocities)" if tracking else "every row (the disturbance enters every state)"
     return (
         "A controller's name is its model plus its disturbance treatment: a plain name plans with no disturbance "
@@ -529,7 +530,7 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
         prior = (
             "the hover linearization of the drag-free plant with the configured mass, gravity and attitude lag "
             "(the exact zero-order hold exp(−dt/τ) of the lag)"
-            if cfg.system.kind == "quadrotor"
+            if cfg.system_kind.tracks_reference
             else "the plugin's `nominal_theta`"
         )
         lines.append(
@@ -551,7 +552,7 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
         f"- {rp.REFERENCE_NOTE}",
         "",
     ]
-    if cfg.system.kind == "quadrotor":
+    if cfg.system_kind.tracks_reference:
         lines += [
             "The error model is e⁺ = A(θ)e + B(θ)δu + d_t(θ) with the reference propagation term "
             "d_t(θ) = A(θ)r_t + B(θ)ū_t − r_{t+1} (`docs/design.md` §4, item 5): least squares, the surrogates and "
@@ -605,7 +606,7 @@ def run(
         "",
         *_methods_section(cfg),
     ]
-    if cfg.system.kind != "quadrotor":
+    if cfg.system_kind.deployment_metric:
         body = _linear_sections(cfg, results, per_seed, diag, traces, figs)
     else:
         body = _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, residual_rows, figs)
@@ -656,7 +657,7 @@ def _diagnostics_table(diag: pd.DataFrame, cols: list[str]) -> list[str]:
 
 def _summary(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
     """At most 5 lines of findings, each computed from the per-seed numbers the tables below aggregate."""
-    linear = cfg.system.kind != "quadrotor"
+    linear = cfg.system_kind.deployment_metric
     metric, name = ("deployment_cost", "V") if linear else ("rmse", "RMSE")
     table = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
     gaps = per_seed[per_seed.metric == "gap_closed"].groupby("method")["value"].median()
@@ -1006,7 +1007,8 @@ def _reference_lines(cfg, results, per_seed) -> list[str]:
 
 def _identification_lines(cfg, diag, thetas, residual_rows) -> list[str]:
     """Θ against θ_nominal and θ_TPC, and the size of W̄'s rows (the non-wind rows should be about zero)."""
-    from ..systems.quadrotor import STATE_NAMES, WIND_ROWS
+    task = build_task(cfg)
+    state_names, wind_rows = task.state_names, task.disturbance_rows
 
     out = []
     d0 = diag.drop_duplicates("seed")
@@ -1023,28 +1025,25 @@ def _identification_lines(cfg, diag, thetas, residual_rows) -> list[str]:
     rows = [r for r in residual_rows.values() if r is not None]
     if rows:
         worst = np.max(np.array(rows), axis=0)
-        wind = [STATE_NAMES[k] for k in WIND_ROWS]
-        other = [k for k in range(len(STATE_NAMES)) if k not in WIND_ROWS]
+        wind = [state_names[k] for k in wind_rows]
+        other = [k for k in range(len(state_names)) if k not in wind_rows]
         largest_other = max(other, key=lambda k: worst[k])
         out.append(
             f"W̄, the mean training residual, largest |entry| over the flight and the seeds: wind rows "
-            f"({', '.join(wind)}) up to {max(worst[k] for k in WIND_ROWS):.2e}; the other rows up to "
-            f"{worst[largest_other]:.2e} ({STATE_NAMES[largest_other]}); attitude rows up to "
+            f"({', '.join(wind)}) up to {max(worst[k] for k in wind_rows):.2e}; the other rows up to "
+            f"{worst[largest_other]:.2e} ({state_names[largest_other]}); attitude rows up to "
             f"{max(worst[6], worst[7]):.1e}. With the reference propagation term the attitude rows carry nothing "
             "(no wind acts on the attitude lag), so +preview and +preview (all rows) differ only by the position rows."
         )
     if "tpc" in thetas:
-        s = cfg.system
-        from ..systems.quadrotor import _PARAMETERS, nominal_theta
-
-        nominal = nominal_theta(s.mass_kg, s.attitude_lag_s, s.dt_s, s.gravity_m_s2)
+        nominal = task.theta_nominal
         rel = np.abs(thetas["tpc"] / nominal - 1)
         k = int(np.argmax(rel))
         attitude = ", ".join(f"{thetas['tpc'][j]:.5f}" for j in (12, 13, 14, 15))
         out.append(
             f"θ_TPC against the physics prior (seed {int(d0.seed.min())}): the attitude lags and gains "
             f"{attitude} against "
-            f"{nominal[12]:.5f} and {nominal[14]:.5f}; the largest relative difference is {_PARAMETERS[k][0]} "
+            f"{nominal[12]:.5f} and {nominal[14]:.5f}; the largest relative difference is {task.model.names[k]} "
             f"({rel[k]:.1%}), where the wind, the drag and the tilt nonlinearity the hover model leaves out enter "
             "least squares."
         )
@@ -1056,7 +1055,7 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
     methods = [m for m in ("u-spc-onpolicy", "r-spc", "iter-ls") if m in cfg.evaluate.methods]
     if "iter-ls" not in methods or len(methods) < 2:
         return []
-    linear = cfg.system.kind != "quadrotor"
+    linear = cfg.system_kind.deployment_metric
     metric = "deployment_cost" if linear else "rmse"
     name = "V" if linear else "RMSE"
     piv = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
@@ -1139,7 +1138,7 @@ def _sweep_section(cfg, results, metrics) -> list[str]:
     if not points:
         return []
     rows = sorted([(cfg.refine.cw_reg.lam, "cw-reg"), *[(float(m.split("@")[1]), m) for m in points]])
-    labels = rp.METRIC_LABELS if cfg.system.kind != "quadrotor" else rp.TABLE_I_METRICS
+    labels = rp.METRIC_LABELS if cfg.system_kind.deployment_metric else rp.TABLE_I_METRICS
     head = "| λ | " + " | ".join(labels.get(m, m) for m in metrics) + " |"
     lines = ["## Appendix: CW-Reg λ sweep (nominal condition)", "", head, "|---|" + "---|" * len(metrics)]
     for lam, name in rows:
@@ -1156,8 +1155,7 @@ def _sweep_section(cfg, results, metrics) -> list[str]:
 
 
 def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, residual_rows, figs) -> list[str]:
-    from ..systems.quadrotor import _PARAMETERS, nominal_theta
-
+    task = build_task(cfg)
     methods = list(cfg.evaluate.methods)
     _save_figure(rp.figure_trajectories({m: runs[0] for m, runs in rollouts.items()}), figs / "trajectories.png")
     _save_figure(rp.figure_position_error(rollouts, cfg.system.dt_s), figs / "position_error.png")
@@ -1172,11 +1170,10 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
     )
     references = [m for m in methods if base_method(m) == "nominal"]
     ablations = [m for m in methods if m not in rp.TABLE_I_METHODS and m not in references]
-    s = cfg.system
-    nominal = nominal_theta(s.mass_kg, s.attitude_lag_s, s.dt_s, s.gravity_m_s2)
+    nominal = task.theta_nominal
     cols = ["nominal physics", *[rp.method_label(m) for m in thetas]]
     theta_lines = ["| parameter | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
-    for k, (name, *_) in enumerate(_PARAMETERS):
+    for k, name in enumerate(task.model.names):
         values = " | ".join(f"{t[k]:.5g}" for t in thetas.values())
         theta_lines.append(f"| `{name}` | {nominal[k]:.5g} | {values} |")
     diag_cols = [

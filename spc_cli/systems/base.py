@@ -10,7 +10,7 @@ import numpy as np
 
 from ..model import AffineParametricModel, Plant, Policy
 
-__all__ = ["AffineParametricModel", "ClosedLoopBatch", "Flight", "Plant", "Policy", "Task"]
+__all__ = ["AffineParametricModel", "ClosedLoopBatch", "Flight", "Plant", "Policy", "SystemKind", "Task"]
 
 
 @dataclass
@@ -98,3 +98,56 @@ class Task(Protocol):
     def diffctrl_windows(self, E_train: np.ndarray, W_train: np.ndarray, w_bar: np.ndarray, stride: int, preview: bool):
         """DiffCtrl's training windows (a :class:`~spc_cli.diffctrl.DiffCtrlWindows`)."""
         ...
+
+
+class SystemKind:
+    """One kind of system (``system.kind`` in a config): its config section, its validation, what the
+    config layer and the stages may ask of it, and the task it builds. Every kind is one instance,
+    registered in :data:`spc_cli.systems.SYSTEM_KINDS`; nothing outside ``systems/`` branches on a kind.
+
+    Class attributes
+    ----------------
+    name : the ``system.kind`` value; config_model : its pydantic section (a :class:`~spc_cli.schema.Strict`).
+    tracks_reference : a tracking task in error coordinates (its trajectories carry the reference r).
+    deployment_metric : V of Definition 1 (eq. (3)) is defined (a regulation task with a simulable plant).
+    has_ceiling : argmin_Θ V can be found with V's exact gradient (a linear plant).
+    has_conditions : evaluation conditions beyond the nominal one (scaled wind, random gust phases).
+    """
+
+    name: str = ""
+    config_model: type = object
+    tracks_reference: bool = False
+    deployment_metric: bool = True
+    has_ceiling: bool = False
+    has_conditions: bool = False
+
+    def dims(self, system) -> tuple[int, int, int]:
+        """(n, m, p): the model's state and input sizes and its number of parameters."""
+        raise NotImplementedError
+
+    def input_bounds(self, system) -> tuple[np.ndarray, np.ndarray] | None:
+        """The kind's own input bounds (lower (m,), upper (m,)), or None (then ``evaluate.closed_loop.u_max``)."""
+        return None
+
+    def has_truth(self, system) -> bool:
+        """Whether θ_true lies in the model class (then the ``oracle`` is defined)."""
+        return False
+
+    def has_prior(self, system) -> bool:
+        """Whether there is a physics prior θ_nominal (then ``nominal`` is defined)."""
+        return False
+
+    def prior(self, system, source: str) -> tuple[np.ndarray, AffineParametricModel] | None:
+        """(θ_nominal (p,), the model: its admissible range and names), or None without a prior."""
+        return None
+
+    def source_hash(self, system) -> str:
+        """A hash of code outside the package the results depend on (a plugin's source), else ''."""
+        return ""
+
+    def check(self, cfg, source: str) -> None:
+        """Kind-specific validation of a whole experiment config; ConfigError naming the field."""
+
+    def build_task(self, cfg) -> Task:
+        """The :class:`Task` an already validated config describes."""
+        raise NotImplementedError

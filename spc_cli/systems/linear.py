@@ -3,15 +3,31 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import numpy as np
+import scipy.linalg
+from pydantic import Field
 
 from .. import kernels
 from ..errors import ShapeError
-from ..lq import lqr_gain
-from .base import AffineParametricModel, ClosedLoopBatch, Flight, Policy
+from ..lq import QuadraticCost, lqr_gain
+from ..schema import Matrix, Strict, check_weight, config_error, matrix_shape, weight_matrix
+from .base import AffineParametricModel, ClosedLoopBatch, Flight, Policy, SystemKind
 
-__all__ = ["AR1Disturbance", "LinearPlant", "LinearBenchmark", "ResidualObserver", "full_linear_model"]
+__all__ = [
+    "AR1Disturbance",
+    "LinearPlant",
+    "LinearBenchmark",
+    "ResidualObserver",
+    "full_linear_model",
+    "DisturbanceConfig",
+    "LinearSystemConfig",
+    "LinearKind",
+    "LINEAR",
+    "excitation_std",
+    "regulation_task",
+]
 
 
 @dataclass(frozen=True)
@@ -355,3 +371,108 @@ class ResidualObserver:
 
     def applied(self, du: np.ndarray) -> None:
         self.prev_du = du.copy()
+
+
+# -- the kind: config section, validation, task ---------------------------------------------------------
+
+
+class DisturbanceConfig(Strict):
+    """AR(1) process noise ``w_t = mean + e_t`` (stationary std ``std``, coefficient ``correlation``)."""
+
+    mean: list[float]
+    std: Annotated[float, Field(ge=0)]
+    correlation: Annotated[float, Field(ge=0, lt=1)]
+
+
+class LinearSystemConfig(Strict):
+    """A linear plant with a known truth (θ_true = concat(A.ravel(), B.ravel()))."""
+
+    kind: Literal["linear"]
+    A: Matrix
+    B: Matrix
+    actuator_lag: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    x0_std: Annotated[float, Field(gt=0)] = 1.0
+    disturbance: DisturbanceConfig
+
+
+def excitation_std(cfg, m: int) -> np.ndarray:
+    """The data policy's excitation std per input (m,)."""
+    return np.broadcast_to(np.asarray(cfg.data.policy.excitation_std, dtype=float), (m,)).copy()
+
+
+def regulation_task(cfg, plant, cost: QuadraticCost, **model_fields) -> LinearBenchmark:
+    """The regulation task (linear benchmarks and plugins) with the config's data and evaluation settings."""
+    cl = cfg.evaluate.closed_loop
+    return LinearBenchmark(
+        plant=plant,
+        cost=cost,
+        horizon=cfg.data.horizon,
+        excitation_std=float(np.max(excitation_std(cfg, plant.input_dim))),
+        n_deploy=cfg.evaluate.n_deploy,
+        mpc_horizon=cl.horizon,
+        n_closed_loop=cl.n_runs,
+        u_bounds=cfg.input_bounds(),
+        fast_path=cl.fast_path,
+        exact_active_set=cl.exact_active_set,
+        dob_window=cfg.evaluate.dob_window,
+        on_solver_failure=cl.on_solver_failure,
+        **model_fields,
+    )
+
+
+class LinearKind(SystemKind):
+    """``kind: linear``: a linear benchmark whose truth (system.A, system.B) is in the model class."""
+
+    name = "linear"
+    config_model = LinearSystemConfig
+    has_ceiling = True
+
+    @staticmethod
+    def true_matrices(system: LinearSystemConfig) -> tuple[np.ndarray, np.ndarray]:
+        return np.array(system.A, dtype=float), np.array(system.B, dtype=float)
+
+    def dims(self, system: LinearSystemConfig) -> tuple[int, int, int]:
+        n, m = len(system.A), len(system.B[0])
+        return n, m, n * n + n * m
+
+    def has_truth(self, system) -> bool:
+        return True
+
+    def check(self, cfg, source: str) -> None:
+        s = cfg.system
+        n, _ = matrix_shape(source, "system.A", s.A)
+        matrix_shape(source, "system.A", s.A, rows=n, cols=n)
+        _, m = matrix_shape(source, "system.B", s.B, rows=n)
+        if len(s.disturbance.mean) != n:
+            raise config_error(source, "system.disturbance.mean", s.disturbance.mean, f"a list of length n = {n}")
+        if cfg.cost.P == "dare":
+            check_weight(source, "cost.Q", cfg.cost.Q, n, positive_definite=False)
+            check_weight(source, "cost.R", cfg.cost.R, m, positive_definite=True)
+            A, B = self.true_matrices(s)
+            try:
+                scipy.linalg.solve_discrete_are(A, B, weight_matrix(cfg.cost.Q, n), weight_matrix(cfg.cost.R, m))
+            except (np.linalg.LinAlgError, ValueError) as exc:
+                raise config_error(
+                    source, "cost.P", "dare", f"a stabilizable (system.A, system.B) for the DARE ({exc})"
+                ) from None
+        u_max = cfg.evaluate.closed_loop.u_max
+        if isinstance(u_max, list) and (len(u_max) != m or any(v <= 0 for v in u_max)):
+            raise config_error(
+                source, "evaluate.closed_loop.u_max", u_max, f"a positive number or a list of {m} positive numbers"
+            )
+
+    def build_task(self, cfg) -> LinearBenchmark:
+        s = cfg.system
+        A, B = self.true_matrices(s)
+        d = s.disturbance
+        plant = LinearPlant(
+            A=A,
+            B=B,
+            disturbance=AR1Disturbance(mean=np.array(d.mean, dtype=float), std=d.std, correlation=d.correlation),
+            x0_std=s.x0_std,
+            actuator_lag=s.actuator_lag,
+        )
+        return regulation_task(cfg, plant, QuadraticCost(*cfg.weights(A, B)))
+
+
+LINEAR = LinearKind()

@@ -28,13 +28,27 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field
 
 from ..errors import ConfigError, DataError
-from .base import AffineParametricModel, Policy
+from ..lq import QuadraticCost
+from ..schema import Strict, config_error
+from .base import AffineParametricModel, Policy, SystemKind
+from .linear import LinearBenchmark, regulation_task
 
-__all__ = ["load_plugin", "plugin_instance", "affine_model", "PluginPlant"]
+__all__ = [
+    "load_plugin",
+    "plugin_instance",
+    "affine_model",
+    "PluginPlant",
+    "PythonSystemConfig",
+    "PluginKind",
+    "PLUGIN",
+    "plugin_source_hash",
+]
 
 _PLUGINS: dict[str, object] = {}
 
@@ -179,3 +193,100 @@ class PluginPlant:
 
     def apply_inputs(self, x0: np.ndarray, U: np.ndarray, disturbances: np.ndarray) -> np.ndarray:
         return self.simulate(x0, lambda t, _x: U[:, t], disturbances)[0]
+
+
+# -- the kind: config section, validation, task ---------------------------------------------------------
+
+
+class PythonSystemConfig(Strict):
+    """A user's system: ``target`` is ``package.module:ClassName``, constructed with ``params``
+    (the protocol is in :mod:`spc_cli.systems.plugin`)."""
+
+    kind: Literal["python"]
+    target: Annotated[str, Field(pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")]
+    params: dict[str, Any] = {}
+
+
+def plugin_source_hash(system: PythonSystemConfig) -> str:
+    """SHA-256 over the plugin's source files: its module, and every .py file of its top-level package."""
+    import hashlib
+    import inspect
+
+    plugin = plugin_instance(system.target, system.params)
+    module = sys.modules[type(plugin).__module__]
+    path = Path(inspect.getfile(module)).resolve()
+    top = module.__name__.split(".")[0]
+    root = Path(inspect.getfile(sys.modules[top])).resolve().parent if "." in module.__name__ else None
+    files = sorted(root.rglob("*.py")) if root is not None else [path]
+    h = hashlib.sha256()
+    for file in files:
+        h.update(str(file.relative_to(root) if root is not None else file.name).encode())
+        h.update(file.read_bytes())
+    return h.hexdigest()
+
+
+class PluginKind(SystemKind):
+    """``kind: python``: a user's plant and affine model, regulated to the origin (V defined by its plant)."""
+
+    name = "python"
+    config_model = PythonSystemConfig
+
+    @staticmethod
+    def instance(system: PythonSystemConfig, source: str = "<config>"):
+        return plugin_instance(system.target, system.params, source)
+
+    def dims(self, system) -> tuple[int, int, int]:
+        plugin = self.instance(system)
+        return int(plugin.state_dim), int(plugin.input_dim), len(plugin.nominal_theta)
+
+    def input_bounds(self, system):
+        bounds = getattr(self.instance(system), "input_bounds", None)
+        if bounds is None:
+            return None
+        return np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
+
+    def has_truth(self, system) -> bool:
+        return getattr(self.instance(system), "theta_true", None) is not None
+
+    def has_prior(self, system) -> bool:
+        return True
+
+    def prior(self, system, source: str):
+        plugin = self.instance(system, source)
+        return np.asarray(plugin.nominal_theta, dtype=float), affine_model(plugin, source)
+
+    def source_hash(self, system) -> str:
+        return plugin_source_hash(system)
+
+    def check(self, cfg, source: str) -> None:
+        plugin = self.instance(cfg.system, source)
+        model = affine_model(plugin, source)
+        truth = getattr(plugin, "theta_true", None)
+        if truth is not None and np.asarray(truth).shape != (model.n_params,):
+            raise config_error(source, "system.target", cfg.system.target, f"a theta_true of shape ({model.n_params},)")
+        bounds = getattr(plugin, "input_bounds", None)
+        if bounds is not None:
+            lo, hi = (np.asarray(b, dtype=float) for b in bounds)
+            m = int(plugin.input_dim)
+            if lo.shape != (m,) or hi.shape != (m,) or np.any(lo >= hi):
+                raise config_error(
+                    source, "system.target", cfg.system.target, f"input_bounds as two ({m},) arrays with lower < upper"
+                )
+
+    def build_task(self, cfg) -> LinearBenchmark:
+        system = self.instance(cfg.system)
+        model = affine_model(system)
+        nominal = np.asarray(system.nominal_theta, dtype=float)
+        truth = getattr(system, "theta_true", None)
+        return regulation_task(
+            cfg,
+            PluginPlant(system),
+            QuadraticCost(*cfg.weights(*model.matrices(nominal))),
+            model=model,
+            policy_theta=nominal,
+            truth=None if truth is None else np.asarray(truth, dtype=float),
+            prior=nominal,
+        )
+
+
+PLUGIN = PluginKind()

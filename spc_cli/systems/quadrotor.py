@@ -15,14 +15,18 @@ The prediction model is linear in tracking-error coordinates
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import Field
 
 from .. import kernels
-from ..lq import lqr_gain
+from ..lq import QuadraticCost, lqr_gain
 from ..reference_propagation import ReferencePropagation, propagation_term
-from .base import AffineParametricModel, ClosedLoopBatch, Flight
-from .references import GRAVITY_M_S2, tracking_feedforward
+from ..schema import Strict, config_error
+from .base import AffineParametricModel, ClosedLoopBatch, Flight, SystemKind
+from .linear import excitation_std
+from .references import GRAVITY_M_S2, ReferenceSpec, build_reference, tracking_feedforward
 
 __all__ = [
     "QuadrotorParams",
@@ -32,6 +36,11 @@ __all__ = [
     "WindCondition",
     "quadrotor_error_model",
     "nominal_theta",
+    "WindConfig",
+    "ReferenceConfig",
+    "QuadrotorSystemConfig",
+    "QuadrotorKind",
+    "QUADROTOR",
 ]
 
 STATE_NAMES = ("px", "py", "pz", "vx", "vy", "vz", "roll", "pitch")
@@ -471,3 +480,181 @@ class WindCondition:
             phase = np.random.default_rng(self.seed).uniform(0.0, 2 * np.pi, size=(runs, 3))
         new = Wind(wind.mean_n * self.wind_scale, wind.amplitude_n * self.wind_scale, wind.frequency_hz, phase)
         return QuadrotorPlant(plant.params, new, plant.measurement_noise_std)
+
+
+# -- the kind: config section, validation, task ---------------------------------------------------------
+
+
+class WindConfig(Strict):
+    """Wind force ``mean + amplitude ⊙ sin(2π f t + phase)`` in N, each a list of 3 (x, y, z)."""
+
+    mean_n: list[float]
+    amplitude_n: list[float]
+    frequency_hz: list[float]
+    phase_rad: list[float]
+
+
+class ReferenceConfig(Strict):
+    """Arc, S-descent and figure-8 (lengths in m, angles in rad, durations in s)."""
+
+    arc_radius_m: Annotated[float, Field(gt=0)] = 2.5
+    arc_angle_rad: Annotated[float, Field(gt=0)] = 3.141592653589793
+    descent_depth_m: Annotated[float, Field(ge=0)] = 2.5
+    descent_sway_m: Annotated[float, Field(ge=0)] = 1.0
+    descent_advance_m: float = 2.0
+    eight_x_m: Annotated[float, Field(gt=0)] = 2.5
+    eight_y_m: Annotated[float, Field(gt=0)] = 1.25
+    durations_s: list[Annotated[float, Field(gt=0)]] = [5.0, 6.0, 13.0]
+
+    def spec(self) -> ReferenceSpec:
+        return ReferenceSpec(**{**self.model_dump(), "durations_s": tuple(self.durations_s)})
+
+
+class QuadrotorSystemConfig(Strict):
+    """The wind-disturbed quadrotor of the paper's section V (SI units)."""
+
+    kind: Literal["quadrotor"]
+    mass_kg: Annotated[float, Field(gt=0)] = 1.0
+    gravity_m_s2: Annotated[float, Field(gt=0)] = 9.81
+    drag_linear_n_s_m: Annotated[float, Field(ge=0)] = 0.10
+    drag_quadratic_n_s2_m2: Annotated[float, Field(ge=0)] = 0.03
+    attitude_lag_s: Annotated[float, Field(gt=0)] = 0.15
+    dt_s: Annotated[float, Field(gt=0)] = 0.02
+    rk4_substeps: Annotated[int, Field(ge=1)] = 4
+    measurement_noise_std: Annotated[float, Field(ge=0)] = 0.0
+    tilt_max_rad: Annotated[float, Field(gt=0, lt=1.5)] = 0.5
+    thrust_bounds_weight: list[Annotated[float, Field(ge=0)]] = [0.3, 2.0]
+    initial_position_std_m: Annotated[float, Field(ge=0)] = 0.1
+    initial_velocity_std_m_s: Annotated[float, Field(ge=0)] = 0.05
+    wind: WindConfig
+    reference: ReferenceConfig = ReferenceConfig()
+
+    @property
+    def flight_steps(self) -> int:
+        return int(round(sum(self.reference.durations_s) / self.dt_s))
+
+    @property
+    def theta_nominal(self) -> np.ndarray:
+        """The physics prior of this configuration (:func:`nominal_theta`)."""
+        return nominal_theta(self.mass_kg, self.attitude_lag_s, self.dt_s, self.gravity_m_s2)
+
+
+class QuadrotorKind(SystemKind):
+    """``kind: quadrotor``: wind-disturbed tracking in error coordinates; no truth in the model class."""
+
+    name = "quadrotor"
+    config_model = QuadrotorSystemConfig
+    tracks_reference = True
+    deployment_metric = False
+    has_conditions = True
+
+    def dims(self, system) -> tuple[int, int, int]:
+        return len(STATE_NAMES), len(INPUT_NAMES), len(_PARAMETERS)
+
+    def input_bounds(self, system: QuadrotorSystemConfig) -> tuple[np.ndarray, np.ndarray]:
+        weight = system.mass_kg * system.gravity_m_s2
+        lo, hi = system.thrust_bounds_weight
+        return (
+            np.array([-system.tilt_max_rad, -system.tilt_max_rad, lo * weight]),
+            np.array([system.tilt_max_rad, system.tilt_max_rad, hi * weight]),
+        )
+
+    def has_prior(self, system) -> bool:
+        return True
+
+    def prior(self, system: QuadrotorSystemConfig, source: str):
+        return system.theta_nominal, quadrotor_error_model()
+
+    def check(self, cfg, source: str) -> None:
+        s = cfg.system
+        for name in ("mean_n", "amplitude_n", "frequency_hz", "phase_rad"):
+            value = getattr(s.wind, name)
+            if len(value) != 3:
+                raise config_error(source, f"system.wind.{name}", value, "a list of 3 numbers (x, y, z)")
+        if len(s.reference.durations_s) != 3:
+            raise config_error(
+                source, "system.reference.durations_s", s.reference.durations_s, "3 durations (arc, descent, figure-8)"
+            )
+        if len(s.thrust_bounds_weight) != 2 or s.thrust_bounds_weight[0] >= s.thrust_bounds_weight[1]:
+            raise config_error(
+                source, "system.thrust_bounds_weight", s.thrust_bounds_weight, "[lower, upper] with lower < upper"
+            )
+        if cfg.data.horizon > s.flight_steps:
+            raise config_error(
+                source,
+                "data.horizon",
+                cfg.data.horizon,
+                f"at most the flight's {s.flight_steps} steps (sum of system.reference.durations_s / system.dt_s)",
+            )
+        if cfg.evaluate.closed_loop.horizon >= cfg.data.horizon:
+            raise config_error(
+                source,
+                "evaluate.closed_loop.horizon",
+                cfg.evaluate.closed_loop.horizon,
+                f"an MPC horizon shorter than the flight (data.horizon = {cfg.data.horizon})",
+            )
+        self._check_reference_is_flyable(cfg, source)
+
+    def _check_reference_is_flyable(self, cfg, source: str) -> None:
+        """The reference's feedforward within the tilt and thrust bounds (else the QP is infeasible from the start)."""
+        s = cfg.system
+        ref = build_reference(s.reference.spec(), s.dt_s, cfg.data.horizon + 1)
+        lag = float(np.exp(-s.dt_s / s.attitude_lag_s))
+        ff = tracking_feedforward(ref.acceleration, s.mass_kg, s.gravity_m_s2, lag)
+        thrust = ff.command[:, 2]
+        tilt = float(np.abs(ff.command[:, :2]).max())  # the lag-inverting commands lead the attitude a little
+        if tilt > s.tilt_max_rad:
+            raise config_error(
+                source,
+                "system.reference",
+                f"needs a tilt of {tilt:.3f} rad",
+                f"a geometry and timing within system.tilt_max_rad = {s.tilt_max_rad} (lengthen the durations)",
+            )
+        lo, hi = self.input_bounds(s)
+        if thrust.min() < lo[2] or thrust.max() > hi[2]:
+            raise config_error(
+                source,
+                "system.thrust_bounds_weight",
+                s.thrust_bounds_weight,
+                f"bounds containing the reference's thrust [{thrust.min():.2f}, {thrust.max():.2f}] N "
+                "(otherwise the QP is infeasible from the start)",
+            )
+
+    def build_task(self, cfg) -> QuadrotorTracking:
+        s = cfg.system
+        params = QuadrotorParams(
+            mass_kg=s.mass_kg,
+            gravity_m_s2=s.gravity_m_s2,
+            drag_linear_n_s_m=s.drag_linear_n_s_m,
+            drag_quadratic_n_s2_m2=s.drag_quadratic_n_s2_m2,
+            attitude_lag_s=s.attitude_lag_s,
+            dt_s=s.dt_s,
+            substeps=s.rk4_substeps,
+        )
+        wind = Wind(
+            *(np.array(getattr(s.wind, k), dtype=float) for k in ("mean_n", "amplitude_n", "frequency_hz", "phase_rad"))
+        )
+        plant = QuadrotorPlant(params=params, wind=wind, measurement_noise_std=s.measurement_noise_std)
+        N = cfg.evaluate.closed_loop.horizon
+        reference = build_reference(s.reference.spec(), s.dt_s, cfg.data.horizon + N + 1)
+        A_nom, B_nom = quadrotor_error_model().matrices(s.theta_nominal)
+        lo, hi = cfg.input_bounds()
+        initial_std = np.array([s.initial_position_std_m] * 3 + [s.initial_velocity_std_m_s] * 3 + [0.0, 0.0])
+        return QuadrotorTracking(
+            plant=plant,
+            reference=reference,
+            cost=QuadraticCost(*cfg.weights(A_nom, B_nom)),
+            horizon=cfg.data.horizon,
+            mpc_horizon=N,
+            u_lower=lo,
+            u_upper=hi,
+            excitation_std=excitation_std(cfg, len(INPUT_NAMES)),
+            initial_std=initial_std,
+            fast_path=cfg.evaluate.closed_loop.fast_path,
+            exact_active_set=cfg.evaluate.closed_loop.exact_active_set,
+            dob_window=cfg.evaluate.dob_window,
+            on_solver_failure=cfg.evaluate.closed_loop.on_solver_failure,
+        )
+
+
+QUADROTOR = QuadrotorKind()
