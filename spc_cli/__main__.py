@@ -1,5 +1,36 @@
-"""``python -m spc_cli``: the same command line as ``spc``."""
+"""The ``spc`` command and ``python -m spc_cli``.
 
-from .cli import main
+The signal handlers are installed here, before the package's heavy imports (numba, scipy), so that Ctrl-C
+or SIGTERM at any moment, start-up included, ends in the one ``spc: interrupted`` line.
+"""
 
-main()
+from __future__ import annotations
+
+import signal
+import sys
+
+from .errors import Interrupted, on_signal
+
+__all__ = ["main"]
+
+
+def _ignore_interrupted(unraisable) -> None:
+    """A signal raised inside a C callback (numba's compiler) cannot propagate; it stays pending instead."""
+    if not isinstance(unraisable.exc_value, Interrupted):
+        sys.__unraisablehook__(unraisable)
+
+
+def main() -> None:
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    sys.unraisablehook = _ignore_interrupted
+    try:
+        from .cli import main as cli_main
+    except Interrupted as exc:
+        print("spc: interrupted", file=sys.stderr)
+        sys.exit(exc.exit_code)
+    cli_main()
+
+
+if __name__ == "__main__":
+    main()

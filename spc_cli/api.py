@@ -63,6 +63,8 @@ def run_stage(
     Writes the stage's artifacts into ``workdir`` (default ``<data_root>/<experiment>/seed-<seed>``), skipping
     it when they are up to date; ``methods`` restricts refine or evaluate. Returns the stage's summary.
     """
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ConfigError(f"seed: got {seed!r}; expected a non-negative integer")
     if stage not in STAGES:
         raise ConfigError(f"stage: got {stage!r}; expected one of {', '.join(STAGES)}")
     if methods is not None and stage not in ("refine", "evaluate"):
@@ -92,6 +94,8 @@ def run(
 
     cfg = load_config(config, overrides)
     seed_list = list(cfg.report.seeds if seeds is None else seeds)
+    if not seed_list or any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seed_list):
+        raise ConfigError(f"seeds: got {seeds!r}; expected a non-empty list of non-negative integers, e.g. [0, 1]")
     runs = {}
     for seed in seed_list:
         ctx = _context(config, seed, None, data_root, overrides, force, quiet)

@@ -14,9 +14,9 @@ from typing import Annotated
 import typer
 
 from .config import load_config
-from .errors import SpcError
+from .errors import PENDING, Interrupted, SpcError
 
-__all__ = ["app", "main", "run_directories", "parse_seeds", "Interrupted", "report", "run", "sweep", "show"]
+__all__ = ["app", "main", "run_directories", "parse_seeds", "report", "run", "sweep", "show"]
 
 app = typer.Typer(
     name="spc",
@@ -198,12 +198,12 @@ _stage_command("collect", "collect", "Fly the plant under the data policy.\n\nWr
 _stage_command(
     "identify",
     "identify",
-    "θ_TPC by least squares, eq. (7).\n\nReads: collect/trajectories.parquet. Writes: identify/model.npz.",
+    "θ_TPC by least squares, eq. (4).\n\nReads: collect/trajectories.parquet. Writes: identify/model.npz.",
 )
 _stage_command(
     "build-scenarios",
     "build_scenarios",
-    "Residual scenarios, eq. (8), and θ_emp, eq. (13).\n\n"
+    "Residual scenarios, eq. (5), and θ_emp, eq. (7).\n\n"
     "Reads: collect/trajectories.parquet, identify/model.npz. Writes: scenarios/scenarios.npz.",
 )
 _stage_command(
@@ -389,30 +389,27 @@ def show(
             print(line)
 
 
-class Interrupted(BaseException):
-    """Ctrl-C (SIGINT) or SIGTERM: stop now. Not a KeyboardInterrupt, so that click does not turn it into an Abort."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.exit_code = 128 + signum
-
-
-def _raise_interrupted(signum, _frame):
-    raise Interrupted(signum)
+def _interrupted_by(exc: BaseException | None) -> Interrupted | None:
+    """The :class:`Interrupted` behind ``exc`` (itself, or in its chain: numba wraps it in a SystemError)."""
+    seen = 0
+    while exc is not None and seen < 20:
+        if isinstance(exc, Interrupted):
+            return exc
+        exc = exc.__cause__ or exc.__context__
+        seen += 1
+    return None
 
 
 def main() -> None:
-    """The `spc` script and `python -m spc_cli`: a usage error is one `spc: error:` line and exit 2, like any other.
+    """The command line (``spc`` and ``python -m spc_cli`` start it through :mod:`spc_cli.__main__`).
 
-    Ctrl-C or SIGTERM stops the command with one `spc: interrupted` line and exit 130 or 143; every method a
-    stage had finished is already written, so the same command resumes where it stopped.
+    A usage error is one ``spc: error:`` line and exit 2, like any other. Ctrl-C or SIGTERM stops the command
+    with one ``spc: interrupted`` line and exit 130 or 143; every method a stage had finished is already
+    written, so the same command resumes where it stopped.
     """
-    import signal
-
-    signal.signal(signal.SIGINT, _raise_interrupted)
-    signal.signal(signal.SIGTERM, _raise_interrupted)
     # typer vendors click: its usage-error class is the base of typer.BadParameter
     usage_error = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+    interrupted = None
     try:
         code = app(standalone_mode=False)
     except usage_error as exc:
@@ -422,14 +419,19 @@ def main() -> None:
         where = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
         print(f"spc: error: {exc.format_message()}{where}", file=sys.stderr)
         sys.exit(2)
-    except (Interrupted, typer.Abort) as exc:
+    except typer.Abort:
+        interrupted = Interrupted(2)
+    except BaseException as exc:
+        interrupted = _interrupted_by(exc)
+        if interrupted is None and not isinstance(exc, KeyboardInterrupt):
+            raise
+        interrupted = interrupted or Interrupted(2)
+    if interrupted is None and PENDING:  # a signal swallowed inside a C callback: the work went on, say so
+        interrupted = Interrupted(PENDING[0])
+    if interrupted is not None:
         print(
             "spc: interrupted; the finished stages and methods are written, the same command resumes from there",
             file=sys.stderr,
         )
-        sys.exit(getattr(exc, "exit_code", 130))
+        sys.exit(interrupted.exit_code)
     sys.exit(code if isinstance(code, int) else 0)
-
-
-if __name__ == "__main__":
-    main()

@@ -717,8 +717,8 @@ def apply_overrides(raw: dict, overrides: list[str] | tuple[str, ...], source: s
         key, values = parse_override(item)
         if len(values) != 1:
             raise ConfigError(
-                f"--set: got {item!r}; one value per --set here (a list is written in brackets, e.g. "
-                f"{key}=[{values[0]},{values[1]}]; a grid of values is `spc sweep --set`)"
+                f"--set: got {item!r}; one value per --set here (a list value is written in brackets, e.g. "
+                "cost.Q=[10,1]; a grid of values to run one after another is `spc sweep --set`)"
             )
         set_field(raw, key, values[0], source)
     return raw
@@ -761,4 +761,11 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
     ConfigError naming the file, the field path, the value and what was expected.
     """
     raw = apply_overrides(read_raw_config(path), overrides, str(path))
-    return parse_config(raw, str(path))
+    try:
+        return parse_config(raw, str(path))
+    except ConfigError as exc:
+        if not overrides:
+            raise
+        # the field may come from the command line: say so where the message names the file
+        sets = " ".join(f"--set {item}" for item in overrides)
+        raise ConfigError(str(exc).replace(f"{path}: ", f"{path} (with {sets}): ", 1)) from None

@@ -17,6 +17,9 @@ __all__ = [
     "ShapeError",
     "NumericalError",
     "SolverError",
+    "Interrupted",
+    "on_signal",
+    "raise_if_interrupted",
 ]
 
 
@@ -59,3 +62,29 @@ class SolverError(NumericalError):
         super().__init__(message)
         self.status = status
         self.step = step
+
+
+class Interrupted(BaseException):
+    """Ctrl-C (SIGINT) or SIGTERM: stop at once. A BaseException, so that no ``except Exception`` swallows it,
+    and not a KeyboardInterrupt, so that click does not turn it into an Abort. Exit code 128 + the signal."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+        self.exit_code = 128 + signum
+
+
+#: signals received and not yet acted on (a signal raised inside a C callback can be swallowed there)
+PENDING: list[int] = []
+
+
+def on_signal(signum, _frame) -> None:
+    """The CLI's handler of SIGINT and SIGTERM: remember the signal and raise :class:`Interrupted`."""
+    PENDING.append(signum)
+    raise Interrupted(signum)
+
+
+def raise_if_interrupted() -> None:
+    """Raise :class:`Interrupted` for a signal that arrived but was swallowed (stages call it between methods)."""
+    if PENDING:
+        raise Interrupted(PENDING[0])

@@ -135,11 +135,16 @@ def gap_closed(baseline: pd.Series, method: pd.Series, reference: pd.Series) -> 
     return ((baseline - method) / gap).where(gap > 0)
 
 
+def _signed(text: str) -> str:
+    """One sign convention: a leading minus is the typographic − (an exponent's sign stays as it is)."""
+    return "−" + text[1:] if text.startswith("-") else text
+
+
 def format_number(value: float) -> str:
     """A reported number: 4 significant digits (``1.318e+07``, never ``13175055.4``), ``n/a`` when undefined."""
     if value is None or not np.isfinite(value):
         return "n/a"
-    return f"{value:.4g}"
+    return _signed(f"{value:.4g}")
 
 
 def format_change(ratio: float) -> str:
@@ -152,17 +157,22 @@ def format_change(ratio: float) -> str:
     change = ratio - 1.0
     if abs(change) > 10:
         return f"×{ratio:.3g}"
-    text = f"{change:+.1%}"
-    return text.replace("-", "−")
+    return _signed(f"{change:+.1%}")
+
+
+def _format_spread(std: float) -> str:
+    """A std in the notation of its size: ``0.0044``, ``1.1``, ``230`` (not ``2.3e+02``), ``1.2e+06``."""
+    return f"{std:.0f}" if 10 <= std < 1e5 else f"{std:.2g}"
 
 
 def format_mean_std(mean: float, std: float, n_seeds: int = 2) -> str:
-    """``mean ± std`` over seeds; the mean alone for one seed or where every seed gave the same value."""
+    """``mean ± std`` over seeds; the mean alone for one seed or where every seed gave the same value (a std
+    below 1e-6 of the mean is rounding, not spread)."""
     if not np.isfinite(mean):
         return "n/a"
-    if n_seeds <= 1 or not np.isfinite(std) or std == 0:
+    if n_seeds <= 1 or not np.isfinite(std) or std <= 1e-6 * abs(mean):
         return format_number(mean)
-    return f"{mean:.4g} ± {std:.2g}"
+    return f"{format_number(mean)} ± {_format_spread(std)}"
 
 
 def metrics_table(results: pd.DataFrame, methods: list[str], metrics: list[str]) -> str:
@@ -183,8 +193,7 @@ def format_gap(share: float) -> str:
     """A gap closed: a percentage, or a multiple of the gap where the method made it many times wider."""
     if not np.isfinite(share):
         return "n/a"
-    text = f"{share:.0%}" if abs(share) <= 10 else f"{share:.3g}×"
-    return text.replace("-", "−")
+    return _signed(f"{share:.0%}" if abs(share) <= 10 else f"{share:.3g}×")
 
 
 def _cell(r: pd.DataFrame, metric: str) -> str:

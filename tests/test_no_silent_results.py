@@ -331,3 +331,54 @@ def test_an_interrupted_refine_keeps_finished_methods_and_resumes(tmp_path, name
     assert not (run / "refine" / "u-spc" / "manifest.json").exists()  # the unfinished ones are not written
     again = runner.invoke(app, ["refine", "--config", str(config), "--workdir", str(run), "-m", "plan-only"])
     assert again.exit_code == 0 and "refine plan-only: up to date" in again.stderr
+
+
+@pytest.mark.parametrize("delay_s", [0.05, 0.6])
+def test_an_interrupt_at_start_up_or_while_compiling_is_one_line(tmp_path, delay_s):
+    # at 0.05 s the package is still importing (scipy, numba); at 0.6 s it is loading or compiling kernels
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "spc_cli", "run", "--config", str(SMOKE), "--data-root", str(tmp_path / "d")],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(delay_s)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert [line for line in err.splitlines() if line.startswith("spc:")] == [err.strip().splitlines()[-1]]
+    assert err.strip().splitlines()[-1].startswith("spc: interrupted")
+
+
+def test_a_plugin_that_raises_is_one_line_naming_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "boom.py").write_text(
+        (ROOT / "tests" / "plugins" / "msd.py").read_text().replace("class MassSpringDamper", "class Boom")
+    )
+    raw = yaml.safe_load((ROOT / "tests" / "plugins" / "msd.yaml").read_text())
+    raw["system"]["target"] = "boom:Boom"
+    (tmp_path / "boom.yaml").write_text(yaml.safe_dump(raw))
+    from spc_cli.systems import plugin as plugin_module
+
+    monkeypatch.setattr(plugin_module, "_PLUGINS", {})
+    # in step(): the plant breaks down at step 3 (a DataError naming the method and the step)
+    raw["system"]["params"]["fail_at_step"] = 3
+    (tmp_path / "fails.yaml").write_text(yaml.safe_dump(raw))
+    res = runner.invoke(app, ["collect", "--config", "fails.yaml", "--data-root", str(tmp_path / "d")])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
+    assert "boom:Boom.step raised RuntimeError: plant broke down at step 3" in res.stderr
+    assert not (tmp_path / "d").exists()
+    # at import: the module itself raises
+    monkeypatch.setattr(plugin_module, "_PLUGINS", {})
+    monkeypatch.delitem(__import__("sys").modules, "boom", raising=False)
+    (tmp_path / "boom.py").write_text('raise RuntimeError("boom at import")\n')
+    res = runner.invoke(app, ["collect", "--config", "boom.yaml", "--data-root", str(tmp_path / "d")])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
+    assert "importing module 'boom' raised RuntimeError: boom at import" in res.stderr
+    monkeypatch.delitem(__import__("sys").modules, "boom", raising=False)

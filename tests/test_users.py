@@ -82,7 +82,10 @@ def test_show_lists_every_stage_and_its_numbers(tmp_path):
     assert [ln.split()[0] for ln in lines[1:]] == ["collect", "identify", "build-scenarios"]
     assert "pred_mse_test=" in result.stdout and "theta_emp_at_rounding_level=True" in result.stdout
     (run / "identify" / "model.npz").write_bytes(b"tampered")
-    assert "CHANGED since its manifest" in runner.invoke(app, ["show", str(run)]).stdout
+    changed = runner.invoke(app, ["show", str(run)]).stdout
+    assert "identify" in changed and "CHANGED" in changed and "rerun this stage" in changed
+    (run / "scenarios" / "scenarios.npz").unlink()
+    assert "build-scenarios" in (gone := runner.invoke(app, ["show", str(run)]).stdout) and "MISSING" in gone
     empty = runner.invoke(app, ["show", str(tmp_path / "nothing")])
     assert empty.exit_code == 2 and "not a run directory" in empty.stderr
 
@@ -145,7 +148,7 @@ def test_sweep_on_a_local_cluster_equals_sequential_runs(tmp_path):
     for task in sweep_tasks(raw, str(config), [0], {"refine.tau": [2, 4]}):
         seq = run_task(task, str(config), str(tmp_path / "seq"))
         assert seq["status"] == "ok"
-        label = f"{task['label']},system.params.fail_at_step=None"
+        label = f"{task['label']},system.params.fail_at_step=null"
         row = summary[(summary.label == label) & (summary.seed == 0)].iloc[0]
         for method in ("tpc", "f-spc", "u-spc"):
             swept = json.loads((Path(row.workdir) / "evaluate" / method / "metrics.json").read_text())

@@ -23,7 +23,7 @@ from ..artifacts import (
     write_manifest,
 )
 from ..config import ExperimentConfig, config_hash
-from ..errors import ArtifactError, ConfigError, DataError, NumericalError
+from ..errors import ArtifactError, ConfigError, DataError, NumericalError, StaleArtifactError
 from ..lq import QuadraticCost
 from ..surrogates import ScenarioSet
 from ..systems import Task, build_task
@@ -119,10 +119,16 @@ class RunContext:
         """``require_artifact`` for an input of this run; a missing one names the earliest stage that has not run.
 
         Instead of one stage back per error, the message names the first of collect, identify, build-scenarios,
-        refine, evaluate whose output is missing, and the one command that makes everything: ``spc run``.
+        refine, evaluate whose output is missing, and the one command that makes everything: ``spc run`` (with
+        this run's ``--set`` items). An input made from another config names that command too.
         """
         if path.is_file():
-            return require_artifact(path, self.hash, self.command(stage), self.overrides)
+            try:
+                return require_artifact(path, self.hash, self.command(stage), self.overrides)
+            except StaleArtifactError as exc:
+                if "different config" not in str(exc):
+                    raise
+                raise StaleArtifactError(f"{exc}; or `{self.run_command()}` runs every stage for this config") from None
         chain = [
             ("collect", self.trajectories_path),
             ("identify", self.model_path),
@@ -131,15 +137,19 @@ class RunContext:
             ("evaluate", path if stage == "evaluate" else None),
         ]
         earliest = next(name for name, out in chain if out is not None and not out.is_file())
-        hint = ""
+        raise ArtifactError(
+            f"{path}: missing; the earliest stage not run for this seed is {earliest} (`{self.command(earliest)}`); "
+            f"`{self.run_command()}` runs them all"
+        )
+
+    def run_command(self) -> str:
+        """The one ``spc run`` that makes every stage of this run (its run directory and ``--set`` items)."""
+        sets = "".join(f" --set '{item}'" for item in self.overrides)
         if self.workdir.name == f"seed-{self.seed}" and self.workdir.parent.name == self.config.experiment:
             root = self.workdir.parent.parent  # the layout spc run writes: <data-root>/<experiment>/seed-<s>
             where = "" if root == Path("data") else f" --data-root {root}"
-            hint = f"; `spc run --config {self.config_path} --seeds {self.seed}{where}` runs them all"
-        raise ArtifactError(
-            f"{path}: missing; the earliest stage not run for this seed is {earliest} (`{self.command(earliest)}`)"
-            + hint
-        )
+            return f"spc run --config {self.config_path} --seeds {self.seed}{where}{sets}"
+        return f"spc run --config {self.config_path} --seed {self.seed} --workdir {self.workdir}{sets}"
 
     def command(self, stage: str) -> str:
         """The command that makes ``stage``'s output of this run (with this run's ``--set`` items)."""

@@ -13,7 +13,7 @@ from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_json, write_parquet
 from ..config import base_method, split_method
-from ..errors import SolverError
+from ..errors import SolverError, raise_if_interrupted
 from ..lq import QuadraticCost
 from ..metrics import closed_loop_metrics
 from ..mpc import QP_SOLVER, UNCONSTRAINED
@@ -127,6 +127,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     bar = Progress("evaluate: methods", len(todo), quiet=ctx.quiet)
     with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
         for done, method in enumerate(todo, start=1):
+            raise_if_interrupted()
             started = time.perf_counter()
             theta, ctrl, _ = sources[method]
             mode = cfg.disturbance_mode(method)
@@ -189,20 +190,8 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 wall_time_s=time.perf_counter() - started,
             )
             elapsed = time.perf_counter() - started
-            if failures:
-                ctx.log(
-                    f"evaluate {method}: {len(failures)} QP(s) not solved, handled by {metrics['solver_failure_policy']} "
-                    f"(first: run {failures[0]['run']}, step {failures[0]['step']}, status {failures[0]['status']})"
-                )
-            V = metrics["deployment_cost"]
-            ctx.log(
-                f"evaluate {method}: "
-                + (f"V {V:.4g}, " if V is not None else "")
-                + f"RMSE {metrics['rmse']:.4g}, closed-loop cost {metrics['cl_cost']:.4g}, "
-                f"pred MSE {metrics['pred_mse']:.3g} ({len(cases)} runs x {len(by_condition)} conditions, "
-                f"{elapsed:.1f} s)"
-            )
-            # written as soon as it is done: an interrupted run keeps every finished controller
+            # written as soon as it is done, before it is reported: an interrupted run keeps every controller
+            # it reported
             mp, rp = ctx.metrics_path(method), ctx.rollout_path(method)
             write_json(mp, metrics)
             write_parquet(rp, _rollout_frame(nominal.flights, task.state_names))
@@ -213,6 +202,20 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 [mp, rp],
                 elapsed,  # the manifest's wall time is this method's own
                 {"method": method},
+            )
+            V = metrics["deployment_cost"]
+            unsolved = (
+                f"; {len(failures)} QP(s) not solved, handled by {metrics['solver_failure_policy']} (first: run "
+                f"{failures[0]['run']}, step {failures[0]['step']}, status {failures[0]['status']})"
+                if failures
+                else ""
+            )
+            ctx.log(
+                f"evaluate {method}: "
+                + (f"V {V:.4g}, " if V is not None else "")
+                + f"RMSE {metrics['rmse']:.4g}, closed-loop cost {metrics['cl_cost']:.4g}, "
+                f"pred MSE {metrics['pred_mse']:.3g} ({len(cases)} runs x {len(by_condition)} conditions, "
+                f"{elapsed:.1f} s){unsolved}"
             )
             results[method] = metrics
             bar.update(done)

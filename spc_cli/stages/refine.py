@@ -13,7 +13,7 @@ from threadpoolctl import threadpool_limits
 from ..artifacts import write_npz, write_parquet
 from ..config import LIPSCHITZ_SUFFIX, ONPOLICY_METHODS, base_method, resolve_box
 from ..diffctrl import controller_cost, diffctrl_loss
-from ..errors import ConfigError, DataError, NumericalError
+from ..errors import ConfigError, DataError, NumericalError, raise_if_interrupted
 from ..progress import Progress
 from ..refine import Box, OptimizerSettings, RefineDiverged, RefineResult, optimize
 from ..surrogates import (
@@ -377,7 +377,7 @@ def _run_method(ctx, method, setup: MethodSetup, settings: OptimizerSettings, em
                 # the current θ's controller made flights least squares cannot use (it destabilized the plant):
                 # the method ends here, with the θ that flew them; the flights are counted, the report says so
                 failure = f"update {r} failed: {exc}"
-                ctx.log(f"refine {method}: {failure}")
+                ctx.detail(f"refine {method}: {failure}")
                 break
         # each round's line search starts from the step the previous round last accepted
         warm = (
@@ -537,7 +537,7 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
         frame["flights"] = n_train + pool.budget * np.cumsum(frame["theta_emp_updated"].to_numpy())
         diag["n_plant_flights"] = pool.flights
     ctx.log(
-        f"refine {method}: {settings.rule}, {res.stop_reason} after {diag['iterations']} iterations "
+        f"refine {method}: {settings.rule}, {res.stop_reason.split('; ')[0]} after {diag['iterations']} iterations "
         f"({res.evaluations} evaluations); L̃ {diag['surrogate_initial']:.4g} -> {diag['surrogate_final']:.4g}, "
         + (f"V {diag['deployment_cost_initial']:.4g} -> {diag['deployment_cost_final']:.4g}, " if deploy else "")
         + f"{diag['diagnosis']}"
@@ -580,6 +580,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     # synchronisation overhead (measured 15-50x slower), so pin it to one thread here.
     with threadpool_limits(limits=1):
         for method in todo:
+            raise_if_interrupted()
             started = time.perf_counter()
             if method == "iter-ls":
                 V_ls = (lambda th: task.deployment_cost(th, scenarios.w_bar, deploy)) if deploy is not None else None

@@ -61,7 +61,7 @@ def _refine_names(cfg: ExperimentConfig) -> list[str]:
     return [m for m in cfg.refine.all_methods if m not in cfg.sweep_points]
 
 
-def _collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path]):
+def _collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path], overrides: tuple[str, ...] = ()):
     rows, diag_rows, traces = [], [], {m: [] for m in _refine_names(cfg)}
     has_truth = cfg.system_kind.deployment_metric  # regulation tasks have the deployment metric V
     metric_names = METRICS if has_truth else TRACKING_METRICS
@@ -69,7 +69,7 @@ def _collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path]
     thetas: dict[str, np.ndarray] = {}
     residual_rows: dict[int, list[float] | None] = {}
     for seed, workdir in run_dirs.items():
-        ctx = RunContext.create(cfg, config_path, seed, workdir)
+        ctx = RunContext.create(cfg, config_path, seed, workdir, overrides=overrides)
         metrics = {}
         for method in _evaluated(cfg):
             path = ctx.metrics_path(method)
@@ -484,7 +484,7 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
             if cfg.refine.optimizer_by_method
             else ""
         )
-        + ("; each method also as <method> @lipschitz, η = 1/L̂_∇" if cfg.refine.lipschitz_ablation else "")
+        + ("; each method also as <method>@lipschitz, η = 1/L̂_∇" if cfg.refine.lipschitz_ablation else "")
     )
     P_text = (
         "P is the DARE of θ_TPC, held fixed for every model (only the oracle and the ceiling use the truth)"
@@ -580,7 +580,7 @@ def run(
     started = time.perf_counter()
     out = Path(out)
     seeds = list(run_dirs)
-    per_seed, diag, traces, rollouts, thetas, residual_rows = _collect(cfg, Path(config_path), run_dirs)
+    per_seed, diag, traces, rollouts, thetas, residual_rows = _collect(cfg, Path(config_path), run_dirs, overrides)
     per_seed = pd.concat([per_seed, _gap_closed_rows(cfg, per_seed)], ignore_index=True)
     results = rp.aggregate(per_seed)
     figs = out / "figures"
@@ -655,6 +655,11 @@ def _diagnostics_table(diag: pd.DataFrame, cols: list[str]) -> list[str]:
     return lines
 
 
+def _size_of(factor: float) -> str:
+    """A gap's new size relative to the old: ``150% of its size``, ``1.09e+03× its size``."""
+    return f"{factor:.3g}× its size" if factor > 10 else f"{factor:.0%} of its size"
+
+
 def _summary(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
     """At most 5 lines of findings, each computed from the per-seed numbers the tables below aggregate."""
     linear = cfg.system_kind.deployment_metric
@@ -684,7 +689,7 @@ def _summary(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) 
             closed = (
                 f", closing {rp.format_gap(gap)} of the gap to the reference"
                 if gap >= 0
-                else f", widening the gap to the reference instead (by {rp.format_gap(-gap)} of it)"
+                else f", widening the gap to the reference instead (to {_size_of(1 - gap)})"
             )
         return f"{name} {times(ratio)} {rp.method_label(baseline)}'s (median), lower on {lower}/{n} seeds{closed}"
 
@@ -700,7 +705,12 @@ def _summary(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) 
         ratio = float((table[lowest] / table["tpc"]).median()) if "tpc" in table else np.nan
         lines.append(
             f"- Lowest {name} of the identified controllers: **{rp.method_label(lowest)}**, median "
-            f"{rp.format_number(table[lowest].median())}, {times(ratio)} TPC's."
+            f"{rp.format_number(table[lowest].median())}"
+            + (
+                f", {times(ratio)} TPC's."
+                if lowest != "tpc"
+                else ": no refinement of θ and no disturbance treatment lowers it below least squares."
+            )
         )
     if refined:
         best = min(refined, key=ratio_to_tpc)
@@ -1068,8 +1078,8 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
     lines = [
         "## On-policy refinement at an equal flight budget",
         "",
-        f"{cfg.refine.n_updates} times each on-policy method flies {cfg.refine.onpolicy.flights_per_update} new "
-        "flights with the LQR of its current θ (the collect code), pools them, refits θ_emp by least squares on the "
+        f"At each of its {cfg.refine.n_updates} updates, each on-policy method flies "
+        f"{cfg.refine.onpolicy.flights_per_update} new flights with the LQR of its current θ (the collect code), pools them, refits θ_emp by least squares on the "
         "pool and refreshes the residual scenarios from it; between updates it optimizes to its stopping rule "
         "(its @lipschitz reading takes max_iterations / updates steps of η = 1/L̂_∇ instead). R-SPC minimizes the "
         "regret under θ_emp, "
@@ -1095,8 +1105,9 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
             f"- **{rp.method_label(m)} {verdict} iter-LS**: {name} {rp.format_change(diff + 1)} on average (lower "
             f"on {wins}/{len(piv)} seeds), with {_mean_of(results, m, 'n_plant_flights'):.3g} plant flights on "
             f"average against iter-LS's {budget}; against TPC: "
-            f"{rp.format_change(_mean_of(results, m, metric) / _mean_of(results, 'tpc', metric))} and iter-LS "
-            f"{rp.format_change(_mean_of(results, 'iter-ls', metric) / _mean_of(results, 'tpc', metric))}."
+            f"{rp.format_change(float((piv[m] / piv['tpc']).mean()))} and iter-LS "
+            f"{rp.format_change(float((piv['iter-ls'] / piv['tpc']).mean()))} (means over seeds of the per-seed "
+            "ratios, as in the tables)."
         )
     moved = per_seed[(per_seed.metric == metric) & per_seed.method.isin(["tpc", "r-spc"])]
     if "r-spc" in methods and len(moved):

@@ -37,10 +37,13 @@ def _entry(path: Path) -> tuple[Path, dict]:
     except (OSError, json.JSONDecodeError) as exc:
         raise ArtifactError(f"{path}: unreadable manifest ({exc})") from None
     stage = m.get("stage", "?")
-    outputs_ok = all(
-        (path.parent / name).is_file() and sha256_file(path.parent / name) == digest
-        for name, digest in m.get("outputs", {}).items()
-    )
+    outputs = m.get("outputs", {})
+    if not all((path.parent / name).is_file() for name in outputs):
+        status = "missing"
+    elif all(sha256_file(path.parent / name) == digest for name, digest in outputs.items()):
+        status = "ok"
+    else:
+        status = "changed"
     source = m.get("diagnostics", {})
     if stage == "evaluate" and (path.parent / "metrics.json").is_file():
         source = json.loads((path.parent / "metrics.json").read_text())
@@ -49,7 +52,7 @@ def _entry(path: Path) -> tuple[Path, dict]:
         "stage": stage,
         "method": m.get("method"),
         "batch": m.get("update"),
-        "status": "ok" if outputs_ok else "changed",
+        "status": status,
         "wall_time_s": m.get("wall_time_s"),
         "numbers": {k: v for k, v in numbers.items() if v is not None},
         "seed": m.get("seed"),
@@ -65,8 +68,8 @@ def describe(root: Path) -> list[dict]:
 
     Each record holds ``run_dir``, ``seed``, ``config_hash``, ``package_version``, ``overrides`` and
     ``stages``: one entry per stage output in pipeline order (refine and evaluate per method; the
-    on-policy flights of a method as numbered batches), with its status (``ok``, or ``changed`` when
-    an output no longer matches its manifest), wall time and headline numbers. Reads only.
+    on-policy flights of a method as numbered batches), with its status (``ok``; ``changed`` when an output
+    no longer matches its manifest; ``missing`` when one is gone), wall time and headline numbers. Reads only.
     """
     root = Path(root)
     if not root.is_dir():
@@ -130,6 +133,7 @@ def describe_lines(records: list[dict]) -> list[str]:
             if entry["batch"] is not None:
                 name = f"  on-policy flights {entry['batch']}/{batches[entry['method']]}"
             shown = ", ".join(f"{k}={_fmt(v)}" for k, v in entry["numbers"].items())
-            status = "ok" if entry["status"] == "ok" else "CHANGED since its manifest (rerun this stage)"
-            lines.append(f"  {name:<34} {status:<6} {entry['wall_time_s'] or 0:>8.2f} s  {shown}")
+            status = {"ok": "ok", "changed": "CHANGED", "missing": "MISSING"}[entry["status"]]
+            rerun = "  (an output no longer matches its manifest: rerun this stage)" if status != "ok" else ""
+            lines.append(f"  {name:<34} {status:<7} {entry['wall_time_s'] or 0:>8.2f} s  {shown}{rerun}")
     return lines

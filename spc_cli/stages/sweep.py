@@ -31,6 +31,11 @@ def parse_overrides(items: list[str]) -> dict[str, list]:
     return dict(parse_override(item) for item in items)
 
 
+def _compact(value) -> str:
+    """A value as it is written in ``--set`` (and in the task's folder name): ``5``, ``abc``, ``[10,1]``."""
+    return value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+
+
 def sweep_tasks(raw: dict, source: str, seeds: list[int], overrides: dict[str, list]) -> list[dict]:
     """Every (override combination, seed): its label, seed and validated raw config."""
     keys = list(overrides)
@@ -40,9 +45,10 @@ def sweep_tasks(raw: dict, source: str, seeds: list[int], overrides: dict[str, l
         variant = copy.deepcopy(raw)
         for key, value in zip(keys, combo, strict=True):
             set_field(variant, key, value, source)
-        label = ",".join(f"{k}={v}" for k, v in zip(keys, combo, strict=True)) or "base"
+        items = [f"{k}={_compact(v)}" for k, v in zip(keys, combo, strict=True)]
+        label = ",".join(items) or "base"
         parse_config(copy.deepcopy(variant), f"{source} [{label}]")  # every variant is valid before any runs
-        tasks += [{"label": label, "seed": seed, "raw": variant} for seed in seeds]
+        tasks += [{"label": label, "seed": seed, "raw": variant, "overrides": items} for seed in seeds]
     return tasks
 
 
@@ -55,7 +61,9 @@ def run_task(task: dict, source: str, data_root: str, force: bool = False) -> di
     try:
         cfg = parse_config(copy.deepcopy(task["raw"]), f"{source} [{label}]")
         workdir = Path(data_root) / cfg.experiment / "sweep" / label / f"seed-{seed}"
-        ctx = RunContext.create(cfg, Path(source), seed, workdir, force=force, quiet=True)
+        ctx = RunContext.create(
+            cfg, Path(source), seed, workdir, force=force, quiet=True, overrides=tuple(task.get("overrides", ()))
+        )
         run_chain(ctx)  # exactly the CLI's chain (refine and evaluate pin BLAS themselves)
         row = {"label": label, "seed": seed, "status": "ok", "error": "", "workdir": str(workdir)}
         for method in cfg.evaluate.methods:

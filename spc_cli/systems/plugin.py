@@ -89,6 +89,10 @@ def load_plugin(target: str, params: dict, source: str = "<config>"):
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ConfigError(f"{source}: system.target: cannot import module {module_name!r} ({exc})") from None
+    except Exception as exc:  # the user's module itself failed: a syntax error, an exception at import
+        raise ConfigError(
+            f"{source}: system.target: importing module {module_name!r} raised {_described(exc)}"
+        ) from None
     cls = getattr(module, class_name, None)
     if cls is None:
         raise ConfigError(f"{source}: system.target: module {module_name!r} has no {class_name!r}")
@@ -96,10 +100,18 @@ def load_plugin(target: str, params: dict, source: str = "<config>"):
         system = cls(**params)
     except TypeError as exc:
         raise ConfigError(f"{source}: system.params: {class_name}(**params) failed: {exc}") from None
+    except Exception as exc:
+        raise ConfigError(f"{source}: system.params: {class_name}(**params) raised {_described(exc)}") from None
     missing = [name for name in REQUIRED if not hasattr(system, name)]
     if missing:
         raise ConfigError(f"{source}: system.target: {target} lacks {', '.join(missing)} (see the plugin protocol)")
     return system
+
+
+def _described(exc: BaseException) -> str:
+    """``RuntimeError: boom`` (and the file and line of a syntax error), for a one-line error."""
+    where = f" (line {exc.lineno} of {exc.filename})" if isinstance(exc, SyntaxError) and exc.lineno else ""
+    return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}{where}".rstrip(": ")
 
 
 def affine_model(system, source: str = "<config>", rng: np.random.Generator | None = None) -> AffineParametricModel:
@@ -115,6 +127,8 @@ def affine_model(system, source: str = "<config>", rng: np.random.Generator | No
         dA, dB = (np.asarray(M, dtype=float) for M in system.derivatives(theta0))
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{source}: system.target: matrices/derivatives must return numeric arrays ({exc})") from None
+    except Exception as exc:
+        raise ConfigError(f"{source}: system.target: matrices/derivatives raised {_described(exc)}") from None
     for label, arr, shape in (("A", A0, (n, n)), ("B", B0, (n, m)), ("dA", dA, (p, n, n)), ("dB", dB, (p, n, m))):
         if arr.shape != shape:
             raise ConfigError(f"{source}: system.target: {label} has shape {arr.shape}, expected {shape}")
@@ -129,7 +143,10 @@ def affine_model(system, source: str = "<config>", rng: np.random.Generator | No
     )
     rng = rng or np.random.default_rng(0)
     probe = theta0 + (0.1 * np.abs(theta0) + 0.1) * rng.standard_normal(p)
-    A1, B1 = (np.asarray(M, dtype=float) for M in system.matrices(probe))
+    try:
+        A1, B1 = (np.asarray(M, dtype=float) for M in system.matrices(probe))
+    except Exception as exc:
+        raise ConfigError(f"{source}: system.target: matrices(θ) raised {_described(exc)} at a probe θ") from None
     A2, B2 = model.matrices(probe)
     scale = 1.0 + max(np.abs(A1).max(), np.abs(B1).max())
     if max(np.abs(A1 - A2).max(), np.abs(B1 - B2).max()) > 1e-9 * scale:
@@ -174,8 +191,16 @@ class PluginPlant:
             raise DataError(f"plugin {target} returned NaN or Inf")
         return arr
 
+    def _call(self, name: str, *args, where: str = ""):
+        """The plugin's method ``name`` on ``args``; any exception it raises becomes a DataError naming it."""
+        try:
+            return getattr(self.system, name)(*args)
+        except Exception as exc:
+            target = f"{type(self.system).__module__}:{type(self.system).__name__}.{name}"
+            raise DataError(f"plugin {target} raised {_described(exc)}{where}") from None
+
     def sample_initial_states(self, rng: np.random.Generator, count: int) -> np.ndarray:
-        states = self.system.sample_initial_states(rng, count)
+        states = self._call("sample_initial_states", rng, count)
         return self._checked("sample_initial_states", states, (count, self.state_dim))
 
     def sample_disturbances(self, rng: np.random.Generator, count: int, horizon: int) -> np.ndarray:
@@ -188,7 +213,8 @@ class PluginPlant:
         X[:, 0] = x0
         for t in range(T):
             U[:, t] = policy(t, X[:, t])
-            X[:, t + 1] = self._checked("step", self.system.step(X[:, t], U[:, t], t, disturbances[:, t]), (N, n))
+            x_next = self._call("step", X[:, t], U[:, t], t, disturbances[:, t], where=f" at step {t}")
+            X[:, t + 1] = self._checked("step", x_next, (N, n))
         return X, U
 
     def apply_inputs(self, x0: np.ndarray, U: np.ndarray, disturbances: np.ndarray) -> np.ndarray:
