@@ -33,8 +33,10 @@ test: $(STAMP) ## run the fast test suite (includes the smoke pipeline)
 test-all: $(STAMP) ## run every test, including the slow end-to-end ones
 	$(BIN)/pytest -q -m ""
 
-lint: $(STAMP) ## ruff on the package and the tests
+lint: $(STAMP) ## ruff (checks and format) on the package and the tests, mypy on the package
 	$(BIN)/ruff check spc_cli tests
+	$(BIN)/ruff format --check spc_cli tests
+	$(BIN)/mypy
 
 smoke: $(STAMP) ## the whole pipeline on configs/smoke.yaml (seconds)
 	$(SPC) run --config configs/smoke.yaml --seeds 0 --out $(DATA)/smoke/report

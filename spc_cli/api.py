@@ -128,7 +128,7 @@ def results(run_dir: str | Path) -> pd.DataFrame:
     rows = []
     for manifest in paths:
         metrics = json.loads(_checked(manifest.parent / "metrics.json").read_text())
-        row = {"method": manifest.parent.name}
+        row: dict[str, object] = {"method": manifest.parent.name}
         row.update({k: v for k, v in metrics.items() if isinstance(v, int | float | str | None)})
         for condition, values in (metrics.get("conditions") or {}).items():
             row.update({f"{k}@{condition}": v for k, v in values.items() if isinstance(v, int | float)})

@@ -199,7 +199,7 @@ def require_artifact(path: Path, config_hash: str, rerun: str, overrides: tuple[
 TEXT_FIELDS = ("names", "split")
 
 
-def read_npz(path: Path, expected: dict[str, int | tuple | None]) -> dict[str, np.ndarray]:
+def read_npz(path: Path, expected: dict[str, tuple | None]) -> dict[str, np.ndarray]:
     """Load an npz and check keys, ranks/shapes (None entries in a shape are free), dtypes and finiteness."""
     try:
         with np.load(path, allow_pickle=False) as data:

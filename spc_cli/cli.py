@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 import traceback
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -139,38 +139,42 @@ def _stage(module: str, config, overrides, seed, seeds, workdir, data_root, forc
     _guard(debug, go)
 
 
-def _stage_command(name: str, module: str, help_text: str, with_methods: bool = False):
-    """Register one stage as a command with the options every command shares."""
-    if with_methods:
+def _stage_command(name: str, module: str, help_text: str) -> None:
+    """Register one stage (without --method) as a command with the options every command shares."""
 
-        def command(
-            config: ConfigOpt,
-            seed: SeedOpt = None,
-            seeds: SeedsOpt = None,
-            workdir: WorkdirOpt = None,
-            data_root: DataRootOpt = DATA,
-            set_: SetOpt = None,
-            method: MethodOpt = None,
-            force: ForceOpt = False,
-            quiet: QuietOpt = False,
-            debug: DebugOpt = False,
-        ):
-            _stage(module, config, set_, seed, seeds, workdir, data_root, force, quiet, debug, methods=method)
+    def command(
+        config: ConfigOpt,
+        seed: SeedOpt = None,
+        seeds: SeedsOpt = None,
+        workdir: WorkdirOpt = None,
+        data_root: DataRootOpt = DATA,
+        set_: SetOpt = None,
+        force: ForceOpt = False,
+        quiet: QuietOpt = False,
+        debug: DebugOpt = False,
+    ):
+        _stage(module, config, set_, seed, seeds, workdir, data_root, force, quiet, debug)
 
-    else:
+    command.__name__ = module
+    app.command(name, help=help_text)(command)
 
-        def command(
-            config: ConfigOpt,
-            seed: SeedOpt = None,
-            seeds: SeedsOpt = None,
-            workdir: WorkdirOpt = None,
-            data_root: DataRootOpt = DATA,
-            set_: SetOpt = None,
-            force: ForceOpt = False,
-            quiet: QuietOpt = False,
-            debug: DebugOpt = False,
-        ):
-            _stage(module, config, set_, seed, seeds, workdir, data_root, force, quiet, debug)
+
+def _method_stage_command(name: str, module: str, help_text: str) -> None:
+    """Register one stage with methods (refine, evaluate): the shared options plus --method."""
+
+    def command(
+        config: ConfigOpt,
+        seed: SeedOpt = None,
+        seeds: SeedsOpt = None,
+        workdir: WorkdirOpt = None,
+        data_root: DataRootOpt = DATA,
+        set_: SetOpt = None,
+        method: MethodOpt = None,
+        force: ForceOpt = False,
+        quiet: QuietOpt = False,
+        debug: DebugOpt = False,
+    ):
+        _stage(module, config, set_, seed, seeds, workdir, data_root, force, quiet, debug, methods=method)
 
     command.__name__ = module
     app.command(name, help=help_text)(command)
@@ -206,21 +210,19 @@ _stage_command(
     "Residual scenarios, eq. (5), and θ_emp, eq. (7).\n\n"
     "Reads: collect/trajectories.parquet, identify/model.npz. Writes: scenarios/scenarios.npz.",
 )
-_stage_command(
+_method_stage_command(
     "refine",
     "refine",
     "Refine every method of refine.methods by refine.optimizer (and as <method>@lipschitz), with diagnostics."
     f"\n\n{_REFINE_HELP}\n\nReads: scenarios/scenarios.npz (and the trajectories). "
     "Writes: refine/<method>/model.npz, trace.parquet, each as soon as the method is done.",
-    with_methods=True,
 )
-_stage_command(
+_method_stage_command(
     "evaluate",
     "evaluate",
     "Deployment metric V, test prediction MSE and closed-loop Clarabel MPC per controller."
     f"\n\n{_EVALUATE_HELP}\n\nReads: trajectories, scenarios, identify/ and refine/ models. "
     "Writes: evaluate/<method>/metrics.json, rollout.parquet.",
-    with_methods=True,
 )
 
 
@@ -408,7 +410,7 @@ def main() -> None:
     written, so the same command resumes where it stopped.
     """
     # typer vendors click: its usage-error class is the base of typer.BadParameter
-    usage_error = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+    usage_error: Any = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
     interrupted = None
     try:
         code = app(standalone_mode=False)

@@ -316,7 +316,7 @@ class ExperimentConfig(Strict):
     @property
     def system_kind(self) -> SystemKind:
         """The registered kind of this config's system (what it tracks, whether V and a truth exist, ...)."""
-        return SYSTEM_KINDS[self.system.kind]
+        return SYSTEM_KINDS[self.system.kind]  # type: ignore[attr-defined]  # every kind's section has a kind
 
     @property
     def dims(self) -> tuple[int, int, int]:
@@ -604,11 +604,13 @@ def resolve_box(
     if empty.size:
         k = int(empty[0])
         label = names[k] if names is not None else f"parameter {k}"
-        explicit = box.lower is not None
+        explicit = box.lower is not None and box.upper is not None
         raise config_error(
             source,
             "refine.box",
-            f"[{box.lower[k]:g}, {box.upper[k]:g}] for {label}" if explicit else box.model_dump(exclude_none=True),
+            f"[{box.lower[k]:g}, {box.upper[k]:g}] for {label}"  # type: ignore[index]  # explicit: both set
+            if explicit
+            else box.model_dump(exclude_none=True),
             f"a box that leaves every parameter an admissible value; {label}"
             + (f" (and {empty.size - 1} more)" if empty.size > 1 else "")
             + " has none: "

@@ -105,11 +105,17 @@ def box_qp_solution(
     """
     from .mpc import ACTIVE_SET_ITERATIONS, LinearMPC, box_qp_active_set
 
-    N, m = (w.shape[0] if w is not None else lower.shape[0]), B.shape[1]
+    if w is not None:
+        N = w.shape[0]
+    elif lower is not None:
+        N = lower.shape[0]
+    else:
+        raise ShapeError("box_qp_solution: the horizon comes from w or the bounds; both are None")
+    m = B.shape[1]
     factor = riccati_factor(A, B, cost, N)
     U, _ = solve_affine_lq(factor, x0[None, :], w=w)
     U = U[0]
-    if lower is None or (np.all(U >= lower) and np.all(U <= upper)):
+    if lower is None or upper is None or (np.all(U >= lower) and np.all(U <= upper)):
         return U, np.zeros((N, m), dtype=bool)
     H, Gx, Phi, Ew, Qbar = dense if dense is not None else dense_lq_matrices(A, B, cost, N)
     free_state = Phi @ x0 + (Ew @ w.ravel() if w is not None else 0.0)
@@ -153,27 +159,29 @@ def diffctrl_loss(
     A, B = model.matrices(theta)
     ctrl = controller_cost(log_q, log_r, task_cost.P)
     S, N = windows.x0.shape[0], windows.horizon
-    if model.propagation is not None and windows.start is None:
+    propagation, start = model.propagation, windows.start
+    if propagation is not None and start is None:
         raise ShapeError("DiffCtrl: a tracking model needs each window's start step on the reference")
-    drift = None if model.propagation is None else model.propagation.terms(A, B, N, windows.start)
+    drift = None if propagation is None or start is None else propagation.terms(A, B, N, start)
     w = _plus(windows.preview, drift)  # what the controller plans with
     # controller solutions: batched Riccati where feasible, polished QP elsewhere
     factor = riccati_factor(A, B, ctrl, N)
     U, X = solve_affine_lq(factor, windows.x0, w=w)
     active = np.zeros(U.shape, dtype=bool)
     dense, mpc = None, None  # the dense matrices: built at the first window that needs them, shared by the others
-    if windows.lower is not None:
+    lower, upper = windows.lower, windows.upper
+    if lower is not None and upper is not None:
         for s in range(S):
-            if np.all(U[s] >= windows.lower[s]) and np.all(U[s] <= windows.upper[s]):
+            if np.all(U[s] >= lower[s]) and np.all(U[s] <= upper[s]):
                 continue
             dense = dense or dense_lq_matrices(A, B, ctrl, N)
             ws = None if w is None else w[s]
-            lo, hi = windows.lower[s], windows.upper[s]
+            lo, hi = lower[s], upper[s]
             U[s], active[s] = box_qp_solution(A, B, ctrl, windows.x0[s], ws, lo, hi, dense, mpc)
         X = rollout(A, B, windows.x0, U, w)
     # task loss under the world model with each window's recorded residuals
     Aw, Bw = model.matrices(theta_world)
-    world_drift = None if drift is None else model.propagation.terms(Aw, Bw, N, windows.start)
+    world_drift = None if propagation is None or start is None else propagation.terms(Aw, Bw, N, start)
     Xw = rollout(Aw, Bw, windows.x0, U, _plus(windows.W, world_drift))
     value = float(lq_cost(Xw, U, task_cost).mean())
     mu = costate(Aw, Xw, task_cost)
@@ -184,17 +192,17 @@ def diffctrl_loss(
     else:
         V, _ = solve_affine_lq(factor, np.zeros_like(windows.x0), r=-0.5 * lam)
         H = (dense or dense_lq_matrices(A, B, ctrl, N))[0]
-        for s in np.flatnonzero(active.reshape(S, -1).any(axis=1)):
-            f = ~active[s].ravel()
+        for window in np.flatnonzero(active.reshape(S, -1).any(axis=1)):
+            f = ~active[window].ravel()
             v = np.zeros(N * m)
-            v[f] = scipy.linalg.solve(H[np.ix_(f, f)], lam[s].ravel()[f], assume_a="pos")
-            V[s] = v.reshape(N, m)
+            v[f] = scipy.linalg.solve(H[np.ix_(f, f)], lam[window].ravel()[f], assume_a="pos")
+            V[window] = v.reshape(N, m)
         Xi = rollout(A, B, np.zeros_like(windows.x0), V, None)
     # φ = Σ_s ∇_U J_ctrl(U_s; θ, q, r) · v_s at fixed (U, v); dL/dparams = −∇φ
     dA, dB, beta = input_gradient_sensitivity(A, X, U, Xi, V, ctrl)
     grad_theta = model.chain_gradient(dA, dB)
     if drift is not None:  # φ also depends on θ through the planned d(θ); its sensitivity is β
-        grad_theta = grad_theta + model.chain_drift(beta[:, 1:], windows.start)
+        grad_theta = grad_theta + model.chain_drift(beta[:, 1:], start)
     dQ = 2.0 * np.einsum("sti,sti->i", X[:, 1:-1], Xi[:, 1:-1])  # stage weights act on x_1..x_{N-1}
     dR = 2.0 * np.einsum("sti,sti->i", U, V)
     grad = -np.concatenate([grad_theta, dQ * np.exp(log_q), dR * np.exp(log_r)])

@@ -40,7 +40,10 @@ __all__ = [
     "quadrotor_rk4_step",
 ]
 
-_JIT = {"cache": True, "nogil": True, "fastmath": False}
+#: every kernel: cached on disk, no GIL, IEEE arithmetic (no fastmath: the results equal the NumPy references)
+_kernel = njit(cache=True, nogil=True, fastmath=False)
+#: a helper inlined into the kernels that call it
+_inline_kernel = njit(inline="always", cache=True, nogil=True, fastmath=False)
 
 
 def f64(a) -> np.ndarray:
@@ -48,7 +51,7 @@ def f64(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
 
-@njit(inline="always", **_JIT)
+@_inline_kernel
 def _matmul(a, b, out):  # pragma: no cover - compiled
     """``out = a @ b`` for small matrices, each entry summed over k in order from 0.0."""
     for i in range(a.shape[0]):
@@ -59,7 +62,7 @@ def _matmul(a, b, out):  # pragma: no cover - compiled
             out[i, j] = acc
 
 
-@njit(**_JIT)
+@_kernel
 def riccati_recursion(A, B, Q, R, P, horizon):  # pragma: no cover - compiled
     """Backward Riccati recursion; see :func:`spc_cli.lq.riccati_factor`.
 
@@ -135,7 +138,7 @@ def riccati_recursion(A, B, Q, R, P, horizon):  # pragma: no cover - compiled
     return S, K, G_inv, SB, -1
 
 
-@njit(inline="always", **_JIT)
+@_inline_kernel
 def _next_state(x, u, AT, BT, w, with_w, out, ax, bu):  # pragma: no cover - compiled
     """``out = A x + B u (+ w if with_w)``: one step of the dynamics, x (n,), u (m,), w (n,).
 
@@ -162,7 +165,7 @@ def _next_state(x, u, AT, BT, w, with_w, out, ax, bu):  # pragma: no cover - com
         out[i] = nxt
 
 
-@njit(**_JIT)
+@_kernel
 def affine_lq_solve(A, B, S, K, G_inv, SB, x0, w, r):  # pragma: no cover - compiled
     """Affine LQ solve for a batch; see :func:`spc_cli.lq.solve_affine_lq`.
 
@@ -238,7 +241,7 @@ def affine_lq_solve(A, B, S, K, G_inv, SB, x0, w, r):  # pragma: no cover - comp
     return U, X
 
 
-@njit(**_JIT)
+@_kernel
 def linear_rollout(A, B, x0, U, W):  # pragma: no cover - compiled
     """``x_{t+1} = A x_t + B u_t + w_t`` for a batch; see :func:`spc_cli.lq.rollout`.
 
@@ -268,7 +271,7 @@ def linear_rollout(A, B, x0, U, W):  # pragma: no cover - compiled
     return X
 
 
-@njit(**_JIT)
+@_kernel
 def lagged_input_rollout(A, B, lag, x0, U, W):  # pragma: no cover - compiled
     """The linear plant with a first-order actuator lag, open loop; see ``LinearPlant.apply_inputs``.
 
@@ -301,7 +304,7 @@ def lagged_input_rollout(A, B, lag, x0, U, W):  # pragma: no cover - compiled
     return X
 
 
-@njit(**_JIT)
+@_kernel
 def costate_recursion(A, X, Q, P):  # pragma: no cover - compiled
     """``μ_T = 2 P x_T``, ``μ_t = 2 Q x_t + Aᵀ μ_{t+1}``; see :func:`spc_cli.lq.costate`.
 
@@ -334,7 +337,7 @@ def costate_recursion(A, X, Q, P):  # pragma: no cover - compiled
     return mu
 
 
-@njit(**_JIT)
+@_kernel
 def sum_outer(a, a_start, b, b_start, steps):  # pragma: no cover - compiled
     """``Σ_i Σ_{t<steps} a[i, a_start+t] b[i, b_start+t]ᵀ``: the (p, q) sum of outer products.
 
@@ -355,7 +358,7 @@ def sum_outer(a, a_start, b, b_start, steps):  # pragma: no cover - compiled
     return out
 
 
-@njit(**_JIT)
+@_kernel
 def quadratic_cost(X, U, Q, R, P):  # pragma: no cover - compiled
     """Eq. (2) per scenario; see :func:`spc_cli.lq.lq_cost`.
 
@@ -395,7 +398,7 @@ def quadratic_cost(X, U, Q, R, P):  # pragma: no cover - compiled
     return out
 
 
-@njit(**_JIT)
+@_kernel
 def _quadrotor_derivative(x, u, t_s, physics, wind, out):  # pragma: no cover - compiled
     """ẋ = f(x, u, t) of one flight, written into ``out`` (8,); see ``QuadrotorPlant.derivative``.
 
@@ -424,7 +427,7 @@ def _quadrotor_derivative(x, u, t_s, physics, wind, out):  # pragma: no cover - 
     out[7] = (u[1] - x[7]) / lag
 
 
-@njit(**_JIT)
+@_kernel
 def quadrotor_rk4_step(x, u, t_s, dt, substeps, physics, wind):  # pragma: no cover - compiled
     """One sample of the true quadrotor with the input held: RK4 with ``substeps`` sub-steps.
 

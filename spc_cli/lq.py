@@ -272,7 +272,7 @@ def input_gradient_sensitivity(
     V: np.ndarray,
     cost: QuadraticCost,
     alpha: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gradient in (A, B, W) of ``φ = Σ_i ∇_U J(x0_i, U_i; A, B, W) · v_i`` at fixed inputs U and directions V.
 
     This is ``(∇²_{θU} J) v`` of eq. (16) as an adjoint: with ξ the rollout of v (ξ_0 = 0),

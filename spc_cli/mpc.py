@@ -221,7 +221,8 @@ class LinearMPC:
             at_hi = np.concatenate([guess[1][m:], np.zeros(m, dtype=bool)])
         found = box_qp_active_set(self._H, -self._H @ u, lo, hi, at_lo, at_hi, ACTIVE_SET_ITERATIONS)
         if found is None:
-            self._last_active.pop(run, None)
+            if run is not None:
+                self._last_active.pop(run, None)
             return None
         if run is not None:
             self._last_active[run] = (found[1], found[2])
@@ -264,6 +265,8 @@ class LinearMPC:
     def _exact_plan(self, x0, w_preview, u_lower, u_upper) -> MPCSolution | None:
         """The unconstrained plan if it satisfies the bounds; with ``active_set``, else the exact
         bounded plan; None where neither applies (Clarabel solves)."""
+        if self._fast is None:
+            return None
         gain_x0, gain_w, Phi, Gx, Ew = self._fast
         w = None if w_preview is None else np.asarray(w_preview, dtype=float).ravel()
         u = gain_x0 @ x0 if w is None else gain_x0 @ x0 + gain_w @ w
@@ -350,7 +353,7 @@ def first_inputs(
         return arr[r] if arr.shape[0] > 1 else arr[0]  # a leading axis of 1 is shared by every run
 
     U0 = np.empty((R, m))
-    todo = range(R)
+    todo: list[int] = list(range(R))
     if mpc._fast is not None:
         gain_x0, gain_w, *_ = mpc._fast
         plans = X0 @ gain_x0.T
@@ -365,14 +368,16 @@ def first_inputs(
         U0[feasible] = plans[feasible, 0]
         statuses[UNCONSTRAINED] = statuses.get(UNCONSTRAINED, 0) + int(feasible.sum())
         todo = []
-        for r in np.flatnonzero(~feasible):  # a bound binds: the exact active-set step if enabled, else Clarabel
+        for r in map(
+            int, np.flatnonzero(~feasible)
+        ):  # a bound binds: the exact active-set step if enabled, else Clarabel
             plan = (
                 mpc.active_set_plan(plans[r], per_run(lower, r), per_run(upper, r), run=int(r))
                 if mpc.active_set
                 else None
             )
             if plan is None:
-                todo.append(r)
+                todo.append(int(r))
                 continue
             U0[r] = plan[0]
             statuses[ACTIVE_SET] = statuses.get(ACTIVE_SET, 0) + 1
@@ -439,7 +444,7 @@ def run_closed_loop(
         if failed.any():
             if "u" in last:  # hold the previous plant input of the failed runs
                 U[failed] = last["u"][failed]
-            failures.extend({**f, "step": t} for f in step_failures)
+            failures.extend({**f, "step": t} for f in step_failures or ())
         last["u"] = np.array(U, dtype=float)
         return U
 

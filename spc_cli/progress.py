@@ -6,6 +6,7 @@ Everything goes to stderr, so stdout stays clean for data (``spc show``).
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 __all__ = ["Progress"]
 
@@ -23,7 +24,7 @@ class Progress:
 
     def __init__(self, label: str, total: int, quiet: bool = False):
         self.label, self.total, self.quiet = label, max(int(total), 1), quiet
-        self._bar = None
+        self._bar: Any = None  # a rich Progress while shown
 
     def __enter__(self) -> Progress:
         if not self.quiet and sys.stderr.isatty():

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import NumericalError, ShapeError
+from .errors import ConfigError, NumericalError, ShapeError
 from .surrogates import SurrogateEvaluation
 
 __all__ = [
@@ -245,7 +245,7 @@ _COLUMNS = (
 class _Trace:
     """Rows of the accepted iterates, grown as the loop goes (its length is not known in advance)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.rows: dict[str, list] = {name: [] for name in _COLUMNS}
         self.updated: list[bool] = []
         self.thetas: list[np.ndarray] = []
@@ -354,6 +354,8 @@ def optimize(
         # η = 1/L̂ with L̂ the constant of the z-gradient: the step is in the coordinates it was measured in
         eta = 1.0 / lipschitz
     elif s.rule == "fixed":
+        if s.step_size is None:
+            raise ConfigError("refine.optimizer.step_size: got null; expected a positive step size for rule: fixed")
         eta = float(s.step_size)
 
     z = (start - origin) / D
@@ -444,7 +446,7 @@ def optimize(
         z = z_next
         accepted += 1
         updated = update_theta_emp is not None and s.tau > 0 and accepted % s.tau == 0
-        if updated:
+        if updated and update_theta_emp is not None:
             theta_emp, distance = update_theta_emp(theta_of(z))
             last_update = accepted
             ev_next = None  # the objective changed: evaluate the new one at the iterate

@@ -94,7 +94,7 @@ class PooledLeastSquares:
             raise DataError("least squares: states or inputs contain NaN or Inf")
         Phi, y = self.model.regressors(X, U)
         stacked = np.vstack([self._factor, np.column_stack([Phi, y])])
-        self._factor = np.linalg.qr(stacked, mode="r")[: self.model.n_params + 1]
+        self._factor = np.asarray(np.linalg.qr(stacked, mode="r"))[: self.model.n_params + 1]
         self.n_samples += y.size
 
     def fit(self) -> LeastSquaresFit:
@@ -177,7 +177,7 @@ def empirical_evaluation_parameter(
     fit = least_squares(model, X_hat, U_star, target=X_hat[:, 1:] - scenarios.W)
     distance = float(np.linalg.norm(fit.theta - theta_ref))
     threshold = ROUNDING_LEVEL_FACTOR * np.finfo(float).eps * (1.0 + float(np.linalg.norm(theta_ref)))
-    return EmpiricalParameter(theta_emp=fit.theta, distance=distance, at_rounding_level=distance <= threshold)
+    return EmpiricalParameter(theta_emp=fit.theta, distance=distance, at_rounding_level=bool(distance <= threshold))
 
 
 @dataclass(frozen=True)
