@@ -403,8 +403,26 @@ def config_hash(config: ExperimentConfig) -> str:
 
 
 def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
+    """Every rule that spans fields (the schema checks each field alone); the first broken one is the error."""
     cfg.system_kind.check(cfg, source)
-    n, m, p = cfg.dims
+    _check_cost_and_data(cfg, source)
+    _check_box(cfg, source)
+    _check_optimizers(cfg, source)
+    if "ceiling" in cfg.refine.methods and not cfg.system_kind.has_ceiling:
+        raise config_error(
+            source,
+            "refine.methods",
+            "ceiling",
+            "no 'ceiling' here: it minimizes V itself, which needs a known truth and a linear plant's gradient",
+        )
+    _check_evaluated_methods(cfg, source)
+    _check_conditions(cfg, source)
+    _check_diffctrl_weights(cfg, source)
+
+
+def _check_cost_and_data(cfg: ExperimentConfig, source: str) -> None:
+    """The weights for the system's sizes, the closed loop's options, the excitation and the split."""
+    n, m, _ = cfg.dims
     check_weight(source, "cost.Q", cfg.cost.Q, n, positive_definite=False)
     check_weight(source, "cost.R", cfg.cost.R, m, positive_definite=True)
     if cfg.cost.P != "dare":
@@ -428,6 +446,11 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             cfg.data.train_fraction,
             f"a fraction leaving at least one train and one test trajectory of {cfg.data.n_trajectories}",
         )
+
+
+def _check_box(cfg: ExperimentConfig, source: str) -> None:
+    """refine.start and refine.box: one way to give the box, a prior where one is asked for, no empty box."""
+    p = cfg.dims[2]
     if cfg.refine.start == "nominal" and not cfg.has_prior:
         raise config_error(
             source, "refine.start", "nominal", "tpc: this system has no physics prior θ_nominal to start from"
@@ -461,14 +484,10 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
         theta_nominal, model = prior
         # a box with no admissible value for some parameter fails here, before any stage runs
         resolve_box(box, theta_nominal, *model.admissible_range(), source, model.names)
-    _check_optimizers(cfg, source)
-    if "ceiling" in cfg.refine.methods and not cfg.system_kind.has_ceiling:
-        raise config_error(
-            source,
-            "refine.methods",
-            "ceiling",
-            "no 'ceiling' here: it minimizes V itself, which needs a known truth and a linear plant's gradient",
-        )
+
+
+def _check_evaluated_methods(cfg: ExperimentConfig, source: str) -> None:
+    """Every evaluate.methods entry: a known model and treatment, one the system and refine.methods provide."""
     for k, name in enumerate(cfg.evaluate.methods):
         try:
             base = base_method(name)
@@ -515,6 +534,10 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             raise config_error(
                 source, f"evaluate.methods.{k}", name, f"a method that refine.methods produces ({cfg.refine.methods})"
             )
+
+
+def _check_conditions(cfg: ExperimentConfig, source: str) -> None:
+    """evaluate.conditions: the nominal one first, unique names, others only where the system has them."""
     conds = cfg.evaluate.conditions
     if not conds or conds[0].wind_scale != 1.0 or conds[0].random_phase:
         raise config_error(
@@ -532,6 +555,11 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             [c.name for c in conds],
             "only the nominal condition (the wind conditions are a quadrotor feature)",
         )
+
+
+def _check_diffctrl_weights(cfg: ExperimentConfig, source: str) -> None:
+    """DiffCtrl learns log diag(Q), log diag(R): the task weights must be positive diagonals."""
+    n, m, _ = cfg.dims
     if "diffctrl" in cfg.refine.methods:
         for field, value, size in (("cost.Q", cfg.cost.Q, n), ("cost.R", cfg.cost.R, m)):
             M = weight_matrix(value, size)

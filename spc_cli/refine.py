@@ -312,158 +312,202 @@ def optimize(
     (‖z‖∞: θ's displacement from the start in box half-widths), on_boundary_fraction,
     theta_emp_updated, theta_emp_distance, self_cost, emp_cost, local_lipschitz, deployment_cost, bias.
     """
-    s = settings
-    K = s.max_iterations
-    start = box.project(np.asarray(theta0, dtype=float))
-    D = _scale(box, s.scaling)
-    # z = D⁻¹(θ − origin): the origin is θ_start when scaled; unscaled, z is θ itself, so the lipschitz
-    # rule takes exactly the steps Π(θ − η∇L) of Algorithm 1 (bit for bit, as the first builds did)
-    origin = start if s.scaling == "box" else np.zeros_like(start)
-    z_lo, z_hi = (box.lower - origin) / D, (box.upper - origin) / D
-    evaluations = [0]
-    trace = _Trace()
+    run = _Optimization(objective, theta0, theta_emp, box, settings, deployment_cost)
+    run.choose_step_size(rng)
+    return run.iterate(update_theta_emp, progress)
 
-    def theta_of(z):
-        return origin + D * z if s.scaling == "box" else z
 
-    def project(z):
-        return np.clip(z, z_lo, z_hi)
+class _Optimization:
+    """One run of :func:`optimize`: the box-scaled coordinates z = D⁻¹(θ − origin), the trace, the counters.
 
-    def evaluate(z, k):
-        evaluations[0] += 1
+    The origin is θ_start when scaled; unscaled, z is θ itself, so the lipschitz rule takes exactly the steps
+    Π(θ − η∇L) of Algorithm 1 (bit for bit, as the first builds did).
+    """
+
+    def __init__(self, objective, theta0, theta_emp, box: Box, settings: OptimizerSettings, deployment_cost):
+        self.objective, self.theta_emp, self.box, self.s = objective, theta_emp, box, settings
+        self.deployment_cost = deployment_cost
+        self.start = box.project(np.asarray(theta0, dtype=float))
+        self.D = _scale(box, settings.scaling)
+        self.origin = self.start if settings.scaling == "box" else np.zeros_like(self.start)
+        self.z_lo, self.z_hi = (box.lower - self.origin) / self.D, (box.upper - self.origin) / self.D
+        self.evaluations = 0
+        self.trace = _Trace()
+        self.eta: float = float("nan")
+        self.lipschitz: float | None = None
+        self.alphas: list[float] = []
+
+    def theta_of(self, z):
+        return self.origin + self.D * z if self.s.scaling == "box" else z
+
+    def project(self, z):
+        return np.clip(z, self.z_lo, self.z_hi)
+
+    def evaluate(self, z, k):
+        self.evaluations += 1
         try:
-            return _checked(objective(theta_of(z), theta_emp), k)
+            return _checked(self.objective(self.theta_of(z), self.theta_emp), k)
         except NumericalError as exc:
-            raise RefineDiverged(str(exc), k, trace.partial()) from None
+            raise RefineDiverged(str(exc), k, self.trace.partial()) from None
 
-    def trial_evaluate(z):
+    def trial_evaluate(self, z):
         """A line-search trial; a non-finite one (the model left where the objective is defined) is rejected."""
-        evaluations[0] += 1
+        self.evaluations += 1
         try:
-            ev = objective(theta_of(z), theta_emp)
+            ev = self.objective(self.theta_of(z), self.theta_emp)
         except NumericalError:
             return None
         return ev if np.isfinite(ev.value) and np.all(np.isfinite(ev.gradient)) else None
 
-    eta, lipschitz = float("nan"), None
-    if s.rule == "lipschitz":
-        lipschitz = estimate_gradient_lipschitz(
-            objective, theta_emp, box, rng, s.lipschitz_samples, s.lipschitz_probe, s.lipschitz_probe_mode, scale=D
-        )
-        evaluations[0] += 2 * s.lipschitz_samples
-        # η = 1/L̂ with L̂ the constant of the z-gradient: the step is in the coordinates it was measured in
-        eta = 1.0 / lipschitz
-    elif s.rule == "fixed":
-        if s.step_size is None:
-            raise ConfigError("refine.optimizer.step_size: got null; expected a positive step size for rule: fixed")
-        eta = float(s.step_size)
+    def choose_step_size(self, rng) -> None:
+        """η of the constant-step rules: 1/L̂ for lipschitz (L̂ of the z-gradient: the step is in the
+        coordinates it was measured in), the configured step for fixed."""
+        s = self.s
+        if s.rule == "lipschitz":
+            self.lipschitz = estimate_gradient_lipschitz(
+                self.objective,
+                self.theta_emp,
+                self.box,
+                rng,
+                s.lipschitz_samples,
+                s.lipschitz_probe,
+                s.lipschitz_probe_mode,
+                scale=self.D,
+            )
+            self.evaluations += 2 * s.lipschitz_samples
+            self.eta = 1.0 / float(self.lipschitz)
+        elif s.rule == "fixed":
+            if s.step_size is None:
+                raise ConfigError("refine.optimizer.step_size: got null; expected a positive step size for rule: fixed")
+            self.eta = float(s.step_size)
 
-    z = (start - origin) / D
-    ev = evaluate(z, 0)
-    alpha = s.initial_step
-    m1 = np.zeros_like(z)
-    m2 = np.zeros_like(z)
-    alphas: list[float] = []
-    gm_z0 = None
-    stop = "iteration-limit"
-    prev_grad_theta, prev_theta = None, None
-    accepted, updated, distance, last_update = 0, False, np.nan, 0
-    while True:
-        theta = theta_of(z)
-        g = D * ev.gradient  # ∇_z f
-        gm_z = float(np.linalg.norm(z - project(z - g)))
-        gm_z0 = gm_z if gm_z0 is None else gm_z0
+    def record(self, z, ev, gm_z, updated, distance, previous) -> None:
+        """One row of the trace for the accepted iterate z (``previous``: the last iterate's (∇L, θ) or None)."""
+        theta, D = self.theta_of(z), self.D
         local = np.nan  # the secant of the z-gradient since the last iterate (θ's own when unscaled)
-        if prev_grad_theta is not None:
+        if previous is not None:
+            prev_grad_theta, prev_theta = previous
             dist = np.linalg.norm((theta - prev_theta) / D)
             if dist > 0:
                 local = float(np.linalg.norm(D * (ev.gradient - prev_grad_theta)) / dist)
-        trace.add(
+        self.trace.add(
             theta,
             updated,
             loss=ev.value,
             grad_norm=float(np.linalg.norm(ev.gradient)),
             gradient_mapping_z=gm_z,
-            evaluations=evaluations[0],
-            displacement_box=float(np.max(np.abs((theta - start) / box.half_widths))) if z.size else 0.0,
-            on_boundary_fraction=box.on_boundary_fraction(theta),
+            evaluations=self.evaluations,
+            displacement_box=float(np.max(np.abs((theta - self.start) / self.box.half_widths))) if z.size else 0.0,
+            on_boundary_fraction=self.box.on_boundary_fraction(theta),
             theta_emp_distance=distance if updated else np.nan,
             self_cost=ev.self_cost,
             emp_cost=ev.emp_cost,
             local_lipschitz=local,
-            deployment_cost=deployment_cost(theta) if deployment_cost is not None else np.nan,
+            deployment_cost=self.deployment_cost(theta) if self.deployment_cost is not None else np.nan,
         )
-        if progress is not None:
-            progress(accepted, K)
-        if s.rule in ("lipschitz", "fixed"):  # the rule's own step, from which its gradient mapping is measured
-            z_next = project(z - eta * g)
-            trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / eta))
-        if accepted >= K:
-            break
-        if gm_z <= s.tol * gm_z0:
-            stop = "converged"
-            break
-        losses = trace.rows["loss"]
-        # the window must lie within one objective: a θ_emp update changes it, so count from the last one
+
+    def stalled(self, accepted: int, last_update: int) -> bool:
+        """The objective fell by less than min_relative_decrease over the window (within one objective: a
+        θ_emp update changes it, so the window counts from the last one)."""
+        s, losses = self.s, self.trace.rows["loss"]
         if s.window > 0 and accepted - last_update >= s.window:
             old = losses[-1 - s.window]
-            if old - losses[-1] <= s.min_relative_decrease * max(abs(old), 1e-300):
+            return bool(old - losses[-1] <= s.min_relative_decrease * max(abs(old), 1e-300))
+        return False
+
+    def armijo_step(self, z, g, ev, alpha):
+        """Backtracking along the projection arc from α/β (the first: initial_step); (α, z⁺, L(z⁺)) or None."""
+        s = self.s
+        trial = alpha / s.beta if self.alphas else s.initial_step
+        for _ in range(s.max_backtracks):
+            z_try = self.project(z - trial * g)
+            if np.array_equal(z_try, z):
+                return None
+            ev_try = self.trial_evaluate(z_try)
+            if ev_try is not None and ev_try.value <= ev.value + s.sigma * float(g @ (z_try - z)):
+                return trial, z_try, ev_try
+            trial *= s.beta
+        return None
+
+    def iterate(self, update_theta_emp, progress) -> RefineResult:
+        """Accepted steps of the rule until a stopping rule holds; the result with its trace."""
+        s, K, trace = self.s, self.s.max_iterations, self.trace
+        z = (self.start - self.origin) / self.D
+        ev = self.evaluate(z, 0)
+        alpha = s.initial_step
+        m1 = np.zeros_like(z)
+        m2 = np.zeros_like(z)
+        gm_z0 = None
+        stop = "iteration-limit"
+        previous = None
+        accepted, updated, distance, last_update = 0, False, np.nan, 0
+        while True:
+            theta = self.theta_of(z)
+            g = self.D * ev.gradient  # ∇_z f
+            gm_z = float(np.linalg.norm(z - self.project(z - g)))
+            gm_z0 = gm_z if gm_z0 is None else gm_z0
+            self.record(z, ev, gm_z, updated, distance, previous)
+            if progress is not None:
+                progress(accepted, K)
+            if s.rule in ("lipschitz", "fixed"):  # the rule's own step, from which its gradient mapping is measured
+                z_next = self.project(z - self.eta * g)
+                trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / self.eta))
+            if accepted >= K:
+                break
+            if gm_z <= s.tol * gm_z0:
+                stop = "converged"
+                break
+            if self.stalled(accepted, last_update):
                 stop = "stalled"
                 break
-        ev_next = None
-        if s.rule == "armijo":
-            found = None
-            trial = alpha / s.beta if alphas else s.initial_step
-            for _ in range(s.max_backtracks):
-                z_try = project(z - trial * g)
-                if np.array_equal(z_try, z):
+            ev_next = None
+            if s.rule == "armijo":
+                found = self.armijo_step(z, g, ev, alpha)
+                if found is None:
+                    stop = "no-decrease"
                     break
-                ev_try = trial_evaluate(z_try)
-                if ev_try is not None and ev_try.value <= ev.value + s.sigma * float(g @ (z_try - z)):
-                    found = (trial, z_try, ev_try)
-                    break
-                trial *= s.beta
-            if found is None:
-                stop = "no-decrease"
-                break
-            alpha, z_next, ev_next = found
-            alphas.append(alpha)
-            trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / alpha))
-            trace.set_last("accepted_step", alpha)
-        elif s.rule == "adam":
-            b1, b2 = s.betas
-            m1 = b1 * m1 + (1 - b1) * g
-            m2 = b2 * m2 + (1 - b2) * g * g
-            t = accepted + 1
-            direction = (m1 / (1 - b1**t)) / (np.sqrt(m2 / (1 - b2**t)) + 1e-12)
-            z_next = project(z - s.learning_rate * direction)
-            trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / s.learning_rate))
-            trace.set_last("accepted_step", s.learning_rate)
-        else:
-            trace.set_last("accepted_step", eta)
-        trace.set_last("step", float(np.linalg.norm(theta_of(z_next) - theta)))
-        prev_grad_theta, prev_theta = ev.gradient, theta
-        z = z_next
-        accepted += 1
-        updated = update_theta_emp is not None and s.tau > 0 and accepted % s.tau == 0
-        if updated and update_theta_emp is not None:
-            theta_emp, distance = update_theta_emp(theta_of(z))
-            last_update = accepted
-            ev_next = None  # the objective changed: evaluate the new one at the iterate
-        ev = ev_next if ev_next is not None else evaluate(z, accepted)
-    if progress is not None:
-        progress(K, K)
-    rule_step = {"armijo": min(alphas) if alphas else float("nan"), "adam": s.learning_rate}.get(s.rule, eta)
-    thetas = np.array(trace.thetas)
-    return RefineResult(
-        theta=thetas[-1],
-        step_size=rule_step,
-        lipschitz_estimate=float("nan") if lipschitz is None else float(lipschitz),
-        stop_reason=stop,
-        evaluations=evaluations[0],
-        trace=trace.columns(),
-        thetas=thetas,
-        scale=D,
-        last_step=alphas[-1] if alphas else float("nan"),
-        steps=accepted,
-    )
+                alpha, z_next, ev_next = found
+                self.alphas.append(alpha)
+                trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / alpha))
+                trace.set_last("accepted_step", alpha)
+            elif s.rule == "adam":
+                b1, b2 = s.betas
+                m1 = b1 * m1 + (1 - b1) * g
+                m2 = b2 * m2 + (1 - b2) * g * g
+                t = accepted + 1
+                direction = (m1 / (1 - b1**t)) / (np.sqrt(m2 / (1 - b2**t)) + 1e-12)
+                z_next = self.project(z - s.learning_rate * direction)
+                trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / s.learning_rate))
+                trace.set_last("accepted_step", s.learning_rate)
+            else:
+                trace.set_last("accepted_step", self.eta)
+            trace.set_last("step", float(np.linalg.norm(self.theta_of(z_next) - theta)))
+            previous = (ev.gradient, theta)
+            z = z_next
+            accepted += 1
+            updated = update_theta_emp is not None and s.tau > 0 and accepted % s.tau == 0
+            if updated and update_theta_emp is not None:
+                self.theta_emp, distance = update_theta_emp(self.theta_of(z))
+                last_update = accepted
+                ev_next = None  # the objective changed: evaluate the new one at the iterate
+            ev = ev_next if ev_next is not None else self.evaluate(z, accepted)
+        if progress is not None:
+            progress(K, K)
+        return self.result(stop, accepted)
+
+    def result(self, stop: str, accepted: int) -> RefineResult:
+        s, alphas = self.s, self.alphas
+        rule_step = {"armijo": min(alphas) if alphas else float("nan"), "adam": s.learning_rate}.get(s.rule, self.eta)
+        thetas = np.array(self.trace.thetas)
+        return RefineResult(
+            theta=thetas[-1],
+            step_size=rule_step,
+            lipschitz_estimate=float("nan") if self.lipschitz is None else float(self.lipschitz),
+            stop_reason=stop,
+            evaluations=self.evaluations,
+            trace=self.trace.columns(),
+            thetas=thetas,
+            scale=self.D,
+            last_step=alphas[-1] if alphas else float("nan"),
+            steps=accepted,
+        )

@@ -118,3 +118,14 @@ def test_every_module_lists_exactly_its_public_names_in___all__():
         assert not missing, f"{name}.__all__ names {missing}, which the module does not define"
         unlisted = sorted(public - set(listed or ()))
         assert not unlisted, f"{name}: public {unlisted} not in __all__"
+
+
+def test_no_function_is_longer_than_100_lines():
+    long = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                length = node.end_lineno - node.lineno + 1
+                if length > 100:
+                    long.append(f"{path.relative_to(PACKAGE)}:{node.name} ({length} lines)")
+    assert not long, "split by what they do: " + ", ".join(long)

@@ -6,6 +6,7 @@ Writes evaluate/<method>/metrics.json and rollout.parquet.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -95,7 +96,120 @@ def _conditions(cfg, seed: int):
     ]
 
 
+@dataclass
+class _EvaluationData:
+    """What every controller of one run is evaluated on: the test and training data, V's scenarios, the cases."""
+
+    X_te: np.ndarray
+    U_te: np.ndarray
+    X_tr: np.ndarray
+    U_tr: np.ndarray
+    w_bar: np.ndarray
+    deploy: tuple | None
+    cases: list
+    bounds: tuple[np.ndarray, np.ndarray] | None
+    conditions: list
+
+
+def _closed_loops(ctx: RunContext, method: str, data: _EvaluationData, theta, ctrl, mode: str, preview):
+    """The controller's MPC flights under each evaluation condition: (metrics by condition, QP statuses, solve
+    time, the nominal batch, the unsolved QPs)."""
+    task, cfg = ctx.task, ctx.config
+    by_condition, statuses, solve_time, nominal, failures = {}, {}, 0.0, None, []
+    # the λ-sweep points and the @lipschitz readings are an appendix: nominal condition only
+    for condition in data.conditions[:1] if cfg.nominal_condition_only(method) else data.conditions:
+        try:
+            batch = task.closed_loop(
+                theta,
+                data.cases,
+                mode=mode,
+                w_bar=preview,
+                controller_cost=ctrl,
+                condition=None if condition.is_nominal else condition,
+            )
+        except SolverError as exc:
+            raise SolverError(
+                f"evaluate {method}, seed {ctx.seed}, condition {condition.name}: {exc}", exc.status, exc.step
+            ) from None
+        E = np.stack([f.E for f in batch.flights])
+        dU = np.stack([f.dU for f in batch.flights])
+        by_condition[condition.name] = closed_loop_metrics(E, dU, np.zeros_like(E), task.cost, task.tracked)
+        solve_time += batch.solve_time_s
+        failures.extend({**f, "condition": condition.name} for f in batch.failures)
+        for k, v in batch.statuses.items():
+            statuses[k] = statuses.get(k, 0) + v
+        if nominal is None:
+            nominal = batch
+    return by_condition, statuses, solve_time, nominal, failures
+
+
+def _evaluate(ctx: RunContext, method: str, source, data: _EvaluationData, started: float):
+    """metrics.json of one controller, and its nominal batch of flights (the rollout artifact)."""
+    task, cfg = ctx.task, ctx.config
+    theta, ctrl, _ = source
+    mode = cfg.disturbance_mode(method)
+    # a preview is the mean training residual of the controller's own model, eq. (5) with
+    # its θ (for θ_TPC exactly the scenarios' W̄); V keeps Definition 1's W̄ of θ_TPC for every model
+    preview = (
+        residuals(task.model, theta, data.X_tr, data.U_tr).mean(axis=0) if mode.startswith("preview") else data.w_bar
+    )
+    metrics = {
+        "method": method,
+        "disturbance_mode": mode,
+        "deployment_cost": (
+            task.deployment_cost(theta, data.w_bar, data.deploy, controller_cost=ctrl)
+            if data.deploy is not None
+            else None
+        ),
+        "pred_mse": prediction_mse(task.model, theta, data.X_te, data.U_te),
+        "n_plant_flights": _flights(ctx, method),
+    }
+    by_condition, statuses, solve_time, nominal, failures = _closed_loops(ctx, method, data, theta, ctrl, mode, preview)
+    metrics.update(by_condition[data.conditions[0].name])
+    U = np.stack([f.U for f in nominal.flights])
+    bounds = data.bounds
+    metrics.update(
+        conditions=by_condition,
+        solver_statuses=statuses,
+        solver_failures=len(failures),
+        solver_failure_policy=cfg.evaluate.closed_loop.on_solver_failure,
+        solver_failure_records=failures[:50],
+        qp_solves=int(sum(statuses.values())),
+        qp_solver=QP_SOLVER,
+        unconstrained_steps=int(statuses.get(UNCONSTRAINED, 0)),
+        qp_solve_time_s=solve_time,
+        n_closed_loop_runs=len(data.cases),
+        mpc_horizon=cfg.evaluate.closed_loop.horizon,
+        input_bound_active_fraction=(
+            None
+            if bounds is None
+            else float(np.mean(np.isclose(U, bounds[0], atol=1e-6) | np.isclose(U, bounds[1], atol=1e-6)))
+        ),
+        wall_time_s=time.perf_counter() - started,
+    )
+    return metrics, nominal, failures
+
+
+def _summary_line(method: str, metrics: dict, failures: list, runs: int, elapsed: float) -> str:
+    """The one log line of a controller (off a terminal, the only one)."""
+    V = metrics["deployment_cost"]
+    unsolved = (
+        f"; {len(failures)} QP(s) not solved, handled by {metrics['solver_failure_policy']} (first: run "
+        f"{failures[0]['run']}, step {failures[0]['step']}, status {failures[0]['status']})"
+        if failures
+        else ""
+    )
+    return (
+        f"evaluate {method}: "
+        + (f"V {V:.4g}, " if V is not None else "")
+        + f"RMSE {metrics['rmse']:.4g}, closed-loop cost {metrics['cl_cost']:.4g}, "
+        f"pred MSE {metrics['pred_mse']:.3g} ({runs} runs x {len(metrics['conditions'])} conditions, "
+        f"{elapsed:.1f} s){unsolved}"
+    )
+
+
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
+    """Evaluate every controller of ``methods`` (default: the config's) not up to date; write each as it is done."""
     cfg = ctx.config
     methods = list(methods or cfg.evaluated_methods)
     check_method_names(methods, cfg.evaluated_methods, "evaluate.methods")
@@ -113,82 +227,25 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     if not todo:
         return {}
     task = ctx.task
-    data = load_trajectories(ctx)
+    trajectories = load_trajectories(ctx)
     scenarios, _, _ = load_scenarios(ctx)
     deploy = deployment_scenarios(ctx)
-    X_te, U_te = task.model_coordinates(*data.split("test"))
-    X_tr, U_tr = task.model_coordinates(*data.split("train"))
-    cases = task.closed_loop_cases(data.split("test")[0], deploy)
-    w_bar = scenarios.w_bar
-    bounds = cfg.input_bounds()
-    conditions = _conditions(cfg, ctx.seed)
-
+    data = _EvaluationData(
+        *task.model_coordinates(*trajectories.split("test")),
+        *task.model_coordinates(*trajectories.split("train")),
+        w_bar=scenarios.w_bar,
+        deploy=deploy,
+        cases=task.closed_loop_cases(trajectories.split("test")[0], deploy),
+        bounds=cfg.input_bounds(),
+        conditions=_conditions(cfg, ctx.seed),
+    )
     results = {}
     bar = Progress("evaluate: methods", len(todo), quiet=ctx.quiet)
     with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
         for done, method in enumerate(todo, start=1):
             raise_if_interrupted()
             started = time.perf_counter()
-            theta, ctrl, _ = sources[method]
-            mode = cfg.disturbance_mode(method)
-            # a preview is the mean training residual of the controller's own model, eq. (5) with
-            # its θ (for θ_TPC exactly the scenarios' W̄); V keeps Definition 1's W̄ of θ_TPC for every model
-            preview = residuals(task.model, theta, X_tr, U_tr).mean(axis=0) if mode.startswith("preview") else w_bar
-            metrics = {
-                "method": method,
-                "disturbance_mode": mode,
-                "deployment_cost": (
-                    task.deployment_cost(theta, w_bar, deploy, controller_cost=ctrl) if deploy is not None else None
-                ),
-                "pred_mse": prediction_mse(task.model, theta, X_te, U_te),
-                "n_plant_flights": _flights(ctx, method),
-            }
-            by_condition, statuses, solve_time, nominal, failures = {}, {}, 0.0, None, []
-            # the λ-sweep points and the @lipschitz readings are an appendix: nominal condition only
-            for condition in conditions[:1] if cfg.nominal_condition_only(method) else conditions:
-                try:
-                    batch = task.closed_loop(
-                        theta,
-                        cases,
-                        mode=mode,
-                        w_bar=preview,
-                        controller_cost=ctrl,
-                        condition=None if condition.is_nominal else condition,
-                    )
-                except SolverError as exc:
-                    raise SolverError(
-                        f"evaluate {method}, seed {ctx.seed}, condition {condition.name}: {exc}", exc.status, exc.step
-                    ) from None
-                E = np.stack([f.E for f in batch.flights])
-                dU = np.stack([f.dU for f in batch.flights])
-                by_condition[condition.name] = closed_loop_metrics(E, dU, np.zeros_like(E), task.cost, task.tracked)
-                solve_time += batch.solve_time_s
-                failures.extend({**f, "condition": condition.name} for f in batch.failures)
-                for k, v in batch.statuses.items():
-                    statuses[k] = statuses.get(k, 0) + v
-                if nominal is None:
-                    nominal = batch
-            metrics.update(by_condition[conditions[0].name])
-            U = np.stack([f.U for f in nominal.flights])
-            metrics.update(
-                conditions=by_condition,
-                solver_statuses=statuses,
-                solver_failures=len(failures),
-                solver_failure_policy=cfg.evaluate.closed_loop.on_solver_failure,
-                solver_failure_records=failures[:50],
-                qp_solves=int(sum(statuses.values())),
-                qp_solver=QP_SOLVER,
-                unconstrained_steps=int(statuses.get(UNCONSTRAINED, 0)),
-                qp_solve_time_s=solve_time,
-                n_closed_loop_runs=len(cases),
-                mpc_horizon=cfg.evaluate.closed_loop.horizon,
-                input_bound_active_fraction=(
-                    None
-                    if bounds is None
-                    else float(np.mean(np.isclose(U, bounds[0], atol=1e-6) | np.isclose(U, bounds[1], atol=1e-6)))
-                ),
-                wall_time_s=time.perf_counter() - started,
-            )
+            metrics, nominal, failures = _evaluate(ctx, method, sources[method], data, started)
             elapsed = time.perf_counter() - started
             # written as soon as it is done, before it is reported: an interrupted run keeps every controller
             # it reported
@@ -203,20 +260,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 elapsed,  # the manifest's wall time is this method's own
                 {"method": method},
             )
-            V = metrics["deployment_cost"]
-            unsolved = (
-                f"; {len(failures)} QP(s) not solved, handled by {metrics['solver_failure_policy']} (first: run "
-                f"{failures[0]['run']}, step {failures[0]['step']}, status {failures[0]['status']})"
-                if failures
-                else ""
-            )
-            ctx.log(
-                f"evaluate {method}: "
-                + (f"V {V:.4g}, " if V is not None else "")
-                + f"RMSE {metrics['rmse']:.4g}, closed-loop cost {metrics['cl_cost']:.4g}, "
-                f"pred MSE {metrics['pred_mse']:.3g} ({len(cases)} runs x {len(by_condition)} conditions, "
-                f"{elapsed:.1f} s){unsolved}"
-            )
+            ctx.log(_summary_line(method, metrics, failures, len(data.cases), elapsed))
             results[method] = metrics
             bar.update(done)
     return results

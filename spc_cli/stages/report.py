@@ -1181,6 +1181,44 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
     )
     references = [m for m in methods if base_method(m) == "nominal"]
     ablations = [m for m in methods if m not in rp.TABLE_I_METHODS and m not in references]
+    return [
+        *_tracking_metric_lines(cfg),
+        *_tracking_tables(cfg, results, per_seed, diag, references, ablations),
+        "## Identification",
+        "",
+        *[f"- {line}" for line in _identification_lines(cfg, diag, thetas, residual_rows)],
+        "",
+        *_conditions_section(cfg, results),
+        *_onpolicy_section(cfg, results, per_seed, {}, figs),
+        *_sweep_section(cfg, results, ["rmse", "cl_cost", "pred_mse"]),
+        "",
+        "## Table I: the paper's numbers (quoted for comparison, not produced here)",
+        "",
+        rp.paper_table_one(),
+        "",
+        "Absolute scales differ (the paper does not define its cost and effort in full); compare changes relative "
+        "to TPC.",
+        "",
+        "## Where we agree with the paper and where not",
+        "",
+        *[f"- {line}" for line in _tracking_findings(cfg, results, per_seed, diag, thetas)],
+        "",
+        *_tracking_diagnostics(task, diag, per_seed, thetas),
+        "## Figures",
+        "",
+        "![closed-loop trajectories](figures/trajectories.png)",
+        "",
+        "![position error over time](figures/position_error.png)",
+        "",
+        "![surrogate and gradient-mapping bound](figures/surrogate_and_bound.png)",
+        "",
+        "![the objective along the path](figures/surrogate_path.png)",
+        "",
+    ]
+
+
+def _tracking_diagnostics(task, diag, per_seed, thetas) -> list[str]:
+    """The optimizers' diagnostics (mean over seeds) and the first seed's parameters against the prior."""
     nominal = task.theta_nominal
     cols = ["nominal physics", *[rp.method_label(m) for m in thetas]]
     theta_lines = ["| parameter | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
@@ -1199,6 +1237,20 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
         "theta_emp_distance",
     ]
     return [
+        "## Diagnostics, mean over seeds",
+        "",
+        *_diagnostics_table(diag, diag_cols),
+        "",
+        f"Parameters of seed {int(per_seed.seed.min())} (the error model's {len(task.model.names)} entries):",
+        "",
+        *theta_lines,
+        "",
+    ]
+
+
+def _tracking_metric_lines(cfg) -> list[str]:
+    """What each tracking metric is."""
+    return [
         "## Metrics",
         "",
         "- **RMSE (m)**: sqrt of the mean over test flights and steps of ‖p − p_ref‖², the Euclidean position error "
@@ -1211,6 +1263,12 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
         f"- Closed loop: Clarabel MPC (horizon {cfg.evaluate.closed_loop.horizon}, the plant's input bounds) on the "
         "true nonlinear plant from each test flight's initial condition, under the same wind as the data.",
         "",
+    ]
+
+
+def _tracking_tables(cfg, results, per_seed, diag, references, ablations) -> list[str]:
+    """Table I (ours), the references, the ablations, the step-rule section and the attribution."""
+    return [
         "## Table I: ours",
         "",
         "The paper's F-SPC and U-SPC inject the wind preview into the prediction model and the feedforward tilt "
@@ -1238,43 +1296,6 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
         "## Where the change from TPC comes from",
         "",
         *[f"- {line}" for line in _attribution(cfg, results, per_seed)],
-        "",
-        "## Identification",
-        "",
-        *[f"- {line}" for line in _identification_lines(cfg, diag, thetas, residual_rows)],
-        "",
-        *_conditions_section(cfg, results),
-        *_onpolicy_section(cfg, results, per_seed, {}, figs),
-        *_sweep_section(cfg, results, ["rmse", "cl_cost", "pred_mse"]),
-        "",
-        "## Table I: the paper's numbers (quoted for comparison, not produced here)",
-        "",
-        rp.paper_table_one(),
-        "",
-        "Absolute scales differ (the paper does not define its cost and effort in full); compare changes relative "
-        "to TPC.",
-        "",
-        "## Where we agree with the paper and where not",
-        "",
-        *[f"- {line}" for line in _tracking_findings(cfg, results, per_seed, diag, thetas)],
-        "",
-        "## Diagnostics, mean over seeds",
-        "",
-        *_diagnostics_table(diag, diag_cols),
-        "",
-        f"Parameters of seed {int(per_seed.seed.min())} (the error model's 16 entries):",
-        "",
-        *theta_lines,
-        "",
-        "## Figures",
-        "",
-        "![closed-loop trajectories](figures/trajectories.png)",
-        "",
-        "![position error over time](figures/position_error.png)",
-        "",
-        "![surrogate and gradient-mapping bound](figures/surrogate_and_bound.png)",
-        "",
-        "![the objective along the path](figures/surrogate_path.png)",
         "",
     ]
 
