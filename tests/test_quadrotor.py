@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 
 import numpy as np
 import pandas as pd
@@ -217,6 +218,13 @@ def test_smoke_quadrotor_runs_through_the_cli(tmp_path):
         roll = pd.read_parquet(run / "evaluate" / method / "rollout.parquet")
         U = roll[["u0", "u1", "u2"]].dropna().to_numpy()
         assert np.all(U >= lo - 1e-9) and np.all(U <= hi + 1e-9)
+        # the reported numbers, recomputed from the flown trajectories by their definitions
+        metrics = json.loads((run / "evaluate" / method / "metrics.json").read_text())
+        squared = sum((roll[f"x{j}"] - roll[f"r{j}"]) ** 2 for j in range(3))  # the position error ‖p − p_ref‖²
+        np.testing.assert_allclose(metrics["rmse"], np.sqrt(squared.mean()), rtol=1e-12)
+        assert roll["run"].nunique() == metrics["n_closed_loop_runs"]
+        at_bound = np.isclose(U, lo, atol=1e-6) | np.isclose(U, hi, atol=1e-6)
+        np.testing.assert_allclose(metrics["input_bound_active_fraction"], at_bound.mean(), rtol=1e-12)
     md = (tmp_path / "rep" / "results.md").read_text()
     assert "Table I: ours" in md and "the paper's numbers" in md
     for fig in ("trajectories", "position_error", "surrogate_and_bound"):
