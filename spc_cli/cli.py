@@ -182,7 +182,7 @@ def _method_stage_command(name: str, module: str, help_text: str) -> None:
 
 def _method_help() -> tuple[str, str]:
     """The refine methods and the controller grammar, from the one place that defines them."""
-    from .config import DISTURBANCE_TREATMENTS, LIPSCHITZ_SUFFIX, REFINE_METHODS
+    from .methods import DISTURBANCE_TREATMENTS, LIPSCHITZ_SUFFIX, REFINE_METHODS
 
     methods = ", ".join(REFINE_METHODS)
     treatments = ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS)

@@ -18,6 +18,17 @@ import yaml
 from pydantic import ConfigDict, Field, ValidationError
 
 from .errors import ConfigError
+from .methods import (
+    LIPSCHITZ_SUFFIX,
+    METHODS,
+    REFINE_METHODS,
+    STEP_RULE_METHODS,
+    base_method,
+    controller_name,
+    parse_method,
+    split_method,
+    uses_lipschitz_rule,
+)
 from .schema import Strict, Weight, check_weight, config_error, weight_matrix
 from .systems import SYSTEM_KINDS, SystemKind
 
@@ -57,67 +68,16 @@ __all__ = [
 SYSTEM_CONFIG_MODELS = tuple(kind.config_model for kind in SYSTEM_KINDS.values())
 SystemConfig = Union[SYSTEM_CONFIG_MODELS]  # type: ignore[valid-type]  # noqa: UP007 (built from the registry)
 
-#: methods produced by `spc refine` (``ceiling``: the reference argmin_Θ V, on systems with a known truth)
-REFINE_METHODS = (
-    "f-spc",
-    "u-spc",
-    "plan-only",
-    "cw-reg",
-    "diffctrl",
-    "u-spc-onpolicy",
-    "r-spc",
-    "iter-ls",
-    "ceiling",
-)
-#: methods that fly new plant flights during refine (issue: on-policy θ_emp)
-ONPOLICY_METHODS = ("u-spc-onpolicy", "r-spc", "iter-ls")
-#: refine methods with a step rule (the others: iter-ls, a repeated least squares)
-STEP_RULE_METHODS = tuple(m for m in REFINE_METHODS if m != "iter-ls")
-#: models `spc evaluate` knows: TPC, the physics prior, the refined ones, and the truth where it is known
-BASE_METHODS = ("tpc", "nominal", *REFINE_METHODS, "oracle")
-#: the suffix of a refine method run with the paper's step rule η = 1/L̂_∇ (the inert reading)
-LIPSCHITZ_SUFFIX = "@lipschitz"
+#: the evaluated controllers of a config without an evaluate.methods list (before the system's references)
 EVALUATE_METHODS = ("tpc", "f-spc", "u-spc", "plan-only", "oracle")
-#: the disturbance treatments of a controller, the suffix of its name (a plain name: none):
-#: ``+preview`` plans with the wind rows of the mean training residual W̄ (the rows the task's
-#: disturbance enters), ``+preview-full`` with all rows of W̄, ``+dob`` with an online observer
-DISTURBANCE_TREATMENTS = ("preview", "preview-full", "dob")
-
-RefineMethod = Literal[
-    "f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "u-spc-onpolicy", "r-spc", "iter-ls", "ceiling"
-]
+#: refine.methods entries: the registry's refine methods (:mod:`spc_cli.methods`)
+RefineMethod = Literal[REFINE_METHODS]  # type: ignore[valid-type]
 
 
-def split_method(name: str) -> tuple[str, str]:
-    """``"tpc+preview"`` -> ``("tpc", "preview")``; a plain name -> ``(name, "none")``.
-
-    ``cw-reg@<λ>`` names a point of the CW-Reg λ sweep. Raises ValueError for an unknown treatment.
-    """
-    model, plus, treatment = name.partition("+")
-    if not plus:
-        return name, "none"
-    if treatment not in DISTURBANCE_TREATMENTS:
-        raise ValueError(
-            f"unknown disturbance treatment '+{treatment}'; expected a plain name (no disturbance model) or one of "
-            + ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS)
-        )
-    return model, treatment
-
-
-def controller_name(model: str, treatment: str) -> str:
-    """The inverse of :func:`split_method`: ``("tpc", "preview")`` -> ``"tpc+preview"``, ``("tpc", "none")`` -> ``"tpc"``."""
-    return model if treatment == "none" else f"{model}+{treatment}"
-
-
-def base_method(name: str) -> str:
-    """The method a controller name belongs to: ``cw-reg@0.1@lipschitz+preview`` -> ``cw-reg``."""
-    base, _ = split_method(name)
-    return base.split("@", 1)[0]
-
-
-def uses_lipschitz_rule(name: str) -> bool:
-    """Whether a name is the ``@lipschitz`` ablation of a refine method."""
-    return split_method(name)[0].endswith(LIPSCHITZ_SUFFIX)
+def _has_lipschitz_reading(method: str) -> bool:
+    """A refine method with a step rule that is not a reference also runs as <method>@lipschitz."""
+    info = METHODS[method]
+    return info.refined and info.step_rule and not info.reference
 
 
 class PolicyConfig(Strict):
@@ -236,8 +196,8 @@ class RefineConfig(Strict):
     @property
     def all_methods(self) -> list[str]:
         """refine.methods, their @lipschitz ablations, and the CW-Reg sweep points (cw-reg@<λ>)."""
-        lipschitz = [f"{m}{LIPSCHITZ_SUFFIX}" for m in self.methods if m in STEP_RULE_METHODS and m != "ceiling"]
-        sweep = [f"cw-reg@{lam:g}" for lam in self.cw_reg.sweep] if "cw-reg" in self.methods else []
+        lipschitz = [f"{m}{LIPSCHITZ_SUFFIX}" for m in self.methods if _has_lipschitz_reading(m)]
+        sweep = [f"{m}@{lam:g}" for m in self.methods if METHODS[m].has_sweep for lam in self.cw_reg.sweep]
         return [*self.methods, *(lipschitz if self.lipschitz_ablation else []), *sweep]
 
     def optimizer_for(self, method: str) -> OptimizerConfig:
@@ -248,11 +208,11 @@ class RefineConfig(Strict):
         per data round; its @lipschitz reading takes the block's ``max_iterations`` in all, updating its data every
         ``max_iterations / updates`` steps (the first builds' schedule).
         """
-        base = method.split("@", 1)[0]
-        fields = {**self.optimizer.model_dump(), **self.optimizer_by_method.get(base, {})}
-        if method.endswith(LIPSCHITZ_SUFFIX):
+        parsed = parse_method(method)
+        fields = {**self.optimizer.model_dump(), **self.optimizer_by_method.get(parsed.base, {})}
+        if parsed.lipschitz:
             fields.update(rule="lipschitz", scaling="none", window=0)
-            if base in ONPOLICY_METHODS:
+            if parsed.info.onpolicy:
                 fields["max_iterations"] = self.optimizer.max_iterations
         return OptimizerConfig.model_validate(fields)
 
@@ -354,7 +314,7 @@ class ExperimentConfig(Strict):
     @property
     def sweep_points(self) -> list[str]:
         """The CW-Reg λ sweep's refine methods, cw-reg@<λ> (an appendix)."""
-        return [m for m in self.refine.all_methods if m.startswith("cw-reg@") and not uses_lipschitz_rule(m)]
+        return [m for m in self.refine.all_methods if parse_method(m).lam is not None]
 
     @property
     def evaluated_methods(self) -> list[str]:
@@ -363,7 +323,7 @@ class ExperimentConfig(Strict):
         if self.refine.lipschitz_ablation:
             for name in self.evaluate.methods:
                 model, treatment = split_method(name)
-                if model in STEP_RULE_METHODS and model != "ceiling":
+                if model in METHODS and _has_lipschitz_reading(model):
                     reading = controller_name(model + LIPSCHITZ_SUFFIX, treatment)
                     if reading not in out:
                         out.append(reading)
@@ -489,51 +449,20 @@ def _check_box(cfg: ExperimentConfig, source: str) -> None:
 def _check_evaluated_methods(cfg: ExperimentConfig, source: str) -> None:
     """Every evaluate.methods entry: a known model and treatment, one the system and refine.methods provide."""
     for k, name in enumerate(cfg.evaluate.methods):
+        field = f"evaluate.methods.{k}"
         try:
-            base = base_method(name)
-        except ValueError:
-            raise config_error(
-                source,
-                f"evaluate.methods.{k}",
-                name,
-                "a model name, plain (no disturbance model) or with a known disturbance treatment "
-                + ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS),
-            ) from None
-        if base not in BASE_METHODS:
-            raise config_error(
-                source,
-                f"evaluate.methods.{k}",
-                name,
-                f"one of {', '.join(BASE_METHODS)}, optionally with "
-                + ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS),
-            )
-        if base == "nominal" and not cfg.has_prior:
-            raise config_error(
-                source, f"evaluate.methods.{k}", name, "no 'nominal': this system has no physics prior θ_nominal"
-            )
-        if base == "oracle" and not cfg.has_truth:
-            raise config_error(
-                source, f"evaluate.methods.{k}", name, "no 'oracle': this system has no true θ in the model class"
-            )
-        if (
-            uses_lipschitz_rule(name)
-            and base not in STEP_RULE_METHODS
-            or (uses_lipschitz_rule(name) and base == "ceiling")
-        ):
-            raise config_error(
-                source,
-                f"evaluate.methods.{k}",
-                name,
-                f"@lipschitz only on a refine method with a step rule ({', '.join(m for m in STEP_RULE_METHODS if m != 'ceiling')})",
-            )
-        if uses_lipschitz_rule(name) and not cfg.refine.lipschitz_ablation:
-            raise config_error(
-                source, f"evaluate.methods.{k}", name, "refine.lipschitz_ablation: true to evaluate @lipschitz"
-            )
-        if base in REFINE_METHODS and base not in cfg.refine.methods:
-            raise config_error(
-                source, f"evaluate.methods.{k}", name, f"a method that refine.methods produces ({cfg.refine.methods})"
-            )
+            method = parse_method(name)
+        except ValueError as exc:
+            raise config_error(source, field, name, f"a controller name: {exc}") from None
+        info = method.info
+        if info.needs_prior and not cfg.has_prior:
+            raise config_error(source, field, name, f"no '{method.base}': this system has no physics prior θ_nominal")
+        if info.needs_truth and not cfg.has_truth and not info.refined:
+            raise config_error(source, field, name, f"no '{method.base}': this system has no true θ in the model class")
+        if method.lipschitz and not cfg.refine.lipschitz_ablation:
+            raise config_error(source, field, name, "refine.lipschitz_ablation: true to evaluate @lipschitz")
+        if info.refined and method.base not in cfg.refine.methods:
+            raise config_error(source, field, name, f"a method that refine.methods produces ({cfg.refine.methods})")
 
 
 def _check_conditions(cfg: ExperimentConfig, source: str) -> None:
@@ -595,7 +524,7 @@ def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:
         if method == "u-spc" and refine.tau > opt.max_iterations:
             raise config_error(source, "refine.tau", refine.tau, f"<= {where}.max_iterations = {opt.max_iterations}")
         reading = refine.optimizer.max_iterations
-        if method in ONPOLICY_METHODS and refine.lipschitz_ablation and reading < refine.onpolicy.updates:
+        if METHODS[method].onpolicy and refine.lipschitz_ablation and reading < refine.onpolicy.updates:
             raise config_error(
                 source,
                 "refine.optimizer.max_iterations",

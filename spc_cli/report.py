@@ -9,6 +9,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from .methods import METHODS, REFERENCES  # noqa: E402
+
 __all__ = [
     "METHOD_LABELS",
     "method_label",
@@ -33,28 +35,13 @@ __all__ = [
     "condition_table",
 ]
 
-#: the paper's names for the models (a controller's label adds its disturbance treatment: method_label)
-METHOD_LABELS = {
-    "tpc": "TPC",
-    "nominal": "nominal (physics prior)",
-    "f-spc": "F-SPC",
-    "u-spc": "U-SPC",
-    "plan-only": "plan-only",
-    "oracle": "oracle (θ_true)",
-    "ceiling": "ceiling (argmin_Θ V)",
-    "cw-reg": "CW-Reg",
-    "diffctrl": "DiffCtrl",
-    "u-spc-onpolicy": "U-SPC (on-policy)",
-    "r-spc": "R-SPC",
-    "iter-ls": "iter-LS",
-}
+#: the paper's names for the models, from the registry (a controller's label adds its treatment: method_label)
+METHOD_LABELS = {name: info.label for name, info in METHODS.items()}
 
 #: how a label shows a controller's disturbance treatment (the suffix of its name)
 TREATMENT_LABELS = {"preview": "+preview", "preview-full": "+preview (all rows)", "dob": "+DOB"}
 
 
-#: the models that use knowledge no method has (the truth, the physics); their labels carry a †
-REFERENCES = ("oracle", "ceiling", "nominal")
 REFERENCE_NOTE = "† a reference, not a method: it uses knowledge no method has (the true plant, or the physics)."
 
 

@@ -275,7 +275,7 @@ def test_every_command_takes_the_same_run_options(tmp_path):
     )
     assert (root / "smoke" / "seed-4" / "collect" / "trajectories.parquet").is_file()
     # --help lists every refine method and every disturbance treatment, from the one list that defines them
-    from spc_cli.config import DISTURBANCE_TREATMENTS, REFINE_METHODS
+    from spc_cli.methods import DISTURBANCE_TREATMENTS, REFINE_METHODS
 
     refine_help = " ".join(runner.invoke(app, ["refine", "--help"]).stdout.split())
     evaluate_help = " ".join(runner.invoke(app, ["evaluate", "--help"]).stdout.split())

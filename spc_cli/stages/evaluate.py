@@ -13,9 +13,9 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_json, write_parquet
-from ..config import base_method, split_method
 from ..errors import SolverError, raise_if_interrupted
 from ..lq import QuadraticCost
+from ..methods import METHODS, base_method, split_method
 from ..metrics import closed_loop_metrics
 from ..mpc import QP_SOLVER, UNCONSTRAINED
 from ..progress import Progress
@@ -75,13 +75,13 @@ def _flights(ctx: RunContext, method: str) -> int:
     records the count.
     """
     from ..artifacts import read_manifest
-    from ..config import ONPOLICY_METHODS
 
     cfg = ctx.config
     model = split_method(method)[0]
-    if model in ("oracle", "nominal"):
+    info = METHODS[base_method(method)]
+    if info.reference and not info.refined:  # the truth, the prior: no flights
         return 0
-    if base_method(method) not in ONPOLICY_METHODS:
+    if not info.onpolicy:
         return cfg.n_train
     diag = read_manifest(ctx.refined_model_path(model).parent).get("diagnostics", {})
     return int(diag.get("n_plant_flights", cfg.n_train + cfg.refine.onpolicy.flights_per_update * cfg.refine.n_updates))

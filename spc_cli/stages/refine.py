@@ -11,9 +11,10 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_npz, write_parquet
-from ..config import LIPSCHITZ_SUFFIX, ONPOLICY_METHODS, base_method, resolve_box
+from ..config import resolve_box
 from ..diffctrl import controller_cost, diffctrl_loss
 from ..errors import ConfigError, DataError, NumericalError, raise_if_interrupted
+from ..methods import LIPSCHITZ_SUFFIX, METHODS, Method, base_method, parse_method
 from ..progress import Progress
 from ..refine import Box, OptimizerSettings, RefineDiverged, RefineResult, optimize
 from ..surrogates import (
@@ -139,88 +140,143 @@ class MethodSetup:
     covered_by_theory: bool = True
 
 
-def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data, deployment=None) -> MethodSetup:
-    """The objective, start and box of one method; θ0 is θ_TPC (CW-Reg's scales, DiffCtrl's world model).
+@dataclass
+class _SetupInputs:
+    """What every method's setup starts from: θ_TPC (CW-Reg's scales, DiffCtrl's world model), the scenarios,
+    Θ, the start, the training data (read on demand) and, for the ceiling only, the deployment scenarios."""
 
-    ``deployment`` (the deployment scenarios of Definition 1) only for the ``ceiling`` reference.
-    """
-    cfg, task = ctx.config, ctx.task
-    start = refine_start(ctx, theta0)
-    model, cost = task.model, task.cost
-    p = model.n_params
+    ctx: RunContext
+    method: Method
+    scenarios: ScenarioSet
+    theta0: np.ndarray
+    box: Box
+    start: np.ndarray
+    training_data: Callable
+    deployment: tuple | None
 
-    def theta_only(params):
-        return params, None
 
-    base = base_method(method)
-    if base == "plan-only":
-        return MethodSetup(lambda th, _emp: plan_only_objective(model, th, scenarios, cost), start, box, theta_only)
-    if base in ("f-spc", "u-spc"):
-        setup = MethodSetup(lambda th, emp: spc_surrogate(model, th, emp, scenarios, cost), start, box, theta_only)
-        if base == "u-spc":
+def _theta_only(params):
+    return params, None
 
-            def update(th):
-                emp = empirical_evaluation_parameter(model, th, scenarios, cost)
-                return emp.theta_emp, emp.distance
 
-            setup.update_theta_emp, setup.tau, setup.covered_by_theory = update, cfg.refine.tau, False
-        return setup
-    if base == "ceiling":  # the reference: V itself, with the truth (deployment scenarios and the plant)
+def _plan_only_setup(a: _SetupInputs) -> MethodSetup:
+    model, cost = a.ctx.task.model, a.ctx.task.cost
+    return MethodSetup(lambda th, _emp: plan_only_objective(model, th, a.scenarios, cost), a.start, a.box, _theta_only)
 
-        def objective(th, _emp):
-            return task.deployment_objective(th, scenarios.w_bar, deployment)
 
-        return MethodSetup(objective, start, box, theta_only)
-    E_tr, U_tr = needs_data()
-    if base in ("u-spc-onpolicy", "r-spc"):
-        pool = OnPolicyData(ctx, method, E_tr, U_tr, cfg.refine.onpolicy.flights_per_update)
-        state = {"scenarios": scenarios}
-        rho = cfg.refine.onpolicy.rho
-        if base == "r-spc":
-
-            def objective(th, emp):
-                return regret_objective(model, th, emp, state["scenarios"], cost, theta0, rho)
-        else:
-
-            def objective(th, emp):
-                return spc_surrogate(model, th, emp, state["scenarios"], cost)
+def _spc_setup(a: _SetupInputs) -> MethodSetup:
+    """F-SPC (θ_emp fixed) and U-SPC (θ_emp recomputed by eq. (7) every τ accepted iterations)."""
+    model, cost = a.ctx.task.model, a.ctx.task.cost
+    setup = MethodSetup(lambda th, emp: spc_surrogate(model, th, emp, a.scenarios, cost), a.start, a.box, _theta_only)
+    if a.method.base == "u-spc":
 
         def update(th):
-            pool.fly(th)
-            emp, state["scenarios"] = pool.refit()
-            return emp, float(np.linalg.norm(emp - th))
+            emp = empirical_evaluation_parameter(model, th, a.scenarios, cost)
+            return emp.theta_emp, emp.distance
 
-        return MethodSetup(objective, start, box, theta_only, update, 0, pool, covered_by_theory=False)
-    if base == "cw-reg":
-        points = [part for part in method.split("@")[1:] if part != LIPSCHITZ_SUFFIX[1:]]
-        lam = float(points[0]) if points else cfg.refine.cw_reg.lam  # cw-reg@<λ>: a point of the sweep
-        pred = PredictionLoss.from_data(model, E_tr, U_tr)
-        scale_pred = max(pred.value(theta0), 1e-300)
-        scale_ctrl = plan_only_objective(model, theta0, scenarios, cost).value
+        setup.update_theta_emp, setup.tau = update, a.ctx.config.refine.tau
+    return setup
 
-        def objective(th, _emp):
-            return cw_reg_objective(model, th, scenarios, cost, pred, lam, scale_pred, scale_ctrl)
 
-        return MethodSetup(objective, start, box, theta_only)
-    if base != "diffctrl":
-        raise ConfigError(f"refine: no method {method!r}")  # unreachable after run()'s check: never guess a method
-    # diffctrl: θ plus log diag(Q), log diag(R), starting from the task weights
+def _ceiling_setup(a: _SetupInputs) -> MethodSetup:
+    """The reference: V itself, with the truth (deployment scenarios and the plant)."""
+    task = a.ctx.task
+
+    def objective(th, _emp):
+        return task.deployment_objective(th, a.scenarios.w_bar, a.deployment)
+
+    return MethodSetup(objective, a.start, a.box, _theta_only)
+
+
+def _onpolicy_setup(a: _SetupInputs) -> MethodSetup:
+    """U-SPC (on-policy) and R-SPC: new flights at each update, θ_emp refitted on the pool."""
+    cfg, model, cost = a.ctx.config, a.ctx.task.model, a.ctx.task.cost
+    E_tr, U_tr = a.training_data()
+    pool = OnPolicyData(a.ctx, a.method.name, E_tr, U_tr, cfg.refine.onpolicy.flights_per_update)
+    state = {"scenarios": a.scenarios}
+    rho = cfg.refine.onpolicy.rho
+    if a.method.base == "r-spc":
+
+        def objective(th, emp):
+            return regret_objective(model, th, emp, state["scenarios"], cost, a.theta0, rho)
+    else:
+
+        def objective(th, emp):
+            return spc_surrogate(model, th, emp, state["scenarios"], cost)
+
+    def update(th):
+        pool.fly(th)
+        emp, state["scenarios"] = pool.refit()
+        return emp, float(np.linalg.norm(emp - th))
+
+    return MethodSetup(objective, a.start, a.box, _theta_only, update, 0, pool)
+
+
+def _cw_reg_setup(a: _SetupInputs) -> MethodSetup:
+    """CW-Reg at the config's λ, or at a sweep point's (cw-reg@<λ>)."""
+    cfg, model, cost = a.ctx.config, a.ctx.task.model, a.ctx.task.cost
+    E_tr, U_tr = a.training_data()
+    lam = a.method.lam if a.method.lam is not None else cfg.refine.cw_reg.lam
+    pred = PredictionLoss.from_data(model, E_tr, U_tr)
+    scale_pred = max(pred.value(a.theta0), 1e-300)
+    scale_ctrl = plan_only_objective(model, a.theta0, a.scenarios, cost).value
+
+    def objective(th, _emp):
+        return cw_reg_objective(model, th, a.scenarios, cost, pred, lam, scale_pred, scale_ctrl)
+
+    return MethodSetup(objective, a.start, a.box, _theta_only)
+
+
+def _diffctrl_setup(a: _SetupInputs) -> MethodSetup:
+    """θ plus log diag(Q), log diag(R), starting from the task weights."""
+    cfg, task = a.ctx.config, a.ctx.task
+    model, cost = task.model, task.cost
+    E_tr, _ = a.training_data()
     windows = task.diffctrl_windows(
-        E_tr, scenarios.W, scenarios.w_bar, cfg.refine.diffctrl.window_stride, cfg.refine.diffctrl.disturbance
+        E_tr, a.scenarios.W, a.scenarios.w_bar, cfg.refine.diffctrl.window_stride, cfg.refine.diffctrl.disturbance
     )
     log_w = np.log(np.concatenate([np.diag(cost.Q), np.diag(cost.R)]))
     radius = cfg.refine.diffctrl.log_weight_radius
-    start = np.concatenate([start, log_w])
-    full_box = Box(np.concatenate([box.lower, log_w - radius]), np.concatenate([box.upper, log_w + radius]))
-    n = model.state_dim
+    start = np.concatenate([a.start, log_w])
+    full_box = Box(np.concatenate([a.box.lower, log_w - radius]), np.concatenate([a.box.upper, log_w + radius]))
+    p, n = model.n_params, model.state_dim
 
     def split(params):
         return params[:p], controller_cost(params[p : p + n], params[p + n :], cost.P)
 
     def objective(params, _emp):
-        return diffctrl_loss(model, params, theta0, cost, windows)
+        return diffctrl_loss(model, params, a.theta0, cost, windows)
 
     return MethodSetup(objective, start, full_box, split)
+
+
+#: each refine method with a step rule, and how its objective, start and box are built (the registry in
+#: :mod:`spc_cli.methods` says what each method is; a test holds the two to the same names)
+METHOD_SETUPS: dict[str, Callable[[_SetupInputs], MethodSetup]] = {
+    "f-spc": _spc_setup,
+    "u-spc": _spc_setup,
+    "plan-only": _plan_only_setup,
+    "cw-reg": _cw_reg_setup,
+    "diffctrl": _diffctrl_setup,
+    "u-spc-onpolicy": _onpolicy_setup,
+    "r-spc": _onpolicy_setup,
+    "ceiling": _ceiling_setup,
+}
+
+
+def _setup(ctx: RunContext, method: str, scenarios, theta0, box, needs_data, deployment=None) -> MethodSetup:
+    """The objective, start and box of one method; θ0 is θ_TPC (CW-Reg's scales, DiffCtrl's world model).
+
+    ``deployment`` (the deployment scenarios of Definition 1) only for the ``ceiling`` reference.
+    """
+    parsed = parse_method(method)
+    build = METHOD_SETUPS.get(parsed.base)
+    if build is None:  # unreachable after run()'s check: never guess a method
+        raise ConfigError(f"refine: no method {method!r} with a step rule")
+    start = refine_start(ctx, theta0)
+    setup = build(_SetupInputs(ctx, parsed, scenarios, theta0, box, start, needs_data, deployment))
+    setup.covered_by_theory = parsed.info.covered_by_theory
+    return setup
 
 
 def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFrame, dict, OnPolicyData]:
@@ -549,10 +605,9 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
     methods = list(methods or cfg.refine.all_methods)
     check_method_names(methods, cfg.refine.all_methods, "refine.methods")
-    data_methods = {"cw-reg", "diffctrl", *ONPOLICY_METHODS}
 
     def inputs_of(method):
-        extra = [ctx.trajectories_path] if base_method(method) in data_methods else []
+        extra = [ctx.trajectories_path] if METHODS[base_method(method)].needs_plant_data else []
         return [ctx.scenarios_path, *extra]
 
     todo = [m for m in methods if not ctx.up_to_date([ctx.refined_model_path(m), ctx.trace_path(m)], inputs_of(m))]
@@ -582,7 +637,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
         for method in todo:
             raise_if_interrupted()
             started = time.perf_counter()
-            if method == "iter-ls":
+            if not METHODS[base_method(method)].step_rule:  # iter-LS: repeated least squares
                 V_ls = (lambda th: task.deployment_cost(th, scenarios.w_bar, deploy)) if deploy is not None else None
                 try:
                     theta, frame, diag, pool = _iter_ls(ctx, theta0, *training_data(), V_ls)
@@ -624,7 +679,9 @@ def _write_method(ctx: RunContext, method, theta, ctrl, frame, diag, pool, input
             "method": method,
             "diagnostics": diag,
             "box": cfg.refine.box.model_dump(exclude_none=True),
-            "optimizer": None if method == "iter-ls" else cfg.refine.optimizer_for(method).model_dump(),
+            "optimizer": cfg.refine.optimizer_for(method).model_dump()
+            if METHODS[base_method(method)].step_rule
+            else None,
             "terminal_weight": _terminal_weight_text(cfg),
         },
     )

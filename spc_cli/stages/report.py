@@ -17,17 +17,17 @@ import pandas as pd
 
 from .. import report as rp
 from ..artifacts import atomic_write_bytes, read_manifest, read_parquet
-from ..config import (
+from ..config import ExperimentConfig
+from ..errors import ArtifactError
+from ..methods import (
     LIPSCHITZ_SUFFIX,
     REFINE_METHODS,
     STEP_RULE_METHODS,
-    ExperimentConfig,
     base_method,
     controller_name,
     split_method,
     uses_lipschitz_rule,
 )
-from ..errors import ArtifactError
 from ..systems import build_task
 from .common import RunContext, load_theta
 
