@@ -21,8 +21,9 @@ from ..config import ExperimentConfig
 from ..errors import ArtifactError
 from ..methods import (
     LIPSCHITZ_SUFFIX,
+    METHODS,
+    ONPOLICY_METHODS,
     REFINE_METHODS,
-    STEP_RULE_METHODS,
     base_method,
     controller_name,
     split_method,
@@ -54,6 +55,11 @@ def _save_figure(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     plt.close(fig)
+
+
+def _has_path(method: str) -> bool:
+    """A refine method optimized by a step rule has an objective path to plot and diagnose (iter-LS has not)."""
+    return METHODS[base_method(method)].step_rule
 
 
 def _refine_names(cfg: ExperimentConfig) -> list[str]:
@@ -276,7 +282,7 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
         f"{_count(d0.theta_emp_at_rounding_level)} seeds. With θ_emp = θ0 the F-SPC surrogate is "
         "L̃(θ) = mean_i [2 F_i(U_i*(θ), θ) − F_i(U_i*(θ), θ_TPC)], a self-evaluation term that the data never check."
     )
-    for method in [m for m in _refine_names(cfg) if m != "iter-ls"]:
+    for method in [m for m in _refine_names(cfg) if _has_path(m)]:
         dm = diag[diag.method == method]
         neg = int((dm.surrogate_final < 0).sum())
         out.append(
@@ -364,7 +370,7 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
     notes, noted = [], set()
     for controller in cfg.evaluate.methods:
         model, treatment = split_method(controller)
-        if model not in STEP_RULE_METHODS or model == "ceiling":
+        if not (model in METHODS and METHODS[model].step_rule and not METHODS[model].reference):
             continue
         reading = controller_name(model + LIPSCHITZ_SUFFIX, treatment)
         baseline = controller_name("tpc", treatment) if controller_name("tpc", treatment) in piv else "tpc"
@@ -592,7 +598,7 @@ def run(
     atomic_write_bytes(out / "per_seed.csv", csv(per_seed))
     atomic_write_bytes(out / "diagnostics.csv", csv(diag))
     # Theorem 5's check per method at its converged rule (iter-LS has no surrogate path)
-    gradient_paths = {m: t for m, t in traces.items() if m != "iter-ls" and not m.endswith(LIPSCHITZ_SUFFIX)}
+    gradient_paths = {m: t for m, t in traces.items() if _has_path(m) and not m.endswith(LIPSCHITZ_SUFFIX)}
     _save_figure(rp.figure_surrogate_and_bound(gradient_paths), figs / "surrogate_and_bound.png")
     header = [
         f"# {cfg.experiment}: results",
@@ -757,7 +763,7 @@ def _bounds_text(cfg) -> str:
 
 
 def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
-    paths = {m: t for m, t in traces.items() if m != "iter-ls"}
+    paths = {m: t for m, t in traces.items() if _has_path(m)}
     _save_figure(
         rp.figure_paths(paths, "deployment_cost", "V(θ^(k)) / V(θ^(0))", "Deployment cost V along the refine paths"),
         figs / "deployment_path.png",
@@ -878,7 +884,7 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         f"{_count(d0.theta_emp_at_rounding_level)} seeds, so F-SPC's surrogate is 2F(θ) − F(θ_TPC)."
     )
     moved = {}
-    for method in [m for m in cfg.refine.methods if m != "iter-ls"]:
+    for method in [m for m in cfg.refine.methods if _has_path(m)]:
         dm = diag[diag.method == method]
         if method in thetas:
             moved[method] = float(np.linalg.norm(thetas[method] - thetas["tpc"]) / np.linalg.norm(thetas["tpc"]))
@@ -1062,7 +1068,7 @@ def _identification_lines(cfg, diag, thetas, residual_rows) -> list[str]:
 
 def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
     """Issue 5's comparison at equal flight budgets: R-SPC and U-SPC (on-policy) against iter-LS."""
-    methods = [m for m in ("u-spc-onpolicy", "r-spc", "iter-ls") if m in cfg.evaluate.methods]
+    methods = [m for m in ONPOLICY_METHODS if m in cfg.evaluate.methods]
     if "iter-ls" not in methods or len(methods) < 2:
         return []
     linear = cfg.system_kind.deployment_metric
@@ -1172,7 +1178,7 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
     _save_figure(rp.figure_position_error(rollouts, cfg.system.dt_s), figs / "position_error.png")
     _save_figure(
         rp.figure_paths(
-            {m: t for m, t in traces.items() if m != "iter-ls"},
+            {m: t for m, t in traces.items() if _has_path(m)},
             "loss",
             "L̃(θ^(k)) / |L̃(θ^(0))|",
             "The refine objective along the paths",
