@@ -44,7 +44,7 @@ _CODE_HASH: str | None = None
 
 
 #: modules that only present results (the report always reruns) or parse arguments
-_PRESENTATION = {"report.py", "stages/report.py", "cli.py", "api.py"}
+_PRESENTATION = {"report/__init__.py", "report/sections.py", "stages/report.py", "cli.py", "api.py"}
 
 
 def code_hash() -> str:

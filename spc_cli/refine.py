@@ -34,6 +34,8 @@ from .errors import ConfigError, NumericalError, ShapeError
 from .surrogates import SurrogateEvaluation
 
 __all__ = [
+    "ROUNDING_PROBE_TRIGGER",
+    "ROUNDING_PROBE_SIZE",
     "Box",
     "OptimizerSettings",
     "RefineResult",
@@ -46,6 +48,13 @@ __all__ = [
 #: ``objective(theta, theta_emp) -> SurrogateEvaluation``
 Objective = Callable[[np.ndarray, np.ndarray], SurrogateEvaluation]
 STEP_RULES = ("armijo", "lipschitz", "fixed", "adam")
+
+
+#: The rounding probe runs when η·(largest gradient secant on the path) exceeds this: beyond 2/L a
+#: gradient step is no longer a contraction, and the iteration can amplify any perturbation.
+ROUNDING_PROBE_TRIGGER = 2.0
+#: Relative size of the probe's perturbation of the start and θ_emp: a few units in the last place.
+ROUNDING_PROBE_SIZE = 1e-12
 
 
 @dataclass(frozen=True)

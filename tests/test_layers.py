@@ -159,3 +159,16 @@ def test_method_names_parse_once_and_round_trip():
     ):
         with pytest.raises(ValueError, match=why):
             parse_method(bad)
+
+
+def test_the_report_builders_are_pure():
+    # the report package builds text and figures; only the report stage reads artifacts and writes files
+    wrong = imports()["report"] & {"stages", "cli", "api", "artifacts"}
+    assert not wrong, f"spc_cli.report imports {sorted(wrong)}"
+    for path in (PACKAGE / "report").glob("*.py"):
+        calls = {
+            node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
+            for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.Call)
+        }
+        assert not calls & {"open", "savefig", "write_text", "write_bytes", "read_text", "to_csv", "mkdir"}, path

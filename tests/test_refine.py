@@ -272,7 +272,7 @@ def test_rounding_probe_separates_a_contraction_from_a_chaotic_iteration():
 def test_report_states_whether_a_probed_method_is_reproducible():
     import pandas as pd
 
-    from spc_cli.stages.report import _rounding_probe_lines
+    from spc_cli.report.sections import _rounding_probe_lines
 
     diag = pd.DataFrame(
         {

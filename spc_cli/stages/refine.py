@@ -16,7 +16,15 @@ from ..diffctrl import controller_cost, diffctrl_loss
 from ..errors import ConfigError, DataError, NumericalError, raise_if_interrupted
 from ..methods import LIPSCHITZ_SUFFIX, METHODS, Method, base_method, parse_method
 from ..progress import Progress
-from ..refine import Box, OptimizerSettings, RefineDiverged, RefineResult, optimize
+from ..refine import (
+    ROUNDING_PROBE_SIZE,
+    ROUNDING_PROBE_TRIGGER,
+    Box,
+    OptimizerSettings,
+    RefineDiverged,
+    RefineResult,
+    optimize,
+)
 from ..surrogates import (
     ScenarioSet,
     cw_reg_objective,
@@ -342,13 +350,6 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
             transfer_condition_holds=None,
         )
     return theta, frame, diag, pool
-
-
-#: The rounding probe runs when η·(largest gradient secant on the path) exceeds this: beyond 2/L a
-#: gradient step is no longer a contraction, and the iteration can amplify any perturbation.
-ROUNDING_PROBE_TRIGGER = 2.0
-#: Relative size of the probe's perturbation of the start and θ_emp: a few units in the last place.
-ROUNDING_PROBE_SIZE = 1e-12
 
 
 def _rounding_probe(ctx, method, diag, res, settings, emp0, V, setup_again) -> dict:

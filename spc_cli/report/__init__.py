@@ -9,7 +9,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from .methods import METHODS, REFERENCES  # noqa: E402
+from ..methods import METHODS, REFERENCES  # noqa: E402
 
 __all__ = [
     "METHOD_LABELS",
