@@ -175,7 +175,7 @@ class RefineResult:
     stop_reason: str
     evaluations: int
     trace: dict[str, np.ndarray] = field(default_factory=dict)
-    thetas: np.ndarray | None = None
+    thetas: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     scale: np.ndarray | None = None
     last_step: float = float("nan")
     steps: int = 0

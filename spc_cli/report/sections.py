@@ -904,8 +904,8 @@ def _identification_lines(cfg, diag, thetas, residual_rows) -> list[str]:
             f"{max(worst[6], worst[7]):.1e}. With the reference propagation term the attitude rows carry nothing "
             "(no wind acts on the attitude lag), so +preview and +preview (all rows) differ only by the position rows."
         )
-    if "tpc" in thetas:
-        nominal = task.theta_nominal
+    nominal = task.theta_nominal
+    if "tpc" in thetas and nominal is not None:
         rel = np.abs(thetas["tpc"] / nominal - 1)
         k = int(np.argmax(rel))
         attitude = ", ".join(f"{thetas['tpc'][j]:.5f}" for j in (12, 13, 14, 15))

@@ -115,7 +115,10 @@ def _closed_loops(ctx: RunContext, method: str, data: _EvaluationData, theta, ct
     """The controller's MPC flights under each evaluation condition: (metrics by condition, QP statuses, solve
     time, the nominal batch, the unsolved QPs)."""
     task, cfg = ctx.task, ctx.config
-    by_condition, statuses, solve_time, nominal, failures = {}, {}, 0.0, None, []
+    by_condition: dict[str, dict] = {}
+    statuses: dict[str, int] = {}
+    failures: list[dict] = []
+    solve_time, nominal = 0.0, None
     # the λ-sweep points and the @lipschitz readings are an appendix: nominal condition only
     for condition in data.conditions[:1] if cfg.nominal_condition_only(method) else data.conditions:
         try:

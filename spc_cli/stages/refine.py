@@ -60,7 +60,7 @@ def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
     """
     spec = ctx.config.refine.box
     model = ctx.task.model
-    center = ctx.task.theta_nominal if spec.center == "nominal" else theta0
+    center = _prior(ctx) if spec.center == "nominal" else theta0
     lo, hi = resolve_box(spec, center, *model.admissible_range(), str(ctx.config_path), model.names)
     return Box(lo, hi)
 
@@ -85,7 +85,15 @@ def _terminal_weight_text(cfg) -> str:
 
 def refine_start(ctx: RunContext, theta0: np.ndarray) -> np.ndarray:
     """θ^(0) of every refine method: θ_TPC, or the physics prior (``refine.start: nominal``)."""
-    return ctx.task.theta_nominal.copy() if ctx.config.refine.start == "nominal" else theta0
+    return _prior(ctx).copy() if ctx.config.refine.start == "nominal" else theta0
+
+
+def _prior(ctx: RunContext) -> np.ndarray:
+    """θ_nominal of the task (the config refuses a prior-based box or start on a system without one)."""
+    prior = ctx.task.theta_nominal
+    if prior is None:
+        raise ConfigError(f"{ctx.config_path}: refine: this system has no physics prior θ_nominal")
+    return prior
 
 
 class OnPolicyData:
@@ -424,11 +432,14 @@ def _run_method(ctx, method, setup: MethodSetup, settings: OptimizerSettings, em
             progress=progress,
         )
     updates = ctx.config.refine.n_updates
-    theta, emp, rounds, failure = setup.start, emp0, [], None
+    theta, emp, failure = setup.start, emp0, None
+    rounds: list[RefineResult] = []
     for r in range(updates + 1):
         distance = np.nan
         if r > 0:  # new flights with the current θ, θ_emp and the scenarios refitted on the pool
             try:
+                if setup.update_theta_emp is None:
+                    raise NumericalError("an on-policy method without a data update")
                 emp, distance = setup.update_theta_emp(theta)
             except (DataError, NumericalError) as exc:
                 # the current θ's controller made flights least squares cannot use (it destabilized the plant):
@@ -641,7 +652,8 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             if not METHODS[base_method(method)].step_rule:  # iter-LS: repeated least squares
                 V_ls = (lambda th: task.deployment_cost(th, scenarios.w_bar, deploy)) if deploy is not None else None
                 try:
-                    theta, frame, diag, pool = _iter_ls(ctx, theta0, *training_data(), V_ls)
+                    E_tr, U_tr = training_data()
+                    theta, frame, diag, pool = _iter_ls(ctx, theta0, E_tr, U_tr, V_ls)
                 except NumericalError as exc:
                     raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
                 ctrl = None

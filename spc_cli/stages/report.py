@@ -38,7 +38,9 @@ def _save_figure(fig, path: Path) -> None:
 def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path], overrides: tuple[str, ...] = ()):
     """Every run's numbers through the checked reads: (per-seed metric rows, per-seed refine diagnostics, the
     refine traces per method, the first seed's rollouts and parameters, each seed's largest mean residuals)."""
-    rows, diag_rows, traces = [], [], {m: [] for m in refine_names(cfg)}
+    rows: list[dict] = []
+    diag_rows: list[dict] = []
+    traces: dict[str, list[pd.DataFrame]] = {m: [] for m in refine_names(cfg)}
     has_truth = cfg.system_kind.deployment_metric  # regulation tasks have the deployment metric V
     metric_names = METRICS if has_truth else TRACKING_METRICS
     rollouts: dict[str, list[pd.DataFrame]] = {}

@@ -8,6 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ..lq import QuadraticCost
 from ..model import AffineParametricModel, Plant, Policy
 
 __all__ = ["AffineParametricModel", "ClosedLoopBatch", "Flight", "Plant", "Policy", "SystemKind", "Task"]
@@ -55,8 +56,7 @@ class Task(Protocol):
     input_names: tuple[str, ...]
     tracked: tuple[int, ...]
 
-    @property
-    def cost(self): ...
+    cost: QuadraticCost
 
     #: the rows of the model a disturbance enters (the rows ``+preview`` plans with)
     disturbance_rows: tuple[int, ...]
@@ -95,8 +95,11 @@ class Task(Protocol):
         """Run the MPC of model θ on the plant for every case; ``mode`` is none, preview, preview-full or dob."""
         ...
 
-    def diffctrl_windows(self, E_train: np.ndarray, W_train: np.ndarray, w_bar: np.ndarray, stride: int, preview: bool):
-        """DiffCtrl's training windows (a :class:`~spc_cli.diffctrl.DiffCtrlWindows`)."""
+    def diffctrl_windows(
+        self, E_train: np.ndarray, W_train: np.ndarray, w_bar: np.ndarray, stride: int, treatment: str
+    ):
+        """DiffCtrl's training windows (a :class:`~spc_cli.diffctrl.DiffCtrlWindows`); ``treatment``: what the
+        controller plans with (none, preview, preview-full)."""
         ...
 
 

@@ -13,7 +13,7 @@ from .. import kernels
 from ..errors import ShapeError
 from ..lq import QuadraticCost, lqr_gain
 from ..schema import Matrix, Strict, check_weight, config_error, matrix_shape, weight_matrix
-from .base import AffineParametricModel, ClosedLoopBatch, Flight, Policy, SystemKind
+from .base import AffineParametricModel, ClosedLoopBatch, Flight, Plant, Policy, SystemKind
 
 __all__ = [
     "AR1Disturbance",
@@ -199,8 +199,8 @@ class LinearBenchmark:
     prior : the physics prior θ_nominal where the system has one (a plugin's nominal_theta), else None.
     """
 
-    plant: object
-    cost: object
+    plant: Plant
+    cost: QuadraticCost
     horizon: int
     excitation_std: float
     n_deploy: int
@@ -211,8 +211,10 @@ class LinearBenchmark:
     exact_active_set: bool = False
     on_solver_failure: str = "abort"
     dob_window: int = 10
-    model: AffineParametricModel | None = None
-    policy_theta: np.ndarray | None = None
+    #: None at construction means the full linear parametrization; resolved in __post_init__
+    model: AffineParametricModel = None  # type: ignore[assignment]
+    #: None at construction means the truth; resolved in __post_init__
+    policy_theta: np.ndarray = None  # type: ignore[assignment]
     truth: np.ndarray | None = None
     prior: np.ndarray | None = None
 
@@ -265,7 +267,8 @@ class LinearBenchmark:
         from ..metrics import deployment_cost
 
         A, B = self.model.matrices(theta)
-        return deployment_cost(self.plant, A, B, self.cost, w_bar, *scenarios, controller_cost=controller_cost)
+        x0, W = scenarios
+        return deployment_cost(self.plant, A, B, self.cost, w_bar, x0, W, controller_cost=controller_cost)
 
     def deployment_objective(self, theta, w_bar, scenarios):
         """V(θ) with its exact gradient (the ``ceiling`` reference); only for a plant with an adjoint."""

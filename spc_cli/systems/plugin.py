@@ -165,7 +165,7 @@ class PluginPlant:
     from the seed); the plugin's ``step`` decides what the noise does.
     """
 
-    system: object
+    system: Any
 
     @property
     def state_dim(self) -> int:

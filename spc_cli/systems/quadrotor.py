@@ -26,7 +26,7 @@ from ..reference_propagation import ReferencePropagation, propagation_term
 from ..schema import Strict, config_error
 from .base import AffineParametricModel, ClosedLoopBatch, Flight, SystemKind
 from .linear import excitation_std
-from .references import GRAVITY_M_S2, ReferenceSpec, build_reference, tracking_feedforward
+from .references import GRAVITY_M_S2, Reference, ReferenceSpec, build_reference, tracking_feedforward
 
 __all__ = [
     "QuadrotorParams",
@@ -258,8 +258,8 @@ class QuadrotorTracking:
     """
 
     plant: QuadrotorPlant
-    reference: object
-    cost: object
+    reference: Reference
+    cost: QuadraticCost
     horizon: int
     mpc_horizon: int
     u_lower: np.ndarray
@@ -273,10 +273,10 @@ class QuadrotorTracking:
 
     def __post_init__(self) -> None:
         p = self.plant.params
-        self.state_names = STATE_NAMES
-        self.input_names = INPUT_NAMES
-        self.tracked = (0, 1, 2)
-        self.disturbance_rows = WIND_ROWS
+        self.state_names: tuple[str, ...] = STATE_NAMES
+        self.input_names: tuple[str, ...] = INPUT_NAMES
+        self.tracked: tuple[int, ...] = (0, 1, 2)
+        self.disturbance_rows: tuple[int, ...] = WIND_ROWS
         self.theta_nominal = nominal_theta(p.mass_kg, p.attitude_lag_s, p.dt_s, p.gravity_m_s2)
         ff = self._feedforward(self.reference.acceleration)
         self.u_ff = ff.command  # (T+N+1, 3) applied feedforward
@@ -322,7 +322,8 @@ class QuadrotorTracking:
     def deployment_scenarios(self, rng):
         return None
 
-    def deployment_cost(self, theta, w_bar, scenarios):
+    def deployment_cost(self, theta, w_bar, scenarios, controller_cost=None) -> None:
+        """V of Definition 1 is not defined for this task (no θ_true, tracking): None."""
         return None
 
     # -- closed loop --------------------------------------------------------------
