@@ -13,11 +13,11 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-import scipy.linalg
 import yaml
 from pydantic import ConfigDict, Field, ValidationError
 
 from .errors import ConfigError
+from .lq import dare_terminal_weight
 from .methods import (
     LIPSCHITZ_SUFFIX,
     METHODS,
@@ -289,8 +289,7 @@ class ExperimentConfig(Strict):
         Q = weight_matrix(self.cost.Q, n)
         R = weight_matrix(self.cost.R, m)
         if self.cost.P == "dare":
-            P = scipy.linalg.solve_discrete_are(A, B, Q, R)
-            P = 0.5 * (P + P.T)
+            P = dare_terminal_weight(A, B, Q, R)
         else:
             P = weight_matrix(self.cost.P, n)
         return Q, R, P

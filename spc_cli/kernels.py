@@ -38,6 +38,7 @@ __all__ = [
     "sum_outer",
     "quadratic_cost",
     "quadrotor_rk4_step",
+    "QUADROTOR_PHYSICS",
 ]
 
 #: every kernel: cached on disk, no GIL, IEEE arithmetic (no fastmath: the results equal the NumPy references)
@@ -398,6 +399,12 @@ def quadratic_cost(X, U, Q, R, P):  # pragma: no cover - compiled
     return out
 
 
+#: the quadrotor kernel's physics vector, entry by entry (its :class:`~spc_cli.systems.quadrotor.QuadrotorParams`
+#: field names): the one place that fixes their order
+QUADROTOR_PHYSICS = ("mass_kg", "gravity_m_s2", "drag_linear_n_s_m", "drag_quadratic_n_s2_m2", "attitude_lag_s")
+_MASS, _GRAVITY, _DRAG_LINEAR, _DRAG_QUADRATIC, _ATTITUDE_LAG = range(len(QUADROTOR_PHYSICS))
+
+
 @_kernel
 def _quadrotor_derivative(x, u, t_s, physics, wind, out):  # pragma: no cover - compiled
     """ẋ = f(x, u, t) of one flight, written into ``out`` (8,); see ``QuadrotorPlant.derivative``.
@@ -405,7 +412,8 @@ def _quadrotor_derivative(x, u, t_s, physics, wind, out):  # pragma: no cover - 
     physics = (mass, gravity, linear drag, quadratic drag, attitude lag); wind (4, 3): the rows
     mean, amplitude, frequency and phase of ``F = mean + amplitude · sin(2π f t + phase)``.
     """
-    mass, gravity, drag_lin, drag_quad, lag = physics[0], physics[1], physics[2], physics[3], physics[4]
+    mass, gravity = physics[_MASS], physics[_GRAVITY]
+    drag_lin, drag_quad, lag = physics[_DRAG_LINEAR], physics[_DRAG_QUADRATIC], physics[_ATTITUDE_LAG]
     roll = x[6]
     pitch = x[7]
     cr = math.cos(roll)
@@ -434,8 +442,8 @@ def quadrotor_rk4_step(x, u, t_s, dt, substeps, physics, wind):  # pragma: no co
     Parameters
     ----------
     x : (N, 8) states, u : (N, 3) inputs, t_s : time at the start of the sample (s), dt : sample (s).
-    physics : (5,) mass, gravity, linear drag, quadratic drag, attitude lag
-        (:class:`~spc_cli.systems.quadrotor.QuadrotorParams`).
+    physics : (5,) the :data:`QUADROTOR_PHYSICS` entries of a
+        :class:`~spc_cli.systems.quadrotor.QuadrotorParams`, in that order.
     wind : (N, 4, 3) per flight: mean, amplitude, frequency, phase (:class:`~spc_cli.systems.quadrotor.Wind`).
 
     Returns

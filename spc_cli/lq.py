@@ -23,6 +23,7 @@ from .errors import NumericalError, ShapeError
 from .kernels import f64
 
 __all__ = [
+    "dare_terminal_weight",
     "QuadraticCost",
     "RiccatiFactor",
     "riccati_factor",
@@ -77,6 +78,16 @@ class RiccatiFactor:
     @property
     def horizon(self) -> int:
         return self.K.shape[0]
+
+
+def dare_terminal_weight(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The terminal weight ``P`` of ``cost.P: dare``: the stabilizing DARE solution of (A, B, Q, R), symmetrized.
+
+    (n, n). Raises scipy's ValueError or LinAlgError where (A, B) has no stabilizing solution (the caller
+    names the config field).
+    """
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    return 0.5 * (P + P.T)
 
 
 def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -158,11 +158,12 @@ class AffineParametricModel:
 
 
 class Plant(Protocol):
-    """The true simulator. Models never see its internals.
+    """The true simulator of a regulation task (a linear benchmark, a plugin): what the deployment metric V
+    (eq. (3)) and the regulation task fly. Models never see its internals.
 
-    ``state_dim`` and ``input_dim`` are the measured state and the input the
-    models see. ``simulate`` runs a batch in closed loop; ``apply_inputs``
-    runs an open-loop input sequence (used by the deployment metric V).
+    ``state_dim`` and ``input_dim`` are the measured state and the input the models see. ``simulate`` runs a
+    batch in closed loop under given disturbances; ``apply_inputs`` runs an open-loop input sequence. A tracking
+    plant (the quadrotor's, with its wind and reference) is flown by its own task and is not one of these.
     """
 
     state_dim: int

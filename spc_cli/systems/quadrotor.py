@@ -126,9 +126,7 @@ class QuadrotorPlant:
     def _kernel_constants(self, runs: int) -> tuple:
         """(dt, substeps, physics (5,), wind (runs, 4, 3)): the compiled step's constants for ``runs`` flights."""
         p = self.params
-        physics = np.array(
-            [p.mass_kg, p.gravity_m_s2, p.drag_linear_n_s_m, p.drag_quadratic_n_s2_m2, p.attitude_lag_s], dtype=float
-        )
+        physics = np.array([getattr(p, name) for name in kernels.QUADROTOR_PHYSICS], dtype=float)
         wind = kernels.f64(np.stack([np.broadcast_to(a, (runs, 3)) for a in self.wind.fields()], axis=1))
         return float(p.dt_s), int(p.substeps), physics, wind
 
@@ -495,17 +493,22 @@ class WindConfig(Strict):
     phase_rad: list[float]
 
 
-class ReferenceConfig(Strict):
-    """Arc, S-descent and figure-8 (lengths in m, angles in rad, durations in s)."""
+#: the defaults of the config sections are the physics' and the geometry's own (one place for each value)
+_PHYSICS = QuadrotorParams()
+_GEOMETRY = ReferenceSpec()
 
-    arc_radius_m: Annotated[float, Field(gt=0)] = 2.5
-    arc_angle_rad: Annotated[float, Field(gt=0)] = 3.141592653589793
-    descent_depth_m: Annotated[float, Field(ge=0)] = 2.5
-    descent_sway_m: Annotated[float, Field(ge=0)] = 1.0
-    descent_advance_m: float = 2.0
-    eight_x_m: Annotated[float, Field(gt=0)] = 2.5
-    eight_y_m: Annotated[float, Field(gt=0)] = 1.25
-    durations_s: list[Annotated[float, Field(gt=0)]] = [5.0, 6.0, 13.0]
+
+class ReferenceConfig(Strict):
+    """Arc, S-descent and figure-8 (lengths in m, angles in rad, durations in s); defaults: :class:`ReferenceSpec`."""
+
+    arc_radius_m: Annotated[float, Field(gt=0)] = _GEOMETRY.arc_radius_m
+    arc_angle_rad: Annotated[float, Field(gt=0)] = float(_GEOMETRY.arc_angle_rad)
+    descent_depth_m: Annotated[float, Field(ge=0)] = _GEOMETRY.descent_depth_m
+    descent_sway_m: Annotated[float, Field(ge=0)] = _GEOMETRY.descent_sway_m
+    descent_advance_m: float = _GEOMETRY.descent_advance_m
+    eight_x_m: Annotated[float, Field(gt=0)] = _GEOMETRY.eight_x_m
+    eight_y_m: Annotated[float, Field(gt=0)] = _GEOMETRY.eight_y_m
+    durations_s: list[Annotated[float, Field(gt=0)]] = list(_GEOMETRY.durations_s)
 
     def spec(self) -> ReferenceSpec:
         return ReferenceSpec(**{**self.model_dump(), "durations_s": tuple(self.durations_s)})
@@ -515,13 +518,13 @@ class QuadrotorSystemConfig(Strict):
     """The wind-disturbed quadrotor of the paper's section V (SI units)."""
 
     kind: Literal["quadrotor"]
-    mass_kg: Annotated[float, Field(gt=0)] = 1.0
-    gravity_m_s2: Annotated[float, Field(gt=0)] = 9.81
-    drag_linear_n_s_m: Annotated[float, Field(ge=0)] = 0.10
-    drag_quadratic_n_s2_m2: Annotated[float, Field(ge=0)] = 0.03
-    attitude_lag_s: Annotated[float, Field(gt=0)] = 0.15
-    dt_s: Annotated[float, Field(gt=0)] = 0.02
-    rk4_substeps: Annotated[int, Field(ge=1)] = 4
+    mass_kg: Annotated[float, Field(gt=0)] = _PHYSICS.mass_kg
+    gravity_m_s2: Annotated[float, Field(gt=0)] = _PHYSICS.gravity_m_s2
+    drag_linear_n_s_m: Annotated[float, Field(ge=0)] = _PHYSICS.drag_linear_n_s_m
+    drag_quadratic_n_s2_m2: Annotated[float, Field(ge=0)] = _PHYSICS.drag_quadratic_n_s2_m2
+    attitude_lag_s: Annotated[float, Field(gt=0)] = _PHYSICS.attitude_lag_s
+    dt_s: Annotated[float, Field(gt=0)] = _PHYSICS.dt_s
+    rk4_substeps: Annotated[int, Field(ge=1)] = _PHYSICS.substeps
     measurement_noise_std: Annotated[float, Field(ge=0)] = 0.0
     tilt_max_rad: Annotated[float, Field(gt=0, lt=1.5)] = 0.5
     thrust_bounds_weight: list[Annotated[float, Field(ge=0)]] = [0.3, 2.0]

@@ -45,7 +45,7 @@ class ReferenceSpec:
     descent_advance_m: float = 2.0
     eight_x_m: float = 2.5
     eight_y_m: float = 1.25
-    durations_s: tuple[float, float, float] = (7.0, 7.0, 10.0)
+    durations_s: tuple[float, float, float] = (5.0, 6.0, 13.0)
 
 
 @dataclass(frozen=True)
