@@ -382,3 +382,16 @@ def test_a_plugin_that_raises_is_one_line_naming_it(tmp_path, monkeypatch):
     assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
     assert "importing module 'boom' raised RuntimeError: boom at import" in res.stderr
     monkeypatch.delitem(__import__("sys").modules, "boom", raising=False)
+
+
+def test_infinite_plugin_input_bounds_are_refused_before_any_qp(tmp_path, monkeypatch):
+    # Clarabel cannot take an infinite bound (it ends in NumericalError mid-evaluation): refuse it at load
+    project = plugin_project(tmp_path, "return x\n")
+    source = (project / "myplug" / "msd.py").read_text()
+    bounds = "(np.array([-force_max_n]), np.array([force_max_n]))"
+    assert bounds in source
+    (project / "myplug" / "msd.py").write_text(source.replace(bounds, "(np.array([-np.inf]), np.array([force_max_n]))"))
+    monkeypatch.chdir(project)
+    res = runner.invoke(app, ["collect", "--config", "plug.yaml", "--workdir", "run"])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
+    assert "finite input_bounds" in res.stderr and not (project / "run").exists()

@@ -298,6 +298,13 @@ class PluginKind(SystemKind):
                 raise config_error(
                     source, "system.target", cfg.system.target, f"input_bounds as two ({m},) arrays with lower < upper"
                 )
+            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+                raise config_error(
+                    source,
+                    "system.target",
+                    cfg.system.target,
+                    "finite input_bounds (the MPC's QP takes no infinite bound: give a wide finite one, e.g. ±1e3)",
+                )
 
     def build_task(self, cfg) -> LinearBenchmark:
         system = self.instance(cfg.system)
