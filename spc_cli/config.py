@@ -22,12 +22,9 @@ from .methods import (
     LIPSCHITZ_SUFFIX,
     METHODS,
     REFINE_METHODS,
-    STEP_RULE_METHODS,
-    base_method,
     controller_name,
     parse_method,
     split_method,
-    uses_lipschitz_rule,
 )
 from .schema import Strict, Weight, check_weight, config_error, weight_matrix
 from .systems import SYSTEM_KINDS, SystemKind
@@ -40,13 +37,7 @@ __all__ = [
     "set_field",
     "read_raw_config",
     "config_hash",
-    "REFINE_METHODS",
     "EVALUATE_METHODS",
-    "STEP_RULE_METHODS",
-    "split_method",
-    "controller_name",
-    "base_method",
-    "uses_lipschitz_rule",
     "PolicyConfig",
     "DataConfig",
     "CostConfig",
@@ -68,16 +59,15 @@ __all__ = [
 SYSTEM_CONFIG_MODELS = tuple(kind.config_model for kind in SYSTEM_KINDS.values())
 SystemConfig = Union[SYSTEM_CONFIG_MODELS]  # type: ignore[valid-type]  # noqa: UP007 (built from the registry)
 
-#: the evaluated controllers of a config without an evaluate.methods list (before the system's references)
+#: the schema's placeholder for evaluate.methods; a config without the list gets _default_controllers (what
+#: the system provides: TPC, the refine methods, the prior where there is one, the oracle where there is a truth)
 EVALUATE_METHODS = ("tpc", "f-spc", "u-spc", "plan-only", "oracle")
 #: refine.methods entries: the registry's refine methods (:mod:`spc_cli.methods`)
 RefineMethod = Literal[REFINE_METHODS]  # type: ignore[valid-type]
 
 
 def _has_lipschitz_reading(method: str) -> bool:
-    """A refine method with a step rule that is not a reference also runs as <method>@lipschitz."""
-    info = METHODS[method]
-    return info.refined and info.step_rule and not info.reference
+    return METHODS[method].has_lipschitz_reading
 
 
 class PolicyConfig(Strict):
@@ -452,7 +442,7 @@ def _check_evaluated_methods(cfg: ExperimentConfig, source: str) -> None:
         try:
             method = parse_method(name)
         except ValueError as exc:
-            raise config_error(source, field, name, f"a controller name: {exc}") from None
+            raise config_error(source, field, name, f"a controller name ({exc})") from None
         info = method.info
         if info.needs_prior and not cfg.has_prior:
             raise config_error(source, field, name, f"no '{method.base}': this system has no physics prior θ_nominal")
@@ -579,7 +569,7 @@ def resolve_box(
 def _format_validation_error(source: str, exc: ValidationError, raw: Any) -> ConfigError:
     err = exc.errors()[0]
     parts = [p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-"))]
-    if len(parts) > 1 and parts[0] == "system" and parts[1] in ("linear", "quadrotor", "python"):
+    if len(parts) > 1 and parts[0] == "system" and parts[1] in SYSTEM_KINDS:
         del parts[1]  # the discriminator tag is not a key the user wrote
     loc = ".".join(str(p) for p in parts)
     kind = err["type"]

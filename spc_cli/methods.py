@@ -7,9 +7,11 @@ A controller's name is ``<model>[@<λ>][@lipschitz][+<treatment>]``:
 - ``@lipschitz``: the method run with the paper's step rule η = 1/L̂_∇ (the ablation beside the converged run);
 - ``+<treatment>``: how the MPC treats the disturbance (:data:`DISTURBANCE_TREATMENTS`; a plain name: none).
 
-:func:`parse_method` reads a name into a :class:`Method` once; every other module asks it or
-:data:`METHODS`, never the string. Adding a method is one :class:`MethodInfo` entry here (and, for a
-refine method, its objective in ``stages/refine.py``'s table, which a test holds to this one).
+:func:`parse_method` reads a name into a :class:`Method`; the other modules ask it, the helpers below, or
+:data:`METHODS` for what a model is and needs. Adding a method is one :class:`MethodInfo` entry here, and for a
+refine method its setup in ``stages/refine.py``'s ``METHOD_SETUPS`` (a test holds the two to the same names)
+and its objective in the core; the report describes each method in prose of its own (``report/sections.py``),
+so a new one also wants its sentence there.
 """
 
 from __future__ import annotations
@@ -71,6 +73,11 @@ class MethodInfo:
     needs_prior: bool = False
     has_sweep: bool = False
 
+    @property
+    def has_lipschitz_reading(self) -> bool:
+        """A refine method with a step rule that is not a reference also runs as ``<name>@lipschitz``."""
+        return self.refined and self.step_rule and not self.reference
+
 
 #: every model, in the order reports list them
 METHODS: dict[str, MethodInfo] = {
@@ -89,7 +96,9 @@ METHODS: dict[str, MethodInfo] = {
             "u-spc-onpolicy", "U-SPC (on-policy)", needs_plant_data=True, onpolicy=True, covered_by_theory=False
         ),
         MethodInfo("r-spc", "R-SPC", needs_plant_data=True, onpolicy=True, covered_by_theory=False),
-        MethodInfo("iter-ls", "iter-LS", step_rule=False, needs_plant_data=True, onpolicy=True),
+        MethodInfo(
+            "iter-ls", "iter-LS", step_rule=False, needs_plant_data=True, onpolicy=True, covered_by_theory=False
+        ),
         MethodInfo("ceiling", "ceiling (argmin_Θ V)", reference=True, needs_truth=True),
         MethodInfo("oracle", "oracle (θ_true)", refined=False, step_rule=False, reference=True, needs_truth=True),
     )
@@ -170,14 +179,14 @@ def parse_method(name: str) -> Method:
     base, *variants = model.split("@")
     if base not in METHODS:
         raise ValueError(
-            f"unknown model {base!r}; expected one of {', '.join(BASE_METHODS)}, optionally with "
+            f"unknown model {base!r}: the models are {', '.join(BASE_METHODS)}, each optionally with "
             + ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS)
         )
     info, lam, lipschitz = METHODS[base], None, False
     for k, variant in enumerate(variants):
         if variant == LIPSCHITZ_SUFFIX[1:] and k == len(variants) - 1:
-            if not info.step_rule or info.reference:
-                steps = ", ".join(m for m in STEP_RULE_METHODS if not METHODS[m].reference)
+            if not info.has_lipschitz_reading:
+                steps = ", ".join(m for m in STEP_RULE_METHODS if METHODS[m].has_lipschitz_reading)
                 raise ValueError(f"@lipschitz only on a refine method with a step rule ({steps})")
             lipschitz = True
         elif k == 0 and info.has_sweep:

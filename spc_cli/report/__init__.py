@@ -9,7 +9,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from ..methods import METHODS, REFERENCES  # noqa: E402
+from ..methods import METHODS, REFERENCES, base_method  # noqa: E402
 
 __all__ = [
     "METHOD_LABELS",
@@ -516,7 +516,7 @@ def figure_deployment_vs_flights(traces: dict[str, list[pd.DataFrame]]) -> plt.F
         curves = []
         for tr in trs:
             # the iterate in force when each batch of flights arrives (and at the start)
-            at = tr.groupby("flights", sort=True).tail(1) if method != "iter-ls" else tr
+            at = tr.groupby("flights", sort=True).tail(1) if METHODS[base_method(method)].step_rule else tr
             curve = at.set_index("flights")["deployment_cost"] / tr["deployment_cost"].iloc[0]
             curves.append(curve)
             ax.plot(curve.index, curve.to_numpy(), color=color, lw=0.7, alpha=0.25)

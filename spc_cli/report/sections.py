@@ -18,6 +18,7 @@ from ..methods import (
     REFINE_METHODS,
     base_method,
     controller_name,
+    parse_method,
     split_method,
     uses_lipschitz_rule,
 )
@@ -285,7 +286,7 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
     notes, noted = [], set()
     for controller in cfg.evaluate.methods:
         model, treatment = split_method(controller)
-        if not (model in METHODS and METHODS[model].step_rule and not METHODS[model].reference):
+        if not (model in METHODS and METHODS[model].has_lipschitz_reading):
             continue
         reading = controller_name(model + LIPSCHITZ_SUFFIX, treatment)
         baseline = controller_name("tpc", treatment) if controller_name("tpc", treatment) in piv else "tpc"
@@ -1006,7 +1007,7 @@ def _sweep_section(cfg, results, metrics) -> list[str]:
     points = cfg.sweep_points
     if not points:
         return []
-    rows = sorted([(cfg.refine.cw_reg.lam, "cw-reg"), *[(float(m.split("@")[1]), m) for m in points]])
+    rows = sorted([(cfg.refine.cw_reg.lam, "cw-reg"), *[(parse_method(m).lam, m) for m in points]])
     labels = rp.METRIC_LABELS if cfg.system_kind.deployment_metric else rp.TABLE_I_METRICS
     head = "| λ | " + " | ".join(labels.get(m, m) for m in metrics) + " |"
     lines = ["## Appendix: CW-Reg λ sweep (nominal condition)", "", head, "|---|" + "---|" * len(metrics)]

@@ -437,9 +437,9 @@ def _run_method(ctx, method, setup: MethodSetup, settings: OptimizerSettings, em
     for r in range(updates + 1):
         distance = np.nan
         if r > 0:  # new flights with the current θ, θ_emp and the scenarios refitted on the pool
+            if setup.update_theta_emp is None:
+                raise TypeError(f"refine {method}: an on-policy setup without its data update")  # a bug, not data
             try:
-                if setup.update_theta_emp is None:
-                    raise NumericalError("an on-policy method without a data update")
                 emp, distance = setup.update_theta_emp(theta)
             except (DataError, NumericalError) as exc:
                 # the current θ's controller made flights least squares cannot use (it destabilized the plant):

@@ -2,7 +2,7 @@
 
 A system kind (:class:`SystemKind`) is one file of this package: its config section, its validation and the
 task it builds. :data:`SYSTEM_KINDS` registers them; adding a kind is its file plus one line here
-(``docs/design.md`` §3 shows how).
+(``docs/design.md`` §2 shows how).
 """
 
 from __future__ import annotations
