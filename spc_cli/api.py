@@ -89,20 +89,15 @@ def run(
 
     The report goes to ``out`` (default ``<data_root>/<experiment>/report``), as with ``spc run``.
     """
-    from .stages import report as report_stage
-    from .stages import run_chain
+    from .stages import run_experiment
 
     cfg = load_config(config, overrides)
     seed_list = list(cfg.report.seeds if seeds is None else seeds)
     if not seed_list or any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seed_list):
         raise ConfigError(f"seeds: got {seeds!r}; expected a non-empty list of non-negative integers, e.g. [0, 1]")
-    runs = {}
-    for seed in seed_list:
-        ctx = _context(config, seed, None, data_root, overrides, force, quiet)
-        run_chain(ctx)
-        runs[seed] = ctx.workdir
+    runs = {seed: Path(data_root) / cfg.experiment / f"seed-{seed}" for seed in seed_list}
     folder = Path(out) if out is not None else Path(data_root) / cfg.experiment / "report"
-    report_stage.run(cfg, Path(config), runs, folder, quiet=quiet, overrides=tuple(overrides))
+    run_experiment(cfg, config, runs, folder, force=force, quiet=quiet, overrides=overrides)
     return folder
 
 

@@ -270,19 +270,14 @@ IndexOpt = Annotated[
 
 def _report_runs(config, overrides, seed, seeds, workdir, data_root, out, force, quiet, index, chain: bool):
     """The stage chain for every selected seed (when ``chain``), then the report over them."""
-    from .stages import report as report_stage
-    from .stages import run_chain
-    from .stages.common import RunContext
+    from .stages import run_experiment
 
     cfg = load_config(config, overrides or ())
     runs = run_directories(cfg.experiment, seed, seeds, workdir, data_root, cfg.report.seeds)
-    if chain:
-        for s, run_dir in runs.items():
-            run_chain(
-                RunContext.create(cfg, config, s, run_dir, force=force, quiet=quiet, overrides=tuple(overrides or ()))
-            )
     out = out if out is not None else Path(data_root) / cfg.experiment / "report"
-    return report_stage.run(cfg, config, runs, out, quiet=quiet, index=index, overrides=tuple(overrides or ()))
+    return run_experiment(
+        cfg, config, runs, out, chain=chain, force=force, quiet=quiet, index=index, overrides=overrides or ()
+    )
 
 
 @app.command()

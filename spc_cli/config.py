@@ -36,6 +36,7 @@ __all__ = [
     "parse_override",
     "set_field",
     "read_raw_config",
+    "set_options",
     "config_hash",
     "EVALUATE_METHODS",
     "PolicyConfig",
@@ -64,10 +65,6 @@ SystemConfig = Union[SYSTEM_CONFIG_MODELS]  # type: ignore[valid-type]  # noqa: 
 EVALUATE_METHODS = ("tpc", "f-spc", "u-spc", "plan-only", "oracle")
 #: refine.methods entries: the registry's refine methods (:mod:`spc_cli.methods`)
 RefineMethod = Literal[REFINE_METHODS]  # type: ignore[valid-type]
-
-
-def _has_lipschitz_reading(method: str) -> bool:
-    return METHODS[method].has_lipschitz_reading
 
 
 class PolicyConfig(Strict):
@@ -186,7 +183,7 @@ class RefineConfig(Strict):
     @property
     def all_methods(self) -> list[str]:
         """refine.methods, their @lipschitz ablations, and the CW-Reg sweep points (cw-reg@<λ>)."""
-        lipschitz = [f"{m}{LIPSCHITZ_SUFFIX}" for m in self.methods if _has_lipschitz_reading(m)]
+        lipschitz = [f"{m}{LIPSCHITZ_SUFFIX}" for m in self.methods if METHODS[m].has_lipschitz_reading]
         sweep = [f"{m}@{lam:g}" for m in self.methods if METHODS[m].has_sweep for lam in self.cw_reg.sweep]
         return [*self.methods, *(lipschitz if self.lipschitz_ablation else []), *sweep]
 
@@ -312,7 +309,7 @@ class ExperimentConfig(Strict):
         if self.refine.lipschitz_ablation:
             for name in self.evaluate.methods:
                 model, treatment = split_method(name)
-                if model in METHODS and _has_lipschitz_reading(model):
+                if model in METHODS and METHODS[model].has_lipschitz_reading:
                     reading = controller_name(model + LIPSCHITZ_SUFFIX, treatment)
                     if reading not in out:
                         out.append(reading)
@@ -595,8 +592,7 @@ def parse_config(raw: Any, source: str = "<config>") -> ExperimentConfig:
         cfg = ExperimentConfig.model_validate(raw)
     except ValidationError as exc:
         raise _format_validation_error(source, exc, raw) from None
-    # first, with the config's path: a plugin module beside the config file is importable
-    cfg.system_kind.prior(cfg.system, source)
+    cfg.system_kind.load(cfg.system, source)  # first, with the config's path (a plugin beside its config)
     if "methods" not in cfg.evaluate.model_fields_set:
         cfg = cfg.model_copy(
             update={"evaluate": cfg.evaluate.model_copy(update={"methods": _default_controllers(cfg)})}
@@ -670,6 +666,11 @@ def apply_overrides(raw: dict, overrides: list[str] | tuple[str, ...], source: s
             )
         set_field(raw, key, values[0], source)
     return raw
+
+
+def set_options(overrides) -> str:
+    """The ``--set`` items as they are written on a command line: `` --set 'a=1' --set 'b=[1,2]'`` ('' for none)."""
+    return "".join(f" --set '{item}'" for item in overrides)
 
 
 def read_raw_config(path: str | Path) -> dict:

@@ -390,9 +390,9 @@ class _Optimization:
                 raise ConfigError("refine.optimizer.step_size: got null; expected a positive step size for rule: fixed")
             self.eta = float(s.step_size)
 
-    def record(self, z, ev, gm_z, updated, distance, previous) -> None:
-        """One row of the trace for the accepted iterate z (``previous``: the last iterate's (∇L, θ) or None)."""
-        theta, D = self.theta_of(z), self.D
+    def record(self, z, theta, ev, gm_z, updated, distance, previous) -> None:
+        """One row of the trace for the accepted iterate z = θ's coordinates (``previous``: the last (∇L, θ) or None)."""
+        D = self.D
         local = np.nan  # the secant of the z-gradient since the last iterate (θ's own when unscaled)
         if previous is not None:
             prev_grad_theta, prev_theta = previous
@@ -455,7 +455,7 @@ class _Optimization:
             g = self.D * ev.gradient  # ∇_z f
             gm_z = float(np.linalg.norm(z - self.project(z - g)))
             gm_z0 = gm_z if gm_z0 is None else gm_z0
-            self.record(z, ev, gm_z, updated, distance, previous)
+            self.record(z, theta, ev, gm_z, updated, distance, previous)
             if progress is not None:
                 progress(accepted, K)
             if s.rule in ("lipschitz", "fixed"):  # the rule's own step, from which its gradient mapping is measured

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from .. import report as rp
-from ..config import ExperimentConfig
+from ..config import ExperimentConfig, set_options
 from ..methods import (
     LIPSCHITZ_SUFFIX,
     METHODS,
@@ -875,9 +875,8 @@ def _reference_lines(cfg, results, per_seed) -> list[str]:
     return out
 
 
-def _identification_lines(cfg, diag, thetas, residual_rows) -> list[str]:
+def _identification_lines(task, diag, thetas, residual_rows) -> list[str]:
     """Θ against θ_nominal and θ_TPC, and the size of W̄'s rows (the non-wind rows should be about zero)."""
-    task = build_task(cfg)
     state_names, wind_rows = task.state_names, task.disturbance_rows
 
     out = []
@@ -1042,7 +1041,7 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
         *_tracking_tables(cfg, results, per_seed, diag, references, ablations),
         "## Identification",
         "",
-        *[f"- {line}" for line in _identification_lines(cfg, diag, thetas, residual_rows)],
+        *[f"- {line}" for line in _identification_lines(task, diag, thetas, residual_rows)],
         "",
         *_conditions_section(cfg, results),
         *_onpolicy_section(cfg, results, per_seed, {}, figs),
@@ -1179,7 +1178,7 @@ def build_report(
         *_summary(cfg, per_seed, diag),
         f"Seeds {', '.join(map(str, seeds))} (mean ± sample std over seeds). Regenerate with "
         f"`spc run --config {config_path} --seeds {','.join(map(str, seeds))}"
-        + "".join(f" --set '{item}'" for item in overrides)
+        + set_options(overrides)
         + ("` (or `make reproduce`)." if not overrides else "`."),
         "",
         *_methods_section(cfg),

@@ -1,6 +1,6 @@
 """Stages: read artifacts, call the numerical core, write artifacts."""
 
-__all__ = ["run_chain"]
+__all__ = ["run_chain", "run_experiment"]
 
 
 def run_chain(ctx) -> None:
@@ -11,3 +11,22 @@ def run_chain(ctx) -> None:
     for stage in (collect, identify, build_scenarios, refine, evaluate):
         raise_if_interrupted()
         stage.run(ctx)
+
+
+def run_experiment(
+    cfg, config_path, run_dirs: dict, out, *, chain=True, force=False, quiet=False, index=False, overrides=()
+) -> dict:
+    """The stage chain in every run directory ({seed: run directory}; skipped when ``chain`` is False), then
+    the report over them into ``out``: what ``spc run``, ``spc report`` and :func:`spc_cli.api.run` do."""
+    from pathlib import Path
+
+    from . import report
+    from .common import RunContext
+
+    if chain:
+        for seed, run_dir in run_dirs.items():
+            ctx = RunContext.create(
+                cfg, config_path, seed, run_dir, force=force, quiet=quiet, overrides=tuple(overrides)
+            )
+            run_chain(ctx)
+    return report.run(cfg, Path(config_path), run_dirs, out, quiet=quiet, index=index, overrides=tuple(overrides))

@@ -22,8 +22,8 @@ from ..artifacts import (
     sha256_file,
     write_manifest,
 )
-from ..config import ExperimentConfig, config_hash
-from ..errors import ArtifactError, ConfigError, DataError, NumericalError, StaleArtifactError
+from ..config import ExperimentConfig, config_hash, set_options
+from ..errors import ArtifactError, ConfigError, DataError, NumericalError
 from ..lq import QuadraticCost
 from ..surrogates import ScenarioSet
 from ..systems import Task, build_task
@@ -123,12 +123,13 @@ class RunContext:
         this run's ``--set`` items). An input made from another config names that command too.
         """
         if path.is_file():
-            try:
-                return require_artifact(path, self.hash, self.command(stage), self.overrides)
-            except StaleArtifactError as exc:
-                if "different config" not in str(exc):
-                    raise
-                raise StaleArtifactError(f"{exc}; or `{self.run_command()}` runs every stage for this config") from None
+            return require_artifact(
+                path,
+                self.hash,
+                self.command(stage),
+                self.overrides,
+                other_config_hint=f"; or `{self.run_command()}` runs every stage for this config",
+            )
         chain = [
             ("collect", self.trajectories_path),
             ("identify", self.model_path),
@@ -144,7 +145,7 @@ class RunContext:
 
     def run_command(self) -> str:
         """The one ``spc run`` that makes every stage of this run (its run directory and ``--set`` items)."""
-        sets = "".join(f" --set '{item}'" for item in self.overrides)
+        sets = set_options(self.overrides)
         if self.workdir.name == f"seed-{self.seed}" and self.workdir.parent.name == self.config.experiment:
             root = self.workdir.parent.parent  # the layout spc run writes: <data-root>/<experiment>/seed-<s>
             where = "" if root == Path("data") else f" --data-root {root}"
@@ -153,8 +154,9 @@ class RunContext:
 
     def command(self, stage: str) -> str:
         """The command that makes ``stage``'s output of this run (with this run's ``--set`` items)."""
-        sets = "".join(f" --set '{item}'" for item in self.overrides)
-        return f"spc {stage} --config {self.config_path} --seed {self.seed} --workdir {self.workdir}{sets}"
+        return f"spc {stage} --config {self.config_path} --seed {self.seed} --workdir {self.workdir}" + set_options(
+            self.overrides
+        )
 
     def write_manifest(
         self, directory: Path, stage: str, inputs: list[Path], outputs: list[Path], wall_time_s: float, extra=None

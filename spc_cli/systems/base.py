@@ -124,6 +124,9 @@ class SystemKind:
     has_ceiling: bool = False
     has_conditions: bool = False
 
+    def load(self, system, source: str) -> None:
+        """Anything the kind must load before the config's other checks, knowing the config file's path."""
+
     def dims(self, system) -> tuple[int, int, int]:
         """(n, m, p): the model's state and input sizes and its number of parameters."""
         raise NotImplementedError

@@ -261,6 +261,9 @@ class PluginKind(SystemKind):
     def instance(system: PythonSystemConfig, source: str = "<config>"):
         return plugin_instance(system.target, system.params, source)
 
+    def load(self, system, source: str) -> None:
+        self.instance(system, source)  # imported once, from the config's folder (a module beside the config)
+
     def dims(self, system) -> tuple[int, int, int]:
         plugin = self.instance(system)
         return int(plugin.state_dim), int(plugin.input_dim), len(plugin.nominal_theta)
