@@ -14,7 +14,7 @@ SOURCES := $(shell find spc_cli -name '*.py' 2>/dev/null)
 # (stages skip themselves unless a computing module changed; see artifacts.code_hash)
 
 .DEFAULT_GOAL := help
-.PHONY: help venv test test-all lint smoke reproduce bench clean
+.PHONY: help venv test test-all lint smoke reproduce bench mutate clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-12s %s\n", $$1, $$2}'
@@ -56,5 +56,15 @@ reproduce: $(STAMP) ## run every experiment in pipelines/ and write reports/
 bench: $(STAMP) ## time the hot paths side by side; writes reports/bench/ (run after reproduce for stage times)
 	$(BIN)/python -m tests.benchmarks --out reports/bench
 
+MUTMUT := $(VENV)/.mutmut
+$(MUTMUT): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev,mutate]'
+	touch $@
+
+MODULES  ?= all
+BUDGET_S ?= 3600
+mutate: $(MUTMUT) ## mutation testing of the core (mutmut, not in CI); MODULES=lq,sysid BUDGET_S=3600; writes reports/mutation/
+	@$(BIN)/python -m tests.mutation --modules '$(MODULES)' --budget-s '$(BUDGET_S)'
+
 clean: ## remove data/ and the venv (reports/ is committed output and stays)
-	rm -rf $(DATA) $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(DATA) $(VENV) .pytest_cache .ruff_cache mutants

@@ -30,7 +30,8 @@ cost:
   R: 0.1
   P: dare             # the DARE of θ_TPC, held fixed for every model (not of the truth)
 refine:
-  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, ceiling]
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, pc-diffctrl, rollout-diffctrl,
+            ar-ls, pw-ls, ceiling]
   optimizer:                     # every method (override per method in optimizer_by_method)
     rule: armijo                 # projected gradient, backtracking along the projection arc
     scaling: box                 # in z = D⁻¹(θ − θ_start), D the box half-widths
@@ -46,6 +47,8 @@ refine:
   optimizer_by_method:            # the on-policy methods optimize between their 10 data updates:
     u-spc-onpolicy: {max_iterations: 10}   # at most 10 accepted steps per round (110 in all)
     r-spc: {max_iterations: 10}
+    pc-diffctrl: {max_iterations: 60}     # per multiplier round (at most 6 rounds)
+    rollout-diffctrl: {max_iterations: 30}   # per trust-region round (at most 11 rounds)
   tau: 10
   box: {radius: 0.1}   # Θ = θ_TPC ± 0.1 in every entry
   cw_reg:
@@ -54,12 +57,19 @@ refine:
   diffctrl:
     log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
     disturbance: preview         # its controller plans with W̄ in training, as V's U*(θ) does
+  pc_diffctrl:                   # beyond the paper: DiffCtrl's loss s.t. L_pred ≤ (1 + ε) L_pred(θ_TPC)
+    epsilon: 0.1                 # (its ε sweep runs on linear-lag, where the constraint binds hardest)
+  rollout_diffctrl:              # beyond the paper: DiffCtrl on its own flights (the on-policy budget)
+    trust_radius: 0.25           # each round within 0.25 of Θ's half-widths of its start
+    held_out_fraction: 0.5       # half of each batch judges the θ that flew it
+    patience: 2
   onpolicy:
     flights_per_update: 4        # new plant flights per update
     updates: 10                  # 10 updates: 40 more flights; between them, optimize to the stopping rule
     rho: 0.0                     # r-spc proximal weight; the box Θ already bounds the step
 evaluate:
-  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, ceiling, oracle]
+  methods: [tpc, f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, pc-diffctrl, rollout-diffctrl,
+            ar-ls, pw-ls, ceiling, oracle]
   n_deploy: 400
   closed_loop:
     n_runs: 20

@@ -45,7 +45,7 @@ cost:
   R: [11.1, 11.1, 0.04]
   P: dare                        # the DARE of θ_TPC, held fixed for every model
 refine:
-  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls]
+  methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, rollout-diffctrl, pw-ls]
   optimizer:                     # every method (override per method in optimizer_by_method)
     rule: armijo                 # projected gradient, backtracking along the projection arc
     scaling: box                 # in z = D⁻¹(θ − θ_start), D the box half-widths
@@ -57,12 +57,14 @@ refine:
     beta: 0.5
     lipschitz_samples: 8          # the <method>@lipschitz reading: η = 1/L̂_∇ from 8 secants
     lipschitz_probe: 0.01        #   of length 1 % of each coordinate's width
-  lipschitz_ablation: true       # run every method also as <method>@lipschitz (the paper's rule)
+  lipschitz_ablation: [f-spc, u-spc]   # the paper's surrogates also as <method>@lipschitz (the paper's rule);
+                                       # the other methods' readings would cost 45 s of make reproduce's 4 minutes
   rounding_probe: false          # not rerun from a perturbed start here: it would double the costliest readings
   optimizer_by_method:            # the on-policy methods optimize between their 5 data updates:
     u-spc-onpolicy: {max_iterations: 6}    # at most 6 accepted steps per round (36 in all)
     r-spc: {max_iterations: 6}
     diffctrl: {max_iterations: 40}   # its QPs make it the costliest objective
+    rollout-diffctrl: {max_iterations: 15}   # per trust-region round (at most 6 rounds)
     u-spc: {max_iterations: 40}      # its θ_emp updates change the objective every τ steps anyway
   tau: 10
   start: tpc                     # every method starts from θ_TPC (nominal: from the physics prior)
@@ -73,6 +75,12 @@ refine:
   diffctrl:
     window_stride: 400           # a 50-step window every 8 s of every training flight
     log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
+  rollout_diffctrl:              # beyond the paper: DiffCtrl on its own flights (the on-policy budget)
+    trust_radius: 0.25
+    held_out_fraction: 0.5       # 2 of each update's 4 flights judge the θ that flew them
+    patience: 2
+  # (PC-DiffCtrl, the ε-constrained DiffCtrl, runs on the linear benchmarks only: here, in 2 rounds of 30
+  #  iterations, it met its constraint on 0 of 3 seeds and was above TPC's RMSE on 3/3, for 12 s of the 4 minutes)
   onpolicy:
     flights_per_update: 4        # new plant flights per update
     updates: 5                   # 5 updates: 20 more flights; between them, optimize to the stopping rule
@@ -84,7 +92,8 @@ evaluate:
   # physics prior, the ablations (the preview alone on θ_TPC, F-SPC's θ without it), the
   # observer, and the on-policy methods.
   methods: [tpc, cw-reg, diffctrl, f-spc+preview, u-spc+preview, nominal, tpc+preview, tpc+preview-full, f-spc,
-            plan-only, tpc+dob, nominal+preview, nominal+dob, u-spc-onpolicy, r-spc, iter-ls]
+            plan-only, tpc+dob, nominal+preview, nominal+dob, u-spc-onpolicy, r-spc, iter-ls, iter-ls+preview,
+            rollout-diffctrl, rollout-diffctrl+preview, pw-ls, pw-ls+preview]
   dob_window: 10                    # steps of residuals averaged by the observer (0.2 s)
   closed_loop:
     horizon: 50

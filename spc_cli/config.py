@@ -22,6 +22,7 @@ from .methods import (
     LIPSCHITZ_SUFFIX,
     METHODS,
     REFINE_METHODS,
+    base_method,
     controller_name,
     parse_method,
     split_method,
@@ -45,6 +46,8 @@ __all__ = [
     "BoxConfig",
     "CWRegConfig",
     "DiffCtrlConfig",
+    "PCDiffCtrlConfig",
+    "RolloutDiffCtrlConfig",
     "OnPolicyConfig",
     "OptimizerConfig",
     "RefineConfig",
@@ -124,6 +127,32 @@ class DiffCtrlConfig(Strict):
     log_weight_radius: Annotated[float, Field(gt=0)] = 2.3
 
 
+class PCDiffCtrlConfig(Strict):
+    """PC-DiffCtrl: DiffCtrl's loss subject to L_pred(θ) ≤ (1 + ε) L_pred(θ_TPC), by an augmented Lagrangian."""
+
+    #: the prediction loss may exceed θ_TPC's by this share (0: only θ_TPC's loss, which least squares minimizes)
+    epsilon: Annotated[float, Field(ge=0)] = 0.1
+    #: extra ε values run for the report (each becomes method pc-diffctrl@<ε>)
+    sweep: list[Annotated[float, Field(ge=0)]] = []
+    #: μ of the augmented Lagrangian at the start; multiplied by 10 when a round does not cut the violation by 4
+    penalty: Annotated[float, Field(gt=0)] = 10.0
+    #: multiplier rounds, each an inner solve to the optimizer's stopping rule
+    max_rounds: Annotated[int, Field(ge=1)] = 6
+    #: the constraint counts as met when g(θ) = L_pred/L_pred(θ_TPC) − (1 + ε) ≤ this
+    feasibility_tol: Annotated[float, Field(gt=0)] = 1e-4
+
+
+class RolloutDiffCtrlConfig(Strict):
+    """DiffCtrl on plant rollouts: trust-region rounds between batches of its own flights, held-out stopping."""
+
+    #: each round stays within this many of Θ's half-widths of where it starts, entry by entry
+    trust_radius: Annotated[float, Field(gt=0)] = 0.25
+    #: the share of each batch of flights held out to measure the θ that flew them (never trained on)
+    held_out_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    #: stop when this many rounds after the best one have not improved its held-out cost
+    patience: Annotated[int, Field(ge=1)] = 2
+
+
 class OnPolicyConfig(Strict):
     """On-policy evaluation model: ``updates`` times, fly the LQR of the current θ and refit θ_emp on the pool."""
 
@@ -163,9 +192,9 @@ class RefineConfig(Strict):
     #: the optimizer every method uses, and per-method overrides of its fields ({method: {field: value}})
     optimizer: OptimizerConfig = OptimizerConfig()
     optimizer_by_method: dict[str, dict[str, Any]] = {}
-    #: also run every method with the paper's step rule η = 1/L̂_∇ (no scaling, no early stop), as
-    #: the ablation <method>@lipschitz beside the converged row
-    lipschitz_ablation: bool = True
+    #: also run every method (true), or the methods listed, with the paper's step rule η = 1/L̂_∇ (no scaling,
+    #: no early stop), as the ablation <method>@lipschitz beside the converged row
+    lipschitz_ablation: bool | list[RefineMethod] = True
     #: rerun a constant-step path that exceeded the stability limit (η·L_path > 2) from a start perturbed by
     #: 1e-12, to tell whether its per-seed numbers are reproducible beyond rounding (costs one more run)
     rounding_probe: bool = True
@@ -173,6 +202,8 @@ class RefineConfig(Strict):
     box: BoxConfig = BoxConfig(radius=0.2)
     cw_reg: CWRegConfig = CWRegConfig()
     diffctrl: DiffCtrlConfig = DiffCtrlConfig()
+    pc_diffctrl: PCDiffCtrlConfig = PCDiffCtrlConfig()
+    rollout_diffctrl: RolloutDiffCtrlConfig = RolloutDiffCtrlConfig()
     onpolicy: OnPolicyConfig = OnPolicyConfig()
 
     @property
@@ -180,12 +211,23 @@ class RefineConfig(Strict):
         """Number of on-policy data updates (each flies ``onpolicy.flights_per_update`` new flights)."""
         return self.onpolicy.updates
 
+    def reads_lipschitz(self, method: str) -> bool:
+        """Does this run also give ``method`` (a base name) its @lipschitz reading?"""
+        listed = self.lipschitz_ablation if isinstance(self.lipschitz_ablation, list) else self.methods
+        return bool(self.lipschitz_ablation) and method in listed and METHODS[method].has_lipschitz_reading
+
     @property
     def all_methods(self) -> list[str]:
         """refine.methods, their @lipschitz ablations, and the CW-Reg sweep points (cw-reg@<λ>)."""
-        lipschitz = [f"{m}{LIPSCHITZ_SUFFIX}" for m in self.methods if METHODS[m].has_lipschitz_reading]
-        sweep = [f"{m}@{lam:g}" for m in self.methods if METHODS[m].has_sweep for lam in self.cw_reg.sweep]
-        return [*self.methods, *(lipschitz if self.lipschitz_ablation else []), *sweep]
+        lipschitz = [f"{m}{LIPSCHITZ_SUFFIX}" for m in self.methods if self.reads_lipschitz(m)]
+        sweep = [f"{m}@{value:g}" for m in self.methods for value in self.sweep_of(m)]
+        return [*self.methods, *lipschitz, *sweep]
+
+    def sweep_of(self, method: str) -> list[float]:
+        """The sweep points of a method with one (CW-Reg's λ, PC-DiffCtrl's ε); [] for the others."""
+        if not METHODS[method].has_sweep:
+            return []
+        return list(self.pc_diffctrl.sweep if method == "pc-diffctrl" else self.cw_reg.sweep)
 
     def optimizer_for(self, method: str) -> OptimizerConfig:
         """The optimizer of a refine method: the block with the method's overrides; @lipschitz: the paper's rule.
@@ -309,7 +351,7 @@ class ExperimentConfig(Strict):
         if self.refine.lipschitz_ablation:
             for name in self.evaluate.methods:
                 model, treatment = split_method(name)
-                if model in METHODS and METHODS[model].has_lipschitz_reading:
+                if model in METHODS and self.refine.reads_lipschitz(model):
                     reading = controller_name(model + LIPSCHITZ_SUFFIX, treatment)
                     if reading not in out:
                         out.append(reading)
@@ -317,8 +359,10 @@ class ExperimentConfig(Strict):
 
     @staticmethod
     def nominal_condition_only(method: str) -> bool:
-        """The appendix controllers (λ sweep points, @lipschitz readings) are evaluated under the nominal wind only."""
-        return "@" in split_method(method)[0]
+        """The appendix controllers (λ sweep points, @lipschitz readings) and the candidates beyond the paper
+        (their section compares at the nominal condition) are evaluated under the nominal wind only."""
+        model = split_method(method)[0]
+        return "@" in model or METHODS[base_method(model)].candidate
 
     @property
     def has_truth(self) -> bool:
@@ -445,8 +489,8 @@ def _check_evaluated_methods(cfg: ExperimentConfig, source: str) -> None:
             raise config_error(source, field, name, f"no '{method.base}': this system has no physics prior θ_nominal")
         if info.needs_truth and not cfg.has_truth and not info.refined:
             raise config_error(source, field, name, f"no '{method.base}': this system has no true θ in the model class")
-        if method.lipschitz and not cfg.refine.lipschitz_ablation:
-            raise config_error(source, field, name, "refine.lipschitz_ablation: true to evaluate @lipschitz")
+        if method.lipschitz and not cfg.refine.reads_lipschitz(method.base):
+            raise config_error(source, field, name, f"refine.lipschitz_ablation to list {method.base} (or be true)")
         if info.refined and method.base not in cfg.refine.methods:
             raise config_error(source, field, name, f"a method that refine.methods produces ({cfg.refine.methods})")
 
@@ -510,7 +554,7 @@ def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:
         if method == "u-spc" and refine.tau > opt.max_iterations:
             raise config_error(source, "refine.tau", refine.tau, f"<= {where}.max_iterations = {opt.max_iterations}")
         reading = refine.optimizer.max_iterations
-        if METHODS[method].onpolicy and refine.lipschitz_ablation and reading < refine.onpolicy.updates:
+        if METHODS[method].onpolicy and refine.reads_lipschitz(method) and reading < refine.onpolicy.updates:
             raise config_error(
                 source,
                 "refine.optimizer.max_iterations",

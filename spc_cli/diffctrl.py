@@ -40,7 +40,7 @@ from .lq import (
 from .model import AffineParametricModel
 from .surrogates import SurrogateEvaluation
 
-__all__ = ["DiffCtrlWindows", "controller_cost", "box_qp_solution", "diffctrl_loss"]
+__all__ = ["concatenate_windows", "DiffCtrlWindows", "controller_cost", "box_qp_solution", "diffctrl_loss"]
 
 #: Clarabel's solution within this of a bound starts that bound as active; the active-set loop corrects it
 ACTIVE_TOL = 1e-6
@@ -214,3 +214,23 @@ def _plus(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
     if a is None:
         return b
     return a if b is None else a + b
+
+
+def concatenate_windows(first: DiffCtrlWindows, second: DiffCtrlWindows) -> DiffCtrlWindows:
+    """The windows of both sets (same horizon and fields), first's then second's."""
+    if first.horizon != second.horizon:
+        raise ShapeError(f"DiffCtrl windows of horizons {first.horizon} and {second.horizon} cannot be pooled")
+
+    def join(a, b):
+        if (a is None) != (b is None):
+            raise ShapeError("DiffCtrl windows with and without a field cannot be pooled")
+        return None if a is None else np.concatenate([a, b])
+
+    return DiffCtrlWindows(
+        x0=np.concatenate([first.x0, second.x0]),
+        W=np.concatenate([first.W, second.W]),
+        preview=join(first.preview, second.preview),
+        lower=join(first.lower, second.lower),
+        upper=join(first.upper, second.upper),
+        start=join(first.start, second.start),
+    )

@@ -3,7 +3,7 @@
 A controller's name is ``<model>[@<λ>][@lipschitz][+<treatment>]``:
 
 - ``<model>``: a key of :data:`METHODS` (``tpc``, ``nominal``, ``oracle`` or a refine method);
-- ``@<λ>``: a point of CW-Reg's λ sweep (``cw-reg@0.1``);
+- ``@<λ>``: a point of a method's sweep (CW-Reg's λ: ``cw-reg@0.1``; PC-DiffCtrl's ε: ``pc-diffctrl@0.5``);
 - ``@lipschitz``: the method run with the paper's step rule η = 1/L̂_∇ (the ablation beside the converged run);
 - ``+<treatment>``: how the MPC treats the disturbance (:data:`DISTURBANCE_TREATMENTS`; a plain name: none).
 
@@ -58,7 +58,8 @@ class MethodInfo:
     covered_by_theory : its objective is fixed along the path (Theorem 5's premise).
     reference : uses knowledge no method has (the truth or the physics): a † in reports.
     needs_truth, needs_prior : defined only where θ_true is in the model class / there is a physics prior.
-    has_sweep : takes ``@<λ>`` points (CW-Reg's weight).
+    has_sweep : takes ``@<λ>`` points (CW-Reg's weight λ, PC-DiffCtrl's tolerance ε).
+    candidate : a control-aware identification beyond the paper, reported in its own section.
     """
 
     name: str
@@ -72,11 +73,15 @@ class MethodInfo:
     needs_truth: bool = False
     needs_prior: bool = False
     has_sweep: bool = False
+    #: a control-aware identification beyond the paper (the report's candidates section)
+    candidate: bool = False
+    #: also read under the paper's step rule (false where a reading would not be the same method)
+    lipschitz_reading: bool = True  # (the candidates beyond the paper: no; the question is the paper's)
 
     @property
     def has_lipschitz_reading(self) -> bool:
         """A refine method with a step rule that is not a reference also runs as ``<name>@lipschitz``."""
-        return self.refined and self.step_rule and not self.reference
+        return self.refined and self.step_rule and not self.reference and self.lipschitz_reading
 
 
 #: every model, in the order reports list them
@@ -99,6 +104,27 @@ METHODS: dict[str, MethodInfo] = {
         MethodInfo(
             "iter-ls", "iter-LS", step_rule=False, needs_plant_data=True, onpolicy=True, covered_by_theory=False
         ),
+        # beyond the paper (docs/design.md §6): three control-aware identifications measured as the others are
+        MethodInfo(
+            "pc-diffctrl",
+            "PC-DiffCtrl",
+            needs_plant_data=True,
+            covered_by_theory=False,
+            has_sweep=True,
+            candidate=True,
+            lipschitz_reading=False,  # the step-rule reading is the paper's methods' question, not this one's
+        ),
+        MethodInfo(
+            "rollout-diffctrl",
+            "DiffCtrl (plant rollouts)",
+            needs_plant_data=True,
+            onpolicy=True,
+            covered_by_theory=False,
+            candidate=True,
+            lipschitz_reading=False,  # its rounds fly between trust-region solves: a constant step is not it
+        ),
+        MethodInfo("ar-ls", "AR-LS", step_rule=False, needs_plant_data=True, candidate=True),
+        MethodInfo("pw-ls", "P-weighted LS", step_rule=False, needs_plant_data=True, candidate=True),
         MethodInfo("ceiling", "ceiling (argmin_Θ V)", reference=True, needs_truth=True),
         MethodInfo("oracle", "oracle (θ_true)", refined=False, step_rule=False, reference=True, needs_truth=True),
     )

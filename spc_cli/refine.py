@@ -26,12 +26,12 @@ construction it is at rounding level (docs/design.md §4.1), which the trace sho
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .errors import ConfigError, NumericalError, ShapeError
-from .surrogates import SurrogateEvaluation
+from .surrogates import SurrogateEvaluation, augmented_lagrangian, multiplier_update
 
 __all__ = [
     "ROUNDING_PROBE_TRIGGER",
@@ -43,6 +43,10 @@ __all__ = [
     "STEP_RULES",
     "estimate_gradient_lipschitz",
     "optimize",
+    "ConstrainedRun",
+    "minimize_with_constraint",
+    "select_by_held_out",
+    "trust_region",
 ]
 
 #: ``objective(theta, theta_emp) -> SurrogateEvaluation``
@@ -520,3 +524,96 @@ class _Optimization:
             last_step=alphas[-1] if alphas else float("nan"),
             steps=accepted,
         )
+
+
+@dataclass
+class ConstrainedRun:
+    """Output of :func:`minimize_with_constraint`.
+
+    Attributes
+    ----------
+    rounds : one RefineResult per multiplier round (the last one's θ is the solution).
+    constraint_value : g at the solution; multiplier : λ after the last update; penalty : μ at the end.
+    met : g ≤ the feasibility tolerance; kkt : the rounds stopped on the KKT test (else at the round limit).
+    """
+
+    rounds: list[RefineResult]
+    constraint_value: float
+    multiplier: float
+    penalty: float
+    met: bool
+    kkt: bool
+
+
+def minimize_with_constraint(
+    objective: Callable[[np.ndarray], SurrogateEvaluation],
+    constraint: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    theta0: np.ndarray,
+    box: Box,
+    settings: OptimizerSettings,
+    rng: np.random.Generator,
+    penalty: float = 10.0,
+    max_rounds: int = 6,
+    feasibility_tol: float = 1e-4,
+    deployment_cost: Callable[[np.ndarray], float] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> ConstrainedRun:
+    """``min f(θ) s.t. g(θ) ≤ 0`` over Θ by augmented-Lagrangian rounds (Powell–Hestenes–Rockafellar).
+
+    Each round minimizes L_A(·; λ, μ) (:func:`~spc_cli.surrogates.augmented_lagrangian`) by :func:`optimize` to
+    its stopping rule from the previous round's θ, then λ ← max(0, λ + μ g(θ)); μ grows tenfold when a round
+    does not cut the violation max(g, 0) by 4. Stops when g ≤ ``feasibility_tol`` and λ = 0 or |g| ≤ the
+    tolerance (feasibility and complementary slackness; stationarity is the inner stopping rule's), or after
+    ``max_rounds``.
+
+    Parameters
+    ----------
+    objective : θ -> f and ∇f; constraint : θ -> (g, ∇g (p,)); the rest as for :func:`optimize`.
+    """
+    state = {"multiplier": 0.0, "penalty": penalty}
+
+    def lagrangian(theta, _emp):
+        g, dg = constraint(theta)
+        return augmented_lagrangian(objective(theta), g, dg, state["multiplier"], state["penalty"])
+
+    theta, violation, kkt = theta0, np.inf, False
+    rounds: list[RefineResult] = []
+    g = float(constraint(theta)[0])
+    for r in range(max_rounds):
+        warm = (
+            settings
+            if not rounds or not np.isfinite(rounds[-1].last_step)
+            else replace(settings, initial_step=rounds[-1].last_step)
+        )
+        res = optimize(lagrangian, theta, theta, box, warm, rng, deployment_cost=deployment_cost)
+        rounds.append(res)
+        theta = res.theta
+        g = float(constraint(theta)[0])
+        state["multiplier"] = multiplier_update(state["multiplier"], state["penalty"], g)
+        if progress is not None:
+            progress(r + 1, max_rounds)
+        if g <= feasibility_tol and (state["multiplier"] == 0.0 or -g <= feasibility_tol):
+            kkt = True
+            break
+        if max(g, 0.0) > 0.25 * violation:
+            state["penalty"] *= 10.0
+        violation = max(g, 0.0)
+    return ConstrainedRun(rounds, g, state["multiplier"], state["penalty"], bool(g <= feasibility_tol), kkt)
+
+
+def select_by_held_out(costs: list[float], patience: int = 2) -> tuple[int, bool]:
+    """The held-out stopping rule: (the round with the lowest held-out cost, whether to stop now).
+
+    ``costs[r]`` is the measured cost of round r's θ on flights that round flew and did not train on. Stop once
+    ``patience`` rounds after the best one have not improved on it. Only the method's own flights enter.
+    """
+    if not costs:
+        raise ValueError("select_by_held_out: no held-out costs yet")
+    best = int(np.argmin(costs))
+    return best, len(costs) - 1 - best >= patience
+
+
+def trust_region(box: Box, center: np.ndarray, radius: float) -> Box:
+    """Θ ∩ {θ : |θ − center| ≤ radius · D} in box-scaled coordinates (D: Θ's half-widths), entry by entry."""
+    reach = radius * box.half_widths
+    return Box(np.maximum(box.lower, center - reach), np.minimum(box.upper, center + reach))

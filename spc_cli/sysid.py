@@ -22,6 +22,11 @@ __all__ = [
     "EmpiricalParameter",
     "empirical_evaluation_parameter",
     "PredictionLoss",
+    "weighted_prediction_loss",
+    "weighted_least_squares",
+    "NoiseModelFit",
+    "noise_model_loss",
+    "noise_model_least_squares",
 ]
 
 #: ‖θ_emp − θ0‖ below this multiple of machine epsilon × (1 + ‖θ0‖) is called rounding level.
@@ -204,3 +209,139 @@ class PredictionLoss:
 
     def gradient(self, theta: np.ndarray) -> np.ndarray:
         return 2.0 * (self.gram @ theta - self.moment) / self.n_samples
+
+
+@dataclass(frozen=True)
+class NoiseModelFit:
+    """Result of :func:`noise_model_least_squares`.
+
+    Attributes
+    ----------
+    theta : (p,) the model; noise_dynamics : (n, n) Φ of the residuals' AR(1) model e_t = Φ e_{t−1} + ν_t.
+    losses : the joint loss after each alternation (non-increasing); converged : the last relative decrease was
+    below the tolerance (else the alternation limit stopped it).
+    """
+
+    theta: np.ndarray
+    noise_dynamics: np.ndarray
+    losses: tuple[float, ...]
+    converged: bool
+
+
+def _per_step(model: AffineParametricModel, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """eq. (4)'s regression per step: Φ (N, T, n, p) and y (N, T, n), with e_t(θ) = y_t − Φ_t θ."""
+    Phi, y = model.regressors(X, U)
+    N, T, n = U.shape[0], U.shape[1], model.state_dim
+    return Phi.reshape(N, T, n, model.n_params), y.reshape(N, T, n)
+
+
+def noise_model_loss(
+    model: AffineParametricModel, theta: np.ndarray, noise_dynamics: np.ndarray, X: np.ndarray, U: np.ndarray
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """The one-step prediction loss with an AR(1) noise model, its value and gradients.
+
+    .. math:: L(θ, Φ) = \\frac{1}{M} \\sum_i \\sum_{t ≥ 1} ‖e_{t,i}(θ) − Φ e_{t−1,i}(θ)‖², \\quad
+              e_{t,i}(θ) = x_{t+1,i} − f(x_{t,i}, u_{t,i}; θ)
+
+    the prediction error of the model whose disturbance is the AR(1) process e_t = Φ e_{t−1} + ν_t (the
+    prediction-error criterion with a noise model; with Φ = 0 it is eq. (4)'s loss without its first step).
+
+    Returns
+    -------
+    value, gradient in θ (p,), gradient in Φ (n, n).
+    """
+    Phi, y = _per_step(model, X, U)
+    e = y - Phi @ theta  # (N, T, n)
+    nu = e[:, 1:] - e[:, :-1] @ noise_dynamics.T
+    M = nu.size
+    # ∂ν_t/∂θ = −(Φ_t − Φ_noise Φ_{t−1})
+    whitened = Phi[:, 1:] - np.einsum("ab,ntbp->ntap", noise_dynamics, Phi[:, :-1])
+    grad_theta = -2.0 * np.einsum("nta,ntap->p", nu, whitened) / M
+    grad_noise = -2.0 * np.einsum("nta,ntb->ab", nu, e[:, :-1]) / M
+    return float(np.sum(nu**2) / M), grad_theta, grad_noise
+
+
+def noise_model_least_squares(
+    model: AffineParametricModel,
+    X: np.ndarray,
+    U: np.ndarray,
+    max_alternations: int = 60,
+    tol: float = 1e-9,
+) -> NoiseModelFit:
+    """argmin over (θ, Φ) of :func:`noise_model_loss`, by alternating exact least squares (Cochrane–Orcutt).
+
+    Closed-loop data under a coloured disturbance bias eq. (4): the disturbance is correlated with the states
+    the feedback produced. Modelling it as AR(1) and regressing the whitened equations
+    ``y_t − Φ y_{t−1} = (Φ_t − Φ Φ_{t−1}) θ + ν_t`` removes the part of the bias the colour causes (the
+    prediction-error method with a noise model, the closed-loop identification literature's direct method).
+    Each alternation solves θ given Φ and Φ given θ exactly, so the loss never rises; it stops when it falls by
+    less than ``tol`` of itself. Starts from Φ = 0 (eq. (4)'s θ).
+
+    Parameters
+    ----------
+    X : (N, T+1, n), U : (N, T, m) in model coordinates, T ≥ 2.
+
+    Returns
+    -------
+    NoiseModelFit; DataError if the whitened regressors do not determine θ.
+    """
+    if U.shape[1] < 2:
+        raise DataError("noise-model least squares: each trajectory needs at least 2 steps")
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+        raise DataError("least squares: states or inputs contain NaN or Inf")
+    Phi, y = _per_step(model, X, U)
+    n, p = model.state_dim, model.n_params
+    noise = np.zeros((n, n))
+    losses: list[float] = []
+    converged = False
+    for _ in range(max_alternations):
+        whitened = Phi[:, 1:] - np.einsum("ab,ntbp->ntap", noise, Phi[:, :-1])
+        target = y[:, 1:] - y[:, :-1] @ noise.T
+        theta, _, rank, _ = np.linalg.lstsq(whitened.reshape(-1, p), target.reshape(-1), rcond=None)
+        if rank < p:
+            raise DataError(f"noise-model least squares: the data determine only {rank} of {p} parameters")
+        e = y - Phi @ theta
+        previous, current = e[:, :-1].reshape(-1, n), e[:, 1:].reshape(-1, n)
+        noise = np.linalg.lstsq(previous, current, rcond=None)[0].T
+        losses.append(noise_model_loss(model, theta, noise, X, U)[0])
+        if len(losses) > 1 and losses[-2] - losses[-1] <= tol * abs(losses[-2]):
+            converged = True
+            break
+    return NoiseModelFit(theta=theta, noise_dynamics=noise, losses=tuple(losses), converged=converged)
+
+
+def weighted_prediction_loss(
+    model: AffineParametricModel, theta: np.ndarray, weight: np.ndarray, X: np.ndarray, U: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """``(1/M) Σ_i Σ_t e_{t,i}(θ)ᵀ S e_{t,i}(θ)`` and its gradient (p,), e the one-step error of eq. (4), S ⪰ 0 (n, n)."""
+    Phi, y = _per_step(model, X, U)
+    e = y - Phi @ theta
+    Se = e @ weight.T
+    M = e.size
+    return float(np.sum(e * Se) / M), -2.0 * np.einsum("nta,ntap->p", Se, Phi) / M
+
+
+def weighted_least_squares(model: AffineParametricModel, X: np.ndarray, U: np.ndarray, weight: np.ndarray):
+    """argmin_θ of :func:`weighted_prediction_loss`: eq. (4) with each one-step error weighted by S.
+
+    With S = P, the cost-to-go of the task (the DARE), ``eᵀPe`` is what a one-step prediction error costs the
+    closed loop to second order, so the fit spends its accuracy where the controller pays for errors (the
+    identification-for-control weighting, in its simplest, one-step form). S = I is eq. (4).
+
+    Returns
+    -------
+    LeastSquaresFit; DataError if the weighted regressors do not determine θ or S is not positive semidefinite.
+    """
+    sym = 0.5 * (weight + weight.T)
+    eigenvalues, vectors = np.linalg.eigh(sym)
+    if eigenvalues.min() < -1e-12 * max(1.0, eigenvalues.max()):
+        raise DataError("weighted least squares: the weight S is not positive semidefinite")
+    root = (vectors * np.sqrt(np.clip(eigenvalues, 0.0, None))) @ vectors.T  # S^{1/2}, symmetric
+    Phi, y = _per_step(model, X, U)
+    p = model.n_params
+    theta, _, rank, _ = np.linalg.lstsq(
+        np.einsum("ab,ntbp->ntap", root, Phi).reshape(-1, p), (y @ root.T).reshape(-1), rcond=None
+    )
+    if rank < p:
+        raise DataError(f"weighted least squares: the data determine only {rank} of {p} parameters")
+    return LeastSquaresFit(theta=theta, rank=int(rank), n_samples=y.size)

@@ -285,6 +285,59 @@ def refine_rule_costs(data_root: Path) -> pd.DataFrame:
     return out.reset_index()
 
 
+def candidate_costs(data_root: Path) -> pd.DataFrame:
+    """Per experiment: each candidate beyond the paper's refine time and flights beside DiffCtrl's and TPC's.
+
+    Columns: experiment, method, wall_time_s (summed over seeds), per_seed_s, vs_diffctrl (its time over
+    DiffCtrl's, the same loss without a constraint or flights), flights (median over seeds).
+    """
+    from spc_cli.methods import METHODS, base_method
+
+    rows = []
+    for manifest in sorted(data_root.glob("*/seed-*/refine/*/manifest.json")):
+        d = json.loads(manifest.read_text())
+        method = d.get("method", manifest.parent.name)
+        if method != "diffctrl" and not METHODS[base_method(method)].candidate:
+            continue
+        diag = d.get("diagnostics") or {}
+        rows.append(
+            {
+                "experiment": manifest.relative_to(data_root).parts[0],
+                "method": method,
+                "wall_time_s": d["wall_time_s"],
+                "flights": diag.get("n_plant_flights", np.nan),
+            }
+        )
+    if not rows:
+        return pd.DataFrame()
+    frame = pd.DataFrame(rows).groupby(["experiment", "method"], sort=False)
+    out = frame.agg(wall_time_s=("wall_time_s", "sum"), seeds=("wall_time_s", "size"), flights=("flights", "median"))
+    out = out.reset_index()
+    out["per_seed_s"] = out.wall_time_s / out.seeds
+    diffctrl = out[out.method == "diffctrl"].set_index("experiment").per_seed_s
+    out["vs_diffctrl"] = out.per_seed_s / out.experiment.map(diffctrl)
+    return out
+
+
+def _candidate_section(costs: pd.DataFrame) -> list[str]:
+    """What each candidate beyond the paper costs in refine (from the manifests of `make reproduce`)."""
+    if not len(costs):
+        return []
+    md = [
+        "## Candidates beyond the paper: refine cost (from the manifests of `make reproduce`)",
+        "",
+        "Refine wall time per seed (median flights); the ratio is to DiffCtrl's time on the same experiment, whose "
+        "loss PC-DiffCtrl and DiffCtrl (plant rollouts) optimize with a constraint or with flights of their own.",
+        "",
+        "| experiment | method | time per seed (s) | × DiffCtrl's | plant flights |",
+        "|---|---|---|---|---|",
+    ]
+    for r in costs.itertuples():
+        flights = "" if not np.isfinite(r.flights) else f"{r.flights:.0f}"
+        md.append(f"| {r.experiment} | {r.method} | {r.per_seed_s:.2f} | {r.vs_diffctrl:.2g} | {flights} |")
+    return [*md, ""]
+
+
 def machine() -> dict:
     blas = sorted({f"{i.get('internal_api')} ({i.get('num_threads')} threads by default)" for i in threadpool_info()})
     return {
@@ -326,6 +379,7 @@ def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = 
     md = [
         *_timing_sections(frame, machine(), repeats),
         *_rule_section(refine_rule_costs(data_root)),
+        *_candidate_section(candidate_costs(data_root)),
         *_stage_section(stage_times(data_root), data_root),
     ]
     atomic_write_bytes(out / "bench.md", ("\n".join(md) + "\n").encode())

@@ -90,3 +90,23 @@ def test_exact_active_set_needs_the_fast_path(raw):
     expect_error(raw, r"evaluate\.closed_loop\.exact_active_set: got true; expected false, or fast_path: true")
     raw["evaluate"]["closed_loop"]["fast_path"] = True
     assert parse_config(raw, "cfg.yaml").evaluate.closed_loop.exact_active_set
+
+
+def test_a_lipschitz_ablation_list_reads_only_the_listed_methods(raw):
+    raw["refine"]["lipschitz_ablation"] = ["f-spc"]
+    raw["evaluate"]["methods"] = [m for m in raw["evaluate"]["methods"] if "@" not in m]
+    cfg = parse_config(copy.deepcopy(raw), "cfg.yaml")
+    readings = [m for m in cfg.refine.all_methods if m.endswith("@lipschitz")]
+    assert readings == ["f-spc@lipschitz"]
+    assert [m for m in cfg.evaluated_methods if m.endswith("@lipschitz")] == ["f-spc@lipschitz"]
+    raw["evaluate"]["methods"] = [*raw["evaluate"]["methods"], "plan-only@lipschitz"]
+    expect_error(raw, r"evaluate\.methods.*plan-only@lipschitz.*lipschitz_ablation to list plan-only")
+
+
+def test_the_epsilon_sweep_names_its_points_and_candidates_have_no_step_rule_reading(raw):
+    raw["refine"]["methods"] = [*raw["refine"]["methods"], "pc-diffctrl"]
+    raw["refine"]["pc_diffctrl"] = {"epsilon": 0.1, "sweep": [0.01, 1.0]}
+    cfg = parse_config(copy.deepcopy(raw), "cfg.yaml")
+    assert "pc-diffctrl@0.01" in cfg.refine.all_methods and "pc-diffctrl@1" in cfg.refine.all_methods
+    assert "pc-diffctrl@lipschitz" not in cfg.refine.all_methods
+    assert cfg.nominal_condition_only("pc-diffctrl+preview") and not cfg.nominal_condition_only("tpc+preview")

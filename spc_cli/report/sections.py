@@ -108,6 +108,8 @@ VISIBLE_CHANGE = 1e-3
 
 def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
     """What the refine stage's rounding probe found, per method that needed one (see stages/refine.py)."""
+    # a run without a constant-step rule has no η·L_path anywhere (the column is all None)
+    diag = diag.assign(eta_times_path_lipschitz=pd.to_numeric(diag.eta_times_path_lipschitz, errors="coerce"))
     if "rounding_probe_parameter_change" not in diag:
         beyond = diag[
             np.isfinite(diag.eta_times_path_lipschitz) & (diag.eta_times_path_lipschitz > ROUNDING_PROBE_TRIGGER)
@@ -228,6 +230,133 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
         )
     out.extend(_rounding_probe_lines(diag))
     return out
+
+
+#: what each candidate beyond the paper is, for its section (the registry says which methods are candidates)
+CANDIDATE_TEXT = {
+    "pc-diffctrl": "DiffCtrl's loss subject to L_pred(θ) ≤ (1 + ε)·L_pred(θ_TPC), the ε-constraint form of CW-Reg "
+    "(bounded by construction), solved by augmented-Lagrangian rounds (each an inner solve to the optimizer's "
+    "stopping rule, then λ ← max(0, λ + μg)); DiffCtrl's loss in place of R-SPC's regret, whose minimizer is θ_emp, "
+    "the least-squares fit (so it would return iter-LS)",
+    "rollout-diffctrl": "DiffCtrl trained on its own plant rollouts: rounds inside a trust region of Θ's half-widths "
+    "around where each starts, each followed by a batch of flights with the LQR of its θ (the collect policy); "
+    "part of each batch is held out and its measured cost (eq. (2) along the flown trajectory) judges that θ, the "
+    "rest joins the training windows; the result is the θ with the lowest held-out cost (model-based policy search "
+    "through the MPC layer with a stopping rule that uses only its own flights)",
+    "ar-ls": "least squares with an AR(1) noise model e_t = Φe_{t−1} + ν_t (the prediction-error method with a noise "
+    "model, the direct method of closed-loop identification), by alternating exact least squares in θ and Φ",
+    "pw-ls": "eq. (4) with each one-step error weighted by the terminal weight P (the cost-to-go, so eᵀPe is what "
+    "the error costs the closed loop to second order): the one-step form of identification for control",
+}
+
+
+def _candidate_stop(dm: pd.DataFrame) -> str:
+    """How a candidate's runs ended, per seed: its held-out rule, its constraint's KKT test, or its optimizer's stop."""
+    if not len(dm):
+        return "n/a"
+    if "held_out_stopped" in dm and dm.held_out_stopped.notna().any():
+        return f"held-out rule {_count(dm.held_out_stopped)} (else the flight budget)"
+    if "constraint_met" in dm and dm.constraint_met.notna().any():
+        return f"constraint met {_count(dm.constraint_met)}; inner: {_stop_counts(dm)}"
+    return _stop_counts(dm)
+
+
+def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
+    """Each control-aware identification beyond the paper against TPC, iter-LS and the prior at the same treatment.
+
+    The goal (docs/design.md §6): lower V than TPC and iter-LS on ≥ 8 of 10 seeds on both linear benchmarks and
+    ≥ 50 % of the gap closed on linear-lag (median); lower RMSE than TPC, iter-LS and the prior on every seed of
+    the quadrotor. The verdict is this experiment's part of it, computed from the per-seed numbers below.
+    """
+    controllers = [m for m in cfg.evaluate.methods if METHODS[base_method(m)].candidate]
+    if not controllers:
+        return []
+    linear = cfg.system_kind.deployment_metric
+    metric, name = ("deployment_cost", "V") if linear else ("rmse", "RMSE")
+    piv = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
+    gaps = per_seed[per_seed.metric == "gap_closed"].pivot(index="seed", columns="method", values="value")
+    flights = per_seed[per_seed.metric == "n_plant_flights"].pivot(index="seed", columns="method", values="value")
+    cl = per_seed[per_seed.metric == "cl_cost"].pivot(index="seed", columns="method", values="value")
+    comparisons = ["tpc", "iter-ls"] + ([] if linear else ["nominal"])
+    head = (
+        f"| controller | {name} / {name}(TPC) (median) | closed-loop cost (median) | plant flights | gap closed "
+        "(median) | " + " | ".join(f"lower than {rp.method_label(c)}" for c in comparisons) + " | stopped | "
+        "result counts |"
+    )
+    lines = [
+        "## Beyond the paper: control-aware identifications",
+        "",
+        *[f"- **{rp.method_label(m)}**: {CANDIDATE_TEXT[m]}." for m in dict.fromkeys(map(base_method, controllers))],
+        "",
+        f"Each against TPC, iter-LS{'' if linear else ' and the physics prior'} with the same disturbance treatment, "
+        f"seed by seed ({name}; a comparison not run is n/a). **Result counts**: the seeds where the result is the "
+        "method's own, not its optimizer's: a closed form, an alternation or KKT test that converged (with the last "
+        "inner solve stationary, not cut off at its iteration limit), or a stopping rule on its own held-out flights. "
+        "The verdict takes only results that count.",
+        "",
+        head,
+        "|---|" + "---|" * (len(comparisons) + 6),
+    ]
+    verdicts = []
+    for m in controllers:
+        treatment = cfg.disturbance_mode(m)
+        others = {c: controller_name(c, treatment) for c in comparisons}
+        counts, meets = [], True
+        for other in others.values():
+            if other not in piv or m not in piv:
+                counts.append("n/a")
+                meets = False
+                continue
+            both = piv[[m, other]].dropna()
+            wins = int((both[m] < both[other] * (1 - 1e-9)).sum())  # lower beyond rounding (P-weighted LS = LS)
+            counts.append(f"{wins}/{len(both)}")
+            needed = len(both) if not linear else int(np.ceil(0.8 * len(both)))
+            meets = meets and wins >= needed
+        tpc = others["tpc"]
+        ratio = float((piv[m] / piv[tpc]).median()) if tpc in piv and m in piv else np.nan
+        gap = float(gaps[m].median()) if m in gaps else np.nan
+        if linear and "lag" in cfg.experiment:
+            meets = meets and np.isfinite(gap) and gap >= 0.5
+        dm = diag[diag.method == base_method(m)]
+        counts_flags = dm.result_counts if "result_counts" in dm else pd.Series(dtype=object)
+        valid = bool(len(counts_flags)) and bool(counts_flags.fillna(False).astype(bool).all())
+        meets = meets and valid
+        lines.append(
+            f"| {rp.method_label(m)} | {ratio:.3g} | "
+            f"{rp.format_number(float(cl[m].median())) if m in cl else 'n/a'} | "
+            f"{rp.format_number(float(flights[m].median())) if m in flights else 'n/a'} | {rp.format_gap(gap)} | "
+            + " | ".join(counts)
+            + f" | {_candidate_stop(dm)} | {_count(counts_flags) if len(counts_flags) else 'n/a'} |"
+        )
+        verdicts.append((m, meets))
+    lines.append("")
+    for m in dict.fromkeys(map(base_method, controllers)):
+        dm = diag[diag.method == m]
+        if len(dm):
+            text = f"**{rp.method_label(m)}** (seed {int(dm.iloc[0].seed)}): {dm.iloc[0].get('diagnosis', 'n/a')}"
+            if "constraint_met" in dm and dm.constraint_met.notna().any():
+                text += f"; constraint met on {_count(dm.constraint_met)} seeds"
+            lines.append(f"- {text}.")
+    part = (
+        "lower V than TPC and iter-LS on at least 8 of 10 seeds"
+        + (", and at least 50% of the gap to the ceiling closed (median)" if "lag" in cfg.experiment else "")
+        if linear
+        else "lower RMSE than TPC, iter-LS and the physics prior, at the same treatment, on every seed"
+    )
+    absent = [m for m, info in METHODS.items() if info.candidate and m not in cfg.refine.methods]
+    if absent:
+        lines.append(
+            f"- Not run in this experiment (not in `refine.methods`; the config says why): "
+            f"{', '.join(rp.method_label(m) for m in absent)}."
+        )
+    winners = [rp.method_label(m) for m, ok in verdicts if ok]
+    lines += [
+        "",
+        f"**Verdict** (this experiment's part of the goal: {part}): "
+        + (f"met by {', '.join(winners)}." if winners else "none of the candidates meets it."),
+        "",
+    ]
+    return lines
 
 
 def _ratio_summary(piv: pd.DataFrame, method: str, baseline: str) -> tuple[float, int, int]:
@@ -396,6 +525,17 @@ def _treatment_text(cfg: ExperimentConfig) -> str:
     )
 
 
+def _lipschitz_text(cfg: ExperimentConfig) -> str:
+    """Which methods the run also reads under η = 1/L̂_∇ (all, the listed ones, or none)."""
+    ablation = cfg.refine.lipschitz_ablation
+    if not ablation:
+        return ""
+    if ablation is True:
+        return "; each method also as <method>@lipschitz, η = 1/L̂_∇"
+    listed = ", ".join(m for m in cfg.refine.methods if cfg.refine.reads_lipschitz(m))
+    return f"; {listed} also as <method>@lipschitz, η = 1/L̂_∇ (the others not, to keep the run's time)"
+
+
 def _methods_section(cfg: ExperimentConfig) -> list[str]:
     opt = cfg.refine.optimizer
     step_text = (
@@ -406,7 +546,7 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
             if cfg.refine.optimizer_by_method
             else ""
         )
-        + ("; each method also as <method>@lipschitz, η = 1/L̂_∇" if cfg.refine.lipschitz_ablation else "")
+        + _lipschitz_text(cfg)
     )
     P_text = (
         "P is the DARE of θ_TPC, held fixed for every model (only the oracle and the ceiling use the truth)"
@@ -670,6 +810,7 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
         *_step_rule_section(cfg, results, per_seed, diag),
         *_sweep_section(cfg, results, ["deployment_cost", "V_rel_tpc", "pred_mse"]),
         *_onpolicy_section(cfg, results, per_seed, traces, figs),
+        *_candidates_section(cfg, per_seed, diag),
         "## What the numbers show",
         "",
         *[f"- {line}" for line in _findings(cfg, results, per_seed, diag)],
@@ -997,30 +1138,42 @@ def _conditions_section(cfg, results) -> list[str]:
         "",
         f"Evaluation conditions, training data unchanged: {described}.",
         "",
-        rp.condition_table(results, list(cfg.evaluate.methods), conds),
+        rp.condition_table(results, [m for m in cfg.evaluate.methods if not cfg.nominal_condition_only(m)], conds),
         "",
     ]
 
 
 def _sweep_section(cfg, results, metrics) -> list[str]:
-    points = cfg.sweep_points
-    if not points:
-        return []
-    rows = sorted([(cfg.refine.cw_reg.lam, "cw-reg"), *[(parse_method(m).lam, m) for m in points]])
+    """One appendix table per method with a sweep (CW-Reg's λ, PC-DiffCtrl's ε), the config's value among them."""
+    out = []
     labels = rp.METRIC_LABELS if cfg.system_kind.deployment_metric else rp.TABLE_I_METRICS
-    head = "| λ | " + " | ".join(labels.get(m, m) for m in metrics) + " |"
-    lines = ["## Appendix: CW-Reg λ sweep (nominal condition)", "", head, "|---|" + "---|" * len(metrics)]
-    for lam, name in rows:
-        cells = []
-        for metric in metrics:
-            r = results[(results.method == name) & (results.metric == metric)]
-            cells.append(
-                rp.format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
-                if len(r)
-                else "n/a"
-            )
-        lines.append(f"| {lam:g} | " + " | ".join(cells) + " |")
-    return [*lines, ""]
+    for method in cfg.refine.methods:
+        points = [m for m in cfg.sweep_points if parse_method(m).base == method]
+        if not points:
+            continue
+        symbol, value = (
+            ("ε", cfg.refine.pc_diffctrl.epsilon) if method == "pc-diffctrl" else ("λ", cfg.refine.cw_reg.lam)
+        )
+        rows = sorted([(value, method), *[(parse_method(m).lam, m) for m in points]])
+        head = f"| {symbol} | " + " | ".join(labels.get(m, m) for m in metrics) + " |"
+        out += [
+            f"## Appendix: {rp.method_label(method)} {symbol} sweep (nominal condition)",
+            "",
+            head,
+            "|---|" + "---|" * len(metrics),
+        ]
+        for point, name in rows:
+            cells = []
+            for metric in metrics:
+                r = results[(results.method == name) & (results.metric == metric)]
+                cells.append(
+                    rp.format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
+                    if len(r)
+                    else "n/a"
+                )
+            out.append(f"| {point:g} | " + " | ".join(cells) + " |")
+        out.append("")
+    return out
 
 
 def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, residual_rows, figs) -> list[str]:
@@ -1045,6 +1198,7 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
         "",
         *_conditions_section(cfg, results),
         *_onpolicy_section(cfg, results, per_seed, {}, figs),
+        *_candidates_section(cfg, per_seed, diag),
         *_sweep_section(cfg, results, ["rmse", "cl_cost", "pred_mse"]),
         "",
         "## Table I: the paper's numbers (quoted for comparison, not produced here)",
@@ -1170,7 +1324,8 @@ def build_report(
     figs: dict = {}
     # Theorem 5's check per method at its converged rule (iter-LS has no surrogate path)
     gradient_paths = {m: t for m, t in traces.items() if _has_path(m) and not m.endswith(LIPSCHITZ_SUFFIX)}
-    figs["surrogate_and_bound.png"] = rp.figure_surrogate_and_bound(gradient_paths)
+    if gradient_paths:  # a run of least-squares methods only has no step-rule path to draw
+        figs["surrogate_and_bound.png"] = rp.figure_surrogate_and_bound(gradient_paths)
     header = [
         f"# {cfg.experiment}: results",
         "",

@@ -12,21 +12,27 @@ from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_npz, write_parquet
 from ..config import resolve_box
-from ..diffctrl import controller_cost, diffctrl_loss
+from ..diffctrl import concatenate_windows, controller_cost, diffctrl_loss
 from ..errors import ConfigError, DataError, NumericalError, raise_if_interrupted
+from ..lq import lq_cost
 from ..methods import LIPSCHITZ_SUFFIX, METHODS, Method, base_method, parse_method
 from ..progress import Progress
 from ..refine import (
     ROUNDING_PROBE_SIZE,
     ROUNDING_PROBE_TRIGGER,
     Box,
+    ConstrainedRun,
     OptimizerSettings,
     RefineDiverged,
     RefineResult,
+    minimize_with_constraint,
     optimize,
+    select_by_held_out,
+    trust_region,
 )
 from ..surrogates import (
     ScenarioSet,
+    augmented_lagrangian,
     cw_reg_objective,
     disturbance_spread_cost,
     plan_only_objective,
@@ -37,8 +43,10 @@ from ..sysid import (
     PooledLeastSquares,
     PredictionLoss,
     empirical_evaluation_parameter,
+    noise_model_least_squares,
     prediction_mse,
     residuals,
+    weighted_least_squares,
 )
 from ..theory import gradient_mapping_bound, path_diagnostics
 from .common import (
@@ -50,7 +58,17 @@ from .common import (
     trajectories_frame,
 )
 
-__all__ = ["refine_start", "OnPolicyData", "MethodSetup", "optimizer_settings", "RefineInputs", "run"]
+__all__ = [
+    "refine_start",
+    "OnPolicyData",
+    "MethodSetup",
+    "ConstrainedProblem",
+    "RolloutFlights",
+    "CLOSED_FORM_METHODS",
+    "optimizer_settings",
+    "RefineInputs",
+    "run",
+]
 
 
 def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
@@ -154,6 +172,22 @@ class MethodSetup:
     onpolicy: OnPolicyData | None = None
     #: Theorem 5 is about a fixed objective: U-SPC's changes at every θ_emp update, the on-policy ones with the data
     covered_by_theory: bool = True
+    #: a method with a constraint g(θ) ≤ 0 (PC-DiffCtrl): optimized by augmented-Lagrangian rounds
+    constrained: ConstrainedProblem | None = None
+    #: DiffCtrl on plant rollouts: flies its own flights between trust-region rounds
+    rollout: RolloutFlights | None = None
+
+
+@dataclass
+class ConstrainedProblem:
+    """f(params) -> SurrogateEvaluation, g(params) -> (g, ∇g), and the augmented Lagrangian's settings."""
+
+    objective: Callable
+    constraint: Callable
+    penalty: float
+    max_rounds: int
+    feasibility_tol: float
+    result: ConstrainedRun | None = None
 
 
 @dataclass
@@ -266,6 +300,97 @@ def _diffctrl_setup(a: _SetupInputs) -> MethodSetup:
     return MethodSetup(objective, start, full_box, split)
 
 
+def _pc_diffctrl_setup(a: _SetupInputs) -> MethodSetup:
+    """DiffCtrl's loss (normalized at its start) subject to L_pred(θ)/L_pred(θ_TPC) − (1 + ε) ≤ 0."""
+    cfg, model = a.ctx.config, a.ctx.task.model
+    base = _diffctrl_setup(a)
+    spec = cfg.refine.pc_diffctrl
+    epsilon = a.method.lam if a.method.lam is not None else spec.epsilon
+    E_tr, U_tr = a.training_data()
+    pred = PredictionLoss.from_data(model, E_tr, U_tr)
+    scale_pred = max(pred.value(a.theta0), 1e-300)
+    scale_ctrl = max(abs(base.objective(base.start, None).value), 1e-300)
+    p = model.n_params
+
+    def constraint(params):
+        gradient = np.zeros_like(params)
+        gradient[:p] = pred.gradient(params[:p]) / scale_pred
+        return pred.value(params[:p]) / scale_pred - (1.0 + epsilon), gradient
+
+    def control(params):
+        f = base.objective(params, None)
+        return replace(f, value=f.value / scale_ctrl, gradient=f.gradient / scale_ctrl)
+
+    problem = ConstrainedProblem(control, constraint, spec.penalty, spec.max_rounds, spec.feasibility_tol)
+
+    def penalized(params, _emp):  # the @lipschitz reading: one solve of the quadratic-penalty form (λ = 0)
+        return augmented_lagrangian(control(params), *constraint(params), 0.0, spec.penalty)
+
+    return MethodSetup(penalized, base.start, base.box, base.split, constrained=problem)
+
+
+class RolloutFlights:
+    """DiffCtrl (plant rollouts)'s flights: each round flies new ones with the LQR of its current θ.
+
+    A share ``held_out_fraction`` of each batch is held out: their measured cost (eq. (2) along the flown
+    trajectory) judges the θ that flew them, and nothing trains on them. The rest join the training windows
+    (residuals under θ_TPC, the world model DiffCtrl scores plans with). The flights are the method's own:
+    neither the test flights of collect nor the deployment scenarios are read.
+    """
+
+    def __init__(self, ctx: RunContext, method: str, E: np.ndarray, U: np.ndarray, windows, theta0, scenarios):
+        cfg = ctx.config
+        self.ctx, self.task = ctx, ctx.task
+        self.pool = OnPolicyData(ctx, method, E, U, cfg.refine.onpolicy.flights_per_update)
+        self.windows, self.theta0, self.w_bar = windows, theta0, scenarios.w_bar
+        spec = cfg.refine.rollout_diffctrl
+        self.held_out = max(1, int(round(spec.held_out_fraction * self.pool.budget)))
+        if self.held_out >= self.pool.budget:
+            raise ConfigError(
+                f"{ctx.config_path}: refine.rollout_diffctrl.held_out_fraction: {spec.held_out_fraction:g} of "
+                f"{self.pool.budget} flights per update leaves none to train on (lower it, or raise "
+                "refine.onpolicy.flights_per_update)"
+            )
+        self.costs: list[float] = []
+        self.candidates: list[np.ndarray] = []
+        self.chosen: int | None = None
+        self.stopped = False
+
+    def fly(self, params: np.ndarray, p: int) -> float:
+        """Fly one batch with params' θ; return the held-out flights' mean cost; pool the others as windows."""
+        pool, task = self.pool, self.task
+        before = pool.E.shape[0]
+        pool.fly(params[:p])
+        E, dU = pool.E[before:], pool.U[before:]
+        held, train = slice(0, self.held_out), slice(self.held_out, None)
+        cost = float(lq_cost(E[held], dU[held], task.cost).mean())
+        W = residuals(task.model, self.theta0, E[train], dU[train])
+        cfg = self.ctx.config.refine.diffctrl
+        new = task.diffctrl_windows(E[train], W, self.w_bar, cfg.window_stride, cfg.disturbance)
+        self.windows = concatenate_windows(self.windows, new)
+        self.costs.append(cost)
+        self.candidates.append(params.copy())
+        return cost
+
+
+def _rollout_diffctrl_setup(a: _SetupInputs) -> MethodSetup:
+    """DiffCtrl's parameters and loss, on windows that grow with the method's own flights."""
+    base = _diffctrl_setup(a)
+    task = a.ctx.task
+    E_tr, U_tr = a.training_data()
+    cfg = a.ctx.config.refine.diffctrl
+    windows = task.diffctrl_windows(E_tr, a.scenarios.W, a.scenarios.w_bar, cfg.window_stride, cfg.disturbance)
+    flights = RolloutFlights(a.ctx, a.method.name, E_tr, U_tr, windows, a.theta0, a.scenarios)
+    model, cost = task.model, task.cost
+
+    def objective(params, _emp):
+        return diffctrl_loss(model, params, a.theta0, cost, flights.windows)
+
+    setup = MethodSetup(objective, base.start, base.box, base.split, rollout=flights)
+    setup.onpolicy = flights.pool
+    return setup
+
+
 #: each refine method with a step rule, and how its objective, start and box are built (the registry in
 #: :mod:`spc_cli.methods` says what each method is; a test holds the two to the same names)
 METHOD_SETUPS: dict[str, Callable[[_SetupInputs], MethodSetup]] = {
@@ -274,6 +399,8 @@ METHOD_SETUPS: dict[str, Callable[[_SetupInputs], MethodSetup]] = {
     "plan-only": _plan_only_setup,
     "cw-reg": _cw_reg_setup,
     "diffctrl": _diffctrl_setup,
+    "pc-diffctrl": _pc_diffctrl_setup,
+    "rollout-diffctrl": _rollout_diffctrl_setup,
     "u-spc-onpolicy": _onpolicy_setup,
     "r-spc": _onpolicy_setup,
     "ceiling": _ceiling_setup,
@@ -328,36 +455,139 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
     frame["bias"] = np.nan
     for k in range(theta.size):
         frame[f"theta{k}"] = np.array(thetas)[:, k]
-    Vs = frame["deployment_cost"].to_numpy()
-    diag = {
-        "rule": "least squares",
-        "stop_reason": "updates done",
-        "iterations": cfg.refine.n_updates,
-        "evaluations": float(cfg.refine.n_updates + 1),
+    diag = _closed_form_diagnostics(
+        "least squares",
+        "updates done",
+        cfg.refine.n_updates,
+        f"{cfg.refine.n_updates} least-squares refits on the growing pool (no step rule)",
+        float(frame.loss.iloc[0]),
+        float(frame.loss.iloc[-1]),
+        float(np.linalg.norm(theta - start)),
+    )
+    if V is not None:
+        diag.update(_deployment_diagnostics(frame["deployment_cost"].to_numpy()))
+    diag["n_plant_flights"] = pool.flights
+    return theta, frame, diag, pool
+
+
+def _ar_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFrame, dict, None]:
+    """The `ar-ls` candidate: least squares with an AR(1) noise model on the training flights (no new ones).
+
+    One trace row per alternation of :func:`~spc_cli.sysid.noise_model_least_squares` (row 0: θ_TPC).
+    """
+    model = ctx.task.model
+    fit = noise_model_least_squares(model, E_tr, U_tr)
+    thetas = [theta0, fit.theta]
+    frame = pd.DataFrame(
+        {
+            "iter": [0, len(fit.losses)],
+            "loss": [np.nan, fit.losses[-1]],
+            "deployment_cost": [V(th) if V is not None else np.nan for th in thetas],
+            "flights": [E_tr.shape[0]] * 2,
+            "theta_emp_updated": [False, False],
+            "theta_emp_distance": [np.nan] * 2,
+            "step": [np.nan, float(np.linalg.norm(fit.theta - theta0))],
+            "grad_norm": [np.nan] * 2,
+            "gradient_mapping_norm": [np.nan] * 2,
+            "on_boundary_fraction": [0.0] * 2,
+            "bias": [np.nan] * 2,
+        }
+    )
+    for k in range(theta0.size):
+        frame[f"theta{k}"] = np.array(thetas)[:, k]
+    stop = "converged" if fit.converged else "alternation-limit"
+    diag = _closed_form_diagnostics(
+        "noise-model least squares",
+        stop,
+        len(fit.losses),
+        f"{len(fit.losses)} alternations of exact least squares in θ and Φ ({stop}); "
+        f"noise model Φ with spectral radius {max(abs(np.linalg.eigvals(fit.noise_dynamics))):.3g}",
+        fit.losses[0],
+        fit.losses[-1],
+        float(np.linalg.norm(fit.theta - theta0)),
+    )
+    if V is not None:
+        diag.update(_deployment_diagnostics(frame["deployment_cost"].to_numpy()))
+    diag["n_plant_flights"] = E_tr.shape[0]
+    diag["result_counts"] = fit.converged  # at the alternation's convergence, not its limit
+    return fit.theta, frame, diag, None
+
+
+def _pw_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFrame, dict, None]:
+    """The `pw-ls` candidate: eq. (4) with each one-step error weighted by the task's terminal weight P."""
+    model, P = ctx.task.model, ctx.task.cost.P
+    theta = weighted_least_squares(model, E_tr, U_tr, P).theta
+    thetas = [theta0, theta]
+    frame = pd.DataFrame(
+        {
+            "iter": [0, 1],
+            "loss": [prediction_mse(model, th, E_tr, U_tr) for th in thetas],
+            "deployment_cost": [V(th) if V is not None else np.nan for th in thetas],
+            "flights": [E_tr.shape[0]] * 2,
+            "theta_emp_updated": [False, False],
+            "theta_emp_distance": [np.nan] * 2,
+            "step": [np.nan, float(np.linalg.norm(theta - theta0))],
+            "grad_norm": [np.nan] * 2,
+            "gradient_mapping_norm": [np.nan] * 2,
+            "on_boundary_fraction": [0.0] * 2,
+            "bias": [np.nan] * 2,
+        }
+    )
+    for k in range(theta0.size):
+        frame[f"theta{k}"] = np.array(thetas)[:, k]
+    diag = _closed_form_diagnostics(
+        "weighted least squares",
+        "closed form",
+        1,
+        "one weighted least-squares solve (S = P, the task's terminal weight)",
+        float(frame.loss.iloc[0]),
+        float(frame.loss.iloc[1]),
+        float(np.linalg.norm(theta - theta0)),
+    )
+    if V is not None:
+        diag.update(_deployment_diagnostics(frame["deployment_cost"].to_numpy()))
+    diag["n_plant_flights"] = E_tr.shape[0]
+    diag["result_counts"] = True  # a closed form: its own minimizer, exactly
+    return theta, frame, diag, None
+
+
+def _closed_form_diagnostics(rule, stop, iterations, diagnosis, initial, final, displacement) -> dict:
+    """The diagnostics row of a method without a step rule (iter-LS, AR-LS): the step-rule columns empty."""
+    return {
+        "rule": rule,
+        "stop_reason": stop,
+        "iterations": iterations,
+        "evaluations": float(iterations + 1),
         "displacement_box_final": np.nan,
-        "diagnosis": f"{cfg.refine.n_updates} least-squares refits on the growing pool (no step rule)",
+        "diagnosis": diagnosis,
         "covered_by_theory": False,
         "step_size": np.nan,
         "lipschitz_estimate": np.nan,
         "max_path_lipschitz": np.nan,
         "eta_times_path_lipschitz": np.nan,
         "theorem1_bound_holds": None,
-        "surrogate_initial": float(frame.loss.iloc[0]),
-        "surrogate_final": float(frame.loss.iloc[-1]),
-        "surrogate_decrease": float(frame.loss.iloc[0] - frame.loss.iloc[-1]),
+        "surrogate_initial": initial,
+        "surrogate_final": final,
+        "surrogate_decrease": initial - final,
         "surrogate_still_falling": False,
         "boundary_fraction_final": 0.0,
-        "theta_displacement": float(np.linalg.norm(theta - start)),
+        "theta_displacement": displacement,
     }
-    if V is not None:
-        diag.update(
-            deployment_cost_initial=float(Vs[0]),
-            deployment_cost_final=float(Vs[-1]),
-            deployment_cost_fell=bool(Vs[-1] < Vs[0]),
-            bias_lipschitz_empirical=np.nan,
-            transfer_condition_holds=None,
-        )
-    return theta, frame, diag, pool
+
+
+def _deployment_diagnostics(Vs: np.ndarray) -> dict:
+    return {
+        "deployment_cost_initial": float(Vs[0]),
+        "deployment_cost_final": float(Vs[-1]),
+        "deployment_cost_fell": bool(Vs[-1] < Vs[0]),
+        "bias_lipschitz_empirical": np.nan,
+        "transfer_condition_holds": None,
+    }
+
+
+#: the refine methods without a step rule, each a function (ctx, θ_TPC, E_train, U_train, V) ->
+#: (θ, trace frame, diagnostics, on-policy pool or None)
+CLOSED_FORM_METHODS: dict[str, Callable] = {"iter-ls": _iter_ls, "ar-ls": _ar_ls, "pw-ls": _pw_ls}
 
 
 def _rounding_probe(ctx, method, diag, res, settings, emp0, V, setup_again) -> dict:
@@ -419,6 +649,10 @@ def _stream(method: str) -> str:
 def _run_method(ctx, method, setup: MethodSetup, settings: OptimizerSettings, emp0, V, progress=None) -> RefineResult:
     """Optimize one method: a single run, or for the converged on-policy methods one run per data round."""
     rng = ctx.rng(f"refine-{_stream(method)}")
+    if setup.constrained is not None and settings.rule != "lipschitz":
+        return _run_constrained(setup, settings, V, rng, progress)
+    if setup.rollout is not None and settings.rule != "lipschitz":
+        return _run_rollout(ctx, setup, settings, V, rng, progress)
     if setup.onpolicy is None or settings.rule == "lipschitz":
         return optimize(
             setup.objective,
@@ -463,6 +697,90 @@ def _run_method(ctx, method, setup: MethodSetup, settings: OptimizerSettings, em
     combined = _concatenate_rounds(rounds, setup)
     if failure is not None:
         combined.stop_reason = f"{combined.stop_reason}; {failure}"
+    return combined
+
+
+def _run_constrained(setup: MethodSetup, settings, V, rng, progress=None) -> RefineResult:
+    """PC-DiffCtrl's augmented-Lagrangian rounds (:func:`~spc_cli.refine.minimize_with_constraint`), as one result."""
+    problem = setup.constrained
+    if problem is None:
+        raise TypeError("_run_constrained: a setup without a constraint")  # a bug, not data
+    run = minimize_with_constraint(
+        problem.objective,
+        problem.constraint,
+        setup.start,
+        setup.box,
+        settings,
+        rng,
+        penalty=problem.penalty,
+        max_rounds=problem.max_rounds,
+        feasibility_tol=problem.feasibility_tol,
+        deployment_cost=V,
+        progress=progress,
+    )
+    problem.result = run
+    combined = _concatenate_rounds(run.rounds, setup)
+    met = "met" if run.met else "violated"
+    how = "KKT test" if run.kkt else "round limit"
+    combined.stop_reason = (
+        f"{combined.stop_reason}; constraint {met} at the {how} (g = {run.constraint_value:.2e}, "
+        f"λ = {run.multiplier:.3g}, μ = {run.penalty:g})"
+    )
+    return combined
+
+
+def _run_rollout(ctx: RunContext, setup: MethodSetup, settings, V, rng, progress=None) -> RefineResult:
+    """DiffCtrl on plant rollouts: trust-region rounds, each followed by a batch of its own flights.
+
+    Round r optimizes the loss on the windows so far inside Θ ∩ (θ_r ± Δ·D) to the stopping rule; the next batch
+    of flights, flown with the result, measures it on its held-out share and adds the rest to the windows. The
+    result is the θ with the lowest held-out cost (:func:`~spc_cli.refine.select_by_held_out`); the rounds stop
+    when ``patience`` of them have not improved on it, or when the flight budget (refine.onpolicy) is spent.
+    """
+    flights = setup.rollout
+    if flights is None:
+        raise TypeError("_run_rollout: a setup without flights")  # a bug, not data
+    spec, updates = ctx.config.refine.rollout_diffctrl, ctx.config.refine.n_updates
+    p = ctx.task.model.n_params
+    theta = setup.start
+    rounds: list[RefineResult] = []
+    held_out: list[float] = []
+    for r in range(updates + 1):
+        region = trust_region(setup.box, theta, spec.trust_radius)
+        warm = (
+            settings
+            if not rounds or not np.isfinite(rounds[-1].last_step)
+            else replace(settings, initial_step=rounds[-1].last_step)
+        )
+        res = optimize(setup.objective, theta, theta, region, warm, rng, deployment_cost=V)
+        res.trace["theta_emp_updated"][0] = r > 0
+        rounds.append(res)
+        theta = res.theta
+        if progress is not None:
+            progress(r, updates)
+        if r == updates:
+            break  # the budget is spent: the last round's θ has no held-out flights of its own
+        try:
+            held_out.append(flights.fly(theta, p))
+        except (DataError, NumericalError) as exc:
+            ctx.detail(f"refine {ctx.config.experiment}: rollout flights failed: {exc}")
+            break
+        flights.chosen, flights.stopped = select_by_held_out(flights.costs, spec.patience)
+        if flights.stopped:
+            break
+    combined = _concatenate_rounds(rounds, setup)
+    cost_column = np.full(combined.trace["loss"].size, np.nan)
+    ends = np.cumsum([res.trace["loss"].size for res in rounds]) - 1
+    cost_column[ends[: len(held_out)]] = held_out
+    combined.trace["held_out_cost"] = cost_column
+    if flights.chosen is None:
+        combined.stop_reason += "; no held-out flights (kept the first round's θ)"
+        return combined
+    combined.theta = flights.candidates[flights.chosen]
+    why = f"no improvement in {spec.patience} rounds" if flights.stopped else "flight budget spent"
+    combined.stop_reason += (
+        f"; held-out rule: round {flights.chosen + 1} of {len(held_out)} measured had the lowest cost ({why})"
+    )
     return combined
 
 
@@ -528,6 +846,28 @@ class RefineInputs:
     membership: dict
 
 
+def _candidate_diagnostics(setup: MethodSetup) -> dict:
+    """A candidate beyond the paper's own diagnostics: its constraint, its held-out rule, whether its result counts."""
+    diag: dict = {}
+    run = setup.constrained.result if setup.constrained is not None else None
+    if run is not None:
+        # a constrained result counts at the KKT test with its last inner solve stationary (not cut off)
+        last = run.rounds[-1].stop_reason
+        diag["result_counts"] = bool(run.kkt and run.met and last.startswith(("converged", "stalled")))
+        diag.update(
+            constraint_value=run.constraint_value,
+            constraint_met=run.met,
+            multiplier=run.multiplier,
+            penalty=run.penalty,
+            constraint_rounds=len(run.rounds),
+        )
+    if setup.rollout is not None:  # its θ is chosen by a rule on its own held-out flights
+        diag["result_counts"] = setup.rollout.chosen is not None
+        if setup.rollout.chosen is not None:
+            diag.update(held_out_round=setup.rollout.chosen, held_out_stopped=setup.rollout.stopped)
+    return diag
+
+
 def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
     """One method with a step rule: optimize, diagnose (Theorem 5, the rounding probe), and its trace frame."""
     task = ctx.task
@@ -548,8 +888,11 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
     V_path = V if deploy is not None else None
     emp0 = inputs.theta_emp0 if setup.start.size == theta0.size else setup.start
     total = ctx.config.refine.n_updates if setup.onpolicy is not None and settings.rule != "lipschitz" else None
+    if setup.constrained is not None and settings.rule != "lipschitz":
+        total = setup.constrained.max_rounds
     bar = Progress(
-        f"refine {method}: " + ("data rounds" if total else "iterations"),
+        f"refine {method}: "
+        + (("multiplier rounds" if setup.constrained else "data rounds") if total else "iterations"),
         total or settings.max_iterations,
         ctx.quiet,
     )
@@ -567,6 +910,7 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
             res.stop_reason,
         )
         diag["iterations"] = res.steps  # accepted steps (the on-policy rounds repeat their start row)
+        diag.update(_candidate_diagnostics(setup))
         if settings.rule in ("lipschitz", "fixed") and ctx.config.refine.rounding_probe:
             diag.update(_rounding_probe(ctx, method, diag, res, settings, emp0, V_path, setup_again))
     except RefineDiverged as exc:
@@ -649,18 +993,20 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
         for method in todo:
             raise_if_interrupted()
             started = time.perf_counter()
-            if not METHODS[base_method(method)].step_rule:  # iter-LS: repeated least squares
+            if not METHODS[base_method(method)].step_rule:  # iter-LS, AR-LS: least squares, no step rule
                 V_ls = (lambda th: task.deployment_cost(th, scenarios.w_bar, deploy)) if deploy is not None else None
                 try:
                     E_tr, U_tr = training_data()
-                    theta, frame, diag, pool = _iter_ls(ctx, theta0, E_tr, U_tr, V_ls)
-                except NumericalError as exc:
+                    theta, frame, diag, pool = CLOSED_FORM_METHODS[base_method(method)](ctx, theta0, E_tr, U_tr, V_ls)
+                except (NumericalError, DataError) as exc:
                     raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
                 ctrl = None
                 diag["spread_share_initial"] = np.nan
                 diag["theta_relative_change"] = float(np.linalg.norm(theta - theta0) / np.linalg.norm(theta0))
-                diag["n_plant_flights"] = pool.flights
-                ctx.log(f"refine {method}: {pool.flights} flights, ‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}")
+                ctx.log(
+                    f"refine {method}: {diag['n_plant_flights']} flights, {diag['stop_reason']}, "
+                    f"‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}"
+                )
             else:
                 theta, ctrl, frame, diag, pool = _refine_gradient_method(ctx, method, inputs)
             diag.update(inputs.membership)

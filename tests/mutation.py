@@ -1,0 +1,246 @@
+"""``make mutate``: mutation testing of the numerical core with mutmut, and its summary.
+
+    python -m tests.mutation [--modules lq,sysid | all] [--budget-s 3600] [--out reports/mutation]
+
+mutmut (configured in ``pyproject.toml``, ``[tool.mutmut]``) copies the package into ``mutants/``,
+makes every small change its operators know (a number, an operator, a name, an argument dropped, an
+assignment to None, ...), and runs, for each change, only the tests that call the changed function
+(its test selection, recorded in a first run of the suite). A mutant is *killed* when one of them
+fails. The run stops at the time budget and resumes where it stopped on the next ``make mutate``
+(mutmut keeps its verdicts in ``mutants/``). The summary, ``reports/mutation/summary.md``, gives the
+mutants per module, killed and survived, and every survivor with its one-line reason, read from
+``tests/mutation_survivors.yaml`` (a survivor without a reason is listed as not yet reviewed).
+
+Not part of CI: the whole core takes about an hour on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+MUTANTS = ROOT / "mutants"
+REASONS = ROOT / "tests" / "mutation_survivors.yaml"
+
+#: the core modules mutmut mutates (the same list as [tool.mutmut] only_mutate), by short name; the systems'
+#: plugin loader is not numerics (it imports the user's module and checks it, tested through the CLI)
+CORE_MODULES = {
+    "lq": "spc_cli/lq.py",
+    "kernels": "spc_cli/kernels.py",
+    "surrogates": "spc_cli/surrogates.py",
+    "sysid": "spc_cli/sysid.py",
+    "mpc": "spc_cli/mpc.py",
+    "refine": "spc_cli/refine.py",
+    "theory": "spc_cli/theory.py",
+    "metrics": "spc_cli/metrics.py",
+    "diffctrl": "spc_cli/diffctrl.py",
+    "systems": (
+        "spc_cli/systems/base.py",
+        "spc_cli/systems/linear.py",
+        "spc_cli/systems/quadrotor.py",
+        "spc_cli/systems/references.py",
+    ),
+    "aggregation": "spc_cli/report/aggregation.py",
+}
+
+#: mutmut's exit codes, read as verdicts: a timeout, a crash or a type-check failure detects the mutant too
+KILLED = {1, 3, 36, 24, -24, 152, 255, -11, -9, 37}
+SURVIVED = {0}
+NO_TESTS = {5, 33}
+
+
+class MutateError(Exception):
+    """Bad input to make mutate: one line, exit 2."""
+
+
+def _paths(name: str) -> tuple[str, ...]:
+    path = CORE_MODULES[name]
+    return path if isinstance(path, tuple) else (path,)
+
+
+def _module_prefix(path: str) -> str:
+    """``spc_cli/lq.py`` -> ``spc_cli.lq.`` (the prefix of its mutants' names)."""
+    return path.removesuffix(".py").replace("/", ".") + "."
+
+
+def parse_modules(text: str) -> list[str]:
+    """The short names of ``--modules`` ("all" or a comma list), each one a core module, in the core's order."""
+    if text.strip() == "all":
+        return list(CORE_MODULES)
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in CORE_MODULES]
+    if unknown or not names:
+        raise MutateError(
+            f"make mutate: no core module {', '.join(map(repr, unknown)) or repr(text)}; "
+            f"MODULES is 'all' or a comma list of {', '.join(CORE_MODULES)}"
+        )
+    return [name for name in CORE_MODULES if name in names]
+
+
+def require_clean_tree(root: Path = ROOT) -> str:
+    """The commit the summary describes; a tree with uncommitted changes to tracked files is refused."""
+    status = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
+    )
+    if status.returncode != 0:
+        raise MutateError(f"make mutate: not a git work tree ({status.stderr.strip()})")
+    changed = [line[3:] for line in status.stdout.splitlines()]
+    if changed:
+        raise MutateError(
+            f"make mutate: the tree has uncommitted changes ({', '.join(changed[:3])}"
+            f"{', …' if len(changed) > 3 else ''}); commit or stash them, so the summary names one commit"
+        )
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True)
+    return head.stdout.strip()
+
+
+def run_mutmut(modules: list[str], budget_s: float, children: int) -> tuple[float, bool]:
+    """``mutmut run`` on the modules' mutants until done or the budget; (seconds, whether the budget stopped it)."""
+    patterns = [_module_prefix(path) + "*" for name in modules for path in _paths(name)]
+    command = [str(Path(sys.executable).parent / "mutmut"), "run", "--max-children", str(children), *patterns]
+    started = time.monotonic()
+    with subprocess.Popen(command, cwd=ROOT, start_new_session=True) as proc:
+        try:
+            proc.wait(timeout=budget_s)
+            stopped = False
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait()
+            stopped = True
+    return time.monotonic() - started, stopped
+
+
+def read_verdicts() -> dict[str, tuple[str, int | None]]:
+    """Every mutant mutmut knows: name -> (its module's source path, exit code or None if not yet run)."""
+    verdicts = {}
+    for meta in sorted(MUTANTS.glob("spc_cli/**/*.py.meta")):
+        source = str(meta.relative_to(MUTANTS)).removesuffix(".meta")
+        for name, code in json.loads(meta.read_text())["exit_code_by_key"].items():
+            verdicts[name] = (source, code)
+    return verdicts
+
+
+def module_of(source: str) -> str | None:
+    """The short core name of a source path (systems/* is one module), or None outside the selection."""
+    for name in CORE_MODULES:
+        if source in _paths(name):
+            return name
+    return None
+
+
+def mutant_diff(name: str) -> str:
+    """The changed line of a mutant, ``- old`` / ``+ new``, from ``mutmut show``."""
+    shown = subprocess.run(
+        [str(Path(sys.executable).parent / "mutmut"), "show", name], cwd=ROOT, capture_output=True, text=True
+    ).stdout
+    lines = [line for line in shown.splitlines() if line[:1] in "+-" and not line.startswith(("+++", "---"))]
+    return " / ".join(line[0] + " " + line[1:].strip() for line in lines[:4])
+
+
+def summary(verdicts, modules: list[str], commit: str, seconds: float, stopped: bool, reasons: dict) -> str:
+    """reports/mutation/summary.md: counts per module, the kill rate, and each survivor with its reason."""
+    counts: dict[str, Counter] = {name: Counter() for name in modules}
+    survivors = []
+    for mutant, (source, code) in verdicts.items():
+        module = module_of(source)
+        if module not in counts:
+            continue
+        verdict = (
+            "killed"
+            if code in KILLED
+            else "survived"
+            if code in SURVIVED
+            else "no tests"
+            if code in NO_TESTS
+            else "not run"
+            if code is None
+            else "other"
+        )
+        counts[module][verdict] += 1
+        if verdict in ("survived", "no tests"):
+            survivors.append((module, mutant, verdict))
+    total = sum(counts.values(), Counter())
+    judged = total["killed"] + total["survived"] + total["no tests"]
+    rate = total["killed"] / judged if judged else float("nan")
+    lines = [
+        "# Mutation testing of the numerical core",
+        "",
+        f"mutmut 3 at commit `{commit}`, `make mutate` (`python -m tests.mutation`): {judged} mutants judged in "
+        f"{seconds / 60:.0f} min on 2 cores{' (stopped by the time budget: rerun to resume)' if stopped else ''}. "
+        "A mutant is one small change to the code (a number, an operator, a name, a dropped argument, an assignment "
+        "to None); it is killed when a test that calls the changed function fails. String mutations are off (in "
+        "the core they are error messages and labels). Functions compiled by numba (`@njit`) are not mutated: mutmut "
+        "does not mutate decorated functions; the compiled kernels are held to NumPy references instead "
+        "(`tests/reference_implementations.py`).",
+        "",
+        f"**Kill rate: {rate:.1%}** ({total['killed']} killed of {judged}; a mutant no selected test reaches counts "
+        "as survived).",
+        "",
+        "| module | mutants | killed | survived | no test reaches it | not run yet | kill rate |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name in modules:
+        c = counts[name]
+        n = c["killed"] + c["survived"] + c["no tests"]
+        lines.append(
+            f"| `{name}` | {sum(c.values())} | {c['killed']} | {c['survived']} | {c['no tests']} | {c['not run']} | "
+            f"{c['killed'] / n:.1%} |"
+            if n
+            else f"| `{name}` | {sum(c.values())} | 0 | 0 | 0 | {c['not run']} | n/a |"
+        )
+    lines += ["", "## Survivors", ""]
+    if not survivors:
+        lines.append("None.")
+    heading = None
+    for module, mutant, verdict in sorted(survivors):
+        if module != heading:
+            heading = module
+            lines += ["", f"### `{module}`", ""]
+        reason = reasons.get(mutant, "not yet reviewed")
+        lines.append(f"- `{mutant}` ({verdict}): `{mutant_diff(mutant)}`. {reason}")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="make mutate", description=__doc__.splitlines()[0])
+    parser.add_argument("--modules", default="all", help="'all' or a comma list of: " + ", ".join(CORE_MODULES))
+    parser.add_argument("--budget-s", type=float, default=3600.0, help="stop mutmut after this many seconds")
+    parser.add_argument("--children", type=int, default=2, help="mutants tested at once")
+    parser.add_argument("--out", type=Path, default=ROOT / "reports" / "mutation")
+    parser.add_argument("--summary-only", action="store_true", help="write the summary from mutmut's last verdicts")
+    args = parser.parse_args(argv)
+    try:
+        modules = parse_modules(args.modules)
+        if args.budget_s <= 0:
+            raise MutateError(f"make mutate: BUDGET_S must be positive, not {args.budget_s:g}")
+        commit = require_clean_tree()
+    except MutateError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    log = MUTANTS / "make-mutate.json"  # the run time over resumed runs, kept beside mutmut's verdicts
+    spent = json.loads(log.read_text()) if log.exists() else {"seconds": 0.0, "stopped": False}
+    if not args.summary_only:
+        seconds, stopped = run_mutmut(modules, args.budget_s, args.children)
+        spent = {"seconds": spent["seconds"] + seconds, "stopped": stopped}
+        log.write_text(json.dumps(spent))
+    seconds, stopped = spent["seconds"], spent["stopped"]
+    reasons = (yaml.safe_load(REASONS.read_text()) or {}) if REASONS.exists() else {}
+    text = summary(read_verdicts(), modules, commit, seconds, stopped, reasons)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "summary.md").write_text(text)
+    print(text.split("\n\n")[2])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
