@@ -187,8 +187,8 @@ def _method_help() -> tuple[str, str]:
     methods = ", ".join(REFINE_METHODS)
     treatments = ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS)
     refine_text = (
-        f"Methods: {methods}; cw-reg@<λ> is CW-Reg at weight λ; <method>{LIPSCHITZ_SUFFIX} is the method under "
-        "the paper's step rule η = 1/L̃."
+        f"Methods: {methods}; cw-reg@<λ> is CW-Reg at weight λ, pc-diffctrl@<ε> PC-DiffCtrl at tolerance ε; "
+        f"<method>{LIPSCHITZ_SUFFIX} is the method under the paper's step rule η = 1/L̃."
     )
     evaluate_text = (
         f"Controllers: <model>[{LIPSCHITZ_SUFFIX}][+treatment], the model one of tpc, nominal, oracle, {methods}; "
