@@ -12,9 +12,11 @@ from typer.testing import CliRunner
 
 from spc_cli.artifacts import sha256_file
 from spc_cli.cli import app
-from spc_cli.diffctrl import diffctrl_loss
+from spc_cli.config import load_config
+from spc_cli.diffctrl import DiffCtrlWindows, concatenate_windows, diffctrl_loss
+from spc_cli.errors import ShapeError
 from spc_cli.model import AffineParametricModel
-from spc_cli.refine import Box, OptimizerSettings, minimize_with_constraint, select_by_held_out
+from spc_cli.refine import Box, OptimizerSettings, minimize_with_constraint, select_by_held_out, trust_region
 from spc_cli.surrogates import SurrogateEvaluation, augmented_lagrangian
 from spc_cli.sysid import (
     PredictionLoss,
@@ -26,7 +28,7 @@ from spc_cli.sysid import (
 )
 from spc_cli.systems import full_linear_model
 
-from .conftest import SMOKE, central_difference
+from .conftest import ROOT, SMOKE, central_difference
 from .test_baselines import diffctrl_problem as _diffctrl_problem
 
 runner = CliRunner()
@@ -239,3 +241,132 @@ def test_every_refine_method_without_a_step_rule_has_its_closed_form():
     from spc_cli.stages.refine import CLOSED_FORM_METHODS
 
     assert set(CLOSED_FORM_METHODS) == {m for m, info in METHODS.items() if info.refined and not info.step_rule}
+
+
+# ---- the candidates' building blocks at known values (make mutate's survivors) -----------------------------------
+
+
+def test_the_augmented_lagrangian_has_its_known_value_on_both_sides_of_the_kink():
+    f = SurrogateEvaluation(value=1.0, gradient=np.array([1.0, 0.0]), self_cost=3.0, emp_cost=4.0)
+    dg = np.array([0.0, 2.0])
+    active = augmented_lagrangian(f, 0.2, dg, 0.5, 10.0)  # λ + μg = 2.5 > 0
+    assert active.value == pytest.approx(1.0 + (2.5**2 - 0.5**2) / 20.0)
+    np.testing.assert_allclose(active.gradient, [1.0, 5.0])
+    inactive = augmented_lagrangian(f, -1.0, dg, 0.5, 10.0)  # λ + μg < 0: the constraint term is −λ²/(2μ)
+    assert inactive.value == pytest.approx(1.0 - 0.25 / 20.0)
+    np.testing.assert_allclose(inactive.gradient, [1.0, 0.0])
+    assert (active.self_cost, active.emp_cost) == (3.0, 4.0)  # what the trace records passes through
+
+
+def test_the_trust_region_is_the_box_scaled_neighbourhood_clipped_to_theta():
+    box = Box(np.array([0.0, 0.0]), np.array([4.0, 1.0]))  # half-widths (2, 0.5)
+    region = trust_region(box, np.array([2.0, 0.5]), 0.5)
+    np.testing.assert_allclose(region.lower, [1.0, 0.25])
+    np.testing.assert_allclose(region.upper, [3.0, 0.75])
+    edge = trust_region(box, np.array([3.8, 0.1]), 0.5)
+    np.testing.assert_allclose(edge.lower, [2.8, 0.0])
+    np.testing.assert_allclose(edge.upper, [4.0, 0.35])
+
+
+def test_pooled_windows_keep_every_field_in_order_and_refuse_a_mismatch():
+    rng = np.random.default_rng(0)
+
+    def windows(S, N=4, bounded=True):
+        return DiffCtrlWindows(
+            x0=rng.normal(size=(S, 2)),
+            W=rng.normal(size=(S, N, 2)),
+            preview=rng.normal(size=(S, N, 2)),
+            lower=-np.ones((S, N, 1)) if bounded else None,
+            upper=np.ones((S, N, 1)) if bounded else None,
+            start=np.arange(S),
+        )
+
+    a, b = windows(2), windows(3)
+    both = concatenate_windows(a, b)
+    for name in ("x0", "W", "preview", "lower", "upper", "start"):
+        np.testing.assert_array_equal(getattr(both, name), np.concatenate([getattr(a, name), getattr(b, name)]))
+    with pytest.raises(ShapeError, match="horizons 4 and 5"):
+        concatenate_windows(a, windows(1, N=5))
+    with pytest.raises(ShapeError, match="with and without"):
+        concatenate_windows(a, windows(1, bounded=False))
+
+
+def test_the_constrained_solve_reports_its_rounds_its_penalty_and_when_it_gave_up():
+    target = np.array([3.0, 0.0])
+
+    def objective(theta):
+        d = theta - target
+        return SurrogateEvaluation(value=float(d @ d), gradient=2 * d, self_cost=0.0)
+
+    def constraint(theta):
+        return float(theta @ theta) - 1.0, 2 * theta
+
+    settings = OptimizerSettings(rule="armijo", scaling="box", max_iterations=500, tol=1e-10)
+    seen = []
+    run = minimize_with_constraint(
+        objective,
+        constraint,
+        np.zeros(2),
+        Box.around(np.zeros(2), 5.0),
+        settings,
+        np.random.default_rng(0),
+        progress=lambda k, total: seen.append((k, total)),
+    )
+    assert run.kkt and run.met and seen == [(k, 6) for k in range(1, len(run.rounds) + 1)]
+    assert run.penalty >= 10.0 and run.multiplier == pytest.approx(2.0, abs=1e-3)  # λ* = ‖a‖ − 1
+    cut = minimize_with_constraint(
+        objective,
+        constraint,
+        np.zeros(2),
+        Box.around(np.zeros(2), 5.0),
+        settings,
+        np.random.default_rng(0),
+        penalty=0.01,
+        max_rounds=2,
+    )
+    # two rounds at a tiny penalty stay far outside the constraint: not met, not stopped by the KKT test, and
+    # the second round, which did not cut the first one's violation by 4, grew μ tenfold
+    assert not cut.met and not cut.kkt and cut.constraint_value > 0.5 and len(cut.rounds) == 2
+    assert cut.penalty == pytest.approx(0.1)
+    assert select_by_held_out([3.0, 4.0, 5.0]) == (0, True)  # the default patience is 2
+
+
+def test_the_scenario_objective_decomposition_holds_with_the_reference_term():
+    """eq. (8) by W̄ plus the spread term equals the mean over scenarios, for a tracking model with d_t(θ)."""
+    from spc_cli.surrogates import ScenarioSet, scenario_objective, scenario_objective_bruteforce
+    from spc_cli.systems import build_task
+
+    task = build_task(load_config(ROOT / "configs" / "smoke-quadrotor.yaml"))
+    model, theta = task.model, task.theta_nominal
+    A, B = model.matrices(theta)
+    rng = np.random.default_rng(5)
+    T = 12
+    scenarios = ScenarioSet(x0=0.1 * rng.normal(size=(3, 8)), W=0.01 * rng.normal(size=(3, T, 8)))
+    drift = model.drift(A, B, T)
+    assert drift is not None and np.abs(drift).max() > 0
+    U = 0.1 * rng.normal(size=(3, T, 3))
+    cost = task.cost
+    value = scenario_objective(A, B, U, scenarios, cost, drift=drift)
+    assert value == pytest.approx(scenario_objective_bruteforce(A, B, U, scenarios, cost, drift=drift), rel=1e-12)
+    assert value != pytest.approx(scenario_objective(A, B, U, scenarios, cost), rel=1e-6)  # the term matters
+
+
+def test_a_diverging_objective_stops_with_the_path_up_to_the_failure():
+    """The refine stage keeps trace.failed.parquet for diagnosis: the error carries the iteration and every θ."""
+    from spc_cli.refine import RefineDiverged, optimize
+
+    calls = {"n": 0}
+
+    def objective(theta, _emp):
+        calls["n"] += 1
+        value = float(theta @ theta) if calls["n"] < 4 else float("nan")
+        return SurrogateEvaluation(value=value, gradient=2 * theta, self_cost=value)
+
+    settings = OptimizerSettings(rule="fixed", scaling="none", step_size=0.1, max_iterations=20)
+    start = np.array([1.0, -2.0])
+    with pytest.raises(RefineDiverged, match="non-finite|NaN") as info:
+        optimize(objective, start, start, Box.around(np.zeros(2), 5.0), settings, np.random.default_rng(0))
+    error = info.value
+    assert error.iteration >= 1 and len(error.trace["loss"]) == error.iteration
+    np.testing.assert_allclose(error.trace["theta0"][0], 1.0)
+    np.testing.assert_allclose(error.trace["theta1"][:2], [-2.0, -2.0 * 0.8])  # θ ← θ − 0.1·2θ
