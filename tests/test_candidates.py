@@ -303,27 +303,17 @@ def test_the_constrained_solve_reports_its_rounds_its_penalty_and_when_it_gave_u
 
     settings = OptimizerSettings(rule="armijo", scaling="box", max_iterations=500, tol=1e-10)
     seen = []
-    run = minimize_with_constraint(
-        objective,
-        constraint,
-        np.zeros(2),
-        Box.around(np.zeros(2), 5.0),
-        settings,
-        np.random.default_rng(0),
-        progress=lambda k, total: seen.append((k, total)),
-    )
+
+    def solve(**options):
+        box = Box.around(np.zeros(2), 5.0)
+        return minimize_with_constraint(
+            objective, constraint, np.zeros(2), box, settings, np.random.default_rng(0), **options
+        )
+
+    run = solve(progress=lambda k, total: seen.append((k, total)))
     assert run.kkt and run.met and seen == [(k, 6) for k in range(1, len(run.rounds) + 1)]
     assert run.penalty >= 10.0 and run.multiplier == pytest.approx(2.0, abs=1e-3)  # λ* = ‖a‖ − 1
-    cut = minimize_with_constraint(
-        objective,
-        constraint,
-        np.zeros(2),
-        Box.around(np.zeros(2), 5.0),
-        settings,
-        np.random.default_rng(0),
-        penalty=0.01,
-        max_rounds=2,
-    )
+    cut = solve(penalty=0.01, max_rounds=2)
     # two rounds at a tiny penalty stay far outside the constraint: not met, not stopped by the KKT test, and
     # the second round, which did not cut the first one's violation by 4, grew μ tenfold
     assert not cut.met and not cut.kkt and cut.constraint_value > 0.5 and len(cut.rounds) == 2

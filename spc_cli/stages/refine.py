@@ -477,24 +477,7 @@ def _ar_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataF
     """
     model = ctx.task.model
     fit = noise_model_least_squares(model, E_tr, U_tr)
-    thetas = [theta0, fit.theta]
-    frame = pd.DataFrame(
-        {
-            "iter": [0, len(fit.losses)],
-            "loss": [np.nan, fit.losses[-1]],
-            "deployment_cost": [V(th) if V is not None else np.nan for th in thetas],
-            "flights": [E_tr.shape[0]] * 2,
-            "theta_emp_updated": [False, False],
-            "theta_emp_distance": [np.nan] * 2,
-            "step": [np.nan, float(np.linalg.norm(fit.theta - theta0))],
-            "grad_norm": [np.nan] * 2,
-            "gradient_mapping_norm": [np.nan] * 2,
-            "on_boundary_fraction": [0.0] * 2,
-            "bias": [np.nan] * 2,
-        }
-    )
-    for k in range(theta0.size):
-        frame[f"theta{k}"] = np.array(thetas)[:, k]
+    frame = _closed_form_trace(theta0, fit.theta, len(fit.losses), [np.nan, fit.losses[-1]], V, E_tr.shape[0])
     stop = "converged" if fit.converged else "alternation-limit"
     diag = _closed_form_diagnostics(
         "noise-model least squares",
@@ -517,24 +500,8 @@ def _pw_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataF
     """The `pw-ls` candidate: eq. (4) with each one-step error weighted by the task's terminal weight P."""
     model, P = ctx.task.model, ctx.task.cost.P
     theta = weighted_least_squares(model, E_tr, U_tr, P).theta
-    thetas = [theta0, theta]
-    frame = pd.DataFrame(
-        {
-            "iter": [0, 1],
-            "loss": [prediction_mse(model, th, E_tr, U_tr) for th in thetas],
-            "deployment_cost": [V(th) if V is not None else np.nan for th in thetas],
-            "flights": [E_tr.shape[0]] * 2,
-            "theta_emp_updated": [False, False],
-            "theta_emp_distance": [np.nan] * 2,
-            "step": [np.nan, float(np.linalg.norm(theta - theta0))],
-            "grad_norm": [np.nan] * 2,
-            "gradient_mapping_norm": [np.nan] * 2,
-            "on_boundary_fraction": [0.0] * 2,
-            "bias": [np.nan] * 2,
-        }
-    )
-    for k in range(theta0.size):
-        frame[f"theta{k}"] = np.array(thetas)[:, k]
+    losses = [prediction_mse(model, th, E_tr, U_tr) for th in (theta0, theta)]
+    frame = _closed_form_trace(theta0, theta, 1, losses, V, E_tr.shape[0])
     diag = _closed_form_diagnostics(
         "weighted least squares",
         "closed form",
@@ -549,6 +516,29 @@ def _pw_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataF
     diag["n_plant_flights"] = E_tr.shape[0]
     diag["result_counts"] = True  # a closed form: its own minimizer, exactly
     return theta, frame, diag, None
+
+
+def _closed_form_trace(theta0, theta, iterations: int, losses: list, V, flights: int) -> pd.DataFrame:
+    """The two-row trace of a closed-form method (θ_TPC, then its θ), in the columns of the step-rule traces."""
+    thetas = [theta0, theta]
+    frame = pd.DataFrame(
+        {
+            "iter": [0, iterations],
+            "loss": losses,
+            "deployment_cost": [V(th) if V is not None else np.nan for th in thetas],
+            "flights": [flights] * 2,
+            "theta_emp_updated": [False, False],
+            "theta_emp_distance": [np.nan] * 2,
+            "step": [np.nan, float(np.linalg.norm(theta - theta0))],
+            "grad_norm": [np.nan] * 2,
+            "gradient_mapping_norm": [np.nan] * 2,
+            "on_boundary_fraction": [0.0] * 2,
+            "bias": [np.nan] * 2,
+        }
+    )
+    for k in range(theta0.size):
+        frame[f"theta{k}"] = np.array(thetas)[:, k]
+    return frame
 
 
 def _closed_form_diagnostics(rule, stop, iterations, diagnosis, initial, final, displacement) -> dict:
