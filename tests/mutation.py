@@ -106,7 +106,10 @@ def require_clean_tree(root: Path = ROOT) -> str:
 
 def run_mutmut(modules: list[str], budget_s: float, children: int) -> tuple[float, bool]:
     """``mutmut run`` on the modules' mutants until done or the budget; (seconds, whether the budget stopped it)."""
-    patterns = [_module_prefix(path) + "*" for name in modules for path in _paths(name)]
+    # the whole core: no names, so mutmut keeps the verdicts of functions unchanged since its last run (given
+    # names it reruns every mutant they match); a subset: the subset's names
+    everything = modules == list(CORE_MODULES)
+    patterns = [] if everything else [_module_prefix(path) + "*" for name in modules for path in _paths(name)]
     command = [str(Path(sys.executable).parent / "mutmut"), "run", "--max-children", str(children), *patterns]
     started = time.monotonic()
     with subprocess.Popen(command, cwd=ROOT, start_new_session=True) as proc:
