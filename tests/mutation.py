@@ -17,6 +17,8 @@ Not part of CI: the whole core takes about an hour on 2 cores.
 from __future__ import annotations
 
 import argparse
+import ast
+import difflib
 import json
 import os
 import signal
@@ -141,13 +143,34 @@ def module_of(source: str) -> str | None:
     return None
 
 
-def mutant_diff(name: str) -> str:
-    """The changed line of a mutant, ``- old`` / ``+ new``, from ``mutmut show``."""
-    shown = subprocess.run(
-        [str(Path(sys.executable).parent / "mutmut"), "show", name], cwd=ROOT, capture_output=True, text=True
-    ).stdout
-    lines = [line for line in shown.splitlines() if line[:1] in "+-" and not line.startswith(("+++", "---"))]
-    return " / ".join(line[0] + " " + line[1:].strip() for line in lines[:4])
+class MutantSources:
+    """The changed lines of each mutant, read from mutmut's generated files (every mutant is a function there)."""
+
+    def __init__(self, root: Path = MUTANTS) -> None:
+        self.root = root
+        self._functions: dict[str, dict[str, str]] = {}
+
+    def _of(self, source: str) -> dict[str, str]:
+        if source not in self._functions:
+            path = self.root / source
+            text = path.read_text() if path.exists() else ""
+            tree = ast.parse(text) if text else ast.Module(body=[], type_ignores=[])
+            self._functions[source] = {
+                node.name: ast.get_source_segment(text, node) or ""
+                for node in ast.walk(tree)
+                if isinstance(node, ast.FunctionDef) and "__mutmut_" in node.name
+            }
+        return self._functions[source]
+
+    def diff(self, name: str, source: str) -> str:
+        """``- old / + new`` of the mutant against its original (the first differing lines)."""
+        local = name.rsplit(".", 1)[-1]
+        functions = self._of(source)
+        original = functions.get(local.rsplit("__mutmut_", 1)[0] + "__mutmut_orig", "")
+        mutant = functions.get(local, "")
+        body = difflib.ndiff(original.splitlines()[1:], mutant.splitlines()[1:])
+        changed = [f"{line[0]} {line[2:].strip()}" for line in body if line[:1] in "+-"]
+        return " / ".join(changed[:4]) or "(no textual change found)"
 
 
 def summary(verdicts, modules: list[str], commit: str, seconds: float, stopped: bool, reasons: dict) -> str:
@@ -204,13 +227,15 @@ def summary(verdicts, modules: list[str], commit: str, seconds: float, stopped: 
     lines += ["", "## Survivors", ""]
     if not survivors:
         lines.append("None.")
+    sources = MutantSources()
     heading = None
     for module, mutant, verdict in sorted(survivors):
         if module != heading:
             heading = module
             lines += ["", f"### `{module}`", ""]
         reason = reasons.get(mutant, "not yet reviewed")
-        lines.append(f"- `{mutant}` ({verdict}): `{mutant_diff(mutant)}`. {reason}")
+        diff = sources.diff(mutant, verdicts[mutant][0]).replace("`", "'")
+        lines.append(f"- `{mutant}` ({verdict}): `{diff}`. {reason}")
     return "\n".join(lines) + "\n"
 
 

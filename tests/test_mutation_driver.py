@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from tests.mutation import CORE_MODULES, MutateError, module_of, parse_modules, require_clean_tree
+from tests.mutation import CORE_MODULES, MutantSources, MutateError, module_of, parse_modules, require_clean_tree
 
 
 def test_an_unknown_module_is_refused_naming_it_and_the_known_ones():
@@ -45,3 +45,13 @@ def test_each_source_path_belongs_to_one_core_module():
     assert module_of("spc_cli/report/aggregation.py") == "aggregation"
     assert module_of("spc_cli/report/sections.py") is None
     assert module_of("spc_cli/lq.py") == "lq"
+
+
+def test_a_survivors_line_shows_the_changed_code_against_the_original(tmp_path):
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "core.py").write_text(
+        "def x_gain__mutmut_orig(a):\n    b = 2 * a\n    return b + 1\n\n"
+        "def x_gain__mutmut_3(a):\n    b = 2 / a\n    return b + 1\n"
+    )
+    diff = MutantSources(tmp_path).diff("pkg.core.x_gain__mutmut_3", "pkg/core.py")
+    assert diff == "- b = 2 * a / + b = 2 / a"
