@@ -202,8 +202,13 @@ def summary(verdicts, modules: list[str], commit: str, seconds: float, stopped: 
         "# Mutation testing of the numerical core",
         "",
         f"mutmut 3 at commit `{commit}`, `make mutate` (`python -m tests.mutation`): {judged} mutants judged in "
-        f"{seconds / 60:.0f} min on 2 cores{' (stopped by the time budget: rerun to resume)' if stopped else ''}. "
-        "A mutant is one small change to the code (a number, an operator, a name, a dropped argument, an assignment "
+        f"{seconds / 60:.0f} min on 2 cores"
+        + (
+            f"; **{total['not run']} not run yet** (the run was stopped before the end: `make mutate` resumes it). "
+            if total["not run"] or stopped
+            else ". "
+        )
+        + "A mutant is one small change to the code (a number, an operator, a name, a dropped argument, an assignment "
         "to None); it is killed when a test that calls the changed function fails. String mutations are off (in "
         "the core they are error messages and labels). Functions compiled by numba (`@njit`) are not mutated: mutmut "
         "does not mutate decorated functions; the compiled kernels are held to NumPy references instead "
