@@ -155,8 +155,9 @@ class MutantSources:
             path = self.root / source
             text = path.read_text() if path.exists() else ""
             tree = ast.parse(text) if text else ast.Module(body=[], type_ignores=[])
+            lines = text.splitlines()  # one split: get_source_segment would split the (large) file per function
             self._functions[source] = {
-                node.name: ast.get_source_segment(text, node) or ""
+                node.name: "\n".join(lines[node.lineno - 1 : node.end_lineno])
                 for node in ast.walk(tree)
                 if isinstance(node, ast.FunctionDef) and "__mutmut_" in node.name
             }
