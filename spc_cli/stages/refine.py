@@ -753,7 +753,7 @@ def _run_rollout(ctx: RunContext, setup: MethodSetup, settings, V, rng, progress
         try:
             held_out.append(flights.fly(theta, p))
         except (DataError, NumericalError) as exc:
-            ctx.detail(f"refine {ctx.config.experiment}: rollout flights failed: {exc}")
+            ctx.detail(f"refine rollout-diffctrl, seed {ctx.seed}: its flights after round {r + 1} failed: {exc}")
             break
         flights.chosen, flights.stopped = select_by_held_out(flights.costs, spec.patience)
         if flights.stopped:
