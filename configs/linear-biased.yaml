@@ -78,3 +78,4 @@ evaluate:
     exact_active_set: true   # a step where a bound binds: the exact QP optimum (Clarabel the fallback)
 report:
   seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
+  candidate_goal: {seeds_share: 0.8}   # beyond the paper: lower V than TPC and iter-LS on 8 of 10 seeds

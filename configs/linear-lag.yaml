@@ -78,3 +78,4 @@ evaluate:
     exact_active_set: true   # a step where a bound binds: the exact QP optimum (Clarabel the fallback)
 report:
   seeds: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
+  candidate_goal: {seeds_share: 0.8, gap_closed: 0.5}   # and half the gap to the ceiling closed (median)

@@ -104,3 +104,4 @@ evaluate:
     - {name: wind-1.5, wind_scale: 1.5}
 report:
   seeds: [0, 1, 2]
+  candidate_goal: {seeds_share: 1.0}   # beyond the paper: lower RMSE than TPC, iter-LS and the prior on every seed

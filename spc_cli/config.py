@@ -47,6 +47,7 @@ __all__ = [
     "CWRegConfig",
     "DiffCtrlConfig",
     "PCDiffCtrlConfig",
+    "CandidateGoalConfig",
     "RolloutDiffCtrlConfig",
     "OnPolicyConfig",
     "OptimizerConfig",
@@ -220,14 +221,14 @@ class RefineConfig(Strict):
     def all_methods(self) -> list[str]:
         """refine.methods, their @lipschitz ablations, and the CW-Reg sweep points (cw-reg@<λ>)."""
         lipschitz = [f"{m}{LIPSCHITZ_SUFFIX}" for m in self.methods if self.reads_lipschitz(m)]
-        sweep = [f"{m}@{value:g}" for m in self.methods for value in self.sweep_of(m)]
+        sweep = [f"{m}@{value:g}" for m in self.methods if METHODS[m].has_sweep for value in self.sweep_of(m)[2]]
         return [*self.methods, *lipschitz, *sweep]
 
-    def sweep_of(self, method: str) -> list[float]:
-        """The sweep points of a method with one (CW-Reg's λ, PC-DiffCtrl's ε); [] for the others."""
-        if not METHODS[method].has_sweep:
-            return []
-        return list(self.pc_diffctrl.sweep if method == "pc-diffctrl" else self.cw_reg.sweep)
+    def sweep_of(self, method: str) -> tuple[str, float, list[float]]:
+        """A method with a sweep (the registry's ``has_sweep``): (its symbol, its configured value, the points)."""
+        if method == "pc-diffctrl":
+            return "ε", self.pc_diffctrl.epsilon, list(self.pc_diffctrl.sweep)
+        return "λ", self.cw_reg.lam, list(self.cw_reg.sweep)
 
     def optimizer_for(self, method: str) -> OptimizerConfig:
         """The optimizer of a refine method: the block with the method's overrides; @lipschitz: the paper's rule.
@@ -284,8 +285,18 @@ class EvaluateConfig(Strict):
     conditions: list[ConditionConfig] = [ConditionConfig(name="nominal")]
 
 
+class CandidateGoalConfig(Strict):
+    """The goal the report's section *Beyond the paper* checks each candidate against (docs/design.md §6)."""
+
+    #: lower than TPC, iter-LS and (where there is one) the prior on at least this share of the seeds
+    seeds_share: Annotated[float, Field(gt=0, le=1)] = 1.0
+    #: and, where given, at least this median share of the gap to the reference closed
+    gap_closed: Annotated[float, Field(le=1)] | None = None
+
+
 class ReportConfig(Strict):
     seeds: list[Annotated[int, Field(ge=0)]] = [0, 1, 2]
+    candidate_goal: CandidateGoalConfig = CandidateGoalConfig()
 
 
 class ExperimentConfig(Strict):

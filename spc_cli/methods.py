@@ -76,7 +76,7 @@ class MethodInfo:
     #: a control-aware identification beyond the paper (the report's candidates section)
     candidate: bool = False
     #: also read under the paper's step rule (false where a reading would not be the same method)
-    lipschitz_reading: bool = True  # (the candidates beyond the paper: no; the question is the paper's)
+    lipschitz_reading: bool = True
 
     @property
     def has_lipschitz_reading(self) -> bool:
@@ -104,7 +104,7 @@ METHODS: dict[str, MethodInfo] = {
         MethodInfo(
             "iter-ls", "iter-LS", step_rule=False, needs_plant_data=True, onpolicy=True, covered_by_theory=False
         ),
-        # beyond the paper (docs/design.md §6): three control-aware identifications measured as the others are
+        # beyond the paper (docs/design.md §6): four control-aware identifications measured as the others are
         MethodInfo(
             "pc-diffctrl",
             "PC-DiffCtrl",
@@ -221,5 +221,6 @@ def parse_method(name: str) -> Method:
             except ValueError:
                 raise ValueError(f"{base}@{variant}: a sweep point is {base}@<λ> with λ a number") from None
         else:
-            raise ValueError(f"unknown variant @{variant} of {base!r} (expected @lipschitz, or @<λ> on cw-reg)")
+            sweeps = ", ".join(m for m, i in METHODS.items() if i.has_sweep)
+            raise ValueError(f"unknown variant @{variant} of {base!r} (expected @lipschitz, or @<value> on {sweeps})")
     return Method(base=base, lam=lam, lipschitz=lipschitz, disturbance=treatment, model=model)

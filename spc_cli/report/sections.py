@@ -278,6 +278,7 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
     flights = per_seed[per_seed.metric == "n_plant_flights"].pivot(index="seed", columns="method", values="value")
     cl = per_seed[per_seed.metric == "cl_cost"].pivot(index="seed", columns="method", values="value")
     comparisons = ["tpc", "iter-ls"] + ([] if linear else ["nominal"])
+    goal = cfg.report.candidate_goal  # (the config's report.candidate_goal; docs/design.md §6)
     head = (
         f"| controller | {name} / {name}(TPC) (median) | closed-loop cost (median) | plant flights | gap closed "
         "(median) | " + " | ".join(f"lower than {rp.method_label(c)}" for c in comparisons) + " | stopped | "
@@ -310,13 +311,12 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
             both = piv[[m, other]].dropna()
             wins = int((both[m] < both[other] * (1 - 1e-9)).sum())  # lower beyond rounding (P-weighted LS = LS)
             counts.append(f"{wins}/{len(both)}")
-            needed = len(both) if not linear else int(np.ceil(0.8 * len(both)))
-            meets = meets and wins >= needed
+            meets = meets and wins >= int(np.ceil(goal.seeds_share * len(both) - 1e-9))
         tpc = others["tpc"]
         ratio = float((piv[m] / piv[tpc]).median()) if tpc in piv and m in piv else np.nan
         gap = float(gaps[m].median()) if m in gaps else np.nan
-        if linear and "lag" in cfg.experiment:
-            meets = meets and np.isfinite(gap) and gap >= 0.5
+        if goal.gap_closed is not None:
+            meets = meets and np.isfinite(gap) and gap >= goal.gap_closed
         dm = diag[diag.method == base_method(m)]
         counts_flags = dm.result_counts if "result_counts" in dm else pd.Series(dtype=object)
         valid = bool(len(counts_flags)) and bool(counts_flags.fillna(False).astype(bool).all())
@@ -337,11 +337,13 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
             if "constraint_met" in dm and dm.constraint_met.notna().any():
                 text += f"; constraint met on {_count(dm.constraint_met)} seeds"
             lines.append(f"- {text}.")
-    part = (
-        "lower V than TPC and iter-LS on at least 8 of 10 seeds"
-        + (", and at least 50% of the gap to the ceiling closed (median)" if "lag" in cfg.experiment else "")
-        if linear
-        else "lower RMSE than TPC, iter-LS and the physics prior, at the same treatment, on every seed"
+    seeds = "every seed" if goal.seeds_share == 1 else f"at least {goal.seeds_share:.0%} of the seeds"
+    labels = [rp.method_label(c) for c in comparisons]
+    against = ", ".join(labels[:-1]) + " and " + labels[-1]
+    part = f"lower {name} than {against}, at the same treatment, on {seeds}" + (
+        f", and at least {goal.gap_closed:.0%} of the gap to the reference closed (median)"
+        if goal.gap_closed is not None
+        else ""
     )
     absent = [m for m, info in METHODS.items() if info.candidate and m not in cfg.refine.methods]
     if absent:
@@ -1151,9 +1153,7 @@ def _sweep_section(cfg, results, metrics) -> list[str]:
         points = [m for m in cfg.sweep_points if parse_method(m).base == method]
         if not points:
             continue
-        symbol, value = (
-            ("ε", cfg.refine.pc_diffctrl.epsilon) if method == "pc-diffctrl" else ("λ", cfg.refine.cw_reg.lam)
-        )
+        symbol, value, _ = cfg.refine.sweep_of(method)
         rows = sorted([(value, method), *[(parse_method(m).lam, m) for m in points]])
         head = f"| {symbol} | " + " | ".join(labels.get(m, m) for m in metrics) + " |"
         out += [

@@ -277,14 +277,17 @@ def _cw_reg_setup(a: _SetupInputs) -> MethodSetup:
     return MethodSetup(objective, a.start, a.box, _theta_only)
 
 
-def _diffctrl_setup(a: _SetupInputs) -> MethodSetup:
-    """θ plus log diag(Q), log diag(R), starting from the task weights."""
+def _diffctrl_training_windows(a: _SetupInputs):
+    """DiffCtrl's windows of the training flights, with θ_TPC's recorded residuals."""
+    spec, E_tr = a.ctx.config.refine.diffctrl, a.training_data()[0]
+    return a.ctx.task.diffctrl_windows(E_tr, a.scenarios.W, a.scenarios.w_bar, spec.window_stride, spec.disturbance)
+
+
+def _diffctrl_setup(a: _SetupInputs, windows=None) -> MethodSetup:
+    """θ plus log diag(Q), log diag(R), starting from the task weights; on the training windows unless given."""
     cfg, task = a.ctx.config, a.ctx.task
     model, cost = task.model, task.cost
-    E_tr, _ = a.training_data()
-    windows = task.diffctrl_windows(
-        E_tr, a.scenarios.W, a.scenarios.w_bar, cfg.refine.diffctrl.window_stride, cfg.refine.diffctrl.disturbance
-    )
+    windows = _diffctrl_training_windows(a) if windows is None else windows
     log_w = np.log(np.concatenate([np.diag(cost.Q), np.diag(cost.R)]))
     radius = cfg.refine.diffctrl.log_weight_radius
     start = np.concatenate([a.start, log_w])
@@ -375,11 +378,10 @@ class RolloutFlights:
 
 def _rollout_diffctrl_setup(a: _SetupInputs) -> MethodSetup:
     """DiffCtrl's parameters and loss, on windows that grow with the method's own flights."""
-    base = _diffctrl_setup(a)
     task = a.ctx.task
     E_tr, U_tr = a.training_data()
-    cfg = a.ctx.config.refine.diffctrl
-    windows = task.diffctrl_windows(E_tr, a.scenarios.W, a.scenarios.w_bar, cfg.window_stride, cfg.disturbance)
+    windows = _diffctrl_training_windows(a)
+    base = _diffctrl_setup(a, windows)  # its parameters, start and box (the windows built once)
     flights = RolloutFlights(a.ctx, a.method.name, E_tr, U_tr, windows, a.theta0, a.scenarios)
     model, cost = task.model, task.cost
 
