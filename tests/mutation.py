@@ -213,7 +213,10 @@ def summary(verdicts, modules: list[str], commit: str, seconds: float, stopped: 
         "to None); it is killed when a test that calls the changed function fails. String mutations are off (in "
         "the core they are error messages and labels). Functions compiled by numba (`@njit`) are not mutated: mutmut "
         "does not mutate decorated functions; the compiled kernels are held to NumPy references instead "
-        "(`tests/reference_implementations.py`).",
+        "(`tests/reference_implementations.py`). The tests are `make test`'s without the structural ones (imports, "
+        "README, subprocess runs, signals, the dask cluster) and without those marked `end_to_end` (every stage of "
+        "a config through the CLI, up to 30 s each, which every surviving mutant would pay for): the kill rate is a "
+        "lower bound on what `make test` catches.",
         "",
         f"**Kill rate: {rate:.1%}** ({total['killed']} killed of {judged}; a mutant no selected test reaches counts "
         "as survived).",

@@ -52,6 +52,7 @@ def test_help_names_every_stage():
     assert "Writes: identify/model.npz" in invoke("identify", "--help").stdout
 
 
+@pytest.mark.end_to_end
 def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
     run = smoke_run / "data" / "smoke" / "seed-0"
     traj = pd.read_parquet(run / "collect" / "trajectories.parquet")
@@ -120,6 +121,7 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
         assert (report / "figures" / f"{fig}.png").stat().st_size > 1000
 
 
+@pytest.mark.end_to_end
 def test_rerun_skips_up_to_date_stages_and_changes_nothing(smoke_run):
     before = tree_hashes(smoke_run / "data")
     result = invoke(
@@ -236,6 +238,7 @@ def test_force_recomputes_identically(tmp_path):
     assert (tmp_path / "run" / "collect" / "trajectories.parquet").read_bytes() == first
 
 
+@pytest.mark.end_to_end
 def test_stage_with_seeds_runs_each_seed_like_the_chain(smoke_run, tmp_path, monkeypatch):
     # `spc <stage> --seeds` (one process for several seeds, as the linear Makefile rules use it)
     # writes each seed's default run directory exactly as the per-seed chain does
@@ -270,6 +273,7 @@ def test_stage_seeds_errors_name_the_option(tmp_path, monkeypatch, args, pattern
     assert not (tmp_path / "data").exists() and not (tmp_path / "somewhere").exists()
 
 
+@pytest.mark.end_to_end
 def test_show_groups_an_experiment_folder_by_run_numbers_batches_and_speaks_json(smoke_run):
     folder = smoke_run / "data" / "smoke"
     text = invoke("show", folder)
@@ -298,6 +302,7 @@ def _findings(text: str) -> list[str]:
     return [line for line in block.splitlines() if line.startswith("- ")]
 
 
+@pytest.mark.end_to_end
 def test_reports_read_at_a_glance(smoke_run, tmp_path):
     import re
 

@@ -66,6 +66,7 @@ def test_refit_on_the_original_flights_only_returns_theta_tpc(tmp_path):
     assert scenarios.count == E.shape[0]
 
 
+@pytest.mark.end_to_end
 def test_onpolicy_methods_write_their_flights_as_artifacts(tmp_path):
     result = runner.invoke(
         app,

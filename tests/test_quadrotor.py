@@ -195,6 +195,7 @@ def test_mpc_closed_loop_respects_the_plant_bounds():
     assert set(batch.statuses) <= {"Solved", "Unconstrained"}
 
 
+@pytest.mark.end_to_end
 def test_smoke_quadrotor_runs_through_the_cli(tmp_path):
     result = CliRunner().invoke(
         app,

@@ -10,6 +10,8 @@ from spc_cli.cli import app
 
 from .conftest import ROOT
 
+pytestmark = pytest.mark.end_to_end
+
 # Same code, same seeds, same machine class: results agree to rounding. The tolerance
 # allows for BLAS differences across machines, far below any effect a report discusses.
 RTOL = 1e-7
