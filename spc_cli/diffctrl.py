@@ -111,6 +111,8 @@ def box_qp_solution(
         N = lower.shape[0]
     else:
         raise ShapeError("box_qp_solution: the horizon comes from w or the bounds; both are None")
+    if (lower is None) != (upper is None):
+        raise ShapeError("box_qp_solution: give both bounds (lower and upper) or neither; one is None")
     m = B.shape[1]
     factor = riccati_factor(A, B, cost, N)
     U, _ = solve_affine_lq(factor, x0[None, :], w=w)

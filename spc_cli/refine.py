@@ -570,6 +570,8 @@ def minimize_with_constraint(
     ----------
     objective : θ -> f and ∇f; constraint : θ -> (g, ∇g (p,)); the rest as for :func:`optimize`.
     """
+    if max_rounds < 1:
+        raise ValueError(f"minimize_with_constraint: max_rounds must be at least 1, not {max_rounds}")
     state = {"multiplier": 0.0, "penalty": penalty}
 
     def lagrangian(theta, _emp):
@@ -578,7 +580,6 @@ def minimize_with_constraint(
 
     theta, violation, kkt = theta0, np.inf, False
     rounds: list[RefineResult] = []
-    g = float(constraint(theta)[0])
     for r in range(max_rounds):
         warm = (
             settings
