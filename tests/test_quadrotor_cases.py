@@ -46,3 +46,16 @@ def test_a_wind_condition_changes_the_wind_and_keeps_the_plant():
     np.testing.assert_allclose(changed.wind.mean_n, 2.0 * wind.mean_n, rtol=0, atol=0)
     np.testing.assert_allclose(changed.wind.amplitude_n, 2.0 * wind.amplitude_n, rtol=0, atol=0)
     np.testing.assert_array_equal(changed.wind.frequency_hz, wind.frequency_hz)
+
+
+def test_collect_records_the_states_through_the_measurement_noise(task):
+    """Same seed, same initial states and excitation: the recorded initial states differ from the noise-free
+    collect's by the noise alone, of the configured std, and every later recorded step differs too."""
+    import dataclasses
+
+    noisy = dataclasses.replace(task, plant=dataclasses.replace(task.plant, measurement_noise_std=0.01))
+    X_clean, _, _ = task.collect(np.random.default_rng(5), 40)
+    X_noisy, _, _ = noisy.collect(np.random.default_rng(5), 40)
+    noise = X_noisy[:, 0] - X_clean[:, 0]
+    assert np.std(noise) == pytest.approx(0.01, rel=0.15) and abs(np.mean(noise)) < 0.003
+    assert np.all(np.abs(X_noisy[:, 1:] - X_clean[:, 1:]).max(axis=(0, 2)) > 0)

@@ -17,6 +17,7 @@ import yaml
 from spc_cli.config import parse_config
 from spc_cli.errors import ConfigError
 from spc_cli.systems import build_task
+from spc_cli.systems.quadrotor import nominal_theta, quadrotor_error_model
 from spc_cli.systems.references import build_reference, tracking_feedforward
 
 from .conftest import ROOT
@@ -64,6 +65,9 @@ def test_every_setting_reaches_the_plant_and_the_task(raw):
         assert field.dtype == np.float64  # integers in the YAML are forces in N, not integer arithmetic
         np.testing.assert_array_equal(field, value)
     assert (task.horizon, task.mpc_horizon, task.dob_window) == (60, 10, 7)
+    # the physics prior of this plant (its gravity too), and the names the tables print
+    np.testing.assert_array_equal(task.theta_nominal, nominal_theta(1.3, 0.21, 0.025, 9.7))
+    assert task.input_names == ("roll_cmd", "pitch_cmd", "thrust") and len(task.state_names) == 8
     assert task.fast_path and task.exact_active_set and task.on_solver_failure == "hold-last-input"
     assert task.reference.position.shape[0] >= 60 + 10 + 1  # the flight plus the last plan's look-ahead
     # the thrust bounds are multiples of this plant's weight, the tilt bounds ±tilt_max_rad
@@ -160,3 +164,13 @@ def test_each_check_names_the_file_the_field_the_value_and_the_fix(raw, edit, me
     with pytest.raises(ConfigError) as error:
         parse_config(raw, "q.yaml")
     assert str(error.value) == f"q.yaml: {message}"
+
+
+def test_the_admissible_range_holds_the_prior_and_excludes_each_couplings_sign_flip():
+    model = quadrotor_error_model()
+    lower, upper = model.admissible_range()
+    prior = nominal_theta(1.0, 0.15, 0.02, 9.81)
+    assert np.all(lower <= prior) and np.all(prior <= upper)
+    for k, value in enumerate(prior):
+        assert value != 0.0
+        assert not lower[k] <= -value <= upper[k], model.names[k]  # a coupling of the wrong sign is not physics
