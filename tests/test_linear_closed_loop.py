@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from spc_cli.errors import SolverError
 from spc_cli.lq import QuadraticCost
 from spc_cli.metrics import closed_loop_metrics
-from spc_cli.errors import SolverError
 from spc_cli.mpc import ACTIVE_SET, UNCONSTRAINED, LinearMPC
 from spc_cli.systems.linear import AR1Disturbance, LinearBenchmark, LinearPlant
 from spc_cli.systems.quadrotor import WindCondition
