@@ -1,0 +1,40 @@
+"""The fields an objective reports besides its value (they fill the refine trace's columns): R-SPC's regret
+splits into the cost of θ's plans under θ_emp and its floor, and V's self cost is V itself."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spc_cli.config import load_config
+from spc_cli.surrogates import plan_only_objective, regret_objective
+from spc_cli.systems import build_task, full_linear_model
+
+from .conftest import SMOKE
+
+
+def test_the_regret_is_the_cost_under_theta_emp_minus_its_floor(small_problem):
+    A, B, cost, scenarios = small_problem
+    model = full_linear_model(*B.shape)
+    theta_emp = np.concatenate([A.ravel(), B.ravel()])
+    theta0 = theta_emp + 0.01
+    floor = plan_only_objective(model, theta_emp, scenarios, cost).value
+    rng = np.random.default_rng(3)
+    for theta in (theta_emp, theta_emp + 0.04 * rng.normal(size=theta_emp.size)):
+        ev = regret_objective(model, theta, theta_emp, scenarios, cost, theta0, rho=0.5)
+        assert ev.self_cost == pytest.approx(floor, rel=1e-12)
+        proximal = 0.5 * float((theta - theta0) @ (theta - theta0))
+        assert ev.emp_cost - ev.self_cost == pytest.approx(ev.value - proximal, rel=1e-9, abs=1e-12)
+        assert ev.emp_cost >= ev.self_cost - 1e-9 * floor
+    at = regret_objective(model, theta_emp, theta_emp, scenarios, cost, theta0, rho=0.5)
+    assert at.emp_cost == pytest.approx(at.self_cost, rel=1e-10)  # θ_emp's own plans are optimal under θ_emp
+
+
+def test_the_deployment_objectives_self_cost_is_v():
+    task = build_task(load_config(SMOKE))
+    deployment = task.deployment_scenarios(np.random.default_rng(0))
+    w_bar = np.zeros((task.horizon, task.plant.state_dim))
+    ev = task.deployment_objective(task.theta_true, w_bar, deployment)
+    assert ev.self_cost == ev.value and ev.value == pytest.approx(
+        task.deployment_cost(task.theta_true, w_bar, deployment)
+    )
