@@ -194,10 +194,14 @@ class RefineDiverged(NumericalError):
         self.trace = trace
 
 
-def _checked(evaluation: SurrogateEvaluation, iteration: int) -> SurrogateEvaluation:
+def _checked(evaluation: SurrogateEvaluation, where: str) -> SurrogateEvaluation:
+    """The evaluation, or NumericalError naming ``where`` (an iteration, or the Lipschitz estimate) if it is not finite."""
     if not (np.isfinite(evaluation.value) and np.all(np.isfinite(evaluation.gradient))):
-        raise NumericalError(f"refine: non-finite loss or gradient at iteration {iteration}")
+        raise NumericalError(f"refine: non-finite loss or gradient {where}")
     return evaluation
+
+
+_ESTIMATE = "while estimating the gradient Lipschitz constant (the lipschitz step rule)"
 
 
 def estimate_gradient_lipschitz(
@@ -227,8 +231,8 @@ def estimate_gradient_lipschitz(
         a = box.lower + rng.random(box.lower.shape) * box.width
         d = rng.standard_normal(a.shape)
         b = box.project(a + h * d / np.linalg.norm(d))
-        ga = _checked(objective(a, theta_emp), -1).gradient
-        gb = _checked(objective(b, theta_emp), -1).gradient
+        ga = _checked(objective(a, theta_emp), _ESTIMATE).gradient
+        gb = _checked(objective(b, theta_emp), _ESTIMATE).gradient
         dist = np.linalg.norm((b - a) / D)
         if dist > 0:
             best = max(best, float(np.linalg.norm(D * (gb - ga)) / dist))
@@ -359,7 +363,7 @@ class _Optimization:
     def evaluate(self, z, k):
         self.evaluations += 1
         try:
-            return _checked(self.objective(self.theta_of(z), self.theta_emp), k)
+            return _checked(self.objective(self.theta_of(z), self.theta_emp), f"at iteration {k}")
         except NumericalError as exc:
             raise RefineDiverged(str(exc), k, self.trace.partial()) from None
 

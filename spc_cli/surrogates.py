@@ -219,7 +219,7 @@ def scenario_objective_bruteforce(
     return lq_cost(X, Ui, cost).reshape(N, N).mean(axis=1)
 
 
-def _self_cost_and_gradient(A, B, cost, scenarios, U, X):
+def _self_cost_and_gradient(A, cost, scenarios, U, X):
     """mean_i F_i(U_i^*, θ), its partial gradient in (A, B) at fixed U (envelope), and the costate of X."""
     N = scenarios.count
     c, dc_dA = disturbance_spread_cost(A, scenarios.deviations, cost)
@@ -238,7 +238,7 @@ def plan_only_objective(
     """
     A, B = model.matrices(theta)
     U, X = scenario_optimal_control(A, B, cost, planning_disturbance(model, A, B, scenarios), scenarios.x0)
-    value, dA, dB, mu = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    value, dA, dB, mu = _self_cost_and_gradient(A, cost, scenarios, U, X)
     gradient = model.chain_gradient(dA, dB) + _drift_gradient(model, mu, scenarios.count)
     return SurrogateEvaluation(value=value, gradient=gradient, self_cost=value)
 
@@ -275,7 +275,7 @@ def spc_surrogate(
     A, B = model.matrices(theta)
     factor = riccati_factor(A, B, cost, scenarios.horizon)
     U, X = solve_affine_lq(factor, scenarios.x0, w=planning_disturbance(model, A, B, scenarios))
-    self_cost, dA_self, dB_self, mu = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    self_cost, dA_self, dB_self, mu = _self_cost_and_gradient(A, cost, scenarios, U, X)
     grad_self = model.chain_gradient(dA_self, dB_self) + _drift_gradient(model, mu, scenarios.count)
     emp_cost, grad_emp = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=mu)
     return SurrogateEvaluation(

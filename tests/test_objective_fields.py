@@ -38,3 +38,22 @@ def test_the_deployment_objectives_self_cost_is_v():
     assert ev.self_cost == ev.value and ev.value == pytest.approx(
         task.deployment_cost(task.theta_true, w_bar, deployment)
     )
+
+
+def test_a_fixed_term_is_computed_once_per_key_and_never_served_for_another(small_problem):
+    _, _, _, scenarios = small_problem
+    calls = []
+
+    def compute(value):
+        def run():
+            calls.append(value)
+            return value
+
+        return run
+
+    first, second = np.eye(2), 2.0 * np.eye(2)
+    assert scenarios.fixed_term("spread cost", (first,), compute(1.0)) == 1.0
+    assert scenarios.fixed_term("spread cost", (first,), compute(99.0)) == 1.0  # cached under its key
+    assert scenarios.fixed_term("spread cost", (second,), compute(2.0)) == 2.0  # another θ_emp: computed
+    assert scenarios.fixed_term("regret floor", (first,), compute(3.0)) == 3.0  # another term: computed
+    assert calls == [1.0, 2.0, 3.0]
