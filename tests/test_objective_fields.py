@@ -57,3 +57,16 @@ def test_a_fixed_term_is_computed_once_per_key_and_never_served_for_another(smal
     assert scenarios.fixed_term("spread cost", (second,), compute(2.0)) == 2.0  # another θ_emp: computed
     assert scenarios.fixed_term("regret floor", (first,), compute(3.0)) == 3.0  # another term: computed
     assert calls == [1.0, 2.0, 3.0]
+
+
+def test_cw_regs_self_cost_is_the_plan_only_cost_of_its_theta(small_problem):
+    from spc_cli.surrogates import cw_reg_objective
+    from spc_cli.sysid import PredictionLoss
+
+    A, B, cost, scenarios = small_problem
+    model = full_linear_model(*B.shape)
+    theta = np.concatenate([A.ravel(), B.ravel()]) + 0.01
+    rng = np.random.default_rng(4)
+    pred = PredictionLoss.from_data(model, rng.normal(size=(4, 7, 3)), rng.normal(size=(4, 6, 2)))
+    ev = cw_reg_objective(model, theta, scenarios, cost, pred, 0.5, 2.0, 3.0)
+    assert ev.self_cost == pytest.approx(plan_only_objective(model, theta, scenarios, cost).value, rel=1e-12)
