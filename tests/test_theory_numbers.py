@@ -46,7 +46,7 @@ def trace(K=10, with_deployment=True):
     if with_deployment:
         rows["deployment_cost"] = 8.0 - 0.1 * k
         rows["bias"] = rows["deployment_cost"] - rows["loss"]  # = −2 + 0.4 k
-    thetas = np.outer(k, [3.0, 4.0])  # ‖θ_k − θ_0‖ = 5 k
+    thetas = np.array([1.0, -2.0]) + np.outer(k, [3.0, 4.0])  # ‖θ_k − θ_0‖ = 5 k
     return rows, thetas
 
 
@@ -125,3 +125,73 @@ def test_armijo_adam_flat_and_empty_paths():
 )
 def test_the_diagnosis_names_where_the_path_ended(stop, falling, at_bound, text):
     assert diagnosis(stop, falling, at_bound, 0.12345) == f"{text}; ‖Δz‖∞ = 0.123 box half-widths"
+
+
+def test_the_bound_check_at_its_edges():
+    """min ‖G‖² exactly at the bound holds at any magnitude (the check's tolerance is relative 1e-9 plus
+    1e-12); 1.5 times the bound does not; one step is enough to check; Armijo's bound uses the given σ."""
+    for magnitude in (2.0**19, 2.0**-21):  # exact in binary: bound_1 = 2 · magnitude / 1 = gm_0²
+        rows, thetas = trace(K=2, with_deployment=False)
+        rows["loss"] = np.array([magnitude, 0.0, 0.0])
+        rows["gradient_mapping_norm"] = np.array([np.sqrt(2 * magnitude), 0.0, 0.0])
+        assert path_diagnostics(rows, thetas, 1.0, 1.0, True, "fixed")["theorem1_bound_holds"] is True
+        rows["gradient_mapping_norm"] = np.array([np.sqrt(3 * magnitude), 0.0, 0.0])  # 1.5 × the bound
+        assert path_diagnostics(rows, thetas, 1.0, 1.0, True, "fixed")["theorem1_bound_holds"] is False
+    one, thetas = trace(K=1, with_deployment=False)
+    one["gradient_mapping_norm"] = np.array([10.0, 0.0])  # 100 > 2 · 0.5 / 0.5 = 2
+    d = path_diagnostics(one, thetas, 0.5, 1.0, True, "fixed")
+    assert d["theorem1_bound_holds"] is False and d["surrogate_still_falling"] is True
+    assert d["max_path_lipschitz"] == pytest.approx(2.0 + np.sin(1.0), rel=1e-12)
+    rows, thetas = trace(with_deployment=False)  # Armijo: bound (10 − 5)/(σ α k); with σ = 0.1, α = 0.25: 200/k
+    rows["gradient_mapping_norm"] = np.full(11, 15.0)  # 225 > 200
+    assert path_diagnostics(rows, thetas, 0.25, np.nan, True, "armijo", sigma=0.1)["theorem1_bound_holds"] is False
+    # ‖G_j‖² = 150/(j+1) is within Armijo's 200/k but not within the constant-step form 2·5/(0.25 k) = 40/k
+    rows["gradient_mapping_norm"] = np.sqrt(150.0 / np.arange(1, 12))
+    assert path_diagnostics(rows, thetas, 0.25, np.nan, True, "armijo", sigma=0.1)["theorem1_bound_holds"] is True
+    assert path_diagnostics(rows, thetas, 0.25, np.nan, True, "fixed")["theorem1_bound_holds"] is False
+
+
+def test_still_falling_reads_the_last_tenth_relative_to_the_first_loss():
+    rows, thetas = trace(with_deployment=False)
+    # K = 10: the tail is one step; a fall two steps before the end is not in it
+    rows["loss"] = np.concatenate([np.full(9, 3.0), [2.0, 2.0]])
+    assert path_diagnostics(rows, thetas, 0.5, 1.0, True)["surrogate_still_falling"] is False
+    long, long_thetas = trace(K=20, with_deployment=False)
+    long["loss"] = np.concatenate([np.full(19, 3.0), [2.0, 2.0]])  # K = 20: the tail is two steps
+    assert path_diagnostics(long, long_thetas, 0.5, 1.0, True)["surrogate_still_falling"] is True
+    # relative to |L̃(θ0)|: 1e-8 is a fall of 1e-5 of a loss of 1e-3, and of 5e-7 of a loss of 10 (not falling)
+    rows["loss"] = np.concatenate([np.full(10, 1e-3), [1e-3 - 1e-8]])
+    assert path_diagnostics(rows, thetas, 0.5, 1.0, True)["surrogate_still_falling"] is True
+    rows["loss"] = np.concatenate([np.full(10, 10.0), [10.0 - 5e-6]])
+    assert path_diagnostics(rows, thetas, 0.5, 1.0, True)["surrogate_still_falling"] is False
+
+
+def test_v_that_did_not_move_did_not_fall_and_the_transfer_condition_is_strict():
+    rows, thetas = trace()
+    rows["deployment_cost"] = np.full(11, 8.0)
+    rows["bias"] = rows["deployment_cost"] - rows["loss"]
+    assert path_diagnostics(rows, thetas, 0.5, 7.0, True)["deployment_cost_fell"] is False
+    # exact in binary: the loss falls by 0.625 k, the bias rises by 0.625 k over 5 k: L_B = 0.125, and at K = 10
+    # L̃(θ0) − L̃(θ_K) = 6.25 = L_B ‖θ_K − θ0‖ — equality, which Theorem 8's strict inequality does not accept
+    k = np.arange(11, dtype=float)
+    rows["loss"] = 10.0 - 0.625 * k
+    rows["bias"] = 0.625 * k
+    d = path_diagnostics(rows, thetas, 0.5, 7.0, True)
+    assert d["bias_lipschitz_empirical"] == 0.125 and d["transfer_condition_holds"] is False
+
+
+def test_a_trace_without_the_optional_columns_reports_them_as_missing():
+    rows, thetas = trace(with_deployment=False)
+    del rows["evaluations"], rows["displacement_box"]
+    d = path_diagnostics(rows, thetas, 0.5, 1.0, True)
+    assert np.isnan(d["evaluations"]) and np.isnan(d["displacement_box_final"])
+    assert d["diagnosis"].endswith("‖Δz‖∞ = nan box half-widths")
+
+
+def test_an_early_end_without_a_detail_is_named_as_it_is():
+    assert (
+        diagnosis("refit failed", False, 0.0, 0.5)
+        == "ended early (refit failed), inside Θ; ‖Δz‖∞ = 0.5 box half-widths"
+    )
+    text = diagnosis("batch 2 failed; least squares: rank 3; add excitation", False, 0.0, 0.5)
+    assert text.startswith("ended early (least squares: rank 3; add excitation), inside Θ")
