@@ -143,3 +143,8 @@ spc_cli.refine.xǁ_Traceǁcolumns__mutmut_9: "Equivalent: the flags are Python b
 spc_cli.refine.xǁ_Traceǁcolumns__mutmut_11: "Equivalent: as above."
 spc_cli.surrogates.x_disturbance_spread_cost__mutmut_34: "Equivalent: with zero inputs (m = 0) the cost never reads R, whatever its empty shape."
 spc_cli.surrogates.x_disturbance_spread_cost__mutmut_35: "Equivalent: as above."
+spc_cli.mpc.x_first_inputs__mutmut_32: "Equivalent: numpy reads any negative size in reshape as 'the rest', like −1."
+spc_cli.mpc.x_first_inputs__mutmut_41: "Equivalent: as above."
+spc_cli.mpc.x_first_inputs__mutmut_37: "Equivalent: a shared (N, n) preview flattened to 1-D broadcasts over the runs like the (1, N·n) row."
+spc_cli.mpc.x_first_inputs__mutmut_57: "Equivalent in value: a plan exactly on a bound is the optimum whether the fast path keeps it or the QP solves it again."
+spc_cli.mpc.x_first_inputs__mutmut_58: "Equivalent in value: as above, for the upper bound."
