@@ -271,7 +271,7 @@ spc_cli.mpc.xǁLinearMPCǁ__init____mutmut_34: "Equivalent: the QP has no linear
 spc_cli.mpc.xǁLinearMPCǁ__init____mutmut_36: "Equivalent: scipy builds the same matrix in another sparse format, made CSC by triu."
 spc_cli.mpc.xǁLinearMPCǁ__init____mutmut_38: "Equivalent: as above."
 spc_cli.mpc.xǁLinearMPCǁ__init____mutmut_83: "Not killed: verbose only makes Clarabel print its log; no number changes."
-spc_cli.mpc.xǁLinearMPCǁ__init____mutmut_85: "Not killed: Clarabel still accepts the data updates with presolve on for these QPs (no rows are removed); the setting guards update() in general."
+spc_cli.mpc.xǁLinearMPCǁ__init____mutmut_85: "Not killed: with presolve on, the tests' small QPs still solve and take their data updates the same way; the setting follows Clarabel's requirement for update() (the code's comment), which no test can observe here."
 spc_cli.mpc.xǁLinearMPCǁ__init____mutmut_93: "Not killed: with its gap tolerances unchanged, Clarabel's solutions still agree with the exact ones to the tests' 1e-6 on these small QPs."
 spc_cli.mpc.xǁLinearMPCǁ__init____mutmut_94: "Equivalent: the stored settings are never read after the solver is built."
 spc_cli.mpc.xǁLinearMPCǁ__init____mutmut_98: "Equivalent: the bound rows of b are replaced by every solve's update before the first solve."
