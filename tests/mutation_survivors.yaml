@@ -279,4 +279,4 @@ spc_cli.refine.xǁ_Optimizationǁstalled__mutmut_14: "Not killed: comparing the 
 spc_cli.sysid.x_least_squares__mutmut_20: "Equivalent: rcond=None is numpy's default."
 spc_cli.systems.linear.x_excitation_std__mutmut_6: "Equivalent: the schema reads the excitation std as floats."
 spc_cli.systems.linear.x_excitation_std__mutmut_8: "Equivalent: as above."
-spc_cli.lq.x_rollout__mutmut_33: "Not killed: the check's first clause never decides alone here (a (T, n) preview is lifted to 3-D above, and a wrong size fails the other clauses), so 'and' and 'or' agree on the tests' shapes."
+spc_cli.lq.x_rollout__mutmut_33: "Equivalent: shape[1:] == (T, n) already implies a 3-D array, so the first clause never decides alone."
