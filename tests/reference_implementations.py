@@ -35,7 +35,7 @@ def dense_reference_gradient(model, theta, theta_emp, scenarios, cost) -> np.nda
     Xi = rollout(A, B, np.zeros_like(scenarios.x0), V, None)
     dA, dB, _ = input_gradient_sensitivity(A, X, U, Xi, V, cost)
     # the self-evaluation part needs no solve with H_UU (envelope identity): the same in both paths
-    _, dA_self, dB_self, _ = _self_cost_and_gradient(A, B, cost, scenarios, U, X)
+    _, dA_self, dB_self, _ = _self_cost_and_gradient(A, cost, scenarios, U, X)
     return model.chain_gradient(2.0 * dA_self + dA / N, 2.0 * dB_self + dB / N)
 
 
