@@ -47,6 +47,7 @@ __all__ = [
     "minimize_with_constraint",
     "select_by_held_out",
     "trust_region",
+    "warm_start",
 ]
 
 #: ``objective(theta, theta_emp) -> SurrogateEvaluation``
@@ -530,6 +531,14 @@ class _Optimization:
         )
 
 
+def warm_start(settings: OptimizerSettings, rounds: list[RefineResult]) -> OptimizerSettings:
+    """The settings of a run that continues ``rounds``: Armijo's first trial step is the step the last round
+    accepted last (the settings unchanged before the first round, or when that round took no Armijo step)."""
+    if not rounds or not np.isfinite(rounds[-1].last_step):
+        return settings
+    return replace(settings, initial_step=rounds[-1].last_step)
+
+
 @dataclass
 class ConstrainedRun:
     """Output of :func:`minimize_with_constraint`.
@@ -585,12 +594,9 @@ def minimize_with_constraint(
     theta, violation, kkt = theta0, np.inf, False
     rounds: list[RefineResult] = []
     for r in range(max_rounds):
-        warm = (
-            settings
-            if not rounds or not np.isfinite(rounds[-1].last_step)
-            else replace(settings, initial_step=rounds[-1].last_step)
+        res = optimize(
+            lagrangian, theta, theta, box, warm_start(settings, rounds), rng, deployment_cost=deployment_cost
         )
-        res = optimize(lagrangian, theta, theta, box, warm, rng, deployment_cost=deployment_cost)
         rounds.append(res)
         theta = res.theta
         g = float(constraint(theta)[0])

@@ -29,6 +29,7 @@ from ..refine import (
     optimize,
     select_by_held_out,
     trust_region,
+    warm_start,
 )
 from ..surrogates import (
     ScenarioSet,
@@ -674,12 +675,7 @@ def _run_method(ctx, method, setup: MethodSetup, settings: OptimizerSettings, em
                 ctx.detail(f"refine {method}: {failure}")
                 break
         # each round's line search starts from the step the previous round last accepted
-        warm = (
-            settings
-            if not rounds or not np.isfinite(rounds[-1].last_step)
-            else replace(settings, initial_step=rounds[-1].last_step)
-        )
-        res = optimize(setup.objective, theta, emp, setup.box, warm, rng, deployment_cost=V)
+        res = optimize(setup.objective, theta, emp, setup.box, warm_start(settings, rounds), rng, deployment_cost=V)
         res.trace["theta_emp_updated"][0] = r > 0
         res.trace["theta_emp_distance"][0] = distance
         rounds.append(res)
@@ -739,12 +735,7 @@ def _run_rollout(ctx: RunContext, setup: MethodSetup, settings, V, rng, progress
     held_out: list[float] = []
     for r in range(updates + 1):
         region = trust_region(setup.box, theta, spec.trust_radius)
-        warm = (
-            settings
-            if not rounds or not np.isfinite(rounds[-1].last_step)
-            else replace(settings, initial_step=rounds[-1].last_step)
-        )
-        res = optimize(setup.objective, theta, theta, region, warm, rng, deployment_cost=V)
+        res = optimize(setup.objective, theta, theta, region, warm_start(settings, rounds), rng, deployment_cost=V)
         res.trace["theta_emp_updated"][0] = r > 0
         rounds.append(res)
         theta = res.theta
