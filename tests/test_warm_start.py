@@ -15,7 +15,7 @@ def result(last_step):
 
 def test_a_continued_run_starts_from_the_last_accepted_step():
     settings = OptimizerSettings(rule="armijo", initial_step=1.0, sigma=0.3)
-    continued = warm_start(settings, [result(0.5), result(0.125)])
+    continued = warm_start(settings, [result(0.5), result(0.25), result(0.125)])  # the last round's, not another's
     assert continued.initial_step == 0.125 and continued.sigma == 0.3 and continued.rule == "armijo"
     assert warm_start(settings, []) is settings
-    assert warm_start(settings, [result(0.5), result(np.nan)]) is settings
+    assert warm_start(settings, [result(0.5), result(0.25), result(np.nan)]) is settings
