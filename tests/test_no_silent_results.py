@@ -335,18 +335,26 @@ def test_an_interrupted_refine_keeps_finished_methods_and_resumes(tmp_path, name
 
 @pytest.mark.parametrize("delay_s", [0.05, 0.6])
 def test_an_interrupt_at_start_up_or_while_compiling_is_one_line(tmp_path, delay_s):
-    # at 0.05 s the package is still importing (scipy, numba); at 0.6 s it is loading or compiling kernels
+    # counted from the moment the handlers are installed (the readiness line), so the signal never races the
+    # interpreter's own start-up: at 0.05 s the package is still importing (scipy, numba); at 0.6 s it is loading
+    # or compiling kernels
+    import os
     import signal
     import subprocess
     import sys
     import time
+
+    from spc_cli.__main__ import READY_LINE, READY_VARIABLE
 
     proc = subprocess.Popen(
         [sys.executable, "-m", "spc_cli", "run", "--config", str(SMOKE), "--data-root", str(tmp_path / "d")],
         stderr=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
+        env={**os.environ, READY_VARIABLE: "1"},
     )
+    assert proc.stderr is not None
+    assert proc.stderr.readline().strip() == READY_LINE
     time.sleep(delay_s)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
