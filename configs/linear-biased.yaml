@@ -33,22 +33,21 @@ refine:
   methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, pc-diffctrl, rollout-diffctrl,
             ar-ls, pw-ls, ceiling]
   optimizer:                     # every method (override per method in optimizer_by_method)
-    rule: armijo                 # projected gradient, backtracking along the projection arc
-    scaling: box                 # in z = D⁻¹(θ − θ_start), D the box half-widths
-    max_iterations: 100
-    tol: 1.0e-6                  # stop: gradient mapping in z ≤ tol × its start value
-    window: 10                   # stop: relative decrease over 10 accepted steps ≤ 1e-9
-    min_relative_decrease: 1.0e-9
-    sigma: 1.0e-4
-    beta: 0.5
+    rule: lbfgs                  # scipy's L-BFGS-B in z = D⁻¹(θ − θ_start), D the box half-widths, Θ its bounds
+    scaling: box
+    max_iterations: 5000         # a safety net: every run here ends on a test below, not on a budget
+    max_evaluations: 20000
+    tol: 1.0e-6                  # converged: projected gradient in z ≤ 1e-6 × its start value
+    window: 10                   # stationary: relative decrease over 10 iterations ≤ 1e-12 ...
+    min_relative_decrease: 1.0e-12
+    stationary_factor: 1.0e-3    #   ... and the projected gradient ≤ 1e-3 × its start value
+    unbounded_factor: 1000.0     # unbounded: the objective below −1000 × |f(θ⁰)|
+    memory: 30                   # L-BFGS-B's correction pairs
     lipschitz_samples: 8          # the <method>@lipschitz reading: η = 1/L̂_∇ from 8 secants
     lipschitz_probe: 0.01        #   of length 1 % of each coordinate's width
-  lipschitz_ablation: true       # run every method also as <method>@lipschitz (the paper's rule)
-  optimizer_by_method:            # the on-policy methods optimize between their 10 data updates:
-    u-spc-onpolicy: {max_iterations: 10}   # at most 10 accepted steps per round (110 in all)
-    r-spc: {max_iterations: 10}
-    pc-diffctrl: {max_iterations: 60}     # per multiplier round (at most 6 rounds)
-    rollout-diffctrl: {max_iterations: 30}   # per trust-region round (at most 11 rounds)
+  lipschitz_ablation: true       # run every method also as <method>@lipschitz (the paper's rule, Algorithm 1)
+  lipschitz_iterations: 100      #   for K = 100 steps (the paper states no K)
+  ceiling: {starts: [tpc, truth], random_starts: 2}   # argmin_Θ V from 4 starts, on its own deployment draw
   tau: 10
   box: {radius: 0.1}   # Θ = θ_TPC ± 0.1 in every entry
   cw_reg:

@@ -24,7 +24,11 @@ refine:
   cw_reg: {lambda: 1.0, sweep: [0.1]}
   diffctrl: {disturbance: preview}
   onpolicy: {flights_per_update: 2, rho: 0.0, updates: 2}
-  optimizer: {max_iterations: 10, lipschitz_samples: 2}
+  optimizer: {max_iterations: 500, lipschitz_samples: 2}
+  lipschitz_iterations: 10
+  # 40 deployment scenarios: a second draw would differ from the reported one by more than the gaps, so the
+  # ceiling here minimizes V on the reported draw itself (a true minimum there; the experiments use their own draw)
+  ceiling: {separate_draw: false, random_starts: 1}
   tau: 5
   box: {radius: 0.1}
 evaluate:

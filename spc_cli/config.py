@@ -51,6 +51,7 @@ __all__ = [
     "RolloutDiffCtrlConfig",
     "OnPolicyConfig",
     "OptimizerConfig",
+    "CeilingConfig",
     "RefineConfig",
     "ClosedLoopConfig",
     "ConditionConfig",
@@ -166,15 +167,30 @@ class OnPolicyConfig(Strict):
     updates: Annotated[int, Field(ge=1)] = 10
 
 
+class CeilingConfig(Strict):
+    """The reference argmin_Θ V: multi-start, optimized on a draw of deployment scenarios of its own."""
+
+    #: named starts: θ_TPC, and θ_true where it lies in the model class (projected onto Θ)
+    starts: list[Literal["tpc", "truth"]] = ["tpc", "truth"]
+    #: further starts drawn uniformly in Θ (seeded per run)
+    random_starts: Annotated[int, Field(ge=0)] = 2
+    #: its own deployment scenarios (as many as evaluate.n_deploy), not the draw V is reported on
+    separate_draw: bool = True
+
+
 class OptimizerConfig(Strict):
     """The refine optimizer (:class:`spc_cli.refine.OptimizerSettings`; every field is documented there)."""
 
-    rule: Literal["armijo", "lipschitz", "fixed", "adam"] = "armijo"
+    rule: Literal["lbfgs", "armijo", "lipschitz", "fixed", "adam"] = "lbfgs"
     scaling: Literal["box", "none"] = "box"
-    max_iterations: Annotated[int, Field(ge=1)] = 100
+    max_iterations: Annotated[int, Field(ge=1)] = 5000
+    max_evaluations: Annotated[int, Field(ge=1)] = 100_000
     tol: Annotated[float, Field(gt=0)] = 1e-6
     window: Annotated[int, Field(ge=0)] = 10
-    min_relative_decrease: Annotated[float, Field(ge=0)] = 1e-9
+    min_relative_decrease: Annotated[float, Field(ge=0)] = 1e-12
+    stationary_factor: Annotated[float, Field(gt=0, le=1)] = 1e-3
+    unbounded_factor: Annotated[float, Field(gt=0)] = 1e3
+    memory: Annotated[int, Field(ge=1)] = 30
     sigma: Annotated[float, Field(gt=0, lt=0.5)] = 1e-4
     beta: Annotated[float, Field(gt=0, lt=1)] = 0.5
     initial_step: Annotated[float, Field(gt=0)] = 1.0
@@ -196,6 +212,8 @@ class RefineConfig(Strict):
     #: also run every method (true), or the methods listed, with the paper's step rule η = 1/L̂_∇ (no scaling,
     #: no early stop), as the ablation <method>@lipschitz beside the converged row
     lipschitz_ablation: bool | list[RefineMethod] = True
+    #: K of Algorithm 1 in the @lipschitz reading: η = 1/L̂_∇ for this many steps (the paper states no K)
+    lipschitz_iterations: Annotated[int, Field(ge=1)] = 100
     #: rerun a constant-step path that exceeded the stability limit (η·L_path > 2) from a start perturbed by
     #: 1e-12, to tell whether its per-seed numbers are reproducible beyond rounding (costs one more run)
     rounding_probe: bool = True
@@ -206,6 +224,7 @@ class RefineConfig(Strict):
     pc_diffctrl: PCDiffCtrlConfig = PCDiffCtrlConfig()
     rollout_diffctrl: RolloutDiffCtrlConfig = RolloutDiffCtrlConfig()
     onpolicy: OnPolicyConfig = OnPolicyConfig()
+    ceiling: CeilingConfig = CeilingConfig()
 
     @property
     def n_updates(self) -> int:
@@ -233,17 +252,16 @@ class RefineConfig(Strict):
     def optimizer_for(self, method: str) -> OptimizerConfig:
         """The optimizer of a refine method: the block with the method's overrides; @lipschitz: the paper's rule.
 
-        The @lipschitz reading takes η = 1/L̂_∇ in θ's own units for ``max_iterations`` steps with no early stop
-        (the premise of Theorem 5, as the first builds ran it). An on-policy method's ``max_iterations`` counts
-        per data round; its @lipschitz reading takes the block's ``max_iterations`` in all, updating its data every
-        ``max_iterations / updates`` steps (the first builds' schedule).
+        The @lipschitz reading is Algorithm 1 as written: η = 1/L̂_∇ in θ's own units for ``lipschitz_iterations``
+        steps (its K) with no window test (the premise of Theorem 5, as the first builds ran it); it stops early only
+        at the convergence test. An on-policy method's ``max_iterations`` counts per data round; its @lipschitz
+        reading takes ``lipschitz_iterations`` in all, updating its data every ``lipschitz_iterations / updates``
+        steps (the first builds' schedule).
         """
         parsed = parse_method(method)
         fields = {**self.optimizer.model_dump(), **self.optimizer_by_method.get(parsed.base, {})}
         if parsed.lipschitz:
-            fields.update(rule="lipschitz", scaling="none", window=0)
-            if parsed.info.onpolicy:
-                fields["max_iterations"] = self.optimizer.max_iterations
+            fields.update(rule="lipschitz", scaling="none", window=0, max_iterations=self.lipschitz_iterations)
         return OptimizerConfig.model_validate(fields)
 
 
@@ -416,6 +434,14 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
             "ceiling",
             "no 'ceiling' here: it minimizes V itself, which needs a known truth and a linear plant's gradient",
         )
+    ceiling = cfg.refine.ceiling
+    if "ceiling" in cfg.refine.methods and len(ceiling.starts) + ceiling.random_starts < 1:
+        raise config_error(
+            source,
+            "refine.ceiling.random_starts",
+            ceiling.random_starts,
+            "at least one start for the ceiling (refine.ceiling.starts lists none): e.g. random_starts: 2",
+        )
     _check_evaluated_methods(cfg, source)
     _check_conditions(cfg, source)
     _check_diffctrl_weights(cfg, source)
@@ -564,11 +590,11 @@ def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:
             raise config_error(source, f"{where}.step_size", None, "a positive step size for rule: fixed")
         if method == "u-spc" and refine.tau > opt.max_iterations:
             raise config_error(source, "refine.tau", refine.tau, f"<= {where}.max_iterations = {opt.max_iterations}")
-        reading = refine.optimizer.max_iterations
+        reading = refine.lipschitz_iterations
         if METHODS[method].onpolicy and refine.reads_lipschitz(method) and reading < refine.onpolicy.updates:
             raise config_error(
                 source,
-                "refine.optimizer.max_iterations",
+                "refine.lipschitz_iterations",
                 reading,
                 f">= refine.onpolicy.updates = {refine.onpolicy.updates} (the @lipschitz reading updates every "
                 "max_iterations / updates steps)",

@@ -1,8 +1,12 @@
 """Refinement optimizers: Algorithm 1 (F-SPC), Remark 2 (U-SPC) and every other refine objective.
 
-One loop, four step rules (``OptimizerSettings.rule``):
+One loop, five step rules (``OptimizerSettings.rule``):
 
-- ``armijo`` (the default): projected gradient with backtracking along the projection arc,
+- ``lbfgs`` (the default): scipy's L-BFGS-B (a limited-memory quasi-Newton method with the box as its
+  bounds, :func:`scipy.optimize.minimize`), on the exact gradient. A well-kept solver instead of a hand-written
+  one: on the box-scaled surrogates it reaches the stopping test in tens to a few hundred evaluations where
+  projected Armijo did not reach it in its budget (``make bench`` measures both).
+- ``armijo``: projected gradient with backtracking along the projection arc,
   ``z(α) = Π(z − α g)``, accepted when ``f(z(α)) ≤ f(z) + σ gᵀ(z(α) − z)``; every accepted step
   lowers the objective. The first trial of an iteration is the last accepted α grown by 1/β.
 - ``lipschitz``: ``η = 1/L̂_∇`` with L̂_∇ the largest of a few random gradient secants in Θ, the
@@ -12,15 +16,25 @@ One loop, four step rules (``OptimizerSettings.rule``):
 
 All of them work in scaled coordinates ``z = D⁻¹(θ − θ_start)``, D = diag(box half-widths)
 (``scaling: box``) or D = I (``scaling: none``), so a parameter's units do not set its step.
-They stop when the gradient-mapping norm in z, ``‖z − Π(z − ∇_z f)‖``, falls to ``tol`` × its
-initial value (``converged``), when the relative decrease over ``window`` accepted iterations
-falls below ``min_relative_decrease`` (``stalled``), when no trial step decreases the objective
-(``no-decrease``, armijo), or at ``max_iterations`` (``iteration-limit``); the trace says which.
+
+How a run ends (:data:`STOP_REASONS`, one vocabulary for every rule; :func:`stop_counts` says which count):
+
+- ``converged``: the projected-gradient norm in z, ``‖z − Π(z − ∇_z f)‖``, is ≤ ``tol`` × its start value;
+- ``stationary``: the objective can no longer be lowered (it fell by less than ``min_relative_decrease`` of its
+  magnitude over ``window`` iterations, or no trial step lowered it) **and** the projected gradient has fallen
+  to ≤ ``stationary_factor`` × its start value: a stationary point of a non-smooth objective (DiffCtrl's
+  active-set kinks) or one met to rounding; ``stop_detail`` says which test fired;
+- ``unbounded``: the objective fell below −M·|f(θ⁰)| (M = ``unbounded_factor``): it has no minimum in Θ;
+- ``stalled`` / ``no-decrease``: the first half of ``stationary`` without the second (not converged);
+- ``iteration-limit`` / ``evaluation-limit``: the budget ended it (not converged).
+
+(``diverged``, the model's controller destabilizing the true plant, is decided where the plant is flown.)
 
 Reading of Remark 2 implemented here (U-SPC): every τ accepted iterations θ_emp is recomputed
 by eq. (7) with θ^(0) replaced by the current iterate θ^(k); the residuals stay
 those of eq. (5) at θ_TPC. The distance ‖θ_emp − θ^(k)‖ is recorded at every update; by
-construction it is at rounding level (docs/design.md §4.1), which the trace shows.
+construction it is at rounding level (docs/design.md §4.1), which the trace shows. Under ``lbfgs`` each
+update restarts the quasi-Newton memory (the objective changed).
 """
 
 from __future__ import annotations
@@ -29,6 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.optimize import minimize
 
 from .errors import ConfigError, NumericalError, ShapeError
 from .surrogates import SurrogateEvaluation, augmented_lagrangian, multiplier_update
@@ -36,11 +51,14 @@ from .surrogates import SurrogateEvaluation, augmented_lagrangian, multiplier_up
 __all__ = [
     "ROUNDING_PROBE_TRIGGER",
     "ROUNDING_PROBE_SIZE",
+    "REPRODUCIBLE_RELATIVE",
     "Box",
     "OptimizerSettings",
     "RefineResult",
     "RefineDiverged",
     "STEP_RULES",
+    "STOP_REASONS",
+    "stop_counts",
     "estimate_gradient_lipschitz",
     "optimize",
     "ConstrainedRun",
@@ -52,7 +70,25 @@ __all__ = [
 
 #: ``objective(theta, theta_emp) -> SurrogateEvaluation``
 Objective = Callable[[np.ndarray, np.ndarray], SurrogateEvaluation]
-STEP_RULES = ("armijo", "lipschitz", "fixed", "adam")
+STEP_RULES = ("lbfgs", "armijo", "lipschitz", "fixed", "adam")
+#: every way a refine run can end, and whether its result counts (a verdict uses only those that do)
+STOP_REASONS: dict[str, bool] = {
+    "converged": True,
+    "stationary": True,
+    "unbounded": True,
+    "diverged": True,
+    "stalled": False,
+    "no-decrease": False,
+    "iteration-limit": False,
+    "evaluation-limit": False,
+}
+
+
+def stop_counts(stop_reason: str) -> bool:
+    """Whether a run that ended for ``stop_reason`` (a key of :data:`STOP_REASONS`) gives a result that counts."""
+    if stop_reason not in STOP_REASONS:
+        raise ValueError(f"unknown stop reason {stop_reason!r}; expected one of {', '.join(STOP_REASONS)}")
+    return STOP_REASONS[stop_reason]
 
 
 #: The rounding probe runs when η·(largest gradient secant on the path) exceeds this: beyond 2/L a
@@ -60,6 +96,9 @@ STEP_RULES = ("armijo", "lipschitz", "fixed", "adam")
 ROUNDING_PROBE_TRIGGER = 2.0
 #: Relative size of the probe's perturbation of the start and θ_emp: a few units in the last place.
 ROUNDING_PROBE_SIZE = 1e-12
+#: A number reproduces beyond rounding when the rounding probe moves it by at most this (relative); beyond it the
+#: result is rounding-chaotic: reported, marked, and kept out of every verdict.
+REPRODUCIBLE_RELATIVE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -112,12 +151,18 @@ class OptimizerSettings:
 
     Attributes
     ----------
-    rule : armijo, lipschitz, fixed or adam (module docstring).
+    rule : lbfgs, armijo, lipschitz, fixed or adam (module docstring).
     scaling : ``box`` (z = D⁻¹(θ − θ_start), D the box half-widths) or ``none`` (z = θ − θ_start).
     max_iterations : accepted iterations at most (K).
-    tol : stop when the gradient-mapping norm in z is ≤ tol × its value at the start.
-    window, min_relative_decrease : stop when the objective fell by less than this share of its
-        magnitude over the last ``window`` accepted iterations (``window = 0``: never).
+    max_evaluations : objective evaluations at most (every call counts: line-search trials, probes).
+    tol : ``converged`` when the gradient-mapping norm in z is ≤ tol × its value at the start.
+    window, min_relative_decrease : the objective fell by less than this share of its magnitude over the last
+        ``window`` accepted iterations (``window = 0``: never): ``stationary`` if the gradient test below also
+        holds, else ``stalled``.
+    stationary_factor : the gradient-mapping norm in z has fallen to ≤ this × its start value (the second
+        half of ``stationary``).
+    unbounded_factor : M: ``unbounded`` when the objective falls below −M·|f(θ⁰)|.
+    memory : L-BFGS-B's number of stored correction pairs.
     sigma, beta : Armijo's sufficient-decrease constant σ ∈ (0, ½) and backtracking factor β ∈ (0, 1).
     initial_step : Armijo's first trial step (in z).
     max_backtracks : trials per iteration before ``no-decrease``.
@@ -130,12 +175,16 @@ class OptimizerSettings:
     tau : θ_emp update period of U-SPC, in accepted iterations (0: never).
     """
 
-    rule: str = "armijo"
+    rule: str = "lbfgs"
     scaling: str = "box"
-    max_iterations: int = 100
+    max_iterations: int = 5000
+    max_evaluations: int = 100_000
     tol: float = 1e-6
     window: int = 10
-    min_relative_decrease: float = 1e-9
+    min_relative_decrease: float = 1e-12
+    stationary_factor: float = 1e-3
+    unbounded_factor: float = 1e3
+    memory: int = 30
     sigma: float = 1e-4
     beta: float = 0.5
     initial_step: float = 1.0
@@ -153,6 +202,10 @@ class OptimizerSettings:
             raise ValueError(f"unknown step rule {self.rule!r}; expected one of {', '.join(STEP_RULES)}")
         if self.rule == "fixed" and (self.step_size is None or self.step_size <= 0):
             raise ValueError("the fixed rule needs a positive step_size")
+        if self.max_evaluations < 1:
+            raise ValueError(f"max_evaluations must be at least 1, not {self.max_evaluations}")
+        if not self.unbounded_factor > 0:
+            raise ValueError(f"unbounded_factor (M) must be positive, not {self.unbounded_factor}")
 
 
 @dataclass
@@ -165,8 +218,9 @@ class RefineResult:
     step_size : η of the lipschitz and fixed rules (θ units for lipschitz with scaling none); for
         armijo the smallest accepted step α_min (z units), for adam the learning rate.
     lipschitz_estimate : L̂_∇ (NaN unless the lipschitz rule estimated it).
-    stop_reason : converged, stalled, no-decrease or iteration-limit.
+    stop_reason : a key of :data:`STOP_REASONS`.
     evaluations : objective evaluations spent.
+    stop_detail : which test ended the run, with its numbers (one line).
     trace : column name -> (K+1,) array; row k describes the k-th accepted iterate.
     thetas : (K+1, p) the iterates.
     scale : (p,) D, the scaling of z.
@@ -184,6 +238,15 @@ class RefineResult:
     scale: np.ndarray | None = None
     last_step: float = float("nan")
     steps: int = 0
+    stop_detail: str = ""
+    #: the stop reason of every inner run (rounds, starts), in order; empty for a single run
+    inner_reasons: tuple[str, ...] = ()
+
+    @property
+    def counts(self) -> bool:
+        """Whether the result counts: its own stop reason does, and so does every inner run's."""
+        reasons = self.inner_reasons or (self.stop_reason,)
+        return all(stop_counts(reason) for reason in reasons)
 
 
 class RefineDiverged(NumericalError):
@@ -331,8 +394,35 @@ def optimize(
     theta_emp_updated, theta_emp_distance, self_cost, emp_cost, local_lipschitz, deployment_cost, bias.
     """
     run = _Optimization(objective, theta0, theta_emp, box, settings, deployment_cost)
+    if settings.rule == "lbfgs":
+        return run.iterate_lbfgs(update_theta_emp, progress)
     run.choose_step_size(rng)
     return run.iterate(update_theta_emp, progress)
+
+
+class _Unbounded(Exception):
+    """Raised out of scipy's solver at an evaluation below the unbounded threshold (its point and evaluation)."""
+
+    def __init__(self, z: np.ndarray, evaluation: SurrogateEvaluation):
+        super().__init__("the objective fell below the unbounded threshold")
+        self.z, self.evaluation = z, evaluation
+
+
+@dataclass
+class _LbfgsState:
+    """What L-BFGS-B's callback carries between iterations: the iterate, its counters, the last evaluation."""
+
+    z: np.ndarray
+    ev: SurrogateEvaluation
+    accepted: int = 0
+    last_update: int = 0
+    updated: bool = False
+    distance: float = float("nan")
+    gm: float = float("nan")
+    gm0: float | None = None
+    previous: tuple[np.ndarray, np.ndarray] | None = None
+    last: tuple[np.ndarray, SurrogateEvaluation] | None = None
+    ended: tuple[str, str] | None = None
 
 
 class _Optimization:
@@ -424,14 +514,52 @@ class _Optimization:
             deployment_cost=self.deployment_cost(theta) if self.deployment_cost is not None else np.nan,
         )
 
-    def stalled(self, accepted: int, last_update: int) -> bool:
-        """The objective fell by less than min_relative_decrease over the window (within one objective: a
-        θ_emp update changes it, so the window counts from the last one)."""
+    def stalled(self, accepted: int, last_update: int) -> float | None:
+        """The objective's relative decrease over the window when it is ≤ min_relative_decrease, else None (within
+        one objective: a θ_emp update changes it, so the window counts from the last one)."""
         s, losses = self.s, self.trace.rows["loss"]
         if s.window > 0 and accepted - last_update >= s.window:
             old = losses[-1 - s.window]
-            return bool(old - losses[-1] <= s.min_relative_decrease * max(abs(old), 1e-300))
-        return False
+            decrease = (old - losses[-1]) / max(abs(old), 1e-300)
+            if decrease <= s.min_relative_decrease:
+                return float(decrease)
+        return None
+
+    def stationary_or(
+        self, reason: str, gm_z: float, gm_z0: float, what: str, at_start: bool = False
+    ) -> tuple[str, str]:
+        """``stationary`` when the projected gradient has also fallen by ``stationary_factor``, else ``reason``.
+
+        ``at_start``: no step at all lowered the objective from the start (a descent direction with steps down
+        to rounding size): the start itself is stationary to rounding, whatever its gradient's size.
+        """
+        if at_start:
+            return "stationary", f"{what}, from the start: the start is stationary to rounding"
+        ratio = gm_z / gm_z0 if gm_z0 > 0 else 0.0
+        fallen = ratio <= self.s.stationary_factor
+        detail = f"{what}; projected gradient {ratio:.1e} × its start ({'≤' if fallen else '>'} {self.s.stationary_factor:g})"
+        return ("stationary" if fallen else reason), detail
+
+    def stop_test(self, accepted, last_update, gm_z, gm_z0, value, f0) -> tuple[str, str] | None:
+        """(stop reason, detail) when a stopping rule holds at this iterate, else None (module docstring)."""
+        s = self.s
+        if gm_z <= s.tol * gm_z0:
+            ratio = gm_z / gm_z0 if gm_z0 > 0 else 0.0
+            return "converged", f"projected gradient {ratio:.1e} × its start (≤ tol {s.tol:g})"
+        if value < -s.unbounded_factor * abs(f0):
+            return (
+                "unbounded",
+                f"objective {value:.4g} < −{s.unbounded_factor:g} × |f(θ⁰)| = {-s.unbounded_factor * abs(f0):.4g}",
+            )
+        if accepted >= s.max_iterations:
+            return "iteration-limit", f"{accepted} iterations (max_iterations)"
+        if self.evaluations >= s.max_evaluations:
+            return "evaluation-limit", f"{self.evaluations} evaluations (max_evaluations)"
+        decrease = self.stalled(accepted, last_update)
+        if decrease is not None:
+            what = f"relative decrease {decrease:.1e} over {s.window} iterations (≤ {s.min_relative_decrease:g})"
+            return self.stationary_or("stalled", gm_z, gm_z0, what)
+        return None
 
     def armijo_step(self, z, g, ev, alpha):
         """Backtracking along the projection arc from α/β (the first: initial_step); (α, z⁺, L(z⁺)) or None."""
@@ -452,11 +580,12 @@ class _Optimization:
         s, K, trace = self.s, self.s.max_iterations, self.trace
         z = (self.start - self.origin) / self.D
         ev = self.evaluate(z, 0)
+        f0 = ev.value
         alpha = s.initial_step
         m1 = np.zeros_like(z)
         m2 = np.zeros_like(z)
         gm_z0 = None
-        stop = "iteration-limit"
+        stop, detail = "iteration-limit", ""
         previous = None
         accepted, updated, distance, last_update = 0, False, np.nan, 0
         while True:
@@ -470,19 +599,17 @@ class _Optimization:
             if s.rule in ("lipschitz", "fixed"):  # the rule's own step, from which its gradient mapping is measured
                 z_next = self.project(z - self.eta * g)
                 trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / self.eta))
-            if accepted >= K:
-                break
-            if gm_z <= s.tol * gm_z0:
-                stop = "converged"
-                break
-            if self.stalled(accepted, last_update):
-                stop = "stalled"
+            ended = self.stop_test(accepted, last_update, gm_z, gm_z0, ev.value, f0)
+            if ended is not None:
+                stop, detail = ended
                 break
             ev_next = None
             if s.rule == "armijo":
                 found = self.armijo_step(z, g, ev, alpha)
                 if found is None:
-                    stop = "no-decrease"
+                    stop, detail = self.stationary_or(
+                        "no-decrease", gm_z, gm_z0, "no trial step lowered the objective", at_start=accepted == 0
+                    )
                     break
                 alpha, z_next, ev_next = found
                 self.alphas.append(alpha)
@@ -511,11 +638,109 @@ class _Optimization:
             ev = ev_next if ev_next is not None else self.evaluate(z, accepted)
         if progress is not None:
             progress(K, K)
-        return self.result(stop, accepted)
+        return self.result(stop, accepted, detail)
 
-    def result(self, stop: str, accepted: int) -> RefineResult:
+    def iterate_lbfgs(self, update_theta_emp, progress) -> RefineResult:
+        """L-BFGS-B (scipy) in z with Θ's bounds, to this module's stopping rules; one trace row per iteration.
+
+        scipy's own tests are off (``ftol = gtol = 0``): the run ends on :meth:`stop_test` at scipy's callback, on
+        an objective below the unbounded threshold at any evaluation, or when scipy can lower the objective no
+        further (``stationary`` or ``no-decrease`` by the gradient test). A θ_emp update (U-SPC, every τ
+        iterations) changes the objective: the solver restarts from the iterate with an empty memory.
+        """
+        s, K = self.s, self.s.max_iterations
+        z = (self.start - self.origin) / self.D
+        ev = self.evaluate(z, 0)
+        f0 = ev.value
+        st = _LbfgsState(z=z, ev=ev)
+        self.lbfgs_record(st)
+        gm0 = st.gm
+        ended = self.stop_test(0, 0, st.gm, gm0, ev.value, f0)
+        bounds = list(zip(self.z_lo, self.z_hi, strict=True))
+
+        def fun(x):
+            ev_x = self.trial_evaluate(x)
+            if ev_x is None:  # the model left where the objective is defined: a line search backs off
+                return np.inf, np.zeros_like(x)
+            st.last = (x.copy(), ev_x)
+            if ev_x.value < -s.unbounded_factor * abs(f0):
+                raise _Unbounded(x.copy(), ev_x)
+            return ev_x.value, self.D * ev_x.gradient
+
+        def callback(intermediate_result):
+            x = np.asarray(intermediate_result.x, dtype=float).copy()
+            last_x, last_ev = st.last if st.last is not None else (None, None)
+            ev_x = last_ev if last_x is not None and np.array_equal(last_x, x) else self.evaluate(x, st.accepted + 1)
+            st.accepted += 1
+            st.z, st.ev, st.updated = x, ev_x, False
+            if update_theta_emp is not None and s.tau > 0 and st.accepted % s.tau == 0:
+                self.theta_emp, st.distance = update_theta_emp(self.theta_of(x))
+                st.last_update, st.updated = st.accepted, True
+                st.ev = self.evaluate(x, st.accepted)  # the objective changed: evaluate the new one at the iterate
+            self.lbfgs_record(st)
+            if progress is not None:
+                progress(st.accepted, K)
+            st.ended = self.stop_test(st.accepted, st.last_update, st.gm, gm0, st.ev.value, f0)
+            if st.ended is not None or st.updated:
+                raise StopIteration
+
+        while ended is None:
+            st.last = (st.z.copy(), st.ev)
+            try:
+                out = minimize(
+                    fun,
+                    st.z,
+                    jac=True,
+                    method="L-BFGS-B",
+                    bounds=bounds,
+                    callback=callback,
+                    options={
+                        "maxiter": K - st.accepted + 1,
+                        "maxfun": max(s.max_evaluations - self.evaluations, 1),
+                        "ftol": 0.0,
+                        "gtol": 0.0,
+                        "maxcor": s.memory,
+                    },
+                )
+            except _Unbounded as found:
+                st.z, st.ev, st.updated = found.z, found.evaluation, False
+                st.accepted += 1
+                self.lbfgs_record(st)
+                ended = self.stop_test(st.accepted, st.last_update, st.gm, gm0, st.ev.value, f0)
+                break
+            if st.ended is not None:
+                ended = st.ended
+            elif not st.updated:  # scipy ended by itself: no lower point, or its own budget
+                if out.status == 1:
+                    ended = ("evaluation-limit", f"{self.evaluations} evaluations (max_evaluations)")
+                else:
+                    ended = self.stationary_or(
+                        "no-decrease", st.gm, gm0, f"L-BFGS-B: {out.message}", at_start=st.accepted == 0
+                    )
+        if progress is not None:
+            progress(K, K)
+        stop, detail = ended if ended is not None else ("iteration-limit", "")
+        return self.result(stop, st.accepted, detail)
+
+    def lbfgs_record(self, st: _LbfgsState) -> None:
+        """The trace row of L-BFGS-B's iterate ``st.z`` (its gradient mapping is the unit-step one in z)."""
+        theta = self.theta_of(st.z)
+        g = self.D * st.ev.gradient
+        st.gm = float(np.linalg.norm(st.z - self.project(st.z - g)))
+        st.gm0 = st.gm if st.gm0 is None else st.gm0
+        if st.previous is not None:
+            self.trace.set_last("step", float(np.linalg.norm(theta - st.previous[1])))
+        self.record(st.z, theta, st.ev, st.gm, st.updated, st.distance, st.previous)
+        self.trace.set_last("gradient_mapping_norm", st.gm)
+        st.previous = (st.ev.gradient, theta)
+
+    def result(self, stop: str, accepted: int, detail: str = "") -> RefineResult:
         s, alphas = self.s, self.alphas
-        rule_step = {"armijo": min(alphas) if alphas else float("nan"), "adam": s.learning_rate}.get(s.rule, self.eta)
+        rule_step = {
+            "armijo": min(alphas) if alphas else float("nan"),
+            "adam": s.learning_rate,
+            "lbfgs": float("nan"),
+        }.get(s.rule, self.eta)
         thetas = np.array(self.trace.thetas)
         return RefineResult(
             theta=thetas[-1],
@@ -528,6 +753,7 @@ class _Optimization:
             scale=self.D,
             last_step=alphas[-1] if alphas else float("nan"),
             steps=accepted,
+            stop_detail=detail,
         )
 
 

@@ -19,7 +19,8 @@ def gradient_mapping_bound(
     - ``armijo`` (steps α_j, each accepted with ``L̃⁺ ≤ L̃ + σ gᵀ(z⁺ − z)``, which with the projection
       gives ``L̃ − L̃⁺ ≥ σ α_j ‖G_j‖²``): ``bound_k = (L̃(θ0) − L̃_best) / (σ α_min k)``, the form with the
       smallest accepted step α_min. It holds for any L_∇ by construction of the line search.
-    - ``adam``: no descent guarantee; the bound is NaN.
+    - ``adam``, ``lbfgs``: no bound of this form (Adam has no descent guarantee; L-BFGS-B's steps are
+      quasi-Newton, not gradient steps); the bound is NaN.
 
     Parameters
     ----------
@@ -36,7 +37,7 @@ def gradient_mapping_bound(
     with np.errstate(divide="ignore", invalid="ignore"):
         if rule == "armijo":
             bound = (loss[0] - best) / (sigma * step_size * k)
-        elif rule == "adam":
+        elif rule in ("adam", "lbfgs"):
             bound = np.full(K + 1, np.nan)
         else:
             bound = 2.0 * (loss[0] - best) / (step_size * k)
@@ -51,9 +52,12 @@ def diagnosis(stop_reason: str, still_falling: bool, at_bound_fraction: float, d
     """One line on where a refine path ended: stationary inside Θ, at the box, or still falling at the limit."""
     where = "inside Θ" if at_bound_fraction == 0 else f"at the box ({at_bound_fraction:.0%} of coordinates at a bound)"
     text = {
-        "converged": f"stationary {where}",
-        "stalled": f"stalled (no relative decrease over the window) {where}",
-        "no-decrease": f"stationary to rounding (no trial step decreased the objective) {where}",
+        "converged": f"converged (projected gradient at its tolerance) {where}",
+        "stationary": f"stationary (no further decrease, projected gradient fallen) {where}",
+        "unbounded": f"unbounded below (no minimum in Θ) {where}",
+        "stalled": f"stalled (no relative decrease over the window, projected gradient not fallen) {where}",
+        "no-decrease": f"no trial step decreased the objective, projected gradient not fallen, {where}",
+        "evaluation-limit": f"stopped at its evaluation limit, {where}",
     }.get(stop_reason)
     if text is None and "failed" in stop_reason:  # an on-policy run whose flights least squares could not use
         text = f"ended early ({stop_reason.split('; ', 1)[-1]}), {where}"
@@ -101,8 +105,8 @@ def path_diagnostics(
     loss = trace["loss"]
     K = loss.size - 1
     bound, min_gm_sq = gradient_mapping_bound(loss, trace["gradient_mapping_norm"], step_size, rule, sigma)
-    if rule == "adam" or K == 0:
-        holds = None if rule == "adam" else True
+    if rule in ("adam", "lbfgs") or K == 0:
+        holds = None if rule in ("adam", "lbfgs") else True
     else:
         holds = bool(np.all(min_gm_sq[1:] <= bound[1:] * (1 + 1e-9) + 1e-12))
     path_lip = (

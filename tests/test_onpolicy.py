@@ -88,15 +88,24 @@ def test_onpolicy_methods_write_their_flights_as_artifacts(tmp_path):
     cfg = load_config(SMOKE)
     budget = cfg.n_train + cfg.refine.onpolicy.flights_per_update * cfg.refine.n_updates
     for method in ("u-spc-onpolicy", "r-spc", "iter-ls"):
-        for j in (1, 2):
+        metrics = json.loads((run / "evaluate" / method / "metrics.json").read_text())
+        diag = json.loads((run / "refine" / method / "manifest.json").read_text())["diagnostics"]
+        # every update flies its batch, unless the method's own controller destabilized the plant (then it ends
+        # there, a result that counts, with the flights it flew)
+        ended_early = "failed" in diag["stop_reason"]
+        assert metrics["n_plant_flights"] == budget or (ended_early and metrics["n_plant_flights"] < budget)
+        flown = (metrics["n_plant_flights"] - cfg.n_train) // cfg.refine.onpolicy.flights_per_update
+        for j in range(1, flown + 1):
             folder = run / "refine" / method / "flights" / f"update-{j}"
             manifest = json.loads((folder / "manifest.json").read_text())
             assert manifest["stage"] == "onpolicy-collect" and manifest["n_flights"] == 2
             assert pd.read_parquet(folder / "trajectories.parquet").traj.nunique() == 2
-        metrics = json.loads((run / "evaluate" / method / "metrics.json").read_text())
-        assert metrics["n_plant_flights"] == budget
+        assert not (run / "refine" / method / "flights" / f"update-{flown + 1}").exists()
         trace = pd.read_parquet(run / "refine" / method / "trace.parquet")
-        assert trace.flights.iloc[-1] == budget
+        assert trace.flights.iloc[-1] == metrics["n_plant_flights"]
+    assert (
+        json.loads((run / "refine" / "r-spc" / "manifest.json").read_text())["diagnostics"]["n_plant_flights"] == budget
+    )
     assert json.loads((run / "evaluate" / "tpc" / "metrics.json").read_text())["n_plant_flights"] == cfg.n_train
     assert "On-policy refinement at an equal flight budget" in (tmp_path / "rep" / "results.md").read_text()
 
@@ -106,7 +115,7 @@ def test_onpolicy_methods_write_their_flights_as_artifacts(tmp_path):
     [
         (lambda c: c["refine"].update(onpolicy={"flights_per_update": 0}), "refine.onpolicy.flights_per_update"),
         (lambda c: c["refine"].update(onpolicy={"rho": -0.1}), "refine.onpolicy.rho"),
-        (lambda c: c["refine"].update(tau=50), "refine.tau"),
+        (lambda c: c["refine"].update(tau=600), "refine.tau"),
     ],
     ids=["budget-below-one", "negative-rho", "tau-above-K"],
 )

@@ -105,7 +105,7 @@ def test_the_box_knows_which_coordinates_are_at_a_bound():
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        (dict(rule="newton"), "^unknown step rule 'newton'; expected one of armijo, lipschitz, fixed, adam$"),
+        (dict(rule="newton"), "^unknown step rule 'newton'; expected one of lbfgs, armijo, lipschitz, fixed, adam$"),
         (dict(rule="fixed"), "^the fixed rule needs a positive step_size$"),
         (dict(rule="fixed", step_size=0.0), "^the fixed rule needs a positive step_size$"),
         (dict(rule="fixed", step_size=-1.0), "^the fixed rule needs a positive step_size$"),

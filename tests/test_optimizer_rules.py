@@ -33,7 +33,9 @@ def test_it_stalls_at_the_first_window_that_falls_by_at_most_its_share(scale, of
     res = optimize(offset_quadratic(scale, offset), np.array([0.9, 0.9, -0.4]), None, BOX, settings,
                    np.random.default_rng(0))  # fmt: skip
     loss = res.trace["loss"]
-    assert res.stop_reason == "stalled"
+    # the window fired: stationary when the projected gradient has also fallen by stationary_factor, else stalled
+    gm = res.trace["gradient_mapping_z"]
+    assert res.stop_reason == ("stationary" if gm[-1] <= settings.stationary_factor * gm[0] else "stalled")
     fell = [(loss[k - window] - loss[k]) <= share * abs(loss[k - window]) for k in range(window, loss.size)]
     assert fell[-1] and not any(fell[:-1])  # the first window that qualifies, and only there
 

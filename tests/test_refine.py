@@ -58,12 +58,13 @@ def test_armijo_reaches_the_known_projected_minimizer_and_never_increases_the_ob
         objective, np.array([1.5, -0.5, 1.0, 1.0, -1.0]), box, rule="armijo", max_iterations=5000, tol=1e-12, window=0
     )
     np.testing.assert_allclose(res.theta, theta_star, atol=1e-8)
-    assert res.stop_reason in ("converged", "no-decrease")
+    assert res.stop_reason in ("converged", "stationary")
     assert np.all(np.diff(res.trace["loss"]) <= 0.0)
     assert np.all(res.trace["accepted_step"][:-1] > 0)
 
 
-def test_box_scaling_makes_the_iterates_invariant_to_a_parameter_s_units():
+@pytest.mark.parametrize("rule", ["armijo", "lbfgs"])
+def test_box_scaling_makes_the_iterates_invariant_to_a_parameter_s_units(rule):
     objective, box, _ = known_box_qp(np.random.default_rng(1))
     start = np.array([1.5, -0.5, 1.0, 1.0, -1.0])
     unit = np.array([1.0, 1.0, 1e4, 1.0, 1.0])  # parameter 2 measured in units 1e4 smaller
@@ -73,15 +74,15 @@ def test_box_scaling_makes_the_iterates_invariant_to_a_parameter_s_units():
         return SurrogateEvaluation(value=ev.value, gradient=ev.gradient / unit, self_cost=ev.value)
 
     scaled_box = Box(box.lower * unit, box.upper * unit)
-    a = run(objective, start, box, max_iterations=40, window=0)
-    b = run(rescaled, start * unit, scaled_box, max_iterations=40, window=0)
+    a = run(objective, start, box, rule=rule, max_iterations=40, window=0)
+    b = run(rescaled, start * unit, scaled_box, rule=rule, max_iterations=40, window=0)
     za = (a.thetas - start) / a.scale
     zb = (b.thetas - start * unit) / b.scale
     np.testing.assert_allclose(za, zb, atol=1e-10)
     np.testing.assert_allclose(a.trace["loss"], b.trace["loss"], rtol=1e-10)
     # without the scaling the same change of units changes the path
-    c = run(objective, start, box, max_iterations=40, window=0, scaling="none")
-    d = run(rescaled, start * unit, scaled_box, max_iterations=40, window=0, scaling="none")
+    c = run(objective, start, box, rule=rule, max_iterations=8, window=0, scaling="none")
+    d = run(rescaled, start * unit, scaled_box, rule=rule, max_iterations=8, window=0, scaling="none")
     assert np.abs(c.thetas[-1] - d.thetas[-1] / unit).max() > 1e-3
 
 
@@ -150,7 +151,9 @@ def test_lipschitz_rule_takes_eta_one_over_the_estimate_and_theorem1_holds():
 
 def test_theorem1_bound_in_its_armijo_form_holds_and_catches_a_wrong_step():
     objective, box, _ = known_box_qp(np.random.default_rng(4))
-    res = run(objective, np.array([1.5, -0.5, 1.0, 1.0, -1.0]), box, max_iterations=50, window=0, sigma=1e-4)
+    res = run(
+        objective, np.array([1.5, -0.5, 1.0, 1.0, -1.0]), box, rule="armijo", max_iterations=50, window=0, sigma=1e-4
+    )
     bound, min_gm_sq = gradient_mapping_bound(
         res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size, "armijo", 1e-4
     )
@@ -223,7 +226,7 @@ class ProbeContext:
     detail = log
 
 
-def probe(objective, start, box, settings, ratio):
+def probe(objective, start, box, settings):
     from spc_cli.stages.refine import MethodSetup, _rounding_probe
 
     def setup_again():
@@ -231,41 +234,37 @@ def probe(objective, start, box, settings, ratio):
 
     res = optimize(objective, start, start, box, settings, np.random.default_rng(0))
     ctx = ProbeContext()
-    diag = {"eta_times_path_lipschitz": ratio}
-    return _rounding_probe(ctx, "m", diag, res, settings, start, lambda th: float(1 + th @ th), setup_again), ctx
+    return _rounding_probe(ctx, "plan-only", res, settings, start, lambda th: float(1 + th @ th), setup_again), ctx
 
 
-def test_rounding_probe_runs_only_beyond_the_stability_limit():
+@pytest.mark.parametrize("rule", ["lbfgs", "armijo"])
+def test_rounding_probe_finds_a_converged_result_reproducible_under_every_rule(rule):
     out, ctx = probe(
-        quadratic(np.eye(2), np.ones(2)),
+        quadratic(np.diag([30.0, 1.0]), np.ones(2)),
         np.zeros(2),
         Box(-np.ones(2) * 5, np.ones(2) * 5),
-        OptimizerSettings(rule="fixed", scaling="none", step_size=0.5, max_iterations=20, window=0),
-        ratio=0.5,
+        OptimizerSettings(rule=rule, max_iterations=500, tol=1e-10),
     )
-    assert np.isnan(out["rounding_probe_parameter_change"]) and not ctx.messages
+    assert out["rounding_probe_parameter_change"] < 1e-9 and out["rounding_probe_deployment_change"] < 1e-9
+    assert out["rounding_chaotic"] is False and "rounding probe" in ctx.messages[0]
 
 
 def test_rounding_probe_separates_a_contraction_from_a_chaotic_iteration():
     settings = OptimizerSettings(rule="fixed", scaling="none", step_size=1.0, max_iterations=100, window=0, tol=1e-300)
     # a contraction: the perturbation dies out
     out, _ = probe(
-        quadratic(np.diag([1.5, 0.5]), np.ones(2)),
-        np.zeros(2),
-        Box(-np.ones(2) * 5, np.ones(2) * 5),
-        settings,
-        ratio=3.0,
+        quadratic(np.diag([1.5, 0.5]), np.ones(2)), np.zeros(2), Box(-np.ones(2) * 5, np.ones(2) * 5), settings
     )
     assert out["rounding_probe_parameter_change"] < 1e-11
-    assert out["rounding_probe_deployment_change"] < 1e-11
+    assert out["rounding_probe_deployment_change"] < 1e-11 and out["rounding_chaotic"] is False
 
     # gradient steps that are the logistic map θ ← 3.9 θ (1 − θ): chaotic, so 1e-12 grows to O(1)
     def logistic(theta, _emp):
         g = theta - 3.9 * theta * (1 - theta)
         return SurrogateEvaluation(value=0.0, gradient=g, self_cost=0.0)
 
-    out, ctx = probe(logistic, np.array([0.3]), Box(np.zeros(1), np.ones(1)), settings, ratio=3.0)
-    assert out["rounding_probe_parameter_change"] > 1e-3
+    out, ctx = probe(logistic, np.array([0.3]), Box(np.zeros(1), np.ones(1)), settings)
+    assert out["rounding_probe_parameter_change"] > 1e-3 and out["rounding_chaotic"] is True
     assert "rounding probe" in ctx.messages[0]
 
 

@@ -104,14 +104,18 @@ def test_armijo_adam_flat_and_empty_paths():
 @pytest.mark.parametrize(
     ("stop", "falling", "at_bound", "text"),
     [
-        ("converged", False, 0.0, "stationary inside Θ"),
+        ("converged", False, 0.0, "converged (projected gradient at its tolerance) inside Θ"),
+        ("stationary", False, 0.0, "stationary (no further decrease, projected gradient fallen) inside Θ"),
+        ("unbounded", False, 0.0, "unbounded below (no minimum in Θ) inside Θ"),
+        ("evaluation-limit", False, 0.0, "stopped at its evaluation limit, inside Θ"),
         (
             "stalled",
             True,
             0.5,
-            "stalled (no relative decrease over the window) at the box (50% of coordinates at a bound)",
+            "stalled (no relative decrease over the window, projected gradient not fallen) at the box (50% of "
+            "coordinates at a bound)",
         ),
-        ("no-decrease", False, 0.0, "stationary to rounding (no trial step decreased the objective) inside Θ"),
+        ("no-decrease", False, 0.0, "no trial step decreased the objective, projected gradient not fallen, inside Θ"),
         (
             "refit failed; least squares: rank 3 of 15",
             False,

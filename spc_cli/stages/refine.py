@@ -18,8 +18,8 @@ from ..lq import lq_cost
 from ..methods import LIPSCHITZ_SUFFIX, METHODS, Method, base_method, parse_method
 from ..progress import Progress
 from ..refine import (
+    REPRODUCIBLE_RELATIVE,
     ROUNDING_PROBE_SIZE,
-    ROUNDING_PROBE_TRIGGER,
     Box,
     ConstrainedRun,
     OptimizerSettings,
@@ -177,6 +177,8 @@ class MethodSetup:
     constrained: ConstrainedProblem | None = None
     #: DiffCtrl on plant rollouts: flies its own flights between trust-region rounds
     rollout: RolloutFlights | None = None
+    #: a multi-start method (the ceiling): (label, start) pairs; the lowest objective among the runs that count wins
+    starts: list[tuple[str, np.ndarray]] | None = None
 
 
 @dataclass
@@ -230,13 +232,32 @@ def _spc_setup(a: _SetupInputs) -> MethodSetup:
 
 
 def _ceiling_setup(a: _SetupInputs) -> MethodSetup:
-    """The reference: V itself, with the truth (deployment scenarios and the plant)."""
-    task = a.ctx.task
+    """The reference argmin_Θ V, with the truth (the plant and deployment scenarios of its own).
+
+    It minimizes V on a draw of deployment scenarios other than the one V is reported on
+    (``refine.ceiling.separate_draw``), from θ_TPC, θ_true (where it is in the model class, projected onto Θ) and
+    ``random_starts`` seeded points of Θ, and keeps the lowest of the runs whose result counts.
+    """
+    task, spec = a.ctx.task, a.ctx.config.refine.ceiling
+    draw = task.deployment_scenarios(a.ctx.rng("deploy-ceiling")) if spec.separate_draw else a.deployment
 
     def objective(th, _emp):
-        return task.deployment_objective(th, a.scenarios.w_bar, a.deployment)
+        return task.deployment_objective(th, a.scenarios.w_bar, draw)
 
-    return MethodSetup(objective, a.start, a.box, _theta_only)
+    starts: list[tuple[str, np.ndarray]] = []
+    if "tpc" in spec.starts:
+        starts.append(("θ_TPC" if a.ctx.config.refine.start == "tpc" else "θ_nominal", a.start))
+    truth = task.theta_true
+    if "truth" in spec.starts and truth is not None:
+        starts.append(("θ_true", a.box.project(np.asarray(truth, dtype=float))))
+    rng = a.ctx.rng("ceiling-starts")
+    for j in range(spec.random_starts):
+        starts.append((f"random {j + 1}", a.box.lower + rng.random(a.box.lower.shape) * a.box.width))
+    if not starts:
+        raise ConfigError(
+            f"{a.ctx.config_path}: refine.ceiling: no start (θ_true is not in this model class); set random_starts ≥ 1"
+        )
+    return MethodSetup(objective, starts[0][1], a.box, _theta_only, starts=starts)
 
 
 def _onpolicy_setup(a: _SetupInputs) -> MethodSetup:
@@ -470,6 +491,7 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
     if V is not None:
         diag.update(_deployment_diagnostics(frame["deployment_cost"].to_numpy()))
     diag["n_plant_flights"] = pool.flights
+    diag["result_counts"] = True  # a closed form at every update: its whole flight budget spent
     return theta, frame, diag, pool
 
 
@@ -583,36 +605,39 @@ def _deployment_diagnostics(Vs: np.ndarray) -> dict:
 CLOSED_FORM_METHODS: dict[str, Callable] = {"iter-ls": _iter_ls, "ar-ls": _ar_ls, "pw-ls": _pw_ls}
 
 
-def _rounding_probe(ctx, method, diag, res, settings, emp0, V, setup_again) -> dict:
+def _rounding_probe(ctx, method, res, settings, emp0, V, setup_again) -> dict:
     """Is this method's result reproducible beyond rounding? Rerun it from a perturbed start.
 
-    Only where the path left the step-size regime of Proposition 4 (η·L_path > 2). The rerun starts
-    from the same point and θ_emp times (1 ± 1e-12), with the same random streams (the on-policy
-    flights are flown again, with the same noise), and nothing of it is written. Returns the
-    relative change of the final parameters and, where the task has one, of the final V.
+    The rerun starts from the same point(s) and θ_emp times (1 ± 1e-12), with the same random streams (the
+    on-policy flights are flown again, with the same noise), and nothing of it is written. Returns the relative
+    change of the final parameters and, where the task has V, of the final V, and ``rounding_chaotic``: the
+    reported number (V where the task has it, else θ) moved by more than :data:`REPRODUCIBLE_RELATIVE`.
     """
-    out = {"rounding_probe_parameter_change": np.nan, "rounding_probe_deployment_change": np.nan}
-    ratio = diag.get("eta_times_path_lipschitz", np.nan)
-    if not (np.isfinite(ratio) and ratio > ROUNDING_PROBE_TRIGGER):
-        return out
     setup = setup_again()
     signs = np.where(ctx.rng(f"rounding-probe-{method}").random(setup.start.shape) < 0.5, -1.0, 1.0)
-    start = setup.start * (1.0 + ROUNDING_PROBE_SIZE * signs)
+    if setup.starts is not None:  # a multi-start result is probed from the start it kept
+        setup.start = res.thetas[0]
+        setup.starts = None
+    setup.start = setup.start * (1.0 + ROUNDING_PROBE_SIZE * signs)
     emp = emp0 * (1.0 + ROUNDING_PROBE_SIZE * signs[: emp0.size])
-    setup.start = start
     try:
         probe = _run_method(ctx, method, setup, settings, emp, None)
     except (RefineDiverged, NumericalError) as exc:
-        ctx.detail(f"refine {method}: rounding probe (η·L_path = {ratio:.2g}) failed: {exc}")
-        return {**out, "rounding_probe_parameter_change": np.inf}
-    change = float(np.linalg.norm(probe.theta - res.theta) / np.linalg.norm(res.theta))
-    out["rounding_probe_parameter_change"] = change
+        ctx.detail(f"refine {method}: rounding probe failed: {exc}")
+        return {
+            "rounding_probe_parameter_change": np.inf,
+            "rounding_probe_deployment_change": np.inf if V is not None else np.nan,
+            "rounding_chaotic": True,
+        }
+    change = float(np.linalg.norm(probe.theta - res.theta)) / max(float(np.linalg.norm(res.theta)), 1e-300)
+    out = {"rounding_probe_parameter_change": change, "rounding_probe_deployment_change": np.nan}
+    measured = change
     if V is not None:
         v, v_probe = V(res.theta), V(probe.theta)
-        out["rounding_probe_deployment_change"] = float(abs(v_probe - v) / abs(v))
+        out["rounding_probe_deployment_change"] = measured = float(abs(v_probe - v) / max(abs(v), 1e-300))
+    out["rounding_chaotic"] = bool(not measured <= REPRODUCIBLE_RELATIVE)
     ctx.detail(
-        f"refine {method}: rounding probe (η·L_path = {ratio:.2g} > {ROUNDING_PROBE_TRIGGER:g}): a {ROUNDING_PROBE_SIZE:g} "
-        f"perturbation moved the result by {change:.1e}"
+        f"refine {method}: rounding probe: a {ROUNDING_PROBE_SIZE:g} perturbation moved the result by {change:.1e}"
         + (f" and V by {out['rounding_probe_deployment_change']:.1e}" if V is not None else "")
     )
     return out
@@ -627,7 +652,7 @@ def optimizer_settings(ctx: RunContext, method: str, setup: MethodSetup) -> Opti
     refine = ctx.config.refine
     opt = refine.optimizer_for(method)
     tau = setup.tau
-    if setup.onpolicy is not None and opt.rule == "lipschitz":
+    if setup.onpolicy is not None and parse_method(method).lipschitz:
         tau = opt.max_iterations // refine.n_updates
     fields = opt.model_dump()
     fields["betas"] = tuple(fields["betas"])
@@ -642,11 +667,14 @@ def _stream(method: str) -> str:
 def _run_method(ctx, method, setup: MethodSetup, settings: OptimizerSettings, emp0, V, progress=None) -> RefineResult:
     """Optimize one method: a single run, or for the converged on-policy methods one run per data round."""
     rng = ctx.rng(f"refine-{_stream(method)}")
-    if setup.constrained is not None and settings.rule != "lipschitz":
+    paper_reading = parse_method(method).lipschitz  # Algorithm 1 as written: one run, data updates every τ steps
+    if setup.starts is not None and not paper_reading:
+        return _run_multistart(setup, settings, emp0, V, rng)
+    if setup.constrained is not None and not paper_reading:
         return _run_constrained(setup, settings, V, rng, progress)
-    if setup.rollout is not None and settings.rule != "lipschitz":
+    if setup.rollout is not None and not paper_reading:
         return _run_rollout(ctx, setup, settings, V, rng, progress)
-    if setup.onpolicy is None or settings.rule == "lipschitz":
+    if setup.onpolicy is None or paper_reading:
         return optimize(
             setup.objective,
             setup.start,
@@ -683,9 +711,23 @@ def _run_method(ctx, method, setup: MethodSetup, settings: OptimizerSettings, em
         if progress is not None:
             progress(r, updates)
     combined = _concatenate_rounds(rounds, setup)
-    if failure is not None:
+    if failure is not None:  # its own controller destabilized the plant: a result (the flights are counted)
         combined.stop_reason = f"{combined.stop_reason}; {failure}"
+        combined.inner_reasons = (*combined.inner_reasons, "diverged")
     return combined
+
+
+def _run_multistart(setup: MethodSetup, settings, emp0, V, rng) -> RefineResult:
+    """The ceiling: one run from each start; the lowest final objective among the runs that count (else of all)."""
+    runs = []
+    for label, point in setup.starts or []:
+        res = optimize(setup.objective, point, emp0, setup.box, settings, rng, deployment_cost=V)
+        runs.append((label, res))
+    pool = [(label, res) for label, res in runs if res.counts] or runs
+    label, best = min(pool, key=lambda run: float(run[1].trace["loss"][-1]))
+    summary = "; ".join(f"{lab}: {res.stop_reason}, {float(res.trace['loss'][-1]):.8g}" for lab, res in runs)
+    best.stop_detail = f"{best.stop_detail}; lowest of {len(runs)} starts from {label} ({summary})"
+    return best
 
 
 def _run_constrained(setup: MethodSetup, settings, V, rng, progress=None) -> RefineResult:
@@ -793,6 +835,8 @@ def _concatenate_rounds(rounds: list[RefineResult], setup: MethodSetup) -> Refin
         thetas=thetas,
         scale=rounds[0].scale,
         steps=sum(res.steps for res in rounds),
+        stop_detail="; ".join(f"round {r + 1}: {res.stop_detail}" for r, res in enumerate(rounds) if res.stop_detail),
+        inner_reasons=tuple(reasons),
     )
 
 
@@ -829,14 +873,17 @@ class RefineInputs:
     membership: dict
 
 
-def _candidate_diagnostics(setup: MethodSetup) -> dict:
-    """A candidate beyond the paper's own diagnostics: its constraint, its held-out rule, whether its result counts."""
-    diag: dict = {}
-    run = setup.constrained.result if setup.constrained is not None else None
+def _counting_diagnostics(setup: MethodSetup, res: RefineResult, paper_reading: bool) -> dict:
+    """Whether the result counts (one rule, :attr:`~spc_cli.refine.RefineResult.counts`), with a candidate's own facts.
+
+    A single run counts at converged, stationary, unbounded or diverged; rounds and starts when every inner run
+    does. PC-DiffCtrl also needs its KKT test met (feasibility and complementary slackness; stationarity is the
+    inner solves'), rollout-DiffCtrl a round chosen by its held-out rule.
+    """
+    diag: dict = {"result_counts": res.counts, "stop_detail": res.stop_detail}
+    run = setup.constrained.result if setup.constrained is not None and not paper_reading else None
     if run is not None:
-        # a constrained result counts at the KKT test with its last inner solve stationary (not cut off)
-        last = run.rounds[-1].stop_reason
-        diag["result_counts"] = bool(run.kkt and run.met and last.startswith(("converged", "stalled")))
+        diag["result_counts"] = bool(res.counts and run.kkt and run.met)
         diag.update(
             constraint_value=run.constraint_value,
             constraint_met=run.met,
@@ -844,8 +891,8 @@ def _candidate_diagnostics(setup: MethodSetup) -> dict:
             penalty=run.penalty,
             constraint_rounds=len(run.rounds),
         )
-    if setup.rollout is not None:  # its θ is chosen by a rule on its own held-out flights
-        diag["result_counts"] = setup.rollout.chosen is not None
+    if setup.rollout is not None and not paper_reading:  # its θ is chosen by a rule on its own held-out flights
+        diag["result_counts"] = bool(res.counts and setup.rollout.chosen is not None)
         if setup.rollout.chosen is not None:
             diag.update(held_out_round=setup.rollout.chosen, held_out_stopped=setup.rollout.stopped)
     return diag
@@ -870,8 +917,9 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
     settings = optimizer_settings(ctx, method, setup)
     V_path = V if deploy is not None else None
     emp0 = inputs.theta_emp0 if setup.start.size == theta0.size else setup.start
-    total = ctx.config.refine.n_updates if setup.onpolicy is not None and settings.rule != "lipschitz" else None
-    if setup.constrained is not None and settings.rule != "lipschitz":
+    paper_reading = parse_method(method).lipschitz
+    total = ctx.config.refine.n_updates if setup.onpolicy is not None and not paper_reading else None
+    if setup.constrained is not None and not paper_reading:
         total = setup.constrained.max_rounds
     bar = Progress(
         f"refine {method}: "
@@ -893,9 +941,9 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
             res.stop_reason,
         )
         diag["iterations"] = res.steps  # accepted steps (the on-policy rounds repeat their start row)
-        diag.update(_candidate_diagnostics(setup))
-        if settings.rule in ("lipschitz", "fixed") and ctx.config.refine.rounding_probe:
-            diag.update(_rounding_probe(ctx, method, diag, res, settings, emp0, V_path, setup_again))
+        diag.update(_counting_diagnostics(setup, res, paper_reading))
+        if ctx.config.refine.rounding_probe:
+            diag.update(_rounding_probe(ctx, method, res, settings, emp0, V_path, setup_again))
     except RefineDiverged as exc:
         # keep the path up to the failure for diagnosis; without a manifest no stage accepts it
         failed = ctx.trace_path(method).with_name("trace.failed.parquet")
