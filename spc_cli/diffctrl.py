@@ -121,7 +121,7 @@ def box_qp_solution(
         return U, np.zeros((N, m), dtype=bool)
     H, Gx, Phi, Ew, Qbar = dense if dense is not None else dense_lq_matrices(A, B, cost, N)
     free_state = Phi @ x0 + (Ew @ w.ravel() if w is not None else 0.0)
-    g = 2.0 * Gx.T @ Qbar @ free_state
+    g = 2.0 * Gx.T @ (Qbar @ free_state)  # matrix-vector products only
     lo, hi = lower.ravel(), upper.ravel()
     # the active-set method from the bounds the unconstrained plan violates (usually a few iterations)
     found = box_qp_active_set(H, g, lo, hi, U.ravel() < lo, U.ravel() > hi, iterations=ACTIVE_SET_ITERATIONS)

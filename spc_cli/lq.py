@@ -324,20 +324,26 @@ def dense_lq_matrices(A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon
     """
     n, m = B.shape
     T = horizon
-    Phi = np.zeros(((T + 1) * n, n))
-    Gx = np.zeros(((T + 1) * n, T * m))
-    Ew = np.zeros(((T + 1) * n, T * n))
-    Ak = np.eye(n)
-    powers = [np.eye(n)]
-    for _ in range(T):
-        Ak = A @ Ak
-        powers.append(Ak)
+    powers = np.empty((T + 1, n, n))
+    powers[0] = np.eye(n)
+    for k in range(1, T + 1):
+        powers[k] = A @ powers[k - 1]
+    powers_B = powers[:T] @ B  # (T, n, m): A^k B
+    # block (t, s) of Gx is A^{t-1-s} B and of Ew A^{t-1-s}, for s < t (written a block row at a time)
+    Gx = np.zeros((T + 1, n, T, m))
+    Ew = np.zeros((T + 1, n, T, n))
+    for t in range(1, T + 1):
+        Gx[t, :, :t, :] = powers_B[t - 1 :: -1].transpose(1, 0, 2)
+        Ew[t, :, :t, :] = powers[t - 1 :: -1].transpose(1, 0, 2)
+    Phi = powers.reshape((T + 1) * n, n)
+    Gx = Gx.reshape((T + 1) * n, T * m)
+    Ew = Ew.reshape((T + 1) * n, T * n)
+    weights = np.stack([cost.Q] * T + [cost.P])  # the diagonal blocks of Qbar
+    Qbar = np.zeros(((T + 1) * n, (T + 1) * n))
     for t in range(T + 1):
-        Phi[t * n : (t + 1) * n] = powers[t]
-        for s in range(t):
-            Gx[t * n : (t + 1) * n, s * m : (s + 1) * m] = powers[t - 1 - s] @ B
-            Ew[t * n : (t + 1) * n, s * n : (s + 1) * n] = powers[t - 1 - s]
-    Qbar = scipy.linalg.block_diag(*([cost.Q] * T + [cost.P]))
-    Rbar = scipy.linalg.block_diag(*([cost.R] * T))
-    H = 2.0 * (Gx.T @ Qbar @ Gx + Rbar)
+        Qbar[t * n : (t + 1) * n, t * n : (t + 1) * n] = weights[t]
+    # Qbar Gx block by block: the block-diagonal product costs (T+1) n² mT, not ((T+1) n)² mT
+    weighted_Gx = (weights @ Gx.reshape(T + 1, n, T * m)).reshape((T + 1) * n, T * m)
+    Rbar = np.kron(np.eye(T), cost.R)
+    H = 2.0 * (Gx.T @ weighted_Gx + Rbar)
     return H, Gx, Phi, Ew, Qbar
