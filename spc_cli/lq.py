@@ -330,14 +330,14 @@ def dense_lq_matrices(A: np.ndarray, B: np.ndarray, cost: QuadraticCost, horizon
         powers[k] = A @ powers[k - 1]
     powers_B = powers[:T] @ B  # (T, n, m): A^k B
     # block (t, s) of Gx is A^{t-1-s} B and of Ew A^{t-1-s}, for s < t (written a block row at a time)
-    Gx = np.zeros((T + 1, n, T, m))
-    Ew = np.zeros((T + 1, n, T, n))
+    Gx_blocks = np.zeros((T + 1, n, T, m))
+    Ew_blocks = np.zeros((T + 1, n, T, n))
     for t in range(1, T + 1):
-        Gx[t, :, :t, :] = powers_B[t - 1 :: -1].transpose(1, 0, 2)
-        Ew[t, :, :t, :] = powers[t - 1 :: -1].transpose(1, 0, 2)
+        Gx_blocks[t, :, :t, :] = powers_B[t - 1 :: -1].transpose(1, 0, 2)
+        Ew_blocks[t, :, :t, :] = powers[t - 1 :: -1].transpose(1, 0, 2)
     Phi = powers.reshape((T + 1) * n, n)
-    Gx = Gx.reshape((T + 1) * n, T * m)
-    Ew = Ew.reshape((T + 1) * n, T * n)
+    Gx = Gx_blocks.reshape((T + 1) * n, T * m)
+    Ew = Ew_blocks.reshape((T + 1) * n, T * n)
     weights = np.stack([cost.Q] * T + [cost.P])  # the diagonal blocks of Qbar
     Qbar = np.zeros(((T + 1) * n, (T + 1) * n))
     for t in range(T + 1):

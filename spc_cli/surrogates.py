@@ -27,6 +27,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -97,8 +98,8 @@ class ScenarioSet:
         """(N, T, n) ``W_j - W̄``."""
         return self.W - self.w_bar
 
-    def fixed_term(self, name: str, key: tuple[np.ndarray, ...], compute: Callable[[], float]) -> float:
-        """A value that depends only on these scenarios and the arrays in ``key``, computed once.
+    def fixed_term(self, name: str, key: tuple[np.ndarray, ...], compute: Callable[[], Any]) -> Any:
+        """A value (a number or an array) that depends only on these scenarios and the arrays in ``key``, computed once.
 
         The evaluation terms under θ_emp (its spread cost c(A_emp), the regret's floor) do not change
         while θ_emp is held, which is most of a refinement run; keyed by the matrices, they are
@@ -296,6 +297,12 @@ def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=N
     -------
     emp_cost : float; gradient : (p,).
     """
+    emp_cost, lam = _evaluation_sensitivity(model, U, theta_emp, scenarios, cost)
+    return emp_cost, gradient_through_optimal_inputs(model, A, factor, U, X, lam, cost, alpha=alpha)
+
+
+def _evaluation_sensitivity(model, U, theta_emp, scenarios, cost) -> tuple[float, np.ndarray]:
+    """(mean_i F_i(U_i, θ_emp), λ_i = ∂_U F_i(U_i, θ_emp) (N, T, m)) for the inputs U (N, T, m)."""
     Ae, Be = model.matrices(theta_emp)
     # F_i(U_i^*(θ), θ_emp) = J(x0_i, U_i^*; θ_emp, W̄ + d(θ_emp)) + c(A_emp)
     X_emp = rollout(Ae, Be, scenarios.x0, U, planning_disturbance(model, Ae, Be, scenarios))
@@ -305,10 +312,8 @@ def _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost, alpha=N
         lambda: disturbance_spread_cost(Ae, scenarios.deviations, cost, with_gradient=False)[0],
     )
     emp_cost = float(lq_cost(X_emp, U, cost).mean()) + c_emp
-    # λ_i = ∂_U F_i(U_i^*, θ_emp): (N, T, m)
     mu_emp = costate(Ae, X_emp, cost)
-    lam = 2.0 * U @ cost.R + mu_emp[:, 1:] @ Be
-    return emp_cost, gradient_through_optimal_inputs(model, A, factor, U, X, lam, cost, alpha=alpha)
+    return emp_cost, 2.0 * U @ cost.R + mu_emp[:, 1:] @ Be
 
 
 def gradient_through_optimal_inputs(
@@ -354,20 +359,35 @@ def regret_objective(
     ``R ≥ 0`` (U_i^*(θ_emp) minimizes F_i(·, θ_emp)) and the regret is zero at θ = θ_emp. The
     gradient is the evaluation-term adjoint of eq. (16) plus ``2ρ(θ − θ0)``. The floor
     ``mean_i F_i(U_i^*(θ_emp), θ_emp)`` depends on θ_emp only and is computed once per θ_emp.
+
+    The regret's value is computed without the cancellation of the difference: F_i(·, θ_emp) is quadratic in U
+    with its minimum at U_i^*(θ_emp), so ``F_i(U) − F_i(U_i^*(θ_emp)) = ½ (U − U_i^*(θ_emp))ᵀ λ_i`` with
+    ``λ_i = ∂_U F_i(U, θ_emp)``. Near θ_emp the difference of two costs of size |F| has a rounding floor of
+    ε|F|, far above the regret itself; this form is accurate to ε × the regret, so an optimizer sees its descent.
     """
     A, B = model.matrices(theta)
     factor = riccati_factor(A, B, cost, scenarios.horizon)
     U, X = solve_affine_lq(factor, scenarios.x0, w=planning_disturbance(model, A, B, scenarios))
-    emp_cost, grad_emp = _evaluation_term(model, A, factor, U, X, theta_emp, scenarios, cost)
+    emp_cost, lam = _evaluation_sensitivity(model, U, theta_emp, scenarios, cost)
+    grad_emp = gradient_through_optimal_inputs(model, A, factor, U, X, lam, cost)
     Ae, Be = model.matrices(theta_emp)
+    key = (Ae, Be, cost.Q, cost.R, cost.P)
     best = scenarios.fixed_term(
-        "regret floor",
-        (Ae, Be, cost.Q, cost.R, cost.P),
-        lambda: plan_only_objective(model, theta_emp, scenarios, cost).value,
+        "regret floor", key, lambda: plan_only_objective(model, theta_emp, scenarios, cost).value
     )
+    U_emp = scenarios.fixed_term(
+        "plan under θ_emp",
+        key,
+        lambda: solve_affine_lq(
+            riccati_factor(Ae, Be, cost, scenarios.horizon),
+            scenarios.x0,
+            w=planning_disturbance(model, Ae, Be, scenarios),
+        )[0],
+    )
+    regret = 0.5 * float(np.mean(np.sum((U - U_emp) * lam, axis=(1, 2))))
     diff = theta - theta0
     return SurrogateEvaluation(
-        value=emp_cost - best + rho * float(diff @ diff),
+        value=regret + rho * float(diff @ diff),
         gradient=grad_emp + 2.0 * rho * diff,
         self_cost=best,
         emp_cost=emp_cost,

@@ -338,6 +338,318 @@ def _candidate_section(costs: pd.DataFrame) -> list[str]:
     return [*md, ""]
 
 
+LINEAR_LAG_CONFIG = Path("configs/linear-lag.yaml")
+#: max_evaluations of each step-rule run (the same for both rules). Linear-lag: above what every run that stops by
+#: its own test needs (about 2100 at most); the runs past it are Armijo's on DiffCtrl and the ceiling, which 5000
+#: iterations do not stop either (the ceiling's would cost a minute). Quadrotor (30-45 ms an evaluation): 500,
+#: 1.25-3x what L-BFGS-B needs there; Armijo stops on none of them within 5000 iterations (5 minutes a method).
+STEP_RULE_EVALUATIONS = {"linear": 2500, "quadrotor": 500, "quick": 500}
+#: the refine methods with a step rule that one optimize() call runs (the on-policy ones, u-spc-onpolicy, r-spc,
+#: rollout-diffctrl, and the constrained pc-diffctrl, need the stage's round logic between calls: not here)
+STEP_RULE_METHODS = ("f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "ceiling")
+#: the quadrotor's methods in this comparison (its objectives are some 40× dearer than the linear ones)
+QUADROTOR_STEP_RULE_METHODS = ("plan-only", "cw-reg", "diffctrl")
+#: both rules stop here by their own tests, not by this cap (generous: Armijo may well run into it)
+STEP_RULE_MAX_ITERATIONS = 5000
+#: one objective evaluation slower than this (s): the method is not run here (said in the report)
+STEP_RULE_EVALUATION_LIMIT_S = 0.1
+_BUDGET_STOPS = ("iteration-limit", "evaluation-limit")
+_RULES = (("lbfgs", "L-BFGS-B"), ("armijo", "Armijo"))
+
+
+def bench_step_rules(
+    config_path: Path,
+    methods,
+    max_evaluations: int,
+    repeats: int,
+    seed: int = 0,
+    max_iterations: int = STEP_RULE_MAX_ITERATIONS,
+    evaluation_limit_s: float = STEP_RULE_EVALUATION_LIMIT_S,
+    log=print,
+) -> list[dict]:
+    """Each method's refine objective minimized by L-BFGS-B and by projected Armijo from the same start.
+
+    The upstream stages (collect, identify, build-scenarios) run for ``seed`` into a temporary folder; each
+    method's objective, start, box and settings are the refine stage's own (``_setup``, ``optimizer_settings``),
+    with only the rule, ``max_iterations`` and ``max_evaluations`` (the same for both rules) replaced. One row
+    per method and rule: stop reason and detail, iterations, evaluations, wall time (the median of ``repeats``
+    runs when a run takes under a second, else one: the runs are deterministic), the final objective, one
+    objective evaluation's time, and the ratios Armijo/L-BFGS-B of evaluations and of wall time. A method whose
+    one evaluation takes more than ``evaluation_limit_s`` gets a row with ``skipped`` saying so.
+    """
+    import tempfile
+    from dataclasses import replace
+
+    from spc_cli import api
+    from spc_cli.config import load_config
+    from spc_cli.errors import NumericalError
+    from spc_cli.refine import optimize
+    from spc_cli.stages import refine as R
+    from spc_cli.stages.common import RunContext, deployment_scenarios, load_scenarios, load_trajectories
+
+    cfg = load_config(config_path)
+    rows: list[dict] = []
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    with tempfile.TemporaryDirectory(prefix="spc-bench-") as tmp:
+        workdir = Path(tmp)
+        t0 = time.perf_counter()
+        for stage in ("collect", "identify", "build-scenarios"):
+            api.run_stage(stage, config_path, seed=seed, workdir=workdir)
+        upstream_s = time.perf_counter() - t0
+        ctx = RunContext.create(cfg, Path(config_path), seed, workdir, quiet=True)
+        scenarios, theta0, theta_emp0 = load_scenarios(ctx)
+        ctx.bind_terminal_weight(theta0)
+        box = R._box(ctx, theta0)
+        deploy = deployment_scenarios(ctx)
+        cache: dict = {}
+
+        def training_data():
+            if "data" not in cache:
+                cache["data"] = ctx.task.model_coordinates(*load_trajectories(ctx).split("train"))
+            return cache["data"]
+
+        for method in methods:
+            base = {"benchmark": "step_rules", "experiment": cfg.experiment, "method": method, "seed": seed}
+            base.update(max_iterations=max_iterations, max_evaluations=max_evaluations, upstream_s=upstream_s)
+            base["load_average"] = load
+            t_setup = time.perf_counter()
+            setup = R._setup(ctx, method, scenarios, theta0, box, training_data, deploy)
+            emp0 = theta_emp0 if setup.start.size == theta0.size else setup.start
+            evaluation_s = _median_time(lambda s=setup, e=emp0: s.objective(s.start, e), 3)
+            base.update(parameters=int(setup.start.size), evaluation_s=evaluation_s)
+            base["setup_s"] = time.perf_counter() - t_setup
+            if evaluation_s > evaluation_limit_s:
+                why = f"one objective evaluation takes {evaluation_s:.2g} s (> {evaluation_limit_s:g} s)"
+                log(f"bench: step rules, {cfg.experiment} {method}: skipped, {why}")
+                rows.append({**base, "skipped": why})
+                continue
+            settings = R.optimizer_settings(ctx, method, setup)
+            pair = []
+            for rule, _ in _RULES:
+                s = replace(settings, rule=rule, max_iterations=max_iterations, max_evaluations=max_evaluations)
+
+                def run(s=s, setup=setup, emp0=emp0):
+                    return optimize(
+                        setup.objective,
+                        setup.start,
+                        emp0,
+                        setup.box,
+                        s,
+                        ctx.rng("bench"),
+                        update_theta_emp=setup.update_theta_emp,
+                    )
+
+                times, res, failed = [], None, None
+                while len(times) < (repeats if not times or times[0] < 1.0 else 1):
+                    t_run = time.perf_counter()
+                    try:
+                        res = run()
+                    except NumericalError as exc:  # RefineDiverged included: the objective went non-finite
+                        failed = str(exc)
+                    times.append(time.perf_counter() - t_run)
+                    if failed is not None:
+                        break
+                row = {**base, "rule": rule, "wall_s": float(np.median(times)), "spent_s": float(np.sum(times))}
+                if failed is not None or res is None:
+                    row.update(stop_reason="diverged", stop_detail=failed or "", iterations=np.nan)
+                    row.update(evaluations=np.nan, final_objective=np.nan)
+                else:
+                    row.update(stop_reason=res.stop_reason, stop_detail=res.stop_detail, iterations=res.steps)
+                    row.update(evaluations=res.evaluations, final_objective=float(res.trace["loss"][-1]))
+                log(
+                    f"bench: step rules, {cfg.experiment} {method} {rule}: {row['stop_reason']} after "
+                    f"{row['iterations']} iterations, {row['evaluations']} evaluations, {row['wall_s']:.2f} s"
+                )
+                pair.append(row)
+            lbfgs, armijo = pair
+            for row in pair:
+                row["evaluations_ratio"] = armijo["evaluations"] / lbfgs["evaluations"]
+                row["time_ratio"] = armijo["wall_s"] / lbfgs["wall_s"]
+            rows += pair
+    return rows
+
+
+def skipped_step_rules(config_path: Path, methods, why: str) -> list[dict]:
+    """Rows saying that ``methods`` of ``config_path`` were not run in the step-rule comparison, and why."""
+    from spc_cli.config import load_config
+
+    experiment = load_config(config_path).experiment
+    return [{"benchmark": "step_rules", "experiment": experiment, "method": m, "skipped": why} for m in methods]
+
+
+def _ratio_text(ratio: float, armijo_stop: str, lbfgs_stop: str) -> str:
+    """A ratio Armijo/L-BFGS-B, ``≥`` when only Armijo was cut off by the budget, ``≤`` when only L-BFGS-B was."""
+    if not np.isfinite(ratio):
+        return ""
+    cut_a, cut_l = armijo_stop in _BUDGET_STOPS, lbfgs_stop in _BUDGET_STOPS
+    return ("≥ " if cut_a and not cut_l else "≤ " if cut_l and not cut_a else "") + f"{ratio:.2g}×"
+
+
+def _fewer_text(what: str, ratio_cell: str, ratio: float) -> str:
+    """'k× fewer evaluations' or 'k× more' from the ratio Armijo/L-BFGS-B and its formatted cell."""
+    bound = ratio_cell[:2] if ratio_cell[:1] in "≥≤" else ""
+    if not bound and 0.95 <= ratio <= 1.05:
+        return "about as many evaluations" if what == "evaluations" else "about the same time"
+    if ratio >= 1:
+        return f"{bound}{ratio:.2g}× {'fewer' if what == 'evaluations' else 'less'} {what}"
+    bound = {"≥ ": "≤ ", "≤ ": "≥ "}.get(bound, "")  # 1/ratio flips the bound
+    return f"{bound}{1 / ratio:.2g}× more {what}"
+
+
+STEP_RULE_COLUMNS = (
+    "experiment",
+    "method",
+    "one evaluation (ms)",
+    "L-BFGS-B: stop",
+    "iterations",
+    "evaluations",
+    "time (s)",
+    "final objective",
+    "Armijo: stop",
+    "iterations",
+    "evaluations",
+    "time (s)",
+    "final objective",
+    "evaluations Armijo/L-BFGS-B",
+    "time Armijo/L-BFGS-B",
+)
+
+
+def _step_rule_section(frame: pd.DataFrame) -> list[str]:
+    """The markdown of "L-BFGS-B beside Armijo" (empty when the frame has no step-rule rows)."""
+    if "benchmark" not in frame or not (frame.benchmark == "step_rules").any():
+        return []
+    rows = frame[frame.benchmark == "step_rules"]
+    md = [
+        "## Refine: L-BFGS-B beside Armijo, one seed, from the refine stage's setup",
+        "",
+        "Each method's refine objective, start, box and settings as the refine stage builds them (seed "
+        f"{_first(rows, 'seed', 0):.0f}, upstream stages run into a temporary folder), minimized once by "
+        "L-BFGS-B (`rule: lbfgs`, the default) and once by projected Armijo (`rule: armijo`); only the rule and "
+        "the budget differ, and the budget is the same for both: max_iterations "
+        f"{_first(rows, 'max_iterations', STEP_RULE_MAX_ITERATIONS):.0f} and max_evaluations as given per "
+        "experiment below, so a rule's own stopping test ends a run unless the stop reads iteration-limit or "
+        "evaluation-limit. A ratio marked ≥ is a lower bound (Armijo was cut off by the budget, L-BFGS-B was "
+        "not). Evaluations count every objective call (line-search trials included); the time is the "
+        "optimizer's wall time, the median of the repeated runs for runs under 1 s. Only the methods one "
+        "`optimize` call runs: u-spc-onpolicy, r-spc, rollout-diffctrl (flights between rounds) and pc-diffctrl "
+        "(augmented-Lagrangian rounds) need the stage's round logic and are not here. U-SPC's objective changes "
+        "at every θ_emp update (every τ of the rule's own iterations; under L-BFGS-B each update also empties the "
+        "quasi-Newton memory), so its two final objectives are of different objectives.",
+        "",
+        "| " + " | ".join(STEP_RULE_COLUMNS) + " |",
+        "|" + "---|" * len(STEP_RULE_COLUMNS),
+    ]
+    sentences, skipped, budgets = [], [], {}
+    for (experiment, method), group in rows.groupby(["experiment", "method"], sort=False):
+        first = group.iloc[0]
+        if isinstance(first.get("skipped"), str):
+            skipped.append(f"{experiment} {method}: {first.skipped}")
+            continue
+        budgets[experiment] = int(first.max_evaluations)
+        by_rule = {r.rule: r for r in group.itertuples()}
+        lb, ar = by_rule["lbfgs"], by_rule["armijo"]
+        ev_cell = _ratio_text(ar.evaluations_ratio, ar.stop_reason, lb.stop_reason)
+        t_cell = _ratio_text(ar.time_ratio, ar.stop_reason, lb.stop_reason)
+        cells = [experiment, method, f"{1e3 * first.evaluation_s:.3g}"]
+        for r in (lb, ar):
+            cells += [r.stop_reason, _int_text(r.iterations), _int_text(r.evaluations), f"{r.wall_s:.3g}"]
+            cells.append(f"{r.final_objective:.6g}")
+        md.append("| " + " | ".join([*cells, ev_cell, t_cell]) + " |")
+        if np.isfinite(ar.evaluations_ratio) and lb.stop_reason in _BUDGET_STOPS and ar.stop_reason in _BUDGET_STOPS:
+            sentences.append(
+                f"{method} ({experiment}): neither rule stopped by its own test within the budget (L-BFGS-B "
+                f"{lb.stop_reason} after {lb.evaluations:.0f} evaluations, Armijo {ar.stop_reason} after "
+                f"{ar.evaluations:.0f}); in it L-BFGS-B took {_fewer_text('time', t_cell, ar.time_ratio)} and its "
+                f"final objective is {_relative_text(lb.final_objective, ar.final_objective)}."
+            )
+        elif np.isfinite(ar.evaluations_ratio):
+            fewer = _fewer_text("evaluations", ev_cell, ar.evaluations_ratio)
+            sentences.append(
+                f"{method} ({experiment}): L-BFGS-B ({lb.stop_reason}) needs "
+                f"{fewer} {'as' if fewer.startswith('about') else 'than'} Armijo ({ar.stop_reason}) and "
+                f"{_fewer_text('time', t_cell, ar.time_ratio)}; final objective "
+                f"{_relative_text(lb.final_objective, ar.final_objective)}."
+            )
+    md.append("")
+    if budgets:
+        load = (
+            rows.dropna(subset=["load_average"]).groupby("experiment").load_average.first()
+            if "load_average" in rows
+            else []
+        )
+        md += [
+            "max_evaluations per run: "
+            + ", ".join(f"{e} {b}" for e, b in budgets.items())
+            + ". One-minute load average when each experiment's runs began: "
+            + (", ".join(f"{e} {v:.1f}" for e, v in load.items()) if len(load) else "unknown")
+            + f" (on {os.cpu_count()} cores; a load above it slows the wall times, less so their ratios).",
+            "",
+        ]
+    md += [f"- {s}" for s in sentences]
+    if sentences:
+        md.append("")
+    if "stop_reason" in rows and (rows.stop_reason == "unbounded").any():
+        which = ", ".join(
+            dict.fromkeys(f"{r.method} ({r.experiment})" for r in rows[rows.stop_reason == "unbounded"].itertuples())
+        )
+        md += [
+            f"Unbounded ({which}): the objective fell below −M·|f(θ⁰)|, it has no minimum in Θ; the ratios are then "
+            "of the cost of reaching that threshold, and each final objective is where its run crossed it.",
+            "",
+        ]
+    counted = rows.dropna(subset=["evaluations_ratio"]) if "evaluations_ratio" in rows else rows.iloc[:0]
+    own = counted[~counted.stop_reason.isin(_BUDGET_STOPS)].groupby(["experiment", "method"]).size() == 2
+    if len(counted):
+        pairs = counted[counted.rule == "armijo"]
+        both = pairs.set_index(["experiment", "method"]).loc[own[own].index] if own.any() else pairs.iloc[:0]
+        md.append(
+            f"Over the {len(pairs)} methods run, the ratio Armijo/L-BFGS-B of evaluations has median "
+            f"{pairs.evaluations_ratio.median():.2g}× (range {pairs.evaluations_ratio.min():.2g}–"
+            f"{pairs.evaluations_ratio.max():.2g}×), of wall time median {pairs.time_ratio.median():.2g}×; "
+            + (
+                f"over the {len(both)} where both rules stopped by their own tests, "
+                f"{both.evaluations_ratio.median():.2g}× and {both.time_ratio.median():.2g}×."
+                if len(both)
+                else "in none of them did both rules stop by their own tests."
+            )
+        )
+        md.append("")
+    for s in skipped:
+        md.append(f"Skipped: {s}.")
+    if skipped:
+        md.append("")
+    if "spent_s" in rows and rows.spent_s.notna().any():
+        upstream = rows.dropna(subset=["upstream_s"]).groupby("experiment").upstream_s.first().sum()
+        setup = rows.dropna(subset=["setup_s"]).groupby(["experiment", "method"]).setup_s.first().sum()
+        spent = rows.spent_s.sum()
+        md += [
+            f"Cost of this section in `make bench`: {upstream + setup + spent:.0f} s ({spent:.0f} s in the optimizer "
+            f"runs, {upstream:.0f} s in the upstream stages, {setup:.0f} s in the setups and evaluation timings).",
+            "",
+        ]
+    return md
+
+
+def _first(rows: pd.DataFrame, column: str, default):
+    values = rows[column].dropna() if column in rows else []
+    return values.iloc[0] if len(values) else default
+
+
+def _int_text(value) -> str:
+    return "" if not np.isfinite(value) else f"{value:.0f}"
+
+
+def _relative_text(lbfgs: float, armijo: float) -> str:
+    """How L-BFGS-B's final objective compares with Armijo's, relative to the larger magnitude."""
+    if not (np.isfinite(lbfgs) and np.isfinite(armijo)):
+        return "not comparable (a run diverged)"
+    gap = (armijo - lbfgs) / max(abs(armijo), abs(lbfgs), 1e-300)
+    if abs(gap) < 1e-6:
+        return "the same to 1e-6"
+    return f"{abs(gap):.1e} (relative) {'lower' if gap > 0 else 'higher'} than Armijo's"
+
+
 def machine() -> dict:
     blas = sorted({f"{i.get('internal_api')} ({i.get('num_threads')} threads by default)" for i in threadpool_info()})
     return {
@@ -349,7 +661,9 @@ def machine() -> dict:
     }
 
 
-def measure(config_path: Path, quick: bool, repeats: int, log=print) -> pd.DataFrame:
+def measure(
+    config_path: Path, quick: bool, repeats: int, log=print, linear_config: Path = LINEAR_LAG_CONFIG
+) -> pd.DataFrame:
     """Every benchmark's rows (one BLAS thread, as in the stages)."""
     horizons = [50, 100, 200] if quick else [50, 100, 200, 400, 800, 1200]
     counts = [10, 20, 40] if quick else [10, 20, 40, 80, 160]
@@ -366,18 +680,35 @@ def measure(config_path: Path, quick: bool, repeats: int, log=print) -> pd.DataF
         rows += bench_bounded_qp(config_path, 20 if quick else 100, max(1, repeats // 2))
         log("bench: compiled kernels vs the NumPy loops they replaced")
         rows += bench_kernels(config_path, horizons[-1], 40, repeats)
+        log("bench: refine step rules, L-BFGS-B beside Armijo (linear-lag)")
+        budget = STEP_RULE_EVALUATIONS["quick" if quick else "linear"]
+        rows += bench_step_rules(linear_config, STEP_RULE_METHODS, budget, repeats, log=log)
+        if quick:
+            rows += skipped_step_rules(config_path, QUADROTOR_STEP_RULE_METHODS, "not run with --quick")
+        else:
+            log("bench: refine step rules, L-BFGS-B beside Armijo (quadrotor)")
+            budget = STEP_RULE_EVALUATIONS["quadrotor"]
+            rows += bench_step_rules(config_path, QUADROTOR_STEP_RULE_METHODS, budget, repeats, log=log)
     return pd.DataFrame(rows)
 
 
-def run_benchmarks(out: Path, config_path: Path, data_root: Path, quick: bool = False, log=print) -> Path:
+def run_benchmarks(
+    out: Path,
+    config_path: Path,
+    data_root: Path,
+    quick: bool = False,
+    log=print,
+    linear_config: Path = LINEAR_LAG_CONFIG,
+) -> Path:
     """Run every benchmark and write ``bench.csv`` and ``bench.md`` into ``out``."""
     from spc_cli.artifacts import atomic_write_bytes
 
     repeats = 2 if quick else 5
-    frame = measure(config_path, quick, repeats, log)
+    frame = measure(config_path, quick, repeats, log, linear_config)
     atomic_write_bytes(out / "bench.csv", frame.to_csv(index=False, float_format="%.6g").encode())
     md = [
         *_timing_sections(frame, machine(), repeats),
+        *_step_rule_section(frame),
         *_rule_section(refine_rule_costs(data_root)),
         *_candidate_section(candidate_costs(data_root)),
         *_stage_section(stage_times(data_root), data_root),
@@ -527,6 +858,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m tests.benchmarks", description=main.__doc__)
     parser.add_argument("--out", type=Path, default=Path("reports/bench"), help="output folder")
     parser.add_argument("--config", type=Path, default=Path("configs/quadrotor.yaml"), help="quadrotor config")
+    parser.add_argument(
+        "--linear-config", type=Path, default=LINEAR_LAG_CONFIG, help="linear config of the step-rule comparison"
+    )
     parser.add_argument("--data-root", type=Path, default=Path("data"), help="run directories for stage times")
     parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
     args = parser.parse_args(argv)
@@ -534,7 +868,7 @@ def main(argv: list[str] | None = None) -> None:
     def log(message: str) -> None:
         print(message, file=sys.stderr, flush=True)
 
-    path = run_benchmarks(args.out, args.config, args.data_root, args.quick, log)
+    path = run_benchmarks(args.out, args.config, args.data_root, args.quick, log, args.linear_config)
     log(f"bench: wrote {path} and {path.with_name('bench.csv')}")
 
 

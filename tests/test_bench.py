@@ -42,3 +42,54 @@ def test_exact_active_set_never_costs_more_than_clarabel_on_binding_qps():
     assert {r["variant"] for r in rows} == {"clarabel update", "exact active set"}
     assert rows[0]["size"] > 0  # some QPs had binding bounds
     assert all(r["exact_cost_not_higher_share"] == 1.0 for r in rows)
+
+
+def test_step_rule_rows_and_table_on_a_tiny_run():
+    """L-BFGS-B beside Armijo on the smoke config: both rules per method, and a table of the stated columns."""
+    import pandas as pd
+
+    from .benchmarks import STEP_RULE_COLUMNS, _step_rule_section, bench_step_rules, skipped_step_rules
+
+    config = ROOT / "configs" / "smoke.yaml"
+    rows = bench_step_rules(config, ("plan-only", "f-spc"), max_evaluations=200, repeats=1, log=lambda _m: None)
+    assert [(r["method"], r["rule"]) for r in rows] == [
+        ("plan-only", "lbfgs"),
+        ("plan-only", "armijo"),
+        ("f-spc", "lbfgs"),
+        ("f-spc", "armijo"),
+    ]
+    for lbfgs, armijo in (rows[:2], rows[2:]):
+        assert armijo["evaluations"] / lbfgs["evaluations"] == lbfgs["evaluations_ratio"] == armijo["evaluations_ratio"]
+        for r in (lbfgs, armijo):
+            assert r["evaluations"] <= 200 + 5 and r["iterations"] <= r["evaluations"]
+            assert np.isfinite(r["final_objective"]) and r["wall_s"] > 0 and r["stop_detail"]
+    rows += skipped_step_rules(ROOT / "configs" / "smoke-quadrotor.yaml", ("diffctrl",), "not run with --quick")
+    md = _step_rule_section(pd.DataFrame(rows))
+    header = next(i for i, line in enumerate(md) if line.startswith("| experiment |"))
+    assert md[header] == "| " + " | ".join(STEP_RULE_COLUMNS) + " |"
+    table = [line for line in md[header + 2 :] if line.startswith("|")]
+    assert [line.split(" | ")[1] for line in table] == ["plan-only", "f-spc"]  # the skipped method: no row
+    assert all(line.count("|") == len(STEP_RULE_COLUMNS) + 1 for line in table)
+    assert any(line.startswith("- plan-only (smoke): L-BFGS-B") for line in md)
+    assert "Skipped: smoke-quadrotor diffctrl: not run with --quick." in md
+
+
+def test_step_rule_method_slower_than_the_limit_is_skipped_and_said():
+    from .benchmarks import bench_step_rules
+
+    config = ROOT / "configs" / "smoke.yaml"
+    rows = bench_step_rules(config, ("plan-only",), 50, 1, evaluation_limit_s=0.0, log=lambda _m: None)
+    assert len(rows) == 1 and "rule" not in rows[0]
+    assert rows[0]["skipped"].startswith("one objective evaluation takes")
+
+
+def test_step_rule_ratio_texts_mark_the_bounds_of_budget_stops():
+    from .benchmarks import _fewer_text, _ratio_text
+
+    assert _ratio_text(3.0, "evaluation-limit", "converged") == "≥ 3×"
+    assert _ratio_text(0.5, "converged", "iteration-limit") == "≤ 0.5×"
+    assert _ratio_text(2.0, "evaluation-limit", "evaluation-limit") == "2×"
+    assert _fewer_text("evaluations", "≥ 3×", 3.0) == "≥ 3× fewer evaluations"
+    assert _fewer_text("evaluations", "0.5×", 0.5) == "2× more evaluations"
+    assert _fewer_text("time", "≥ 0.8×", 0.8) == "≤ 1.2× more time"
+    assert _fewer_text("evaluations", "1×", 1.002) == "about as many evaluations"

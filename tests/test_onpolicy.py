@@ -52,6 +52,25 @@ def test_regret_gradient_matches_finite_differences(small_problem):
     assert np.linalg.norm(analytic - numeric) / np.linalg.norm(numeric) < 1e-6
 
 
+def test_the_regret_near_theta_emp_is_its_quadratic_not_a_rounding_floor(small_problem):
+    # F(·, θ_emp) is quadratic in U: near θ_emp the regret falls as h², down to steps where the difference of two
+    # costs of size |F| would be all rounding (|F| ε ≈ 1e-14 |F|, far above h² at h = 1e-8)
+    A, B, cost, sc = small_problem
+    model = full_linear_model(*B.shape)
+    theta_emp = np.concatenate([A.ravel(), B.ravel()])
+    v = np.random.default_rng(10).normal(size=theta_emp.size)
+    v /= np.linalg.norm(v)
+    curvature = [
+        regret_objective(model, theta_emp + h * v, theta_emp, sc, cost, theta_emp, rho=0.0).value / h**2
+        for h in (1e-3, 1e-5, 1e-8)
+    ]
+    assert curvature[0] > 0
+    np.testing.assert_allclose(curvature[1:], curvature[0], rtol=1e-2)
+    # and it is the cost under θ_emp minus its floor, to the rounding of that difference
+    far = regret_objective(model, theta_emp + 0.05 * v, theta_emp, sc, cost, theta_emp, rho=0.0)
+    np.testing.assert_allclose(far.value, far.emp_cost - far.self_cost, rtol=1e-9)
+
+
 def test_refit_on_the_original_flights_only_returns_theta_tpc(tmp_path):
     from spc_cli.stages.common import RunContext, load_trajectories
     from spc_cli.stages.refine import OnPolicyData
