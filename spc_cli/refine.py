@@ -52,6 +52,7 @@ __all__ = [
     "ROUNDING_PROBE_TRIGGER",
     "ROUNDING_PROBE_SIZE",
     "REPRODUCIBLE_RELATIVE",
+    "AT_FLOOR_RELATIVE",
     "Box",
     "OptimizerSettings",
     "RefineResult",
@@ -99,6 +100,9 @@ ROUNDING_PROBE_SIZE = 1e-12
 #: A number reproduces beyond rounding when the rounding probe moves it by at most this (relative); beyond it the
 #: result is rounding-chaotic: reported, marked, and kept out of every verdict.
 REPRODUCIBLE_RELATIVE = 1e-6
+#: An objective within this share of its magnitude (the larger of |f| and its self cost) above its known floor
+#: is at the floor: a minimizer, ``converged`` (the regret near θ_emp, whose gradient there is rounding).
+AT_FLOOR_RELATIVE = 1e-12
 
 
 @dataclass(frozen=True)
@@ -540,12 +544,14 @@ class _Optimization:
         detail = f"{what}; projected gradient {ratio:.1e} × its start ({'≤' if fallen else '>'} {self.s.stationary_factor:g})"
         return ("stationary" if fallen else reason), detail
 
-    def stop_test(self, accepted, last_update, gm_z, gm_z0, value, f0) -> tuple[str, str] | None:
-        """(stop reason, detail) when a stopping rule holds at this iterate, else None (module docstring)."""
-        s = self.s
+    def stop_test(self, accepted, last_update, gm_z, gm_z0, ev, f0) -> tuple[str, str] | None:
+        """(stop reason, detail) when a stopping rule holds at this iterate ``ev``, else None (module docstring)."""
+        s, value = self.s, ev.value
         if gm_z <= s.tol * gm_z0:
             ratio = gm_z / gm_z0 if gm_z0 > 0 else 0.0
             return "converged", f"projected gradient {ratio:.1e} × its start (≤ tol {s.tol:g})"
+        if ev.floor is not None and value - ev.floor <= AT_FLOOR_RELATIVE * max(abs(value), abs(ev.self_cost), 1e-300):
+            return "converged", f"objective {value:.3g} at its known lower bound {ev.floor:g} (a minimizer)"
         if value < -s.unbounded_factor * abs(f0):
             return (
                 "unbounded",
@@ -599,7 +605,7 @@ class _Optimization:
             if s.rule in ("lipschitz", "fixed"):  # the rule's own step, from which its gradient mapping is measured
                 z_next = self.project(z - self.eta * g)
                 trace.set_last("gradient_mapping_norm", float(np.linalg.norm(z - z_next) / self.eta))
-            ended = self.stop_test(accepted, last_update, gm_z, gm_z0, ev.value, f0)
+            ended = self.stop_test(accepted, last_update, gm_z, gm_z0, ev, f0)
             if ended is not None:
                 stop, detail = ended
                 break
@@ -655,7 +661,7 @@ class _Optimization:
         st = _LbfgsState(z=z, ev=ev)
         self.lbfgs_record(st)
         gm0 = st.gm
-        ended = self.stop_test(0, 0, st.gm, gm0, ev.value, f0)
+        ended = self.stop_test(0, 0, st.gm, gm0, ev, f0)
         bounds = list(zip(self.z_lo, self.z_hi, strict=True))
 
         def fun(x):
@@ -680,7 +686,7 @@ class _Optimization:
             self.lbfgs_record(st)
             if progress is not None:
                 progress(st.accepted, K)
-            st.ended = self.stop_test(st.accepted, st.last_update, st.gm, gm0, st.ev.value, f0)
+            st.ended = self.stop_test(st.accepted, st.last_update, st.gm, gm0, st.ev, f0)
             if st.ended is not None or st.updated:
                 raise StopIteration
 
@@ -706,7 +712,7 @@ class _Optimization:
                 st.z, st.ev, st.updated = found.z, found.evaluation, False
                 st.accepted += 1
                 self.lbfgs_record(st)
-                ended = self.stop_test(st.accepted, st.last_update, st.gm, gm0, st.ev.value, f0)
+                ended = self.stop_test(st.accepted, st.last_update, st.gm, gm0, st.ev, f0)
                 break
             if st.ended is not None:
                 ended = st.ended

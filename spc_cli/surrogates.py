@@ -123,12 +123,15 @@ class SurrogateEvaluation:
     gradient : (p,) exact gradient in θ.
     self_cost : mean_i F_i(U_i^*(θ), θ).
     emp_cost : mean_i F_i(U_i^*(θ), θ_emp), NaN where no θ_emp is involved.
+    floor : a lower bound of the objective over Θ that it attains where known (the regret's 0 at θ_emp), else
+        None; an iterate at it is a minimizer whatever its gradient's rounding says.
     """
 
     value: float
     gradient: np.ndarray
     self_cost: float
     emp_cost: float = float("nan")
+    floor: float | None = None
 
 
 def scenario_optimal_control(
@@ -391,6 +394,7 @@ def regret_objective(
         gradient=grad_emp + 2.0 * rho * diff,
         self_cost=best,
         emp_cost=emp_cost,
+        floor=0.0,  # R ≥ 0 everywhere, and 0 at θ = θ_emp when θ_emp = θ0 or ρ = 0
     )
 
 

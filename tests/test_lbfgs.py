@@ -93,6 +93,21 @@ def test_an_objective_without_a_minimum_in_the_box_is_unbounded():
     assert bounded.stop_reason in ("converged", "stationary") and bounded.theta[0] == 1.9
 
 
+def test_an_objective_at_its_known_floor_is_converged_whatever_its_gradient_s_rounding():
+    # the regret at θ_emp: value 0 (its lower bound) but a gradient of rounding noise that no step can follow
+    noise = np.random.default_rng(3)
+
+    def at_floor(theta, _emp, floor=0.0):
+        value = 1e-22 + 1e-30 * float(theta @ theta)
+        return SurrogateEvaluation(value, 1e-9 * noise.normal(size=2), self_cost=1e3, floor=floor)
+
+    res = run(at_floor, np.zeros(2), Box(-np.ones(2), np.ones(2)), max_iterations=50)
+    assert res.stop_reason == "converged" and res.steps == 0 and "lower bound" in res.stop_detail
+    # without the floor the same start is not called converged by the gradient test
+    blind = run(lambda th, e: at_floor(th, e, None), np.zeros(2), Box(-np.ones(2), np.ones(2)), max_iterations=50)
+    assert "lower bound" not in blind.stop_detail
+
+
 def test_a_kink_at_the_minimum_is_stationary_not_converged():
     # f = |θ₀ − 0.3| + θ₁²: the gradient does not vanish at the minimizer, so the tolerance test cannot hold
     def kinked(theta, _emp):
