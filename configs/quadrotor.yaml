@@ -47,25 +47,21 @@ cost:
 refine:
   methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl, u-spc-onpolicy, r-spc, iter-ls, rollout-diffctrl, pw-ls]
   optimizer:                     # every method (override per method in optimizer_by_method)
-    rule: armijo                 # projected gradient, backtracking along the projection arc
-    scaling: box                 # in z = D⁻¹(θ − θ_start), D the box half-widths
-    max_iterations: 60
-    tol: 1.0e-6                  # stop: gradient mapping in z ≤ tol × its start value
-    window: 10                   # stop: relative decrease over 10 accepted steps ≤ 1e-9
-    min_relative_decrease: 1.0e-9
-    sigma: 1.0e-4
-    beta: 0.5
+    rule: lbfgs                  # scipy's L-BFGS-B in z = D⁻¹(θ − θ_start), D the box half-widths, Θ its bounds
+    scaling: box
+    max_iterations: 5000         # a safety net: every run here ends on a test below, not on a budget
+    max_evaluations: 20000
+    tol: 1.0e-6                  # converged: projected gradient in z ≤ 1e-6 × its start value
+    window: 10                   # stationary: relative decrease over 10 iterations ≤ 1e-12 ...
+    min_relative_decrease: 1.0e-12
+    stationary_factor: 1.0e-3    #   ... and the projected gradient ≤ 1e-3 × its start value
+    unbounded_factor: 1000.0     # unbounded: the objective below −1000 × |f(θ⁰)|
+    memory: 30                   # L-BFGS-B's correction pairs
     lipschitz_samples: 8          # the <method>@lipschitz reading: η = 1/L̂_∇ from 8 secants
     lipschitz_probe: 0.01        #   of length 1 % of each coordinate's width
-  lipschitz_ablation: [f-spc, u-spc]   # the paper's surrogates also as <method>@lipschitz (the paper's rule);
-                                       # the other methods' readings would cost 45 s of make reproduce's 4 minutes
-  rounding_probe: false          # not rerun from a perturbed start here: it would double the costliest readings
-  optimizer_by_method:            # the on-policy methods optimize between their 5 data updates:
-    u-spc-onpolicy: {max_iterations: 6}    # at most 6 accepted steps per round (36 in all)
-    r-spc: {max_iterations: 6}
-    diffctrl: {max_iterations: 40}   # its QPs make it the costliest objective
-    rollout-diffctrl: {max_iterations: 15}   # per trust-region round (at most 6 rounds)
-    u-spc: {max_iterations: 40}      # its θ_emp updates change the objective every τ steps anyway
+  lipschitz_ablation: true       # every method also as <method>@lipschitz (the paper's rule, Algorithm 1)
+  lipschitz_iterations: 60       #   for K = 60 steps (the paper states no K)
+  rounding_probe: true           # every method rerun from a start perturbed by 1e-12: is its result reproducible?
   tau: 10
   start: tpc                     # every method starts from θ_TPC (nominal: from the physics prior)
   box: {relative: 0.5, center: nominal}   # Θ = θ_nominal ± 50 % of |θ_nominal| entry by entry, ∩ the physical ranges
@@ -101,6 +97,7 @@ evaluate:
   conditions:                       # generalization: the training data keep the nominal wind
     - {name: nominal}
     - {name: random-phase, random_phase: true}
+    - {name: wind-0.5, wind_scale: 0.5}
     - {name: wind-1.5, wind_scale: 1.5}
 report:
   seeds: [0, 1, 2]

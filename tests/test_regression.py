@@ -12,9 +12,11 @@ from .conftest import ROOT
 
 pytestmark = pytest.mark.end_to_end
 
-# Same code, same seeds, same machine class: results agree to rounding. The tolerance
-# allows for BLAS differences across machines, far below any effect a report discusses.
-RTOL = 1e-7
+# Same code, same seeds: every number that counts agrees to this on any CPU and BLAS build (the promise of the
+# reports), far below any effect a report discusses. The ones the rounding probe found chaotic (a 1e-12 change of
+# the start moved them by more than REPRODUCIBLE_RELATIVE) are marked in the committed diagnostics.csv and left
+# out of this strict comparison, as they are left out of every verdict.
+RTOL = 1e-6
 
 # Methods whose iterates amplify rounding: r-spc's step exceeds the stability limit on its path
 # (η·L_path ≫ 2 on every linear seed, reports/*/diagnostics.csv), so a change in the last bit of
@@ -25,6 +27,8 @@ ROUNDING_SENSITIVE = {"r-spc"}
 
 
 def run_seeds(experiment: str, seeds: str, tmp_path) -> pd.DataFrame:
+    # the rounding probe only adds diagnostics (it reruns each method and writes nothing of the rerun): the
+    # per-seed numbers compared here are the same without it, at half the cost
     out = tmp_path / "report"
     result = CliRunner().invoke(
         app,
@@ -38,6 +42,8 @@ def run_seeds(experiment: str, seeds: str, tmp_path) -> pd.DataFrame:
             str(tmp_path / "data"),
             "--out",
             str(out),
+            "--set",
+            "refine.rounding_probe=false",
             "--quiet",
         ],
     )
@@ -45,10 +51,30 @@ def run_seeds(experiment: str, seeds: str, tmp_path) -> pd.DataFrame:
     return pd.read_csv(out / "per_seed.csv")
 
 
-def compare(fresh: pd.DataFrame, stored: pd.DataFrame, seeds: list[int], skip: set[str] = frozenset()) -> None:
-    stored = stored[stored.seed.isin(seeds) & ~stored.method.isin(skip)].reset_index(drop=True)
-    fresh = fresh[~fresh.method.isin(skip)].reset_index(drop=True)
-    pd.testing.assert_frame_equal(fresh, stored, rtol=RTOL, check_exact=False)
+def chaotic_rows(experiment: str) -> set[tuple[int, str]]:
+    """(seed, model) pairs of the committed diagnostics.csv that the rounding probe found rounding-chaotic."""
+    diag = pd.read_csv(ROOT / "reports" / experiment / "diagnostics.csv")
+    if "rounding_chaotic" not in diag:
+        return set()
+    flagged = diag[diag.rounding_chaotic.fillna(False).astype(bool)]
+    return {(int(seed), str(method)) for seed, method in zip(flagged.seed, flagged.method, strict=True)}
+
+
+def compare(fresh: pd.DataFrame, stored: pd.DataFrame, seeds: list[int], chaotic: set[tuple[int, str]]) -> None:
+    """The fresh per_seed rows equal the stored ones to RTOL, but for the rows of rounding-chaotic models.
+
+    A controller's rows belong to its model (``f-spc+preview`` to ``f-spc``); a chaotic model's rows are still
+    required to be there, with the same metrics, just not to the digit.
+    """
+
+    def strict(frame):
+        model = frame.method.str.split("+").str[0]
+        keep = [(int(seed), m) not in chaotic for seed, m in zip(frame.seed, model, strict=True)]
+        return frame[keep].reset_index(drop=True)
+
+    stored = stored[stored.seed.isin(seeds)].reset_index(drop=True)
+    assert list(zip(fresh.method, fresh.metric, strict=True)) == list(zip(stored.method, stored.metric, strict=True))
+    pd.testing.assert_frame_equal(strict(fresh), strict(stored), rtol=RTOL, check_exact=False)
 
 
 @pytest.fixture(scope="module", params=["linear-biased", "linear-lag"])
@@ -59,20 +85,20 @@ def seed0_run(request, tmp_path_factory):
 
 def test_seed0_reproduces_committed_report(seed0_run):
     experiment, fresh = seed0_run
-    compare(fresh, pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv"), [0])
+    compare(fresh, pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv"), [0], chaotic_rows(experiment))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["linear-biased", "linear-lag"])
 def test_all_seeds_reproduce_committed_report(experiment, tmp_path):
     fresh = run_seeds(experiment, "0,1,2", tmp_path)
-    compare(fresh, pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv"), [0, 1, 2])
+    compare(fresh, pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv"), [0, 1, 2], chaotic_rows(experiment))
 
 
 @pytest.mark.slow
 def test_quadrotor_seed0_reproduces_committed_report(tmp_path):
     fresh = run_seeds("quadrotor", "0", tmp_path)
-    compare(fresh, pd.read_csv(ROOT / "reports" / "quadrotor" / "per_seed.csv"), [0])
+    compare(fresh, pd.read_csv(ROOT / "reports" / "quadrotor" / "per_seed.csv"), [0], chaotic_rows("quadrotor"))
 
 
 @pytest.mark.parametrize("experiment", ["linear-biased", "linear-lag"])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -10,7 +12,19 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ..methods import METHODS, REFERENCES, base_method  # noqa: E402
-from .aggregation import aggregate, gap_closed  # noqa: E402
+from .aggregation import GAP_MIN_SHARE, aggregate, gap_closed  # noqa: E402
+from .counting import (  # noqa: E402
+    TIE_TOLERANCE,
+    counted,
+    counted_mask,
+    counted_values,
+    counts,
+    is_refined,
+    lower,
+    lower_count,
+    not_counted_reason,
+    stop_summary,
+)
 
 __all__ = [
     "METHOD_LABELS",
@@ -18,8 +32,22 @@ __all__ = [
     "method_color",
     "METRIC_LABELS",
     "aggregate",
+    "GAP_MIN_SHARE",
+    "TIE_TOLERANCE",
+    "NOT_COUNTED_MARK",
+    "counts",
+    "counted",
+    "counted_mask",
+    "counted_values",
+    "is_refined",
+    "lower",
+    "lower_count",
+    "not_counted_reason",
+    "stop_summary",
     "format_mean_std",
     "format_number",
+    "format_value",
+    "format_ratio",
     "format_change",
     "metrics_table",
     "figure_surrogate_and_bound",
@@ -28,6 +56,8 @@ __all__ = [
     "figure_paths",
     "gap_closed",
     "format_gap",
+    "format_gap_summary",
+    "Cells",
     "paper_column",
     "table_one",
     "paper_table_one",
@@ -44,6 +74,12 @@ TREATMENT_LABELS = {"preview": "+preview", "preview-full": "+preview (all rows)"
 
 
 REFERENCE_NOTE = "† a reference, not a method: it uses knowledge no method has (the true plant, or the physics)."
+
+#: appended to a controller's label in a table where its result does not count on some seed
+NOT_COUNTED_MARK = "‡"
+
+#: what a table prints for a diverged evaluation (+inf): never a number
+DIVERGED = "diverged"
 
 
 def method_label(name: str) -> str:
@@ -113,11 +149,30 @@ def format_number(value: float) -> str:
     return _signed(f"{value:.4g}")
 
 
+def format_value(value: float) -> str:
+    """A metric's value: :func:`format_number`, and ``diverged`` for +inf (a controller that destabilized the plant)."""
+    if value is not None and np.isposinf(value):
+        return DIVERGED
+    return format_number(value)
+
+
+def format_ratio(ratio: float) -> str:
+    """A ratio of a metric to a baseline's (3 significant digits); ``diverged`` for +inf, ``n/a`` when undefined."""
+    if ratio is None or np.isnan(ratio):
+        return "n/a"
+    if np.isposinf(ratio):
+        return DIVERGED
+    return f"{ratio:.3g}"
+
+
 def format_change(ratio: float) -> str:
     """The change new/old − 1 in the report's one sign convention: ``+12.3%`` (higher), ``−4.5%`` (lower).
 
-    A change beyond ±1000% is a multiple instead (``×1.3e+05``), since a percentage of that size says less.
+    A change beyond ±1000% is a multiple instead (``×1.3e+05``), since a percentage of that size says less;
+    +inf (the new one diverged) is ``diverged``.
     """
+    if ratio is not None and np.isposinf(ratio):
+        return DIVERGED
     if ratio is None or not np.isfinite(ratio):
         return "n/a"
     change = ratio - 1.0
@@ -134,6 +189,8 @@ def _format_spread(std: float) -> str:
 def format_mean_std(mean: float, std: float, n_seeds: int = 2) -> str:
     """``mean ± std`` over seeds; the mean alone for one seed or where every seed gave the same value (a std
     below 1e-6 of the mean is rounding, not spread)."""
+    if np.isposinf(mean):
+        return DIVERGED
     if not np.isfinite(mean):
         return "n/a"
     if n_seeds <= 1 or not np.isfinite(std) or std <= 1e-6 * abs(mean):
@@ -141,35 +198,60 @@ def format_mean_std(mean: float, std: float, n_seeds: int = 2) -> str:
     return f"{format_number(mean)} ± {_format_spread(std)}"
 
 
-def metrics_table(results: pd.DataFrame, methods: list[str], metrics: list[str]) -> str:
-    """Markdown table: methods as rows, metrics as columns, mean ± std."""
+#: a table's overrides of its cells: {(controller, metric): text} (a diverged seed's count, a gap closed's n/a
+#: with its reason), computed by the report's sections from the per-seed numbers
+Cells = Mapping[tuple[str, str], str]
+
+
+def metrics_table(
+    results: pd.DataFrame,
+    methods: list[str],
+    metrics: list[str],
+    marks: Mapping[str, str] | None = None,
+    cells: Cells | None = None,
+) -> str:
+    """Markdown table: methods as rows, metrics as columns, mean ± std.
+
+    ``marks``: a suffix of a method's label (:data:`NOT_COUNTED_MARK`); ``cells``: text in place of a cell.
+    """
+    marks, cells = marks or {}, cells or {}
     head = "| method | " + " | ".join(METRIC_LABELS.get(m, m) for m in metrics) + " |"
     sep = "|---|" + "---|" * len(metrics)
     rows = [head, sep]
     for method in methods:
-        cells = []
+        row = []
         for metric in metrics:
             r = results[(results.method == method) & (results.metric == metric)]
-            cells.append(_cell(r, metric))
-        rows.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
+            row.append(cells.get((method, metric)) or _cell(r, metric))
+        rows.append(f"| {method_label(method)}{marks.get(method, '')} | " + " | ".join(row) + " |")
     return "\n".join(rows)
 
 
 def format_gap(share: float) -> str:
-    """A gap closed: a percentage, or a multiple of the gap where the method made it many times wider."""
-    if not np.isfinite(share):
+    """A gap closed: a percentage, or a multiple of the gap where the method made it many times wider;
+    ``diverged`` for −inf (the method's controller destabilized the plant)."""
+    if share is not None and np.isneginf(share):
+        return DIVERGED
+    if share is None or not np.isfinite(share):
         return "n/a"
     return _signed(f"{share:.0%}" if abs(share) <= 10 else f"{share:.3g}×")
 
 
+def format_gap_summary(median: float, mean: float, n: int) -> str:
+    """A gap closed over seeds with its seed count: ``29% (mean 31%, n = 10)``; ``n/a (n = 0)`` without one."""
+    if not n:
+        return "n/a (n = 0)"
+    if n == 1 or format_gap(mean) == format_gap(median) == DIVERGED:
+        return f"{format_gap(median)} (n = {n})"
+    return f"{format_gap(median)} (mean {format_gap(mean)}, n = {n})"
+
+
 def _cell(r: pd.DataFrame, metric: str) -> str:
-    """One table cell: mean ± std, or for the gap closed its median and mean over the seeds that had a gap."""
+    """One table cell: mean ± std, or for the gap closed its median and mean over the seeds where it is defined."""
     if not len(r):
         return "n/a"
     if metric == "gap_closed":
-        if not int(r["n_seeds"].iloc[0]):
-            return "no gap"
-        return f"{format_gap(float(r['median'].iloc[0]))} (mean {format_gap(float(r['mean'].iloc[0]))})"
+        return format_gap_summary(float(r["median"].iloc[0]), float(r["mean"].iloc[0]), int(r["n_seeds"].iloc[0]))
     return format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
 
 
@@ -372,18 +454,28 @@ def paper_column(method: str) -> str:
     return method.partition("+")[0]
 
 
-def table_one(results: pd.DataFrame, methods: list[str]) -> str:
-    """Markdown table shaped like Table I: metrics as rows, methods as columns, mean ± std ('not run' if absent)."""
-    head = "| metric | " + " | ".join(method_label(m) for m in methods) + " |"
+def table_one(
+    results: pd.DataFrame,
+    methods: list[str],
+    marks: Mapping[str, str] | None = None,
+    cells: Cells | None = None,
+) -> str:
+    """Markdown table shaped like Table I: metrics as rows, methods as columns, mean ± std ('not run' if absent);
+    ``marks`` and ``cells`` as in :func:`metrics_table`."""
+    marks, overrides = marks or {}, cells or {}
+    head = "| metric | " + " | ".join(method_label(m) + marks.get(m, "") for m in methods) + " |"
     rows = [head, "|---|" + "---|" * len(methods)]
     for metric, label in OUR_TABLE_METRICS.items():
         if metric == "gap_closed" and not (results.metric == "gap_closed").any():
             continue
-        cells = []
+        row = []
         for method in methods:
             r = results[(results.method == method) & (results.metric == metric)]
-            cells.append(_cell(r, metric) if len(r) else ("n/a" if metric == "gap_closed" else "not run"))
-        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+            row.append(
+                overrides.get((method, metric))
+                or (_cell(r, metric) if len(r) else ("n/a" if metric == "gap_closed" else "not run"))
+            )
+        rows.append(f"| {label} | " + " | ".join(row) + " |")
     return "\n".join(rows)
 
 
@@ -470,20 +562,32 @@ def figure_position_error(rollouts: dict[str, list[pd.DataFrame]], dt_s: float) 
     return fig
 
 
-def condition_table(results: pd.DataFrame, methods: list[str], conditions: list[str], metric: str = "rmse") -> str:
-    """Markdown table: methods as rows, evaluation conditions as columns (``metric@condition``)."""
+def condition_table(
+    results: pd.DataFrame,
+    methods: list[str],
+    conditions: list[str],
+    metric: str = "rmse",
+    marks: Mapping[str, str] | None = None,
+    cells: Cells | None = None,
+) -> str:
+    """Markdown table: methods as rows, evaluation conditions as columns (``metric@condition``); ``marks`` and
+    ``cells`` as in :func:`metrics_table`."""
+    marks, overrides = marks or {}, cells or {}
     rows = ["| method | " + " | ".join(conditions) + " |", "|---|" + "---|" * len(conditions)]
     for method in methods:
-        cells = []
+        row = []
         for k, cond in enumerate(conditions):
             name = metric if k == 0 else f"{metric}@{cond}"
             r = results[(results.method == method) & (results.metric == name)]
-            cells.append(
-                format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
-                if len(r)
-                else "n/a"
+            row.append(
+                overrides.get((method, name))
+                or (
+                    format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
+                    if len(r)
+                    else "n/a"
+                )
             )
-        rows.append(f"| {method_label(method)} | " + " | ".join(cells) + " |")
+        rows.append(f"| {method_label(method)}{marks.get(method, '')} | " + " | ".join(row) + " |")
     return "\n".join(rows)
 
 

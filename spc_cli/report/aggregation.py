@@ -5,26 +5,45 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["aggregate", "gap_closed"]
+__all__ = ["aggregate", "gap_closed", "GAP_MIN_SHARE"]
+
+#: the gap closed is undefined (NaN, "n/a") where M_base − M_ref is below this share of |M_base|: dividing by a
+#: gap the tables cannot show would print any change as a huge multiple of it
+GAP_MIN_SHARE = 1e-3
+
+
+def _sample_std(values: pd.Series) -> float:
+    """The sample std (ddof 1) over the seeds with a value; 0 for one seed; NaN where a value is infinite (a
+    diverged evaluation has no spread)."""
+    v = values.dropna().to_numpy(dtype=float)
+    if v.size <= 1:
+        return 0.0
+    if not np.isfinite(v).all():
+        return float("nan")
+    return float(np.std(v, ddof=1))
 
 
 def aggregate(per_seed: pd.DataFrame) -> pd.DataFrame:
     """Long per-seed frame (seed, method, metric, value) -> results.csv rows (method, metric, mean, std, n_seeds,
-    median): the sample std (ddof 1) over the seeds with a value, 0 for one seed."""
+    median): the sample std (ddof 1) over the seeds with a value, 0 for one seed.
+
+    A diverged evaluation (+inf) is a value: the mean is +inf, the std NaN, the median the middle seed's.
+    """
     g = per_seed.groupby(["method", "metric"], sort=False)["value"]
-    out = g.agg(
-        mean="mean",
-        std=lambda v: float(np.std(v.dropna(), ddof=1)) if v.count() > 1 else 0.0,
-        n_seeds="count",
-        median="median",
-    )
+    out = g.agg(mean="mean", std=_sample_std, n_seeds="count", median="median")
     return out.reset_index()
 
 
-def gap_closed(baseline: pd.Series, method: pd.Series, reference: pd.Series) -> pd.Series:
-    """``(M_base − M_method) / (M_base − M_ref)`` per seed; NaN where M_base ≤ M_ref (no gap to close).
+def gap_closed(
+    baseline: pd.Series, method: pd.Series, reference: pd.Series, min_share: float = GAP_MIN_SHARE
+) -> pd.Series:
+    """``(M_base − M_method) / (M_base − M_ref)`` per seed; NaN where M_base − M_ref < ``min_share`` × |M_base|
+    (no gap to close, or one too small to divide by).
 
-    1 means the method reached the reference, 0 that it did no better than the baseline, < 0 worse.
+    1 means the method reached the reference, 0 that it did no better than the baseline, < 0 worse (−inf: the
+    method diverged).
     """
     gap = baseline - reference
-    return ((baseline - method) / gap).where(gap > 0)
+    with np.errstate(invalid="ignore"):
+        defined = np.isfinite(gap) & (gap > 0) & (gap >= min_share * baseline.abs())
+        return ((baseline - method) / gap).where(defined)

@@ -6,9 +6,12 @@ artifacts through the checked reads, calls :func:`build_report`, and writes what
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pandas as pd
 
+from .. import refine as refine_core
 from .. import report as rp
 from ..config import ExperimentConfig, set_options
 from ..methods import (
@@ -24,6 +27,13 @@ from ..methods import (
 )
 from ..refine import ROUNDING_PROBE_SIZE, ROUNDING_PROBE_TRIGGER
 from ..systems import build_task
+
+#: the relative change of V (else θ) beyond which the rounding probe calls a result rounding-chaotic (the
+#: refine stage decides; the report states it)
+REPRODUCIBLE_RELATIVE = getattr(refine_core, "REPRODUCIBLE_RELATIVE", 1e-6)
+#: the models whose controller also learns its weights Q, R (DiffCtrl's family): outside the ceiling's search,
+#: which is θ ∈ Θ with the task's weights
+LEARNED_WEIGHTS = ("diffctrl", "pc-diffctrl", "rollout-diffctrl")
 
 __all__ = [
     "build_report",
@@ -78,23 +88,154 @@ def gap_reference(cfg: ExperimentConfig, method: str) -> tuple[str, str] | None:
     return (baseline, reference) if {baseline, reference} <= set(cfg.evaluated_methods) else None
 
 
-def _gap_closed_rows(cfg: ExperimentConfig, per_seed: pd.DataFrame) -> pd.DataFrame:
-    """Per seed and controller: (M_TPC − M_method) / (M_TPC − M_ref), the share of the achievable gap closed.
+def _pivot(per_seed: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """seed × controller of one metric."""
+    return per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
+
+
+def _counted_pivot(per_seed: pd.DataFrame, diag: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """seed × controller of one metric, NaN where the controller's result does not count (:func:`rp.counts`)."""
+    table = _pivot(per_seed, metric)
+    if table.empty:
+        return table
+    mask = rp.counted_mask(diag, table.columns, table.index)
+    return table.where(mask.to_numpy())
+
+
+def _paired(piv: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
+    """The seeds where both controllers have a value (in a counted pivot: where both results count)."""
+    if a not in piv or b not in piv:
+        return pd.DataFrame(columns=[a, b], dtype=float)
+    return piv[list(dict.fromkeys([a, b]))].dropna()
+
+
+def _on_seeds(k: int, n: int, total: int) -> str:
+    """``3/10 seeds``; where fewer seeds count than there are, ``3/7 counted seeds (of 10)``."""
+    if n == total:
+        return f"{k}/{n} seeds"
+    return f"{k}/{n} counted seed{'s' if n != 1 else ''} (of {total})"
+
+
+def _gap_facts(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> pd.DataFrame:
+    """Per seed and controller: (M_TPC − M_method) / (M_TPC − M_ref), the share of the achievable gap closed,
+    and why it is undefined where it is (columns seed, method, metric, value, why).
 
     M is V on systems with a truth (M_ref: the ceiling) and the RMSE on the quadrotor (M_ref: the physics
-    prior with the same disturbance treatment). NaN where M_TPC ≤ M_ref: no gap to close.
+    prior with the same disturbance treatment). NaN (n/a) where M_TPC − M_ref < GAP_MIN_SHARE × M_TPC (no gap,
+    or one too small to divide by), and where the method's or the reference's result does not count.
     """
     metric = "deployment_cost" if cfg.system_kind.deployment_metric else "rmse"
-    table = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
+    table = _pivot(per_seed, metric)
+    mask = rp.counted_mask(diag, table.columns, table.index) if not table.empty else pd.DataFrame()
     rows = []
     for method in table.columns:
         pair = gap_reference(cfg, method)
         if pair is None or not set(pair) <= set(table.columns):
             continue
-        values = rp.gap_closed(table[pair[0]], table[method], table[pair[1]])
-        rows += [{"seed": seed, "method": method, "metric": "gap_closed", "value": v} for seed, v in values.items()]
-    frame = pd.DataFrame(rows, columns=["seed", "method", "metric", "value"])
+        base, ref = pair
+        values = rp.gap_closed(table[base], table[method], table[ref])
+        for seed, value in values.items():
+            gap = table.at[seed, base] - table.at[seed, ref]
+            why = ""
+            if np.isnan([table.at[seed, base], table.at[seed, ref], table.at[seed, method]]).any():
+                why = "no value"
+            elif not gap > 0:
+                why = "no gap"
+            elif np.isnan(value):
+                why = f"gap below {rp.GAP_MIN_SHARE:.1%} of {rp.method_label(base)}'s"
+            elif not mask.at[seed, ref]:
+                why = "reference not counted"
+            elif not mask.at[seed, method]:
+                why = "not counted"
+            rows.append(
+                {
+                    "seed": seed,
+                    "method": method,
+                    "metric": "gap_closed",
+                    "value": np.nan if why else value,
+                    "why": why,
+                }
+            )
+    frame = pd.DataFrame(rows, columns=["seed", "method", "metric", "value", "why"])
     return frame.astype({"seed": per_seed.seed.dtype, "value": float})
+
+
+def _gap_closed_rows(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> pd.DataFrame:
+    """The per-seed gap closed rows (seed, method, metric, value) of :func:`_gap_facts`."""
+    return _gap_facts(cfg, per_seed, diag)[["seed", "method", "metric", "value"]]
+
+
+def _gap_text(facts: pd.DataFrame, method: str) -> str:
+    """A controller's gap closed over seeds with its seed count, or n/a with why (``n/a (no gap 3/3)``)."""
+    rows = facts[facts.method == method]
+    if not len(rows):
+        return "n/a"
+    values = rows.value.dropna()
+    if len(values):
+        return rp.format_gap_summary(float(values.median()), float(values.mean()), len(values))
+    why = Counter(rows.why)
+    return "n/a (" + ", ".join(f"{reason} {count}/{len(rows)}" for reason, count in why.items()) + ")"
+
+
+def _table_cells(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> dict:
+    """The tables' cells computed here rather than from results.csv's mean ± std: each gap closed with its seed
+    count (or why it is n/a), and every metric where a seed diverged (+inf): ``diverged on 1/3 seeds``."""
+    cells: dict = {}
+    values = per_seed[per_seed.metric != "gap_closed"]
+    for (method, metric), group in values.groupby(["method", "metric"], sort=False):
+        v = group.value.astype(float)
+        diverged = int(np.isposinf(v).sum())
+        if not diverged:
+            continue
+        n = int(v.notna().sum())
+        median = float(v.median())
+        cells[(method, metric)] = (
+            "diverged"
+            if diverged == n
+            else f"diverged on {diverged}/{n} seeds"
+            + (f" (median {rp.format_value(median)})" if np.isfinite(median) else "")
+        )
+    facts = _gap_facts(cfg, per_seed, diag)
+    for method in dict.fromkeys(facts.method):
+        cells[(method, "gap_closed")] = _gap_text(facts, method)
+    return cells
+
+
+def _marks(diag: pd.DataFrame, controllers, seeds) -> dict[str, str]:
+    """{controller: ‡} for every controller whose result does not count on at least one seed."""
+    controllers = list(dict.fromkeys(controllers))
+    if not controllers:
+        return {}
+    mask = rp.counted_mask(diag, controllers, seeds)
+    return {c: rp.NOT_COUNTED_MARK for c in controllers if not bool(mask[c].all())}
+
+
+def _not_counted_reasons(diag: pd.DataFrame, controllers, seeds) -> list[str]:
+    """Why the results of these controllers do not count, over their seeds (each reason once)."""
+    rows = {(int(r["seed"]), str(r["method"])): r for r in diag.to_dict("records")} if len(diag) else {}
+    reasons: dict[str, None] = {}
+    for controller in controllers:
+        if not rp.is_refined(controller):
+            continue
+        model = split_method(controller)[0]
+        for seed in seeds:
+            why = rp.not_counted_reason(rows.get((int(seed), model)))
+            if why:
+                reasons.update(dict.fromkeys(why.split("; ")))
+    return list(reasons)
+
+
+def _mark_note(diag: pd.DataFrame, marks: dict[str, str], shown, seeds) -> list[str]:
+    """The footnote of a table whose rows include controllers marked ‡ (none where no row is marked)."""
+    marked = [c for c in dict.fromkeys(shown) if c in marks]
+    if not marked:
+        return []
+    reasons = _not_counted_reasons(diag, marked, seeds)
+    return [
+        "",
+        f"{rp.NOT_COUNTED_MARK} not counted on at least one seed ({'; '.join(reasons)}): the row shows every seed, "
+        "the win counts, gaps closed and verdicts only the seeds whose result counts (section What counts).",
+    ]
 
 
 def _count(flags) -> str:
@@ -107,40 +248,61 @@ VISIBLE_CHANGE = 1e-3
 
 
 def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
-    """What the refine stage's rounding probe found, per method that needed one (see stages/refine.py)."""
+    """What the refine stage's rounding probe found (see stages/refine.py): one line per method whose step exceeded
+    the stability limit on its path or whose result moved beyond rounding, one line for the other probed runs."""
     # a run without a constant-step rule has no η·L_path anywhere (the column is all None)
-    diag = diag.assign(eta_times_path_lipschitz=pd.to_numeric(diag.eta_times_path_lipschitz, errors="coerce"))
+    diag = diag.assign(eta_times_path_lipschitz=pd.to_numeric(diag.get("eta_times_path_lipschitz"), errors="coerce"))
+    stepped = diag[[_has_path(m) for m in diag.method]] if len(diag) else diag
     if "rounding_probe_parameter_change" not in diag:
-        beyond = diag[
-            np.isfinite(diag.eta_times_path_lipschitz) & (diag.eta_times_path_lipschitz > ROUNDING_PROBE_TRIGGER)
-        ]
-        if not len(beyond):
+        if not len(stepped):
             return []
-        names = ", ".join(dict.fromkeys(rp.method_label(m) for m in beyond.method))
         return [
-            f"**Rounding probe off** (`refine.rounding_probe: false`): {names} exceeded the stability limit on their "
-            f"path (η·L_path > {ROUNDING_PROBE_TRIGGER:g}) on some seed; whether their per-seed numbers reproduce "
-            "beyond rounding was not checked in this run."
+            "**Rounding probe off** (`refine.rounding_probe: false`): whether the per-seed numbers of the methods "
+            "with a step rule reproduce beyond rounding was not checked in this run (none is marked rounding-chaotic)."
         ]
     out = []
+    quiet_runs, quiet_methods, largest = 0, [], (0.0, "", 0)
     for method, dm in diag.groupby("method", sort=False):
-        probed = dm[np.isfinite(dm.eta_times_path_lipschitz) & (dm.eta_times_path_lipschitz > ROUNDING_PROBE_TRIGGER)]
+        dtheta = pd.to_numeric(dm.rounding_probe_parameter_change, errors="coerce")
+        probed = dm[dtheta.notna().to_numpy()]
         if probed.empty:
             continue
-        dtheta = probed.rounding_probe_parameter_change
-        dV = probed.get("rounding_probe_deployment_change", pd.Series(dtype=float)).dropna()
+        dtheta = pd.to_numeric(probed.rounding_probe_parameter_change, errors="coerce")
+        dV = pd.to_numeric(probed.get("rounding_probe_deployment_change", pd.Series(dtype=float)), errors="coerce")
+        dV = dV.dropna()
         changes = pd.concat([dtheta, dV], axis=1).max(axis=1)
-        visible_seeds = probed.seed[(changes > VISIBLE_CHANGE).to_numpy()].astype(int).tolist()
-        visible = len(visible_seeds)
+        seeds = probed.seed.astype(int).tolist()
+        visible_seeds = [s for s, c in zip(seeds, changes, strict=True) if c > VISIBLE_CHANGE]
+        chaotic_flags = probed.get("rounding_chaotic", pd.Series([None] * len(probed)))
+        chaotic_seeds = [s for s, f in zip(seeds, chaotic_flags, strict=True) if _true(f)]
+        eta_l = probed.eta_times_path_lipschitz
+        unstable = bool((eta_l > ROUNDING_PROBE_TRIGGER).any())
+        if not (unstable or visible_seeds or chaotic_seeds):
+            quiet_runs += len(probed)
+            quiet_methods.append(method)
+            k = int(np.argmax(changes.to_numpy()))
+            if changes.iloc[k] >= largest[0]:
+                largest = (float(changes.iloc[k]), method, seeds[k])
+            continue
         text = (
-            f"**{rp.method_label(method)} rounding probe**: on {len(probed)}/{len(dm)} seeds the step "
-            f"exceeded the stability limit on the path (η·L_path > {ROUNDING_PROBE_TRIGGER:g}, up to "
-            f"{probed.eta_times_path_lipschitz.max():.2g}), so the method was rerun from its start and θ_emp perturbed "
-            f"by {ROUNDING_PROBE_SIZE:g} (relative). The final parameters moved by a median of {dtheta.median():.1e} "
-            f"(at most {dtheta.max():.1e})"
+            f"**{rp.method_label(method)} rounding probe**: on {len(probed)}/{len(dm)} seeds the method was rerun "
+            f"from its start and θ_emp perturbed by {ROUNDING_PROBE_SIZE:g} (relative)"
+            + (
+                f", its step having exceeded the stability limit on the path (η·L_path > {ROUNDING_PROBE_TRIGGER:g}, "
+                f"up to {eta_l.max():.2g})"
+                if unstable
+                else ""
+            )
+            + f". The final parameters moved by a median of {dtheta.median():.1e} (at most {dtheta.max():.1e})"
             + (f", V by a median of {dV.median():.1e} (at most {dV.max():.1e})" if len(dV) else "")
             + f", an amplification of up to {changes.max() / ROUNDING_PROBE_SIZE:.1e}×. "
         )
+        if chaotic_seeds:
+            text += (
+                f"On seed{'s' if len(chaotic_seeds) > 1 else ''} {', '.join(map(str, chaotic_seeds))} the result moved "
+                f"by more than {REPRODUCIBLE_RELATIVE:g} (relative): rounding-chaotic, so it does not count. "
+            )
+        visible = len(visible_seeds)
         if visible:
             text += (
                 f"On {visible} of them (seed{'s' if visible > 1 else ''} {', '.join(map(str, visible_seeds))}) a "
@@ -153,40 +315,80 @@ def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
                 f"No result moved by more than {VISIBLE_CHANGE:.1%}: the per-seed numbers are reproducible at the "
                 "precision of the tables (the digits beyond it are not)."
             )
-        out.append(text)
+        out.append(text.rstrip())
+    if quiet_runs:
+        out.append(
+            f"**Rounding probe**: {'the other' if out else 'the'} {quiet_runs} runs with a step rule "
+            f"({', '.join(rp.method_label(m) for m in quiet_methods)}) were rerun from a start perturbed by "
+            f"{ROUNDING_PROBE_SIZE:g} (relative); none moved by more than {REPRODUCIBLE_RELATIVE:g} (the largest "
+            f"change, {largest[0]:.1e}, {rp.method_label(largest[1])} on seed {largest[2]}): their per-seed numbers "
+            "reproduce beyond rounding."
+        )
     return out
 
 
+def _true(flag) -> bool:
+    """A diagnostics flag that is set (True; not False, None or NaN)."""
+    return flag is not None and not (isinstance(flag, float) and np.isnan(flag)) and bool(flag)
+
+
+def _no_count_text(diag: pd.DataFrame, controller: str, seeds) -> str:
+    """Why a controller has no result that counts, from its refine runs: ``stopped at its iteration limit``."""
+    reasons = _not_counted_reasons(diag, [controller], seeds)
+    return "; ".join(reasons) if reasons else "not counted"
+
+
 def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
-    """Plain statements computed from the numbers (no hand-written results)."""
+    """Plain statements computed from the numbers (no hand-written results); verdicts take only results that count."""
     out = []
 
     seeds = sorted(per_seed.seed.unique())
-    V = per_seed[per_seed.metric == "deployment_cost"].pivot(index="seed", columns="method", values="value")
+    V = _counted_pivot(per_seed, diag, "deployment_cost")
     for method in [m for m in cfg.evaluate.methods if m in REFINE_METHODS]:
-        rel = _mean_of(results, method, "V_rel_tpc")
-        better = int((V[method] < V["tpc"]).sum())
-        verdict = "lower" if rel < 1 else "higher"
-        worse_seeds = len(seeds) - better
-        if rel > 1:
+        both = _paired(V, method, "tpc")
+        if not len(both):
+            out.append(
+                f"**{rp.method_label(method)}**: no result counts on any of the {len(seeds)} seeds "
+                f"({_no_count_text(diag, method, seeds)}); its V is in the tables ({rp.NOT_COUNTED_MARK})."
+            )
+            continue
+        per_seed_ratio = both[method] / both["tpc"]
+        rel = float(per_seed_ratio.mean())
+        better = int(rp.lower(both[method], both["tpc"]).sum())
+        n = len(both)
+        worse_seeds = n - better
+        if np.isposinf(rel):
+            diverged = int(np.isposinf(both[method]).sum())
+            out.append(
+                f"**{rp.method_label(method)}**: its controller diverged on {diverged} of its {n} counted seeds (V = "
+                f"+∞, the worst value); V fell below TPC's on {_on_seeds(better, n, len(seeds))}."
+            )
+            continue
+        tie = abs(rel - 1) <= rp.TIE_TOLERANCE
+        if rel > 1 and not tie:
             who = "SPC" if method in ("f-spc", "u-spc", "u-spc-onpolicy", "r-spc") else rp.method_label(method)
             tail = (
                 f" {who} made V worse here."
-                if worse_seeds > len(seeds) / 2
-                else f" {who} made V worse on average, carried by {worse_seeds} seed(s) of {len(seeds)}."
+                if worse_seeds > n / 2
+                else f" {who} made V worse on average, carried by {worse_seeds} seed(s) of {n}."
             )
         else:
             tail = ""
-        size = f"{abs(rel - 1):.1%} {verdict} than TPC's" if rel < 3 else f"{rel:.3g}× TPC's"
+        if tie:
+            size = "equal to TPC's (within the tie tolerance)"
+        elif rel < 3:
+            size = f"{abs(rel - 1):.1%} {'lower' if rel < 1 else 'higher'} than TPC's"
+        else:
+            size = f"{rel:.3g}× TPC's"
         out.append(
             f"**{rp.method_label(method)}**: V is {size} on average (V/V_TPC = {rel:.4g}); V fell below TPC's on "
-            f"{better}/{len(seeds)} seeds." + tail
+            f"{_on_seeds(better, n, len(seeds))}." + tail
         )
     if "oracle" in V:
         gap = (V["tpc"] - V["oracle"]).mean()
         out.append(
-            f"The oracle (θ_true, same scenarios) has V/V_TPC = {_mean_of(results, 'oracle', 'V_rel_tpc'):.3f}; "
-            f"the room for improvement over TPC is {gap:.4g} in V on average."
+            f"The oracle (θ_true, same scenarios) has V/V_TPC = {rp.format_ratio(float((V['oracle'] / V['tpc']).mean()))}; "
+            f"the room for improvement over TPC is {rp.format_value(gap)} in V on average."
         )
     d0 = diag.drop_duplicates("seed")
     share = diag[diag.method == cfg.refine.methods[0]].spread_share_initial
@@ -203,21 +405,17 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
     for method in [m for m in refine_names(cfg) if _has_path(m)]:
         dm = diag[diag.method == method]
         neg = int((dm.surrogate_final < 0).sum())
+        eta_l = pd.to_numeric(dm.get("eta_times_path_lipschitz"), errors="coerce")
         out.append(
-            f"**{rp.method_label(method)} diagnostics**: surrogate still falling at the iteration limit on "
+            f"**{rp.method_label(method)} diagnostics**: surrogate still falling at the end on "
             f"{_count(dm.surrogate_still_falling)} seeds; final box-boundary fraction "
             f"{dm.boundary_fraction_final.mean():.0%}; L̃ ended below zero (so it cannot be a cost bound) on "
-            f"{neg}/{len(dm)}; Theorem 5 bound held on "
-            f"{_count(dm.theorem1_bound_holds)}"
+            f"{neg}/{len(dm)}; "
+            + _theorem_text(dm)
             + (
-                f" ({'the armijo form' if str(dm.rule.iloc[0]) == 'armijo' else 'the constant-step form'})"
-                if "rule" in dm
-                else ""
-            )
-            + (
-                f"; η·max path secant = {rp.format_number(dm.eta_times_path_lipschitz.max())} "
-                f"({'η ≤ 1/L on the path' if dm.eta_times_path_lipschitz.max() <= 1 else 'η exceeded 1/L on the path'})"
-                if np.isfinite(dm.eta_times_path_lipschitz.max())
+                f"; η·max path secant = {rp.format_number(eta_l.max())} "
+                f"({'η ≤ 1/L on the path' if eta_l.max() <= 1 else 'η exceeded 1/L on the path'})"
+                if np.isfinite(eta_l.max())
                 else ""
             )
             + f"; transfer condition held on {_count(dm.transfer_condition_holds)}, "
@@ -230,6 +428,16 @@ def _findings(cfg, results: pd.DataFrame, per_seed: pd.DataFrame, diag: pd.DataF
         )
     out.extend(_rounding_probe_lines(diag))
     return out
+
+
+def _theorem_text(dm: pd.DataFrame) -> str:
+    """Theorem 5's bound on a method's paths: held on k/n in its rule's form, or no bound of that form (lbfgs, adam)."""
+    rule = str(dm.rule.iloc[0]) if "rule" in dm and len(dm) else "?"
+    flags = [f for f in dm.theorem1_bound_holds if f is not None and not (isinstance(f, float) and np.isnan(f))]
+    if not flags:
+        return f"Theorem 5's bound has no form for the {rule} rule (not a gradient-step rule)"
+    form = {"armijo": "the armijo form"}.get(rule, "the constant-step form")
+    return f"Theorem 5 bound held on {_count(dm.theorem1_bound_holds)} ({form})"
 
 
 #: what each candidate beyond the paper is, for its section (the registry says which methods are candidates)
@@ -261,24 +469,55 @@ def _candidate_stop(dm: pd.DataFrame) -> str:
     return _stop_counts(dm)
 
 
+def _win_cell(k: int, n: int, total: int) -> str:
+    """A win count over the seeds that count: ``7/10``, or ``5/7 (of 10)`` where fewer count."""
+    return f"{k}/{n}" if n == total else f"{k}/{n} (of {total})"
+
+
+def _candidate_comparisons(cfg, m: str, comparisons: list[str], piv, counted, facts) -> tuple[list[str], bool]:
+    """A candidate's win counts against each comparison at its treatment (over the results that count) and
+    whether it meets the goal: wins on the goal's share of all seeds (a seed that does not count is not a win),
+    and the gap closed where the goal asks for one."""
+    goal = cfg.report.candidate_goal
+    treatment = cfg.disturbance_mode(m)
+    cells, meets = [], True
+    for other in (controller_name(c, treatment) for c in comparisons):
+        if other not in piv or m not in piv:
+            cells.append("n/a")
+            meets = False
+            continue
+        total = len(_paired(piv, m, other))
+        wins, n = rp.lower_count(counted[m], counted[other])
+        cells.append(_win_cell(wins, n, total))
+        meets = meets and wins >= int(np.ceil(goal.seeds_share * total - 1e-9))
+    if goal.gap_closed is not None:
+        gaps = facts[facts.method == m].value.dropna()
+        meets = meets and len(gaps) > 0 and float(gaps.median()) >= goal.gap_closed
+    return cells, meets
+
+
 def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
     """Each control-aware identification beyond the paper against TPC, iter-LS and the prior at the same treatment.
 
     The goal (docs/design.md §6): lower V than TPC and iter-LS on ≥ 8 of 10 seeds on both linear benchmarks and
     ≥ 50 % of the gap closed on linear-lag (median); lower RMSE than TPC, iter-LS and the prior on every seed of
-    the quadrotor. The verdict is this experiment's part of it, computed from the per-seed numbers below.
+    the quadrotor. The verdict is this experiment's part of it, computed from the per-seed numbers below, with
+    only the results that count (:func:`spc_cli.report.counts`): a seed that does not count is not a win.
     """
     controllers = [m for m in cfg.evaluate.methods if METHODS[base_method(m)].candidate]
     if not controllers:
         return []
     linear = cfg.system_kind.deployment_metric
     metric, name = ("deployment_cost", "V") if linear else ("rmse", "RMSE")
-    piv = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
-    gaps = per_seed[per_seed.metric == "gap_closed"].pivot(index="seed", columns="method", values="value")
-    flights = per_seed[per_seed.metric == "n_plant_flights"].pivot(index="seed", columns="method", values="value")
-    cl = per_seed[per_seed.metric == "cl_cost"].pivot(index="seed", columns="method", values="value")
+    seeds = sorted(per_seed.seed.unique())
+    piv = _pivot(per_seed, metric)
+    counted = _counted_pivot(per_seed, diag, metric)
+    facts = _gap_facts(cfg, per_seed, diag)
+    flights = _pivot(per_seed, "n_plant_flights")
+    cl = _pivot(per_seed, "cl_cost")
     comparisons = ["tpc", "iter-ls"] + ([] if linear else ["nominal"])
     goal = cfg.report.candidate_goal  # (the config's report.candidate_goal; docs/design.md §6)
+    marks = _marks(diag, controllers, seeds)
     head = (
         f"| controller | {name} / {name}(TPC) (median) | closed-loop cost (median) | plant flights | gap closed "
         "(median) | " + " | ".join(f"lower than {rp.method_label(c)}" for c in comparisons) + " | stopped | "
@@ -290,45 +529,32 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
         *[f"- **{rp.method_label(m)}**: {CANDIDATE_TEXT[m]}." for m in dict.fromkeys(map(base_method, controllers))],
         "",
         f"Each against TPC, iter-LS{'' if linear else ' and the physics prior'} with the same disturbance treatment, "
-        f"seed by seed ({name}; a comparison not run is n/a). **Result counts**: the seeds where the result is the "
-        "method's own, not its optimizer's: a closed form, an alternation or KKT test that converged (with the last "
-        "inner solve stationary, not cut off at its iteration limit), or a stopping rule on its own held-out flights. "
-        "The verdict takes only results that count.",
+        f"seed by seed ({name}; a comparison not run is n/a). **Result counts**: the seeds where the result counts by "
+        "the report's one rule (section What counts): a closed form, a run that converged or is stationary, a KKT "
+        "test met over inner solves that count, or a choice by its own held-out rule, and not rounding-chaotic. The "
+        "ratio and cost columns take every seed; the win counts, the gap closed and the verdict only the results that "
+        f"count (a seed that does not count is not a win; lower means lower by more than {rp.TIE_TOLERANCE:g} "
+        "relative).",
         "",
         head,
         "|---|" + "---|" * (len(comparisons) + 6),
     ]
     verdicts = []
     for m in controllers:
-        treatment = cfg.disturbance_mode(m)
-        others = {c: controller_name(c, treatment) for c in comparisons}
-        counts, meets = [], True
-        for other in others.values():
-            if other not in piv or m not in piv:
-                counts.append("n/a")
-                meets = False
-                continue
-            both = piv[[m, other]].dropna()
-            wins = int((both[m] < both[other] * (1 - 1e-9)).sum())  # lower beyond rounding (P-weighted LS = LS)
-            counts.append(f"{wins}/{len(both)}")
-            meets = meets and wins >= int(np.ceil(goal.seeds_share * len(both) - 1e-9))
-        tpc = others["tpc"]
-        ratio = float((piv[m] / piv[tpc]).median()) if tpc in piv and m in piv else np.nan
-        gap = float(gaps[m].median()) if m in gaps else np.nan
-        if goal.gap_closed is not None:
-            meets = meets and np.isfinite(gap) and gap >= goal.gap_closed
+        cells, meets = _candidate_comparisons(cfg, m, comparisons, piv, counted, facts)
+        mask = rp.counted_mask(diag, [m], seeds)[m]
         dm = diag[diag.method == base_method(m)]
-        counts_flags = dm.result_counts if "result_counts" in dm else pd.Series(dtype=object)
-        valid = bool(len(counts_flags)) and bool(counts_flags.fillna(False).astype(bool).all())
-        meets = meets and valid
+        tpc = controller_name("tpc", cfg.disturbance_mode(m))
+        ratio = float((piv[m] / piv[tpc]).median()) if tpc in piv and m in piv else np.nan
         lines.append(
-            f"| {rp.method_label(m)} | {ratio:.3g} | "
-            f"{rp.format_number(float(cl[m].median())) if m in cl else 'n/a'} | "
-            f"{rp.format_number(float(flights[m].median())) if m in flights else 'n/a'} | {rp.format_gap(gap)} | "
-            + " | ".join(counts)
-            + f" | {_candidate_stop(dm)} | {_count(counts_flags) if len(counts_flags) else 'n/a'} |"
+            f"| {rp.method_label(m)}{marks.get(m, '')} | {rp.format_ratio(ratio)} | "
+            f"{rp.format_value(float(cl[m].median())) if m in cl else 'n/a'} | "
+            f"{rp.format_number(float(flights[m].median())) if m in flights else 'n/a'} | {_gap_text(facts, m)} | "
+            + " | ".join(cells)
+            + f" | {_candidate_stop(dm)} | {int(mask.sum())}/{len(seeds)} |"
         )
-        verdicts.append((m, meets))
+        verdicts.append((m, meets and bool(mask.any())))
+    lines += _mark_note(diag, marks, controllers, seeds)
     lines.append("")
     for m in dict.fromkeys(map(base_method, controllers)):
         dm = diag[diag.method == m]
@@ -337,11 +563,11 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
             if "constraint_met" in dm and dm.constraint_met.notna().any():
                 text += f"; constraint met on {_count(dm.constraint_met)} seeds"
             lines.append(f"- {text}.")
-    seeds = "every seed" if goal.seeds_share == 1 else f"at least {goal.seeds_share:.0%} of the seeds"
+    seeds_text = "every seed" if goal.seeds_share == 1 else f"at least {goal.seeds_share:.0%} of the seeds"
     labels = [rp.method_label(c) for c in comparisons]
     against = ", ".join(labels[:-1]) + " and " + labels[-1]
-    part = f"lower {name} than {against}, at the same treatment, on {seeds}" + (
-        f", and at least {goal.gap_closed:.0%} of the gap to the reference closed (median)"
+    part = f"lower {name} than {against}, at the same treatment, with a result that counts, on {seeds_text}" + (
+        f", and at least {goal.gap_closed:.0%} of the gap to the reference closed (median over the seeds that count)"
         if goal.gap_closed is not None
         else ""
     )
@@ -361,52 +587,110 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
     return lines
 
 
+def _times(ratio: float) -> str:
+    """A ratio as a multiple: ``1.03×``, ``diverged`` for +inf, ``n/a`` when undefined."""
+    text = rp.format_ratio(ratio)
+    return text if text in ("diverged", "n/a") else text + "×"
+
+
 def _ratio_summary(piv: pd.DataFrame, method: str, baseline: str) -> tuple[float, int, int]:
-    """(median over seeds of M_method / M_baseline, seeds where the method is lower, seeds)."""
-    both = piv[[method, baseline]].dropna()
+    """(median over seeds of M_method / M_baseline, seeds where the method is lower, seeds), over the seeds where
+    both have a value (in a counted pivot: where both results count)."""
+    both = _paired(piv, method, baseline)
+    if not len(both):
+        return np.nan, 0, 0
     ratio = both[method] / both[baseline]
-    return float(ratio.median()), int((both[method] < both[baseline]).sum()), len(both)
-
-
-def _short_stop(reason: str) -> str:
-    """A stop reason for a table cell: an on-policy run's rounds summarized, a failed data update named."""
-    if "; update" in reason and "failed" in reason:
-        return "flights unusable"
-    if "rounds:" in reason:
-        return "all rounds done"
-    return reason
+    return float(ratio.median()), int(rp.lower(both[method], both[baseline]).sum()), len(both)
 
 
 def _stop_counts(dm: pd.DataFrame) -> str:
-    reasons = [_short_stop(r) for r in dm.stop_reason.astype(str)] if "stop_reason" in dm else []
-    return ", ".join(f"{reason} {reasons.count(reason)}/{len(reasons)}" for reason in dict.fromkeys(reasons)) or "n/a"
+    """How a method's runs ended over the seeds (:func:`spc_cli.report.stop_summary`)."""
+    return rp.stop_summary(dm.stop_reason) if "stop_reason" in dm and len(dm) else "n/a"
+
+
+def _getopt(opt, name: str, default):
+    """A field of refine.optimizer, or its default where the config does not have the field yet."""
+    return getattr(opt, name, default)
+
+
+#: each step rule in words (refine.optimizer.rule)
+RULE_TEXT = {
+    "lbfgs": "scipy's L-BFGS-B",
+    "armijo": "projected gradient with Armijo backtracking along the projection arc",
+    "lipschitz": "projected gradient with η = 1/L̂_∇",
+    "fixed": "projected gradient with a fixed step",
+    "adam": "projected Adam",
+}
+
+
+def _optimizer_text(opt) -> str:
+    """The step rule of refine.optimizer and its coordinates, in words: ``scipy's L-BFGS-B in box-scaled …``."""
+    rule = str(opt.rule)
+    text = RULE_TEXT.get(rule, rule) + (
+        " in box-scaled coordinates z = D⁻¹(θ − θ_start) (D the box half-widths)"
+        if opt.scaling == "box"
+        else " in θ's own units"
+    )
+    if rule == "lbfgs":
+        text += f", Θ its bounds, {_getopt(opt, 'memory', 30)} correction pairs"
+    return text
+
+
+def _stop_rules_text(opt) -> str:
+    """How a run of refine.optimizer ends, in the stop vocabulary of :mod:`spc_cli.refine`, with the settings."""
+    tol, window, decrease = opt.tol, opt.window, opt.min_relative_decrease
+    factor = _getopt(opt, "stationary_factor", 1e-3)
+    unbounded = _getopt(opt, "unbounded_factor", 1e3)
+    iterations, evaluations = opt.max_iterations, _getopt(opt, "max_evaluations", 100_000)
+    no_lower = "L-BFGS-B finds no lower point" if opt.rule == "lbfgs" else "no trial step lowers it"
+    window_text = (
+        f"falls by less than {decrease:g} of itself over {window} iterations, or {no_lower}"
+        if window
+        else no_lower.replace("finds", "find")
+    )
+    return (
+        f"`converged` when the projected gradient in z is ≤ tol = {tol:g} × its start value; `stationary` when the "
+        f"objective no longer falls (it {window_text}) and the projected gradient has fallen to ≤ "
+        f"{factor:g} × its start value (`stationary_factor`); `unbounded` when the objective falls below "
+        f"−{unbounded:g} × |f(θ⁰)| (`unbounded_factor`: it has no minimum in Θ); `diverged` when its controller "
+        "destabilized the plant; `stalled` / `no-decrease` when the objective no longer falls but the projected "
+        f"gradient has not fallen, and `iteration-limit` ({iterations}) / `evaluation-limit` ({evaluations}) at its "
+        "budget: not converged. The first four count, the others do not (section What counts)."
+    )
 
 
 def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
     """Every refine method at its optimizer's stopping rule beside its @lipschitz reading, with the diagnosis."""
     linear = cfg.system_kind.deployment_metric
     metric, name = ("deployment_cost", "V") if linear else ("rmse", "RMSE")
-    piv = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
-    gaps = per_seed[per_seed.metric == "gap_closed"].pivot(index="seed", columns="method", values="value")
+    seeds = sorted(per_seed.seed.unique())
+    piv = _pivot(per_seed, metric)
+    counted = _counted_pivot(per_seed, diag, metric)
+    facts = _gap_facts(cfg, per_seed, diag)
     opt = cfg.refine.optimizer
+    overrides = (
+        f" (per-method overrides: {', '.join(f'`{m}`' for m in cfg.refine.optimizer_by_method)})"
+        if cfg.refine.optimizer_by_method
+        else ""
+    )
+    lipschitz_k = getattr(cfg.refine, "lipschitz_iterations", opt.max_iterations)
     lines = [
         "## Optimized to convergence, and the paper's step rule",
         "",
-        f"Each method runs twice. **Optimized**: `refine.optimizer` (rule {opt.rule}, scaling {opt.scaling}): it stops "
-        f"when the gradient mapping in box-scaled coordinates falls to {opt.tol:g} × its start value (`converged`, a "
-        f"stationary point), when the objective falls by less than {opt.min_relative_decrease:g} of itself over "
-        f"{opt.window} accepted steps (`stalled`), when no trial step lowers it (`no-decrease`), or at its iteration "
-        "limit (`iteration-limit`: not converged; the diagnosis says whether it was still falling). **@lipschitz**: "
+        f"Each method runs twice. **Optimized**: `refine.optimizer`, rule {opt.rule}: {_optimizer_text(opt)}"
+        f"{overrides}. It stops {_stop_rules_text(opt)} **@lipschitz**: "
         f"η = 1/L̂_∇ (Theorem 5's premise), L̂_∇ the largest of {opt.lipschitz_samples} random gradient secants of "
-        f"length {opt.lipschitz_probe:g} × each coordinate's width, as many steps as the method's iteration limit, no "
-        "early stop: the reading of the first builds, where a tiny η leaves θ where it started. "
-        f"{name} ratios are medians over seeds of the per-seed ratio to TPC with the same disturbance "
-        "treatment; gap closed is the median share of the gap to the "
+        f"length {opt.lipschitz_probe:g} × each coordinate's width, {lipschitz_k} steps (`refine.lipschitz_iterations`) "
+        "with no window test, stopping early only at the convergence test: the reading of the first builds, where a "
+        f"tiny η leaves θ where it started. {name} ratios are medians over all seeds of the per-seed ratio to TPC "
+        "with the same disturbance treatment; the win counts (lower by more than "
+        f"{rp.TIE_TOLERANCE:g} relative) and the gap closed take only the seeds whose result counts; gap closed is the "
+        "median share of the gap to the "
         + (
             "ceiling (argmin_Θ V)."
             if linear
-            else "physics prior with the same treatment (where TPC is already within a fraction of a percent of "
-            "the prior, any change is many times that gap: read it beside the RMSE ratio)."
+            else "physics prior with the same treatment (n/a where TPC is within "
+            f"{rp.GAP_MIN_SHARE:.1%} of the prior: a change would be many times that gap)."
         )
         + (" Per-seed numbers: `per_seed.csv`, `diagnostics.csv`." if linear else ""),
         "",
@@ -414,7 +698,8 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
         f"{name}/{name}(TPC) | lower than TPC | gap closed |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    notes, noted = [], set()
+    notes, noted, shown = [], set(), []
+    marks = _marks(diag, piv.columns, seeds)
     for controller in cfg.evaluate.methods:
         model, treatment = split_method(controller)
         if not (model in METHODS and METHODS[model].has_lipschitz_reading):
@@ -428,9 +713,11 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
             if m not in piv:
                 cells += ["not run", "", ""]
                 continue
-            ratio, lower, n = _ratio_summary(piv, m, baseline)
-            gap = gaps[m].median() if m in gaps else np.nan
-            cells += [f"{ratio:.3g}", f"{lower}/{n}", rp.format_gap(gap)]
+            shown.append(m)
+            ratio, _, _ = _ratio_summary(piv, m, baseline)
+            _, lower, n = _ratio_summary(counted, m, baseline)
+            total = len(_paired(piv, m, baseline))
+            cells += [rp.format_ratio(ratio) + marks.get(m, ""), _win_cell(lower, n, total), _gap_text(facts, m)]
         dm, dl = diag[diag.method == model], diag[diag.method == model + LIPSCHITZ_SUFFIX]
         lines.append(
             f"| {rp.method_label(controller)} | {cells[0]} | {cells[1]} | {cells[2]} | {_stop_counts(dm)} | "
@@ -444,20 +731,27 @@ def _step_rule_section(cfg, results, per_seed, diag) -> list[str]:
                 f"{first.get('diagnosis', 'n/a')}; {int(first.get('iterations', 0))} iterations, "
                 f"{int(first.get('evaluations', 0))} objective evaluations"
             )
+            detail = first.get("stop_detail")
+            if isinstance(detail, str) and detail:
+                text += f"; stopped by: {detail}"
             if len(dl):
                 last = dl.iloc[0]
                 text += f". @lipschitz: {last.get('diagnosis', 'n/a')}"
             if not bool(first.get("covered_by_theory", True)):
                 text += " (its objective changes during the run: outside Theorem 5)"
             notes.append(text + ".")
+    lines += _mark_note(diag, {m: marks[m] for m in shown if m in marks}, shown, seeds)
     lines += ["", *[f"- {note}" for note in notes], ""]
-    lines += [f"- {line}" for line in _convergence_findings(cfg, piv, diag, name)]
+    lines += [f"- {line}" for line in _convergence_findings(cfg, per_seed, diag, name)]
     return [*lines, ""]
 
 
-def _convergence_findings(cfg, piv, diag, name) -> list[str]:
-    """What the paper's surrogate does when it is actually optimized, from the numbers."""
+def _convergence_findings(cfg, per_seed, diag, name) -> list[str]:
+    """What the paper's surrogate does when it is actually optimized, from the results that count."""
     out = []
+    metric = "deployment_cost" if cfg.system_kind.deployment_metric else "rmse"
+    seeds = sorted(per_seed.seed.unique())
+    piv = _counted_pivot(per_seed, diag, metric)
     for controller in cfg.evaluate.methods:
         model, treatment = split_method(controller)
         if model != "f-spc":
@@ -467,28 +761,203 @@ def _convergence_findings(cfg, piv, diag, name) -> list[str]:
         if controller not in piv or reading not in piv:
             continue
         ratio, lower, n = _ratio_summary(piv, controller, baseline)
-        ratio_l, lower_l, _ = _ratio_summary(piv, reading, baseline)
+        ratio_l, lower_l, n_l = _ratio_summary(piv, reading, baseline)
         dm = diag[diag.method == model]
-        stops = _stop_counts(dm)
-        falling = int(dm.surrogate_still_falling.sum()) if "surrogate_still_falling" in dm else 0
-        how = f"optimized by the step rule of refine.optimizer (stopped: {stops})"
-        if ratio > 1.5:
+        how = f"optimized by the step rule of refine.optimizer (stopped: {_stop_counts(dm)})"
+        if not n:
             verdict = (
-                f"the paper's surrogate, {how}, drives {name} far above TPC's: a median {ratio:.3g}× TPC's, above it "
-                f"on {n - lower}/{n} seeds"
+                f"the paper's surrogate, {how}, has no result that counts ({_no_count_text(diag, controller, seeds)})"
             )
-        elif ratio > 1:
-            verdict = f"the paper's surrogate, {how}, raises {name} to a median {ratio:.3g}× TPC's"
+        elif ratio > 1.5:
+            verdict = (
+                f"the paper's surrogate, {how}, drives {name} far above TPC's: a median {_times(ratio)} TPC's, not "
+                f"lower on {_on_seeds(n - lower, n, len(seeds))}"
+            )
+        elif ratio > 1 + rp.TIE_TOLERANCE:
+            verdict = f"the paper's surrogate, {how}, raises {name} to a median {_times(ratio)} TPC's"
         else:
-            verdict = f"the paper's surrogate, {how}, lowers {name} to a median {ratio:.3g}× TPC's (lower on {lower}/{n} seeds)"
-        if falling:
-            verdict += (
-                f"; it was still falling at its iteration limit on {falling}/{len(dm)} seeds, so it would go further"
+            verb = "lowers" if ratio < 1 - rp.TIE_TOLERANCE else "leaves"
+            verdict = (
+                f"the paper's surrogate, {how}, {verb} {name} {'to' if verb == 'lowers' else 'at'} a median "
+                f"{_times(ratio)} TPC's (lower on {_on_seeds(lower, n, len(seeds))})"
             )
+        falling = (
+            int(dm.surrogate_still_falling.fillna(False).astype(bool).sum()) if "surrogate_still_falling" in dm else 0
+        )
+        if falling:
+            verdict += f"; it was still falling when it stopped on {falling}/{len(dm)} seeds, so it would go further"
+        if n_l:
+            reading_text = (
+                f"Under η = 1/L̂_∇ the same surrogate ends at {_times(ratio_l)} TPC's (lower on "
+                f"{_on_seeds(lower_l, n_l, len(seeds))})"
+            )
+            if n and abs(ratio / ratio_l - 1) > VISIBLE_CHANGE:
+                reading_text += (
+                    ": where the two differ, the @lipschitz row shows where the step rule stopped the method, not "
+                    "what its objective rewards"
+                )
+        else:
+            reading_text = (
+                f"Under η = 1/L̂_∇ the same surrogate has no result that counts ({_no_count_text(diag, reading, seeds)})"
+            )
+        out.append(f"**{rp.method_label(controller)}**: {verdict}. {reading_text}.")
+    return out
+
+
+#: how a model refine does not produce comes about, in the What counts table
+GIVEN_TEXT = {"tpc": "closed form (least squares)", "nominal": "given (the physics prior)", "oracle": "given (θ_true)"}
+#: their names in a sentence
+GIVEN_NAMES = {"tpc": "TPC", "nominal": "the physics prior", "oracle": "the oracle"}
+
+
+def _diag_rows(diag: pd.DataFrame) -> dict[tuple[int, str], dict]:
+    """{(seed, refine method): its diagnostics row}."""
+    return {(int(r["seed"]), str(r["method"])): r for r in diag.to_dict("records")} if len(diag) else {}
+
+
+def _and(names: list[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+def _share(k: int, n: int) -> str:
+    return f"{k}/{n} ({k / n:.0%})" if n else "0/0"
+
+
+def _what_counts_section(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
+    """The share of the runs whose result counts, per method its counted seeds and how its runs ended, and where
+    the ceiling is local: the facts every finding, win count, gap closed and verdict below is filtered by."""
+    seeds = sorted(int(s) for s in per_seed.seed.unique())
+    rows = _diag_rows(diag)
+    runs = list(cfg.refine.all_methods)
+    core = set(cfg.refine.methods)
+    table = [
+        "| method | counted seeds | how its runs ended | not counted because |",
+        "|---|---|---|---|",
+    ]
+    given = [m for m in ("tpc", "nominal", "oracle") if m in {base_method(c) for c in cfg.evaluated_methods}]
+    for model in given:
+        table.append(f"| {rp.method_label(model)} | {len(seeds)}/{len(seeds)} | {GIVEN_TEXT[model]} | |")
+    k_all = n_all = k_core = n_core = 0
+    for m in runs:
+        flags = [rp.counts(rows.get((s, m))) for s in seeds]
+        k = sum(flags)
+        k_all, n_all = k_all + k, n_all + len(seeds)
+        if m in core:
+            k_core, n_core = k_core + k, n_core + len(seeds)
+        reasons = [rows[(s, m)].get("stop_reason") for s in seeds if (s, m) in rows]
+        why: Counter[str] = Counter()
+        for s, ok in zip(seeds, flags, strict=True):
+            if not ok:
+                why.update((rp.not_counted_reason(rows.get((s, m))) or "").split("; "))
+        why_text = ", ".join(f"{reason} {count}/{len(seeds)}" for reason, count in why.items() if reason)
+        table.append(
+            f"| {rp.method_label(m)} | {k}/{len(seeds)} | {rp.stop_summary(reasons)} | {why_text} |".replace(
+                "|  |", "| |"
+            )
+        )
+    readings = [m for m in runs if uses_lipschitz_rule(m)]
+    sweeps = [m for m in runs if parse_method(m).lam is not None]
+    kinds = ["the methods", *(["the references"] if any(METHODS[m].reference for m in core) else [])]
+    kinds += [*(["their @lipschitz readings"] if readings else []), *(["the sweep points"] if sweeps else [])]
+    shares = [
+        "| runs (method × seed) | results that count |",
+        "|---|---|",
+        f"| every refine run of the experiment ({', '.join(kinds)}) | {_share(k_all, n_all)} |",
+    ]
+    if readings or sweeps:
+        shares.append(
+            f"| the methods{' and references' if 'the references' in kinds else ''} alone (`refine.methods`) | "
+            f"{_share(k_core, n_core)} |"
+        )
+    values = per_seed[per_seed.metric != "gap_closed"].value.astype(float)
+    diverged = bool(np.isposinf(values).any())
+    text = (
+        "A result **counts** when its refine run ended converged, stationary, unbounded or diverged, in a closed "
+        "form, or by its own held-out rule over inner solves that count (`result_counts` in `diagnostics.csv`), and "
+        "the rounding probe did not find it rounding-chaotic (a rerun from a start perturbed by "
+        f"{ROUNDING_PROBE_SIZE:g} moved V, else θ, by more than {REPRODUCIBLE_RELATIVE:g} relative: "
+        "`rounding_chaotic`). "
+        + (
+            f"{_and([GIVEN_NAMES[m] for m in given])} {'is' if len(given) == 1 else 'are'} not refined: "
+            f"{'it counts' if len(given) == 1 else 'they count'} by construction (not in the shares). "
+            if given
+            else ""
+        )
+        + "Findings, win counts, gaps closed and verdicts take only the results that count; the tables show every "
+        f"method and mark with {rp.NOT_COUNTED_MARK} those whose result does not count on some seed. One method is "
+        f"lower than another only when it is below it by more than {rp.TIE_TOLERANCE:g} of the other's value "
+        "(closer is a tie, not lower)."
+        + (
+            " A controller that destabilized the true plant has the value +∞, printed `diverged`: a result, the "
+            "worst there is, never lower than another."
+            if diverged
+            else ""
+        )
+    )
+    return [
+        "## What counts",
+        "",
+        text,
+        "",
+        *shares,
+        "",
+        *table,
+        "",
+        *[f"- {line}" for line in _ceiling_lines(cfg, per_seed, diag)],
+        "",
+    ]
+
+
+def _in_ceiling_search(controller: str, seed: int, rows: dict) -> bool:
+    """Whether a controller's model lies where the ceiling searches, θ ∈ Θ with the task's weights: a refine
+    method with a step rule (projected onto Θ) that learns no weights, or θ_TPC where it lies in Θ."""
+    base = base_method(controller)
+    if base == "tpc":
+        outside = [r.get("tpc_outside_theta") for (s, _), r in rows.items() if s == int(seed)]
+        return not any(isinstance(o, str) and o for o in outside)
+    info = METHODS[base]
+    return info.refined and info.step_rule and not info.reference and base not in LEARNED_WEIGHTS
+
+
+def _ceiling_lines(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
+    """Where a model in the ceiling's search has a lower V than the ceiling (by more than the tie tolerance): there
+    the ceiling is a local minimum, not argmin_Θ V. None where no model beats it."""
+    if not cfg.system_kind.deployment_metric:
+        return []
+    V = _pivot(per_seed, "deployment_cost")
+    rows = _diag_rows(diag)
+    out = []
+    for ceiling in [m for m in V.columns if base_method(m) == "ceiling"]:
+        treatment = split_method(ceiling)[1]
+        rivals = [m for m in V.columns if m != ceiling and split_method(m)[1] == treatment]
+        found = {}
+        for seed in V.index:
+            beaten = [
+                m
+                for m in rivals
+                if _in_ceiling_search(m, seed, rows) and bool(rp.lower(V.at[seed, m], V.at[seed, ceiling]))
+            ]
+            if beaten:
+                found[int(seed)] = min(beaten, key=lambda m: V.at[seed, m]), len(beaten)
+        if not found:
+            continue
+        parts = []
+        for seed, (best, count) in found.items():
+            row = rows.get((seed, split_method(ceiling)[0]))
+            stop = row.get("stop_reason") if row is not None else None
+            parts.append(
+                f"seed {seed}: {rp.method_label(best)} V {rp.format_value(V.at[seed, best])} against "
+                f"{rp.format_value(V.at[seed, ceiling])}"
+                + (f" and {count - 1} more model{'s' if count > 2 else ''}" if count > 1 else "")
+                + (f"; the ceiling's run: {stop}" if stop else "")
+            )
+        listed = ", ".join(map(str, found))
         out.append(
-            f"**{rp.method_label(controller)}**: {verdict}. Under η = 1/L̂_∇ the same surrogate ends at {ratio_l:.3g}× "
-            f"TPC's (lower on {lower_l}/{n}): where the two differ, the @lipschitz row shows where the step rule "
-            "stopped the method, not what its objective rewards."
+            f"**The ceiling is local** on seed{'s' if len(found) > 1 else ''} {listed}: there a model in Θ with the "
+            f"task's weights has a lower V than {rp.method_label(ceiling)} by more than {rp.TIE_TOLERANCE:g} "
+            f"({'; '.join(parts)}), so the ceiling is not argmin_Θ V there and the gaps closed on "
+            f"{'those seeds' if len(found) > 1 else 'that seed'} are measured against a local minimum."
         )
     return out
 
@@ -541,8 +1010,8 @@ def _lipschitz_text(cfg: ExperimentConfig) -> str:
 def _methods_section(cfg: ExperimentConfig) -> list[str]:
     opt = cfg.refine.optimizer
     step_text = (
-        f"refine.optimizer, rule {opt.rule} in {'box-scaled' if opt.scaling == 'box' else 'unscaled'} coordinates, "
-        f"at most {opt.max_iterations} iterations (section 'Optimized to convergence')"
+        f"refine.optimizer, rule {opt.rule} ({_optimizer_text(opt)}), at most {opt.max_iterations} iterations and "
+        f"{_getopt(opt, 'max_evaluations', 100_000)} objective evaluations (section 'Optimized to convergence')"
         + (
             f"; per-method overrides: {', '.join(cfg.refine.optimizer_by_method)}"
             if cfg.refine.optimizer_by_method
@@ -562,7 +1031,13 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
         "- **TPC**: θ_TPC, least squares on the training trajectories, eq. (4).",
     ]
     if "f-spc" in cfg.refine.methods:
-        lines.append(f"- **F-SPC**: Algorithm 1 from {start}, projected gradient on Θ, θ_emp of eq. (7) held fixed.")
+        how = (
+            "projected gradient on Θ"
+            if opt.rule in ("armijo", "lipschitz", "fixed")
+            else f"minimized over Θ by refine.optimizer ({opt.rule}; its @lipschitz reading: Algorithm 1's projected "
+            "gradient with η = 1/L̂_∇)"
+        )
+        lines.append(f"- **F-SPC**: Algorithm 1's surrogate from {start}, {how}, θ_emp of eq. (7) held fixed.")
     if "u-spc" in cfg.refine.methods:
         lines.append(
             f"- **U-SPC**: Remark 2 as implemented here: every τ = {cfg.refine.tau} accepted iterations θ_emp is "
@@ -576,7 +1051,7 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
             f"- **CW-Reg** (Remark 1): minimizes L_pred(θ)/L_pred(θ_TPC) + λ·F̄(θ)/F̄(θ_TPC), λ = {cfg.refine.cw_reg.lam:g}, "
             "with L_pred the one-step prediction loss of eq. (4) and F̄ = mean_i F_i(U_i*(θ), θ); both terms are "
             "normalized at θ_TPC so λ is dimensionless (the literal L_pred + λ'F̄ with λ' = λ·L_pred(θ_TPC)/F̄(θ_TPC)). "
-            "Same projected-gradient machinery and Θ."
+            "Same optimizer and Θ."
         )
     if "diffctrl" in cfg.refine.methods:
         plans = {"none": "no disturbance model", "preview": "the +preview rows of W̄", "preview-full": "all rows of W̄"}
@@ -649,6 +1124,7 @@ DIAGNOSTIC_LABELS = {
 
 def _diagnostics_table(diag: pd.DataFrame, cols: list[str]) -> list[str]:
     """Mean over seeds per method, columns named in plain words (a column no method has is left out)."""
+    diag = diag[[parse_method(m).lam is None for m in diag.method]] if len(diag) else diag  # not the sweep points
     cols = [c for c in cols if c in diag.columns and diag[c].notna().any()]
     mean = diag.groupby("method", sort=False)[cols].mean()
     lines = [
@@ -665,89 +1141,150 @@ def _size_of(factor: float) -> str:
     return f"{factor:.3g}× its size" if factor > 10 else f"{factor:.0%} of its size"
 
 
-def _summary(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
-    """At most 5 lines of findings, each computed from the per-seed numbers the tables below aggregate."""
-    linear = cfg.system_kind.deployment_metric
-    metric, name = ("deployment_cost", "V") if linear else ("rmse", "RMSE")
-    table = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
-    gaps = per_seed[per_seed.metric == "gap_closed"].groupby("method")["value"].median()
-    n = len(table)
+class _AgainstTPC:
+    """The summary's comparisons of a controller with TPC at its treatment, over the results that count."""
 
-    def ratio_to_tpc(method: str) -> float:
-        baseline = controller_name("tpc", cfg.disturbance_mode(method))
-        return float((table[method] / table[baseline]).median()) if baseline in table else np.inf
+    def __init__(self, cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame):
+        self.cfg, self.diag = cfg, diag
+        linear = cfg.system_kind.deployment_metric
+        metric, self.name = ("deployment_cost", "V") if linear else ("rmse", "RMSE")
+        self.table = _counted_pivot(per_seed, diag, metric)
+        gap_rows = per_seed[per_seed.metric == "gap_closed"].groupby("method")["value"]
+        self.gaps, self.gap_seeds = gap_rows.median(), gap_rows.count()
+        self.n = len(self.table)
+        self.seeds = list(self.table.index)
 
+    def baseline_of(self, method: str) -> str:
+        return controller_name("tpc", self.cfg.disturbance_mode(method))
+
+    def counted(self, method: str) -> int:
+        """The seeds where the method and its TPC both have a result that counts."""
+        return _ratio_summary(self.table, method, self.baseline_of(method))[2]
+
+    def ratio(self, method: str) -> float:
+        """The median ratio to TPC over the seeds that count (+inf where none counts)."""
+        ratio, _, k = _ratio_summary(self.table, method, self.baseline_of(method))
+        return ratio if k else np.inf
+
+    @staticmethod
     def times(ratio: float) -> str:
+        if not np.isfinite(ratio):
+            return _times(ratio)
         return f"{ratio:.3f}×" if 0.5 < ratio < 2 else f"{ratio:.3g}×"
 
-    def versus_tpc(method: str, with_gap: bool = True) -> str:
-        baseline = controller_name("tpc", cfg.disturbance_mode(method))
+    def gap_text(self, method: str) -> str:
+        """``, closing 29% of the gap to the reference (n = 10)``, or nothing where no seed has a gap closed."""
+        gap, gap_n = self.gaps.get(method, np.nan), int(self.gap_seeds.get(method, 0))
+        if np.isfinite(gap) and abs(gap) < 0.005:
+            return f", the gap to the reference unchanged (n = {gap_n})"
+        if np.isfinite(gap):
+            return (
+                f", closing {rp.format_gap(gap)} of the gap to the reference (n = {gap_n})"
+                if gap >= 0
+                else f", widening the gap to the reference instead (to {_size_of(1 - gap)}, n = {gap_n})"
+            )
+        return f", diverged (n = {gap_n})" if np.isneginf(gap) else ""
+
+    def versus(self, method: str, with_gap: bool = True) -> str:
+        """``V 0.95× TPC's (median), lower on 7/10 seeds, closing 29% of the gap …`` (the results that count)."""
+        table, name, n = self.table, self.name, self.n
+        baseline = self.baseline_of(method)
         if baseline not in table or method not in table:
             return ""
-        ratio = ratio_to_tpc(method)
-        lower = int((table[method] < table[baseline]).sum())
-        gap = gaps.get(method, np.nan) if with_gap else np.nan
-        closed = ""
-        if np.isfinite(gap) and abs(gap) < 0.005:
-            closed = ", the gap to the reference unchanged"
-        elif np.isfinite(gap):
-            closed = (
-                f", closing {rp.format_gap(gap)} of the gap to the reference"
-                if gap >= 0
-                else f", widening the gap to the reference instead (to {_size_of(1 - gap)})"
-            )
-        return f"{name} {times(ratio)} {rp.method_label(baseline)}'s (median), lower on {lower}/{n} seeds{closed}"
+        ratio, lower, k = _ratio_summary(table, method, baseline)
+        if not k:
+            return f"no result that counts ({_no_count_text(self.diag, method, self.seeds)})"
+        over = "" if k == n else f" over its {k} counted seed{'s' if k != 1 else ''}"
+        if np.isposinf(ratio):
+            diverged = int(np.isposinf(_paired(table, method, baseline)[method]).sum())
+            return f"{name} diverged (+∞) on {diverged}/{k} seeds{over}, lower on {_on_seeds(lower, k, n)}"
+        return (
+            f"{name} {self.times(ratio)} {rp.method_label(baseline)}'s (median{over}), lower on "
+            f"{_on_seeds(lower, k, n)}{self.gap_text(method) if with_gap else ''}"
+        )
 
+
+def _summary(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
+    """At most 5 lines of findings, each computed from the per-seed numbers the tables below aggregate, with only
+    the results that count."""
+    against = _AgainstTPC(cfg, per_seed, diag)
+    table, name, n, seeds = against.table, against.name, against.n, against.seeds
+    linear = cfg.system_kind.deployment_metric
     controllers = [
         m
         for m in cfg.evaluate.methods
         if base_method(m) not in ("nominal", "oracle", "ceiling") and not uses_lipschitz_rule(m) and m in table
     ]
+    with_result = [m for m in controllers if table[m].notna().any()]
     refined = [m for m in controllers if base_method(m) != "tpc"]
-    lines = [f"**In short** ({n} seed{'s' if n != 1 else ''}; medians over seeds, from the tables below):", ""]
-    if controllers:
-        lowest = min(controllers, key=lambda m: table[m].median())
-        ratio = float((table[lowest] / table["tpc"]).median()) if "tpc" in table else np.nan
+    lines = [
+        f"**In short** ({n} seed{'s' if n != 1 else ''}; medians over seeds, from the tables below, with only the "
+        "results that count):",
+        "",
+    ]
+    if with_result:
+        lowest = min(with_result, key=lambda m: table[m].median())
+        ratio, _, k = _ratio_summary(table, lowest, "tpc") if "tpc" in table else (np.nan, 0, 0)
+        k_lowest = int(table[lowest].notna().sum())
         lines.append(
             f"- Lowest {name} of the identified controllers: **{rp.method_label(lowest)}**, median "
-            f"{rp.format_number(table[lowest].median())}"
+            f"{rp.format_value(table[lowest].median())}"
+            + ("" if k_lowest == n else f" over its {k_lowest} counted seeds")
             + (
-                f", {times(ratio)} TPC's."
+                f", {against.times(ratio)} TPC's."
                 if lowest != "tpc"
                 else ": no refinement of θ and no disturbance treatment lowers it below least squares."
             )
         )
     if refined:
-        best = min(refined, key=ratio_to_tpc)
-        lines.append(
-            f"- The best refinement of θ, against TPC with the same disturbance treatment: "
-            f"**{rp.method_label(best)}**, {versus_tpc(best)}."
-        )
-    paper = next((m for m in ("f-spc+preview", "f-spc") if m in table), None)
-    if paper is not None:
-        at_rounding = diag.drop_duplicates("seed")["theta_emp_at_rounding_level"]
-        lines.append(
-            f"- The paper's surrogate, **{rp.method_label(paper)}**, optimized to its stopping rule: "
-            f"{versus_tpc(paper)}; θ_emp equals θ_TPC to rounding on {_count(at_rounding)} seeds."
-        )
-        lipschitz = controller_name(split_method(paper)[0] + LIPSCHITZ_SUFFIX, cfg.disturbance_mode(paper))
-        if lipschitz in table:
-            moved = diag.loc[diag.method == split_method(lipschitz)[0], "theta_relative_change"].median()
-            disagree = (ratio_to_tpc(paper) - 1) * (ratio_to_tpc(lipschitz) - 1) < 0
+        ranked = [m for m in refined if against.counted(m)]  # a result that counts
+        if ranked:
+            best = min(ranked, key=against.ratio)
             lines.append(
-                f"- Under the paper's step rule η = 1/L̂_∇ the same surrogate gives {versus_tpc(lipschitz)}, with "
-                f"θ moved by a median {moved:.2g} (relative)"
-                + (
-                    ": the two readings of one objective disagree, so the difference is the step rule's, not the "
-                    "method's."
-                    if disagree
-                    else "."
-                )
+                f"- The best refinement of θ, against TPC with the same disturbance treatment: "
+                f"**{rp.method_label(best)}**, {against.versus(best)}."
             )
+        else:
+            why = "; ".join(_not_counted_reasons(diag, refined, seeds))
+            lines.append(
+                f"- No refinement of θ has a result that counts on any seed ({why}): there is no best refinement "
+                "(section What counts)."
+            )
+    lines += _paper_lines(cfg, against)
     reference = "ceiling" if linear else "nominal+preview"
     if reference in table:
-        lines.append(f"- The reference **{rp.method_label(reference)}**: {versus_tpc(reference, with_gap=False)}.")
+        lines.append(f"- The reference **{rp.method_label(reference)}**: {against.versus(reference, with_gap=False)}.")
     return [*lines[:2], *lines[2:7], ""]  # the heading, a blank line and at most 5 findings
+
+
+def _paper_lines(cfg: ExperimentConfig, against: _AgainstTPC) -> list[str]:
+    """The summary's lines on the paper's surrogate, optimized and under the paper's step rule."""
+    table, diag = against.table, against.diag
+    paper = next((m for m in ("f-spc+preview", "f-spc") if m in table), None)
+    if paper is None:
+        return []
+    at_rounding = diag.drop_duplicates("seed")["theta_emp_at_rounding_level"]
+    lines = [
+        f"- The paper's surrogate, **{rp.method_label(paper)}**, optimized to its stopping rule: "
+        f"{against.versus(paper)}; θ_emp equals θ_TPC to rounding on {_count(at_rounding)} seeds."
+    ]
+    lipschitz = controller_name(split_method(paper)[0] + LIPSCHITZ_SUFFIX, cfg.disturbance_mode(paper))
+    if lipschitz in table:
+        moved = diag.loc[diag.method == split_method(lipschitz)[0], "theta_relative_change"].median()
+        r_paper, r_lip, tol = against.ratio(paper), against.ratio(lipschitz), rp.TIE_TOLERANCE
+        disagree = bool(against.counted(paper) and against.counted(lipschitz)) and (
+            (r_paper < 1 - tol and r_lip > 1 + tol) or (r_paper > 1 + tol and r_lip < 1 - tol)
+        )
+        lines.append(
+            f"- Under the paper's step rule η = 1/L̂_∇ the same surrogate gives {against.versus(lipschitz)}, with "
+            f"θ moved by a median {moved:.2g} (relative)"
+            + (
+                ": the two readings of one objective disagree, so the difference is the step rule's, not the method's."
+                if disagree
+                else "."
+            )
+        )
+    return lines
 
 
 def _bounds_text(cfg) -> str:
@@ -787,6 +1324,10 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
         "deployment_cost_final",
         "bias_lipschitz_empirical",
     ]
+    methods = list(cfg.evaluate.methods)
+    seeds = sorted(per_seed.seed.unique())
+    marks = _marks(diag, methods, seeds)
+    cells = _table_cells(cfg, per_seed, diag)
     return [
         "## Metrics",
         "",
@@ -802,16 +1343,19 @@ def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
         "- **test one-step MSE**: one-step prediction error of the model on the test trajectories.",
         "",
         "- **gap closed**: per seed (V(TPC) − V(method)) / (V(TPC) − V(ceiling)), the share of the gap to the best "
-        "model in Θ the method closes (1: it reached the ceiling; negative: worse than TPC); the median over seeds, "
-        "the mean beside it.",
+        "model in Θ the method closes (1: it reached the ceiling; negative: worse than TPC); the median over the "
+        "seeds where it is defined, the mean and their number n beside it. It is n/a on a seed where V(TPC) − "
+        f"V(ceiling) < {rp.GAP_MIN_SHARE:g} × V(TPC) (no gap, or one too small to divide by), or where the method's "
+        "or the ceiling's result does not count.",
         "",
-        rp.metrics_table(results, list(cfg.evaluate.methods), [*METRICS, "gap_closed"]),
+        rp.metrics_table(results, methods, [*METRICS, "gap_closed"], marks=marks, cells=cells),
+        *_mark_note(diag, marks, methods, seeds),
         "",
         rp.REFERENCE_NOTE,
         "",
         *_step_rule_section(cfg, results, per_seed, diag),
-        *_sweep_section(cfg, results, ["deployment_cost", "V_rel_tpc", "pred_mse"]),
-        *_onpolicy_section(cfg, results, per_seed, traces, figs),
+        *_sweep_section(cfg, results, ["deployment_cost", "V_rel_tpc", "pred_mse"], per_seed, diag),
+        *_onpolicy_section(cfg, results, per_seed, traces, figs, diag),
         *_candidates_section(cfg, per_seed, diag),
         "## What the numbers show",
         "",
@@ -843,18 +1387,35 @@ def _mean_of(results: pd.DataFrame, method: str, metric: str) -> float:
     return float(r["mean"].iloc[0]) if len(r) else np.nan
 
 
+def _mean_ratio(piv: pd.DataFrame, a: str, b: str) -> tuple[float, int, int]:
+    """(mean of a over mean of b, seeds where a is lower, seeds) over the seeds where both have a value (in a
+    counted pivot: where both results count); NaN and 0 seeds where they share none."""
+    both = _paired(piv, a, b)
+    if not len(both):
+        return np.nan, 0, 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = float(both[a].mean() / both[b].mean())
+    return ratio, int(rp.lower(both[a], both[b]).sum()), len(both)
+
+
 def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
     out = []
     seeds = sorted(per_seed.seed.unique())
-    rmse = per_seed[per_seed.metric == "rmse"].pivot(index="seed", columns="method", values="value")
+    rmse = _counted_pivot(per_seed, diag, "rmse")
+    cost = _counted_pivot(per_seed, diag, "cl_cost")
     paper = rp.PAPER_TABLE_I
     for method in [m for m in cfg.evaluate.methods if m in rp.TABLE_I_METHODS and m != "tpc"]:
-        ours = _mean_of(results, method, "rmse") / _mean_of(results, "tpc", "rmse") - 1
-        ours_cost = _mean_of(results, method, "cl_cost") / _mean_of(results, "tpc", "cl_cost") - 1
+        ratio, lower, n = _mean_ratio(rmse, method, "tpc")
+        if not n:
+            out.append(
+                f"**{rp.method_label(method)}** vs TPC: no result that counts ({_no_count_text(diag, method, seeds)})."
+            )
+            continue
+        ours = ratio - 1
+        ours_cost = _mean_ratio(cost, method, "tpc")[0] - 1
         line = (
             f"**{rp.method_label(method)}** vs TPC: RMSE {rp.format_change(ours + 1)}, closed-loop cost "
-            f"{rp.format_change(ours_cost + 1)} "
-            f"(lower RMSE on {int((rmse[method] < rmse['tpc']).sum())}/{len(seeds)} seeds)"
+            f"{rp.format_change(ours_cost + 1)} (lower RMSE on {_on_seeds(lower, n, len(seeds))})"
         )
         column = rp.paper_column(method)
         if column in paper["rmse"]:
@@ -869,12 +1430,14 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         else:
             line += "."
         out.append(line)
-    table = results[results.method.isin(rp.TABLE_I_METHODS)]
-    best_pred = table[table.metric == "pred_mse"].sort_values("mean").method.iloc[0]
-    out.append(
-        f"Lowest test one-step prediction MSE: {rp.method_label(best_pred)}"
-        + (" (as in the paper, TPC predicts best)." if best_pred == "tpc" else " (the paper has TPC lowest).")
-    )
+    pred = _counted_pivot(per_seed, diag, "pred_mse")
+    means = {m: float(pred[m].mean()) for m in rp.TABLE_I_METHODS if m in pred and pred[m].notna().any()}
+    if means:
+        best_pred = min(means, key=lambda m: means[m])
+        out.append(
+            f"Lowest test one-step prediction MSE: {rp.method_label(best_pred)}"
+            + (" (as in the paper, TPC predicts best)." if best_pred == "tpc" else " (the paper has TPC lowest).")
+        )
     d0 = diag.drop_duplicates("seed")
     out.append(
         f"‖θ_emp − θ0‖ ≤ {d0.theta_emp_distance.max():.1e}, at rounding level on "
@@ -888,12 +1451,14 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
         out.append(
             f"**{rp.method_label(method)} path**: L̃ {dm.surrogate_initial.mean():.4g} → "
             f"{dm.surrogate_final.mean():.4g} (below zero on {int((dm.surrogate_final < 0).sum())}/{len(dm)} seeds, "
-            f"still falling at K on {_count(dm.surrogate_still_falling)}); box-boundary fraction at K "
-            f"{dm.boundary_fraction_final.mean():.0%}; ‖θ_K − θ_TPC‖/‖θ_TPC‖ = {moved.get(method, np.nan):.2e} "
-            f"(seed {seeds[0]}); c(A) is {dm.spread_share_initial.mean():.0%} of the self-evaluation at θ_TPC."
+            f"still falling at the end on {_count(dm.surrogate_still_falling)}; stopped: {_stop_counts(dm)}); "
+            f"box-boundary fraction at the end {dm.boundary_fraction_final.mean():.0%}; ‖θ_K − θ_TPC‖/‖θ_TPC‖ = "
+            f"{moved.get(method, np.nan):.2e} (seed {seeds[0]}); c(A) is {dm.spread_share_initial.mean():.0%} of the "
+            "self-evaluation at θ_TPC."
         )
-    if "eta_times_path_lipschitz" in diag:
-        ratio = diag.eta_times_path_lipschitz.max()
+    eta_l = pd.to_numeric(diag.get("eta_times_path_lipschitz"), errors="coerce")
+    if eta_l is not None and np.isfinite(eta_l.max()):
+        ratio = float(eta_l.max())
         if ratio < 1:
             out.append(
                 f"η = 1/L̂_∇ with L̂_∇ sampled over Θ: the largest gradient secant met along any path is {ratio:.1e} of "
@@ -910,27 +1475,31 @@ def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
     return out
 
 
-def _attribution(cfg, results, per_seed) -> list[str]:
-    """Where the RMSE change from TPC comes from, computed from the ablation rows."""
+def _attribution(cfg, results, per_seed, diag) -> list[str]:
+    """Where the RMSE change from TPC comes from, computed from the ablation rows (the results that count)."""
     methods = set(cfg.evaluate.methods)
+    seeds = sorted(per_seed.seed.unique())
     out = []
-    rmse = per_seed[per_seed.metric == "rmse"].pivot(index="seed", columns="method", values="value")
+    pivots: dict = {}
 
-    def rm(method, cond=None):
-        return _mean_of(results, method, "rmse" if cond is None else f"rmse@{cond}")
+    def piv(cond=None) -> pd.DataFrame:
+        name = "rmse" if cond is None else f"rmse@{cond}"
+        if name not in pivots:
+            pivots[name] = _counted_pivot(per_seed, diag, name)
+        return pivots[name]
 
-    def rel(a, b, cond=None):
-        return rm(a, cond) / rm(b, cond) - 1
-
-    def seeds_lower(a, b):
-        return f"lower on {int((rmse[a] < rmse[b]).sum())}/{len(rmse)} seeds"
+    def ratio(a, b, cond=None) -> float:
+        return _mean_ratio(piv(cond), a, b)[0]
 
     def compare(label, a, b):
         if {a, b} <= methods:
-            out.append(
-                f"**{label}** ({rp.method_label(a)} against {rp.method_label(b)}): RMSE {rp.format_change(rel(a, b) + 1)} "
-                f"({seeds_lower(a, b)})."
+            r, lower, n = _mean_ratio(piv(), a, b)
+            text = (
+                f"RMSE {rp.format_change(r)} (lower on {_on_seeds(lower, n, len(seeds))})"
+                if n
+                else f"no result that counts ({_no_count_text(diag, a if rp.is_refined(a) else b, seeds)})"
             )
+            out.append(f"**{label}** ({rp.method_label(a)} against {rp.method_label(b)}): {text}.")
 
     compare("The wind preview alone, same θ_TPC", "tpc+preview", "tpc")
     compare("All 8 rows of W̄ instead of the wind rows", "tpc+preview-full", "tpc+preview")
@@ -940,11 +1509,16 @@ def _attribution(cfg, results, per_seed) -> list[str]:
         compare(f"Refining θ by {rp.method_label(spc)}, given the preview", with_preview, "tpc+preview")
         compare(f"Refining θ by {rp.method_label(spc)}, without a disturbance model", spc, "tpc")
         if {with_preview, "tpc", "tpc+preview"} <= methods:
-            gain = rm("tpc") - rm(with_preview)
-            if gain > 0:  # a share of a decrease; where refining made it worse the two lines above say so
+            three = piv()[[with_preview, "tpc", "tpc+preview"]].dropna()
+            tpc_mean = float(three["tpc"].mean()) if len(three) else np.nan
+            gain = tpc_mean - float(three[with_preview].mean()) if len(three) else np.nan
+            if (
+                np.isfinite(gain) and gain > 0
+            ):  # a share of a decrease; where refining made it worse the lines above say so
                 out.append(
-                    f"Of {rp.method_label(with_preview)}'s RMSE change against TPC ({rp.format_change(1 - gain / rm('tpc'))}), the "
-                    f"preview accounts for {(rm('tpc') - rm('tpc+preview')) / gain:.0%}."
+                    f"Of {rp.method_label(with_preview)}'s RMSE change against TPC "
+                    f"({rp.format_change(1 - gain / tpc_mean)}, {len(three)} seeds that count), the preview accounts "
+                    f"for {(tpc_mean - float(three['tpc+preview'].mean())) / gain:.0%}."
                 )
     for treatment in ("", "+preview", "+dob"):
         compare(
@@ -954,38 +1528,45 @@ def _attribution(cfg, results, per_seed) -> list[str]:
         )
     random = next((c.name for c in cfg.evaluate.conditions if c.random_phase), None)
     spc = "f-spc+preview"
-    if random and spc in methods:
-        nominal_gain = -rel(spc, "tpc")
-        random_gain = -rel(spc, "tpc", random)
+    if random and spc in methods and _mean_ratio(piv(), spc, "tpc")[2] and _mean_ratio(piv(random), spc, "tpc")[2]:
+        nominal_gain = 1 - ratio(spc, "tpc")
+        random_gain = 1 - ratio(spc, "tpc", random)
         line = (
             f"**With randomized gust phases** the time-aligned preview no longer matches the wind: "
             f"{rp.method_label(spc)}'s RMSE change against TPC goes from {rp.format_change(1 - nominal_gain)} (nominal) "
             f"to {rp.format_change(1 - random_gain)}"
         )
-        if nominal_gain > 0:
+        if np.isfinite(nominal_gain) and nominal_gain > 0 and np.isfinite(random_gain):
             line += f", so {max(random_gain, 0) / nominal_gain:.0%} of it survives"
         for dob in ("tpc+dob", "nominal+dob"):
             if dob in methods:
                 line += (
                     f". {rp.method_label(dob)} (no memorized wind) changes RMSE against TPC by "
-                    f"{rp.format_change(rel(dob, 'tpc') + 1)} nominally and "
-                    f"{rp.format_change(rel(dob, 'tpc', random) + 1)} with random phases"
+                    f"{rp.format_change(ratio(dob, 'tpc'))} nominally and "
+                    f"{rp.format_change(ratio(dob, 'tpc', random))} with random phases"
                 )
         out.append(line + ".")
     for cond in [c.name for c in cfg.evaluate.conditions][1:]:
         if cond == random:
             continue
-        best = min((m for m in cfg.evaluate.methods), key=lambda m: rm(m, cond))
+        table = piv(cond)
+        means = {m: float(table[m].mean()) for m in cfg.evaluate.methods if m in table and table[m].notna().any()}
+        if not means or "tpc" not in means:
+            continue
+        best = min(means, key=lambda m: means[m])
         out.append(
-            f"Wind condition **{cond}**: lowest RMSE {rp.method_label(best)} ({rm(best, cond):.4g} m); "
-            f"TPC {rm('tpc', cond):.4g} m."
+            f"Wind condition **{cond}**: lowest RMSE {rp.method_label(best)} ({rp.format_value(means[best])} m); "
+            f"TPC {rp.format_value(means['tpc'])} m."
         )
     return out
 
 
-def _reference_lines(cfg, results, per_seed) -> list[str]:
-    """Each disturbance treatment's best identified controller against the physics prior with the same treatment."""
-    rmse = per_seed[per_seed.metric == "rmse"].pivot(index="seed", columns="method", values="value")
+def _reference_lines(cfg, results, per_seed, diag) -> list[str]:
+    """Each disturbance treatment's best identified controller against the physics prior with the same treatment
+    (the results that count)."""
+    seeds = sorted(per_seed.seed.unique())
+    rmse = _counted_pivot(per_seed, diag, "rmse")
+    facts = _gap_facts(cfg, per_seed, diag)
     out = []
     for treatment in ("none", "preview", "dob"):
         ref = controller_name("nominal", treatment)
@@ -994,26 +1575,35 @@ def _reference_lines(cfg, results, per_seed) -> list[str]:
         rivals = [
             m
             for m in cfg.evaluate.methods
-            if base_method(m) not in ("nominal", "oracle") and cfg.disturbance_mode(m) == treatment
+            if base_method(m) not in ("nominal", "oracle")
+            and cfg.disturbance_mode(m) == treatment
+            and m in rmse
+            and rmse[m].notna().any()
         ]
         if not rivals:
             continue
-        best = min(rivals, key=lambda m: _mean_of(results, m, "rmse"))
+        best = min(rivals, key=lambda m: float(rmse[m].mean()))
+        both = _paired(rmse, best, ref)
+        ref_rmse, best_rmse = float(both[ref].mean()), float(both[best].mean())
+        lower = int(rp.lower(both[best], both[ref]).sum())
         tpc_s = controller_name("tpc", treatment)
-        gap = _mean_of(results, tpc_s, "rmse")
-        ref_rmse, best_rmse = _mean_of(results, ref, "rmse"), _mean_of(results, best, "rmse")
+        rows = facts[facts.method == best]
         closed = ""
-        if tpc_s in rmse and np.isfinite(gap) and gap > ref_rmse:
-            closed = (
-                f"; it closes {(gap - best_rmse) / (gap - ref_rmse):.0%} of the gap from {rp.method_label(tpc_s)} to it"
-            )
-        elif tpc_s in rmse and np.isfinite(gap):
-            closed = f" ({rp.method_label(tpc_s)} itself is already below the prior: there is no gap to close)"
-        verdict = "beats" if best_rmse < ref_rmse else "does not beat"
+        if len(rows):
+            values = rows.value.dropna()
+            if len(values):
+                closed = (
+                    f"; it closes {rp.format_gap(float(values.median()))} of the gap from {rp.method_label(tpc_s)} "
+                    f"to it (median, n = {len(values)})"
+                )
+            else:
+                why = ", ".join(f"{reason} {count}/{len(rows)}" for reason, count in Counter(rows.why).items())
+                closed = f"; the gap from {rp.method_label(tpc_s)} to it is n/a ({why})"
+        verdict = "beats" if bool(rp.lower(best_rmse, ref_rmse)) else "does not beat"
         out.append(
-            f"**{rp.method_label(ref)}** (RMSE {ref_rmse:.4g} m): the best identified controller with the same "
-            f"treatment, {rp.method_label(best)} ({best_rmse:.4g} m, lower on "
-            f"{int((rmse[best] < rmse[ref]).sum())}/{len(rmse)} seeds), {verdict} it{closed}."
+            f"**{rp.method_label(ref)}** (RMSE {rp.format_value(ref_rmse)} m): the best identified controller with the "
+            f"same treatment, {rp.method_label(best)} ({rp.format_value(best_rmse)} m, lower on "
+            f"{_on_seeds(lower, len(both), len(seeds))}), {verdict} it{closed}."
         )
     return out
 
@@ -1062,15 +1652,18 @@ def _identification_lines(task, diag, thetas, residual_rows) -> list[str]:
     return out
 
 
-def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
-    """Issue 5's comparison at equal flight budgets: R-SPC and U-SPC (on-policy) against iter-LS."""
+def _onpolicy_section(cfg, results, per_seed, traces, figs, diag) -> list[str]:
+    """Issue 5's comparison at equal flight budgets: R-SPC and U-SPC (on-policy) against iter-LS (the results that
+    count)."""
     methods = [m for m in ONPOLICY_METHODS if m in cfg.evaluate.methods]
     if "iter-ls" not in methods or len(methods) < 2:
         return []
     linear = cfg.system_kind.deployment_metric
     metric = "deployment_cost" if linear else "rmse"
     name = "V" if linear else "RMSE"
-    piv = per_seed[per_seed.metric == metric].pivot(index="seed", columns="method", values="value")
+    seeds = sorted(per_seed.seed.unique())
+    full = _pivot(per_seed, metric)
+    piv = _counted_pivot(per_seed, diag, metric)
     flights = _mean_of(results, "iter-ls", "n_plant_flights")
     budget = (
         int(flights)
@@ -1083,7 +1676,8 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
         f"At each of its {cfg.refine.n_updates} updates, each on-policy method flies "
         f"{cfg.refine.onpolicy.flights_per_update} new flights with the LQR of its current θ (the collect code), pools them, refits θ_emp by least squares on the "
         "pool and refreshes the residual scenarios from it; between updates it optimizes to its stopping rule "
-        "(its @lipschitz reading takes max_iterations / updates steps of η = 1/L̂_∇ instead). R-SPC minimizes the "
+        f"(its @lipschitz reading takes {getattr(cfg.refine, 'lipschitz_iterations', cfg.refine.optimizer.max_iterations)} "
+        "steps of η = 1/L̂_∇ in all instead, updating its data every 1/updates of them). R-SPC minimizes the "
         "regret under θ_emp, "
         "mean_i [F_i(U_i*(θ), θ_emp) − F_i(U_i*(θ_emp), θ_emp)] ≥ 0, plus ρ‖θ − θ_TPC‖² "
         f"(ρ = {cfg.refine.onpolicy.rho:g}); U-SPC (on-policy) is the paper's surrogate with that θ_emp; iter-LS "
@@ -1094,26 +1688,33 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
     for m in methods:
         if m == "iter-ls":
             continue
-        diff = _mean_of(results, m, metric) / _mean_of(results, "iter-ls", metric) - 1
-        wins = int((piv[m] < piv["iter-ls"]).sum())
+        ratio, wins, n = _mean_ratio(piv, m, "iter-ls")
+        if not n:
+            lines.append(
+                f"- **{rp.method_label(m)}** against iter-LS: no result that counts ({_no_count_text(diag, m, seeds)})."
+            )
+            continue
+        diff = ratio - 1
         # a verdict needs the mean and the per-seed majority to agree
-        if diff < 0 and wins > len(piv) / 2:
+        if diff < -rp.TIE_TOLERANCE and wins > n / 2:
             verdict = "beats"
-        elif diff >= 0 and wins < len(piv) / 2:
+        elif diff >= -rp.TIE_TOLERANCE and wins < n / 2:
             verdict = "does not beat"
         else:
             verdict = "is mixed against"
+        with_tpc = _paired(piv, m, "tpc")
+        ls_tpc = _paired(piv, "iter-ls", "tpc")
         lines.append(
-            f"- **{rp.method_label(m)} {verdict} iter-LS**: {name} {rp.format_change(diff + 1)} on average (lower "
-            f"on {wins}/{len(piv)} seeds), with {_mean_of(results, m, 'n_plant_flights'):.3g} plant flights on "
-            f"average against iter-LS's {budget}; against TPC: "
-            f"{rp.format_change(float((piv[m] / piv['tpc']).mean()))} and iter-LS "
-            f"{rp.format_change(float((piv['iter-ls'] / piv['tpc']).mean()))} (means over seeds of the per-seed "
-            "ratios, as in the tables)."
+            f"- **{rp.method_label(m)} {verdict} iter-LS**: {name} {rp.format_change(ratio)} on average (lower "
+            f"on {_on_seeds(wins, n, len(seeds))}), with {_mean_of(results, m, 'n_plant_flights'):.3g} plant flights "
+            f"on average against iter-LS's {budget}; against TPC: "
+            f"{rp.format_change(float((with_tpc[m] / with_tpc['tpc']).mean()))} and iter-LS "
+            f"{rp.format_change(float((ls_tpc['iter-ls'] / ls_tpc['tpc']).mean()))} (means over the seeds that count "
+            "of the per-seed ratios, as in the tables)."
         )
     moved = per_seed[(per_seed.metric == metric) & per_seed.method.isin(["tpc", "r-spc"])]
-    if "r-spc" in methods and len(moved):
-        same = np.allclose(piv["r-spc"], piv["tpc"], rtol=1e-3)
+    if "r-spc" in methods and len(moved) and {"r-spc", "tpc"} <= set(full.columns):
+        same = np.allclose(full["r-spc"], full["tpc"], rtol=1e-3)
         if same:
             lines.append(
                 f"- R-SPC's {name} equals TPC's to 0.1% on every seed: its θ barely moves, so any difference from "
@@ -1127,7 +1728,7 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs) -> list[str]:
     return [*lines, ""]
 
 
-def _conditions_section(cfg, results) -> list[str]:
+def _conditions_section(cfg, results, per_seed, diag) -> list[str]:
     conds = [c.name for c in cfg.evaluate.conditions]
     if len(conds) < 2:
         return []
@@ -1135,20 +1736,27 @@ def _conditions_section(cfg, results) -> list[str]:
         f"{c.name} (wind × {c.wind_scale:g}{', random gust phases' if c.random_phase else ''})"
         for c in cfg.evaluate.conditions
     )
+    methods = [m for m in cfg.evaluate.methods if not cfg.nominal_condition_only(m)]
+    seeds = sorted(per_seed.seed.unique())
+    marks = _marks(diag, methods, seeds)
     return [
         "## Generalization: RMSE (m) under other winds",
         "",
         f"Evaluation conditions, training data unchanged: {described}.",
         "",
-        rp.condition_table(results, [m for m in cfg.evaluate.methods if not cfg.nominal_condition_only(m)], conds),
+        rp.condition_table(results, methods, conds, marks=marks, cells=_table_cells(cfg, per_seed, diag)),
+        *_mark_note(diag, marks, methods, seeds),
         "",
     ]
 
 
-def _sweep_section(cfg, results, metrics) -> list[str]:
-    """One appendix table per method with a sweep (CW-Reg's λ, PC-DiffCtrl's ε), the config's value among them."""
+def _sweep_section(cfg, results, metrics, per_seed, diag) -> list[str]:
+    """One appendix table per method with a sweep (CW-Reg's λ, PC-DiffCtrl's ε), the config's value among them;
+    a point whose result does not count on some seed is marked ‡."""
     out = []
     labels = rp.METRIC_LABELS if cfg.system_kind.deployment_metric else rp.TABLE_I_METRICS
+    seeds = sorted(per_seed.seed.unique())
+    overrides = _table_cells(cfg, per_seed, diag)
     for method in cfg.refine.methods:
         points = [m for m in cfg.sweep_points if parse_method(m).base == method]
         if not points:
@@ -1162,16 +1770,21 @@ def _sweep_section(cfg, results, metrics) -> list[str]:
             head,
             "|---|" + "---|" * len(metrics),
         ]
+        marks = _marks(diag, [name for _, name in rows], seeds)
         for point, name in rows:
             cells = []
             for metric in metrics:
                 r = results[(results.method == name) & (results.metric == metric)]
                 cells.append(
-                    rp.format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
-                    if len(r)
-                    else "n/a"
+                    overrides.get((name, metric))
+                    or (
+                        rp.format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
+                        if len(r)
+                        else "n/a"
+                    )
                 )
-            out.append(f"| {point:g} | " + " | ".join(cells) + " |")
+            out.append(f"| {point:g}{marks.get(name, '')} | " + " | ".join(cells) + " |")
+        out += _mark_note(diag, marks, [name for _, name in rows], seeds)
         out.append("")
     return out
 
@@ -1196,10 +1809,10 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
         "",
         *[f"- {line}" for line in _identification_lines(task, diag, thetas, residual_rows)],
         "",
-        *_conditions_section(cfg, results),
-        *_onpolicy_section(cfg, results, per_seed, {}, figs),
+        *_conditions_section(cfg, results, per_seed, diag),
+        *_onpolicy_section(cfg, results, per_seed, {}, figs, diag),
         *_candidates_section(cfg, per_seed, diag),
-        *_sweep_section(cfg, results, ["rmse", "cl_cost", "pred_mse"]),
+        *_sweep_section(cfg, results, ["rmse", "cl_cost", "pred_mse"], per_seed, diag),
         "",
         "## Table I: the paper's numbers (quoted for comparison, not produced here)",
         "",
@@ -1277,6 +1890,9 @@ def _tracking_metric_lines(cfg) -> list[str]:
 
 def _tracking_tables(cfg, results, per_seed, diag, references, ablations) -> list[str]:
     """Table I (ours), the references, the ablations, the step-rule section and the attribution."""
+    seeds = sorted(per_seed.seed.unique())
+    marks = _marks(diag, [*rp.TABLE_I_METHODS, *references, *ablations], seeds)
+    cells = _table_cells(cfg, per_seed, diag)
     return [
         "## Table I: ours",
         "",
@@ -1284,27 +1900,29 @@ def _tracking_tables(cfg, results, per_seed, diag, references, ablations) -> lis
         "reference, so their columns here are F-SPC+preview and U-SPC+preview; TPC, CW-Reg and DiffCtrl plan with no "
         "disturbance model, as in the paper.",
         "",
-        rp.table_one(results, rp.TABLE_I_METHODS),
+        rp.table_one(results, rp.TABLE_I_METHODS, marks=marks, cells=cells),
+        *_mark_note(diag, marks, rp.TABLE_I_METHODS, seeds),
         "",
         "## References: the physics prior",
         "",
         "θ_nominal uses the plant's physics (mass, gravity, attitude lag), which no identified method is given; a "
         "method is judged by how much of the gap to it, at the same disturbance treatment, it closes.",
         "",
-        rp.table_one(results, references) if references else "none configured",
+        rp.table_one(results, references, marks=marks, cells=cells) if references else "none configured",
         "",
-        *[f"- {line}" for line in _reference_lines(cfg, results, per_seed)],
+        *[f"- {line}" for line in _reference_lines(cfg, results, per_seed, diag)],
         "",
         "## Ablations (same metrics)",
         "",
-        rp.table_one(results, ablations) if ablations else "none configured",
+        rp.table_one(results, ablations, marks=marks, cells=cells) if ablations else "none configured",
+        *_mark_note(diag, marks, ablations, seeds),
         "",
         rp.REFERENCE_NOTE,
         "",
         *_step_rule_section(cfg, results, per_seed, diag),
         "## Where the change from TPC comes from",
         "",
-        *[f"- {line}" for line in _attribution(cfg, results, per_seed)],
+        *[f"- {line}" for line in _attribution(cfg, results, per_seed, diag)],
         "",
     ]
 
@@ -1319,7 +1937,7 @@ def build_report(
     """(results.md's text, {figure file name: figure}, the per-seed rows with the gap closed, results.csv's rows)
     from the collected runs (:func:`spc_cli.stages.report.collect`)."""
     per_seed, diag, traces, rollouts, thetas, residual_rows = collected
-    per_seed = pd.concat([per_seed, _gap_closed_rows(cfg, per_seed)], ignore_index=True)
+    per_seed = pd.concat([per_seed, _gap_closed_rows(cfg, per_seed, diag)], ignore_index=True)
     results = rp.aggregate(per_seed)
     figs: dict = {}
     # Theorem 5's check per method at its converged rule (iter-LS has no surrogate path)
@@ -1336,6 +1954,7 @@ def build_report(
         + set_options(overrides)
         + ("` (or `make reproduce`)." if not overrides else "`."),
         "",
+        *_what_counts_section(cfg, per_seed, diag),
         *_methods_section(cfg),
     ]
     if cfg.system_kind.deployment_metric:

@@ -35,9 +35,38 @@ def _save_figure(fig, path: Path) -> None:
     plt.close(fig)
 
 
+#: the metrics of a closed loop: where a controller diverged (its evaluation's ``status``) and one is missing
+#: (metrics.json writes +inf as null), its value is +inf, the worst there is
+DIVERGED_METRICS = ("deployment_cost", "rmse", "cl_cost", "control_effort")
+
+
+def _metric_value(metrics: dict, metric: str) -> float:
+    """One metric of a controller's metrics.json: NaN where absent, +inf where the controller diverged."""
+    value = metrics.get(metric)
+    if value is None:
+        return np.inf if metric in DIVERGED_METRICS and metrics.get("status") == "diverged" else np.nan
+    return float(value)
+
+
+def _diagnostics(seed: int, method: str, tpath: Path, scen: dict) -> dict:
+    """One refine run's diagnostics row (its manifest's, without the wall time) with the scenarios' θ_emp facts."""
+    d = dict(read_manifest(tpath.parent)["diagnostics"])
+    d.pop("elapsed_s", None)  # wall time: in the manifest, not in a reproducible report
+    return {
+        "seed": seed,
+        "method": method,
+        "theta_emp_distance": scen["theta_emp_distance"],
+        "theta_emp_at_rounding_level": scen["theta_emp_at_rounding_level"],
+        **d,
+    }
+
+
 def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path], overrides: tuple[str, ...] = ()):
     """Every run's numbers through the checked reads: (per-seed metric rows, per-seed refine diagnostics, the
-    refine traces per method, the first seed's rollouts and parameters, each seed's largest mean residuals)."""
+    refine traces per method, the first seed's rollouts and parameters, each seed's largest mean residuals).
+
+    The diagnostics hold every refine run, the sweep points' too (what counts is decided for each); the traces
+    only the methods and their @lipschitz readings (the figures draw those)."""
     rows: list[dict] = []
     diag_rows: list[dict] = []
     traces: dict[str, list[pd.DataFrame]] = {m: [] for m in refine_names(cfg)}
@@ -53,21 +82,19 @@ def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path],
             path = ctx.metrics_path(method)
             ctx.require(path, "evaluate")
             metrics[method] = json.loads(path.read_text())
-        V_tpc = metrics.get("tpc", {}).get("deployment_cost") or np.nan
-        V_orc = metrics.get("oracle", {}).get("deployment_cost") or np.nan
+        V_tpc = _metric_value(metrics["tpc"], "deployment_cost") if "tpc" in metrics else np.nan
+        V_orc = _metric_value(metrics["oracle"], "deployment_cost") if "oracle" in metrics else np.nan
         for method, m in metrics.items():
-            m = dict(m)
-            if has_truth:
-                m["V_rel_tpc"] = m["deployment_cost"] / V_tpc
-                m["V_rel_oracle"] = m["deployment_cost"] / V_orc
+            values = {metric: _metric_value(m, metric) for metric in metric_names}
+            if has_truth:  # (a zero V of a baseline leaves the ratio undefined, as a missing one does)
+                values["V_rel_tpc"] = values["deployment_cost"] / (V_tpc or np.nan)
+                values["V_rel_oracle"] = values["deployment_cost"] / (V_orc or np.nan)
             for metric in metric_names:
-                value = m.get(metric)
-                rows.append(
-                    {"seed": seed, "method": method, "metric": metric, "value": np.nan if value is None else value}
-                )
+                rows.append({"seed": seed, "method": method, "metric": metric, "value": values.get(metric, np.nan)})
             for cond, cm in list((m.get("conditions") or {}).items())[1:]:
                 for metric in ("rmse", "cl_cost", "control_effort"):
-                    rows.append({"seed": seed, "method": method, "metric": f"{metric}@{cond}", "value": cm[metric]})
+                    value = _metric_value({**cm, "status": cm.get("status", m.get("status"))}, metric)
+                    rows.append({"seed": seed, "method": method, "metric": f"{metric}@{cond}", "value": value})
         if seed == next(iter(run_dirs)) and not has_truth:
             for method in [m for m in cfg.evaluate.methods if m in FIGURE_METHODS]:
                 path = ctx.rollout_path(method)
@@ -88,17 +115,11 @@ def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path],
             if "flights" not in trace:
                 trace["flights"] = np.nan
             traces[method].append(trace)
-            d = dict(read_manifest(tpath.parent)["diagnostics"])
-            d.pop("elapsed_s", None)  # wall time: in the manifest, not in a reproducible report
-            diag_rows.append(
-                {
-                    "seed": seed,
-                    "method": method,
-                    "theta_emp_distance": scen["theta_emp_distance"],
-                    "theta_emp_at_rounding_level": scen["theta_emp_at_rounding_level"],
-                    **d,
-                }
-            )
+            diag_rows.append(_diagnostics(seed, method, tpath, scen))
+        for method in cfg.sweep_points:  # what counts is decided for the sweep's runs too
+            tpath = ctx.trace_path(method)
+            ctx.require(tpath, "refine")
+            diag_rows.append(_diagnostics(seed, method, tpath, scen))
     return pd.DataFrame(rows), pd.DataFrame(diag_rows), traces, rollouts, thetas, residual_rows
 
 

@@ -1,0 +1,215 @@
+"""One rule for what counts, and one tie tolerance for every "lower than". Pure: frames in, frames out.
+
+A refine run's result **counts** when the refine stage says so (``result_counts``: converged, stationary,
+unbounded, diverged, a closed form, or chosen by its own held-out rule over converged inner solves) and its
+rounding probe did not find it rounding-chaotic (``rounding_chaotic``). TPC, the physics prior and the oracle
+are not refined: they count by construction. :func:`counts` is the rule; everything else here applies it.
+
+A value is **lower** than another only when it is below it by more than :data:`TIE_TOLERANCE` of the other's
+magnitude (:func:`lower`); a diverged evaluation (+inf) is a valid worst value: never lower, and lower is any
+finite value against it.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+import pandas as pd
+
+from ..methods import METHODS, base_method, split_method
+
+__all__ = [
+    "TIE_TOLERANCE",
+    "counts",
+    "counted",
+    "counted_mask",
+    "counted_values",
+    "lower",
+    "lower_count",
+    "not_counted_reason",
+    "stop_summary",
+    "is_refined",
+]
+
+#: the one tie tolerance of every "lower than": below the other by more than this share of its magnitude
+TIE_TOLERANCE = 1e-6
+
+#: a single run's stop reasons that do not count, in words (the refine stage decides; this only names them)
+_NOT_COUNTED_STOPS = {
+    "iteration-limit": "stopped at its iteration limit",
+    "evaluation-limit": "stopped at its evaluation limit",
+    "stalled": "stalled (the projected gradient had not fallen)",
+    "no-decrease": "no lower point found (the projected gradient had not fallen)",
+    "alternation-limit": "stopped at its alternation limit",
+}
+_ROUNDS = re.compile(r"^(\d+) rounds: ([^;]*)(.*)$")
+_ROUND_ITEM = re.compile(r"(\S+) ×(\d+)")
+
+
+def _flag(value) -> bool | None:
+    """A diagnostics flag as True, False or None (missing: None, NaN, or a column that was never written)."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return {"true": True, "false": False}.get(value.strip().lower())
+    if isinstance(value, float | np.floating) and np.isnan(value):
+        return None
+    return bool(value)
+
+
+def counts(row: Mapping | None) -> bool:
+    """Whether one refine run's result counts: ``result_counts`` and not ``rounding_chaotic``.
+
+    ``row`` is a row of the report's diagnostics frame (a refine manifest's diagnostics); no row, or a row that
+    does not say ``result_counts``, does not count. A missing ``rounding_chaotic`` (no probe) is not chaotic.
+    """
+    if row is None:
+        return False
+    return _flag(row.get("result_counts")) is True and _flag(row.get("rounding_chaotic")) is not True
+
+
+def is_refined(controller: str) -> bool:
+    """Whether a controller's model is produced by refine (TPC, the prior and the oracle are not)."""
+    return METHODS[base_method(controller)].refined
+
+
+def _rows(diag: pd.DataFrame) -> dict[tuple[int, str], Mapping]:
+    """{(seed, refine method): its diagnostics row}."""
+    if diag is None or not len(diag):
+        return {}
+    return {(int(r["seed"]), str(r["method"])): r for r in diag.to_dict("records")}
+
+
+def counted(diag: pd.DataFrame, controller: str, seed: int) -> bool:
+    """Whether a controller's result on a seed counts (its model's refine run by :func:`counts`)."""
+    if not is_refined(controller):
+        return True
+    return counts(_rows(diag).get((int(seed), split_method(controller)[0])))
+
+
+def counted_mask(diag: pd.DataFrame, controllers: Iterable[str], seeds: Iterable[int]) -> pd.DataFrame:
+    """A (seed × controller) frame of bools: :func:`counts` of each controller's refine run on each seed."""
+    rows = _rows(diag)
+    seeds = [int(s) for s in seeds]
+    columns = {}
+    for controller in dict.fromkeys(controllers):
+        model = split_method(controller)[0]
+        refined = is_refined(controller)
+        columns[controller] = [(not refined) or counts(rows.get((seed, model))) for seed in seeds]
+    return pd.DataFrame(columns, index=pd.Index(seeds, name="seed"), dtype=bool)
+
+
+def counted_values(per_seed: pd.DataFrame, diag: pd.DataFrame) -> pd.DataFrame:
+    """The long per-seed frame (seed, method, metric, value) with every value that does not count set to NaN.
+
+    Its rows stay, so a pivot of it has the same seeds and controllers as the full frame's.
+    """
+    if not len(per_seed):
+        return per_seed.copy()
+    mask = counted_mask(diag, per_seed.method.unique(), per_seed.seed.unique())
+    keep = np.array([mask.at[int(s), m] for s, m in zip(per_seed.seed, per_seed.method, strict=True)], dtype=bool)
+    out = per_seed.copy()
+    out["value"] = out["value"].astype(float).where(keep)
+    return out
+
+
+def lower(a, b) -> np.ndarray:
+    """Elementwise: ``a`` is lower than ``b`` by more than :data:`TIE_TOLERANCE` × |b|.
+
+    +inf (a diverged evaluation) is the worst value: it is never lower, and any finite value is lower than it.
+    NaN is never lower and never beaten.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    with np.errstate(invalid="ignore"):
+        finite = np.isfinite(b)
+        margin = TIE_TOLERANCE * np.abs(np.where(finite, b, 0.0))
+        return np.where(finite, a < b - margin, np.isposinf(b) & np.isfinite(a))
+
+
+def lower_count(a: pd.Series, b: pd.Series) -> tuple[int, int]:
+    """(seeds where ``a`` is lower than ``b``, seeds where both have a value)."""
+    both = pd.concat([a.rename("a"), b.rename("b")], axis=1).dropna()
+    return int(lower(both["a"], both["b"]).sum()), len(both)
+
+
+def not_counted_reason(row: Mapping | None) -> str | None:
+    """Why a refine run's result does not count, in words; None when it counts."""
+    if counts(row):
+        return None
+    if row is None:
+        return "no refine diagnostics"
+    reasons = []
+    flag = _flag(row.get("result_counts"))
+    if flag is None:
+        reasons.append("no result_counts recorded")
+    elif flag is False:
+        reasons.append(_stop_words(str(row.get("stop_reason", ""))))
+    if _flag(row.get("rounding_chaotic")) is True:
+        reasons.append("rounding-chaotic")
+    return "; ".join(reasons)
+
+
+def _stop_words(reason: str) -> str:
+    """Why a stop reason that does not count does not, in words (rounds: the first inner stop that does not)."""
+    if reason in _NOT_COUNTED_STOPS:
+        return _NOT_COUNTED_STOPS[reason]
+    found = _ROUNDS.match(reason)
+    if found:
+        inner = [name for name, _ in _ROUND_ITEM.findall(found.group(2))]
+        for name in inner:
+            if name in _NOT_COUNTED_STOPS:
+                return "a round: " + _NOT_COUNTED_STOPS[name]
+        tail = found.group(3)
+        if "constraint violated" in tail:
+            return "its constraint violated"
+        if "round limit" in tail:
+            return "its KKT test not met (round limit)"
+        if "no held-out flights" in tail:
+            return "no round chosen by its held-out rule"
+    return f"stopped: {reason.split('; ')[0] or 'not recorded'}"
+
+
+def _tail_words(part: str) -> str:
+    """A round-based run's tail (``; update 2 failed: …``, ``; held-out rule: …``) without its numbers."""
+    part = part.strip()
+    if part.startswith("update") and "failed" in part:
+        return "flights unusable (an update failed)"
+    if part.startswith("held-out rule"):
+        return "held-out rule"
+    return part.split(" (", 1)[0]
+
+
+def stop_summary(reasons: Iterable[object]) -> str:
+    """How a method's runs ended over the seeds: ``converged 8/10, iteration-limit 2/10``; round-based runs
+    summed over their rounds (``rounds: converged ×12, iteration-limit ×3``) with their tails counted per seed."""
+    texts = [str(r) for r in reasons if r is not None and not (isinstance(r, float) and np.isnan(r))]
+    if not texts:
+        return "n/a"
+    n = len(texts)
+    single: Counter[str] = Counter()
+    inner: Counter[str] = Counter()
+    tails: Counter[str] = Counter()
+    rounds = 0
+    for reason in texts:
+        found = _ROUNDS.match(reason)
+        if not found:
+            single[reason] += 1
+            continue
+        rounds += int(found.group(1))
+        for name, count in _ROUND_ITEM.findall(found.group(2)):
+            inner[name] += int(count)
+        for part in dict.fromkeys(_tail_words(p) for p in found.group(3).split(";") if p.strip()):
+            tails[part] += 1
+    groups = [", ".join(f"{reason} {count}/{n}" for reason, count in single.items())]
+    if rounds:
+        seeds = n - sum(single.values())
+        groups.append(
+            f"{rounds} rounds over {seeds} seed{'s' if seeds != 1 else ''}: "
+            + ", ".join(f"{name} ×{count}" for name, count in inner.items())
+        )
+        groups.append(", ".join(f"{tail} {count}/{n}" for tail, count in tails.items()))
+    return "; ".join(g for g in groups if g)

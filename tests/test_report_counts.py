@@ -1,0 +1,207 @@
+"""One rule for what counts: the report's findings, win counts, gaps closed and verdicts take only results that count
+(and are not rounding-chaotic), with one tie tolerance, a gap closed that is n/a over a tiny denominator, a
+ceiling that is called local where a model in Θ beats it, and a diverged evaluation printed as such."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from spc_cli import report as rp
+from spc_cli.config import parse_config
+from spc_cli.report import sections
+
+from .conftest import SMOKE
+
+SEEDS = (0, 1, 2)
+METHODS = ["f-spc", "cw-reg", "iter-ls", "ar-ls", "ceiling"]
+CONTROLLERS = ["tpc", *METHODS, "oracle"]
+
+
+def config(seeds_share: float = 1.0):
+    """The smoke benchmark with a few methods, F-SPC's @lipschitz reading and no sweep."""
+    raw = yaml.safe_load(SMOKE.read_text())
+    raw["refine"]["methods"] = list(METHODS)
+    raw["refine"]["cw_reg"] = {"lambda": 1.0}
+    raw["refine"]["lipschitz_ablation"] = ["f-spc"]
+    raw["evaluate"]["methods"] = list(CONTROLLERS)
+    raw["report"] = {"seeds": list(SEEDS), "candidate_goal": {"seeds_share": seeds_share}}
+    return parse_config(raw)
+
+
+def frames(V: dict[str, list[float]], counts: dict[str, list[bool]] | None = None, **columns):
+    """(per_seed, diag) by hand: V per controller and seed (V / V_TPC beside it); every refine run converged and
+    counts unless ``counts`` says otherwise (then it stopped at its iteration limit); ``columns`` are extra diag
+    columns {name: {method: per-seed values}}."""
+    counts = counts or {}
+    rows = []
+    for method, values in V.items():
+        for seed, v in zip(SEEDS, values, strict=True):
+            rows.append((seed, method, "deployment_cost", v))
+            rows.append((seed, method, "V_rel_tpc", v / V["tpc"][seed]))
+    per_seed = pd.DataFrame(rows, columns=["seed", "method", "metric", "value"])
+    diag_rows = []
+    for method in [*METHODS, "f-spc@lipschitz"]:
+        for k, seed in enumerate(SEEDS):
+            ok = counts.get(method, [True] * len(SEEDS))[k]
+            row = {
+                "seed": seed,
+                "method": method,
+                "stop_reason": "converged" if ok else "iteration-limit",
+                "result_counts": ok,
+                "rounding_chaotic": False,
+                "theta_emp_at_rounding_level": True,
+                "theta_relative_change": 0.01,
+            }
+            for name, by_method in columns.items():
+                if method in by_method:
+                    row[name] = by_method[method][k]
+            diag_rows.append(row)
+    return per_seed, pd.DataFrame(diag_rows)
+
+
+def with_gaps(cfg, per_seed, diag):
+    return pd.concat([per_seed, sections._gap_closed_rows(cfg, per_seed, diag)], ignore_index=True)
+
+
+BASE = {
+    "tpc": [10.0, 10.0, 10.0],
+    "f-spc": [5.0, 5.0, 5.0],  # the lowest V, but stopped at its iteration limit (below)
+    "cw-reg": [9.0, 9.0, 11.0],
+    "iter-ls": [9.5, 9.5, 9.5],
+    "ar-ls": [8.0, 8.0, 8.0],
+    "ceiling": [4.0, 4.0, 4.0],
+    "oracle": [3.0, 3.0, 3.0],
+    "f-spc@lipschitz": [9.9, 9.9, 9.9],
+}
+
+
+def test_a_result_that_does_not_count_is_no_best_refinement_no_win_and_marked_in_the_table():
+    cfg = config()
+    per_seed, diag = frames(BASE, {"f-spc": [False] * 3})
+    per_seed = with_gaps(cfg, per_seed, diag)
+    summary = "\n".join(sections._summary(cfg, per_seed, diag))
+    best = next(line for line in summary.splitlines() if "best refinement" in line)
+    assert "**AR-LS**" in best and "F-SPC" not in best  # F-SPC's 0.5× does not count
+    paper = next(line for line in summary.splitlines() if "paper's surrogate" in line)
+    assert "no result that counts (stopped at its iteration limit)" in paper
+    findings = sections._findings(cfg, rp.aggregate(per_seed), per_seed, diag.assign(
+        spread_share_initial=0.2, theta_emp_distance=0.0, surrogate_final=1.0, surrogate_still_falling=False,
+        boundary_fraction_final=0.0, theorem1_bound_holds=None, transfer_condition_holds=True,
+        deployment_cost_fell=True, covered_by_theory=True))  # fmt: skip
+    assert any(line.startswith("**F-SPC**: no result counts on any of the 3 seeds") for line in findings)
+    assert not any(line.startswith("**F-SPC**: V is") for line in findings)
+    marks = sections._marks(diag, CONTROLLERS, SEEDS)
+    assert marks == {"f-spc": rp.NOT_COUNTED_MARK}
+    table = rp.metrics_table(rp.aggregate(per_seed), CONTROLLERS, ["deployment_cost"], marks=marks)
+    assert "| F-SPC‡ | 5 |" in table and "| CW-Reg | 9.667 ± 1.2 |" in table
+    # counted, the same F-SPC is the best refinement
+    per_seed, diag = frames(BASE)
+    summary = "\n".join(sections._summary(cfg, with_gaps(cfg, per_seed, diag), diag))
+    assert "best refinement of θ, against TPC with the same disturbance treatment: **F-SPC**" in summary
+
+
+def test_a_candidates_win_needs_a_result_that_counts():
+    cfg = config(seeds_share=1.0)
+    # AR-LS is below TPC and iter-LS on every seed, but its alternation did not converge on seed 2
+    per_seed, diag = frames(BASE, {"ar-ls": [True, True, False]})
+    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    row = next(line for line in lines if line.startswith("| AR-LS"))
+    assert row.startswith("| AR-LS‡ |") and "| 2/2 (of 3) | 2/2 (of 3) |" in row and row.endswith("| 2/3 |")
+    assert "none of the candidates meets it" in lines[-2]
+    per_seed, diag = frames(BASE)
+    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    assert "met by AR-LS." in lines[-2]
+
+
+def test_the_share_of_results_that_count():
+    cfg = config()
+    counts = {"f-spc": [False] * 3, "ar-ls": [True, True, False], "f-spc@lipschitz": [False] * 3}
+    # CW-Reg converged on seed 1 but its rounding probe found it chaotic: it does not count there
+    per_seed, diag = frames(BASE, counts, rounding_chaotic={"cw-reg": [False, True, False]})
+    text = "\n".join(sections._what_counts_section(cfg, per_seed, diag))
+    # 6 refine runs × 3 seeds; counted: CW-Reg 2, iter-LS 3, AR-LS 2, ceiling 3 = 10 of 18, 10 of the methods' 15
+    assert "| 10/18 (56%) |" in text and "| 10/15 (67%) |" in text
+    assert "| CW-Reg | 2/3 | converged 3/3 | rounding-chaotic 1/3 |" in text
+    assert "| F-SPC @lipschitz | 0/3 | iteration-limit 3/3 | stopped at its iteration limit 3/3 |" in text
+    assert "| TPC | 3/3 | closed form (least squares) | |" in text
+    assert "printed `diverged`" not in text  # no controller diverged: no sentence about it
+
+
+def test_one_tie_tolerance_for_every_lower_than():
+    assert not rp.lower(10.0 * (1 - 1e-9), 10.0) and rp.lower(10.0 * (1 - 2e-6), 10.0)
+    assert not rp.lower(np.inf, 10.0) and rp.lower(10.0, np.inf) and not rp.lower(np.inf, np.inf)
+    assert not rp.lower(np.nan, 10.0) and not rp.lower(10.0, np.nan)
+    cfg = config()
+    tied = {**BASE, "cw-reg": [10.0 * (1 - 1e-9)] * 3}  # equal to TPC to 1e-9 relative: not lower
+    per_seed, diag = frames(tied)
+    per_seed = with_gaps(cfg, per_seed, diag)
+    assert rp.lower_count(*(per_seed[(per_seed.method == m) & (per_seed.metric == "deployment_cost")]
+                            .set_index("seed").value for m in ("cw-reg", "tpc"))) == (0, 3)  # fmt: skip
+    summary = sections._AgainstTPC(cfg, per_seed, diag)
+    assert "lower on 0/3 seeds" in summary.versus("cw-reg")
+    assert "lower on 3/3 seeds" in summary.versus("ar-ls")
+
+
+def test_the_gap_closed_is_na_over_a_tiny_denominator_and_states_its_seed_count():
+    # TPC within 1e-4 (relative) of the reference: below GAP_MIN_SHARE, no multiple of that gap is printed
+    tiny = rp.gap_closed(pd.Series([10.0, 10.0]), pd.Series([12.0, 9.99]), pd.Series([10.0 - 1e-3, 9.98]))
+    assert np.isnan(tiny.iloc[0]) and tiny.iloc[1] == pytest.approx(0.5)
+    cfg = config()
+    per_seed, diag = frames({**BASE, "ceiling": [10.0 - 1e-3, 10.0 - 1e-3, 6.0]})
+    cells = sections._table_cells(cfg, with_gaps(cfg, per_seed, diag), diag)
+    # seed 2 alone has a gap (10 − 6): F-SPC closes (10 − 5)/4 there
+    assert cells[("f-spc", "gap_closed")] == "125% (n = 1)"
+    per_seed, diag = frames({**BASE, "ceiling": [10.0 - 1e-3] * 3})
+    cells = sections._table_cells(cfg, with_gaps(cfg, per_seed, diag), diag)
+    assert cells[("f-spc", "gap_closed")] == "n/a (gap below 0.1% of TPC's 3/3)"
+    per_seed, diag = frames(BASE, {"cw-reg": [True, True, False]})
+    cells = sections._table_cells(cfg, with_gaps(cfg, per_seed, diag), diag)
+    assert cells[("cw-reg", "gap_closed")] == "17% (mean 17%, n = 2)"  # seed 2 (−17%) does not count
+    assert cells[("ar-ls", "gap_closed")] == "33% (mean 33%, n = 3)"
+    per_seed, diag = frames(BASE, {"ceiling": [True, True, False]})
+    cells = sections._table_cells(cfg, with_gaps(cfg, per_seed, diag), diag)
+    assert cells[("cw-reg", "gap_closed")] == "17% (mean 17%, n = 2)"  # nor does a reference that does not count
+    assert cells[("ar-ls", "gap_closed")] == "33% (mean 33%, n = 2)"
+
+
+def test_the_ceiling_is_called_local_exactly_where_a_model_in_theta_beats_it():
+    cfg = config()
+    per_seed, diag = frames(BASE)
+    assert sections._ceiling_lines(cfg, per_seed, diag) == []
+    # the oracle (θ_true, not in the search) and iter-LS (least squares, not in Θ) below it say nothing
+    per_seed, diag = frames({**BASE, "iter-ls": [3.5, 9.5, 9.5]})
+    assert sections._ceiling_lines(cfg, per_seed, diag) == []
+    # a tie is no win
+    per_seed, diag = frames({**BASE, "cw-reg": [9.0, 4.0 * (1 - 1e-9), 11.0]})
+    assert sections._ceiling_lines(cfg, per_seed, diag) == []
+    per_seed, diag = frames({**BASE, "cw-reg": [9.0, 3.9, 11.0], "f-spc": [3.8, 5.0, 5.0]})
+    (line,) = sections._ceiling_lines(cfg, per_seed, diag)
+    assert line.startswith("**The ceiling is local** on seeds 0, 1:")
+    assert "seed 0: F-SPC V 3.8 against 4; the ceiling's run: converged" in line and "seed 1: CW-Reg V 3.9" in line
+    assert "seed 2" not in line
+    text = "\n".join(sections._what_counts_section(cfg, per_seed, diag))
+    assert "**The ceiling is local**" in text
+
+
+def test_a_diverged_evaluation_prints_as_diverged_and_is_the_worst_value():
+    assert rp.format_mean_std(np.inf, np.nan, 3) == "diverged" and rp.format_value(np.inf) == "diverged"
+    assert rp.format_change(np.inf) == "diverged" and rp.format_gap(-np.inf) == "diverged"
+    assert rp.format_ratio(np.inf) == "diverged" and rp.format_number(np.inf) == "n/a"
+    cfg = config()
+    per_seed, diag = frames({**BASE, "cw-reg": [np.inf, 9.0, 9.0], "iter-ls": [np.inf] * 3})
+    per_seed = with_gaps(cfg, per_seed, diag)
+    results = rp.aggregate(per_seed).set_index(["method", "metric"])
+    assert np.isposinf(results.loc[("cw-reg", "deployment_cost"), "mean"])
+    assert np.isnan(results.loc[("cw-reg", "deployment_cost"), "std"])
+    assert results.loc[("cw-reg", "deployment_cost"), "median"] == 9.0
+    cells = sections._table_cells(cfg, per_seed, diag)
+    assert cells[("cw-reg", "deployment_cost")] == "diverged on 1/3 seeds (median 9)"
+    assert cells[("iter-ls", "deployment_cost")] == "diverged"
+    table = rp.metrics_table(rp.aggregate(per_seed), CONTROLLERS, ["deployment_cost"], cells=cells)
+    assert "inf" not in table and "| iter-LS | diverged |" in table
+    # a diverged seed is a valid worst value: never lower than TPC
+    assert "lower on 2/3 seeds" in sections._AgainstTPC(cfg, per_seed, diag).versus("cw-reg")
+    assert "printed `diverged`" in "\n".join(sections._what_counts_section(cfg, per_seed, diag))
