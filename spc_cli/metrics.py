@@ -6,9 +6,10 @@ import numpy as np
 
 from .lq import QuadraticCost, lq_cost, riccati_factor, solve_affine_lq
 from .model import AffineParametricModel, Plant
+from .mpc import active_divergence_bound, beyond_bound
 from .surrogates import SurrogateEvaluation, gradient_through_optimal_inputs, scenario_optimal_control
 
-__all__ = ["deployment_cost", "deployment_objective", "closed_loop_metrics"]
+__all__ = ["deployment_cost", "deployment_divergence", "deployment_objective", "closed_loop_metrics"]
 
 
 def deployment_cost(
@@ -32,10 +33,20 @@ def deployment_cost(
     A, B : (n, n), (n, m) model matrices; w_bar : (T, n).
     x0_deploy : (N_dep, n); W_deploy : (N_dep, T, n).
     controller_cost : weights the controller plans with, when they differ from the task's (DiffCtrl).
+
+    Returns +inf when the plant diverges under those inputs: a run's state is not finite or (inside evaluate's
+    :func:`~spc_cli.mpc.watching_divergence`) leaves its bound. :func:`deployment_divergence` tells which runs.
     """
     U, _ = scenario_optimal_control(A, B, controller_cost or cost, w_bar, x0_deploy)
     X = plant.apply_inputs(x0_deploy, U, W_deploy)
+    if deployment_divergence(X).any():
+        return float("inf")
     return float(lq_cost(X, U, cost).mean())
+
+
+def deployment_divergence(X: np.ndarray) -> np.ndarray:
+    """Which deployment runs X (N, T+1, n) diverged: (N,) bool, a state not finite or beyond the active bound."""
+    return beyond_bound(X, active_divergence_bound())
 
 
 def deployment_objective(

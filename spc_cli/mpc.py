@@ -20,7 +20,9 @@ if that does not settle.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 
 import clarabel
@@ -35,6 +37,11 @@ __all__ = [
     "MPCSolution",
     "LinearMPC",
     "ClosedLoopResult",
+    "DIVERGENCE_FACTOR",
+    "divergence_bound",
+    "active_divergence_bound",
+    "beyond_bound",
+    "watching_divergence",
     "first_inputs",
     "run_closed_loop",
     "box_qp_active_set",
@@ -52,6 +59,50 @@ UNCONSTRAINED = "Unconstrained"
 ACTIVE_SET = "ActiveSet"
 #: iterations the active-set method may take before the step goes to Clarabel
 ACTIVE_SET_ITERATIONS = 25
+
+#: a controller has destabilized the plant when a run's tracking error |x − r| (any component) exceeds
+#: ``DIVERGENCE_FACTOR × (1 + the largest |state| of the training data)`` or is not finite
+DIVERGENCE_FACTOR = 1e6
+
+_DIVERGENCE_BOUND: ContextVar[float | None] = ContextVar("spc_divergence_bound", default=None)
+
+
+def divergence_bound(X_train: np.ndarray) -> float:
+    """The bound on |x − r| past which a closed loop has diverged: ``DIVERGENCE_FACTOR × (1 + max |X_train|)``."""
+    X = np.asarray(X_train, dtype=float)
+    largest = float(np.max(np.abs(X[np.isfinite(X)]), initial=0.0))
+    return DIVERGENCE_FACTOR * (1.0 + largest)
+
+
+@contextmanager
+def watching_divergence(bound: float) -> Iterator[float]:
+    """Within the block, closed loops (:func:`run_closed_loop`) and plugin plants stop a run whose state left
+    ``bound`` (or is not finite) instead of stepping it on: the run's later inputs and states are NaN.
+
+    Evaluate watches its controllers this way; a stage outside such a block keeps every check as it is.
+    """
+    token = _DIVERGENCE_BOUND.set(float(bound))
+    try:
+        yield float(bound)
+    finally:
+        _DIVERGENCE_BOUND.reset(token)
+
+
+def active_divergence_bound() -> float | None:
+    """The bound of the enclosing :func:`watching_divergence` block, or None outside one."""
+    return _DIVERGENCE_BOUND.get()
+
+
+def beyond_bound(X: np.ndarray, bound: float | None) -> np.ndarray:
+    """Which rows of states X (R, n) (or (R, T, n): any step) are not finite or, with a bound, exceed it in some
+    component: (R,) bool."""
+    X = np.asarray(X, dtype=float)
+    axes = tuple(range(1, X.ndim))
+    bad = ~np.all(np.isfinite(X), axis=axes)
+    if bound is not None:
+        with np.errstate(invalid="ignore"):
+            bad |= np.any(np.abs(X) > bound, axis=axes)
+    return bad
 
 
 def box_qp_active_set(
@@ -334,6 +385,7 @@ def first_inputs(
     upper: np.ndarray,
     statuses: dict[str, int],
     failures: list[dict] | None = None,
+    skip: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Solve one QP per row of X0 (R, n) and return the first inputs (R, m).
 
@@ -343,9 +395,16 @@ def first_inputs(
 
     A QP that is not solved raises SolverError, unless ``failures`` is a list: then the run's
     row is NaN and ``{"run", "status"}`` is appended (the caller applies its fallback).
+    ``skip`` (R,) bool: runs that are stopped (their state diverged); no QP, NaN rows, no status counted.
     """
     R = X0.shape[0]
     N, m = mpc.horizon, mpc.m
+    stopped = np.zeros(R, dtype=bool) if skip is None else np.asarray(skip, dtype=bool)
+    if stopped.any():
+        # a stopped run's state (huge or NaN) must reach neither the batched product nor a solver
+        X0 = np.where(stopped[:, None], 0.0, X0)
+        if previews is not None and previews.ndim == 3 and previews.shape[0] == R > 1:
+            previews = np.where(stopped[:, None, None], 0.0, previews)
 
     def per_run(arr, r):
         if arr is None or arr.ndim < 3:
@@ -353,7 +412,8 @@ def first_inputs(
         return arr[r] if arr.shape[0] > 1 else arr[0]  # a leading axis of 1 is shared by every run
 
     U0 = np.empty((R, m))
-    todo: list[int] = list(range(R))
+    U0[stopped] = np.nan
+    todo: list[int] = [int(r) for r in np.flatnonzero(~stopped)]
     if mpc._fast is not None:
         gain_x0, gain_w, *_ = mpc._fast
         plans = X0 @ gain_x0.T
@@ -362,14 +422,14 @@ def first_inputs(
             plans = plans + flat @ gain_w.T
         plans = plans.reshape(R, N, m)
         if mpc.with_bounds:
-            feasible = np.all((plans >= lower) & (plans <= upper), axis=(1, 2))
+            feasible = np.all((plans >= lower) & (plans <= upper), axis=(1, 2)) & ~stopped
         else:
-            feasible = np.ones(R, dtype=bool)
+            feasible = ~stopped
         U0[feasible] = plans[feasible, 0]
         statuses[UNCONSTRAINED] = statuses.get(UNCONSTRAINED, 0) + int(feasible.sum())
         todo = []
         for r in map(
-            int, np.flatnonzero(~feasible)
+            int, np.flatnonzero(~feasible & ~stopped)
         ):  # a bound binds: the exact active-set step if enabled, else Clarabel
             plan = (
                 mpc.active_set_plan(plans[r], per_run(lower, r), per_run(upper, r), run=int(r))
@@ -398,6 +458,18 @@ def first_inputs(
     return U0, solve_time
 
 
+def _how_far(X_model: np.ndarray, skip: np.ndarray | None, bound: float | None) -> str:
+    """Inside the divergence watch, how far out the runs were when a QP failed (a destabilized plant often
+    breaks the QP before it reaches the bound); '' outside it."""
+    if bound is None or skip is None or skip.all():
+        return ""
+    largest = float(np.max(np.abs(X_model[~skip])))
+    return (
+        f" (|x - r| up to {largest:.3g} then; the divergence bound is {bound:.3g} = {DIVERGENCE_FACTOR:.0e} x "
+        "(1 + the training data's largest |state|))"
+    )
+
+
 def run_closed_loop(
     simulate: Callable,
     mpc: LinearMPC,
@@ -419,6 +491,10 @@ def run_closed_loop(
         the run's previous plant input instead (at t = 0: the input of a zero plan) and records
         ``{"run", "step", "status"}`` in ``failures``.
 
+    Inside :func:`watching_divergence`, a run whose error ``X_model`` leaves the bound (or is not finite) is
+    stopped: from that step on it gets no QP and a NaN input, which the plant turns into NaN states (the
+    caller reads the step off the states). Outside, every run is solved at every step.
+
     Raises
     ------
     SolverError with the time step when a QP is not solved and the policy is ``abort``.
@@ -428,19 +504,30 @@ def run_closed_loop(
     failures: list[dict] = []
     last: dict[str, np.ndarray] = {}
     hold = on_failure == "hold-last-input"
+    bound = active_divergence_bound()
+    stopped: dict[str, np.ndarray] = {}
 
     def policy(t: int, X: np.ndarray) -> np.ndarray:
         X_model, previews, lo, hi = problem(t, X)
+        skip = None
+        if bound is not None:  # inside the divergence watch: a run that left the bound stays stopped
+            skip = beyond_bound(X_model, bound) | stopped.get("runs", False)
+            stopped["runs"] = skip
         step_failures: list[dict] | None = [] if hold else None
         try:
-            U0, solve_time = first_inputs(mpc, X_model, previews, lo, hi, statuses, step_failures)
+            U0, solve_time = first_inputs(mpc, X_model, previews, lo, hi, statuses, step_failures, skip=skip)
         except SolverError as exc:
-            raise SolverError(f"{exc} at time step {t}", status=exc.status, step=t) from None
+            raise SolverError(f"{exc} at time step {t}{_how_far(X_model, skip, bound)}", exc.status, t) from None
         total[0] += solve_time
-        failed = np.isnan(U0).any(axis=1)
+        failed = np.isnan(U0).any(axis=1) if skip is None else np.isnan(U0).any(axis=1) & ~skip
         if failed.any():
             U0[failed] = 0.0
+        if skip is not None and skip.any():
+            U0[skip] = 0.0  # a finite input through to_input (its observer, its feedforward), NaN after
         U = U0 if to_input is None else to_input(t, U0)
+        if skip is not None and skip.any():
+            U = np.array(U, dtype=float)
+            U[skip] = np.nan
         if failed.any():
             if "u" in last:  # hold the previous plant input of the failed runs
                 U[failed] = last["u"][failed]

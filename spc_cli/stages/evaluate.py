@@ -1,10 +1,18 @@
 """Stage evaluate: V(θ) where defined, test prediction MSE and closed-loop Clarabel MPC per method.
 
 Writes evaluate/<method>/metrics.json and rollout.parquet.
+
+A controller that destabilizes the true plant (a run's |x − r| leaves ``DIVERGENCE_FACTOR`` × (1 + the largest
+|state| of the training data, in model coordinates), or is not finite) is a result, not an error: its
+metrics.json has ``"status": "diverged"``, +inf in each metric whose own flights diverged (V: the open-loop
+deployment; ``rmse``, ``cl_cost``: the closed loop; written as JSON ``Infinity``, which ``json.loads`` reads back
+as inf), the step and the number of runs that diverged; the other controllers go on.
+Every other controller has ``"status": "ok"``.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 
@@ -12,12 +20,12 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from ..artifacts import write_json, write_parquet
+from ..artifacts import atomic_write_bytes, write_parquet
 from ..errors import SolverError, raise_if_interrupted
 from ..lq import QuadraticCost
 from ..methods import METHODS, base_method, split_method
 from ..metrics import closed_loop_metrics
-from ..mpc import QP_SOLVER, UNCONSTRAINED
+from ..mpc import DIVERGENCE_FACTOR, QP_SOLVER, UNCONSTRAINED, beyond_bound, divergence_bound, watching_divergence
 from ..progress import Progress
 from ..sysid import prediction_mse, residuals
 from .common import (
@@ -30,7 +38,12 @@ from .common import (
     load_trajectories,
 )
 
-__all__ = ["method_model", "run"]
+__all__ = ["method_model", "run", "write_metrics", "DIVERGED", "DIVERGENCE_FACTOR"]
+
+#: the ``status`` of a controller that destabilized the plant (its metrics are +inf); the others are ``ok``
+DIVERGED = "diverged"
+OK = "ok"
+INF = float("inf")
 
 
 def method_model(ctx: RunContext, method: str):
@@ -109,6 +122,36 @@ class _EvaluationData:
     cases: list
     bounds: tuple[np.ndarray, np.ndarray] | None
     conditions: list
+    #: |x − r| beyond which a run has diverged (:func:`~spc_cli.mpc.divergence_bound` of the training states)
+    divergence_bound: float = INF
+
+
+def _divergence(flights, bound: float) -> tuple[int, int | None]:
+    """(how many of the runs diverged, the first step at which one did, or None)."""
+    steps = []
+    for fl in flights:
+        out = beyond_bound(fl.E, bound)  # (T+1,): per step
+        if out.any():
+            steps.append(int(np.argmax(out)))
+    return len(steps), (min(steps) if steps else None)
+
+
+def _condition_metrics(batch, task, bound: float) -> dict:
+    """The closed-loop metrics of one condition; +inf, with the runs and the step, where the plant diverged."""
+    runs, step = _divergence(batch.flights, bound)
+    if runs:
+        return {
+            "rmse": INF,
+            "cl_cost": INF,
+            "control_effort": INF,
+            "status": DIVERGED,
+            "diverged_runs": runs,
+            "diverged_step": step,
+        }
+    E = np.stack([f.E for f in batch.flights])
+    dU = np.stack([f.dU for f in batch.flights])
+    metrics = closed_loop_metrics(E, dU, np.zeros_like(E), task.cost, task.tracked)
+    return {**metrics, "status": OK, "diverged_runs": 0, "diverged_step": None}
 
 
 def _closed_loops(ctx: RunContext, method: str, data: _EvaluationData, theta, ctrl, mode: str, preview):
@@ -122,21 +165,21 @@ def _closed_loops(ctx: RunContext, method: str, data: _EvaluationData, theta, ct
     # the λ-sweep points and the @lipschitz readings are an appendix: nominal condition only
     for condition in data.conditions[:1] if cfg.nominal_condition_only(method) else data.conditions:
         try:
-            batch = task.closed_loop(
-                theta,
-                data.cases,
-                mode=mode,
-                w_bar=preview,
-                controller_cost=ctrl,
-                condition=None if condition.is_nominal else condition,
-            )
+            # a run the controller destabilizes is stopped where it leaves the bound, not stepped on to overflow
+            with watching_divergence(data.divergence_bound):
+                batch = task.closed_loop(
+                    theta,
+                    data.cases,
+                    mode=mode,
+                    w_bar=preview,
+                    controller_cost=ctrl,
+                    condition=None if condition.is_nominal else condition,
+                )
         except SolverError as exc:
             raise SolverError(
                 f"evaluate {method}, seed {ctx.seed}, condition {condition.name}: {exc}", exc.status, exc.step
             ) from None
-        E = np.stack([f.E for f in batch.flights])
-        dU = np.stack([f.dU for f in batch.flights])
-        by_condition[condition.name] = closed_loop_metrics(E, dU, np.zeros_like(E), task.cost, task.tracked)
+        by_condition[condition.name] = _condition_metrics(batch, task, data.divergence_bound)
         solve_time += batch.solve_time_s
         failures.extend({**f, "condition": condition.name} for f in batch.failures)
         for k, v in batch.statuses.items():
@@ -156,20 +199,25 @@ def _evaluate(ctx: RunContext, method: str, source, data: _EvaluationData, start
     preview = (
         residuals(task.model, theta, data.X_tr, data.U_tr).mean(axis=0) if mode.startswith("preview") else data.w_bar
     )
+    V = None
+    if data.deploy is not None:
+        with watching_divergence(data.divergence_bound):  # V = +inf where the plant diverges under U*(θ)
+            V = task.deployment_cost(theta, data.w_bar, data.deploy, controller_cost=ctrl)
     metrics = {
         "method": method,
         "disturbance_mode": mode,
-        "deployment_cost": (
-            task.deployment_cost(theta, data.w_bar, data.deploy, controller_cost=ctrl)
-            if data.deploy is not None
-            else None
-        ),
+        "deployment_cost": V,
         "pred_mse": prediction_mse(task.model, theta, data.X_te, data.U_te),
         "n_plant_flights": _flights(ctx, method),
     }
     by_condition, statuses, solve_time, nominal, failures = _closed_loops(ctx, method, data, theta, ctrl, mode, preview)
-    metrics.update(by_condition[data.conditions[0].name])
+    first = by_condition[data.conditions[0].name]
+    metrics.update({k: first[k] for k in ("rmse", "cl_cost", "control_effort")})
+    # each metric is +inf where its own flights diverged (V: the open-loop deployment; the closed-loop metrics:
+    # the nominal condition's runs); the status says the controller diverged anywhere, and where
+    metrics.update(_status(V, by_condition, data.divergence_bound))
     U = np.stack([f.U for f in nominal.flights])
+    U = U[np.all(np.isfinite(U), axis=-1)]  # the steps a run was flown (a diverged run's later inputs are NaN)
     bounds = data.bounds
     metrics.update(
         conditions=by_condition,
@@ -185,7 +233,7 @@ def _evaluate(ctx: RunContext, method: str, source, data: _EvaluationData, start
         mpc_horizon=cfg.evaluate.closed_loop.horizon,
         input_bound_active_fraction=(
             None
-            if bounds is None
+            if bounds is None or U.size == 0
             else float(np.mean(np.isclose(U, bounds[0], atol=1e-6) | np.isclose(U, bounds[1], atol=1e-6)))
         ),
         wall_time_s=time.perf_counter() - started,
@@ -193,8 +241,44 @@ def _evaluate(ctx: RunContext, method: str, source, data: _EvaluationData, start
     return metrics, nominal, failures
 
 
+def _status(V: float | None, by_condition: dict, bound: float) -> dict:
+    """The controller's status and where it diverged: any condition's closed loop, or V's deployment."""
+    diverged = [(name, c) for name, c in by_condition.items() if c["status"] == DIVERGED]
+    deployment_diverged = None if V is None else not np.isfinite(V)
+    return {
+        "status": DIVERGED if diverged or deployment_diverged else OK,
+        "divergence_bound": bound,
+        "diverged_runs": int(sum(c["diverged_runs"] for _, c in diverged)),
+        "diverged_step": diverged[0][1]["diverged_step"] if diverged else None,
+        "diverged_condition": diverged[0][0] if diverged else None,
+        "deployment_diverged": deployment_diverged,
+    }
+
+
+def _diverged_line(method: str, metrics: dict, runs: int, elapsed: float) -> str:
+    """The one log line of a controller that destabilized the plant: says so, and what is +inf."""
+    where = []
+    if metrics["diverged_runs"]:
+        conditions = len(metrics["conditions"])
+        where.append(
+            f"{metrics['diverged_runs']} of {runs * conditions} closed-loop runs (first at step "
+            f"{metrics['diverged_step']}, condition {metrics['diverged_condition']})"
+        )
+    if metrics["deployment_diverged"]:
+        where.append("the open-loop deployment of V")
+    names = {"deployment_cost": "V", "rmse": "RMSE", "cl_cost": "closed-loop cost"}
+    infinite = [label for key, label in names.items() if metrics.get(key) is not None and np.isinf(metrics[key])]
+    inf = ", ".join(infinite) or "no headline metric (another condition diverged)"
+    return (
+        f"evaluate {method}: DIVERGED: the plant left |x - r| <= {metrics['divergence_bound']:.3g} in "
+        f"{' and '.join(where)}; {inf} recorded as inf (pred MSE {metrics['pred_mse']:.3g}, {elapsed:.1f} s)"
+    )
+
+
 def _summary_line(method: str, metrics: dict, failures: list, runs: int, elapsed: float) -> str:
     """The one log line of a controller (off a terminal, the only one)."""
+    if metrics["status"] == DIVERGED:
+        return _diverged_line(method, metrics, runs, elapsed)
     V = metrics["deployment_cost"]
     unsolved = (
         f"; {len(failures)} QP(s) not solved, handled by {metrics['solver_failure_policy']} (first: run "
@@ -209,6 +293,29 @@ def _summary_line(method: str, metrics: dict, failures: list, runs: int, elapsed
         f"pred MSE {metrics['pred_mse']:.3g} ({runs} runs x {len(metrics['conditions'])} conditions, "
         f"{elapsed:.1f} s){unsolved}"
     )
+
+
+def _json_value(obj):
+    """A metrics value as JSON: ±inf kept (``Infinity``, read back by ``json.loads`` as inf), NaN as null."""
+    if isinstance(obj, dict):
+        return {str(k): _json_value(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_value(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_value(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        return None if np.isnan(obj) else float(obj)
+    return obj
+
+
+def write_metrics(path, metrics: dict) -> None:
+    """metrics.json, atomically; a diverged controller's +inf metrics stay inf (JSON ``Infinity``)."""
+    text = json.dumps(_json_value(metrics), indent=2, sort_keys=True, allow_nan=True) + "\n"
+    atomic_write_bytes(path, text.encode())
 
 
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
@@ -242,6 +349,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
         bounds=cfg.input_bounds(),
         conditions=_conditions(cfg, ctx.seed),
     )
+    data.divergence_bound = divergence_bound(data.X_tr)
     results = {}
     bar = Progress("evaluate: methods", len(todo), quiet=ctx.quiet)
     with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
@@ -253,7 +361,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             # written as soon as it is done, before it is reported: an interrupted run keeps every controller
             # it reported
             mp, rp = ctx.metrics_path(method), ctx.rollout_path(method)
-            write_json(mp, metrics)
+            write_metrics(mp, metrics)
             write_parquet(rp, _rollout_frame(nominal.flights, task.state_names))
             ctx.write_manifest(
                 mp.parent,

@@ -16,6 +16,7 @@ from ..diffctrl import concatenate_windows, controller_cost, diffctrl_loss
 from ..errors import ConfigError, DataError, NumericalError, raise_if_interrupted
 from ..lq import lq_cost
 from ..methods import LIPSCHITZ_SUFFIX, METHODS, Method, base_method, parse_method
+from ..mpc import divergence_bound, watching_divergence
 from ..progress import Progress
 from ..refine import (
     REPRODUCIBLE_RELATIVE,
@@ -872,6 +873,16 @@ class RefineInputs:
     training_data: Callable
     membership: dict
 
+    def divergence_bound(self) -> float:
+        """|x − r| past which the plant has diverged under a model's inputs (evaluate's bound, of the training data)."""
+        return divergence_bound(self.training_data()[0])
+
+
+def _watched_deployment_cost(task, theta, w_bar, deploy, inputs: RefineInputs) -> float:
+    """V(θ), +inf where the plant diverges (as evaluate records it)."""
+    with watching_divergence(inputs.divergence_bound()):
+        return task.deployment_cost(theta, w_bar, deploy)
+
 
 def _counting_diagnostics(setup: MethodSetup, res: RefineResult, paper_reading: bool) -> dict:
     """Whether the result counts (one rule, :attr:`~spc_cli.refine.RefineResult.counts`), with a candidate's own facts.
@@ -910,9 +921,11 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
     setup = setup_again()
 
     def V(params):
-        # analytical reference only: never seen by the algorithm (the ceiling's objective is V itself)
+        # analytical reference only: never seen by the algorithm (the ceiling's objective is V itself); +inf where
+        # the plant diverges under the iterate's inputs, as evaluate records it
         theta, ctrl = setup.split(params)
-        return task.deployment_cost(theta, scenarios.w_bar, deploy, controller_cost=ctrl)
+        with watching_divergence(inputs.divergence_bound()):
+            return task.deployment_cost(theta, scenarios.w_bar, deploy, controller_cost=ctrl)
 
     settings = optimizer_settings(ctx, method, setup)
     V_path = V if deploy is not None else None
@@ -1025,7 +1038,9 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             raise_if_interrupted()
             started = time.perf_counter()
             if not METHODS[base_method(method)].step_rule:  # iter-LS, AR-LS: least squares, no step rule
-                V_ls = (lambda th: task.deployment_cost(th, scenarios.w_bar, deploy)) if deploy is not None else None
+                V_ls = (
+                    (lambda th: _watched_deployment_cost(task, th, scenarios.w_bar, deploy, inputs)) if deploy else None
+                )
                 try:
                     E_tr, U_tr = training_data()
                     theta, frame, diag, pool = CLOSED_FORM_METHODS[base_method(method)](ctx, theta0, E_tr, U_tr, V_ls)

@@ -18,7 +18,7 @@ KEYS = {
     "build-scenarios": ("theta_emp_distance", "theta_emp_at_rounding_level"),
     "refine": ("surrogate_initial", "surrogate_final", "theta_relative_change", "deployment_cost_final"),
     "onpolicy-collect": ("n_flights",),
-    "evaluate": ("deployment_cost", "rmse", "cl_cost", "pred_mse", "solver_failures"),
+    "evaluate": ("deployment_cost", "rmse", "cl_cost", "pred_mse", "solver_failures", "diverged_runs"),
 }
 #: how many folders a stage's manifest sits below its run directory
 DEPTH = {"refine": 2, "evaluate": 2, "onpolicy-collect": 4}

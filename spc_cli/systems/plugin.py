@@ -26,6 +26,7 @@ from __future__ import annotations
 import importlib
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -35,6 +36,7 @@ from pydantic import Field
 
 from ..errors import ConfigError, DataError
 from ..lq import QuadraticCost
+from ..mpc import active_divergence_bound, beyond_bound
 from ..schema import Strict, config_error
 from .base import AffineParametricModel, Policy, SystemKind
 from .linear import LinearBenchmark, regulation_task
@@ -163,6 +165,10 @@ class PluginPlant:
 
     The pipeline draws the plant's noise as standard normal arrays (so runs are reproducible
     from the seed); the plugin's ``step`` decides what the noise does.
+
+    A ``step`` that returns NaN or Inf from a finite state is a plugin error (DataError), except for a run
+    already destabilized: inside evaluate's :func:`~spc_cli.mpc.watching_divergence`, a run whose state is not
+    finite or left the bound is no longer stepped (its later states are NaN), so the plugin never sees it.
     """
 
     system: Any
@@ -175,10 +181,11 @@ class PluginPlant:
     def input_dim(self) -> int:
         return int(self.system.input_dim)
 
-    def _checked(self, name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    def _checked(self, name: str, value, shape: tuple[int, ...], where: Callable[[], str] | None = None) -> np.ndarray:
         """A plugin output as float64 of exactly ``shape``, finite; a DataError naming the method otherwise.
 
         Nothing is broadcast: a step() that returns (N, 1) for a 2-state system is an error, not x1 = x0.
+        ``where()`` ends the message of a non-finite output (the step, what the input state was).
         """
         target = f"{type(self.system).__module__}:{type(self.system).__name__}.{name}"
         try:
@@ -188,7 +195,7 @@ class PluginPlant:
         if arr.shape != shape:
             raise DataError(f"plugin {target} returned shape {arr.shape}; expected {shape}")
         if not np.all(np.isfinite(arr)):
-            raise DataError(f"plugin {target} returned NaN or Inf")
+            raise DataError(f"plugin {target} returned NaN or Inf{where() if where is not None else ''}")
         return arr
 
     def _call(self, name: str, *args, where: str = ""):
@@ -211,11 +218,34 @@ class PluginPlant:
         X = np.empty((N, T + 1, n))
         U = np.empty((N, T, self.input_dim))
         X[:, 0] = x0
+        bound = active_divergence_bound()
         for t in range(T):
             U[:, t] = policy(t, X[:, t])
-            x_next = self._call("step", X[:, t], U[:, t], t, disturbances[:, t], where=f" at step {t}")
-            X[:, t + 1] = self._checked("step", x_next, (N, n))
+            live = np.ones(N, dtype=bool) if bound is None else ~beyond_bound(X[:, t], bound)
+            if live.all():
+                X[:, t + 1] = self._step(t, X[:, t], U[:, t], disturbances[:, t], bound)
+                continue
+            # a destabilized run (its state left the bound) is stopped, not stepped: NaN from here on
+            X[:, t + 1] = np.nan
+            rows = np.flatnonzero(live)
+            if rows.size:
+                X[rows, t + 1] = self._step(t, X[rows, t], U[rows, t], disturbances[rows, t], bound)
         return X, U
+
+    def _step(self, t: int, x: np.ndarray, u: np.ndarray, noise: np.ndarray, bound: float | None) -> np.ndarray:
+        """The plugin's checked ``step`` of finite states x (R, n) (within ``bound`` when there is one)."""
+        x_next = self._call("step", x, u, t, noise, where=f" at step {t}")
+
+        def where() -> str:
+            largest = float(np.max(np.abs(x), initial=0.0))
+            if bound is None:
+                return f" at step {t} (from finite states, largest |x| {largest:.3g})"
+            return (
+                f" at step {t} from finite states within the divergence bound (largest |x| {largest:.3g} <= "
+                f"{bound:.3g}): a plugin error, not a destabilized plant"
+            )
+
+        return self._checked("step", x_next, x.shape, where)
 
     def apply_inputs(self, x0: np.ndarray, U: np.ndarray, disturbances: np.ndarray) -> np.ndarray:
         return self.simulate(x0, lambda t, _x: U[:, t], disturbances)[0]

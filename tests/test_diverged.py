@@ -1,0 +1,223 @@
+"""A controller that destabilizes the true plant is a result, "diverged", not an error that ends the run.
+
+The plugin plant (tests/plugins/cubic.py) has a softening cubic spring: once pushed past |pos| = sqrt(k/k₃)
+it escapes and its Euler step overflows. A refined model whose input gain has the wrong sign drives it there;
+θ_TPC and the prior hold it at the origin.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from spc_cli.artifacts import write_npz
+from spc_cli.cli import app
+from spc_cli.config import load_config
+from spc_cli.errors import DataError
+from spc_cli.lq import QuadraticCost
+from spc_cli.metrics import deployment_cost
+from spc_cli.mpc import (
+    DIVERGENCE_FACTOR,
+    UNCONSTRAINED,
+    LinearMPC,
+    beyond_bound,
+    divergence_bound,
+    first_inputs,
+    run_closed_loop,
+    watching_divergence,
+)
+from spc_cli.stages.common import RunContext
+from spc_cli.stages.evaluate import _condition_metrics, write_metrics
+from spc_cli.systems.plugin import PluginPlant
+
+from .conftest import ROOT
+from .plugins.cubic import CubicSpringOscillator
+from .test_linear_closed_loop import benchmark
+
+runner = CliRunner()
+CONFIG = ROOT / "tests" / "plugins" / "cubic.yaml"
+HEADLINE = ("deployment_cost", "rmse", "cl_cost")
+
+
+def wrong_refined_model(run, theta_sign: float = -1.0) -> np.ndarray:
+    """Replace refine/f-spc/model.npz by θ_TPC with its input gain of the wrong sign (a refined θ gone wrong),
+    with the manifest a refine run would write; return that θ."""
+    cfg = load_config(CONFIG)
+    ctx = RunContext.create(cfg, CONFIG, 0, run)
+    identified = dict(np.load(ctx.model_path))
+    theta = identified["theta"].copy()
+    theta[2] *= theta_sign
+    path = ctx.refined_model_path("f-spc")
+    write_npz(path, theta=theta, names=identified["names"])
+    ctx.write_manifest(path.parent, "refine", [ctx.model_path, ctx.scenarios_path], [path], 0.0, {"method": "f-spc"})
+    return theta
+
+
+def metrics(run, method: str) -> dict:
+    return json.loads((run / "evaluate" / method / "metrics.json").read_text())
+
+
+def test_a_destabilizing_controller_is_recorded_as_diverged_and_the_others_go_on(tmp_path):
+    run = tmp_path / "run"
+    args = ["--config", str(CONFIG), "--workdir", str(run)]
+    for stage in ("collect", "identify", "build-scenarios"):
+        res = runner.invoke(app, [stage, *args, "-q"])
+        assert res.exit_code == 0, (stage, res.stderr)
+    wrong_refined_model(run)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = runner.invoke(app, ["evaluate", *args])
+    assert res.exit_code == 0, res.stderr
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in caught]
+
+    for method in ("f-spc", "f-spc+dob"):  # the wrong model's MPC, with and without the observer
+        m = metrics(run, method)
+        assert m["status"] == "diverged"
+        assert all(m[k] == math.inf for k in HEADLINE), {k: m[k] for k in HEADLINE}  # JSON Infinity reads as inf
+        assert m["conditions"]["nominal"]["status"] == "diverged"
+        assert 1 <= m["diverged_runs"] <= m["n_closed_loop_runs"]
+        assert isinstance(m["diverged_step"], int) and 0 < m["diverged_step"] <= 40
+        assert m["deployment_diverged"] is True
+        assert m["divergence_bound"] > DIVERGENCE_FACTOR
+        line = [x for x in res.stderr.splitlines() if f"evaluate {method}:" in x]
+        assert len(line) == 1 and "DIVERGED" in line[0] and f"first at step {m['diverged_step']}" in line[0]
+        # the rollout keeps the flight up to where it left the bound; after that the run was not flown
+        rollout = pd.read_parquet(run / "evaluate" / method / "rollout.parquet")
+        assert rollout[["x0", "x1"]].isna().any(axis=None)
+    for method in ("tpc", "nominal"):
+        m = metrics(run, method)
+        assert m["status"] == "ok" and m["diverged_runs"] == 0 and m["diverged_step"] is None
+        assert all(isinstance(m[k], float) and math.isfinite(m[k]) for k in HEADLINE), m
+        assert m["rmse"] < 1.0
+        assert "DIVERGED" not in next(x for x in res.stderr.splitlines() if f"evaluate {method}:" in x)
+
+    shown = runner.invoke(app, ["show", str(run)])
+    assert shown.exit_code == 0
+    row = next(x for x in shown.stdout.splitlines() if "evaluate f-spc " in x)
+    assert "rmse=inf" in row and "cl_cost=inf" in row
+
+
+def test_the_same_plant_and_a_good_refined_model_are_not_diverged(tmp_path):
+    """The other side: the same fabricated refine output with the right sign is an ordinary, finite result."""
+    run = tmp_path / "run"
+    args = ["--config", str(CONFIG), "--workdir", str(run), "-q"]
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert runner.invoke(app, [stage, *args]).exit_code == 0
+    wrong_refined_model(run, theta_sign=1.0)
+    res = runner.invoke(app, ["evaluate", *args, "-m", "f-spc"])
+    assert res.exit_code == 0, res.stderr
+    m = metrics(run, "f-spc")
+    assert m["status"] == "ok" and all(math.isfinite(m[k]) for k in HEADLINE)
+
+
+# -- the pieces ----------------------------------------------------------------------------------------------
+
+DT = 0.05
+
+
+def cubic_mpc(input_sign: float, horizon: int = 10) -> LinearMPC:
+    plugin = CubicSpringOscillator(cubic_softening_n_m3=5.0)
+    A, B = plugin.matrices(plugin.nominal_theta * np.array([1.0, 1.0, input_sign]))
+    cost = QuadraticCost(np.diag([10.0, 1.0]), np.array([[0.1]]), np.diag([10.0, 1.0]))
+    return LinearMPC(A, B, cost, horizon, with_bounds=True, fast_path=True, active_set=True)
+
+
+def cubic_closed_loop(input_sign: float, runs: int = 3, steps: int = 60):
+    plugin = CubicSpringOscillator(cubic_softening_n_m3=5.0, x0_std=0.5)
+    plant = PluginPlant(plugin)
+    rng = np.random.default_rng(0)
+    x0 = plant.sample_initial_states(rng, runs)
+    W = plant.sample_disturbances(rng, runs, steps)
+    lo, hi = (np.broadcast_to(b, (10, 1)) for b in plugin.input_bounds)
+    return run_closed_loop(
+        lambda policy: plant.simulate(x0, policy, W), cubic_mpc(input_sign), lambda t, X: (X, None, lo, hi)
+    )
+
+
+def test_a_plant_driven_to_overflow_is_stopped_inside_the_watch_and_an_error_outside():
+    with pytest.raises(DataError, match="returned NaN or Inf at step"):
+        cubic_closed_loop(-1.0)  # outside evaluate's watch: as before, the plugin's Inf is an error
+    bound = 1e6
+    with watching_divergence(bound):
+        res = cubic_closed_loop(-1.0)
+    assert beyond_bound(res.X, bound).all()  # every run left the bound ...
+    for x in res.X:
+        out = beyond_bound(x, bound)
+        first = int(np.argmax(out))
+        assert np.all(np.isfinite(x[:first])) and np.all(np.abs(x[:first]) <= bound)
+        assert np.all(np.isnan(x[first + 1 :]))  # ... and was not stepped after it
+    with watching_divergence(bound):
+        good = cubic_closed_loop(+1.0)
+    assert not beyond_bound(good.X, bound).any() and np.abs(good.X).max() < 1.0
+
+
+def test_a_plugin_nan_from_a_bounded_state_is_still_a_plugin_error_inside_the_watch():
+    plant = PluginPlant(CubicSpringOscillator(nan_below=0.5))
+    x0 = np.array([[0.1, 0.0], [3.0, 0.0]])
+    with watching_divergence(1e6), pytest.raises(DataError, match="within the divergence bound.*a plugin error"):
+        plant.simulate(x0, lambda t, X: np.zeros((2, 1)), np.zeros((2, 5, 2)))
+
+
+@pytest.mark.parametrize("jump", [np.inf, 1e30])
+def test_a_state_that_becomes_inf_in_the_closed_loop_gives_diverged_not_an_exception(jump):
+    """The linear benchmark's closed loop: one run's state jumps to inf (or far past the bound) at step 4."""
+    task = benchmark(n_closed_loop=3, bounds=0.4, fast_path=True)
+    rng = np.random.default_rng(3)
+    cases = [(rng.standard_normal(3), 0.05 * rng.standard_normal((12, 3))) for _ in range(3)]
+    cases[1][1][3] = jump
+    theta = np.concatenate([task.plant.A.ravel(), task.plant.B.ravel()])
+    bound = divergence_bound(np.ones((2, 5, 3)))
+    with warnings.catch_warnings():
+        # not one RuntimeWarning on the way (but the linear plant's own step of an inf state: inf · 0 in A x)
+        warnings.simplefilter("error" if np.isfinite(jump) else "ignore")
+        with watching_divergence(bound):
+            batch = task.closed_loop(theta, cases)
+        result = _condition_metrics(batch, task, bound)
+    assert result["status"] == "diverged" and result["diverged_runs"] == 1 and result["diverged_step"] == 4
+    assert result["rmse"] == math.inf and result["cl_cost"] == math.inf
+    assert np.all(np.isfinite(batch.flights[0].X)) and np.all(np.isfinite(batch.flights[2].X))
+    assert np.all(np.isnan(batch.flights[1].X[5:]))
+    ok = _condition_metrics(task.closed_loop(theta, [cases[0], cases[2]]), task, bound)
+    assert ok["status"] == "ok" and math.isfinite(ok["rmse"]) and ok["diverged_step"] is None
+
+
+def test_first_inputs_skips_stopped_runs():
+    mpc = cubic_mpc(+1.0)
+    X0 = np.array([[0.1, 0.0], [np.nan, 1e300], [-0.2, 0.1]])
+    lo, hi = -5.0 * np.ones((10, 1)), 5.0 * np.ones((10, 1))
+    statuses: dict = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        U0, _ = first_inputs(mpc, X0, None, lo, hi, statuses, skip=np.array([False, True, False]))
+    assert np.isnan(U0[1]).all() and np.all(np.isfinite(U0[[0, 2]]))
+    assert sum(statuses.values()) == 2 and statuses[UNCONSTRAINED] == 2
+    same, _ = first_inputs(mpc, X0[[0, 2]], None, lo, hi, {})
+    np.testing.assert_array_equal(U0[[0, 2]], same)
+
+
+def test_deployment_cost_is_inf_where_the_plant_diverges():
+    plugin = CubicSpringOscillator(cubic_softening_n_m3=5.0)
+    plant = PluginPlant(plugin)
+    rng = np.random.default_rng(1)
+    x0, W = plant.sample_initial_states(rng, 6), plant.sample_disturbances(rng, 6, 40)
+    cost = QuadraticCost(np.diag([10.0, 1.0]), np.array([[0.1]]), np.diag([10.0, 1.0]))
+    A, B = plugin.matrices(plugin.nominal_theta)
+    with watching_divergence(1e6):
+        good = deployment_cost(plant, A, B, cost, np.zeros((40, 2)), x0, W)
+        # the model's input of the wrong sign and a large planned push: the open-loop run escapes
+        wrong = deployment_cost(plant, A, -B, cost, np.full((40, 2), [0.0, -3.0]), x0, W)
+    assert math.isfinite(good) and wrong == math.inf
+
+
+def test_metrics_json_keeps_infinity_and_reads_it_back(tmp_path):
+    path = tmp_path / "metrics.json"
+    write_metrics(path, {"rmse": math.inf, "pred_mse": np.float64(0.5), "n": np.int64(3), "gone": math.nan, "ok": True})
+    back = json.loads(path.read_text())
+    assert back == {"rmse": math.inf, "pred_mse": 0.5, "n": 3, "gone": None, "ok": True}
+    assert '"rmse": Infinity' in path.read_text()
