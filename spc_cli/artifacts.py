@@ -93,16 +93,16 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     _atomic(path, w)
 
 
-def _jsonable(obj: Any) -> Any:
+def _jsonable(obj: Any, keep_infinite: bool = False) -> Any:
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): _jsonable(v, keep_infinite) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [_jsonable(v, keep_infinite) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return _jsonable(obj.tolist(), keep_infinite)
     if isinstance(obj, (np.floating, float)):
         v = float(obj)
-        return v if np.isfinite(v) else None
+        return v if np.isfinite(v) or (keep_infinite and np.isinf(v)) else None
     if isinstance(obj, (np.integer,)):
         return int(obj)
     if isinstance(obj, (np.bool_,)):
@@ -110,9 +110,11 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
-def write_json(path: Path, payload: dict) -> None:
-    """Write JSON atomically (non-finite floats become null)."""
-    atomic_write_bytes(path, (json.dumps(_jsonable(payload), indent=2, sort_keys=True) + "\n").encode())
+def write_json(path: Path, payload: dict, keep_infinite: bool = False) -> None:
+    """Write JSON atomically (NaN becomes null; ±inf too, unless ``keep_infinite``: then JSON ``Infinity``, which
+    ``json.loads`` reads back as inf, for a diverged controller's metrics)."""
+    text = json.dumps(_jsonable(payload, keep_infinite), indent=2, sort_keys=True, allow_nan=keep_infinite) + "\n"
+    atomic_write_bytes(path, text.encode())
 
 
 def write_npz(path: Path, **arrays: np.ndarray) -> None:

@@ -427,6 +427,9 @@ class _LbfgsState:
     previous: tuple[np.ndarray, np.ndarray] | None = None
     last: tuple[np.ndarray, SurrogateEvaluation] | None = None
     ended: tuple[str, str] | None = None
+    #: L-BFGS-B restarts after a failed line search, and the iteration of the last one
+    restarts: int = 0
+    restarted_at: int = 0
 
 
 class _Optimization:
@@ -448,6 +451,8 @@ class _Optimization:
         self.eta: float = float("nan")
         self.lipschitz: float | None = None
         self.alphas: list[float] = []
+        #: θ_emp updates every τ iterations are to come in this run (set by the loop): the objective will change
+        self.updates_scheduled = False
 
     def theta_of(self, z):
         return self.origin + self.D * z if self.s.scaling == "box" else z
@@ -550,7 +555,10 @@ class _Optimization:
         if gm_z <= s.tol * gm_z0:
             ratio = gm_z / gm_z0 if gm_z0 > 0 else 0.0
             return "converged", f"projected gradient {ratio:.1e} × its start (≤ tol {s.tol:g})"
-        if ev.floor is not None and value - ev.floor <= AT_FLOOR_RELATIVE * max(abs(value), abs(ev.self_cost), 1e-300):
+        at_floor = ev.floor is not None and value - ev.floor <= AT_FLOOR_RELATIVE * max(
+            abs(value), abs(ev.self_cost), 1e-300
+        )
+        if at_floor and not self.updates_scheduled:  # (a θ_emp update to come changes the objective and its floor)
             return "converged", f"objective {value:.3g} at its known lower bound {ev.floor:g} (a minimizer)"
         if value < -s.unbounded_factor * abs(f0):
             return (
@@ -584,6 +592,7 @@ class _Optimization:
     def iterate(self, update_theta_emp, progress) -> RefineResult:
         """Accepted steps of the rule until a stopping rule holds; the result with its trace."""
         s, K, trace = self.s, self.s.max_iterations, self.trace
+        self.updates_scheduled = update_theta_emp is not None and s.tau > 0
         z = (self.start - self.origin) / self.D
         ev = self.evaluate(z, 0)
         f0 = ev.value
@@ -652,9 +661,13 @@ class _Optimization:
         scipy's own tests are off (``ftol = gtol = 0``): the run ends on :meth:`stop_test` at scipy's callback, on
         an objective below the unbounded threshold at any evaluation, or when scipy can lower the objective no
         further (``stationary`` or ``no-decrease`` by the gradient test). A θ_emp update (U-SPC, every τ
-        iterations) changes the objective: the solver restarts from the iterate with an empty memory.
+        iterations) changes the objective: the solver restarts from the iterate with an empty memory. So does a
+        failed line search while the projected gradient has not fallen (the quasi-Newton model, not the descent,
+        failed: a kink, a stale curvature pair), as long as the previous restart accepted an iteration; a
+        restart that accepts none ends the run as ``no-decrease``.
         """
         s, K = self.s, self.s.max_iterations
+        self.updates_scheduled = update_theta_emp is not None and s.tau > 0
         z = (self.start - self.origin) / self.D
         ev = self.evaluate(z, 0)
         f0 = ev.value
@@ -723,6 +736,15 @@ class _Optimization:
                     ended = self.stationary_or(
                         "no-decrease", st.gm, gm0, f"L-BFGS-B: {out.message}", at_start=st.accepted == 0
                     )
+                    if ended[0] == "no-decrease" and st.accepted > st.restarted_at:
+                        # the quasi-Newton model failed, not the descent (a kink of a non-smooth objective, a
+                        # stale curvature pair): restart from the iterate with an empty memory, as long as the
+                        # last restart made progress
+                        st.restarts += 1
+                        st.restarted_at = st.accepted
+                        ended = None
+        if ended is not None and st.restarts:
+            ended = (ended[0], f"{ended[1]} (after {st.restarts} restart{'s' if st.restarts > 1 else ''} of L-BFGS-B)")
         if progress is not None:
             progress(K, K)
         stop, detail = ended if ended is not None else ("iteration-limit", "")

@@ -106,6 +106,18 @@ def test_an_objective_at_its_known_floor_is_converged_whatever_its_gradient_s_ro
     # without the floor the same start is not called converged by the gradient test
     blind = run(lambda th, e: at_floor(th, e, None), np.zeros(2), Box(-np.ones(2), np.ones(2)), max_iterations=50)
     assert "lower bound" not in blind.stop_detail
+    # nor while θ_emp updates are to come (the paper's on-policy reading): the next update changes the objective
+    updates = []
+    scheduled = optimize(
+        at_floor,
+        np.zeros(2),
+        np.zeros(2),
+        Box(-np.ones(2), np.ones(2)),
+        OptimizerSettings(rule="fixed", scaling="none", step_size=0.1, max_iterations=6, window=0, tau=3),
+        np.random.default_rng(0),
+        update_theta_emp=lambda th: updates.append(th) or (th, 0.0),
+    )
+    assert len(updates) == 2 and "lower bound" not in scheduled.stop_detail
 
 
 def test_a_kink_at_the_minimum_is_stationary_not_converged():
@@ -119,6 +131,22 @@ def test_a_kink_at_the_minimum_is_stationary_not_converged():
     assert res.stop_reason in ("stationary", "no-decrease")
     assert abs(res.theta[0] - 0.3) < 1e-6 and abs(res.theta[1]) < 1e-6
     assert res.stop_detail  # which test fired, in words
+
+
+def test_a_failed_line_search_restarts_the_solver_until_a_restart_makes_no_progress():
+    # Σ |θ_i − c_i| over six coordinates: L-BFGS-B's curvature pairs are wrong at every kink, so its line search
+    # fails long before the minimizer; restarted from the iterate (empty memory) it goes on to c
+    c = np.array([0.3, -0.2, 0.5, 0.1, -0.4, 0.25])
+
+    def l1(theta, _emp):
+        d = theta - c
+        value = float(np.sum(np.abs(d)) + 1e-3 * d @ d)
+        return SurrogateEvaluation(value=value, gradient=np.sign(d) + 2e-3 * d, self_cost=value)
+
+    res = run(l1, np.full(6, 0.9), Box(-np.ones(6), np.ones(6)), max_iterations=5000, tol=1e-12)
+    assert "restart" in res.stop_detail
+    assert np.abs(res.theta - c).max() < 1e-6
+    assert res.trace["loss"][-1] < 1e-5
 
 
 @pytest.mark.parametrize(

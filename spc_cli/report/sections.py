@@ -1264,9 +1264,18 @@ def _paper_lines(cfg: ExperimentConfig, against: _AgainstTPC) -> list[str]:
     if paper is None:
         return []
     at_rounding = diag.drop_duplicates("seed")["theta_emp_at_rounding_level"]
+    stops = diag.loc[diag.method == split_method(paper)[0], "stop_reason"].astype(str)
+    unbounded = int((stops == "unbounded").sum())
+    below = (
+        f" Its surrogate is unbounded below on {unbounded}/{len(stops)} seeds (it fell below −"
+        f"{getattr(cfg.refine.optimizer, 'unbounded_factor', 1e3):g} × its start value: no minimum in Θ), so the "
+        "θ it stops at, and its V there, are where a path happened to cross that threshold."
+        if unbounded
+        else ""
+    )
     lines = [
         f"- The paper's surrogate, **{rp.method_label(paper)}**, optimized to its stopping rule: "
-        f"{against.versus(paper)}; θ_emp equals θ_TPC to rounding on {_count(at_rounding)} seeds."
+        f"{against.versus(paper)}; θ_emp equals θ_TPC to rounding on {_count(at_rounding)} seeds.{below}"
     ]
     lipschitz = controller_name(split_method(paper)[0] + LIPSCHITZ_SUFFIX, cfg.disturbance_mode(paper))
     if lipschitz in table:

@@ -12,7 +12,6 @@ Every other controller has ``"status": "ok"``.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 
@@ -20,7 +19,7 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from ..artifacts import atomic_write_bytes, write_parquet
+from ..artifacts import write_json, write_parquet
 from ..errors import SolverError, raise_if_interrupted
 from ..lq import QuadraticCost
 from ..methods import METHODS, base_method, split_method
@@ -295,27 +294,9 @@ def _summary_line(method: str, metrics: dict, failures: list, runs: int, elapsed
     )
 
 
-def _json_value(obj):
-    """A metrics value as JSON: ±inf kept (``Infinity``, read back by ``json.loads`` as inf), NaN as null."""
-    if isinstance(obj, dict):
-        return {str(k): _json_value(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_value(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _json_value(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer, int)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        return None if np.isnan(obj) else float(obj)
-    return obj
-
-
 def write_metrics(path, metrics: dict) -> None:
     """metrics.json, atomically; a diverged controller's +inf metrics stay inf (JSON ``Infinity``)."""
-    text = json.dumps(_json_value(metrics), indent=2, sort_keys=True, allow_nan=True) + "\n"
-    atomic_write_bytes(path, text.encode())
+    write_json(path, metrics, keep_infinite=True)
 
 
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
