@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -26,10 +28,25 @@ RTOL = 1e-6
 ROUNDING_SENSITIVE = {"r-spc"}
 
 
-def run_seeds(experiment: str, seeds: str, tmp_path) -> pd.DataFrame:
+#: make test's share of the comparison: one method of each kind (a smooth surrogate, a penalized fit, the
+#: non-smooth DiffCtrl loss, an on-policy method, least squares, the reference), each computed exactly as in the
+#: full run (a method's numbers do not depend on which others run: each has its own random streams)
+FAST_METHODS = ["plan-only", "cw-reg", "diffctrl", "r-spc", "pw-ls", "ceiling"]
+
+
+def run_seeds(experiment: str, seeds: str, tmp_path, methods: list[str] | None = None) -> pd.DataFrame:
     # the rounding probe only adds diagnostics (it reruns each method and writes nothing of the rerun): the
     # per-seed numbers compared here are the same without it, at half the cost
     out = tmp_path / "report"
+    subset = []
+    if methods is not None:
+        subset = [
+            *("--set", f"refine.methods=[{','.join(methods)}]"),
+            *("--set", f"evaluate.methods=[tpc,{','.join(methods)},oracle]"),
+            *("--set", "refine.lipschitz_ablation=false"),
+            *("--set", "refine.cw_reg.sweep=[]"),
+            *("--set", "refine.pc_diffctrl.sweep=[]"),
+        ]
     result = CliRunner().invoke(
         app,
         [
@@ -44,6 +61,7 @@ def run_seeds(experiment: str, seeds: str, tmp_path) -> pd.DataFrame:
             str(out),
             "--set",
             "refine.rounding_probe=false",
+            *subset,
             "--quiet",
         ],
     )
@@ -72,7 +90,7 @@ def compare(fresh: pd.DataFrame, stored: pd.DataFrame, seeds: list[int], chaotic
         keep = [(int(seed), m) not in chaotic for seed, m in zip(frame.seed, model, strict=True)]
         return frame[keep].reset_index(drop=True)
 
-    stored = stored[stored.seed.isin(seeds)].reset_index(drop=True)
+    stored = stored[stored.seed.isin(seeds) & stored.method.isin(set(fresh.method))].reset_index(drop=True)
     assert list(zip(fresh.method, fresh.metric, strict=True)) == list(zip(stored.method, stored.metric, strict=True))
     pd.testing.assert_frame_equal(strict(fresh), strict(stored), rtol=RTOL, check_exact=False)
 
@@ -80,7 +98,7 @@ def compare(fresh: pd.DataFrame, stored: pd.DataFrame, seeds: list[int], chaotic
 @pytest.fixture(scope="module", params=["linear-biased", "linear-lag"])
 def seed0_run(request, tmp_path_factory):
     experiment = request.param
-    return experiment, run_seeds(experiment, "0", tmp_path_factory.mktemp(experiment))
+    return experiment, run_seeds(experiment, "0", tmp_path_factory.mktemp(experiment), FAST_METHODS)
 
 
 def test_seed0_reproduces_committed_report(seed0_run):
@@ -119,13 +137,23 @@ def test_the_lipschitz_reading_reproduces_the_first_builds_rows(experiment, tmp_
     raw["refine"]["optimizer"]["lipschitz_probe_mode"] = "isotropic"
     raw["refine"]["methods"].remove("ceiling")
     raw["evaluate"]["methods"].remove("ceiling")
+    raw["refine"]["rounding_probe"] = False  # it adds diagnostics only
     path = tmp_path / f"{experiment}.yaml"
     path.write_text(yaml.safe_dump(raw))
-    out = tmp_path / "report"
-    args = ["run", "--config", str(path), "--seeds", "0", "--data-root", str(tmp_path / "data"), "--out", str(out)]
-    result = CliRunner().invoke(app, [*args, "--quiet"])
-    assert result.exit_code == 0, result.stderr
-    fresh = pd.read_csv(out / "per_seed.csv").set_index(["method", "metric"])["value"]
+    # only the rows compared: the readings (not their converged runs), iter-LS, TPC and the oracle
+    readings = [f"{m}@lipschitz" for m in ("f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "u-spc-onpolicy")]
+    common = ["--config", str(path), "--seeds", "0", "--data-root", str(tmp_path / "data"), "--quiet"]
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert CliRunner().invoke(app, [stage, *common]).exit_code == 0
+    for stage, methods in (("refine", [*readings, "iter-ls"]), ("evaluate", ["tpc", "oracle", "iter-ls", *readings])):
+        result = CliRunner().invoke(app, [stage, *common, *[arg for m in methods for arg in ("-m", m)]])
+        assert result.exit_code == 0, result.stderr
+    run = tmp_path / "data" / experiment / "seed-0" / "evaluate"
+    fresh = {
+        (m, metric): json.loads((run / m / "metrics.json").read_text())[metric]
+        for m in ["tpc", "oracle", "iter-ls", *readings]
+        for metric in ("deployment_cost", "pred_mse")
+    }
     before = pd.read_csv(ROOT / "tests" / "reference" / f"{experiment}-seed0-before-compiled-kernels.csv")
     compared = 0
     for row in before[before.metric.isin(["deployment_cost", "pred_mse"])].itertuples():
