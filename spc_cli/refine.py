@@ -398,6 +398,7 @@ def optimize(
     theta_emp_updated, theta_emp_distance, self_cost, emp_cost, local_lipschitz, deployment_cost, bias.
     """
     run = _Optimization(objective, theta0, theta_emp, box, settings, deployment_cost)
+    run.updates_scheduled = update_theta_emp is not None and settings.tau > 0
     if settings.rule == "lbfgs":
         return run.iterate_lbfgs(update_theta_emp, progress)
     run.choose_step_size(rng)
@@ -423,7 +424,6 @@ class _LbfgsState:
     updated: bool = False
     distance: float = float("nan")
     gm: float = float("nan")
-    gm0: float | None = None
     previous: tuple[np.ndarray, np.ndarray] | None = None
     last: tuple[np.ndarray, SurrogateEvaluation] | None = None
     ended: tuple[str, str] | None = None
@@ -451,7 +451,7 @@ class _Optimization:
         self.eta: float = float("nan")
         self.lipschitz: float | None = None
         self.alphas: list[float] = []
-        #: θ_emp updates every τ iterations are to come in this run (set by the loop): the objective will change
+        #: θ_emp updates every τ iterations are to come in this run (set by :func:`optimize`): the objective will change
         self.updates_scheduled = False
 
     def theta_of(self, z):
@@ -592,7 +592,6 @@ class _Optimization:
     def iterate(self, update_theta_emp, progress) -> RefineResult:
         """Accepted steps of the rule until a stopping rule holds; the result with its trace."""
         s, K, trace = self.s, self.s.max_iterations, self.trace
-        self.updates_scheduled = update_theta_emp is not None and s.tau > 0
         z = (self.start - self.origin) / self.D
         ev = self.evaluate(z, 0)
         f0 = ev.value
@@ -667,7 +666,6 @@ class _Optimization:
         restart that accepts none ends the run as ``no-decrease``.
         """
         s, K = self.s, self.s.max_iterations
-        self.updates_scheduled = update_theta_emp is not None and s.tau > 0
         z = (self.start - self.origin) / self.D
         ev = self.evaluate(z, 0)
         f0 = ev.value
@@ -692,7 +690,7 @@ class _Optimization:
             ev_x = last_ev if last_x is not None and np.array_equal(last_x, x) else self.evaluate(x, st.accepted + 1)
             st.accepted += 1
             st.z, st.ev, st.updated = x, ev_x, False
-            if update_theta_emp is not None and s.tau > 0 and st.accepted % s.tau == 0:
+            if update_theta_emp is not None and self.updates_scheduled and st.accepted % s.tau == 0:
                 self.theta_emp, st.distance = update_theta_emp(self.theta_of(x))
                 st.last_update, st.updated = st.accepted, True
                 st.ev = self.evaluate(x, st.accepted)  # the objective changed: evaluate the new one at the iterate
@@ -755,7 +753,6 @@ class _Optimization:
         theta = self.theta_of(st.z)
         g = self.D * st.ev.gradient
         st.gm = float(np.linalg.norm(st.z - self.project(st.z - g)))
-        st.gm0 = st.gm if st.gm0 is None else st.gm0
         if st.previous is not None:
             self.trace.set_last("step", float(np.linalg.norm(theta - st.previous[1])))
         self.record(st.z, theta, st.ev, st.gm, st.updated, st.distance, st.previous)

@@ -872,16 +872,20 @@ class RefineInputs:
     deploy: tuple | None
     training_data: Callable
     membership: dict
+    _divergence_bound: float | None = None
 
     def divergence_bound(self) -> float:
-        """|x − r| past which the plant has diverged under a model's inputs (evaluate's bound, of the training data)."""
-        return divergence_bound(self.training_data()[0])
+        """|x − r| past which the plant has diverged under a model's inputs (evaluate's bound, of the training data;
+        computed once per run)."""
+        if self._divergence_bound is None:
+            self._divergence_bound = divergence_bound(self.training_data()[0])
+        return self._divergence_bound
 
 
-def _watched_deployment_cost(task, theta, w_bar, deploy, inputs: RefineInputs) -> float:
+def _watched_deployment_cost(task, theta, w_bar, deploy, inputs: RefineInputs, controller_cost=None) -> float:
     """V(θ), +inf where the plant diverges (as evaluate records it)."""
     with watching_divergence(inputs.divergence_bound()):
-        return task.deployment_cost(theta, w_bar, deploy)
+        return task.deployment_cost(theta, w_bar, deploy, controller_cost=controller_cost)
 
 
 def _counting_diagnostics(setup: MethodSetup, res: RefineResult, paper_reading: bool) -> dict:
@@ -924,8 +928,7 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
         # analytical reference only: never seen by the algorithm (the ceiling's objective is V itself); +inf where
         # the plant diverges under the iterate's inputs, as evaluate records it
         theta, ctrl = setup.split(params)
-        with watching_divergence(inputs.divergence_bound()):
-            return task.deployment_cost(theta, scenarios.w_bar, deploy, controller_cost=ctrl)
+        return _watched_deployment_cost(task, theta, scenarios.w_bar, deploy, inputs, controller_cost=ctrl)
 
     settings = optimizer_settings(ctx, method, setup)
     V_path = V if deploy is not None else None

@@ -12,8 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .msd import MassSpringDamper
 
-class CubicSpringOscillator:
+
+class CubicSpringOscillator(MassSpringDamper):
+    """The mass-spring-damper's model, state and inputs (no friction); only the true plant's spring differs."""
+
     def __init__(
         self,
         mass_kg=1.0,
@@ -26,32 +30,10 @@ class CubicSpringOscillator:
         force_max_n=5.0,
         nan_below=None,
     ):
-        self.m, self.k, self.k3, self.c, self.dt = mass_kg, stiffness_n_m, cubic_softening_n_m3, damping_n_s_m, dt_s
-        self.noise_std, self.x0_std = noise_std, x0_std
+        super().__init__(mass_kg, stiffness_n_m, damping_n_s_m, 0.0, dt_s, noise_std, x0_std, force_max_n)
+        self.k3 = cubic_softening_n_m3
         self.nan_below = nan_below  # for the tests: a broken plugin, NaN for states of |pos| below this
-        self.state_dim, self.input_dim = 2, 1
-        self.parameter_names = ("stiffness_per_mass", "damping_per_mass", "inverse_mass")
-        self.nominal_theta = np.array([stiffness_n_m / mass_kg, damping_n_s_m / mass_kg, 1.0 / mass_kg])
-        self.input_bounds = (np.array([-force_max_n]), np.array([force_max_n]))
         self.theta_true = None  # the cubic term is outside the model class
-
-    def matrices(self, theta):
-        dt = self.dt
-        A = np.array([[1.0, dt], [-theta[0] * dt, 1.0 - theta[1] * dt]])
-        B = np.array([[0.0], [theta[2] * dt]])
-        return A, B
-
-    def derivatives(self, theta):
-        dt = self.dt
-        dA = np.zeros((3, 2, 2))
-        dB = np.zeros((3, 2, 1))
-        dA[0, 1, 0] = -dt
-        dA[1, 1, 1] = -dt
-        dB[2, 1, 0] = dt
-        return dA, dB
-
-    def sample_initial_states(self, rng, count):
-        return rng.standard_normal((count, 2)) * self.x0_std
 
     def step(self, x, u, t, noise):
         """The true plant: the softening spring and the damper, with process noise on the velocity."""
