@@ -27,8 +27,9 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP) ## create .venv and install the package with its dev extra
 
-test: $(STAMP) ## run the fast test suite (includes the smoke pipeline)
-	$(BIN)/pytest -q
+TEST_SHARDS ?= 2
+test: $(STAMP) ## run the fast test suite (includes the smoke pipeline) in TEST_SHARDS processes at once
+	$(BIN)/python -m tests.shards $(TEST_SHARDS)
 
 test-all: $(STAMP) ## run every test, including the slow end-to-end ones
 	$(BIN)/pytest -q -m ""

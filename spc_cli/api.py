@@ -84,6 +84,7 @@ def run(
     out: str | Path | None = None,
     force: bool = False,
     quiet: bool = True,
+    figures: bool = True,
 ) -> Path:
     """Every stage for every seed (default: the config's ``report.seeds``), then the report; its folder.
 
@@ -97,7 +98,7 @@ def run(
         raise ConfigError(f"seeds: got {seeds!r}; expected a non-empty list of non-negative integers, e.g. [0, 1]")
     runs = {seed: Path(data_root) / cfg.experiment / f"seed-{seed}" for seed in seed_list}
     folder = Path(out) if out is not None else Path(data_root) / cfg.experiment / "report"
-    run_experiment(cfg, config, runs, folder, force=force, quiet=quiet, overrides=overrides)
+    run_experiment(cfg, config, runs, folder, force=force, quiet=quiet, overrides=overrides, figures=figures)
     return folder
 
 

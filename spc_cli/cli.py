@@ -266,9 +266,16 @@ OutOpt = Annotated[
 IndexOpt = Annotated[
     bool, typer.Option("--index", help="Also rebuild index.md in the report folder's parent (make reproduce does).")
 ]
+FiguresOpt = Annotated[
+    bool,
+    typer.Option(
+        "--figures/--no-figures",
+        help="Draw figures/*.png (most of a report's time); --no-figures writes the text and CSVs only.",
+    ),
+]
 
 
-def _report_runs(config, overrides, seed, seeds, workdir, data_root, out, force, quiet, index, chain: bool):
+def _report_runs(config, overrides, seed, seeds, workdir, data_root, out, force, quiet, index, figures, chain: bool):
     """The stage chain for every selected seed (when ``chain``), then the report over them."""
     from .stages import run_experiment
 
@@ -276,7 +283,16 @@ def _report_runs(config, overrides, seed, seeds, workdir, data_root, out, force,
     runs = run_directories(cfg.experiment, seed, seeds, workdir, data_root, cfg.report.seeds)
     out = out if out is not None else Path(data_root) / cfg.experiment / "report"
     return run_experiment(
-        cfg, config, runs, out, chain=chain, force=force, quiet=quiet, index=index, overrides=overrides or ()
+        cfg,
+        config,
+        runs,
+        out,
+        chain=chain,
+        force=force,
+        quiet=quiet,
+        index=index,
+        overrides=overrides or (),
+        figures=figures,
     )
 
 
@@ -290,6 +306,7 @@ def report(
     set_: SetOpt = None,
     out: OutOpt = None,
     index: IndexOpt = False,
+    figures: FiguresOpt = True,
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
@@ -297,7 +314,7 @@ def report(
 
     Reads: every seed's evaluate/ and refine/. Writes: results.md, CSVs, figures/.
     """
-    _guard(debug, _report_runs, config, set_, seed, seeds, workdir, data_root, out, False, quiet, index, False)
+    _guard(debug, _report_runs, config, set_, seed, seeds, workdir, data_root, out, False, quiet, index, figures, False)
 
 
 @app.command()
@@ -310,12 +327,13 @@ def run(
     set_: SetOpt = None,
     out: OutOpt = None,
     index: IndexOpt = False,
+    figures: FiguresOpt = True,
     force: ForceOpt = False,
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
     """All stages for every seed (default: report.seeds), then the report. Up-to-date stages are skipped."""
-    _guard(debug, _report_runs, config, set_, seed, seeds, workdir, data_root, out, force, quiet, index, True)
+    _guard(debug, _report_runs, config, set_, seed, seeds, workdir, data_root, out, force, quiet, index, figures, True)
 
 
 @app.command()

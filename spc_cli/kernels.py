@@ -38,6 +38,7 @@ __all__ = [
     "sum_outer",
     "quadratic_cost",
     "quadrotor_rk4_step",
+    "box_qp_active_set",
     "QUADROTOR_PHYSICS",
 ]
 
@@ -473,3 +474,101 @@ def quadrotor_rk4_step(x, u, t_s, dt, substeps, physics, wind):  # pragma: no co
         for i in range(8):
             out[b, i] = xi[i]
     return out
+
+
+@_kernel
+def box_qp_active_set(H, g, lo, hi, at_lo_start, at_hi_start, iterations):  # pragma: no cover - compiled
+    """The primal-dual active-set method of :func:`spc_cli.mpc.box_qp_active_set`, compiled.
+
+    Each iteration fixes the guessed active inputs at their bounds and solves the free inputs' reduced system
+    ``H_ff u_f = −(g_f + H_fa u_a)`` by a Cholesky factorization (H is positive definite, so is H_ff), then
+    releases bounds whose multiplier has the wrong sign and fixes free inputs that left their box.
+
+    Parameters
+    ----------
+    H : (d, d) positive definite; g, lo, hi : (d,); at_lo_start, at_hi_start : (d,) bool, the starting guess.
+    iterations : the most iterations to try.
+
+    Returns
+    -------
+    (settled, u (d,), at_lo (d,), at_hi (d,)); ``settled`` is False when the active set did not settle within
+    ``iterations`` or the reduced system was not positive definite to rounding.
+    """
+    d = g.shape[0]
+    at_lo = at_lo_start.copy()
+    at_hi = at_hi_start & ~at_lo
+    u = np.empty(d)
+    grad = np.empty(d)
+    free = np.empty(d, dtype=np.int64)
+    for _ in range(iterations):
+        nf = 0
+        for i in range(d):
+            if at_lo[i]:
+                u[i] = lo[i]
+            elif at_hi[i]:
+                u[i] = hi[i]
+            else:
+                u[i] = 0.0
+                free[nf] = i
+                nf += 1
+        if nf > 0:
+            L = np.zeros((nf, nf))
+            rhs = np.empty(nf)
+            for a in range(nf):
+                i = free[a]
+                acc = 0.0
+                for j in range(d):
+                    if at_lo[j] or at_hi[j]:
+                        acc += H[i, j] * u[j]
+                rhs[a] = -(g[i] + acc)
+            # Cholesky H_ff = L Lᵀ, column by column (d ≤ a few hundred: the loops cost less than a LAPACK call)
+            for b in range(nf):
+                s = H[free[b], free[b]]
+                for k in range(b):
+                    s -= L[b, k] * L[b, k]
+                if not s > 0.0:
+                    return False, u, at_lo, at_hi
+                L[b, b] = math.sqrt(s)
+                for a in range(b + 1, nf):
+                    s = H[free[a], free[b]]
+                    for k in range(b):
+                        s -= L[a, k] * L[b, k]
+                    L[a, b] = s / L[b, b]
+            for a in range(nf):  # L y = rhs
+                s = rhs[a]
+                for k in range(a):
+                    s -= L[a, k] * rhs[k]
+                rhs[a] = s / L[a, a]
+            for a in range(nf - 1, -1, -1):  # Lᵀ u_f = y
+                s = rhs[a]
+                for k in range(a + 1, nf):
+                    s -= L[k, a] * rhs[k]
+                rhs[a] = s / L[a, a]
+            for a in range(nf):
+                u[free[a]] = rhs[a]
+        largest = 0.0
+        for i in range(d):  # H u + g: the bound multipliers on the active set (their sign says which side holds)
+            acc = 0.0
+            for j in range(d):
+                acc += H[i, j] * u[j]
+            grad[i] = acc + g[i]
+            largest = max(largest, abs(grad[i]))
+        scale = 1e-9 * max(1.0, largest)
+        changed = False
+        for i in range(d):
+            if at_lo[i] and grad[i] < -scale:
+                at_lo[i] = False
+                changed = True
+            elif at_hi[i] and grad[i] > scale:
+                at_hi[i] = False
+                changed = True
+            elif not (at_lo[i] or at_hi[i]):
+                if u[i] > hi[i] + 1e-12:
+                    at_hi[i] = True
+                    changed = True
+                elif u[i] < lo[i] - 1e-12:
+                    at_lo[i] = True
+                    changed = True
+        if not changed:
+            return True, u, at_lo, at_hi
+    return False, u, at_lo, at_hi

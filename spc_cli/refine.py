@@ -101,8 +101,11 @@ ROUNDING_PROBE_SIZE = 1e-12
 #: result is rounding-chaotic: reported, marked, and kept out of every verdict.
 REPRODUCIBLE_RELATIVE = 1e-6
 #: An objective within this share of its magnitude (the larger of |f| and its self cost) above its known floor
-#: is at the floor: a minimizer, ``converged`` (the regret near θ_emp, whose gradient there is rounding).
-AT_FLOOR_RELATIVE = 1e-12
+#: is at the floor: a minimizer, ``converged`` (the regret near θ_emp, whose gradient there is rounding). Near a
+#: floor that a smooth objective attains, θ is fixed only to about √(this) relative, so it is far below
+#: REPRODUCIBLE_RELATIVE²: at 1e-12, R-SPC stopped with θ known to ~1e-6 and its V moved by 2.9e-6 under
+#: another BLAS kernel (linear-biased seed 0); at 1e-20 by 8e-10, for 9 % more evaluations.
+AT_FLOOR_RELATIVE = 1e-20
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
-"""Shared fixtures: small random LQ problems and the smoke config."""
+"""Shared fixtures: small random LQ problems, the smoke config and one smoke run; make test's shards."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,44 @@ from spc_cli.surrogates import ScenarioSet
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "smoke.yaml"
+
+#: ``SPC_TEST_SHARD=k/n`` (``make test`` runs n = 2 at once): this process runs every n-th test from the k-th
+SHARD = "SPC_TEST_SHARD"
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under ``SPC_TEST_SHARD=k/n``, keep the tests k, k + n, k + 2n, ... of the collection order.
+
+    Alternate tests, not files: the end-to-end tests sit together in a few files, so taking every n-th test
+    spreads them over the shards (a module or session fixture then runs once in each shard that needs it).
+    """
+    shard = os.environ.get(SHARD)
+    if not shard:
+        return
+    try:
+        k, n = (int(part) for part in shard.split("/"))
+    except ValueError:
+        raise pytest.UsageError(f"{SHARD}={shard!r}: expected k/n with 0 <= k < n, e.g. 0/2") from None
+    if not 0 <= k < n:
+        raise pytest.UsageError(f"{SHARD}={shard!r}: expected k/n with 0 <= k < n, e.g. 0/2")
+    keep = [item for i, item in enumerate(items) if i % n == k]
+    config.hook.pytest_deselected(items=[item for i, item in enumerate(items) if i % n != k])
+    items[:] = keep
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory):
+    """``spc run`` of the smoke config for seeds 0 and 1 (data/ and reports/smoke/ under one folder), shared by
+    the tests that only read it."""
+    from typer.testing import CliRunner
+
+    from spc_cli.cli import app
+
+    root = tmp_path_factory.mktemp("smoke")
+    args = ["run", "--config", str(SMOKE), "--seeds", "0,1", "--data-root", str(root / "data")]
+    result = CliRunner().invoke(app, [*args, "--out", str(root / "reports" / "smoke")])
+    assert result.exit_code == 0, result.stderr
+    return root
 
 
 @pytest.fixture

@@ -51,26 +51,9 @@ def test_the_ceiling_gradient_matches_central_differences(lag):
     )
 
 
-@pytest.fixture(scope="module")
-def smoke_reports(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("ceiling")
-    result = CliRunner().invoke(
-        app,
-        [
-            "run",
-            "--config",
-            str(SMOKE),
-            "--seeds",
-            "0,1",
-            "--data-root",
-            str(tmp / "data"),
-            "--out",
-            str(tmp / "rep"),
-            "-q",
-        ],
-    )
-    assert result.exit_code == 0, result.stderr
-    return pd.read_csv(tmp / "rep" / "per_seed.csv")
+@pytest.fixture
+def smoke_reports(smoke_run):
+    return pd.read_csv(smoke_run / "reports" / "smoke" / "per_seed.csv")
 
 
 def test_the_ceiling_is_at_or_below_every_method_on_the_smoke_config(smoke_reports):

@@ -35,16 +35,6 @@ def stage(name, workdir, config=SMOKE, *extra):
     return invoke(name, "--config", config, "--seed", 0, "--workdir", workdir, "--quiet", *extra)
 
 
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    root = tmp_path_factory.mktemp("smoke")
-    result = invoke(
-        "run", "--config", SMOKE, "--seeds", "0,1", "--data-root", root / "data", "--out", root / "reports" / "smoke"
-    )
-    assert result.exit_code == 0, result.stderr
-    return root
-
-
 def test_help_names_every_stage():
     result = invoke("--help")
     for name in ("collect", "identify", "build-scenarios", "refine", "evaluate", "report", "run"):
@@ -122,7 +112,7 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
 
 
 @pytest.mark.end_to_end
-def test_rerun_skips_up_to_date_stages_and_changes_nothing(smoke_run):
+def test_rerun_skips_up_to_date_stages_and_changes_nothing(smoke_run, tmp_path):
     before = tree_hashes(smoke_run / "data")
     result = invoke(
         "run",
@@ -133,7 +123,8 @@ def test_rerun_skips_up_to_date_stages_and_changes_nothing(smoke_run):
         "--data-root",
         smoke_run / "data",
         "--out",
-        smoke_run / "reports" / "smoke",
+        tmp_path / "report",
+        "--no-figures",
     )
     assert result.exit_code == 0
     assert "up to date" in result.stderr
@@ -321,7 +312,17 @@ def test_reports_read_at_a_glance(smoke_run, tmp_path):
     assert rp.format_mean_std(3.0, 0.0, 1) == "3" and "±" in rp.format_mean_std(3.0, 0.1, 3)
     assert rp.format_number(13175055.4) == "1.318e+07"
     one = invoke(
-        "report", "--config", SMOKE, "--seed", "0", "--data-root", smoke_run / "data", "--out", tmp_path / "one", "-q"
+        "report",
+        "--config",
+        SMOKE,
+        "--seed",
+        "0",
+        "--data-root",
+        smoke_run / "data",
+        "--out",
+        tmp_path / "one",
+        "--no-figures",
+        "-q",
     )
     assert one.exit_code == 0, one.stderr
     single = (tmp_path / "one" / "results.md").read_text()

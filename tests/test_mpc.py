@@ -86,7 +86,7 @@ def test_active_set_matches_the_closed_form_of_a_separable_box_qp():
     g = rng.normal(size=12)
     lo, hi = -0.3 * np.ones(12), 0.4 * np.ones(12)
     u, at_lo, at_hi = box_qp_active_set(np.diag(d), g, lo, hi, np.zeros(12, bool), np.zeros(12, bool), 20)
-    np.testing.assert_array_equal(u, np.clip(-g / d, lo, hi))
+    np.testing.assert_allclose(u, np.clip(-g / d, lo, hi), rtol=1e-14, atol=0)  # a Cholesky solve: to rounding
     np.testing.assert_array_equal(at_lo, -g / d < lo)
     np.testing.assert_array_equal(at_hi, -g / d > hi)
 

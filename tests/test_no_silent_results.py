@@ -132,14 +132,14 @@ def test_a_quick_run_writes_under_data_only_and_no_index(tmp_path, monkeypatch):
     (tmp_path / "reports").mkdir()
     (tmp_path / "reports" / "index.md").write_text("committed\n")
     monkeypatch.chdir(tmp_path)
-    res = runner.invoke(app, ["run", "--config", "smoke.yaml", "--seeds", "0", "-q"])
+    res = runner.invoke(app, ["run", "--config", "smoke.yaml", "--seeds", "0", "--no-figures", "-q"])
     assert res.exit_code == 0, res.stderr
     assert (tmp_path / "data" / "smoke" / "report" / "results.md").exists()
     assert sorted(p.name for p in (tmp_path / "reports").iterdir()) == ["index.md"]
     assert (tmp_path / "reports" / "index.md").read_text() == "committed\n"
     assert not (tmp_path / "data" / "smoke" / "index.md").exists()
     asked = runner.invoke(
-        app, ["report", "--config", "smoke.yaml", "--seeds", "0", "--out", "x/smoke", "--index", "-q"]
+        app, ["report", "--config", "smoke.yaml", "--seeds", "0", "--out", "x/smoke", "--index", "--no-figures", "-q"]
     )
     assert asked.exit_code == 0 and "- [smoke](smoke/results.md)" in (tmp_path / "x" / "index.md").read_text()
 
@@ -231,7 +231,18 @@ def test_set_overrides_a_field_on_every_command_and_the_manifest_records_it(tmp_
     assert "different config (made with --set 'data.horizon=8'; this command has no --set)" in stale.stderr
     # run and report take it too, and the report's regenerate command carries it
     root = tmp_path / "d"
-    args = ["--config", str(SMOKE), "--seed", "0", "--data-root", str(root), "--set", "refine.tau=3", "-q"]
+    args = [
+        "--config",
+        str(SMOKE),
+        "--seed",
+        "0",
+        "--data-root",
+        str(root),
+        "--set",
+        "refine.tau=3",
+        "--no-figures",
+        "-q",
+    ]
     assert runner.invoke(app, ["run", *args]).exit_code == 0
     assert runner.invoke(app, ["report", *args]).exit_code == 0
     assert "--set 'refine.tau=3'" in (root / "smoke" / "report" / "results.md").read_text()

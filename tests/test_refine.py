@@ -227,14 +227,20 @@ class ProbeContext:
 
 
 def probe(objective, start, box, settings):
-    from spc_cli.stages.refine import MethodSetup, _rounding_probe
+    # the probe's rerun in this process (a refine run reruns in a worker under another BLAS kernel)
+    from spc_cli.stages.refine import MethodSetup, _rerun_perturbed, _rounding_probe
 
     def setup_again():
         return MethodSetup(objective, start, box, lambda p: (p, None))
 
     res = optimize(objective, start, start, box, settings, np.random.default_rng(0))
     ctx = ProbeContext()
-    return _rounding_probe(ctx, "plan-only", res, settings, start, lambda th: float(1 + th @ th), setup_again), ctx
+
+    def rerun(kept_start):
+        return _rerun_perturbed(ctx, "plan-only", setup_again(), settings, start, kept_start)
+
+    V = lambda th: float(1 + th @ th)  # noqa: E731
+    return _rounding_probe(ctx, "plan-only", res, setup_again(), V, rerun, "this process"), ctx
 
 
 @pytest.mark.parametrize("rule", ["lbfgs", "armijo"])

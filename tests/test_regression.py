@@ -15,9 +15,10 @@ from .conftest import ROOT
 pytestmark = pytest.mark.end_to_end
 
 # Same code, same seeds: every number that counts agrees to this on any CPU and BLAS build (the promise of the
-# reports), far below any effect a report discusses. The ones the rounding probe found chaotic (a 1e-12 change of
-# the start moved them by more than REPRODUCIBLE_RELATIVE) are marked in the committed diagnostics.csv and left
-# out of this strict comparison, as they are left out of every verdict.
+# reports), far below any effect a report discusses. The ones the rounding probe found chaotic (a rerun under
+# another BLAS kernel, from a start perturbed by 1e-12, moved them by more than REPRODUCIBLE_RELATIVE) are
+# marked in the committed diagnostics.csv and left out of this strict comparison, as they are left out of every
+# verdict. CI runs this test a second time under OPENBLAS_CORETYPE=Prescott.
 RTOL = 1e-6
 
 # Methods whose iterates amplify rounding: r-spc's step exceeds the stability limit on its path
@@ -92,7 +93,11 @@ def compare(fresh: pd.DataFrame, stored: pd.DataFrame, seeds: list[int], chaotic
 
     stored = stored[stored.seed.isin(seeds) & stored.method.isin(set(fresh.method))].reset_index(drop=True)
     assert list(zip(fresh.method, fresh.metric, strict=True)) == list(zip(stored.method, stored.metric, strict=True))
-    pd.testing.assert_frame_equal(strict(fresh), strict(stored), rtol=RTOL, check_exact=False)
+    fresh, stored = strict(fresh), strict(stored)
+    # a share of a gap is on the scale of 1: to RTOL absolute (a closed form that equals TPC closes ±1e-14 of it)
+    share = (fresh.metric == "gap_closed").to_numpy()
+    pd.testing.assert_frame_equal(fresh[~share], stored[~share], rtol=RTOL, check_exact=False)
+    pd.testing.assert_frame_equal(fresh[share], stored[share], rtol=0, atol=RTOL, check_exact=False)
 
 
 @pytest.fixture(scope="module", params=["linear-biased", "linear-lag"])

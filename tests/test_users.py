@@ -24,7 +24,18 @@ runner = CliRunner()
 
 def test_plugin_system_runs_through_the_whole_cli(tmp_path):
     result = runner.invoke(
-        app, ["run", "--config", str(PLUGIN), "--data-root", str(tmp_path / "d"), "--out", str(tmp_path / "rep"), "-q"]
+        app,
+        [
+            "run",
+            "--config",
+            str(PLUGIN),
+            "--data-root",
+            str(tmp_path / "d"),
+            "--out",
+            str(tmp_path / "rep"),
+            "--no-figures",
+            "-q",
+        ],
     )
     assert result.exit_code == 0, result.stderr
     run = tmp_path / "d" / "msd-plugin" / "seed-0"

@@ -7,6 +7,7 @@ artifacts through the checked reads, calls :func:`build_report`, and writes what
 from __future__ import annotations
 
 from collections import Counter
+from functools import partial
 
 import numpy as np
 import pandas as pd
@@ -247,6 +248,14 @@ def _count(flags) -> str:
 VISIBLE_CHANGE = 1e-3
 
 
+def _probe_path(diag: pd.DataFrame) -> str:
+    """How the rounding probe's reruns rounded differently (``rounding_probe_path``), as a clause; '' where the
+    diagnostics do not say (a run from before the probe ran under another BLAS kernel)."""
+    named = diag.get("rounding_probe_path", pd.Series(dtype=object)).dropna() if len(diag) else pd.Series()
+    paths = sorted({str(p) for p in named if str(p)})
+    return f" under {'; '.join(paths)}" if paths else ""
+
+
 def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
     """What the refine stage's rounding probe found (see stages/refine.py): one line per method whose step exceeded
     the stability limit on its path or whose result moved beyond rounding, one line for the other probed runs."""
@@ -261,6 +270,7 @@ def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
             "with a step rule reproduce beyond rounding was not checked in this run (none is marked rounding-chaotic)."
         ]
     out = []
+    path = _probe_path(diag)
     quiet_runs, quiet_methods, largest = 0, [], (0.0, "", 0)
     for method, dm in diag.groupby("method", sort=False):
         dtheta = pd.to_numeric(dm.rounding_probe_parameter_change, errors="coerce")
@@ -285,7 +295,7 @@ def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
                 largest = (float(changes.iloc[k]), method, seeds[k])
             continue
         text = (
-            f"**{rp.method_label(method)} rounding probe**: on {len(probed)}/{len(dm)} seeds the method was rerun "
+            f"**{rp.method_label(method)} rounding probe**: on {len(probed)}/{len(dm)} seeds the method was rerun{path} "
             f"from its start and θ_emp perturbed by {ROUNDING_PROBE_SIZE:g} (relative)"
             + (
                 f", its step having exceeded the stability limit on the path (η·L_path > {ROUNDING_PROBE_TRIGGER:g}, "
@@ -319,7 +329,7 @@ def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
     if quiet_runs:
         out.append(
             f"**Rounding probe**: {'the other' if out else 'the'} {quiet_runs} runs with a step rule "
-            f"({', '.join(rp.method_label(m) for m in quiet_methods)}) were rerun from a start perturbed by "
+            f"({', '.join(rp.method_label(m) for m in quiet_methods)}) were rerun{path} from a start perturbed by "
             f"{ROUNDING_PROBE_SIZE:g} (relative); none moved by more than {REPRODUCIBLE_RELATIVE:g} (the largest "
             f"change, {largest[0]:.1e}, {rp.method_label(largest[1])} on seed {largest[2]}): their per-seed numbers "
             "reproduce beyond rounding."
@@ -875,7 +885,7 @@ def _what_counts_section(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd
     text = (
         "A result **counts** when its refine run ended converged, stationary, unbounded or diverged, in a closed "
         "form, or by its own held-out rule over inner solves that count (`result_counts` in `diagnostics.csv`), and "
-        "the rounding probe did not find it rounding-chaotic (a rerun from a start perturbed by "
+        f"the rounding probe did not find it rounding-chaotic (a rerun{_probe_path(diag)} from a start perturbed by "
         f"{ROUNDING_PROBE_SIZE:g} moved V, else θ, by more than {REPRODUCIBLE_RELATIVE:g} relative: "
         "`rounding_chaotic`). "
         + (
@@ -1310,14 +1320,14 @@ def _bounds_text(cfg) -> str:
 
 def _linear_sections(cfg, results, per_seed, diag, traces, figs) -> list[str]:
     paths = {m: t for m, t in traces.items() if _has_path(m)}
-    figs["deployment_path.png"] = rp.figure_paths(
-        paths, "deployment_cost", "V(θ^(k)) / V(θ^(0))", "Deployment cost V along the refine paths"
+    figs["deployment_path.png"] = partial(
+        rp.figure_paths, paths, "deployment_cost", "V(θ^(k)) / V(θ^(0))", "Deployment cost V along the refine paths"
     )
-    figs["surrogate_path.png"] = rp.figure_paths(
-        paths, "loss", "L̃(θ^(k)) / |L̃(θ^(0))|", "The refine objective along the paths"
+    figs["surrogate_path.png"] = partial(
+        rp.figure_paths, paths, "loss", "L̃(θ^(k)) / |L̃(θ^(0))|", "The refine objective along the paths"
     )
-    figs["bias_decomposition.png"] = rp.figure_bias_decomposition(
-        {m: t for m, t in paths.items() if not m.endswith(LIPSCHITZ_SUFFIX)}
+    figs["bias_decomposition.png"] = partial(
+        rp.figure_bias_decomposition, {m: t for m, t in paths.items() if not m.endswith(LIPSCHITZ_SUFFIX)}
     )
     diag_cols = [
         "iterations",
@@ -1731,8 +1741,8 @@ def _onpolicy_section(cfg, results, per_seed, traces, figs, diag) -> list[str]:
                 "iter-LS is iter-LS's own change from TPC."
             )
     if linear and any(traces.get(m) for m in methods):
-        figs["deployment_vs_flights.png"] = rp.figure_deployment_vs_flights(
-            {m: traces[m] for m in methods if traces.get(m)}
+        figs["deployment_vs_flights.png"] = partial(
+            rp.figure_deployment_vs_flights, {m: traces[m] for m in methods if traces.get(m)}
         )
         lines += ["", "![V against plant flights](figures/deployment_vs_flights.png)"]
     return [*lines, ""]
@@ -1802,9 +1812,10 @@ def _sweep_section(cfg, results, metrics, per_seed, diag) -> list[str]:
 def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, residual_rows, figs) -> list[str]:
     task = build_task(cfg)
     methods = list(cfg.evaluate.methods)
-    figs["trajectories.png"] = rp.figure_trajectories({m: runs[0] for m, runs in rollouts.items()})
-    figs["position_error.png"] = rp.figure_position_error(rollouts, cfg.system.dt_s)
-    figs["surrogate_path.png"] = rp.figure_paths(
+    figs["trajectories.png"] = partial(rp.figure_trajectories, {m: runs[0] for m, runs in rollouts.items()})
+    figs["position_error.png"] = partial(rp.figure_position_error, rollouts, cfg.system.dt_s)
+    figs["surrogate_path.png"] = partial(
+        rp.figure_paths,
         {m: t for m, t in traces.items() if _has_path(m)},
         "loss",
         "L̃(θ^(k)) / |L̃(θ^(0))|",
@@ -1943,9 +1954,14 @@ def build_report(
     seeds: list[int],
     overrides: tuple[str, ...],
     collected: tuple,
+    figures: bool = True,
 ) -> tuple[str, dict, pd.DataFrame, pd.DataFrame]:
-    """(results.md's text, {figure file name: figure}, the per-seed rows with the gap closed, results.csv's rows)
-    from the collected runs (:func:`spc_cli.stages.report.collect`)."""
+    """(results.md's text, {figure file name: its builder}, the per-seed rows with the gap closed, results.csv's
+    rows) from the collected runs (:func:`spc_cli.stages.report.collect`).
+
+    A builder is a function of no arguments that draws its figure (drawing is most of a report's time). With
+    ``figures=False`` there are none, and the text has no figure section or image links, but one line saying so.
+    """
     per_seed, diag, traces, rollouts, thetas, residual_rows = collected
     per_seed = pd.concat([per_seed, _gap_closed_rows(cfg, per_seed, diag)], ignore_index=True)
     results = rp.aggregate(per_seed)
@@ -1953,7 +1969,7 @@ def build_report(
     # Theorem 5's check per method at its converged rule (iter-LS has no surrogate path)
     gradient_paths = {m: t for m, t in traces.items() if _has_path(m) and not m.endswith(LIPSCHITZ_SUFFIX)}
     if gradient_paths:  # a run of least-squares methods only has no step-rule path to draw
-        figs["surrogate_and_bound.png"] = rp.figure_surrogate_and_bound(gradient_paths)
+        figs["surrogate_and_bound.png"] = partial(rp.figure_surrogate_and_bound, gradient_paths)
     header = [
         f"# {cfg.experiment}: results",
         "",
@@ -1971,7 +1987,23 @@ def build_report(
         body = _linear_sections(cfg, results, per_seed, diag, traces, figs)
     else:
         body = _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, residual_rows, figs)
+    if not figures:
+        return "\n".join(_without_figures(header + body)), {}, per_seed, results
     return "\n".join(header + body), figs, per_seed, results
+
+
+def _without_figures(lines: list[str]) -> list[str]:
+    """The report's lines without its figure section and image links, and one line that says they were left out."""
+    kept: list[str] = []
+    for line in lines:
+        if line == "## Figures" or line.startswith("!["):
+            continue
+        if line == "" and kept and kept[-1] == "":
+            continue
+        kept.append(line)
+    while kept and kept[-1] == "":
+        kept.pop()
+    return [*kept, "", "Figures: not drawn in this run (`--no-figures`).", ""]
 
 
 def refine_names(cfg: ExperimentConfig) -> list[str]:

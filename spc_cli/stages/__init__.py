@@ -14,7 +14,17 @@ def run_chain(ctx) -> None:
 
 
 def run_experiment(
-    cfg, config_path, run_dirs: dict, out, *, chain=True, force=False, quiet=False, index=False, overrides=()
+    cfg,
+    config_path,
+    run_dirs: dict,
+    out,
+    *,
+    chain=True,
+    force=False,
+    quiet=False,
+    index=False,
+    overrides=(),
+    figures=True,
 ) -> dict:
     """The stage chain in every run directory ({seed: run directory}; skipped when ``chain`` is False), then
     the report over them into ``out``: what ``spc run``, ``spc report`` and :func:`spc_cli.api.run` do."""
@@ -29,4 +39,6 @@ def run_experiment(
                 cfg, config_path, seed, run_dir, force=force, quiet=quiet, overrides=tuple(overrides)
             )
             run_chain(ctx)
-    return report.run(cfg, Path(config_path), run_dirs, out, quiet=quiet, index=index, overrides=tuple(overrides))
+    return report.run(
+        cfg, Path(config_path), run_dirs, out, quiet=quiet, index=index, overrides=tuple(overrides), figures=figures
+    )

@@ -59,6 +59,7 @@ from .common import (
     load_trajectories,
     trajectories_frame,
 )
+from .rounding import OtherRounding
 
 __all__ = [
     "refine_start",
@@ -69,6 +70,7 @@ __all__ = [
     "CLOSED_FORM_METHODS",
     "optimizer_settings",
     "RefineInputs",
+    "refine_inputs",
     "run",
 ]
 
@@ -606,40 +608,76 @@ def _deployment_diagnostics(Vs: np.ndarray) -> dict:
 CLOSED_FORM_METHODS: dict[str, Callable] = {"iter-ls": _iter_ls, "ar-ls": _ar_ls, "pw-ls": _pw_ls}
 
 
-def _rounding_probe(ctx, method, res, settings, emp0, V, setup_again) -> dict:
-    """Is this method's result reproducible beyond rounding? Rerun it from a perturbed start.
+def _probe_context(ctx: RunContext) -> RunContext:
+    """A copy of the run's context for the probe's worker process (no task built yet, nothing printed)."""
+    return RunContext(
+        config=ctx.config,
+        config_path=ctx.config_path,
+        seed=ctx.seed,
+        workdir=ctx.workdir,
+        quiet=True,
+        overrides=ctx.overrides,
+    )
 
-    The rerun starts from the same point(s) and θ_emp times (1 ± 1e-12), with the same random streams (the
-    on-policy flights are flown again, with the same noise), and nothing of it is written. Returns the relative
-    change of the final parameters and, where the task has V, of the final V, and ``rounding_chaotic``: the
-    reported number (V where the task has it, else θ) moved by more than :data:`REPRODUCIBLE_RELATIVE`.
+
+def _rerun_perturbed(ctx, method: str, setup: MethodSetup, settings, emp0, kept_start) -> tuple[str, object]:
+    """Rerun one method from its start and θ_emp each times (1 ± 1e-12), with seeded signs.
+
+    A multi-start result is rerun from the start it kept (``kept_start``). The random streams are the run's
+    (the on-policy flights are flown again, with the same noise), and nothing is written. Returns ``("ok", θ)``
+    or ``("failed", the reason)``.
     """
-    setup = setup_again()
     signs = np.where(ctx.rng(f"rounding-probe-{method}").random(setup.start.shape) < 0.5, -1.0, 1.0)
-    if setup.starts is not None:  # a multi-start result is probed from the start it kept
-        setup.start = res.thetas[0]
-        setup.starts = None
+    if kept_start is not None:
+        setup.start, setup.starts = kept_start, None
     setup.start = setup.start * (1.0 + ROUNDING_PROBE_SIZE * signs)
     emp = emp0 * (1.0 + ROUNDING_PROBE_SIZE * signs[: emp0.size])
     try:
-        probe = _run_method(ctx, method, setup, settings, emp, None)
+        return "ok", _run_method(ctx, method, setup, settings, emp, None).theta
     except (RefineDiverged, NumericalError) as exc:
-        ctx.detail(f"refine {method}: rounding probe failed: {exc}")
+        return "failed", str(exc)
+
+
+def _rerun_in_worker(ctx: RunContext, method: str, kept_start: np.ndarray | None) -> tuple[str, object]:
+    """:func:`_rerun_perturbed` in the probe's worker process (:mod:`.rounding`), the run's inputs read again."""
+    with threadpool_limits(limits=1):
+        inputs = refine_inputs(ctx)
+        setup = _setup(ctx, method, inputs.scenarios, inputs.theta0, inputs.box, inputs.training_data, inputs.deploy)
+        emp0 = inputs.theta_emp0 if setup.start.size == inputs.theta0.size else setup.start
+        return _rerun_perturbed(ctx, method, setup, optimizer_settings(ctx, method, setup), emp0, kept_start)
+
+
+def _rounding_probe(ctx, method, res, setup: MethodSetup, V, rerun, path: str) -> dict:
+    """Is this method's result reproducible beyond rounding? Rerun it on another numeric path.
+
+    ``rerun(kept_start)`` is :func:`_rerun_perturbed` on the path ``path``: in a refine run, a worker process
+    under another BLAS kernel (:class:`.rounding.OtherRounding`). Returns the relative change of the final
+    parameters and, where the task has V, of the final V, the path, and ``rounding_chaotic``: the reported
+    number (V where the task has it, else θ) moved by more than :data:`REPRODUCIBLE_RELATIVE`.
+    """
+    status, outcome = rerun(res.thetas[0] if setup.starts is not None else None)
+    if status != "ok":
+        ctx.detail(f"refine {method}: rounding probe failed: {outcome}")
         return {
             "rounding_probe_parameter_change": np.inf,
             "rounding_probe_deployment_change": np.inf if V is not None else np.nan,
+            "rounding_probe_path": path,
             "rounding_chaotic": True,
         }
-    change = float(np.linalg.norm(probe.theta - res.theta)) / max(float(np.linalg.norm(res.theta)), 1e-300)
-    out = {"rounding_probe_parameter_change": change, "rounding_probe_deployment_change": np.nan}
+    change = float(np.linalg.norm(outcome - res.theta)) / max(float(np.linalg.norm(res.theta)), 1e-300)
+    out = {
+        "rounding_probe_parameter_change": change,
+        "rounding_probe_deployment_change": np.nan,
+        "rounding_probe_path": path,
+    }
     measured = change
     if V is not None:
-        v, v_probe = V(res.theta), V(probe.theta)
+        v, v_probe = V(res.theta), V(outcome)
         out["rounding_probe_deployment_change"] = measured = float(abs(v_probe - v) / max(abs(v), 1e-300))
     out["rounding_chaotic"] = bool(not measured <= REPRODUCIBLE_RELATIVE)
     ctx.detail(
-        f"refine {method}: rounding probe: a {ROUNDING_PROBE_SIZE:g} perturbation moved the result by {change:.1e}"
-        + (f" and V by {out['rounding_probe_deployment_change']:.1e}" if V is not None else "")
+        f"refine {method}: rounding probe ({path}, start ×(1 ± {ROUNDING_PROBE_SIZE:g})) moved the result by "
+        f"{change:.1e}" + (f" and V by {out['rounding_probe_deployment_change']:.1e}" if V is not None else "")
     )
     return out
 
@@ -872,6 +910,8 @@ class RefineInputs:
     deploy: tuple | None
     training_data: Callable
     membership: dict
+    #: the rounding probe's worker (None where refine.rounding_probe is off, and in the worker itself)
+    other_rounding: OtherRounding | None = None
     _divergence_bound: float | None = None
 
     def divergence_bound(self) -> float:
@@ -919,10 +959,7 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
     model, cost = task.model, task.cost
     scenarios, theta0, box, deploy = inputs.scenarios, inputs.theta0, inputs.box, inputs.deploy
 
-    def setup_again():
-        return _setup(ctx, method, scenarios, theta0, box, inputs.training_data, deploy)
-
-    setup = setup_again()
+    setup = _setup(ctx, method, scenarios, theta0, box, inputs.training_data, deploy)
 
     def V(params):
         # analytical reference only: never seen by the algorithm (the ceiling's objective is V itself); +inf where
@@ -958,8 +995,13 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
         )
         diag["iterations"] = res.steps  # accepted steps (the on-policy rounds repeat their start row)
         diag.update(_counting_diagnostics(setup, res, paper_reading))
-        if ctx.config.refine.rounding_probe:
-            diag.update(_rounding_probe(ctx, method, res, settings, emp0, V_path, setup_again))
+        other = inputs.other_rounding
+        if other is not None:
+
+            def rerun(kept_start):
+                return other.run(_rerun_in_worker, _probe_context(ctx), method, kept_start)
+
+            diag.update(_rounding_probe(ctx, method, res, setup, V_path, rerun, other.path))
     except RefineDiverged as exc:
         # keep the path up to the failure for diagnosis; without a manifest no stage accepts it
         failed = ctx.trace_path(method).with_name("trace.failed.parquet")
@@ -1004,6 +1046,43 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
     return theta_final, ctrl_final, frame, diag, pool
 
 
+def _refine_closed_form(ctx: RunContext, method: str, inputs: RefineInputs):
+    """One least-squares method (no step rule): its θ, trace frame, diagnostics and flights."""
+    task, scenarios, deploy = ctx.task, inputs.scenarios, inputs.deploy
+    V_ls = (lambda th: _watched_deployment_cost(task, th, scenarios.w_bar, deploy, inputs)) if deploy else None
+    try:
+        E_tr, U_tr = inputs.training_data()
+        theta, frame, diag, pool = CLOSED_FORM_METHODS[base_method(method)](ctx, inputs.theta0, E_tr, U_tr, V_ls)
+    except (NumericalError, DataError) as exc:
+        raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
+    diag["spread_share_initial"] = np.nan
+    diag["theta_relative_change"] = float(np.linalg.norm(theta - inputs.theta0) / np.linalg.norm(inputs.theta0))
+    ctx.log(
+        f"refine {method}: {diag['n_plant_flights']} flights, {diag['stop_reason']}, "
+        f"‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}"
+    )
+    return theta, None, frame, diag, pool
+
+
+def refine_inputs(ctx: RunContext) -> RefineInputs:
+    """Read what every method of the run shares (and bind the terminal weight to θ_TPC)."""
+    scenarios, theta0, theta_emp0 = load_scenarios(ctx)
+    ctx.bind_terminal_weight(theta0)
+    task = ctx.task
+    box = _box(ctx, theta0)
+    cache = {}
+
+    def training_data():
+        if "data" not in cache:
+            data = load_trajectories(ctx)
+            cache["data"] = task.model_coordinates(*data.split("train"))
+        return cache["data"]
+
+    return RefineInputs(
+        scenarios, theta0, theta_emp0, box, deployment_scenarios(ctx), training_data, _box_membership(ctx, box, theta0)
+    )
+
+
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
     methods = list(methods or cfg.refine.all_methods)
@@ -1019,50 +1098,30 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             ctx.log(f"refine {m}: up to date")
     if not todo:
         return {}
-    scenarios, theta0, theta_emp0 = load_scenarios(ctx)
-    ctx.bind_terminal_weight(theta0)
-    task = ctx.task
-    box = _box(ctx, theta0)
-    deploy = deployment_scenarios(ctx)
-    cache = {}
-
-    def training_data():
-        if "data" not in cache:
-            data = load_trajectories(ctx)
-            cache["data"] = task.model_coordinates(*data.split("train"))
-        return cache["data"]
-
-    inputs = RefineInputs(scenarios, theta0, theta_emp0, box, deploy, training_data, _box_membership(ctx, box, theta0))
+    inputs = refine_inputs(ctx)
+    if cfg.refine.rounding_probe:
+        inputs.other_rounding = OtherRounding()
     results = {}
     # Many small (n+m)-sized solves per iteration: multithreaded BLAS on 2 cores only adds
     # synchronisation overhead (measured 15-50x slower), so pin it to one thread here.
-    with threadpool_limits(limits=1):
-        for method in todo:
-            raise_if_interrupted()
-            started = time.perf_counter()
-            if not METHODS[base_method(method)].step_rule:  # iter-LS, AR-LS: least squares, no step rule
-                V_ls = (
-                    (lambda th: _watched_deployment_cost(task, th, scenarios.w_bar, deploy, inputs)) if deploy else None
-                )
-                try:
-                    E_tr, U_tr = training_data()
-                    theta, frame, diag, pool = CLOSED_FORM_METHODS[base_method(method)](ctx, theta0, E_tr, U_tr, V_ls)
-                except (NumericalError, DataError) as exc:
-                    raise NumericalError(f"refine {method}, seed {ctx.seed}: {exc}") from None
-                ctrl = None
-                diag["spread_share_initial"] = np.nan
-                diag["theta_relative_change"] = float(np.linalg.norm(theta - theta0) / np.linalg.norm(theta0))
-                ctx.log(
-                    f"refine {method}: {diag['n_plant_flights']} flights, {diag['stop_reason']}, "
-                    f"‖Δθ‖/‖θ‖ {diag['theta_relative_change']:.2e}"
-                )
-            else:
-                theta, ctrl, frame, diag, pool = _refine_gradient_method(ctx, method, inputs)
-            diag.update(inputs.membership)
-            # written as soon as it is done: an interrupted or failed run keeps every finished method (a rerun
-            # resumes from the first method not written)
-            _write_method(ctx, method, theta, ctrl, frame, diag, pool, inputs_of(method), time.perf_counter() - started)
-            results[method] = diag
+    try:
+        with threadpool_limits(limits=1):
+            for method in todo:
+                raise_if_interrupted()
+                started = time.perf_counter()
+                if METHODS[base_method(method)].step_rule:
+                    theta, ctrl, frame, diag, pool = _refine_gradient_method(ctx, method, inputs)
+                else:  # iter-LS, AR-LS, PW-LS: least squares, no step rule
+                    theta, ctrl, frame, diag, pool = _refine_closed_form(ctx, method, inputs)
+                diag.update(inputs.membership)
+                # written as soon as it is done: an interrupted or failed run keeps every finished method (a rerun
+                # resumes from the first method not written)
+                wall = time.perf_counter() - started
+                _write_method(ctx, method, theta, ctrl, frame, diag, pool, inputs_of(method), wall)
+                results[method] = diag
+    finally:
+        if inputs.other_rounding is not None:
+            inputs.other_rounding.close()
     return results
 
 

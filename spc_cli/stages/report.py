@@ -25,7 +25,9 @@ from .common import RunContext, load_theta
 __all__ = ["collect", "run"]
 
 
-def _save_figure(fig, path: Path) -> None:
+def _save_figure(build, path: Path) -> None:
+    """Draw one figure (``build()``) and write it as a PNG."""
+    fig = build()
     buf = io.BytesIO()
     # fixed metadata keeps the PNG bytes reproducible run to run
     fig.savefig(buf, format="png", dpi=130, metadata={"Software": None})
@@ -131,16 +133,18 @@ def run(
     quiet: bool = False,
     index: bool = False,
     overrides: tuple[str, ...] = (),
+    figures: bool = True,
 ) -> dict:
     """Write the report of the runs ``run_dirs`` ({seed: run directory}) into ``out``.
 
     ``index``: also rebuild ``index.md`` in out's parent (only make reproduce's committed reports/ want it);
-    ``overrides``: the ``--set`` items the config was loaded with (named in the regenerate command).
+    ``overrides``: the ``--set`` items the config was loaded with (named in the regenerate command);
+    ``figures``: draw figures/*.png (most of a report's time); without, the text says they were not drawn.
     """
     started = time.perf_counter()
     out = Path(out)
     collected = collect(cfg, Path(config_path), run_dirs, overrides)
-    text, figures, per_seed, results = build_report(cfg, config_path, list(run_dirs), overrides, collected)
+    text, builders, per_seed, results = build_report(cfg, config_path, list(run_dirs), overrides, collected, figures)
 
     def csv(frame: pd.DataFrame) -> bytes:
         return frame.to_csv(index=False, float_format="%.10g").encode()
@@ -148,14 +152,14 @@ def run(
     atomic_write_bytes(out / "results.csv", csv(results))
     atomic_write_bytes(out / "per_seed.csv", csv(per_seed))
     atomic_write_bytes(out / "diagnostics.csv", csv(collected[1]))
-    for name, figure in figures.items():
-        _save_figure(figure, out / "figures" / name)
+    for name, build in builders.items():
+        _save_figure(build, out / "figures" / name)
     atomic_write_bytes(out / "results.md", text.encode())
     if index:
         _write_index(out.parent)
     if not quiet:
         print(
-            f"[{cfg.experiment}] report: wrote {out}/results.md, results.csv and figures "
+            f"[{cfg.experiment}] report: wrote {out}/results.md, results.csv{' and figures' if figures else ''} "
             f"({time.perf_counter() - started:.1f} s)",
             file=sys.stderr,
         )

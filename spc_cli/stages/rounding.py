@@ -1,0 +1,160 @@
+"""The rounding probe's second numeric path: a worker process whose BLAS runs another kernel.
+
+A result reproduces on another machine only if it does not depend on the rounding of this one. The refine
+stage reruns every method from a start perturbed by 1e-12 (relative) *and* under another OpenBLAS kernel
+(``OPENBLAS_CORETYPE``, read when the library loads, hence a process of its own): every matrix product of the
+rerun rounds differently, at every evaluation, as it would on another CPU or BLAS build. This module only
+starts, feeds and stops that process; what it runs is the refine stage's own probe.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+from typing import IO
+
+from threadpoolctl import threadpool_info
+
+from ..errors import NumericalError
+
+__all__ = ["OtherRounding", "blas_kernels", "other_kernel", "serve"]
+
+#: OpenBLAS kernels every CPU of an architecture runs, in order of preference: the probe takes the first one
+#: that is not this process's own (x86-64: SSE3 and SSE4.2 kernels; 64-bit ARM: the generic ARMv8 one)
+_BASELINE_KERNELS = {"x86_64": ("Prescott", "Nehalem"), "AMD64": ("Prescott", "Nehalem"), "aarch64": ("ARMV8",)}
+#: how OpenBLAS names a kernel it runs (``threadpool_info``'s architecture) where that differs from the
+#: ``OPENBLAS_CORETYPE`` that selects it
+_REPORTED_AS = {"Prescott": "Katmai"}
+
+
+def blas_kernels() -> list[str]:
+    """The kernels of numpy's and scipy's BLAS in this process (``[]`` where none reports one, e.g. MKL)."""
+    import numpy  # noqa: F401  (loads the libraries whose kernels are asked for)
+    import scipy.linalg  # noqa: F401
+
+    return sorted({str(i.get("architecture")) for i in threadpool_info() if i.get("internal_api") == "openblas"})
+
+
+def other_kernel() -> str | None:
+    """An OpenBLAS kernel other than this process's, for this CPU's architecture; None where there is none."""
+    own = set(blas_kernels())
+    if not own:
+        return None
+    for kernel in _BASELINE_KERNELS.get(platform.machine(), ()):
+        if kernel not in own and _REPORTED_AS.get(kernel, kernel) not in own:
+            return kernel
+    return None
+
+
+def _read_message(stream):
+    """One length-prefixed pickle from a binary stream (None at its end)."""
+    head = stream.read(8)
+    if len(head) < 8:
+        return None
+    size = int.from_bytes(head, "little")
+    return pickle.loads(stream.read(size))
+
+
+def _write_message(stream, message) -> None:
+    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(len(data).to_bytes(8, "little") + data)
+    stream.flush()
+
+
+def serve() -> None:
+    """The worker's loop: read ``(sys.path, function, args)``, call the function with the parent's import path
+    (a plugin's folder included), write ``("ok", result)`` or ``("error", text)``."""
+    # the parent answers SIGINT and SIGTERM and stops this worker itself: no second traceback from here
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    requests, replies = sys.stdin.buffer, sys.stdout.buffer
+    sys.stdout = sys.stderr  # anything the called code prints must not corrupt the replies
+    while (request := _read_message(requests)) is not None:
+        path, fn, args = request
+        sys.path[:] = path
+        try:
+            _write_message(replies, ("ok", fn(*args)))
+        except Exception as exc:  # noqa: BLE001 - the parent raises it, with the worker's message
+            _write_message(replies, ("error", f"{type(exc).__name__}: {exc}"))
+
+
+def _import_path() -> list[str]:
+    return [p for p in sys.path if isinstance(p, str)]
+
+
+class OtherRounding:
+    """One worker process under another BLAS kernel, started on first use and stopped with :meth:`close`.
+
+    ``run(fn, *args)`` calls the module-level function ``fn`` there and returns its result. The worker is
+    ``python -m spc_cli.stages.rounding`` (not a multiprocessing child, which re-imports the caller's main
+    script and cannot start from a daemon process such as a Dask worker); a signal to this process ends the
+    wait at once, and ``close`` then stops the worker. :attr:`path` says how the worker's rounding differs (the
+    same kernel where this machine has no other, e.g. under MKL).
+    """
+
+    def __init__(self) -> None:
+        self.kernel = other_kernel()
+        self._process: subprocess.Popen | None = None
+        self._errors: IO[bytes] | None = None
+        self._path = ""
+
+    @property
+    def path(self) -> str:
+        """How the worker's numeric path differs from this process's (the worker starts if it has not)."""
+        if self._process is None:
+            self._start()
+        return self._path
+
+    def _start(self) -> None:
+        env = dict(os.environ)
+        if self.kernel:
+            env["OPENBLAS_CORETYPE"] = self.kernel  # read as the library loads: hence a process of its own
+        self._errors = tempfile.TemporaryFile()
+        # -P: nothing of the working directory first on the path; the parent's path instead, so that the worker
+        # imports the very package (and plugins) this process runs, not a checkout in the working directory
+        boot = f"import sys; sys.path[:0] = {_import_path()!r}; from {__name__} import serve; serve()"
+        self._process = subprocess.Popen(
+            [sys.executable, "-P", "-c", boot],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._errors,
+            env=env,
+        )
+        own, theirs = blas_kernels(), self.run(blas_kernels)
+        if theirs and theirs != own:
+            self._path = f"BLAS kernel {'/'.join(theirs)} instead of {'/'.join(own)}"
+        else:
+            self._path = f"the same BLAS kernel ({'/'.join(own) or 'unnamed'}): no other one on this machine"
+
+    def run(self, fn, *args):
+        if self._process is None:
+            self._start()
+        process = self._process
+        try:
+            _write_message(process.stdin, (_import_path(), fn, args))
+            reply = _read_message(process.stdout)
+        except BrokenPipeError:
+            reply = None
+        if reply is None:
+            errors = self._errors
+            errors.seek(0)
+            last = errors.read().decode(errors="replace").strip().splitlines()[-1:] or ["no message"]
+            raise NumericalError(f"the rounding probe's worker process stopped: {last[0]}")
+        status, value = reply
+        if status != "ok":
+            raise NumericalError(f"the rounding probe's worker process failed: {value}")
+        return value
+
+    def close(self) -> None:
+        if self._process is not None:
+            self._process.kill()
+            self._process.wait()
+            self._process = None
+        if self._errors is not None:
+            self._errors.close()
+            self._errors = None
