@@ -16,13 +16,16 @@ SMOKE = ROOT / "configs" / "smoke.yaml"
 
 #: ``SPC_TEST_SHARD=k/n`` (``make test`` runs n = 2 at once): this process runs every n-th test from the k-th
 SHARD = "SPC_TEST_SHARD"
+#: the session fixture of one smoke run (below)
+SHARED_RUN = "smoke_run"
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under ``SPC_TEST_SHARD=k/n``, keep the tests k, k + n, k + 2n, ... of the collection order.
+    """Under ``SPC_TEST_SHARD=k/n``, keep about every n-th test of the collection order.
 
     Alternate tests, not files: the end-to-end tests sit together in a few files, so taking every n-th test
-    spreads them over the shards (a module or session fixture then runs once in each shard that needs it).
+    spreads them over the shards. The tests that read the shared smoke run all go to shard 0, so that the run is
+    made once (a session fixture runs once in each shard that needs it).
     """
     shard = os.environ.get(SHARD)
     if not shard:
@@ -33,9 +36,13 @@ def pytest_collection_modifyitems(config, items):
         raise pytest.UsageError(f"{SHARD}={shard!r}: expected k/n with 0 <= k < n, e.g. 0/2") from None
     if not 0 <= k < n:
         raise pytest.UsageError(f"{SHARD}={shard!r}: expected k/n with 0 <= k < n, e.g. 0/2")
-    keep = [item for i, item in enumerate(items) if i % n == k]
-    config.hook.pytest_deselected(items=[item for i, item in enumerate(items) if i % n != k])
-    items[:] = keep
+    # the tests that read the one smoke run go together (the run is a session fixture: once per shard that needs it)
+    shared = [item for item in items if SHARED_RUN in getattr(item, "fixturenames", ())]
+    rest = [item for item in items if SHARED_RUN not in getattr(item, "fixturenames", ())]
+    mine = {id(item) for item in shared} if k == 0 else set()
+    mine |= {id(item) for i, item in enumerate(rest) if (i + 1) % n == k}  # the others start on the next shard
+    config.hook.pytest_deselected(items=[item for item in items if id(item) not in mine])
+    items[:] = [item for item in items if id(item) in mine]
 
 
 @pytest.fixture(scope="session")

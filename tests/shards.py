@@ -29,7 +29,8 @@ def main(argv: list[str]) -> int:
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *argv[1:]]
     shards = []
     for k in range(n):
-        env = dict(os.environ, **{SHARD: f"{k}/{n}"})
+        # one BLAS thread per shard: n shards of multithreaded (spinning) OpenBLAS oversubscribe n cores
+        env = dict(os.environ, **{SHARD: f"{k}/{n}", "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
         out = None if k == 0 else tempfile.TemporaryFile()
         shards.append((k, out, subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, env=env)))
     code = 0

@@ -99,6 +99,7 @@ def test_onpolicy_methods_write_their_flights_as_artifacts(tmp_path):
             str(tmp_path / "d"),
             "--out",
             str(tmp_path / "rep"),
+            "--no-figures",
             "-q",
         ],
     )
