@@ -234,6 +234,61 @@ def bench_bounded_qp(config_path: Path, count: int, repeats: int) -> list[dict]:
     ]
 
 
+def bench_box_qp_loop(config_path: Path, count: int, repeats: int) -> list[dict]:
+    """The box-QP active-set method itself, compiled against its NumPy loop, on the QPs of
+    :func:`bench_bounded_qp` whose bounds bind (quadrotor, d = N·m = 150), each from the bounds the unconstrained
+    plan violates."""
+    from spc_cli.config import load_config
+    from spc_cli.lq import dense_lq_matrices
+    from spc_cli.mpc import ACTIVE_SET_ITERATIONS, box_qp_active_set
+    from spc_cli.systems import build_task
+
+    from .reference_implementations import numpy_box_qp_active_set
+
+    task = build_task(load_config(config_path))
+    A, B = task.model.matrices(task.theta_nominal)
+    N = task.mpc_horizon
+    lo = np.ravel(np.broadcast_to(task.u_lower - task.u_ff[:N], (N, B.shape[1])))
+    hi = np.ravel(np.broadcast_to(task.u_upper - task.u_ff[:N], (N, B.shape[1])))
+    H, Gx, Phi, _Ew, Qbar = dense_lq_matrices(A, B, task.cost, N)
+    rng = np.random.default_rng(0)
+    errors = rng.normal(size=(count, 8)) * np.array([1.5, 1.5, 1.5, 0.5, 0.5, 0.5, 0.1, 0.1])
+    problems = []
+    for e in errors:
+        g = 2.0 * Gx.T @ (Qbar @ (Phi @ e))
+        u = -np.linalg.solve(H, g)
+        if np.any(u < lo) or np.any(u > hi):
+            problems.append((g, u < lo, u > hi))
+    compiled = [box_qp_active_set(H, g, lo, hi, a, b, ACTIVE_SET_ITERATIONS) for g, a, b in problems]
+    loop = [numpy_box_qp_active_set(H, g, lo, hi, a, b, ACTIVE_SET_ITERATIONS) for g, a, b in problems]
+    settled = [(c, r) for c, r in zip(compiled, loop, strict=True) if c is not None and r is not None]
+    du = max((float(np.abs(c[0] - r[0]).max()) for c, r in settled), default=0.0)
+    same_sets = sum(bool(np.array_equal(c[1], r[1]) and np.array_equal(c[2], r[2])) for c, r in settled)
+    times = {
+        "compiled (Cholesky)": _median_time(
+            lambda: [box_qp_active_set(H, g, lo, hi, a, b, ACTIVE_SET_ITERATIONS) for g, a, b in problems], repeats
+        )
+        / max(len(problems), 1),
+        "NumPy loop (LU)": _median_time(
+            lambda: [numpy_box_qp_active_set(H, g, lo, hi, a, b, ACTIVE_SET_ITERATIONS) for g, a, b in problems],
+            repeats,
+        )
+        / max(len(problems), 1),
+    }
+    return [
+        {
+            "benchmark": "box_qp_loop",
+            "variant": name,
+            "size": len(problems),
+            "fast_s": t,
+            "ratio": times["NumPy loop (LU)"] / t,
+            "max_du_vs_update": du,
+            "same_active_set_share": same_sets / max(len(settled), 1),
+        }
+        for name, t in times.items()
+    ]
+
+
 def stage_times(data_root: Path) -> list[dict]:
     """Wall time per stage from the manifests of the last `make reproduce` (sum over seeds and methods)."""
     rows = []
@@ -678,6 +733,8 @@ def measure(
         rows += bench_mpc_step(config_path, max(1, repeats // 2))
         log("bench: QPs with binding bounds (Clarabel vs the exact active-set step)")
         rows += bench_bounded_qp(config_path, 20 if quick else 100, max(1, repeats // 2))
+        log("bench: the box-QP active-set method, compiled vs its NumPy loop")
+        rows += bench_box_qp_loop(config_path, 20 if quick else 100, repeats)
         log("bench: compiled kernels vs the NumPy loops they replaced")
         rows += bench_kernels(config_path, horizons[-1], 40, repeats)
         log("bench: refine step rules, L-BFGS-B beside Armijo (linear-lag)")
@@ -715,6 +772,28 @@ def run_benchmarks(
     ]
     atomic_write_bytes(out / "bench.md", ("\n".join(md) + "\n").encode())
     return out / "bench.md"
+
+
+def _box_qp_loop_section(loop: pd.DataFrame) -> list[str]:
+    """The box-QP active-set method, compiled against its NumPy loop (empty where it was not run)."""
+    if loop.empty:
+        return []
+    return [
+        f"## The box-QP active-set method: compiled against its NumPy loop, {int(loop['size'].iloc[0])} binding "
+        "QPs of d = 150",
+        "",
+        "The method behind the exact active-set step and DiffCtrl's box QPs (`spc_cli.mpc.box_qp_active_set`) "
+        "runs as one compiled loop that solves each reduced system by Cholesky (`spc_cli.kernels`); the baseline "
+        "is the same method with NumPy calls and an LU solve per iteration (`tests/reference_implementations.py`), "
+        "as before. Same starting guesses (the bounds the unconstrained plan violates); the two ended at the same "
+        f"active set on {loop.same_active_set_share.iloc[0]:.0%} of the QPs, their inputs at most "
+        f"{loop.max_du_vs_update.iloc[0]:.1e} apart.",
+        "",
+        "| implementation | time per QP (ms) | speed-up |",
+        "|---|---|---|",
+        *[f"| {r.variant} | {1e3 * r.fast_s:.3f} | {r.ratio:.1f}× |" for r in loop.itertuples()],
+        "",
+    ]
 
 
 def _timing_sections(frame: pd.DataFrame, info: dict, repeats: int) -> list[str]:
@@ -788,6 +867,7 @@ def _timing_sections(frame: pd.DataFrame, info: dict, repeats: int) -> list[str]
             for r in bounded.itertuples()
         ],
         "",
+        *_box_qp_loop_section(frame[frame.benchmark == "box_qp_loop"]),
         f"## Compiled kernels against the NumPy loops they replaced, T = {int(kern['size'].iloc[0])}",
         "",
         "The LQ recursions (Riccati, affine solves, rollouts, costates, costs) and the quadrotor RK4 run as "

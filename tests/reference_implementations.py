@@ -5,6 +5,8 @@ baselines. Test support only: nothing in the runtime package imports this.
 - :func:`numpy_loop_gradient`: the same Riccati/adjoint algorithm as the surrogate, with per-step NumPy calls
   instead of the compiled kernels (the implementation before the speed work).
 - :func:`numpy_rk4_step`: the quadrotor sample by NumPy RK4 over ``plant.derivative``.
+- :func:`numpy_box_qp_active_set`: the box-QP active-set method with per-iteration NumPy calls (LU solves), as
+  :func:`spc_cli.mpc.box_qp_active_set` was before its loop was compiled.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import scipy.linalg
 from spc_cli.lq import QuadraticCost, costate, dense_lq_matrices, input_gradient_sensitivity, rollout
 from spc_cli.surrogates import _self_cost_and_gradient
 
-__all__ = ["dense_reference_gradient", "numpy_loop_gradient", "numpy_rk4_step"]
+__all__ = ["dense_reference_gradient", "numpy_loop_gradient", "numpy_rk4_step", "numpy_box_qp_active_set"]
 
 
 def dense_reference_gradient(model, theta, theta_emp, scenarios, cost) -> np.ndarray:
@@ -144,3 +146,32 @@ def numpy_rk4_step(plant, x, u, t_s):
         x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         t += h
     return x
+
+
+def numpy_box_qp_active_set(H, g, lo, hi, at_lo, at_hi, iterations):
+    """min ½uᵀHu + gᵀu on lo ≤ u ≤ hi by the primal-dual active-set method, NumPy calls per iteration.
+
+    Returns (u, at_lo, at_hi), or None where the active set did not settle.
+    """
+    at_lo, at_hi = at_lo.copy(), at_hi.copy() & ~at_lo
+    for _ in range(iterations):
+        active = at_lo | at_hi
+        u = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+        free = ~active
+        if free.any():
+            rhs = -(g[free] + H[np.ix_(free, active)] @ u[active])
+            try:
+                u[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+            except np.linalg.LinAlgError:
+                return None
+        grad = H @ u + g
+        scale = 1e-9 * max(1.0, float(np.abs(grad).max()))
+        wrong_lo = at_lo & (grad < -scale)
+        wrong_hi = at_hi & (grad > scale)
+        over = free & (u > hi + 1e-12)
+        under = free & (u < lo - 1e-12)
+        if not (wrong_lo.any() or wrong_hi.any() or over.any() or under.any()):
+            return u, at_lo, at_hi
+        at_lo = (at_lo & ~wrong_lo) | under
+        at_hi = (at_hi & ~wrong_hi) | over
+    return None

@@ -44,6 +44,18 @@ def test_exact_active_set_never_costs_more_than_clarabel_on_binding_qps():
     assert all(r["exact_cost_not_higher_share"] == 1.0 for r in rows)
 
 
+def test_the_compiled_box_qp_loop_ends_where_its_numpy_loop_does_on_binding_qps():
+    from .benchmarks import _box_qp_loop_section, bench_box_qp_loop
+
+    rows = bench_box_qp_loop(ROOT / "configs" / "smoke-quadrotor.yaml", count=15, repeats=1)
+    assert [r["variant"] for r in rows] == ["compiled (Cholesky)", "NumPy loop (LU)"]
+    assert rows[0]["size"] > 0 and all(r["same_active_set_share"] == 1.0 for r in rows)
+    assert rows[0]["max_du_vs_update"] < 1e-9
+    import pandas as pd
+
+    assert "| compiled (Cholesky) |" in "\n".join(_box_qp_loop_section(pd.DataFrame(rows)))
+
+
 def test_step_rule_rows_and_table_on_a_tiny_run():
     """L-BFGS-B beside Armijo on the smoke config: both rules per method, and a table of the stated columns."""
     import pandas as pd

@@ -106,3 +106,30 @@ def test_one_bound_without_the_other_is_refused(problem):
         box_qp_solution(A, B, cost, x0, w, None, np.ones((N, 2)))
     with pytest.raises(ShapeError, match="horizon"):
         box_qp_solution(A, B, cost, x0, None, None, None)
+
+
+def test_the_compiled_active_set_method_equals_its_numpy_loop_on_random_box_qps():
+    # the compiled loop (Cholesky solves) against the NumPy one it replaced (LU solves): the same active sets, the
+    # same optimum to rounding, and both None where the method does not settle
+    from spc_cli.mpc import box_qp_active_set
+
+    from .reference_implementations import numpy_box_qp_active_set
+
+    rng = np.random.default_rng(11)
+    settled = 0
+    for d in (3, 12, 40):
+        for _ in range(20):
+            M = rng.normal(size=(d, d))
+            H = M @ M.T + 0.1 * np.eye(d)
+            u_unc = 2.0 * rng.normal(size=d)
+            g, lo, hi = -H @ u_unc, -np.ones(d), np.ones(d)
+            ours = box_qp_active_set(H, g, lo, hi, u_unc < lo, u_unc > hi, 25)
+            theirs = numpy_box_qp_active_set(H, g, lo, hi, u_unc < lo, u_unc > hi, 25)
+            assert (ours is None) == (theirs is None)
+            if ours is None:
+                continue
+            settled += 1
+            np.testing.assert_array_equal(ours[1], theirs[1])
+            np.testing.assert_array_equal(ours[2], theirs[2])
+            np.testing.assert_allclose(ours[0], theirs[0], rtol=0, atol=1e-10)
+    assert settled >= 50  # the comparison ran on most problems
