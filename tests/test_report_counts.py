@@ -186,6 +186,28 @@ def test_the_ceiling_is_called_local_exactly_where_a_model_in_theta_beats_it():
     assert "**The ceiling is local**" in text
 
 
+def test_an_oracle_below_a_ceiling_of_another_draw_is_said_with_its_reasons():
+    # BASE: the oracle (3) below the ceiling (4) on every seed. On the ceiling's own draw nothing is said (θ_true
+    # may lie outside Θ); optimized on a draw of its own, the report says so, seed by seed, and calls it not local
+    raw = yaml.safe_load(SMOKE.read_text())
+    assert raw["refine"]["ceiling"]["separate_draw"] is False
+    cfg = config()
+    per_seed, diag = frames({**BASE, "oracle": [3.0, 4.0, 3.5]})
+    assert sections._ceiling_lines(cfg, per_seed, diag) == []
+    apart = cfg.model_copy(
+        update={
+            "refine": cfg.refine.model_copy(
+                update={"ceiling": cfg.refine.ceiling.model_copy(update={"separate_draw": True})}
+            )
+        }
+    )
+    (line,) = sections._ceiling_lines(apart, per_seed, diag)
+    assert line.startswith("On seeds 0, 2 ")
+    assert "seed 0: 3 against 4; seed 2: 3.5 against 4" in line and "seed 1" not in line
+    assert "a deployment draw of its own" in line and "θ_true need not lie in Θ" in line
+    assert "local" not in line
+
+
 def test_a_diverged_evaluation_prints_as_diverged_and_is_the_worst_value():
     assert rp.format_mean_std(np.inf, np.nan, 3) == "diverged" and rp.format_value(np.inf) == "diverged"
     assert rp.format_change(np.inf) == "diverged" and rp.format_gap(-np.inf) == "diverged"

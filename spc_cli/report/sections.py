@@ -950,6 +950,7 @@ def _ceiling_lines(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataF
             ]
             if beaten:
                 found[int(seed)] = min(beaten, key=lambda m: V.at[seed, m]), len(beaten)
+        out += _references_below_the_ceiling(cfg, V, ceiling, rivals)
         if not found:
             continue
         parts = []
@@ -970,6 +971,29 @@ def _ceiling_lines(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd.DataF
             f"{'those seeds' if len(found) > 1 else 'that seed'} are measured against a local minimum."
         )
     return out
+
+
+def _references_below_the_ceiling(cfg: ExperimentConfig, V: pd.DataFrame, ceiling: str, rivals: list[str]) -> list[str]:
+    """Where the oracle (θ_true) has a lower V than a ceiling optimized on a draw of its own: said, with the two
+    reasons it can (the draws differ; θ_true need not lie in Θ). Nothing where the ceiling shares the reported draw
+    (then θ_true outside Θ is the only reason, and the report does not know whether it is)."""
+    if not cfg.refine.ceiling.separate_draw:
+        return []
+    lines = []
+    for oracle in [m for m in rivals if base_method(m) == "oracle"]:
+        below = [int(s) for s in V.index if bool(rp.lower(V.at[s, oracle], V.at[s, ceiling]))]
+        if not below:
+            continue
+        values = "; ".join(
+            f"seed {s}: {rp.format_value(V.at[s, oracle])} against {rp.format_value(V.at[s, ceiling])}" for s in below
+        )
+        lines.append(
+            f"On seed{'s' if len(below) > 1 else ''} {', '.join(map(str, below))} {rp.method_label(oracle)} has a "
+            f"lower V than {rp.method_label(ceiling)} on the reported draw ({values}): the ceiling is argmin_Θ V on "
+            "a deployment draw of its own (`refine.ceiling.separate_draw`), not on the reported one, and θ_true need "
+            "not lie in Θ."
+        )
+    return lines
 
 
 def _box_text(cfg: ExperimentConfig) -> str:
