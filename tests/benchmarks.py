@@ -189,20 +189,27 @@ def bench_mpc_step(config_path: Path, repeats: int) -> list[dict]:
     return rows
 
 
-def bench_bounded_qp(config_path: Path, count: int, repeats: int) -> list[dict]:
-    """QPs whose bounds bind (quadrotor, horizon 50, errors of 1–2 m): Clarabel against the opt-in
-    exact active-set step (``evaluate.closed_loop.exact_active_set``), cold-started from the bounds
-    the unconstrained plan violates (a closed loop warm-starts it from the previous step)."""
+def _quadrotor_qp_states(config_path: Path, count: int):
+    """The bounded-QP benchmarks' problems: the task, its nominal (A, B), horizon N, the input bounds about the
+    feedforward, and ``count`` seeded error states of 1–2 m (most leave the bounds)."""
     from spc_cli.config import load_config
-    from spc_cli.mpc import ACTIVE_SET, LinearMPC
     from spc_cli.systems import build_task
 
     task = build_task(load_config(config_path))
     A, B = task.model.matrices(task.theta_nominal)
     N = task.mpc_horizon
     lo, hi = task.u_lower - task.u_ff[:N], task.u_upper - task.u_ff[:N]
-    rng = np.random.default_rng(0)
-    errors = rng.normal(size=(count, 8)) * np.array([1.5, 1.5, 1.5, 0.5, 0.5, 0.5, 0.1, 0.1])
+    errors = np.random.default_rng(0).normal(size=(count, 8)) * np.array([1.5, 1.5, 1.5, 0.5, 0.5, 0.5, 0.1, 0.1])
+    return task, A, B, N, lo, hi, errors
+
+
+def bench_bounded_qp(config_path: Path, count: int, repeats: int) -> list[dict]:
+    """QPs whose bounds bind (quadrotor, horizon 50, errors of 1–2 m): Clarabel against the opt-in
+    exact active-set step (``evaluate.closed_loop.exact_active_set``), cold-started from the bounds
+    the unconstrained plan violates (a closed loop warm-starts it from the previous step)."""
+    from spc_cli.mpc import ACTIVE_SET, LinearMPC
+
+    task, A, B, N, lo, hi, errors = _quadrotor_qp_states(config_path, count)
     clarabel_mpc = LinearMPC(A, B, task.cost, N, with_bounds=True)
     exact_mpc = LinearMPC(A, B, task.cost, N, with_bounds=True, fast_path=True, active_set=True)
     exact = [exact_mpc.solve(e, None, lo, hi) for e in errors]
@@ -238,21 +245,15 @@ def bench_box_qp_loop(config_path: Path, count: int, repeats: int) -> list[dict]
     """The box-QP active-set method itself, compiled against its NumPy loop, on the QPs of
     :func:`bench_bounded_qp` whose bounds bind (quadrotor, d = N·m = 150), each from the bounds the unconstrained
     plan violates."""
-    from spc_cli.config import load_config
     from spc_cli.lq import dense_lq_matrices
     from spc_cli.mpc import ACTIVE_SET_ITERATIONS, box_qp_active_set
-    from spc_cli.systems import build_task
 
     from .reference_implementations import numpy_box_qp_active_set
 
-    task = build_task(load_config(config_path))
-    A, B = task.model.matrices(task.theta_nominal)
-    N = task.mpc_horizon
-    lo = np.ravel(np.broadcast_to(task.u_lower - task.u_ff[:N], (N, B.shape[1])))
-    hi = np.ravel(np.broadcast_to(task.u_upper - task.u_ff[:N], (N, B.shape[1])))
+    task, A, B, N, lo, hi, errors = _quadrotor_qp_states(config_path, count)
+    lo = np.ravel(np.broadcast_to(lo, (N, B.shape[1])))
+    hi = np.ravel(np.broadcast_to(hi, (N, B.shape[1])))
     H, Gx, Phi, _Ew, Qbar = dense_lq_matrices(A, B, task.cost, N)
-    rng = np.random.default_rng(0)
-    errors = rng.normal(size=(count, 8)) * np.array([1.5, 1.5, 1.5, 0.5, 0.5, 0.5, 0.1, 0.1])
     problems = []
     for e in errors:
         g = 2.0 * Gx.T @ (Qbar @ (Phi @ e))

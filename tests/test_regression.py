@@ -63,6 +63,7 @@ def run_seeds(experiment: str, seeds: str, tmp_path, methods: list[str] | None =
             "--set",
             "refine.rounding_probe=false",
             *subset,
+            "--no-figures",  # the numbers only
             "--quiet",
         ],
     )

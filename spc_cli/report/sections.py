@@ -1302,7 +1302,7 @@ def _paper_lines(cfg: ExperimentConfig, against: _AgainstTPC) -> list[str]:
     unbounded = int((stops == "unbounded").sum())
     below = (
         f" Its surrogate is unbounded below on {unbounded}/{len(stops)} seeds (it fell below −"
-        f"{getattr(cfg.refine.optimizer, 'unbounded_factor', 1e3):g} × its start value: no minimum in Θ), so the "
+        f"{cfg.refine.optimizer_for(split_method(paper)[0]).unbounded_factor:g} × its start value: no minimum in Θ), so the "
         f"θ it stops at, and its {'V' if cfg.system_kind.deployment_metric else 'RMSE'} there, are where a path "
         "happened to cross that threshold."
         if unbounded

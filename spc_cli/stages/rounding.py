@@ -90,10 +90,10 @@ def _import_path() -> list[str]:
 class OtherRounding:
     """One worker process under another BLAS kernel, started on first use and stopped with :meth:`close`.
 
-    ``run(fn, *args)`` calls the module-level function ``fn`` there and returns its result. The worker is
-    ``python -m spc_cli.stages.rounding`` (not a multiprocessing child, which re-imports the caller's main
-    script and cannot start from a daemon process such as a Dask worker); a signal to this process ends the
-    wait at once, and ``close`` then stops the worker. :attr:`path` says how the worker's rounding differs (the
+    ``run(fn, *args)`` calls the module-level function ``fn`` there and returns its result. The worker is a
+    fresh interpreter (``python -P -c``) on this process's import path, running :func:`serve` (not a
+    multiprocessing child, which re-imports the caller's main script and cannot start from a daemon process such
+    as a Dask worker); a signal to this process ends the wait at once, and ``close`` then stops the worker. :attr:`path` says how the worker's rounding differs (the
     same kernel where this machine has no other, e.g. under MKL).
     """
 
