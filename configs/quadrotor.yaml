@@ -13,7 +13,15 @@ system:
   rk4_substeps: 4
   measurement_noise_std: 0.0
   tilt_max_rad: 0.5
-  thrust_bounds_weight: [0.3, 2.0]
+  thrust_bounds_weight: [0.3, 2.0]   # in units of the prior's weight (the actuator's rating: the controller knows it)
+  # What the controller is told: θ_nominal, the feedforward, the reference attitudes, the preview's
+  # conversion into tilt and thrust, and the data policy come from this prior alone (drag assumed 0);
+  # only the simulator has the values above. A design mass that leaves out the battery and payload
+  # (−10 %), and an attitude lag from a bench step response, faster than in flight (−20 %).
+  prior:
+    mass_kg: 0.9
+    attitude_lag_s: 0.12
+    gravity_m_s2: 9.81
   initial_position_std_m: 0.1    # initial offset from the reference, per axis
   initial_velocity_std_m_s: 0.05
   wind:

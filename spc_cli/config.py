@@ -652,6 +652,16 @@ def _format_validation_error(source: str, exc: ValidationError, raw: Any) -> Con
     loc = ".".join(str(p) for p in parts)
     kind = err["type"]
     if kind == "extra_forbidden":
+        if len(parts) == 2 and parts[0] == "system":
+            kinds = [
+                name for name, k in SYSTEM_KINDS.items() if parts[1] in getattr(k.config_model, "model_fields", {})
+            ]
+            given = raw.get("system", {}).get("kind") if isinstance(raw.get("system"), dict) else None
+            if kinds and isinstance(given, str):
+                owners = ", ".join(f"kind: {name}" for name in kinds)
+                return ConfigError(
+                    f"{source}: {loc}: the {given} kind has no {parts[1]} block ({owners} has one); remove it"
+                )
         return ConfigError(f"{source}: {loc}: unknown key; remove it or check its spelling")
     if kind == "missing":
         return ConfigError(f"{source}: {loc}: required field is missing")

@@ -112,7 +112,7 @@ class AffineParametricModel:
         Returns
         -------
         Phi : (N*T*n, p) regressor matrix.
-        y : (N*T*n,) targets ``x_{t+1} - A_const x_t - B_const u_t``.
+        y : (N*T*n,) targets ``x_{t+1} - A_const x_t - B_const u_t`` (``- c``, a reference's constant drift).
         """
         if self.propagation is not None:
             if target is not None:
@@ -121,6 +121,8 @@ class AffineParametricModel:
         xt, ut = X[:, :-1], U
         xn = X[:, 1:] if target is None else target
         y = xn - xt @ self.A_const.T - ut @ self.B_const.T
+        if self.propagation is not None and self.propagation.offset is not None:
+            y = y - self.propagation.offset  # the model's known constant drift c is not regressed
         p = self.n_params
         entries = self._unit_entries()
         if entries is None:

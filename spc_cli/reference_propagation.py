@@ -6,9 +6,10 @@ in the coordinates where it is linear (``ū`` the input as the model measures it
 relative to hover) becomes, in error coordinates,
 
 .. math::  e_{t+1} = A(θ) e_t + B(θ) δu_t + d_t(θ) + w_t,
-           \\qquad d_t(θ) = A(θ) r_t + B(θ) ū_t − r_{t+1},
+           \\qquad d_t(θ) = A(θ) r_t + B(θ) ū_t + c − r_{t+1},
 
-with ``ū_t`` the reference input in the model's input coordinates. ``d_t(θ)`` is the model's own
+with ``ū_t`` the reference input in the model's input coordinates and ``c`` a known constant
+drift of the model ``x⁺ = A x + B ū + c`` (the quadrotor's gravity; zero by default). ``d_t(θ)`` is the model's own
 prediction of how the reference moves, minus how it does move: zero only when the reference obeys
 the model (the physics it was built from), and affine in θ because A and B are. Leaving it out
 makes least squares absorb it into θ (the quadrotor's identification issue: an unstable attitude
@@ -32,13 +33,16 @@ from .errors import ShapeError
 __all__ = ["ReferencePropagation", "propagation_term"]
 
 
-def propagation_term(A: np.ndarray, B: np.ndarray, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
-    """``d_t = A r_t + B ū_t − r_{t+1}`` for a reference window, batched over leading axes.
+def propagation_term(
+    A: np.ndarray, B: np.ndarray, states: np.ndarray, inputs: np.ndarray, offset: np.ndarray | None = None
+) -> np.ndarray:
+    """``d_t = A r_t + B ū_t + c − r_{t+1}`` for a reference window, batched over leading axes.
 
     Parameters
     ----------
     A : (n, n), B : (n, m); states : (..., K+1, n) reference states r_0..r_K;
-    inputs : (..., K, m) reference inputs ū_0..ū_{K-1} in the model's input coordinates.
+    inputs : (..., K, m) reference inputs ū_0..ū_{K-1} in the model's input coordinates;
+    offset : (n,) the model's known constant drift c, or None (zero).
 
     Returns
     -------
@@ -49,7 +53,8 @@ def propagation_term(A: np.ndarray, B: np.ndarray, states: np.ndarray, inputs: n
             f"reference propagation needs states (..., K+1, n={A.shape[0]}) and inputs (..., K, m={B.shape[1]}); "
             f"got {states.shape} and {inputs.shape}"
         )
-    return states[..., :-1, :] @ A.T + inputs @ B.T - states[..., 1:, :]
+    term = states[..., :-1, :] @ A.T + inputs @ B.T - states[..., 1:, :]
+    return term if offset is None else term + offset
 
 
 @dataclass(frozen=True)
@@ -61,10 +66,12 @@ class ReferencePropagation:
     states : (K+1, n) reference states r_t (the error is e = x − r).
     inputs : (K, m) reference inputs ū_t in the model's input coordinates (the model's input is
         δu + ū, where δu = u − u_ff is the deviation from the applied feedforward).
+    offset : (n,) the model's known constant drift c (``x⁺ = A x + B ū + c``), or None (zero).
     """
 
     states: np.ndarray
     inputs: np.ndarray
+    offset: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.states.ndim != 2 or self.inputs.ndim != 2 or self.states.shape[0] != self.inputs.shape[0] + 1:
@@ -85,7 +92,7 @@ class ReferencePropagation:
     def term(self, A: np.ndarray, B: np.ndarray, steps: int, start: int = 0) -> np.ndarray:
         """d_t(θ) for t = start .. start+steps−1: (steps, n)."""
         rs, us = self._window(start, steps)
-        return propagation_term(A, B, self.states[rs], self.inputs[us])
+        return propagation_term(A, B, self.states[rs], self.inputs[us], self.offset)
 
     def terms(self, A: np.ndarray, B: np.ndarray, steps: int, starts: np.ndarray) -> np.ndarray:
         """d_t(θ) over ``steps`` steps from each start: (S, steps, n)."""

@@ -24,7 +24,7 @@ from spc_cli.surrogates import ScenarioSet, cw_reg_objective, plan_only_objectiv
 from spc_cli.sysid import PredictionLoss, least_squares, residuals
 from spc_cli.systems import build_task
 from spc_cli.systems.linear import full_linear_model
-from spc_cli.systems.quadrotor import WIND_ROWS, quadrotor_error_model
+from spc_cli.systems.quadrotor import WIND_ROWS, nominal_theta, quadrotor_error_model
 
 from .conftest import ROOT
 
@@ -38,6 +38,12 @@ def quadrotor_raw(**system) -> dict:
     raw = yaml.safe_load(QUADROTOR.read_text())
     raw["system"].update(system)
     return raw
+
+
+def plant_physics(task) -> np.ndarray:
+    """The drag-free hover model of the plant itself (its true mass and lag: what identification should find)."""
+    p = task.plant.params
+    return nominal_theta(p.mass_kg, p.attitude_lag_s, p.dt_s, p.gravity_m_s2)
 
 
 def plant_fit(raw: dict, flights: int = 3, seed: int = 0):
@@ -65,8 +71,8 @@ def test_the_model_without_the_term_is_biased_on_the_same_data():
     task, theta, E, dU = plant_fit(quadrotor_raw(wind=CALM))
     without = least_squares(quadrotor_error_model(None), E, dU).theta
     tilt = [task.model.names.index(k) for k in ("pos_pitch_x", "pos_roll_y", "vel_pitch_x", "vel_roll_y")]
-    assert np.min(np.abs(without[tilt] / task.theta_nominal[tilt] - 1)) > 0.2
-    assert np.max(np.abs(theta[tilt] / task.theta_nominal[tilt] - 1)) < 0.05
+    assert np.min(np.abs(without[tilt] / plant_physics(task)[tilt] - 1)) > 0.2
+    assert np.max(np.abs(theta[tilt] / plant_physics(task)[tilt] - 1)) < 0.05
 
 
 def test_translational_gains_are_within_the_hover_linearization_error():
@@ -80,11 +86,14 @@ def test_translational_gains_are_within_the_hover_linearization_error():
     names = task.model.names
     for name in ("vel_pitch_x", "vel_roll_y", "vel_thrust_z", "pos_pitch_x", "pos_roll_y", "pos_thrust_z"):
         k = names.index(name)
-        assert abs(theta[k] / task.theta_nominal[k] - 1) < tolerance, (name, theta[k], task.theta_nominal[k])
+        physics = plant_physics(task)
+        assert abs(theta[k] / physics[k] - 1) < tolerance, (name, theta[k], physics[k])
 
 
 def test_the_propagation_term_vanishes_at_the_prior_on_a_drag_free_calm_plant():
-    task = build_task(parse_config(quadrotor_raw(wind=CALM, drag_linear_n_s_m=0.0, drag_quadratic_n_s2_m2=0.0)))
+    raw = quadrotor_raw(wind=CALM, drag_linear_n_s_m=0.0, drag_quadratic_n_s2_m2=0.0)
+    del raw["system"]["prior"]  # the prior is the plant here (tests/test_quadrotor_prior.py: a mismatched one)
+    task = build_task(parse_config(raw))
     T, dt, g = task.horizon, task.plant.params.dt_s, task.plant.params.gravity_m_s2
     A, B = task.model.matrices(task.theta_nominal)
     d = task.model.drift(A, B, T)

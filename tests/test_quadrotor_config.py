@@ -70,7 +70,7 @@ def test_every_setting_reaches_the_plant_and_the_task(raw):
     assert task.input_names == ("roll_cmd", "pitch_cmd", "thrust") and len(task.state_names) == 8
     assert task.fast_path and task.exact_active_set and task.on_solver_failure == "hold-last-input"
     assert task.reference.position.shape[0] >= 60 + 10 + 1  # the flight plus the last plan's look-ahead
-    # the thrust bounds are multiples of this plant's weight, the tilt bounds ±tilt_max_rad
+    # with no prior block the prior is the plant; the thrust bounds are multiples of its weight, the tilt ±tilt_max_rad
     weight = 1.3 * 9.7
     np.testing.assert_allclose(task.u_lower, [-0.5, -0.5, 0.3 * weight], rtol=1e-12)
     np.testing.assert_allclose(task.u_upper, [0.5, 0.5, 2.0 * weight], rtol=1e-12)
@@ -82,37 +82,55 @@ def test_fast_path_off_reaches_the_task(raw):
 
 
 def reference_feedforward(raw):
-    """The smoke reference's feedforward over the flight, with the physics prior's lag exp(−dt/τ)."""
+    """The smoke reference's feedforward over the flight, by the prior's (here: the plant's) mass and lag."""
     cfg = parse_config(raw, "q.yaml")
     s = cfg.system
     reference = build_reference(s.reference.spec(), s.dt_s, cfg.data.horizon + 1)
     lag = np.exp(-s.dt_s / s.attitude_lag_s)
-    return tracking_feedforward(reference.acceleration, s.mass_kg, s.gravity_m_s2, lag).command, s
+    return tracking_feedforward(reference.acceleration, s.mass_kg, s.gravity_m_s2, lag).command, s, reference.phase
 
 
 def test_a_reference_is_flyable_exactly_when_its_tilt_is_within_the_bound(raw):
-    command, _ = reference_feedforward(raw)
+    command, _, phase = reference_feedforward(raw)
     tilt = float(np.abs(command[:, :2]).max())
+    worst = int(phase[np.abs(command[:, :2]).max(axis=1).argmax()])
     inside, outside = copy.deepcopy(raw), copy.deepcopy(raw)
     inside["system"]["tilt_max_rad"] = tilt * 1.001
     outside["system"]["tilt_max_rad"] = tilt * 0.999
     parse_config(inside, "q.yaml")
     with pytest.raises(ConfigError) as error:
         parse_config(outside, "q.yaml")
+    name = ("arc", "S-descent", "figure-8")[worst]
     assert str(error.value) == (
-        f'q.yaml: system.reference: got "needs a tilt of {tilt:.3f} rad"; expected a geometry and timing within '
-        f"system.tilt_max_rad = {tilt * 0.999} (lengthen the durations)"
+        f'q.yaml: system.reference: got "the {name} (phase {worst + 1}) needs a tilt of {tilt:.3f} rad"; expected a '
+        f"geometry and timing within system.tilt_max_rad = {tilt * 0.999} "
+        f"(lengthen system.reference.durations_s[{worst}], or raise the bound)"
     )
 
 
+def test_the_flyability_check_uses_the_prior_not_the_plant(raw):
+    """The tilt a reference needs is the controller's feedforward: the prior's lag decides it, the plant's does not."""
+    command, _, _ = reference_feedforward(raw)
+    tilt = float(np.abs(command[:, :2]).max())
+    raw["system"]["tilt_max_rad"] = tilt * 1.001
+    raw["system"]["prior"] = {"attitude_lag_s": 0.15, "mass_kg": 1.0}  # the default plant's, stated
+    slow_plant = copy.deepcopy(raw)
+    slow_plant["system"]["attitude_lag_s"] = 0.6  # a slower plant: its own lag inversion would need more tilt
+    parse_config(slow_plant, "q.yaml")
+    slow_prior = copy.deepcopy(raw)
+    slow_prior["system"]["prior"] = {"attitude_lag_s": 0.6}
+    with pytest.raises(ConfigError, match="needs a tilt of"):
+        parse_config(slow_prior, "q.yaml")
+
+
 def test_a_reference_is_flyable_exactly_when_its_thrust_is_within_the_bounds(raw):
-    command, s = reference_feedforward(raw)
+    command, s, phase = reference_feedforward(raw)
     weight = s.mass_kg * s.gravity_m_s2
     low, high = float(command[:, 2].min() / weight), float(command[:, 2].max() / weight)
-    for bounds, flyable in [
-        ([low * 0.999, high * 1.001], True),
-        ([low * 1.001, high * 1.001], False),
-        ([low * 0.999, high * 0.999], False),
+    for bounds, flyable, worst in [
+        ([low * 0.999, high * 1.001], True, None),
+        ([low * 1.001, high * 1.001], False, int(phase[command[:, 2].argmin()])),
+        ([low * 0.999, high * 0.999], False, int(phase[command[:, 2].argmax()])),
     ]:
         edited = copy.deepcopy(raw)
         edited["system"]["thrust_bounds_weight"] = bounds
@@ -121,9 +139,12 @@ def test_a_reference_is_flyable_exactly_when_its_thrust_is_within_the_bounds(raw
             continue
         with pytest.raises(ConfigError) as error:
             parse_config(edited, "q.yaml")
+        thrust = command[phase == worst, 2]
+        name = ("arc", "S-descent", "figure-8")[worst]
         assert str(error.value) == (
-            f"q.yaml: system.thrust_bounds_weight: got {bounds}; expected bounds containing the reference's thrust "
-            f"[{command[:, 2].min():.2f}, {command[:, 2].max():.2f}] N (otherwise the QP is infeasible from the start)"
+            f"q.yaml: system.thrust_bounds_weight: got {bounds}; expected bounds containing the thrust "
+            f"[{thrust.min():.2f}, {thrust.max():.2f}] N the {name} (phase {worst + 1}) needs, in units of the "
+            f"prior's weight {weight:.3g} N (otherwise the QP is infeasible from the start)"
         )
 
 

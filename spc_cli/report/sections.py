@@ -1101,14 +1101,18 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
         )
     if any(base_method(m) == "nominal" for m in cfg.evaluate.methods):
         prior = (
-            "the hover linearization of the drag-free plant with the configured mass, gravity and attitude lag "
-            "(the exact zero-order hold exp(−dt/τ) of the lag)"
+            "the hover linearization of the drag-free plant with the prior's mass, gravity and attitude lag "
+            f"(the exact zero-order hold exp(−dt/τ) of the lag; {_prior_text(cfg.system)})"
             if cfg.system_kind.tracks_reference
             else "the plugin's `nominal_theta`"
         )
         lines.append(
-            f"- **nominal** (a reference, not a method): the physics prior θ_nominal, {prior}. It uses knowledge of "
-            "the physics that the identified methods are not given."
+            f"- **nominal** (a reference, not a method): the physics prior θ_nominal, {prior}. No identified θ uses "
+            "it; every controller's feedforward, reference attitudes and preview conversion, and the data policy, "
+            "come from the same prior (only the simulator has the plant's values)."
+            if cfg.system_kind.tracks_reference
+            else f"- **nominal** (a reference, not a method): the physics prior θ_nominal, {prior}. It uses knowledge "
+            "of the physics that the identified methods are not given."
         )
     if "oracle" in cfg.evaluate.methods:
         lines.append("- **oracle**† (a reference): θ_true, with the same scenarios W̄.")
@@ -1130,10 +1134,33 @@ def _methods_section(cfg: ExperimentConfig) -> list[str]:
             "The error model is e⁺ = A(θ)e + B(θ)δu + d_t(θ) with the reference propagation term "
             "d_t(θ) = A(θ)r_t + B(θ)ū_t − r_{t+1} (`docs/design.md` §4, item 5): least squares, the surrogates and "
             "their gradients, DiffCtrl and the MPC all carry it. The feedforward tilt commands invert the attitude "
-            "lag of the prior, so d_t(θ_nominal) is zero in the attitude rows.",
+            f"lag of the prior, so d_t(θ_nominal) is zero in the attitude rows{_lag_clause(cfg.system)}",
             "",
         ]
     return lines
+
+
+def _lag_clause(system) -> str:
+    """'.' where the prior's lag is the plant's; else what the difference does to the data."""
+    if system.prior_is_the_plant:
+        return "."
+    return (
+        f"; the plant's lag is {system.attitude_lag_s:g} s, not the prior's {system.controller_prior.attitude_lag_s:g} "
+        "s, so its attitude does not follow the commanded reference exactly, and the data show it."
+    )
+
+
+def _prior_text(system) -> str:
+    """'the prior: mass 0.9 kg (the plant's 1.0 kg, −10%), ...': what the controller is told, against the plant."""
+    parts = []
+    for quantity, prior, plant in system.prior_against_plant():
+        if prior == plant:
+            parts.append(f"{quantity} {prior:g}, the plant's")
+        elif plant != 0:
+            parts.append(f"{quantity} {prior:g} against the plant's {plant:g} ({prior / plant - 1:+.0%})")
+        else:
+            parts.append(f"{quantity} {prior:g} against the plant's {plant:g}")
+    return "the prior: " + "; ".join(parts)
 
 
 #: the diagnostics' columns in plain words (their diagnostics.csv names are the keys)
@@ -1652,12 +1679,12 @@ def _reference_lines(cfg, results, per_seed, diag) -> list[str]:
     return out
 
 
-def _identification_lines(task, diag, thetas, residual_rows) -> list[str]:
+def _identification_lines(cfg, task, diag, thetas, residual_rows) -> list[str]:
     """Θ against θ_nominal and θ_TPC, and the size of W̄'s rows (the non-wind rows should be about zero)."""
     state_names, wind_rows = task.state_names, task.disturbance_rows
 
     out = []
-    d0 = diag.drop_duplicates("seed")
+    d0 = diag.drop_duplicates("seed") if "seed" in diag else pd.DataFrame({"seed": []})  # no refine method: no rows
     for column, name in (("nominal_outside_theta", "θ_nominal"), ("tpc_outside_theta", "θ_TPC")):
         if column not in d0:
             continue
@@ -1687,11 +1714,17 @@ def _identification_lines(task, diag, thetas, residual_rows) -> list[str]:
         k = int(np.argmax(rel))
         attitude = ", ".join(f"{thetas['tpc'][j]:.5f}" for j in (12, 13, 14, 15))
         out.append(
-            f"θ_TPC against the physics prior (seed {int(d0.seed.min())}): the attitude lags and gains "
+            f"θ_TPC against the physics prior ({f'seed {int(d0.seed.min())}' if len(d0) else 'the first seed'}): "
+            "the attitude lags and gains "
             f"{attitude} against "
             f"{nominal[12]:.5f} and {nominal[14]:.5f}; the largest relative difference is {task.model.names[k]} "
             f"({rel[k]:.1%}), where the wind, the drag and the tilt nonlinearity the hover model leaves out enter "
-            "least squares."
+            "least squares"
+            + (
+                "."
+                if cfg.system.prior_is_the_plant
+                else ", and where the prior's own mass and lag are not the plant's."
+            )
         )
     return out
 
@@ -1852,7 +1885,7 @@ def _tracking_sections(cfg, results, per_seed, diag, traces, rollouts, thetas, r
         *_tracking_tables(cfg, results, per_seed, diag, references, ablations),
         "## Identification",
         "",
-        *[f"- {line}" for line in _identification_lines(task, diag, thetas, residual_rows)],
+        *[f"- {line}" for line in _identification_lines(cfg, task, diag, thetas, residual_rows)],
         "",
         *_conditions_section(cfg, results, per_seed, diag),
         *_onpolicy_section(cfg, results, per_seed, {}, figs, diag),
@@ -1950,8 +1983,14 @@ def _tracking_tables(cfg, results, per_seed, diag, references, ablations) -> lis
         "",
         "## References: the physics prior",
         "",
-        "θ_nominal uses the plant's physics (mass, gravity, attitude lag), which no identified method is given; a "
-        "method is judged by how much of the gap to it, at the same disturbance treatment, it closes.",
+        (
+            "θ_nominal uses the plant's physics (mass, gravity, attitude lag: the prior is the plant's), which no "
+            "identified θ uses; a method is judged by how much of the gap to it, at the same disturbance treatment, "
+            "it closes."
+            if cfg.system.prior_is_the_plant
+            else f"θ_nominal is the prior's hover model ({_prior_text(cfg.system)}), which no identified θ uses; a "
+            "method is judged by how much of the gap to it, at the same disturbance treatment, it closes."
+        ),
         "",
         rp.table_one(results, references, marks=marks, cells=cells) if references else "none configured",
         "",

@@ -326,7 +326,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
         *task.model_coordinates(*trajectories.split("train")),
         w_bar=scenarios.w_bar,
         deploy=deploy,
-        cases=task.closed_loop_cases(trajectories.split("test")[0], deploy),
+        cases=task.closed_loop_cases(trajectories.split("test")[0], deploy, ctx.rng("closed-loop")),
         bounds=cfg.input_bounds(),
         conditions=_conditions(cfg, ctx.seed),
     )

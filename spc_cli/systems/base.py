@@ -81,7 +81,9 @@ class Task(Protocol):
         self, theta: np.ndarray, w_bar: np.ndarray, scenarios, controller_cost=None
     ) -> float | None: ...
 
-    def closed_loop_cases(self, test_X: np.ndarray, scenarios) -> list: ...
+    def closed_loop_cases(self, test_X: np.ndarray, scenarios, rng: np.random.Generator | None = None) -> list:
+        """The closed-loop runs of every controller; ``rng`` draws what each run meets (e.g. measurement noise)."""
+        ...
 
     def closed_loop(
         self,

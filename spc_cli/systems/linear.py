@@ -287,7 +287,7 @@ class LinearBenchmark:
         preview = np.broadcast_to(w_bar, W_train.shape).copy() if treatment != "none" else None
         return DiffCtrlWindows(x0=E_train[:, 0], W=W_train, preview=preview)
 
-    def closed_loop_cases(self, test_X, scenarios):
+    def closed_loop_cases(self, test_X, scenarios, rng=None):
         x0, W = scenarios
         runs = min(self.n_closed_loop, x0.shape[0])
         return [(x0[r], W[r]) for r in range(runs)]

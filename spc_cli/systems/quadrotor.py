@@ -5,6 +5,11 @@ thrust rotated by the actual roll φ and pitch ϑ (full rotation, yaw 0), linear
 plus quadratic drag, first-order attitude lag, wind force, RK4 with sub-steps.
 State x = [p (3), v (3), φ, ϑ] (8, SI units), input u = [φ_cmd, ϑ_cmd, T] (rad, rad, N).
 
+What the controller knows is apart from the plant: a :class:`QuadrotorPrior` (the design's mass,
+gravity and attitude lag, drag assumed 0, and the sampling interval). θ_nominal, the feedforward, the
+reference attitudes, the preview's conversion into tilt and thrust, and the data policy are built from
+it alone; only the simulator reads the plant's :class:`QuadrotorParams`.
+
 The prediction model is linear in tracking-error coordinates
 ``e = x − r``, ``δu = u − u_ff`` with 16 physically meaningful parameters
 (see :func:`quadrotor_error_model`) and the reference propagation term
@@ -26,10 +31,18 @@ from ..reference_propagation import ReferencePropagation, propagation_term
 from ..schema import Strict, config_error
 from .base import AffineParametricModel, ClosedLoopBatch, Flight, SystemKind
 from .linear import excitation_std
-from .references import GRAVITY_M_S2, Reference, ReferenceSpec, build_reference, tracking_feedforward
+from .references import (
+    GRAVITY_M_S2,
+    PHASE_NAMES,
+    Reference,
+    ReferenceSpec,
+    build_reference,
+    tracking_feedforward,
+)
 
 __all__ = [
     "QuadrotorParams",
+    "QuadrotorPrior",
     "Wind",
     "QuadrotorPlant",
     "QuadrotorTracking",
@@ -38,6 +51,7 @@ __all__ = [
     "nominal_theta",
     "WindConfig",
     "ReferenceConfig",
+    "PriorConfig",
     "QuadrotorSystemConfig",
     "QuadrotorKind",
     "QUADROTOR",
@@ -66,6 +80,47 @@ class QuadrotorParams:
     attitude_lag_s: float = 0.15
     dt_s: float = 0.02
     substeps: int = 4
+
+
+@dataclass(frozen=True)
+class QuadrotorPrior:
+    """What the controller is told about the plant: the physics prior.
+
+    Attributes
+    ----------
+    mass_kg; gravity_m_s2; attitude_lag_s : the design's values (drag is assumed 0); dt_s : the
+        sampling interval (the controller's own clock).
+    """
+
+    mass_kg: float
+    gravity_m_s2: float
+    attitude_lag_s: float
+    dt_s: float
+
+    @property
+    def lag_factor(self) -> float:
+        """λ = exp(−dt/τ): the zero-order hold of the prior's attitude lag."""
+        return float(np.exp(-self.dt_s / self.attitude_lag_s))
+
+    @property
+    def weight_n(self) -> float:
+        """m g of the prior (N): the unit of the thrust bounds."""
+        return self.mass_kg * self.gravity_m_s2
+
+    @property
+    def gravity_drift(self) -> np.ndarray:
+        """c (8,): gravity over one sample, −½ g dt² in z and −g dt in v_z (the model's known constant drift)."""
+        c = np.zeros(8)
+        c[2], c[5] = -0.5 * self.gravity_m_s2 * self.dt_s**2, -self.gravity_m_s2 * self.dt_s
+        return c
+
+    def theta(self) -> np.ndarray:
+        """θ_nominal (16,): the prior's hover linearization (:func:`nominal_theta`)."""
+        return nominal_theta(self.mass_kg, self.attitude_lag_s, self.dt_s, self.gravity_m_s2)
+
+    def feedforward(self, acceleration: np.ndarray, extra_acceleration: np.ndarray | None = None):
+        """The prior's feedforward for (..., K, 3) accelerations (:func:`tracking_feedforward`)."""
+        return tracking_feedforward(acceleration, self.mass_kg, self.gravity_m_s2, self.lag_factor, extra_acceleration)
 
 
 @dataclass(frozen=True)
@@ -134,33 +189,47 @@ class QuadrotorPlant:
     def _step(x: np.ndarray, u: np.ndarray, t_s: float, constants: tuple) -> np.ndarray:
         return kernels.quadrotor_rk4_step(x, kernels.f64(u), float(t_s), *constants)
 
-    def simulate(self, x0: np.ndarray, policy, steps: int, rng: np.random.Generator | None = None):
+    def simulate(
+        self,
+        x0: np.ndarray,
+        policy,
+        steps: int,
+        rng: np.random.Generator | None = None,
+        noise: np.ndarray | None = None,
+    ):
         """Closed loop: measured state -> policy -> plant, for ``steps`` samples.
 
         Parameters
         ----------
-        x0 : (N, 8); policy : ``(t, measured X (N, 8)) -> U (N, 3)``; rng : for measurement noise.
+        x0 : (N, 8); policy : ``(t, measured X (N, 8)) -> U (N, 3)``; rng : draws the measurement noise
+        (data collection: the measured states are recorded); noise : (N, steps+1, 8) the measurement
+        noise itself, drawn beforehand (evaluation: the policy sees the noisy state, the true states are
+        recorded, so every controller meets the same noise and is scored on where the vehicle was).
 
         Returns
         -------
-        X : (N, steps+1, 8) measured states; U : (N, steps, 3) applied inputs.
+        X : (N, steps+1, 8) measured states (``rng``) or true states (``noise``); U : (N, steps, 3) applied inputs.
         """
         N = x0.shape[0]
         X = np.empty((N, steps + 1, 8))
         U = np.empty((N, steps, 3))
         x = np.array(x0, dtype=float)
 
-        def measure(state):
+        def measure(state, t):
+            if noise is not None:
+                return state + noise[:, t]
             if self.measurement_noise_std > 0 and rng is not None:
                 return state + self.measurement_noise_std * rng.standard_normal(state.shape)
             return state
 
         constants = self._kernel_constants(N)  # the wind rows of every flight, built once per flight batch
-        X[:, 0] = measure(x)
+        seen = measure(x, 0)
+        X[:, 0] = x if noise is not None else seen
         for t in range(steps):
-            U[:, t] = policy(t, X[:, t])
+            U[:, t] = policy(t, seen)
             x = self._step(x, U[:, t], t * self.params.dt_s, constants)
-            X[:, t + 1] = measure(x)
+            seen = measure(x, t + 1)
+            X[:, t + 1] = x if noise is not None else seen
         return X, U
 
 
@@ -249,13 +318,16 @@ class QuadrotorTracking:
 
     Attributes
     ----------
-    plant : true simulator; reference : sampled over horizon + mpc_horizon + 1 steps;
+    plant : true simulator (only the flights read it); prior : what every controller knows of the
+    plant (θ_nominal, the feedforward, the preview's conversion, the data policy); reference : sampled
+    over horizon + mpc_horizon + 1 steps;
     cost : Q, R, P in error coordinates; horizon : T flight steps; mpc_horizon : N;
     u_lower, u_upper : (3,) plant input bounds; excitation_std : (3,) data-policy excitation;
     initial_std : (8,) std of the initial offset from the reference.
     """
 
     plant: QuadrotorPlant
+    prior: QuadrotorPrior
     reference: Reference
     cost: QuadraticCost
     horizon: int
@@ -270,22 +342,15 @@ class QuadrotorTracking:
     dob_window: int = 10
 
     def __post_init__(self) -> None:
-        p = self.plant.params
         self.state_names: tuple[str, ...] = STATE_NAMES
         self.input_names: tuple[str, ...] = INPUT_NAMES
         self.tracked: tuple[int, ...] = (0, 1, 2)
         self.disturbance_rows: tuple[int, ...] = WIND_ROWS
-        self.theta_nominal = nominal_theta(p.mass_kg, p.attitude_lag_s, p.dt_s, p.gravity_m_s2)
-        ff = self._feedforward(self.reference.acceleration)
+        self.theta_nominal = self.prior.theta()
+        ff = self.prior.feedforward(self.reference.acceleration)
         self.u_ff = ff.command  # (T+N+1, 3) applied feedforward
         self.r = np.concatenate([self.reference.position, self.reference.velocity, ff.attitude], axis=1)
-        self.model = quadrotor_error_model(ReferencePropagation(self.r, ff.model_input[:-1]))
-
-    def _feedforward(self, acceleration: np.ndarray, extra_acceleration: np.ndarray | None = None):
-        """The feedforward of the physics prior (mass, gravity, attitude lag) for these accelerations."""
-        p = self.plant.params
-        lag = float(np.exp(-p.dt_s / p.attitude_lag_s))
-        return tracking_feedforward(acceleration, p.mass_kg, p.gravity_m_s2, lag, extra_acceleration)
+        self.model = quadrotor_error_model(ReferencePropagation(self.r, ff.model_input[:-1], self.prior.gravity_drift))
 
     @property
     def theta_true(self) -> None:
@@ -325,9 +390,17 @@ class QuadrotorTracking:
         return None
 
     # -- closed loop --------------------------------------------------------------
-    def closed_loop_cases(self, test_X, scenarios):
-        """Closed-loop metrics start from the test flights' initial conditions."""
-        return [x0 for x0 in test_X[:, 0]]
+    def closed_loop_cases(self, test_X, scenarios, rng: np.random.Generator | None = None):
+        """Closed-loop metrics start from the test flights' initial conditions: (8,) each.
+
+        With measurement noise (and ``rng``, the evaluation's own stream), each case is (x0, noise
+        (T+1, 8)): the noise its controller will see, the same for every controller and condition.
+        """
+        starts = [x0 for x0 in test_X[:, 0]]
+        std = self.plant.measurement_noise_std
+        if std == 0 or rng is None:
+            return starts
+        return [(x0, std * rng.standard_normal((self.horizon + 1, 8))) for x0 in starts]
 
     def disturbance_rows_of(self, treatment: str) -> tuple[int, ...]:
         """The rows of W̄ a disturbance treatment uses: ``preview`` the wind rows, ``preview-full`` and ``dob`` all."""
@@ -354,10 +427,10 @@ class QuadrotorTracking:
         """
         K = w_window.shape[1]
         acc = np.broadcast_to(self.reference.acceleration[t : t + K], w_window[..., 3:6].shape)
-        ff = self._feedforward(acc, extra_acceleration=w_window[..., 3:6] / self.plant.params.dt_s)
+        ff = self.prior.feedforward(acc, extra_acceleration=w_window[..., 3:6] / self.prior.dt_s)
         r_w = np.broadcast_to(self.r[t : t + K], w_window.shape).copy()
         r_w[..., 6:8] = ff.attitude
-        preview = w_window[:, :-1] + propagation_term(A, B, r_w, ff.model_input[:, :-1])
+        preview = w_window[:, :-1] + propagation_term(A, B, r_w, ff.model_input[:, :-1], self.prior.gravity_drift)
         return r_w, ff.command[:, :-1], preview
 
     def diffctrl_windows(self, E_train, W_train, w_bar, stride, treatment):
@@ -403,7 +476,9 @@ class QuadrotorTracking:
         A, B = self.model.matrices(theta)
         N, T = self.mpc_horizon, self.horizon
         drift = self.model.drift(A, B, T + N)  # (T+N, 8): the reference covers T+N+1 states
-        X0 = np.stack([np.asarray(c) for c in cases])
+        noisy = bool(cases) and isinstance(cases[0], tuple)
+        X0 = np.stack([np.asarray(c[0] if noisy else c) for c in cases])
+        noise = np.stack([c[1] for c in cases]) if noisy else None
         R = X0.shape[0]
         plant = self.plant if condition is None else condition.apply(self.plant, R)
         mpc = LinearMPC(
@@ -444,7 +519,11 @@ class QuadrotorTracking:
             return u
 
         res = run_closed_loop(
-            lambda policy: plant.simulate(X0, policy, T), mpc, problem, to_input, on_failure=self.on_solver_failure
+            lambda policy: plant.simulate(X0, policy, T, noise=noise),
+            mpc,
+            problem,
+            to_input,
+            on_failure=self.on_solver_failure,
         )
         Rf = self.r[: T + 1]
         flights = [Flight(X=res.X[r], U=res.U[r], R=Rf, E=res.X[r] - Rf, dU=res.U[r] - self.u_ff[:T]) for r in range(R)]
@@ -514,8 +593,20 @@ class ReferenceConfig(Strict):
         return ReferenceSpec(**{**self.model_dump(), "durations_s": tuple(self.durations_s)})
 
 
+class PriorConfig(Strict):
+    """What the controller is told about the plant (drag is assumed 0); defaults: the plant's own values."""
+
+    mass_kg: Annotated[float, Field(gt=0)] | None = None
+    gravity_m_s2: Annotated[float, Field(gt=0)] | None = None
+    attitude_lag_s: Annotated[float, Field(gt=0)] | None = None
+
+
 class QuadrotorSystemConfig(Strict):
-    """The wind-disturbed quadrotor of the paper's section V (SI units)."""
+    """The wind-disturbed quadrotor of the paper's section V (SI units).
+
+    The plant's constants (mass, gravity, drag, lag) are the simulator's alone; ``prior`` is what the
+    controller is told (a value it leaves out is the plant's: the controller then knows it exactly).
+    """
 
     kind: Literal["quadrotor"]
     mass_kg: Annotated[float, Field(gt=0)] = _PHYSICS.mass_kg
@@ -530,6 +621,7 @@ class QuadrotorSystemConfig(Strict):
     thrust_bounds_weight: list[Annotated[float, Field(ge=0)]] = [0.3, 2.0]
     initial_position_std_m: Annotated[float, Field(ge=0)] = 0.1
     initial_velocity_std_m_s: Annotated[float, Field(ge=0)] = 0.05
+    prior: PriorConfig = PriorConfig()
     wind: WindConfig
     reference: ReferenceConfig = ReferenceConfig()
 
@@ -538,9 +630,37 @@ class QuadrotorSystemConfig(Strict):
         return int(round(sum(self.reference.durations_s) / self.dt_s))
 
     @property
+    def controller_prior(self) -> QuadrotorPrior:
+        """The prior every controller is built from: the ``prior`` block, the plant's value where it is silent."""
+        given = self.prior
+
+        def pick(name: str) -> float:
+            value = getattr(given, name)
+            return float(getattr(self, name) if value is None else value)
+
+        return QuadrotorPrior(pick("mass_kg"), pick("gravity_m_s2"), pick("attitude_lag_s"), self.dt_s)
+
+    @property
+    def prior_is_the_plant(self) -> bool:
+        """The prior's mass, gravity and lag are the plant's (the controller knows all but the drag)."""
+        q = self.controller_prior
+        return (q.mass_kg, q.gravity_m_s2, q.attitude_lag_s) == (self.mass_kg, self.gravity_m_s2, self.attitude_lag_s)
+
+    def prior_against_plant(self) -> list[tuple[str, float, float]]:
+        """(quantity, the prior's value, the plant's) for mass (kg), gravity (m/s²), attitude lag (s) and drag."""
+        q = self.controller_prior
+        return [
+            ("mass (kg)", q.mass_kg, self.mass_kg),
+            ("gravity (m/s²)", q.gravity_m_s2, self.gravity_m_s2),
+            ("attitude lag (s)", q.attitude_lag_s, self.attitude_lag_s),
+            ("linear drag (N s/m)", 0.0, self.drag_linear_n_s_m),
+            ("quadratic drag (N s²/m²)", 0.0, self.drag_quadratic_n_s2_m2),
+        ]
+
+    @property
     def theta_nominal(self) -> np.ndarray:
-        """The physics prior of this configuration (:func:`nominal_theta`)."""
-        return nominal_theta(self.mass_kg, self.attitude_lag_s, self.dt_s, self.gravity_m_s2)
+        """The physics prior of this configuration (:func:`nominal_theta` of :attr:`controller_prior`)."""
+        return self.controller_prior.theta()
 
 
 class QuadrotorKind(SystemKind):
@@ -556,7 +676,8 @@ class QuadrotorKind(SystemKind):
         return len(STATE_NAMES), len(INPUT_NAMES), len(_PARAMETERS)
 
     def input_bounds(self, system: QuadrotorSystemConfig) -> tuple[np.ndarray, np.ndarray]:
-        weight = system.mass_kg * system.gravity_m_s2
+        """±tilt_max_rad, and the thrust in units of the prior's weight (the actuator's rating: known to the controller)."""
+        weight = system.controller_prior.weight_n
         lo, hi = system.thrust_bounds_weight
         return (
             np.array([-system.tilt_max_rad, -system.tilt_max_rad, lo * weight]),
@@ -600,29 +721,38 @@ class QuadrotorKind(SystemKind):
         self._check_reference_is_flyable(cfg, source)
 
     def _check_reference_is_flyable(self, cfg, source: str) -> None:
-        """The reference's feedforward within the tilt and thrust bounds (else the QP is infeasible from the start)."""
+        """The prior's feedforward of each phase within the tilt and thrust bounds (else the QP is infeasible).
+
+        The feedforward is the controller's (the prior's mass and lag): a reference the controller would
+        ask the bounds to exceed is a config error, named by its phase.
+        """
         s = cfg.system
         ref = build_reference(s.reference.spec(), s.dt_s, cfg.data.horizon + 1)
-        lag = float(np.exp(-s.dt_s / s.attitude_lag_s))
-        ff = tracking_feedforward(ref.acceleration, s.mass_kg, s.gravity_m_s2, lag)
-        thrust = ff.command[:, 2]
-        tilt = float(np.abs(ff.command[:, :2]).max())  # the lag-inverting commands lead the attitude a little
-        if tilt > s.tilt_max_rad:
-            raise config_error(
-                source,
-                "system.reference",
-                f"needs a tilt of {tilt:.3f} rad",
-                f"a geometry and timing within system.tilt_max_rad = {s.tilt_max_rad} (lengthen the durations)",
-            )
+        command = s.controller_prior.feedforward(ref.acceleration).command
         lo, hi = self.input_bounds(s)
-        if thrust.min() < lo[2] or thrust.max() > hi[2]:
-            raise config_error(
-                source,
-                "system.thrust_bounds_weight",
-                s.thrust_bounds_weight,
-                f"bounds containing the reference's thrust [{thrust.min():.2f}, {thrust.max():.2f}] N "
-                "(otherwise the QP is infeasible from the start)",
-            )
+        for k, phase in enumerate(PHASE_NAMES):
+            in_phase = ref.phase == k
+            if not in_phase.any():
+                continue
+            tilt = float(np.abs(command[in_phase, :2]).max())  # the lag-inverting commands lead the attitude a little
+            if tilt > s.tilt_max_rad:
+                raise config_error(
+                    source,
+                    "system.reference",
+                    f"the {phase} (phase {k + 1}) needs a tilt of {tilt:.3f} rad",
+                    f"a geometry and timing within system.tilt_max_rad = {s.tilt_max_rad} "
+                    f"(lengthen system.reference.durations_s[{k}], or raise the bound)",
+                )
+            thrust = command[in_phase, 2]
+            if thrust.min() < lo[2] or thrust.max() > hi[2]:
+                raise config_error(
+                    source,
+                    "system.thrust_bounds_weight",
+                    s.thrust_bounds_weight,
+                    f"bounds containing the thrust [{thrust.min():.2f}, {thrust.max():.2f}] N the {phase} "
+                    f"(phase {k + 1}) needs, in units of the prior's weight {lo[2] / s.thrust_bounds_weight[0]:.3g} N"
+                    " (otherwise the QP is infeasible from the start)",
+                )
 
     def build_task(self, cfg) -> QuadrotorTracking:
         s = cfg.system
@@ -639,6 +769,7 @@ class QuadrotorKind(SystemKind):
             *(np.array(getattr(s.wind, k), dtype=float) for k in ("mean_n", "amplitude_n", "frequency_hz", "phase_rad"))
         )
         plant = QuadrotorPlant(params=params, wind=wind, measurement_noise_std=s.measurement_noise_std)
+        prior = s.controller_prior
         N = cfg.evaluate.closed_loop.horizon
         reference = build_reference(s.reference.spec(), s.dt_s, cfg.data.horizon + N + 1)
         A_nom, B_nom = quadrotor_error_model().matrices(s.theta_nominal)
@@ -646,6 +777,7 @@ class QuadrotorKind(SystemKind):
         initial_std = np.array([s.initial_position_std_m] * 3 + [s.initial_velocity_std_m_s] * 3 + [0.0, 0.0])
         return QuadrotorTracking(
             plant=plant,
+            prior=prior,
             reference=reference,
             cost=QuadraticCost(*cfg.weights(A_nom, B_nom)),
             horizon=cfg.data.horizon,

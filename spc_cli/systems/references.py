@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "PHASE_NAMES",
     "ReferenceSpec",
     "Reference",
     "build_reference",
@@ -22,6 +23,8 @@ __all__ = [
 ]
 
 GRAVITY_M_S2 = 9.81
+#: the reference's phases by :attr:`Reference.phase` index (3: holding the last point after the figure-8)
+PHASE_NAMES = ("arc", "S-descent", "figure-8", "final hold")
 
 
 @dataclass(frozen=True)
@@ -164,8 +167,9 @@ class TrackingFeedforward:
     command : (..., K, 3) applied feedforward [roll_cmd, pitch_cmd, thrust (N)]. The tilt commands
         invert the discrete first-order lag, ``cmd_t = (att_{t+1} − λ att_t) / (1 − λ)``, so the
         lagged attitude follows the reference exactly (the last command holds the attitude).
-    model_input : (..., K, 3) the same inputs in the error model's coordinates (thrust relative to
-        hover, along the vertical: ``T cos φ cos ϑ − m g = m (f_z − g)``), the ū of the reference
+    model_input : (..., K, 3) the same inputs in the error model's coordinates (the vertical share
+        of the thrust, ``T cos φ cos ϑ = m f_z``; gravity is the model's known constant drift, so the
+        hover thrust, and with it the mass, is the model's to identify), the ū of the reference
         propagation term.
     """
 
@@ -193,7 +197,7 @@ def tracking_feedforward(
     attitude = np.stack([roll, pitch], -1)
     tilt_command = attitude.copy()
     tilt_command[..., :-1, :] = (attitude[..., 1:, :] - lag_factor * attitude[..., :-1, :]) / (1.0 - lag_factor)
-    vertical = thrust * np.cos(roll) * np.cos(pitch) - mass_kg * gravity_m_s2
+    vertical = thrust * np.cos(roll) * np.cos(pitch)
     command = np.concatenate([tilt_command, thrust[..., None]], axis=-1)
     model_input = np.concatenate([tilt_command, vertical[..., None]], axis=-1)
     return TrackingFeedforward(attitude=attitude, command=command, model_input=model_input)
