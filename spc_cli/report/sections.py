@@ -44,6 +44,8 @@ __all__ = [
     "FIGURE_METHODS",
     "refine_names",
     "evaluated",
+    "TABLE_I_CLAIMS",
+    "table_one_claims",
 ]
 
 METRICS = [
@@ -1156,6 +1158,8 @@ def _prior_text(system) -> str:
     for quantity, prior, plant in system.prior_against_plant():
         if prior == plant:
             parts.append(f"{quantity} {prior:g}, the plant's")
+        elif prior == 0:
+            parts.append(f"{quantity} assumed 0, the plant's {plant:g}")
         elif plant != 0:
             parts.append(f"{quantity} {prior:g} against the plant's {plant:g} ({prior / plant - 1:+.0%})")
         else:
@@ -1467,6 +1471,71 @@ def _mean_ratio(piv: pd.DataFrame, a: str, b: str) -> tuple[float, int, int]:
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = float(both[a].mean() / both[b].mean())
     return ratio, int(rp.lower(both[a], both[b]).sum()), len(both)
+
+
+#: the paper's Table I claims, each (claim, a, relation, b, metric): ``a`` below (or above) ``b`` on that metric
+TABLE_I_CLAIMS = (
+    ("F-SPC's RMSE is below TPC's", "f-spc+preview", "below", "tpc", "rmse"),
+    ("U-SPC's RMSE is below TPC's", "u-spc+preview", "below", "tpc", "rmse"),
+    ("U-SPC's RMSE is below F-SPC's", "u-spc+preview", "below", "f-spc+preview", "rmse"),
+    ("DiffCtrl's RMSE is below TPC's", "diffctrl", "below", "tpc", "rmse"),
+    ("DiffCtrl's RMSE is above F-SPC's", "diffctrl", "above", "f-spc+preview", "rmse"),
+    ("CW-Reg's RMSE is above TPC's", "cw-reg", "above", "tpc", "rmse"),
+    ("TPC's prediction MSE is below CW-Reg's", "tpc", "below", "cw-reg", "pred_mse"),
+    ("TPC's prediction MSE is below DiffCtrl's", "tpc", "below", "diffctrl", "pred_mse"),
+    ("TPC's prediction MSE is below F-SPC's", "tpc", "below", "f-spc+preview", "pred_mse"),
+)
+
+
+def table_one_claims(per_seed: pd.DataFrame, diag: pd.DataFrame) -> pd.DataFrame:
+    """Each Table I claim on this experiment's seeds where both results count: columns claim, holds (seeds where
+    it holds), seeds (where both count), verdict (``holds`` on every one, ``fails`` on every one, ``mixed``, or
+    ``no counted result``). Also read by reports/index.md, across experiments."""
+    rows = []
+    for claim, a, relation, b, metric in TABLE_I_CLAIMS:
+        both = _paired(_counted_pivot(per_seed, diag, metric), a, b)
+        low, high = (both[a], both[b]) if relation == "below" else (both[b], both[a])
+        holds, n = int(rp.lower(low, high).sum()) if len(both) else 0, len(both)
+        verdict = "no counted result" if n == 0 else "holds" if holds == n else "fails" if holds == 0 else "mixed"
+        rows.append({"claim": claim, "holds": holds, "seeds": n, "verdict": verdict})
+    return pd.DataFrame(rows)
+
+
+def _claims_lines(per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
+    """The Table I claims, one line each: whether it holds here, on how many counted seeds."""
+    seeds = per_seed.seed.nunique()
+    words = {"holds": "holds", "fails": "does not hold", "mixed": "holds on some seeds only"}
+    out = []
+    for r in table_one_claims(per_seed, diag).itertuples():
+        if r.verdict == "no counted result":
+            out.append(f"- {r.claim}: no result that counts on any seed (section What counts).")
+            continue
+        out.append(f"- {r.claim}: **{words[r.verdict]}** here ({_on_seeds(r.holds, r.seeds, seeds)}).")
+    return out
+
+
+def _beside_the_paper(results: pd.DataFrame) -> list[str]:
+    """Table I's RMSE and prediction MSE, ours beside the paper's, and each against its own TPC."""
+
+    def mean(method: str, metric: str) -> float:
+        r = results[(results.method == method) & (results.metric == metric)]
+        return float(r["mean"].iloc[0]) if len(r) else float("nan")
+
+    paper = rp.PAPER_TABLE_I
+    lines = [
+        "| method | RMSE (m), ours | RMSE (m), the paper | RMSE / TPC's, ours | RMSE / TPC's, the paper "
+        "| Pred MSE, ours | Pred MSE, the paper |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in rp.TABLE_I_METHODS:
+        column = rp.paper_column(m)
+        ours, theirs = mean(m, "rmse"), paper["rmse"][column][0]
+        lines.append(
+            f"| {rp.method_label(m)} | {rp.format_value(ours)} | {theirs:g} | {ours / mean('tpc', 'rmse'):.3g} | "
+            f"{theirs / paper['rmse']['tpc'][0]:.3g} | {rp.format_value(mean(m, 'pred_mse'))} | "
+            f"{paper['pred_mse'][column][0]:g} |"
+        )
+    return lines
 
 
 def _tracking_findings(cfg, results, per_seed, diag, thetas) -> list[str]:
@@ -2043,6 +2112,7 @@ def build_report(
         + set_options(overrides)
         + ("` (or `make reproduce`)." if not overrides else "`."),
         "",
+        *_opening_table_one(cfg, results, per_seed, diag),
         *_what_counts_section(cfg, per_seed, diag),
         *_methods_section(cfg),
     ]
@@ -2053,6 +2123,26 @@ def build_report(
     if not figures:
         return "\n".join(_without_figures(header + body)), {}, per_seed, results
     return "\n".join(header + body), figs, per_seed, results
+
+
+def _opening_table_one(cfg, results, per_seed, diag) -> list[str]:
+    """A tracking report with Table I's methods opens with its Table I beside the paper's, and the paper's claims."""
+    if cfg.system_kind.deployment_metric or not all(m in cfg.evaluate.methods for m in rp.TABLE_I_METHODS):
+        return []
+    return [
+        "## Table I beside the paper's",
+        "",
+        "Means over seeds, every seed (the marks and the counted seeds: section Table I: ours). The paper's F-SPC and "
+        "U-SPC columns are ours with the wind preview, as the paper describes them. Absolute scales differ where the "
+        "tasks differ; the ratios to each table's own TPC compare.",
+        "",
+        *_beside_the_paper(results),
+        "",
+        "The paper's claims from Table I, on the seeds where both results count:",
+        "",
+        *_claims_lines(per_seed, diag),
+        "",
+    ]
 
 
 def _without_figures(lines: list[str]) -> list[str]:

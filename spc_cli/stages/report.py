@@ -19,7 +19,16 @@ import pandas as pd
 from ..artifacts import atomic_write_bytes, read_manifest, read_parquet
 from ..config import ExperimentConfig
 from ..errors import ArtifactError
-from ..report.sections import FIGURE_METHODS, METRICS, TRACKING_METRICS, build_report, evaluated, refine_names
+from ..report import TABLE_I_METHODS
+from ..report.sections import (
+    FIGURE_METHODS,
+    METRICS,
+    TRACKING_METRICS,
+    build_report,
+    evaluated,
+    refine_names,
+    table_one_claims,
+)
 from .common import RunContext, load_theta
 
 __all__ = ["collect", "run"]
@@ -175,4 +184,37 @@ def _write_index(root: Path) -> None:
     lines += [f"- [{name}]({name}/results.md)" for name in entries]
     if (root / "bench" / "bench.md").exists():
         lines += ["", "Speed: [benchmarks](bench/bench.md) (`make bench`)."]
+    lines += _claims_by_experiment(root, entries)
     atomic_write_bytes(root / "index.md", ("\n".join(lines) + "\n").encode())
+
+
+def _claims_by_experiment(root: Path, entries: list[str]) -> list[str]:
+    """The paper's Table I claims in every experiment whose report has Table I's methods: where each holds."""
+    tables = {}
+    for name in entries:
+        per_seed_path, diag_path = root / name / "per_seed.csv", root / name / "diagnostics.csv"
+        if not (per_seed_path.exists() and diag_path.exists()):
+            continue
+        per_seed = pd.read_csv(per_seed_path)
+        if not set(TABLE_I_METHODS) <= set(per_seed.method):
+            continue
+        tables[name] = table_one_claims(per_seed, pd.read_csv(diag_path))
+    if not tables:
+        return []
+    names = list(tables)
+    lines = [
+        "",
+        "## The paper's Table I claims, experiment by experiment",
+        "",
+        "A claim holds in an experiment when it holds on every seed where both results count (each report's "
+        "section *Table I beside the paper's*); the cells give the seeds where it holds of those where both count.",
+        "",
+        "| claim | " + " | ".join(names) + " | holds in |",
+        "|---|" + "---|" * (len(names) + 1),
+    ]
+    for k, claim in enumerate(tables[names[0]].claim):
+        rows = [tables[n].iloc[k] for n in names]
+        cells = [f"{r.verdict} ({r.holds}/{r.seeds})" if r.seeds else str(r.verdict) for r in rows]
+        holding = [n for n, r in zip(names, rows, strict=True) if r.verdict == "holds"]
+        lines.append(f"| {claim} | " + " | ".join(cells) + f" | {', '.join(holding) if holding else 'none'} |")
+    return lines
