@@ -217,14 +217,19 @@ class NoiseModelFit:
 
     Attributes
     ----------
-    theta : (p,) the model; noise_dynamics : (n, n) Φ of the residuals' AR(1) model e_t = Φ e_{t−1} + ν_t.
-    losses : the joint loss after each alternation (non-increasing); converged : the last relative decrease was
-    below the tolerance (else the alternation limit stopped it).
+    theta : (p,) the model; noise_dynamics : (n, n) Φ and intercept : (n,) c of the residuals' AR(1) model
+    e_t = Φ e_{t−1} + c + ν_t (c = (I − Φ)μ for a disturbance of mean μ).
+    losses : (the joint loss at the start, θ_LS with Φ = 0 and c = 0; at the end); evaluations : residual
+    evaluations spent; gradient_ratio : ‖∇L‖ at the end over ‖∇L‖ at the start; converged : that ratio is at most
+    the tolerance (else the evaluation limit stopped it).
     """
 
     theta: np.ndarray
     noise_dynamics: np.ndarray
-    losses: tuple[float, ...]
+    intercept: np.ndarray
+    losses: tuple[float, float]
+    evaluations: int
+    gradient_ratio: float
     converged: bool
 
 
@@ -235,79 +240,118 @@ def _per_step(model: AffineParametricModel, X: np.ndarray, U: np.ndarray) -> tup
     return Phi.reshape(N, T, n, model.n_params), y.reshape(N, T, n)
 
 
-def noise_model_loss(
-    model: AffineParametricModel, theta: np.ndarray, noise_dynamics: np.ndarray, X: np.ndarray, U: np.ndarray
-) -> tuple[float, np.ndarray, np.ndarray]:
-    """The one-step prediction loss with an AR(1) noise model, its value and gradients.
+def _innovations(Phi, y, theta, noise_dynamics, intercept) -> tuple[np.ndarray, np.ndarray]:
+    """ν_t = e_t − Φ e_{t−1} − c for t ≥ 1, (N, T−1, n), and the prediction errors e (N, T, n)."""
+    e = y - Phi @ theta
+    return e[:, 1:] - e[:, :-1] @ noise_dynamics.T - intercept, e
 
-    .. math:: L(θ, Φ) = \\frac{1}{M} \\sum_i \\sum_{t ≥ 1} ‖e_{t,i}(θ) − Φ e_{t−1,i}(θ)‖², \\quad
+
+def noise_model_loss(
+    model: AffineParametricModel,
+    theta: np.ndarray,
+    noise_dynamics: np.ndarray,
+    X: np.ndarray,
+    U: np.ndarray,
+    intercept: np.ndarray | None = None,
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """The one-step prediction loss with an AR(1) noise model with intercept, its value and gradients.
+
+    .. math:: L(θ, Φ, c) = \\frac{1}{M} \\sum_i \\sum_{t ≥ 1} ‖e_{t,i}(θ) − Φ e_{t−1,i}(θ) − c‖², \\quad
               e_{t,i}(θ) = x_{t+1,i} − f(x_{t,i}, u_{t,i}; θ)
 
-    the prediction error of the model whose disturbance is the AR(1) process e_t = Φ e_{t−1} + ν_t (the
-    prediction-error criterion with a noise model; with Φ = 0 it is eq. (4)'s loss without its first step).
+    the prediction error of the model whose disturbance is the AR(1) process e_t = Φ e_{t−1} + c + ν_t around
+    the mean μ = (I − Φ)⁻¹c (the prediction-error criterion with a noise model; with Φ = 0, c = 0 it is eq. (4)'s
+    loss without its first step). ``intercept`` None is c = 0.
 
     Returns
     -------
-    value, gradient in θ (p,), gradient in Φ (n, n).
+    value, gradient in θ (p,), in Φ (n, n), in c (n,).
     """
     Phi, y = _per_step(model, X, U)
-    e = y - Phi @ theta  # (N, T, n)
-    nu = e[:, 1:] - e[:, :-1] @ noise_dynamics.T
+    c = np.zeros(model.state_dim) if intercept is None else intercept
+    nu, e = _innovations(Phi, y, theta, noise_dynamics, c)
     M = nu.size
     # ∂ν_t/∂θ = −(Φ_t − Φ_noise Φ_{t−1})
     whitened = Phi[:, 1:] - np.einsum("ab,ntbp->ntap", noise_dynamics, Phi[:, :-1])
     grad_theta = -2.0 * np.einsum("nta,ntap->p", nu, whitened) / M
     grad_noise = -2.0 * np.einsum("nta,ntb->ab", nu, e[:, :-1]) / M
-    return float(np.sum(nu**2) / M), grad_theta, grad_noise
+    grad_intercept = -2.0 * nu.sum(axis=(0, 1)) / M
+    return float(np.sum(nu**2) / M), grad_theta, grad_noise, grad_intercept
 
 
 def noise_model_least_squares(
     model: AffineParametricModel,
     X: np.ndarray,
     U: np.ndarray,
-    max_alternations: int = 60,
-    tol: float = 1e-9,
+    tol: float = 1e-6,
+    max_evaluations: int = 20000,
 ) -> NoiseModelFit:
-    """argmin over (θ, Φ) of :func:`noise_model_loss`, by alternating exact least squares (Cochrane–Orcutt).
+    """argmin over (θ, Φ, c) of :func:`noise_model_loss`, jointly, by scipy's Levenberg–Marquardt.
 
     Closed-loop data under a coloured disturbance bias eq. (4): the disturbance is correlated with the states
-    the feedback produced. Modelling it as AR(1) and regressing the whitened equations
-    ``y_t − Φ y_{t−1} = (Φ_t − Φ Φ_{t−1}) θ + ν_t`` removes the part of the bias the colour causes (the
-    prediction-error method with a noise model, the closed-loop identification literature's direct method).
-    Each alternation solves θ given Φ and Φ given θ exactly, so the loss never rises; it stops when it falls by
-    less than ``tol`` of itself. Starts from Φ = 0 (eq. (4)'s θ).
+    the feedback produced, and a disturbance mean μ the model has no term for leaves a bias of its own. Modelling
+    it as AR(1) around its mean, e_t = Φ e_{t−1} + c + ν_t, removes both (the prediction-error method with a
+    noise model, the closed-loop identification literature's direct method). The problem is a nonlinear least
+    squares in z = (θ, Φ, c) with an exact Jacobian; ``scipy.optimize.least_squares(method="lm")`` (MINPACK)
+    solves it from (θ_LS, 0, 0) to its stationarity tolerances (an alternation of exact least squares in θ and
+    in (Φ, c), the Cochrane–Orcutt iteration, needs hundreds of steps and still crawls). It is ``converged``
+    when ‖∇L‖ ≤ ``tol`` × ‖∇L‖ at the start.
 
     Parameters
     ----------
-    X : (N, T+1, n), U : (N, T, m) in model coordinates, T ≥ 2.
+    X : (N, T+1, n), U : (N, T, m) in model coordinates, T ≥ 2; tol : the gradient test;
+    max_evaluations : residual evaluations at most.
 
     Returns
     -------
-    NoiseModelFit; DataError if the whitened regressors do not determine θ.
+    NoiseModelFit; DataError if the regressors do not determine θ.
     """
+    from scipy.optimize import least_squares as nonlinear_least_squares
+
     if U.shape[1] < 2:
         raise DataError("noise-model least squares: each trajectory needs at least 2 steps")
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         raise DataError("least squares: states or inputs contain NaN or Inf")
     Phi, y = _per_step(model, X, U)
     n, p = model.state_dim, model.n_params
-    noise = np.zeros((n, n))
-    losses: list[float] = []
-    converged = False
-    for _ in range(max_alternations):
-        whitened = Phi[:, 1:] - np.einsum("ab,ntbp->ntap", noise, Phi[:, :-1])
-        target = y[:, 1:] - y[:, :-1] @ noise.T
-        theta, _, rank, _ = np.linalg.lstsq(whitened.reshape(-1, p), target.reshape(-1), rcond=None)
-        if rank < p:
-            raise DataError(f"noise-model least squares: the data determine only {rank} of {p} parameters")
+    theta0, _, rank, _ = np.linalg.lstsq(Phi[:, 1:].reshape(-1, p), y[:, 1:].reshape(-1), rcond=None)
+    if rank < p:
+        raise DataError(f"noise-model least squares: the data determine only {rank} of {p} parameters")
+    whitened_rows = Phi[:, 1:].shape[0] * Phi[:, 1:].shape[1]
+
+    def split(z):
+        return z[:p], z[p : p + n * n].reshape(n, n), z[p + n * n :]
+
+    def residuals(z):
+        return _innovations(Phi, y, *split(z))[0].reshape(-1)
+
+    def jacobian(z):
+        theta, F, _ = split(z)
         e = y - Phi @ theta
-        previous, current = e[:, :-1].reshape(-1, n), e[:, 1:].reshape(-1, n)
-        noise = np.linalg.lstsq(previous, current, rcond=None)[0].T
-        losses.append(noise_model_loss(model, theta, noise, X, U)[0])
-        if len(losses) > 1 and losses[-2] - losses[-1] <= tol * abs(losses[-2]):
-            converged = True
-            break
-    return NoiseModelFit(theta=theta, noise_dynamics=noise, losses=tuple(losses), converged=converged)
+        d_theta = -(Phi[:, 1:] - np.einsum("ab,ntbp->ntap", F, Phi[:, :-1])).reshape(-1, p)
+        d_noise = -np.einsum("ac,ntb->ntacb", np.eye(n), e[:, :-1]).reshape(-1, n * n)
+        d_intercept = -np.tile(np.eye(n), (whitened_rows, 1))
+        return np.hstack([d_theta, d_noise, d_intercept])
+
+    z0 = np.concatenate([theta0, np.zeros(n * n), np.zeros(n)])
+    r0 = residuals(z0)
+    g0 = float(np.linalg.norm(jacobian(z0).T @ r0))
+    fit = nonlinear_least_squares(
+        residuals, z0, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=max_evaluations
+    )
+    g = float(np.linalg.norm(jacobian(fit.x).T @ fit.fun))
+    ratio = g / g0 if g0 > 0 else 0.0
+    theta, noise, intercept = split(fit.x)
+    M = r0.size
+    return NoiseModelFit(
+        theta=theta,
+        noise_dynamics=noise,
+        intercept=intercept,
+        losses=(float(r0 @ r0 / M), float(fit.fun @ fit.fun / M)),
+        evaluations=int(fit.nfev),
+        gradient_ratio=ratio,
+        converged=bool(ratio <= tol),
+    )
 
 
 def weighted_prediction_loss(

@@ -2,7 +2,8 @@
 
 P-weighted least squares is tested on a model whose parameters are shared between state equations: on the
 full (A, B) model any weight gives the least-squares θ (Zellner's identity), so a wrong weight would not show
-there. The AR(1) fit is tested for its stopping rule, its flags and its refusals.
+there. The AR(1) fit with intercept is tested against a known disturbance, for stationarity, for its gradients
+and for its refusals.
 """
 
 from __future__ import annotations
@@ -78,18 +79,61 @@ def test_a_semidefinite_weight_is_accepted_and_an_indefinite_one_refused():
         weighted_least_squares(model, X, U, rotated([2.0, 1.0, -0.5]))
 
 
-def test_the_noise_model_fit_stops_at_the_first_alternation_that_gains_less_than_tol():
+def ar1_data(seed: int, model, truth, N=200, T=60, mean=(0.3, -0.2, 0.1), rho=0.8, std=0.1):
+    """Open-loop flights of the true model under an AR(1) disturbance of nonzero mean: w_t = μ + v_t,
+    v_t = ρ v_{t−1} + η_t. Plain least squares is biased by both the colour and the mean."""
+    rng = np.random.default_rng(seed)
+    A, B = model.matrices(truth)
+    X, U = np.zeros((N, T + 1, 3)), rng.normal(size=(N, T, 2))
+    X[:, 0] = rng.normal(size=(N, 3))
+    v = np.zeros((N, 3))
+    for t in range(T):
+        v = rho * v + std * rng.normal(size=(N, 3))
+        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + np.array(mean) + v
+    return X, U
+
+
+def test_the_noise_model_fit_with_intercept_recovers_theta_within_a_tenth_of_least_squares_bias():
+    model, truth = shared_gain_model(), np.array([0.9, 0.1, 0.05])
+    X, U = ar1_data(0, model, truth)
+    bias = np.linalg.norm(least_squares(model, X, U).theta - truth)
+    fit = noise_model_least_squares(model, X, U)
+    assert fit.converged and bias > 0.04  # least squares is far off here
+    assert np.linalg.norm(fit.theta - truth) <= bias / 10
+    # the noise model it found is the disturbance's: Φ = ρ I and c = (I − Φ)μ
+    np.testing.assert_allclose(fit.noise_dynamics, 0.8 * np.eye(3), atol=0.03)
+    np.testing.assert_allclose(fit.intercept, 0.2 * np.array([0.3, -0.2, 0.1]), atol=0.01)
+
+
+def test_the_noise_model_fit_is_a_stationary_point_of_its_loss_and_reports_that_loss():
     _, X, U = closed_loop_data(5, n_traj=20, T=20)
     model = shared_gain_model()
-    for tol in (0.99, 1e-3, 1e-9):
-        fit = noise_model_least_squares(model, X, U, max_alternations=500, tol=tol)
-        gains = [(a - b) / abs(a) for a, b in zip(fit.losses, fit.losses[1:], strict=False)]
-        assert fit.converged is True and len(gains) >= 1
-        assert gains[-1] <= tol and all(g > tol for g in gains[:-1]), (tol, gains)
-        # the losses are the loss of the fit's own (θ, Φ) at the end
-        np.testing.assert_allclose(fit.losses[-1], noise_model_loss(model, fit.theta, fit.noise_dynamics, X, U)[0])
-    cut = noise_model_least_squares(model, X, U, max_alternations=1)
-    assert cut.converged is False and len(cut.losses) == 1
+    fit = noise_model_least_squares(model, X, U, tol=1e-6)
+    value, *gradient = noise_model_loss(model, fit.theta, fit.noise_dynamics, X, U, fit.intercept)
+    _, *start = noise_model_loss(model, least_squares(model, X[:, 1:], U[:, 1:]).theta, np.zeros((3, 3)), X, U)
+    flat = np.concatenate([g.ravel() for g in gradient])
+    assert fit.converged and fit.gradient_ratio <= 1e-6
+    assert np.linalg.norm(flat) <= 1e-6 * np.linalg.norm(np.concatenate([g.ravel() for g in start]))
+    np.testing.assert_allclose(fit.losses[-1], value, rtol=1e-12)
+    assert fit.losses[-1] < fit.losses[0]
+    cut = noise_model_least_squares(model, X, U, max_evaluations=1)
+    assert cut.converged is False and cut.evaluations <= 2
+
+
+def test_the_noise_model_loss_gradients_are_its_finite_differences():
+    _, X, U = closed_loop_data(8, n_traj=6, T=8)
+    model = shared_gain_model()
+    rng = np.random.default_rng(1)
+    theta, F, c = rng.normal(size=3) * 0.3, rng.normal(size=(3, 3)) * 0.2, rng.normal(size=3) * 0.1
+    _, g_theta, g_noise, g_intercept = noise_model_loss(model, theta, F, X, U, c)
+    np.testing.assert_allclose(
+        g_theta, central_difference(lambda th: noise_model_loss(model, th, F, X, U, c)[0], theta), rtol=1e-6
+    )
+    numeric_noise = central_difference(lambda f: noise_model_loss(model, theta, f.reshape(3, 3), X, U, c)[0], F.ravel())
+    np.testing.assert_allclose(g_noise.ravel(), numeric_noise, rtol=1e-6)
+    np.testing.assert_allclose(
+        g_intercept, central_difference(lambda cc: noise_model_loss(model, theta, F, X, U, cc)[0], c), rtol=1e-6
+    )
 
 
 def test_the_noise_model_fit_takes_two_steps_and_refuses_fewer_or_non_finite_data():

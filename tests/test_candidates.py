@@ -85,24 +85,27 @@ def test_pc_diffctrl_augmented_lagrangian_gradient_matches_central_differences(d
 def test_noise_model_loss_gradient_matches_central_differences_and_vanishes_at_its_fit():
     _, X, U = closed_loop_data(0, n_traj=8, T=20)
     model = full_linear_model(3, 2)
-    fit = noise_model_least_squares(model, X, U, max_alternations=1000)
+    fit = noise_model_least_squares(model, X, U)
     rng = np.random.default_rng(1)
     theta, noise = fit.theta + 0.05 * rng.normal(size=15), fit.noise_dynamics + 0.1 * rng.normal(size=(3, 3))
-    _, g_theta, g_noise = noise_model_loss(model, theta, noise, X, U)
-    num_theta = central_difference(lambda th: noise_model_loss(model, th, noise, X, U)[0], theta)
+    intercept = fit.intercept + 0.05 * rng.normal(size=3)
+    _, g_theta, g_noise, g_intercept = noise_model_loss(model, theta, noise, X, U, intercept)
+    num_theta = central_difference(lambda th: noise_model_loss(model, th, noise, X, U, intercept)[0], theta)
     num_noise = central_difference(
-        lambda ph: noise_model_loss(model, theta, ph.reshape(3, 3), X, U)[0], noise.ravel()
+        lambda ph: noise_model_loss(model, theta, ph.reshape(3, 3), X, U, intercept)[0], noise.ravel()
     ).reshape(3, 3)
+    num_intercept = central_difference(lambda c: noise_model_loss(model, theta, noise, X, U, c)[0], intercept)
     assert np.linalg.norm(g_theta - num_theta) / np.linalg.norm(num_theta) < 1e-6
     assert np.linalg.norm(g_noise - num_noise) / np.linalg.norm(num_noise) < 1e-6
-    # at the alternation's end both blocks are stationary: Φ exactly (its block was solved last), θ to the
-    # alternation's linear rate (4 decades below the gradient at the least-squares start, Φ = 0)
+    assert np.linalg.norm(g_intercept - num_intercept) / np.linalg.norm(num_intercept) < 1e-6
+    # at the fit every block is stationary: 6 decades below the gradient at the least-squares start (Φ = 0, c = 0)
     start = least_squares(model, X, U).theta
-    _, g_start, _ = noise_model_loss(model, start, np.zeros((3, 3)), X, U)
-    _, g_theta, g_noise = noise_model_loss(model, fit.theta, fit.noise_dynamics, X, U)
-    assert fit.converged and np.linalg.norm(g_noise) < 1e-12
-    assert np.linalg.norm(g_theta) < 1e-4 * np.linalg.norm(g_start)
-    assert all(a >= b - 1e-15 for a, b in zip(fit.losses, fit.losses[1:], strict=False))  # never rises
+    g_start = np.concatenate([g.ravel() for g in noise_model_loss(model, start, np.zeros((3, 3)), X, U)[1:]])
+    g_fit = np.concatenate(
+        [g.ravel() for g in noise_model_loss(model, fit.theta, fit.noise_dynamics, X, U, fit.intercept)[1:]]
+    )
+    assert fit.converged and np.linalg.norm(g_fit) < 1e-6 * np.linalg.norm(g_start)
+    assert fit.losses[1] < fit.losses[0]
 
 
 def test_weighted_loss_gradient_matches_central_differences_and_vanishes_at_its_fit():

@@ -81,3 +81,25 @@ def test_the_index_says_in_which_experiments_each_claim_holds(tmp_path):
     assert "| U-SPC's RMSE is below TPC's | holds (3/3) | holds (3/3) | ours, papers |" in lines
     assert "| F-SPC's RMSE is below TPC's | mixed (2/3) | mixed (2/3) | none |" in lines
     assert "| DiffCtrl's RMSE is below TPC's | holds (3/3) | holds (1/1) | ours, papers |" in lines
+
+
+def test_a_report_with_no_refine_method_is_refused_before_any_stage_writes(tmp_path):
+    """The stages run a TPC-only study; a report of one (it compares refinements with TPC) is one line, exit 2."""
+    from typer.testing import CliRunner
+
+    from spc_cli.cli import app
+
+    from .conftest import ROOT
+
+    config = ROOT / "configs" / "smoke.yaml"
+    sets = ["--set", "refine.methods=[]", "--set", "evaluate.methods=[tpc,oracle]"]
+    for command in ("run", "report"):
+        args = [command, "--config", str(config), "--seeds", "0", "--data-root", str(tmp_path / "data"), *sets]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 2, result.output
+        assert result.output.strip() == (
+            f"spc: error: {config} (with --set refine.methods=[] --set evaluate.methods=[tpc,oracle]): "
+            "refine.methods: got []; expected at least one method for a report (it compares refined models with "
+            "TPC); collect, identify, build-scenarios, refine and evaluate run without one"
+        )
+        assert not (tmp_path / "data").exists()

@@ -43,7 +43,6 @@ _NOT_COUNTED_STOPS = {
     "evaluation-limit": "stopped at its evaluation limit",
     "stalled": "stalled (the projected gradient had not fallen)",
     "no-decrease": "no lower point found (the projected gradient had not fallen)",
-    "alternation-limit": "stopped at its alternation limit",
 }
 _ROUNDS = re.compile(r"^(\d+) rounds: ([^;]*)(.*)$")
 _ROUND_ITEM = re.compile(r"(\S+) ×(\d+)")

@@ -499,20 +499,24 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
 
 
 def _ar_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFrame, dict, None]:
-    """The `ar-ls` candidate: least squares with an AR(1) noise model on the training flights (no new ones).
+    """The `ar-ls` candidate: least squares with an AR(1) noise model with intercept on the training flights.
 
-    One trace row per alternation of :func:`~spc_cli.sysid.noise_model_least_squares` (row 0: θ_TPC).
+    :func:`~spc_cli.sysid.noise_model_least_squares` to its optimizer's ``tol`` and ``max_evaluations``;
+    two trace rows (θ_TPC, the fit), no new flights.
     """
-    model = ctx.task.model
-    fit = noise_model_least_squares(model, E_tr, U_tr)
-    frame = _closed_form_trace(theta0, fit.theta, len(fit.losses), [np.nan, fit.losses[-1]], V, E_tr.shape[0])
-    stop = "converged" if fit.converged else "alternation-limit"
+    settings = ctx.config.refine.optimizer_for("ar-ls")
+    fit = noise_model_least_squares(
+        ctx.task.model, E_tr, U_tr, tol=settings.tol, max_evaluations=settings.max_evaluations
+    )
+    frame = _closed_form_trace(theta0, fit.theta, fit.evaluations, [np.nan, fit.losses[-1]], V, E_tr.shape[0])
+    stop = "converged" if fit.converged else "evaluation-limit"
     diag = _closed_form_diagnostics(
         "noise-model least squares",
         stop,
-        len(fit.losses),
-        f"{len(fit.losses)} alternations of exact least squares in θ and Φ ({stop}); "
-        f"noise model Φ with spectral radius {max(abs(np.linalg.eigvals(fit.noise_dynamics))):.3g}",
+        fit.evaluations,
+        f"Levenberg–Marquardt on (θ, Φ, c) jointly, {fit.evaluations} evaluations ({stop}: the gradient fell to "
+        f"{fit.gradient_ratio:.1e} × its start); noise model Φ with spectral radius "
+        f"{max(abs(np.linalg.eigvals(fit.noise_dynamics))):.3g}, intercept ‖c‖ = {np.linalg.norm(fit.intercept):.3g}",
         fit.losses[0],
         fit.losses[-1],
         float(np.linalg.norm(fit.theta - theta0)),
@@ -520,7 +524,7 @@ def _ar_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataF
     if V is not None:
         diag.update(_deployment_diagnostics(frame["deployment_cost"].to_numpy()))
     diag["n_plant_flights"] = E_tr.shape[0]
-    diag["result_counts"] = fit.converged  # at the alternation's convergence, not its limit
+    diag["result_counts"] = fit.converged  # at its stationarity test, not its evaluation limit
     return fit.theta, frame, diag, None
 
 

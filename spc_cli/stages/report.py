@@ -18,7 +18,7 @@ import pandas as pd
 
 from ..artifacts import atomic_write_bytes, read_manifest, read_parquet
 from ..config import ExperimentConfig
-from ..errors import ArtifactError
+from ..errors import ArtifactError, ConfigError
 from ..report import TABLE_I_METHODS
 from ..report.sections import (
     FIGURE_METHODS,
@@ -31,7 +31,7 @@ from ..report.sections import (
 )
 from .common import RunContext, load_theta
 
-__all__ = ["collect", "run"]
+__all__ = ["check_reportable", "collect", "run"]
 
 
 def _save_figure(build, path: Path) -> None:
@@ -134,6 +134,21 @@ def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path],
     return pd.DataFrame(rows), pd.DataFrame(diag_rows), traces, rollouts, thetas, residual_rows
 
 
+def check_reportable(cfg: ExperimentConfig, config_path, overrides=()) -> None:
+    """A report compares refined models with TPC: refuse one with no refine method before any stage runs.
+
+    The stages up to evaluate run without one (a TPC-only study); ``spc report``/``spc run`` do not.
+    """
+    if cfg.refine.methods:
+        return
+    sets = " ".join(f"--set {item}" for item in overrides)
+    source = f"{config_path} (with {sets})" if sets else str(config_path)
+    raise ConfigError(
+        f"{source}: refine.methods: got []; expected at least one method for a report (it compares refined models "
+        "with TPC); collect, identify, build-scenarios, refine and evaluate run without one"
+    )
+
+
 def run(
     cfg: ExperimentConfig,
     config_path: Path,
@@ -150,6 +165,7 @@ def run(
     ``overrides``: the ``--set`` items the config was loaded with (named in the regenerate command);
     ``figures``: draw figures/*.png (most of a report's time); without, the text says they were not drawn.
     """
+    check_reportable(cfg, config_path, overrides)
     started = time.perf_counter()
     out = Path(out)
     collected = collect(cfg, Path(config_path), run_dirs, overrides)
