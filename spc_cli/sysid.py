@@ -285,6 +285,7 @@ def noise_model_least_squares(
     U: np.ndarray,
     tol: float = 1e-6,
     max_evaluations: int = 20000,
+    bounds: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> NoiseModelFit:
     """argmin over (θ, Φ, c) of :func:`noise_model_loss`, jointly, by scipy's Levenberg–Marquardt.
 
@@ -292,15 +293,17 @@ def noise_model_least_squares(
     the feedback produced, and a disturbance mean μ the model has no term for leaves a bias of its own. Modelling
     it as AR(1) around its mean, e_t = Φ e_{t−1} + c + ν_t, removes both (the prediction-error method with a
     noise model, the closed-loop identification literature's direct method). The problem is a nonlinear least
-    squares in z = (θ, Φ, c) with an exact Jacobian; ``scipy.optimize.least_squares(method="lm")`` (MINPACK)
-    solves it from (θ_LS, 0, 0) to its stationarity tolerances (an alternation of exact least squares in θ and
-    in (Φ, c), the Cochrane–Orcutt iteration, needs hundreds of steps and still crawls). It is ``converged``
-    when ‖∇L‖ ≤ ``tol`` × ‖∇L‖ at the start.
+    squares in z = (θ, Φ, c) with an exact Jacobian, solved by ``scipy.optimize.least_squares`` from
+    (θ_LS, 0, 0) to its stationarity tolerances (an alternation of exact least squares in θ and in (Φ, c), the
+    Cochrane–Orcutt iteration, needs hundreds of steps and still crawls): Levenberg–Marquardt (MINPACK) without
+    ``bounds``, the trust-region reflective method with θ in ``bounds`` (Θ: on a misspecified model the loss can
+    fall forever as θ runs off, Φ absorbing what θ leaves). It is ``converged`` when the projected gradient
+    (components at an active bound that point out of it set to 0) is ≤ ``tol`` × its value at the start.
 
     Parameters
     ----------
     X : (N, T+1, n), U : (N, T, m) in model coordinates, T ≥ 2; tol : the gradient test;
-    max_evaluations : residual evaluations at most.
+    max_evaluations : residual evaluations at most; bounds : (lower (p,), upper (p,)) for θ, or None.
 
     Returns
     -------
@@ -333,13 +336,29 @@ def noise_model_least_squares(
         d_intercept = -np.tile(np.eye(n), (whitened_rows, 1))
         return np.hstack([d_theta, d_noise, d_intercept])
 
-    z0 = np.concatenate([theta0, np.zeros(n * n), np.zeros(n)])
+    free = np.full(n * n + n, np.inf)
+    lower = np.concatenate([-np.inf * np.ones(p) if bounds is None else bounds[0], -free])
+    upper = np.concatenate([np.inf * np.ones(p) if bounds is None else bounds[1], free])
+    z0 = np.clip(np.concatenate([theta0, np.zeros(n * n), np.zeros(n)]), lower, upper)
+
+    width = np.where(np.isfinite(upper - lower), upper - lower, 1.0)
+    near = 1e-9 * np.maximum(width, 1.0)  # at a bound: within 1e-9 of the box's width (the trust-region iterates
+    # stay strictly inside Θ, so a bound is approached, not met)
+
+    def projected_gradient(z, r):
+        g = jacobian(z).T @ r
+        g[(z <= lower + near) & (g > 0)] = 0.0  # at a lower bound, a descent direction pointing out of Θ
+        g[(z >= upper - near) & (g < 0)] = 0.0
+        return float(np.linalg.norm(g))
+
     r0 = residuals(z0)
-    g0 = float(np.linalg.norm(jacobian(z0).T @ r0))
-    fit = nonlinear_least_squares(
-        residuals, z0, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=max_evaluations
-    )
-    g = float(np.linalg.norm(jacobian(fit.x).T @ fit.fun))
+    g0 = projected_gradient(z0, r0)
+    options = {"xtol": 1e-15, "ftol": 1e-15, "gtol": 1e-15, "max_nfev": max_evaluations}
+    if bounds is None:
+        fit = nonlinear_least_squares(residuals, z0, jac=jacobian, method="lm", **options)
+    else:
+        fit = nonlinear_least_squares(residuals, z0, jac=jacobian, method="trf", bounds=(lower, upper), **options)
+    g = projected_gradient(fit.x, fit.fun)
     ratio = g / g0 if g0 > 0 else 0.0
     theta, noise, intercept = split(fit.x)
     M = r0.size

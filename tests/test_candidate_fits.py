@@ -120,6 +120,22 @@ def test_the_noise_model_fit_is_a_stationary_point_of_its_loss_and_reports_that_
     assert cut.converged is False and cut.evaluations <= 2
 
 
+def test_the_noise_model_fit_in_a_box_stops_on_the_bound_that_holds_it_with_the_gradient_pointing_out():
+    _, X, U = closed_loop_data(5, n_traj=20, T=20)
+    model = shared_gain_model()
+    free = noise_model_least_squares(model, X, U)
+    lower, upper = free.theta - 1.0, free.theta + 1.0
+    lower[0] = free.theta[0] + 0.05  # Θ excludes the free optimum's first parameter: the fit must rest on it
+    fit = noise_model_least_squares(model, X, U, bounds=(lower, upper))
+    assert fit.converged and np.all((lower <= fit.theta) & (fit.theta <= upper))
+    assert abs(fit.theta[0] - lower[0]) <= 1e-8
+    _, g_theta, g_noise, g_intercept = noise_model_loss(model, fit.theta, fit.noise_dynamics, X, U, fit.intercept)
+    scale = np.linalg.norm(noise_model_loss(model, free.theta + 0.05, np.zeros((3, 3)), X, U)[1])
+    assert g_theta[0] > 1e-3 * scale  # the loss would fall below the bound (KKT: the multiplier is positive)
+    assert np.linalg.norm(np.concatenate([g_theta[1:], g_noise.ravel(), g_intercept])) <= 1e-6 * scale
+    assert fit.losses[1] > free.losses[1]  # a constrained minimum is no lower than the free one
+
+
 def test_the_noise_model_loss_gradients_are_its_finite_differences():
     _, X, U = closed_loop_data(8, n_traj=6, T=8)
     model = shared_gain_model()

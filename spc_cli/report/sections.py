@@ -465,7 +465,8 @@ CANDIDATE_TEXT = {
     "through the MPC layer with a stopping rule that uses only its own flights)",
     "ar-ls": "least squares with an AR(1) noise model around the disturbance's mean, e_t = Φe_{t−1} + c + ν_t (the "
     "prediction-error method with a noise model, the direct method of closed-loop identification), in (θ, Φ, c) "
-    "jointly by scipy's Levenberg–Marquardt from θ_TPC to the optimizer's tolerance on its gradient",
+    "jointly over θ ∈ Θ by scipy's trust-region least squares, from θ_TPC to the optimizer's tolerance on its "
+    "projected gradient",
     "pw-ls": "eq. (4) with each one-step error weighted by the terminal weight P (the cost-to-go, so eᵀPe is what "
     "the error costs the closed loop to second order): the one-step form of identification for control",
 }

@@ -499,14 +499,19 @@ def _iter_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.Dat
 
 
 def _ar_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFrame, dict, None]:
-    """The `ar-ls` candidate: least squares with an AR(1) noise model with intercept on the training flights.
+    """The `ar-ls` candidate: least squares with an AR(1) noise model with intercept on the training flights, θ in Θ.
 
     :func:`~spc_cli.sysid.noise_model_least_squares` to its optimizer's ``tol`` and ``max_evaluations``;
     two trace rows (θ_TPC, the fit), no new flights.
     """
-    settings = ctx.config.refine.optimizer_for("ar-ls")
+    settings, box = ctx.config.refine.optimizer_for("ar-ls"), _box(ctx, theta0)
     fit = noise_model_least_squares(
-        ctx.task.model, E_tr, U_tr, tol=settings.tol, max_evaluations=settings.max_evaluations
+        ctx.task.model,
+        E_tr,
+        U_tr,
+        tol=settings.tol,
+        max_evaluations=settings.max_evaluations,
+        bounds=(box.lower, box.upper),
     )
     frame = _closed_form_trace(theta0, fit.theta, fit.evaluations, [np.nan, fit.losses[-1]], V, E_tr.shape[0])
     stop = "converged" if fit.converged else "evaluation-limit"
@@ -514,8 +519,9 @@ def _ar_ls(ctx: RunContext, theta0, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataF
         "noise-model least squares",
         stop,
         fit.evaluations,
-        f"Levenberg–Marquardt on (θ, Φ, c) jointly, {fit.evaluations} evaluations ({stop}: the gradient fell to "
-        f"{fit.gradient_ratio:.1e} × its start); noise model Φ with spectral radius "
+        f"trust-region least squares on (θ, Φ, c) jointly, θ in Θ, {fit.evaluations} evaluations ({stop}: the "
+        f"projected gradient fell to {fit.gradient_ratio:.1e} × its start); {int(box.at_bound(fit.theta).sum())} of "
+        f"{fit.theta.size} parameters at a bound of Θ; noise model Φ with spectral radius "
         f"{max(abs(np.linalg.eigvals(fit.noise_dynamics))):.3g}, intercept ‖c‖ = {np.linalg.norm(fit.intercept):.3g}",
         fit.losses[0],
         fit.losses[-1],
