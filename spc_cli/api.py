@@ -91,10 +91,8 @@ def run(
     The report goes to ``out`` (default ``<data_root>/<experiment>/report``), as with ``spc run``.
     """
     from .stages import run_experiment
-    from .stages.report import check_reportable
 
     cfg = load_config(config, overrides)
-    check_reportable(cfg, config, overrides)  # before any stage writes
     seed_list = list(cfg.report.seeds if seeds is None else seeds)
     if not seed_list or any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seed_list):
         raise ConfigError(f"seeds: got {seeds!r}; expected a non-empty list of non-negative integers, e.g. [0, 1]")

@@ -278,10 +278,8 @@ FiguresOpt = Annotated[
 def _report_runs(config, overrides, seed, seeds, workdir, data_root, out, force, quiet, index, figures, chain: bool):
     """The stage chain for every selected seed (when ``chain``), then the report over them."""
     from .stages import run_experiment
-    from .stages.report import check_reportable
 
     cfg = load_config(config, overrides or ())
-    check_reportable(cfg, config, overrides or ())  # before any stage writes
     runs = run_directories(cfg.experiment, seed, seeds, workdir, data_root, cfg.report.seeds)
     out = out if out is not None else Path(data_root) / cfg.experiment / "report"
     return run_experiment(

@@ -320,7 +320,7 @@ def noise_model_least_squares(
     theta0, _, rank, _ = np.linalg.lstsq(Phi[:, 1:].reshape(-1, p), y[:, 1:].reshape(-1), rcond=None)
     if rank < p:
         raise DataError(f"noise-model least squares: the data determine only {rank} of {p} parameters")
-    whitened_rows = Phi[:, 1:].shape[0] * Phi[:, 1:].shape[1]
+    d_intercept = -np.tile(np.eye(n), (Phi.shape[0] * (Phi.shape[1] - 1), 1))  # ∂ν/∂c = −I at every row
 
     def split(z):
         return z[:p], z[p : p + n * n].reshape(n, n), z[p + n * n :]
@@ -333,12 +333,11 @@ def noise_model_least_squares(
         e = y - Phi @ theta
         d_theta = -(Phi[:, 1:] - np.einsum("ab,ntbp->ntap", F, Phi[:, :-1])).reshape(-1, p)
         d_noise = -np.einsum("ac,ntb->ntacb", np.eye(n), e[:, :-1]).reshape(-1, n * n)
-        d_intercept = -np.tile(np.eye(n), (whitened_rows, 1))
         return np.hstack([d_theta, d_noise, d_intercept])
 
     free = np.full(n * n + n, np.inf)
-    lower = np.concatenate([-np.inf * np.ones(p) if bounds is None else bounds[0], -free])
-    upper = np.concatenate([np.inf * np.ones(p) if bounds is None else bounds[1], free])
+    lower = np.concatenate([np.full(p, -np.inf) if bounds is None else bounds[0], -free])
+    upper = np.concatenate([np.full(p, np.inf) if bounds is None else bounds[1], free])
     z0 = np.clip(np.concatenate([theta0, np.zeros(n * n), np.zeros(n)]), lower, upper)
 
     width = np.where(np.isfinite(upper - lower), upper - lower, 1.0)

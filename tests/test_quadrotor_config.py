@@ -195,3 +195,11 @@ def test_the_admissible_range_holds_the_prior_and_excludes_each_couplings_sign_f
     for k, value in enumerate(prior):
         assert value != 0.0
         assert not lower[k] <= -value <= upper[k], model.names[k]  # a coupling of the wrong sign is not physics
+
+
+def test_a_thrust_bound_of_zero_weight_is_named_not_divided_by(raw):
+    raw["system"]["thrust_bounds_weight"] = [0.0, 0.5]  # a lower bound of 0 is allowed; this upper one is too low
+    with pytest.raises(
+        ConfigError, match=r"system\.thrust_bounds_weight: got \[0\.0, 0\.5\].* the prior's weight 9\.81 N"
+    ):
+        parse_config(raw, "q.yaml")

@@ -1518,11 +1518,6 @@ def _claims_lines(per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
 
 def _beside_the_paper(results: pd.DataFrame) -> list[str]:
     """Table I's RMSE and prediction MSE, ours beside the paper's, and each against its own TPC."""
-
-    def mean(method: str, metric: str) -> float:
-        r = results[(results.method == method) & (results.metric == metric)]
-        return float(r["mean"].iloc[0]) if len(r) else float("nan")
-
     paper = rp.PAPER_TABLE_I
     lines = [
         "| method | RMSE (m), ours | RMSE (m), the paper | RMSE / TPC's, ours | RMSE / TPC's, the paper "
@@ -1531,10 +1526,10 @@ def _beside_the_paper(results: pd.DataFrame) -> list[str]:
     ]
     for m in rp.TABLE_I_METHODS:
         column = rp.paper_column(m)
-        ours, theirs = mean(m, "rmse"), paper["rmse"][column][0]
+        ours, theirs = _mean_of(results, m, "rmse"), paper["rmse"][column][0]
         lines.append(
-            f"| {rp.method_label(m)} | {rp.format_value(ours)} | {theirs:g} | {ours / mean('tpc', 'rmse'):.3g} | "
-            f"{theirs / paper['rmse']['tpc'][0]:.3g} | {rp.format_value(mean(m, 'pred_mse'))} | "
+            f"| {rp.method_label(m)} | {rp.format_value(ours)} | {theirs:g} | {ours / _mean_of(results, 'tpc', 'rmse'):.3g} | "
+            f"{theirs / paper['rmse']['tpc'][0]:.3g} | {rp.format_value(_mean_of(results, m, 'pred_mse'))} | "
             f"{paper['pred_mse'][column][0]:g} |"
         )
     return lines

@@ -33,6 +33,7 @@ def run_experiment(
     from . import report
     from .common import RunContext
 
+    report.check_reportable(cfg, config_path, overrides)  # before any stage writes
     if chain:
         for seed, run_dir in run_dirs.items():
             ctx = RunContext.create(

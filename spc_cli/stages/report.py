@@ -165,7 +165,6 @@ def run(
     ``overrides``: the ``--set`` items the config was loaded with (named in the regenerate command);
     ``figures``: draw figures/*.png (most of a report's time); without, the text says they were not drawn.
     """
-    check_reportable(cfg, config_path, overrides)
     started = time.perf_counter()
     out = Path(out)
     collected = collect(cfg, Path(config_path), run_dirs, overrides)

@@ -750,7 +750,7 @@ class QuadrotorKind(SystemKind):
                     "system.thrust_bounds_weight",
                     s.thrust_bounds_weight,
                     f"bounds containing the thrust [{thrust.min():.2f}, {thrust.max():.2f}] N the {phase} "
-                    f"(phase {k + 1}) needs, in units of the prior's weight {lo[2] / s.thrust_bounds_weight[0]:.3g} N"
+                    f"(phase {k + 1}) needs, in units of the prior's weight {s.controller_prior.weight_n:.3g} N"
                     " (otherwise the QP is infeasible from the start)",
                 )
 
