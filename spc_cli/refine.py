@@ -255,6 +255,14 @@ class RefineResult:
         reasons = self.inner_reasons or (self.stop_reason,)
         return all(stop_counts(reason) for reason in reasons)
 
+    @property
+    def no_minimum(self) -> bool:
+        """Whether the result is that the objective has no minimum in Θ: the run ended ``unbounded`` (rounds:
+        every round did, an on-policy method's flights possibly ``diverged`` after it). The θ it stopped at is
+        only where its path crossed the threshold; the finding itself is the result."""
+        reasons = self.inner_reasons or (self.stop_reason,)
+        return "unbounded" in reasons and all(reason in ("unbounded", "diverged") for reason in reasons)
+
 
 class RefineDiverged(NumericalError):
     """The loss or gradient became non-finite; carries the trace of the iterations before it."""

@@ -346,3 +346,61 @@ def test_the_lipschitz_rule_steps_in_the_coordinates_it_measured(half_width):
             lipschitz_samples=20,
         )
         assert res.trace["loss"][-1] < 1e-6 * res.trace["loss"][0], scaling
+
+
+def test_the_probe_says_whether_a_finding_of_no_minimum_reproduces():
+    # f(θ) = −1/(2 − θ₀)² + θ₁²: no minimum in the box; the rerun from a perturbed start finds none either
+    def singular(theta, _emp):
+        d = 2.0 - theta[0]
+        value = float(-1.0 / d**2 + theta[1] ** 2)
+        return SurrogateEvaluation(value=value, gradient=np.array([-2.0 / d**3, 2 * theta[1]]), self_cost=value)
+
+    settings = OptimizerSettings(rule="lbfgs", max_iterations=1000, unbounded_factor=1e3)
+    out, _ = probe(singular, np.array([0.0, 1.0]), Box(np.array([-1.0, -1.0]), np.array([3.0, 1.0])), settings)
+    assert out["no_minimum_reproduced"] is True
+    # a bounded objective has a minimum: nothing to reproduce, whatever the rerun does
+    out, _ = probe(
+        quadratic(np.diag([30.0, 1.0]), np.ones(2)), np.zeros(2), Box(-np.ones(2) * 5, np.ones(2) * 5), settings
+    )
+    assert out["no_minimum_reproduced"] is False
+
+
+def test_a_result_is_no_minimum_only_when_every_round_ended_unbounded():
+    from spc_cli.refine import RefineResult
+
+    def result(stop, inner=()):
+        return RefineResult(np.zeros(1), 1.0, np.nan, stop, 1, inner_reasons=inner)
+
+    assert result("unbounded").no_minimum and not result("converged").no_minimum
+    # an on-policy method whose unbounded θ then flew flights that diverged: still the finding of no minimum
+    assert result("2 rounds", ("unbounded", "unbounded", "diverged")).no_minimum
+    # a round that found a minimum: the method as a whole did
+    assert not result("2 rounds", ("unbounded", "converged")).no_minimum
+    assert not result("1 rounds", ("diverged",)).no_minimum
+
+
+def test_the_probe_measures_the_objective_between_the_two_results():
+    from spc_cli.stages.refine import MethodSetup, _fixed_objective, _rounding_probe
+
+    bowl = quadratic(np.diag([4.0, 1.0]), np.ones(2))
+
+    def objective(theta, emp):  # the bowl lifted to a floor of 1, so a relative change is defined
+        f = bowl(theta, emp)
+        return SurrogateEvaluation(value=f.value + 1.0, gradient=f.gradient, self_cost=f.value + 1.0)
+
+    box = Box(-np.ones(2) * 5, np.ones(2) * 5)
+    setup = MethodSetup(objective, np.zeros(2), box, lambda p: (p, None))
+    res = optimize(objective, np.zeros(2), np.zeros(2), box, OptimizerSettings(tol=1e-12), np.random.default_rng(0))
+    f = _fixed_objective(setup, np.zeros(2), paper_reading=False)
+    moved = res.theta + np.array([0.0, 1e-2])  # a rerun that ended elsewhere, where the objective is higher
+    out = _rounding_probe(ProbeContext(), "plan-only", res, setup, None, lambda _k: ("ok", (moved, False)), "p", f)
+    expected = abs(objective(moved, None).value - objective(res.theta, None).value) / abs(
+        objective(res.theta, None).value
+    )
+    assert out["rounding_probe_objective_change"] == pytest.approx(expected, rel=1e-12) and expected > 1e-6
+    assert out["rounding_chaotic"] is True  # θ moved by 1e-2 (no V here)
+    # an objective that changes with θ_emp updates has no one value to compare
+    assert (
+        _fixed_objective(MethodSetup(objective, np.zeros(2), box, lambda p: p, update_theta_emp=abs), None, False)
+        is None
+    )

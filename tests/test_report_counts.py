@@ -227,3 +227,26 @@ def test_a_diverged_evaluation_prints_as_diverged_and_is_the_worst_value():
     # a diverged seed is a valid worst value: never lower than TPC
     assert "lower on 2/3 seeds" in sections._AgainstTPC(cfg, per_seed, diag).versus("cw-reg")
     assert "printed `diverged`" in "\n".join(sections._what_counts_section(cfg, per_seed, diag))
+
+
+def test_a_reproduced_unbounded_finding_counts_while_its_chaotic_crossing_stays_out_of_the_numbers():
+    cfg = config()
+    # F-SPC ran unbounded on every seed; on seeds 1 and 2 its θ at the crossing is rounding-chaotic. On seed 1 the
+    # probe's rerun found no minimum either (the finding reproduces); on seed 2 it did not
+    per_seed, diag = frames(
+        BASE,
+        rounding_chaotic={"f-spc": [False, True, True]},
+        no_minimum_reproduced={"f-spc": [True, True, False]},
+        stop_reason={"f-spc": ["unbounded"] * 3},
+    )
+    rows = {(int(r["seed"]), r["method"]): r for r in diag.to_dict("records")}
+    assert [rp.counts(rows[(s, "f-spc")]) for s in SEEDS] == [True, True, False]
+    assert [rp.numbers_count(rows[(s, "f-spc")]) for s in SEEDS] == [True, False, False]
+    text = "\n".join(sections._what_counts_section(cfg, per_seed, diag))
+    row = next(line for line in text.splitlines() if line.startswith("| F-SPC |"))
+    assert row.startswith("| F-SPC | 2/3 | unbounded 3/3 |")
+    assert "only its finding counts (no minimum in Θ, reproduced)" in row and "rounding-chaotic 1/3" in row
+    # the numbers: F-SPC's V enters the comparisons on seed 0 only
+    mask = rp.counted_mask(diag, ["f-spc"], SEEDS)["f-spc"]
+    assert mask.tolist() == [True, False, False]
+    assert sections._marks(diag, CONTROLLERS, SEEDS) == {"f-spc": rp.NOT_COUNTED_MARK}

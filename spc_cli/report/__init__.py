@@ -23,6 +23,7 @@ from .counting import (  # noqa: E402
     lower,
     lower_count,
     not_counted_reason,
+    numbers_count,
     stop_summary,
 )
 
@@ -43,6 +44,7 @@ __all__ = [
     "lower",
     "lower_count",
     "not_counted_reason",
+    "numbers_count",
     "stop_summary",
     "format_mean_std",
     "format_number",

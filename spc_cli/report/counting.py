@@ -2,8 +2,13 @@
 
 A refine run's result **counts** when the refine stage says so (``result_counts``: converged, stationary,
 unbounded, diverged, a closed form, or chosen by its own held-out rule over converged inner solves) and its
-rounding probe did not find it rounding-chaotic (``rounding_chaotic``). TPC, the physics prior and the oracle
-are not refined: they count by construction. :func:`counts` is the rule; everything else here applies it.
+rounding probe did not find it rounding-chaotic (``rounding_chaotic``), or, for the finding "no minimum in Θ"
+(an ``unbounded`` run), the probe's rerun found no minimum either (``no_minimum_reproduced``). TPC, the physics
+prior and the oracle are not refined: they count by construction. :func:`counts` is the rule.
+
+Its **numbers** (θ, V, RMSE) enter the win counts, gaps closed and verdicts only when they reproduce too
+(:func:`numbers_count`): the θ at which an unbounded run crossed its threshold may be rounding-chaotic while the
+finding is not. Every mask here is of the numbers.
 
 A value is **lower** than another only when it is below it by more than :data:`TIE_TOLERANCE` of the other's
 magnitude (:func:`lower`); a diverged evaluation (+inf) is a valid worst value: never lower, and lower is any
@@ -24,6 +29,7 @@ from ..methods import METHODS, base_method, split_method
 __all__ = [
     "TIE_TOLERANCE",
     "counts",
+    "numbers_count",
     "counted",
     "counted_mask",
     "counted_values",
@@ -36,6 +42,9 @@ __all__ = [
 
 #: the one tie tolerance of every "lower than": below the other by more than this share of its magnitude
 TIE_TOLERANCE = 1e-6
+
+#: why an unbounded run's numbers do not count while its finding does
+CROSSING_CHAOTIC = "only its finding counts (no minimum in Θ, reproduced): the θ where it crossed is rounding-chaotic"
 
 #: a single run's stop reasons that do not count, in words (the refine stage decides; this only names them)
 _NOT_COUNTED_STOPS = {
@@ -60,11 +69,19 @@ def _flag(value) -> bool | None:
 
 
 def counts(row: Mapping | None) -> bool:
-    """Whether one refine run's result counts: ``result_counts`` and not ``rounding_chaotic``.
+    """Whether one refine run's result counts: ``result_counts``, and not ``rounding_chaotic`` unless the result
+    is the finding "no minimum in Θ" and the probe's rerun found it too (``no_minimum_reproduced``).
 
     ``row`` is a row of the report's diagnostics frame (a refine manifest's diagnostics); no row, or a row that
     does not say ``result_counts``, does not count. A missing ``rounding_chaotic`` (no probe) is not chaotic.
     """
+    return numbers_count(row) or (
+        row is not None and _flag(row.get("result_counts")) is True and _flag(row.get("no_minimum_reproduced")) is True
+    )
+
+
+def numbers_count(row: Mapping | None) -> bool:
+    """Whether one refine run's numbers (θ, V, RMSE) count: ``result_counts`` and not ``rounding_chaotic``."""
     if row is None:
         return False
     return _flag(row.get("result_counts")) is True and _flag(row.get("rounding_chaotic")) is not True
@@ -83,21 +100,21 @@ def _rows(diag: pd.DataFrame) -> dict[tuple[int, str], Mapping]:
 
 
 def counted(diag: pd.DataFrame, controller: str, seed: int) -> bool:
-    """Whether a controller's result on a seed counts (its model's refine run by :func:`counts`)."""
+    """Whether a controller's numbers on a seed count (its model's refine run by :func:`numbers_count`)."""
     if not is_refined(controller):
         return True
-    return counts(_rows(diag).get((int(seed), split_method(controller)[0])))
+    return numbers_count(_rows(diag).get((int(seed), split_method(controller)[0])))
 
 
 def counted_mask(diag: pd.DataFrame, controllers: Iterable[str], seeds: Iterable[int]) -> pd.DataFrame:
-    """A (seed × controller) frame of bools: :func:`counts` of each controller's refine run on each seed."""
+    """A (seed × controller) frame of bools: :func:`numbers_count` of each controller's refine run on each seed."""
     rows = _rows(diag)
     seeds = [int(s) for s in seeds]
     columns = {}
     for controller in dict.fromkeys(controllers):
         model = split_method(controller)[0]
         refined = is_refined(controller)
-        columns[controller] = [(not refined) or counts(rows.get((seed, model))) for seed in seeds]
+        columns[controller] = [(not refined) or numbers_count(rows.get((seed, model))) for seed in seeds]
     return pd.DataFrame(columns, index=pd.Index(seeds, name="seed"), dtype=bool)
 
 
@@ -136,11 +153,13 @@ def lower_count(a: pd.Series, b: pd.Series) -> tuple[int, int]:
 
 
 def not_counted_reason(row: Mapping | None) -> str | None:
-    """Why a refine run's result does not count, in words; None when it counts."""
-    if counts(row):
+    """Why a refine run's numbers do not count, in words; None when they count."""
+    if numbers_count(row):
         return None
     if row is None:
         return "no refine diagnostics"
+    if counts(row):
+        return CROSSING_CHAOTIC
     reasons = []
     flag = _flag(row.get("result_counts"))
     if flag is None:

@@ -861,9 +861,8 @@ def _what_counts_section(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd
             k_core, n_core = k_core + k, n_core + len(seeds)
         reasons = [rows[(s, m)].get("stop_reason") for s in seeds if (s, m) in rows]
         why: Counter[str] = Counter()
-        for s, ok in zip(seeds, flags, strict=True):
-            if not ok:
-                why.update((rp.not_counted_reason(rows.get((s, m))) or "").split("; "))
+        for s in seeds:  # the numbers' reasons: a finding that counts may still have numbers that do not
+            why.update((rp.not_counted_reason(rows.get((s, m))) or "").split("; "))
         why_text = ", ".join(f"{reason} {count}/{len(seeds)}" for reason, count in why.items() if reason)
         table.append(
             f"| {rp.method_label(m)} | {k}/{len(seeds)} | {rp.stop_summary(reasons)} | {why_text} |".replace(
@@ -891,15 +890,17 @@ def _what_counts_section(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd
         "form, or by its own held-out rule over inner solves that count (`result_counts` in `diagnostics.csv`), and "
         f"the rounding probe did not find it rounding-chaotic (a rerun{_probe_path(diag)} from a start perturbed by "
         f"{ROUNDING_PROBE_SIZE:g} moved V, else θ, by more than {REPRODUCIBLE_RELATIVE:g} relative: "
-        "`rounding_chaotic`). "
+        "`rounding_chaotic`). An unbounded run's result is the finding that its objective has no minimum in Θ: it "
+        "counts when the rerun found none either (`no_minimum_reproduced`), and its numbers (the θ where its path "
+        "crossed the threshold, and V there) only when they reproduce too. "
         + (
             f"{_and([GIVEN_NAMES[m] for m in given])} {'is' if len(given) == 1 else 'are'} not refined: "
             f"{'it counts' if len(given) == 1 else 'they count'} by construction (not in the shares). "
             if given
             else ""
         )
-        + "Findings, win counts, gaps closed and verdicts take only the results that count; the tables show every "
-        f"method and mark with {rp.NOT_COUNTED_MARK} those whose result does not count on some seed. One method is "
+        + "Findings, win counts, gaps closed and verdicts take only the results whose numbers count; the tables show "
+        f"every method and mark with {rp.NOT_COUNTED_MARK} those whose numbers do not count on some seed. One method is "
         f"lower than another only when it is below it by more than {rp.TIE_TOLERANCE:g} of the other's value "
         "(closer is a tie, not lower)."
         + (

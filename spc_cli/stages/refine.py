@@ -634,8 +634,8 @@ def _rerun_perturbed(ctx, method: str, setup: MethodSetup, settings, emp0, kept_
     """Rerun one method from its start and θ_emp each times (1 ± 1e-12), with seeded signs.
 
     A multi-start result is rerun from the start it kept (``kept_start``). The random streams are the run's
-    (the on-policy flights are flown again, with the same noise), and nothing is written. Returns ``("ok", θ)``
-    or ``("failed", the reason)``.
+    (the on-policy flights are flown again, with the same noise), and nothing is written. Returns
+    ``("ok", (θ, whether the rerun also found no minimum in Θ))`` or ``("failed", the reason)``.
     """
     signs = np.where(ctx.rng(f"rounding-probe-{method}").random(setup.start.shape) < 0.5, -1.0, 1.0)
     if kept_start is not None:
@@ -643,7 +643,8 @@ def _rerun_perturbed(ctx, method: str, setup: MethodSetup, settings, emp0, kept_
     setup.start = setup.start * (1.0 + ROUNDING_PROBE_SIZE * signs)
     emp = emp0 * (1.0 + ROUNDING_PROBE_SIZE * signs[: emp0.size])
     try:
-        return "ok", _run_method(ctx, method, setup, settings, emp, None).theta
+        res = _run_method(ctx, method, setup, settings, emp, None)
+        return "ok", (res.theta, res.no_minimum)
     except (RefineDiverged, NumericalError) as exc:
         return "failed", str(exc)
 
@@ -657,13 +658,29 @@ def _rerun_in_worker(ctx: RunContext, method: str, kept_start: np.ndarray | None
         return _rerun_perturbed(ctx, method, setup, optimizer_settings(ctx, method, setup), emp0, kept_start)
 
 
-def _rounding_probe(ctx, method, res, setup: MethodSetup, V, rerun, path: str) -> dict:
+def _fixed_objective(setup: MethodSetup, emp0: np.ndarray, paper_reading: bool) -> Callable | None:
+    """params -> the method's objective value, where one objective is minimized throughout (None where θ_emp,
+    the data or the rounds change it): the probe then says whether a moved result is at an equal objective."""
+    if setup.update_theta_emp is not None or setup.onpolicy is not None or setup.rollout is not None:
+        return None
+    if setup.constrained is not None and not paper_reading:
+        control = setup.constrained.objective
+        return lambda params: control(params).value
+    objective = setup.objective
+    return lambda params: objective(params, emp0).value
+
+
+def _rounding_probe(ctx, method, res, setup: MethodSetup, V, rerun, path: str, objective=None) -> dict:
     """Is this method's result reproducible beyond rounding? Rerun it on another numeric path.
 
     ``rerun(kept_start)`` is :func:`_rerun_perturbed` on the path ``path``: in a refine run, a worker process
     under another BLAS kernel (:class:`.rounding.OtherRounding`). Returns the relative change of the final
     parameters and, where the task has V, of the final V, the path, and ``rounding_chaotic``: the reported
-    number (V where the task has it, else θ) moved by more than :data:`REPRODUCIBLE_RELATIVE`.
+    number (V where the task has it, else θ) moved by more than :data:`REPRODUCIBLE_RELATIVE`. A result that
+    is the finding "no minimum in Θ" (:attr:`~spc_cli.refine.RefineResult.no_minimum`) is ``no_minimum_reproduced``
+    when the rerun found it too: the finding reproduces, though the θ at the crossing need not. With
+    ``objective`` (:func:`_fixed_objective`) the relative change of the objective between the two results is
+    recorded too: a result that moved at an equal objective sits in a valley the objective does not resolve.
     """
     status, outcome = rerun(res.thetas[0] if setup.starts is not None else None)
     if status != "ok":
@@ -673,7 +690,9 @@ def _rounding_probe(ctx, method, res, setup: MethodSetup, V, rerun, path: str) -
             "rounding_probe_deployment_change": np.inf if V is not None else np.nan,
             "rounding_probe_path": path,
             "rounding_chaotic": True,
+            "no_minimum_reproduced": False,
         }
+    outcome, rerun_no_minimum = outcome
     change = float(np.linalg.norm(outcome - res.theta)) / max(float(np.linalg.norm(res.theta)), 1e-300)
     out = {
         "rounding_probe_parameter_change": change,
@@ -685,6 +704,10 @@ def _rounding_probe(ctx, method, res, setup: MethodSetup, V, rerun, path: str) -
         v, v_probe = V(res.theta), V(outcome)
         out["rounding_probe_deployment_change"] = measured = float(abs(v_probe - v) / max(abs(v), 1e-300))
     out["rounding_chaotic"] = bool(not measured <= REPRODUCIBLE_RELATIVE)
+    out["no_minimum_reproduced"] = bool(res.no_minimum and rerun_no_minimum)
+    if objective is not None:
+        f, f_probe = objective(res.theta), objective(outcome)
+        out["rounding_probe_objective_change"] = float(abs(f_probe - f) / max(abs(f), 1e-300))
     ctx.detail(
         f"refine {method}: rounding probe ({path}, start ×(1 ± {ROUNDING_PROBE_SIZE:g})) moved the result by "
         f"{change:.1e}" + (f" and V by {out['rounding_probe_deployment_change']:.1e}" if V is not None else "")
@@ -1011,7 +1034,8 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
             def rerun(kept_start):
                 return other.run(_rerun_in_worker, _probe_context(ctx), method, kept_start)
 
-            diag.update(_rounding_probe(ctx, method, res, setup, V_path, rerun, other.path))
+            objective = _fixed_objective(setup, emp0, paper_reading)
+            diag.update(_rounding_probe(ctx, method, res, setup, V_path, rerun, other.path, objective))
     except RefineDiverged as exc:
         # keep the path up to the failure for diagnosis; without a manifest no stage accepts it
         failed = ctx.trace_path(method).with_name("trace.failed.parquet")
