@@ -404,3 +404,33 @@ def test_the_probe_measures_the_objective_between_the_two_results():
         _fixed_objective(MethodSetup(objective, np.zeros(2), box, lambda p: p, update_theta_emp=abs), None, False)
         is None
     )
+
+
+def test_the_report_tells_a_flat_valley_from_two_minima_and_from_a_reproduced_finding_of_no_minimum():
+    import pandas as pd
+
+    from spc_cli.report.sections import _rounding_probe_lines
+
+    diag = pd.DataFrame(
+        {
+            "seed": [0, 1, 2, 3],
+            "method": ["diffctrl"] * 4,
+            "eta_times_path_lipschitz": [np.nan] * 4,
+            "rounding_probe_parameter_change": [5e-2, 1e-1, 2e-3, 1e-12],
+            "rounding_probe_deployment_change": [4e-4, 3e-3, 2e-2, 1e-12],
+            "rounding_probe_objective_change": [1e-11, 2e-9, 3e-4, 0.0],
+            "rounding_chaotic": [True, True, True, False],
+            "no_minimum_reproduced": [False, False, True, False],
+        }
+    )
+    (line,) = _rounding_probe_lines(diag)
+    assert "On seeds 0, 1, 2 the result moved by more than 1e-06" in line
+    # seeds 0 and 1 moved at an equal objective (≤ 1e-6): a flat valley, with the largest of their changes
+    assert (
+        "On seeds 0, 1 the objective at the two results agrees to 2.0e-09 (relative) while θ moved by up to 1.0e-01"
+        in line
+    )
+    assert "On seed 2 the rerun found no minimum in Θ either" in line and "differ by up to" not in line
+    diag.loc[2, "no_minimum_reproduced"] = False
+    (line,) = _rounding_probe_lines(diag)
+    assert "On seed 2 the two results' objectives differ by up to 3.0e-04" in line and "no minimum" not in line

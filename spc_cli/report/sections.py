@@ -312,7 +312,8 @@ def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
         if chaotic_seeds:
             text += (
                 f"On seed{'s' if len(chaotic_seeds) > 1 else ''} {', '.join(map(str, chaotic_seeds))} the result moved "
-                f"by more than {REPRODUCIBLE_RELATIVE:g} (relative): rounding-chaotic, so it does not count. "
+                f"by more than {REPRODUCIBLE_RELATIVE:g} (relative): rounding-chaotic, so its numbers do not count. "
+                + _chaos_kind_text(probed, chaotic_seeds)
             )
         visible = len(visible_seeds)
         if visible:
@@ -337,6 +338,46 @@ def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
             "reproduce beyond rounding."
         )
     return out
+
+
+def _chaos_kind_text(probed: pd.DataFrame, chaotic_seeds: list[int]) -> str:
+    """What kind of chaos the probe found on these seeds: a finding of no minimum that reproduced, an objective
+    that is flat between the two results (it does not determine θ), or two results at different objectives."""
+    at = probed.set_index(probed.seed.astype(int))
+    no_minimum = (
+        [s for s in chaotic_seeds if _true(at.at[s, "no_minimum_reproduced"])] if "no_minimum_reproduced" in at else []
+    )
+    out = ""
+    if no_minimum:
+        out += (
+            f"On {_seed_list(no_minimum)} the rerun found no minimum in Θ either: that finding counts, the θ where "
+            "the path crossed the threshold does not. "
+        )
+    if "rounding_probe_objective_change" not in at:
+        return out
+    rest = [s for s in chaotic_seeds if s not in no_minimum]
+    df = pd.to_numeric(at.rounding_probe_objective_change, errors="coerce")
+    dtheta = pd.to_numeric(at.rounding_probe_parameter_change, errors="coerce")
+    flat = [s for s in rest if df.get(s, np.nan) <= REPRODUCIBLE_RELATIVE]
+    apart = [s for s in rest if df.get(s, np.nan) > REPRODUCIBLE_RELATIVE]
+    if flat:
+        out += (
+            f"On {_seed_list(flat)} the objective at the two results agrees to {df[flat].max():.1e} (relative) while θ "
+            f"moved by up to {dtheta[flat].max():.1e}: the objective is flat between them and does not determine θ "
+            "there, so no tolerance of the optimizer makes this result reproducible; only a rule that picks one point "
+            "of the valley would. "
+        )
+    if apart:
+        out += (
+            f"On {_seed_list(apart)} the two results' objectives differ by up to {df[apart].max():.1e} (relative): "
+            "the two paths ended at different points, not in one flat valley. "
+        )
+    return out
+
+
+def _seed_list(seeds: list[int]) -> str:
+    """``seed 3`` or ``seeds 0, 2``."""
+    return f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
 
 
 def _true(flag) -> bool:
