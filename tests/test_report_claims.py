@@ -81,6 +81,22 @@ def test_the_index_says_in_which_experiments_each_claim_holds(tmp_path):
     assert "| U-SPC's RMSE is below TPC's | holds (3/3) | holds (3/3) | ours, papers |" in lines
     assert "| F-SPC's RMSE is below TPC's | mixed (2/3) | mixed (2/3) | none |" in lines
     assert "| DiffCtrl's RMSE is below TPC's | holds (3/3) | holds (1/1) | ours, papers |" in lines
+    # and how many of each experiment's runs count: 4 methods × 3 seeds; in papers DiffCtrl counts on seed 0 only
+    assert "| ours | 12/12 (100%) | 12/12 (100%) |" in lines and "| papers | 10/12 (83%) | 10/12 (83%) |" in lines
+
+
+def test_the_index_tells_results_that_count_from_numbers_that_count(tmp_path):
+    folder = tmp_path / "ours"
+    folder.mkdir()
+    (folder / "results.md").write_text("# results\n")
+    per_seed, diag = frames()
+    # CW-Reg converged on seed 1 but is rounding-chaotic there; F-SPC@lipschitz (a reading) stays out of the shares
+    diag.loc[(diag.method == "cw-reg") & (diag.seed == 1), "rounding_chaotic"] = True
+    diag = pd.concat([diag, diag[diag.method == "f-spc"].assign(method="f-spc@lipschitz", result_counts=False)])
+    per_seed.to_csv(folder / "per_seed.csv", index=False)
+    diag.to_csv(folder / "diagnostics.csv", index=False)
+    _write_index(tmp_path)
+    assert "| ours | 12/12 (100%) | 11/12 (92%) |" in (tmp_path / "index.md").read_text().splitlines()
 
 
 def test_a_report_with_no_refine_method_is_refused_before_any_stage_writes(tmp_path):

@@ -119,14 +119,15 @@ def test_a_candidates_win_needs_a_result_that_counts():
 def test_the_share_of_results_that_count():
     cfg = config()
     counts = {"f-spc": [False] * 3, "ar-ls": [True, True, False], "f-spc@lipschitz": [False] * 3}
-    # CW-Reg converged on seed 1 but its rounding probe found it chaotic: it does not count there
+    # CW-Reg converged on seed 1 but its rounding probe found it chaotic: its result counts there, its numbers not
     per_seed, diag = frames(BASE, counts, rounding_chaotic={"cw-reg": [False, True, False]})
     text = "\n".join(sections._what_counts_section(cfg, per_seed, diag))
-    # 6 refine runs × 3 seeds; counted: CW-Reg 2, iter-LS 3, AR-LS 2, ceiling 3 = 10 of 18, 10 of the methods' 15
-    assert "| 10/18 (56%) |" in text and "| 10/15 (67%) |" in text
-    assert "| CW-Reg | 2/3 | converged 3/3 | rounding-chaotic 1/3 |" in text
-    assert "| F-SPC @lipschitz | 0/3 | iteration-limit 3/3 | stopped at its iteration limit 3/3 |" in text
-    assert "| TPC | 3/3 | closed form (least squares) | |" in text
+    # 6 refine runs × 3 seeds; results that count: CW-Reg 3, iter-LS 3, AR-LS 2, ceiling 3 = 11 of 18, 11 of the
+    # methods' 15; numbers that count: one fewer (CW-Reg's seed 1)
+    assert "| 11/18 (61%) | 10/18 (56%) |" in text and "| 11/15 (73%) | 10/15 (67%) |" in text
+    assert "| CW-Reg | 3/3 | 2/3 | converged 3/3 | its numbers rounding-chaotic (the result counts) 1/3 |" in text
+    assert "| F-SPC @lipschitz | 0/3 | 0/3 | iteration-limit 3/3 | stopped at its iteration limit 3/3 |" in text
+    assert "| TPC | 3/3 | 3/3 | closed form (least squares) | |" in text
     assert "printed `diverged`" not in text  # no controller diverged: no sentence about it
 
 
@@ -232,21 +233,26 @@ def test_a_diverged_evaluation_prints_as_diverged_and_is_the_worst_value():
 def test_a_reproduced_unbounded_finding_counts_while_its_chaotic_crossing_stays_out_of_the_numbers():
     cfg = config()
     # F-SPC ran unbounded on every seed; on seeds 1 and 2 its θ at the crossing is rounding-chaotic. On seed 1 the
-    # probe's rerun found no minimum either (the finding reproduces); on seed 2 it did not
+    # probe's rerun found no minimum either (the finding reproduces); on seed 2 it found one
     per_seed, diag = frames(
         BASE,
-        rounding_chaotic={"f-spc": [False, True, True]},
-        no_minimum_reproduced={"f-spc": [True, True, False]},
+        rounding_chaotic={"f-spc": [False, True, True], "cw-reg": [True, False, False]},
+        no_minimum_reproduced={"f-spc": [True, True, False], "cw-reg": [False] * 3},
         stop_reason={"f-spc": ["unbounded"] * 3},
     )
     rows = {(int(r["seed"]), r["method"]): r for r in diag.to_dict("records")}
     assert [rp.counts(rows[(s, "f-spc")]) for s in SEEDS] == [True, True, False]
     assert [rp.numbers_count(rows[(s, "f-spc")]) for s in SEEDS] == [True, False, False]
+    # a converged result that is chaotic counts as a result (it ended by a test that counts), not by its numbers
+    assert rp.counts(rows[(0, "cw-reg")]) and not rp.numbers_count(rows[(0, "cw-reg")])
+    # so does an unbounded one in rounds (an on-policy method's), whose flights then diverged
+    on_policy = {**rows[(1, "f-spc")], "stop_reason": "1 rounds: unbounded ×1; update 1 failed: flights diverged"}
+    assert rp.counts(on_policy) and not rp.counts({**on_policy, "no_minimum_reproduced": False})
     text = "\n".join(sections._what_counts_section(cfg, per_seed, diag))
     row = next(line for line in text.splitlines() if line.startswith("| F-SPC |"))
-    assert row.startswith("| F-SPC | 2/3 | unbounded 3/3 |")
-    assert "only its finding counts (no minimum in Θ, reproduced)" in row and "rounding-chaotic 1/3" in row
+    assert row.startswith("| F-SPC | 2/3 | 1/3 | unbounded 3/3 |")
+    assert "its numbers rounding-chaotic (the result counts) 1/3" in row
+    assert "rounding-chaotic, and the rerun found a minimum 1/3" in row
     # the numbers: F-SPC's V enters the comparisons on seed 0 only
-    mask = rp.counted_mask(diag, ["f-spc"], SEEDS)["f-spc"]
-    assert mask.tolist() == [True, False, False]
-    assert sections._marks(diag, CONTROLLERS, SEEDS) == {"f-spc": rp.NOT_COUNTED_MARK}
+    assert rp.counted_mask(diag, ["f-spc"], SEEDS)["f-spc"].tolist() == [True, False, False]
+    assert sections._marks(diag, CONTROLLERS, SEEDS) == {"f-spc": rp.NOT_COUNTED_MARK, "cw-reg": rp.NOT_COUNTED_MARK}

@@ -1,14 +1,14 @@
 """One rule for what counts, and one tie tolerance for every "lower than". Pure: frames in, frames out.
 
-A refine run's result **counts** when the refine stage says so (``result_counts``: converged, stationary,
-unbounded, diverged, a closed form, or chosen by its own held-out rule over converged inner solves) and its
-rounding probe did not find it rounding-chaotic (``rounding_chaotic``), or, for the finding "no minimum in Θ"
-(an ``unbounded`` run), the probe's rerun found no minimum either (``no_minimum_reproduced``). TPC, the physics
-prior and the oracle are not refined: they count by construction. :func:`counts` is the rule.
+A refine run's result **counts** when its run ended by a test that counts (``result_counts``: converged,
+stationary, unbounded, diverged, a closed form, or chosen by its own held-out rule over inner solves that
+count); an unbounded run whose θ the rounding probe found rounding-chaotic counts only when the probe's rerun
+found no minimum either (``no_minimum_reproduced``): that finding is then its result. TPC, the physics prior and
+the oracle are not refined: they count by construction. :func:`counts` is the rule.
 
-Its **numbers** (θ, V, RMSE) enter the win counts, gaps closed and verdicts only when they reproduce too
-(:func:`numbers_count`): the θ at which an unbounded run crossed its threshold may be rounding-chaotic while the
-finding is not. Every mask here is of the numbers.
+Its **numbers** (θ, V, RMSE) enter the win counts, gaps closed and verdicts only when, besides, the rounding
+probe did not find them rounding-chaotic (``rounding_chaotic``; :func:`numbers_count`). Every mask here is of
+the numbers.
 
 A value is **lower** than another only when it is below it by more than :data:`TIE_TOLERANCE` of the other's
 magnitude (:func:`lower`); a diverged evaluation (+inf) is a valid worst value: never lower, and lower is any
@@ -43,8 +43,8 @@ __all__ = [
 #: the one tie tolerance of every "lower than": below the other by more than this share of its magnitude
 TIE_TOLERANCE = 1e-6
 
-#: why an unbounded run's numbers do not count while its finding does
-CROSSING_CHAOTIC = "only its finding counts (no minimum in Θ, reproduced): the θ where it crossed is rounding-chaotic"
+#: why a result that counts has numbers that do not
+NUMBERS_CHAOTIC = "its numbers rounding-chaotic (the result counts)"
 
 #: a single run's stop reasons that do not count, in words (the refine stage decides; this only names them)
 _NOT_COUNTED_STOPS = {
@@ -69,22 +69,34 @@ def _flag(value) -> bool | None:
 
 
 def counts(row: Mapping | None) -> bool:
-    """Whether one refine run's result counts: ``result_counts``, and not ``rounding_chaotic`` unless the result
-    is the finding "no minimum in Θ" and the probe's rerun found it too (``no_minimum_reproduced``).
+    """Whether one refine run's result counts: ``result_counts``, except an unbounded run that is
+    ``rounding_chaotic`` while its rerun found a minimum (not ``no_minimum_reproduced``).
 
     ``row`` is a row of the report's diagnostics frame (a refine manifest's diagnostics); no row, or a row that
     does not say ``result_counts``, does not count. A missing ``rounding_chaotic`` (no probe) is not chaotic.
     """
-    return numbers_count(row) or (
-        row is not None and _flag(row.get("result_counts")) is True and _flag(row.get("no_minimum_reproduced")) is True
-    )
+    if row is None or _flag(row.get("result_counts")) is not True:
+        return False
+    chaotic = _flag(row.get("rounding_chaotic")) is True
+    return not (chaotic and _ends_without_minimum(row) and _flag(row.get("no_minimum_reproduced")) is not True)
 
 
 def numbers_count(row: Mapping | None) -> bool:
-    """Whether one refine run's numbers (θ, V, RMSE) count: ``result_counts`` and not ``rounding_chaotic``."""
-    if row is None:
+    """Whether one refine run's numbers (θ, V, RMSE) count: its result counts and is not ``rounding_chaotic``."""
+    return counts(row) and _flag(row.get("rounding_chaotic") if row is not None else None) is not True
+
+
+def _ends_without_minimum(row: Mapping) -> bool:
+    """Whether a run's stop says its objective has no minimum in Θ: ``unbounded``, or rounds that all ended
+    unbounded (an on-policy method's flights possibly diverging after them)."""
+    reason = str(row.get("stop_reason", ""))
+    if reason == "unbounded":
+        return True
+    found = _ROUNDS.match(reason)
+    if not found:
         return False
-    return _flag(row.get("result_counts")) is True and _flag(row.get("rounding_chaotic")) is not True
+    inner = {name for name, _ in _ROUND_ITEM.findall(found.group(2))}
+    return inner == {"unbounded"}
 
 
 def is_refined(controller: str) -> bool:
@@ -159,7 +171,7 @@ def not_counted_reason(row: Mapping | None) -> str | None:
     if row is None:
         return "no refine diagnostics"
     if counts(row):
-        return CROSSING_CHAOTIC
+        return NUMBERS_CHAOTIC
     reasons = []
     flag = _flag(row.get("result_counts"))
     if flag is None:
@@ -167,7 +179,9 @@ def not_counted_reason(row: Mapping | None) -> str | None:
     elif flag is False:
         reasons.append(_stop_words(str(row.get("stop_reason", ""))))
     if _flag(row.get("rounding_chaotic")) is True:
-        reasons.append("rounding-chaotic")
+        reasons.append(
+            "rounding-chaotic, and the rerun found a minimum" if _ends_without_minimum(row) else "rounding-chaotic"
+        )
     return "; ".join(reasons)
 
 

@@ -887,61 +887,66 @@ def _what_counts_section(cfg: ExperimentConfig, per_seed: pd.DataFrame, diag: pd
     runs = list(cfg.refine.all_methods)
     core = set(cfg.refine.methods)
     table = [
-        "| method | counted seeds | how its runs ended | not counted because |",
-        "|---|---|---|---|",
+        "| method | results that count | numbers that count | how its runs ended | not counted because |",
+        "|---|---|---|---|---|",
     ]
     given = [m for m in ("tpc", "nominal", "oracle") if m in {base_method(c) for c in cfg.evaluated_methods}]
     for model in given:
-        table.append(f"| {rp.method_label(model)} | {len(seeds)}/{len(seeds)} | {GIVEN_TEXT[model]} | |")
-    k_all = n_all = k_core = n_core = 0
+        n = len(seeds)
+        table.append(f"| {rp.method_label(model)} | {n}/{n} | {n}/{n} | {GIVEN_TEXT[model]} | |")
+    tally = {"all": [0, 0, 0], "core": [0, 0, 0]}  # results that count, numbers that count, runs
     for m in runs:
-        flags = [rp.counts(rows.get((s, m))) for s in seeds]
-        k = sum(flags)
-        k_all, n_all = k_all + k, n_all + len(seeds)
-        if m in core:
-            k_core, n_core = k_core + k, n_core + len(seeds)
+        k = sum(rp.counts(rows.get((s, m))) for s in seeds)
+        k_numbers = sum(rp.numbers_count(rows.get((s, m))) for s in seeds)
+        for group in ("all", "core") if m in core else ("all",):
+            tally[group] = [a + b for a, b in zip(tally[group], (k, k_numbers, len(seeds)), strict=True)]
         reasons = [rows[(s, m)].get("stop_reason") for s in seeds if (s, m) in rows]
         why: Counter[str] = Counter()
-        for s in seeds:  # the numbers' reasons: a finding that counts may still have numbers that do not
+        for s in seeds:
             why.update((rp.not_counted_reason(rows.get((s, m))) or "").split("; "))
         why_text = ", ".join(f"{reason} {count}/{len(seeds)}" for reason, count in why.items() if reason)
         table.append(
-            f"| {rp.method_label(m)} | {k}/{len(seeds)} | {rp.stop_summary(reasons)} | {why_text} |".replace(
-                "|  |", "| |"
-            )
+            f"| {rp.method_label(m)} | {k}/{len(seeds)} | {k_numbers}/{len(seeds)} | {rp.stop_summary(reasons)} | "
+            f"{why_text} |".replace("|  |", "| |")
         )
     readings = [m for m in runs if uses_lipschitz_rule(m)]
     sweeps = [m for m in runs if parse_method(m).lam is not None]
     kinds = ["the methods", *(["the references"] if any(METHODS[m].reference for m in core) else [])]
     kinds += [*(["their @lipschitz readings"] if readings else []), *(["the sweep points"] if sweeps else [])]
+
+    def share_row(label: str, group: str) -> str:
+        k, k_numbers, n = tally[group]
+        return f"| {label} | {_share(k, n)} | {_share(k_numbers, n)} |"
+
     shares = [
-        "| runs (method × seed) | results that count |",
-        "|---|---|",
-        f"| every refine run of the experiment ({', '.join(kinds)}) | {_share(k_all, n_all)} |",
+        "| runs (method × seed) | results that count | numbers that count (in the verdicts) |",
+        "|---|---|---|",
+        share_row(f"every refine run of the experiment ({', '.join(kinds)})", "all"),
     ]
     if readings or sweeps:
         shares.append(
-            f"| the methods{' and references' if 'the references' in kinds else ''} alone (`refine.methods`) | "
-            f"{_share(k_core, n_core)} |"
+            share_row(
+                f"the methods{' and references' if 'the references' in kinds else ''} alone (`refine.methods`)", "core"
+            )
         )
     values = per_seed[per_seed.metric != "gap_closed"].value.astype(float)
     diverged = bool(np.isposinf(values).any())
     text = (
         "A result **counts** when its refine run ended converged, stationary, unbounded or diverged, in a closed "
-        "form, or by its own held-out rule over inner solves that count (`result_counts` in `diagnostics.csv`), and "
-        f"the rounding probe did not find it rounding-chaotic (a rerun{_probe_path(diag)} from a start perturbed by "
-        f"{ROUNDING_PROBE_SIZE:g} moved V, else θ, by more than {REPRODUCIBLE_RELATIVE:g} relative: "
-        "`rounding_chaotic`). An unbounded run's result is the finding that its objective has no minimum in Θ: it "
-        "counts when the rerun found none either (`no_minimum_reproduced`), and its numbers (the θ where its path "
-        "crossed the threshold, and V there) only when they reproduce too. "
+        "form, or by its own held-out rule over inner solves that count (`result_counts` in `diagnostics.csv`). Its "
+        f"**numbers** (θ, V, RMSE) count when, besides, the rounding probe reproduced them: a rerun{_probe_path(diag)} "
+        f"from a start perturbed by {ROUNDING_PROBE_SIZE:g} moved V, else θ, by at most {REPRODUCIBLE_RELATIVE:g} "
+        "relative (else `rounding_chaotic`). An unbounded run's result is the finding that its objective has no "
+        "minimum in Θ; where its θ is rounding-chaotic, it counts only if the rerun found no minimum either "
+        "(`no_minimum_reproduced`). "
         + (
             f"{_and([GIVEN_NAMES[m] for m in given])} {'is' if len(given) == 1 else 'are'} not refined: "
             f"{'it counts' if len(given) == 1 else 'they count'} by construction (not in the shares). "
             if given
             else ""
         )
-        + "Findings, win counts, gaps closed and verdicts take only the results whose numbers count; the tables show "
-        f"every method and mark with {rp.NOT_COUNTED_MARK} those whose numbers do not count on some seed. One method is "
+        + "Findings, win counts, gaps closed and verdicts take only the numbers that count; the tables show every "
+        f"method and mark with {rp.NOT_COUNTED_MARK} those whose numbers do not count on some seed. One method is "
         f"lower than another only when it is below it by more than {rp.TIE_TOLERANCE:g} of the other's value "
         "(closer is a tie, not lower)."
         + (

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .. import report as rp
 from ..artifacts import atomic_write_bytes, read_manifest, read_parquet
 from ..config import ExperimentConfig
 from ..errors import ArtifactError, ConfigError
@@ -199,8 +200,41 @@ def _write_index(root: Path) -> None:
     lines += [f"- [{name}]({name}/results.md)" for name in entries]
     if (root / "bench" / "bench.md").exists():
         lines += ["", "Speed: [benchmarks](bench/bench.md) (`make bench`)."]
+    lines += _counts_by_experiment(root, entries)
     lines += _claims_by_experiment(root, entries)
     atomic_write_bytes(root / "index.md", ("\n".join(lines) + "\n").encode())
+
+
+def _counts_by_experiment(root: Path, entries: list[str]) -> list[str]:
+    """The share of the methods' refine runs whose result counts, and whose numbers count, per experiment (each
+    report's section *What counts*; its @lipschitz readings and sweep points left out)."""
+    lines = []
+    for name in entries:
+        diag_path = root / name / "diagnostics.csv"
+        if not diag_path.exists():
+            continue
+        diag = pd.read_csv(diag_path)
+        rows = [r for r in diag.to_dict("records") if "@" not in str(r["method"])]
+        if not rows:
+            continue
+        n = len(rows)
+        k, k_numbers = sum(map(rp.counts, rows)), sum(map(rp.numbers_count, rows))
+        lines.append(f"| {name} | {k}/{n} ({k / n:.0%}) | {k_numbers}/{n} ({k_numbers / n:.0%}) |")
+    if not lines:
+        return []
+    return [
+        "",
+        "## What counts, experiment by experiment",
+        "",
+        "The methods' and references' refine runs (method × seed; their @lipschitz readings and sweep points left "
+        "out) whose result counts (it ended by a test that counts: converged, stationary, unbounded, diverged, a "
+        "closed form or a held-out choice), and whose numbers count too (the rounding probe reproduced them): only "
+        "these enter a verdict. Each report's section *What counts* gives them method by method.",
+        "",
+        "| experiment | results that count | numbers that count (in the verdicts) |",
+        "|---|---|---|",
+        *lines,
+    ]
 
 
 def _claims_by_experiment(root: Path, entries: list[str]) -> list[str]:
@@ -221,8 +255,9 @@ def _claims_by_experiment(root: Path, entries: list[str]) -> list[str]:
         "",
         "## The paper's Table I claims, experiment by experiment",
         "",
-        "A claim holds in an experiment when it holds on every seed where both results count (each report's "
-        "section *Table I beside the paper's*); the cells give the seeds where it holds of those where both count.",
+        "A claim holds in an experiment when it holds on every seed where both results' numbers count (each "
+        "report's section *Table I beside the paper's*); the cells give the seeds where it holds of those where "
+        "both count.",
         "",
         "| claim | " + " | ".join(names) + " | holds in |",
         "|---|" + "---|" * (len(names) + 1),
