@@ -809,7 +809,12 @@ class ConstrainedRun:
     ----------
     rounds : one RefineResult per multiplier round (the last one's θ is the solution).
     constraint_value : g at the solution; multiplier : λ after the last update; penalty : μ at the end.
-    met : g ≤ the feasibility tolerance; kkt : the rounds stopped on the KKT test (else at the round limit).
+    met : g ≤ the feasibility tolerance.
+    complementary : the rounds stopped feasible and complementary (λ = 0 or |g| ≤ the tolerance), not at the
+        round limit.
+    stationarity : the Lagrangian's projected gradient, :func:`projected_gradient_norm` of ∇f + λ∇g at the
+        solution, as a share of f's at the start.
+    kkt : the KKT test held: complementary, and stationary (stationarity ≤ the optimizer's ``stationary_factor``).
     """
 
     rounds: list[RefineResult]
@@ -817,7 +822,16 @@ class ConstrainedRun:
     multiplier: float
     penalty: float
     met: bool
+    complementary: bool
+    stationarity: float
     kkt: bool
+
+
+def projected_gradient_norm(gradient: np.ndarray, theta: np.ndarray, box: Box, scale: np.ndarray) -> float:
+    """‖z − Π(z − ∇_z f)‖ at ``theta`` in box-scaled coordinates (z = D⁻¹θ, D = ``scale``, ∇_z f = D ∇f): the
+    unit-step projected gradient the optimizer's stopping rules measure. ``gradient``, ``theta``, ``scale``: (p,)."""
+    step = np.clip(-scale * gradient, (box.lower - theta) / scale, (box.upper - theta) / scale)
+    return float(np.linalg.norm(step))
 
 
 def minimize_with_constraint(
@@ -839,7 +853,9 @@ def minimize_with_constraint(
     its stopping rule from the previous round's θ, then λ ← max(0, λ + μ g(θ)); μ grows tenfold when a round
     does not cut the violation max(g, 0) by 4. Stops when g ≤ ``feasibility_tol`` and λ = 0 or |g| ≤ the
     tolerance (feasibility and complementary slackness; stationarity is the inner stopping rule's), or after
-    ``max_rounds``.
+    ``max_rounds``. The KKT test at that point also asks stationarity of the Lagrangian f + λg in Θ: its projected
+    gradient (:func:`projected_gradient_norm`, λ the updated multiplier) at most ``stationary_factor`` × f's at the
+    start, the optimizer's own "fallen by a stated factor"; a solution that fails it is not ``kkt``.
 
     Parameters
     ----------
@@ -848,12 +864,15 @@ def minimize_with_constraint(
     if max_rounds < 1:
         raise ValueError(f"minimize_with_constraint: max_rounds must be at least 1, not {max_rounds}")
     state = {"multiplier": 0.0, "penalty": penalty}
+    scale = _scale(box, settings.scaling)
+    start = box.project(np.asarray(theta0, dtype=float))
+    start_gradient = projected_gradient_norm(objective(start).gradient, start, box, scale)
 
     def lagrangian(theta, _emp):
         g, dg = constraint(theta)
         return augmented_lagrangian(objective(theta), g, dg, state["multiplier"], state["penalty"])
 
-    theta, violation, kkt = theta0, np.inf, False
+    theta, violation, complementary = theta0, np.inf, False
     rounds: list[RefineResult] = []
     for r in range(max_rounds):
         res = optimize(
@@ -866,12 +885,16 @@ def minimize_with_constraint(
         if progress is not None:
             progress(r + 1, max_rounds)
         if g <= feasibility_tol and (state["multiplier"] == 0.0 or -g <= feasibility_tol):
-            kkt = True
+            complementary = True
             break
         if max(g, 0.0) > 0.25 * violation:
             state["penalty"] *= 10.0
         violation = max(g, 0.0)
-    return ConstrainedRun(rounds, g, state["multiplier"], state["penalty"], bool(g <= feasibility_tol), kkt)
+    lagrangian_gradient = objective(theta).gradient + state["multiplier"] * constraint(theta)[1]
+    stationarity = projected_gradient_norm(lagrangian_gradient, theta, box, scale) / max(start_gradient, 1e-300)
+    kkt = complementary and stationarity <= settings.stationary_factor
+    met = bool(g <= feasibility_tol)
+    return ConstrainedRun(rounds, g, state["multiplier"], state["penalty"], met, complementary, stationarity, kkt)
 
 
 def select_by_held_out(costs: list[float], patience: int = 2) -> tuple[int, bool]:

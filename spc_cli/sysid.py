@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ __all__ = [
     "EmpiricalParameter",
     "empirical_evaluation_parameter",
     "PredictionLoss",
+    "prediction_constraint",
     "weighted_prediction_loss",
     "weighted_least_squares",
     "NoiseModelFit",
@@ -209,6 +211,30 @@ class PredictionLoss:
 
     def gradient(self, theta: np.ndarray) -> np.ndarray:
         return 2.0 * (self.gram @ theta - self.moment) / self.n_samples
+
+
+def prediction_constraint(loss: PredictionLoss, reference: np.ndarray, epsilon: float) -> Callable:
+    """PC-DiffCtrl's constraint g(params) = L_pred(θ) / L_pred(θ_ref) − (1 + ε) ≤ 0, eq. (4)'s loss at most 1 + ε
+    times the reference model's (θ_TPC's), and its gradient.
+
+    Parameters
+    ----------
+    loss : eq. (4) on the training data; reference : (p,) θ_ref; epsilon : the tolerance ε ≥ 0.
+
+    Returns
+    -------
+    params (p + q,) -> (g, ∇g (p + q,)): ``params`` starts with θ (p); g does not depend on the rest (DiffCtrl's
+    log weights), so their gradient is 0.
+    """
+    p = reference.size
+    scale = max(loss.value(reference), 1e-300)
+
+    def constraint(params: np.ndarray) -> tuple[float, np.ndarray]:
+        gradient = np.zeros_like(params)
+        gradient[:p] = loss.gradient(params[:p]) / scale
+        return loss.value(params[:p]) / scale - (1.0 + epsilon), gradient
+
+    return constraint
 
 
 @dataclass(frozen=True)

@@ -87,3 +87,44 @@ def test_the_solve_runs_under_the_lipschitz_rule_which_samples_with_the_generato
 def test_no_rounds_is_refused():
     with pytest.raises(ValueError, match="max_rounds must be at least 1, not 0"):
         solve(np.array([2.0, 0.0]), max_rounds=0)
+
+
+def test_the_kkt_test_asks_stationarity_of_the_lagrangian():
+    target = np.array([2.4, -1.0])
+    # at the solution θ* = a/‖a‖ the Lagrangian's gradient 2(θ − a) + 2λθ vanishes: stationary, to the inner tol
+    run = solve(target)
+    assert run.kkt and run.complementary and run.stationarity <= ARMIJO.stationary_factor
+    # the measure is the unit-step projected gradient in z = θ/5 (the box's half-widths): of f + λg at the solution,
+    # far inside Θ, over f's at the start θ = 0, where the step −5·∇f = 10a is cut at z's bounds ±1 (norm √2)
+    theta, lam = run.rounds[-1].theta, run.multiplier
+    by_hand = np.linalg.norm(5 * (2 * (theta - target) + 2 * lam * theta)) / np.sqrt(2)
+    assert run.stationarity == pytest.approx(by_hand, rel=1e-9, abs=1e-15)
+    # an inner solve cut off after 2 iterations, inside the ball: feasible and complementary (λ = 0), but the
+    # Lagrangian's gradient is still far from 0: the KKT test fails on stationarity alone
+    inside = np.array([0.5, -0.3])
+    cut = solve(inside, settings=OptimizerSettings(rule="fixed", scaling="box", step_size=1e-3, max_iterations=2))
+    assert cut.complementary and cut.met and cut.multiplier == 0.0
+    assert cut.stationarity > ARMIJO.stationary_factor and not cut.kkt
+
+
+def test_pc_diffctrl_constraint_is_the_prediction_loss_ratio_minus_one_plus_epsilon():
+    from spc_cli.sysid import PredictionLoss, least_squares, prediction_constraint
+    from spc_cli.systems import full_linear_model
+
+    rng = np.random.default_rng(5)
+    model = full_linear_model(2, 1)
+    X, U = rng.normal(size=(5, 11, 2)), rng.normal(size=(5, 10, 1))
+    loss = PredictionLoss.from_data(model, X, U)
+    tpc = least_squares(model, X, U).theta
+    epsilon = 0.05
+    g = prediction_constraint(loss, tpc, epsilon)
+    log_weights = np.array([0.3, -0.2, 0.1])  # DiffCtrl's extra parameters: g does not depend on them
+    value, gradient = g(np.concatenate([tpc, log_weights]))
+    assert value == pytest.approx(-epsilon, abs=1e-12)  # at θ_TPC the ratio is 1
+    assert np.all(gradient[tpc.size :] == 0.0) and np.linalg.norm(gradient[: tpc.size]) < 1e-10
+    # along d from the minimizer θ_TPC the loss grows by t² dᵀGd / M: at t² = ε L(θ_TPC) M / dᵀGd it is (1 + ε) ×
+    d = rng.normal(size=tpc.size)
+    t = np.sqrt(epsilon * loss.value(tpc) * loss.n_samples / (d @ loss.gram @ d))
+    assert g(np.concatenate([tpc + t * d, log_weights]))[0] == pytest.approx(0.0, abs=1e-12)
+    # twice as far: 4ε above θ_TPC's loss, 3ε beyond the tolerance
+    assert g(np.concatenate([tpc + 2 * t * d, log_weights]))[0] == pytest.approx(3 * epsilon, rel=1e-9)

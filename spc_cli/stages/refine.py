@@ -46,6 +46,7 @@ from ..sysid import (
     PredictionLoss,
     empirical_evaluation_parameter,
     noise_model_least_squares,
+    prediction_constraint,
     prediction_mse,
     residuals,
     weighted_least_squares,
@@ -335,15 +336,8 @@ def _pc_diffctrl_setup(a: _SetupInputs) -> MethodSetup:
     spec = cfg.refine.pc_diffctrl
     epsilon = a.method.lam if a.method.lam is not None else spec.epsilon
     E_tr, U_tr = a.training_data()
-    pred = PredictionLoss.from_data(model, E_tr, U_tr)
-    scale_pred = max(pred.value(a.theta0), 1e-300)
+    constraint = prediction_constraint(PredictionLoss.from_data(model, E_tr, U_tr), a.theta0, epsilon)
     scale_ctrl = max(abs(base.objective(base.start, None).value), 1e-300)
-    p = model.n_params
-
-    def constraint(params):
-        gradient = np.zeros_like(params)
-        gradient[:p] = pred.gradient(params[:p]) / scale_pred
-        return pred.value(params[:p]) / scale_pred - (1.0 + epsilon), gradient
 
     def control(params):
         f = base.objective(params, None)
@@ -823,11 +817,15 @@ def _run_constrained(setup: MethodSetup, settings, V, rng, progress=None) -> Ref
     problem.result = run
     combined = _concatenate_rounds(run.rounds, setup)
     met = "met" if run.met else "violated"
-    how = "KKT test" if run.kkt else "round limit"
-    combined.stop_reason = (
-        f"{combined.stop_reason}; constraint {met} at the {how} (g = {run.constraint_value:.2e}, "
-        f"λ = {run.multiplier:.3g}, μ = {run.penalty:g})"
-    )
+    numbers = f"g = {run.constraint_value:.2e}, λ = {run.multiplier:.3g}, μ = {run.penalty:g}"
+    stationary = f"projected ∇(f + λg) {run.stationarity:.1e} × f's at the start"
+    if run.kkt:
+        how = f"KKT test: feasible, complementary and stationary ({numbers}; {stationary} ≤ {settings.stationary_factor:g})"
+    elif run.complementary:
+        how = f"KKT test, not stationary ({numbers}; {stationary} > {settings.stationary_factor:g})"
+    else:
+        how = f"round limit ({numbers}; {stationary})"
+    combined.stop_reason = f"{combined.stop_reason}; constraint {met} at the {how}"
     return combined
 
 
@@ -965,8 +963,8 @@ def _counting_diagnostics(setup: MethodSetup, res: RefineResult, paper_reading: 
     """Whether the result counts (one rule, :attr:`~spc_cli.refine.RefineResult.counts`), with a candidate's own facts.
 
     A single run counts at converged, stationary, unbounded or diverged; rounds and starts when every inner run
-    does. PC-DiffCtrl also needs its KKT test met (feasibility and complementary slackness; stationarity is the
-    inner solves'), rollout-DiffCtrl a round chosen by its held-out rule.
+    does. PC-DiffCtrl also needs its KKT test met (feasibility, complementary slackness, and stationarity of the
+    Lagrangian in Θ), rollout-DiffCtrl a round chosen by its held-out rule.
     """
     diag: dict = {"result_counts": res.counts, "stop_detail": res.stop_detail}
     run = setup.constrained.result if setup.constrained is not None and not paper_reading else None
