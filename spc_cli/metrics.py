@@ -14,8 +14,8 @@ __all__ = ["deployment_cost", "deployment_divergence", "deployment_objective", "
 
 def deployment_cost(
     plant: Plant,
-    A: np.ndarray,
-    B: np.ndarray,
+    model: AffineParametricModel,
+    theta: np.ndarray,
     cost: QuadraticCost,
     w_bar: np.ndarray,
     x0_deploy: np.ndarray,
@@ -25,19 +25,23 @@ def deployment_cost(
     """Eq. (3): ``V(θ) = mean_i J(x0_i^dep, U^*(x0_i^dep; θ); θ_true, W_i^true)``.
 
     ``U^*(x0; θ)`` solves the scenario problem of eq. (9) with the training
-    scenarios (their mean residual ``W̄``) and the model (A, B) = (A(θ), B(θ));
-    the true plant then runs those inputs open loop under fresh disturbances.
+    scenarios (their mean residual ``W̄``) and the model (A, B) = (A(θ), B(θ)), planning with
+    the model's planning disturbance ``W̄ + d(θ)`` (its reference propagation term where it tracks a
+    reference), as the ceiling's :func:`deployment_objective` does; the true plant then runs those
+    inputs open loop under fresh disturbances.
 
     Parameters
     ----------
-    A, B : (n, n), (n, m) model matrices; w_bar : (T, n).
+    model, theta : the parametric model and its (p,) parameters; w_bar : (T, n).
     x0_deploy : (N_dep, n); W_deploy : (N_dep, T, n).
     controller_cost : weights the controller plans with, when they differ from the task's (DiffCtrl).
 
     Returns +inf when the plant diverges under those inputs: a run's state is not finite or (inside evaluate's
     :func:`~spc_cli.mpc.watching_divergence`) leaves its bound. :func:`deployment_divergence` tells which runs.
     """
-    U, _ = scenario_optimal_control(A, B, controller_cost or cost, w_bar, x0_deploy)
+    A, B = model.matrices(theta)
+    drift = model.drift(A, B, w_bar.shape[0])
+    U, _ = scenario_optimal_control(A, B, controller_cost or cost, w_bar if drift is None else w_bar + drift, x0_deploy)
     X = plant.apply_inputs(x0_deploy, U, W_deploy)
     if deployment_divergence(X).any():
         return float("inf")

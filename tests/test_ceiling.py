@@ -120,3 +120,27 @@ def test_a_ceiling_needs_a_truth(tmp_path):
     raw["refine"]["methods"].append("ceiling")
     with pytest.raises(ConfigError, match="refine.methods"):
         parse_config(raw, "q.yaml")
+
+
+def test_v_of_a_tracking_model_plans_with_its_reference_propagation_as_the_ceiling_does():
+    # the smoke benchmark (its truth known) with its model taken around a moving reference: a tracking model
+    import dataclasses
+
+    from spc_cli.reference_propagation import ReferencePropagation
+
+    task = build_task(parse_config(smoke_raw()))
+    X, U, _ = task.collect(np.random.default_rng(0), 6)
+    theta = least_squares(task.model, X, U).theta
+    steps = np.arange(task.horizon + 1)[:, None]
+    reference = ReferencePropagation(
+        states=np.hstack([2.0 * np.sin(0.2 * steps), 1.0 * np.cos(0.3 * steps)]),
+        inputs=np.full((task.horizon, 1), 0.5),
+    )
+    tracking = dataclasses.replace(task, model=dataclasses.replace(task.model, propagation=reference))
+    w_bar = np.zeros((task.horizon, 2))
+    deploy = task.deployment_scenarios(rng_stream(0, "deploy"))
+    V = tracking.deployment_cost(theta, w_bar, deploy)
+    # the ceiling's objective (its own Riccati solve, with W̄ + d(θ)) is the same V
+    assert V == pytest.approx(tracking.deployment_objective(theta, w_bar, deploy).value, rel=1e-12)
+    # the term is not negligible here: planning without it gives the regulation model's V, far from it
+    assert abs(V - task.deployment_cost(theta, w_bar, deploy)) > 1e-2 * V

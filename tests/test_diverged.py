@@ -34,6 +34,7 @@ from spc_cli.mpc import (
 )
 from spc_cli.stages.common import RunContext
 from spc_cli.stages.evaluate import _condition_metrics, write_metrics
+from spc_cli.systems import full_linear_model
 from spc_cli.systems.plugin import PluginPlant
 
 from .conftest import ROOT
@@ -208,10 +209,12 @@ def test_deployment_cost_is_inf_where_the_plant_diverges():
     x0, W = plant.sample_initial_states(rng, 6), plant.sample_disturbances(rng, 6, 40)
     cost = QuadraticCost(np.diag([10.0, 1.0]), np.array([[0.1]]), np.diag([10.0, 1.0]))
     A, B = plugin.matrices(plugin.nominal_theta)
+    model = full_linear_model(2, 1)
     with watching_divergence(1e6):
-        good = deployment_cost(plant, A, B, cost, np.zeros((40, 2)), x0, W)
+        good = deployment_cost(plant, model, np.concatenate([A.ravel(), B.ravel()]), cost, np.zeros((40, 2)), x0, W)
         # the model's input of the wrong sign and a large planned push: the open-loop run escapes
-        wrong = deployment_cost(plant, A, -B, cost, np.full((40, 2), [0.0, -3.0]), x0, W)
+        wrong_sign = np.concatenate([A.ravel(), -B.ravel()])
+        wrong = deployment_cost(plant, model, wrong_sign, cost, np.full((40, 2), [0.0, -3.0]), x0, W)
     assert math.isfinite(good) and wrong == math.inf
 
 

@@ -44,8 +44,10 @@ def test_v_plans_with_the_controllers_weights_when_given():
     own = QuadraticCost(5.0 * task.cost.Q, 0.1 * task.cost.R, task.cost.P)
     plain = task.deployment_cost(theta, w_bar, (x0, W))
     mine = task.deployment_cost(theta, w_bar, (x0, W), controller_cost=own)
-    assert mine == pytest.approx(deployment_cost(task.plant, A_TRUE, B_TRUE, task.cost, w_bar, x0, W, own), rel=1e-12)
-    assert plain == pytest.approx(deployment_cost(task.plant, A_TRUE, B_TRUE, task.cost, w_bar, x0, W), rel=1e-12)
+    assert mine == pytest.approx(
+        deployment_cost(task.plant, task.model, theta, task.cost, w_bar, x0, W, own), rel=1e-12
+    )
+    assert plain == pytest.approx(deployment_cost(task.plant, task.model, theta, task.cost, w_bar, x0, W), rel=1e-12)
     assert abs(mine - plain) > 1e-3 * plain  # other weights, other plans, another V under the task's weights
 
 

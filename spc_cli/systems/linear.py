@@ -266,9 +266,8 @@ class LinearBenchmark:
     def deployment_cost(self, theta, w_bar, scenarios, controller_cost=None) -> float:
         from ..metrics import deployment_cost
 
-        A, B = self.model.matrices(theta)
         x0, W = scenarios
-        return deployment_cost(self.plant, A, B, self.cost, w_bar, x0, W, controller_cost=controller_cost)
+        return deployment_cost(self.plant, self.model, theta, self.cost, w_bar, x0, W, controller_cost=controller_cost)
 
     def deployment_objective(self, theta, w_bar, scenarios):
         """V(θ) with its exact gradient (the ``ceiling`` reference); only for a plant with an adjoint."""
