@@ -60,8 +60,9 @@ refine:
     sweep: [0.01, 1.0]
   rollout_diffctrl:              # beyond the paper: DiffCtrl on its own flights (the on-policy budget)
     trust_radius: 0.25           # each round within 0.25 of Θ's half-widths of its start
-    held_out_fraction: 0.5       # half of each batch judges the θ that flew it
-    patience: 2
+    judge_flights: 8             # the deployed MPC judged on 8 held-out flights, the same every round
+    test_level: 0.05             # a round wins only if a one-sided paired t-test says it is lower at 5 %
+    patience: 2                  # (budget 40 flights: the judge of θ_TPC and 2 rounds of 4 + 8)
   onpolicy:
     flights_per_update: 4        # new plant flights per update
     updates: 10                  # 10 updates: 40 more flights; between them, optimize to the stopping rule

@@ -81,8 +81,9 @@ refine:
     log_weight_radius: 2.3       # Q and R diagonals may move by up to 10x
   rollout_diffctrl:              # beyond the paper: DiffCtrl on its own flights (the on-policy budget)
     trust_radius: 0.25
-    held_out_fraction: 0.5       # 2 of each update's 4 flights judge the θ that flew them
-    patience: 2
+    judge_flights: 8             # the deployed MPC judged on 8 held-out flights, the same every round
+    test_level: 0.05             # a round wins only if a one-sided paired t-test says it is lower at 5 %
+    patience: 2                  # (budget 20 flights: the judge of θ_TPC and 1 round of 4 + 8)
   # (PC-DiffCtrl, the ε-constrained DiffCtrl, runs on the linear benchmarks only: here, in 2 rounds of 30
   #  iterations, it met its constraint on 0 of 3 seeds and was above TPC's RMSE on 3/3, for 12 s of the 4 minutes)
   onpolicy:

@@ -145,13 +145,18 @@ class PCDiffCtrlConfig(Strict):
 
 
 class RolloutDiffCtrlConfig(Strict):
-    """DiffCtrl on plant rollouts: trust-region rounds between batches of its own flights, held-out stopping."""
+    """DiffCtrl on plant rollouts: trust-region rounds between batches of its own flights, judged by held-out
+    flights of the controller it deploys, with common random numbers and a paired test."""
 
     #: each round stays within this many of Θ's half-widths of where it starts, entry by entry
     trust_radius: Annotated[float, Field(gt=0)] = 0.25
-    #: the share of each batch of flights held out to measure the θ that flew them (never trained on)
-    held_out_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.5
-    #: stop when this many rounds after the best one have not improved its held-out cost
+    #: held-out flights that judge every round's controller (the deployed MPC): the same initial states and
+    #: noise every round (common random numbers), never trained on; they count in the flight budget
+    judge_flights: Annotated[int, Field(ge=2)] = 8
+    #: a round's θ replaces the incumbent only if a one-sided paired t-test over the judge flights finds its
+    #: cost lower at this level
+    test_level: Annotated[float, Field(gt=0, lt=1)] = 0.05
+    #: stop when this many rounds in a row have not replaced the incumbent
     patience: Annotated[int, Field(ge=1)] = 2
 
 
@@ -310,6 +315,8 @@ class CandidateGoalConfig(Strict):
     seeds_share: Annotated[float, Field(gt=0, le=1)] = 1.0
     #: and, where given, at least this median share of the gap to the reference closed
     gap_closed: Annotated[float, Field(le=1)] | None = None
+    #: and never worse than TPC beyond noise: V or RMSE at most this × TPC's on every seed, a result that counts
+    never_worse_factor: Annotated[float, Field(ge=1)] = 1.01
 
 
 class ReportConfig(Strict):
@@ -445,6 +452,29 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
     _check_evaluated_methods(cfg, source)
     _check_conditions(cfg, source)
     _check_diffctrl_weights(cfg, source)
+    _check_judge_budget(cfg, source)
+
+
+def _check_judge_budget(cfg: ExperimentConfig, source: str) -> None:
+    """A method with a held-out judge flies the judge for its start and, per round, new training flights and
+    the judge again, within the on-policy budget (iter-LS's): at least one round must fit."""
+    refine = cfg.refine
+    judged = [m for m in refine.methods if METHODS[base_method(m)].held_out_judge]
+    if not judged:
+        return
+    budget = refine.onpolicy.flights_per_update * refine.n_updates
+    judge = refine.rollout_diffctrl.judge_flights
+    one_round = 2 * judge + refine.onpolicy.flights_per_update
+    if budget < one_round:
+        raise config_error(
+            source,
+            "refine.rollout_diffctrl.judge_flights",
+            judge,
+            f"a flight budget of at least one round for {judged[0]}: the judge of its start and of one round "
+            f"({judge} flights each) plus one round's {refine.onpolicy.flights_per_update} training flights make "
+            f"{one_round}, more than refine.onpolicy's budget of {budget} (flights_per_update × updates); lower "
+            "judge_flights or raise refine.onpolicy.updates",
+        )
 
 
 def _check_cost_and_data(cfg: ExperimentConfig, source: str) -> None:

@@ -60,6 +60,7 @@ class MethodInfo:
     needs_truth, needs_prior : defined only where θ_true is in the model class / there is a physics prior.
     has_sweep : takes ``@<λ>`` points (CW-Reg's weight λ, PC-DiffCtrl's tolerance ε).
     candidate : a control-aware identification beyond the paper, reported in its own section.
+    held_out_judge : chooses its θ among its rounds by held-out flights of its own deployed controller.
     """
 
     name: str
@@ -75,6 +76,8 @@ class MethodInfo:
     has_sweep: bool = False
     #: a control-aware identification beyond the paper (the report's candidates section)
     candidate: bool = False
+    #: chooses its θ by held-out flights of the controller it deploys (their count is in its flight budget)
+    held_out_judge: bool = False
     #: also read under the paper's step rule (false where a reading would not be the same method)
     lipschitz_reading: bool = True
 
@@ -121,6 +124,7 @@ METHODS: dict[str, MethodInfo] = {
             onpolicy=True,
             covered_by_theory=False,
             candidate=True,
+            held_out_judge=True,
             lipschitz_reading=False,  # its rounds fly between trust-region solves: a constant step is not it
         ),
         MethodInfo("ar-ls", "AR-LS", step_rule=False, needs_plant_data=True, candidate=True),

@@ -43,6 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.stats
 from scipy.optimize import minimize
 
 from .errors import ConfigError, NumericalError, ShapeError
@@ -64,7 +65,8 @@ __all__ = [
     "optimize",
     "ConstrainedRun",
     "minimize_with_constraint",
-    "select_by_held_out",
+    "paired_improvement_p_value",
+    "projected_gradient_norm",
     "trust_region",
     "warm_start",
 ]
@@ -897,16 +899,28 @@ def minimize_with_constraint(
     return ConstrainedRun(rounds, g, state["multiplier"], state["penalty"], met, complementary, stationarity, kkt)
 
 
-def select_by_held_out(costs: list[float], patience: int = 2) -> tuple[int, bool]:
-    """The held-out stopping rule: (the round with the lowest held-out cost, whether to stop now).
+def paired_improvement_p_value(candidate: np.ndarray, incumbent: np.ndarray) -> float:
+    """The p-value of a one-sided paired t-test that ``candidate``'s mean cost is below ``incumbent``'s.
 
-    ``costs[r]`` is the measured cost of round r's θ on flights that round flew and did not train on. Stop once
-    ``patience`` rounds after the best one have not improved on it. Only the method's own flights enter.
+    Both (K,) are costs of the same K flights (common random numbers: the same initial states and noise),
+    so the test is on the K differences d = candidate − incumbent (scipy's ``ttest_rel``, ``alternative =
+    'less'``). A flight the candidate diverged on (+inf) and the incumbent did not makes it worse (p = 1); one
+    only the incumbent diverged on is a win (p = 0 when the candidate is finite everywhere). Identical costs give
+    p = 1, differences of one sign and no spread p = 0 (below) or 1.
     """
-    if not costs:
-        raise ValueError("select_by_held_out: no held-out costs yet")
-    best = int(np.argmin(costs))
-    return best, len(costs) - 1 - best >= patience
+    candidate, incumbent = np.asarray(candidate, dtype=float), np.asarray(incumbent, dtype=float)
+    if candidate.shape != incumbent.shape or candidate.ndim != 1 or candidate.size < 2:
+        raise ValueError(
+            f"a paired test needs two (K,) cost arrays with K ≥ 2; got {candidate.shape}, {incumbent.shape}"
+        )
+    if not np.all(np.isfinite(candidate)):
+        return 1.0
+    if not np.all(np.isfinite(incumbent)):
+        return 0.0
+    d = candidate - incumbent
+    if np.ptp(d) == 0.0:
+        return 0.0 if d[0] < 0 else 1.0
+    return float(scipy.stats.ttest_rel(candidate, incumbent, alternative="less").pvalue)
 
 
 def trust_region(box: Box, center: np.ndarray, radius: float) -> Box:

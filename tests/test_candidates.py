@@ -16,7 +16,7 @@ from spc_cli.config import load_config
 from spc_cli.diffctrl import DiffCtrlWindows, concatenate_windows, diffctrl_loss
 from spc_cli.errors import ShapeError
 from spc_cli.model import AffineParametricModel
-from spc_cli.refine import Box, OptimizerSettings, minimize_with_constraint, select_by_held_out, trust_region
+from spc_cli.refine import Box, OptimizerSettings, minimize_with_constraint, paired_improvement_p_value, trust_region
 from spc_cli.surrogates import SurrogateEvaluation, augmented_lagrangian
 from spc_cli.sysid import (
     PredictionLoss,
@@ -179,20 +179,58 @@ def test_the_constraint_holds_at_the_solution_with_the_kkt_multiplier(target):
     assert abs(run.multiplier - multiplier) < 1e-3
 
 
-def test_the_held_out_rule_picks_the_lowest_held_out_cost_and_stops_after_its_patience():
-    assert select_by_held_out([5.0, 3.0, 4.0, 4.5], patience=2) == (1, True)  # two rises after the best: stop
-    assert select_by_held_out([5.0, 3.0, 4.0], patience=2) == (1, False)  # one rise: go on
-    assert select_by_held_out([5.0, 4.0, 3.0], patience=2) == (2, False)
-    with pytest.raises(ValueError, match="no held-out"):
-        select_by_held_out([], patience=2)
+def test_the_paired_test_on_common_flights():
+    rng = np.random.default_rng(0)
+    incumbent = 100.0 + 30.0 * rng.standard_normal(8)  # the flights differ much more than the controllers
+    better = incumbent - 1.0 + 0.1 * rng.standard_normal(8)  # 1 lower on every flight: clear, though 1 ≪ 30
+    assert paired_improvement_p_value(better, incumbent) < 1e-6
+    # the same comparison unpaired (another draw of flights for the candidate) could not tell
+    other = 100.0 + 30.0 * rng.standard_normal(8) - 1.0
+    import scipy.stats
+
+    assert scipy.stats.ttest_ind(other, incumbent, alternative="less").pvalue > 0.05
+    # against scipy's paired test, and one-sided: a worse candidate has p near 1
+    worse = incumbent + 1.0 + 0.1 * rng.standard_normal(8)
+    assert paired_improvement_p_value(worse, incumbent) > 0.99
+    expected = scipy.stats.ttest_rel(better, incumbent, alternative="less").pvalue
+    assert paired_improvement_p_value(better, incumbent) == pytest.approx(expected, rel=1e-12)
+    # the edge cases: identical costs, a constant shift, a diverged flight on either side
+    assert paired_improvement_p_value(incumbent, incumbent) == 1.0
+    assert paired_improvement_p_value(incumbent - 2.0, incumbent) == 0.0
+    assert paired_improvement_p_value(np.where(np.arange(8) == 3, np.inf, better), incumbent) == 1.0
+    assert paired_improvement_p_value(better, np.where(np.arange(8) == 3, np.inf, incumbent)) == 0.0
+    with pytest.raises(ValueError, match="K ≥ 2"):
+        paired_improvement_p_value(np.ones(1), np.ones(1))
+
+
+#: the smoke benchmark with rollout-diffctrl alone: a budget of 5 × 2 flights, 2 judge flights: 2 rounds
+ROLLOUT_SETS = [
+    "--set", "refine.methods=[rollout-diffctrl]", "--set", "refine.lipschitz_ablation=false",
+    "--set", "refine.optimizer_by_method={}", "--set", "refine.cw_reg.sweep=[]",
+    "--set", "evaluate.methods=[tpc,rollout-diffctrl]", "--set", "refine.onpolicy.updates=5",
+    "--set", "refine.rollout_diffctrl.judge_flights=2",
+]  # fmt: skip
+
+
+def test_a_flight_budget_smaller_than_one_round_is_one_line_naming_the_field_and_writes_nothing(tmp_path):
+    # the judge of θ_TPC and of one round (3 flights each) and its 2 training flights: 8 > the budget of 5 × 1
+    sets = [
+        *ROLLOUT_SETS,
+        "--set",
+        "refine.rollout_diffctrl.judge_flights=3",
+        "--set",
+        "refine.onpolicy.flights_per_update=1",
+    ]
+    res = runner.invoke(app, ["run", "--config", str(SMOKE), "--data-root", str(tmp_path / "d"), *sets])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
+    assert "refine.rollout_diffctrl.judge_flights" in res.stderr and "budget of 5" in res.stderr
+    assert not (tmp_path / "d").exists()
 
 
 def test_rollout_diffctrl_never_reads_the_test_flights(tmp_path):
     """The held-out flights are the method's own: corrupting the test split of the collected flights (which only
     evaluate reads) leaves its refined θ and its trace exactly as they were."""
-    sets = ["--set", "refine.methods=[rollout-diffctrl]", "--set", "refine.lipschitz_ablation=false"]
-    sets += ["--set", "refine.optimizer_by_method={}", "--set", "refine.cw_reg.sweep=[]"]
-    sets += ["--set", "evaluate.methods=[tpc,rollout-diffctrl]"]
+    sets = ROLLOUT_SETS
     results = []
     for corrupt in (False, True):
         run = tmp_path / f"run-{corrupt}"
@@ -228,8 +266,9 @@ def test_rollout_diffctrl_never_reads_the_test_flights(tmp_path):
     [
         ("refine.pc_diffctrl.epsilon=-0.1", "refine.pc_diffctrl.epsilon"),
         ("refine.rollout_diffctrl.trust_radius=0", "refine.rollout_diffctrl.trust_radius"),
-        ("refine.rollout_diffctrl.held_out_fraction=1", "refine.rollout_diffctrl.held_out_fraction"),
-        ("refine.rollout_diffctrl.held_out_fraction=0", "refine.rollout_diffctrl.held_out_fraction"),
+        ("refine.rollout_diffctrl.judge_flights=1", "refine.rollout_diffctrl.judge_flights"),
+        ("refine.rollout_diffctrl.test_level=0", "refine.rollout_diffctrl.test_level"),
+        ("refine.rollout_diffctrl.test_level=1", "refine.rollout_diffctrl.test_level"),
     ],
 )
 def test_bad_candidate_settings_are_one_line_naming_the_field_and_write_nothing(tmp_path, item, field):
@@ -321,7 +360,6 @@ def test_the_constrained_solve_reports_its_rounds_its_penalty_and_when_it_gave_u
     # the second round, which did not cut the first one's violation by 4, grew μ tenfold
     assert not cut.met and not cut.kkt and cut.constraint_value > 0.5 and len(cut.rounds) == 2
     assert cut.penalty == pytest.approx(0.1)
-    assert select_by_held_out([3.0, 4.0, 5.0]) == (0, True)  # the default patience is 2
 
 
 def test_the_scenario_objective_decomposition_holds_with_the_reference_term():

@@ -256,3 +256,23 @@ def test_a_reproduced_unbounded_finding_counts_while_its_chaotic_crossing_stays_
     # the numbers: F-SPC's V enters the comparisons on seed 0 only
     assert rp.counted_mask(diag, ["f-spc"], SEEDS)["f-spc"].tolist() == [True, False, False]
     assert sections._marks(diag, CONTROLLERS, SEEDS) == {"f-spc": rp.NOT_COUNTED_MARK, "cw-reg": rp.NOT_COUNTED_MARK}
+
+
+def test_a_candidate_worse_than_tpc_beyond_noise_on_one_seed_misses_the_goal():
+    cfg = config(seeds_share=0.6)
+    # AR-LS lower than TPC and iter-LS on 2 of 3 seeds (the goal's share), but 5 % above TPC on seed 2
+    per_seed, diag = frames({**BASE, "ar-ls": [8.0, 8.0, 10.5]})
+    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    row = next(line for line in lines if line.startswith("| AR-LS"))
+    assert "| never worse than TPC (≤ 1.01×) |" in "\n".join(lines)
+    assert "| 2/3 | 2/3 | 2/3 |" in row  # never worse, lower than TPC, lower than iter-LS
+    assert "none of the candidates meets it" in lines[-2] and "never worse than TPC (at most 1.01×" in lines[-2]
+    # seed by seed: its ratio to TPC, marked where its numbers do not count
+    assert "| 2 | 1.05 |" in lines
+    # within the noise allowance on seed 2 (0.5 % above TPC): never worse on every seed, and the goal is met
+    per_seed, diag = frames({**BASE, "ar-ls": [8.0, 8.0, 10.05]})
+    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    assert "met by AR-LS." in lines[-2]
+    per_seed, diag = frames({**BASE, "ar-ls": [8.0, 8.0, 10.05]}, {"ar-ls": [True, False, True]})
+    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    assert f"| 1 | 0.8{rp.NOT_COUNTED_MARK} |" in lines and "none of the candidates meets it" in lines[-2]

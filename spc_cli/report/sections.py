@@ -499,11 +499,13 @@ CANDIDATE_TEXT = {
     "(bounded by construction), solved by augmented-Lagrangian rounds (each an inner solve to the optimizer's "
     "stopping rule, then λ ← max(0, λ + μg)); DiffCtrl's loss in place of R-SPC's regret, whose minimizer is θ_emp, "
     "the least-squares fit (so it would return iter-LS)",
-    "rollout-diffctrl": "DiffCtrl trained on its own plant rollouts: rounds inside a trust region of Θ's half-widths "
-    "around where each starts, each followed by a batch of flights with the LQR of its θ (the collect policy); "
-    "part of each batch is held out and its measured cost (eq. (2) along the flown trajectory) judges that θ, the "
-    "rest joins the training windows; the result is the θ with the lowest held-out cost (model-based policy search "
-    "through the MPC layer with a stopping rule that uses only its own flights)",
+    "rollout-diffctrl": "DiffCtrl trained on its own plant rollouts: each round first flies training flights with "
+    "the LQR of its incumbent θ (the collect policy), whose windows join the training windows, then optimizes inside "
+    "a trust region of Θ's half-widths around the incumbent; a held-out judge flies the controller it would deploy "
+    "(its MPC with the learned weights, as evaluate flies it) on the same held-out flights every round (common "
+    "random numbers), θ_TPC's own controller first (round 0), and a round replaces the incumbent only if a one-sided "
+    "paired t-test over those flights finds its cost (eq. (2)) lower at `refine.rollout_diffctrl.test_level`; every "
+    "flight, the judge's included, counts in the budget (iter-LS's)",
     "ar-ls": "least squares with an AR(1) noise model around the disturbance's mean, e_t = Φe_{t−1} + c + ν_t (the "
     "prediction-error method with a noise model, the direct method of closed-loop identification), in (θ, Φ, c) "
     "jointly over θ ∈ Θ by scipy's trust-region least squares, from θ_TPC to the optimizer's tolerance on its "
@@ -517,8 +519,13 @@ def _candidate_stop(dm: pd.DataFrame) -> str:
     """How a candidate's runs ended, per seed: its held-out rule, its constraint's KKT test, or its optimizer's stop."""
     if not len(dm):
         return "n/a"
-    if "held_out_stopped" in dm and dm.held_out_stopped.notna().any():
-        return f"held-out rule {_count(dm.held_out_stopped)} (else the flight budget)"
+    if "held_out_round" in dm and dm.held_out_round.notna().any():
+        kept = pd.to_numeric(dm.held_out_round, errors="coerce").dropna()
+        own = int((kept == 0).sum())
+        return (
+            f"held-out rule: θ_TPC's own controller kept {own}/{len(dm)}, a round {len(kept) - own}/{len(dm)}; "
+            f"{_stop_counts(dm)}"
+        )
     if "constraint_met" in dm and dm.constraint_met.notna().any():
         return f"constraint met {_count(dm.constraint_met)}; inner: {_stop_counts(dm)}"
     return _stop_counts(dm)
@@ -536,6 +543,16 @@ def _candidate_comparisons(cfg, m: str, comparisons: list[str], piv, counted, fa
     goal = cfg.report.candidate_goal
     treatment = cfg.disturbance_mode(m)
     cells, meets = [], True
+    tpc = controller_name("tpc", treatment)
+    if tpc in piv and m in piv:  # never worse than TPC beyond noise: at most the goal's factor × TPC's
+        total = len(_paired(piv, m, tpc))
+        both = _paired(counted, m, tpc)
+        fine = int((both[m] <= goal.never_worse_factor * both[tpc]).sum())
+        cells.append(_win_cell(fine, len(both), total))
+        meets = fine == total and total > 0
+    else:
+        cells.append("n/a")
+        meets = False
     for other in (controller_name(c, treatment) for c in comparisons):
         if other not in piv or m not in piv:
             cells.append("n/a")
@@ -573,10 +590,12 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
     comparisons = ["tpc", "iter-ls"] + ([] if linear else ["nominal"])
     goal = cfg.report.candidate_goal  # (the config's report.candidate_goal; docs/design.md §6)
     marks = _marks(diag, controllers, seeds)
+    factor = goal.never_worse_factor
     head = (
         f"| controller | {name} / {name}(TPC) (median) | closed-loop cost (median) | plant flights | gap closed "
-        "(median) | " + " | ".join(f"lower than {rp.method_label(c)}" for c in comparisons) + " | stopped | "
-        "result counts |"
+        f"(median) | never worse than TPC (≤ {factor:g}×) | "
+        + " | ".join(f"lower than {rp.method_label(c)}" for c in comparisons)
+        + " | stopped | result counts |"
     )
     lines = [
         "## Beyond the paper: control-aware identifications",
@@ -592,7 +611,7 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
         "relative).",
         "",
         head,
-        "|---|" + "---|" * (len(comparisons) + 6),
+        "|---|" + "---|" * (len(comparisons) + 7),
     ]
     verdicts = []
     for m in controllers:
@@ -610,6 +629,7 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
         )
         verdicts.append((m, meets and bool(mask.any())))
     lines += _mark_note(diag, marks, controllers, seeds)
+    lines += ["", *_candidates_per_seed(cfg, controllers, piv, diag, seeds, name)]
     lines.append("")
     for m in dict.fromkeys(map(base_method, controllers)):
         dm = diag[diag.method == m]
@@ -621,7 +641,10 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
     seeds_text = "every seed" if goal.seeds_share == 1 else f"at least {goal.seeds_share:.0%} of the seeds"
     labels = [rp.method_label(c) for c in comparisons]
     against = ", ".join(labels[:-1]) + " and " + labels[-1]
-    part = f"lower {name} than {against}, at the same treatment, with a result that counts, on {seeds_text}" + (
+    part = (
+        f"never worse than TPC (at most {factor:g}× its {name}) on every seed, and lower {name} than {against}, at the "
+        f"same treatment, with a result that counts, on {seeds_text}"
+    ) + (
         f", and at least {goal.gap_closed:.0%} of the gap to the reference closed (median over the seeds that count)"
         if goal.gap_closed is not None
         else ""
@@ -639,6 +662,41 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
         + (f"met by {', '.join(winners)}." if winners else "none of the candidates meets it."),
         "",
     ]
+    return lines
+
+
+def _candidates_per_seed(cfg, controllers: list[str], piv: pd.DataFrame, diag: pd.DataFrame, seeds, name: str):
+    """Seed by seed, each candidate's metric over TPC's at its treatment (‡ where its numbers do not count), and
+    for a method with a held-out judge the round it kept and the paired test's p-value."""
+    judged = [m for m in controllers if METHODS[base_method(m)].held_out_judge]
+    rows = _diag_rows(diag)
+    head = ["seed", *[f"{rp.method_label(m)} / TPC" for m in controllers]]
+    head += [f"{rp.method_label(m)}: round kept (p)" for m in dict.fromkeys(map(base_method, judged))]
+    lines = [
+        f"Per seed ({name} over TPC's at the same treatment; ‡ its numbers do not count there; a method with a "
+        "held-out judge: the round it kept, 0 for θ_TPC's own controller, and the one-sided paired test's p-value "
+        "over its common judge flights):",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    for seed in seeds:
+        cells = [str(int(seed))]
+        for m in controllers:
+            tpc = controller_name("tpc", cfg.disturbance_mode(m))
+            if m not in piv or tpc not in piv or pd.isna(piv.at[seed, m]) or pd.isna(piv.at[seed, tpc]):
+                cells.append("n/a")
+                continue
+            mark = "" if rp.counted(diag, m, seed) else rp.NOT_COUNTED_MARK
+            cells.append(f"{rp.format_ratio(float(piv.at[seed, m] / piv.at[seed, tpc]))}{mark}")
+        for m in dict.fromkeys(map(base_method, judged)):
+            row = rows.get((int(seed), m)) or {}
+            kept, p = row.get("held_out_round"), row.get("held_out_p_value")
+            if kept is None or pd.isna(kept):
+                cells.append("n/a")
+            else:
+                cells.append(f"{int(kept)} (p = {p:.2g})" if p is not None and not pd.isna(p) else f"{int(kept)}")
+        lines.append("| " + " | ".join(cells) + " |")
     return lines
 
 

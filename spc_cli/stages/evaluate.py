@@ -26,10 +26,11 @@ from ..methods import METHODS, base_method, split_method
 from ..metrics import closed_loop_metrics
 from ..mpc import DIVERGENCE_FACTOR, QP_SOLVER, UNCONSTRAINED, beyond_bound, divergence_bound, watching_divergence
 from ..progress import Progress
-from ..sysid import prediction_mse, residuals
+from ..sysid import prediction_mse
 from .common import (
     RunContext,
     check_method_names,
+    controller_preview,
     deployment_scenarios,
     load_model,
     load_scenarios,
@@ -195,9 +196,7 @@ def _evaluate(ctx: RunContext, method: str, source, data: _EvaluationData, start
     mode = cfg.disturbance_mode(method)
     # a preview is the mean training residual of the controller's own model, eq. (5) with
     # its θ (for θ_TPC exactly the scenarios' W̄); V keeps Definition 1's W̄ of θ_TPC for every model
-    preview = (
-        residuals(task.model, theta, data.X_tr, data.U_tr).mean(axis=0) if mode.startswith("preview") else data.w_bar
-    )
+    preview = controller_preview(task, mode, theta, data.X_tr, data.U_tr, data.w_bar)
     V = None
     if data.deploy is not None:
         with watching_divergence(data.divergence_bound):  # V = +inf where the plant diverges under U*(θ)

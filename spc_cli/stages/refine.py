@@ -16,7 +16,7 @@ from ..diffctrl import concatenate_windows, controller_cost, diffctrl_loss
 from ..errors import ConfigError, DataError, NumericalError, raise_if_interrupted
 from ..lq import lq_cost
 from ..methods import LIPSCHITZ_SUFFIX, METHODS, Method, base_method, parse_method
-from ..mpc import divergence_bound, watching_divergence
+from ..mpc import beyond_bound, divergence_bound, watching_divergence
 from ..progress import Progress
 from ..refine import (
     REPRODUCIBLE_RELATIVE,
@@ -28,7 +28,7 @@ from ..refine import (
     RefineResult,
     minimize_with_constraint,
     optimize,
-    select_by_held_out,
+    paired_improvement_p_value,
     trust_region,
     warm_start,
 )
@@ -55,6 +55,7 @@ from ..theory import gradient_mapping_bound, path_diagnostics
 from .common import (
     RunContext,
     check_method_names,
+    controller_preview,
     deployment_scenarios,
     load_scenarios,
     load_trajectories,
@@ -68,6 +69,7 @@ __all__ = [
     "MethodSetup",
     "ConstrainedProblem",
     "RolloutFlights",
+    "JudgedRound",
     "CLOSED_FORM_METHODS",
     "optimizer_settings",
     "RefineInputs",
@@ -351,48 +353,74 @@ def _pc_diffctrl_setup(a: _SetupInputs) -> MethodSetup:
     return MethodSetup(penalized, base.start, base.box, base.split, constrained=problem)
 
 
-class RolloutFlights:
-    """DiffCtrl (plant rollouts)'s flights: each round flies new ones with the LQR of its current θ.
+@dataclass
+class JudgedRound:
+    """One controller the held-out judge flew: its parameters, its judge flights' costs (K,), the one-sided paired
+    test's p-value against the incumbent it challenged (NaN for round 0, θ_TPC's own), and whether it won."""
 
-    A share ``held_out_fraction`` of each batch is held out: their measured cost (eq. (2) along the flown
-    trajectory) judges the θ that flew them, and nothing trains on them. The rest join the training windows
-    (residuals under θ_TPC, the world model DiffCtrl scores plans with). The flights are the method's own:
-    neither the test flights of collect nor the deployment scenarios are read.
+    params: np.ndarray
+    costs: np.ndarray
+    p_value: float
+    adopted: bool
+
+
+class RolloutFlights:
+    """DiffCtrl (plant rollouts)'s flights: training flights, and a held-out judge of the controller it deploys.
+
+    Each round first flies ``refine.onpolicy.flights_per_update`` training flights with the LQR of the incumbent
+    θ (the collect code); their windows (residuals under θ_TPC, the world model DiffCtrl scores plans with) join
+    the training windows. The judge is ``judge_flights`` closed-loop runs drawn once from the method's own stream
+    (:meth:`~spc_cli.systems.base.Task.held_out_cases`: the same initial states and noise for every controller it
+    judges, common random numbers), flown by the MPC evaluate would deploy: θ, the learned weights, the evaluated
+    disturbance treatment, no excitation; each run is scored by the task's cost eq. (2), as evaluate's
+    closed-loop cost is. Nothing trains on the judge's flights, and neither the test flights of collect nor the
+    deployment scenarios are read. Every flight counts in the budget (iter-LS's: flights_per_update × updates).
     """
 
-    def __init__(self, ctx: RunContext, method: str, E: np.ndarray, U: np.ndarray, windows, theta0, scenarios):
+    def __init__(self, ctx: RunContext, method: str, E: np.ndarray, U: np.ndarray, windows, theta0, scenarios, split):
         cfg = ctx.config
-        self.ctx, self.task = ctx, ctx.task
+        self.ctx, self.task, self.split = ctx, ctx.task, split
         self.pool = OnPolicyData(ctx, method, E, U, cfg.refine.onpolicy.flights_per_update)
         self.windows, self.theta0, self.w_bar = windows, theta0, scenarios.w_bar
+        self.E_train, self.U_train = E, U
         spec = cfg.refine.rollout_diffctrl
-        self.held_out = max(1, int(round(spec.held_out_fraction * self.pool.budget)))
-        if self.held_out >= self.pool.budget:
-            raise ConfigError(
-                f"{ctx.config_path}: refine.rollout_diffctrl.held_out_fraction: {spec.held_out_fraction:g} of "
-                f"{self.pool.budget} flights per update leaves none to train on (lower it, or raise "
-                "refine.onpolicy.flights_per_update)"
-            )
-        self.costs: list[float] = []
-        self.candidates: list[np.ndarray] = []
-        self.chosen: int | None = None
+        self.cases = ctx.task.held_out_cases(ctx.rng(f"judge-{_stream(method)}"), spec.judge_flights)
+        self.mode = cfg.disturbance_mode(method)
+        self.bound = divergence_bound(E)
+        self.budget = cfg.refine.onpolicy.flights_per_update * cfg.refine.n_updates
+        self.flown = 0  # flights of its own so far: training and judge
+        self.judged: list[JudgedRound] = []
+        self.chosen: int | None = None  # the judged round it keeps (0: θ_TPC's own controller)
         self.stopped = False
 
-    def fly(self, params: np.ndarray, p: int) -> float:
-        """Fly one batch with params' θ; return the held-out flights' mean cost; pool the others as windows."""
+    @property
+    def round_cost(self) -> int:
+        """Flights one more round costs: its training flights and the judge."""
+        return self.pool.budget + len(self.cases)
+
+    def judge(self, params: np.ndarray) -> np.ndarray:
+        """(K,) the task's cost eq. (2) of each judge flight flown by params' deployed MPC; +inf where it diverged."""
+        task = self.task
+        theta, ctrl = self.split(params)
+        preview = controller_preview(task, self.mode, theta, self.E_train, self.U_train, self.w_bar)
+        with watching_divergence(self.bound):
+            batch = task.closed_loop(theta, self.cases, mode=self.mode, w_bar=preview, controller_cost=ctrl)
+        self.flown += len(self.cases)
+        costs = np.array([float(lq_cost(f.E[None], f.dU[None], task.cost)[0]) for f in batch.flights])
+        diverged = np.array([bool(beyond_bound(f.E, self.bound).any()) for f in batch.flights])
+        return np.where(diverged, np.inf, costs)
+
+    def train(self, params: np.ndarray, p: int) -> None:
+        """Fly one batch of training flights with the LQR of params' θ; pool them as windows."""
         pool, task = self.pool, self.task
         before = pool.E.shape[0]
         pool.fly(params[:p])
+        self.flown += pool.budget
         E, dU = pool.E[before:], pool.U[before:]
-        held, train = slice(0, self.held_out), slice(self.held_out, None)
-        cost = float(lq_cost(E[held], dU[held], task.cost).mean())
-        W = residuals(task.model, self.theta0, E[train], dU[train])
+        W = residuals(task.model, self.theta0, E, dU)
         cfg = self.ctx.config.refine.diffctrl
-        new = task.diffctrl_windows(E[train], W, self.w_bar, cfg.window_stride, cfg.disturbance)
+        new = task.diffctrl_windows(E, W, self.w_bar, cfg.window_stride, cfg.disturbance)
         self.windows = concatenate_windows(self.windows, new)
-        self.costs.append(cost)
-        self.candidates.append(params.copy())
-        return cost
 
 
 def _rollout_diffctrl_setup(a: _SetupInputs) -> MethodSetup:
@@ -401,7 +429,7 @@ def _rollout_diffctrl_setup(a: _SetupInputs) -> MethodSetup:
     E_tr, U_tr = a.training_data()
     windows = _diffctrl_training_windows(a)
     base = _diffctrl_setup(a, windows)  # its parameters, start and box (the windows built once)
-    flights = RolloutFlights(a.ctx, a.method.name, E_tr, U_tr, windows, a.theta0, a.scenarios)
+    flights = RolloutFlights(a.ctx, a.method.name, E_tr, U_tr, windows, a.theta0, a.scenarios, base.split)
     model, cost = task.model, task.cost
 
     def objective(params, _emp):
@@ -830,51 +858,89 @@ def _run_constrained(setup: MethodSetup, settings, V, rng, progress=None) -> Ref
 
 
 def _run_rollout(ctx: RunContext, setup: MethodSetup, settings, V, rng, progress=None) -> RefineResult:
-    """DiffCtrl on plant rollouts: trust-region rounds, each followed by a batch of its own flights.
+    """DiffCtrl on plant rollouts: trust-region rounds, each on its new training flights, each judged.
 
-    Round r optimizes the loss on the windows so far inside Θ ∩ (θ_r ± Δ·D) to the stopping rule; the next batch
-    of flights, flown with the result, measures it on its held-out share and adds the rest to the windows. The
-    result is the θ with the lowest held-out cost (:func:`~spc_cli.refine.select_by_held_out`); the rounds stop
-    when ``patience`` of them have not improved on it, or when the flight budget (refine.onpolicy) is spent.
+    Round 0 is θ_TPC's own controller (the start), flown by the judge like every round. Round r flies its
+    training flights with the incumbent's LQR, optimizes the loss on the windows so far inside
+    Θ ∩ (incumbent ± Δ·D) to the stopping rule, and flies the judge with the result; the result replaces the
+    incumbent only if a one-sided paired t-test over the judge's common flights finds its cost lower at
+    ``test_level`` (:func:`~spc_cli.refine.paired_improvement_p_value`). Rounds stop when ``patience`` of them in a
+    row have not won, or when the flight budget has no room for another; every round optimized is judged. The
+    result is the incumbent, and its trace ends there (the rounds after the last win are left out of it).
     """
     flights = setup.rollout
     if flights is None:
         raise TypeError("_run_rollout: a setup without flights")  # a bug, not data
-    spec, updates = ctx.config.refine.rollout_diffctrl, ctx.config.refine.n_updates
+    spec = ctx.config.refine.rollout_diffctrl
     p = ctx.task.model.n_params
-    theta = setup.start
+    most = max((flights.budget - len(flights.cases)) // flights.round_cost, 1)
+    incumbent = setup.start
+    incumbent_costs = flights.judge(incumbent)
+    flights.judged.append(JudgedRound(incumbent.copy(), incumbent_costs, float("nan"), True))
+    flights.chosen = 0
     rounds: list[RefineResult] = []
-    held_out: list[float] = []
-    for r in range(updates + 1):
-        region = trust_region(setup.box, theta, spec.trust_radius)
-        res = optimize(setup.objective, theta, theta, region, warm_start(settings, rounds), rng, deployment_cost=V)
-        res.trace["theta_emp_updated"][0] = r > 0
-        rounds.append(res)
-        theta = res.theta
-        if progress is not None:
-            progress(r, updates)
-        if r == updates:
-            break  # the budget is spent: the last round's θ has no held-out flights of its own
+    waited = 0
+    while flights.flown + flights.round_cost <= flights.budget:
         try:
-            held_out.append(flights.fly(theta, p))
+            flights.train(incumbent, p)
         except (DataError, NumericalError) as exc:
-            ctx.detail(f"refine rollout-diffctrl, seed {ctx.seed}: its flights after round {r + 1} failed: {exc}")
+            ctx.detail(
+                f"refine rollout-diffctrl, seed {ctx.seed}: its training flights of round {len(rounds) + 1} failed: {exc}"
+            )
             break
-        flights.chosen, flights.stopped = select_by_held_out(flights.costs, spec.patience)
-        if flights.stopped:
+        region = trust_region(setup.box, incumbent, spec.trust_radius)
+        res = optimize(
+            setup.objective, incumbent, incumbent, region, warm_start(settings, rounds), rng, deployment_cost=V
+        )
+        res.trace["theta_emp_updated"][0] = True  # the round trains on windows that grew by its new flights
+        rounds.append(res)
+        costs = flights.judge(res.theta)
+        p_value = paired_improvement_p_value(costs, incumbent_costs)
+        won = p_value < spec.test_level
+        flights.judged.append(JudgedRound(res.theta.copy(), costs, p_value, won))
+        if progress is not None:
+            progress(len(rounds), most)
+        if won:
+            incumbent, incumbent_costs, waited = res.theta, costs, 0
+            flights.chosen = len(flights.judged) - 1
+        else:
+            waited += 1
+        if waited >= spec.patience:
+            flights.stopped = True
             break
+    if not rounds:
+        raise NumericalError("rollout-diffctrl: no round was flown (its first training flights failed)")
+    return _rollout_result(rounds, setup, flights, spec)
+
+
+def _rollout_result(rounds: list[RefineResult], setup: MethodSetup, flights: RolloutFlights, spec) -> RefineResult:
+    """The rounds as one result that ends at the kept θ: the trace up to its round (θ_TPC's: the start row alone),
+    each row's boundary share against Θ, the judge's mean cost at each judged round's last row, and the stop."""
     combined = _concatenate_rounds(rounds, setup)
-    cost_column = np.full(combined.trace["loss"].size, np.nan)
+    chosen = flights.chosen or 0
     ends = np.cumsum([res.trace["loss"].size for res in rounds]) - 1
-    cost_column[ends[: len(held_out)]] = held_out
-    combined.trace["held_out_cost"] = cost_column
-    if flights.chosen is None:
-        combined.stop_reason += "; no held-out flights (kept the first round's θ)"
-        return combined
-    combined.theta = flights.candidates[flights.chosen]
-    why = f"no improvement in {spec.patience} rounds" if flights.stopped else "flight budget spent"
+    keep = int(ends[chosen - 1]) + 1 if chosen > 0 else 1
+    judged_cost = np.full(combined.trace["loss"].size, np.nan)
+    p_values = np.full(combined.trace["loss"].size, np.nan)
+    judged_cost[0] = float(np.mean(flights.judged[0].costs))
+    for r, end in enumerate(ends, start=1):
+        judged_cost[end], p_values[end] = float(np.mean(flights.judged[r].costs)), flights.judged[r].p_value
+    combined.trace["held_out_cost"] = judged_cost
+    combined.trace["held_out_p_value"] = p_values
+    combined.trace["on_boundary_fraction"] = np.array([setup.box.on_boundary_fraction(th) for th in combined.thetas])
+    combined.trace = {name: column[:keep] for name, column in combined.trace.items()}
+    combined.thetas = combined.thetas[:keep]
+    combined.theta = flights.judged[chosen].params
+    combined.steps = int(sum(res.steps for res in rounds[:chosen]))
+    why = f"{spec.patience} rounds in a row did not win" if flights.stopped else "no flights left for another round"
+    kept = (
+        f"round {chosen} of {len(rounds)} kept (p = {flights.judged[chosen].p_value:.2g} against its incumbent)"
+        if chosen
+        else f"θ_TPC's own controller kept: no round of {len(rounds)} beat it"
+    )
     combined.stop_reason += (
-        f"; held-out rule: round {flights.chosen + 1} of {len(held_out)} measured had the lowest cost ({why})"
+        f"; held-out rule: {kept}, one-sided paired t-test over {len(flights.cases)} common judge flights at level "
+        f"{spec.test_level:g} ({why})"
     )
     return combined
 
@@ -979,8 +1045,16 @@ def _counting_diagnostics(setup: MethodSetup, res: RefineResult, paper_reading: 
         )
     if setup.rollout is not None and not paper_reading:  # its θ is chosen by a rule on its own held-out flights
         diag["result_counts"] = bool(res.counts and setup.rollout.chosen is not None)
-        if setup.rollout.chosen is not None:
-            diag.update(held_out_round=setup.rollout.chosen, held_out_stopped=setup.rollout.stopped)
+        flights = setup.rollout
+        if flights.chosen is not None:
+            kept = flights.judged[flights.chosen]
+            diag.update(
+                held_out_round=flights.chosen,
+                held_out_stopped=flights.stopped,
+                held_out_rounds=len(flights.judged) - 1,
+                held_out_p_value=kept.p_value,  # NaN where it kept θ_TPC's own controller (round 0)
+                held_out_cost_ratio=float(np.mean(kept.costs) / np.mean(flights.judged[0].costs)),
+            )
     return diag
 
 
@@ -1069,6 +1143,10 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
         n_train = inputs.training_data()[0].shape[0]
         frame["flights"] = n_train + pool.budget * np.cumsum(frame["theta_emp_updated"].to_numpy())
         diag["n_plant_flights"] = pool.flights
+        if setup.rollout is not None and not paper_reading:  # the judge's flights count too
+            diag["n_plant_flights"] = n_train + setup.rollout.flown
+            # round r's iterates were trained on its flights; before them flew round 0's judge and r − 1 rounds
+            frame["flights"] = n_train + setup.rollout.round_cost * np.cumsum(frame["theta_emp_updated"].to_numpy())
     ctx.log(
         f"refine {method}: {settings.rule}, {res.stop_reason.split('; ')[0]} after {diag['iterations']} iterations "
         f"({res.evaluations} evaluations); L̃ {diag['surrogate_initial']:.4g} -> {diag['surrogate_final']:.4g}, "

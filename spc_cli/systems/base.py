@@ -81,6 +81,11 @@ class Task(Protocol):
         self, theta: np.ndarray, w_bar: np.ndarray, scenarios, controller_cost=None
     ) -> float | None: ...
 
+    def held_out_cases(self, rng: np.random.Generator, count: int) -> list:
+        """``count`` closed-loop runs a method flies on its own (its held-out judge): what each run starts from and
+        meets, drawn from ``rng`` as the plant draws them, in :meth:`closed_loop`'s case format."""
+        ...
+
     def closed_loop_cases(self, test_X: np.ndarray, scenarios, rng: np.random.Generator | None = None) -> list:
         """The closed-loop runs of every controller; ``rng`` draws what each run meets (e.g. measurement noise)."""
         ...

@@ -286,6 +286,13 @@ class LinearBenchmark:
         preview = np.broadcast_to(w_bar, W_train.shape).copy() if treatment != "none" else None
         return DiffCtrlWindows(x0=E_train[:, 0], W=W_train, preview=preview)
 
+    def held_out_cases(self, rng: np.random.Generator, count: int) -> list:
+        """``count`` closed-loop runs of the plant's own: initial states and disturbances drawn from ``rng`` as
+        the plant draws them, for flights a method flies itself (no test flight, no deployment scenario)."""
+        x0 = self.plant.sample_initial_states(rng, count)
+        W = self.plant.sample_disturbances(rng, count, self.horizon)
+        return [(x0[r], W[r]) for r in range(count)]
+
     def closed_loop_cases(self, test_X, scenarios, rng=None):
         x0, W = scenarios
         runs = min(self.n_closed_loop, x0.shape[0])

@@ -390,6 +390,16 @@ class QuadrotorTracking:
         return None
 
     # -- closed loop --------------------------------------------------------------
+    def held_out_cases(self, rng: np.random.Generator, count: int) -> list:
+        """``count`` closed-loop runs of the method's own: initial states drawn around the reference's start as
+        collect draws them, each with the measurement noise its controller will see (as in
+        :meth:`closed_loop_cases`)."""
+        x0 = self.r[0] + rng.standard_normal((count, 8)) * self.initial_std
+        std = self.plant.measurement_noise_std
+        if std == 0:
+            return list(x0)
+        return [(x0[r], std * rng.standard_normal((self.horizon + 1, 8))) for r in range(count)]
+
     def closed_loop_cases(self, test_X, scenarios, rng: np.random.Generator | None = None):
         """Closed-loop metrics start from the test flights' initial conditions: (8,) each.
 

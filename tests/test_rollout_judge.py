@@ -1,0 +1,105 @@
+"""rollout-diffctrl's held-out judge (issue 25): the deployed controller on common flights, a paired test, and a
+start that the rule can keep."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from spc_cli.cli import app
+from spc_cli.config import parse_config
+from spc_cli.diffctrl import controller_cost
+from spc_cli.mpc import divergence_bound
+from spc_cli.stages.common import RunContext
+from spc_cli.stages.evaluate import _closed_loops, _conditions, _EvaluationData
+from spc_cli.stages.refine import RolloutFlights, _run_rollout, _setup, optimizer_settings, refine_inputs
+from spc_cli.surrogates import ScenarioSet
+from spc_cli.sysid import least_squares, residuals
+
+from .conftest import ROOT, SMOKE
+from .test_candidates import ROLLOUT_SETS
+
+
+def context(name: str, tmp_path, **system):
+    raw = yaml.safe_load((ROOT / "configs" / name).read_text())
+    raw["system"].update(system)
+    cfg = parse_config(raw)
+    return RunContext(config=cfg, config_path=ROOT / "configs" / name, seed=0, workdir=tmp_path, quiet=True)
+
+
+@pytest.mark.parametrize(
+    ("name", "system"), [("smoke.yaml", {}), ("smoke-quadrotor.yaml", {"measurement_noise_std": 0.02})]
+)
+def test_the_judges_cost_is_evaluates_closed_loop_cost_on_the_same_flights(tmp_path, name, system):
+    ctx = context(name, tmp_path, **system)
+    task = ctx.task
+    E, dU = task.model_coordinates(*task.collect(np.random.default_rng(0), 6))
+    theta = least_squares(task.model, E, dU).theta
+    ctx.bind_terminal_weight(theta)
+    scenarios = ScenarioSet(x0=E[:, 0].copy(), W=residuals(task.model, theta, E, dU))
+    n, m = len(task.state_names), len(task.input_names)
+    # learned weights other than the task's: the judge flies the controller with them
+    log_w = np.log(np.concatenate([np.diag(task.cost.Q), np.diag(task.cost.R)])) + np.linspace(-0.5, 0.5, n + m)
+    params = np.concatenate([theta, log_w])
+    p = theta.size
+
+    def split(par):
+        return par[:p], controller_cost(par[p : p + n], par[p + n :], task.cost.P)
+
+    flights = RolloutFlights(ctx, "rollout-diffctrl", E, dU, None, theta, scenarios, split)
+    costs = flights.judge(params)
+    assert costs.shape == (ctx.config.refine.rollout_diffctrl.judge_flights,) and np.all(np.isfinite(costs))
+    # evaluate's closed loop of the same controller on the judge's cases: its closed-loop cost is their mean
+    data = _EvaluationData(
+        X_te=E, U_te=dU, X_tr=E, U_tr=dU, w_bar=scenarios.w_bar, deploy=None, cases=flights.cases,
+        bounds=ctx.config.input_bounds(), conditions=_conditions(ctx.config, 0)[:1], divergence_bound=divergence_bound(E),
+    )  # fmt: skip
+    by_condition, *_ = _closed_loops(ctx, "rollout-diffctrl", data, *split(params), "none", scenarios.w_bar)
+    assert np.mean(costs) == pytest.approx(by_condition["nominal"]["cl_cost"], rel=1e-12)
+    # common random numbers: the same flights, noise included, for every controller it judges
+    np.testing.assert_array_equal(flights.judge(params), costs)
+    assert flights.flown == 2 * len(flights.cases)
+    other = flights.judge(np.concatenate([theta, log_w + 0.3]))
+    assert not np.array_equal(other, costs)
+
+
+def test_with_a_world_model_that_misleads_diffctrl_the_rule_keeps_theta_tpc(tmp_path):
+    """DiffCtrl scores its plans under a world model; with one whose input acts the other way round, its rounds
+    optimize toward controllers that the plant punishes. The judge flies them on the plant and keeps θ_TPC."""
+    runner = CliRunner()
+    for stage in ("collect", "identify", "build-scenarios"):
+        res = runner.invoke(app, [stage, "--config", str(SMOKE), "--workdir", str(tmp_path), "-q", *ROLLOUT_SETS])
+        assert res.exit_code == 0, res.stderr
+    from spc_cli.config import load_config
+
+    overrides = tuple(ROLLOUT_SETS[1::2])
+    ctx = RunContext(config=load_config(SMOKE, overrides), config_path=SMOKE, seed=0, workdir=tmp_path, quiet=True)
+    inputs = refine_inputs(ctx)
+    ctx.bind_terminal_weight(inputs.theta0)
+    model = ctx.task.model
+    A, B = model.matrices(inputs.theta0)
+    misleading = least_squares(model, *_flights_of(A, -B, ctx)).theta  # a world whose input has the wrong sign
+    assert np.linalg.norm(model.matrices(misleading)[1] + B) < 1e-8
+    setup = _setup(ctx, "rollout-diffctrl", inputs.scenarios, misleading, inputs.box, inputs.training_data)
+    setup.start = np.concatenate([inputs.theta0, setup.start[inputs.theta0.size :]])  # it starts from θ_TPC
+    settings = optimizer_settings(ctx, "rollout-diffctrl", setup)
+    res = _run_rollout(ctx, setup, settings, None, np.random.default_rng(0))
+    flights = setup.rollout
+    assert len(flights.judged) >= 2 and flights.chosen == 0
+    assert all(not r.adopted and r.p_value >= ctx.config.refine.rollout_diffctrl.test_level for r in flights.judged[1:])
+    np.testing.assert_array_equal(res.theta, setup.start)
+    assert res.thetas.shape[0] == 1 and "θ_TPC's own controller kept" in res.stop_reason  # the trace ends there
+
+
+def _flights_of(A, B, ctx):
+    """Noise-free flights of x⁺ = Ax + Bu under random inputs (a world model least squares recovers exactly)."""
+    rng = np.random.default_rng(3)
+    n, m = B.shape
+    X = np.zeros((4, 30, n))
+    U = rng.normal(size=(4, 29, m))
+    X[:, 0] = rng.normal(size=(4, n))
+    for t in range(29):
+        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T
+    return X, U
