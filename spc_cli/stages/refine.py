@@ -1055,6 +1055,13 @@ def _counting_diagnostics(setup: MethodSetup, res: RefineResult, paper_reading: 
                 held_out_p_value=kept.p_value,  # NaN where it kept θ_TPC's own controller (round 0)
                 held_out_cost_ratio=float(np.mean(kept.costs) / np.mean(flights.judged[0].costs)),
             )
+            challengers = flights.judged[1:]
+            if challengers:  # the closest any round came, won or not: its judge cost over round 0's, its p-value
+                best = min(challengers, key=lambda r: float(np.mean(r.costs)))
+                diag.update(
+                    held_out_best_round_ratio=float(np.mean(best.costs) / np.mean(flights.judged[0].costs)),
+                    held_out_min_p_value=float(min(r.p_value for r in challengers)),
+                )
     return diag
 
 
