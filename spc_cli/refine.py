@@ -43,6 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.stats
 from scipy.optimize import minimize
 
 from .errors import ConfigError, NumericalError, ShapeError
@@ -64,7 +65,8 @@ __all__ = [
     "optimize",
     "ConstrainedRun",
     "minimize_with_constraint",
-    "select_by_held_out",
+    "paired_improvement_p_value",
+    "projected_gradient_norm",
     "trust_region",
     "warm_start",
 ]
@@ -809,7 +811,12 @@ class ConstrainedRun:
     ----------
     rounds : one RefineResult per multiplier round (the last one's θ is the solution).
     constraint_value : g at the solution; multiplier : λ after the last update; penalty : μ at the end.
-    met : g ≤ the feasibility tolerance; kkt : the rounds stopped on the KKT test (else at the round limit).
+    met : g ≤ the feasibility tolerance.
+    complementary : the rounds stopped feasible and complementary (λ = 0 or |g| ≤ the tolerance), not at the
+        round limit.
+    stationarity : the Lagrangian's projected gradient, :func:`projected_gradient_norm` of ∇f + λ∇g at the
+        solution, as a share of f's at the start.
+    kkt : the KKT test held: complementary, and stationary (stationarity ≤ the optimizer's ``stationary_factor``).
     """
 
     rounds: list[RefineResult]
@@ -817,7 +824,16 @@ class ConstrainedRun:
     multiplier: float
     penalty: float
     met: bool
+    complementary: bool
+    stationarity: float
     kkt: bool
+
+
+def projected_gradient_norm(gradient: np.ndarray, theta: np.ndarray, box: Box, scale: np.ndarray) -> float:
+    """‖z − Π(z − ∇_z f)‖ at ``theta`` in box-scaled coordinates (z = D⁻¹θ, D = ``scale``, ∇_z f = D ∇f): the
+    unit-step projected gradient the optimizer's stopping rules measure. ``gradient``, ``theta``, ``scale``: (p,)."""
+    step = np.clip(-scale * gradient, (box.lower - theta) / scale, (box.upper - theta) / scale)
+    return float(np.linalg.norm(step))
 
 
 def minimize_with_constraint(
@@ -839,7 +855,9 @@ def minimize_with_constraint(
     its stopping rule from the previous round's θ, then λ ← max(0, λ + μ g(θ)); μ grows tenfold when a round
     does not cut the violation max(g, 0) by 4. Stops when g ≤ ``feasibility_tol`` and λ = 0 or |g| ≤ the
     tolerance (feasibility and complementary slackness; stationarity is the inner stopping rule's), or after
-    ``max_rounds``.
+    ``max_rounds``. The KKT test at that point also asks stationarity of the Lagrangian f + λg in Θ: its projected
+    gradient (:func:`projected_gradient_norm`, λ the updated multiplier) at most ``stationary_factor`` × f's at the
+    start, the optimizer's own "fallen by a stated factor"; a solution that fails it is not ``kkt``.
 
     Parameters
     ----------
@@ -848,12 +866,15 @@ def minimize_with_constraint(
     if max_rounds < 1:
         raise ValueError(f"minimize_with_constraint: max_rounds must be at least 1, not {max_rounds}")
     state = {"multiplier": 0.0, "penalty": penalty}
+    scale = _scale(box, settings.scaling)
+    start = box.project(np.asarray(theta0, dtype=float))
+    start_gradient = projected_gradient_norm(objective(start).gradient, start, box, scale)
 
     def lagrangian(theta, _emp):
         g, dg = constraint(theta)
         return augmented_lagrangian(objective(theta), g, dg, state["multiplier"], state["penalty"])
 
-    theta, violation, kkt = theta0, np.inf, False
+    theta, violation, complementary = theta0, np.inf, False
     rounds: list[RefineResult] = []
     for r in range(max_rounds):
         res = optimize(
@@ -866,24 +887,40 @@ def minimize_with_constraint(
         if progress is not None:
             progress(r + 1, max_rounds)
         if g <= feasibility_tol and (state["multiplier"] == 0.0 or -g <= feasibility_tol):
-            kkt = True
+            complementary = True
             break
         if max(g, 0.0) > 0.25 * violation:
             state["penalty"] *= 10.0
         violation = max(g, 0.0)
-    return ConstrainedRun(rounds, g, state["multiplier"], state["penalty"], bool(g <= feasibility_tol), kkt)
+    lagrangian_gradient = objective(theta).gradient + state["multiplier"] * constraint(theta)[1]
+    stationarity = projected_gradient_norm(lagrangian_gradient, theta, box, scale) / max(start_gradient, 1e-300)
+    kkt = complementary and stationarity <= settings.stationary_factor
+    met = bool(g <= feasibility_tol)
+    return ConstrainedRun(rounds, g, state["multiplier"], state["penalty"], met, complementary, stationarity, kkt)
 
 
-def select_by_held_out(costs: list[float], patience: int = 2) -> tuple[int, bool]:
-    """The held-out stopping rule: (the round with the lowest held-out cost, whether to stop now).
+def paired_improvement_p_value(candidate: np.ndarray, incumbent: np.ndarray) -> float:
+    """The p-value of a one-sided paired t-test that ``candidate``'s mean cost is below ``incumbent``'s.
 
-    ``costs[r]`` is the measured cost of round r's θ on flights that round flew and did not train on. Stop once
-    ``patience`` rounds after the best one have not improved on it. Only the method's own flights enter.
+    Both (K,) are costs of the same K flights (common random numbers: the same initial states and noise),
+    so the test is on the K differences d = candidate − incumbent (scipy's ``ttest_rel``, ``alternative =
+    'less'``). A flight the candidate diverged on (+inf) and the incumbent did not makes it worse (p = 1); one
+    only the incumbent diverged on is a win (p = 0 when the candidate is finite everywhere). Identical costs give
+    p = 1, differences of one sign and no spread p = 0 (below) or 1.
     """
-    if not costs:
-        raise ValueError("select_by_held_out: no held-out costs yet")
-    best = int(np.argmin(costs))
-    return best, len(costs) - 1 - best >= patience
+    candidate, incumbent = np.asarray(candidate, dtype=float), np.asarray(incumbent, dtype=float)
+    if candidate.shape != incumbent.shape or candidate.ndim != 1 or candidate.size < 2:
+        raise ValueError(
+            f"a paired test needs two (K,) cost arrays with K ≥ 2; got {candidate.shape}, {incumbent.shape}"
+        )
+    if not np.all(np.isfinite(candidate)):
+        return 1.0
+    if not np.all(np.isfinite(incumbent)):
+        return 0.0
+    d = candidate - incumbent
+    if np.ptp(d) == 0.0:
+        return 0.0 if d[0] < 0 else 1.0
+    return float(scipy.stats.ttest_rel(candidate, incumbent, alternative="less").pvalue)
 
 
 def trust_region(box: Box, center: np.ndarray, radius: float) -> Box:

@@ -266,9 +266,8 @@ class LinearBenchmark:
     def deployment_cost(self, theta, w_bar, scenarios, controller_cost=None) -> float:
         from ..metrics import deployment_cost
 
-        A, B = self.model.matrices(theta)
         x0, W = scenarios
-        return deployment_cost(self.plant, A, B, self.cost, w_bar, x0, W, controller_cost=controller_cost)
+        return deployment_cost(self.plant, self.model, theta, self.cost, w_bar, x0, W, controller_cost=controller_cost)
 
     def deployment_objective(self, theta, w_bar, scenarios):
         """V(θ) with its exact gradient (the ``ceiling`` reference); only for a plant with an adjoint."""
@@ -286,6 +285,13 @@ class LinearBenchmark:
 
         preview = np.broadcast_to(w_bar, W_train.shape).copy() if treatment != "none" else None
         return DiffCtrlWindows(x0=E_train[:, 0], W=W_train, preview=preview)
+
+    def held_out_cases(self, rng: np.random.Generator, count: int) -> list:
+        """``count`` closed-loop runs of the plant's own: initial states and disturbances drawn from ``rng`` as
+        the plant draws them, for flights a method flies itself (no test flight, no deployment scenario)."""
+        x0 = self.plant.sample_initial_states(rng, count)
+        W = self.plant.sample_disturbances(rng, count, self.horizon)
+        return [(x0[r], W[r]) for r in range(count)]
 
     def closed_loop_cases(self, test_X, scenarios, rng=None):
         x0, W = scenarios
