@@ -62,6 +62,11 @@ def frames(V: dict[str, list[float]], counts: dict[str, list[bool]] | None = Non
     return per_seed, pd.DataFrame(diag_rows)
 
 
+def verdict(lines: list[str]) -> str:
+    """The candidates section's verdict line."""
+    return next(line for line in lines if line.startswith("**Verdict**"))
+
+
 def with_gaps(cfg, per_seed, diag):
     return pd.concat([per_seed, sections._gap_closed_rows(cfg, per_seed, diag)], ignore_index=True)
 
@@ -110,10 +115,13 @@ def test_a_candidates_win_needs_a_result_that_counts():
     lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
     row = next(line for line in lines if line.startswith("| AR-LS"))
     assert row.startswith("| AR-LS‡ |") and "| 2/2 (of 3) | 2/2 (of 3) |" in row and row.endswith("| 2/3 |")
-    assert "none of the candidates meets it" in lines[-2]
+    assert "none of the candidates meets it" in verdict(lines)
+    # a seed whose result does not count is no win, and no evidence of being never worse either
+    misses = "never worse than TPC on 2/3 seeds, not all; lower than TPC on 2/3 seeds, not 3; lower than iter-LS on 2/3"
+    assert f"- AR-LS misses it: {misses} seeds, not 3." in lines
     per_seed, diag = frames(BASE)
     lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
-    assert "met by AR-LS." in lines[-2]
+    assert "met by AR-LS." in verdict(lines) and not any("AR-LS misses it" in line for line in lines)
 
 
 def test_the_share_of_results_that_count():
@@ -266,13 +274,16 @@ def test_a_candidate_worse_than_tpc_beyond_noise_on_one_seed_misses_the_goal():
     row = next(line for line in lines if line.startswith("| AR-LS"))
     assert "| never worse than TPC (≤ 1.01×) |" in "\n".join(lines)
     assert "| 2/3 | 2/3 | 2/3 |" in row  # never worse, lower than TPC, lower than iter-LS
-    assert "none of the candidates meets it" in lines[-2] and "never worse than TPC (at most 1.01×" in lines[-2]
+    assert "none of the candidates meets it" in verdict(lines) and "never worse than TPC (at most 1.01×" in verdict(
+        lines
+    )
+    assert "- AR-LS misses it: never worse than TPC on 2/3 seeds, not all." in lines
     # seed by seed: its ratio to TPC, marked where its numbers do not count
     assert "| 2 | 1.05 |" in lines
     # within the noise allowance on seed 2 (0.5 % above TPC): never worse on every seed, and the goal is met
     per_seed, diag = frames({**BASE, "ar-ls": [8.0, 8.0, 10.05]})
     lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
-    assert "met by AR-LS." in lines[-2]
+    assert "met by AR-LS." in verdict(lines)
     per_seed, diag = frames({**BASE, "ar-ls": [8.0, 8.0, 10.05]}, {"ar-ls": [True, False, True]})
     lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
-    assert f"| 1 | 0.8{rp.NOT_COUNTED_MARK} |" in lines and "none of the candidates meets it" in lines[-2]
+    assert f"| 1 | 0.8{rp.NOT_COUNTED_MARK} |" in lines and "none of the candidates meets it" in verdict(lines)

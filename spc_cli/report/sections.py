@@ -536,36 +536,44 @@ def _win_cell(k: int, n: int, total: int) -> str:
     return f"{k}/{n}" if n == total else f"{k}/{n} (of {total})"
 
 
-def _candidate_comparisons(cfg, m: str, comparisons: list[str], piv, counted, facts) -> tuple[list[str], bool]:
-    """A candidate's win counts against each comparison at its treatment (over the results that count) and
-    whether it meets the goal: wins on the goal's share of all seeds (a seed that does not count is not a win),
-    and the gap closed where the goal asks for one."""
+def _candidate_comparisons(cfg, m: str, comparisons: list[str], piv, counted, facts) -> tuple[list[str], list[str]]:
+    """A candidate's counts against TPC's noise allowance and each comparison at its treatment (over the results
+    that count), and the parts of the goal it misses, each with its numbers (none: it meets the goal). A seed
+    that does not count is not a win; the gap closed is checked where the goal asks for one."""
     goal = cfg.report.candidate_goal
     treatment = cfg.disturbance_mode(m)
-    cells, meets = [], True
+    cells: list[str] = []
+    misses: list[str] = []
     tpc = controller_name("tpc", treatment)
     if tpc in piv and m in piv:  # never worse than TPC beyond noise: at most the goal's factor × TPC's
         total = len(_paired(piv, m, tpc))
         both = _paired(counted, m, tpc)
         fine = int((both[m] <= goal.never_worse_factor * both[tpc]).sum())
         cells.append(_win_cell(fine, len(both), total))
-        meets = fine == total and total > 0
+        if not (fine == total and total > 0):
+            misses.append(f"never worse than TPC on {fine}/{total} seeds, not all")
     else:
         cells.append("n/a")
-        meets = False
-    for other in (controller_name(c, treatment) for c in comparisons):
+        misses.append("no comparison with TPC")
+    for c in comparisons:
+        other = controller_name(c, treatment)
         if other not in piv or m not in piv:
             cells.append("n/a")
-            meets = False
+            misses.append(f"no comparison with {rp.method_label(c)}")
             continue
         total = len(_paired(piv, m, other))
         wins, n = rp.lower_count(counted[m], counted[other])
         cells.append(_win_cell(wins, n, total))
-        meets = meets and wins >= int(np.ceil(goal.seeds_share * total - 1e-9))
+        needed = int(np.ceil(goal.seeds_share * total - 1e-9))
+        if wins < needed:
+            misses.append(f"lower than {rp.method_label(c)} on {wins}/{total} seeds, not {needed}")
     if goal.gap_closed is not None:
         gaps = facts[facts.method == m].value.dropna()
-        meets = meets and len(gaps) > 0 and float(gaps.median()) >= goal.gap_closed
-    return cells, meets
+        if not len(gaps):
+            misses.append("no gap closed that counts")
+        elif float(gaps.median()) < goal.gap_closed:
+            misses.append(f"gap closed {float(gaps.median()):.0%} (median, n = {len(gaps)}), not {goal.gap_closed:.0%}")
+    return cells, misses
 
 
 def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list[str]:
@@ -615,7 +623,7 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
     ]
     verdicts = []
     for m in controllers:
-        cells, meets = _candidate_comparisons(cfg, m, comparisons, piv, counted, facts)
+        cells, misses = _candidate_comparisons(cfg, m, comparisons, piv, counted, facts)
         mask = rp.counted_mask(diag, [m], seeds)[m]
         dm = diag[diag.method == base_method(m)]
         tpc = controller_name("tpc", cfg.disturbance_mode(m))
@@ -627,7 +635,9 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
             + " | ".join(cells)
             + f" | {_candidate_stop(dm)} | {int(mask.sum())}/{len(seeds)} |"
         )
-        verdicts.append((m, meets and bool(mask.any())))
+        if not mask.any():
+            misses.append("no result that counts")
+        verdicts.append((m, misses))
     lines += _mark_note(diag, marks, controllers, seeds)
     lines += ["", *_candidates_per_seed(cfg, controllers, piv, diag, seeds, name)]
     lines.append("")
@@ -655,13 +665,14 @@ def _candidates_section(cfg, per_seed: pd.DataFrame, diag: pd.DataFrame) -> list
             f"- Not run in this experiment (not in `refine.methods`; the config says why): "
             f"{', '.join(rp.method_label(m) for m in absent)}."
         )
-    winners = [rp.method_label(m) for m, ok in verdicts if ok]
+    winners = [rp.method_label(m) for m, misses in verdicts if not misses]
     lines += [
         "",
         f"**Verdict** (this experiment's part of the goal: {part}): "
         + (f"met by {', '.join(winners)}." if winners else "none of the candidates meets it."),
-        "",
     ]
+    lines += [f"- {rp.method_label(m)} misses it: {'; '.join(misses)}." for m, misses in verdicts if misses]
+    lines.append("")
     return lines
 
 
