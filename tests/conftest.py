@@ -21,11 +21,12 @@ SHARED_RUN = "smoke_run"
 
 
 def pytest_collection_modifyitems(config, items):
-    """Under ``SPC_TEST_SHARD=k/n``, keep about every n-th test of the collection order.
+    """Under ``SPC_TEST_SHARD=k/n``, keep a share of the tests, alternating in the collection order.
 
-    Alternate tests, not files: the end-to-end tests sit together in a few files, so taking every n-th test
-    spreads them over the shards. The tests that read the shared smoke run all go to shard 0, so that the run is
-    made once (a session fixture runs once in each shard that needs it).
+    Alternate tests, not files: the end-to-end tests sit together in a few files, so alternating spreads them over
+    the shards. The tests that read the shared smoke run all go to shard 0, so that the run is made once (a session
+    fixture runs once in each shard that needs it); in exchange shard 0 takes a smaller share of the rest
+    (:data:`FIRST_SHARD_WEIGHT`).
     """
     shard = os.environ.get(SHARD)
     if not shard:
@@ -40,9 +41,28 @@ def pytest_collection_modifyitems(config, items):
     shared = [item for item in items if SHARED_RUN in getattr(item, "fixturenames", ())]
     rest = [item for item in items if SHARED_RUN not in getattr(item, "fixturenames", ())]
     mine = {id(item) for item in shared} if k == 0 else set()
-    mine |= {id(item) for i, item in enumerate(rest) if (i + 1) % n == k}  # the others start on the next shard
+    mine |= {id(item) for item, shard in zip(rest, _rest_shards(len(rest), n), strict=True) if shard == k}
     config.hook.pytest_deselected(items=[item for item in items if id(item) not in mine])
     items[:] = [item for item in items if id(item) in mine]
+
+
+#: shard 0's weight in the split of the tests that do not read the shared run (every other shard's: 1): it also
+#: makes that run and runs its readers. Measured on 2 cores: at 1 (an even split) shard 0 took 189 s and shard 1
+#: 126 s; at 0.5, 153 s and 180 s; 0.6 gives shard 0 the 37.5 % of the rest that evens them out
+FIRST_SHARD_WEIGHT = 0.6
+
+
+def _rest_shards(count: int, n: int) -> list[int]:
+    """The shard of each of ``count`` tests that do not read the shared run, alternating by weight: each goes to
+    the shard with the lowest (tests so far + 1) / weight, the first in a tie (a weighted round robin)."""
+    weights = [FIRST_SHARD_WEIGHT] + [1.0] * (n - 1)
+    taken = [0] * n
+    order = []
+    for _ in range(count):
+        k = min(range(n), key=lambda j: ((taken[j] + 1) / weights[j], j))
+        taken[k] += 1
+        order.append(k)
+    return order
 
 
 @pytest.fixture(scope="session")

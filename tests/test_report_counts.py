@@ -287,3 +287,15 @@ def test_a_candidate_worse_than_tpc_beyond_noise_on_one_seed_misses_the_goal():
     per_seed, diag = frames({**BASE, "ar-ls": [8.0, 8.0, 10.05]}, {"ar-ls": [True, False, True]})
     lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
     assert f"| 1 | 0.8{rp.NOT_COUNTED_MARK} |" in lines and "none of the candidates meets it" in verdict(lines)
+
+
+def test_how_runs_ended_counts_each_tail_once_whatever_its_numbers_hold():
+    # PC-DiffCtrl's tail carries its KKT test's numbers, semicolons included: one tail per seed, not its pieces
+    reasons = [
+        f"1 rounds: converged ×1; constraint met at the KKT test: feasible, complementary and stationary (g = {g}, "
+        f"λ = 0, μ = 10; projected ∇(f + λg) {s} × f's at the start ≤ 0.001)"
+        for g, s in (("1e-06", "9.1e-07"), ("2e-06", "2.1e-08"))
+    ]
+    assert rp.stop_summary(reasons) == (
+        "2 rounds over 2 seeds: converged ×2; constraint met at the KKT test: feasible, complementary and stationary 2/2"
+    )

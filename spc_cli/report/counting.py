@@ -207,6 +207,18 @@ def _stop_words(reason: str) -> str:
     return f"stopped: {reason.split('; ')[0] or 'not recorded'}"
 
 
+def _top_level_parts(text: str) -> list[str]:
+    """``text`` split at the semicolons outside parentheses (a tail's numbers may hold their own)."""
+    parts, depth, start = [], 0, 0
+    for k, char in enumerate(text):
+        depth += {"(": 1, ")": -1}.get(char, 0)
+        if char == ";" and depth == 0:
+            parts.append(text[start:k])
+            start = k + 1
+    parts.append(text[start:])
+    return parts
+
+
 def _tail_words(part: str) -> str:
     """A round-based run's tail (``; update 2 failed: …``, ``; held-out rule: …``) without its numbers."""
     part = part.strip()
@@ -236,7 +248,7 @@ def stop_summary(reasons: Iterable[object]) -> str:
         rounds += int(found.group(1))
         for name, count in _ROUND_ITEM.findall(found.group(2)):
             inner[name] += int(count)
-        for part in dict.fromkeys(_tail_words(p) for p in found.group(3).split(";") if p.strip()):
+        for part in dict.fromkeys(_tail_words(p) for p in _top_level_parts(found.group(3)) if p.strip()):
             tails[part] += 1
     groups = [", ".join(f"{reason} {count}/{n}" for reason, count in single.items())]
     if rounds:

@@ -682,7 +682,10 @@ def _candidates_per_seed(cfg, controllers: list[str], piv: pd.DataFrame, diag: p
     judged = [m for m in controllers if METHODS[base_method(m)].held_out_judge]
     rows = _diag_rows(diag)
     head = ["seed", *[f"{rp.method_label(m)} / TPC" for m in controllers]]
-    head += [f"{rp.method_label(m)}: round kept (p)" for m in dict.fromkeys(map(base_method, judged))]
+    head += [
+        f"{rp.method_label(m)}: round kept (p); best round / θ_TPC's (p)"
+        for m in dict.fromkeys(map(base_method, judged))
+    ]
     lines = [
         f"Per seed ({name} over TPC's at the same treatment; ‡ its numbers do not count there; a method with a "
         "held-out judge: the round it kept, 0 for θ_TPC's own controller, and the one-sided paired test's p-value "
@@ -705,10 +708,41 @@ def _candidates_per_seed(cfg, controllers: list[str], piv: pd.DataFrame, diag: p
             kept, p = row.get("held_out_round"), row.get("held_out_p_value")
             if kept is None or pd.isna(kept):
                 cells.append("n/a")
-            else:
-                cells.append(f"{int(kept)} (p = {p:.2g})" if p is not None and not pd.isna(p) else f"{int(kept)}")
+                continue
+            cell = f"{int(kept)} (p = {p:.2g})" if p is not None and not pd.isna(p) else f"{int(kept)}"
+            best, least = row.get("held_out_best_round_ratio"), row.get("held_out_min_p_value")
+            if best is not None and not pd.isna(best):
+                cell += f"; {float(best):.3g}× (p = {least:.2g})"
+            cells.append(cell)
         lines.append("| " + " | ".join(cells) + " |")
+    for m in dict.fromkeys(map(base_method, judged)):
+        lines += ["", _judge_sentence(m, diag[diag.method == m])]
     return lines
+
+
+def _judge_sentence(method: str, dm: pd.DataFrame) -> str:
+    """What a method's held-out judge decided over the seeds: how often it kept θ_TPC's own controller, and how
+    close its best round came (judge cost over θ_TPC's controller's, and the smallest p-value)."""
+    kept = pd.to_numeric(dm.get("held_out_round", pd.Series(dtype=float)), errors="coerce").dropna()
+    best = pd.to_numeric(dm.get("held_out_best_round_ratio", pd.Series(dtype=float)), errors="coerce").dropna()
+    least = pd.to_numeric(dm.get("held_out_min_p_value", pd.Series(dtype=float)), errors="coerce").dropna()
+    own = int((kept == 0).sum())
+    text = (
+        f"{rp.method_label(method)}'s judge kept θ_TPC's own controller on {own}/{len(kept)} seeds and a round of its "
+        f"own on {len(kept) - own}/{len(kept)}."
+    )
+    if len(best):
+        text += (
+            f" Its best round's judge cost was a median {float(best.median()):.3g}× θ_TPC's controller's "
+            f"(from {float(best.min()):.4g}× to {float(best.max()):.3g}×), the smallest "
+            f"p-value {float(least.min()):.2g}: "
+            + (
+                "no round's deployed controller was measurably better than θ_TPC's on the judge's flights."
+                if own == len(kept)
+                else "where a round won, its controller was measurably better on the judge's flights."
+            )
+        )
+    return text
 
 
 def _times(ratio: float) -> str:
