@@ -451,7 +451,7 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
         )
     _check_evaluated_methods(cfg, source)
     _check_conditions(cfg, source)
-    _check_diffctrl_weights(cfg, source)
+    _check_learned_weights(cfg, source)
     _check_judge_budget(cfg, source)
 
 
@@ -583,20 +583,23 @@ def _check_conditions(cfg: ExperimentConfig, source: str) -> None:
         )
 
 
-def _check_diffctrl_weights(cfg: ExperimentConfig, source: str) -> None:
-    """DiffCtrl learns log diag(Q), log diag(R): the task weights must be positive diagonals."""
+def _check_learned_weights(cfg: ExperimentConfig, source: str) -> None:
+    """A method that learns log diag(Q), log diag(R) (DiffCtrl's variants) needs positive diagonal task weights."""
     n, m, _ = cfg.dims
-    if "diffctrl" in cfg.refine.methods:
-        for field, value, size in (("cost.Q", cfg.cost.Q, n), ("cost.R", cfg.cost.R, m)):
-            M = weight_matrix(value, size)
-            if not np.allclose(M, np.diag(np.diag(M))) or np.any(np.diag(M) <= 0):
-                raise config_error(
-                    source,
-                    field,
-                    value,
-                    "a diagonal with positive entries: diffctrl learns log diag(Q) and "
-                    "log diag(R), which must stay positive definite",
-                )
+    learning = [method for method in cfg.refine.methods if METHODS[base_method(method)].learns_weights]
+    if not learning:
+        return
+    for field, value, size in (("cost.Q", cfg.cost.Q, n), ("cost.R", cfg.cost.R, m)):
+        M = weight_matrix(value, size)
+        if not np.allclose(M, np.diag(np.diag(M))) or np.any(np.diag(M) <= 0):
+            raise config_error(
+                source,
+                field,
+                value,
+                f"a diagonal with positive entries: {', '.join(learning)} "
+                f"{'learns' if len(learning) == 1 else 'learn'} log diag(Q) and log diag(R), which must stay "
+                "positive definite",
+            )
 
 
 def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:

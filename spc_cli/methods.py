@@ -61,6 +61,7 @@ class MethodInfo:
     has_sweep : takes ``@<λ>`` points (CW-Reg's weight λ, PC-DiffCtrl's tolerance ε).
     candidate : a control-aware identification beyond the paper, reported in its own section.
     held_out_judge : chooses its θ among its rounds by held-out flights of its own deployed controller.
+    learns_weights : learns the controller's diagonal weights (log diag Q, log diag R) beside θ (DiffCtrl's).
     """
 
     name: str
@@ -78,6 +79,8 @@ class MethodInfo:
     candidate: bool = False
     #: chooses its θ by held-out flights of the controller it deploys (their count is in its flight budget)
     held_out_judge: bool = False
+    #: learns the controller's weights log diag(Q), log diag(R) beside θ: the task weights must be diagonal
+    learns_weights: bool = False
     #: also read under the paper's step rule (false where a reading would not be the same method)
     lipschitz_reading: bool = True
 
@@ -99,7 +102,7 @@ METHODS: dict[str, MethodInfo] = {
         MethodInfo("u-spc", "U-SPC", covered_by_theory=False),
         MethodInfo("plan-only", "plan-only"),
         MethodInfo("cw-reg", "CW-Reg", needs_plant_data=True, has_sweep=True),
-        MethodInfo("diffctrl", "DiffCtrl", needs_plant_data=True),
+        MethodInfo("diffctrl", "DiffCtrl", needs_plant_data=True, learns_weights=True),
         MethodInfo(
             "u-spc-onpolicy", "U-SPC (on-policy)", needs_plant_data=True, onpolicy=True, covered_by_theory=False
         ),
@@ -115,6 +118,7 @@ METHODS: dict[str, MethodInfo] = {
             covered_by_theory=False,
             has_sweep=True,
             candidate=True,
+            learns_weights=True,
             lipschitz_reading=False,  # the step-rule reading is the paper's methods' question, not this one's
         ),
         MethodInfo(
@@ -125,6 +129,7 @@ METHODS: dict[str, MethodInfo] = {
             covered_by_theory=False,
             candidate=True,
             held_out_judge=True,
+            learns_weights=True,
             lipschitz_reading=False,  # its rounds fly between trust-region solves: a constant step is not it
         ),
         MethodInfo("ar-ls", "AR-LS", step_rule=False, needs_plant_data=True, candidate=True),

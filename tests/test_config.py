@@ -7,6 +7,7 @@ import yaml
 
 from spc_cli.config import load_config, parse_config
 from spc_cli.errors import ConfigError
+from spc_cli.methods import METHODS
 from spc_cli.systems.linear import LINEAR
 
 from .conftest import SMOKE
@@ -110,3 +111,20 @@ def test_the_epsilon_sweep_names_its_points_and_candidates_have_no_step_rule_rea
     assert "pc-diffctrl@0.01" in cfg.refine.all_methods and "pc-diffctrl@1" in cfg.refine.all_methods
     assert "pc-diffctrl@lipschitz" not in cfg.refine.all_methods
     assert cfg.nominal_condition_only("pc-diffctrl+preview") and not cfg.nominal_condition_only("tpc+preview")
+
+
+@pytest.mark.parametrize("method", [m for m, info in METHODS.items() if info.learns_weights])
+def test_every_method_that_learns_weights_refuses_a_zero_weight_at_validation(tmp_path, method):
+    """Asked of the method, not its name: PC-DiffCtrl and DiffCtrl on rollouts learn log diag(Q) as DiffCtrl does,
+    so `cost.Q=[1,0]` is one line naming cost.Q before anything runs (it failed in refine with a RuntimeWarning)."""
+    from typer.testing import CliRunner
+
+    from spc_cli.cli import app
+
+    args = ["run", "--config", str(SMOKE), "--data-root", str(tmp_path / "d"), "--set", "cost.Q=[1,0]"]
+    args += ["--set", f"refine.methods=[{method}]", "--set", "refine.lipschitz_ablation=false"]
+    args += ["--set", f"evaluate.methods=[tpc,{method}]"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2 and result.stderr.count("\n") == 1, result.stderr
+    assert "cost.Q" in result.stderr and f"{method} learns log diag(Q)" in result.stderr
+    assert not (tmp_path / "d").exists()

@@ -34,7 +34,7 @@ from ..systems import build_task
 REPRODUCIBLE_RELATIVE = getattr(refine_core, "REPRODUCIBLE_RELATIVE", 1e-6)
 #: the models whose controller also learns its weights Q, R (DiffCtrl's family): outside the ceiling's search,
 #: which is θ ∈ Θ with the task's weights
-LEARNED_WEIGHTS = ("diffctrl", "pc-diffctrl", "rollout-diffctrl")
+LEARNED_WEIGHTS = tuple(m for m, info in METHODS.items() if info.learns_weights)
 
 __all__ = [
     "build_report",
