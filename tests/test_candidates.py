@@ -252,10 +252,13 @@ def test_rollout_diffctrl_never_reads_the_test_flights(tmp_path):
             manifest_path.write_text(json.dumps(manifest))
         res = runner.invoke(app, ["refine", "--config", str(SMOKE), "--workdir", str(run), "-q", "--force", *sets])
         assert res.exit_code == 0, res.stderr
-        results.append(np.load(run / "refine" / "rollout-diffctrl" / "model.npz")["theta"])
-        trace = pd.read_parquet(run / "refine" / "rollout-diffctrl" / "trace.parquet")
-        assert trace["held_out_cost"].notna().any()
-    np.testing.assert_array_equal(results[0], results[1])
+        kept = np.load(run / "refine" / "rollout-diffctrl" / "model.npz")["theta"]
+        diag = json.loads((run / "refine" / "rollout-diffctrl" / "manifest.json").read_text())["diagnostics"]
+        assert diag["held_out_rounds"] >= 1  # rounds were optimized and judged, not only θ_TPC
+        # every judged round's θ enters these: its judge cost and its test against the incumbent
+        results.append((kept, diag["held_out_best_round_ratio"], diag["held_out_min_p_value"]))
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    assert results[0][1:] == results[1][1:]
 
 
 # ---- bad input -----------------------------------------------------------------------------------------------

@@ -103,3 +103,36 @@ def _flights_of(A, B, ctx):
     for t in range(29):
         X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T
     return X, U
+
+
+def test_a_won_round_is_kept_and_the_trace_ends_at_its_last_row():
+    """The path where a round wins (chosen > 0): the result is that round's θ, its trace ends at that round's last
+    row (the rejected round after it is left out), and the judge's mean costs sit at each judged round's last row."""
+    from types import SimpleNamespace
+
+    from spc_cli.refine import Box, OptimizerSettings, optimize
+    from spc_cli.stages.refine import JudgedRound, MethodSetup, _rollout_result
+    from spc_cli.surrogates import SurrogateEvaluation
+
+    def bowl(theta, _emp):
+        d = theta - np.array([0.5, -0.2])
+        return SurrogateEvaluation(value=float(d @ d), gradient=2 * d, self_cost=float(d @ d))
+
+    box = Box(-np.ones(2), np.ones(2))
+    settings = OptimizerSettings(max_iterations=3, tol=1e-12)
+    first = optimize(bowl, np.zeros(2), np.zeros(2), box, settings, np.random.default_rng(0))
+    second = optimize(bowl, first.theta, first.theta, box, settings, np.random.default_rng(0))
+    judged = [
+        JudgedRound(np.zeros(2), np.array([10.0, 12.0]), float("nan"), True),
+        JudgedRound(first.theta, np.array([8.0, 9.0]), 0.01, True),  # round 1 won
+        JudgedRound(second.theta, np.array([8.5, 9.5]), 0.9, False),  # round 2 did not
+    ]
+    flights = SimpleNamespace(judged=judged, chosen=1, stopped=False, cases=[None, None])
+    setup = MethodSetup(bowl, np.zeros(2), box, lambda p: (p, None))
+    rows_first = first.trace["loss"].size
+    res = _rollout_result([first, second], setup, flights, SimpleNamespace(patience=2, test_level=0.05))
+    np.testing.assert_array_equal(res.theta, first.theta)
+    assert res.thetas.shape[0] == rows_first and np.array_equal(res.thetas[-1], first.theta)
+    assert res.trace["held_out_cost"][0] == 11.0 and res.trace["held_out_cost"][-1] == 8.5
+    assert np.isnan(res.trace["held_out_cost"][1:-1]).all() and res.trace["held_out_p_value"][-1] == 0.01
+    assert res.steps == first.steps and "round 1 of 2 kept (p = 0.01" in res.stop_reason

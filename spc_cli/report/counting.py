@@ -179,10 +179,20 @@ def not_counted_reason(row: Mapping | None) -> str | None:
     elif flag is False:
         reasons.append(_stop_words(str(row.get("stop_reason", ""))))
     if _flag(row.get("rounding_chaotic")) is True:
-        reasons.append(
-            "rounding-chaotic, and the rerun found a minimum" if _ends_without_minimum(row) else "rounding-chaotic"
-        )
+        reasons.append(_chaotic_words(row))
     return "; ".join(reasons)
+
+
+def _chaotic_words(row: Mapping) -> str:
+    """Why a rounding-chaotic result is so, in words: its probe's rerun failed, or (an unbounded run that counts
+    by its stop) the rerun found a minimum, or plainly rounding-chaotic."""
+    change = pd.to_numeric(pd.Series([row.get("rounding_probe_parameter_change")]), errors="coerce").iloc[0]
+    if np.isposinf(change):
+        return "rounding-chaotic (the probe's rerun failed)"
+    reproduced = _flag(row.get("no_minimum_reproduced"))
+    if _ends_without_minimum(row) and _flag(row.get("result_counts")) is True and reproduced is False:
+        return "rounding-chaotic, and the rerun found a minimum"
+    return "rounding-chaotic"
 
 
 def _stop_words(reason: str) -> str:

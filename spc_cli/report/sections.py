@@ -349,9 +349,11 @@ def _chaos_kind_text(probed: pd.DataFrame, chaotic_seeds: list[int]) -> str:
     )
     out = ""
     if no_minimum:
-        out += (
-            f"On {_seed_list(no_minimum)} the rerun found no minimum in Θ either: that finding counts, the θ where "
-            "the path crossed the threshold does not. "
+        counted = all("result_counts" in at and _true(at.at[s, "result_counts"]) for s in no_minimum)
+        out += f"On {_seed_list(no_minimum)} the rerun found no minimum in Θ either" + (
+            ": that finding counts, the θ where the path crossed the threshold does not. "
+            if counted
+            else "; the θ where the path crossed the threshold does not count. "
         )
     if "rounding_probe_objective_change" not in at:
         return out
@@ -363,9 +365,8 @@ def _chaos_kind_text(probed: pd.DataFrame, chaotic_seeds: list[int]) -> str:
     if flat:
         out += (
             f"On {_seed_list(flat)} the objective at the two results agrees to {df[flat].max():.1e} (relative) while θ "
-            f"moved by up to {dtheta[flat].max():.1e}: the objective is flat between them and does not determine θ "
-            "there, so no tolerance of the optimizer makes this result reproducible; only a rule that picks one point "
-            "of the valley would. "
+            f"moved by up to {dtheta[flat].max():.1e}: the objective hardly tells them apart, as in a flat valley or an "
+            "ill-conditioned minimum, so its stopping tests do not fix θ to the reproducibility tolerance there. "
         )
     if apart:
         out += (
@@ -502,7 +503,8 @@ CANDIDATE_TEXT = {
     "rollout-diffctrl": "DiffCtrl trained on its own plant rollouts: each round first flies training flights with "
     "the LQR of its incumbent θ (the collect policy), whose windows join the training windows, then optimizes inside "
     "a trust region of Θ's half-widths around the incumbent; a held-out judge flies the controller it would deploy "
-    "(its MPC with the learned weights, as evaluate flies it) on the same held-out flights every round (common "
+    "(its MPC with the learned weights, as evaluate flies it, without a disturbance preview: its +preview row deploys "
+    "the θ this plain judge chose) on the same held-out flights every round (common "
     "random numbers), θ_TPC's own controller first (round 0), and a round replaces the incumbent only if a one-sided "
     "paired t-test over those flights finds its cost (eq. (2)) lower at `refine.rollout_diffctrl.test_level`; every "
     "flight, the judge's included, counts in the budget (iter-LS's)",
@@ -683,7 +685,7 @@ def _candidates_per_seed(cfg, controllers: list[str], piv: pd.DataFrame, diag: p
     rows = _diag_rows(diag)
     head = ["seed", *[f"{rp.method_label(m)} / TPC" for m in controllers]]
     head += [
-        f"{rp.method_label(m)}: round kept (p); best round / θ_TPC's (p)"
+        f"{rp.method_label(m)}: round kept (p); best round's judge cost / θ_TPC's (smallest p of any round)"
         for m in dict.fromkeys(map(base_method, judged))
     ]
     lines = [
@@ -728,14 +730,14 @@ def _judge_sentence(method: str, dm: pd.DataFrame) -> str:
     least = pd.to_numeric(dm.get("held_out_min_p_value", pd.Series(dtype=float)), errors="coerce").dropna()
     own = int((kept == 0).sum())
     text = (
-        f"{rp.method_label(method)}'s judge kept θ_TPC's own controller on {own}/{len(kept)} seeds and a round of its "
-        f"own on {len(kept) - own}/{len(kept)}."
+        f"{rp.method_label(method)}'s judge kept θ_TPC's own controller on {own}/{len(kept)} "
+        f"seed{'s' if len(kept) != 1 else ''} and a round of its own on {len(kept) - own}/{len(kept)}."
     )
     if len(best):
         text += (
             f" Its best round's judge cost was a median {float(best.median()):.3g}× θ_TPC's controller's "
             f"(from {float(best.min()):.4g}× to {float(best.max()):.3g}×), the smallest "
-            f"p-value {float(least.min()):.2g}: "
+            f"p-value of any round against its incumbent {float(least.min()):.2g}: "
             + (
                 "no round's deployed controller was measurably better than θ_TPC's on the judge's flights."
                 if own == len(kept)
