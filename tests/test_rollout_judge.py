@@ -127,7 +127,7 @@ def test_a_won_round_is_kept_and_the_trace_ends_at_its_last_row():
         JudgedRound(first.theta, np.array([8.0, 9.0]), 0.01, True),  # round 1 won
         JudgedRound(second.theta, np.array([8.5, 9.5]), 0.9, False),  # round 2 did not
     ]
-    flights = SimpleNamespace(judged=judged, chosen=1, stopped=False, cases=[None, None])
+    flights = SimpleNamespace(judged=judged, chosen=1, stopped=False, cases=[None, None], failure=None)
     setup = MethodSetup(bowl, np.zeros(2), box, lambda p: (p, None))
     rows_first = first.trace["loss"].size
     res = _rollout_result([first, second], setup, flights, SimpleNamespace(patience=2, test_level=0.05))
@@ -136,3 +136,28 @@ def test_a_won_round_is_kept_and_the_trace_ends_at_its_last_row():
     assert res.trace["held_out_cost"][0] == 11.0 and res.trace["held_out_cost"][-1] == 8.5
     assert np.isnan(res.trace["held_out_cost"][1:-1]).all() and res.trace["held_out_p_value"][-1] == 0.01
     assert res.steps == first.steps and "round 1 of 2 kept (p = 0.01" in res.stop_reason
+
+
+def test_a_failed_batch_of_training_flights_is_the_stop_it_names():
+    from types import SimpleNamespace
+
+    from spc_cli.refine import Box, OptimizerSettings, optimize
+    from spc_cli.stages.refine import JudgedRound, MethodSetup, _rollout_result
+    from spc_cli.surrogates import SurrogateEvaluation
+
+    def bowl(theta, _emp):
+        return SurrogateEvaluation(value=float(theta @ theta), gradient=2 * theta, self_cost=float(theta @ theta))
+
+    box = Box(-np.ones(2), np.ones(2))
+    first = optimize(
+        bowl, np.full(2, 0.5), np.zeros(2), box, OptimizerSettings(max_iterations=2), np.random.default_rng(0)
+    )
+    judged = [
+        JudgedRound(np.full(2, 0.5), np.ones(2), float("nan"), True),
+        JudgedRound(first.theta, np.ones(2), 1.0, False),
+    ]
+    failure = "the training flights of round 2 failed: the LQR of the current θ destabilized the plant"
+    flights = SimpleNamespace(judged=judged, chosen=0, stopped=False, cases=[None, None], failure=failure)
+    setup = MethodSetup(bowl, np.full(2, 0.5), box, lambda p: (p, None))
+    res = _rollout_result([first], setup, flights, SimpleNamespace(patience=2, test_level=0.05))
+    assert res.stop_reason.endswith(f"({failure})") and "no flights left" not in res.stop_reason

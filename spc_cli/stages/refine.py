@@ -392,6 +392,7 @@ class RolloutFlights:
         self.judged: list[JudgedRound] = []
         self.chosen: int | None = None  # the judged round it keeps (0: θ_TPC's own controller)
         self.stopped = False
+        self.failure: str | None = None  # why a round's training flights could not be used, where one failed
 
     @property
     def round_cost(self) -> int:
@@ -884,9 +885,8 @@ def _run_rollout(ctx: RunContext, setup: MethodSetup, settings, V, rng, progress
         try:
             flights.train(incumbent, p)
         except (DataError, NumericalError) as exc:
-            ctx.detail(
-                f"refine rollout-diffctrl, seed {ctx.seed}: its training flights of round {len(rounds) + 1} failed: {exc}"
-            )
+            flights.failure = f"the training flights of round {len(rounds) + 1} failed: {exc}"
+            ctx.detail(f"refine rollout-diffctrl, seed {ctx.seed}: {flights.failure}")
             break
         region = trust_region(setup.box, incumbent, spec.trust_radius)
         res = optimize(
@@ -933,6 +933,8 @@ def _rollout_result(rounds: list[RefineResult], setup: MethodSetup, flights: Rol
     combined.theta = flights.judged[chosen].params
     combined.steps = int(sum(res.steps for res in rounds[:chosen]))
     why = f"{spec.patience} rounds in a row did not win" if flights.stopped else "no flights left for another round"
+    if flights.failure is not None:
+        why = flights.failure
     kept = (
         f"round {chosen} of {len(rounds)} kept (p = {flights.judged[chosen].p_value:.2g} against its incumbent)"
         if chosen
