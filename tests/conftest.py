@@ -48,8 +48,9 @@ def pytest_collection_modifyitems(config, items):
 
 #: shard 0's weight in the split of the tests that do not read the shared run (every other shard's: 1): it also
 #: makes that run and runs its readers. Measured on 2 cores: at 1 (an even split) shard 0 took 189 s and shard 1
-#: 126 s; at 0.5, 153 s and 180 s; 0.6 gives shard 0 the 37.5 % of the rest that evens them out
-FIRST_SHARD_WEIGHT = 0.6
+#: 126 s; at 0.5, 153 s and 180 s; at 0.6, 169 s and 164 s, then 160 s and 204 s with more tests; at 0.7, 126 s and
+#: 188 s (a few end-to-end tests of 8-21 s dominate, so the split moves with them by some 20 s either way)
+FIRST_SHARD_WEIGHT = 0.7
 
 
 def _rest_shards(count: int, n: int) -> list[int]:
