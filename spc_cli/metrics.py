@@ -7,7 +7,12 @@ import numpy as np
 from .lq import QuadraticCost, lq_cost, riccati_factor, solve_affine_lq
 from .model import AffineParametricModel, Plant
 from .mpc import active_divergence_bound, beyond_bound
-from .surrogates import SurrogateEvaluation, gradient_through_optimal_inputs, scenario_optimal_control
+from .surrogates import (
+    SurrogateEvaluation,
+    gradient_through_optimal_inputs,
+    planned_disturbance,
+    scenario_optimal_control,
+)
 
 __all__ = ["deployment_cost", "deployment_divergence", "deployment_objective", "closed_loop_metrics"]
 
@@ -40,8 +45,7 @@ def deployment_cost(
     :func:`~spc_cli.mpc.watching_divergence`) leaves its bound. :func:`deployment_divergence` tells which runs.
     """
     A, B = model.matrices(theta)
-    drift = model.drift(A, B, w_bar.shape[0])
-    U, _ = scenario_optimal_control(A, B, controller_cost or cost, w_bar if drift is None else w_bar + drift, x0_deploy)
+    U, _ = scenario_optimal_control(A, B, controller_cost or cost, planned_disturbance(model, A, B, w_bar), x0_deploy)
     X = plant.apply_inputs(x0_deploy, U, W_deploy)
     if deployment_divergence(X).any():
         return float("inf")
@@ -77,8 +81,7 @@ def deployment_objective(
     A, B = model.matrices(theta)
     T = w_bar.shape[0]
     factor = riccati_factor(A, B, cost, T)
-    drift = model.drift(A, B, T)
-    U, X = solve_affine_lq(factor, x0_deploy, w=w_bar if drift is None else w_bar + drift)
+    U, X = solve_affine_lq(factor, x0_deploy, w=planned_disturbance(model, A, B, w_bar))
     J, lam = plant.cost_and_input_gradient(x0_deploy, U, W_deploy, cost)
     gradient = gradient_through_optimal_inputs(model, A, factor, U, X, lam, cost)
     value = float(J.mean())

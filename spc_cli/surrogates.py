@@ -49,6 +49,7 @@ __all__ = [
     "SurrogateEvaluation",
     "scenario_optimal_control",
     "planning_disturbance",
+    "planned_disturbance",
     "gradient_through_optimal_inputs",
     "disturbance_spread_cost",
     "scenario_objective",
@@ -178,8 +179,14 @@ def disturbance_spread_cost(
 
 def planning_disturbance(model: AffineParametricModel, A: np.ndarray, B: np.ndarray, scenarios: ScenarioSet):
     """``W̄_t + d_t(θ)`` (T, n): the disturbance U_i^*(θ) plans with (W̄ alone for a regulation model)."""
-    drift = model.drift(A, B, scenarios.horizon)
-    return scenarios.w_bar if drift is None else scenarios.w_bar + drift
+    return planned_disturbance(model, A, B, scenarios.w_bar)
+
+
+def planned_disturbance(model: AffineParametricModel, A: np.ndarray, B: np.ndarray, w_bar: np.ndarray) -> np.ndarray:
+    """``w_bar_t + d_t(θ)`` (T, n) for a given mean residual w_bar (T, n): what a plan of model (A, B) adds to
+    its dynamics (w_bar alone for a regulation model)."""
+    drift = model.drift(A, B, w_bar.shape[0])
+    return w_bar if drift is None else w_bar + drift
 
 
 def scenario_objective(

@@ -212,8 +212,6 @@ def _stop_words(reason: str) -> str:
             return "its KKT test not met (round limit)"
         if "not stationary" in tail:
             return "its KKT test not met (the Lagrangian not stationary)"
-        if "no held-out flights" in tail:
-            return "no round chosen by its held-out rule"
     return f"stopped: {reason.split('; ')[0] or 'not recorded'}"
 
 

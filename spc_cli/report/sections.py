@@ -311,9 +311,8 @@ def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
         )
         if chaotic_seeds:
             text += (
-                f"On seed{'s' if len(chaotic_seeds) > 1 else ''} {', '.join(map(str, chaotic_seeds))} the result moved "
-                f"by more than {REPRODUCIBLE_RELATIVE:g} (relative): rounding-chaotic, so its numbers do not count. "
-                + _chaos_kind_text(probed, chaotic_seeds)
+                f"On {_seed_list(chaotic_seeds)} the result moved by more than {REPRODUCIBLE_RELATIVE:g} (relative): "
+                "rounding-chaotic, so its numbers do not count. " + _chaos_kind_text(probed, chaotic_seeds)
             )
         visible = len(visible_seeds)
         if visible:
@@ -683,6 +682,7 @@ def _candidates_per_seed(cfg, controllers: list[str], piv: pd.DataFrame, diag: p
     for a method with a held-out judge the round it kept and the paired test's p-value."""
     judged = [m for m in controllers if METHODS[base_method(m)].held_out_judge]
     rows = _diag_rows(diag)
+    mask = rp.counted_mask(diag, controllers, seeds)
     head = ["seed", *[f"{rp.method_label(m)} / TPC" for m in controllers]]
     head += [
         f"{rp.method_label(m)}: round kept (p); best round's judge cost / θ_TPC's (smallest p of any round)"
@@ -703,7 +703,7 @@ def _candidates_per_seed(cfg, controllers: list[str], piv: pd.DataFrame, diag: p
             if m not in piv or tpc not in piv or pd.isna(piv.at[seed, m]) or pd.isna(piv.at[seed, tpc]):
                 cells.append("n/a")
                 continue
-            mark = "" if rp.counted(diag, m, seed) else rp.NOT_COUNTED_MARK
+            mark = "" if mask.at[int(seed), m] else rp.NOT_COUNTED_MARK
             cells.append(f"{rp.format_ratio(float(piv.at[seed, m] / piv.at[seed, tpc]))}{mark}")
         for m in dict.fromkeys(map(base_method, judged)):
             row = rows.get((int(seed), m)) or {}

@@ -1046,24 +1046,23 @@ def _counting_diagnostics(setup: MethodSetup, res: RefineResult, paper_reading: 
             constraint_rounds=len(run.rounds),
         )
     if setup.rollout is not None and not paper_reading:  # its θ is chosen by a rule on its own held-out flights
-        diag["result_counts"] = bool(res.counts and setup.rollout.chosen is not None)
         flights = setup.rollout
-        if flights.chosen is not None:
-            kept = flights.judged[flights.chosen]
+        chosen = flights.chosen or 0  # _run_rollout judges round 0 first: a choice is always made
+        kept, own = flights.judged[chosen], float(np.mean(flights.judged[0].costs))
+        diag.update(
+            held_out_round=chosen,
+            held_out_stopped=flights.stopped,
+            held_out_rounds=len(flights.judged) - 1,
+            held_out_p_value=kept.p_value,  # NaN where it kept θ_TPC's own controller (round 0)
+            held_out_cost_ratio=float(np.mean(kept.costs) / own),
+        )
+        challengers = flights.judged[1:]
+        if challengers:  # the closest any round came, won or not: its judge cost over round 0's, its p-value
+            best = min(challengers, key=lambda r: float(np.mean(r.costs)))
             diag.update(
-                held_out_round=flights.chosen,
-                held_out_stopped=flights.stopped,
-                held_out_rounds=len(flights.judged) - 1,
-                held_out_p_value=kept.p_value,  # NaN where it kept θ_TPC's own controller (round 0)
-                held_out_cost_ratio=float(np.mean(kept.costs) / np.mean(flights.judged[0].costs)),
+                held_out_best_round_ratio=float(np.mean(best.costs) / own),
+                held_out_min_p_value=float(min(r.p_value for r in challengers)),
             )
-            challengers = flights.judged[1:]
-            if challengers:  # the closest any round came, won or not: its judge cost over round 0's, its p-value
-                best = min(challengers, key=lambda r: float(np.mean(r.costs)))
-                diag.update(
-                    held_out_best_round_ratio=float(np.mean(best.costs) / np.mean(flights.judged[0].costs)),
-                    held_out_min_p_value=float(min(r.p_value for r in challengers)),
-                )
     return diag
 
 
@@ -1150,12 +1149,14 @@ def _refine_gradient_method(ctx: RunContext, method: str, inputs: RefineInputs):
     pool = setup.onpolicy
     if pool is not None:  # cumulative plant flights behind each iterate
         n_train = inputs.training_data()[0].shape[0]
-        frame["flights"] = n_train + pool.budget * np.cumsum(frame["theta_emp_updated"].to_numpy())
-        diag["n_plant_flights"] = pool.flights
+        rounds = np.cumsum(frame["theta_emp_updated"].to_numpy())
         if setup.rollout is not None and not paper_reading:  # the judge's flights count too
             diag["n_plant_flights"] = n_train + setup.rollout.flown
             # round r's iterates were trained on its flights; before them flew round 0's judge and r − 1 rounds
-            frame["flights"] = n_train + setup.rollout.round_cost * np.cumsum(frame["theta_emp_updated"].to_numpy())
+            frame["flights"] = n_train + setup.rollout.round_cost * rounds
+        else:
+            diag["n_plant_flights"] = pool.flights
+            frame["flights"] = n_train + pool.budget * rounds
     ctx.log(
         f"refine {method}: {settings.rule}, {res.stop_reason.split('; ')[0]} after {diag['iterations']} iterations "
         f"({res.evaluations} evaluations); L̃ {diag['surrogate_initial']:.4g} -> {diag['surrogate_final']:.4g}, "

@@ -366,7 +366,7 @@ class QuadrotorTracking:
         """Flights of the reference by the LQR of ``policy_theta`` (default: nominal physics) plus excitation."""
         T = self.horizon
         K = self.baseline_gain(policy_theta)
-        x0 = self.r[0] + rng.standard_normal((count, 8)) * self.initial_std
+        x0 = self._initial_states(rng, count)
         excitation = rng.standard_normal((count, T, 3)) * self.excitation_std
 
         def policy(t, x):
@@ -390,15 +390,23 @@ class QuadrotorTracking:
         return None
 
     # -- closed loop --------------------------------------------------------------
+    def _initial_states(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """(count, 8) initial states drawn around the reference's start (collect's and the held-out judge's)."""
+        return self.r[0] + rng.standard_normal((count, 8)) * self.initial_std
+
+    def _with_noise(self, starts: list, rng: np.random.Generator | None) -> list:
+        """Each start as a case (x0, its measurement noise (T+1, 8)) drawn from ``rng``, in order; the starts alone
+        without noise (or without ``rng``)."""
+        std = self.plant.measurement_noise_std
+        if std == 0 or rng is None:
+            return starts
+        return [(x0, std * rng.standard_normal((self.horizon + 1, 8))) for x0 in starts]
+
     def held_out_cases(self, rng: np.random.Generator, count: int) -> list:
         """``count`` closed-loop runs of the method's own: initial states drawn around the reference's start as
         collect draws them, each with the measurement noise its controller will see (as in
         :meth:`closed_loop_cases`)."""
-        x0 = self.r[0] + rng.standard_normal((count, 8)) * self.initial_std
-        std = self.plant.measurement_noise_std
-        if std == 0:
-            return list(x0)
-        return [(x0[r], std * rng.standard_normal((self.horizon + 1, 8))) for r in range(count)]
+        return self._with_noise(list(self._initial_states(rng, count)), rng)
 
     def closed_loop_cases(self, test_X, scenarios, rng: np.random.Generator | None = None):
         """Closed-loop metrics start from the test flights' initial conditions: (8,) each.
@@ -406,11 +414,7 @@ class QuadrotorTracking:
         With measurement noise (and ``rng``, the evaluation's own stream), each case is (x0, noise
         (T+1, 8)): the noise its controller will see, the same for every controller and condition.
         """
-        starts = [x0 for x0 in test_X[:, 0]]
-        std = self.plant.measurement_noise_std
-        if std == 0 or rng is None:
-            return starts
-        return [(x0, std * rng.standard_normal((self.horizon + 1, 8))) for x0 in starts]
+        return self._with_noise([x0 for x0 in test_X[:, 0]], rng)
 
     def disturbance_rows_of(self, treatment: str) -> tuple[int, ...]:
         """The rows of W̄ a disturbance treatment uses: ``preview`` the wind rows, ``preview-full`` and ``dob`` all."""
