@@ -10,20 +10,23 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union
 
 import numpy as np
 import yaml
-from pydantic import ConfigDict, Field, ValidationError
+from pydantic import Field, ValidationError, create_model
 
 from .errors import ConfigError
 from .lq import dare_terminal_weight
 from .methods import (
     LIPSCHITZ_SUFFIX,
+    METHOD_UNITS,
     METHODS,
     REFINE_METHODS,
+    REFINE_SECTIONS,
     base_method,
     controller_name,
+    default_controllers,
     parse_method,
     split_method,
 )
@@ -44,14 +47,8 @@ __all__ = [
     "DataConfig",
     "CostConfig",
     "BoxConfig",
-    "CWRegConfig",
-    "DiffCtrlConfig",
-    "PCDiffCtrlConfig",
     "CandidateGoalConfig",
-    "RolloutDiffCtrlConfig",
-    "OnPolicyConfig",
     "OptimizerConfig",
-    "CeilingConfig",
     "RefineConfig",
     "ClosedLoopConfig",
     "ConditionConfig",
@@ -67,7 +64,9 @@ SystemConfig = Union[SYSTEM_CONFIG_MODELS]  # type: ignore[valid-type]  # noqa: 
 
 #: the schema's placeholder for evaluate.methods; a config without the list gets _default_controllers (what
 #: the system provides: TPC, the refine methods, the prior where there is one, the oracle where there is a truth)
-EVALUATE_METHODS = ("tpc", "f-spc", "u-spc", "plan-only", "oracle")
+#: refine.methods when a config lists none: the paper's three
+PAPER_METHODS = ["f-spc", "u-spc", "plan-only"]
+EVALUATE_METHODS = tuple(default_controllers(PAPER_METHODS, has_prior=False, has_truth=True))
 #: refine.methods entries: the registry's refine methods (:mod:`spc_cli.methods`)
 RefineMethod = Literal[REFINE_METHODS]  # type: ignore[valid-type]
 
@@ -107,82 +106,6 @@ class BoxConfig(Strict):
     center: Literal["tpc", "nominal"] = "tpc"
 
 
-class CWRegConfig(Strict):
-    """CW-Reg: ``L_pred(θ)/L_pred(θ_TPC) + λ F̄(θ)/F̄(θ_TPC)`` (both terms normalized at θ_TPC)."""
-
-    lam: Annotated[float, Field(ge=0, alias="lambda")] = 1.0
-    #: extra λ values run for the report's appendix (each becomes method cw-reg@<λ>)
-    sweep: list[Annotated[float, Field(ge=0)]] = []
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
-
-
-class DiffCtrlConfig(Strict):
-    """DiffCtrl: learn θ and log diag(Q), log diag(R) through the MPC layer."""
-
-    #: what its controller plans with during training (evaluate it with the same suffix to match):
-    #: none, preview (the wind rows of W̄) or preview-full (all rows of W̄)
-    disturbance: Literal["none", "preview", "preview-full"] = "none"
-    #: training windows start every ``window_stride`` steps of each training trajectory (tracking tasks)
-    window_stride: Annotated[int, Field(ge=1)] = 100
-    #: the log weights may move this far from log diag of cost.Q / cost.R (2.3 = a factor 10)
-    log_weight_radius: Annotated[float, Field(gt=0)] = 2.3
-
-
-class PCDiffCtrlConfig(Strict):
-    """PC-DiffCtrl: DiffCtrl's loss subject to L_pred(θ) ≤ (1 + ε) L_pred(θ_TPC), by an augmented Lagrangian."""
-
-    #: the prediction loss may exceed θ_TPC's by this share (0: only θ_TPC's loss, which least squares minimizes)
-    epsilon: Annotated[float, Field(ge=0)] = 0.1
-    #: extra ε values run for the report (each becomes method pc-diffctrl@<ε>)
-    sweep: list[Annotated[float, Field(ge=0)]] = []
-    #: μ of the augmented Lagrangian at the start; multiplied by 10 when a round does not cut the violation by 4
-    penalty: Annotated[float, Field(gt=0)] = 10.0
-    #: multiplier rounds, each an inner solve to the optimizer's stopping rule
-    max_rounds: Annotated[int, Field(ge=1)] = 6
-    #: the constraint counts as met when g(θ) = L_pred/L_pred(θ_TPC) − (1 + ε) ≤ this
-    feasibility_tol: Annotated[float, Field(gt=0)] = 1e-4
-
-
-class RolloutDiffCtrlConfig(Strict):
-    """DiffCtrl on plant rollouts: trust-region rounds between batches of its own flights, judged by held-out
-    flights of the controller it deploys, with common random numbers and a paired test."""
-
-    #: each round stays within this many of Θ's half-widths of where it starts, entry by entry
-    trust_radius: Annotated[float, Field(gt=0)] = 0.25
-    #: held-out flights that judge every round's controller (the deployed MPC): the same initial states and
-    #: noise every round (common random numbers), never trained on; they count in the flight budget
-    judge_flights: Annotated[int, Field(ge=2)] = 8
-    #: a round's θ replaces the incumbent only if a one-sided paired t-test over the judge flights finds its
-    #: cost lower at this level
-    test_level: Annotated[float, Field(gt=0, lt=1)] = 0.05
-    #: stop when this many rounds in a row have not replaced the incumbent
-    patience: Annotated[int, Field(ge=1)] = 2
-
-
-class OnPolicyConfig(Strict):
-    """On-policy evaluation model: ``updates`` times, fly the LQR of the current θ and refit θ_emp on the pool."""
-
-    #: new plant flights per update (same seeds policy as collect)
-    flights_per_update: Annotated[int, Field(ge=1)] = 4
-    #: proximal weight ρ of r-spc: regret + ρ‖θ − θ_TPC‖²
-    rho: Annotated[float, Field(ge=0)] = 0.0
-    #: data updates: each flies the new flights, refits θ_emp and the scenarios; between them the
-    #: method optimizes to its stopping rule (the @lipschitz ablation: max_iterations / updates steps)
-    updates: Annotated[int, Field(ge=1)] = 10
-
-
-class CeilingConfig(Strict):
-    """The reference argmin_Θ V: multi-start, optimized on a draw of deployment scenarios of its own."""
-
-    #: named starts: θ_TPC, and θ_true where it lies in the model class (projected onto Θ)
-    starts: list[Literal["tpc", "truth"]] = ["tpc", "truth"]
-    #: further starts drawn uniformly in Θ (seeded per run)
-    random_starts: Annotated[int, Field(ge=0)] = 2
-    #: its own deployment scenarios (as many as evaluate.n_deploy), not the draw V is reported on
-    separate_draw: bool = True
-
-
 class OptimizerConfig(Strict):
     """The refine optimizer (:class:`spc_cli.refine.OptimizerSettings`; every field is documented there)."""
 
@@ -207,8 +130,10 @@ class OptimizerConfig(Strict):
     lipschitz_probe_mode: Literal["per-coordinate", "isotropic"] = "per-coordinate"
 
 
-class RefineConfig(Strict):
-    methods: list[RefineMethod] = ["f-spc", "u-spc", "plan-only"]
+class _RefineSettings(Strict):
+    """The ``refine`` section's own fields; :class:`RefineConfig` adds the sections the methods define."""
+
+    methods: list[RefineMethod] = PAPER_METHODS
     #: where every refine method starts: θ_TPC, or the physics prior θ_nominal (systems with a prior)
     start: Literal["tpc", "nominal"] = "tpc"
     #: the optimizer every method uses, and per-method overrides of its fields ({method: {field: value}})
@@ -224,17 +149,11 @@ class RefineConfig(Strict):
     rounding_probe: bool = True
     tau: Annotated[int, Field(ge=1)] = 10
     box: BoxConfig = BoxConfig(radius=0.2)
-    cw_reg: CWRegConfig = CWRegConfig()
-    diffctrl: DiffCtrlConfig = DiffCtrlConfig()
-    pc_diffctrl: PCDiffCtrlConfig = PCDiffCtrlConfig()
-    rollout_diffctrl: RolloutDiffCtrlConfig = RolloutDiffCtrlConfig()
-    onpolicy: OnPolicyConfig = OnPolicyConfig()
-    ceiling: CeilingConfig = CeilingConfig()
 
     @property
     def n_updates(self) -> int:
         """Number of on-policy data updates (each flies ``onpolicy.flights_per_update`` new flights)."""
-        return self.onpolicy.updates
+        return self.onpolicy.updates  # type: ignore[attr-defined]  # a method's section (RefineConfig)
 
     def reads_lipschitz(self, method: str) -> bool:
         """Does this run also give ``method`` (a base name) its @lipschitz reading?"""
@@ -250,9 +169,10 @@ class RefineConfig(Strict):
 
     def sweep_of(self, method: str) -> tuple[str, float, list[float]]:
         """A method with a sweep (the registry's ``has_sweep``): (its symbol, its configured value, the points)."""
-        if method == "pc-diffctrl":
-            return "ε", self.pc_diffctrl.epsilon, list(self.pc_diffctrl.sweep)
-        return "λ", self.cw_reg.lam, list(self.cw_reg.sweep)
+        sweep = METHOD_UNITS[method].sweep
+        if sweep is None:
+            raise ValueError(f"{method} has no sweep")
+        return sweep(self)
 
     def optimizer_for(self, method: str) -> OptimizerConfig:
         """The optimizer of a refine method: the block with the method's overrides; @lipschitz: the paper's rule.
@@ -268,6 +188,22 @@ class RefineConfig(Strict):
         if parsed.lipschitz:
             fields.update(rule="lipschitz", scaling="none", window=0, max_iterations=self.lipschitz_iterations)
         return OptimizerConfig.model_validate(fields)
+
+
+if TYPE_CHECKING:  # the sections below are assembled at run time; a type checker sees any attribute
+
+    class RefineConfig(_RefineSettings):
+        def __getattr__(self, name: str) -> Any: ...
+
+else:
+    #: the ``refine`` section: its own fields and every section a method defines
+    #: (:data:`spc_cli.methods.REFINE_SECTIONS`, each in the method's own module)
+    RefineConfig = create_model(
+        "RefineConfig",
+        __base__=_RefineSettings,
+        __module__=__name__,
+        **{field: (model, default) for field, (model, default) in REFINE_SECTIONS.items()},
+    )
 
 
 class ClosedLoopConfig(Strict):
@@ -434,47 +370,13 @@ def _check_consistency(cfg: ExperimentConfig, source: str) -> None:
     _check_cost_and_data(cfg, source)
     _check_box(cfg, source)
     _check_optimizers(cfg, source)
-    if "ceiling" in cfg.refine.methods and not cfg.system_kind.has_ceiling:
-        raise config_error(
-            source,
-            "refine.methods",
-            "ceiling",
-            "no 'ceiling' here: it minimizes V itself, which needs a known truth and a linear plant's gradient",
-        )
-    ceiling = cfg.refine.ceiling
-    if "ceiling" in cfg.refine.methods and len(ceiling.starts) + ceiling.random_starts < 1:
-        raise config_error(
-            source,
-            "refine.ceiling.random_starts",
-            ceiling.random_starts,
-            "at least one start for the ceiling (refine.ceiling.starts lists none): e.g. random_starts: 2",
-        )
     _check_evaluated_methods(cfg, source)
     _check_conditions(cfg, source)
     _check_learned_weights(cfg, source)
-    _check_judge_budget(cfg, source)
-
-
-def _check_judge_budget(cfg: ExperimentConfig, source: str) -> None:
-    """A method with a held-out judge flies the judge for its start and, per round, new training flights and
-    the judge again, within the on-policy budget (iter-LS's): at least one round must fit."""
-    refine = cfg.refine
-    judged = [m for m in refine.methods if METHODS[base_method(m)].held_out_judge]
-    if not judged:
-        return
-    budget = refine.onpolicy.flights_per_update * refine.n_updates
-    judge = refine.rollout_diffctrl.judge_flights
-    one_round = 2 * judge + refine.onpolicy.flights_per_update
-    if budget < one_round:
-        raise config_error(
-            source,
-            "refine.rollout_diffctrl.judge_flights",
-            judge,
-            f"a flight budget of at least one round for {judged[0]}: the judge of its start and of one round "
-            f"({judge} flights each) plus one round's {refine.onpolicy.flights_per_update} training flights make "
-            f"{one_round}, more than refine.onpolicy's budget of {budget} (flights_per_update × updates); lower "
-            "judge_flights or raise refine.onpolicy.updates",
-        )
+    for method in cfg.refine.methods:  # what only a method knows it needs
+        validate = METHOD_UNITS[method].validate
+        if validate is not None:
+            validate(cfg, source)
 
 
 def _check_cost_and_data(cfg: ExperimentConfig, source: str) -> None:
@@ -621,7 +523,7 @@ def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:
         where = f"refine.optimizer_by_method.{method}" if method in refine.optimizer_by_method else "refine.optimizer"
         if opt.rule == "fixed" and opt.step_size is None:
             raise config_error(source, f"{where}.step_size", None, "a positive step size for rule: fixed")
-        if method == "u-spc" and refine.tau > opt.max_iterations:
+        if METHODS[method].recomputes_theta_emp and refine.tau > opt.max_iterations:
             raise config_error(source, "refine.tau", refine.tau, f"<= {where}.max_iterations = {opt.max_iterations}")
         reading = refine.lipschitz_iterations
         if METHODS[method].onpolicy and refine.reads_lipschitz(method) and reading < refine.onpolicy.updates:
@@ -719,16 +621,14 @@ def parse_config(raw: Any, source: str = "<config>") -> ExperimentConfig:
     cfg.system_kind.load(cfg.system, source)  # first, with the config's path (a plugin beside its config)
     if "methods" not in cfg.evaluate.model_fields_set:
         cfg = cfg.model_copy(
-            update={"evaluate": cfg.evaluate.model_copy(update={"methods": _default_controllers(cfg)})}
+            update={
+                "evaluate": cfg.evaluate.model_copy(
+                    update={"methods": default_controllers(cfg.refine.methods, cfg.has_prior, cfg.has_truth)}
+                )
+            }
         )
     _check_consistency(cfg, source)
     return cfg
-
-
-def _default_controllers(cfg: ExperimentConfig) -> list[str]:
-    """evaluate.methods when the config gives none: TPC, every refine method, and the references the system has
-    (the truth where it is in the model class, the physics prior where there is one)."""
-    return ["tpc", *cfg.refine.methods, *(["nominal"] if cfg.has_prior else []), *(["oracle"] if cfg.has_truth else [])]
 
 
 def _top_level_split(text: str) -> list[str]:

@@ -15,6 +15,7 @@ from .surrogates import ScenarioSet, planning_disturbance, scenario_optimal_cont
 
 __all__ = [
     "LeastSquaresFit",
+    "controller_preview",
     "least_squares",
     "PooledLeastSquares",
     "prediction_mse",
@@ -433,3 +434,13 @@ def weighted_least_squares(model: AffineParametricModel, X: np.ndarray, U: np.nd
     if rank < p:
         raise DataError(f"weighted least squares: the data determine only {rank} of {p} parameters")
     return LeastSquaresFit(theta=theta, rank=int(rank), n_samples=y.size)
+
+
+def controller_preview(model, mode: str, theta: np.ndarray, E_train: np.ndarray, U_train: np.ndarray, w_bar):
+    """What a controller of model θ previews under disturbance treatment ``mode``: for a preview treatment the
+    mean training residual of its own model, eq. (5) with its θ (for θ_TPC exactly the scenarios' W̄), else
+    ``w_bar`` (which a treatment without a preview does not read). E_train, U_train: the training flights in
+    model coordinates; returns (T, n)."""
+    if mode.startswith("preview"):
+        return residuals(model, theta, E_train, U_train).mean(axis=0)
+    return w_bar

@@ -439,9 +439,11 @@ def bench_step_rules(
     from spc_cli import api
     from spc_cli.config import load_config
     from spc_cli.errors import NumericalError
+    from spc_cli.methods import unit_of
+    from spc_cli.methods.step_rule import optimizer_settings
     from spc_cli.refine import optimize
-    from spc_cli.stages import refine as R
-    from spc_cli.stages.common import RunContext, deployment_scenarios, load_scenarios, load_trajectories
+    from spc_cli.stages.common import RunContext
+    from spc_cli.stages.refine import method_inputs
 
     cfg = load_config(config_path)
     rows: list[dict] = []
@@ -453,24 +455,15 @@ def bench_step_rules(
             api.run_stage(stage, config_path, seed=seed, workdir=workdir)
         upstream_s = time.perf_counter() - t0
         ctx = RunContext.create(cfg, Path(config_path), seed, workdir, quiet=True)
-        scenarios, theta0, theta_emp0 = load_scenarios(ctx)
-        ctx.bind_terminal_weight(theta0)
-        box = R._box(ctx, theta0)
-        deploy = deployment_scenarios(ctx)
-        cache: dict = {}
-
-        def training_data():
-            if "data" not in cache:
-                cache["data"] = ctx.task.model_coordinates(*load_trajectories(ctx).split("train"))
-            return cache["data"]
-
+        shared = None
         for method in methods:
             base = {"benchmark": "step_rules", "experiment": cfg.experiment, "method": method, "seed": seed}
             base.update(max_iterations=max_iterations, max_evaluations=max_evaluations, upstream_s=upstream_s)
             base["load_average"] = load
             t_setup = time.perf_counter()
-            setup = R._setup(ctx, method, scenarios, theta0, box, training_data, deploy)
-            emp0 = theta_emp0 if setup.start.size == theta0.size else setup.start
+            inputs = shared = method_inputs(ctx, method, like=shared)
+            setup = unit_of(method).build(inputs)
+            emp0 = inputs.theta_emp0 if setup.start.size == inputs.theta0.size else setup.start
             evaluation_s = _median_time(lambda s=setup, e=emp0: s.objective(s.start, e), 3)
             base.update(parameters=int(setup.start.size), evaluation_s=evaluation_s)
             base["setup_s"] = time.perf_counter() - t_setup
@@ -479,7 +472,7 @@ def bench_step_rules(
                 log(f"bench: step rules, {cfg.experiment} {method}: skipped, {why}")
                 rows.append({**base, "skipped": why})
                 continue
-            settings = R.optimizer_settings(ctx, method, setup)
+            settings = optimizer_settings(inputs, setup)
             pair = []
             for rule, _ in _RULES:
                 s = replace(settings, rule=rule, max_iterations=max_iterations, max_evaluations=max_evaluations)

@@ -281,13 +281,6 @@ def test_bad_candidate_settings_are_one_line_naming_the_field_and_write_nothing(
     assert not (tmp_path / "d").exists()
 
 
-def test_every_refine_method_without_a_step_rule_has_its_closed_form():
-    from spc_cli.methods import METHODS
-    from spc_cli.stages.refine import CLOSED_FORM_METHODS
-
-    assert set(CLOSED_FORM_METHODS) == {m for m, info in METHODS.items() if info.refined and not info.step_rule}
-
-
 # ---- the candidates' building blocks at known values (make mutate's survivors) -----------------------------------
 
 

@@ -71,6 +71,54 @@ def test_systems_import_no_stage_config_or_cli():
     assert not wrong, f"spc_cli.systems imports {sorted(wrong)}"
 
 
+def test_methods_import_no_stage_config_or_cli():
+    wrong = imports()["methods"] & {"stages", "config", "cli", "api", "report"}
+    assert not wrong, f"spc_cli.methods imports {sorted(wrong)}"
+
+
+#: config fields whose vocabulary shares words with method names (``refine.start: nominal``, ``box.center: tpc``):
+#: a comparison with one of these is about the field's value, not about a method
+_FIELD_VOCABULARY = {"center", "start"}
+
+
+def method_name_tests(package: Path) -> list[str]:
+    """Every comparison of a value with a method's name (``== "diffctrl"``, ``in ("tpc", ...)``, ``!=``) outside
+    ``methods/``, as ``file:line``: what a method is and needs is asked of the method, never read off its name."""
+    from spc_cli.methods import METHODS
+
+    names = set(METHODS)
+    found = []
+    for path in sorted(package.rglob("*.py")):
+        # the report still reads method names until its split by responsibility (issue 26, item 3) lands
+        if path.relative_to(package).parts[0] in ("methods", "report") or path.name == "report.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.Compare):
+                continue
+            sides = [node.left, *node.comparators]
+            if any(isinstance(s, ast.Attribute) and s.attr in _FIELD_VOCABULARY for s in sides):
+                continue
+            constants = [s for s in sides if isinstance(s, ast.Constant)]
+            constants += [e for s in sides if isinstance(s, ast.Tuple | ast.List | ast.Set) for e in s.elts]
+            if any(isinstance(c, ast.Constant) and c.value in names for c in constants):
+                found.append(f"{path.relative_to(package)}:{node.lineno}")
+    return found
+
+
+def test_no_module_outside_methods_tests_a_method_name():
+    found = method_name_tests(PACKAGE)
+    assert not found, "ask the method (spc_cli.methods) what it is, not its name: " + ", ".join(found)
+
+
+def test_the_name_check_sees_a_method_name_test(tmp_path):
+    fake = tmp_path / "spc_cli"
+    (fake / "methods").mkdir(parents=True)
+    (fake / "stage.py").write_text('def f(m):\n    a = m == "diffctrl"\n    return a or m in ("tpc", "x")\n')
+    (fake / "methods" / "unit.py").write_text('def f(m):\n    return m == "diffctrl"\n')
+    (fake / "config.py").write_text('def f(box):\n    return box.center == "nominal"\n')
+    assert method_name_tests(fake) == ["stage.py:2", "stage.py:3"]
+
+
 def test_the_layer_graph_has_no_cycle():
     graph = imports()
     state: dict[str, str] = {}
@@ -129,14 +177,6 @@ def test_no_function_is_longer_than_100_lines():
                 if length > 100:
                     long.append(f"{path.relative_to(PACKAGE)}:{node.name} ({length} lines)")
     assert not long, "split by what they do: " + ", ".join(long)
-
-
-def test_every_refine_method_with_a_step_rule_has_exactly_one_setup():
-    from spc_cli.methods import METHODS
-    from spc_cli.stages.refine import METHOD_SETUPS
-
-    with_step_rule = {m for m, info in METHODS.items() if info.refined and info.step_rule}
-    assert set(METHOD_SETUPS) == with_step_rule
 
 
 def test_method_names_parse_once_and_round_trip():

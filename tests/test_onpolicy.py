@@ -72,15 +72,17 @@ def test_the_regret_near_theta_emp_is_its_quadratic_not_a_rounding_floor(small_p
 
 
 def test_refit_on_the_original_flights_only_returns_theta_tpc(tmp_path):
+    from spc_cli.methods.onpolicy import OnPolicyData
     from spc_cli.stages.common import RunContext, load_trajectories
-    from spc_cli.stages.refine import OnPolicyData
+    from spc_cli.stages.refine import method_inputs
 
     run = tmp_path / "run"
     for stage in ("collect", "identify"):
         assert runner.invoke(app, [stage, "--config", str(SMOKE), "--workdir", str(run), "-q"]).exit_code == 0
     ctx = RunContext.create(load_config(SMOKE), SMOKE, 0, run)
+    assert runner.invoke(app, ["build-scenarios", "--config", str(SMOKE), "--workdir", str(run), "-q"]).exit_code == 0
     E, U = ctx.task.model_coordinates(*load_trajectories(ctx).split("train"))
-    theta_emp, scenarios = OnPolicyData(ctx, "r-spc", E, U, budget=2).refit()
+    theta_emp, scenarios = OnPolicyData(method_inputs(ctx, "r-spc"), E, U, budget=2).refit()
     np.testing.assert_allclose(theta_emp, np.load(run / "identify" / "model.npz")["theta"], rtol=1e-12, atol=1e-14)
     assert scenarios.count == E.shape[0]
 

@@ -210,10 +210,14 @@ def test_theta_emp_update_schedule_counts_accepted_iterations():
 
 
 class ProbeContext:
-    """The two things the rounding probe needs from a RunContext: named random streams and a log."""
+    """What the rounding probe reads of a method's inputs: its name, θ_TPC and θ_emp, named random streams, a log."""
 
-    def __init__(self):
+    def __init__(self, start=None):
+        from spc_cli.methods import parse_method
+
         self.messages = []
+        self.method = parse_method("plan-only")
+        self.theta0 = self.theta_emp0 = start
 
     def rng(self, stream):
         from spc_cli.stages.common import rng_stream
@@ -228,19 +232,20 @@ class ProbeContext:
 
 def probe(objective, start, box, settings):
     # the probe's rerun in this process (a refine run reruns in a worker under another BLAS kernel)
-    from spc_cli.stages.refine import MethodSetup, _rerun_perturbed, _rounding_probe
+    from spc_cli.methods import Problem
+    from spc_cli.methods.step_rule import rerun_perturbed, rounding_probe
 
     def setup_again():
-        return MethodSetup(objective, start, box, lambda p: (p, None))
+        return Problem(objective, start, box, lambda p: (p, None))
 
     res = optimize(objective, start, start, box, settings, np.random.default_rng(0))
-    ctx = ProbeContext()
+    ctx = ProbeContext(start)
 
     def rerun(kept_start):
-        return _rerun_perturbed(ctx, "plan-only", setup_again(), settings, start, kept_start)
+        return rerun_perturbed(ctx, setup_again(), settings, kept_start)
 
     V = lambda th: float(1 + th @ th)  # noqa: E731
-    return _rounding_probe(ctx, "plan-only", res, setup_again(), V, rerun, "this process"), ctx
+    return rounding_probe(ctx, res, setup_again(), V, rerun, "this process"), ctx
 
 
 @pytest.mark.parametrize("rule", ["lbfgs", "armijo"])
@@ -380,7 +385,9 @@ def test_a_result_is_no_minimum_only_when_every_round_ended_unbounded():
 
 
 def test_the_probe_measures_the_objective_between_the_two_results():
-    from spc_cli.stages.refine import MethodSetup, _fixed_objective, _rounding_probe
+    from spc_cli.methods import Problem as MethodSetup
+    from spc_cli.methods.step_rule import fixed_objective as _fixed_objective
+    from spc_cli.methods.step_rule import rounding_probe
 
     bowl = quadratic(np.diag([4.0, 1.0]), np.ones(2))
 
@@ -393,7 +400,7 @@ def test_the_probe_measures_the_objective_between_the_two_results():
     res = optimize(objective, np.zeros(2), np.zeros(2), box, OptimizerSettings(tol=1e-12), np.random.default_rng(0))
     f = _fixed_objective(setup, np.zeros(2), paper_reading=False)
     moved = res.theta + np.array([0.0, 1e-2])  # a rerun that ended elsewhere, where the objective is higher
-    out = _rounding_probe(ProbeContext(), "plan-only", res, setup, None, lambda _k: ("ok", (moved, False)), "p", f)
+    out = rounding_probe(ProbeContext(), res, setup, None, lambda _k: ("ok", (moved, False)), "p", f)
     expected = abs(objective(moved, None).value - objective(res.theta, None).value) / abs(
         objective(res.theta, None).value
     )

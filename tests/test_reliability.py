@@ -82,7 +82,7 @@ def test_refine_stops_on_a_non_finite_loss_and_keeps_the_trace(tmp_path, monkeyp
     import pandas as pd
 
     from spc_cli import surrogates
-    from spc_cli.stages import refine as refine_stage
+    from spc_cli.methods import spc as spc_methods
 
     from .conftest import SMOKE
 
@@ -97,7 +97,7 @@ def test_refine_stops_on_a_non_finite_loss_and_keeps_the_trace(tmp_path, monkeyp
             return surrogates.SurrogateEvaluation(value=float("nan"), gradient=ev.gradient, self_cost=ev.self_cost)
         return ev
 
-    monkeypatch.setattr(refine_stage, "spc_surrogate", poisoned)
+    monkeypatch.setattr(spc_methods, "spc_surrogate", poisoned)
     run = tmp_path / "run"
     before = sorted(p.name for p in (run).rglob("*"))
     # the @lipschitz reading: 4 evaluations for L̂_∇, then one per iteration

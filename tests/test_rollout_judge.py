@@ -3,6 +3,8 @@ start that the rule can keep."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import yaml
@@ -11,10 +13,14 @@ from typer.testing import CliRunner
 from spc_cli.cli import app
 from spc_cli.config import parse_config
 from spc_cli.diffctrl import controller_cost
+from spc_cli.methods import MethodInputs, parse_method
+from spc_cli.methods.diffctrl import ROLLOUT_DIFFCTRL, RolloutFlights
+from spc_cli.methods.step_rule import optimizer_settings
 from spc_cli.mpc import divergence_bound
+from spc_cli.refine import Box
 from spc_cli.stages.common import RunContext
 from spc_cli.stages.evaluate import _closed_loops, _conditions, _EvaluationData
-from spc_cli.stages.refine import RolloutFlights, _run_rollout, _setup, optimizer_settings, refine_inputs
+from spc_cli.stages.refine import method_inputs
 from spc_cli.surrogates import ScenarioSet
 from spc_cli.sysid import least_squares, residuals
 
@@ -48,7 +54,13 @@ def test_the_judges_cost_is_evaluates_closed_loop_cost_on_the_same_flights(tmp_p
     def split(par):
         return par[:p], controller_cost(par[p : p + n], par[p + n :], task.cost.P)
 
-    flights = RolloutFlights(ctx, "rollout-diffctrl", E, dU, None, theta, scenarios, split)
+    inputs = MethodInputs(
+        config=ctx.config, source=str(ctx.config_path), task=task, seed=0, method=parse_method("rollout-diffctrl"),
+        scenarios=scenarios, theta0=theta, theta_emp0=theta, box=Box(theta - 1, theta + 1), start=theta,
+        training_data=lambda: (E, dU), deployment=None, rng=ctx.rng, log=print, detail=print,
+        divergence_bound=lambda: divergence_bound(E), progress=None,
+    )  # fmt: skip
+    flights = RolloutFlights(inputs, E, dU, None, split)
     costs = flights.judge(params)
     assert costs.shape == (ctx.config.refine.rollout_diffctrl.judge_flights,) and np.all(np.isfinite(costs))
     # evaluate's closed loop of the same controller on the judge's cases: its closed-loop cost is their mean
@@ -76,16 +88,15 @@ def test_with_a_world_model_that_misleads_diffctrl_the_rule_keeps_theta_tpc(tmp_
 
     overrides = tuple(ROLLOUT_SETS[1::2])
     ctx = RunContext(config=load_config(SMOKE, overrides), config_path=SMOKE, seed=0, workdir=tmp_path, quiet=True)
-    inputs = refine_inputs(ctx)
-    ctx.bind_terminal_weight(inputs.theta0)
+    inputs = method_inputs(ctx, "rollout-diffctrl")
     model = ctx.task.model
     A, B = model.matrices(inputs.theta0)
     misleading = least_squares(model, *_flights_of(A, -B, ctx)).theta  # a world whose input has the wrong sign
     assert np.linalg.norm(model.matrices(misleading)[1] + B) < 1e-8
-    setup = _setup(ctx, "rollout-diffctrl", inputs.scenarios, misleading, inputs.box, inputs.training_data)
+    setup = ROLLOUT_DIFFCTRL.build(replace(inputs, theta0=misleading))
     setup.start = np.concatenate([inputs.theta0, setup.start[inputs.theta0.size :]])  # it starts from θ_TPC
-    settings = optimizer_settings(ctx, "rollout-diffctrl", setup)
-    res = _run_rollout(ctx, setup, settings, None, np.random.default_rng(0))
+    settings = optimizer_settings(inputs, setup)
+    res = setup.solve(setup, settings, None, None, np.random.default_rng(0))
     flights = setup.rollout
     assert len(flights.judged) >= 2 and flights.chosen == 0
     assert all(not r.adopted and r.p_value >= ctx.config.refine.rollout_diffctrl.test_level for r in flights.judged[1:])
@@ -110,8 +121,10 @@ def test_a_won_round_is_kept_and_the_trace_ends_at_its_last_row():
     row (the rejected round after it is left out), and the judge's mean costs sit at each judged round's last row."""
     from types import SimpleNamespace
 
+    from spc_cli.methods import Problem as MethodSetup
+    from spc_cli.methods.diffctrl import JudgedRound
+    from spc_cli.methods.diffctrl import rollout_result as _rollout_result
     from spc_cli.refine import Box, OptimizerSettings, optimize
-    from spc_cli.stages.refine import JudgedRound, MethodSetup, _rollout_result
     from spc_cli.surrogates import SurrogateEvaluation
 
     def bowl(theta, _emp):
@@ -141,8 +154,10 @@ def test_a_won_round_is_kept_and_the_trace_ends_at_its_last_row():
 def test_a_failed_batch_of_training_flights_is_the_stop_it_names():
     from types import SimpleNamespace
 
+    from spc_cli.methods import Problem as MethodSetup
+    from spc_cli.methods.diffctrl import JudgedRound
+    from spc_cli.methods.diffctrl import rollout_result as _rollout_result
     from spc_cli.refine import Box, OptimizerSettings, optimize
-    from spc_cli.stages.refine import JudgedRound, MethodSetup, _rollout_result
     from spc_cli.surrogates import SurrogateEvaluation
 
     def bowl(theta, _emp):

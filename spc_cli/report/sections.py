@@ -259,7 +259,7 @@ def _probe_path(diag: pd.DataFrame) -> str:
 
 
 def _rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
-    """What the refine stage's rounding probe found (see stages/refine.py): one line per method whose step exceeded
+    """What the refine stage's rounding probe found (see methods/step_rule.py): one line per method whose step exceeded
     the stability limit on its path or whose result moved beyond rounding, one line for the other probed runs."""
     # a run without a constant-step rule has no η·L_path anywhere (the column is all None)
     diag = diag.assign(eta_times_path_lipschitz=pd.to_numeric(diag.get("eta_times_path_lipschitz"), errors="coerce"))

@@ -26,11 +26,9 @@ from ..config import ExperimentConfig, config_hash, set_options
 from ..errors import ArtifactError, ConfigError, DataError, NumericalError
 from ..lq import QuadraticCost
 from ..surrogates import ScenarioSet
-from ..sysid import residuals
 from ..systems import Task, build_task
 
 __all__ = [
-    "controller_preview",
     "RunContext",
     "Trajectories",
     "rng_stream",
@@ -320,13 +318,3 @@ def deployment_scenarios(ctx: RunContext):
     refine stage uses the same draw for its V(θ^(k)) diagnostics.
     """
     return ctx.task.deployment_scenarios(ctx.rng("deploy"))
-
-
-def controller_preview(task: Task, mode: str, theta: np.ndarray, E_train: np.ndarray, U_train: np.ndarray, w_bar):
-    """What a controller of model θ previews under disturbance treatment ``mode``: for a preview treatment the
-    mean training residual of its own model, eq. (5) with its θ (for θ_TPC exactly the scenarios' W̄), else
-    ``w_bar`` (which a treatment without a preview does not read). E_train, U_train: the training flights in
-    model coordinates; returns (T, n)."""
-    if mode.startswith("preview"):
-        return residuals(task.model, theta, E_train, U_train).mean(axis=0)
-    return w_bar

@@ -26,11 +26,10 @@ from ..methods import METHODS, base_method, split_method
 from ..metrics import closed_loop_metrics
 from ..mpc import DIVERGENCE_FACTOR, QP_SOLVER, UNCONSTRAINED, beyond_bound, divergence_bound, watching_divergence
 from ..progress import Progress
-from ..sysid import prediction_mse
+from ..sysid import controller_preview, prediction_mse
 from .common import (
     RunContext,
     check_method_names,
-    controller_preview,
     deployment_scenarios,
     load_model,
     load_scenarios,
@@ -49,11 +48,12 @@ INF = float("inf")
 def method_model(ctx: RunContext, method: str):
     """(θ, controller cost or None, the artifacts they came from) of an evaluated method."""
     base, _ = split_method(method)
-    if base == "oracle":
+    source = METHODS[base_method(base)].theta_source  # a model spc refine does not produce: where its θ is
+    if source == "truth":
         return ctx.task.theta_true, None, []
-    if base == "nominal":
+    if source == "prior":
         return ctx.task.theta_nominal, None, []
-    if base == "tpc":
+    if source == "identify":
         return load_theta(ctx, ctx.model_path, "identify"), None, [ctx.model_path]
     path = ctx.refined_model_path(base)
     arrays = load_model(ctx, path, "refine")
@@ -196,7 +196,7 @@ def _evaluate(ctx: RunContext, method: str, source, data: _EvaluationData, start
     mode = cfg.disturbance_mode(method)
     # a preview is the mean training residual of the controller's own model, eq. (5) with
     # its θ (for θ_TPC exactly the scenarios' W̄); V keeps Definition 1's W̄ of θ_TPC for every model
-    preview = controller_preview(task, mode, theta, data.X_tr, data.U_tr, data.w_bar)
+    preview = controller_preview(task.model, mode, theta, data.X_tr, data.U_tr, data.w_bar)
     V = None
     if data.deploy is not None:
         with watching_divergence(data.divergence_bound):  # V = +inf where the plant diverges under U*(θ)

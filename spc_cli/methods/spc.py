@@ -1,0 +1,45 @@
+"""The paper's surrogate methods: F-SPC (θ_emp fixed), U-SPC (θ_emp recomputed), and plan-only.
+
+F-SPC and U-SPC minimize the SPC surrogate of eq. (10); U-SPC recomputes θ_emp by eq. (7) every τ accepted
+iterations. Plan-only minimizes the scenario-optimal plan's own cost, the self-evaluation F (docs/design.md §4.2).
+"""
+
+from __future__ import annotations
+
+from ..surrogates import plan_only_objective, spc_surrogate
+from ..sysid import empirical_evaluation_parameter
+from .base import MethodInfo, MethodInputs, MethodUnit, Problem, theta_only
+
+__all__ = ["F_SPC", "U_SPC", "PLAN_ONLY"]
+
+
+def _f_spc(inputs: MethodInputs) -> Problem:
+    """F-SPC: the surrogate of eq. (10) at the θ_emp of the scenarios, held fixed."""
+    model, cost, scenarios = inputs.task.model, inputs.task.cost, inputs.scenarios
+    return Problem(lambda th, emp: spc_surrogate(model, th, emp, scenarios, cost), inputs.start, inputs.box, theta_only)
+
+
+def _u_spc(inputs: MethodInputs) -> Problem:
+    """U-SPC: F-SPC's surrogate, θ_emp recomputed by eq. (7) every τ accepted iterations."""
+    model, cost, scenarios = inputs.task.model, inputs.task.cost, inputs.scenarios
+    problem = _f_spc(inputs)
+
+    def update(th):
+        emp = empirical_evaluation_parameter(model, th, scenarios, cost)
+        return emp.theta_emp, emp.distance
+
+    problem.update_theta_emp, problem.tau = update, inputs.refine.tau
+    return problem
+
+
+def _plan_only(inputs: MethodInputs) -> Problem:
+    """Plan-only: the self-evaluation F of the scenario-optimal plan, minimized over θ."""
+    model, cost, scenarios = inputs.task.model, inputs.task.cost, inputs.scenarios
+    return Problem(
+        lambda th, _emp: plan_only_objective(model, th, scenarios, cost), inputs.start, inputs.box, theta_only
+    )
+
+
+F_SPC = MethodUnit(MethodInfo("f-spc", "F-SPC"), build=_f_spc)
+U_SPC = MethodUnit(MethodInfo("u-spc", "U-SPC", covered_by_theory=False, recomputes_theta_emp=True), build=_u_spc)
+PLAN_ONLY = MethodUnit(MethodInfo("plan-only", "plan-only"), build=_plan_only)

@@ -1,0 +1,91 @@
+"""The method registry's contract (as scikit-learn's ``parametrize_with_checks`` is for estimators): every
+registered method is whole, and every refine method builds on the smoke config, solves, and returns what the
+report reads."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from spc_cli.cli import app
+from spc_cli.config import RefineConfig, load_config
+from spc_cli.methods import METHOD_UNITS, REFINE_SECTIONS, MethodResult, MethodUnit, unit_of
+from spc_cli.methods.step_rule import solve
+from spc_cli.stages.common import RunContext
+from spc_cli.stages.refine import method_inputs
+
+from .conftest import SMOKE
+
+#: every refine method of the registry at once on the smoke config: the judge's budget fits in two updates of
+#: two flights, the sweeps are off (a sweep point is its method at another λ), no probe (its own tests)
+EVERY_METHOD = (
+    "refine.methods=[" + ",".join(name for name, unit in METHOD_UNITS.items() if unit.info.refined) + "]",
+    "refine.rollout_diffctrl.judge_flights=2",
+    "refine.onpolicy.updates=3",
+    "refine.cw_reg.sweep=[]",
+    "refine.rounding_probe=false",
+    "evaluate.methods=[tpc]",
+)
+#: the trace columns and diagnostics every method gives the report
+TRACE_COLUMNS = {"iter", "loss", "deployment_cost", "theta_emp_updated", "step", "on_boundary_fraction"}
+DIAGNOSTICS = {
+    "result_counts",
+    "stop_reason",
+    "iterations",
+    "rule",
+    "diagnosis",
+    "surrogate_initial",
+    "surrogate_final",
+    "theta_relative_change",
+    "covered_by_theory",
+}
+
+
+@pytest.mark.parametrize("unit", METHOD_UNITS.values(), ids=list(METHOD_UNITS))
+def test_every_method_is_whole(unit: MethodUnit):
+    info = unit.info
+    if not info.refined:  # TPC, the prior, the truth: evaluate reads their θ from where it is
+        assert unit.build is None and unit.solve is None and info.theta_source in ("identify", "prior", "truth")
+    elif info.step_rule:  # the shared projected-gradient driver solves what it builds
+        assert unit.build is not None and unit.solve is None and info.theta_source == ""
+    else:  # a closed form solves from its inputs
+        assert unit.solve is not None and unit.build is None
+    assert (unit.sweep is not None) == info.has_sweep
+    for field, model, default in unit.sections:  # its sections are the config's, with its defaults
+        assert RefineConfig.model_fields[field].annotation is model and isinstance(default, model)
+        assert REFINE_SECTIONS[field][0] is model
+
+
+@pytest.fixture(scope="module")
+def every_method_run(tmp_path_factory):
+    """The smoke config's collect, identify and build-scenarios, with every refine method configured."""
+    run = tmp_path_factory.mktemp("every-method")
+    sets = [arg for item in EVERY_METHOD for arg in ("--set", item)]
+    for stage in ("collect", "identify", "build-scenarios"):
+        res = CliRunner().invoke(app, [stage, "--config", str(SMOKE), "--workdir", str(run), "-q", *sets])
+        assert res.exit_code == 0, res.stderr
+    cfg = load_config(SMOKE, EVERY_METHOD)
+    return RunContext(config=cfg, config_path=SMOKE, seed=0, workdir=run, quiet=True, overrides=EVERY_METHOD)
+
+
+@pytest.mark.parametrize("name", [n for n, u in METHOD_UNITS.items() if u.info.refined])
+def test_every_refine_method_builds_solves_and_returns_what_the_report_reads(every_method_run, name):
+    ctx = every_method_run
+    assert name in ctx.config.refine.all_methods
+    inputs = method_inputs(ctx, name)
+    unit = unit_of(name)
+    result = unit.solve(inputs) if unit.solve is not None else solve(inputs, unit.build(inputs))
+    assert isinstance(result, MethodResult)
+    p = ctx.task.model.n_params
+    assert result.theta.shape == (p,) and np.all(np.isfinite(result.theta))
+    assert (result.controller_cost is not None) == unit.info.learns_weights
+    missing = TRACE_COLUMNS - set(result.trace.columns)
+    assert not missing, f"{name}: the trace lacks {sorted(missing)}"
+    assert {f"theta{k}" for k in range(p)} <= set(result.trace.columns)
+    missing = DIAGNOSTICS - set(result.diagnostics)
+    assert not missing, f"{name}: the diagnostics lack {sorted(missing)}"
+    assert isinstance(result.diagnostics["result_counts"], bool)
+    if unit.info.onpolicy:  # its own flights are written beside its model, and counted behind every row
+        assert result.batches and result.diagnostics["n_plant_flights"] > ctx.config.n_train
+        assert result.trace["flights"].iloc[-1] <= result.diagnostics["n_plant_flights"]
