@@ -30,6 +30,7 @@ from .methods import (
     parse_method,
     split_method,
 )
+from .optim import PAPER_RULE, STEP_RULES, resolve_box
 from .schema import Strict, Weight, check_weight, config_error, weight_matrix
 from .systems import SYSTEM_KINDS, SystemKind
 
@@ -54,7 +55,6 @@ __all__ = [
     "ConditionConfig",
     "EvaluateConfig",
     "ReportConfig",
-    "resolve_box",
     "parse_config",
 ]
 
@@ -107,9 +107,9 @@ class BoxConfig(Strict):
 
 
 class OptimizerConfig(Strict):
-    """The refine optimizer (:class:`spc_cli.refine.OptimizerSettings`; every field is documented there)."""
+    """The refine optimizer (:class:`spc_cli.optim.OptimizerSettings`; every field is documented there)."""
 
-    rule: Literal["lbfgs", "armijo", "lipschitz", "fixed", "adam"] = "lbfgs"
+    rule: Literal[tuple(STEP_RULES)] = next(iter(STEP_RULES))  # type: ignore[valid-type]  # the rules' names
     scaling: Literal["box", "none"] = "box"
     max_iterations: Annotated[int, Field(ge=1)] = 5000
     max_evaluations: Annotated[int, Field(ge=1)] = 100_000
@@ -186,7 +186,7 @@ class _RefineSettings(Strict):
         parsed = parse_method(method)
         fields = {**self.optimizer.model_dump(), **self.optimizer_by_method.get(parsed.base, {})}
         if parsed.lipschitz:
-            fields.update(rule="lipschitz", scaling="none", window=0, max_iterations=self.lipschitz_iterations)
+            fields.update(rule=PAPER_RULE, scaling="none", window=0, max_iterations=self.lipschitz_iterations)
         return OptimizerConfig.model_validate(fields)
 
 
@@ -521,8 +521,8 @@ def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:
     for method in refine.methods:
         opt = refine.optimizer_for(method)
         where = f"refine.optimizer_by_method.{method}" if method in refine.optimizer_by_method else "refine.optimizer"
-        if opt.rule == "fixed" and opt.step_size is None:
-            raise config_error(source, f"{where}.step_size", None, "a positive step size for rule: fixed")
+        if STEP_RULES[opt.rule].needs_step_size and opt.step_size is None:
+            raise config_error(source, f"{where}.step_size", None, f"a positive step size for rule: {opt.rule}")
         if METHODS[method].recomputes_theta_emp and refine.tau > opt.max_iterations:
             raise config_error(source, "refine.tau", refine.tau, f"<= {where}.max_iterations = {opt.max_iterations}")
         reading = refine.lipschitz_iterations
@@ -534,49 +534,6 @@ def _check_optimizers(cfg: ExperimentConfig, source: str) -> None:
                 f">= refine.onpolicy.updates = {refine.onpolicy.updates} (the @lipschitz reading updates every "
                 "max_iterations / updates steps)",
             )
-
-
-def resolve_box(
-    box: BoxConfig,
-    center: np.ndarray,
-    admissible_lower: np.ndarray,
-    admissible_upper: np.ndarray,
-    source: str = "<config>",
-    names: tuple[str, ...] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Θ = the config box around ``center`` (θ_TPC or θ_nominal), intersected with the admissible range.
-
-    Returns
-    -------
-    (lower (p,), upper (p,)). Raises ConfigError naming ``refine.box`` when some parameter has no
-    admissible value in the box.
-    """
-    if box.radius is not None:
-        lo, hi = center - box.radius, center + box.radius
-    elif box.relative is not None:
-        half = box.relative * np.abs(center)
-        lo, hi = center - half, center + half
-    else:
-        lo, hi = np.array(box.lower, dtype=float), np.array(box.upper, dtype=float)
-    lo, hi = np.maximum(lo, admissible_lower), np.minimum(hi, admissible_upper)
-    empty = np.flatnonzero(lo > hi)
-    if empty.size:
-        k = int(empty[0])
-        label = names[k] if names is not None else f"parameter {k}"
-        explicit = box.lower is not None and box.upper is not None
-        raise config_error(
-            source,
-            "refine.box",
-            f"[{box.lower[k]:g}, {box.upper[k]:g}] for {label}"  # type: ignore[index]  # explicit: both set
-            if explicit
-            else box.model_dump(exclude_none=True),
-            f"a box that leaves every parameter an admissible value; {label}"
-            + (f" (and {empty.size - 1} more)" if empty.size > 1 else "")
-            + " has none: "
-            f"its physical range is [{admissible_lower[k]:g}, {admissible_upper[k]:g}]"
-            + (f" and the box around {center[k]:.4g} misses it" if box.lower is None else ""),
-        )
-    return lo, hi
 
 
 def _format_validation_error(source: str, exc: ValidationError, raw: Any) -> ConfigError:

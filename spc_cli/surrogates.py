@@ -57,8 +57,6 @@ __all__ = [
     "spc_surrogate",
     "plan_only_objective",
     "cw_reg_objective",
-    "augmented_lagrangian",
-    "multiplier_update",
     "regret_objective",
 ]
 
@@ -430,37 +428,3 @@ def cw_reg_objective(
     value = prediction_loss.value(theta) / scale_prediction + lam * control.value / scale_control
     grad = prediction_loss.gradient(theta) / scale_prediction + lam * control.gradient / scale_control
     return SurrogateEvaluation(value=value, gradient=grad, self_cost=control.value)
-
-
-def augmented_lagrangian(
-    objective: SurrogateEvaluation,
-    constraint: float,
-    constraint_gradient: np.ndarray,
-    multiplier: float,
-    penalty: float,
-) -> SurrogateEvaluation:
-    """The augmented Lagrangian (Powell–Hestenes–Rockafellar) of ``min f s.t. g ≤ 0`` at one point.
-
-    .. math:: L_A(θ) = f(θ) + \\frac{μ}{2} \\left[\\max(0, g(θ) + λ/μ)^2 − (λ/μ)^2\\right], \\quad
-              ∇L_A = ∇f + \\max(0, λ + μ g) ∇g
-
-    continuously differentiable in θ (its gradient has a kink only in its second derivative where λ + μg = 0).
-
-    Parameters
-    ----------
-    objective : f and ∇f (p,) at θ; constraint : g(θ); constraint_gradient : ∇g (p,);
-    multiplier : λ ≥ 0; penalty : μ > 0.
-    """
-    shifted = max(0.0, multiplier + penalty * constraint)
-    value = objective.value + (shifted**2 - multiplier**2) / (2.0 * penalty)
-    return SurrogateEvaluation(
-        value=value,
-        gradient=objective.gradient + shifted * constraint_gradient,
-        self_cost=objective.self_cost,
-        emp_cost=objective.emp_cost,
-    )
-
-
-def multiplier_update(multiplier: float, penalty: float, constraint: float) -> float:
-    """The first-order multiplier update of the augmented Lagrangian: ``λ ← max(0, λ + μ g(θ))``."""
-    return max(0.0, multiplier + penalty * constraint)

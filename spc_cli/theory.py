@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .optim.rules import STEP_RULES
+
 __all__ = ["gradient_mapping_bound", "diagnosis", "path_diagnostics"]
 
 
@@ -14,13 +16,9 @@ def gradient_mapping_bound(
 
     For k = 1..K, against ``min_{j<k} ‖G(θ^(j))‖²`` (G the gradient mapping of the step taken):
 
-    - ``lipschitz``, ``fixed`` (a constant step η): ``bound_k = 2 (L̃(θ0) − L̃_best) / (η k)``, the
-      telescoped descent lemma, valid whenever η ≤ 1/L_∇; a violation shows η exceeded 1/L_∇.
-    - ``armijo`` (steps α_j, each accepted with ``L̃⁺ ≤ L̃ + σ gᵀ(z⁺ − z)``, which with the projection
-      gives ``L̃ − L̃⁺ ≥ σ α_j ‖G_j‖²``): ``bound_k = (L̃(θ0) − L̃_best) / (σ α_min k)``, the form with the
-      smallest accepted step α_min. It holds for any L_∇ by construction of the line search.
-    - ``adam``, ``lbfgs``: no bound of this form (Adam has no descent guarantee; L-BFGS-B's steps are
-      quasi-Newton, not gradient steps); the bound is NaN.
+    The form is the rule's (:meth:`spc_cli.optim.rules.StepRule.bound`): a constant step η (``lipschitz``,
+    ``fixed``), ``2 (L̃(θ0) − L̃_best) / (η k)``; ``armijo``, ``(L̃(θ0) − L̃_best) / (σ α_min k)``; ``adam`` and
+    ``lbfgs`` have no bound of this form (NaN).
 
     Parameters
     ----------
@@ -32,15 +30,7 @@ def gradient_mapping_bound(
     bound : (K+1,) with NaN at k = 0; min_gm_sq : (K+1,) running min of ‖G‖² over j < k.
     """
     K = loss.size - 1
-    best = float(np.nanmin(loss))
-    k = np.arange(K + 1, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if rule == "armijo":
-            bound = (loss[0] - best) / (sigma * step_size * k)
-        elif rule in ("adam", "lbfgs"):
-            bound = np.full(K + 1, np.nan)
-        else:
-            bound = 2.0 * (loss[0] - best) / (step_size * k)
+    bound = STEP_RULES[rule].bound(loss, step_size, sigma)
     bound[0] = np.nan
     min_gm_sq = np.full(K + 1, np.nan)
     running = np.fmin.accumulate(gradient_mapping_norm**2)
@@ -105,8 +95,9 @@ def path_diagnostics(
     loss = trace["loss"]
     K = loss.size - 1
     bound, min_gm_sq = gradient_mapping_bound(loss, trace["gradient_mapping_norm"], step_size, rule, sigma)
-    if rule in ("adam", "lbfgs") or K == 0:
-        holds = None if rule in ("adam", "lbfgs") else True
+    step_rule = STEP_RULES[rule]
+    if not step_rule.has_bound or K == 0:
+        holds = None if not step_rule.has_bound else True
     else:
         holds = bool(np.all(min_gm_sq[1:] <= bound[1:] * (1 + 1e-9) + 1e-12))
     path_lip = (
@@ -132,7 +123,7 @@ def path_diagnostics(
         "lipschitz_estimate": lipschitz_estimate,
         "max_path_lipschitz": path_lip,
         # η·L_path: a constant step against the secants met on the path (Armijo's α is in z and varies: no such product)
-        "eta_times_path_lipschitz": step_size * path_lip if rule in ("lipschitz", "fixed") else float("nan"),
+        "eta_times_path_lipschitz": step_size * path_lip if step_rule.constant_step else float("nan"),
         "theorem1_bound_holds": holds,
         "surrogate_initial": float(loss[0]),
         "surrogate_final": float(loss[K]),

@@ -441,7 +441,7 @@ def bench_step_rules(
     from spc_cli.errors import NumericalError
     from spc_cli.methods import unit_of
     from spc_cli.methods.step_rule import optimizer_settings
-    from spc_cli.refine import optimize
+    from spc_cli.optim import optimize
     from spc_cli.stages.common import RunContext
     from spc_cli.stages.refine import method_inputs
 

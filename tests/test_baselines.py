@@ -15,7 +15,7 @@ from spc_cli.diffctrl import DiffCtrlWindows, box_qp_solution, diffctrl_loss
 from spc_cli.errors import ConfigError
 from spc_cli.lq import QuadraticCost
 from spc_cli.mpc import LinearMPC
-from spc_cli.refine import Box, OptimizerSettings, optimize
+from spc_cli.optim import Box, OptimizerSettings, optimize
 from spc_cli.surrogates import ScenarioSet, cw_reg_objective, plan_only_objective
 from spc_cli.sysid import PredictionLoss, least_squares
 from spc_cli.systems import build_task, full_linear_model

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from spc_cli.errors import ShapeError
-from spc_cli.refine import Box
+from spc_cli.optim import Box
 
 
 def test_at_a_bound_means_within_1e_9_of_the_width():

@@ -16,8 +16,15 @@ from spc_cli.config import load_config
 from spc_cli.diffctrl import DiffCtrlWindows, concatenate_windows, diffctrl_loss
 from spc_cli.errors import ShapeError
 from spc_cli.model import AffineParametricModel
-from spc_cli.refine import Box, OptimizerSettings, minimize_with_constraint, paired_improvement_p_value, trust_region
-from spc_cli.surrogates import SurrogateEvaluation, augmented_lagrangian
+from spc_cli.optim import (
+    Box,
+    OptimizerSettings,
+    augmented_lagrangian,
+    minimize_with_constraint,
+    paired_improvement_p_value,
+    trust_region,
+)
+from spc_cli.surrogates import SurrogateEvaluation
 from spc_cli.sysid import (
     PredictionLoss,
     least_squares,
@@ -380,7 +387,7 @@ def test_the_scenario_objective_decomposition_holds_with_the_reference_term():
 
 def test_a_diverging_objective_stops_with_the_path_up_to_the_failure():
     """The refine stage keeps trace.failed.parquet for diagnosis: the error carries the iteration and every θ."""
-    from spc_cli.refine import RefineDiverged, optimize
+    from spc_cli.optim import RefineDiverged, optimize
 
     calls = {"n": 0}
 

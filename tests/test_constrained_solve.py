@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spc_cli.refine import Box, OptimizerSettings, minimize_with_constraint
+from spc_cli.optim import Box, OptimizerSettings, minimize_with_constraint
 from spc_cli.surrogates import SurrogateEvaluation
 
 ARMIJO = OptimizerSettings(rule="armijo", scaling="box", max_iterations=500, tol=1e-10)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spc_cli.refine import Box, OptimizerSettings, minimize_with_constraint
+from spc_cli.optim import Box, OptimizerSettings, minimize_with_constraint
 from spc_cli.surrogates import SurrogateEvaluation
 
 TARGET = np.array([2.4, -1.0])

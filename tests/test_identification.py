@@ -14,11 +14,12 @@ import yaml
 from typer.testing import CliRunner
 
 from spc_cli.cli import app
-from spc_cli.config import load_config, parse_config, resolve_box
+from spc_cli.config import load_config, parse_config
 from spc_cli.diffctrl import DiffCtrlWindows, diffctrl_loss
 from spc_cli.errors import ConfigError
 from spc_cli.lq import QuadraticCost
 from spc_cli.methods import split_method
+from spc_cli.optim import resolve_box
 from spc_cli.reference_propagation import ReferencePropagation, propagation_term
 from spc_cli.surrogates import ScenarioSet, cw_reg_objective, plan_only_objective, regret_objective, spc_surrogate
 from spc_cli.sysid import PredictionLoss, least_squares, residuals

@@ -14,15 +14,15 @@ CORE = {
     "mpc",
     "surrogates",
     "sysid",
-    "refine",
+    "optim",
     "theory",
     "metrics",
     "diffctrl",
     "model",
     "reference_propagation",
 }
-#: below everything: errors and the artifact I/O helpers
-BASE = {"errors"}
+#: below everything: the typed errors, and the config schema's shared base and error format (no I/O, no numerics)
+BASE = {"errors", "schema"}
 
 
 def _node(module: str) -> str:
@@ -69,6 +69,11 @@ def test_the_core_imports_no_system_config_stage_or_cli():
 def test_systems_import_no_stage_config_or_cli():
     wrong = imports()["systems"] & {"stages", "config", "cli", "api", "report"}
     assert not wrong, f"spc_cli.systems imports {sorted(wrong)}"
+
+
+def test_the_optimizer_imports_no_method_system_or_stage():
+    wrong = imports()["optim"] & {"methods", "systems", "stages", "config", "cli", "api", "report"}
+    assert not wrong, f"spc_cli.optim imports {sorted(wrong)}"
 
 
 def test_methods_import_no_stage_config_or_cli():

@@ -1,4 +1,4 @@
-"""The default rule, L-BFGS-B, and the one vocabulary of how a run ended (spc_cli.refine)."""
+"""The default rule, L-BFGS-B, and the one vocabulary of how a run ended (spc_cli.optim)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import yaml
 from typer.testing import CliRunner
 
 from spc_cli.cli import app
-from spc_cli.refine import STOP_REASONS, Box, OptimizerSettings, RefineResult, optimize, stop_counts
+from spc_cli.optim import STOP_REASONS, Box, OptimizerSettings, RefineResult, optimize, stop_counts
 from spc_cli.surrogates import SurrogateEvaluation
 
 from .conftest import SMOKE

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from spc_cli.errors import DataError, NumericalError
-from spc_cli.refine import Box, estimate_gradient_lipschitz
+from spc_cli.optim import Box, estimate_gradient_lipschitz
 from spc_cli.surrogates import SurrogateEvaluation
 from spc_cli.sysid import PooledLeastSquares
 from spc_cli.systems import full_linear_model

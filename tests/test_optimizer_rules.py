@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spc_cli.refine import Box, OptimizerSettings, optimize
+from spc_cli.optim import Box, OptimizerSettings, optimize
 from spc_cli.surrogates import SurrogateEvaluation
 
 BOX = Box(np.array([-1.0, -1.0, -0.5]), np.array([1.0, 1.0, 0.5]))

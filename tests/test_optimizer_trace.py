@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spc_cli.refine import Box, OptimizerSettings, RefineDiverged, optimize
+from spc_cli.optim import Box, OptimizerSettings, RefineDiverged, optimize
 from spc_cli.surrogates import SurrogateEvaluation
 
 H = np.diag([1.0, 30.0, 4.0])

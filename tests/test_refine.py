@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from spc_cli.refine import Box, OptimizerSettings, estimate_gradient_lipschitz, optimize
+from spc_cli.optim import Box, OptimizerSettings, estimate_gradient_lipschitz, optimize
 from spc_cli.surrogates import SurrogateEvaluation
 from spc_cli.theory import gradient_mapping_bound, path_diagnostics
 
@@ -371,7 +371,7 @@ def test_the_probe_says_whether_a_finding_of_no_minimum_reproduces():
 
 
 def test_a_result_is_no_minimum_only_when_every_round_ended_unbounded():
-    from spc_cli.refine import RefineResult
+    from spc_cli.optim import RefineResult
 
     def result(stop, inner=()):
         return RefineResult(np.zeros(1), 1.0, np.nan, stop, 1, inner_reasons=inner)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from spc_cli.errors import NumericalError
-from spc_cli.refine import Box, estimate_gradient_lipschitz
+from spc_cli.optim import Box, estimate_gradient_lipschitz
 from spc_cli.surrogates import SurrogateEvaluation, plan_only_objective, spc_surrogate
 from spc_cli.systems import full_linear_model
 

@@ -17,7 +17,7 @@ from spc_cli.methods import MethodInputs, parse_method
 from spc_cli.methods.diffctrl import ROLLOUT_DIFFCTRL, RolloutFlights
 from spc_cli.methods.step_rule import optimizer_settings
 from spc_cli.mpc import divergence_bound
-from spc_cli.refine import Box
+from spc_cli.optim import Box
 from spc_cli.stages.common import RunContext
 from spc_cli.stages.evaluate import _closed_loops, _conditions, _EvaluationData
 from spc_cli.stages.refine import method_inputs
@@ -124,7 +124,7 @@ def test_a_won_round_is_kept_and_the_trace_ends_at_its_last_row():
     from spc_cli.methods import Problem as MethodSetup
     from spc_cli.methods.diffctrl import JudgedRound
     from spc_cli.methods.diffctrl import rollout_result as _rollout_result
-    from spc_cli.refine import Box, OptimizerSettings, optimize
+    from spc_cli.optim import Box, OptimizerSettings, optimize
     from spc_cli.surrogates import SurrogateEvaluation
 
     def bowl(theta, _emp):
@@ -157,7 +157,7 @@ def test_a_failed_batch_of_training_flights_is_the_stop_it_names():
     from spc_cli.methods import Problem as MethodSetup
     from spc_cli.methods.diffctrl import JudgedRound
     from spc_cli.methods.diffctrl import rollout_result as _rollout_result
-    from spc_cli.refine import Box, OptimizerSettings, optimize
+    from spc_cli.optim import Box, OptimizerSettings, optimize
     from spc_cli.surrogates import SurrogateEvaluation
 
     def bowl(theta, _emp):

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from spc_cli.refine import OptimizerSettings, RefineResult, warm_start
+from spc_cli.optim import OptimizerSettings, RefineResult, warm_start
 
 
 def result(last_step):

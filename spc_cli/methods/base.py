@@ -17,7 +17,7 @@ import pandas as pd
 
 from ..errors import ConfigError
 from ..mpc import watching_divergence
-from ..refine import Box, ConstrainedRun
+from ..optim import Box, ConstrainedRun
 from ..surrogates import ScenarioSet
 
 __all__ = [

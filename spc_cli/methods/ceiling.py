@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
-from ..refine import RefineResult, optimize
+from ..optim import RefineResult, optimize
 from ..schema import Strict, config_error
 from .base import MethodInfo, MethodInputs, MethodUnit, Problem, theta_only
 

@@ -17,9 +17,11 @@ from ..diffctrl import concatenate_windows, controller_cost, diffctrl_loss
 from ..errors import DataError, NumericalError
 from ..lq import lq_cost
 from ..mpc import beyond_bound, divergence_bound, watching_divergence
-from ..refine import (
+from ..optim import (
     Box,
     RefineResult,
+    augmented_lagrangian,
+    concatenate_rounds,
     minimize_with_constraint,
     optimize,
     paired_improvement_p_value,
@@ -27,11 +29,9 @@ from ..refine import (
     warm_start,
 )
 from ..schema import Strict, config_error
-from ..surrogates import augmented_lagrangian
 from ..sysid import PredictionLoss, controller_preview, prediction_constraint, residuals
 from .base import ConstrainedProblem, MethodInfo, MethodInputs, MethodUnit, Problem, stream_of
 from .onpolicy import OnPolicyConfig, OnPolicyData
-from .step_rule import concatenate_rounds
 
 __all__ = [
     "DiffCtrlConfig",
@@ -125,7 +125,7 @@ def _build_diffctrl(inputs: MethodInputs, windows=None) -> Problem:
 
 
 def _constrained(problem: Problem, settings, emp0, V, rng, progress=None) -> RefineResult:
-    """PC-DiffCtrl's augmented-Lagrangian rounds (:func:`~spc_cli.refine.minimize_with_constraint`), as one result."""
+    """PC-DiffCtrl's augmented-Lagrangian rounds (:func:`~spc_cli.optim.minimize_with_constraint`), as one result."""
     spec = problem.constrained
     if spec is None:
         raise TypeError("PC-DiffCtrl's solve: a problem without its constraint")  # a bug, not data
@@ -143,7 +143,7 @@ def _constrained(problem: Problem, settings, emp0, V, rng, progress=None) -> Ref
         progress=progress,
     )
     spec.result = run
-    combined = concatenate_rounds(run.rounds, problem)
+    combined = concatenate_rounds(run.rounds, problem.start, problem.box)
     met = "met" if run.met else "violated"
     numbers = f"g = {run.constraint_value:.2e}, λ = {run.multiplier:.3g}, μ = {run.penalty:g}"
     stationary = f"projected ∇(f + λg) {run.stationarity:.1e} × f's at the start"
@@ -291,7 +291,7 @@ def rollout_rounds(problem: Problem, settings, V, rng, progress, *, spec, p: int
     training flights with the incumbent's LQR, optimizes the loss on the windows so far inside
     Θ ∩ (incumbent ± Δ·D) to the stopping rule, and flies the judge with the result; the result replaces the
     incumbent only if a one-sided paired t-test over the judge's common flights finds its cost lower at
-    ``test_level`` (:func:`~spc_cli.refine.paired_improvement_p_value`). Rounds stop when ``patience`` of them in a
+    ``test_level`` (:func:`~spc_cli.optim.paired_improvement_p_value`). Rounds stop when ``patience`` of them in a
     row have not won, or when the flight budget has no room for another; every round optimized is judged. The
     result is the incumbent, and its trace ends there (the rounds after the last win are left out of it).
     """
@@ -338,7 +338,7 @@ def rollout_rounds(problem: Problem, settings, V, rng, progress, *, spec, p: int
 def rollout_result(rounds: list[RefineResult], problem: Problem, flights: RolloutFlights, spec) -> RefineResult:
     """The rounds as one result that ends at the kept θ: the trace up to its round (θ_TPC's: the start row alone),
     each row's boundary share against Θ, the judge's mean cost at each judged round's last row, and the stop."""
-    combined = concatenate_rounds(rounds, problem)
+    combined = concatenate_rounds(rounds, problem.start, problem.box)
     chosen = flights.chosen or 0
     ends = np.cumsum([res.trace["loss"].size for res in rounds]) - 1
     keep = int(ends[chosen - 1]) + 1 if chosen > 0 else 1

@@ -14,12 +14,11 @@ import numpy as np
 from pydantic import Field
 
 from ..errors import DataError, NumericalError
-from ..refine import RefineResult, optimize, warm_start
+from ..optim import RefineResult, concatenate_rounds, optimize, warm_start
 from ..schema import Strict
 from ..surrogates import ScenarioSet, regret_objective, spc_surrogate
 from ..sysid import PooledLeastSquares, residuals
 from .base import MethodInfo, MethodInputs, MethodUnit, Problem, stream_of, theta_only
-from .step_rule import concatenate_rounds
 
 __all__ = ["OnPolicyConfig", "OnPolicyData", "data_rounds", "U_SPC_ONPOLICY", "R_SPC"]
 
@@ -103,7 +102,7 @@ def data_rounds(problem: Problem, settings, emp0, V, rng, progress=None, *, upda
         theta = res.theta
         if progress is not None:
             progress(r, updates)
-    combined = concatenate_rounds(rounds, problem)
+    combined = concatenate_rounds(rounds, problem.start, problem.box)
     if failure is not None:  # its own controller destabilized the plant: a result (the flights are counted)
         combined.stop_reason = f"{combined.stop_reason}; {failure}"
         combined.inner_reasons = (*combined.inner_reasons, "diverged")

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import NumericalError
-from ..refine import (
+from ..optim import (
     REPRODUCIBLE_RELATIVE,
     ROUNDING_PROBE_SIZE,
     OptimizerSettings,
@@ -28,7 +28,6 @@ from .base import MethodInputs, MethodResult, Problem, stream_of
 __all__ = [
     "optimizer_settings",
     "optimize_problem",
-    "concatenate_rounds",
     "solve",
     "rerun_perturbed",
     "fixed_objective",
@@ -73,37 +72,6 @@ def optimize_problem(
     )
 
 
-def concatenate_rounds(rounds: list[RefineResult], problem: Problem) -> RefineResult:
-    """One result of a method's rounds: their traces end to end, evaluations and displacement from the start."""
-    trace = {}
-    offset = 0
-    for res in rounds:
-        res.trace["evaluations"] = res.trace["evaluations"] + offset
-        offset = res.trace["evaluations"][-1]
-    for name in rounds[0].trace:
-        trace[name] = np.concatenate([res.trace[name] for res in rounds])
-    trace["iter"] = np.arange(trace["loss"].size)
-    trace["round"] = np.concatenate([np.full(res.trace["loss"].size, r) for r, res in enumerate(rounds)])
-    thetas = np.concatenate([res.thetas for res in rounds])
-    trace["displacement_box"] = np.max(np.abs(thetas - problem.start) / problem.box.half_widths, axis=1)
-    steps = [res.step_size for res in rounds if np.isfinite(res.step_size)]
-    reasons = [res.stop_reason for res in rounds]
-    summary = ", ".join(f"{reason} ×{reasons.count(reason)}" for reason in dict.fromkeys(reasons))
-    return RefineResult(
-        theta=rounds[-1].theta,
-        step_size=min(steps) if steps else float("nan"),
-        lipschitz_estimate=float("nan"),
-        stop_reason=f"{len(rounds)} rounds: {summary}",
-        evaluations=int(offset),
-        trace=trace,
-        thetas=thetas,
-        scale=rounds[0].scale,
-        steps=sum(res.steps for res in rounds),
-        stop_detail="; ".join(f"round {r + 1}: {res.stop_detail}" for r, res in enumerate(rounds) if res.stop_detail),
-        inner_reasons=tuple(reasons),
-    )
-
-
 def rerun_perturbed(inputs: MethodInputs, problem: Problem, settings: OptimizerSettings, kept_start):
     """Rerun one method from its start and θ_emp each times (1 ± 1e-12), with seeded signs.
 
@@ -143,8 +111,8 @@ def rounding_probe(inputs: MethodInputs, res: RefineResult, problem: Problem, V,
     ``rerun(kept_start)`` is :func:`rerun_perturbed` on the path ``path``: in a refine run, a worker process
     under another BLAS kernel. Returns the relative change of the final parameters and, where the task has V, of
     the final V, the path, and ``rounding_chaotic``: the reported number (V where the task has it, else θ) moved
-    by more than :data:`~spc_cli.refine.REPRODUCIBLE_RELATIVE`. A result that is the finding "no minimum in Θ"
-    (:attr:`~spc_cli.refine.RefineResult.no_minimum`) is ``no_minimum_reproduced`` when the rerun found it too:
+    by more than :data:`~spc_cli.optim.REPRODUCIBLE_RELATIVE`. A result that is the finding "no minimum in Θ"
+    (:attr:`~spc_cli.optim.RefineResult.no_minimum`) is ``no_minimum_reproduced`` when the rerun found it too:
     the finding reproduces, though the θ at the crossing need not. With ``objective`` (:func:`fixed_objective`)
     the relative change of the objective between the two results is recorded too: a result that moved at an
     equal objective sits in a valley the objective does not resolve.

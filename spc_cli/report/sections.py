@@ -12,7 +12,7 @@ from functools import partial
 import numpy as np
 import pandas as pd
 
-from .. import refine as refine_core
+from .. import optim as refine_core
 from .. import report as rp
 from ..config import ExperimentConfig, set_options
 from ..methods import (
@@ -26,7 +26,7 @@ from ..methods import (
     split_method,
     uses_lipschitz_rule,
 )
-from ..refine import ROUNDING_PROBE_SIZE, ROUNDING_PROBE_TRIGGER
+from ..optim import ROUNDING_PROBE_SIZE, ROUNDING_PROBE_TRIGGER
 from ..systems import build_task
 
 #: the relative change of V (else θ) beyond which the rounding probe calls a result rounding-chaotic (the
@@ -797,7 +797,7 @@ def _optimizer_text(opt) -> str:
 
 
 def _stop_rules_text(opt) -> str:
-    """How a run of refine.optimizer ends, in the stop vocabulary of :mod:`spc_cli.refine`, with the settings."""
+    """How a run of refine.optimizer ends, in the stop vocabulary of :mod:`spc_cli.optim`, with the settings."""
     tol, window, decrease = opt.tol, opt.window, opt.min_relative_decrease
     factor = _getopt(opt, "stationary_factor", 1e-3)
     unbounded = _getopt(opt, "unbounded_factor", 1e3)

@@ -16,14 +16,13 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_npz, write_parquet
-from ..config import resolve_box
 from ..errors import ConfigError, NumericalError, raise_if_interrupted
 from ..methods import METHODS, MethodInputs, MethodResult, base_method, parse_method, unit_of
 from ..methods.step_rule import optimizer_settings, rerun_perturbed
 from ..methods.step_rule import solve as solve_step_rule
 from ..mpc import divergence_bound
+from ..optim import Box, RefineDiverged, resolve_box
 from ..progress import Progress
-from ..refine import Box, RefineDiverged
 from .common import (
     RunContext,
     check_method_names,
