@@ -43,8 +43,16 @@ MANIFEST = "manifest.json"
 _CODE_HASH: str | None = None
 
 
-#: modules that only present results (the report always reruns) or parse arguments
-_PRESENTATION = {"report/__init__.py", "report/sections.py", "stages/report.py", "cli.py", "api.py"}
+#: modules that only present results (the report always reruns) or parse arguments: every module of the report
+#: package but the two that compute its numbers (:data:`_REPORT_NUMBERS`), the report stage and the CLI
+_PRESENTATION = {"stages/report.py", "cli.py", "api.py"}
+_REPORT_NUMBERS = {"report/aggregation.py", "report/counting.py"}
+
+
+def _presents(relative: str) -> bool:
+    """Whether a source file (its path under the package) only presents results: it is not in the code hash."""
+    in_report = relative.startswith("report/") and relative not in _REPORT_NUMBERS
+    return in_report or relative in _PRESENTATION
 
 
 def code_hash() -> str:
@@ -54,7 +62,7 @@ def code_hash() -> str:
         h = hashlib.sha256()
         root = Path(__file__).parent
         for path in sorted(root.rglob("*.py")):
-            if str(path.relative_to(root)) in _PRESENTATION:
+            if _presents(path.relative_to(root).as_posix()):
                 continue
             h.update(str(path.relative_to(root)).encode())
             h.update(path.read_bytes())

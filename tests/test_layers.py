@@ -172,3 +172,20 @@ def test_the_report_builders_are_pure():
             if isinstance(node, ast.Call)
         }
         assert not calls & {"open", "savefig", "write_text", "write_bytes", "read_text", "to_csv", "mkdir"}, path
+
+
+def _external_imports(path: Path) -> set[str]:
+    """The top-level names of the packages a file imports from outside spc_cli (at any depth of the file)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names.add(node.module.split(".")[0])
+    return names - {"spc_cli"}
+
+
+def test_only_the_reports_figures_module_imports_matplotlib():
+    report = PACKAGE / "report"
+    drawing = sorted(str(p.relative_to(PACKAGE)) for p in report.rglob("*.py") if "matplotlib" in _external_imports(p))
+    assert drawing == ["report/figures.py"], drawing

@@ -1,19 +1,15 @@
-"""Tables, figures and the computed prose of a report. Pure: frames in, strings and Figures out."""
+"""Tables, figures and the computed prose of a report. Pure: frames in, strings and Figures out.
+
+The modules, by responsibility: :mod:`.labels` (how things are named), :mod:`.formatting` (number formats),
+:mod:`.aggregation` (the numbers over seeds), :mod:`.counting` (what counts, and the one tie tolerance),
+:mod:`.tables` (markdown tables), :mod:`.figures` (the only one that draws) and :mod:`.sections` (the report's
+sections and :func:`~spc_cli.report.sections.build_report`). This module only re-exports their public names.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from ..methods import METHODS, REFERENCES, base_method  # noqa: E402
-from .aggregation import GAP_MIN_SHARE, aggregate, gap_closed  # noqa: E402
-from .counting import (  # noqa: E402
+from .aggregation import GAP_MIN_SHARE, aggregate, gap_closed
+from .counting import (
     TIE_TOLERANCE,
     counted,
     counted_mask,
@@ -26,16 +22,52 @@ from .counting import (  # noqa: E402
     numbers_count,
     stop_summary,
 )
+from .figures import (
+    GRID_COLUMNS,
+    figure_bias_decomposition,
+    figure_deployment_vs_flights,
+    figure_paths,
+    figure_position_error,
+    figure_surrogate_and_bound,
+    figure_trajectories,
+    method_color,
+)
+from .formatting import (
+    DIVERGED,
+    format_change,
+    format_gap,
+    format_gap_summary,
+    format_mean_std,
+    format_number,
+    format_ratio,
+    format_value,
+)
+from .labels import METHOD_LABELS, METRIC_LABELS, NOT_COUNTED_MARK, REFERENCE_NOTE, TREATMENT_LABELS, method_label
+from .tables import (
+    OUR_TABLE_METRICS,
+    PAPER_TABLE_I,
+    TABLE_I_METHODS,
+    TABLE_I_METRICS,
+    Cells,
+    condition_table,
+    metrics_table,
+    paper_column,
+    paper_table_one,
+    table_one,
+)
 
 __all__ = [
     "METHOD_LABELS",
+    "TREATMENT_LABELS",
+    "METRIC_LABELS",
+    "REFERENCE_NOTE",
+    "NOT_COUNTED_MARK",
     "method_label",
     "method_color",
-    "METRIC_LABELS",
     "aggregate",
+    "gap_closed",
     "GAP_MIN_SHARE",
     "TIE_TOLERANCE",
-    "NOT_COUNTED_MARK",
     "counts",
     "counted",
     "counted_mask",
@@ -46,580 +78,29 @@ __all__ = [
     "not_counted_reason",
     "numbers_count",
     "stop_summary",
+    "DIVERGED",
     "format_mean_std",
     "format_number",
     "format_value",
     "format_ratio",
     "format_change",
+    "format_gap",
+    "format_gap_summary",
+    "Cells",
     "metrics_table",
+    "PAPER_TABLE_I",
+    "TABLE_I_METRICS",
+    "OUR_TABLE_METRICS",
+    "TABLE_I_METHODS",
+    "paper_column",
+    "table_one",
+    "paper_table_one",
+    "condition_table",
+    "GRID_COLUMNS",
     "figure_surrogate_and_bound",
     "figure_bias_decomposition",
     "figure_deployment_vs_flights",
     "figure_paths",
-    "gap_closed",
-    "format_gap",
-    "format_gap_summary",
-    "Cells",
-    "paper_column",
-    "table_one",
-    "paper_table_one",
     "figure_trajectories",
     "figure_position_error",
-    "condition_table",
 ]
-
-#: the paper's names for the models, from the registry (a controller's label adds its treatment: method_label)
-METHOD_LABELS = {name: info.label for name, info in METHODS.items()}
-
-#: how a label shows a controller's disturbance treatment (the suffix of its name)
-TREATMENT_LABELS = {"preview": "+preview", "preview-full": "+preview (all rows)", "dob": "+DOB"}
-
-
-REFERENCE_NOTE = "† a reference, not a method: it uses knowledge no method has (the true plant, or the physics)."
-
-#: appended to a controller's label in a table where its result does not count on some seed
-NOT_COUNTED_MARK = "‡"
-
-#: what a table prints for a diverged evaluation (+inf): never a number
-DIVERGED = "diverged"
-
-
-def method_label(name: str) -> str:
-    """A controller's label: its model's label plus its disturbance treatment (``f-spc+preview`` -> F-SPC+preview).
-
-    ``<method>@lipschitz`` is labelled ``<label> @lipschitz``; references get a †.
-    """
-    model, plus, treatment = name.partition("+")
-    base_name, at, variant = model.partition("@")
-    base = METHOD_LABELS.get(base_name, base_name)
-    if base_name == "nominal" and plus:
-        base = "nominal"
-    if at:
-        base += " @lipschitz" if variant == "lipschitz" else f"@{variant}"
-    dagger = "†" if base_name in REFERENCES else ""
-    return base + (TREATMENT_LABELS.get(treatment, "+" + treatment) if plus else "") + dagger
-
-
-METRIC_LABELS = {
-    "deployment_cost": "V (deployment cost)",
-    "V_rel_tpc": "V / V(TPC)",
-    "V_rel_oracle": "V / V(oracle)",
-    "cl_cost": "closed-loop cost",
-    "rmse": "closed-loop RMS ‖x‖",
-    "control_effort": "control effort Σ‖u‖²",
-    "pred_mse": "test one-step MSE",
-    "n_plant_flights": "plant flights",
-    "gap_closed": "gap closed (median)",
-}
-
-_SEED_STYLES = ("-", "--", ":", "-.")
-
-_COLORS = {
-    "tpc": "0.3",
-    "nominal": "tab:gray",
-    "f-spc": "tab:blue",
-    "u-spc": "tab:green",
-    "plan-only": "tab:orange",
-    "oracle": "tab:red",
-    "cw-reg": "tab:purple",
-    "diffctrl": "tab:brown",
-    "tpc+preview": "tab:cyan",
-    "tpc+preview-full": "tab:pink",
-    "tpc+dob": "tab:olive",
-    "nominal+dob": "gold",
-    "u-spc-onpolicy": "tab:olive",
-    "r-spc": "tab:red",
-    "iter-ls": "k",
-    "ceiling": "k",
-}
-
-
-def method_color(name: str):
-    """The plot colour of a controller: its own, else its model's."""
-    return _COLORS.get(name, _COLORS.get(name.partition("+")[0]))
-
-
-def _signed(text: str) -> str:
-    """One sign convention: a leading minus is the typographic − (an exponent's sign stays as it is)."""
-    return "−" + text[1:] if text.startswith("-") else text
-
-
-def format_number(value: float) -> str:
-    """A reported number: 4 significant digits (``1.318e+07``, never ``13175055.4``), ``n/a`` when undefined."""
-    if value is None or not np.isfinite(value):
-        return "n/a"
-    return _signed(f"{value:.4g}")
-
-
-def format_value(value: float) -> str:
-    """A metric's value: :func:`format_number`, and ``diverged`` for +inf (a controller that destabilized the plant)."""
-    if value is not None and np.isposinf(value):
-        return DIVERGED
-    return format_number(value)
-
-
-def format_ratio(ratio: float) -> str:
-    """A ratio of a metric to a baseline's (3 significant digits); ``diverged`` for +inf, ``n/a`` when undefined."""
-    if ratio is None or np.isnan(ratio):
-        return "n/a"
-    if np.isposinf(ratio):
-        return DIVERGED
-    return f"{ratio:.3g}"
-
-
-def format_change(ratio: float) -> str:
-    """The change new/old − 1 in the report's one sign convention: ``+12.3%`` (higher), ``−4.5%`` (lower).
-
-    A change beyond ±1000% is a multiple instead (``×1.3e+05``), since a percentage of that size says less;
-    +inf (the new one diverged) is ``diverged``.
-    """
-    if ratio is not None and np.isposinf(ratio):
-        return DIVERGED
-    if ratio is None or not np.isfinite(ratio):
-        return "n/a"
-    change = ratio - 1.0
-    if abs(change) > 10:
-        return f"×{ratio:.3g}"
-    return _signed(f"{change:+.1%}")
-
-
-def _format_spread(std: float) -> str:
-    """A std in the notation of its size: ``0.0044``, ``1.1``, ``230`` (not ``2.3e+02``), ``1.2e+06``."""
-    return f"{std:.0f}" if 10 <= std < 1e5 else f"{std:.2g}"
-
-
-def format_mean_std(mean: float, std: float, n_seeds: int = 2) -> str:
-    """``mean ± std`` over seeds; the mean alone for one seed or where every seed gave the same value (a std
-    below 1e-6 of the mean is rounding, not spread)."""
-    if np.isposinf(mean):
-        return DIVERGED
-    if not np.isfinite(mean):
-        return "n/a"
-    if n_seeds <= 1 or not np.isfinite(std) or std <= 1e-6 * abs(mean):
-        return format_number(mean)
-    return f"{format_number(mean)} ± {_format_spread(std)}"
-
-
-#: a table's overrides of its cells: {(controller, metric): text} (a diverged seed's count, a gap closed's n/a
-#: with its reason), computed by the report's sections from the per-seed numbers
-Cells = Mapping[tuple[str, str], str]
-
-
-def metrics_table(
-    results: pd.DataFrame,
-    methods: list[str],
-    metrics: list[str],
-    marks: Mapping[str, str] | None = None,
-    cells: Cells | None = None,
-) -> str:
-    """Markdown table: methods as rows, metrics as columns, mean ± std.
-
-    ``marks``: a suffix of a method's label (:data:`NOT_COUNTED_MARK`); ``cells``: text in place of a cell.
-    """
-    marks, cells = marks or {}, cells or {}
-    head = "| method | " + " | ".join(METRIC_LABELS.get(m, m) for m in metrics) + " |"
-    sep = "|---|" + "---|" * len(metrics)
-    rows = [head, sep]
-    for method in methods:
-        row = []
-        for metric in metrics:
-            r = results[(results.method == method) & (results.metric == metric)]
-            row.append(cells.get((method, metric)) or _cell(r, metric))
-        rows.append(f"| {method_label(method)}{marks.get(method, '')} | " + " | ".join(row) + " |")
-    return "\n".join(rows)
-
-
-def format_gap(share: float) -> str:
-    """A gap closed: a percentage, or a multiple of the gap where the method made it many times wider;
-    ``diverged`` for −inf (the method's controller destabilized the plant)."""
-    if share is not None and np.isneginf(share):
-        return DIVERGED
-    if share is None or not np.isfinite(share):
-        return "n/a"
-    return _signed(f"{share:.0%}" if abs(share) <= 10 else f"{share:.3g}×")
-
-
-def format_gap_summary(median: float, mean: float, n: int) -> str:
-    """A gap closed over seeds with its seed count: ``29% (mean 31%, n = 10)``; ``n/a (n = 0)`` without one."""
-    if not n:
-        return "n/a (n = 0)"
-    if n == 1 or format_gap(mean) == format_gap(median) == DIVERGED:
-        return f"{format_gap(median)} (n = {n})"
-    return f"{format_gap(median)} (mean {format_gap(mean)}, n = {n})"
-
-
-def _cell(r: pd.DataFrame, metric: str) -> str:
-    """One table cell: mean ± std, or for the gap closed its median and mean over the seeds where it is defined."""
-    if not len(r):
-        return "n/a"
-    if metric == "gap_closed":
-        return format_gap_summary(float(r["median"].iloc[0]), float(r["mean"].iloc[0]), int(r["n_seeds"].iloc[0]))
-    return format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
-
-
-#: panels per row of a per-method figure: a grid that fits the page width, not one long row
-GRID_COLUMNS = 4
-
-
-def _per_method_axes(methods: list[str], height: float = 3.2, rows_per_method: int = 1):
-    """A grid of panels, ``GRID_COLUMNS`` methods per row; each method gets ``rows_per_method`` stacked panels.
-
-    Returns the figure and, per method, its list of axes (top to bottom); unused panels are hidden.
-    """
-    columns = min(GRID_COLUMNS, max(len(methods), 1))
-    blocks = -(-len(methods) // columns)
-    fig, axes = plt.subplots(
-        blocks * rows_per_method, columns, figsize=(4.2 * columns, height * blocks * rows_per_method), squeeze=False
-    )
-    per_method = []
-    for index in range(blocks * columns):
-        block, column = divmod(index, columns)
-        stack = [axes[block * rows_per_method + r, column] for r in range(rows_per_method)]
-        if index < len(methods):
-            per_method.append(stack)
-        else:
-            for ax in stack:
-                ax.set_visible(False)
-    return fig, per_method
-
-
-def _spans_decades(values: np.ndarray, decades: float = 2.0) -> bool:
-    """True when the positive finite values span more than ``decades`` orders of magnitude (then plot on log)."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v) & (v > 0)]
-    return v.size > 1 and np.log10(v.max() / v.min()) > decades
-
-
-def figure_surrogate_and_bound(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
-    """Per method: top, surrogate L̃(θ^(k)) per seed; bottom, min_{j<k} ‖G_η‖² against Theorem 5's bound."""
-    methods = list(traces)
-    fig, panels = _per_method_axes(methods, height=3.0, rows_per_method=2)
-    for method, (top, bottom) in zip(methods, panels, strict=True):
-        losses = []
-        for s, tr in enumerate(traces[method]):
-            ls = _SEED_STYLES[s % len(_SEED_STYLES)]
-            label = "one line per seed" if s == 0 else None
-            top.plot(tr["iter"], tr["loss"], color=method_color(method), ls=ls, lw=1.2, label=label)
-            losses.append(tr["loss"].to_numpy(dtype=float))
-            bottom.semilogy(
-                tr["iter"],
-                tr["min_gm_sq"],
-                color=method_color(method),
-                lw=1.2,
-                label="min_{j<k} ‖G(θ^(j))‖²" if s == 0 else None,
-            )
-            bottom.semilogy(
-                tr["iter"],
-                tr["gm_bound"],
-                color="k",
-                ls="--",
-                lw=1.0,
-                label="Theorem 5's bound (the form of the step rule)" if s == 0 else None,
-            )
-            upd = tr[tr["theta_emp_updated"]]
-            if len(upd):
-                top.plot(upd["iter"], upd["loss"], "k|", ms=8, label="θ_emp update" if s == 0 else None)
-        values = np.concatenate(losses) if losses else np.array([])
-        if np.nanmin(values, initial=np.inf) <= 0 and np.nanmax(np.abs(values), initial=0) > 1e2:
-            top.set_yscale("symlog", linthresh=1.0)  # a surrogate that falls far below zero
-        elif _spans_decades(values):
-            top.set_yscale("log")
-        top.set_title(method_label(method))
-        top.set_xlabel("iteration k")
-        top.set_ylabel("surrogate L̃(θ^(k))")
-        bottom.set_xlabel("iteration k")
-        bottom.set_ylabel("squared gradient mapping")
-        top.legend(fontsize=7)
-        bottom.legend(fontsize=7)
-    fig.tight_layout()
-    return fig
-
-
-def _carried(curves: list[pd.Series]) -> pd.DataFrame:
-    """Seeds' curves on one index, each carried forward past its own end (a stopped method stays where it is)."""
-    frame = pd.concat(curves, axis=1).sort_index()
-    return frame.ffill()
-
-
-def figure_paths(
-    traces: dict[str, list[pd.DataFrame]], column: str, ylabel: str, title: str, relative_to_start: bool = True
-) -> plt.Figure:
-    """A trace column along the refine paths: rows converged / @lipschitz, columns against iterations / evaluations.
-
-    Each seed faint, the median over seeds bold (seeds that stopped early carry their last value). The
-    y axis is logarithmic; a column that changes sign (a surrogate that goes below zero) gets a
-    symmetric log scale.
-    """
-    groups = {
-        "converged (step rule of refine.optimizer)": {m: t for m, t in traces.items() if not m.endswith("@lipschitz")},
-        "@lipschitz (η = 1/L̂_∇, the paper's rule)": {m: t for m, t in traces.items() if m.endswith("@lipschitz")},
-    }
-    groups = {k: v for k, v in groups.items() if v}
-    fig, axes = plt.subplots(len(groups), 2, figsize=(12.0, 3.8 * len(groups)), squeeze=False)
-    signed = False
-    for row, (group, methods) in enumerate(groups.items()):
-        for col, x in enumerate(("iter", "evaluations")):
-            ax = axes[row, col]
-            for method, trs in methods.items():
-                color = method_color(method.removesuffix("@lipschitz"))
-                curves = []
-                for tr in trs:
-                    y = tr[column].to_numpy(dtype=float)
-                    if relative_to_start:
-                        y = y / abs(y[0]) if y[0] != 0 else y
-                    signed = signed or bool(np.nanmin(y) <= 0)
-                    curve = pd.Series(y, index=tr[x].to_numpy(dtype=float)).groupby(level=0).last()
-                    curves.append(curve)
-                    ax.plot(curve.index, curve.to_numpy(), color=color, lw=0.7, alpha=0.25)
-                median = _carried(curves).median(axis=1)
-                ax.plot(median.index, median.to_numpy(), color=color, lw=2.0, label=method_label(method))
-            ax.set_xlabel("iteration k" if x == "iter" else "objective evaluations")
-            ax.set_ylabel(ylabel)
-            ax.set_title(f"{group}", fontsize=9)
-            if relative_to_start:
-                ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
-            ax.legend(fontsize=7, ncol=2)
-    for ax in axes.ravel():
-        if signed:
-            ax.set_yscale("symlog", linthresh=1e-2)
-        else:
-            ax.set_yscale("log")
-    fig.suptitle(title + " (median over seeds bold, each seed faint)", fontsize=10)
-    fig.tight_layout()
-    return fig
-
-
-def figure_bias_decomposition(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
-    """Proposition 6 along the path: V(θ^(k)) − V(θ^(0)) = ΔL̃ + ΔB (first seed)."""
-    methods = list(traces)
-    fig, panels = _per_method_axes(methods)
-    for (ax,), method in zip(panels, methods, strict=True):
-        tr = traces[method][0]
-        k = tr["iter"]
-        dV = tr["deployment_cost"] - tr["deployment_cost"].iloc[0]
-        dL = tr["loss"] - tr["loss"].iloc[0]
-        dB = tr["bias"] - tr["bias"].iloc[0]
-        ax.plot(k, dV, color="k", lw=1.6, label="ΔV")
-        ax.plot(k, dL, color=method_color(method), lw=1.2, label="ΔL̃ (surrogate)")
-        ax.plot(k, dB, color="tab:purple", lw=1.2, ls="--", label="ΔB (bias)")
-        ax.axhline(0, color="0.6", lw=0.8)
-        ax.set_title(f"{method_label(method)} (seed 0)")
-        ax.set_xlabel("iteration k")
-        ax.set_ylabel("change from θ_TPC")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    return fig
-
-
-#: Table I of the paper (mean, std over 3 seeds), quoted for comparison only; never used as a result.
-PAPER_TABLE_I = {
-    "rmse": {
-        "tpc": (0.199, 0.008),
-        "cw-reg": (0.376, 0.015),
-        "diffctrl": (0.084, 0.007),
-        "f-spc": (0.073, 0.005),
-        "u-spc": (0.060, 0.004),
-    },
-    "cl_cost": {
-        "tpc": (28.7, 1.2),
-        "cw-reg": (35.4, 1.8),
-        "diffctrl": (19.2, 0.9),
-        "f-spc": (18.1, 0.7),
-        "u-spc": (16.5, 0.6),
-    },
-    "control_effort": {
-        "tpc": (44.8, 0.9),
-        "cw-reg": (37.2, 1.1),
-        "diffctrl": (42.1, 0.8),
-        "f-spc": (43.3, 0.7),
-        "u-spc": (41.6, 0.6),
-    },
-    "pred_mse": {
-        "tpc": (0.0015, 0.0002),
-        "cw-reg": (0.0021, 0.0003),
-        "diffctrl": (0.0028, 0.0003),
-        "f-spc": (0.0024, 0.0002),
-        "u-spc": (0.0026, 0.0003),
-    },
-}
-
-TABLE_I_METRICS = {"rmse": "RMSE (m)", "cl_cost": "CL cost", "control_effort": "Ctrl eff.", "pred_mse": "Pred MSE"}
-#: the rows of our Table I: the paper's metrics plus the share of the gap to the physics prior closed
-OUR_TABLE_METRICS = {**TABLE_I_METRICS, "gap_closed": "gap closed (RMSE, median)"}
-#: Table I's columns: the paper gives F-SPC and U-SPC the wind preview ("injects a preview of the estimated
-#: wind disturbance into the position-level prediction model and the feedforward tilt reference")
-TABLE_I_METHODS = ["tpc", "cw-reg", "diffctrl", "f-spc+preview", "u-spc+preview"]
-
-
-def paper_column(method: str) -> str:
-    """The key of a Table I column in PAPER_TABLE_I (the paper names its SPC columns without the preview)."""
-    return method.partition("+")[0]
-
-
-def table_one(
-    results: pd.DataFrame,
-    methods: list[str],
-    marks: Mapping[str, str] | None = None,
-    cells: Cells | None = None,
-) -> str:
-    """Markdown table shaped like Table I: metrics as rows, methods as columns, mean ± std ('not run' if absent);
-    ``marks`` and ``cells`` as in :func:`metrics_table`."""
-    marks, overrides = marks or {}, cells or {}
-    head = "| metric | " + " | ".join(method_label(m) + marks.get(m, "") for m in methods) + " |"
-    rows = [head, "|---|" + "---|" * len(methods)]
-    for metric, label in OUR_TABLE_METRICS.items():
-        if metric == "gap_closed" and not (results.metric == "gap_closed").any():
-            continue
-        row = []
-        for method in methods:
-            r = results[(results.method == method) & (results.metric == metric)]
-            row.append(
-                overrides.get((method, metric))
-                or (_cell(r, metric) if len(r) else ("n/a" if metric == "gap_closed" else "not run"))
-            )
-        rows.append(f"| {label} | " + " | ".join(row) + " |")
-    return "\n".join(rows)
-
-
-def paper_table_one() -> str:
-    methods = TABLE_I_METHODS
-    rows = [
-        "| metric (paper) | " + " | ".join(METHOD_LABELS[paper_column(m)] for m in methods) + " |",
-        "|---|" + "---|" * len(methods),
-    ]
-    for metric, label in TABLE_I_METRICS.items():
-        rows.append(
-            f"| {label} | "
-            + " | ".join(
-                f"{PAPER_TABLE_I[metric][paper_column(m)][0]:g} ± {PAPER_TABLE_I[metric][paper_column(m)][1]:g}"
-                for m in methods
-            )
-            + " |"
-        )
-    return "\n".join(rows)
-
-
-def _position_error(roll: pd.DataFrame) -> np.ndarray:
-    """‖p − p_ref‖ along one flight (T+1,)."""
-    return np.sqrt((roll.x0 - roll.r0) ** 2 + (roll.x1 - roll.r1) ** 2 + (roll.x2 - roll.r2) ** 2).to_numpy()
-
-
-def figure_trajectories(rollouts: dict[str, pd.DataFrame]) -> plt.Figure:
-    """One test flight of every controller: the top view against the reference, framed on the reference (a
-    controller that leaves the frame is named in the legend), and the position error along the path (log scale),
-    where the differences between controllers show."""
-    fig, (top, along) = plt.subplots(1, 2, figsize=(12.0, 4.8), gridspec_kw={"width_ratios": [1.0, 1.35]})
-    first = next(iter(rollouts.values()))
-    top.plot(first.r0, first.r1, color="k", ls="--", lw=1.4, label="reference")
-    span = np.array([[first.r0.min(), first.r0.max()], [first.r1.min(), first.r1.max()]])
-    margin = 0.15 * max(float(np.ptp(span[0])), float(np.ptp(span[1])), 1e-3)
-    path = np.concatenate(
-        [[0.0], np.cumsum(np.hypot(np.diff(first.r0), np.diff(first.r1)) + np.abs(np.diff(first.r2)))]
-    )
-    for method, roll in rollouts.items():
-        color = method_color(method)
-        outside = bool(
-            (roll.x0 < span[0, 0] - margin).any()
-            or (roll.x0 > span[0, 1] + margin).any()
-            or (roll.x1 < span[1, 0] - margin).any()
-            or (roll.x1 > span[1, 1] + margin).any()
-        )
-        label = method_label(method) + (" (leaves the frame)" if outside else "")
-        top.plot(roll.x0, roll.x1, color=color, lw=1.0, label=label)
-        along.semilogy(path, np.maximum(_position_error(roll), 1e-4), color=color, lw=1.1, label=method_label(method))
-    top.set_xlim(span[0, 0] - margin, span[0, 1] + margin)
-    top.set_ylim(span[1, 0] - margin, span[1, 1] + margin)
-    top.set_xlabel("x (m)")
-    top.set_ylabel("y (m)")
-    top.set_aspect("equal", adjustable="box")
-    top.set_title("top view of one test flight (seed 0)", fontsize=10)
-    top.legend(fontsize=7, loc="best")
-    along.set_xlabel("distance along the reference path (m)")
-    along.set_ylabel("position error ‖p − p_ref‖ (m)")
-    along.set_title("the position error along the path, the same flight", fontsize=10)
-    along.grid(True, which="both", alpha=0.2)
-    fig.tight_layout()
-    return fig
-
-
-def figure_position_error(rollouts: dict[str, list[pd.DataFrame]], dt_s: float) -> plt.Figure:
-    """‖p − p_ref‖ over time: mean over the test flights (line) and their range (band); log scale where the
-    controllers' errors span decades, so that one diverging controller does not flatten the others."""
-    fig, ax = plt.subplots(figsize=(8.0, 3.6))
-    means = []
-    for method, runs in rollouts.items():
-        err = np.stack([_position_error(r) for r in runs])
-        t = np.arange(err.shape[1]) * dt_s
-        color = method_color(method)
-        ax.plot(t, err.mean(0), color=color, lw=1.2, label=method_label(method))
-        ax.fill_between(t, err.min(0), err.max(0), color=color, alpha=0.15, lw=0)
-        means.append(err.mean(0))
-    if means and _spans_decades(np.concatenate(means)):
-        ax.set_yscale("log")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("position error ‖p − p_ref‖ (m)")
-    ax.set_title("Tracking error over the flight (mean and range over test flights, seed 0)")
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    return fig
-
-
-def condition_table(
-    results: pd.DataFrame,
-    methods: list[str],
-    conditions: list[str],
-    metric: str = "rmse",
-    marks: Mapping[str, str] | None = None,
-    cells: Cells | None = None,
-) -> str:
-    """Markdown table: methods as rows, evaluation conditions as columns (``metric@condition``); ``marks`` and
-    ``cells`` as in :func:`metrics_table`."""
-    marks, overrides = marks or {}, cells or {}
-    rows = ["| method | " + " | ".join(conditions) + " |", "|---|" + "---|" * len(conditions)]
-    for method in methods:
-        row = []
-        for k, cond in enumerate(conditions):
-            name = metric if k == 0 else f"{metric}@{cond}"
-            r = results[(results.method == method) & (results.metric == name)]
-            row.append(
-                overrides.get((method, name))
-                or (
-                    format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
-                    if len(r)
-                    else "n/a"
-                )
-            )
-        rows.append(f"| {method_label(method)}{marks.get(method, '')} | " + " | ".join(row) + " |")
-    return "\n".join(rows)
-
-
-def figure_deployment_vs_flights(traces: dict[str, list[pd.DataFrame]]) -> plt.Figure:
-    """V(θ) / V(θ_TPC) against the plant flights used: the median over seeds (bold) and each seed (faint)."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    for method, trs in traces.items():
-        color = method_color(method)
-        curves = []
-        for tr in trs:
-            # the iterate in force when each batch of flights arrives (and at the start)
-            at = tr.groupby("flights", sort=True).tail(1) if METHODS[base_method(method)].step_rule else tr
-            curve = at.set_index("flights")["deployment_cost"] / tr["deployment_cost"].iloc[0]
-            curves.append(curve)
-            ax.plot(curve.index, curve.to_numpy(), color=color, lw=0.7, alpha=0.25)
-        median = pd.concat(curves, axis=1).median(axis=1)
-        ax.plot(
-            median.index,
-            median.to_numpy(),
-            color=color,
-            lw=2.0,
-            marker="o",
-            ms=3,
-            label=f"{method_label(method)} (median of {len(trs)} seeds)",
-        )
-    ax.axhline(1.0, color="0.5", lw=0.8, ls=":")
-    ax.set_yscale("log")
-    ax.set_xlabel("plant flights used (training + on-policy)")
-    ax.set_ylabel("V(θ) / V(θ_TPC)  (log scale)")
-    ax.set_title("Deployment cost against the flight budget")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig

@@ -1,0 +1,100 @@
+"""The report's number formats: one sign convention (the typographic −), 4 significant digits, ``diverged`` for a
+controller that destabilized the plant and ``n/a`` where a number is undefined. Pure: numbers in, text out."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "DIVERGED",
+    "format_number",
+    "format_value",
+    "format_ratio",
+    "format_change",
+    "format_mean_std",
+    "format_gap",
+    "format_gap_summary",
+]
+
+#: what a table prints for a diverged evaluation (+inf): never a number
+DIVERGED = "diverged"
+
+
+def _signed(text: str) -> str:
+    """One sign convention: a leading minus is the typographic − (an exponent's sign stays as it is)."""
+    return "−" + text[1:] if text.startswith("-") else text
+
+
+def format_number(value: float) -> str:
+    """A reported number: 4 significant digits (``1.318e+07``, never ``13175055.4``), ``n/a`` when undefined."""
+    if value is None or not np.isfinite(value):
+        return "n/a"
+    return _signed(f"{value:.4g}")
+
+
+def format_value(value: float) -> str:
+    """A metric's value: :func:`format_number`, and ``diverged`` for +inf (a controller that destabilized the plant)."""
+    if value is not None and np.isposinf(value):
+        return DIVERGED
+    return format_number(value)
+
+
+def format_ratio(ratio: float) -> str:
+    """A ratio of a metric to a baseline's (3 significant digits); ``diverged`` for +inf, ``n/a`` when undefined."""
+    if ratio is None or np.isnan(ratio):
+        return "n/a"
+    if np.isposinf(ratio):
+        return DIVERGED
+    return f"{ratio:.3g}"
+
+
+def format_change(ratio: float) -> str:
+    """The change new/old − 1 in the report's one sign convention: ``+12.3%`` (higher), ``−4.5%`` (lower).
+
+    A change beyond ±1000% is a multiple instead (``×1.3e+05``), since a percentage of that size says less;
+    +inf (the new one diverged) is ``diverged``.
+    """
+    if ratio is not None and np.isposinf(ratio):
+        return DIVERGED
+    if ratio is None or not np.isfinite(ratio):
+        return "n/a"
+    change = ratio - 1.0
+    if abs(change) > 10:
+        return f"×{ratio:.3g}"
+    return _signed(f"{change:+.1%}")
+
+
+def _format_spread(std: float) -> str:
+    """A std in the notation of its size: ``0.0044``, ``1.1``, ``230`` (not ``2.3e+02``), ``1.2e+06``."""
+    return f"{std:.0f}" if 10 <= std < 1e5 else f"{std:.2g}"
+
+
+def format_mean_std(mean: float, std: float, n_seeds: int = 2) -> str:
+    """``mean ± std`` over seeds; the mean alone for one seed or where every seed gave the same value (a std
+    below 1e-6 of the mean is rounding, not spread)."""
+    if np.isposinf(mean):
+        return DIVERGED
+    if not np.isfinite(mean):
+        return "n/a"
+    if n_seeds <= 1 or not np.isfinite(std) or std <= 1e-6 * abs(mean):
+        return format_number(mean)
+    return f"{format_number(mean)} ± {_format_spread(std)}"
+
+
+def format_gap(share: float) -> str:
+    """A gap closed: a percentage, or a multiple of the gap where the method made it many times wider;
+    ``diverged`` for −inf (the method's controller destabilized the plant)."""
+    if share is not None and np.isneginf(share):
+        return DIVERGED
+    if share is None or not np.isfinite(share):
+        return "n/a"
+    return _signed(f"{share:.0%}" if abs(share) <= 10 else f"{share:.3g}×")
+
+
+def format_gap_summary(median: float, mean: float, n: int) -> str:
+    """A gap closed over seeds with its seed count: ``29% (mean 31%, n = 10)``; ``n/a (n = 0)`` without one."""
+    if not n:
+        return "n/a (n = 0)"
+    if n == 1 or format_gap(mean) == format_gap(median) == DIVERGED:
+        return f"{format_gap(median)} (n = {n})"
+    return f"{format_gap(median)} (mean {format_gap(mean)}, n = {n})"
