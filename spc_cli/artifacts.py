@@ -45,7 +45,7 @@ _CODE_HASH: str | None = None
 
 #: modules that only present results (the report always reruns) or parse arguments: every module of the report
 #: package but the two that compute its numbers (:data:`_REPORT_NUMBERS`), the report stage and the CLI
-_PRESENTATION = {"stages/report.py", "cli.py", "api.py"}
+_PRESENTATION = {"report_facts.py", "stages/report.py", "cli.py", "api.py"}
 _REPORT_NUMBERS = {"report/aggregation.py", "report/counting.py"}
 
 

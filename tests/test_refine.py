@@ -277,7 +277,7 @@ def test_rounding_probe_separates_a_contraction_from_a_chaotic_iteration():
 def test_report_states_whether_a_probed_method_is_reproducible():
     import pandas as pd
 
-    from spc_cli.report.sections import _rounding_probe_lines
+    from spc_cli.report.sections import rounding_probe_lines
 
     diag = pd.DataFrame(
         {
@@ -288,10 +288,10 @@ def test_report_states_whether_a_probed_method_is_reproducible():
             "rounding_probe_deployment_change": [5e-2, 1e-10, np.nan],
         }
     )
-    (line,) = _rounding_probe_lines(diag)  # f-spc stayed below the limit: no probe, no line
+    (line,) = rounding_probe_lines(diag)  # f-spc stayed below the limit: no probe, no line
     assert "on 2/2 seeds" in line and "On 1 of them (seed 4) a result moved by more than 0.1%" in line
     diag.loc[0, ["rounding_probe_parameter_change", "rounding_probe_deployment_change"]] = [1e-8, 1e-8]
-    (line,) = _rounding_probe_lines(diag)
+    (line,) = rounding_probe_lines(diag)
     assert "No result moved by more than 0.1%" in line
 
 
@@ -409,7 +409,7 @@ def test_the_probe_measures_the_objective_between_the_two_results():
 def test_the_report_tells_a_flat_valley_from_two_minima_and_from_a_reproduced_finding_of_no_minimum():
     import pandas as pd
 
-    from spc_cli.report.sections import _rounding_probe_lines
+    from spc_cli.report.sections import rounding_probe_lines
 
     diag = pd.DataFrame(
         {
@@ -423,7 +423,7 @@ def test_the_report_tells_a_flat_valley_from_two_minima_and_from_a_reproduced_fi
             "no_minimum_reproduced": [False, False, True, False],
         }
     )
-    (line,) = _rounding_probe_lines(diag)
+    (line,) = rounding_probe_lines(diag)
     assert "On seeds 0, 1, 2 the result moved by more than 1e-06" in line
     # seeds 0 and 1 moved at an equal objective (≤ 1e-6): a flat valley, with the largest of their changes
     assert (
@@ -432,5 +432,5 @@ def test_the_report_tells_a_flat_valley_from_two_minima_and_from_a_reproduced_fi
     )
     assert "On seed 2 the rerun found no minimum in Θ either" in line and "differ by up to" not in line
     diag.loc[2, "no_minimum_reproduced"] = False
-    (line,) = _rounding_probe_lines(diag)
+    (line,) = rounding_probe_lines(diag)
     assert "On seed 2 the two results' objectives differ by up to 3.0e-04" in line and "no minimum" not in line

@@ -11,7 +11,11 @@ import yaml
 
 from spc_cli import report as rp
 from spc_cli.config import parse_config
-from spc_cli.report import sections
+from spc_cli.report import ReportContext
+from spc_cli.report.sections.candidates import candidates_section
+from spc_cli.report.sections.regulation import findings
+from spc_cli.report.sections.summary import AgainstTPC, summary_section
+from spc_cli.report.sections.what_counts import ceiling_lines, what_counts_section
 
 from .conftest import SMOKE
 
@@ -67,8 +71,13 @@ def verdict(lines: list[str]) -> str:
     return next(line for line in lines if line.startswith("**Verdict**"))
 
 
+def context(cfg, per_seed, diag) -> ReportContext:
+    """The report's context of these frames (the gap closed rows added to per_seed), with the kind's facts."""
+    return ReportContext.create(cfg, cfg.system_kind.report_facts(cfg.system), per_seed, diag)
+
+
 def with_gaps(cfg, per_seed, diag):
-    return pd.concat([per_seed, sections._gap_closed_rows(cfg, per_seed, diag)], ignore_index=True)
+    return context(cfg, per_seed, diag).data.per_seed
 
 
 BASE = {
@@ -86,25 +95,26 @@ BASE = {
 def test_a_result_that_does_not_count_is_no_best_refinement_no_win_and_marked_in_the_table():
     cfg = config()
     per_seed, diag = frames(BASE, {"f-spc": [False] * 3})
-    per_seed = with_gaps(cfg, per_seed, diag)
-    summary = "\n".join(sections._summary(cfg, per_seed, diag))
+    summary = "\n".join(summary_section(context(cfg, per_seed, diag)))
     best = next(line for line in summary.splitlines() if "best refinement" in line)
     assert "**AR-LS**" in best and "F-SPC" not in best  # F-SPC's 0.5× does not count
     paper = next(line for line in summary.splitlines() if "paper's surrogate" in line)
     assert "no result that counts (stopped at its iteration limit)" in paper
-    findings = sections._findings(cfg, rp.aggregate(per_seed), per_seed, diag.assign(
+    lines = findings(context(cfg, per_seed, diag.assign(
         spread_share_initial=0.2, theta_emp_distance=0.0, surrogate_final=1.0, surrogate_still_falling=False,
         boundary_fraction_final=0.0, theorem1_bound_holds=None, transfer_condition_holds=True,
-        deployment_cost_fell=True, covered_by_theory=True))  # fmt: skip
-    assert any(line.startswith("**F-SPC**: no result counts on any of the 3 seeds") for line in findings)
-    assert not any(line.startswith("**F-SPC**: V is") for line in findings)
-    marks = sections._marks(diag, CONTROLLERS, SEEDS)
+        deployment_cost_fell=True, covered_by_theory=True)))  # fmt: skip
+    assert any(line.startswith("**F-SPC**: no result counts on any of the 3 seeds") for line in lines)
+    assert not any(line.startswith("**F-SPC**: V is") for line in lines)
+    marks = context(cfg, per_seed, diag).data.marks(CONTROLLERS)
     assert marks == {"f-spc": rp.NOT_COUNTED_MARK}
-    table = rp.metrics_table(rp.aggregate(per_seed), CONTROLLERS, ["deployment_cost"], marks=marks)
+    table = rp.metrics_table(
+        rp.aggregate(with_gaps(cfg, per_seed, diag)), CONTROLLERS, ["deployment_cost"], marks=marks
+    )
     assert "| F-SPC‡ | 5 |" in table and "| CW-Reg | 9.667 ± 1.2 |" in table
     # counted, the same F-SPC is the best refinement
     per_seed, diag = frames(BASE)
-    summary = "\n".join(sections._summary(cfg, with_gaps(cfg, per_seed, diag), diag))
+    summary = "\n".join(summary_section(context(cfg, per_seed, diag)))
     assert "best refinement of θ, against TPC with the same disturbance treatment: **F-SPC**" in summary
 
 
@@ -112,7 +122,7 @@ def test_a_candidates_win_needs_a_result_that_counts():
     cfg = config(seeds_share=1.0)
     # AR-LS is below TPC and iter-LS on every seed, but its alternation did not converge on seed 2
     per_seed, diag = frames(BASE, {"ar-ls": [True, True, False]})
-    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    lines = candidates_section(context(cfg, per_seed, diag))
     row = next(line for line in lines if line.startswith("| AR-LS"))
     assert row.startswith("| AR-LS‡ |") and "| 2/2 (of 3) | 2/2 (of 3) |" in row and row.endswith("| 2/3 |")
     assert "none of the candidates meets it" in verdict(lines)
@@ -120,7 +130,7 @@ def test_a_candidates_win_needs_a_result_that_counts():
     misses = "never worse than TPC on 2/3 seeds, not all; lower than TPC on 2/3 seeds, not 3; lower than iter-LS on 2/3"
     assert f"- AR-LS misses it: {misses} seeds, not 3." in lines
     per_seed, diag = frames(BASE)
-    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    lines = candidates_section(context(cfg, per_seed, diag))
     assert "met by AR-LS." in verdict(lines) and not any("AR-LS misses it" in line for line in lines)
 
 
@@ -129,7 +139,7 @@ def test_the_share_of_results_that_count():
     counts = {"f-spc": [False] * 3, "ar-ls": [True, True, False], "f-spc@lipschitz": [False] * 3}
     # CW-Reg converged on seed 1 but its rounding probe found it chaotic: its result counts there, its numbers not
     per_seed, diag = frames(BASE, counts, rounding_chaotic={"cw-reg": [False, True, False]})
-    text = "\n".join(sections._what_counts_section(cfg, per_seed, diag))
+    text = "\n".join(what_counts_section(context(cfg, per_seed, diag)))
     # 6 refine runs × 3 seeds; results that count: CW-Reg 3, iter-LS 3, AR-LS 2, ceiling 3 = 11 of 18, 11 of the
     # methods' 15; numbers that count: one fewer (CW-Reg's seed 1)
     assert "| 11/18 (61%) | 10/18 (56%) |" in text and "| 11/15 (73%) | 10/15 (67%) |" in text
@@ -146,10 +156,9 @@ def test_one_tie_tolerance_for_every_lower_than():
     cfg = config()
     tied = {**BASE, "cw-reg": [10.0 * (1 - 1e-9)] * 3}  # equal to TPC to 1e-9 relative: not lower
     per_seed, diag = frames(tied)
-    per_seed = with_gaps(cfg, per_seed, diag)
     assert rp.lower_count(*(per_seed[(per_seed.method == m) & (per_seed.metric == "deployment_cost")]
                             .set_index("seed").value for m in ("cw-reg", "tpc"))) == (0, 3)  # fmt: skip
-    summary = sections._AgainstTPC(cfg, per_seed, diag)
+    summary = AgainstTPC(context(cfg, per_seed, diag))
     assert "lower on 0/3 seeds" in summary.versus("cw-reg")
     assert "lower on 3/3 seeds" in summary.versus("ar-ls")
 
@@ -160,18 +169,18 @@ def test_the_gap_closed_is_na_over_a_tiny_denominator_and_states_its_seed_count(
     assert np.isnan(tiny.iloc[0]) and tiny.iloc[1] == pytest.approx(0.5)
     cfg = config()
     per_seed, diag = frames({**BASE, "ceiling": [10.0 - 1e-3, 10.0 - 1e-3, 6.0]})
-    cells = sections._table_cells(cfg, with_gaps(cfg, per_seed, diag), diag)
+    cells = context(cfg, per_seed, diag).data.cells
     # seed 2 alone has a gap (10 − 6): F-SPC closes (10 − 5)/4 there
     assert cells[("f-spc", "gap_closed")] == "125% (n = 1)"
     per_seed, diag = frames({**BASE, "ceiling": [10.0 - 1e-3] * 3})
-    cells = sections._table_cells(cfg, with_gaps(cfg, per_seed, diag), diag)
+    cells = context(cfg, per_seed, diag).data.cells
     assert cells[("f-spc", "gap_closed")] == "n/a (gap below 0.1% of TPC's 3/3)"
     per_seed, diag = frames(BASE, {"cw-reg": [True, True, False]})
-    cells = sections._table_cells(cfg, with_gaps(cfg, per_seed, diag), diag)
+    cells = context(cfg, per_seed, diag).data.cells
     assert cells[("cw-reg", "gap_closed")] == "17% (mean 17%, n = 2)"  # seed 2 (−17%) does not count
     assert cells[("ar-ls", "gap_closed")] == "33% (mean 33%, n = 3)"
     per_seed, diag = frames(BASE, {"ceiling": [True, True, False]})
-    cells = sections._table_cells(cfg, with_gaps(cfg, per_seed, diag), diag)
+    cells = context(cfg, per_seed, diag).data.cells
     assert cells[("cw-reg", "gap_closed")] == "17% (mean 17%, n = 2)"  # nor does a reference that does not count
     assert cells[("ar-ls", "gap_closed")] == "33% (mean 33%, n = 2)"
 
@@ -179,19 +188,19 @@ def test_the_gap_closed_is_na_over_a_tiny_denominator_and_states_its_seed_count(
 def test_the_ceiling_is_called_local_exactly_where_a_model_in_theta_beats_it():
     cfg = config()
     per_seed, diag = frames(BASE)
-    assert sections._ceiling_lines(cfg, per_seed, diag) == []
+    assert ceiling_lines(context(cfg, per_seed, diag)) == []
     # the oracle (θ_true, not in the search) and iter-LS (least squares, not in Θ) below it say nothing
     per_seed, diag = frames({**BASE, "iter-ls": [3.5, 9.5, 9.5]})
-    assert sections._ceiling_lines(cfg, per_seed, diag) == []
+    assert ceiling_lines(context(cfg, per_seed, diag)) == []
     # a tie is no win
     per_seed, diag = frames({**BASE, "cw-reg": [9.0, 4.0 * (1 - 1e-9), 11.0]})
-    assert sections._ceiling_lines(cfg, per_seed, diag) == []
+    assert ceiling_lines(context(cfg, per_seed, diag)) == []
     per_seed, diag = frames({**BASE, "cw-reg": [9.0, 3.9, 11.0], "f-spc": [3.8, 5.0, 5.0]})
-    (line,) = sections._ceiling_lines(cfg, per_seed, diag)
+    (line,) = ceiling_lines(context(cfg, per_seed, diag))
     assert line.startswith("**The ceiling is local** on seeds 0, 1:")
     assert "seed 0: F-SPC V 3.8 against 4; the ceiling's run: converged" in line and "seed 1: CW-Reg V 3.9" in line
     assert "seed 2" not in line
-    text = "\n".join(sections._what_counts_section(cfg, per_seed, diag))
+    text = "\n".join(what_counts_section(context(cfg, per_seed, diag)))
     assert "**The ceiling is local**" in text
 
 
@@ -202,7 +211,7 @@ def test_an_oracle_below_a_ceiling_of_another_draw_is_said_with_its_reasons():
     assert raw["refine"]["ceiling"]["separate_draw"] is False
     cfg = config()
     per_seed, diag = frames({**BASE, "oracle": [3.0, 4.0, 3.5]})
-    assert sections._ceiling_lines(cfg, per_seed, diag) == []
+    assert ceiling_lines(context(cfg, per_seed, diag)) == []
     apart = cfg.model_copy(
         update={
             "refine": cfg.refine.model_copy(
@@ -210,7 +219,7 @@ def test_an_oracle_below_a_ceiling_of_another_draw_is_said_with_its_reasons():
             )
         }
     )
-    (line,) = sections._ceiling_lines(apart, per_seed, diag)
+    (line,) = ceiling_lines(context(apart, per_seed, diag))
     assert line.startswith("On seeds 0, 2 ")
     assert "seed 0: 3 against 4; seed 2: 3.5 against 4" in line and "seed 1" not in line
     assert "a deployment draw of its own" in line and "θ_true need not lie in Θ" in line
@@ -223,19 +232,19 @@ def test_a_diverged_evaluation_prints_as_diverged_and_is_the_worst_value():
     assert rp.format_ratio(np.inf) == "diverged" and rp.format_number(np.inf) == "n/a"
     cfg = config()
     per_seed, diag = frames({**BASE, "cw-reg": [np.inf, 9.0, 9.0], "iter-ls": [np.inf] * 3})
-    per_seed = with_gaps(cfg, per_seed, diag)
-    results = rp.aggregate(per_seed).set_index(["method", "metric"])
+    ctx = context(cfg, per_seed, diag)
+    results = ctx.data.results.set_index(["method", "metric"])
     assert np.isposinf(results.loc[("cw-reg", "deployment_cost"), "mean"])
     assert np.isnan(results.loc[("cw-reg", "deployment_cost"), "std"])
     assert results.loc[("cw-reg", "deployment_cost"), "median"] == 9.0
-    cells = sections._table_cells(cfg, per_seed, diag)
+    cells = ctx.data.cells
     assert cells[("cw-reg", "deployment_cost")] == "diverged on 1/3 seeds (median 9)"
     assert cells[("iter-ls", "deployment_cost")] == "diverged"
-    table = rp.metrics_table(rp.aggregate(per_seed), CONTROLLERS, ["deployment_cost"], cells=cells)
+    table = rp.metrics_table(ctx.data.results, CONTROLLERS, ["deployment_cost"], cells=cells)
     assert "inf" not in table and "| iter-LS | diverged |" in table
     # a diverged seed is a valid worst value: never lower than TPC
-    assert "lower on 2/3 seeds" in sections._AgainstTPC(cfg, per_seed, diag).versus("cw-reg")
-    assert "printed `diverged`" in "\n".join(sections._what_counts_section(cfg, per_seed, diag))
+    assert "lower on 2/3 seeds" in AgainstTPC(ctx).versus("cw-reg")
+    assert "printed `diverged`" in "\n".join(what_counts_section(ctx))
 
 
 def test_a_reproduced_unbounded_finding_counts_while_its_chaotic_crossing_stays_out_of_the_numbers():
@@ -256,21 +265,24 @@ def test_a_reproduced_unbounded_finding_counts_while_its_chaotic_crossing_stays_
     # so does an unbounded one in rounds (an on-policy method's), whose flights then diverged
     on_policy = {**rows[(1, "f-spc")], "stop_reason": "1 rounds: unbounded ×1; update 1 failed: flights diverged"}
     assert rp.counts(on_policy) and not rp.counts({**on_policy, "no_minimum_reproduced": False})
-    text = "\n".join(sections._what_counts_section(cfg, per_seed, diag))
+    text = "\n".join(what_counts_section(context(cfg, per_seed, diag)))
     row = next(line for line in text.splitlines() if line.startswith("| F-SPC |"))
     assert row.startswith("| F-SPC | 2/3 | 1/3 | unbounded 3/3 |")
     assert "its numbers rounding-chaotic (the result counts) 1/3" in row
     assert "rounding-chaotic, and the rerun found a minimum 1/3" in row
     # the numbers: F-SPC's V enters the comparisons on seed 0 only
     assert rp.counted_mask(diag, ["f-spc"], SEEDS)["f-spc"].tolist() == [True, False, False]
-    assert sections._marks(diag, CONTROLLERS, SEEDS) == {"f-spc": rp.NOT_COUNTED_MARK, "cw-reg": rp.NOT_COUNTED_MARK}
+    assert context(cfg, per_seed, diag).data.marks(CONTROLLERS) == {
+        "f-spc": rp.NOT_COUNTED_MARK,
+        "cw-reg": rp.NOT_COUNTED_MARK,
+    }
 
 
 def test_a_candidate_worse_than_tpc_beyond_noise_on_one_seed_misses_the_goal():
     cfg = config(seeds_share=0.6)
     # AR-LS lower than TPC and iter-LS on 2 of 3 seeds (the goal's share), but 5 % above TPC on seed 2
     per_seed, diag = frames({**BASE, "ar-ls": [8.0, 8.0, 10.5]})
-    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    lines = candidates_section(context(cfg, per_seed, diag))
     row = next(line for line in lines if line.startswith("| AR-LS"))
     assert "| never worse than TPC (≤ 1.01×) |" in "\n".join(lines)
     assert "| 2/3 | 2/3 | 2/3 |" in row  # never worse, lower than TPC, lower than iter-LS
@@ -282,10 +294,10 @@ def test_a_candidate_worse_than_tpc_beyond_noise_on_one_seed_misses_the_goal():
     assert "| 2 | 1.05 |" in lines
     # within the noise allowance on seed 2 (0.5 % above TPC): never worse on every seed, and the goal is met
     per_seed, diag = frames({**BASE, "ar-ls": [8.0, 8.0, 10.05]})
-    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    lines = candidates_section(context(cfg, per_seed, diag))
     assert "met by AR-LS." in verdict(lines)
     per_seed, diag = frames({**BASE, "ar-ls": [8.0, 8.0, 10.05]}, {"ar-ls": [True, False, True]})
-    lines = sections._candidates_section(cfg, with_gaps(cfg, per_seed, diag), diag)
+    lines = candidates_section(context(cfg, per_seed, diag))
     assert f"| 1 | 0.8{rp.NOT_COUNTED_MARK} |" in lines and "none of the candidates meets it" in verdict(lines)
 
 

@@ -9,6 +9,7 @@ sections and :func:`~spc_cli.report.sections.build_report`). This module only re
 from __future__ import annotations
 
 from .aggregation import GAP_MIN_SHARE, aggregate, gap_closed
+from .context import ReportContext, gap_reference
 from .counting import (
     TIE_TOLERANCE,
     counted,
@@ -22,6 +23,7 @@ from .counting import (
     numbers_count,
     stop_summary,
 )
+from .data import ReportData
 from .figures import (
     GRID_COLUMNS,
     figure_bias_decomposition,
@@ -43,6 +45,7 @@ from .formatting import (
     format_value,
 )
 from .labels import METHOD_LABELS, METRIC_LABELS, NOT_COUNTED_MARK, REFERENCE_NOTE, TREATMENT_LABELS, method_label
+from .sections import build_report
 from .tables import (
     OUR_TABLE_METRICS,
     PAPER_TABLE_I,
@@ -57,6 +60,10 @@ from .tables import (
 )
 
 __all__ = [
+    "build_report",
+    "ReportContext",
+    "ReportData",
+    "gap_reference",
     "METHOD_LABELS",
     "TREATMENT_LABELS",
     "METRIC_LABELS",

@@ -14,6 +14,14 @@ __all__ = [
     "format_mean_std",
     "format_gap",
     "format_gap_summary",
+    "times",
+    "on_seeds",
+    "win_cell",
+    "share",
+    "size_of",
+    "and_join",
+    "seed_list",
+    "count_flags",
 ]
 
 #: what a table prints for a diverged evaluation (+inf): never a number
@@ -98,3 +106,47 @@ def format_gap_summary(median: float, mean: float, n: int) -> str:
     if n == 1 or format_gap(mean) == format_gap(median) == DIVERGED:
         return f"{format_gap(median)} (n = {n})"
     return f"{format_gap(median)} (mean {format_gap(mean)}, n = {n})"
+
+
+def times(ratio: float) -> str:
+    """A ratio as a multiple: ``1.03×``, ``diverged`` for +inf, ``n/a`` when undefined."""
+    text = format_ratio(ratio)
+    return text if text in ("diverged", "n/a") else text + "×"
+
+
+def on_seeds(k: int, n: int, total: int) -> str:
+    """``3/10 seeds``; where fewer seeds count than there are, ``3/7 counted seeds (of 10)``."""
+    if n == total:
+        return f"{k}/{n} seeds"
+    return f"{k}/{n} counted seed{'s' if n != 1 else ''} (of {total})"
+
+
+def win_cell(k: int, n: int, total: int) -> str:
+    """A win count over the seeds that count: ``7/10``, or ``5/7 (of 10)`` where fewer count."""
+    return f"{k}/{n}" if n == total else f"{k}/{n} (of {total})"
+
+
+def share(k: int, n: int) -> str:
+    """``7/10 (70%)``; ``0/0`` for none."""
+    return f"{k}/{n} ({k / n:.0%})" if n else "0/0"
+
+
+def size_of(factor: float) -> str:
+    """A gap's new size relative to the old: ``150% of its size``, ``1.09e+03× its size``."""
+    return f"{factor:.3g}× its size" if factor > 10 else f"{factor:.0%} of its size"
+
+
+def and_join(names: list[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+def seed_list(seeds: list[int]) -> str:
+    """``seed 3`` or ``seeds 0, 2``."""
+    return f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
+
+
+def count_flags(flags) -> str:
+    """``k/n``: the flags that are set of those recorded (None and NaN are not recorded)."""
+    flags = [bool(f) for f in flags if f is not None and not (isinstance(f, float) and np.isnan(f))]
+    return f"{sum(flags)}/{len(flags)}"

@@ -5,7 +5,15 @@ from __future__ import annotations
 
 from ..methods import METHODS, REFERENCES
 
-__all__ = ["METHOD_LABELS", "TREATMENT_LABELS", "METRIC_LABELS", "REFERENCE_NOTE", "NOT_COUNTED_MARK", "method_label"]
+__all__ = [
+    "METHOD_LABELS",
+    "TREATMENT_LABELS",
+    "METRIC_LABELS",
+    "DIAGNOSTIC_LABELS",
+    "REFERENCE_NOTE",
+    "NOT_COUNTED_MARK",
+    "method_label",
+]
 
 #: the paper's names for the models, from the registry (a controller's label adds its treatment: method_label)
 METHOD_LABELS = {name: info.label for name, info in METHODS.items()}
@@ -45,4 +53,24 @@ METRIC_LABELS = {
     "pred_mse": "test one-step MSE",
     "n_plant_flights": "plant flights",
     "gap_closed": "gap closed (median)",
+}
+
+
+#: the diagnostics' columns in plain words (their diagnostics.csv names are the keys)
+DIAGNOSTIC_LABELS = {
+    "iterations": "iterations",
+    "evaluations": "objective evaluations",
+    "displacement_box_final": "final ‖Δz‖∞ (box half-widths)",
+    "lipschitz_estimate": "L̂_∇ (sampled over Θ)",
+    "max_path_lipschitz": "largest gradient secant on the path",
+    "step_size": "step size η",
+    "surrogate_initial": "objective at the start",
+    "surrogate_final": "objective at the end",
+    "spread_share_initial": "share of c(A) in F at θ_TPC",
+    "boundary_fraction_final": "share of θ at a bound of Θ",
+    "theta_displacement": "‖θ_K − θ_0‖",
+    "theta_emp_distance": "‖θ_emp − θ_TPC‖",
+    "deployment_cost_initial": "V at the start",
+    "deployment_cost_final": "V at the end",
+    "bias_lipschitz_empirical": "L_B measured on the path",
 }

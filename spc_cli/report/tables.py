@@ -7,8 +7,9 @@ from collections.abc import Mapping
 
 import pandas as pd
 
-from .formatting import format_gap_summary, format_mean_std
-from .labels import METHOD_LABELS, METRIC_LABELS, method_label
+from ..methods import parse_method
+from .formatting import format_gap_summary, format_mean_std, format_number
+from .labels import DIAGNOSTIC_LABELS, METHOD_LABELS, METRIC_LABELS, method_label
 
 __all__ = [
     "Cells",
@@ -21,6 +22,7 @@ __all__ = [
     "table_one",
     "paper_table_one",
     "condition_table",
+    "diagnostics_table",
 ]
 
 #: a table's overrides of its cells: {(controller, metric): text} (a diverged seed's count, a gap closed's n/a
@@ -179,3 +181,18 @@ def condition_table(
             )
         rows.append(f"| {method_label(method)}{marks.get(method, '')} | " + " | ".join(row) + " |")
     return "\n".join(rows)
+
+
+def diagnostics_table(diag: pd.DataFrame, cols: list[str]) -> list[str]:
+    """Mean over seeds per refine method (not the sweep points), columns named in plain words (a column no method
+    has is left out)."""
+    diag = diag[[parse_method(m).lam is None for m in diag.method]] if len(diag) else diag  # not the sweep points
+    cols = [c for c in cols if c in diag.columns and diag[c].notna().any()]
+    mean = diag.groupby("method", sort=False)[cols].mean()
+    lines = [
+        "| method | " + " | ".join(DIAGNOSTIC_LABELS.get(c, c.replace("_", " ")) for c in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
+    for method, row in mean.iterrows():
+        lines.append(f"| {method_label(method)} | " + " | ".join(format_number(v) for v in row) + " |")
+    return lines

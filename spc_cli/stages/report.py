@@ -169,7 +169,9 @@ def run(
     started = time.perf_counter()
     out = Path(out)
     collected = collect(cfg, Path(config_path), run_dirs, overrides)
-    text, builders, per_seed, results = build_report(cfg, config_path, list(run_dirs), overrides, collected, figures)
+    command = {"config_path": str(config_path), "run_seeds": tuple(run_dirs), "overrides": tuple(overrides)}
+    facts = cfg.system_kind.report_facts(cfg.system)  # what the report says differently on this kind
+    text, builders, per_seed, results = build_report(cfg, facts, collected, command, figures)
 
     def csv(frame: pd.DataFrame) -> bytes:
         return frame.to_csv(index=False, float_format="%.10g").encode()

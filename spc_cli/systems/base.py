@@ -10,6 +10,7 @@ import numpy as np
 
 from ..lq import QuadraticCost
 from ..model import AffineParametricModel, Plant, Policy
+from ..report_facts import ReportFacts
 
 __all__ = ["AffineParametricModel", "ClosedLoopBatch", "Flight", "Plant", "Policy", "SystemKind", "Task"]
 
@@ -122,6 +123,8 @@ class SystemKind:
     deployment_metric : V of Definition 1 (eq. (3)) is defined (a regulation task with a simulable plant).
     has_ceiling : argmin_Θ V can be found with V's exact gradient (a linear plant).
     has_conditions : evaluation conditions beyond the nominal one (scaled wind, random gust phases).
+
+    What the report says differently on a kind, it asks :meth:`report_facts` (through the report stage).
     """
 
     name: str = ""
@@ -164,3 +167,9 @@ class SystemKind:
     def build_task(self, cfg) -> Task:
         """The :class:`Task` an already validated config describes."""
         raise NotImplementedError
+
+    def report_facts(self, system) -> ReportFacts:
+        """What the report says differently on this kind (:class:`~spc_cli.report_facts.ReportFacts`), for a
+        validated ``system`` section: the headline metric, the reference of the gap closed, the rows a treatment
+        uses, the prior in words, the layout. The default: a regulation task with V and no prior."""
+        return ReportFacts()

@@ -12,6 +12,7 @@ from pydantic import Field
 from .. import kernels
 from ..errors import ShapeError
 from ..lq import QuadraticCost, lqr_gain
+from ..report_facts import ReportFacts
 from ..schema import Matrix, Strict, check_weight, config_error, matrix_shape, weight_matrix
 from .base import AffineParametricModel, ClosedLoopBatch, Flight, Plant, Policy, SystemKind
 
@@ -469,6 +470,17 @@ class LinearKind(SystemKind):
             raise config_error(
                 source, "evaluate.closed_loop.u_max", u_max, f"a positive number or a list of {m} positive numbers"
             )
+
+    def report_facts(self, system) -> ReportFacts:
+        """V of the true plant is the headline and the ceiling argmin_Θ V the reference; the disturbance enters
+        every state, and there is no physics prior."""
+        return ReportFacts(
+            headline_metric="deployment_cost",
+            headline_symbol="V",
+            gap_reference="ceiling",
+            summary_reference="ceiling",
+            preview_rows="every row (the disturbance enters every state)",
+        )
 
     def build_task(self, cfg) -> LinearBenchmark:
         s = cfg.system

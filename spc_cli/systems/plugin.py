@@ -37,6 +37,7 @@ from pydantic import Field
 from ..errors import ConfigError, DataError
 from ..lq import QuadraticCost
 from ..mpc import active_divergence_bound, beyond_bound
+from ..report_facts import ReportFacts
 from ..schema import Strict, config_error
 from .base import AffineParametricModel, Policy, SystemKind
 from .linear import LinearBenchmark, regulation_task
@@ -338,6 +339,13 @@ class PluginKind(SystemKind):
                     cfg.system.target,
                     "finite input_bounds (the MPC's QP takes no infinite bound: give a wide finite one, e.g. ±1e3)",
                 )
+
+    def report_facts(self, system) -> ReportFacts:
+        """A regulation task (V of its plant, the ceiling where the config has one) whose prior is the plugin's."""
+        return ReportFacts(
+            prior="the plugin's `nominal_theta`. It uses knowledge of the physics that the identified methods are "
+            "not given."
+        )
 
     def build_task(self, cfg) -> LinearBenchmark:
         system = self.instance(cfg.system)

@@ -1,0 +1,32 @@
+"""The report's sections: pure builders from the collected per-seed numbers to markdown and named figures.
+
+Nothing here reads or writes a file: the report stage (:mod:`spc_cli.stages.report`) collects the runs'
+artifacts through the checked reads, asks the system kind for its report facts, calls :func:`build_report`, and
+writes what it returns. Every section takes one :class:`~spc_cli.report.context.ReportContext`; one module per
+section or group of sections; this module only re-exports.
+"""
+
+from __future__ import annotations
+
+from ..context import ReportContext, gap_reference
+from ..data import FIGURE_METHODS, METRICS, TRACKING_METRICS, evaluated, refine_names
+from .build import build_report, report_text
+from .methods import METHOD_PROSE
+from .paper import TABLE_I_CLAIMS, table_one_claims
+from .probe import rounding_probe_lines
+
+__all__ = [
+    "build_report",
+    "report_text",
+    "ReportContext",
+    "gap_reference",
+    "METRICS",
+    "TRACKING_METRICS",
+    "FIGURE_METHODS",
+    "METHOD_PROSE",
+    "refine_names",
+    "evaluated",
+    "TABLE_I_CLAIMS",
+    "table_one_claims",
+    "rounding_probe_lines",
+]

@@ -1,0 +1,161 @@
+"""What the refine stage's rounding probe found (see stages/refine.py), in words. Pure: the diagnostics in, text out."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from ... import refine as refine_core
+from ...refine import ROUNDING_PROBE_SIZE, ROUNDING_PROBE_TRIGGER
+from ..formatting import seed_list
+from ..labels import method_label
+from .common import VISIBLE_CHANGE, has_path, is_set
+
+__all__ = ["REPRODUCIBLE_RELATIVE", "ROUNDING_PROBE_SIZE", "probe_path", "rounding_probe_lines"]
+
+#: the relative change of V (else θ) beyond which the rounding probe calls a result rounding-chaotic (the
+#: refine stage decides; the report states it)
+REPRODUCIBLE_RELATIVE = getattr(refine_core, "REPRODUCIBLE_RELATIVE", 1e-6)
+
+
+def probe_path(diag: pd.DataFrame) -> str:
+    """How the rounding probe's reruns rounded differently (``rounding_probe_path``), as a clause; '' where the
+    diagnostics do not say (a run from before the probe ran under another BLAS kernel)."""
+    named = diag.get("rounding_probe_path", pd.Series(dtype=object)).dropna() if len(diag) else pd.Series()
+    paths = sorted({str(p) for p in named if str(p)})
+    return f" under {'; '.join(paths)}" if paths else ""
+
+
+def rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
+    """What the refine stage's rounding probe found: one line per method whose step exceeded the stability limit
+    on its path or whose result moved beyond rounding, one line for the other probed runs."""
+    # a run without a constant-step rule has no η·L_path anywhere (the column is all None)
+    diag = diag.assign(eta_times_path_lipschitz=pd.to_numeric(diag.get("eta_times_path_lipschitz"), errors="coerce"))
+    stepped = diag[[has_path(m) for m in diag.method]] if len(diag) else diag
+    if "rounding_probe_parameter_change" not in diag:
+        if not len(stepped):
+            return []
+        return [
+            "**Rounding probe off** (`refine.rounding_probe: false`): whether the per-seed numbers of the methods "
+            "with a step rule reproduce beyond rounding was not checked in this run (none is marked rounding-chaotic)."
+        ]
+    out = []
+    path = probe_path(diag)
+    quiet_runs, quiet_methods, largest = 0, [], (0.0, "", 0)
+    for method, dm in diag.groupby("method", sort=False):
+        dtheta = pd.to_numeric(dm.rounding_probe_parameter_change, errors="coerce")
+        probed = dm[dtheta.notna().to_numpy()]
+        if probed.empty:
+            continue
+        text = _probed_method_text(str(method), dm, probed, path)
+        if text is None:
+            changes = _changes(probed)
+            seeds = probed.seed.astype(int).tolist()
+            quiet_runs += len(probed)
+            quiet_methods.append(method)
+            k = int(np.argmax(changes.to_numpy()))
+            if changes.iloc[k] >= largest[0]:
+                largest = (float(changes.iloc[k]), method, seeds[k])
+            continue
+        out.append(text)
+    if quiet_runs:
+        out.append(
+            f"**Rounding probe**: {'the other' if out else 'the'} {quiet_runs} runs with a step rule "
+            f"({', '.join(method_label(m) for m in quiet_methods)}) were rerun{path} from a start perturbed by "
+            f"{ROUNDING_PROBE_SIZE:g} (relative); none moved by more than {REPRODUCIBLE_RELATIVE:g} (the largest "
+            f"change, {largest[0]:.1e}, {method_label(largest[1])} on seed {largest[2]}): their per-seed numbers "
+            "reproduce beyond rounding."
+        )
+    return out
+
+
+def _changes(probed: pd.DataFrame) -> pd.Series:
+    """Per probed run, the larger of the relative changes of θ and V."""
+    dtheta = pd.to_numeric(probed.rounding_probe_parameter_change, errors="coerce")
+    dV = pd.to_numeric(probed.get("rounding_probe_deployment_change", pd.Series(dtype=float)), errors="coerce")
+    return pd.concat([dtheta, dV.dropna()], axis=1).max(axis=1)
+
+
+def _probed_method_text(method: str, dm: pd.DataFrame, probed: pd.DataFrame, path: str) -> str | None:
+    """The probe's line of one method; None where nothing moved visibly, nothing is chaotic and the step stayed
+    within the stability limit (the method joins the summary line of the quiet ones)."""
+    dtheta = pd.to_numeric(probed.rounding_probe_parameter_change, errors="coerce")
+    dV = pd.to_numeric(probed.get("rounding_probe_deployment_change", pd.Series(dtype=float)), errors="coerce")
+    dV = dV.dropna()
+    changes = _changes(probed)
+    seeds = probed.seed.astype(int).tolist()
+    visible_seeds = [s for s, c in zip(seeds, changes, strict=True) if c > VISIBLE_CHANGE]
+    chaotic_flags = probed.get("rounding_chaotic", pd.Series([None] * len(probed)))
+    chaotic_seeds = [s for s, f in zip(seeds, chaotic_flags, strict=True) if is_set(f)]
+    eta_l = probed.eta_times_path_lipschitz
+    unstable = bool((eta_l > ROUNDING_PROBE_TRIGGER).any())
+    if not (unstable or visible_seeds or chaotic_seeds):
+        return None
+    text = (
+        f"**{method_label(method)} rounding probe**: on {len(probed)}/{len(dm)} seeds the method was rerun{path} "
+        f"from its start and θ_emp perturbed by {ROUNDING_PROBE_SIZE:g} (relative)"
+        + (
+            f", its step having exceeded the stability limit on the path (η·L_path > {ROUNDING_PROBE_TRIGGER:g}, "
+            f"up to {eta_l.max():.2g})"
+            if unstable
+            else ""
+        )
+        + f". The final parameters moved by a median of {dtheta.median():.1e} (at most {dtheta.max():.1e})"
+        + (f", V by a median of {dV.median():.1e} (at most {dV.max():.1e})" if len(dV) else "")
+        + f", an amplification of up to {changes.max() / ROUNDING_PROBE_SIZE:.1e}×. "
+    )
+    if chaotic_seeds:
+        text += (
+            f"On {seed_list(chaotic_seeds)} the result moved by more than {REPRODUCIBLE_RELATIVE:g} (relative): "
+            "rounding-chaotic, so its numbers do not count. " + _chaos_kind_text(probed, chaotic_seeds)
+        )
+    visible = len(visible_seeds)
+    if visible:
+        text += (
+            f"On {visible} of them (seed{'s' if visible > 1 else ''} {', '.join(map(str, visible_seeds))}) a "
+            f"result moved by more than {VISIBLE_CHANGE:.1%}: there this method's per-seed "
+            "numbers are not reproducible beyond rounding (another BLAS, compiler or summation order gives other "
+            "values), and only their spread over seeds carries information."
+        )
+    else:
+        text += (
+            f"No result moved by more than {VISIBLE_CHANGE:.1%}: the per-seed numbers are reproducible at the "
+            "precision of the tables (the digits beyond it are not)."
+        )
+    return text.rstrip()
+
+
+def _chaos_kind_text(probed: pd.DataFrame, chaotic_seeds: list[int]) -> str:
+    """What kind of chaos the probe found on these seeds: a finding of no minimum that reproduced, an objective
+    that is flat between the two results (it does not determine θ), or two results at different objectives."""
+    at = probed.set_index(probed.seed.astype(int))
+    no_minimum = (
+        [s for s in chaotic_seeds if is_set(at.at[s, "no_minimum_reproduced"])] if "no_minimum_reproduced" in at else []
+    )
+    out = ""
+    if no_minimum:
+        counted = all("result_counts" in at and is_set(at.at[s, "result_counts"]) for s in no_minimum)
+        out += f"On {seed_list(no_minimum)} the rerun found no minimum in Θ either" + (
+            ": that finding counts, the θ where the path crossed the threshold does not. "
+            if counted
+            else "; the θ where the path crossed the threshold does not count. "
+        )
+    if "rounding_probe_objective_change" not in at:
+        return out
+    rest = [s for s in chaotic_seeds if s not in no_minimum]
+    df = pd.to_numeric(at.rounding_probe_objective_change, errors="coerce")
+    dtheta = pd.to_numeric(at.rounding_probe_parameter_change, errors="coerce")
+    flat = [s for s in rest if df.get(s, np.nan) <= REPRODUCIBLE_RELATIVE]
+    apart = [s for s in rest if df.get(s, np.nan) > REPRODUCIBLE_RELATIVE]
+    if flat:
+        out += (
+            f"On {seed_list(flat)} the objective at the two results agrees to {df[flat].max():.1e} (relative) while θ "
+            f"moved by up to {dtheta[flat].max():.1e}: the objective hardly tells them apart, as in a flat valley or an "
+            "ill-conditioned minimum, so its stopping tests do not fix θ to the reproducibility tolerance there. "
+        )
+    if apart:
+        out += (
+            f"On {seed_list(apart)} the two results' objectives differ by up to {df[apart].max():.1e} (relative): "
+            "the two paths ended at different points, not in one flat valley. "
+        )
+    return out
