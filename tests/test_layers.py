@@ -165,7 +165,7 @@ def test_the_report_builders_are_pure():
     # the report package builds text and figures; only the report stage reads artifacts and writes files
     wrong = imports()["report"] & {"stages", "cli", "api", "artifacts"}
     assert not wrong, f"spc_cli.report imports {sorted(wrong)}"
-    for path in (PACKAGE / "report").glob("*.py"):
+    for path in (PACKAGE / "report").rglob("*.py"):
         calls = {
             node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
             for node in ast.walk(ast.parse(path.read_text()))
@@ -189,3 +189,34 @@ def test_only_the_reports_figures_module_imports_matplotlib():
     report = PACKAGE / "report"
     drawing = sorted(str(p.relative_to(PACKAGE)) for p in report.rglob("*.py") if "matplotlib" in _external_imports(p))
     assert drawing == ["report/figures.py"], drawing
+
+
+def test_the_report_asks_no_system_kind_and_builds_no_task():
+    # what differs by system comes in as the kind's ReportFacts (the report stage asks the kind): the report
+    # imports no system and no stage, and names none of a kind's facts or its task
+    wrong = imports()["report"] & {"systems", "stages"}
+    assert not wrong, f"spc_cli.report imports {sorted(wrong)}"
+    asked = {"system_kind", "tracks_reference", "deployment_metric", "has_ceiling", "build_task", "report_facts"}
+    for path in sorted((PACKAGE / "report").rglob("*.py")):
+        names = {
+            node.attr if isinstance(node, ast.Attribute) else node.id
+            for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.Attribute | ast.Name)
+        }
+        assert not names & asked, f"{path.relative_to(PACKAGE)} asks {sorted(names & asked)}"
+    assert imports()["report_facts"] == set()  # plain data both the systems and the report can name
+
+
+def test_the_report_s_modules_and_functions_are_short():
+    # report/ and the report stage, by responsibility: no module over 600 lines, no function over 80
+    paths = [*sorted((PACKAGE / "report").rglob("*.py")), PACKAGE / "stages" / "report.py"]
+    long = []
+    for path in paths:
+        text = path.read_text()
+        lines = text.count("\n")
+        if lines > 600:
+            long.append(f"{path.relative_to(PACKAGE)} ({lines} lines)")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.end_lineno - node.lineno + 1 > 80:
+                long.append(f"{path.relative_to(PACKAGE)}:{node.name} ({node.end_lineno - node.lineno + 1} lines)")
+    assert not long, "split by what they do: " + ", ".join(long)
