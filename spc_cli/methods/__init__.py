@@ -58,6 +58,13 @@ __all__ = [
     "uses_lipschitz_rule",
     "unit_of",
     "default_controllers",
+    "BASELINE",
+    "PRIOR",
+    "TRUTH",
+    "CEILING",
+    "SAME_BUDGET_LS",
+    "PAPER_SURROGATE",
+    "REGRET",
 ]
 
 #: every method, in the order reports list them
@@ -99,6 +106,21 @@ BASE_METHODS = tuple(
 )
 #: the models that use knowledge no method has (the truth, the physics); their labels carry a †
 REFERENCES = tuple(m for m, info in METHODS.items() if info.reference)
+
+
+#: the roles the report and the stages compare against, each played by one method (the one place that knows which):
+#: θ_TPC (least squares, eq. (4)), every method's baseline
+BASELINE = references.TPC.name
+#: the physics prior θ_nominal, and the truth θ_true (references)
+PRIOR, TRUTH = references.NOMINAL.name, references.ORACLE.name
+#: the reference argmin_Θ V
+CEILING = ceiling.CEILING.name
+#: least squares on the same flight budget as the on-policy methods (their comparison)
+SAME_BUDGET_LS = least_squares.ITER_LS.name
+#: the paper's surrogate with θ_emp fixed (Algorithm 1), whose converged run the report sets against its reading
+PAPER_SURROGATE = spc.F_SPC.name
+#: the regret of R-SPC, whose minimizer is θ_emp (the report says when its θ barely moves)
+REGRET = onpolicy.R_SPC.name
 
 
 def _sections() -> dict[str, tuple[type, object]]:

@@ -20,6 +20,7 @@ from .. import report as rp
 from ..artifacts import atomic_write_bytes, read_manifest, read_parquet
 from ..config import ExperimentConfig
 from ..errors import ArtifactError, ConfigError
+from ..methods import BASELINE, TRUTH
 from ..report import TABLE_I_METHODS
 from ..report.sections import (
     FIGURE_METHODS,
@@ -94,8 +95,8 @@ def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path],
             path = ctx.metrics_path(method)
             ctx.require(path, "evaluate")
             metrics[method] = json.loads(path.read_text())
-        V_tpc = _metric_value(metrics["tpc"], "deployment_cost") if "tpc" in metrics else np.nan
-        V_orc = _metric_value(metrics["oracle"], "deployment_cost") if "oracle" in metrics else np.nan
+        V_tpc = _metric_value(metrics[BASELINE], "deployment_cost") if BASELINE in metrics else np.nan
+        V_orc = _metric_value(metrics[TRUTH], "deployment_cost") if TRUTH in metrics else np.nan
         for method, m in metrics.items():
             values = {metric: _metric_value(m, metric) for metric in metric_names}
             if has_truth:  # (a zero V of a baseline leaves the ratio undefined, as a missing one does)
@@ -169,7 +170,9 @@ def run(
     started = time.perf_counter()
     out = Path(out)
     collected = collect(cfg, Path(config_path), run_dirs, overrides)
-    text, builders, per_seed, results = build_report(cfg, config_path, list(run_dirs), overrides, collected, figures)
+    command = {"config_path": str(config_path), "run_seeds": tuple(run_dirs), "overrides": tuple(overrides)}
+    facts = cfg.system_kind.report_facts(cfg.system)  # what the report says differently on this kind
+    text, builders, per_seed, results = build_report(cfg, facts, collected, command, figures)
 
     def csv(frame: pd.DataFrame) -> bytes:
         return frame.to_csv(index=False, float_format="%.10g").encode()
