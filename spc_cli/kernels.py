@@ -476,13 +476,104 @@ def quadrotor_rk4_step(x, u, t_s, dt, substeps, physics, wind):  # pragma: no co
     return out
 
 
+@_inline_kernel
+def _fix_active(lo, hi, at_lo, at_hi, u, free):  # pragma: no cover - compiled
+    """Set the guessed active inputs of u at their bounds (the free ones to 0) and list the free indices in
+    ``free``; returns how many are free."""
+    nf = 0
+    for i in range(u.shape[0]):
+        if at_lo[i]:
+            u[i] = lo[i]
+        elif at_hi[i]:
+            u[i] = hi[i]
+        else:
+            u[i] = 0.0
+            free[nf] = i
+            nf += 1
+    return nf
+
+
+@_inline_kernel
+def _solve_free(H, g, at_lo, at_hi, u, free, nf):  # pragma: no cover - compiled
+    """The free inputs of u from the reduced system ``H_ff u_f = −(g_f + H_fa u_a)`` by a Cholesky factorization
+    ``H_ff = L Lᵀ``; False (u unchanged) when H_ff is not positive definite to rounding."""
+    d = g.shape[0]
+    L = np.zeros((nf, nf))
+    rhs = np.empty(nf)
+    for a in range(nf):
+        i = free[a]
+        acc = 0.0
+        for j in range(d):
+            if at_lo[j] or at_hi[j]:
+                acc += H[i, j] * u[j]
+        rhs[a] = -(g[i] + acc)
+    # Cholesky H_ff = L Lᵀ, column by column (d ≤ a few hundred: the loops cost less than a LAPACK call)
+    for b in range(nf):
+        s = H[free[b], free[b]]
+        for k in range(b):
+            s -= L[b, k] * L[b, k]
+        if not s > 0.0:
+            return False
+        L[b, b] = math.sqrt(s)
+        for a in range(b + 1, nf):
+            s = H[free[a], free[b]]
+            for k in range(b):
+                s -= L[a, k] * L[b, k]
+            L[a, b] = s / L[b, b]
+    for a in range(nf):  # L y = rhs
+        s = rhs[a]
+        for k in range(a):
+            s -= L[a, k] * rhs[k]
+        rhs[a] = s / L[a, a]
+    for a in range(nf - 1, -1, -1):  # Lᵀ u_f = y
+        s = rhs[a]
+        for k in range(a + 1, nf):
+            s -= L[k, a] * rhs[k]
+        rhs[a] = s / L[a, a]
+    for a in range(nf):
+        u[free[a]] = rhs[a]
+    return True
+
+
+@_inline_kernel
+def _update_active_set(H, g, lo, hi, u, at_lo, at_hi, grad):  # pragma: no cover - compiled
+    """Release the bounds whose multiplier (a component of ``H u + g``, kept in ``grad``) has the wrong sign and fix
+    the free inputs that left their box; returns whether the active set changed."""
+    d = g.shape[0]
+    largest = 0.0
+    for i in range(d):  # H u + g: the bound multipliers on the active set (their sign says which side holds)
+        acc = 0.0
+        for j in range(d):
+            acc += H[i, j] * u[j]
+        grad[i] = acc + g[i]
+        largest = max(largest, abs(grad[i]))
+    scale = 1e-9 * max(1.0, largest)
+    changed = False
+    for i in range(d):
+        if at_lo[i] and grad[i] < -scale:
+            at_lo[i] = False
+            changed = True
+        elif at_hi[i] and grad[i] > scale:
+            at_hi[i] = False
+            changed = True
+        elif not (at_lo[i] or at_hi[i]):
+            if u[i] > hi[i] + 1e-12:
+                at_hi[i] = True
+                changed = True
+            elif u[i] < lo[i] - 1e-12:
+                at_lo[i] = True
+                changed = True
+    return changed
+
+
 @_kernel
 def box_qp_active_set(H, g, lo, hi, at_lo_start, at_hi_start, iterations):  # pragma: no cover - compiled
     """The primal-dual active-set method of :func:`spc_cli.mpc.box_qp_active_set`, compiled.
 
-    Each iteration fixes the guessed active inputs at their bounds and solves the free inputs' reduced system
-    ``H_ff u_f = −(g_f + H_fa u_a)`` by a Cholesky factorization (H is positive definite, so is H_ff), then
-    releases bounds whose multiplier has the wrong sign and fixes free inputs that left their box.
+    Each iteration fixes the guessed active inputs at their bounds (:func:`_fix_active`) and solves the free
+    inputs' reduced system ``H_ff u_f = −(g_f + H_fa u_a)`` by a Cholesky factorization (:func:`_solve_free`; H
+    is positive definite, so is H_ff), then releases bounds whose multiplier has the wrong sign and fixes free
+    inputs that left their box (:func:`_update_active_set`).
 
     Parameters
     ----------
@@ -501,74 +592,9 @@ def box_qp_active_set(H, g, lo, hi, at_lo_start, at_hi_start, iterations):  # pr
     grad = np.empty(d)
     free = np.empty(d, dtype=np.int64)
     for _ in range(iterations):
-        nf = 0
-        for i in range(d):
-            if at_lo[i]:
-                u[i] = lo[i]
-            elif at_hi[i]:
-                u[i] = hi[i]
-            else:
-                u[i] = 0.0
-                free[nf] = i
-                nf += 1
-        if nf > 0:
-            L = np.zeros((nf, nf))
-            rhs = np.empty(nf)
-            for a in range(nf):
-                i = free[a]
-                acc = 0.0
-                for j in range(d):
-                    if at_lo[j] or at_hi[j]:
-                        acc += H[i, j] * u[j]
-                rhs[a] = -(g[i] + acc)
-            # Cholesky H_ff = L Lᵀ, column by column (d ≤ a few hundred: the loops cost less than a LAPACK call)
-            for b in range(nf):
-                s = H[free[b], free[b]]
-                for k in range(b):
-                    s -= L[b, k] * L[b, k]
-                if not s > 0.0:
-                    return False, u, at_lo, at_hi
-                L[b, b] = math.sqrt(s)
-                for a in range(b + 1, nf):
-                    s = H[free[a], free[b]]
-                    for k in range(b):
-                        s -= L[a, k] * L[b, k]
-                    L[a, b] = s / L[b, b]
-            for a in range(nf):  # L y = rhs
-                s = rhs[a]
-                for k in range(a):
-                    s -= L[a, k] * rhs[k]
-                rhs[a] = s / L[a, a]
-            for a in range(nf - 1, -1, -1):  # Lᵀ u_f = y
-                s = rhs[a]
-                for k in range(a + 1, nf):
-                    s -= L[k, a] * rhs[k]
-                rhs[a] = s / L[a, a]
-            for a in range(nf):
-                u[free[a]] = rhs[a]
-        largest = 0.0
-        for i in range(d):  # H u + g: the bound multipliers on the active set (their sign says which side holds)
-            acc = 0.0
-            for j in range(d):
-                acc += H[i, j] * u[j]
-            grad[i] = acc + g[i]
-            largest = max(largest, abs(grad[i]))
-        scale = 1e-9 * max(1.0, largest)
-        changed = False
-        for i in range(d):
-            if at_lo[i] and grad[i] < -scale:
-                at_lo[i] = False
-                changed = True
-            elif at_hi[i] and grad[i] > scale:
-                at_hi[i] = False
-                changed = True
-            elif not (at_lo[i] or at_hi[i]):
-                if u[i] > hi[i] + 1e-12:
-                    at_hi[i] = True
-                    changed = True
-                elif u[i] < lo[i] - 1e-12:
-                    at_lo[i] = True
-                    changed = True
-        if not changed:
+        nf = _fix_active(lo, hi, at_lo, at_hi, u, free)
+        if nf > 0 and not _solve_free(H, g, at_lo, at_hi, u, free, nf):
+            return False, u, at_lo, at_hi
+        if not _update_active_set(H, g, lo, hi, u, at_lo, at_hi, grad):
             return True, u, at_lo, at_hi
     return False, u, at_lo, at_hi
