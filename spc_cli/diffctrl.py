@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from .box_qp import solve_box_qp
 from .errors import NumericalError, ShapeError
 from .lq import (
     QuadraticCost,
@@ -41,9 +42,6 @@ from .model import AffineParametricModel
 from .surrogates import SurrogateEvaluation
 
 __all__ = ["concatenate_windows", "DiffCtrlWindows", "controller_cost", "box_qp_solution", "diffctrl_loss"]
-
-#: Clarabel's solution within this of a bound starts that bound as active; the active-set loop corrects it
-ACTIVE_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -90,21 +88,28 @@ def box_qp_solution(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact solution of one box-constrained LQ-MPC QP and its active set.
 
-    The unconstrained Riccati solution is returned when it is feasible (it is then the
-    optimum). Otherwise the primal-dual active-set method starts from the bounds that plan
-    violates; only if it does not settle does Clarabel find the active set, which the same
-    method then polishes to the exact KKT point (a KKT sign check on the multipliers). Either
-    way the answer is the QP's unique optimum, to rounding.
+    The cascade of :func:`spc_cli.box_qp.solve_box_qp` (the MPC's too) from the unconstrained Riccati plan:
+    that plan when it is feasible (it is then the optimum); otherwise the primal-dual active-set method from
+    the bounds that plan violates; only if it does not settle does Clarabel find the active set, which the
+    same method then polishes to the exact KKT point (a KKT sign check on the multipliers). Either way the
+    answer is the QP's unique optimum, to rounding.
     ``dense`` (:func:`~spc_cli.lq.dense_lq_matrices`) and ``mpc`` (a bounded
     :class:`~spc_cli.mpc.LinearMPC` of the same A, B, cost and horizon) may be passed in
     when many windows share them; the solver's data are updated per window, not rebuilt.
 
+    Parameters
+    ----------
+    A : (n, n), B : (n, m); cost : the controller's weights; x0 : (n,); w : (N, n) the planned disturbance or
+    None; lower, upper : (N, m) or both None.
+
     Returns
     -------
     U : (N, m); active : (N, m) bool.
-    """
-    from .mpc import ACTIVE_SET_ITERATIONS, LinearMPC, box_qp_active_set
 
+    Raises
+    ------
+    ShapeError for one bound without the other or no horizon; NumericalError when no exact KKT point is found.
+    """
     if w is not None:
         N = w.shape[0]
     elif lower is not None:
@@ -116,27 +121,25 @@ def box_qp_solution(
     m = B.shape[1]
     factor = riccati_factor(A, B, cost, N)
     U, _ = solve_affine_lq(factor, x0[None, :], w=w)
-    U = U[0]
-    if lower is None or upper is None or (np.all(U >= lower) and np.all(U <= upper)):
-        return U, np.zeros((N, m), dtype=bool)
-    H, Gx, Phi, Ew, Qbar = dense if dense is not None else dense_lq_matrices(A, B, cost, N)
-    free_state = Phi @ x0 + (Ew @ w.ravel() if w is not None else 0.0)
-    g = 2.0 * Gx.T @ (Qbar @ free_state)  # matrix-vector products only
-    lo, hi = lower.ravel(), upper.ravel()
-    # the active-set method from the bounds the unconstrained plan violates (usually a few iterations)
-    found = box_qp_active_set(H, g, lo, hi, U.ravel() < lo, U.ravel() > hi, iterations=ACTIVE_SET_ITERATIONS)
-    if found is None:  # from Clarabel's active set instead, then the same method to the exact KKT point
-        mpc = mpc if mpc is not None else LinearMPC(A, B, cost, N, with_bounds=True)
-        U = mpc.solve(x0, w, lower, upper).U
-        at_lo = np.abs(U.ravel() - lo) < ACTIVE_TOL
-        at_hi = (np.abs(U.ravel() - hi) < ACTIVE_TOL) & ~at_lo
-        found = box_qp_active_set(H, g, lo, hi, at_lo, at_hi, iterations=4 * N * m)
-    if found is None:
+
+    def objective() -> tuple[np.ndarray, np.ndarray]:
+        H, Gx, Phi, Ew, Qbar = dense if dense is not None else dense_lq_matrices(A, B, cost, N)
+        free_state = Phi @ x0 + (Ew @ w.ravel() if w is not None else 0.0)
+        return H, 2.0 * Gx.T @ (Qbar @ free_state)  # matrix-vector products only
+
+    def clarabel():
+        from .mpc import LinearMPC
+
+        return (mpc if mpc is not None else LinearMPC(A, B, cost, N, with_bounds=True)).solve(x0, w, lower, upper)
+
+    lo = None if lower is None else lower.ravel()
+    hi = None if upper is None else upper.ravel()
+    result = solve_box_qp(U[0].ravel(), lo, hi, objective, clarabel, polish=True)
+    if not result.exact:
         raise NumericalError(
             "DiffCtrl: no exact KKT point found for a box-constrained QP (active-set loop did not settle)"
         )
-    u, at_lo, at_hi = found
-    return u.reshape(N, m), (at_lo | at_hi).reshape(N, m)
+    return result.u.reshape(N, m), (result.at_lo | result.at_hi).reshape(N, m)
 
 
 def diffctrl_loss(

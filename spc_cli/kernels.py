@@ -568,7 +568,7 @@ def _update_active_set(H, g, lo, hi, u, at_lo, at_hi, grad):  # pragma: no cover
 
 @_kernel
 def box_qp_active_set(H, g, lo, hi, at_lo_start, at_hi_start, iterations):  # pragma: no cover - compiled
-    """The primal-dual active-set method of :func:`spc_cli.mpc.box_qp_active_set`, compiled.
+    """The primal-dual active-set method of :func:`spc_cli.box_qp.box_qp_active_set`, compiled.
 
     Each iteration fixes the guessed active inputs at their bounds (:func:`_fix_active`) and solves the free
     inputs' reduced system ``H_ff u_f = −(g_f + H_fa u_a)`` by a Cholesky factorization (:func:`_solve_free`; H

@@ -11,10 +11,11 @@ changes between steps (initial state, disturbance preview, input bounds), so
 one solver is built with presolve off and updated with ``solver.update(b=…)``.
 Every status is checked; the solution is read only when it is Solved.
 
-With ``fast_path`` a step whose unconstrained LQ plan satisfies the bounds takes
-it (the QP's exact optimum); with ``active_set`` as well, a step where a bound
-binds is solved exactly by :func:`box_qp_active_set`, and goes to Clarabel only
-if that does not settle.
+With ``fast_path`` a step is solved by the cascade of :mod:`spc_cli.box_qp` (the one DiffCtrl's QPs use): a step
+whose unconstrained LQ plan satisfies the bounds takes it (the QP's exact optimum); with ``active_set`` as well, a
+step where a bound binds is solved exactly by the active-set method, and goes to Clarabel only if that does not
+settle. A closed loop's warm start (each run's last active set) is the loop's own (:class:`WarmStarts`), not the
+solver's: a :class:`LinearMPC` holds only its problem data.
 """
 
 from __future__ import annotations
@@ -24,19 +25,21 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import clarabel
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from . import kernels
+from .box_qp import ACTIVE_SET, UNCONSTRAINED, BoxQPResult, solve_box_qp
 from .errors import ShapeError, SolverError
 from .lq import QuadraticCost, dense_lq_matrices
 
 __all__ = [
     "MPCSolution",
     "LinearMPC",
+    "WarmStarts",
     "ClosedLoopResult",
     "DIVERGENCE_FACTOR",
     "divergence_bound",
@@ -45,7 +48,6 @@ __all__ = [
     "watching_divergence",
     "first_inputs",
     "run_closed_loop",
-    "box_qp_active_set",
     "UNCONSTRAINED",
     "ACTIVE_SET",
     "QP_SOLVER",
@@ -54,12 +56,8 @@ __all__ = [
 #: the QP solver behind every bounded MPC step, as recorded in each evaluation's metrics.json
 QP_SOLVER = f"clarabel {clarabel.__version__}"
 
-#: status of a step answered by the exact unconstrained fast path
-UNCONSTRAINED = "Unconstrained"
-#: status of a step answered exactly by the active-set method (bounds active, no Clarabel call)
-ACTIVE_SET = "ActiveSet"
-#: iterations the active-set method may take before the step goes to Clarabel
-ACTIVE_SET_ITERATIONS = 25
+# UNCONSTRAINED (a step answered by the exact unconstrained fast path) and ACTIVE_SET (answered exactly by the
+# active-set method, no Clarabel call) are the statuses of spc_cli.box_qp, which every closed loop counts
 
 #: a controller has destabilized the plant when a run's tracking error |x − r| (any component) exceeds
 #: ``DIVERGENCE_FACTOR × (1 + the largest |state| of the training data)`` or is not finite
@@ -106,41 +104,6 @@ def beyond_bound(X: np.ndarray, bound: float | None) -> np.ndarray:
     return bad
 
 
-def box_qp_active_set(
-    H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, at_lo: np.ndarray, at_hi: np.ndarray, iterations: int
-):
-    """Exact minimizer of ``½ uᵀHu + gᵀu`` s.t. ``lo ≤ u ≤ hi`` by a primal-dual active-set method.
-
-    Starting from the guess (at_lo, at_hi) of the bounds that bind, each iteration fixes those
-    inputs at their bounds, solves the reduced KKT system ``H_ff u_f = −(g_f + H_fa u_a)`` for the
-    rest, then releases bounds whose multiplier has the wrong sign and fixes free inputs that left
-    their box. When nothing changes the point satisfies the KKT conditions of the convex QP, so it
-    is the optimum exactly (no solver tolerance).
-
-    Parameters
-    ----------
-    H : (d, d) positive definite; g, lo, hi : (d,); at_lo, at_hi : (d,) bool, the starting guess.
-    iterations : the most iterations to try.
-
-    Returns
-    -------
-    (u (d,), at_lo, at_hi) at the optimum, or None if the active set did not settle (or H_ff was not
-    positive definite to rounding). The loop is compiled (:func:`spc_cli.kernels.box_qp_active_set`; the
-    reduced systems by Cholesky): 2.1× faster than its NumPy loop on the quadrotor's binding QPs (d = 150;
-    ``make bench``).
-    """
-    settled, u, at_lo, at_hi = kernels.box_qp_active_set(
-        kernels.f64(H),
-        kernels.f64(g),
-        kernels.f64(lo),
-        kernels.f64(hi),
-        np.ascontiguousarray(at_lo, dtype=np.bool_),
-        np.ascontiguousarray(at_hi, dtype=np.bool_),
-        int(iterations),
-    )
-    return (u, at_lo, at_hi) if settled else None
-
-
 @dataclass(frozen=True)
 class MPCSolution:
     """One QP solve.
@@ -163,6 +126,19 @@ class MPCSolution:
     @property
     def fast_path(self) -> bool:
         return self.status == UNCONSTRAINED
+
+
+class _FastPath(NamedTuple):
+    """The fast path's data, computed once per MPC: the unconstrained plan ``U = gain_x0 x0 + gain_w w``
+    (gain_x0 (N m, n), gain_w (N m, N n)), its states ``x_1..x_N = Phi x0 + Gx U + Ew w`` (Phi (N n, n),
+    Gx (N n, N m), Ew (N n, N n)) and the QP's Hessian H (N m, N m) in U."""
+
+    gain_x0: np.ndarray
+    gain_w: np.ndarray
+    Phi: np.ndarray
+    Gx: np.ndarray
+    Ew: np.ndarray
+    H: np.ndarray
 
 
 class LinearMPC:
@@ -198,7 +174,6 @@ class LinearMPC:
         if active_set and not fast_path:
             raise ShapeError("MPC: the exact active-set step starts from the fast path's plan; enable fast_path")
         self.active_set = active_set
-        self._last_active: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # per closed-loop run
         self._fast = self._unconstrained_gains() if fast_path else None
         N = horizon
         nu, nx = N * m, N * n
@@ -231,7 +206,7 @@ class LinearMPC:
             b0[nx:] = 1.0
         self._solver = clarabel.DefaultSolver(self._P, np.zeros(nu + nx), self._A, b0, cones, settings)
 
-    def _unconstrained_gains(self):
+    def _unconstrained_gains(self) -> _FastPath:
         H, Gx, Phi, Ew, Qbar = dense_lq_matrices(self.A, self.B, self.cost, self.horizon)
         n = self.n
         # the cost's linear term in U is 2 Gx^T Qbar (Phi x0 + Ew w); U* = -H^{-1} times it
@@ -239,37 +214,55 @@ class LinearMPC:
         lin = 2.0 * Gx.T @ Qbar
         gain_x0 = -scipy.linalg.cho_solve(chol, lin @ Phi)
         gain_w = -scipy.linalg.cho_solve(chol, lin @ Ew)
-        self._H = H  # for the exact active-set step when a bound binds
-        # states x_1..x_N of the plan: Phi x0 + Gx U + Ew w
-        return gain_x0, gain_w, Phi[n:], Gx[n:], Ew[n:]
+        # states x_1..x_N of the plan: Phi x0 + Gx U + Ew w; H for the exact active-set step when a bound binds
+        return _FastPath(gain_x0, gain_w, Phi[n:], Gx[n:], Ew[n:], H)
 
-    def active_set_plan(self, u_unconstrained: np.ndarray, lower, upper, run: int | None = None):
-        """The exact bounded optimum from the unconstrained one (fast path only), or None.
+    def bounded_plan(
+        self,
+        u_unconstrained: np.ndarray,
+        x0: np.ndarray,
+        w_preview: np.ndarray | None,
+        u_lower: np.ndarray | None,
+        u_upper: np.ndarray | None,
+        guess: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> BoxQPResult[MPCSolution]:
+        """The step's QP by the cascade of :func:`spc_cli.box_qp.solve_box_qp` from its unconstrained plan.
 
-        The QP's cost in U is ``½ Uᵀ H U + gᵀ U`` with ``g = −H U_unc``, so the unconstrained plan
-        gives everything the active-set method needs. ``run`` names a closed-loop run: its last
-        active set, shifted by one step, is the starting guess (the receding horizon moves the
-        binding bounds one step earlier); otherwise the guess is the bounds the unconstrained plan
-        violates. Returns U (N, m), or None when the method did not settle (then Clarabel solves).
+        The QP's cost in U is ``½ Uᵀ H U + gᵀ U`` with ``g = −H U_unc``, so the unconstrained plan gives
+        everything the active-set method needs (tried with ``active_set`` only); Clarabel (:meth:`solve_qp`)
+        answers where it does not settle.
+
+        Parameters
+        ----------
+        u_unconstrained : (N, m) or (N m,) the unconstrained plan of the step (the fast path's gains).
+        x0 : (n,); w_preview : (N, n) or None; u_lower, u_upper : (N, m) or (m,): the step (for Clarabel).
+        guess : (at_lo, at_hi) (N m,) bool, where the active-set method starts (a closed loop's warm start,
+            :class:`WarmStarts`); None: the bounds the unconstrained plan violates.
+
+        Raises
+        ------
+        ShapeError without the fast path, or without bounds for an MPC built with them; SolverError from Clarabel.
         """
+        if self._fast is None:
+            raise ShapeError("MPC: a bounded plan from the unconstrained one needs the fast path; enable fast_path")
         N, m = self.horizon, self.m
         u = np.asarray(u_unconstrained, dtype=float).ravel()
-        lo = np.broadcast_to(lower, (N, m)).ravel()
-        hi = np.broadcast_to(upper, (N, m)).ravel()
-        guess = self._last_active.get(run) if run is not None else None
-        if guess is None:
-            at_lo, at_hi = u < lo, u > hi
-        else:
-            at_lo = np.concatenate([guess[0][m:], np.zeros(m, dtype=bool)])
-            at_hi = np.concatenate([guess[1][m:], np.zeros(m, dtype=bool)])
-        found = box_qp_active_set(self._H, -self._H @ u, lo, hi, at_lo, at_hi, ACTIVE_SET_ITERATIONS)
-        if found is None:
-            if run is not None:
-                self._last_active.pop(run, None)
-            return None
-        if run is not None:
-            self._last_active[run] = (found[1], found[2])
-        return found[0].reshape(N, m)
+        lo = hi = None
+        if self.with_bounds:
+            if u_lower is None or u_upper is None:
+                raise ShapeError("MPC built with input bounds needs u_lower and u_upper")
+            lo = np.broadcast_to(u_lower, (N, m)).ravel()
+            hi = np.broadcast_to(u_upper, (N, m)).ravel()
+        H = self._fast.H
+        return solve_box_qp(
+            u,
+            lo,
+            hi,
+            lambda: (H, -H @ u),
+            lambda: self.solve_qp(x0, w_preview, u_lower, u_upper),
+            active_set=self.active_set,
+            guess=guess,
+        )
 
     def rhs(
         self, x0: np.ndarray, w_preview: np.ndarray | None, u_lower: np.ndarray | None, u_upper: np.ndarray | None
@@ -297,30 +290,24 @@ class LinearMPC:
         u_lower: np.ndarray | None = None,
         u_upper: np.ndarray | None = None,
     ) -> MPCSolution:
-        """Solve the QP from x0: the exact fast path where it applies, Clarabel otherwise.
+        """Solve the QP from x0: with the fast path by the cascade of :meth:`bounded_plan` (the unconstrained
+        plan, the active-set method, Clarabel), else by Clarabel.
 
         Raises SolverError unless Clarabel reports Solved.
         """
         x0 = np.asarray(x0, dtype=float)
-        exact = self._exact_plan(x0, w_preview, u_lower, u_upper) if self._fast is not None else None
-        return exact if exact is not None else self.solve_qp(x0, w_preview, u_lower, u_upper)
-
-    def _exact_plan(self, x0, w_preview, u_lower, u_upper) -> MPCSolution | None:
-        """The unconstrained plan if it satisfies the bounds; with ``active_set``, else the exact
-        bounded plan; None where neither applies (Clarabel solves)."""
         if self._fast is None:
-            return None
-        gain_x0, gain_w, Phi, Gx, Ew = self._fast
+            return self.solve_qp(x0, w_preview, u_lower, u_upper)
+        gain_x0, gain_w, Phi, Gx, Ew, _ = self._fast
         w = None if w_preview is None else np.asarray(w_preview, dtype=float).ravel()
         u = gain_x0 @ x0 if w is None else gain_x0 @ x0 + gain_w @ w
-        U, status = u.reshape(self.horizon, self.m), UNCONSTRAINED
-        if self.with_bounds and not (np.all(U >= u_lower) and np.all(U <= u_upper)):
-            U, status = (self.active_set_plan(u, u_lower, u_upper) if self.active_set else None), ACTIVE_SET
-            if U is None:
-                return None
+        result = self.bounded_plan(u, x0, w_preview, u_lower, u_upper)
+        if result.solution is not None:  # Clarabel's
+            return result.solution
+        U = result.u.reshape(self.horizon, self.m)
         xs = Phi @ x0 + Gx @ U.ravel() + (0.0 if w is None else Ew @ w)
         X = np.vstack([x0, xs.reshape(self.horizon, self.n)])
-        return MPCSolution(U=U, X=X, status=status, iterations=0, solve_time_s=0.0)
+        return MPCSolution(U=U, X=X, status=result.status, iterations=0, solve_time_s=0.0)
 
     def solve_qp(
         self,
@@ -369,6 +356,69 @@ class ClosedLoopResult:
     failures: list[dict] = field(default_factory=list)
 
 
+class WarmStarts:
+    """A closed loop's warm starts: for each of its runs, the active set its last exact active-set step ended
+    with. Owned by the loop (:func:`run_closed_loop` makes one per loop and passes it to :func:`first_inputs`
+    at every step), so the solver holds only its problem data and two loops never share a guess.
+
+    The next step's guess is that set shifted by one step (the receding horizon moves the binding bounds one
+    step earlier, and the new last step starts free). A step that binds and goes to Clarabel forgets the run's
+    set; a step that binds nothing leaves it as it is.
+    """
+
+    def __init__(self) -> None:
+        self._last: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def guess(self, run: int, m: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(at_lo, at_hi) (N m,) bool where run ``run``'s active-set method starts (m inputs per step), or None
+        (then it starts from the bounds its unconstrained plan violates)."""
+        last = self._last.get(run)
+        if last is None:
+            return None
+        return (
+            np.concatenate([last[0][m:], np.zeros(m, dtype=bool)]),
+            np.concatenate([last[1][m:], np.zeros(m, dtype=bool)]),
+        )
+
+    def record(self, run: int, result: BoxQPResult) -> None:
+        """Keep the active set of run ``run``'s step: an exact active-set answer's, forgotten when Clarabel
+        answered, unchanged when no bound bound."""
+        if result.status == ACTIVE_SET:
+            self._last[run] = (result.at_lo, result.at_hi)
+        elif result.status != UNCONSTRAINED:
+            self.forget(run)
+
+    def forget(self, run: int) -> None:
+        """Drop run ``run``'s active set (its Clarabel solve answered or failed)."""
+        self._last.pop(run, None)
+
+
+def _per_run(arr: np.ndarray | None, r: int) -> np.ndarray | None:
+    """Run r's slice of per-run data (a leading run axis: 3 dimensions); shared data as they are."""
+    if arr is None or arr.ndim < 3:
+        return arr
+    return arr[r] if arr.shape[0] > 1 else arr[0]  # a leading axis of 1 is shared by every run
+
+
+def _unconstrained_plans(
+    mpc: LinearMPC, fast: _FastPath, X0, previews, lower, upper, stopped
+) -> tuple[np.ndarray, np.ndarray]:
+    """The fast path's plans of every run by one batched product, (R, N, m), and which runs they answer (R,)
+    bool: within the bounds and not stopped."""
+    R, N, m = X0.shape[0], mpc.horizon, mpc.m
+    gain_x0, gain_w = fast.gain_x0, fast.gain_w
+    plans = X0 @ gain_x0.T
+    if previews is not None:
+        flat = previews.reshape(previews.shape[0], -1) if previews.ndim == 3 else previews.reshape(1, -1)
+        plans = plans + flat @ gain_w.T
+    plans = plans.reshape(R, N, m)
+    if mpc.with_bounds:
+        feasible = np.all((plans >= lower) & (plans <= upper), axis=(1, 2)) & ~stopped
+    else:
+        feasible = ~stopped
+    return plans, feasible
+
+
 def first_inputs(
     mpc: LinearMPC,
     X0: np.ndarray,
@@ -378,76 +428,78 @@ def first_inputs(
     statuses: dict[str, int],
     failures: list[dict] | None = None,
     skip: np.ndarray | None = None,
+    warm: WarmStarts | None = None,
 ) -> tuple[np.ndarray, float]:
-    """Solve one QP per row of X0 (R, n) and return the first inputs (R, m).
+    """Solve one QP per row of X0 (R, n) and return the first inputs (R, m) and Clarabel's total solve time.
 
     ``previews`` is (N, n) shared, (R, N, n) per run, or None; ``lower``/``upper`` are (N, m)
     shared or (R, N, m). With the fast path, all runs are answered by one batched product and
-    only the runs whose unconstrained plan leaves the bounds go to Clarabel.
+    only the runs whose unconstrained plan leaves the bounds go on through the cascade
+    (:meth:`LinearMPC.bounded_plan`: the exact active-set step where enabled, Clarabel where it does not
+    settle); without it every run goes to Clarabel. ``warm``: the closed loop's warm starts of the active-set
+    step, run r of X0 being its run r (None: none, every guess from the violated bounds).
 
     A QP that is not solved raises SolverError, unless ``failures`` is a list: then the run's
     row is NaN and ``{"run", "status"}`` is appended (the caller applies its fallback).
     ``skip`` (R,) bool: runs that are stopped (their state diverged); no QP, NaN rows, no status counted.
     """
-    R = X0.shape[0]
-    N, m = mpc.horizon, mpc.m
+    R, m = X0.shape[0], mpc.m
     stopped = np.zeros(R, dtype=bool) if skip is None else np.asarray(skip, dtype=bool)
     if stopped.any():
         # a stopped run's state (huge or NaN) must reach neither the batched product nor a solver
         X0 = np.where(stopped[:, None], 0.0, X0)
         if previews is not None and previews.ndim == 3 and previews.shape[0] == R > 1:
             previews = np.where(stopped[:, None, None], 0.0, previews)
-
-    def per_run(arr, r):
-        if arr is None or arr.ndim < 3:
-            return arr
-        return arr[r] if arr.shape[0] > 1 else arr[0]  # a leading axis of 1 is shared by every run
-
+    warm = WarmStarts() if warm is None else warm
     U0 = np.empty((R, m))
     U0[stopped] = np.nan
-    todo: list[int] = [int(r) for r in np.flatnonzero(~stopped)]
+    todo = ~stopped
     if mpc._fast is not None:
-        gain_x0, gain_w, *_ = mpc._fast
-        plans = X0 @ gain_x0.T
-        if previews is not None:
-            flat = previews.reshape(previews.shape[0], -1) if previews.ndim == 3 else previews.reshape(1, -1)
-            plans = plans + flat @ gain_w.T
-        plans = plans.reshape(R, N, m)
-        if mpc.with_bounds:
-            feasible = np.all((plans >= lower) & (plans <= upper), axis=(1, 2)) & ~stopped
-        else:
-            feasible = ~stopped
+        plans, feasible = _unconstrained_plans(mpc, mpc._fast, X0, previews, lower, upper, stopped)
         U0[feasible] = plans[feasible, 0]
         statuses[UNCONSTRAINED] = statuses.get(UNCONSTRAINED, 0) + int(feasible.sum())
-        todo = []
-        for r in map(
-            int, np.flatnonzero(~feasible & ~stopped)
-        ):  # a bound binds: the exact active-set step if enabled, else Clarabel
-            plan = (
-                mpc.active_set_plan(plans[r], per_run(lower, r), per_run(upper, r), run=int(r))
-                if mpc.active_set
-                else None
-            )
-            if plan is None:
-                todo.append(int(r))
-                continue
-            U0[r] = plan[0]
-            statuses[ACTIVE_SET] = statuses.get(ACTIVE_SET, 0) + 1
-    solve_time = 0.0
-    for r in todo:  # the fast path was tried above: straight to Clarabel
+        todo = ~feasible & ~stopped  # a bound binds
+    exact: dict[str, int] = {}  # the steps answered without Clarabel, counted before Clarabel's (as they ran)
+    clarabel: list[tuple[int, MPCSolution | SolverError]] = []
+    for r in map(int, np.flatnonzero(todo)):
+        step = (X0[r], _per_run(previews, r), _per_run(lower, r), _per_run(upper, r))
         try:
-            sol = mpc.solve_qp(X0[r], per_run(previews, r), per_run(lower, r), per_run(upper, r))
+            if mpc._fast is None:
+                sol = mpc.solve_qp(*step)
+            else:
+                result = mpc.bounded_plan(plans[r], *step, guess=warm.guess(r, m))
+                warm.record(r, result)
+                if result.solution is None:
+                    U0[r] = result.u[:m]
+                    exact[result.status] = exact.get(result.status, 0) + 1
+                    continue
+                sol = result.solution
         except SolverError as exc:
             if failures is None:
                 raise SolverError(f"run {r}: {exc}", status=exc.status) from None
-            failures.append({"run": int(r), "status": exc.status})
-            statuses[exc.status] = statuses.get(exc.status, 0) + 1
+            warm.forget(r)
+            clarabel.append((r, exc))
             U0[r] = np.nan
             continue
-        statuses[sol.status] = statuses.get(sol.status, 0) + 1
-        solve_time += sol.solve_time_s
+        clarabel.append((r, sol))
         U0[r] = sol.U[0]
-    return U0, solve_time
+    for status, count in exact.items():
+        statuses[status] = statuses.get(status, 0) + count
+    return U0, _count_clarabel(clarabel, statuses, failures)
+
+
+def _count_clarabel(solves: list, statuses: dict[str, int], failures: list[dict] | None) -> float:
+    """Count each Clarabel solve (run, solution or SolverError) under its status, in order, append the failures
+    to ``failures``, and return the solved ones' total solve time."""
+    solve_time = 0.0
+    for r, got in solves:
+        statuses[got.status] = statuses.get(got.status, 0) + 1
+        if isinstance(got, SolverError):
+            if failures is not None:
+                failures.append({"run": int(r), "status": got.status})
+        else:
+            solve_time += got.solve_time_s
+    return solve_time
 
 
 def _how_far(X_model: np.ndarray, skip: np.ndarray | None, bound: float | None) -> str:
@@ -487,6 +539,9 @@ def run_closed_loop(
     stopped: from that step on it gets no QP and a NaN input, which the plant turns into NaN states (the
     caller reads the step off the states). Outside, every run is solved at every step.
 
+    The loop keeps its own warm starts of the exact active-set step (:class:`WarmStarts`): run r's last active
+    set starts its next step's, and nothing of one loop reaches another flown with the same ``mpc``.
+
     Raises
     ------
     SolverError with the time step when a QP is not solved and the policy is ``abort``.
@@ -498,6 +553,7 @@ def run_closed_loop(
     hold = on_failure == "hold-last-input"
     bound = active_divergence_bound()
     stopped: dict[str, np.ndarray] = {}
+    warm = WarmStarts()  # this loop's own: each run's last active set
 
     def policy(t: int, X: np.ndarray) -> np.ndarray:
         X_model, previews, lo, hi = problem(t, X)
@@ -507,7 +563,7 @@ def run_closed_loop(
             stopped["runs"] = skip
         step_failures: list[dict] | None = [] if hold else None
         try:
-            U0, solve_time = first_inputs(mpc, X_model, previews, lo, hi, statuses, step_failures, skip=skip)
+            U0, solve_time = first_inputs(mpc, X_model, previews, lo, hi, statuses, step_failures, skip=skip, warm=warm)
         except SolverError as exc:
             raise SolverError(f"{exc} at time step {t}{_how_far(X_model, skip, bound)}", exc.status, t) from None
         total[0] += solve_time

@@ -214,7 +214,7 @@ def bench_bounded_qp(config_path: Path, count: int, repeats: int) -> list[dict]:
     exact_mpc = LinearMPC(A, B, task.cost, N, with_bounds=True, fast_path=True, active_set=True)
     exact = [exact_mpc.solve(e, None, lo, hi) for e in errors]
     binding = [i for i, sol in enumerate(exact) if sol.status == ACTIVE_SET]
-    H, gain_x0 = exact_mpc._H, exact_mpc._fast[0]
+    H, gain_x0 = exact_mpc._fast.H, exact_mpc._fast.gain_x0
     du, not_higher = 0.0, 0
     for i in binding:
         theirs = clarabel_mpc.solve(errors[i], None, lo, hi).U.ravel()
@@ -245,8 +245,8 @@ def bench_box_qp_loop(config_path: Path, count: int, repeats: int) -> list[dict]
     """The box-QP active-set method itself, compiled against its NumPy loop, on the QPs of
     :func:`bench_bounded_qp` whose bounds bind (quadrotor, d = N·m = 150), each from the bounds the unconstrained
     plan violates."""
+    from spc_cli.box_qp import ACTIVE_SET_ITERATIONS, box_qp_active_set
     from spc_cli.lq import dense_lq_matrices
-    from spc_cli.mpc import ACTIVE_SET_ITERATIONS, box_qp_active_set
 
     from .reference_implementations import numpy_box_qp_active_set
 
@@ -783,7 +783,7 @@ def _box_qp_loop_section(loop: pd.DataFrame) -> list[str]:
         f"## The box-QP active-set method: compiled against its NumPy loop, {int(loop['size'].iloc[0])} binding "
         "QPs of d = 150",
         "",
-        "The method behind the exact active-set step and DiffCtrl's box QPs (`spc_cli.mpc.box_qp_active_set`) "
+        "The method behind the exact active-set step and DiffCtrl's box QPs (`spc_cli.box_qp.box_qp_active_set`) "
         "runs as one compiled loop that solves each reduced system by Cholesky (`spc_cli.kernels`); the baseline "
         "is the same method with NumPy calls and an LU solve per iteration (`tests/reference_implementations.py`), "
         "as before. Same starting guesses (the bounds the unconstrained plan violates); the two ended at the same "

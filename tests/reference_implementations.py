@@ -6,7 +6,7 @@ baselines. Test support only: nothing in the runtime package imports this.
   instead of the compiled kernels (the implementation before the speed work).
 - :func:`numpy_rk4_step`: the quadrotor sample by NumPy RK4 over ``plant.derivative``.
 - :func:`numpy_box_qp_active_set`: the box-QP active-set method with per-iteration NumPy calls (LU solves), as
-  :func:`spc_cli.mpc.box_qp_active_set` was before its loop was compiled.
+  :func:`spc_cli.box_qp.box_qp_active_set` was before its loop was compiled.
 """
 
 from __future__ import annotations

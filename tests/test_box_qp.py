@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import spc_cli.mpc
+import spc_cli.box_qp
 from spc_cli.diffctrl import box_qp_solution
 from spc_cli.errors import NumericalError, ShapeError
 from spc_cli.lq import riccati_factor, solve_affine_lq
@@ -81,7 +81,7 @@ def test_the_clarabel_fallback_reaches_the_same_exact_optimum(problem, monkeypat
     lower, upper = np.full((N, 2), -0.4 * np.abs(free).max()), np.full((N, 2), 0.3 * np.abs(free).max())
     direct, direct_active = box_qp_solution(A, B, cost, x0, w, lower, upper)
     assert direct_active.any() and not direct_active.all()
-    monkeypatch.setattr(spc_cli.mpc, "ACTIVE_SET_ITERATIONS", 0)  # the fast start never settles
+    monkeypatch.setattr(spc_cli.box_qp, "ACTIVE_SET_ITERATIONS", 0)  # the fast start never settles
     solver = LinearMPC(A, B, cost, N, with_bounds=True) if pass_solver else None
     U, active = box_qp_solution(A, B, cost, x0, w, lower, upper, mpc=solver)
     np.testing.assert_allclose(U, direct, atol=1e-12)
@@ -93,7 +93,7 @@ def test_an_active_set_that_never_settles_is_an_error_not_a_plan(problem, monkey
     A, B, cost, x0, w = problem
     free = unconstrained_plan(A, B, cost, x0, w)
     bound = 0.3 * np.abs(free).max() * np.ones((N, 2))
-    monkeypatch.setattr(spc_cli.mpc, "box_qp_active_set", lambda *args, **kwargs: None)
+    monkeypatch.setattr(spc_cli.box_qp, "box_qp_active_set", lambda *args, **kwargs: None)
     with pytest.raises(NumericalError, match="no exact KKT point"):
         box_qp_solution(A, B, cost, x0, w, -bound, bound)
 
@@ -111,7 +111,7 @@ def test_one_bound_without_the_other_is_refused(problem):
 def test_the_compiled_active_set_method_equals_its_numpy_loop_on_random_box_qps():
     # the compiled loop (Cholesky solves) against the NumPy one it replaced (LU solves): the same active sets, the
     # same optimum to rounding, and both None where the method does not settle
-    from spc_cli.mpc import box_qp_active_set
+    from spc_cli.box_qp import box_qp_active_set
 
     from .reference_implementations import numpy_box_qp_active_set
 

@@ -11,6 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "spc_cli"
 CORE = {
     "lq",
     "kernels",
+    "box_qp",
     "mpc",
     "surrogates",
     "sysid",

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from spc_cli import mpc as mpc_module
+from spc_cli import box_qp
+from spc_cli.box_qp import box_qp_active_set
 from spc_cli.errors import SolverError
 from spc_cli.lq import QuadraticCost, riccati_factor, solve_affine_lq
-from spc_cli.mpc import ACTIVE_SET, UNCONSTRAINED, LinearMPC, box_qp_active_set, run_closed_loop
+from spc_cli.mpc import ACTIVE_SET, UNCONSTRAINED, LinearMPC, run_closed_loop
 from spc_cli.systems import AR1Disturbance, LinearPlant
 
 
@@ -96,11 +97,11 @@ def test_active_set_solution_satisfies_the_kkt_conditions_and_equals_clarabel(sm
     N = sc.horizon
     qp = LinearMPC(A, B, cost, N)
     fast = LinearMPC(A, B, cost, N, fast_path=True, active_set=True)
-    H = fast._H
+    H = fast._fast.H
     tight = 0.05 * np.ones(2)
     for i in range(sc.count):
         sol = fast.solve(3 * sc.x0[i], sc.w_bar, -tight, tight)
-        u_unc = fast._fast[0] @ (3 * sc.x0[i]) + fast._fast[1] @ sc.w_bar.ravel()
+        u_unc = fast._fast.gain_x0 @ (3 * sc.x0[i]) + fast._fast.gain_w @ sc.w_bar.ravel()
         grad = H @ (sol.U.ravel() - u_unc)  # ∇ of ½uᵀHu + gᵀu with g = −H u_unc
         u = sol.U.ravel()
         free = (u > -tight[0]) & (u < tight[0])
@@ -128,7 +129,7 @@ def test_closed_loop_with_active_set_steps_equals_clarabel_and_falls_back(small_
     assert exact.statuses.get(ACTIVE_SET, 0) > 0 and "Solved" not in exact.statuses
     np.testing.assert_allclose(exact.X, clarabel.X, atol=1e-6)
     # an active-set step that does not settle goes to Clarabel
-    monkeypatch.setattr(mpc_module, "ACTIVE_SET_ITERATIONS", 0)
+    monkeypatch.setattr(box_qp, "ACTIVE_SET_ITERATIONS", 0)
     fallback = fly(True)
     assert fallback.statuses.get("Solved", 0) == exact.statuses[ACTIVE_SET]
     assert fallback.statuses[UNCONSTRAINED] == exact.statuses[UNCONSTRAINED]
