@@ -454,7 +454,6 @@ def bench_step_rules(
         upstream_s = time.perf_counter() - t0
         ctx = RunContext.create(cfg, Path(config_path), seed, workdir, quiet=True)
         scenarios, theta0, theta_emp0 = load_scenarios(ctx)
-        ctx.bind_terminal_weight(theta0)
         box = R._box(ctx, theta0)
         deploy = deployment_scenarios(ctx)
         cache: dict = {}

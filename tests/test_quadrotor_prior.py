@@ -8,7 +8,7 @@ true mass and lag must leave every input unchanged; changing the prior must chan
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -51,8 +51,7 @@ def raw_config(plant_edit: dict | None = None, prior: dict | None = PRIOR) -> di
 def replayed_task(raw: dict, recorded: np.ndarray):
     task = build_task(parse_config(raw, "q.yaml"))
     p = task.plant
-    task.plant = ReplayPlant(p.params, p.wind, p.measurement_noise_std, recorded=recorded)
-    return task
+    return replace(task, plant=ReplayPlant(p.params, p.wind, p.measurement_noise_std, recorded=recorded))
 
 
 def controller_inputs(task, flights: int = 3) -> dict[str, np.ndarray]:

@@ -3,6 +3,8 @@ start that the rule can keep."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import yaml
@@ -33,11 +35,11 @@ def context(name: str, tmp_path, **system):
     ("name", "system"), [("smoke.yaml", {}), ("smoke-quadrotor.yaml", {"measurement_noise_std": 0.02})]
 )
 def test_the_judges_cost_is_evaluates_closed_loop_cost_on_the_same_flights(tmp_path, name, system):
-    ctx = context(name, tmp_path, **system)
+    data_ctx = context(name, tmp_path, **system)
+    E, dU = data_ctx.data_task.model_coordinates(*data_ctx.data_task.collect(np.random.default_rng(0), 6))
+    theta = least_squares(data_ctx.data_task.model, E, dU).theta
+    ctx = dataclasses.replace(data_ctx, theta_tpc=theta)  # the run's context once θ_TPC is known
     task = ctx.task
-    E, dU = task.model_coordinates(*task.collect(np.random.default_rng(0), 6))
-    theta = least_squares(task.model, E, dU).theta
-    ctx.bind_terminal_weight(theta)
     scenarios = ScenarioSet(x0=E[:, 0].copy(), W=residuals(task.model, theta, E, dU))
     n, m = len(task.state_names), len(task.input_names)
     # learned weights other than the task's: the judge flies the controller with them
@@ -77,7 +79,6 @@ def test_with_a_world_model_that_misleads_diffctrl_the_rule_keeps_theta_tpc(tmp_
     overrides = tuple(ROLLOUT_SETS[1::2])
     ctx = RunContext(config=load_config(SMOKE, overrides), config_path=SMOKE, seed=0, workdir=tmp_path, quiet=True)
     inputs = refine_inputs(ctx)
-    ctx.bind_terminal_weight(inputs.theta0)
     model = ctx.task.model
     A, B = model.matrices(inputs.theta0)
     misleading = least_squares(model, *_flights_of(A, -B, ctx)).theta  # a world whose input has the wrong sign

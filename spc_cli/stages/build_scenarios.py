@@ -9,7 +9,7 @@ import numpy as np
 from ..artifacts import write_npz
 from ..surrogates import ScenarioSet
 from ..sysid import empirical_evaluation_parameter, residuals
-from .common import RunContext, load_theta, load_trajectories
+from .common import RunContext, load_trajectories
 
 __all__ = ["run"]
 
@@ -22,12 +22,12 @@ def run(ctx: RunContext) -> dict:
         return {}
     started = time.perf_counter()
     data = load_trajectories(ctx)
-    theta0 = load_theta(ctx, ctx.model_path, "identify")
-    ctx.bind_terminal_weight(theta0)
-    model = ctx.task.model
-    X_tr, U_tr = ctx.task.model_coordinates(*data.split("train"))
+    theta0 = ctx.identified_theta()
+    task = ctx.task  # with the terminal weight of θ_TPC
+    model = task.model
+    X_tr, U_tr = task.model_coordinates(*data.split("train"))
     scenarios = ScenarioSet(x0=X_tr[:, 0].copy(), W=residuals(model, theta0, X_tr, U_tr))
-    emp = empirical_evaluation_parameter(model, theta0, scenarios, ctx.task.cost)
+    emp = empirical_evaluation_parameter(model, theta0, scenarios, task.cost)
     write_npz(out, W=scenarios.W, x0=scenarios.x0, theta0=theta0, theta_emp=emp.theta_emp)
     ctx.write_manifest(
         out.parent,

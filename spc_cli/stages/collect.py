@@ -23,7 +23,7 @@ def run(ctx: RunContext) -> dict:
     rng = ctx.rng("collect")
     N, T = cfg.data.n_trajectories, cfg.data.horizon
     ctx.detail(f"collect: flying {N} trajectories x {T} steps")
-    X, U, R = ctx.task.collect(rng, N)
+    X, U, R = ctx.data_task.collect(rng, N)
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         raise DataError("collect: the plant produced NaN or Inf under the data policy")
     is_train = np.zeros(N, dtype=bool)

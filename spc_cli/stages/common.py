@@ -23,8 +23,7 @@ from ..artifacts import (
     write_manifest,
 )
 from ..config import ExperimentConfig, config_hash, set_options
-from ..errors import ArtifactError, ConfigError, DataError, NumericalError
-from ..lq import QuadraticCost
+from ..errors import ArtifactError, ConfigError, DataError
 from ..surrogates import ScenarioSet
 from ..sysid import residuals
 from ..systems import Task, build_task
@@ -46,7 +45,13 @@ __all__ = [
 
 @dataclass
 class RunContext:
-    """One (config, seed, run directory) triple, as every stage receives it."""
+    """One (config, seed, run directory) triple, as every stage receives it.
+
+    The system comes two ways. :attr:`task` is the task with its terminal weight: for ``cost.P: dare`` the DARE
+    of θ_TPC, so it exists only once identify has run (it reads θ_TPC itself; no stage binds anything first).
+    :attr:`data_task` is the system collect and identify see before θ_TPC exists (the plant, the data policy,
+    the model and its coordinates: nothing there reads P). A built task is never changed.
+    """
 
     config: ExperimentConfig
     config_path: Path
@@ -56,35 +61,45 @@ class RunContext:
     quiet: bool = False
     #: the ``--set field.path=value`` items the config was loaded with (recorded in every manifest)
     overrides: tuple[str, ...] = ()
+    #: θ_TPC (p,) when the caller holds it (a test, a benchmark); None: read from identify's model.npz when needed
+    theta_tpc: np.ndarray | None = None
     hash: str = field(init=False)
 
     def __post_init__(self) -> None:
         self.hash = config_hash(self.config)
         self._task: Task | None = None
+        self._data_task: Task | None = None
+
+    def identified_theta(self) -> np.ndarray:
+        """θ_TPC (p,): :attr:`theta_tpc` when given, else identify's model.npz (read once, checked like every
+        input: a missing one names the earliest stage not run)."""
+        if self.theta_tpc is None:
+            self.theta_tpc = load_theta(self, self.model_path, "identify")
+        return self.theta_tpc
 
     @property
     def task(self) -> Task:
-        """The system the config describes (built once per context)."""
+        """The system the config describes with its terminal weight, built once per context.
+
+        ``cost.P: dare`` is the DARE of θ_TPC (:meth:`identified_theta`), held fixed for every model of this
+        run (:func:`~spc_cli.systems.base.task_cost`), so for such a config the task exists only once identify
+        has run: before, this raises the ArtifactError of the missing model. An explicit P needs no θ_TPC.
+        """
         if self._task is None:
-            self._task = build_task(self.config)
+            theta_tpc = self.identified_theta() if self.config.cost.P == "dare" else None
+            self._task = build_task(self.config, theta_tpc)
         return self._task
 
-    def bind_terminal_weight(self, theta0: np.ndarray) -> None:
-        """``cost.P: dare`` is the DARE of θ_TPC, held fixed for every model of this run (known after identify).
-
-        Only the oracle and the ceiling may use the truth, so the terminal weight every model's surrogate,
-        MPC and V use comes from the identified model, the same for all of them.
-        """
-        if self.config.cost.P != "dare":
-            return
-        task = self.task
-        try:
-            Q, R, P = self.config.weights(*task.model.matrices(theta0))
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise NumericalError(
-                f"cost.P: dare: the DARE of θ_TPC has no stabilizing solution ({exc}); give cost.P explicitly"
-            ) from None
-        task.cost = QuadraticCost(Q, R, P)
+    @property
+    def data_task(self) -> Task:
+        """The system as collect and identify see it, before θ_TPC exists: its plant, data policy, model and
+        coordinates. Built without θ_TPC (``cost.P: dare`` is then the DARE of the system's own model, which
+        neither stage reads); every later stage uses :attr:`task`."""
+        if self._task is not None:
+            return self._task  # the same plant, policy and model
+        if self._data_task is None:
+            self._data_task = build_task(self.config)
+        return self._data_task
 
     @classmethod
     def create(cls, config: ExperimentConfig, config_path: Path, seed: int, workdir: Path | None, **kw) -> RunContext:

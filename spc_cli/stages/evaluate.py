@@ -303,7 +303,6 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     cfg = ctx.config
     methods = list(methods or cfg.evaluated_methods)
     check_method_names(methods, cfg.evaluated_methods, "evaluate.methods")
-    ctx.bind_terminal_weight(load_theta(ctx, ctx.model_path, "identify"))
     sources = {m: method_model(ctx, m) for m in methods}  # checks every input before any work
     base_inputs = [ctx.trajectories_path, ctx.scenarios_path]
     todo = [

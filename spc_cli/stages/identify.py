@@ -20,7 +20,7 @@ def run(ctx: RunContext) -> dict:
         return {}
     started = time.perf_counter()
     data = load_trajectories(ctx)
-    task = ctx.task
+    task = ctx.data_task  # θ_TPC is what this stage makes
     model = task.model
     X_tr, U_tr = task.model_coordinates(*data.split("train"))
     X_te, U_te = task.model_coordinates(*data.split("test"))

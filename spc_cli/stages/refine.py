@@ -1185,9 +1185,8 @@ def _refine_closed_form(ctx: RunContext, method: str, inputs: RefineInputs):
 
 
 def refine_inputs(ctx: RunContext) -> RefineInputs:
-    """Read what every method of the run shares (and bind the terminal weight to θ_TPC)."""
+    """Read what every method of the run shares (the task comes with the terminal weight of θ_TPC)."""
     scenarios, theta0, theta_emp0 = load_scenarios(ctx)
-    ctx.bind_terminal_weight(theta0)
     task = ctx.task
     box = _box(ctx, theta0)
     cache = {}

@@ -7,6 +7,8 @@ task it builds. :data:`SYSTEM_KINDS` registers them; adding a kind is its file p
 
 from __future__ import annotations
 
+import numpy as np
+
 from .base import AffineParametricModel, Flight, Plant, SystemKind, Task
 from .linear import LINEAR, AR1Disturbance, LinearBenchmark, LinearPlant, full_linear_model
 from .plugin import PLUGIN
@@ -53,6 +55,14 @@ def system_kind(name: str) -> SystemKind:
     return SYSTEM_KINDS[name]
 
 
-def build_task(config) -> Task:
-    """The task an (already validated) :class:`~spc_cli.config.ExperimentConfig` describes."""
-    return system_kind(config.system.kind).build_task(config)
+def build_task(config, theta_tpc: np.ndarray | None = None) -> Task:
+    """The task an (already validated) :class:`~spc_cli.config.ExperimentConfig` describes, built whole: its
+    cost is fixed here and never reassigned (the tasks are frozen).
+
+    ``theta_tpc`` (p,): θ_TPC, identify's θ. With ``cost.P: dare`` the terminal weight is the DARE of its model
+    (:func:`~spc_cli.systems.base.task_cost`), the one every stage after identify uses (the stages reach it
+    through ``RunContext.task``); without it, the DARE of the system's own model (collect and identify, before
+    θ_TPC exists, and the tests that need no θ_TPC). Raises NumericalError when the DARE of θ_TPC has no
+    stabilizing solution.
+    """
+    return system_kind(config.system.kind).build_task(config, theta_tpc)

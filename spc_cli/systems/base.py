@@ -8,10 +8,20 @@ from typing import Protocol
 
 import numpy as np
 
+from ..errors import NumericalError
 from ..lq import QuadraticCost
 from ..model import AffineParametricModel, Plant, Policy
 
-__all__ = ["AffineParametricModel", "ClosedLoopBatch", "Flight", "Plant", "Policy", "SystemKind", "Task"]
+__all__ = [
+    "AffineParametricModel",
+    "ClosedLoopBatch",
+    "Flight",
+    "Plant",
+    "Policy",
+    "SystemKind",
+    "Task",
+    "task_cost",
+]
 
 
 @dataclass
@@ -48,18 +58,35 @@ class Task(Protocol):
     input deviation for tracking tasks; the plain state and input for
     regulation). ``theta_true`` is None when the truth is not in the model class
     (the deployment metric V is then undefined).
+
+    A task is built whole (:func:`spc_cli.systems.build_task`, with the terminal weight of θ_TPC) and never
+    changed after: every attribute is read-only (the tasks are frozen dataclasses).
     """
 
-    model: AffineParametricModel
-    horizon: int
-    state_names: tuple[str, ...]
-    input_names: tuple[str, ...]
-    tracked: tuple[int, ...]
+    @property
+    def model(self) -> AffineParametricModel: ...
 
-    cost: QuadraticCost
+    @property
+    def horizon(self) -> int: ...
 
-    #: the rows of the model a disturbance enters (the rows ``+preview`` plans with)
-    disturbance_rows: tuple[int, ...]
+    @property
+    def state_names(self) -> tuple[str, ...]: ...
+
+    @property
+    def input_names(self) -> tuple[str, ...]: ...
+
+    @property
+    def tracked(self) -> tuple[int, ...]: ...
+
+    @property
+    def cost(self) -> QuadraticCost:
+        """Q, R, P of eq. (2); for ``cost.P: dare`` P is the DARE of θ_TPC (:func:`task_cost`)."""
+        ...
+
+    @property
+    def disturbance_rows(self) -> tuple[int, ...]:
+        """The rows of the model a disturbance enters (the rows ``+preview`` plans with)."""
+        ...
 
     @property
     def theta_true(self) -> np.ndarray | None: ...
@@ -161,6 +188,33 @@ class SystemKind:
     def check(self, cfg, source: str) -> None:
         """Kind-specific validation of a whole experiment config; ConfigError naming the field."""
 
-    def build_task(self, cfg) -> Task:
-        """The :class:`Task` an already validated config describes."""
+    def build_task(self, cfg, theta_tpc: np.ndarray | None = None) -> Task:
+        """The :class:`Task` an already validated config describes, its cost by :func:`task_cost` (with
+        ``theta_tpc``, θ_TPC (p,): the terminal weight of ``cost.P: dare`` is its DARE)."""
         raise NotImplementedError
+
+
+def task_cost(
+    cfg, own: tuple[np.ndarray, np.ndarray], model: AffineParametricModel, theta_tpc: np.ndarray | None
+) -> QuadraticCost:
+    """The task's weights (Q, R, P) of eq. (2), fixed when the task is built.
+
+    ``cost.P: dare`` is the DARE of θ_TPC's model (``theta_tpc``, identify's θ), held fixed for every model of
+    the run: only the oracle and the ceiling may use the truth, so the terminal weight every model's
+    surrogate, MPC and V use comes from the identified model, the same for all of them. Without
+    ``theta_tpc`` it is the DARE of ``own`` (A, B), the system's own model (the truth of a linear benchmark,
+    the prior otherwise): the task collect and identify are built with, before θ_TPC exists (neither reads P).
+
+    Raises
+    ------
+    NumericalError (one line) when the DARE of θ_TPC has no stabilizing solution.
+    """
+    if theta_tpc is None or cfg.cost.P != "dare":
+        return QuadraticCost(*cfg.weights(*own))
+    try:
+        Q, R, P = cfg.weights(*model.matrices(theta_tpc))
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise NumericalError(
+            f"cost.P: dare: the DARE of θ_TPC has no stabilizing solution ({exc}); give cost.P explicitly"
+        ) from None
+    return QuadraticCost(Q, R, P)

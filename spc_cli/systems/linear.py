@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import partial
 from typing import Annotated, Literal
 
 import numpy as np
@@ -13,7 +14,7 @@ from .. import kernels
 from ..errors import ShapeError
 from ..lq import QuadraticCost, lqr_gain
 from ..schema import Matrix, Strict, check_weight, config_error, matrix_shape, weight_matrix
-from .base import AffineParametricModel, ClosedLoopBatch, Flight, Plant, Policy, SystemKind
+from .base import AffineParametricModel, ClosedLoopBatch, Flight, Plant, Policy, SystemKind, task_cost
 
 __all__ = [
     "AR1Disturbance",
@@ -183,9 +184,11 @@ def full_linear_model(n: int, m: int) -> AffineParametricModel:
     )
 
 
-@dataclass
+@dataclass(frozen=True)
 class LinearBenchmark:
     """Regulation of a plant by a linear model: the task of the linear configs and of plugin systems.
+
+    Frozen: built whole with its cost (:func:`~spc_cli.systems.base.task_cost`), never changed after.
 
     Attributes
     ----------
@@ -217,19 +220,25 @@ class LinearBenchmark:
     policy_theta: np.ndarray = None  # type: ignore[assignment]
     truth: np.ndarray | None = None
     prior: np.ndarray | None = None
+    # set in __post_init__ from the plant's sizes
+    state_names: tuple[str, ...] = field(init=False, repr=False)
+    input_names: tuple[str, ...] = field(init=False, repr=False)
+    tracked: tuple[int, ...] = field(init=False, repr=False)
+    disturbance_rows: tuple[int, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n, m = self.plant.state_dim, self.plant.input_dim
+        resolve = partial(object.__setattr__, self)  # frozen: the defaults are resolved here, once
         if self.model is None:
-            self.model = full_linear_model(n, m)
+            resolve("model", full_linear_model(n, m))
         if self.truth is None and isinstance(self.plant, LinearPlant):
-            self.truth = self.plant.theta_true
+            resolve("truth", self.plant.theta_true)
         if self.policy_theta is None:
-            self.policy_theta = self.truth
-        self.state_names = tuple(f"x{j}" for j in range(n))
-        self.input_names = tuple(f"u{j}" for j in range(m))
-        self.tracked = tuple(range(n))
-        self.disturbance_rows = tuple(range(n))  # the process noise enters every state
+            resolve("policy_theta", self.truth)
+        resolve("state_names", tuple(f"x{j}" for j in range(n)))
+        resolve("input_names", tuple(f"u{j}" for j in range(m)))
+        resolve("tracked", tuple(range(n)))
+        resolve("disturbance_rows", tuple(range(n)))  # the process noise enters every state
 
     @property
     def theta_true(self) -> np.ndarray | None:
@@ -470,7 +479,7 @@ class LinearKind(SystemKind):
                 source, "evaluate.closed_loop.u_max", u_max, f"a positive number or a list of {m} positive numbers"
             )
 
-    def build_task(self, cfg) -> LinearBenchmark:
+    def build_task(self, cfg, theta_tpc: np.ndarray | None = None) -> LinearBenchmark:
         s = cfg.system
         A, B = self.true_matrices(s)
         d = s.disturbance
@@ -481,7 +490,8 @@ class LinearKind(SystemKind):
             x0_std=s.x0_std,
             actuator_lag=s.actuator_lag,
         )
-        return regulation_task(cfg, plant, QuadraticCost(*cfg.weights(A, B)))
+        model = full_linear_model(*B.shape)
+        return regulation_task(cfg, plant, task_cost(cfg, (A, B), model, theta_tpc), model=model)
 
 
 LINEAR = LinearKind()

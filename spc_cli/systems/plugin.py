@@ -35,10 +35,9 @@ import numpy as np
 from pydantic import Field
 
 from ..errors import ConfigError, DataError
-from ..lq import QuadraticCost
 from ..mpc import active_divergence_bound, beyond_bound
 from ..schema import Strict, config_error
-from .base import AffineParametricModel, Policy, SystemKind
+from .base import AffineParametricModel, Policy, SystemKind, task_cost
 from .linear import LinearBenchmark, regulation_task
 
 __all__ = [
@@ -339,7 +338,7 @@ class PluginKind(SystemKind):
                     "finite input_bounds (the MPC's QP takes no infinite bound: give a wide finite one, e.g. ±1e3)",
                 )
 
-    def build_task(self, cfg) -> LinearBenchmark:
+    def build_task(self, cfg, theta_tpc: np.ndarray | None = None) -> LinearBenchmark:
         system = self.instance(cfg.system)
         model = affine_model(system)
         nominal = np.asarray(system.nominal_theta, dtype=float)
@@ -347,7 +346,7 @@ class PluginKind(SystemKind):
         return regulation_task(
             cfg,
             PluginPlant(system),
-            QuadraticCost(*cfg.weights(*model.matrices(nominal))),
+            task_cost(cfg, model.matrices(nominal), model, theta_tpc),
             model=model,
             policy_theta=nominal,
             truth=None if truth is None else np.asarray(truth, dtype=float),

@@ -19,7 +19,8 @@ The prediction model is linear in tracking-error coordinates
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import partial
 from typing import Annotated, Literal
 
 import numpy as np
@@ -29,7 +30,7 @@ from .. import kernels
 from ..lq import QuadraticCost, lqr_gain
 from ..reference_propagation import ReferencePropagation, propagation_term
 from ..schema import Strict, config_error
-from .base import AffineParametricModel, ClosedLoopBatch, Flight, SystemKind
+from .base import AffineParametricModel, ClosedLoopBatch, Flight, SystemKind, task_cost
 from .linear import excitation_std
 from .references import (
     GRAVITY_M_S2,
@@ -312,9 +313,11 @@ def nominal_theta(mass_kg: float, attitude_lag_s: float, dt_s: float, gravity_m_
     return np.array([values[name] for name, *_ in _PARAMETERS])
 
 
-@dataclass
+@dataclass(frozen=True)
 class QuadrotorTracking:
     """The paper's task: track the reference under wind with MPC on an identified error model.
+
+    Frozen: built whole with its cost (:func:`~spc_cli.systems.base.task_cost`), never changed after.
 
     Attributes
     ----------
@@ -340,17 +343,29 @@ class QuadrotorTracking:
     exact_active_set: bool = False
     on_solver_failure: str = "abort"
     dob_window: int = 10
+    # set in __post_init__ from the prior and the reference
+    state_names: tuple[str, ...] = field(init=False, repr=False)
+    input_names: tuple[str, ...] = field(init=False, repr=False)
+    tracked: tuple[int, ...] = field(init=False, repr=False)
+    disturbance_rows: tuple[int, ...] = field(init=False, repr=False)
+    theta_nominal: np.ndarray = field(init=False, repr=False)
+    u_ff: np.ndarray = field(init=False, repr=False)
+    r: np.ndarray = field(init=False, repr=False)
+    model: AffineParametricModel = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.state_names: tuple[str, ...] = STATE_NAMES
-        self.input_names: tuple[str, ...] = INPUT_NAMES
-        self.tracked: tuple[int, ...] = (0, 1, 2)
-        self.disturbance_rows: tuple[int, ...] = WIND_ROWS
-        self.theta_nominal = self.prior.theta()
+        resolve = partial(object.__setattr__, self)  # frozen: the derived attributes are set here, once
+        resolve("state_names", STATE_NAMES)
+        resolve("input_names", INPUT_NAMES)
+        resolve("tracked", (0, 1, 2))
+        resolve("disturbance_rows", WIND_ROWS)
+        resolve("theta_nominal", self.prior.theta())
         ff = self.prior.feedforward(self.reference.acceleration)
-        self.u_ff = ff.command  # (T+N+1, 3) applied feedforward
-        self.r = np.concatenate([self.reference.position, self.reference.velocity, ff.attitude], axis=1)
-        self.model = quadrotor_error_model(ReferencePropagation(self.r, ff.model_input[:-1], self.prior.gravity_drift))
+        resolve("u_ff", ff.command)  # (T+N+1, 3) applied feedforward
+        resolve("r", np.concatenate([self.reference.position, self.reference.velocity, ff.attitude], axis=1))
+        resolve(
+            "model", quadrotor_error_model(ReferencePropagation(self.r, ff.model_input[:-1], self.prior.gravity_drift))
+        )
 
     @property
     def theta_true(self) -> None:
@@ -768,7 +783,7 @@ class QuadrotorKind(SystemKind):
                     " (otherwise the QP is infeasible from the start)",
                 )
 
-    def build_task(self, cfg) -> QuadrotorTracking:
+    def build_task(self, cfg, theta_tpc: np.ndarray | None = None) -> QuadrotorTracking:
         s = cfg.system
         params = QuadrotorParams(
             mass_kg=s.mass_kg,
@@ -786,14 +801,14 @@ class QuadrotorKind(SystemKind):
         prior = s.controller_prior
         N = cfg.evaluate.closed_loop.horizon
         reference = build_reference(s.reference.spec(), s.dt_s, cfg.data.horizon + N + 1)
-        A_nom, B_nom = quadrotor_error_model().matrices(s.theta_nominal)
+        plain = quadrotor_error_model()  # A(θ), B(θ) without the reference's term: the weights' model
         lo, hi = cfg.input_bounds()
         initial_std = np.array([s.initial_position_std_m] * 3 + [s.initial_velocity_std_m_s] * 3 + [0.0, 0.0])
         return QuadrotorTracking(
             plant=plant,
             prior=prior,
             reference=reference,
-            cost=QuadraticCost(*cfg.weights(A_nom, B_nom)),
+            cost=task_cost(cfg, plain.matrices(s.theta_nominal), plain, theta_tpc),
             horizon=cfg.data.horizon,
             mpc_horizon=N,
             u_lower=lo,
