@@ -111,7 +111,8 @@ class MPCSolution:
     Attributes
     ----------
     U : (N, m) planned inputs; X : (N+1, n) planned states (X[0] = x0).
-    status : Clarabel status name, or ``Unconstrained`` when the fast path gave the optimum;
+    status : Clarabel status name, ``Unconstrained`` when the fast path gave the optimum, or ``ActiveSet`` when
+        the exact active-set step did;
     iterations : interior-point iterations; solve_time_s : Clarabel's own solve time;
     solver_wall_s : wall time of the Clarabel call measured around it (0 on the fast path).
     """
@@ -150,6 +151,16 @@ class LinearMPC:
     cost : Q, R, P (P is the terminal weight on x_N).
     horizon : N.
     with_bounds : include the input-bound rows (bounds are given per solve).
+    fast_path : solve by the box-QP cascade of :mod:`spc_cli.box_qp` from the unconstrained LQ plan
+        (:meth:`bounded_plan`), Clarabel only where the cascade sends it; else Clarabel for every QP.
+    active_set : the cascade's exact active-set method answers a step where a bound binds (needs fast_path).
+
+    The solver holds its problem data only (Clarabel's right-hand side is rewritten by every solve): a closed
+    loop's warm starts are the loop's own (:class:`WarmStarts`).
+
+    Raises
+    ------
+    ShapeError when A does not match B, or active_set is asked for without fast_path.
     """
 
     def __init__(
