@@ -42,6 +42,7 @@ CORE_MODULES = {
     "surrogates": "spc_cli/surrogates.py",
     "sysid": "spc_cli/sysid.py",
     "mpc": "spc_cli/mpc.py",
+    "box_qp": "spc_cli/box_qp.py",
     "optim": (
         "spc_cli/optim/box.py",
         "spc_cli/optim/rules.py",

@@ -77,13 +77,12 @@ def _box_membership(ctx: RunContext, box: Box, theta0: np.ndarray) -> dict:
 def method_inputs(
     ctx: RunContext, method: str, rerun=None, rerun_path: str = "", like: MethodInputs | None = None
 ) -> MethodInputs:
-    """Read what a method's setup reads (and bind the terminal weight to θ_TPC): the scenarios, θ_TPC, θ_emp, Θ,
+    """Read what a method's setup reads (the task comes with the terminal weight of θ_TPC): the scenarios, θ_TPC, θ_emp, Θ,
     V's deployment scenarios and, on demand, the training flights in model coordinates. ``like``: another
     method's inputs of the same run, whose reads are shared (nothing is read again)."""
     if like is not None:
         return replace(like, method=parse_method(method), rerun=rerun, rerun_path=rerun_path)
     scenarios, theta0, theta_emp0 = load_scenarios(ctx)
-    ctx.bind_terminal_weight(theta0)
     task = ctx.task
     cache: dict = {}
 
