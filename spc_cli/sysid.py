@@ -306,6 +306,28 @@ def noise_model_loss(
     return float(np.sum(nu**2) / M), grad_theta, grad_noise, grad_intercept
 
 
+def _projected_gradient_norm(g: np.ndarray, z: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """‖g‖ with the components at an active bound that point out of it set to 0; at a bound means within 1e-9 of the
+    box's width (the trust-region iterates stay strictly inside Θ, so a bound is approached, not met)."""
+    width = np.where(np.isfinite(upper - lower), upper - lower, 1.0)
+    near = 1e-9 * np.maximum(width, 1.0)
+    g[(z <= lower + near) & (g > 0)] = 0.0  # at a lower bound, a descent direction pointing out of Θ
+    g[(z >= upper - near) & (g < 0)] = 0.0
+    return float(np.linalg.norm(g))
+
+
+def _noise_model_start(Phi: np.ndarray, y: np.ndarray, n: int, p: int, bounds) -> tuple:
+    """The start (θ_LS, Φ = 0, c = 0) of the noise-model fit, projected onto its bounds (θ in Θ, (Φ, c) free), and
+    the bounds, each (p + n² + n,); DataError if the regressors do not determine θ."""
+    theta0, _, rank, _ = np.linalg.lstsq(Phi[:, 1:].reshape(-1, p), y[:, 1:].reshape(-1), rcond=None)
+    if rank < p:
+        raise DataError(f"noise-model least squares: the data determine only {rank} of {p} parameters")
+    free = np.full(n * n + n, np.inf)
+    lower = np.concatenate([np.full(p, -np.inf) if bounds is None else bounds[0], -free])
+    upper = np.concatenate([np.full(p, np.inf) if bounds is None else bounds[1], free])
+    return np.clip(np.concatenate([theta0, np.zeros(n * n), np.zeros(n)]), lower, upper), lower, upper
+
+
 def noise_model_least_squares(
     model: AffineParametricModel,
     X: np.ndarray,
@@ -344,9 +366,6 @@ def noise_model_least_squares(
         raise DataError("least squares: states or inputs contain NaN or Inf")
     Phi, y = _per_step(model, X, U)
     n, p = model.state_dim, model.n_params
-    theta0, _, rank, _ = np.linalg.lstsq(Phi[:, 1:].reshape(-1, p), y[:, 1:].reshape(-1), rcond=None)
-    if rank < p:
-        raise DataError(f"noise-model least squares: the data determine only {rank} of {p} parameters")
     d_intercept = -np.tile(np.eye(n), (Phi.shape[0] * (Phi.shape[1] - 1), 1))  # ∂ν/∂c = −I at every row
 
     def split(z):
@@ -362,20 +381,10 @@ def noise_model_least_squares(
         d_noise = -np.einsum("ac,ntb->ntacb", np.eye(n), e[:, :-1]).reshape(-1, n * n)
         return np.hstack([d_theta, d_noise, d_intercept])
 
-    free = np.full(n * n + n, np.inf)
-    lower = np.concatenate([np.full(p, -np.inf) if bounds is None else bounds[0], -free])
-    upper = np.concatenate([np.full(p, np.inf) if bounds is None else bounds[1], free])
-    z0 = np.clip(np.concatenate([theta0, np.zeros(n * n), np.zeros(n)]), lower, upper)
-
-    width = np.where(np.isfinite(upper - lower), upper - lower, 1.0)
-    near = 1e-9 * np.maximum(width, 1.0)  # at a bound: within 1e-9 of the box's width (the trust-region iterates
-    # stay strictly inside Θ, so a bound is approached, not met)
+    z0, lower, upper = _noise_model_start(Phi, y, n, p, bounds)
 
     def projected_gradient(z, r):
-        g = jacobian(z).T @ r
-        g[(z <= lower + near) & (g > 0)] = 0.0  # at a lower bound, a descent direction pointing out of Θ
-        g[(z >= upper - near) & (g < 0)] = 0.0
-        return float(np.linalg.norm(g))
+        return _projected_gradient_norm(jacobian(z).T @ r, z, lower, upper)
 
     r0 = residuals(z0)
     g0 = projected_gradient(z0, r0)

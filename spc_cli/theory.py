@@ -134,19 +134,25 @@ def path_diagnostics(
     }
     V = trace.get("deployment_cost")
     if V is not None and np.all(np.isfinite(V)):
-        B = trace["bias"]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratios = np.abs(B[1:] - B[0]) / displacement[1:]
-        ratios = ratios[np.isfinite(ratios)]
-        L_B = float(ratios.max()) if ratios.size else 0.0
-        out.update(
-            deployment_cost_initial=float(V[0]),
-            deployment_cost_final=float(V[K]),
-            deployment_cost_fell=bool(V[K] < V[0]),
-            bias_initial=float(B[0]),
-            bias_final=float(B[K]),
-            # a posteriori: L_B measured on this very path (Assumption 7 needs it on all of Θ)
-            bias_lipschitz_empirical=L_B,
-            transfer_condition_holds=bool(loss[0] - loss[K] > L_B * displacement[K]),
-        )
+        out.update(_transfer_condition(V, trace["bias"], loss, displacement))
     return out
+
+
+def _transfer_condition(V: np.ndarray, B: np.ndarray, loss: np.ndarray, displacement: np.ndarray) -> dict:
+    """V along the path and Theorem 8's transfer condition: the surrogate's decrease beats L_B ‖θ_K − θ_0‖, L_B the
+    bias's Lipschitz constant measured a posteriori on this very path (Assumption 7 needs it on all of Θ).
+    V, B (the bias V − L̃), loss, displacement: (K+1,)."""
+    K = loss.size - 1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.abs(B[1:] - B[0]) / displacement[1:]
+    ratios = ratios[np.isfinite(ratios)]
+    L_B = float(ratios.max()) if ratios.size else 0.0
+    return {
+        "deployment_cost_initial": float(V[0]),
+        "deployment_cost_final": float(V[K]),
+        "deployment_cost_fell": bool(V[K] < V[0]),
+        "bias_initial": float(B[0]),
+        "bias_final": float(B[K]),
+        "bias_lipschitz_empirical": L_B,
+        "transfer_condition_holds": bool(loss[0] - loss[K] > L_B * displacement[K]),
+    }

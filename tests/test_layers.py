@@ -173,15 +173,20 @@ def test_every_module_lists_exactly_its_public_names_in___all__():
         assert not unlisted, f"{name}: public {unlisted} not in __all__"
 
 
-def test_no_function_is_longer_than_100_lines():
+def test_no_function_is_longer_than_80_lines_nor_a_module_than_600():
     long = []
     for path in sorted(PACKAGE.rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 length = node.end_lineno - node.lineno + 1
-                if length > 100:
+                if length > 80:
                     long.append(f"{path.relative_to(PACKAGE)}:{node.name} ({length} lines)")
-    assert not long, "split by what they do: " + ", ".join(long)
+    large = [
+        f"{p.relative_to(PACKAGE)} ({n} lines)"
+        for p in PACKAGE.rglob("*.py")
+        if (n := len(p.read_text().splitlines())) > 600
+    ]
+    assert not long and not large, "split by what they do: " + ", ".join(long + large)
 
 
 def test_method_names_parse_once_and_round_trip():
