@@ -295,7 +295,7 @@ class MethodResult:
 
 @dataclass(frozen=True)
 class MethodUnit:
-    """One method: its facts, its config section, how it builds its problem and solves it, its description.
+    """One method: its facts, its config section, how it builds its problem and solves it.
 
     Attributes
     ----------
@@ -307,7 +307,9 @@ class MethodUnit:
         models ``spc refine`` does not produce (TPC, the prior, the truth).
     validate : (config, source) -> None, raising ConfigError where the config cannot run it.
     sweep : (refine section) -> (its symbol, its configured value, the sweep points), for ``has_sweep``.
-    describe : (config) -> the report's sentence on it (None: the report's own prose).
+
+    The report's sentences on each method are in ``report/sections/methods.py`` (``METHOD_PROSE``, one function
+    a method, a test holds every method to one).
     """
 
     info: MethodInfo
@@ -316,7 +318,6 @@ class MethodUnit:
     solve: Callable[[MethodInputs], MethodResult] | None = None
     validate: Callable[[Any, str], None] | None = None
     sweep: Callable[[Any], tuple[str, float, list[float]]] | None = None
-    describe: Callable[[Any], str] | None = None
 
     @property
     def name(self) -> str:

@@ -93,7 +93,8 @@ def estimate_gradient_lipschitz(
 
 
 class StepRule:
-    """One step rule. ``name`` is its key in ``refine.optimizer.rule``; ``description`` says it in words.
+    """One step rule. ``name`` is its key in ``refine.optimizer.rule``; ``description`` says it in words (the
+    report's).
 
     ``constant_step``: its step η is fixed for the run (the gradient mapping is measured from its own step, and
     η·L_path against the secants met on the path is reported); ``has_bound``: Theorem 5 has a bound of its form
@@ -161,7 +162,7 @@ class ConstantStep(StepRule):
 
 class Lipschitz(ConstantStep):
     name = "lipschitz"
-    description = "η = 1/L̂_∇ (the paper's rule)"
+    description = "projected gradient with η = 1/L̂_∇"
 
     def prepare(self, run, rng):
         """η = 1/L̂ of the z-gradient: the step is in the coordinates it was measured in."""
@@ -182,7 +183,7 @@ class Lipschitz(ConstantStep):
 
 class Fixed(ConstantStep):
     name = "fixed"
-    description = "a fixed step size"
+    description = "projected gradient with a fixed step"
     needs_step_size = True
 
     def prepare(self, run, rng):
@@ -196,7 +197,7 @@ class Armijo(StepRule):
     which with the projection gives ``L̃ − L̃⁺ ≥ σ α_j ‖G_j‖²``; it holds for any L_∇ by the line search."""
 
     name = "armijo"
-    description = "projected gradient with Armijo backtracking"
+    description = "projected gradient with Armijo backtracking along the projection arc"
 
     def step(self, run, z, g, ev, state, accepted, planned):
         """Backtracking along the projection arc from α/β (the first: initial_step)."""
@@ -226,7 +227,7 @@ class Armijo(StepRule):
 
 class Adam(StepRule):
     name = "adam"
-    description = "Adam with a projection after each step"
+    description = "projected Adam"
     has_bound = False
 
     def new_state(self, z):

@@ -2,16 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["RULE_TEXT", "optimizer_text", "stop_rules_text", "optimizer_field"]
+from ...optim import STEP_RULES
 
-#: each step rule in words (refine.optimizer.rule)
-RULE_TEXT = {
-    "lbfgs": "scipy's L-BFGS-B",
-    "armijo": "projected gradient with Armijo backtracking along the projection arc",
-    "lipschitz": "projected gradient with η = 1/L̂_∇",
-    "fixed": "projected gradient with a fixed step",
-    "adam": "projected Adam",
-}
+__all__ = ["optimizer_text", "stop_rules_text", "optimizer_field"]
 
 
 def optimizer_field(opt, name: str, default):
@@ -22,7 +15,7 @@ def optimizer_field(opt, name: str, default):
 def optimizer_text(opt) -> str:
     """The step rule of refine.optimizer and its coordinates, in words: ``scipy's L-BFGS-B in box-scaled …``."""
     rule = str(opt.rule)
-    text = RULE_TEXT.get(rule, rule) + (
+    text = (STEP_RULES[rule].description if rule in STEP_RULES else rule) + (
         " in box-scaled coordinates z = D⁻¹(θ − θ_start) (D the box half-widths)"
         if opt.scaling == "box"
         else " in θ's own units"
