@@ -29,7 +29,7 @@ venv: $(STAMP) ## create .venv and install the package with its dev extra
 
 TEST_SHARDS ?= 2
 test: $(STAMP) ## run the fast test suite (includes the smoke pipeline) in TEST_SHARDS processes at once
-	$(BIN)/python -m tests.shards $(TEST_SHARDS)
+	$(BIN)/python -m tests.support.shards $(TEST_SHARDS)
 
 test-all: $(STAMP) ## run every test, including the slow end-to-end ones
 	$(BIN)/pytest -q -m ""
@@ -55,7 +55,7 @@ reproduce: $(STAMP) ## run every experiment in pipelines/ and write reports/
 	echo $$(( $$(date +%s) - start )) > $(DATA)/reproduce_wall_s.txt
 
 bench: $(STAMP) ## time the hot paths side by side; writes reports/bench/ (run after reproduce for stage times)
-	$(BIN)/python -m tests.benchmarks --out reports/bench
+	$(BIN)/python -m tests.support.benchmarks --out reports/bench
 
 MUTMUT := $(VENV)/.mutmut
 $(MUTMUT): $(STAMP)
@@ -65,7 +65,7 @@ $(MUTMUT): $(STAMP)
 MODULES  ?= all
 BUDGET_S ?= 3600
 mutate: $(MUTMUT) ## mutation testing of the core (mutmut, not in CI); MODULES=lq,sysid BUDGET_S=3600; writes reports/mutation/
-	@$(BIN)/python -m tests.mutation --modules '$(MODULES)' --budget-s '$(BUDGET_S)'
+	@$(BIN)/python -m tests.support.mutation --modules '$(MODULES)' --budget-s '$(BUDGET_S)'
 
 clean: ## remove data/ and the venv (reports/ is committed output and stays)
 	rm -rf $(DATA) $(VENV) .pytest_cache .ruff_cache mutants

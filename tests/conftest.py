@@ -3,19 +3,15 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from spc_cli.lq import QuadraticCost
 from spc_cli.surrogates import ScenarioSet
+from tests.support.common import SMOKE
+from tests.support.shards import SHARD
 
-ROOT = Path(__file__).resolve().parents[1]
-SMOKE = ROOT / "configs" / "smoke.yaml"
-
-#: ``SPC_TEST_SHARD=k/n`` (``make test`` runs n = 2 at once): this process runs every n-th test from the k-th
-SHARD = "SPC_TEST_SHARD"
 #: the session fixture of one smoke run (below)
 SHARED_RUN = "smoke_run"
 
@@ -92,13 +88,3 @@ def small_problem():
     cost = QuadraticCost(Q=Q, R=np.array([[0.3, 0.05], [0.05, 0.2]]), P=3.0 * np.eye(n))
     scenarios = ScenarioSet(x0=rng.normal(size=(N, n)), W=0.2 * rng.normal(size=(N, T, n)) + 0.05)
     return A, B, cost, scenarios
-
-
-def central_difference(f, theta: np.ndarray, h: float = 1e-6) -> np.ndarray:
-    """Central finite-difference gradient of a scalar function of θ (relative step)."""
-    grad = np.zeros_like(theta)
-    for k in range(theta.size):
-        e = np.zeros_like(theta)
-        e[k] = h * max(1.0, abs(theta[k]))
-        grad[k] = (f(theta + e) - f(theta - e)) / (2 * e[k])
-    return grad

@@ -1,4 +1,4 @@
-# make mutate: why a surviving mutant survives, one line each (read by tests/mutation.py into the summary).
+# make mutate: why a surviving mutant survives, one line each (read by tests/support/mutation.py into the summary).
 # "Equivalent" means no input the package can produce tells the mutant from the original.
 spc_cli.mpc.xǁLinearMPCǁsolve__mutmut_3: "Equivalent: every caller passes a float array, and np.asarray of one with dtype=None is the same array."
 spc_cli.mpc.xǁLinearMPCǁsolve__mutmut_5: "Equivalent: as above (dtype dropped)."

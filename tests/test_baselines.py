@@ -20,10 +20,7 @@ from spc_cli.surrogates import ScenarioSet, cw_reg_objective, plan_only_objectiv
 from spc_cli.sysid import PredictionLoss, least_squares
 from spc_cli.systems import build_task, full_linear_model
 from spc_cli.systems.linear import ResidualObserver
-
-from .conftest import ROOT, SMOKE, central_difference
-
-SMOKE_QUAD = ROOT / "configs" / "smoke-quadrotor.yaml"
+from tests.support.common import SMOKE, SMOKE_QUAD, central_difference
 
 
 def small_windows(rng, n=3, m=2, N=6, S=4, bound=0.15):

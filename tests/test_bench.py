@@ -3,14 +3,13 @@
 import numpy as np
 
 from spc_cli.surrogates import spc_surrogate
-
-from .benchmarks import (
+from tests.support.benchmarks import (
     _quadrotor_problem,
     bench_mpc_step,
     dense_reference_gradient,
     numpy_loop_gradient,
 )
-from .conftest import ROOT
+from tests.support.common import ROOT
 
 
 def test_dense_reference_gradient_equals_the_adjoint_path():
@@ -36,7 +35,7 @@ def test_numpy_loop_baseline_equals_the_compiled_kernels():
 
 
 def test_exact_active_set_never_costs_more_than_clarabel_on_binding_qps():
-    from .benchmarks import bench_bounded_qp
+    from tests.support.benchmarks import bench_bounded_qp
 
     rows = bench_bounded_qp(ROOT / "configs" / "smoke-quadrotor.yaml", count=15, repeats=1)
     assert {r["variant"] for r in rows} == {"clarabel update", "exact active set"}
@@ -45,7 +44,7 @@ def test_exact_active_set_never_costs_more_than_clarabel_on_binding_qps():
 
 
 def test_the_compiled_box_qp_loop_ends_where_its_numpy_loop_does_on_binding_qps():
-    from .benchmarks import _box_qp_loop_section, bench_box_qp_loop
+    from tests.support.benchmarks import _box_qp_loop_section, bench_box_qp_loop
 
     rows = bench_box_qp_loop(ROOT / "configs" / "smoke-quadrotor.yaml", count=15, repeats=1)
     assert [r["variant"] for r in rows] == ["compiled (Cholesky)", "NumPy loop (LU)"]
@@ -60,7 +59,7 @@ def test_step_rule_rows_and_table_on_a_tiny_run():
     """L-BFGS-B beside Armijo on the smoke config: both rules per method, and a table of the stated columns."""
     import pandas as pd
 
-    from .benchmarks import STEP_RULE_COLUMNS, _step_rule_section, bench_step_rules, skipped_step_rules
+    from tests.support.benchmarks import STEP_RULE_COLUMNS, _step_rule_section, bench_step_rules, skipped_step_rules
 
     config = ROOT / "configs" / "smoke.yaml"
     rows = bench_step_rules(config, ("plan-only", "f-spc"), max_evaluations=200, repeats=1, log=lambda _m: None)
@@ -87,7 +86,7 @@ def test_step_rule_rows_and_table_on_a_tiny_run():
 
 
 def test_step_rule_method_slower_than_the_limit_is_skipped_and_said():
-    from .benchmarks import bench_step_rules
+    from tests.support.benchmarks import bench_step_rules
 
     config = ROOT / "configs" / "smoke.yaml"
     rows = bench_step_rules(config, ("plan-only",), 50, 1, evaluation_limit_s=0.0, log=lambda _m: None)
@@ -96,7 +95,7 @@ def test_step_rule_method_slower_than_the_limit_is_skipped_and_said():
 
 
 def test_step_rule_ratio_texts_mark_the_bounds_of_budget_stops():
-    from .benchmarks import _fewer_text, _ratio_text
+    from tests.support.benchmarks import _fewer_text, _ratio_text
 
     assert _ratio_text(3.0, "evaluation-limit", "converged") == "≥ 3×"
     assert _ratio_text(0.5, "converged", "iteration-limit") == "≤ 0.5×"

@@ -112,8 +112,7 @@ def test_the_compiled_active_set_method_equals_its_numpy_loop_on_random_box_qps(
     # the compiled loop (Cholesky solves) against the NumPy one it replaced (LU solves): the same active sets, the
     # same optimum to rounding, and both None where the method does not settle
     from spc_cli.box_qp import box_qp_active_set
-
-    from .reference_implementations import numpy_box_qp_active_set
+    from tests.support.reference_implementations import numpy_box_qp_active_set
 
     rng = np.random.default_rng(11)
     settled = 0

@@ -20,9 +20,8 @@ from spc_cli.sysid import (
     weighted_least_squares,
     weighted_prediction_loss,
 )
-
-from .conftest import central_difference
-from .test_candidates import closed_loop_data
+from tests.support.common import central_difference
+from tests.test_candidates import closed_loop_data
 
 
 def shared_gain_model() -> AffineParametricModel:

@@ -34,9 +34,8 @@ from spc_cli.sysid import (
     weighted_prediction_loss,
 )
 from spc_cli.systems import full_linear_model
-
-from .conftest import ROOT, SMOKE, central_difference
-from .test_baselines import diffctrl_problem as _diffctrl_problem
+from tests.support.common import ROOT, SMOKE, central_difference
+from tests.test_baselines import diffctrl_problem as _diffctrl_problem
 
 runner = CliRunner()
 diffctrl_problem = _diffctrl_problem  # the fixture, shared with the DiffCtrl tests

@@ -16,8 +16,7 @@ from spc_cli.errors import ConfigError
 from spc_cli.stages.common import rng_stream
 from spc_cli.sysid import least_squares
 from spc_cli.systems import build_task
-
-from .conftest import ROOT, SMOKE
+from tests.support.common import ROOT, SMOKE
 
 
 def smoke_raw() -> dict:

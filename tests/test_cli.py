@@ -13,8 +13,7 @@ import yaml
 from typer.testing import CliRunner
 
 from spc_cli.cli import app
-
-from .conftest import SMOKE
+from tests.support.common import SMOKE
 
 runner = CliRunner()
 

@@ -11,9 +11,8 @@ from spc_cli.config import load_config
 from spc_cli.errors import SolverError
 from spc_cli.mpc import LinearMPC
 from spc_cli.systems import build_task
-
-from .conftest import ROOT
-from .test_linear_closed_loop import benchmark, scenario_batch
+from tests.support.common import ROOT
+from tests.test_linear_closed_loop import benchmark, scenario_batch
 
 
 def test_the_reported_solve_time_is_the_sum_over_every_qp(monkeypatch):

@@ -9,8 +9,7 @@ from spc_cli.config import load_config, parse_config
 from spc_cli.errors import ConfigError
 from spc_cli.methods import METHODS
 from spc_cli.systems.linear import LINEAR
-
-from .conftest import SMOKE
+from tests.support.common import SMOKE
 
 
 @pytest.fixture

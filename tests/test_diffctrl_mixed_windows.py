@@ -6,9 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from spc_cli.diffctrl import DiffCtrlWindows, box_qp_solution, controller_cost, diffctrl_loss
-
-from .conftest import central_difference
-from .test_baselines import diffctrl_problem, small_windows  # noqa: F401 (fixture)
+from tests.support.common import central_difference
+from tests.test_baselines import diffctrl_problem, small_windows  # noqa: F401 (fixture)
 
 
 def test_the_gradient_with_free_and_bounded_windows_in_one_batch(diffctrl_problem):  # noqa: F811

@@ -13,8 +13,7 @@ from spc_cli.errors import ShapeError
 from spc_cli.lq import QuadraticCost, lq_cost, rollout
 from spc_cli.mpc import LinearMPC
 from spc_cli.systems import build_task, full_linear_model
-
-from .test_baselines import small_windows
+from tests.test_baselines import small_windows
 
 
 def independent_value(model, params, theta_world, task_cost, windows, drift=None, world_drift=None):
@@ -51,7 +50,7 @@ def test_the_loss_is_the_task_cost_of_the_controllers_plans_under_the_world_mode
 
 
 def test_a_tracking_models_windows_plan_and_score_with_the_reference_term_at_their_start():
-    from .conftest import ROOT
+    from tests.support.common import ROOT
 
     task = build_task(load_config(ROOT / "configs" / "smoke-quadrotor.yaml"))
     rng = np.random.default_rng(2)

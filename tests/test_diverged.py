@@ -1,6 +1,6 @@
 """A controller that destabilizes the true plant is a result, "diverged", not an error that ends the run.
 
-The plugin plant (tests/plugins/cubic.py) has a softening cubic spring: once pushed past |pos| = sqrt(k/k₃)
+The plugin plant (tests/support/plugins/cubic.py) has a softening cubic spring: once pushed past |pos| = sqrt(k/k₃)
 it escapes and its Euler step overflows. A refined model whose input gain has the wrong sign drives it there;
 θ_TPC and the prior hold it at the origin.
 """
@@ -36,13 +36,12 @@ from spc_cli.stages.common import RunContext
 from spc_cli.stages.evaluate import _condition_metrics, write_metrics
 from spc_cli.systems import full_linear_model
 from spc_cli.systems.plugin import PluginPlant
-
-from .conftest import ROOT
-from .plugins.cubic import CubicSpringOscillator
-from .test_linear_closed_loop import benchmark
+from tests.support.common import PLUGINS
+from tests.support.plugins.cubic import CubicSpringOscillator
+from tests.test_linear_closed_loop import benchmark
 
 runner = CliRunner()
-CONFIG = ROOT / "tests" / "plugins" / "cubic.yaml"
+CONFIG = PLUGINS / "cubic.yaml"
 HEADLINE = ("deployment_cost", "rmse", "cl_cost")
 
 

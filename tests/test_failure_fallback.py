@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .test_closed_loop_bookkeeping import failing
-from .test_linear_closed_loop import benchmark, scenario_batch
+from tests.test_closed_loop_bookkeeping import failing
+from tests.test_linear_closed_loop import benchmark, scenario_batch
 
 
 def test_only_the_failed_run_holds_its_input(monkeypatch):

@@ -26,11 +26,8 @@ from spc_cli.sysid import PredictionLoss, least_squares, residuals
 from spc_cli.systems import build_task
 from spc_cli.systems.linear import full_linear_model
 from spc_cli.systems.quadrotor import WIND_ROWS, nominal_theta, quadrotor_error_model
+from tests.support.common import QUADROTOR, ROOT, SMOKE_QUAD
 
-from .conftest import ROOT
-
-QUADROTOR = ROOT / "configs" / "quadrotor.yaml"
-SMOKE_QUAD = ROOT / "configs" / "smoke-quadrotor.yaml"
 CALM = {"mean_n": [0, 0, 0], "amplitude_n": [0, 0, 0], "frequency_hz": [0, 0, 0], "phase_rad": [0, 0, 0]}
 LAG, GAIN = (12, 13), (14, 15)  # roll_lag, pitch_lag; roll_gain, pitch_gain
 

@@ -10,8 +10,7 @@ from spc_cli.config import load_config
 from spc_cli.surrogates import ScenarioSet, plan_only_objective
 from spc_cli.sysid import counterfactual_rollout, prediction_mse
 from spc_cli.systems import build_task, full_linear_model
-
-from .conftest import ROOT
+from tests.support.common import ROOT
 
 
 def test_the_prediction_mse_of_known_errors():

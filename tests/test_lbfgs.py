@@ -10,8 +10,7 @@ from typer.testing import CliRunner
 from spc_cli.cli import app
 from spc_cli.optim import STOP_REASONS, Box, OptimizerSettings, RefineResult, optimize, stop_counts
 from spc_cli.surrogates import SurrogateEvaluation
-
-from .conftest import SMOKE
+from tests.support.common import SMOKE
 
 runner = CliRunner()
 

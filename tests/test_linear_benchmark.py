@@ -11,8 +11,7 @@ import pytest
 from spc_cli.errors import ShapeError
 from spc_cli.lq import QuadraticCost
 from spc_cli.metrics import deployment_cost
-
-from .test_linear_closed_loop import A_TRUE, B_TRUE, benchmark
+from tests.test_linear_closed_loop import A_TRUE, B_TRUE, benchmark
 
 
 def excitation_of(task, X, U, theta):

@@ -10,8 +10,7 @@ import yaml
 from spc_cli.config import parse_config
 from spc_cli.errors import ConfigError
 from spc_cli.systems import build_task
-
-from .conftest import SMOKE
+from tests.support.common import SMOKE
 
 
 @pytest.fixture

@@ -14,8 +14,7 @@ from spc_cli.config import parse_config
 from spc_cli.errors import ConfigError
 from spc_cli.systems import build_task
 from spc_cli.systems.linear import AR1Disturbance, LinearBenchmark, LinearPlant
-
-from .conftest import SMOKE
+from tests.support.common import SMOKE
 
 
 @pytest.fixture

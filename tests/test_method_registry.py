@@ -14,8 +14,7 @@ from spc_cli.methods import METHOD_UNITS, REFINE_SECTIONS, MethodResult, MethodU
 from spc_cli.methods.step_rule import solve
 from spc_cli.stages.common import RunContext
 from spc_cli.stages.refine import method_inputs
-
-from .conftest import SMOKE
+from tests.support.common import SMOKE
 
 #: every refine method of the registry at once on the smoke config: the judge's budget fits in two updates of
 #: two flights, the sweeps are off (a sweep point is its method at another λ), no probe (its own tests)

@@ -8,8 +8,7 @@ import numpy as np
 from spc_cli.errors import SolverError
 from spc_cli.mpc import ACTIVE_SET, LinearMPC, first_inputs
 from spc_cli.theory import gradient_mapping_bound
-
-from .test_first_inputs import COST, A, B, N, one_by_one
+from tests.test_first_inputs import COST, A, B, N, one_by_one
 
 
 def test_the_exact_active_set_path_uses_each_runs_own_bounds():

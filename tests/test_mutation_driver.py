@@ -7,7 +7,14 @@ import sys
 
 import pytest
 
-from tests.mutation import CORE_MODULES, MutantSources, MutateError, module_of, parse_modules, require_clean_tree
+from tests.support.mutation import (
+    CORE_MODULES,
+    MutantSources,
+    MutateError,
+    module_of,
+    parse_modules,
+    require_clean_tree,
+)
 
 
 def test_an_unknown_module_is_refused_naming_it_and_the_known_ones():
@@ -33,7 +40,9 @@ def test_a_dirty_tree_is_refused_and_a_clean_one_gives_its_commit(tmp_path):
 
 def test_the_command_line_gives_one_line_and_exit_2_on_bad_input():
     run = subprocess.run(
-        [sys.executable, "-m", "tests.mutation", "--modules", "nope", "--budget-s", "1"], capture_output=True, text=True
+        [sys.executable, "-m", "tests.support.mutation", "--modules", "nope", "--budget-s", "1"],
+        capture_output=True,
+        text=True,
     )
     assert run.returncode == 2
     assert run.stdout == "" and run.stderr.count("\n") == 1 and "nope" in run.stderr

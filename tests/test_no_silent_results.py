@@ -10,8 +10,7 @@ import yaml
 from typer.testing import CliRunner
 
 from spc_cli.cli import app
-
-from .conftest import ROOT, SMOKE
+from tests.support.common import PLUGINS, ROOT, SMOKE
 
 runner = CliRunner()
 
@@ -52,12 +51,12 @@ def plugin_project(tmp_path, step_body: str):
     project = tmp_path / "proj"
     (project / "myplug").mkdir(parents=True)
     (project / "myplug" / "__init__.py").write_text("")
-    source = (ROOT / "tests" / "plugins" / "msd.py").read_text()
+    source = (PLUGINS / "msd.py").read_text()
     head, _, _ = source.partition("    def step(self, x, u, t, noise):")
     (project / "myplug" / "msd.py").write_text(
         head + "    def step(self, x, u, t, noise):\n" + textwrap.indent(step_body, " " * 8)
     )
-    raw = yaml.safe_load((ROOT / "tests" / "plugins" / "msd.yaml").read_text())
+    raw = yaml.safe_load((PLUGINS / "msd.yaml").read_text())
     raw["system"]["target"] = "myplug.msd:MassSpringDamper"
     (project / "plug.yaml").write_text(yaml.safe_dump(raw))
     return project
@@ -112,7 +111,7 @@ def test_a_plugin_step_that_returns_nan_is_refused(tmp_path, monkeypatch):
 
 
 def test_the_example_plugin_still_runs(tmp_path):
-    shutil.copy(ROOT / "tests" / "plugins" / "msd.yaml", tmp_path / "msd.yaml")
+    shutil.copy(PLUGINS / "msd.yaml", tmp_path / "msd.yaml")
     res = runner.invoke(
         app, ["collect", "--config", str(tmp_path / "msd.yaml"), "--workdir", str(tmp_path / "r"), "-q"]
     )
@@ -165,7 +164,7 @@ def test_default_controllers_follow_what_the_system_provides(tmp_path):
     # the README's plugin walkthrough: no evaluate section, theta_true = None (no oracle), a prior (nominal)
     from spc_cli.config import load_config
 
-    raw = yaml.safe_load((ROOT / "tests" / "plugins" / "msd.yaml").read_text())
+    raw = yaml.safe_load((PLUGINS / "msd.yaml").read_text())
     del raw["evaluate"]["methods"]
     path = tmp_path / "walk.yaml"
     path.write_text(yaml.safe_dump(raw))
@@ -377,10 +376,8 @@ def test_an_interrupt_at_start_up_or_while_compiling_is_one_line(tmp_path, delay
 
 def test_a_plugin_that_raises_is_one_line_naming_it(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    (tmp_path / "boom.py").write_text(
-        (ROOT / "tests" / "plugins" / "msd.py").read_text().replace("class MassSpringDamper", "class Boom")
-    )
-    raw = yaml.safe_load((ROOT / "tests" / "plugins" / "msd.yaml").read_text())
+    (tmp_path / "boom.py").write_text((PLUGINS / "msd.py").read_text().replace("class MassSpringDamper", "class Boom"))
+    raw = yaml.safe_load((PLUGINS / "msd.yaml").read_text())
     raw["system"]["target"] = "boom:Boom"
     (tmp_path / "boom.yaml").write_text(yaml.safe_dump(raw))
     from spc_cli.systems import plugin as plugin_module

@@ -9,8 +9,7 @@ import pytest
 from spc_cli.config import load_config
 from spc_cli.surrogates import plan_only_objective, regret_objective
 from spc_cli.systems import build_task, full_linear_model
-
-from .conftest import SMOKE
+from tests.support.common import SMOKE
 
 
 def test_the_regret_is_the_cost_under_theta_emp_minus_its_floor(small_problem):

@@ -15,8 +15,7 @@ from spc_cli.config import load_config, parse_config
 from spc_cli.errors import ConfigError
 from spc_cli.surrogates import regret_objective
 from spc_cli.systems import full_linear_model
-
-from .conftest import SMOKE, central_difference
+from tests.support.common import SMOKE, central_difference
 
 runner = CliRunner()
 

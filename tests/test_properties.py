@@ -10,8 +10,7 @@ from spc_cli.lq import QuadraticCost, dense_lq_matrices, riccati_factor, solve_a
 from spc_cli.surrogates import ScenarioSet, spc_surrogate
 from spc_cli.sysid import least_squares
 from spc_cli.systems import full_linear_model
-
-from .conftest import central_difference
+from tests.support.common import central_difference
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

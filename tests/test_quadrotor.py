@@ -26,11 +26,9 @@ from spc_cli.systems.quadrotor import (
     quadrotor_error_model,
 )
 from spc_cli.systems.references import ReferenceSpec, build_reference, feedforward_from_acceleration
+from tests.support.common import SMOKE_QUAD, central_difference
+from tests.support.reference_implementations import numpy_rk4_step
 
-from .conftest import ROOT, central_difference
-from .reference_implementations import numpy_rk4_step
-
-SMOKE_QUAD = ROOT / "configs" / "smoke-quadrotor.yaml"
 ZERO = np.zeros(3)
 
 

@@ -9,8 +9,7 @@ import pytest
 from spc_cli.config import load_config
 from spc_cli.systems import build_task
 from spc_cli.systems.quadrotor import QuadrotorParams, QuadrotorPlant, Wind, WindCondition
-
-from .conftest import ROOT
+from tests.support.common import ROOT
 
 
 @pytest.fixture(scope="module")

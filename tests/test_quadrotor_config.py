@@ -19,10 +19,7 @@ from spc_cli.errors import ConfigError
 from spc_cli.systems import build_task
 from spc_cli.systems.quadrotor import nominal_theta, quadrotor_error_model
 from spc_cli.systems.references import build_reference, tracking_feedforward
-
-from .conftest import ROOT
-
-SMOKE_QUAD = ROOT / "configs" / "smoke-quadrotor.yaml"
+from tests.support.common import SMOKE_QUAD
 
 
 @pytest.fixture

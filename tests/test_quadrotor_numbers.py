@@ -11,10 +11,7 @@ from spc_cli.lq import QuadraticCost, rollout
 from spc_cli.mpc import ACTIVE_SET, UNCONSTRAINED, LinearMPC
 from spc_cli.systems import build_task
 from spc_cli.systems.quadrotor import QuadrotorParams, QuadrotorPlant, Wind, WindCondition
-
-from .conftest import ROOT
-
-SMOKE_QUAD = ROOT / "configs" / "smoke-quadrotor.yaml"
+from tests.support.common import SMOKE_QUAD
 
 
 @pytest.fixture(scope="module")

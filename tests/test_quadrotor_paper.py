@@ -12,8 +12,7 @@ import json
 from typer.testing import CliRunner
 
 from spc_cli.cli import app
-
-from .conftest import ROOT
+from tests.support.common import ROOT
 
 CONFIG = ROOT / "configs" / "quadrotor-paper.yaml"
 PAPER_PRED_MSE, PAPER_RMSE = 1.5e-3, 0.199  # Table I, TPC's column

@@ -19,10 +19,8 @@ from spc_cli.cli import app
 from spc_cli.config import parse_config
 from spc_cli.systems import build_task
 from spc_cli.systems.quadrotor import QuadrotorPlant, nominal_theta
+from tests.support.common import ROOT, SMOKE_QUAD
 
-from .conftest import ROOT
-
-SMOKE_QUAD = ROOT / "configs" / "smoke-quadrotor.yaml"
 PRIOR = {"mass_kg": 0.9, "attitude_lag_s": 0.12}  # the plant's are 1.0 kg and 0.15 s (the defaults)
 STEPS = 30
 

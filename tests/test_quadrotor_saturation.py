@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from spc_cli.mpc import ACTIVE_SET
-
-from .test_quadrotor_treatments import task, w_bar, written_out_loop  # noqa: F401 (fixtures)
+from tests.test_quadrotor_treatments import task, w_bar, written_out_loop  # noqa: F401 (fixtures)
 
 
 def far_start(tracking):

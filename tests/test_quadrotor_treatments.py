@@ -19,8 +19,7 @@ from spc_cli.errors import SolverError
 from spc_cli.mpc import ACTIVE_SET, UNCONSTRAINED, LinearMPC
 from spc_cli.systems import build_task
 from spc_cli.systems.quadrotor import Wind, WindCondition
-
-from .conftest import ROOT
+from tests.support.common import ROOT
 
 
 @pytest.fixture(scope="module")

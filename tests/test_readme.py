@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import ROOT, SMOKE
+from tests.support.common import ROOT, SMOKE
 
 README = (ROOT / "README.md").read_text()
 SPC = Path(sys.executable).with_name("spc")

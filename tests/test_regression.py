@@ -9,8 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from spc_cli.cli import app
-
-from .conftest import ROOT
+from tests.support.common import ROOT
 
 pytestmark = pytest.mark.end_to_end
 
@@ -160,7 +159,7 @@ def test_the_lipschitz_reading_reproduces_the_first_builds_rows(experiment, tmp_
         for m in ["tpc", "oracle", "iter-ls", *readings]
         for metric in ("deployment_cost", "pred_mse")
     }
-    before = pd.read_csv(ROOT / "tests" / "reference" / f"{experiment}-seed0-before-compiled-kernels.csv")
+    before = pd.read_csv(ROOT / "tests" / "support" / "reference" / f"{experiment}-seed0-before-compiled-kernels.csv")
     compared = 0
     for row in before[before.metric.isin(["deployment_cost", "pred_mse"])].itertuples():
         if row.method in ROUNDING_SENSITIVE or row.method.startswith("cw-reg@"):

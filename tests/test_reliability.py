@@ -12,8 +12,7 @@ import yaml
 from typer.testing import CliRunner
 
 from spc_cli.cli import app
-
-from .conftest import ROOT
+from tests.support.common import ROOT
 
 QUAD = ROOT / "configs" / "quadrotor.yaml"
 
@@ -68,7 +67,7 @@ def test_write_interrupted_halfway_leaves_no_file(tmp_path, monkeypatch):
 
 
 def smoke_run_until(stage_name, tmp_path):
-    from .conftest import SMOKE
+    from tests.support.common import SMOKE
 
     for name in ("collect", "identify", "build-scenarios", "refine", "evaluate"):
         if name == stage_name:
@@ -83,8 +82,7 @@ def test_refine_stops_on_a_non_finite_loss_and_keeps_the_trace(tmp_path, monkeyp
 
     from spc_cli import surrogates
     from spc_cli.methods import spc as spc_methods
-
-    from .conftest import SMOKE
+    from tests.support.common import SMOKE
 
     smoke_run_until("refine", tmp_path)
     calls = {"n": 0}
@@ -117,8 +115,7 @@ def test_solver_failure_policy(tmp_path, monkeypatch, policy, code):
 
     from spc_cli import mpc
     from spc_cli.errors import SolverError
-
-    from .conftest import SMOKE
+    from tests.support.common import SMOKE
 
     raw = yaml.safe_load(SMOKE.read_text())
     raw["evaluate"]["closed_loop"].update(on_solver_failure=policy, fast_path=False)
@@ -175,7 +172,7 @@ def test_artifact_with_wrong_dtype_is_refused(tmp_path):
 def test_more_bad_configs_exit_2_and_change_nothing(tmp_path, edit, message):
     import hashlib
 
-    from .conftest import SMOKE
+    from tests.support.common import SMOKE
 
     run = tmp_path / "run"
     assert CliRunner().invoke(app, ["collect", "--config", str(SMOKE), "--workdir", str(run), "-q"]).exit_code == 0

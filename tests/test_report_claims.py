@@ -104,8 +104,7 @@ def test_a_report_with_no_refine_method_is_refused_before_any_stage_writes(tmp_p
     from typer.testing import CliRunner
 
     from spc_cli.cli import app
-
-    from .conftest import ROOT
+    from tests.support.common import ROOT
 
     config = ROOT / "configs" / "smoke.yaml"
     sets = ["--set", "refine.methods=[]", "--set", "evaluate.methods=[tpc,oracle]"]

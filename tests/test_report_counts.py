@@ -16,8 +16,7 @@ from spc_cli.report.sections.candidates import candidates_section
 from spc_cli.report.sections.regulation import findings
 from spc_cli.report.sections.summary import AgainstTPC, summary_section
 from spc_cli.report.sections.what_counts import ceiling_lines, what_counts_section
-
-from .conftest import SMOKE
+from tests.support.common import SMOKE
 
 SEEDS = (0, 1, 2)
 METHODS = ["f-spc", "cw-reg", "iter-ls", "ar-ls", "ceiling"]

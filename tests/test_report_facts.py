@@ -14,13 +14,12 @@ from spc_cli.report.sections import METHOD_PROSE
 from spc_cli.report.sections.methods import methods_section
 from spc_cli.report_facts import LAYOUTS, ReportFacts
 from spc_cli.systems import SYSTEM_KINDS, build_task
-
-from .conftest import ROOT, SMOKE
+from tests.support.common import PLUGINS, ROOT, SMOKE
 
 CONFIGS = {
     "linear": SMOKE,
     "quadrotor": ROOT / "configs" / "smoke-quadrotor.yaml",
-    "python": ROOT / "tests" / "plugins" / "msd.yaml",
+    "python": PLUGINS / "msd.yaml",
 }
 
 

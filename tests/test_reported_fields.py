@@ -10,8 +10,7 @@ from spc_cli.errors import NumericalError
 from spc_cli.optim import Box, estimate_gradient_lipschitz
 from spc_cli.surrogates import SurrogateEvaluation, plan_only_objective, spc_surrogate
 from spc_cli.systems import full_linear_model
-
-from .test_linear_closed_loop import benchmark
+from tests.test_linear_closed_loop import benchmark
 
 
 def test_spcs_value_is_twice_its_self_cost_minus_its_cost_under_theta_emp(small_problem):

@@ -24,9 +24,8 @@ from spc_cli.stages.evaluate import _closed_loops, _conditions, _EvaluationData
 from spc_cli.stages.refine import method_inputs
 from spc_cli.surrogates import ScenarioSet
 from spc_cli.sysid import least_squares, residuals
-
-from .conftest import ROOT, SMOKE
-from .test_candidates import ROLLOUT_SETS
+from tests.support.common import ROOT, SMOKE
+from tests.test_candidates import ROLLOUT_SETS
 
 
 def context(name: str, tmp_path, **system):

@@ -11,8 +11,7 @@ from spc_cli.surrogates import (
     spc_surrogate,
 )
 from spc_cli.systems import full_linear_model
-
-from .conftest import central_difference
+from tests.support.common import central_difference
 
 
 def theta_of(A, B):

@@ -15,10 +15,7 @@ from spc_cli.errors import ArtifactError, NumericalError
 from spc_cli.lq import dare_terminal_weight
 from spc_cli.stages.common import RunContext, load_theta
 from spc_cli.systems import build_task
-
-from .conftest import ROOT, SMOKE
-
-SMOKE_QUAD = ROOT / "configs" / "smoke-quadrotor.yaml"
+from tests.support.common import SMOKE, SMOKE_QUAD
 
 
 def _near(task) -> np.ndarray:

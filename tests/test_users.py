@@ -15,10 +15,9 @@ from typer.testing import CliRunner
 from spc_cli.cli import app
 from spc_cli.config import parse_config
 from spc_cli.errors import ConfigError
+from tests.support.common import PLUGINS, SMOKE
 
-from .conftest import ROOT, SMOKE
-
-PLUGIN = ROOT / "tests" / "plugins" / "msd.yaml"
+PLUGIN = PLUGINS / "msd.yaml"
 runner = CliRunner()
 
 
@@ -52,9 +51,9 @@ def test_plugin_system_runs_through_the_whole_cli(tmp_path):
 @pytest.mark.parametrize(
     "target, message",
     [
-        ("tests.plugins.nope:X", "cannot import module 'tests.plugins.nope'"),
-        ("tests.plugins.msd:Missing", "has no 'Missing'"),
-        ("tests.plugins.msd:MassSpringDamper", "system.params"),
+        ("tests.support.plugins.nope:X", "cannot import module 'tests.support.plugins.nope'"),
+        ("tests.support.plugins.msd:Missing", "has no 'Missing'"),
+        ("tests.support.plugins.msd:MassSpringDamper", "system.params"),
     ],
 )
 def test_bad_plugin_is_named(target, message):
@@ -67,7 +66,7 @@ def test_bad_plugin_is_named(target, message):
 
 
 def test_non_affine_plugin_is_refused(monkeypatch):
-    from tests.plugins import msd
+    from tests.support.plugins import msd
 
     original = msd.MassSpringDamper.matrices
 

@@ -1,6 +1,6 @@
 """``make mutate``: mutation testing of the numerical core with mutmut, and its summary.
 
-    python -m tests.mutation [--modules lq,sysid | all] [--budget-s 3600] [--out reports/mutation]
+    python -m tests.support.mutation [--modules lq,sysid | all] [--budget-s 3600] [--out reports/mutation]
 
 mutmut (configured in ``pyproject.toml``, ``[tool.mutmut]``) copies the package into ``mutants/``,
 makes every small change its operators know (a number, an operator, a name, an argument dropped, an
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import yaml
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # this file is tests/support/mutation.py
 MUTANTS = ROOT / "mutants"
 REASONS = ROOT / "tests" / "mutation_survivors.yaml"
 
@@ -210,7 +210,7 @@ def summary(verdicts, modules: list[str], commit: str, seconds: float, stopped: 
     lines = [
         "# Mutation testing of the numerical core",
         "",
-        f"mutmut 3 at commit `{commit}`, `make mutate` (`python -m tests.mutation`): {judged} mutants judged in "
+        f"mutmut 3 at commit `{commit}`, `make mutate` (`python -m tests.support.mutation`): {judged} mutants judged in "
         f"{seconds / 60:.0f} min on 2 cores"
         + (
             f"; **{total['not run']} not run yet** (the run was stopped before the end: `make mutate` resumes it). "
@@ -221,7 +221,7 @@ def summary(verdicts, modules: list[str], commit: str, seconds: float, stopped: 
         "to None); it is killed when a test that calls the changed function fails. String mutations are off (in "
         "the core they are error messages and labels). Functions compiled by numba (`@njit`) are not mutated: mutmut "
         "does not mutate decorated functions; the compiled kernels are held to NumPy references instead "
-        "(`tests/reference_implementations.py`). The tests are `make test`'s without the structural ones (imports, "
+        "(`tests/support/reference_implementations.py`). The tests are `make test`'s without the structural ones (imports, "
         "README, subprocess runs, signals, the dask cluster) and without those marked `end_to_end` (every stage of "
         "a config through the CLI, up to 30 s each, which every surviving mutant would pay for): the kill rate is a "
         "lower bound on what `make test` catches.",

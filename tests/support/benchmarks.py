@@ -1,6 +1,6 @@
 """`make bench`: side-by-side timings of the hot paths, as ratios measured in one run.
 
-Run as ``python -m tests.benchmarks [--out reports/bench] [--quick]`` from the repository root (``make bench``
+Run as ``python -m tests.support.benchmarks [--out reports/bench] [--quick]`` from the repository root (``make bench``
 does). Every figure is the median of repeated runs. The machine (cores, BLAS and its threads) is printed at
 the top of the report. Nothing here asserts a time; the tests check correctness. Not part of the runtime
 package: the CLI never imports it.
@@ -778,7 +778,7 @@ def _box_qp_loop_section(loop: pd.DataFrame) -> list[str]:
         "",
         "The method behind the exact active-set step and DiffCtrl's box QPs (`spc_cli.box_qp.box_qp_active_set`) "
         "runs as one compiled loop that solves each reduced system by Cholesky (`spc_cli.kernels`); the baseline "
-        "is the same method with NumPy calls and an LU solve per iteration (`tests/reference_implementations.py`), "
+        "is the same method with NumPy calls and an LU solve per iteration (`tests/support/reference_implementations.py`), "
         "as before. Same starting guesses (the bounds the unconstrained plan violates); the two ended at the same "
         f"active set on {loop.same_active_set_share.iloc[0]:.0%} of the QPs, their inputs at most "
         f"{loop.max_du_vs_update.iloc[0]:.1e} apart.",
@@ -866,7 +866,7 @@ def _timing_sections(frame: pd.DataFrame, info: dict, repeats: int) -> list[str]
         "",
         "The LQ recursions (Riccati, affine solves, rollouts, costates, costs) and the quadrotor RK4 run as "
         "compiled loops (`spc_cli/kernels.py`, numba); the baseline is the same algorithm with one NumPy call per "
-        "matrix product per time step, as before the speed work (`tests/reference_implementations.py`). Tests hold the two to rounding.",
+        "matrix product per time step, as before the speed work (`tests/support/reference_implementations.py`). Tests hold the two to rounding.",
         "",
         "| path | compiled (s) | NumPy loops (s) | ratio |",
         "|---|---|---|---|",
@@ -925,11 +925,11 @@ def _stage_section(stages: list[dict], data_root: Path) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m tests.benchmarks``: time the hot paths; write bench.csv and bench.md."""
+    """``python -m tests.support.benchmarks``: time the hot paths; write bench.csv and bench.md."""
     import argparse
     import sys
 
-    parser = argparse.ArgumentParser(prog="python -m tests.benchmarks", description=main.__doc__)
+    parser = argparse.ArgumentParser(prog="python -m tests.support.benchmarks", description=main.__doc__)
     parser.add_argument("--out", type=Path, default=Path("reports/bench"), help="output folder")
     parser.add_argument("--config", type=Path, default=Path("configs/quadrotor.yaml"), help="quadrotor config")
     parser.add_argument(

@@ -1,8 +1,8 @@
-# A plugin plant that a wrong controller destabilizes (tests/plugins/cubic.py, tests/test_diverged.py).
+# A plugin plant that a wrong controller destabilizes (tests/support/plugins/cubic.py, tests/test_diverged.py).
 experiment: cubic-plugin
 system:
   kind: python
-  target: "tests.plugins.cubic:CubicSpringOscillator"
+  target: "tests.support.plugins.cubic:CubicSpringOscillator"
   params: {cubic_softening_n_m3: 5.0, noise_std: 0.01}
 data:
   n_trajectories: 10

@@ -1,8 +1,8 @@
-# A user's own system through the plugin protocol (tests/plugins/msd.py).
+# A user's own system through the plugin protocol (tests/support/plugins/msd.py).
 experiment: msd-plugin
 system:
   kind: python
-  target: "tests.plugins.msd:MassSpringDamper"
+  target: "tests.support.plugins.msd:MassSpringDamper"
   params: {friction_n: 0.3, noise_std: 0.01}
 data:
   n_trajectories: 10

@@ -1,6 +1,6 @@
 """``make test``: the fast suite in n pytest processes at once, each running every n-th test.
 
-``python -m tests.shards [n] [pytest arguments...]``. One process per core: the end-to-end tests are mostly
+``python -m tests.support.shards [n] [pytest arguments...]``. One process per core: the end-to-end tests are mostly
 waiting on one core each, so two shards take about half the time of one run. The first shard prints as it
 goes; the others' output follows when they finish. The exit code is the first nonzero one among the shards.
 (pytest-xdist does this with work stealing; it is not among the project's dependencies, and an even split by
@@ -14,17 +14,19 @@ import subprocess
 import sys
 import tempfile
 
-from .conftest import SHARD
+#: ``SPC_TEST_SHARD=k/n``: the shard a pytest process runs (read by ``pytest_collection_modifyitems`` in
+#: ``tests/conftest.py``): every n-th test from the k-th
+SHARD = "SPC_TEST_SHARD"
 
 
 def main(argv: list[str]) -> int:
     try:
         n = int(argv[0]) if argv else 2
     except ValueError:
-        print(f"tests.shards: the first argument is the number of shards, got {argv[0]!r}", file=sys.stderr)
+        print(f"tests.support.shards: the first argument is the number of shards, got {argv[0]!r}", file=sys.stderr)
         return 2
     if n < 1:
-        print(f"tests.shards: the number of shards must be at least 1, got {n}", file=sys.stderr)
+        print(f"tests.support.shards: the number of shards must be at least 1, got {n}", file=sys.stderr)
         return 2
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *argv[1:]]
     shards = []
