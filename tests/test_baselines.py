@@ -11,16 +11,15 @@ from typer.testing import CliRunner
 
 from spc_cli.cli import app
 from spc_cli.config import load_config, parse_config
-from spc_cli.diffctrl import DiffCtrlWindows, box_qp_solution, diffctrl_loss
+from spc_cli.diffctrl import DiffCtrlWindows
 from spc_cli.errors import ConfigError
 from spc_cli.lq import QuadraticCost
-from spc_cli.mpc import LinearMPC
 from spc_cli.optim import Box, OptimizerSettings, optimize
 from spc_cli.surrogates import ScenarioSet, cw_reg_objective, plan_only_objective
 from spc_cli.sysid import PredictionLoss, least_squares
 from spc_cli.systems import build_task, full_linear_model
 from spc_cli.systems.linear import ResidualObserver
-from tests.support.common import SMOKE, SMOKE_QUAD, central_difference
+from tests.support.common import SMOKE, SMOKE_QUAD
 
 
 def small_windows(rng, n=3, m=2, N=6, S=4, bound=0.15):
@@ -39,43 +38,6 @@ def diffctrl_problem(small_problem):
     params = np.concatenate([theta, np.log(np.diag(cost.Q)), np.log([0.3, 0.2])])
     task_cost = QuadraticCost(cost.Q, np.diag([0.3, 0.2]), cost.P)
     return model, params, theta, task_cost, windows
-
-
-def test_box_qp_polish_is_the_exact_kkt_point(small_problem):
-    A, B, cost, sc = small_problem
-    lo, hi = -0.5 * np.ones((6, 2)), 0.5 * np.ones((6, 2))  # 8 of 12 inputs at a bound
-    U, active = box_qp_solution(A, B, cost, 3 * sc.x0[0], sc.w_bar[:6], lo, hi)
-    assert active.any() and not active.all()
-    clarabel = LinearMPC(A, B, cost, 6).solve(3 * sc.x0[0], sc.w_bar[:6], lo, hi).U
-    np.testing.assert_allclose(U, clarabel, atol=1e-7)
-    assert np.all(U >= lo) and np.all(U <= hi)
-
-
-def test_diffctrl_kkt_gradient_matches_finite_differences(diffctrl_problem):
-    model, params, theta_world, task_cost, windows = diffctrl_problem
-    ev = diffctrl_loss(model, params, theta_world, task_cost, windows)
-    # the active set must be non-trivial and stable under the finite-difference steps
-    A, B = model.matrices(params[: model.n_params])
-    from spc_cli.diffctrl import controller_cost
-
-    ctrl = controller_cost(params[15:18], params[18:], task_cost.P)
-    actives = [
-        box_qp_solution(A, B, ctrl, windows.x0[s], windows.preview[s], windows.lower[s], windows.upper[s])[1]
-        for s in range(4)
-    ]
-    assert any(a.any() for a in actives) and not all(a.all() for a in actives)
-    numeric = central_difference(
-        lambda p: diffctrl_loss(model, p, theta_world, task_cost, windows).value, params, h=1e-6
-    )
-    assert np.linalg.norm(ev.gradient - numeric) / np.linalg.norm(numeric) < 1e-6
-
-
-def test_diffctrl_unconstrained_gradient_matches_finite_differences(diffctrl_problem):
-    model, params, theta_world, task_cost, windows = diffctrl_problem
-    free = DiffCtrlWindows(x0=windows.x0, W=windows.W, preview=windows.preview)
-    ev = diffctrl_loss(model, params, theta_world, task_cost, free)
-    numeric = central_difference(lambda p: diffctrl_loss(model, p, theta_world, task_cost, free).value, params)
-    assert np.linalg.norm(ev.gradient - numeric) / np.linalg.norm(numeric) < 1e-6
 
 
 def test_cw_reg_with_zero_lambda_stays_at_tpc(small_problem):

@@ -12,10 +12,6 @@ from typer.testing import CliRunner
 
 from spc_cli.artifacts import sha256_file
 from spc_cli.cli import app
-from spc_cli.config import load_config
-from spc_cli.diffctrl import DiffCtrlWindows, concatenate_windows, diffctrl_loss
-from spc_cli.errors import ShapeError
-from spc_cli.model import AffineParametricModel
 from spc_cli.optim import (
     Box,
     OptimizerSettings,
@@ -25,139 +21,9 @@ from spc_cli.optim import (
     trust_region,
 )
 from spc_cli.surrogates import SurrogateEvaluation
-from spc_cli.sysid import (
-    PredictionLoss,
-    least_squares,
-    noise_model_least_squares,
-    noise_model_loss,
-    weighted_least_squares,
-    weighted_prediction_loss,
-)
-from spc_cli.systems import full_linear_model
-from tests.support.common import ROOT, SMOKE, central_difference
-from tests.test_baselines import diffctrl_problem as _diffctrl_problem
+from tests.support.common import SMOKE
 
 runner = CliRunner()
-diffctrl_problem = _diffctrl_problem  # the fixture, shared with the DiffCtrl tests
-
-
-def closed_loop_data(seed: int, n_traj: int = 40, T: int = 40, correlation: float = 0.9):
-    """Flights of a 3-state plant under an LQR with excitation, disturbed by a biased AR(1) process."""
-    rng = np.random.default_rng(seed)
-    A = np.array([[1.02, 0.10, 0.0], [0.0, 0.97, 0.12], [0.04, 0.0, 0.94]])
-    B = np.array([[0.0, 0.06], [0.10, 0.0], [0.02, 0.10]])
-    K = np.array([[0.3, 1.2, 0.4], [0.5, 0.3, 1.4]])  # a stabilizing gain (checked below)
-    assert max(abs(np.linalg.eigvals(A - B @ K))) < 0.99
-    X = np.zeros((n_traj, T + 1, 3))
-    U = np.zeros((n_traj, T, 2))
-    X[:, 0] = rng.normal(size=(n_traj, 3))
-    w = np.zeros((n_traj, 3))
-    for t in range(T):
-        U[:, t] = -X[:, t] @ K.T + 0.3 * rng.normal(size=(n_traj, 2))
-        w = correlation * w + 0.05 * rng.normal(size=(n_traj, 3))
-        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + w + np.array([0.004, -0.003, 0.002])
-    return np.concatenate([A.ravel(), B.ravel()]), X, U
-
-
-# ---- gradients against central differences -------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("multiplier", [0.0, 0.7])
-@pytest.mark.parametrize("bound", [0.5, 1.5])  # the constraint's shifted value on both sides of zero
-def test_pc_diffctrl_augmented_lagrangian_gradient_matches_central_differences(diffctrl_problem, multiplier, bound):
-    model, params, theta_world, task_cost, windows = diffctrl_problem
-    p = model.n_params
-    rng = np.random.default_rng(3)
-    X, U = rng.normal(size=(6, 9, 3)), rng.normal(size=(6, 8, 2))
-    pred = PredictionLoss.from_data(model, X, U)
-    scale = pred.value(params[:p])
-
-    def g(par):
-        grad = np.zeros_like(par)
-        grad[:p] = pred.gradient(par[:p]) / scale
-        return pred.value(par[:p]) / scale - bound, grad
-
-    def al(par):
-        return augmented_lagrangian(
-            diffctrl_loss(model, par, theta_world, task_cost, windows), *g(par), multiplier, 10.0
-        )
-
-    shifted = multiplier + 10.0 * g(params)[0]
-    assert (shifted > 0) == (bound < 1.0)  # the max(0, ·) term is active in one case, inactive in the other
-    numeric = central_difference(lambda par: al(par).value, params, h=1e-6)
-    assert np.linalg.norm(al(params).gradient - numeric) / np.linalg.norm(numeric) < 1e-6
-
-
-def test_noise_model_loss_gradient_matches_central_differences_and_vanishes_at_its_fit():
-    _, X, U = closed_loop_data(0, n_traj=8, T=20)
-    model = full_linear_model(3, 2)
-    fit = noise_model_least_squares(model, X, U)
-    rng = np.random.default_rng(1)
-    theta, noise = fit.theta + 0.05 * rng.normal(size=15), fit.noise_dynamics + 0.1 * rng.normal(size=(3, 3))
-    intercept = fit.intercept + 0.05 * rng.normal(size=3)
-    _, g_theta, g_noise, g_intercept = noise_model_loss(model, theta, noise, X, U, intercept)
-    num_theta = central_difference(lambda th: noise_model_loss(model, th, noise, X, U, intercept)[0], theta)
-    num_noise = central_difference(
-        lambda ph: noise_model_loss(model, theta, ph.reshape(3, 3), X, U, intercept)[0], noise.ravel()
-    ).reshape(3, 3)
-    num_intercept = central_difference(lambda c: noise_model_loss(model, theta, noise, X, U, c)[0], intercept)
-    assert np.linalg.norm(g_theta - num_theta) / np.linalg.norm(num_theta) < 1e-6
-    assert np.linalg.norm(g_noise - num_noise) / np.linalg.norm(num_noise) < 1e-6
-    assert np.linalg.norm(g_intercept - num_intercept) / np.linalg.norm(num_intercept) < 1e-6
-    # at the fit every block is stationary: 6 decades below the gradient at the least-squares start (Φ = 0, c = 0)
-    start = least_squares(model, X, U).theta
-    g_start = np.concatenate([g.ravel() for g in noise_model_loss(model, start, np.zeros((3, 3)), X, U)[1:]])
-    g_fit = np.concatenate(
-        [g.ravel() for g in noise_model_loss(model, fit.theta, fit.noise_dynamics, X, U, fit.intercept)[1:]]
-    )
-    assert fit.converged and np.linalg.norm(g_fit) < 1e-6 * np.linalg.norm(g_start)
-    assert fit.losses[1] < fit.losses[0]
-
-
-def test_weighted_loss_gradient_matches_central_differences_and_vanishes_at_its_fit():
-    _, X, U = closed_loop_data(1, n_traj=6, T=15)
-    model = full_linear_model(3, 2)
-    S = np.array([[2.0, 0.3, 0.0], [0.3, 1.0, 0.2], [0.0, 0.2, 0.5]])
-    theta = weighted_least_squares(model, X, U, S).theta
-    value, grad = weighted_prediction_loss(model, theta + 0.1, S, X, U)
-    numeric = central_difference(lambda th: weighted_prediction_loss(model, th, S, X, U)[0], theta + 0.1)
-    assert np.linalg.norm(grad - numeric) / np.linalg.norm(numeric) < 1e-6
-    assert np.linalg.norm(weighted_prediction_loss(model, theta, S, X, U)[1]) < 1e-10
-
-
-# ---- what the identifications do on plant data -----------------------------------------------------------------
-
-
-def test_a_one_step_weighting_is_inert_when_every_row_has_its_own_parameters_and_not_otherwise():
-    """With (A, B) free entry by entry every state equation has the same regressors, so any weight S gives the
-    least-squares θ (Zellner's seemingly-unrelated-regressions identity): P-weighted LS is TPC. A model whose
-    parameter enters two rows (a shared input gain) is moved by the weight."""
-    _, X, U = closed_loop_data(2)
-    full = full_linear_model(3, 2)
-    S = np.diag([10.0, 1.0, 0.1])
-    np.testing.assert_allclose(
-        weighted_least_squares(full, X, U, S).theta, least_squares(full, X, U).theta, rtol=1e-9, atol=1e-12
-    )
-    A_basis = np.zeros((1, 3, 3))
-    B_basis = np.zeros((1, 3, 2))
-    B_basis[0, 1, 0] = B_basis[0, 2, 1] = 1.0  # one gain shared by two rows
-    A_const = np.array([[1.02, 0.10, 0.0], [0.0, 0.97, 0.12], [0.04, 0.0, 0.94]])
-    B_const = np.array([[0.0, 0.06], [0.0, 0.0], [0.02, 0.0]])
-    shared = AffineParametricModel(A_const=A_const, B_const=B_const, A_basis=A_basis, B_basis=B_basis, names=("b",))
-    weighted, plain = weighted_least_squares(shared, X, U, S).theta, least_squares(shared, X, U).theta
-    assert abs(weighted[0] - plain[0]) > 1e-4
-
-
-def test_the_noise_model_removes_most_of_the_closed_loop_bias_on_plant_data():
-    """Closed-loop flights under an AR(1) disturbance (correlation 0.9): least squares is biased, the fit with
-    the noise model is consistent in the noise's colour; over 5 seeds its error is less than half of LS's."""
-    errors_ls, errors_ar = [], []
-    model = full_linear_model(3, 2)
-    for seed in range(5):
-        truth, X, U = closed_loop_data(seed, n_traj=60)
-        errors_ls.append(np.linalg.norm(least_squares(model, X, U).theta - truth))
-        errors_ar.append(np.linalg.norm(noise_model_least_squares(model, X, U).theta - truth))
-    assert np.mean(errors_ar) < 0.5 * np.mean(errors_ls), (errors_ls, errors_ar)
 
 
 # ---- the constrained solve and the held-out rule -----------------------------------------------------------------
@@ -312,29 +178,6 @@ def test_the_trust_region_is_the_box_scaled_neighbourhood_clipped_to_theta():
     np.testing.assert_allclose(edge.upper, [4.0, 0.35])
 
 
-def test_pooled_windows_keep_every_field_in_order_and_refuse_a_mismatch():
-    rng = np.random.default_rng(0)
-
-    def windows(S, N=4, bounded=True):
-        return DiffCtrlWindows(
-            x0=rng.normal(size=(S, 2)),
-            W=rng.normal(size=(S, N, 2)),
-            preview=rng.normal(size=(S, N, 2)),
-            lower=-np.ones((S, N, 1)) if bounded else None,
-            upper=np.ones((S, N, 1)) if bounded else None,
-            start=np.arange(S),
-        )
-
-    a, b = windows(2), windows(3)
-    both = concatenate_windows(a, b)
-    for name in ("x0", "W", "preview", "lower", "upper", "start"):
-        np.testing.assert_array_equal(getattr(both, name), np.concatenate([getattr(a, name), getattr(b, name)]))
-    with pytest.raises(ShapeError, match="horizons 4 and 5"):
-        concatenate_windows(a, windows(1, N=5))
-    with pytest.raises(ShapeError, match="with and without"):
-        concatenate_windows(a, windows(1, bounded=False))
-
-
 def test_the_constrained_solve_reports_its_rounds_its_penalty_and_when_it_gave_up():
     target = np.array([3.0, 0.0])
 
@@ -362,26 +205,6 @@ def test_the_constrained_solve_reports_its_rounds_its_penalty_and_when_it_gave_u
     # the second round, which did not cut the first one's violation by 4, grew μ tenfold
     assert not cut.met and not cut.kkt and cut.constraint_value > 0.5 and len(cut.rounds) == 2
     assert cut.penalty == pytest.approx(0.1)
-
-
-def test_the_scenario_objective_decomposition_holds_with_the_reference_term():
-    """eq. (8) by W̄ plus the spread term equals the mean over scenarios, for a tracking model with d_t(θ)."""
-    from spc_cli.surrogates import ScenarioSet, scenario_objective, scenario_objective_bruteforce
-    from spc_cli.systems import build_task
-
-    task = build_task(load_config(ROOT / "configs" / "smoke-quadrotor.yaml"))
-    model, theta = task.model, task.theta_nominal
-    A, B = model.matrices(theta)
-    rng = np.random.default_rng(5)
-    T = 12
-    scenarios = ScenarioSet(x0=0.1 * rng.normal(size=(3, 8)), W=0.01 * rng.normal(size=(3, T, 8)))
-    drift = model.drift(A, B, T)
-    assert drift is not None and np.abs(drift).max() > 0
-    U = 0.1 * rng.normal(size=(3, T, 3))
-    cost = task.cost
-    value = scenario_objective(A, B, U, scenarios, cost, drift=drift)
-    assert value == pytest.approx(scenario_objective_bruteforce(A, B, U, scenarios, cost, drift=drift), rel=1e-12)
-    assert value != pytest.approx(scenario_objective(A, B, U, scenarios, cost), rel=1e-6)  # the term matters
 
 
 def test_a_diverging_objective_stops_with_the_path_up_to_the_failure():

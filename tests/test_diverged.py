@@ -20,28 +20,24 @@ from spc_cli.artifacts import write_npz
 from spc_cli.cli import app
 from spc_cli.config import load_config
 from spc_cli.errors import DataError
-from spc_cli.lq import QuadraticCost
-from spc_cli.metrics import deployment_cost
 from spc_cli.mpc import (
     DIVERGENCE_FACTOR,
-    UNCONSTRAINED,
-    LinearMPC,
-    beyond_bound,
     divergence_bound,
-    first_inputs,
-    run_closed_loop,
     watching_divergence,
 )
 from spc_cli.stages.common import RunContext
 from spc_cli.stages.evaluate import _condition_metrics, write_metrics
-from spc_cli.systems import full_linear_model
 from spc_cli.systems.plugin import PluginPlant
 from tests.support.common import PLUGINS
 from tests.support.plugins.cubic import CubicSpringOscillator
 from tests.test_linear_closed_loop import benchmark
 
 runner = CliRunner()
+
+
 CONFIG = PLUGINS / "cubic.yaml"
+
+
 HEADLINE = ("deployment_cost", "rmse", "cl_cost")
 
 
@@ -116,47 +112,6 @@ def test_the_same_plant_and_a_good_refined_model_are_not_diverged(tmp_path):
     assert m["status"] == "ok" and all(math.isfinite(m[k]) for k in HEADLINE)
 
 
-# -- the pieces ----------------------------------------------------------------------------------------------
-
-DT = 0.05
-
-
-def cubic_mpc(input_sign: float, horizon: int = 10) -> LinearMPC:
-    plugin = CubicSpringOscillator(cubic_softening_n_m3=5.0)
-    A, B = plugin.matrices(plugin.nominal_theta * np.array([1.0, 1.0, input_sign]))
-    cost = QuadraticCost(np.diag([10.0, 1.0]), np.array([[0.1]]), np.diag([10.0, 1.0]))
-    return LinearMPC(A, B, cost, horizon, with_bounds=True, fast_path=True, active_set=True)
-
-
-def cubic_closed_loop(input_sign: float, runs: int = 3, steps: int = 60):
-    plugin = CubicSpringOscillator(cubic_softening_n_m3=5.0, x0_std=0.5)
-    plant = PluginPlant(plugin)
-    rng = np.random.default_rng(0)
-    x0 = plant.sample_initial_states(rng, runs)
-    W = plant.sample_disturbances(rng, runs, steps)
-    lo, hi = (np.broadcast_to(b, (10, 1)) for b in plugin.input_bounds)
-    return run_closed_loop(
-        lambda policy: plant.simulate(x0, policy, W), cubic_mpc(input_sign), lambda t, X: (X, None, lo, hi)
-    )
-
-
-def test_a_plant_driven_to_overflow_is_stopped_inside_the_watch_and_an_error_outside():
-    with pytest.raises(DataError, match="returned NaN or Inf at step"):
-        cubic_closed_loop(-1.0)  # outside evaluate's watch: as before, the plugin's Inf is an error
-    bound = 1e6
-    with watching_divergence(bound):
-        res = cubic_closed_loop(-1.0)
-    assert beyond_bound(res.X, bound).all()  # every run left the bound ...
-    for x in res.X:
-        out = beyond_bound(x, bound)
-        first = int(np.argmax(out))
-        assert np.all(np.isfinite(x[:first])) and np.all(np.abs(x[:first]) <= bound)
-        assert np.all(np.isnan(x[first + 1 :]))  # ... and was not stepped after it
-    with watching_divergence(bound):
-        good = cubic_closed_loop(+1.0)
-    assert not beyond_bound(good.X, bound).any() and np.abs(good.X).max() < 1.0
-
-
 def test_a_plugin_nan_from_a_bounded_state_is_still_a_plugin_error_inside_the_watch():
     plant = PluginPlant(CubicSpringOscillator(nan_below=0.5))
     x0 = np.array([[0.1, 0.0], [3.0, 0.0]])
@@ -185,36 +140,6 @@ def test_a_state_that_becomes_inf_in_the_closed_loop_gives_diverged_not_an_excep
     assert np.all(np.isnan(batch.flights[1].X[5:]))
     ok = _condition_metrics(task.closed_loop(theta, [cases[0], cases[2]]), task, bound)
     assert ok["status"] == "ok" and math.isfinite(ok["rmse"]) and ok["diverged_step"] is None
-
-
-def test_first_inputs_skips_stopped_runs():
-    mpc = cubic_mpc(+1.0)
-    X0 = np.array([[0.1, 0.0], [np.nan, 1e300], [-0.2, 0.1]])
-    lo, hi = -5.0 * np.ones((10, 1)), 5.0 * np.ones((10, 1))
-    statuses: dict = {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        U0, _ = first_inputs(mpc, X0, None, lo, hi, statuses, skip=np.array([False, True, False]))
-    assert np.isnan(U0[1]).all() and np.all(np.isfinite(U0[[0, 2]]))
-    assert sum(statuses.values()) == 2 and statuses[UNCONSTRAINED] == 2
-    same, _ = first_inputs(mpc, X0[[0, 2]], None, lo, hi, {})
-    np.testing.assert_array_equal(U0[[0, 2]], same)
-
-
-def test_deployment_cost_is_inf_where_the_plant_diverges():
-    plugin = CubicSpringOscillator(cubic_softening_n_m3=5.0)
-    plant = PluginPlant(plugin)
-    rng = np.random.default_rng(1)
-    x0, W = plant.sample_initial_states(rng, 6), plant.sample_disturbances(rng, 6, 40)
-    cost = QuadraticCost(np.diag([10.0, 1.0]), np.array([[0.1]]), np.diag([10.0, 1.0]))
-    A, B = plugin.matrices(plugin.nominal_theta)
-    model = full_linear_model(2, 1)
-    with watching_divergence(1e6):
-        good = deployment_cost(plant, model, np.concatenate([A.ravel(), B.ravel()]), cost, np.zeros((40, 2)), x0, W)
-        # the model's input of the wrong sign and a large planned push: the open-loop run escapes
-        wrong_sign = np.concatenate([A.ravel(), -B.ravel()])
-        wrong = deployment_cost(plant, model, wrong_sign, cost, np.full((40, 2), [0.0, -3.0]), x0, W)
-    assert math.isfinite(good) and wrong == math.inf
 
 
 def test_metrics_json_keeps_infinity_and_reads_it_back(tmp_path):

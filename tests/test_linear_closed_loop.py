@@ -12,14 +12,19 @@ import pytest
 
 from spc_cli.errors import SolverError
 from spc_cli.lq import QuadraticCost
-from spc_cli.metrics import closed_loop_metrics
 from spc_cli.mpc import ACTIVE_SET, UNCONSTRAINED, LinearMPC
 from spc_cli.systems.linear import AR1Disturbance, LinearBenchmark, LinearPlant
 from spc_cli.systems.quadrotor import WindCondition
 
 A_TRUE = np.array([[1.02, 0.10, 0.0], [0.0, 0.97, 0.12], [0.04, 0.0, 0.94]])
+
+
 B_TRUE = np.array([[0.0, 0.06], [0.10, 0.0], [0.02, 0.10]])
+
+
 COST = QuadraticCost(np.diag([1.0, 0.5, 2.0]), np.diag([0.3, 0.2]), 3.0 * np.eye(3))
+
+
 T, N = 12, 4
 
 
@@ -137,23 +142,3 @@ def test_the_closed_loop_cases_are_the_first_scenarios_up_to_the_configured_coun
         for r, (x, w) in enumerate(cases):
             np.testing.assert_array_equal(x, x0[r])
             np.testing.assert_array_equal(w, W[r])
-
-
-def test_the_closed_loop_metrics_on_hand_made_runs():
-    # two runs, two steps, three states of which 0 and 2 are tracked; errors chosen by hand
-    R = np.zeros((2, 3, 3))
-    R[..., 0] = 1.0
-    X = R.copy()
-    X[0, 1] += [3.0, 7.0, 4.0]  # tracked error (3, 4): squared norm 25
-    X[1, 2] += [0.0, -1.0, 0.0]  # untracked only: 0
-    U = np.zeros((2, 2, 2))
-    U[0, 0] = [1.0, 2.0]  # run 0: Σ‖u‖² = 5
-    U[1, 1] = [-3.0, 0.0]  # run 1: 9
-    cost = QuadraticCost(np.eye(3), np.eye(2), np.eye(3))
-    m = closed_loop_metrics(X, U, R, cost, tracked=(0, 2))
-    assert m["rmse"] == pytest.approx(np.sqrt(25.0 / 6.0), rel=1e-12)  # mean over 2 runs × 3 samples
-    assert m["control_effort"] == pytest.approx((5.0 + 9.0) / 2.0, rel=1e-12)
-    # eq. (2) on the error x − r (all states), averaged over runs: run 0: 74 + 5; run 1: 1 (terminal) + 9
-    assert m["cl_cost"] == pytest.approx(((74.0 + 5.0) + (1.0 + 9.0)) / 2.0, rel=1e-12)
-    everything = closed_loop_metrics(X, U, R, cost)
-    assert everything["rmse"] == pytest.approx(np.sqrt((74.0 + 1.0) / 6.0), rel=1e-12)

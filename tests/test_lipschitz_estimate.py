@@ -11,13 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spc_cli.errors import DataError, NumericalError
+from spc_cli.errors import NumericalError
 from spc_cli.optim import Box, estimate_gradient_lipschitz
 from spc_cli.surrogates import SurrogateEvaluation
-from spc_cli.sysid import PooledLeastSquares
-from spc_cli.systems import full_linear_model
 
 CURVATURE = np.array([1.0, 100.0, 4.0])
+
+
 BOX = Box(np.array([-1.0, 0.5, -0.02]), np.array([1.0, 0.7, 0.02]))  # widths 2, 0.2, 0.04
 
 
@@ -72,17 +72,3 @@ def test_a_flat_or_non_finite_objective_is_refused_naming_the_estimate():
 
     with pytest.raises(NumericalError, match="non-finite loss or gradient while estimating the gradient Lipschitz"):
         estimate(broken)
-
-
-def test_the_pool_refuses_collinear_regressors_and_no_data():
-    rng = np.random.default_rng(2)
-    model = full_linear_model(3, 2)
-    X = rng.normal(size=(6, 9, 3))
-    u = rng.normal(size=(6, 8, 1))
-    collinear = np.concatenate([u, 2.0 * u], axis=-1)  # the second input is twice the first: B's columns mix
-    pool = PooledLeastSquares(model)
-    pool.add(X, collinear)
-    with pytest.raises(DataError, match=r"determine only 12 of 15 parameters"):
-        pool.fit()
-    with pytest.raises(DataError, match=r"determine only 0 of 15 parameters"):
-        PooledLeastSquares(model).fit()

@@ -9,48 +9,15 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
-from spc_cli.errors import ShapeError
-from spc_cli.lq import QuadraticCost, rollout
-from spc_cli.mpc import ACTIVE_SET, UNCONSTRAINED, LinearMPC
 from spc_cli.systems.linear import ResidualObserver
 
 A = np.array([[1.0, 0.1], [0.0, 0.95]])
+
+
 B = np.array([[0.0], [0.1]])
-COST = QuadraticCost(np.eye(2), 0.5 * np.eye(1), 2 * np.eye(2))
-
-
-def test_the_fast_paths_planned_states_without_a_preview_are_the_models_rollout():
-    mpc = LinearMPC(A, B, COST, 6, with_bounds=True, fast_path=True, active_set=True)
-    x0 = np.array([1.0, -0.5])
-    for bound, status in ((10.0, UNCONSTRAINED), (0.15, ACTIVE_SET)):
-        sol = mpc.solve(x0, None, -bound * np.ones((6, 1)), bound * np.ones((6, 1)))
-        assert sol.status == status
-        np.testing.assert_allclose(sol.X, rollout(A, B, x0[None], sol.U[None])[0], atol=1e-12)
-        np.testing.assert_allclose(sol.U, mpc.solve_qp(x0, None, -bound, bound).U, atol=1e-6)
-
-
-def test_clarabels_reported_times_and_iterations_are_measured():
-    mpc = LinearMPC(A, B, COST, 6)
-    before = time.perf_counter()
-    sol = mpc.solve_qp(np.array([1.0, -0.5]), None, -0.15 * np.ones((6, 1)), 0.15 * np.ones((6, 1)))
-    around = time.perf_counter() - before
-    assert isinstance(sol.iterations, int) and sol.iterations >= 1
-    assert 0.0 < sol.solver_wall_s <= around and sol.solve_time_s > 0.0  # (Clarabel's own clock is its own)
-
-
-def test_a_bounded_solve_refuses_a_missing_bound_and_a_wrong_preview():
-    mpc = LinearMPC(A, B, COST, 6)
-    x0 = np.array([1.0, -0.5])
-    for lower, upper in [(-np.ones((6, 1)), None), (None, np.ones((6, 1)))]:
-        with pytest.raises(ShapeError, match="^MPC built with input bounds needs u_lower and u_upper$"):
-            mpc.solve_qp(x0, None, lower, upper)
-    with pytest.raises(ShapeError, match=r"^MPC: disturbance preview must be \(6, 2\), got \(5, 2\)$"):
-        mpc.solve_qp(x0, np.zeros((5, 2)), -np.ones((6, 1)), np.ones((6, 1)))
 
 
 def run_observer(drift, window=3, T=12, runs=4, seed=0, disturbance=None):

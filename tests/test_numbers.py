@@ -10,8 +10,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from spc_cli.lq import QuadraticCost
-from spc_cli.mpc import UNCONSTRAINED, LinearMPC
 from spc_cli.report import aggregate, format_mean_std, gap_closed
 from spc_cli.systems.quadrotor import QuadrotorParams, QuadrotorPlant, Wind, WindCondition, nominal_theta
 
@@ -130,65 +128,3 @@ def test_aggregation_over_seeds_on_a_hand_made_table():
     share = gap_closed(pd.Series([10.0, 10.0, 10.0, 3.0]), pd.Series([4.0, 10.0, 13.0, 6.0]), pd.Series([4.0] * 4))
     np.testing.assert_allclose(share.to_numpy()[:3], [1.0, 0.0, -0.5])
     assert np.isnan(share.iloc[3])
-
-
-@pytest.mark.parametrize(
-    ("lower", "upper"),
-    [(-0.05, 0.6), (-0.6, 0.05), (-1e3, 0.05), (-0.05, 1e3)],
-    ids=["asymmetric-low", "asymmetric-high", "upper-only", "lower-only"],
-)
-def test_the_fast_path_respects_one_sided_and_asymmetric_bounds(lower, upper):
-    A = np.array([[1.0, 0.1], [0.0, 1.0]])
-    B = np.array([[0.005], [0.1]])
-    cost = QuadraticCost(np.diag([10.0, 1.0]), np.array([[0.01]]), np.diag([10.0, 1.0]))
-    fast = LinearMPC(A, B, cost, 15, with_bounds=True, fast_path=True)
-    qp = LinearMPC(A, B, cost, 15, with_bounds=True, fast_path=False)
-    lo, hi = np.full((15, 1), lower), np.full((15, 1), upper)
-    for x0 in (np.array([1.0, 0.0]), np.array([-1.0, 0.0]), np.array([0.01, 0.0])):
-        sol = fast.solve(x0, None, lo, hi)
-        assert np.all(sol.U >= lower - 1e-9) and np.all(sol.U <= upper + 1e-9)
-        reference = qp.solve(x0, None, lo, hi)
-        np.testing.assert_allclose(sol.U, reference.U, atol=1e-5)
-        binds = bool(np.any(np.isclose(reference.U, lower, atol=1e-6) | np.isclose(reference.U, upper, atol=1e-6)))
-        # the status says whether a bound was active: the unconstrained plan only where none binds
-        assert (sol.status == UNCONSTRAINED) == (not binds), (x0, sol.status)
-
-
-def test_every_objective_has_its_known_value(small_problem):
-    # values a wrong formula would miss even where its gradient is right
-    from spc_cli.surrogates import cw_reg_objective, plan_only_objective, regret_objective, spc_surrogate
-    from spc_cli.sysid import PredictionLoss, least_squares
-    from spc_cli.systems import full_linear_model
-
-    A, B, cost, scenarios = small_problem
-    n, m = B.shape
-    model = full_linear_model(n, m)
-    rng = np.random.default_rng(5)
-    X = np.empty((6, 11, n))
-    U = rng.normal(size=(6, 10, m))
-    X[:, 0] = rng.normal(size=(6, n))
-    for t in range(10):
-        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + 0.05 * rng.normal(size=(6, n))
-    theta_tpc = least_squares(model, X, U).theta
-    other = theta_tpc + 0.01 * rng.normal(size=theta_tpc.size)
-    pred = PredictionLoss.from_data(model, X, U)
-    plan = plan_only_objective(model, theta_tpc, scenarios, cost).value
-    # CW-Reg at θ_TPC: both terms normalized there, so L = 1 + λ for every λ
-    for lam in (0.0, 0.3, 5.0):
-        value = cw_reg_objective(model, theta_tpc, scenarios, cost, pred, lam, pred.value(theta_tpc), plan).value
-        assert value == pytest.approx(1.0 + lam, rel=1e-12)
-    # the SPC surrogate with θ_emp = θ is 2F(θ) − F(θ) = F(θ): the plan-only value
-    assert spc_surrogate(model, other, other, scenarios, cost).value == pytest.approx(
-        plan_only_objective(model, other, scenarios, cost).value, rel=1e-12
-    )
-    # the regret is zero at θ = θ_emp, positive away from it, plus ρ‖θ − θ_TPC‖²
-    assert regret_objective(model, other, other, scenarios, cost, theta_tpc, 0.0).value == pytest.approx(0, abs=1e-9)
-    assert regret_objective(model, theta_tpc, other, scenarios, cost, theta_tpc, 0.0).value > 0
-    rho = 2.0
-    shifted = regret_objective(model, other, other, scenarios, cost, theta_tpc, rho).value
-    assert shifted == pytest.approx(rho * np.sum((other - theta_tpc) ** 2), rel=1e-6, abs=1e-12)
-    # and the one-step prediction loss at the least-squares fit is the mean square of its residuals
-    from spc_cli.sysid import residuals
-
-    W = residuals(model, theta_tpc, X, U)
-    assert pred.value(theta_tpc) == pytest.approx(np.mean(W**2), rel=1e-9)  # mean over samples and components

@@ -8,21 +8,8 @@ import pytest
 
 from spc_cli.errors import NumericalError
 from spc_cli.optim import Box, estimate_gradient_lipschitz
-from spc_cli.surrogates import SurrogateEvaluation, plan_only_objective, spc_surrogate
-from spc_cli.systems import full_linear_model
+from spc_cli.surrogates import SurrogateEvaluation
 from tests.test_linear_closed_loop import benchmark
-
-
-def test_spcs_value_is_twice_its_self_cost_minus_its_cost_under_theta_emp(small_problem):
-    A, B, cost, scenarios = small_problem
-    model = full_linear_model(*B.shape)
-    theta_emp = np.concatenate([A.ravel(), B.ravel()])
-    theta = theta_emp + 0.03 * np.random.default_rng(6).normal(size=theta_emp.size)
-    ev = spc_surrogate(model, theta, theta_emp, scenarios, cost)
-    assert ev.self_cost == pytest.approx(plan_only_objective(model, theta, scenarios, cost).value, rel=1e-12)
-    assert ev.value == pytest.approx(2.0 * ev.self_cost - ev.emp_cost, rel=1e-12)
-    at = spc_surrogate(model, theta_emp, theta_emp, scenarios, cost)
-    assert at.emp_cost == pytest.approx(at.self_cost, rel=1e-12)  # eq. (10) at θ = θ_emp: F(U*(θ_emp), θ_emp)
 
 
 def test_the_linear_diffctrl_windows_carry_w_bar_exactly_when_the_treatment_previews():

@@ -1,14 +1,19 @@
-"""The LQ core against closed forms, dense solves and python-control's dlqr."""
+"""The LQ core (spc_cli/lq.py and its compiled loops in spc_cli/kernels.py) against closed forms, dense
+solves and python-control: Riccati, affine solves, rollouts, costates, eq. (2)'s cost, and their refusals."""
+
+from __future__ import annotations
 
 import control
 import numpy as np
 import pytest
 import scipy.linalg
+from hypothesis import given
 
 from spc_cli.errors import NumericalError, ShapeError
 from spc_cli.lq import (
     QuadraticCost,
     costate,
+    dare_terminal_weight,
     dense_lq_matrices,
     lq_cost,
     lqr_gain,
@@ -16,6 +21,11 @@ from spc_cli.lq import (
     rollout,
     solve_affine_lq,
 )
+from spc_cli.mpc import LinearMPC
+from spc_cli.surrogates import ScenarioSet
+from tests.support.strategies import SETTINGS, lq_problems
+
+# ---- The LQ core against closed forms, dense solves and python-control's dlqr.
 
 
 def dense_optimal_inputs(A, B, cost, T, x0, w):
@@ -160,3 +170,93 @@ def test_compiled_open_loop_plant_equals_its_closed_loop_simulation(small_proble
         np.testing.assert_allclose(plant.apply_inputs(sc.x0, U, sc.W), closed_loop, rtol=1e-14, atol=1e-14)
     with pytest.raises(ShapeError):
         plant.apply_inputs(sc.x0, U[:, :-1], sc.W)
+
+
+# ---- rollout takes one (T, m) input sequence for every initial state, as its docstring says, and the same
+# states as an (N, T, m) batch of it; eq. (2)'s cost refuses 2-D states whose sizes happen to fit.
+
+
+A = np.array([[1.0, 0.1], [0.0, 0.9]])
+B = np.array([[0.0], [0.1]])
+
+
+def test_one_input_sequence_serves_every_initial_state():
+    x0 = np.array([[1.0, 0.0], [0.0, -1.0]])
+    U = np.array([[0.5], [-0.2], [0.1]])
+    shared = rollout(A, B, x0, U)
+    batched = rollout(A, B, x0, np.stack([U, U]))
+    np.testing.assert_array_equal(shared, batched)
+    assert shared.shape == (2, 4, 2)
+
+
+def test_the_cost_refuses_two_dimensional_states():
+    cost = QuadraticCost(np.eye(2), np.eye(1), np.eye(2))
+    with pytest.raises(ShapeError, match=r"^cost needs X \(N, T\+1, n\) and U \(N, T, m\)"):
+        lq_cost(np.zeros((1, 3)), np.zeros((1, 2, 1)), cost)
+
+
+# ---- Property-based (hypothesis): the Riccati solve equals the dense one on random problems.
+
+
+@SETTINGS
+@given(lq_problems())
+def test_riccati_equals_dense_on_random_problems(problem):
+    A, B, cost, sc, _ = problem
+    T = sc.horizon
+    U, _ = solve_affine_lq(riccati_factor(A, B, cost, T), sc.x0, w=sc.w_bar)
+    H, Gx, Phi, Ew, Qbar = dense_lq_matrices(A, B, cost, T)
+    for i in range(sc.count):
+        free = Phi @ sc.x0[i] + Ew @ sc.w_bar.ravel()
+        dense = np.linalg.solve(H, -2.0 * Gx.T @ Qbar @ free).reshape(T, -1)
+        scale = max(1.0, np.abs(dense).max())
+        np.testing.assert_allclose(U[i], dense, atol=1e-8 * scale)
+
+
+# ---- The core's refusals say what is wrong in one line (shapes, an indefinite Riccati step), and the DARE weight is
+# python-control's.
+
+
+COST = QuadraticCost(np.eye(2), np.eye(1), np.eye(2))
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: lq_cost(np.zeros((3, 2)), np.zeros((1, 2, 1)), COST), r"^cost needs X \(N, T\+1, n\) and U"),
+        (lambda: lq_cost(np.zeros((2, 3, 2)), np.zeros((1, 2, 1)), COST), r"got \(2, 3, 2\), \(1, 2, 1\)$"),
+        (lambda: costate(A, np.zeros((3, 2)), COST), r"^costate needs X \(N, T\+1, n\) and A \(n, n\)"),
+        (lambda: riccati_factor(np.eye(3), B, COST, 4), r"^A must be \(2, 2\) to match B \(2, 1\), got \(3, 3\)$"),
+        (lambda: rollout(A, np.zeros((2, 2)), np.zeros((1, 2)), np.zeros((1, 3, 1))), r"^rollout needs A \(2, 2\)"),
+        (lambda: rollout(A, B, np.zeros((1, 2)), np.zeros((1, 3, 1)), np.zeros((1, 3))), r"^disturbances must be"),
+        (lambda: rollout(A, B, np.zeros((1, 2)), np.zeros((1, 3, 1)), np.zeros((3, 2, 1))), r"^disturbances must be"),
+        (
+            lambda: solve_affine_lq(riccati_factor(A, B, COST, 3), np.zeros((1, 2)), w=np.zeros((4, 2))),
+            r"^disturbance must be \(T=3, n=2\)",
+        ),  # fmt: skip
+        (
+            lambda: solve_affine_lq(riccati_factor(A, B, COST, 3), np.zeros((1, 3))),
+            r"^initial states must be \(N, n=2\)",
+        ),
+        (
+            lambda: solve_affine_lq(riccati_factor(A, B, COST, 3), np.zeros((1, 2)), r=np.zeros((1, 2, 1))),
+            r"^linear input term must be \(N=1, T=3, m=1\)",
+        ),  # fmt: skip
+        (lambda: LinearMPC(np.eye(3), B, COST, 4), r"^MPC: A \(3, 3\) does not match B \(2, 1\)$"),
+        (lambda: LinearMPC(A, B, COST, 4, fast_path=False, active_set=True), "^MPC: the exact active-set step starts"),
+        (lambda: ScenarioSet(x0=np.zeros((2, 3)), W=np.zeros((2, 4, 2))), r"^scenarios need x0 \(N, n\) and W"),
+    ],
+)
+def test_a_wrong_shape_is_refused_in_one_line_naming_it(call, message):
+    with pytest.raises(ShapeError, match=message):
+        call()
+
+
+def test_an_indefinite_riccati_step_is_named():
+    indefinite = QuadraticCost(np.eye(2), -np.eye(1), np.eye(2))
+    with pytest.raises(NumericalError, match=r"^Riccati step t=0: R \+ B'SB is not positive definite$"):
+        riccati_factor(A, B, indefinite, 1)  # one step: the failure is at t = 0
+
+
+def test_the_dare_weight_is_python_controls_solution():
+    P, _, _ = control.dare(A, B, np.eye(2), np.eye(1))
+    np.testing.assert_allclose(dare_terminal_weight(A, B, np.eye(2), np.eye(1)), P, rtol=1e-10)

@@ -199,3 +199,11 @@ def test_an_early_end_without_a_detail_is_named_as_it_is():
     )
     text = diagnosis("batch 2 failed; least squares: rank 3; add excitation", False, 0.0, 0.5)
     assert text.startswith("ended early (least squares: rank 3; add excitation), inside Θ")
+
+
+# ---- Theorem 5's bound for Adam: one NaN per trace row.
+
+
+def test_adams_bound_is_nan_on_every_row():
+    bound, min_gm_sq = gradient_mapping_bound(np.array([3.0, 2.0, 1.0]), np.array([1.0, 0.5, 0.2]), 0.1, "adam")
+    assert bound.shape == min_gm_sq.shape == (3,) and np.all(np.isnan(bound))

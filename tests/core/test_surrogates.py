@@ -1,0 +1,248 @@
+"""The objectives (spc_cli/surrogates.py): eq. (8)'s scenario decomposition, exact gradients against finite
+differences, known values, and the fields each objective reports besides its value."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+
+from spc_cli.config import load_config
+from spc_cli.surrogates import (
+    plan_only_objective,
+    regret_objective,
+    scenario_objective,
+    scenario_objective_bruteforce,
+    scenario_optimal_control,
+    spc_surrogate,
+)
+from spc_cli.systems import build_task, full_linear_model
+from tests.support.common import ROOT, SMOKE, central_difference
+from tests.support.strategies import SETTINGS, lq_problems
+
+# ---- Scenario objective decomposition and exact gradients against finite differences.
+
+
+def theta_of(A, B):
+    return np.concatenate([A.ravel(), B.ravel()])
+
+
+def test_wbar_decomposition_equals_bruteforce(small_problem):
+    A, B, cost, sc = small_problem
+    U = np.random.default_rng(3).normal(size=(sc.count, sc.horizon, B.shape[1]))
+    np.testing.assert_allclose(
+        scenario_objective(A, B, U, sc, cost), scenario_objective_bruteforce(A, B, U, sc, cost), rtol=1e-12
+    )
+
+
+def test_scenario_optimal_control_minimizes_bruteforce_objective(small_problem):
+    A, B, cost, sc = small_problem
+    U, _ = scenario_optimal_control(A, B, cost, sc.w_bar, sc.x0)
+    base = scenario_objective_bruteforce(A, B, U, sc, cost)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        perturbed = U + 1e-3 * rng.normal(size=U.shape)
+        assert np.all(scenario_objective_bruteforce(A, B, perturbed, sc, cost) > base)
+
+
+@pytest.mark.parametrize("emp_offset", [0.0, 0.05], ids=["theta_emp=theta0", "theta_emp!=theta0"])
+def test_spc_surrogate_gradient_matches_finite_differences(small_problem, emp_offset):
+    A, B, cost, sc = small_problem
+    model = full_linear_model(*B.shape)
+    theta0 = theta_of(A, B)
+    theta_emp = theta0 + emp_offset * np.random.default_rng(5).normal(size=theta0.size)
+    theta = theta0 + 0.01 * np.random.default_rng(6).normal(size=theta0.size)  # away from θ_emp
+    for point in (theta0, theta):
+        analytic = spc_surrogate(model, point, theta_emp, sc, cost).gradient
+        numeric = central_difference(lambda th: spc_surrogate(model, th, theta_emp, sc, cost).value, point)
+        assert np.linalg.norm(analytic - numeric) / np.linalg.norm(numeric) < 1e-6
+
+
+def test_plan_only_gradient_matches_finite_differences(small_problem):
+    A, B, cost, sc = small_problem
+    model = full_linear_model(*B.shape)
+    theta = theta_of(A, B)
+    analytic = plan_only_objective(model, theta, sc, cost).gradient
+    numeric = central_difference(lambda th: plan_only_objective(model, th, sc, cost).value, theta)
+    assert np.linalg.norm(analytic - numeric) / np.linalg.norm(numeric) < 1e-6
+
+
+def test_surrogate_at_theta_emp_equals_self_cost(small_problem):
+    A, B, cost, sc = small_problem
+    model = full_linear_model(*B.shape)
+    theta = theta_of(A, B)
+    ev = spc_surrogate(model, theta, theta, sc, cost)
+    np.testing.assert_allclose(ev.value, ev.self_cost)
+    np.testing.assert_allclose(ev.value, plan_only_objective(model, theta, sc, cost).value)
+    # at θ = θ_emp the evaluation term is stationary in U, so ∇L̃ = 2 ∇(plan-only)
+    np.testing.assert_allclose(ev.gradient, 2 * plan_only_objective(model, theta, sc, cost).gradient, rtol=1e-9)
+
+
+# ---- Property-based (hypothesis): the SPC surrogate's gradient equals finite differences on random problems.
+
+
+@SETTINGS
+@given(lq_problems())
+def test_surrogate_gradient_equals_finite_differences_on_random_problems(problem):
+    A, B, cost, sc, rng = problem
+    model = full_linear_model(*B.shape)
+    theta = np.concatenate([A.ravel(), B.ravel()])
+    theta_emp = theta + 0.05 * rng.normal(size=theta.size)
+    analytic = spc_surrogate(model, theta, theta_emp, sc, cost).gradient
+    numeric = central_difference(lambda th: spc_surrogate(model, th, theta_emp, sc, cost).value, theta, h=1e-6)
+    scale = max(np.linalg.norm(numeric), 1e-8)
+    assert np.linalg.norm(analytic - numeric) / scale < 1e-5
+
+
+# ---- The decomposition with a tracking model's reference term.
+
+
+def test_the_scenario_objective_decomposition_holds_with_the_reference_term():
+    """eq. (8) by W̄ plus the spread term equals the mean over scenarios, for a tracking model with d_t(θ)."""
+    from spc_cli.surrogates import ScenarioSet, scenario_objective, scenario_objective_bruteforce
+    from spc_cli.systems import build_task
+
+    task = build_task(load_config(ROOT / "configs" / "smoke-quadrotor.yaml"))
+    model, theta = task.model, task.theta_nominal
+    A, B = model.matrices(theta)
+    rng = np.random.default_rng(5)
+    T = 12
+    scenarios = ScenarioSet(x0=0.1 * rng.normal(size=(3, 8)), W=0.01 * rng.normal(size=(3, T, 8)))
+    drift = model.drift(A, B, T)
+    assert drift is not None and np.abs(drift).max() > 0
+    U = 0.1 * rng.normal(size=(3, T, 3))
+    cost = task.cost
+    value = scenario_objective(A, B, U, scenarios, cost, drift=drift)
+    assert value == pytest.approx(scenario_objective_bruteforce(A, B, U, scenarios, cost, drift=drift), rel=1e-12)
+    assert value != pytest.approx(scenario_objective(A, B, U, scenarios, cost), rel=1e-6)  # the term matters
+
+
+# ---- Every objective's known value (what a sign, index or factor mutant would change).
+
+
+def test_every_objective_has_its_known_value(small_problem):
+    # values a wrong formula would miss even where its gradient is right
+    from spc_cli.surrogates import cw_reg_objective, plan_only_objective, regret_objective, spc_surrogate
+    from spc_cli.sysid import PredictionLoss, least_squares
+    from spc_cli.systems import full_linear_model
+
+    A, B, cost, scenarios = small_problem
+    n, m = B.shape
+    model = full_linear_model(n, m)
+    rng = np.random.default_rng(5)
+    X = np.empty((6, 11, n))
+    U = rng.normal(size=(6, 10, m))
+    X[:, 0] = rng.normal(size=(6, n))
+    for t in range(10):
+        X[:, t + 1] = X[:, t] @ A.T + U[:, t] @ B.T + 0.05 * rng.normal(size=(6, n))
+    theta_tpc = least_squares(model, X, U).theta
+    other = theta_tpc + 0.01 * rng.normal(size=theta_tpc.size)
+    pred = PredictionLoss.from_data(model, X, U)
+    plan = plan_only_objective(model, theta_tpc, scenarios, cost).value
+    # CW-Reg at θ_TPC: both terms normalized there, so L = 1 + λ for every λ
+    for lam in (0.0, 0.3, 5.0):
+        value = cw_reg_objective(model, theta_tpc, scenarios, cost, pred, lam, pred.value(theta_tpc), plan).value
+        assert value == pytest.approx(1.0 + lam, rel=1e-12)
+    # the SPC surrogate with θ_emp = θ is 2F(θ) − F(θ) = F(θ): the plan-only value
+    assert spc_surrogate(model, other, other, scenarios, cost).value == pytest.approx(
+        plan_only_objective(model, other, scenarios, cost).value, rel=1e-12
+    )
+    # the regret is zero at θ = θ_emp, positive away from it, plus ρ‖θ − θ_TPC‖²
+    assert regret_objective(model, other, other, scenarios, cost, theta_tpc, 0.0).value == pytest.approx(0, abs=1e-9)
+    assert regret_objective(model, theta_tpc, other, scenarios, cost, theta_tpc, 0.0).value > 0
+    rho = 2.0
+    shifted = regret_objective(model, other, other, scenarios, cost, theta_tpc, rho).value
+    assert shifted == pytest.approx(rho * np.sum((other - theta_tpc) ** 2), rel=1e-6, abs=1e-12)
+    # and the one-step prediction loss at the least-squares fit is the mean square of its residuals
+    from spc_cli.sysid import residuals
+
+    W = residuals(model, theta_tpc, X, U)
+    assert pred.value(theta_tpc) == pytest.approx(np.mean(W**2), rel=1e-9)  # mean over samples and components
+
+
+# ---- The fields an objective reports besides its value (they fill the refine trace's columns): R-SPC's regret
+# splits into the cost of θ's plans under θ_emp and its floor, and V's self cost is V itself.
+
+
+def test_the_regret_is_the_cost_under_theta_emp_minus_its_floor(small_problem):
+    A, B, cost, scenarios = small_problem
+    model = full_linear_model(*B.shape)
+    theta_emp = np.concatenate([A.ravel(), B.ravel()])
+    theta0 = theta_emp + 0.01
+    floor = plan_only_objective(model, theta_emp, scenarios, cost).value
+    rng = np.random.default_rng(3)
+    for theta in (theta_emp, theta_emp + 0.04 * rng.normal(size=theta_emp.size)):
+        ev = regret_objective(model, theta, theta_emp, scenarios, cost, theta0, rho=0.5)
+        assert ev.self_cost == pytest.approx(floor, rel=1e-12)
+        proximal = 0.5 * float((theta - theta0) @ (theta - theta0))
+        assert ev.emp_cost - ev.self_cost == pytest.approx(ev.value - proximal, rel=1e-9, abs=1e-12)
+        assert ev.emp_cost >= ev.self_cost - 1e-9 * floor
+    at = regret_objective(model, theta_emp, theta_emp, scenarios, cost, theta0, rho=0.5)
+    assert at.emp_cost == pytest.approx(at.self_cost, rel=1e-10)  # θ_emp's own plans are optimal under θ_emp
+
+
+def test_the_deployment_objectives_self_cost_is_v():
+    task = build_task(load_config(SMOKE))
+    deployment = task.deployment_scenarios(np.random.default_rng(0))
+    w_bar = np.zeros((task.horizon, task.plant.state_dim))
+    ev = task.deployment_objective(task.theta_true, w_bar, deployment)
+    assert ev.self_cost == ev.value and ev.value == pytest.approx(
+        task.deployment_cost(task.theta_true, w_bar, deployment)
+    )
+
+
+def test_a_fixed_term_is_computed_once_per_key_and_never_served_for_another(small_problem):
+    _, _, _, scenarios = small_problem
+    calls = []
+
+    def compute(value):
+        def run():
+            calls.append(value)
+            return value
+
+        return run
+
+    first, second = np.eye(2), 2.0 * np.eye(2)
+    assert scenarios.fixed_term("spread cost", (first,), compute(1.0)) == 1.0
+    assert scenarios.fixed_term("spread cost", (first,), compute(99.0)) == 1.0  # cached under its key
+    assert scenarios.fixed_term("spread cost", (second,), compute(2.0)) == 2.0  # another θ_emp: computed
+    assert scenarios.fixed_term("regret floor", (first,), compute(3.0)) == 3.0  # another term: computed
+    assert calls == [1.0, 2.0, 3.0]
+
+
+def test_cw_regs_self_cost_is_the_plan_only_cost_of_its_theta(small_problem):
+    from spc_cli.surrogates import cw_reg_objective
+    from spc_cli.sysid import PredictionLoss
+
+    A, B, cost, scenarios = small_problem
+    model = full_linear_model(*B.shape)
+    theta = np.concatenate([A.ravel(), B.ravel()]) + 0.01
+    rng = np.random.default_rng(4)
+    pred = PredictionLoss.from_data(model, rng.normal(size=(4, 7, 3)), rng.normal(size=(4, 6, 2)))
+    ev = cw_reg_objective(model, theta, scenarios, cost, pred, 0.5, 2.0, 3.0)
+    assert ev.self_cost == pytest.approx(plan_only_objective(model, theta, scenarios, cost).value, rel=1e-12)
+
+
+# ---- The plan-only objective's self cost is its value.
+
+
+def test_the_plan_only_objectives_self_cost_is_its_value(small_problem):
+    A, B, cost, scenarios = small_problem
+    model = full_linear_model(*B.shape)
+    ev = plan_only_objective(model, np.concatenate([A.ravel(), B.ravel()]), scenarios, cost)
+    assert ev.self_cost == ev.value
+
+
+# ---- SPC's cost under θ_emp (the trace's emp_cost).
+
+
+def test_spcs_value_is_twice_its_self_cost_minus_its_cost_under_theta_emp(small_problem):
+    A, B, cost, scenarios = small_problem
+    model = full_linear_model(*B.shape)
+    theta_emp = np.concatenate([A.ravel(), B.ravel()])
+    theta = theta_emp + 0.03 * np.random.default_rng(6).normal(size=theta_emp.size)
+    ev = spc_surrogate(model, theta, theta_emp, scenarios, cost)
+    assert ev.self_cost == pytest.approx(plan_only_objective(model, theta, scenarios, cost).value, rel=1e-12)
+    assert ev.value == pytest.approx(2.0 * ev.self_cost - ev.emp_cost, rel=1e-12)
+    at = spc_surrogate(model, theta_emp, theta_emp, scenarios, cost)
+    assert at.emp_cost == pytest.approx(at.self_cost, rel=1e-12)  # eq. (10) at θ = θ_emp: F(U*(θ_emp), θ_emp)
