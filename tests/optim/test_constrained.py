@@ -1,17 +1,13 @@
-"""PC-DiffCtrl's augmented-Lagrangian solve (``minimize_with_constraint``) on known-answer problems.
-
-min ‖θ − a‖² s.t. ‖θ‖² ≤ 1 has the solution θ* = a/‖a‖ with λ* = ‖a‖ − 1 outside the ball and θ* = a,
-λ* = 0 inside. Beyond the solution: an inactive constraint costs one round at λ = 0, the penalty grows in
-exactly the rounds that do not cut the violation by 4, the rounds carry the deployment reference, and the
-solve runs under the step rule that needs the random generator.
-"""
+"""PC-DiffCtrl's augmented-Lagrangian solve (spc_cli/optim/constrained.py, ``minimize_with_constraint``) on
+known-answer problems: the Lagrangian's value, the constraint and multiplier at the solution, the penalty's
+growth, the rounds it reports and its outer stopping rule."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from spc_cli.optim import Box, OptimizerSettings, minimize_with_constraint
+from spc_cli.optim import Box, OptimizerSettings, augmented_lagrangian, minimize_with_constraint
 from spc_cli.surrogates import SurrogateEvaluation
 
 ARMIJO = OptimizerSettings(rule="armijo", scaling="box", max_iterations=500, tol=1e-10)
@@ -128,3 +124,110 @@ def test_pc_diffctrl_constraint_is_the_prediction_loss_ratio_minus_one_plus_epsi
     assert g(np.concatenate([tpc + t * d, log_weights]))[0] == pytest.approx(0.0, abs=1e-12)
     # twice as far: 4ε above θ_TPC's loss, 3ε beyond the tolerance
     assert g(np.concatenate([tpc + 2 * t * d, log_weights]))[0] == pytest.approx(3 * epsilon, rel=1e-9)
+
+
+# ---- The constraint at the solution, the Lagrangian's known value, and the rounds reported.
+
+
+@pytest.mark.parametrize("target", [np.array([1.6, -1.2, 0.0]), np.array([0.3, 0.2, -0.1])])
+def test_the_constraint_holds_at_the_solution_with_the_kkt_multiplier(target):
+    """min ‖θ − a‖² s.t. ‖θ‖² ≤ 1: θ* = a/‖a‖ with λ* = ‖a‖ − 1 when ‖a‖ > 1 (KKT), θ* = a with λ* = 0 inside."""
+
+    def objective(theta):
+        d = theta - target
+        return SurrogateEvaluation(value=float(d @ d), gradient=2 * d, self_cost=float(d @ d))
+
+    def constraint(theta):
+        return float(theta @ theta) - 1.0, 2 * theta
+
+    settings = OptimizerSettings(rule="armijo", scaling="box", max_iterations=500, tol=1e-10)
+    run = minimize_with_constraint(
+        objective, constraint, np.zeros(3), Box.around(np.zeros(3), 5.0), settings, np.random.default_rng(0)
+    )
+    norm = np.linalg.norm(target)
+    expected, multiplier = (target / norm, norm - 1.0) if norm > 1 else (target, 0.0)
+    assert run.met and run.constraint_value <= 1e-4
+    np.testing.assert_allclose(run.rounds[-1].theta, expected, atol=1e-4)
+    assert abs(run.multiplier - multiplier) < 1e-3
+
+
+def test_the_augmented_lagrangian_has_its_known_value_on_both_sides_of_the_kink():
+    f = SurrogateEvaluation(value=1.0, gradient=np.array([1.0, 0.0]), self_cost=3.0, emp_cost=4.0)
+    dg = np.array([0.0, 2.0])
+    active = augmented_lagrangian(f, 0.2, dg, 0.5, 10.0)  # λ + μg = 2.5 > 0
+    assert active.value == pytest.approx(1.0 + (2.5**2 - 0.5**2) / 20.0)
+    np.testing.assert_allclose(active.gradient, [1.0, 5.0])
+    inactive = augmented_lagrangian(f, -1.0, dg, 0.5, 10.0)  # λ + μg < 0: the constraint term is −λ²/(2μ)
+    assert inactive.value == pytest.approx(1.0 - 0.25 / 20.0)
+    np.testing.assert_allclose(inactive.gradient, [1.0, 0.0])
+    assert (active.self_cost, active.emp_cost) == (3.0, 4.0)  # what the trace records passes through
+
+
+def test_the_constrained_solve_reports_its_rounds_its_penalty_and_when_it_gave_up():
+    target = np.array([3.0, 0.0])
+
+    def objective(theta):
+        d = theta - target
+        return SurrogateEvaluation(value=float(d @ d), gradient=2 * d, self_cost=0.0)
+
+    def constraint(theta):
+        return float(theta @ theta) - 1.0, 2 * theta
+
+    settings = OptimizerSettings(rule="armijo", scaling="box", max_iterations=500, tol=1e-10)
+    seen = []
+
+    def solve(**options):
+        box = Box.around(np.zeros(2), 5.0)
+        return minimize_with_constraint(
+            objective, constraint, np.zeros(2), box, settings, np.random.default_rng(0), **options
+        )
+
+    run = solve(progress=lambda k, total: seen.append((k, total)))
+    assert run.kkt and run.met and seen == [(k, 6) for k in range(1, len(run.rounds) + 1)]
+    assert run.penalty >= 10.0 and run.multiplier == pytest.approx(2.0, abs=1e-3)  # λ* = ‖a‖ − 1
+    cut = solve(penalty=0.01, max_rounds=2)
+    # two rounds at a tiny penalty stay far outside the constraint: not met, not stopped by the KKT test, and
+    # the second round, which did not cut the first one's violation by 4, grew μ tenfold
+    assert not cut.met and not cut.kkt and cut.constraint_value > 0.5 and len(cut.rounds) == 2
+    assert cut.penalty == pytest.approx(0.1)
+
+
+# ---- The augmented-Lagrangian solve's outer stopping rule (``minimize_with_constraint``): it stops on the KKT
+# test only where complementary slackness holds (λ = 0 or g ≈ 0), even when a multiplier overshoots λ* and a
+# round ends strictly inside the constraint; and one round is a valid budget.
+
+
+TARGET = np.array([2.4, -1.0])
+
+
+def objective(theta):
+    d = theta - TARGET
+    return SurrogateEvaluation(value=float(d @ d), gradient=2 * d, self_cost=0.0)
+
+
+def constraint(theta):
+    return float(theta @ theta) - 1.0, 2 * theta
+
+
+def solve_from_outside(max_iterations, penalty, max_rounds=30):
+    settings = OptimizerSettings(rule="armijo", scaling="box", max_iterations=max_iterations, tol=1e-10)
+    # from far outside with short inner solves: the first multiplier estimate overshoots λ* = ‖a‖ − 1
+    return minimize_with_constraint(objective, constraint, 3 * TARGET, Box.around(np.zeros(2), 10.0), settings,
+                                    np.random.default_rng(0), penalty=penalty, max_rounds=max_rounds)  # fmt: skip
+
+
+@pytest.mark.parametrize(("max_iterations", "penalty"), [(3, 10.0), (5, 10.0)])
+def test_the_kkt_stop_needs_complementary_slackness(max_iterations, penalty):
+    run = solve_from_outside(max_iterations, penalty)
+    inside_with_multiplier = [
+        k for k, r in enumerate(run.rounds[:-1]) if constraint(r.theta)[0] < -1e-4
+    ]  # rounds that ended strictly inside: the loop went on after them (their multiplier was still positive)
+    assert inside_with_multiplier, "the problem must make a round end strictly inside"
+    assert run.kkt and run.met
+    assert run.multiplier == 0.0 or abs(run.constraint_value) <= 1e-4
+    assert run.multiplier == pytest.approx(np.linalg.norm(TARGET) - 1.0, abs=1e-2)
+
+
+def test_one_round_is_a_budget():
+    run = solve_from_outside(500, 10.0, max_rounds=1)
+    assert len(run.rounds) == 1 and not run.kkt

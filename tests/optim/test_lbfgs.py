@@ -1,0 +1,193 @@
+"""The default rule, L-BFGS-B (spc_cli/optim/projected_gradient.py, rules.py), and the one vocabulary of how a
+run ended (spc_cli/optim/results.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spc_cli.optim import STOP_REASONS, Box, OptimizerSettings, RefineResult, optimize, stop_counts
+from spc_cli.surrogates import SurrogateEvaluation
+
+
+def quadratic(H, c):
+    def objective(theta, _emp):
+        d = theta - c
+        value = 0.5 * float(d @ H @ d)
+        return SurrogateEvaluation(value=value, gradient=H @ d, self_cost=value)
+
+    return objective
+
+
+def ill_conditioned_box_qp(p=6, condition=1e6, seed=0):
+    """½(θ − c)ᵀH(θ − c) with cond(H) = ``condition`` on a box; its projected minimizer θ* known by its KKT conditions."""
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.normal(size=(p, p)))
+    H = Q @ np.diag(np.logspace(0, np.log10(condition), p)) @ Q.T
+    lower, upper = -np.ones(p), 2.0 * np.ones(p)
+    theta_star = np.array([-1.0, 2.0, 0.3, -0.2, 1.1, 0.7])[:p]  # coordinate 0 at its lower bound, 1 at its upper
+    g_star = np.zeros(p)
+    g_star[0], g_star[1] = 3.0, -2.0  # ∇f ≥ 0 at an active lower bound, ≤ 0 at an active upper bound, 0 elsewhere
+    c = theta_star - np.linalg.solve(H, g_star)
+    return quadratic(H, c), Box(lower, upper), theta_star
+
+
+def run(objective, start, box, **settings) -> RefineResult:
+    return optimize(objective, start, start, box, OptimizerSettings(**settings), np.random.default_rng(0))
+
+
+def test_lbfgs_reaches_the_projected_minimizer_of_an_ill_conditioned_box_qp():
+    objective, box, theta_star = ill_conditioned_box_qp()
+    res = run(objective, np.array([1.5, -0.5, 1.0, 1.0, -1.0, 0.0]), box, max_iterations=5000, tol=1e-14, window=0)
+    np.testing.assert_allclose(res.theta, theta_star, atol=1e-8)
+    assert res.stop_reason in ("converged", "stationary") and res.counts
+    # and far fewer evaluations than the projected gradient needs for the same point
+    armijo = run(
+        objective, np.array([1.5, -0.5, 1.0, 1.0, -1.0, 0.0]), box, rule="armijo", max_iterations=5000, window=0
+    )
+    assert res.evaluations < armijo.evaluations
+
+
+def test_every_evaluation_is_counted_and_every_iteration_is_a_trace_row():
+    objective, box, _ = ill_conditioned_box_qp(condition=1e2)
+    calls = []
+
+    def counted(theta, emp):
+        calls.append(theta.copy())
+        return objective(theta, emp)
+
+    res = run(counted, np.zeros(6), box, max_iterations=500, tol=1e-10, window=0)
+    assert res.evaluations == len(calls)
+    assert res.trace["loss"].size == res.steps + 1 == res.thetas.shape[0]
+    assert res.trace["evaluations"][-1] <= res.evaluations and np.all(np.diff(res.trace["evaluations"]) >= 1)
+    # each row is the objective at its own iterate
+    for k in (0, res.steps // 2, res.steps):
+        assert res.trace["loss"][k] == objective(res.thetas[k], None).value
+    assert np.all(np.diff(res.trace["loss"]) <= 1e-12 * abs(res.trace["loss"][0]))  # a descent method
+
+
+def test_an_objective_without_a_minimum_in_the_box_is_unbounded():
+    # f(θ) = −1/(2 − θ₀)² + θ₁²: it falls without bound towards θ₀ = 2, inside the box (as F-SPC's surrogate does
+    # where the model's closed loop turns unstable), so there is no minimum in Θ
+    def singular(theta, _emp):
+        d = 2.0 - theta[0]
+        value = float(-1.0 / d**2 + theta[1] ** 2)
+        return SurrogateEvaluation(value=value, gradient=np.array([-2.0 / d**3, 2 * theta[1]]), self_cost=value)
+
+    box = Box(np.array([-1.0, -1.0]), np.array([3.0, 1.0]))
+    res = run(singular, np.array([0.0, 1.0]), box, max_iterations=1000, unbounded_factor=1e3)
+    assert res.stop_reason == "unbounded" and res.counts
+    assert res.trace["loss"][-1] < -1e3 * abs(res.trace["loss"][0])
+    assert np.all(res.theta > box.lower) and np.all(res.theta[:1] < box.upper[:1])  # inside Θ, not at a bound
+    # with a larger M the same run goes on further down before it says so
+    deeper = run(singular, np.array([0.0, 1.0]), box, max_iterations=1000, unbounded_factor=1e6)
+    assert deeper.stop_reason == "unbounded" and deeper.trace["loss"][-1] < -1e6 * abs(deeper.trace["loss"][0])
+    # a bounded objective on the same box is not unbounded: the same fall, cut off before the singularity
+    bounded = run(singular, np.array([0.0, 1.0]), Box(np.array([-1.0, -1.0]), np.array([1.9, 1.0])), max_iterations=500)
+    assert bounded.stop_reason in ("converged", "stationary") and bounded.theta[0] == 1.9
+
+
+def test_an_objective_at_its_known_floor_is_converged_whatever_its_gradient_s_rounding():
+    # the regret at θ_emp: value 0 (its lower bound) but a gradient of rounding noise that no step can follow
+    noise = np.random.default_rng(3)
+
+    def at_floor(theta, _emp, floor=0.0):
+        value = 1e-22 + 1e-30 * float(theta @ theta)
+        return SurrogateEvaluation(value, 1e-9 * noise.normal(size=2), self_cost=1e3, floor=floor)
+
+    res = run(at_floor, np.zeros(2), Box(-np.ones(2), np.ones(2)), max_iterations=50)
+    assert res.stop_reason == "converged" and res.steps == 0 and "lower bound" in res.stop_detail
+    # without the floor the same start is not called converged by the gradient test
+    blind = run(lambda th, e: at_floor(th, e, None), np.zeros(2), Box(-np.ones(2), np.ones(2)), max_iterations=50)
+    assert "lower bound" not in blind.stop_detail
+    # nor while θ_emp updates are to come (the paper's on-policy reading): the next update changes the objective
+    updates = []
+    scheduled = optimize(
+        at_floor,
+        np.zeros(2),
+        np.zeros(2),
+        Box(-np.ones(2), np.ones(2)),
+        OptimizerSettings(rule="fixed", scaling="none", step_size=0.1, max_iterations=6, window=0, tau=3),
+        np.random.default_rng(0),
+        update_theta_emp=lambda th: updates.append(th) or (th, 0.0),
+    )
+    assert len(updates) == 2 and "lower bound" not in scheduled.stop_detail
+
+
+def test_a_kink_at_the_minimum_is_stationary_not_converged():
+    # f = |θ₀ − 0.3| + θ₁²: the gradient does not vanish at the minimizer, so the tolerance test cannot hold
+    def kinked(theta, _emp):
+        d = theta[0] - 0.3
+        value = float(abs(d) + theta[1] ** 2)
+        return SurrogateEvaluation(value=value, gradient=np.array([np.sign(d), 2 * theta[1]]), self_cost=value)
+
+    res = run(kinked, np.array([0.9, 0.5]), Box(-np.ones(2), np.ones(2)), max_iterations=2000, tol=1e-12)
+    assert res.stop_reason in ("stationary", "no-decrease")
+    assert abs(res.theta[0] - 0.3) < 1e-6 and abs(res.theta[1]) < 1e-6
+    assert res.stop_detail  # which test fired, in words
+
+
+def test_a_failed_line_search_restarts_the_solver_until_a_restart_makes_no_progress():
+    # Σ |θ_i − c_i| over six coordinates: L-BFGS-B's curvature pairs are wrong at every kink, so its line search
+    # fails long before the minimizer; restarted from the iterate (empty memory) it goes on to c
+    c = np.array([0.3, -0.2, 0.5, 0.1, -0.4, 0.25])
+
+    def l1(theta, _emp):
+        d = theta - c
+        value = float(np.sum(np.abs(d)) + 1e-3 * d @ d)
+        return SurrogateEvaluation(value=value, gradient=np.sign(d) + 2e-3 * d, self_cost=value)
+
+    res = run(l1, np.full(6, 0.9), Box(-np.ones(6), np.ones(6)), max_iterations=5000, tol=1e-12)
+    assert "restart" in res.stop_detail
+    assert np.abs(res.theta - c).max() < 1e-6
+    assert res.trace["loss"][-1] < 1e-5
+
+
+@pytest.mark.parametrize(
+    ("budget", "reason"), [({"max_iterations": 3}, "iteration-limit"), ({"max_evaluations": 5}, "evaluation-limit")]
+)
+def test_a_budget_ends_the_run_as_not_converged(budget, reason):
+    objective, box, _ = ill_conditioned_box_qp(condition=1e4)
+    res = run(objective, np.zeros(6), box, **{"max_iterations": 5000, "tol": 1e-12, **budget})
+    assert res.stop_reason == reason and not res.counts
+    if reason == "evaluation-limit":
+        assert res.evaluations <= 5 + 1  # scipy's last call may finish the line search it started
+
+
+def test_theta_emp_is_updated_every_tau_iterations_and_the_solver_restarts():
+    objective, box, _ = ill_conditioned_box_qp(condition=1e2)
+    calls = []
+
+    def update(theta):
+        calls.append(theta.copy())
+        return theta.copy(), 0.0
+
+    res = optimize(
+        objective,
+        np.zeros(6),
+        np.zeros(6),
+        box,
+        OptimizerSettings(max_iterations=25, tol=1e-300, window=0, tau=5),
+        np.random.default_rng(0),
+        update_theta_emp=update,
+    )
+    updated = list(np.flatnonzero(res.trace["theta_emp_updated"]))
+    assert updated == [5 * (j + 1) for j in range(len(calls))] and len(calls) >= 1
+    for k, theta in zip(updated, calls, strict=True):
+        np.testing.assert_array_equal(res.thetas[k], theta)
+
+
+def test_the_vocabulary_says_which_results_count():
+    assert {reason for reason, counts in STOP_REASONS.items() if counts} == {
+        "converged",
+        "stationary",
+        "unbounded",
+        "diverged",
+    }
+    assert not stop_counts("iteration-limit") and stop_counts("diverged")
+    with pytest.raises(ValueError, match="unknown stop reason 'tired'"):
+        stop_counts("tired")
+    rounds = RefineResult(np.zeros(1), 0.0, 0.0, "2 rounds", 1, inner_reasons=("converged", "iteration-limit"))
+    assert not rounds.counts
+    rounds.inner_reasons = ("converged", "stationary", "diverged")
+    assert rounds.counts
