@@ -16,7 +16,6 @@ from typer.testing import CliRunner
 from spc_cli.cli import app
 from spc_cli.config import load_config, parse_config
 from spc_cli.errors import ConfigError
-from spc_cli.methods import split_method
 from spc_cli.optim import resolve_box
 from spc_cli.sysid import least_squares, residuals
 from spc_cli.systems import build_task
@@ -150,15 +149,6 @@ def test_preview_uses_only_the_wind_rows():
     w_wind[:, list(WIND_ROWS)] = 0.01
     windy = task.closed_loop(theta, cases, mode="preview", w_bar=w_wind)
     assert max(np.abs(a.X - b.X).max() for a, b in zip(plain.flights, windy.flights, strict=True)) > 1e-6
-
-
-def test_method_names_carry_the_disturbance_treatment():
-    assert split_method("f-spc+preview") == ("f-spc", "preview")
-    assert split_method("nominal+preview-full") == ("nominal", "preview-full")
-    assert split_method("cw-reg@0.1+dob") == ("cw-reg@0.1", "dob")
-    assert split_method("tpc") == ("tpc", "none")
-    with pytest.raises(ValueError, match=r"\+wind"):
-        split_method("tpc+wind")
 
 
 # -- bad input: one line naming the field, exit 2, nothing written ---------------------------------

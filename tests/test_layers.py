@@ -7,6 +7,8 @@ import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "spc_cli"
+
+
 #: the numerical core: pure computation, no knowledge of system kinds, configs, stages or the CLI
 CORE = {
     "lq",
@@ -22,6 +24,8 @@ CORE = {
     "model",
     "reference_propagation",
 }
+
+
 #: below everything: the typed errors, and the config schema's shared base and error format (no I/O, no numerics)
 BASE = {"errors", "schema"}
 
@@ -182,28 +186,6 @@ def test_no_function_is_longer_than_100_lines():
                 if length > 100:
                     long.append(f"{path.relative_to(PACKAGE)}:{node.name} ({length} lines)")
     assert not long, "split by what they do: " + ", ".join(long)
-
-
-def test_method_names_parse_once_and_round_trip():
-    import pytest
-
-    from spc_cli.methods import parse_method
-
-    m = parse_method("cw-reg@0.1@lipschitz+preview")
-    assert (m.base, m.lam, m.lipschitz, m.disturbance) == ("cw-reg", 0.1, True, "preview")
-    assert m.name == "cw-reg@0.1@lipschitz+preview" and m.info.label == "CW-Reg"
-    assert parse_method("tpc").name == "tpc" and parse_method("nominal+dob").info.reference
-    for bad, why in (
-        ("fspc", "unknown model"),
-        ("f-spc+warp", "unknown disturbance treatment"),
-        ("tpc@lipschitz", "@lipschitz only on a refine method"),
-        ("ceiling@lipschitz", "@lipschitz only on a refine method"),
-        ("iter-ls@lipschitz", "@lipschitz only on a refine method"),
-        ("cw-reg@abc", "a sweep point is cw-reg@<λ>"),
-        ("f-spc@0.1", "unknown variant"),
-    ):
-        with pytest.raises(ValueError, match=why):
-            parse_method(bad)
 
 
 def test_the_report_builders_are_pure():

@@ -246,3 +246,57 @@ def test_spcs_value_is_twice_its_self_cost_minus_its_cost_under_theta_emp(small_
     assert ev.value == pytest.approx(2.0 * ev.self_cost - ev.emp_cost, rel=1e-12)
     at = spc_surrogate(model, theta_emp, theta_emp, scenarios, cost)
     assert at.emp_cost == pytest.approx(at.self_cost, rel=1e-12)  # eq. (10) at θ = θ_emp: F(U*(θ_emp), θ_emp)
+
+
+# ---- The bounded regret surrogate (r-spc's objective): zero at θ_emp, non-negative, its gradient, and its quadratic
+# near θ_emp.
+
+
+def test_regret_is_nonnegative_and_zero_at_theta_emp(small_problem):
+    A, B, cost, sc = small_problem
+    model = full_linear_model(*B.shape)
+    theta_emp = np.concatenate([A.ravel(), B.ravel()])
+    rng = np.random.default_rng(8)
+    at = regret_objective(model, theta_emp, theta_emp, sc, cost, theta_emp, rho=0.0)
+    assert abs(at.value) < 1e-10 * max(1.0, at.self_cost)
+    np.testing.assert_allclose(at.gradient, 0.0, atol=1e-8 * max(1.0, at.self_cost))
+    for _ in range(20):
+        theta = theta_emp + 0.05 * rng.normal(size=theta_emp.size)
+        assert regret_objective(model, theta, theta_emp, sc, cost, theta_emp, rho=0.0).value >= -1e-10
+    theta0 = theta_emp + 0.02
+    prox = regret_objective(model, theta_emp, theta_emp, sc, cost, theta0, rho=3.0).value
+    np.testing.assert_allclose(prox, 3.0 * np.sum((theta_emp - theta0) ** 2), rtol=1e-8)
+
+
+def test_regret_gradient_matches_finite_differences(small_problem):
+    A, B, cost, sc = small_problem
+    model = full_linear_model(*B.shape)
+    theta_emp = np.concatenate([A.ravel(), B.ravel()])
+    theta = theta_emp + 0.03 * np.random.default_rng(9).normal(size=theta_emp.size)
+    theta0 = theta_emp - 0.01
+
+    def value(th):
+        return regret_objective(model, th, theta_emp, sc, cost, theta0, rho=0.7).value
+
+    analytic = regret_objective(model, theta, theta_emp, sc, cost, theta0, rho=0.7).gradient
+    numeric = central_difference(value, theta)
+    assert np.linalg.norm(analytic - numeric) / np.linalg.norm(numeric) < 1e-6
+
+
+def test_the_regret_near_theta_emp_is_its_quadratic_not_a_rounding_floor(small_problem):
+    # F(·, θ_emp) is quadratic in U: near θ_emp the regret falls as h², down to steps where the difference of two
+    # costs of size |F| would be all rounding (|F| ε ≈ 1e-14 |F|, far above h² at h = 1e-8)
+    A, B, cost, sc = small_problem
+    model = full_linear_model(*B.shape)
+    theta_emp = np.concatenate([A.ravel(), B.ravel()])
+    v = np.random.default_rng(10).normal(size=theta_emp.size)
+    v /= np.linalg.norm(v)
+    curvature = [
+        regret_objective(model, theta_emp + h * v, theta_emp, sc, cost, theta_emp, rho=0.0).value / h**2
+        for h in (1e-3, 1e-5, 1e-8)
+    ]
+    assert curvature[0] > 0
+    np.testing.assert_allclose(curvature[1:], curvature[0], rtol=1e-2)
+    # and it is the cost under θ_emp minus its floor, to the rounding of that difference
+    far = regret_objective(model, theta_emp + 0.05 * v, theta_emp, sc, cost, theta_emp, rho=0.0)
+    np.testing.assert_allclose(far.value, far.emp_cost - far.self_cost, rtol=1e-9)

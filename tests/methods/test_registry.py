@@ -1,6 +1,6 @@
-"""The method registry's contract (as scikit-learn's ``parametrize_with_checks`` is for estimators): every
-registered method is whole, and every refine method builds on the smoke config, solves, and returns what the
-report reads."""
+"""The methods' registry and names (spc_cli/methods/__init__.py, base.py): every registered method is whole
+(as scikit-learn's ``parametrize_with_checks`` is for estimators), every refine method builds on the smoke
+config, solves and returns what the report reads, and method names parse once and round trip."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from spc_cli.cli import app
 from spc_cli.config import RefineConfig, load_config
-from spc_cli.methods import METHOD_UNITS, REFINE_SECTIONS, MethodResult, MethodUnit, unit_of
+from spc_cli.methods import METHOD_UNITS, REFINE_SECTIONS, MethodResult, MethodUnit, split_method, unit_of
 from spc_cli.methods.step_rule import solve
 from spc_cli.stages.common import RunContext
 from spc_cli.stages.refine import method_inputs
@@ -26,6 +26,8 @@ EVERY_METHOD = (
     "refine.rounding_probe=false",
     "evaluate.methods=[tpc]",
 )
+
+
 #: the trace columns and diagnostics every method gives the report
 TRACE_COLUMNS = {"iter", "loss", "deployment_cost", "theta_emp_updated", "step", "on_boundary_fraction"}
 DIAGNOSTICS = {
@@ -88,3 +90,37 @@ def test_every_refine_method_builds_solves_and_returns_what_the_report_reads(eve
     if unit.info.onpolicy:  # its own flights are written beside its model, and counted behind every row
         assert result.batches and result.diagnostics["n_plant_flights"] > ctx.config.n_train
         assert result.trace["flights"].iloc[-1] <= result.diagnostics["n_plant_flights"]
+
+
+# ---- Method names parse once and round trip; a name's disturbance treatment is its suffix.
+
+
+def test_method_names_parse_once_and_round_trip():
+    import pytest
+
+    from spc_cli.methods import parse_method
+
+    m = parse_method("cw-reg@0.1@lipschitz+preview")
+    assert (m.base, m.lam, m.lipschitz, m.disturbance) == ("cw-reg", 0.1, True, "preview")
+    assert m.name == "cw-reg@0.1@lipschitz+preview" and m.info.label == "CW-Reg"
+    assert parse_method("tpc").name == "tpc" and parse_method("nominal+dob").info.reference
+    for bad, why in (
+        ("fspc", "unknown model"),
+        ("f-spc+warp", "unknown disturbance treatment"),
+        ("tpc@lipschitz", "@lipschitz only on a refine method"),
+        ("ceiling@lipschitz", "@lipschitz only on a refine method"),
+        ("iter-ls@lipschitz", "@lipschitz only on a refine method"),
+        ("cw-reg@abc", "a sweep point is cw-reg@<λ>"),
+        ("f-spc@0.1", "unknown variant"),
+    ):
+        with pytest.raises(ValueError, match=why):
+            parse_method(bad)
+
+
+def test_method_names_carry_the_disturbance_treatment():
+    assert split_method("f-spc+preview") == ("f-spc", "preview")
+    assert split_method("nominal+preview-full") == ("nominal", "preview-full")
+    assert split_method("cw-reg@0.1+dob") == ("cw-reg@0.1", "dob")
+    assert split_method("tpc") == ("tpc", "none")
+    with pytest.raises(ValueError, match=r"\+wind"):
+        split_method("tpc+wind")

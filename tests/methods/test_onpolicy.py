@@ -1,4 +1,5 @@
-"""On-policy θ_emp and the bounded regret surrogate (r-spc), with the iter-LS baseline."""
+"""The on-policy methods (spc_cli/methods/onpolicy.py, least_squares.py): θ_emp refit on their own flights
+(r-spc, iter-LS), the flights they write as artifacts, and their settings' refusals."""
 
 from __future__ import annotations
 
@@ -13,61 +14,9 @@ from typer.testing import CliRunner
 from spc_cli.cli import app
 from spc_cli.config import load_config, parse_config
 from spc_cli.errors import ConfigError
-from spc_cli.surrogates import regret_objective
-from spc_cli.systems import full_linear_model
-from tests.support.common import SMOKE, central_difference
+from tests.support.common import SMOKE
 
 runner = CliRunner()
-
-
-def test_regret_is_nonnegative_and_zero_at_theta_emp(small_problem):
-    A, B, cost, sc = small_problem
-    model = full_linear_model(*B.shape)
-    theta_emp = np.concatenate([A.ravel(), B.ravel()])
-    rng = np.random.default_rng(8)
-    at = regret_objective(model, theta_emp, theta_emp, sc, cost, theta_emp, rho=0.0)
-    assert abs(at.value) < 1e-10 * max(1.0, at.self_cost)
-    np.testing.assert_allclose(at.gradient, 0.0, atol=1e-8 * max(1.0, at.self_cost))
-    for _ in range(20):
-        theta = theta_emp + 0.05 * rng.normal(size=theta_emp.size)
-        assert regret_objective(model, theta, theta_emp, sc, cost, theta_emp, rho=0.0).value >= -1e-10
-    theta0 = theta_emp + 0.02
-    prox = regret_objective(model, theta_emp, theta_emp, sc, cost, theta0, rho=3.0).value
-    np.testing.assert_allclose(prox, 3.0 * np.sum((theta_emp - theta0) ** 2), rtol=1e-8)
-
-
-def test_regret_gradient_matches_finite_differences(small_problem):
-    A, B, cost, sc = small_problem
-    model = full_linear_model(*B.shape)
-    theta_emp = np.concatenate([A.ravel(), B.ravel()])
-    theta = theta_emp + 0.03 * np.random.default_rng(9).normal(size=theta_emp.size)
-    theta0 = theta_emp - 0.01
-
-    def value(th):
-        return regret_objective(model, th, theta_emp, sc, cost, theta0, rho=0.7).value
-
-    analytic = regret_objective(model, theta, theta_emp, sc, cost, theta0, rho=0.7).gradient
-    numeric = central_difference(value, theta)
-    assert np.linalg.norm(analytic - numeric) / np.linalg.norm(numeric) < 1e-6
-
-
-def test_the_regret_near_theta_emp_is_its_quadratic_not_a_rounding_floor(small_problem):
-    # F(·, θ_emp) is quadratic in U: near θ_emp the regret falls as h², down to steps where the difference of two
-    # costs of size |F| would be all rounding (|F| ε ≈ 1e-14 |F|, far above h² at h = 1e-8)
-    A, B, cost, sc = small_problem
-    model = full_linear_model(*B.shape)
-    theta_emp = np.concatenate([A.ravel(), B.ravel()])
-    v = np.random.default_rng(10).normal(size=theta_emp.size)
-    v /= np.linalg.norm(v)
-    curvature = [
-        regret_objective(model, theta_emp + h * v, theta_emp, sc, cost, theta_emp, rho=0.0).value / h**2
-        for h in (1e-3, 1e-5, 1e-8)
-    ]
-    assert curvature[0] > 0
-    np.testing.assert_allclose(curvature[1:], curvature[0], rtol=1e-2)
-    # and it is the cost under θ_emp minus its floor, to the rounding of that difference
-    far = regret_objective(model, theta_emp + 0.05 * v, theta_emp, sc, cost, theta_emp, rho=0.0)
-    np.testing.assert_allclose(far.value, far.emp_cost - far.self_cost, rtol=1e-9)
 
 
 def test_refit_on_the_original_flights_only_returns_theta_tpc(tmp_path):
