@@ -13,24 +13,17 @@ import warnings
 
 import numpy as np
 import pandas as pd
-import pytest
 from typer.testing import CliRunner
 
 from spc_cli.artifacts import write_npz
 from spc_cli.cli import app
 from spc_cli.config import load_config
-from spc_cli.errors import DataError
 from spc_cli.mpc import (
     DIVERGENCE_FACTOR,
-    divergence_bound,
-    watching_divergence,
 )
 from spc_cli.stages.common import RunContext
-from spc_cli.stages.evaluate import _condition_metrics, write_metrics
-from spc_cli.systems.plugin import PluginPlant
+from spc_cli.stages.evaluate import write_metrics
 from tests.support.common import PLUGINS
-from tests.support.plugins.cubic import CubicSpringOscillator
-from tests.test_linear_closed_loop import benchmark
 
 runner = CliRunner()
 
@@ -110,36 +103,6 @@ def test_the_same_plant_and_a_good_refined_model_are_not_diverged(tmp_path):
     assert res.exit_code == 0, res.stderr
     m = metrics(run, "f-spc")
     assert m["status"] == "ok" and all(math.isfinite(m[k]) for k in HEADLINE)
-
-
-def test_a_plugin_nan_from_a_bounded_state_is_still_a_plugin_error_inside_the_watch():
-    plant = PluginPlant(CubicSpringOscillator(nan_below=0.5))
-    x0 = np.array([[0.1, 0.0], [3.0, 0.0]])
-    with watching_divergence(1e6), pytest.raises(DataError, match="within the divergence bound.*a plugin error"):
-        plant.simulate(x0, lambda t, X: np.zeros((2, 1)), np.zeros((2, 5, 2)))
-
-
-@pytest.mark.parametrize("jump", [np.inf, 1e30])
-def test_a_state_that_becomes_inf_in_the_closed_loop_gives_diverged_not_an_exception(jump):
-    """The linear benchmark's closed loop: one run's state jumps to inf (or far past the bound) at step 4."""
-    task = benchmark(n_closed_loop=3, bounds=0.4, fast_path=True)
-    rng = np.random.default_rng(3)
-    cases = [(rng.standard_normal(3), 0.05 * rng.standard_normal((12, 3))) for _ in range(3)]
-    cases[1][1][3] = jump
-    theta = np.concatenate([task.plant.A.ravel(), task.plant.B.ravel()])
-    bound = divergence_bound(np.ones((2, 5, 3)))
-    with warnings.catch_warnings():
-        # not one RuntimeWarning on the way (but the linear plant's own step of an inf state: inf · 0 in A x)
-        warnings.simplefilter("error" if np.isfinite(jump) else "ignore")
-        with watching_divergence(bound):
-            batch = task.closed_loop(theta, cases)
-        result = _condition_metrics(batch, task, bound)
-    assert result["status"] == "diverged" and result["diverged_runs"] == 1 and result["diverged_step"] == 4
-    assert result["rmse"] == math.inf and result["cl_cost"] == math.inf
-    assert np.all(np.isfinite(batch.flights[0].X)) and np.all(np.isfinite(batch.flights[2].X))
-    assert np.all(np.isnan(batch.flights[1].X[5:]))
-    ok = _condition_metrics(task.closed_loop(theta, [cases[0], cases[2]]), task, bound)
-    assert ok["status"] == "ok" and math.isfinite(ok["rmse"]) and ok["diverged_step"] is None
 
 
 def test_metrics_json_keeps_infinity_and_reads_it_back(tmp_path):

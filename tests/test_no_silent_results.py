@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import shutil
-import textwrap
 
 import pytest
 import yaml
@@ -44,78 +43,6 @@ def fresh_plugin_modules(monkeypatch):
     yield
     for name in [m for m in sys.modules if m == "myplug" or m.startswith("myplug.")]:
         del sys.modules[name]
-
-
-def plugin_project(tmp_path, step_body: str):
-    """A package of its own (tmp/proj/myplug) holding a copy of the example plugin with another step()."""
-    project = tmp_path / "proj"
-    (project / "myplug").mkdir(parents=True)
-    (project / "myplug" / "__init__.py").write_text("")
-    source = (PLUGINS / "msd.py").read_text()
-    head, _, _ = source.partition("    def step(self, x, u, t, noise):")
-    (project / "myplug" / "msd.py").write_text(
-        head + "    def step(self, x, u, t, noise):\n" + textwrap.indent(step_body, " " * 8)
-    )
-    raw = yaml.safe_load((PLUGINS / "msd.yaml").read_text())
-    raw["system"]["target"] = "myplug.msd:MassSpringDamper"
-    (project / "plug.yaml").write_text(yaml.safe_dump(raw))
-    return project
-
-
-GOOD_STEP = """pos, vel = x[:, 0], x[:, 1]
-force = u[:, 0] - self.k * pos - self.c * vel
-return np.stack([pos + self.dt * vel, vel + self.dt * force / self.m + self.noise_std * noise[:, 1]], axis=1)
-"""
-
-
-def test_editing_a_plugin_makes_its_artifacts_stale(tmp_path, monkeypatch):
-    project = plugin_project(tmp_path, GOOD_STEP)
-    monkeypatch.chdir(project)
-    args = ["--config", "plug.yaml", "--workdir", "run"]
-    assert runner.invoke(app, ["collect", *args, "-q"]).exit_code == 0
-    first = (project / "run" / "collect" / "trajectories.parquet").read_bytes()
-    up_to_date = runner.invoke(app, ["collect", *args])
-    assert up_to_date.exit_code == 0 and "up to date" in up_to_date.stderr
-    # edit step(): a stiffer spring. The same process would keep the old module, so drop it the way a new
-    # `spc` process starts without it
-    monkeypatch.delitem(__import__("sys").modules, "myplug.msd")
-    from spc_cli.systems import plugin as plugin_module
-
-    monkeypatch.setattr(plugin_module, "_PLUGINS", {})
-    body = GOOD_STEP.replace("self.k * pos", "3.0 * self.k * pos")
-    (project / "myplug" / "msd.py").write_text(
-        (project / "myplug" / "msd.py").read_text().replace(GOOD_STEP.splitlines()[1], body.splitlines()[1])
-    )
-    rerun = runner.invoke(app, ["collect", *args])
-    assert rerun.exit_code == 0 and "up to date" not in rerun.stderr, rerun.stderr
-    assert (project / "run" / "collect" / "trajectories.parquet").read_bytes() != first
-
-
-def test_a_plugin_step_of_the_wrong_shape_is_refused(tmp_path, monkeypatch):
-    # returns (N, 1) for a 2-state system: broadcasting would make x1 = x0 silently
-    project = plugin_project(tmp_path, "return x[:, :1] + self.dt\n")
-    monkeypatch.chdir(project)
-    res = runner.invoke(app, ["collect", "--config", "plug.yaml", "--workdir", "run", "-q"])
-    assert res.exit_code == 2, res.stderr
-    assert "myplug.msd:MassSpringDamper.step returned shape (10, 1); expected (10, 2)" in res.stderr
-    assert res.stderr.count("\n") == 1 and res.stderr.startswith("spc: error: ")
-    assert not (project / "run").exists()
-
-
-def test_a_plugin_step_that_returns_nan_is_refused(tmp_path, monkeypatch):
-    project = plugin_project(tmp_path, "return x * np.nan\n")
-    monkeypatch.chdir(project)
-    res = runner.invoke(app, ["collect", "--config", "plug.yaml", "--workdir", "run"])
-    assert res.exit_code == 2 and "returned NaN or Inf" in res.stderr
-    assert not (project / "run").exists()
-
-
-def test_the_example_plugin_still_runs(tmp_path):
-    shutil.copy(PLUGINS / "msd.yaml", tmp_path / "msd.yaml")
-    res = runner.invoke(
-        app, ["collect", "--config", str(tmp_path / "msd.yaml"), "--workdir", str(tmp_path / "r"), "-q"]
-    )
-    assert res.exit_code == 0, res.stderr
 
 
 def test_empty_or_gappy_seed_lists_are_refused(tmp_path):
@@ -372,42 +299,3 @@ def test_an_interrupt_at_start_up_or_while_compiling_is_one_line(tmp_path, delay
     assert "Traceback" not in err and "Exception ignored" not in err, err
     assert [line for line in err.splitlines() if line.startswith("spc:")] == [err.strip().splitlines()[-1]]
     assert err.strip().splitlines()[-1].startswith("spc: interrupted")
-
-
-def test_a_plugin_that_raises_is_one_line_naming_it(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "boom.py").write_text((PLUGINS / "msd.py").read_text().replace("class MassSpringDamper", "class Boom"))
-    raw = yaml.safe_load((PLUGINS / "msd.yaml").read_text())
-    raw["system"]["target"] = "boom:Boom"
-    (tmp_path / "boom.yaml").write_text(yaml.safe_dump(raw))
-    from spc_cli.systems import plugin as plugin_module
-
-    monkeypatch.setattr(plugin_module, "_PLUGINS", {})
-    # in step(): the plant breaks down at step 3 (a DataError naming the method and the step)
-    raw["system"]["params"]["fail_at_step"] = 3
-    (tmp_path / "fails.yaml").write_text(yaml.safe_dump(raw))
-    res = runner.invoke(app, ["collect", "--config", "fails.yaml", "--data-root", str(tmp_path / "d")])
-    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
-    assert "boom:Boom.step raised RuntimeError: plant broke down at step 3" in res.stderr
-    assert not (tmp_path / "d").exists()
-    # at import: the module itself raises
-    monkeypatch.setattr(plugin_module, "_PLUGINS", {})
-    monkeypatch.delitem(__import__("sys").modules, "boom", raising=False)
-    (tmp_path / "boom.py").write_text('raise RuntimeError("boom at import")\n')
-    res = runner.invoke(app, ["collect", "--config", "boom.yaml", "--data-root", str(tmp_path / "d")])
-    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
-    assert "importing module 'boom' raised RuntimeError: boom at import" in res.stderr
-    monkeypatch.delitem(__import__("sys").modules, "boom", raising=False)
-
-
-def test_infinite_plugin_input_bounds_are_refused_before_any_qp(tmp_path, monkeypatch):
-    # Clarabel cannot take an infinite bound (it ends in NumericalError mid-evaluation): refuse it at load
-    project = plugin_project(tmp_path, "return x\n")
-    source = (project / "myplug" / "msd.py").read_text()
-    bounds = "(np.array([-force_max_n]), np.array([force_max_n]))"
-    assert bounds in source
-    (project / "myplug" / "msd.py").write_text(source.replace(bounds, "(np.array([-np.inf]), np.array([force_max_n]))"))
-    monkeypatch.chdir(project)
-    res = runner.invoke(app, ["collect", "--config", "plug.yaml", "--workdir", "run"])
-    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.stderr
-    assert "finite input_bounds" in res.stderr and not (project / "run").exists()

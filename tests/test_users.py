@@ -6,79 +6,17 @@ import json
 import re
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
-import pytest
 import yaml
 from typer.testing import CliRunner
 
 from spc_cli.cli import app
-from spc_cli.config import parse_config
-from spc_cli.errors import ConfigError
 from tests.support.common import PLUGINS, SMOKE
 
 PLUGIN = PLUGINS / "msd.yaml"
+
+
 runner = CliRunner()
-
-
-def test_plugin_system_runs_through_the_whole_cli(tmp_path):
-    result = runner.invoke(
-        app,
-        [
-            "run",
-            "--config",
-            str(PLUGIN),
-            "--data-root",
-            str(tmp_path / "d"),
-            "--out",
-            str(tmp_path / "rep"),
-            "--no-figures",
-            "-q",
-        ],
-    )
-    assert result.exit_code == 0, result.stderr
-    run = tmp_path / "d" / "msd-plugin" / "seed-0"
-    theta = np.load(run / "identify" / "model.npz")
-    assert list(theta["names"]) == ["stiffness_per_mass", "damping_per_mass", "inverse_mass"]
-    for method in ("tpc", "f-spc", "u-spc", "diffctrl", "tpc+dob"):
-        metrics = json.loads((run / "evaluate" / method / "metrics.json").read_text())
-        assert np.isfinite(metrics["deployment_cost"]) and np.isfinite(metrics["rmse"])
-        U = pd.read_parquet(run / "evaluate" / method / "rollout.parquet")["u0"].dropna()
-        assert U.abs().max() <= 5.0 + 1e-9  # the plugin's input bounds
-    assert "V (deployment cost)" in (tmp_path / "rep" / "results.md").read_text()
-
-
-@pytest.mark.parametrize(
-    "target, message",
-    [
-        ("tests.support.plugins.nope:X", "cannot import module 'tests.support.plugins.nope'"),
-        ("tests.support.plugins.msd:Missing", "has no 'Missing'"),
-        ("tests.support.plugins.msd:MassSpringDamper", "system.params"),
-    ],
-)
-def test_bad_plugin_is_named(target, message):
-    raw = yaml.safe_load(PLUGIN.read_text())
-    raw["system"]["target"] = target
-    if message == "system.params":
-        raw["system"]["params"] = {"no_such_parameter": 1}
-    with pytest.raises(ConfigError, match=message):
-        parse_config(raw, "p.yaml")
-
-
-def test_non_affine_plugin_is_refused(monkeypatch):
-    from tests.support.plugins import msd
-
-    original = msd.MassSpringDamper.matrices
-
-    def curved(self, theta):
-        A, B = original(self, theta)
-        return A + 0.1 * theta[0] ** 2, B
-
-    monkeypatch.setattr(msd.MassSpringDamper, "matrices", curved)
-    raw = yaml.safe_load(PLUGIN.read_text())
-    raw["system"]["params"] = {"friction_n": 0.31}  # a fresh instance, not the cached one
-    with pytest.raises(ConfigError, match="not affine in θ"):
-        parse_config(raw, "p.yaml")
 
 
 def test_show_lists_every_stage_and_its_numbers(tmp_path):

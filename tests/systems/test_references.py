@@ -1,13 +1,22 @@
-"""The tracking reference's geometry and timing from its definition (section V of the paper, docs/design.md):
-an arc from the origin, an S-descent that returns to its line, a figure-8, each over its own duration with
-rest-to-rest timing, and the final point held after the last phase."""
+"""The tracking reference (spc_cli/systems/references.py): its geometry and timing from its definition
+(section V of the paper, docs/design.md), continuity and waypoints, and the feedforward that inverts it."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from spc_cli.systems.references import ReferenceSpec, build_reference, tracking_feedforward
+from spc_cli.systems.references import (
+    ReferenceSpec,
+    build_reference,
+    feedforward_from_acceleration,
+    tracking_feedforward,
+)
+
+# ---- The tracking reference's geometry and timing from its definition (section V of the paper, docs/design.md):
+# an arc from the origin, an S-descent that returns to its line, a figure-8, each over its own duration with
+# rest-to-rest timing, and the final point held after the last phase.
+
 
 DT = 0.02
 
@@ -63,3 +72,33 @@ def test_the_feedforward_thrust_holds_this_plants_weight_at_rest():
         ff = tracking_feedforward(acc, mass, gravity, lag_factor=0.9)
         np.testing.assert_allclose(ff.command[:, 2], mass * gravity, rtol=1e-12)
         np.testing.assert_allclose(ff.command[:, :2], 0.0, atol=1e-15)
+
+
+# ---- Continuity and waypoints, and the feedforward through the full rotation.
+
+
+def test_reference_is_continuous_and_hits_its_waypoints():
+    spec = ReferenceSpec(durations_s=(5.0, 6.0, 13.0))
+    dt = 0.02
+    ref = build_reference(spec, dt, 1300)
+    # continuity of position and velocity: central differences match the analytic velocity/acceleration
+    np.testing.assert_allclose((ref.position[2:] - ref.position[:-2]) / (2 * dt), ref.velocity[1:-1], atol=2e-3)
+    np.testing.assert_allclose((ref.velocity[2:] - ref.velocity[:-2]) / (2 * dt), ref.acceleration[1:-1], atol=2e-2)
+    arc = ref.phase == 0
+    np.testing.assert_allclose(np.hypot(ref.position[arc, 0], ref.position[arc, 1] - 2.5), 2.5, atol=1e-12)
+    descent = ref.phase == 1
+    assert np.isclose(ref.position[descent, 2].min(), -2.5, atol=1e-4)
+    eight = ref.phase == 2
+    centre = ref.position[eight][0]
+    assert np.isclose(np.abs(ref.position[eight, 0] - centre[0]).max(), 2.5, atol=1e-3)
+    assert np.isclose(np.abs(ref.position[eight, 1] - centre[1]).max(), 1.25, atol=1e-3)
+    assert np.allclose(ref.position[eight, 2], -2.5)
+    assert np.allclose(ref.velocity[ref.phase == 3], 0.0)  # holds the last point after 24 s
+
+
+def test_feedforward_inverts_the_full_rotation():
+    rng = np.random.default_rng(0)
+    acc = rng.normal(scale=3.0, size=(50, 3))
+    roll, pitch, thrust = feedforward_from_acceleration(acc, 1.3)
+    direction = np.stack([np.cos(roll) * np.sin(pitch), -np.sin(roll), np.cos(roll) * np.cos(pitch)], -1)
+    np.testing.assert_allclose(thrust[:, None] * direction / 1.3 - [0, 0, 9.81], acc, atol=1e-12)
