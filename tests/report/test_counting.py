@@ -1,6 +1,7 @@
-"""One rule for what counts: the report's findings, win counts, gaps closed and verdicts take only results that count
-(and are not rounding-chaotic), with one tie tolerance, a gap closed that is n/a over a tiny denominator, a
-ceiling that is called local where a model in Θ beats it, and a diverged evaluation printed as such."""
+"""What counts and how it is counted (spc_cli/report/counting.py, aggregation.py): the report's findings, win
+counts, gaps closed and verdicts take only results that count (and are not rounding-chaotic), with one tie
+tolerance, a gap closed that is n/a over a tiny denominator, a ceiling that is called local where a model in
+Θ beats it, a diverged evaluation printed as such; and the aggregation over seeds on hand-made tables."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import yaml
 
 from spc_cli import report as rp
 from spc_cli.config import parse_config
-from spc_cli.report import ReportContext
+from spc_cli.report import ReportContext, aggregate, format_mean_std, gap_closed
 from spc_cli.report.sections.candidates import candidates_section
 from spc_cli.report.sections.regulation import findings
 from spc_cli.report.sections.summary import AgainstTPC, summary_section
@@ -310,3 +311,50 @@ def test_how_runs_ended_counts_each_tail_once_whatever_its_numbers_hold():
     assert rp.stop_summary(reasons) == (
         "2 rounds over 2 seeds: converged ×2; constraint met at the KKT test: feasible, complementary and stationary 2/2"
     )
+
+
+# ---- The report's aggregation keeps the config's method order, and a zero gap closes nothing (NaN, not ±inf).
+
+
+def test_results_rows_keep_the_order_in_which_methods_and_metrics_first_appear():
+    methods = ["tpc", "oracle", "f-spc", "cw-reg"]  # the config's order, not the alphabet's
+    per_seed = pd.DataFrame(
+        [(seed, method, metric, float(seed + k)) for seed in (0, 1) for k, method in enumerate(methods)
+         for metric in ("V", "rmse")],
+        columns=["seed", "method", "metric", "value"],
+    )  # fmt: skip
+    rows = aggregate(per_seed)
+    assert list(rows["method"]) == [m for m in methods for _ in (0, 1)]
+    assert list(rows["metric"]) == ["V", "rmse"] * len(methods)
+
+
+def test_a_seed_without_a_gap_closes_nothing():
+    # baseline = reference: no gap, whatever the method did (NaN, never a division by zero's ±inf)
+    share = gap_closed(pd.Series([4.0, 4.0, 4.0]), pd.Series([3.0, 4.0, 5.0]), pd.Series([4.0, 4.0, 4.0]))
+    assert share.isna().all()
+
+
+# ---- The aggregation over seeds and the gap closed on a hand-made table.
+
+
+def test_aggregation_over_seeds_on_a_hand_made_table():
+    per_seed = pd.DataFrame(
+        {
+            "seed": [0, 1, 2, 0, 1, 2, 0],
+            "method": ["a", "a", "a", "b", "b", "b", "c"],
+            "metric": ["V"] * 7,
+            "value": [1.0, 2.0, 4.0, 3.0, np.nan, 5.0, 7.0],
+        }
+    )
+    rows = aggregate(per_seed).set_index("method")
+    assert rows.loc["a", "mean"] == pytest.approx(7 / 3)
+    assert rows.loc["a", "std"] == pytest.approx(np.sqrt(((1 - 7 / 3) ** 2 + (2 - 7 / 3) ** 2 + (4 - 7 / 3) ** 2) / 2))
+    assert rows.loc["a", "median"] == 2.0 and rows.loc["a", "n_seeds"] == 3
+    # a seed without a value is not counted: mean and sample std over the seeds that have one
+    assert rows.loc["b", "n_seeds"] == 2 and rows.loc["b", "mean"] == 4.0
+    assert rows.loc["b", "std"] == pytest.approx(np.sqrt(2.0))
+    assert rows.loc["c", "std"] == 0.0 and format_mean_std(7.0, 0.0, 1) == "7"
+    # the gap closed: 1 at the reference, 0 at the baseline, negative when worse, undefined without a gap
+    share = gap_closed(pd.Series([10.0, 10.0, 10.0, 3.0]), pd.Series([4.0, 10.0, 13.0, 6.0]), pd.Series([4.0] * 4))
+    np.testing.assert_allclose(share.to_numpy()[:3], [1.0, 0.0, -0.5])
+    assert np.isnan(share.iloc[3])
