@@ -1,7 +1,7 @@
 # The paper's experiment (section V) under the paper's own conditions: every value the paper states, as
 # stated (dt, 24 s in three phases, the geometry, the wind, N = 50, τ = 10, 3 seeds, the 80/20 split).
 # The values it leaves open are chosen so that TPC's one-step prediction MSE lies within ×3 of the
-# paper's 1.5e-3 and its RMSE within ×1.5 of its 0.199 m (tests/test_quadrotor_paper.py), tuned to
+# paper's 1.5e-3 and its RMSE within ×1.5 of its 0.199 m (tests/systems/test_quadrotor_closed_loop.py), tuned to
 # TPC's numbers only, never to the SPC columns. configs/quadrotor.yaml is our own, easier setting.
 experiment: quadrotor-paper
 description: "Wind-disturbed quadrotor tracking under the paper's conditions: noisy measurements, an even 8/8/8 s split, a soft tracking weight."

@@ -2,36 +2,15 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from typer.testing import CliRunner
 
-from spc_cli.cli import app
+from tests.support.cli import assert_user_error, invoke, stage
 from tests.support.common import SMOKE
-
-runner = CliRunner()
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def tree_hashes(root: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
-
-
-def stage(name, workdir, config=SMOKE, *extra):
-    return invoke(name, "--config", config, "--seed", 0, "--workdir", workdir, "--quiet", *extra)
 
 
 def test_help_names_every_stage():
@@ -41,106 +20,9 @@ def test_help_names_every_stage():
     assert "Writes: identify/model.npz" in invoke("identify", "--help").stdout
 
 
-@pytest.mark.end_to_end
-def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
-    run = smoke_run / "data" / "smoke" / "seed-0"
-    traj = pd.read_parquet(run / "collect" / "trajectories.parquet")
-    assert {"traj", "split", "t", "x0", "x1", "u0"} <= set(traj.columns)
-    assert set(traj.split) == {"train", "test"}
-    assert traj.groupby("traj").u0.apply(lambda u: u.isna().sum()).eq(1).all()
-    model = np.load(run / "identify" / "model.npz")
-    assert model["theta"].shape == (6,) and model["names"].shape == (6,)
-    scen = np.load(run / "scenarios" / "scenarios.npz")
-    assert scen["W"].shape == (8, 12, 2)
-    assert json.loads((run / "scenarios" / "manifest.json").read_text())["theta_emp_at_rounding_level"]
-    for method in ("f-spc", "u-spc", "plan-only", "f-spc@lipschitz", "u-spc@lipschitz", "plan-only@lipschitz"):
-        trace = pd.read_parquet(run / "refine" / method / "trace.parquet")
-        for col in (
-            "iter",
-            "loss",
-            "grad_norm",
-            "gradient_mapping_norm",
-            "step",
-            "accepted_step",
-            "evaluations",
-            "displacement_box",
-            "on_boundary_fraction",
-            "theta_emp_updated",
-            "deployment_cost",
-            "bias",
-            "gm_bound",
-        ):
-            assert col in trace.columns
-        stop = json.loads((run / "refine" / method / "manifest.json").read_text())["diagnostics"]["stop_reason"]
-        if method.endswith("@lipschitz"):  # the paper's rule: max_iterations steps, no early stop
-            assert len(trace) == 11 and stop == "iteration-limit"
-        else:  # at most max_iterations accepted steps; the armijo steps never raise the objective
-            assert len(trace) <= 11 and stop in ("converged", "stalled", "no-decrease", "iteration-limit")
-            assert method == "u-spc" or np.all(np.diff(trace["loss"]) <= 0)
-        assert np.all(np.diff(trace["evaluations"]) >= 1)
-    updates = pd.read_parquet(run / "refine" / "u-spc@lipschitz" / "trace.parquet").query("theta_emp_updated").iter
-    assert list(updates) == [5, 10]
-    # Theorem 5 is about a fixed objective: U-SPC and the on-policy methods change theirs during the run
-    for method, covered in (("f-spc", True), ("plan-only", True), ("u-spc", False), ("r-spc", False)):
-        diag = json.loads((run / "refine" / method / "manifest.json").read_text())["diagnostics"]
-        assert diag["covered_by_theory"] is covered, method
-    for method in ("u-spc-onpolicy", "u-spc-onpolicy@lipschitz", "r-spc@lipschitz"):
-        assert not json.loads((run / "refine" / method / "manifest.json").read_text())["diagnostics"][
-            "covered_by_theory"
-        ]
-    for method in ("tpc", "f-spc", "u-spc", "plan-only", "oracle"):
-        metrics = json.loads((run / "evaluate" / method / "metrics.json").read_text())
-        for key in ("rmse", "cl_cost", "control_effort", "pred_mse", "deployment_cost", "solver_statuses"):
-            assert key in metrics
-        assert sum(metrics["solver_statuses"].values()) == 2 * 12
-        assert set(metrics["solver_statuses"]) <= {"Solved", "Unconstrained"}
-        assert {"t", "x0", "u0", "r0"} <= set(pd.read_parquet(run / "evaluate" / method / "rollout.parquet").columns)
-    report = smoke_run / "reports" / "smoke"
-    results = pd.read_csv(report / "results.csv")
-    assert list(results.columns) == ["method", "metric", "mean", "std", "n_seeds", "median"]
-    assert (results[results.metric != "gap_closed"].n_seeds == 2).all()
-    assert (report / "results.md").read_text().count("![") == 5
-    for fig in (
-        "surrogate_and_bound",
-        "deployment_path",
-        "surrogate_path",
-        "bias_decomposition",
-        "deployment_vs_flights",
-    ):
-        assert (report / "figures" / f"{fig}.png").stat().st_size > 1000
-
-
-@pytest.mark.end_to_end
-def test_rerun_skips_up_to_date_stages_and_changes_nothing(smoke_run, tmp_path):
-    before = tree_hashes(smoke_run / "data")
-    result = invoke(
-        "run",
-        "--config",
-        SMOKE,
-        "--seeds",
-        "0,1",
-        "--data-root",
-        smoke_run / "data",
-        "--out",
-        tmp_path / "report",
-        "--no-figures",
-    )
-    assert result.exit_code == 0
-    assert "up to date" in result.stderr
-    assert tree_hashes(smoke_run / "data") == before
-
-
 def test_quiet_prints_nothing(tmp_path):
     result = stage("collect", tmp_path / "run")
     assert result.exit_code == 0 and result.stdout == "" and result.stderr == ""
-
-
-def assert_user_error(result, pattern, code=2):
-    assert result.exit_code == code, (result.exit_code, result.stderr)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("spc: error: "), result.stderr
-    assert "Traceback" not in result.stderr
-    assert pattern in lines[0], lines[0]
 
 
 @pytest.mark.parametrize(
@@ -161,71 +43,6 @@ def test_bad_config_exits_2_and_writes_nothing(tmp_path, edit, pattern):
     assert_user_error(result, pattern)
     assert str(path) in result.stderr
     assert not (tmp_path / "run").exists()
-
-
-def test_missing_upstream_artifact(tmp_path):
-    result = stage("identify", tmp_path / "run")
-    assert_user_error(result, "missing; the earliest stage not run for this seed is collect (`spc collect")
-    assert not (tmp_path / "run" / "identify").exists()
-
-
-def test_stale_artifact_from_another_config(tmp_path):
-    assert stage("collect", tmp_path / "run").exit_code == 0
-    cfg = yaml.safe_load(SMOKE.read_text())
-    cfg["data"]["policy"] = {"excitation_std": 0.5}
-    other = tmp_path / "other.yaml"
-    other.write_text(yaml.safe_dump(cfg))
-    before = tree_hashes(tmp_path / "run")
-    assert_user_error(stage("identify", tmp_path / "run", other), "different config")
-    assert tree_hashes(tmp_path / "run") == before
-
-
-def test_tampered_artifact_is_refused(tmp_path):
-    assert stage("collect", tmp_path / "run").exit_code == 0
-    path = tmp_path / "run" / "collect" / "trajectories.parquet"
-    frame = pd.read_parquet(path)
-    frame.loc[3, "x0"] = np.nan
-    frame.to_parquet(path, index=False)
-    assert_user_error(stage("identify", tmp_path / "run"), "changed since its manifest")
-
-
-def test_nan_in_data_is_refused(tmp_path):
-    from spc_cli.artifacts import write_manifest
-    from spc_cli.config import config_hash, load_config
-
-    assert stage("collect", tmp_path / "run").exit_code == 0
-    path = tmp_path / "run" / "collect" / "trajectories.parquet"
-    frame = pd.read_parquet(path)
-    frame.loc[3, "x1"] = np.inf
-    frame.to_parquet(path, index=False)
-    write_manifest(path.parent, "collect", config_hash(load_config(SMOKE)), 0, [], [path], 0.0)  # a "valid" manifest
-    assert_user_error(stage("identify", tmp_path / "run"), "NaN or Inf")
-    assert not (tmp_path / "run" / "identify").exists()
-
-
-def test_solver_failure_exits_3_and_writes_no_evaluation(tmp_path, monkeypatch):
-    for name in ("collect", "identify", "build-scenarios", "refine"):
-        assert stage(name, tmp_path / "run").exit_code == 0
-    from spc_cli import mpc
-    from spc_cli.errors import SolverError
-
-    def failing(self, *a, **k):
-        raise SolverError("MPC QP not solved: status MaxIterations", status="MaxIterations")
-
-    monkeypatch.setattr(mpc.LinearMPC, "solve_qp", failing)
-    result = stage("evaluate", tmp_path / "run")
-    assert_user_error(result, "status MaxIterations at time step 0", code=3)
-    assert "evaluate tpc, seed 0, condition nominal: run " in result.stderr
-    assert not (tmp_path / "run" / "evaluate").exists()
-    debug = stage("evaluate", tmp_path / "run", SMOKE, "--debug")
-    assert debug.exit_code == 3 and "Traceback" in debug.stderr
-
-
-def test_force_recomputes_identically(tmp_path):
-    assert stage("collect", tmp_path / "run").exit_code == 0
-    first = (tmp_path / "run" / "collect" / "trajectories.parquet").read_bytes()
-    assert stage("collect", tmp_path / "run", SMOKE, "--force").exit_code == 0
-    assert (tmp_path / "run" / "collect" / "trajectories.parquet").read_bytes() == first
 
 
 @pytest.mark.end_to_end

@@ -30,21 +30,6 @@ def test_a_mistyped_method_is_refused_and_nothing_is_written(tmp_path):
     assert not (run / "refine").exists() and not (run / "evaluate").exists()
 
 
-@pytest.fixture(autouse=True)
-def fresh_plugin_modules(monkeypatch):
-    """Each test imports its own myplug package, as a new `spc` process would."""
-    import sys
-
-    from spc_cli.systems import plugin as plugin_module
-
-    for name in [m for m in sys.modules if m == "myplug" or m.startswith("myplug.")]:
-        monkeypatch.delitem(sys.modules, name)
-    monkeypatch.setattr(plugin_module, "_PLUGINS", {})
-    yield
-    for name in [m for m in sys.modules if m == "myplug" or m.startswith("myplug.")]:
-        del sys.modules[name]
-
-
 def test_empty_or_gappy_seed_lists_are_refused(tmp_path):
     for seeds in ("", "0,,1", "3-1", "a"):
         res = runner.invoke(app, ["collect", "--config", str(SMOKE), "--seeds", seeds])
@@ -119,18 +104,6 @@ def test_overrides_take_list_values_and_refuse_broken_yaml():
         parse_overrides(["cost.Q=[10,1"])
     res = runner.invoke(app, ["sweep", "--config", str(SMOKE), "--set", "cost.Q=[10,1", "--seeds", "0"])
     assert res.exit_code == 2 and res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
-
-
-def test_a_missing_input_names_the_earliest_missing_stage_and_the_one_command(tmp_path):
-    root = tmp_path / "d"
-    run = root / "smoke" / "seed-0"
-    assert runner.invoke(app, ["collect", "--config", str(SMOKE), "--workdir", str(run), "-q"]).exit_code == 0
-    res = runner.invoke(app, ["evaluate", "--config", str(SMOKE), "--workdir", str(run)])
-    assert res.exit_code == 2 and res.stderr.count("\n") == 1
-    assert "the earliest stage not run for this seed is identify" in res.stderr
-    assert f"`spc run --config {SMOKE} --seeds 0 --data-root {root}` runs them all" in res.stderr
-    report = runner.invoke(app, ["report", "--config", str(SMOKE), "--seeds", "0", "--data-root", str(root)])
-    assert report.exit_code == 2 and "earliest stage not run for this seed is identify" in report.stderr
 
 
 def test_set_overrides_a_field_on_every_command_and_the_manifest_records_it(tmp_path):
@@ -220,54 +193,6 @@ def test_every_command_takes_the_same_run_options(tmp_path):
     assert all(f"+{t}" in evaluate_help for t in DISTURBANCE_TREATMENTS)
     # typer's shell completion is there
     assert "--show-completion" in runner.invoke(app, ["--help"]).stdout
-
-
-def _interrupt_refine(tmp_path, signum):
-    """Start `spc refine` in a process, send ``signum`` once its first method is written; (result, run dir)."""
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    run = tmp_path / "run"
-    config = tmp_path / "slow.yaml"
-    raw = yaml.safe_load(SMOKE.read_text())
-    raw["refine"]["optimizer"].update(
-        max_iterations=400, tol=1e-300, min_relative_decrease=0.0
-    )  # long enough to be interrupted
-    raw["refine"]["methods"] = ["plan-only", "f-spc", "u-spc"]
-    raw["evaluate"]["methods"] = ["tpc"]
-    config.write_text(yaml.safe_dump(raw))
-    for stage in ("collect", "identify", "build-scenarios"):
-        assert runner.invoke(app, [stage, "--config", str(config), "--workdir", str(run), "-q"]).exit_code == 0
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "spc_cli", "refine", "--config", str(config), "--workdir", str(run)],
-        stderr=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    first = run / "refine" / "plan-only" / "manifest.json"
-    deadline = time.monotonic() + 120
-    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.02)
-    proc.send_signal(signum)
-    out, err = proc.communicate(timeout=60)
-    return proc.returncode, out, err, run, config, signal
-
-
-@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
-def test_an_interrupted_refine_keeps_finished_methods_and_resumes(tmp_path, name):
-    import signal
-
-    signum = getattr(signal, name)
-    code, out, err, run, config, _ = _interrupt_refine(tmp_path, signum)
-    assert code == 128 + signum, (code, err)
-    assert err.strip().splitlines()[-1].startswith("spc: interrupted"), err
-    assert sum(line.startswith("spc:") for line in err.splitlines()) == 1 and "Traceback" not in err
-    assert (run / "refine" / "plan-only" / "manifest.json").is_file()  # the finished method is kept
-    assert not (run / "refine" / "u-spc" / "manifest.json").exists()  # the unfinished ones are not written
-    again = runner.invoke(app, ["refine", "--config", str(config), "--workdir", str(run), "-m", "plan-only"])
-    assert again.exit_code == 0 and "refine plan-only: up to date" in again.stderr
 
 
 @pytest.mark.parametrize("delay_s", [0.05, 0.6])

@@ -457,7 +457,7 @@ def test_translational_gains_are_within_the_hover_linearization_error():
 
 def test_the_propagation_term_vanishes_at_the_prior_on_a_drag_free_calm_plant():
     raw = quadrotor_raw(wind=CALM, drag_linear_n_s_m=0.0, drag_quadratic_n_s2_m2=0.0)
-    del raw["system"]["prior"]  # the prior is the plant here (tests/test_quadrotor_prior.py: a mismatched one)
+    del raw["system"]["prior"]  # the prior is the plant here (the prior's tests below: a mismatched one)
     task = build_task(parse_config(raw))
     T, dt, g = task.horizon, task.plant.params.dt_s, task.plant.params.gravity_m_s2
     A, B = task.model.matrices(task.theta_nominal)

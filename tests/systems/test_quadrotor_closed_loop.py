@@ -126,7 +126,7 @@ def test_the_failure_policy_reaches_the_closed_loop(task, monkeypatch):
 
 
 # ---- The quadrotor's closed loop where its input bounds bind on both sides: far from the reference the tilt
-# commands saturate, and the flight still equals the loop written out (tests/test_quadrotor_treatments.py),
+# commands saturate, and the flight still equals the loop written out (above),
 # with the exact active-set path reporting the steps it solved.
 
 

@@ -1,4 +1,4 @@
-# A plugin plant that a wrong controller destabilizes (tests/support/plugins/cubic.py, tests/test_diverged.py).
+# A plugin plant that a wrong controller destabilizes (tests/support/plugins/cubic.py, tests/stages/test_stages.py).
 experiment: cubic-plugin
 system:
   kind: python

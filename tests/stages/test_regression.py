@@ -13,12 +13,14 @@ from tests.support.common import ROOT
 
 pytestmark = pytest.mark.end_to_end
 
+
 # Same code, same seeds: every number that counts agrees to this on any CPU and BLAS build (the promise of the
 # reports), far below any effect a report discusses. The ones the rounding probe found chaotic (a rerun under
 # another BLAS kernel, from a start perturbed by 1e-12, moved them by more than REPRODUCIBLE_RELATIVE) are
 # marked in the committed diagnostics.csv and left out of this strict comparison, as they are left out of every
 # verdict. CI runs this test a second time under OPENBLAS_CORETYPE=Prescott.
 RTOL = 1e-6
+
 
 # Methods whose iterates amplify rounding: r-spc's step exceeds the stability limit on its path
 # (η·L_path ≫ 2 on every linear seed, reports/*/diagnostics.csv), so a change in the last bit of

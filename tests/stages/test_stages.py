@@ -1,0 +1,261 @@
+"""What the stages compute from their inputs (spc_cli/stages/): the task built with its terminal weight, that
+no stage sees one without it, evaluate's diverged results and metrics.json, and the rounding probe's worker
+under another BLAS kernel (stages/rounding.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+import spc_cli.stages.common as common
+from spc_cli import api
+from spc_cli.artifacts import write_npz
+from spc_cli.cli import app
+from spc_cli.config import load_config
+from spc_cli.errors import ArtifactError, NumericalError
+from spc_cli.lq import dare_terminal_weight
+from spc_cli.mpc import DIVERGENCE_FACTOR
+from spc_cli.stages.common import RunContext, load_theta
+from spc_cli.stages.evaluate import write_metrics
+from spc_cli.stages.rounding import OtherRounding, blas_kernels, other_kernel
+from spc_cli.systems import build_task
+from tests.support.common import PLUGINS, SMOKE, SMOKE_QUAD
+
+# ---- The task is built with its terminal weight: ``cost.P: dare`` is the DARE of θ_TPC, fixed when the task is built,
+# and no stage sees a task without it (there is no call to make first, and a built task cannot be changed).
+
+
+def _near(task) -> np.ndarray:
+    """A θ near the system's own (its truth, or its prior): an identified-like θ_TPC."""
+    own = task.theta_true if task.theta_true is not None else task.theta_nominal
+    return own * (1 + 0.02 * np.cos(np.arange(own.size)))
+
+
+@pytest.mark.parametrize("path", [SMOKE, SMOKE_QUAD])
+def test_the_task_is_built_with_the_dare_of_theta_tpc_and_cannot_be_changed(path):
+    cfg = load_config(path)
+    assert cfg.cost.P == "dare"
+    own = build_task(cfg)
+    theta = _near(own)
+    task = build_task(cfg, theta_tpc=theta)
+    Q, R = task.cost.Q, task.cost.R
+    np.testing.assert_array_equal(task.cost.P, dare_terminal_weight(*task.model.matrices(theta), Q, R))
+    np.testing.assert_array_equal(Q, own.cost.Q)
+    assert not np.array_equal(task.cost.P, own.cost.P)  # the system's own DARE is another weight
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        task.cost = own.cost  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        task.model = own.model  # type: ignore[misc]
+
+
+def test_an_explicit_terminal_weight_needs_no_theta_tpc():
+    cfg = load_config(SMOKE, ("cost.P=2.0",))
+    task = build_task(cfg, theta_tpc=_near(build_task(cfg)))
+    np.testing.assert_array_equal(task.cost.P, 2.0 * np.eye(task.cost.Q.shape[0]))
+
+
+def test_a_dare_without_a_stabilizing_solution_is_the_same_one_line_error():
+    cfg = load_config(SMOKE)
+    n, m = cfg.dims[:2]
+    unstabilizable = np.concatenate([(2.0 * np.eye(n)).ravel(), np.zeros(n * m)])  # A = 2 I, B = 0
+    with pytest.raises(NumericalError) as caught:
+        build_task(cfg, theta_tpc=unstabilizable)
+    message = str(caught.value)
+    assert "\n" not in message
+    assert message.startswith("cost.P: dare: the DARE of θ_TPC has no stabilizing solution (")
+    assert message.endswith("); give cost.P explicitly")
+
+
+def test_before_identify_a_run_has_its_data_task_and_no_task(tmp_path):
+    ctx = RunContext.create(load_config(SMOKE), SMOKE, 0, tmp_path, quiet=True)
+    with pytest.raises(ArtifactError, match=r"identify/model\.npz: missing"):
+        ctx.task  # noqa: B018 - the property is the check
+    assert ctx.data_task.collect(np.random.default_rng(0), 2)[0].shape[0] == 2
+    assert not hasattr(ctx, "bind_terminal_weight")  # nothing to call first
+
+
+def test_no_stage_after_identify_sees_a_task_without_the_terminal_weight(tmp_path, monkeypatch):
+    built: list[tuple[str, np.ndarray | None]] = []
+    stage = ["?"]
+
+    def recording(config, theta_tpc=None):
+        built.append((stage[0], theta_tpc))
+        return build_task(config, theta_tpc)
+
+    monkeypatch.setattr(common, "build_task", recording)
+    methods = {"refine": ["f-spc"], "evaluate": ["tpc", "f-spc"]}
+    for name in ("collect", "identify", "build-scenarios", "refine", "evaluate"):
+        stage[0] = name
+        api.run_stage(name, SMOKE, workdir=tmp_path, methods=methods.get(name))
+    ctx = RunContext.create(load_config(SMOKE), SMOKE, 0, tmp_path, quiet=True)
+    theta_tpc = load_theta(ctx, ctx.model_path, "identify")
+    later = [(name, theta) for name, theta in built if name not in ("collect", "identify")]
+    assert {name for name, _ in later} == {"build-scenarios", "refine", "evaluate"}  # each built its task
+    for name, theta in later:
+        assert theta is not None, f"{name} built a task without θ_TPC"
+        np.testing.assert_array_equal(theta, theta_tpc)
+    assert all(theta is None for name, theta in built if name in ("collect", "identify"))
+
+
+# ---- A controller that destabilizes the true plant is a result, "diverged", not an error that ends the run.
+#
+# The plugin plant (tests/support/plugins/cubic.py) has a softening cubic spring: once pushed past |pos| = sqrt(k/k₃)
+# it escapes and its Euler step overflows. A refined model whose input gain has the wrong sign drives it there;
+# θ_TPC and the prior hold it at the origin.
+
+
+runner = CliRunner()
+CONFIG = PLUGINS / "cubic.yaml"
+HEADLINE = ("deployment_cost", "rmse", "cl_cost")
+
+
+def wrong_refined_model(run, theta_sign: float = -1.0) -> np.ndarray:
+    """Replace refine/f-spc/model.npz by θ_TPC with its input gain of the wrong sign (a refined θ gone wrong),
+    with the manifest a refine run would write; return that θ."""
+    cfg = load_config(CONFIG)
+    ctx = RunContext.create(cfg, CONFIG, 0, run)
+    identified = dict(np.load(ctx.model_path))
+    theta = identified["theta"].copy()
+    theta[2] *= theta_sign
+    path = ctx.refined_model_path("f-spc")
+    write_npz(path, theta=theta, names=identified["names"])
+    ctx.write_manifest(path.parent, "refine", [ctx.model_path, ctx.scenarios_path], [path], 0.0, {"method": "f-spc"})
+    return theta
+
+
+def metrics(run, method: str) -> dict:
+    return json.loads((run / "evaluate" / method / "metrics.json").read_text())
+
+
+def test_a_destabilizing_controller_is_recorded_as_diverged_and_the_others_go_on(tmp_path):
+    run = tmp_path / "run"
+    args = ["--config", str(CONFIG), "--workdir", str(run)]
+    for stage in ("collect", "identify", "build-scenarios"):
+        res = runner.invoke(app, [stage, *args, "-q"])
+        assert res.exit_code == 0, (stage, res.stderr)
+    wrong_refined_model(run)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = runner.invoke(app, ["evaluate", *args])
+    assert res.exit_code == 0, res.stderr
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in caught]
+
+    for method in ("f-spc", "f-spc+dob"):  # the wrong model's MPC, with and without the observer
+        m = metrics(run, method)
+        assert m["status"] == "diverged"
+        assert all(m[k] == math.inf for k in HEADLINE), {k: m[k] for k in HEADLINE}  # JSON Infinity reads as inf
+        assert m["conditions"]["nominal"]["status"] == "diverged"
+        assert 1 <= m["diverged_runs"] <= m["n_closed_loop_runs"]
+        assert isinstance(m["diverged_step"], int) and 0 < m["diverged_step"] <= 40
+        assert m["deployment_diverged"] is True
+        assert m["divergence_bound"] > DIVERGENCE_FACTOR
+        line = [x for x in res.stderr.splitlines() if f"evaluate {method}:" in x]
+        assert len(line) == 1 and "DIVERGED" in line[0] and f"first at step {m['diverged_step']}" in line[0]
+        # the rollout keeps the flight up to where it left the bound; after that the run was not flown
+        rollout = pd.read_parquet(run / "evaluate" / method / "rollout.parquet")
+        assert rollout[["x0", "x1"]].isna().any(axis=None)
+    for method in ("tpc", "nominal"):
+        m = metrics(run, method)
+        assert m["status"] == "ok" and m["diverged_runs"] == 0 and m["diverged_step"] is None
+        assert all(isinstance(m[k], float) and math.isfinite(m[k]) for k in HEADLINE), m
+        assert m["rmse"] < 1.0
+        assert "DIVERGED" not in next(x for x in res.stderr.splitlines() if f"evaluate {method}:" in x)
+
+    shown = runner.invoke(app, ["show", str(run)])
+    assert shown.exit_code == 0
+    row = next(x for x in shown.stdout.splitlines() if "evaluate f-spc " in x)
+    assert "rmse=inf" in row and "cl_cost=inf" in row
+
+
+def test_the_same_plant_and_a_good_refined_model_are_not_diverged(tmp_path):
+    """The other side: the same fabricated refine output with the right sign is an ordinary, finite result."""
+    run = tmp_path / "run"
+    args = ["--config", str(CONFIG), "--workdir", str(run), "-q"]
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert runner.invoke(app, [stage, *args]).exit_code == 0
+    wrong_refined_model(run, theta_sign=1.0)
+    res = runner.invoke(app, ["evaluate", *args, "-m", "f-spc"])
+    assert res.exit_code == 0, res.stderr
+    m = metrics(run, "f-spc")
+    assert m["status"] == "ok" and all(math.isfinite(m[k]) for k in HEADLINE)
+
+
+def test_metrics_json_keeps_infinity_and_reads_it_back(tmp_path):
+    path = tmp_path / "metrics.json"
+    write_metrics(path, {"rmse": math.inf, "pred_mse": np.float64(0.5), "n": np.int64(3), "gone": math.nan, "ok": True})
+    back = json.loads(path.read_text())
+    assert back == {"rmse": math.inf, "pred_mse": 0.5, "n": 3, "gone": None, "ok": True}
+    assert '"rmse": Infinity' in path.read_text()
+
+
+# ---- The rounding probe's second numeric path: a worker process under another BLAS kernel (stages/rounding.py).
+
+
+needs_another_kernel = pytest.mark.skipif(other_kernel() is None, reason="this BLAS offers no other kernel")
+
+
+@needs_another_kernel
+def test_the_worker_runs_another_blas_kernel_and_says_which():
+    other = OtherRounding()
+    try:
+        theirs = other.run(blas_kernels)
+        assert theirs and theirs != blas_kernels()
+        assert other.path == f"BLAS kernel {'/'.join(theirs)} instead of {'/'.join(blas_kernels())}"
+    finally:
+        other.close()
+
+
+@needs_another_kernel
+def test_a_product_rounds_differently_in_the_worker():
+    # the reason for the worker: a 64x64 product's last bits depend on the kernel (measured on this machine's
+    # default kernel against Prescott); the same product in the parent is bit-identical run to run
+    other = OtherRounding()
+    try:
+        ours, theirs = _product(), other.run(_product)
+        assert np.array_equal(ours, _product())
+        assert not np.array_equal(ours, theirs)
+        np.testing.assert_allclose(theirs, ours, rtol=1e-12)
+    finally:
+        other.close()
+
+
+def _product() -> np.ndarray:
+    a = np.random.default_rng(3).normal(size=(64, 64))
+    return a @ a.T
+
+
+def test_the_worker_imports_this_package_not_a_checkout_in_the_working_directory(tmp_path, monkeypatch):
+    # a folder named like the package in the working directory (a fresh clone of another version, say) must not
+    # shadow the package this process runs
+    (tmp_path / "spc_cli").mkdir()
+    (tmp_path / "spc_cli" / "__init__.py").write_text("raise ImportError('the wrong spc_cli')\n")
+    monkeypatch.chdir(tmp_path)
+    other = OtherRounding()
+    try:
+        assert other.run(os.getcwd) == str(tmp_path)
+    finally:
+        other.close()
+
+
+def test_a_failure_in_the_worker_is_a_numerical_error_with_its_message():
+    other = OtherRounding()
+    try:
+        with pytest.raises(NumericalError, match="ValueError: math domain error"):
+            other.run(_fails)
+        assert other.run(int, "7") == 7  # the worker goes on serving after a failed call
+    finally:
+        other.close()
+
+
+def _fails():
+    import math
+
+    return math.log(-1.0)
