@@ -9,7 +9,7 @@ import pytest
 
 from spc_cli.lq import QuadraticCost
 from spc_cli.surrogates import ScenarioSet
-from tests.support.common import SMOKE
+from tests.support.common import SMOKE, smoke_raw
 from tests.support.shards import SHARD
 
 #: the session fixture of one smoke run (below)
@@ -45,7 +45,9 @@ def pytest_collection_modifyitems(config, items):
 #: shard 0's weight in the split of the tests that do not read the shared run (every other shard's: 1): it also
 #: makes that run and runs its readers. Measured on 2 cores: at 1 (an even split) shard 0 took 189 s and shard 1
 #: 126 s; at 0.5, 153 s and 180 s; at 0.6, 169 s and 164 s, then 160 s and 204 s with more tests; at 0.7, 126 s and
-#: 188 s (a few end-to-end tests of 8-21 s dominate, so the split moves with them by some 20 s either way)
+#: 188 s (a few end-to-end tests of 8-21 s dominate, so the split moves with them by some 20 s either way). With
+#: tests/ in folders that mirror the package (collected folder by folder), still at 0.7: 223 s and 212 s, on 2
+#: cores shared with a make reproduce (idle: not measured; the split, not the total, is what this weight sets)
 FIRST_SHARD_WEIGHT = 0.7
 
 
@@ -75,6 +77,12 @@ def smoke_run(tmp_path_factory):
     result = CliRunner().invoke(app, [*args, "--out", str(root / "reports" / "smoke")])
     assert result.exit_code == 0, result.stderr
     return root
+
+
+@pytest.fixture
+def raw():
+    """The smoke config as a dict for a test to edit (tests/systems/test_quadrotor.py has its own: smoke-quadrotor)."""
+    return smoke_raw()
 
 
 @pytest.fixture

@@ -1,5 +1,8 @@
 """The package's layers, from its imports (module level and inside functions): core below systems below
-config below stages below the CLI, and no cycles."""
+config below stages below the CLI, and no cycles; and the tests' own layout: no test module imports another.
+
+It stays at the top of tests/: it holds the structure of every layer of the package at once (and of tests/),
+not one unit that a subfolder mirrors."""
 
 from __future__ import annotations
 
@@ -7,6 +10,7 @@ import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "spc_cli"
+TESTS = Path(__file__).resolve().parent
 
 
 #: the numerical core: pure computation, no knowledge of system kinds, configs, stages or the CLI
@@ -247,3 +251,50 @@ def test_the_report_s_modules_and_functions_are_short():
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.end_lineno - node.lineno + 1 > 80:
                 long.append(f"{path.relative_to(PACKAGE)}:{node.name} ({node.end_lineno - node.lineno + 1} lines)")
     assert not long, "split by what they do: " + ", ".join(long)
+
+
+def imports_of_test_modules(tests: Path) -> list[str]:
+    """Every import of a test module (``test_*``) or of a conftest by a test module under ``tests``, as ``file:
+    module`` (absolute and relative imports, at any depth of the file): what test modules share lives in
+    tests/support/, fixtures in a conftest.py."""
+
+    def is_test_module(module: str) -> bool:
+        parts = module.split(".")
+        return parts[0] == tests.name and any(p.startswith("test_") or p == "conftest" for p in parts[1:])
+
+    found = []
+    for path in sorted(tests.rglob("test_*.py")):
+        package = [tests.name, *path.relative_to(tests).parent.parts]
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                modules = [a.name for a in node.names if is_test_module(a.name)]
+            elif isinstance(node, ast.ImportFrom):
+                base = package[: len(package) - node.level + 1] if node.level else []
+                module = ".".join([*base, *([node.module] if node.module else [])])
+                # ``from tests.core.test_lq import x``, or ``from tests.core import test_lq``
+                names = [f"{module}.{a.name}" for a in node.names]
+                modules = [module] if is_test_module(module) else [n for n in names if is_test_module(n)]
+            else:
+                continue
+            found += [f"{path.relative_to(tests)}: {module}" for module in modules]
+    return found
+
+
+def test_no_test_module_imports_another_test_module(tmp_path):
+    found = imports_of_test_modules(TESTS)
+    assert not found, "share through tests/support/ or a conftest.py fixture, not a test module: " + ", ".join(found)
+    # the check sees every form of such an import
+    fake = tmp_path / "tests"
+    (fake / "core").mkdir(parents=True)
+    (fake / "core" / "test_a.py").write_text(
+        "from .test_b import x\nfrom . import test_c\nimport tests.core.test_d\n"
+        "from tests.conftest import y\nfrom tests.support.common import ROOT\n"
+    )
+    (fake / "test_e.py").write_text("def f():\n    from tests.core.test_a import z\n")
+    assert imports_of_test_modules(fake) == [
+        "core/test_a.py: tests.core.test_b",
+        "core/test_a.py: tests.core.test_c",
+        "core/test_a.py: tests.core.test_d",
+        "core/test_a.py: tests.conftest",
+        "test_e.py: tests.core.test_a",
+    ]

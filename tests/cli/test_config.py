@@ -14,12 +14,7 @@ from spc_cli.config import load_config, parse_config
 from spc_cli.errors import ConfigError
 from spc_cli.methods import METHODS
 from spc_cli.systems.linear import LINEAR
-from tests.support.common import PLUGINS, SMOKE
-
-
-@pytest.fixture
-def raw():
-    return yaml.safe_load(SMOKE.read_text())
+from tests.support.common import PLUGINS, SMOKE, smoke_raw
 
 
 def expect_error(raw, pattern):
@@ -135,10 +130,6 @@ def test_every_method_that_learns_weights_refuses_a_zero_weight_at_validation(tm
 
 
 # ---- Bad optimizer and ceiling settings are refused.
-
-
-def smoke_raw() -> dict:
-    return yaml.safe_load(SMOKE.read_text())
 
 
 # -- bad optimizer settings: one line naming the field, exit 2, nothing written ---------------------

@@ -129,7 +129,7 @@ def test_diffctrl_unconstrained_gradient_matches_finite_differences(diffctrl_pro
 # from the Riccati solve for the free windows and from the reduced KKT system for the others, in one batch.
 
 
-def test_the_gradient_with_free_and_bounded_windows_in_one_batch(diffctrl_problem):  # noqa: F811
+def test_the_gradient_with_free_and_bounded_windows_in_one_batch(diffctrl_problem):
     model, params, theta_world, task_cost, _ = diffctrl_problem
     tight = small_windows(np.random.default_rng(11), S=3, bound=0.15)
     wide = small_windows(np.random.default_rng(12), S=3, bound=50.0)

@@ -19,7 +19,7 @@ from spc_cli.stages.common import rng_stream
 from spc_cli.surrogates import ScenarioSet, cw_reg_objective, plan_only_objective
 from spc_cli.sysid import PredictionLoss, least_squares
 from spc_cli.systems import build_task, full_linear_model
-from tests.support.common import ROOT, SMOKE, SMOKE_QUAD
+from tests.support.common import ROOT, SMOKE, SMOKE_QUAD, smoke_raw
 
 # ---- CW-Reg at λ = 0, the preview ablation, and bad baseline settings.
 
@@ -94,10 +94,6 @@ def test_bad_baseline_config_through_the_cli_writes_nothing(tmp_path):
 
 
 # ---- The ceiling reference (argmin_Θ V).
-
-
-def smoke_raw() -> dict:
-    return yaml.safe_load(SMOKE.read_text())
 
 
 @pytest.mark.parametrize("lag", [0.0, 0.6])

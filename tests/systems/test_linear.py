@@ -12,7 +12,6 @@ import warnings
 import control
 import numpy as np
 import pytest
-import yaml
 
 from spc_cli.config import parse_config
 from spc_cli.errors import ConfigError, ShapeError, SolverError
@@ -23,15 +22,9 @@ from spc_cli.stages.evaluate import _condition_metrics
 from spc_cli.systems import build_task, full_linear_model
 from spc_cli.systems.linear import AR1Disturbance, LinearBenchmark, LinearPlant, ResidualObserver
 from spc_cli.systems.quadrotor import WindCondition
-from tests.support.common import SMOKE
 
 # ---- The linear kind from its config to its task: the AR(1) disturbance by its definition, the initial states'
 # spread, the settings that reach the task and the plant, the task's labels and truth, and the checks' messages.
-
-
-@pytest.fixture
-def raw():
-    return yaml.safe_load(SMOKE.read_text())
 
 
 def test_the_ar1_disturbance_is_its_recursion_started_stationary():

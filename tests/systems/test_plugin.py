@@ -21,7 +21,7 @@ from spc_cli.mpc import watching_divergence
 from spc_cli.systems import build_task
 from spc_cli.systems.linear import AR1Disturbance, LinearPlant
 from spc_cli.systems.plugin import PluginPlant
-from tests.support.common import PLUGINS, SMOKE
+from tests.support.common import PLUGINS
 from tests.support.plugins.cubic import CubicSpringOscillator
 
 # ---- A user's own system through the plugin protocol, and bad plugins named.
@@ -229,11 +229,6 @@ def test_a_plugin_nan_from_a_bounded_state_is_still_a_plugin_error_inside_the_wa
     x0 = np.array([[0.1, 0.0], [3.0, 0.0]])
     with watching_divergence(1e6), pytest.raises(DataError, match="within the divergence bound.*a plugin error"):
         plant.simulate(x0, lambda t, X: np.zeros((2, 1)), np.zeros((2, 5, 2)))
-
-
-@pytest.fixture
-def raw():
-    return yaml.safe_load(SMOKE.read_text())
 
 
 def test_a_plugins_model_fields_reach_its_regulation_task(raw):

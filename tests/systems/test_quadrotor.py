@@ -214,6 +214,7 @@ def test_smoke_quadrotor_runs_through_the_cli(tmp_path):
 
 @pytest.fixture
 def raw():
+    """The smoke-quadrotor config as a dict to edit (in this module it replaces conftest's smoke config)."""
     return yaml.safe_load(SMOKE_QUAD.read_text())
 
 

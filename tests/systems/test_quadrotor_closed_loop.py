@@ -135,7 +135,7 @@ def far_start(tracking):
 
 
 @pytest.mark.parametrize("mode", ["none", "preview"])
-def test_saturated_flights_equal_the_written_out_loop(task, w_bar, mode):  # noqa: F811
+def test_saturated_flights_equal_the_written_out_loop(task, w_bar, mode):
     x0 = far_start(task)
     flight = task.closed_loop(task.theta_nominal, [x0], mode=mode, w_bar=w_bar).flights[0]
     at_lower = np.isclose(flight.U, task.u_lower, atol=1e-9).any(axis=0)
@@ -168,7 +168,7 @@ def written_out_none(tracking, x0):
     return np.array(X), np.array(U)
 
 
-def test_the_exact_active_set_path_solves_the_saturated_steps(task):  # noqa: F811
+def test_the_exact_active_set_path_solves_the_saturated_steps(task):
     exact = dataclasses.replace(task, fast_path=True, exact_active_set=True)
     batch = exact.closed_loop(task.theta_nominal, [far_start(task)])
     assert batch.statuses.get(ACTIVE_SET, 0) > 0 and "Solved" not in batch.statuses
@@ -176,7 +176,7 @@ def test_the_exact_active_set_path_solves_the_saturated_steps(task):  # noqa: F8
     np.testing.assert_allclose(batch.flights[0].X, slow.flights[0].X, atol=1e-6)
 
 
-def test_collect_starts_level_at_the_references_first_attitude(task):  # noqa: F811
+def test_collect_starts_level_at_the_references_first_attitude(task):
     X, _, _ = task.collect(np.random.default_rng(3), 8)
     assert np.all(task.initial_std[6:] == 0.0)
     np.testing.assert_array_equal(X[:, 0, 6:], np.broadcast_to(task.r[0, 6:], (8, 2)))
