@@ -3,19 +3,15 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from spc_cli.lq import QuadraticCost
 from spc_cli.surrogates import ScenarioSet
+from tests.support.common import SMOKE, smoke_raw
+from tests.support.shards import SHARD
 
-ROOT = Path(__file__).resolve().parents[1]
-SMOKE = ROOT / "configs" / "smoke.yaml"
-
-#: ``SPC_TEST_SHARD=k/n`` (``make test`` runs n = 2 at once): this process runs every n-th test from the k-th
-SHARD = "SPC_TEST_SHARD"
 #: the session fixture of one smoke run (below)
 SHARED_RUN = "smoke_run"
 
@@ -49,7 +45,9 @@ def pytest_collection_modifyitems(config, items):
 #: shard 0's weight in the split of the tests that do not read the shared run (every other shard's: 1): it also
 #: makes that run and runs its readers. Measured on 2 cores: at 1 (an even split) shard 0 took 189 s and shard 1
 #: 126 s; at 0.5, 153 s and 180 s; at 0.6, 169 s and 164 s, then 160 s and 204 s with more tests; at 0.7, 126 s and
-#: 188 s (a few end-to-end tests of 8-21 s dominate, so the split moves with them by some 20 s either way)
+#: 188 s (a few end-to-end tests of 8-21 s dominate, so the split moves with them by some 20 s either way). With
+#: tests/ in folders that mirror the package (collected folder by folder), still at 0.7: 223 s and 212 s, on 2
+#: cores shared with a make reproduce (idle: not measured; the split, not the total, is what this weight sets)
 FIRST_SHARD_WEIGHT = 0.7
 
 
@@ -82,6 +80,12 @@ def smoke_run(tmp_path_factory):
 
 
 @pytest.fixture
+def raw():
+    """The smoke config as a dict for a test to edit (tests/systems/test_quadrotor.py has its own: smoke-quadrotor)."""
+    return smoke_raw()
+
+
+@pytest.fixture
 def small_problem():
     """A random 3-state, 2-input system (one unstable mode), weights and scenarios with a bias."""
     rng = np.random.default_rng(7)
@@ -92,13 +96,3 @@ def small_problem():
     cost = QuadraticCost(Q=Q, R=np.array([[0.3, 0.05], [0.05, 0.2]]), P=3.0 * np.eye(n))
     scenarios = ScenarioSet(x0=rng.normal(size=(N, n)), W=0.2 * rng.normal(size=(N, T, n)) + 0.05)
     return A, B, cost, scenarios
-
-
-def central_difference(f, theta: np.ndarray, h: float = 1e-6) -> np.ndarray:
-    """Central finite-difference gradient of a scalar function of θ (relative step)."""
-    grad = np.zeros_like(theta)
-    for k in range(theta.size):
-        e = np.zeros_like(theta)
-        e[k] = h * max(1.0, abs(theta[k]))
-        grad[k] = (f(theta + e) - f(theta - e)) / (2 * e[k])
-    return grad
