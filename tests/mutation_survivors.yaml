@@ -278,3 +278,18 @@ spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_42: "Equivalent up 
 spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_66: "Equivalent in floating point: differs only when g equals the tolerance exactly."
 spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_71: "Equivalent in floating point: differs only when −g equals the tolerance exactly."
 spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_105: "Equivalent in floating point: differs only when g equals the tolerance exactly."
+# re-keyed after the move of spc_cli/refine.py into spc_cli/optim/ (issue 26): the same mutation, under its new name
+spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_50: 'Equivalent: the augmented Lagrangian ignores θ_emp and no θ_emp update is passed, so optimize never reads it.'
+spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_63: 'Equivalent up to the inner tolerance: without the warm start each round begins its Armijo search at initial_step; each round still runs to its stopping rule.'
+spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_87: 'Equivalent in floating point: differs only when g equals the tolerance exactly.'
+spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_92: 'Equivalent in floating point: differs only when −g equals the tolerance exactly.'
+spc_cli.optim.projected_gradient.xǁ_Optimizationǁiterate__mutmut_4: 'Equivalent: in box coordinates the start is the origin (z = 0 either way); unscaled, D is 1.'
+spc_cli.optim.rules.xǁArmijoǁbound__mutmut_6: 'Equivalent: errstate only silences the warning of the k = 0 division (whose entry is set to NaN).'
+spc_cli.optim.rules.xǁArmijoǁbound__mutmut_7: 'Equivalent: as above.'
+spc_cli.optim.rules.xǁArmijoǁbound__mutmut_8: 'Equivalent: errstate only silences the warning of the k = 0 division.'
+spc_cli.optim.rules.xǁArmijoǁbound__mutmut_9: 'Equivalent: as above.'
+spc_cli.optim.rules.xǁConstantStepǁbound__mutmut_6: 'Equivalent: errstate only silences the warning of the k = 0 division (whose entry is set to NaN).'
+spc_cli.optim.rules.xǁConstantStepǁbound__mutmut_7: 'Equivalent: as above.'
+spc_cli.optim.rules.xǁConstantStepǁbound__mutmut_8: 'Equivalent: errstate only silences the warning of the k = 0 division.'
+spc_cli.optim.rules.xǁConstantStepǁbound__mutmut_9: 'Equivalent: as above.'
+spc_cli.optim.rules.xǁFixedǁprepare__mutmut_2: 'Equivalent: unreachable, OptimizerSettings already refuses the fixed rule without a step (tested).'
