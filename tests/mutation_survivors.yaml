@@ -293,3 +293,10 @@ spc_cli.optim.rules.xǁConstantStepǁbound__mutmut_7: 'Equivalent: as above.'
 spc_cli.optim.rules.xǁConstantStepǁbound__mutmut_8: 'Equivalent: errstate only silences the warning of the k = 0 division.'
 spc_cli.optim.rules.xǁConstantStepǁbound__mutmut_9: 'Equivalent: as above.'
 spc_cli.optim.rules.xǁFixedǁprepare__mutmut_2: 'Equivalent: unreachable, OptimizerSettings already refuses the fixed rule without a step (tested).'
+spc_cli.optim.rules.xǁLipschitzǁprepare__mutmut_19: "Equivalent: prepare runs before the run's first evaluation (the count is 0), so = and += give the same count."
+spc_cli.optim.rules.xǁArmijoǁbound__mutmut_3: "Equivalent: k as integers divides to the same floats (the step size is a float)."
+spc_cli.optim.rules.xǁArmijoǁbound__mutmut_5: "Equivalent: as above (arange's default dtype is an integer)."
+spc_cli.optim.rules.xǁConstantStepǁbound__mutmut_3: "Equivalent: k as integers divides to the same floats (the step size is a float)."
+spc_cli.optim.rules.xǁConstantStepǁbound__mutmut_5: "Equivalent: as above (arange's default dtype is an integer)."
+spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_17: "Equivalent: θ0 is always a float array (θ_TPC or the prior, with DiffCtrl's log weights), so dtype=None keeps it."
+spc_cli.optim.constrained.x_minimize_with_constraint__mutmut_19: "Equivalent: as above (asarray's default dtype keeps a float array)."

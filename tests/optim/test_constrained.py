@@ -231,3 +231,14 @@ def test_the_kkt_stop_needs_complementary_slackness(max_iterations, penalty):
 def test_one_round_is_a_budget():
     run = solve_from_outside(500, 10.0, max_rounds=1)
     assert len(run.rounds) == 1 and not run.kkt
+
+
+def test_the_projected_gradient_norm_has_its_known_value_on_both_sides_of_the_box():
+    from spc_cli.optim import projected_gradient_norm
+
+    # z = D⁻¹θ with D = 2: the unit step −D∇f = ∓2 is cut to the box's reach (lower − θ)/D = −0.75, (upper − θ)/D = 0.25
+    box, theta, scale = Box(-np.ones(2), np.ones(2)), np.full(2, 0.5), np.full(2, 2.0)
+    assert projected_gradient_norm(np.ones(2), theta, box, scale) == pytest.approx(0.75 * np.sqrt(2), rel=1e-15)
+    assert projected_gradient_norm(-np.ones(2), theta, box, scale) == pytest.approx(0.25 * np.sqrt(2), rel=1e-15)
+    # inside the reach the step is the whole unit step: ‖D∇f‖
+    assert projected_gradient_norm(np.array([0.1, 0.0]), theta, box, scale) == pytest.approx(0.2, rel=1e-15)

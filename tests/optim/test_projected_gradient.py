@@ -575,3 +575,16 @@ def test_the_paired_test_on_common_flights():
     assert paired_improvement_p_value(better, np.where(np.arange(8) == 3, np.inf, incumbent)) == 0.0
     with pytest.raises(ValueError, match="K ≥ 2"):
         paired_improvement_p_value(np.ones(1), np.ones(1))
+
+
+def test_each_rule_records_its_step_size_and_armijo_none_without_an_accepted_step():
+    from types import SimpleNamespace
+
+    from spc_cli.optim import STEP_RULES
+
+    run = SimpleNamespace(alphas=[], eta=0.3, s=SimpleNamespace(learning_rate=0.05))
+    assert np.isnan(STEP_RULES["armijo"].step_size(run)) and np.isnan(STEP_RULES["lbfgs"].step_size(run))
+    run.alphas = [0.5, 0.125, 0.25]
+    assert STEP_RULES["armijo"].step_size(run) == 0.125  # α_min, the form of Theorem 5's bound
+    assert STEP_RULES["lipschitz"].step_size(run) == STEP_RULES["fixed"].step_size(run) == 0.3
+    assert STEP_RULES["adam"].step_size(run) == 0.05
