@@ -10,15 +10,17 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from ..errors import ConfigError
 from ..mpc import watching_divergence
 from ..optim import Box, ConstrainedRun
 from ..surrogates import ScenarioSet
+
+if TYPE_CHECKING:  # pandas is imported where a frame is made (the config imports the methods: every start)
+    import pandas as pd
 
 __all__ = [
     "LIPSCHITZ_SUFFIX",

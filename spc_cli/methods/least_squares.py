@@ -8,20 +8,25 @@ Each is a closed form (or a solve to its own stationarity test); its trace has o
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from ..errors import DataError, NumericalError
 from ..sysid import noise_model_least_squares, prediction_mse, weighted_least_squares
 from .base import MethodInfo, MethodInputs, MethodResult, MethodUnit
 from .onpolicy import OnPolicyConfig, OnPolicyData
 
+if TYPE_CHECKING:  # pandas is imported where a frame is made (the config imports the methods: every start)
+    import pandas as pd
+
 __all__ = ["ITER_LS", "AR_LS", "PW_LS", "closed_form_trace", "closed_form_diagnostics"]
 
 
 def closed_form_trace(theta0, theta, iterations: int, losses: list, V, flights: int) -> pd.DataFrame:
     """The two-row trace of a closed-form method (θ_TPC, then its θ), in the columns of the step-rule traces."""
+    import pandas as pd
+
     thetas = [theta0, theta]
     frame = pd.DataFrame(
         {
@@ -83,6 +88,8 @@ def _iter_ls(inputs: MethodInputs, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFr
     At each of the ``refine.onpolicy.updates`` updates: fly the LQR of the current θ, pool, θ ← LS(pool).
     One trace row per update; the ``flights`` column aligns it with the other on-policy methods.
     """
+    import pandas as pd
+
     refine = inputs.refine
     pool = OnPolicyData(inputs, E_tr, U_tr, refine.onpolicy.flights_per_update)
     start = inputs.start

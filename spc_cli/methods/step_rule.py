@@ -8,9 +8,9 @@ optimizer, or the problem's own ``solve``: data rounds, multiplier rounds, start
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from ..errors import NumericalError
 from ..optim import (
@@ -24,6 +24,9 @@ from ..optim import (
 from ..surrogates import disturbance_spread_cost, plan_only_objective
 from ..theory import gradient_mapping_bound, path_diagnostics
 from .base import MethodInputs, MethodResult, Problem, stream_of
+
+if TYPE_CHECKING:  # pandas is imported where a frame is made (the config imports the methods: every start)
+    import pandas as pd
 
 __all__ = [
     "optimizer_settings",
@@ -193,6 +196,8 @@ def _frame(res: RefineResult, settings: OptimizerSettings, diag: dict) -> pd.Dat
     bound, min_gm_sq = gradient_mapping_bound(
         res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size, settings.rule, settings.sigma
     )
+    import pandas as pd
+
     frame = pd.DataFrame(res.trace)
     frame["gm_bound"] = bound
     frame["min_gm_sq"] = min_gm_sq

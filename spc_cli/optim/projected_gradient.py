@@ -19,7 +19,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
 from ..errors import NumericalError
 from ..surrogates import SurrogateEvaluation
@@ -396,6 +395,8 @@ class _Optimization:
         failed: a kink, a stale curvature pair), as long as the previous restart accepted an iteration; a
         restart that accepts none ends the run as ``no-decrease``.
         """
+        from scipy.optimize import minimize  # here, not at import: it costs every command's start
+
         s, K = self.s, self.s.max_iterations
         z = (self.start - self.origin) / self.D
         ev = self.evaluate(z, 0)

@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import scipy.stats
 
 from .box import Box
 from .projected_gradient import OptimizerSettings
@@ -76,4 +75,6 @@ def paired_improvement_p_value(candidate: np.ndarray, incumbent: np.ndarray) -> 
     d = candidate - incumbent
     if np.ptp(d) == 0.0:
         return 0.0 if d[0] < 0 else 1.0
-    return float(scipy.stats.ttest_rel(candidate, incumbent, alternative="less").pvalue)
+    from scipy.stats import ttest_rel  # here, not at import: scipy.stats costs ~0.5 s of every command's start
+
+    return float(ttest_rel(candidate, incumbent, alternative="less").pvalue)

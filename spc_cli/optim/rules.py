@@ -3,7 +3,7 @@ form of Theorem 5's bound on its path. :data:`STEP_RULES` is the one list of the
 
 - ``lbfgs`` (the default): scipy's L-BFGS-B (a limited-memory quasi-Newton method with the box as its
   bounds, :func:`scipy.optimize.minimize`), on the exact gradient; its own loop
-  (:meth:`~spc_cli.optim.projected_gradient.Optimization.iterate_lbfgs`). No bound of Theorem 5's form.
+  (the loop of :mod:`.projected_gradient`, ``iterate_lbfgs``). No bound of Theorem 5's form.
 - ``armijo``: projected gradient with backtracking along the projection arc, ``z(α) = Π(z − α g)``, accepted
   when ``f(z(α)) ≤ f(z) + σ gᵀ(z(α) − z)``; the bound with the smallest accepted step α_min.
 - ``lipschitz``: ``η = 1/L̂_∇`` with L̂_∇ the largest of a few random gradient secants in Θ, the premise of
