@@ -56,6 +56,7 @@ __all__ = [
     "scenario_objective_bruteforce",
     "spc_surrogate",
     "plan_only_objective",
+    "spread_share",
     "cw_reg_objective",
     "regret_objective",
 ]
@@ -250,6 +251,20 @@ def plan_only_objective(
     value, dA, dB, mu = _self_cost_and_gradient(A, cost, scenarios, U, X)
     gradient = model.chain_gradient(dA, dB) + _drift_gradient(model, mu, scenarios.count)
     return SurrogateEvaluation(value=value, gradient=gradient, self_cost=value)
+
+
+def spread_share(model: AffineParametricModel, theta: np.ndarray, scenarios: ScenarioSet, cost: QuadraticCost) -> float:
+    """``c(A(θ)) / mean_i F_i(U_i^*(θ), θ)``: the disturbance spread's share of the self-evaluation (docs/design.md
+    §4.2), the value of :func:`plan_only_objective` without its gradient.
+
+    Parameters
+    ----------
+    theta : (p,); scenarios : the training scenarios (N, T, n).
+    """
+    A, B = model.matrices(theta)
+    U, X = scenario_optimal_control(A, B, cost, planning_disturbance(model, A, B, scenarios), scenarios.x0)
+    c, _ = disturbance_spread_cost(A, scenarios.deviations, cost, with_gradient=False)
+    return c / (float(lq_cost(X, U, cost).mean()) + c)
 
 
 def _drift_gradient(model: AffineParametricModel, costates: np.ndarray, count: int) -> np.ndarray:

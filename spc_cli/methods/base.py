@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..mpc import watching_divergence
-from ..optim import Box, ConstrainedRun
+from ..optim import Box, ConstrainedRun, resolve_box
 from ..surrogates import ScenarioSet
 
 if TYPE_CHECKING:  # pandas is imported where a frame is made (the config imports the methods: every start)
@@ -173,7 +173,6 @@ class MethodInputs:
     task : the system (:class:`~spc_cli.systems.base.Task`), built with its terminal weight; seed : the run's.
     method : the controller name, read (:class:`Method`).
     scenarios : the residual scenarios of eq. (5); theta0 : (p,) θ_TPC; theta_emp0 : (p,) θ_emp of eq. (7).
-    box : Θ; start : (p,) θ^(0) (θ_TPC, or the prior with ``refine.start: nominal``).
     training_data : () -> (E (N, T+1, n), U (N, T, m)), the training flights in model coordinates, read on demand.
     deployment : the deployment scenarios of Definition 1 (None where the task has no V).
     rng : stream name -> Generator (one independent, reproducible stream per name and seed).
@@ -182,6 +181,9 @@ class MethodInputs:
     progress : (label, total) -> a progress bar (a context manager with ``update(k)``).
     rerun : the rounding probe's rerun on another numeric path (kept start -> (status, outcome)), or None.
     rerun_path : the name of that path.
+    box : Θ, by default the config's ``refine.box`` (around θ_TPC or θ_nominal) intersected with the model's
+        admissible range (a box that leaves some parameter no admissible value is a ConfigError naming it).
+    start : (p,) θ^(0), by default θ_TPC, or the physics prior with ``refine.start: nominal``.
     """
 
     config: Any
@@ -192,8 +194,6 @@ class MethodInputs:
     scenarios: ScenarioSet
     theta0: np.ndarray
     theta_emp0: np.ndarray
-    box: Box
-    start: np.ndarray
     training_data: Callable[[], tuple[np.ndarray, np.ndarray]]
     deployment: tuple | None
     rng: Callable[[str], np.random.Generator]
@@ -203,6 +203,35 @@ class MethodInputs:
     progress: Callable[[str, int], Any]
     rerun: Callable | None = None
     rerun_path: str = ""
+    box: Box = None  # type: ignore[assignment]  # set in __post_init__ where not given
+    start: np.ndarray = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.box is None:
+            spec, model = self.config.refine.box, self.task.model
+            center = self.prior() if spec.center == "nominal" else self.theta0
+            self.box = Box(*resolve_box(spec, center, *model.admissible_range(), self.source, model.names))
+        if self.start is None:
+            self.start = self.prior().copy() if self.config.refine.start == "nominal" else self.theta0
+
+    def prior(self) -> np.ndarray:
+        """θ_nominal of the task (the config refuses a prior-based box or start on a system without one)."""
+        prior = self.task.theta_nominal
+        if prior is None:
+            raise self.config_error("refine: this system has no physics prior θ_nominal")
+        return prior
+
+    def outside_theta_set(self) -> dict:
+        """Which entries of θ_TPC and of θ_nominal (where the system has one) lie outside Θ, by name ("" = none)."""
+        names, nominal, box = np.array(self.task.model.names), self.task.theta_nominal, self.box
+
+        def outside(theta):
+            return ",".join(names[(theta < box.lower) | (theta > box.upper)])
+
+        return {
+            "tpc_outside_theta": outside(self.theta0),
+            "nominal_outside_theta": None if nominal is None else outside(nominal),
+        }
 
     @property
     def refine(self):

@@ -21,7 +21,7 @@ from ..optim import (
     RefineResult,
     optimize,
 )
-from ..surrogates import disturbance_spread_cost, plan_only_objective
+from ..surrogates import spread_share
 from ..theory import gradient_mapping_bound, path_diagnostics
 from .base import MethodInputs, MethodResult, Problem, stream_of
 
@@ -212,9 +212,7 @@ def _result_facts(inputs: MethodInputs, problem: Problem, theta_final: np.ndarra
     """The spread term's share of F at θ_TPC and at the result (docs/design.md §4.2), and how far θ moved."""
     model, cost, scenarios, theta0 = inputs.task.model, inputs.task.cost, inputs.scenarios, inputs.theta0
     for label, th in (("initial", theta0), ("final", theta_final)):
-        c, _ = disturbance_spread_cost(model.matrices(th)[0], scenarios.deviations, cost)
-        self_cost = plan_only_objective(model, th, scenarios, cost).value
-        diag[f"spread_share_{label}"] = c / self_cost
+        diag[f"spread_share_{label}"] = spread_share(model, th, scenarios, cost)
     # a start outside Θ (e.g. a physically inadmissible θ_TPC): refine starts from its projection
     start = problem.start[: theta0.size]  # θ's part (DiffCtrl's start also holds its log weights)
     diag["theta0_projection_distance"] = float(np.linalg.norm(inputs.box.project(start) - start))

@@ -16,12 +16,11 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_npz, write_parquet
-from ..errors import ConfigError, NumericalError, raise_if_interrupted
+from ..errors import NumericalError, raise_if_interrupted
 from ..methods import METHODS, MethodInputs, MethodResult, base_method, parse_method, unit_of
-from ..methods.step_rule import optimizer_settings, rerun_perturbed
-from ..methods.step_rule import solve as solve_step_rule
+from ..methods.run import rerun_method, run_method
 from ..mpc import divergence_bound
-from ..optim import Box, RefineDiverged, resolve_box
+from ..optim import RefineDiverged
 from ..progress import Progress
 from .common import (
     RunContext,
@@ -33,53 +32,16 @@ from .common import (
 )
 from .rounding import OtherRounding
 
-__all__ = ["refine_start", "method_inputs", "run"]
-
-
-def _prior(ctx: RunContext) -> np.ndarray:
-    """θ_nominal of the task (the config refuses a prior-based box or start on a system without one)."""
-    prior = ctx.task.theta_nominal
-    if prior is None:
-        raise ConfigError(f"{ctx.config_path}: refine: this system has no physics prior θ_nominal")
-    return prior
-
-
-def refine_start(ctx: RunContext, theta0: np.ndarray) -> np.ndarray:
-    """θ^(0) of every refine method: θ_TPC, or the physics prior (``refine.start: nominal``)."""
-    return _prior(ctx).copy() if ctx.config.refine.start == "nominal" else theta0
-
-
-def _box(ctx: RunContext, theta0: np.ndarray) -> Box:
-    """Θ: the config box (around θ_TPC or θ_nominal) intersected with the model's admissible range.
-
-    A box that leaves some parameter no admissible value is a ConfigError naming ``refine.box``.
-    """
-    spec = ctx.config.refine.box
-    model = ctx.task.model
-    center = _prior(ctx) if spec.center == "nominal" else theta0
-    lo, hi = resolve_box(spec, center, *model.admissible_range(), str(ctx.config_path), model.names)
-    return Box(lo, hi)
-
-
-def _box_membership(ctx: RunContext, box: Box, theta0: np.ndarray) -> dict:
-    """Which entries of θ_TPC and of θ_nominal (where the system has one) lie outside Θ, by name ("" = none)."""
-    names, nominal = np.array(ctx.task.model.names), ctx.task.theta_nominal
-
-    def outside(theta):
-        return ",".join(names[(theta < box.lower) | (theta > box.upper)])
-
-    return {
-        "tpc_outside_theta": outside(theta0),
-        "nominal_outside_theta": None if nominal is None else outside(nominal),
-    }
+__all__ = ["method_inputs", "run"]
 
 
 def method_inputs(
     ctx: RunContext, method: str, rerun=None, rerun_path: str = "", like: MethodInputs | None = None
 ) -> MethodInputs:
-    """Read what a method's setup reads (the task comes with the terminal weight of θ_TPC): the scenarios, θ_TPC, θ_emp, Θ,
-    V's deployment scenarios and, on demand, the training flights in model coordinates. ``like``: another
-    method's inputs of the same run, whose reads are shared (nothing is read again)."""
+    """Read what a method's setup reads (the task comes with the terminal weight of θ_TPC): the scenarios, θ_TPC, θ_emp,
+    V's deployment scenarios and, on demand, the training flights in model coordinates (Θ and θ^(0) follow from
+    them and the config). ``like``: another method's inputs of the same run, whose reads are shared (nothing is
+    read again)."""
     if like is not None:
         return replace(like, method=parse_method(method), rerun=rerun, rerun_path=rerun_path)
     scenarios, theta0, theta_emp0 = load_scenarios(ctx)
@@ -105,8 +67,6 @@ def method_inputs(
         scenarios=scenarios,
         theta0=theta0,
         theta_emp0=theta_emp0,
-        box=_box(ctx, theta0),
-        start=refine_start(ctx, theta0),
         training_data=training_data,
         deployment=deployment_scenarios(ctx),
         rng=ctx.rng,
@@ -132,30 +92,21 @@ def _probe_context(ctx: RunContext) -> RunContext:
 
 
 def _rerun_in_worker(ctx: RunContext, method: str, kept_start: np.ndarray | None) -> tuple[str, object]:
-    """The rounding probe's rerun (:func:`~spc_cli.methods.step_rule.rerun_perturbed`) in its worker process
+    """The rounding probe's rerun (:func:`~spc_cli.methods.run.rerun_method`) in its worker process
     (:mod:`.rounding`), the run's inputs read again."""
     with threadpool_limits(limits=1):
-        inputs, build = method_inputs(ctx, method), unit_of(method).build
-        if build is None:  # a bug: only a method with a step rule is probed
-            raise TypeError(f"refine {method}: the rounding probe of a method without a build")
-        problem = build(inputs)
-        return rerun_perturbed(inputs, problem, optimizer_settings(inputs, problem), kept_start)
+        return rerun_method(method_inputs(ctx, method), kept_start)
 
 
 def _run_one(ctx: RunContext, method: str, other: OtherRounding | None, like: MethodInputs | None):
     """One method, from its inputs to its result (and the inputs, for the next method to share); a run whose loss
     became non-finite keeps its trace."""
-    unit = unit_of(method)
     rerun, path = None, ""
-    if other is not None and unit.info.step_rule:
+    if other is not None and unit_of(method).info.step_rule:
         rerun, path = partial(other.run, _rerun_in_worker, _probe_context(ctx), method), other.path
     inputs = method_inputs(ctx, method, rerun, path, like)
-    if unit.solve is not None:  # iter-LS, AR-LS, PW-LS: least squares, no step rule
-        return unit.solve(inputs), inputs
-    if unit.build is None:  # a bug, not data: run() checked the name against refine.all_methods
-        raise TypeError(f"refine {method}: a refine method without a build")
     try:
-        return solve_step_rule(inputs, unit.build(inputs)), inputs
+        return run_method(inputs), inputs
     except RefineDiverged as exc:
         # keep the path up to the failure for diagnosis; without a manifest no stage accepts it
         failed = ctx.trace_path(method).with_name("trace.failed.parquet")
@@ -192,7 +143,6 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
                 raise_if_interrupted()
                 started = time.perf_counter()
                 result, inputs = _run_one(ctx, method, other, inputs)
-                result.diagnostics.update(_box_membership(ctx, inputs.box, inputs.theta0))
                 # written as soon as it is done: an interrupted or failed run keeps every finished method (a rerun
                 # resumes from the first method not written)
                 _write_method(ctx, method, result, inputs_of(method), time.perf_counter() - started)

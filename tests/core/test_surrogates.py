@@ -15,6 +15,7 @@ from spc_cli.surrogates import (
     scenario_objective_bruteforce,
     scenario_optimal_control,
     spc_surrogate,
+    spread_share,
 )
 from spc_cli.systems import build_task, full_linear_model
 from tests.support.common import ROOT, SMOKE, central_difference
@@ -65,6 +66,23 @@ def test_plan_only_gradient_matches_finite_differences(small_problem):
     analytic = plan_only_objective(model, theta, sc, cost).gradient
     numeric = central_difference(lambda th: plan_only_objective(model, th, sc, cost).value, theta)
     assert np.linalg.norm(analytic - numeric) / np.linalg.norm(numeric) < 1e-6
+
+
+def test_the_spread_share_is_the_brute_force_spread_over_the_brute_force_self_cost(small_problem):
+    """docs/design.md §4.2: F̄(θ) = mean_i J(x0_i, U_i*; θ, W̄) + c(A), eq. (8) averaged over all (i, j) pairs at
+    U*(θ); the share is c over F̄. Scenarios without spread (every W_j = W̄) have share 0."""
+    from spc_cli.lq import lq_cost, rollout
+    from spc_cli.surrogates import ScenarioSet
+
+    A, B, cost, sc = small_problem
+    model = full_linear_model(*B.shape)
+    U, _ = scenario_optimal_control(A, B, cost, sc.w_bar, sc.x0)
+    F = scenario_objective_bruteforce(A, B, U, sc, cost).mean()
+    at_mean = lq_cost(rollout(A, B, sc.x0, U, sc.w_bar), U, cost).mean()
+    assert 0.0 < F - at_mean < F
+    assert spread_share(model, theta_of(A, B), sc, cost) == pytest.approx((F - at_mean) / F, rel=1e-10)
+    same = ScenarioSet(x0=sc.x0, W=np.broadcast_to(sc.w_bar, sc.W.shape).copy())
+    assert spread_share(model, theta_of(A, B), same, cost) == 0.0
 
 
 def test_surrogate_at_theta_emp_equals_self_cost(small_problem):
