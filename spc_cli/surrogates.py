@@ -51,6 +51,7 @@ __all__ = [
     "planning_disturbance",
     "planned_disturbance",
     "gradient_through_optimal_inputs",
+    "spread_cost",
     "disturbance_spread_cost",
     "scenario_objective",
     "scenario_objective_bruteforce",
@@ -153,10 +154,26 @@ def scenario_optimal_control(
     return solve_affine_lq(factor, x0, w=w_bar)
 
 
-def disturbance_spread_cost(
-    A: np.ndarray, deviations: np.ndarray, cost: QuadraticCost, with_gradient: bool = True
-) -> tuple[float, np.ndarray | None]:
-    """``c(A) = mean_j J(0, 0; A, W_j - W̄)`` and its gradient in A (docs/design.md §4.2).
+def spread_cost(A: np.ndarray, deviations: np.ndarray, cost: QuadraticCost) -> tuple[float, np.ndarray]:
+    """``c(A) = mean_j J(0, 0; A, W_j - W̄)`` (docs/design.md §4.2), and the rollouts of the deviations.
+
+    Parameters
+    ----------
+    A : (n, n); deviations : (N, T, n).
+
+    Returns
+    -------
+    c : float; D : (N, T+1, n) the zero-input rollouts of the deviations from x0 = 0.
+    """
+    N, T, n = deviations.shape
+    zeros_u = np.zeros((N, T, 0))
+    D = rollout(A, np.zeros((n, 0)), np.zeros((N, n)), zeros_u, deviations)
+    c = lq_cost(D, zeros_u, QuadraticCost(cost.Q, np.zeros((0, 0)), cost.P))
+    return float(c.mean()), D
+
+
+def disturbance_spread_cost(A: np.ndarray, deviations: np.ndarray, cost: QuadraticCost) -> tuple[float, np.ndarray]:
+    """``c(A)`` (:func:`spread_cost`) and its gradient in A.
 
     Parameters
     ----------
@@ -166,14 +183,10 @@ def disturbance_spread_cost(
     -------
     c : float; dA : (n, n).
     """
-    N, T, n = deviations.shape
-    zeros_u = np.zeros((N, T, 0))
-    D = rollout(A, np.zeros((n, 0)), np.zeros((N, n)), zeros_u, deviations)
-    c = lq_cost(D, zeros_u, QuadraticCost(cost.Q, np.zeros((0, 0)), cost.P))
-    if not with_gradient:
-        return float(c.mean()), None
-    dA, _, _ = cost_gradient_wrt_dynamics(A, D, zeros_u, cost)
-    return float(c.mean()), dA / N
+    N, T, _ = deviations.shape
+    c, D = spread_cost(A, deviations, cost)
+    dA, _, _ = cost_gradient_wrt_dynamics(A, D, np.zeros((N, T, 0)), cost)
+    return c, dA / N
 
 
 def planning_disturbance(model: AffineParametricModel, A: np.ndarray, B: np.ndarray, scenarios: ScenarioSet):
@@ -208,7 +221,7 @@ def scenario_objective(
     F : (N,) values ``F_i(U_i, θ)``.
     """
     X = rollout(A, B, scenarios.x0, U, scenarios.w_bar if drift is None else scenarios.w_bar + drift)
-    c, _ = disturbance_spread_cost(A, scenarios.deviations, cost, with_gradient=False)
+    c, _ = spread_cost(A, scenarios.deviations, cost)
     return lq_cost(X, U, cost) + c
 
 
@@ -263,7 +276,7 @@ def spread_share(model: AffineParametricModel, theta: np.ndarray, scenarios: Sce
     """
     A, B = model.matrices(theta)
     U, X = scenario_optimal_control(A, B, cost, planning_disturbance(model, A, B, scenarios), scenarios.x0)
-    c, _ = disturbance_spread_cost(A, scenarios.deviations, cost, with_gradient=False)
+    c, _ = spread_cost(A, scenarios.deviations, cost)
     return c / (float(lq_cost(X, U, cost).mean()) + c)
 
 
@@ -332,7 +345,7 @@ def _evaluation_sensitivity(model, U, theta_emp, scenarios, cost) -> tuple[float
     c_emp = scenarios.fixed_term(
         "spread cost",
         (Ae, cost.Q, cost.P),
-        lambda: disturbance_spread_cost(Ae, scenarios.deviations, cost, with_gradient=False)[0],
+        lambda: spread_cost(Ae, scenarios.deviations, cost)[0],
     )
     emp_cost = float(lq_cost(X_emp, U, cost).mean()) + c_emp
     mu_emp = costate(Ae, X_emp, cost)

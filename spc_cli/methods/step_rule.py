@@ -165,8 +165,9 @@ def _progress_bar(inputs: MethodInputs, problem: Problem, settings: OptimizerSet
     return inputs.progress(f"refine {inputs.method.model}: {label}", total)
 
 
-def _optimized(inputs: MethodInputs, problem: Problem, settings, emp0, V) -> tuple[RefineResult, dict]:
-    """The run and its diagnostics: Theorem 5's, whether it counts (and the method's own facts), the probe."""
+def _optimized(inputs: MethodInputs, problem: Problem, settings, emp0, V) -> tuple[RefineResult, dict, tuple]:
+    """The run and its diagnostics: Theorem 5's (and its bound along the path), whether it counts (and the method's
+    own facts), the probe."""
     paper_reading = inputs.method.lipschitz
     bar = _progress_bar(inputs, problem, settings)
     with bar:
@@ -181,6 +182,10 @@ def _optimized(inputs: MethodInputs, problem: Problem, settings, emp0, V) -> tup
         settings.sigma,
         res.stop_reason,
     )
+    # Theorem 5's bound along the path, for the trace frame (path_diagnostics reads its last row)
+    bound = gradient_mapping_bound(
+        res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size, settings.rule, settings.sigma
+    )
     diag["iterations"] = res.steps  # accepted steps (the on-policy rounds repeat their start row)
     diag.update({"result_counts": res.counts, "stop_detail": res.stop_detail})
     if problem.diagnostics is not None and not paper_reading:
@@ -188,19 +193,16 @@ def _optimized(inputs: MethodInputs, problem: Problem, settings, emp0, V) -> tup
     if inputs.rerun is not None:
         objective = fixed_objective(problem, emp0, paper_reading)
         diag.update(rounding_probe(inputs, res, problem, V, inputs.rerun, inputs.rerun_path, objective))
-    return res, diag
+    return res, diag, bound
 
 
-def _frame(res: RefineResult, settings: OptimizerSettings, diag: dict) -> pd.DataFrame:
-    """The trace frame: the optimizer's columns, Theorem 5's bound along the path, and θ's entries."""
-    bound, min_gm_sq = gradient_mapping_bound(
-        res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size, settings.rule, settings.sigma
-    )
+def _frame(res: RefineResult, bound: tuple[np.ndarray, np.ndarray], diag: dict) -> pd.DataFrame:
+    """The trace frame: the optimizer's columns, Theorem 5's bound along the path (``bound``: the bound and
+    min ‖G‖² up to each row, :func:`~spc_cli.theory.gradient_mapping_bound`), and θ's entries."""
     import pandas as pd
 
     frame = pd.DataFrame(res.trace)
-    frame["gm_bound"] = bound
-    frame["min_gm_sq"] = min_gm_sq
+    frame["gm_bound"], frame["min_gm_sq"] = bound
     for k in range(res.thetas.shape[1]):
         frame[f"theta{k}"] = res.thetas[:, k]
     updates = frame.loc[frame["theta_emp_updated"], "theta_emp_distance"]
@@ -249,12 +251,12 @@ def solve(inputs: MethodInputs, problem: Problem) -> MethodResult:
     V_path = V if inputs.has_deployment else None
     emp0 = _theta_emp0(inputs, problem)
     try:
-        res, diag = _optimized(inputs, problem, settings, emp0, V_path)
+        res, diag, bound = _optimized(inputs, problem, settings, emp0, V_path)
     except RefineDiverged:
         raise
     except NumericalError as exc:
         raise NumericalError(f"refine {method}, seed {inputs.seed}: {exc}") from None
-    frame = _frame(res, settings, diag)
+    frame = _frame(res, bound, diag)
     theta_final, ctrl_final = problem.split(res.theta)
     _result_facts(inputs, problem, theta_final, diag)
     _count_flights(inputs, problem, frame, diag)
