@@ -32,6 +32,7 @@ __all__ = [
     "ConstrainedProblem",
     "MethodResult",
     "MethodUnit",
+    "DescriptionInputs",
     "split_method",
     "controller_name",
     "base_method",
@@ -325,12 +326,37 @@ class MethodResult:
 
 
 @dataclass(frozen=True)
+class DescriptionInputs:
+    """What a method's describing sentence reads: the config, and two facts the report supplies.
+
+    Attributes
+    ----------
+    config : the experiment's settings (``spc_cli.config.ExperimentConfig``).
+    prior : the system's physics prior θ_nominal in words and what uses it ('' for a system without one).
+    flight_budget : the on-policy methods' plant flights: iter-LS's (mean over seeds) where it ran, else the
+        config's ``n_train`` + ``flights_per_update`` × ``updates``.
+    """
+
+    config: Any
+    prior: str = ""
+    flight_budget: int = 0
+
+    @property
+    def start(self) -> str:
+        """θ^(0) of the refine methods, in words."""
+        return "θ_nominal (the physics prior)" if self.config.refine.start == "nominal" else "θ_TPC"
+
+
+@dataclass(frozen=True)
 class MethodUnit:
-    """One method: its facts, its config section, how it builds its problem and solves it.
+    """One method: its facts, how the report describes it, its config section, how it builds and solves its problem.
 
     Attributes
     ----------
     info : what it is and needs (:class:`MethodInfo`).
+    describe : DescriptionInputs -> the sentence(s) that describe it in a report, as its section prints them: a
+        list item of section *Methods* (the paper's methods and the references) or of the candidates' section
+        (``info.candidate``), or a clause of the on-policy section's sentence (an on-policy method of the paper).
     sections : the ``refine.<field>`` config sections it reads that it defines, (field, its model, its default).
     build : MethodInputs -> Problem (a method with a step rule), or None.
     solve : a method with a step rule: None (the shared projected-gradient driver,
@@ -338,12 +364,10 @@ class MethodUnit:
         models ``spc refine`` does not produce (TPC, the prior, the truth).
     validate : (config, source) -> None, raising ConfigError where the config cannot run it.
     sweep : (refine section) -> (its symbol, its configured value, the sweep points), for ``has_sweep``.
-
-    The report's sentences on each method are in ``report/sections/methods.py`` (``METHOD_PROSE``, one function
-    a method, a test holds every method to one).
     """
 
     info: MethodInfo
+    describe: Callable[[DescriptionInputs], str]
     sections: tuple[tuple[str, type, Any], ...] = ()
     build: Callable[[MethodInputs], Problem] | None = None
     solve: Callable[[MethodInputs], MethodResult] | None = None

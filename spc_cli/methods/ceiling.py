@@ -14,7 +14,7 @@ from pydantic import Field
 
 from ..optim import RefineResult, optimize
 from ..schema import Strict, config_error
-from .base import MethodInfo, MethodInputs, MethodUnit, Problem, theta_only
+from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodUnit, Problem, theta_only
 
 __all__ = ["CeilingConfig", "CEILING"]
 
@@ -86,8 +86,17 @@ def _validate(cfg, source: str) -> None:
         )
 
 
+def _describe(about: DescriptionInputs) -> str:
+    return (
+        "**ceiling**† (a reference): argmin over Θ of V(θ) itself (Definition 1 with the true plant and the "
+        "deployment scenarios), by the same optimizer, with V's exact gradient (the adjoint of eq. (16) with "
+        "the true plant's input gradient in place of θ_emp's): the best any model in Θ does on this metric."
+    )
+
+
 CEILING = MethodUnit(
     MethodInfo("ceiling", "ceiling (argmin_Θ V)", reference=True, needs_truth=True),
+    _describe,
     sections=(("ceiling", CeilingConfig, CeilingConfig()),),
     build=_build,
     validate=_validate,

@@ -9,7 +9,7 @@ from pydantic import ConfigDict, Field
 from ..schema import Strict
 from ..surrogates import cw_reg_objective, plan_only_objective
 from ..sysid import PredictionLoss
-from .base import MethodInfo, MethodInputs, MethodUnit, Problem, theta_only
+from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodUnit, Problem, theta_only
 
 __all__ = ["CWRegConfig", "CW_REG"]
 
@@ -43,8 +43,19 @@ def _sweep(refine) -> tuple[str, float, list[float]]:
     return "λ", refine.cw_reg.lam, list(refine.cw_reg.sweep)
 
 
+def _describe(about: DescriptionInputs) -> str:
+    return (
+        "**CW-Reg** (Remark 1): minimizes L_pred(θ)/L_pred(θ_TPC) + λ·F̄(θ)/F̄(θ_TPC), "
+        f"λ = {about.config.refine.cw_reg.lam:g}, "
+        "with L_pred the one-step prediction loss of eq. (4) and F̄ = mean_i F_i(U_i*(θ), θ); both terms are "
+        "normalized at θ_TPC so λ is dimensionless (the literal L_pred + λ'F̄ with λ' = λ·L_pred(θ_TPC)/F̄(θ_TPC)). "
+        "Same optimizer and Θ."
+    )
+
+
 CW_REG = MethodUnit(
     MethodInfo("cw-reg", "CW-Reg", needs_plant_data=True, has_sweep=True),
+    _describe,
     sections=(("cw_reg", CWRegConfig, CWRegConfig()),),
     build=_build,
     sweep=_sweep,

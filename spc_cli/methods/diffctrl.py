@@ -30,7 +30,7 @@ from ..optim import (
 )
 from ..schema import Strict, config_error
 from ..sysid import PredictionLoss, controller_preview, prediction_constraint, residuals
-from .base import ConstrainedProblem, MethodInfo, MethodInputs, MethodUnit, Problem, stream_of
+from .base import ConstrainedProblem, DescriptionInputs, MethodInfo, MethodInputs, MethodUnit, Problem, stream_of
 from .onpolicy import OnPolicyConfig, OnPolicyData
 
 __all__ = [
@@ -452,8 +452,46 @@ def _check_judge_budget(cfg, source: str) -> None:
         )
 
 
+def _describe_diffctrl(about: DescriptionInputs) -> str:
+    settings = about.config.refine.diffctrl
+    plans = {"none": "no disturbance model", "preview": "the +preview rows of W̄", "preview-full": "all rows of W̄"}
+    return (
+        "**DiffCtrl** (Amos et al., 2018): learns θ and log diag(Q), log diag(R) (within "
+        f"±{settings.log_weight_radius:g} of the task weights' logs) by back-propagating through the "
+        "MPC layer the loss mean_s J_task(x_{0,s}, U_s*(θ, Q, R); θ_TPC, W_s): each window s starts at a recorded "
+        "state of a training trajectory, U_s* is the controller's QP solution there (input bounds included; it "
+        f"plans with {plans[settings.disturbance]}), and the plan is scored with the task weights under "
+        "θ_TPC driven by that window's recorded residuals W_s (the data SPC uses, no more). Gradients by implicit "
+        "differentiation of the QP's KKT conditions at the solution with the active bounds held. Its controller "
+        "keeps the learned weights at evaluation."
+    )
+
+
+def _describe_pc_diffctrl(about: DescriptionInputs) -> str:
+    return (
+        "**PC-DiffCtrl**: DiffCtrl's loss subject to L_pred(θ) ≤ (1 + ε)·L_pred(θ_TPC), the ε-constraint form of "
+        "CW-Reg (bounded by construction), solved by augmented-Lagrangian rounds (each an inner solve to the "
+        "optimizer's stopping rule, then λ ← max(0, λ + μg)); DiffCtrl's loss in place of R-SPC's regret, whose "
+        "minimizer is θ_emp, the least-squares fit (so it would return iter-LS)."
+    )
+
+
+def _describe_rollout(about: DescriptionInputs) -> str:
+    return (
+        "**DiffCtrl (plant rollouts)**: DiffCtrl trained on its own plant rollouts: each round first flies training "
+        "flights with the LQR of its incumbent θ (the collect policy), whose windows join the training windows, then "
+        "optimizes inside a trust region of Θ's half-widths around the incumbent; a held-out judge flies the "
+        "controller it would deploy (its MPC with the learned weights, as evaluate flies it, without a disturbance "
+        "preview: its +preview row deploys the θ this plain judge chose) on the same held-out flights every round "
+        "(common random numbers), θ_TPC's own controller first (round 0), and a round replaces the incumbent only if "
+        "a one-sided paired t-test over those flights finds its cost (eq. (2)) lower at "
+        "`refine.rollout_diffctrl.test_level`; every flight, the judge's included, counts in the budget (iter-LS's)."
+    )
+
+
 DIFFCTRL = MethodUnit(
     MethodInfo("diffctrl", "DiffCtrl", needs_plant_data=True, learns_weights=True),
+    _describe_diffctrl,
     sections=(_DIFFCTRL_SECTION,),
     build=_build_diffctrl,
 )
@@ -468,6 +506,7 @@ PC_DIFFCTRL = MethodUnit(
         learns_weights=True,
         lipschitz_reading=False,  # the step-rule reading is the paper's methods' question, not this one's
     ),
+    _describe_pc_diffctrl,
     sections=(_DIFFCTRL_SECTION, ("pc_diffctrl", PCDiffCtrlConfig, PCDiffCtrlConfig())),
     build=_build_pc_diffctrl,
     sweep=_pc_sweep,
@@ -484,6 +523,7 @@ ROLLOUT_DIFFCTRL = MethodUnit(
         learns_weights=True,
         lipschitz_reading=False,  # its rounds fly between trust-region solves: a constant step is not it
     ),
+    _describe_rollout,
     sections=(
         _DIFFCTRL_SECTION,
         ("rollout_diffctrl", RolloutDiffCtrlConfig, RolloutDiffCtrlConfig()),

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import DataError, NumericalError
 from ..sysid import noise_model_least_squares, prediction_mse, weighted_least_squares
-from .base import MethodInfo, MethodInputs, MethodResult, MethodUnit
+from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodResult, MethodUnit
 from .onpolicy import OnPolicyConfig, OnPolicyData
 
 if TYPE_CHECKING:  # pandas is imported where a frame is made (the config imports the methods: every start)
@@ -213,16 +213,40 @@ def _closed_form(fit: Callable) -> Callable[[MethodInputs], MethodResult]:
     return solve
 
 
+def _describe_iter_ls(about: DescriptionInputs) -> str:
+    return f"iter-LS spends the budget, {about.flight_budget} flights, on repeated least squares"
+
+
+def _describe_ar_ls(about: DescriptionInputs) -> str:
+    return (
+        "**AR-LS**: least squares with an AR(1) noise model around the disturbance's mean, e_t = Φe_{t−1} + c + ν_t "
+        "(the prediction-error method with a noise model, the direct method of closed-loop identification), in "
+        "(θ, Φ, c) jointly over θ ∈ Θ by scipy's trust-region least squares, from θ_TPC to the optimizer's tolerance "
+        "on its projected gradient."
+    )
+
+
+def _describe_pw_ls(about: DescriptionInputs) -> str:
+    return (
+        "**P-weighted LS**: eq. (4) with each one-step error weighted by the terminal weight P (the cost-to-go, so "
+        "eᵀPe is what the error costs the closed loop to second order): the one-step form of identification for "
+        "control."
+    )
+
+
 ITER_LS = MethodUnit(
     MethodInfo("iter-ls", "iter-LS", step_rule=False, needs_plant_data=True, onpolicy=True, covered_by_theory=False),
+    _describe_iter_ls,
     sections=(("onpolicy", OnPolicyConfig, OnPolicyConfig()),),
     solve=_closed_form(_iter_ls),
 )
 AR_LS = MethodUnit(
     MethodInfo("ar-ls", "AR-LS", step_rule=False, needs_plant_data=True, candidate=True),
+    _describe_ar_ls,
     solve=_closed_form(_ar_ls),
 )
 PW_LS = MethodUnit(
     MethodInfo("pw-ls", "P-weighted LS", step_rule=False, needs_plant_data=True, candidate=True),
+    _describe_pw_ls,
     solve=_closed_form(_pw_ls),
 )

@@ -18,7 +18,7 @@ from ..optim import RefineResult, concatenate_rounds, optimize, warm_start
 from ..schema import Strict
 from ..surrogates import ScenarioSet, regret_objective, spc_surrogate
 from ..sysid import PooledLeastSquares, residuals
-from .base import MethodInfo, MethodInputs, MethodUnit, Problem, stream_of, theta_only
+from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodUnit, Problem, stream_of, theta_only
 
 __all__ = ["OnPolicyConfig", "OnPolicyData", "data_rounds", "U_SPC_ONPOLICY", "R_SPC"]
 
@@ -158,13 +158,26 @@ def _build(inputs: MethodInputs, regret: bool) -> Problem:
     )
 
 
+def _describe_u_spc_onpolicy(about: DescriptionInputs) -> str:
+    return "U-SPC (on-policy) is the paper's surrogate with that θ_emp"
+
+
+def _describe_r_spc(about: DescriptionInputs) -> str:
+    return (
+        "R-SPC minimizes the regret under θ_emp, mean_i [F_i(U_i*(θ), θ_emp) − F_i(U_i*(θ_emp), θ_emp)] ≥ 0, plus "
+        f"ρ‖θ − θ_TPC‖² (ρ = {about.config.refine.onpolicy.rho:g})"
+    )
+
+
 U_SPC_ONPOLICY = MethodUnit(
     MethodInfo("u-spc-onpolicy", "U-SPC (on-policy)", needs_plant_data=True, onpolicy=True, covered_by_theory=False),
+    _describe_u_spc_onpolicy,
     sections=(("onpolicy", OnPolicyConfig, OnPolicyConfig()),),
     build=lambda inputs: _build(inputs, regret=False),
 )
 R_SPC = MethodUnit(
     MethodInfo("r-spc", "R-SPC", needs_plant_data=True, onpolicy=True, covered_by_theory=False),
+    _describe_r_spc,
     sections=(("onpolicy", OnPolicyConfig, OnPolicyConfig()),),
     build=lambda inputs: _build(inputs, regret=True),
 )

@@ -3,11 +3,24 @@ knowledge no method has: the physics prior θ_nominal and the truth θ_true (a �
 
 from __future__ import annotations
 
-from .base import MethodInfo, MethodUnit
+from .base import DescriptionInputs, MethodInfo, MethodUnit
 
 __all__ = ["TPC", "NOMINAL", "ORACLE"]
 
-TPC = MethodUnit(MethodInfo("tpc", "TPC", refined=False, step_rule=False, theta_source="identify"))
+
+def _tpc(about: DescriptionInputs) -> str:
+    return "**TPC**: θ_TPC, least squares on the training trajectories, eq. (4)."
+
+
+def _nominal(about: DescriptionInputs) -> str:
+    return f"**nominal** (a reference, not a method): the physics prior θ_nominal, {about.prior}"
+
+
+def _oracle(about: DescriptionInputs) -> str:
+    return "**oracle**† (a reference): θ_true, with the same scenarios W̄."
+
+
+TPC = MethodUnit(MethodInfo("tpc", "TPC", refined=False, step_rule=False, theta_source="identify"), _tpc)
 NOMINAL = MethodUnit(
     MethodInfo(
         "nominal",
@@ -17,7 +30,8 @@ NOMINAL = MethodUnit(
         reference=True,
         needs_prior=True,
         theta_source="prior",
-    )
+    ),
+    _nominal,
 )
 ORACLE = MethodUnit(
     MethodInfo(
@@ -28,5 +42,6 @@ ORACLE = MethodUnit(
         reference=True,
         needs_truth=True,
         theta_source="truth",
-    )
+    ),
+    _oracle,
 )

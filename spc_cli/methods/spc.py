@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from ..surrogates import plan_only_objective, spc_surrogate
 from ..sysid import empirical_evaluation_parameter
-from .base import MethodInfo, MethodInputs, MethodUnit, Problem, theta_only
+from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodUnit, Problem, theta_only
 
 __all__ = ["F_SPC", "U_SPC", "PLAN_ONLY"]
 
@@ -40,6 +40,31 @@ def _plan_only(inputs: MethodInputs) -> Problem:
     )
 
 
-F_SPC = MethodUnit(MethodInfo("f-spc", "F-SPC"), build=_f_spc)
-U_SPC = MethodUnit(MethodInfo("u-spc", "U-SPC", covered_by_theory=False, recomputes_theta_emp=True), build=_u_spc)
-PLAN_ONLY = MethodUnit(MethodInfo("plan-only", "plan-only"), build=_plan_only)
+def _describe_f_spc(about: DescriptionInputs) -> str:
+    opt = about.config.refine.optimizer
+    how = (
+        "projected gradient on Θ"
+        if opt.rule in ("armijo", "lipschitz", "fixed")
+        else f"minimized over Θ by refine.optimizer ({opt.rule}; its @lipschitz reading: Algorithm 1's projected "
+        "gradient with η = 1/L̂_∇)"
+    )
+    return f"**F-SPC**: Algorithm 1's surrogate from {about.start}, {how}, θ_emp of eq. (7) held fixed."
+
+
+def _describe_u_spc(about: DescriptionInputs) -> str:
+    return (
+        f"**U-SPC**: Remark 2 as implemented here: every τ = {about.config.refine.tau} accepted iterations θ_emp is "
+        "recomputed by eq. (7) with θ^(0) replaced by the current iterate θ^(k) (counterfactual rollout of "
+        "U*(θ^(k)) through θ^(k) with the fixed residuals W_i); the residuals stay those of θ_TPC."
+    )
+
+
+def _describe_plan_only(about: DescriptionInputs) -> str:
+    return "**plan-only**: the ablation minimizing mean_i F_i(U_i*(θ), θ), the self-evaluation alone."
+
+
+F_SPC = MethodUnit(MethodInfo("f-spc", "F-SPC"), _describe_f_spc, build=_f_spc)
+U_SPC = MethodUnit(
+    MethodInfo("u-spc", "U-SPC", covered_by_theory=False, recomputes_theta_emp=True), _describe_u_spc, build=_u_spc
+)
+PLAN_ONLY = MethodUnit(MethodInfo("plan-only", "plan-only"), _describe_plan_only, build=_plan_only)

@@ -11,10 +11,11 @@ from typer.testing import CliRunner
 from spc_cli.cli import app
 from spc_cli.config import RefineConfig, load_config
 from spc_cli.methods import METHOD_UNITS, REFINE_SECTIONS, MethodResult, MethodUnit, split_method, unit_of
-from spc_cli.methods.step_rule import solve
+from spc_cli.methods.base import DescriptionInputs
+from spc_cli.methods.run import run_method
 from spc_cli.stages.common import RunContext
 from spc_cli.stages.refine import method_inputs
-from tests.support.common import SMOKE
+from tests.support.common import SMOKE, SMOKE_QUAD
 
 #: every refine method of the registry at once on the smoke config: the judge's budget fits in two updates of
 #: two flights, the sweeps are off (a sweep point is its method at another λ), no probe (its own tests)
@@ -40,6 +41,8 @@ DIAGNOSTICS = {
     "surrogate_final",
     "theta_relative_change",
     "covered_by_theory",
+    "tpc_outside_theta",
+    "nominal_outside_theta",
 }
 
 
@@ -56,6 +59,26 @@ def test_every_method_is_whole(unit: MethodUnit):
     for field, model, default in unit.sections:  # its sections are the config's, with its defaults
         assert RefineConfig.model_fields[field].annotation is model and isinstance(default, model)
         assert REFINE_SECTIONS[field][0] is model
+
+
+def test_every_method_describes_itself_from_the_config_and_the_reports_facts():
+    """A method's sentences are its unit's: a list item (bold name first, one or more sentences) in section
+    Methods or the candidates', or a clause of the on-policy sentence; what they quote is the config's."""
+    cfg = load_config(SMOKE, ["refine.tau=7", "refine.onpolicy.rho=0.25", "refine.cw_reg.lambda=0.3"])
+    about = DescriptionInputs(cfg, prior="the plant's physics with a 10 % mass error.", flight_budget=17)
+    texts = {name: unit.describe(about) for name, unit in METHOD_UNITS.items()}
+    for name, text in texts.items():
+        info = METHOD_UNITS[name].info
+        if info.onpolicy and not info.candidate:  # a clause of one sentence
+            assert not text.startswith("**") and not text.endswith("."), name
+        else:
+            assert text.startswith("**") and text.endswith("."), name
+    assert "τ = 7 accepted iterations" in texts["u-spc"] and "ρ = 0.25" in texts["r-spc"]
+    assert "λ = 0.3," in texts["cw-reg"] and "17 flights" in texts["iter-ls"]
+    assert texts["nominal"].endswith("the plant's physics with a 10 % mass error.")
+    assert "from θ_TPC," in texts["f-spc"]
+    nominal_start = load_config(SMOKE_QUAD, ["refine.start=nominal"])  # a system with a prior
+    assert "from θ_nominal (the physics prior)," in METHOD_UNITS["f-spc"].describe(DescriptionInputs(nominal_start))
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +99,7 @@ def test_every_refine_method_builds_solves_and_returns_what_the_report_reads(eve
     assert name in ctx.config.refine.all_methods
     inputs = method_inputs(ctx, name)
     unit = unit_of(name)
-    result = unit.solve(inputs) if unit.solve is not None else solve(inputs, unit.build(inputs))
+    result = run_method(inputs)
     assert isinstance(result, MethodResult)
     p = ctx.task.model.n_params
     assert result.theta.shape == (p,) and np.all(np.isfinite(result.theta))

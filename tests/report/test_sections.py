@@ -11,7 +11,7 @@ import pytest
 from spc_cli.config import load_config
 from spc_cli.methods import METHODS, base_method
 from spc_cli.report import ReportContext
-from spc_cli.report.sections import METHOD_PROSE, TABLE_I_CLAIMS, table_one_claims
+from spc_cli.report.sections import TABLE_I_CLAIMS, table_one_claims
 from spc_cli.report.sections.methods import methods_section
 from spc_cli.report_facts import LAYOUTS, ReportFacts
 from spc_cli.stages.report import _write_index
@@ -181,10 +181,6 @@ def test_a_layout_has_exactly_its_own_facts():
         ReportFacts(layout="sideways")
     with pytest.raises(ValueError, match="tracking layout needs its TrackingFacts"):
         ReportFacts(layout="tracking")
-
-
-def test_every_method_has_its_describing_sentence_in_one_place():
-    assert set(METHOD_PROSE) == set(METHODS)
 
 
 def test_the_methods_section_reads_the_system_from_its_facts():

@@ -11,7 +11,7 @@ from __future__ import annotations
 from ..context import ReportContext, gap_reference
 from ..data import FIGURE_METHODS, METRICS, TRACKING_METRICS, evaluated, refine_names
 from .build import build_report, report_text
-from .methods import METHOD_PROSE
+from .methods import describe
 from .paper import TABLE_I_CLAIMS, table_one_claims
 from .probe import rounding_probe_lines
 
@@ -23,7 +23,7 @@ __all__ = [
     "METRICS",
     "TRACKING_METRICS",
     "FIGURE_METHODS",
-    "METHOD_PROSE",
+    "describe",
     "refine_names",
     "evaluated",
     "TABLE_I_CLAIMS",

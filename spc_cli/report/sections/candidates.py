@@ -14,7 +14,7 @@ from ..data import paired
 from ..formatting import count_flags, format_number, format_ratio, format_value, win_cell
 from ..labels import NOT_COUNTED_MARK, method_label
 from .common import stop_counts
-from .methods import METHOD_PROSE
+from .methods import describe
 
 __all__ = ["candidates_section"]
 
@@ -101,7 +101,7 @@ def candidates_section(ctx: ReportContext) -> list[str]:
     lines = [
         "## Beyond the paper: control-aware identifications",
         "",
-        *[f"- {METHOD_PROSE[m](ctx)}" for m in dict.fromkeys(map(base_method, controllers))],
+        *[f"- {describe(ctx, m)}" for m in dict.fromkeys(map(base_method, controllers))],
         "",
         f"Each against TPC, iter-LS{' and the physics prior' if PRIOR in rivals else ''} with the same "
         f"disturbance treatment, seed by seed ({name}; a comparison not run is n/a). **Result counts**: the seeds "
