@@ -18,7 +18,7 @@ A controller's name is ``<model>[@<λ>][@lipschitz][+<treatment>]``:
 
 from __future__ import annotations
 
-from . import ceiling, cw_reg, diffctrl, least_squares, onpolicy, references, spc
+from . import ceiling, cw_reg, diffctrl, least_squares, onpolicy, pw_ls, references, spc
 from .base import (
     DISTURBANCE_TREATMENTS,
     LIPSCHITZ_SUFFIX,
@@ -85,7 +85,7 @@ METHOD_UNITS: dict[str, MethodUnit] = {
         diffctrl.PC_DIFFCTRL,
         diffctrl.ROLLOUT_DIFFCTRL,
         least_squares.AR_LS,
-        least_squares.PW_LS,
+        pw_ls.PW_LS,
         ceiling.CEILING,
         references.ORACLE,
     )

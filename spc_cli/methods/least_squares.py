@@ -1,5 +1,6 @@
-"""The least-squares methods without a step rule: iter-LS (repeated least squares on its own flights), and the
-candidates AR-LS (an AR(1) noise model with intercept) and P-weighted LS (eq. (4) weighted by P).
+"""The least-squares methods without a step rule: iter-LS (repeated least squares on its own flights) and the
+candidate AR-LS (an AR(1) noise model with intercept), and what every closed form shares (P-weighted LS, in
+``pw_ls.py``, is one too).
 
 Each is a closed form (or a solve to its own stationarity test); its trace has one row per update, or two
 (θ_TPC, then its θ), in the columns of the step-rule traces.
@@ -13,14 +14,21 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import DataError, NumericalError
-from ..sysid import noise_model_least_squares, prediction_mse, weighted_least_squares
+from ..sysid import noise_model_least_squares, prediction_mse
 from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodResult, MethodUnit
 from .onpolicy import OnPolicyConfig, OnPolicyData
 
 if TYPE_CHECKING:  # pandas is imported where a frame is made (the config imports the methods: every start)
     import pandas as pd
 
-__all__ = ["ITER_LS", "AR_LS", "PW_LS", "closed_form_trace", "closed_form_diagnostics"]
+__all__ = [
+    "ITER_LS",
+    "AR_LS",
+    "closed_form_trace",
+    "closed_form_diagnostics",
+    "deployment_diagnostics",
+    "closed_form_solve",
+]
 
 
 def closed_form_trace(theta0, theta, iterations: int, losses: list, V, flights: int) -> pd.DataFrame:
@@ -72,7 +80,7 @@ def closed_form_diagnostics(rule, stop, iterations, diagnosis, initial, final, d
     }
 
 
-def _deployment_diagnostics(Vs: np.ndarray) -> dict:
+def deployment_diagnostics(Vs: np.ndarray) -> dict:
     return {
         "deployment_cost_initial": float(Vs[0]),
         "deployment_cost_final": float(Vs[-1]),
@@ -127,7 +135,7 @@ def _iter_ls(inputs: MethodInputs, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFr
         float(np.linalg.norm(theta - start)),
     )
     if V is not None:
-        diag.update(_deployment_diagnostics(frame["deployment_cost"].to_numpy()))
+        diag.update(deployment_diagnostics(frame["deployment_cost"].to_numpy()))
     diag["n_plant_flights"] = pool.flights
     diag["result_counts"] = True  # a closed form at every update: its whole flight budget spent
     return theta, frame, diag, pool
@@ -163,35 +171,13 @@ def _ar_ls(inputs: MethodInputs, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFram
         float(np.linalg.norm(fit.theta - theta0)),
     )
     if V is not None:
-        diag.update(_deployment_diagnostics(frame["deployment_cost"].to_numpy()))
+        diag.update(deployment_diagnostics(frame["deployment_cost"].to_numpy()))
     diag["n_plant_flights"] = E_tr.shape[0]
     diag["result_counts"] = fit.converged  # at its stationarity test, not its evaluation limit
     return fit.theta, frame, diag, None
 
 
-def _pw_ls(inputs: MethodInputs, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFrame, dict, None]:
-    """The `pw-ls` candidate: eq. (4) with each one-step error weighted by the task's terminal weight P."""
-    model, P, theta0 = inputs.task.model, inputs.task.cost.P, inputs.theta0
-    theta = weighted_least_squares(model, E_tr, U_tr, P).theta
-    losses = [prediction_mse(model, th, E_tr, U_tr) for th in (theta0, theta)]
-    frame = closed_form_trace(theta0, theta, 1, losses, V, E_tr.shape[0])
-    diag = closed_form_diagnostics(
-        "weighted least squares",
-        "closed form",
-        1,
-        "one weighted least-squares solve (S = P, the task's terminal weight)",
-        float(frame.loss.iloc[0]),
-        float(frame.loss.iloc[1]),
-        float(np.linalg.norm(theta - theta0)),
-    )
-    if V is not None:
-        diag.update(_deployment_diagnostics(frame["deployment_cost"].to_numpy()))
-    diag["n_plant_flights"] = E_tr.shape[0]
-    diag["result_counts"] = True  # a closed form: its own minimizer, exactly
-    return theta, frame, diag, None
-
-
-def _closed_form(fit: Callable) -> Callable[[MethodInputs], MethodResult]:
+def closed_form_solve(fit: Callable) -> Callable[[MethodInputs], MethodResult]:
     """A least-squares method's solve: its fit on the training flights, V along its trace, its result."""
 
     def solve(inputs: MethodInputs) -> MethodResult:
@@ -226,27 +212,14 @@ def _describe_ar_ls(about: DescriptionInputs) -> str:
     )
 
 
-def _describe_pw_ls(about: DescriptionInputs) -> str:
-    return (
-        "**P-weighted LS**: eq. (4) with each one-step error weighted by the terminal weight P (the cost-to-go, so "
-        "eᵀPe is what the error costs the closed loop to second order): the one-step form of identification for "
-        "control."
-    )
-
-
 ITER_LS = MethodUnit(
     MethodInfo("iter-ls", "iter-LS", step_rule=False, needs_plant_data=True, onpolicy=True, covered_by_theory=False),
     _describe_iter_ls,
     sections=(("onpolicy", OnPolicyConfig, OnPolicyConfig()),),
-    solve=_closed_form(_iter_ls),
+    solve=closed_form_solve(_iter_ls),
 )
 AR_LS = MethodUnit(
     MethodInfo("ar-ls", "AR-LS", step_rule=False, needs_plant_data=True, candidate=True),
     _describe_ar_ls,
-    solve=_closed_form(_ar_ls),
-)
-PW_LS = MethodUnit(
-    MethodInfo("pw-ls", "P-weighted LS", step_rule=False, needs_plant_data=True, candidate=True),
-    _describe_pw_ls,
-    solve=_closed_form(_pw_ls),
+    solve=closed_form_solve(_ar_ls),
 )
