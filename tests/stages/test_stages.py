@@ -259,3 +259,32 @@ def _fails():
     import math
 
     return math.log(-1.0)
+
+
+@pytest.mark.parametrize("config", [SMOKE, SMOKE_QUAD], ids=["regulation", "tracking"])
+def test_a_run_of_closed_forms_only_reports_without_path_figures_and_links_only_what_it_drew(tmp_path, config):
+    """Least squares alone has no step-rule path: the report draws no path figure and links none (it once failed
+    in matplotlib with an empty grid), and every image results.md links is a file the report wrote."""
+    sets = ["--set", "refine.methods=[iter-ls]", "--set", "evaluate.methods=[tpc,iter-ls]"]
+    out = tmp_path / "report"
+    res = CliRunner().invoke(
+        app,
+        [
+            "run",
+            "--config",
+            str(config),
+            "--seed",
+            "0",
+            "--workdir",
+            str(tmp_path / "run"),
+            "--out",
+            str(out),
+            "-q",
+            *sets,
+        ],
+    )
+    assert res.exit_code == 0, res.stderr
+    text = (out / "results.md").read_text()
+    linked = [line.split("](", 1)[1][:-1] for line in text.splitlines() if line.startswith("![")]
+    assert all((out / path).is_file() for path in linked), linked
+    assert "figures/surrogate_path.png" not in text and not (out / "figures" / "surrogate_path.png").exists()

@@ -48,7 +48,7 @@ def build_report(
     per_seed, diag, traces, rollouts, thetas, residual_rows = collected
     runs = {"traces": traces, "rollouts": rollouts, "thetas": thetas, "residual_rows": residual_rows}
     ctx = ReportContext.create(cfg, facts, per_seed, diag, runs, **(command or {}))
-    text = report_text(ctx)
+    text = _linking_drawn_figures(report_text(ctx), ctx.figures)
     if not figures:
         return "\n".join(_without_figures(text)), {}, ctx.data.per_seed, ctx.data.results
     return "\n".join(text), ctx.figures, ctx.data.per_seed, ctx.data.results
@@ -78,6 +78,24 @@ def report_text(ctx: ReportContext) -> list[str]:
         *methods_section(ctx),
     ]
     return header + body(ctx)
+
+
+def _linking_drawn_figures(lines: list[str], drawn: dict) -> list[str]:
+    """The report's lines without the image links of figures no section drew (a run without a step-rule path has
+    no path figures), and without a figure section left empty."""
+    kept: list[str] = []
+    dropped = False
+    for line in lines:
+        if line.startswith("![") and line.endswith(")") and line.rsplit("](figures/", 1)[-1][:-1] not in drawn:
+            dropped = True
+            continue
+        if not (dropped and line == ""):  # the blank line after a dropped link goes with it
+            kept.append(line)
+        dropped = False
+    if not drawn and "## Figures" in kept:
+        at = kept.index("## Figures")
+        del kept[at : at + 2]
+    return kept
 
 
 def _without_figures(lines: list[str]) -> list[str]:

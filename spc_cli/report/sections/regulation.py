@@ -61,15 +61,16 @@ def regulation_sections(ctx: ReportContext) -> list[str]:
     methods, the candidates, the findings, the theory's diagnostics and the figures."""
     data = ctx.data
     paths = {m: t for m, t in data.traces.items() if has_path(m)}
-    ctx.figures["deployment_path.png"] = partial(
-        figure_paths, paths, "deployment_cost", "V(θ^(k)) / V(θ^(0))", "Deployment cost V along the refine paths"
-    )
-    ctx.figures["surrogate_path.png"] = partial(
-        figure_paths, paths, "loss", "L̃(θ^(k)) / |L̃(θ^(0))|", "The refine objective along the paths"
-    )
-    ctx.figures["bias_decomposition.png"] = partial(
-        figure_bias_decomposition, {m: t for m, t in paths.items() if not m.endswith(LIPSCHITZ_SUFFIX)}
-    )
+    converged = {m: t for m, t in paths.items() if not m.endswith(LIPSCHITZ_SUFFIX)}
+    if paths:  # a run of least-squares methods only has no step-rule path to draw
+        ctx.figures["deployment_path.png"] = partial(
+            figure_paths, paths, "deployment_cost", "V(θ^(k)) / V(θ^(0))", "Deployment cost V along the refine paths"
+        )
+        ctx.figures["surrogate_path.png"] = partial(
+            figure_paths, paths, "loss", "L̃(θ^(k)) / |L̃(θ^(0))|", "The refine objective along the paths"
+        )
+    if converged:
+        ctx.figures["bias_decomposition.png"] = partial(figure_bias_decomposition, converged)
     sweep_metrics = ["deployment_cost", "V_rel_tpc", "pred_mse"]
     return [
         *_metrics_section(ctx),

@@ -44,13 +44,11 @@ def tracking_sections(ctx: ReportContext) -> list[str]:
     data = ctx.data
     ctx.figures["trajectories.png"] = partial(figure_trajectories, {m: runs[0] for m, runs in data.rollouts.items()})
     ctx.figures["position_error.png"] = partial(figure_position_error, data.rollouts, ctx.tracking.dt_s)
-    ctx.figures["surrogate_path.png"] = partial(
-        figure_paths,
-        {m: t for m, t in data.traces.items() if has_path(m)},
-        "loss",
-        "L̃(θ^(k)) / |L̃(θ^(0))|",
-        "The refine objective along the paths",
-    )
+    paths = {m: t for m, t in data.traces.items() if has_path(m)}
+    if paths:  # a run of least-squares methods only has no step-rule path to draw
+        ctx.figures["surrogate_path.png"] = partial(
+            figure_paths, paths, "loss", "L̃(θ^(k)) / |L̃(θ^(0))|", "The refine objective along the paths"
+        )
     sweep_metrics = ["rmse", "cl_cost", "pred_mse"]
     return [
         *_metric_lines(ctx),
