@@ -24,6 +24,7 @@ from ..artifacts import (
 )
 from ..config import ExperimentConfig, config_hash, set_options
 from ..errors import ArtifactError, ConfigError, DataError
+from ..progress import Progress
 from ..surrogates import ScenarioSet
 from ..systems import Task, build_task
 
@@ -193,6 +194,10 @@ class RunContext:
         """One summary line (per stage, or per method of a stage) on stderr, so stdout stays clean for data."""
         if not self.quiet:
             print(f"[{self.config.experiment} seed {self.seed}] {message}", file=sys.stderr, flush=True)
+
+    def progress(self, label: str, total: int) -> Progress:
+        """A progress bar of ``total`` steps on stderr (none with ``--quiet``, or off a terminal)."""
+        return Progress(label, total, quiet=self.quiet)
 
     def detail(self, message: str) -> None:
         """A line beyond the one summary per method: only on a terminal (logs of CI and pipes stay one per method)."""

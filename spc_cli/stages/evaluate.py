@@ -25,7 +25,6 @@ from ..lq import QuadraticCost
 from ..methods import METHODS, base_method, split_method
 from ..metrics import closed_loop_metrics
 from ..mpc import DIVERGENCE_FACTOR, QP_SOLVER, UNCONSTRAINED, beyond_bound, divergence_bound, watching_divergence
-from ..progress import Progress
 from ..sysid import controller_preview, prediction_mse
 from .common import (
     RunContext,
@@ -330,7 +329,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     )
     data.divergence_bound = divergence_bound(data.X_tr)
     results = {}
-    bar = Progress("evaluate: methods", len(todo), quiet=ctx.quiet)
+    bar = ctx.progress("evaluate: methods", len(todo))
     with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
         for done, method in enumerate(todo, start=1):
             raise_if_interrupted()

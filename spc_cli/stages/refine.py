@@ -21,7 +21,6 @@ from ..methods import METHODS, MethodInputs, MethodResult, base_method, parse_me
 from ..methods.run import rerun_method, run_method
 from ..mpc import divergence_bound
 from ..optim import RefineDiverged
-from ..progress import Progress
 from .common import (
     RunContext,
     check_method_names,
@@ -73,7 +72,7 @@ def method_inputs(
         log=ctx.log,
         detail=ctx.detail,
         divergence_bound=bound,
-        progress=lambda label, total: Progress(label, total, ctx.quiet),
+        progress=ctx.progress,
         rerun=rerun,
         rerun_path=rerun_path,
     )
