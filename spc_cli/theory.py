@@ -71,6 +71,7 @@ def path_diagnostics(
     rule: str = "lipschitz",
     sigma: float = 0.0,
     stop_reason: str = "iteration-limit",
+    bound: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, float | bool | str | None]:
     """Scalar diagnostics of one refine path.
 
@@ -84,6 +85,8 @@ def path_diagnostics(
         or data update (Theorem 5 and 2 do not cover them; the numbers are reported but marked).
     rule, sigma : the step rule and Armijo's σ (the form of Theorem 5's bound).
     stop_reason : why the optimizer stopped.
+    bound : Theorem 5's bound along the path and min ‖G‖² up to each row (:func:`gradient_mapping_bound` of this
+        trace, step size, rule and σ), where the caller has it; else computed here.
 
     Returns
     -------
@@ -94,7 +97,9 @@ def path_diagnostics(
     """
     loss = trace["loss"]
     K = loss.size - 1
-    bound, min_gm_sq = gradient_mapping_bound(loss, trace["gradient_mapping_norm"], step_size, rule, sigma)
+    if bound is None:
+        bound = gradient_mapping_bound(loss, trace["gradient_mapping_norm"], step_size, rule, sigma)
+    bound, min_gm_sq = bound
     step_rule = STEP_RULES[rule]
     if not step_rule.has_bound or K == 0:
         holds = None if not step_rule.has_bound else True

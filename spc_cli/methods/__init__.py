@@ -22,6 +22,7 @@ from . import ceiling, cw_reg, diffctrl, least_squares, onpolicy, pw_ls, referen
 from .base import (
     DISTURBANCE_TREATMENTS,
     LIPSCHITZ_SUFFIX,
+    DescriptionInputs,
     Method,
     MethodInfo,
     MethodInputs,
@@ -40,6 +41,7 @@ __all__ = [
     "MethodUnit",
     "MethodInputs",
     "MethodResult",
+    "DescriptionInputs",
     "Problem",
     "METHOD_UNITS",
     "METHODS",
@@ -67,7 +69,8 @@ __all__ = [
     "REGRET",
 ]
 
-#: every method, in the order reports list them
+#: every method, in the order reports list them (section Methods lists the references after the methods, and the
+#: on-policy sentence puts the regret first: their own orders)
 METHOD_UNITS: dict[str, MethodUnit] = {
     unit.name: unit
     for unit in (

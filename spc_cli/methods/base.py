@@ -33,6 +33,7 @@ __all__ = [
     "MethodResult",
     "MethodUnit",
     "DescriptionInputs",
+    "labelled_item",
     "split_method",
     "controller_name",
     "base_method",
@@ -338,13 +339,18 @@ class DescriptionInputs:
     """
 
     config: Any
-    prior: str = ""
-    flight_budget: int = 0
+    prior: str
+    flight_budget: int
 
     @property
     def start(self) -> str:
         """θ^(0) of the refine methods, in words."""
         return "θ_nominal (the physics prior)" if self.config.refine.start == "nominal" else "θ_TPC"
+
+
+def labelled_item(label: str, text: str) -> str:
+    """A list item of a report that describes a method: its label in bold, then what it is (``text``)."""
+    return f"**{label}**: {text}."
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,16 @@ from ..optim import (
 )
 from ..schema import Strict, config_error
 from ..sysid import PredictionLoss, controller_preview, prediction_constraint, residuals
-from .base import ConstrainedProblem, DescriptionInputs, MethodInfo, MethodInputs, MethodUnit, Problem, stream_of
+from .base import (
+    ConstrainedProblem,
+    DescriptionInputs,
+    MethodInfo,
+    MethodInputs,
+    MethodUnit,
+    Problem,
+    labelled_item,
+    stream_of,
+)
 from .onpolicy import OnPolicyConfig, OnPolicyData
 
 __all__ = [
@@ -468,24 +477,26 @@ def _describe_diffctrl(about: DescriptionInputs) -> str:
 
 
 def _describe_pc_diffctrl(about: DescriptionInputs) -> str:
-    return (
-        "**PC-DiffCtrl**: DiffCtrl's loss subject to L_pred(θ) ≤ (1 + ε)·L_pred(θ_TPC), the ε-constraint form of "
+    return labelled_item(
+        PC_DIFFCTRL.info.label,
+        "DiffCtrl's loss subject to L_pred(θ) ≤ (1 + ε)·L_pred(θ_TPC), the ε-constraint form of "
         "CW-Reg (bounded by construction), solved by augmented-Lagrangian rounds (each an inner solve to the "
         "optimizer's stopping rule, then λ ← max(0, λ + μg)); DiffCtrl's loss in place of R-SPC's regret, whose "
-        "minimizer is θ_emp, the least-squares fit (so it would return iter-LS)."
+        "minimizer is θ_emp, the least-squares fit (so it would return iter-LS)",
     )
 
 
 def _describe_rollout(about: DescriptionInputs) -> str:
-    return (
-        "**DiffCtrl (plant rollouts)**: DiffCtrl trained on its own plant rollouts: each round first flies training "
+    return labelled_item(
+        ROLLOUT_DIFFCTRL.info.label,
+        "DiffCtrl trained on its own plant rollouts: each round first flies training "
         "flights with the LQR of its incumbent θ (the collect policy), whose windows join the training windows, then "
         "optimizes inside a trust region of Θ's half-widths around the incumbent; a held-out judge flies the "
         "controller it would deploy (its MPC with the learned weights, as evaluate flies it, without a disturbance "
         "preview: its +preview row deploys the θ this plain judge chose) on the same held-out flights every round "
         "(common random numbers), θ_TPC's own controller first (round 0), and a round replaces the incumbent only if "
         "a one-sided paired t-test over those flights finds its cost (eq. (2)) lower at "
-        "`refine.rollout_diffctrl.test_level`; every flight, the judge's included, counts in the budget (iter-LS's)."
+        "`refine.rollout_diffctrl.test_level`; every flight, the judge's included, counts in the budget (iter-LS's)",
     )
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import DataError, NumericalError
 from ..sysid import noise_model_least_squares, prediction_mse
-from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodResult, MethodUnit
+from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodResult, MethodUnit, labelled_item
 from .onpolicy import OnPolicyConfig, OnPolicyData
 
 if TYPE_CHECKING:  # pandas is imported where a frame is made (the config imports the methods: every start)
@@ -204,11 +204,12 @@ def _describe_iter_ls(about: DescriptionInputs) -> str:
 
 
 def _describe_ar_ls(about: DescriptionInputs) -> str:
-    return (
-        "**AR-LS**: least squares with an AR(1) noise model around the disturbance's mean, e_t = Φe_{t−1} + c + ν_t "
+    return labelled_item(
+        AR_LS.info.label,
+        "least squares with an AR(1) noise model around the disturbance's mean, e_t = Φe_{t−1} + c + ν_t "
         "(the prediction-error method with a noise model, the direct method of closed-loop identification), in "
         "(θ, Φ, c) jointly over θ ∈ Θ by scipy's trust-region least squares, from θ_TPC to the optimizer's tolerance "
-        "on its projected gradient."
+        "on its projected gradient",
     )
 
 

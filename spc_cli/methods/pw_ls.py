@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..sysid import prediction_mse, weighted_least_squares
-from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodUnit
+from .base import DescriptionInputs, MethodInfo, MethodInputs, MethodUnit, labelled_item
 from .least_squares import closed_form_diagnostics, closed_form_solve, closed_form_trace, deployment_diagnostics
 
 if TYPE_CHECKING:  # pandas is imported where a frame is made (the config imports the methods: every start)
@@ -43,10 +43,11 @@ def _pw_ls(inputs: MethodInputs, E_tr, U_tr, V) -> tuple[np.ndarray, pd.DataFram
 
 
 def _describe_pw_ls(about: DescriptionInputs) -> str:
-    return (
-        "**P-weighted LS**: eq. (4) with each one-step error weighted by the terminal weight P (the cost-to-go, so "
+    return labelled_item(
+        PW_LS.info.label,
+        "eq. (4) with each one-step error weighted by the terminal weight P (the cost-to-go, so "
         "eᵀPe is what the error costs the closed loop to second order): the one-step form of identification for "
-        "control."
+        "control",
     )
 
 

@@ -1,4 +1,5 @@
-"""One method, whole: its inputs in, its result out (the refine stage's one call into this package).
+"""One method, whole: its inputs in, its result out (the refine stage runs a method, and the rounding probe reruns
+it, through here).
 
 A closed form (iter-LS, AR-LS, PW-LS) is its unit's ``solve``; a method with a step rule is its unit's ``build``
 run by the shared driver (:func:`spc_cli.methods.step_rule.solve`). Either way the result carries which entries
@@ -18,7 +19,7 @@ __all__ = ["run_method", "rerun_method"]
 
 
 def _built(unit: MethodUnit, inputs: MethodInputs):
-    if unit.build is None:  # a bug, not data: the stage checked the name against refine.all_methods
+    if unit.build is None:  # a bug, not data: a closed form has a solve, and only a step-rule method is probed
         raise TypeError(f"refine {inputs.method.model}: a refine method without a build")
     return unit.build(inputs)
 

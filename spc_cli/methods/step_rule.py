@@ -172,6 +172,10 @@ def _optimized(inputs: MethodInputs, problem: Problem, settings, emp0, V) -> tup
     bar = _progress_bar(inputs, problem, settings)
     with bar:
         res = optimize_problem(inputs, problem, settings, emp0, V, lambda k, _total: bar.update(k))
+    # Theorem 5's bound along the path: for the diagnostics' check and the trace frame
+    bound = gradient_mapping_bound(
+        res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size, settings.rule, settings.sigma
+    )
     diag = path_diagnostics(
         res.trace,
         res.thetas,
@@ -181,10 +185,7 @@ def _optimized(inputs: MethodInputs, problem: Problem, settings, emp0, V) -> tup
         settings.rule,
         settings.sigma,
         res.stop_reason,
-    )
-    # Theorem 5's bound along the path, for the trace frame (path_diagnostics reads its last row)
-    bound = gradient_mapping_bound(
-        res.trace["loss"], res.trace["gradient_mapping_norm"], res.step_size, settings.rule, settings.sigma
+        bound,
     )
     diag["iterations"] = res.steps  # accepted steps (the on-policy rounds repeat their start row)
     diag.update({"result_counts": res.counts, "stop_detail": res.stop_detail})

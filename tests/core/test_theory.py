@@ -207,3 +207,13 @@ def test_an_early_end_without_a_detail_is_named_as_it_is():
 def test_adams_bound_is_nan_on_every_row():
     bound, min_gm_sq = gradient_mapping_bound(np.array([3.0, 2.0, 1.0]), np.array([1.0, 0.5, 0.2]), 0.1, "adam")
     assert bound.shape == min_gm_sq.shape == (3,) and np.all(np.isnan(bound))
+
+
+def test_path_diagnostics_check_the_bound_they_are_given_and_compute_the_same_one_otherwise():
+    rows, thetas = trace()
+    bound = gradient_mapping_bound(rows["loss"], rows["gradient_mapping_norm"], 0.5, "lipschitz")
+    given = path_diagnostics(rows, thetas, 0.5, 7.0, True, "lipschitz", bound=bound)
+    assert given == path_diagnostics(rows, thetas, 0.5, 7.0, True, "lipschitz")
+    assert given["theorem1_bound_holds"] is True
+    too_small = (bound[0] * 0.0, bound[1])  # a bound of zero no nonzero gradient mapping meets
+    assert path_diagnostics(rows, thetas, 0.5, 7.0, True, "lipschitz", bound=too_small)["theorem1_bound_holds"] is False

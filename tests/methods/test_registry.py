@@ -73,12 +73,16 @@ def test_every_method_describes_itself_from_the_config_and_the_reports_facts():
             assert not text.startswith("**") and not text.endswith("."), name
         else:
             assert text.startswith("**") and text.endswith("."), name
+        if info.candidate:  # its label, as the report's tables call it
+            assert text.startswith(f"**{info.label}**: "), name
     assert "τ = 7 accepted iterations" in texts["u-spc"] and "ρ = 0.25" in texts["r-spc"]
     assert "λ = 0.3," in texts["cw-reg"] and "17 flights" in texts["iter-ls"]
     assert texts["nominal"].endswith("the plant's physics with a 10 % mass error.")
     assert "from θ_TPC," in texts["f-spc"]
     nominal_start = load_config(SMOKE_QUAD, ["refine.start=nominal"])  # a system with a prior
-    assert "from θ_nominal (the physics prior)," in METHOD_UNITS["f-spc"].describe(DescriptionInputs(nominal_start))
+    assert "from θ_nominal (the physics prior)," in METHOD_UNITS["f-spc"].describe(
+        DescriptionInputs(nominal_start, "", 0)
+    )
 
 
 @pytest.fixture(scope="module")

@@ -254,3 +254,18 @@ def test_the_report_tells_a_flat_valley_from_two_minima_and_from_a_reproduced_fi
     diag.loc[2, "no_minimum_reproduced"] = False
     (line,) = rounding_probe_lines(diag)
     assert "On seed 2 the two results' objectives differ by up to 3.0e-04" in line and "no minimum" not in line
+
+
+def test_results_md_links_only_the_figures_drawn_and_drops_a_figure_section_left_empty():
+    from spc_cli.report.sections.build import _linking_drawn_figures
+
+    lines = ["## A", "![a](figures/a.png)", "", "text ![not a link](x)", "## Figures", "", "![b](figures/b.png)", ""]
+    lines += ["![c](figures/c.png)", "", "## After", "![other](elsewhere/d.png)"]
+    assert _linking_drawn_figures(lines, {"a.png": None, "b.png": None}) == [
+        "## A", "![a](figures/a.png)", "", "text ![not a link](x)", "## Figures", "", "![b](figures/b.png)", "",
+        "## After", "![other](elsewhere/d.png)",
+    ]  # fmt: skip
+    # a figure drawn outside the figure section does not keep an empty one
+    assert _linking_drawn_figures(lines, {"a.png": None}) == [
+        "## A", "![a](figures/a.png)", "", "text ![not a link](x)", "## After", "![other](elsewhere/d.png)",
+    ]  # fmt: skip

@@ -3,6 +3,7 @@ per-seed numbers in, results.md's text, named figure builders and the frames of 
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from functools import partial
 
@@ -80,21 +81,28 @@ def report_text(ctx: ReportContext) -> list[str]:
     return header + body(ctx)
 
 
+#: an image line of results.md that shows one of the report's figures: ``![alt](figures/<name>)``
+_FIGURE_LINK = re.compile(r"^!\[[^\]]*\]\(figures/([^)\s]+)\)$")
+
+
 def _linking_drawn_figures(lines: list[str], drawn: dict) -> list[str]:
     """The report's lines without the image links of figures no section drew (a run without a step-rule path has
-    no path figures), and without a figure section left empty."""
+    no path figures; a link's blank line goes with it), and without a figure section left with no image."""
     kept: list[str] = []
     dropped = False
     for line in lines:
-        if line.startswith("![") and line.endswith(")") and line.rsplit("](figures/", 1)[-1][:-1] not in drawn:
+        link = _FIGURE_LINK.match(line)
+        if link is not None and link.group(1) not in drawn:
             dropped = True
             continue
-        if not (dropped and line == ""):  # the blank line after a dropped link goes with it
+        if not (dropped and line == ""):
             kept.append(line)
         dropped = False
-    if not drawn and "## Figures" in kept:
-        at = kept.index("## Figures")
-        del kept[at : at + 2]
+    if "## Figures" in kept:
+        start = kept.index("## Figures")
+        end = next((k for k in range(start + 1, len(kept)) if kept[k].startswith("## ")), len(kept))
+        if not any(_FIGURE_LINK.match(line) for line in kept[start:end]):
+            del kept[start:end]
     return kept
 
 

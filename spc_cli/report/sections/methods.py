@@ -12,8 +12,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...methods import CEILING, METHOD_UNITS, METHODS, PRIOR, REGRET, SAME_BUDGET_LS, TRUTH, base_method
-from ...methods.base import DescriptionInputs
+from ...methods import (
+    CEILING,
+    METHOD_UNITS,
+    METHODS,
+    PRIOR,
+    REFERENCES,
+    REGRET,
+    SAME_BUDGET_LS,
+    TRUTH,
+    DescriptionInputs,
+    base_method,
+)
 from ..context import ReportContext
 from ..labels import REFERENCE_NOTE, method_label
 from .common import mean_of
@@ -95,7 +105,8 @@ def methods_section(ctx: ReportContext) -> list[str]:
         else "P as given in cost.P"
     )
     listed = [m for m in METHODS if not (METHODS[m].candidate or METHODS[m].onpolicy or METHODS[m].reference)]
-    listed += [PRIOR, TRUTH, CEILING]  # the references last: the prior, the truth, the best model in Θ
+    # the references last: the prior, the truth, the best model in Θ, then any other
+    listed += sorted(REFERENCES, key=lambda m: (PRIOR, TRUTH, CEILING, m).index(m))
     described = [m for m in listed if _in_the_run(ctx, m)]
     lines = ["## Methods", "", *[f"- {describe(ctx, m)}" for m in described]]
     lines += [
