@@ -99,12 +99,12 @@ def path_diagnostics(
     K = loss.size - 1
     if bound is None:
         bound = gradient_mapping_bound(loss, trace["gradient_mapping_norm"], step_size, rule, sigma)
-    bound, min_gm_sq = bound
+    along_path, min_gm_sq = bound
     step_rule = STEP_RULES[rule]
     if not step_rule.has_bound or K == 0:
         holds = None if not step_rule.has_bound else True
     else:
-        holds = bool(np.all(min_gm_sq[1:] <= bound[1:] * (1 + 1e-9) + 1e-12))
+        holds = bool(np.all(min_gm_sq[1:] <= along_path[1:] * (1 + 1e-9) + 1e-12))
     path_lip = (
         float(np.nanmax(trace["local_lipschitz"]))
         if K > 0 and np.any(np.isfinite(trace["local_lipschitz"]))
