@@ -173,20 +173,12 @@ def read_manifest(directory: Path) -> dict:
         raise ArtifactError(f"{path}: unreadable manifest ({exc})") from None
 
 
-def _set_options(overrides) -> str:
-    return " ".join(f"--set '{item}'" for item in overrides) or "no --set"
-
-
-def require_artifact(
-    path: Path, config_hash: str, rerun: str, overrides: tuple[str, ...] = (), other_config_hint: str = ""
-) -> dict:
+def require_artifact(path: Path, config_hash: str, rerun: str) -> dict:
     """Check an upstream artifact and return its manifest.
 
-    Raises ArtifactError if it is missing, StaleArtifactError if its manifest
-    comes from another config or does not record the file's current hash.
-    ``rerun`` is the command that would regenerate it; ``overrides`` the ``--set``
-    items of the command asking (named when the artifact was made with others); ``other_config_hint``
-    is appended to the message of an artifact made from another config.
+    Raises ArtifactError if it is missing, StaleArtifactError if its manifest is unreadable, comes from other
+    settings (``config_hash``: the hash its stage records, :mod:`spc_cli.stages.provenance`), or does not record
+    the file's current hash. ``rerun`` is the command that would regenerate it.
     """
     if not path.is_file():
         raise ArtifactError(f"{path}: missing; run `{rerun}` first")
@@ -195,13 +187,7 @@ def require_artifact(
     except ArtifactError as exc:
         raise StaleArtifactError(f"{exc}; rerun `{rerun}`") from None
     if manifest.get("config_hash") != config_hash:
-        made = manifest.get("overrides", [])
-        why = (
-            ""
-            if made == list(overrides)
-            else f" (made with {_set_options(made)}; this command has {_set_options(overrides)})"
-        )
-        raise StaleArtifactError(f"{path}: was made from a different config{why}; rerun `{rerun}`{other_config_hint}")
+        raise StaleArtifactError(f"{path}: was made with other settings; rerun `{rerun}`")
     recorded = manifest.get("outputs", {}).get(path.name)
     if recorded != sha256_file(path):
         raise StaleArtifactError(f"{path}: changed since its manifest was written; rerun `{rerun}`")

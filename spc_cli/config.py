@@ -7,7 +7,6 @@ gives the line and column.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Union
@@ -43,7 +42,6 @@ __all__ = [
     "set_field",
     "read_raw_config",
     "set_options",
-    "config_hash",
     "EVALUATE_METHODS",
     "PolicyConfig",
     "DataConfig",
@@ -351,18 +349,6 @@ class ExperimentConfig(Strict):
     def n_train(self) -> int:
         """Number of training trajectories (the rest are the test split)."""
         return int(round(self.data.n_trajectories * self.data.train_fraction))
-
-
-def config_hash(config: ExperimentConfig) -> str:
-    """SHA-256 of the canonical JSON of the validated config (what a stage's output depends on).
-
-    For a plugin system (``kind: python``) the plugin's own source is part of it: editing the plugin's
-    module (or any file of its package) makes every stage's outputs stale.
-    """
-    payload = json.dumps(config.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
-    h = hashlib.sha256(payload.encode())
-    h.update(config.system_kind.source_hash(config.system).encode())  # '' unless code outside the package counts
-    return h.hexdigest()
 
 
 def _format_validation_error(source: str, exc: ValidationError, raw: Any) -> ConfigError:

@@ -11,13 +11,16 @@ from ..surrogates import ScenarioSet
 from ..sysid import empirical_evaluation_parameter, residuals
 from .common import RunContext, load_trajectories
 
-__all__ = ["run"]
+__all__ = ["READS", "run"]
+
+#: the config fields this stage reads (its manifest records them; a test makes every other field unreadable)
+READS = ("system", "data", "cost", "evaluate.closed_loop")
 
 
 def run(ctx: RunContext) -> dict:
     out = ctx.scenarios_path
     inputs = [ctx.trajectories_path, ctx.model_path]
-    if ctx.up_to_date([out], inputs):
+    if ctx.up_to_date("build-scenarios", [out], inputs):
         ctx.log(f"build-scenarios: up to date ({out})")
         return {}
     started = time.perf_counter()

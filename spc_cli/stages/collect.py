@@ -10,12 +10,15 @@ from ..artifacts import write_parquet
 from ..errors import DataError
 from .common import RunContext, trajectories_frame
 
-__all__ = ["run"]
+__all__ = ["READS", "run"]
+
+#: the config fields this stage reads (its manifest records them; a test makes every other field unreadable)
+READS = ("system", "data", "cost", "evaluate.closed_loop")
 
 
 def run(ctx: RunContext) -> dict:
     out = ctx.trajectories_path
-    if ctx.up_to_date([out], []):
+    if ctx.up_to_date("collect", [out], []):
         ctx.log(f"collect: up to date ({out})")
         return {}
     started = time.perf_counter()

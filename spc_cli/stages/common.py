@@ -6,7 +6,7 @@ import os
 import sys
 import time
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,11 +22,12 @@ from ..artifacts import (
     sha256_file,
     write_manifest,
 )
-from ..config import ExperimentConfig, config_hash, set_options
-from ..errors import ArtifactError, ConfigError, DataError
+from ..config import ExperimentConfig, set_options
+from ..errors import ArtifactError, ConfigError, DataError, StaleArtifactError
 from ..progress import Progress
 from ..surrogates import ScenarioSet
 from ..systems import Task, build_task
+from .provenance import MANIFEST_STAGES, STAGES, changed_fields, read_values, reads_hash, stage_reads
 
 __all__ = [
     "RunContext",
@@ -62,12 +63,72 @@ class RunContext:
     overrides: tuple[str, ...] = ()
     #: θ_TPC (p,) when the caller holds it (a test, a benchmark); None: read from identify's model.npz when needed
     theta_tpc: np.ndarray | None = None
-    hash: str = field(init=False)
 
     def __post_init__(self) -> None:
-        self.hash = config_hash(self.config)
         self._task: Task | None = None
         self._data_task: Task | None = None
+        self._stage_hashes: dict[str, str] = {}
+        self._stage_values: dict[str, dict] = {}
+        self._source_hash: str | None = None
+
+    # -- provenance ---------------------------------------------------------
+    @property
+    def source_hash(self) -> str:
+        """The hash of the user's plugin source this run's system runs ('' for a built-in kind)."""
+        if self._source_hash is None:
+            self._source_hash = self.config.system_kind.source_hash(self.config.system)
+        return self._source_hash
+
+    def source_record(self, stage: str) -> dict | None:
+        """What a ``stage`` manifest records of the plugin's source: its hash, folder and files (so ``spc show``
+        can tell it changed without the config); None for a built-in kind or a stage that does not read it."""
+        where = self.config.system_kind.source_files(self.config.system) if "system" in stage_reads(stage) else None
+        if where is None:
+            return None
+        root, files = where
+        return {"hash": self.source_hash, "root": str(root), "files": list(files)}
+
+    def stage_values(self, stage: str) -> dict:
+        """{field: value} of the config fields ``stage`` reads (:func:`~.provenance.stage_reads`), read once."""
+        stage = MANIFEST_STAGES[stage]  # on-policy flights are refine's
+        if stage not in self._stage_values:
+            self._stage_values[stage] = read_values(self.config, stage_reads(stage))
+        return self._stage_values[stage]
+
+    def stage_hash(self, stage: str) -> str:
+        """The hash a ``stage`` output's manifest records: the fields the stage reads and the plugin's source."""
+        if stage not in self._stage_hashes:
+            source = self.source_hash if "system" in stage_reads(stage) else ""
+            self._stage_hashes[stage] = reads_hash(self.stage_values(stage), source)
+        return self._stage_hashes[stage]
+
+    def why_changed(self, manifest: dict, stage: str) -> str:
+        """What differs between the settings a manifest records and this config's, for ``stage`` ('' if nothing):
+        the fields that changed (``data.horizon: 10 -> 8``), a plugin source that changed, or an older manifest."""
+        if manifest.get("config_hash") == self.stage_hash(stage):
+            return ""
+        if "reads" not in manifest:
+            return "it was made by an older spc (its manifest records no settings)"
+        changed = changed_fields(manifest["reads"], self.stage_values(stage))
+        recorded, now = manifest.get("source"), self.source_record(stage)
+        if (recorded or {}).get("hash") != (now or {}).get("hash"):
+            changed.append("system.target's source changed")
+        return "; ".join(changed) or "its settings differ"
+
+    def earliest_changed(self, stage: str, path: Path) -> tuple[str, str]:
+        """(the earliest stage up to ``stage`` whose output was made from other settings than this config's, and
+        what changed); ``path``: ``stage``'s own output (refine's and evaluate's are per method)."""
+        made = {"collect": self.trajectories_path, "identify": self.model_path, "build-scenarios": self.scenarios_path}
+        for earlier in STAGES[: STAGES.index(MANIFEST_STAGES[stage]) + 1]:
+            output = made.get(earlier, path)
+            try:
+                manifest = read_manifest(output.parent)
+            except ArtifactError:
+                continue
+            why = self.why_changed(manifest, earlier)
+            if why:
+                return earlier, why
+        return stage, self.why_changed(read_manifest(path.parent), stage)
 
     def identified_theta(self) -> np.ndarray:
         """θ_TPC (p,): :attr:`theta_tpc` when given, else identify's model.npz (read once, checked like every
@@ -139,13 +200,17 @@ class RunContext:
         this run's ``--set`` items). An input made from another config names that command too.
         """
         if path.is_file():
-            return require_artifact(
-                path,
-                self.hash,
-                self.command(stage),
-                self.overrides,
-                other_config_hint=f"; or `{self.run_command()}` runs every stage for this config",
-            )
+            try:
+                recorded = read_manifest(path.parent).get("config_hash")
+            except ArtifactError:
+                recorded = None  # require_artifact names the unreadable manifest
+            if recorded is not None and recorded != self.stage_hash(stage):
+                earliest, why = self.earliest_changed(stage, path)
+                raise StaleArtifactError(
+                    f"{path}: was made with other settings ({why}); the earliest stage they change is {earliest}: "
+                    f"rerun `{self.command(earliest)}`, or `{self.run_command()}` for every stage"
+                )
+            return require_artifact(path, self.stage_hash(stage), self.command(stage))
         chain = [
             ("collect", self.trajectories_path),
             ("identify", self.model_path),
@@ -177,16 +242,20 @@ class RunContext:
     def write_manifest(
         self, directory: Path, stage: str, inputs: list[Path], outputs: list[Path], wall_time_s: float, extra=None
     ) -> dict:
-        """``manifest.json`` of one stage output of this run: config hash, seed, ``--set`` overrides, hashes, time."""
+        """``manifest.json`` of one stage output of this run: the hash and values of the config fields the stage reads,
+        the plugin's source (its hash, folder and files), seed, ``--set`` overrides, hashes, time."""
+        provenance = {"overrides": list(self.overrides), "reads": self.stage_values(stage)}
+        if (source := self.source_record(stage)) is not None:
+            provenance["source"] = source
         return write_manifest(
             directory,
             stage,
-            self.hash,
+            self.stage_hash(stage),
             self.seed,
             inputs,
             outputs,
             wall_time_s,
-            {"overrides": list(self.overrides), **(extra or {})},
+            {**provenance, **(extra or {})},
         )
 
     # -- logging ------------------------------------------------------------
@@ -205,8 +274,9 @@ class RunContext:
             self.log(message)
 
     # -- up-to-date check ---------------------------------------------------
-    def up_to_date(self, outputs: list[Path], inputs: list[Path]) -> bool:
-        """True when every output exists and its manifest matches this config and these inputs."""
+    def up_to_date(self, stage: str, outputs: list[Path], inputs: list[Path]) -> bool:
+        """True when every output of ``stage`` exists and its manifest matches the config fields the stage reads,
+        the plugin's source, the package's code and these inputs."""
         if self.force or not all(p.is_file() for p in outputs):
             return False
         directory = outputs[0].parent
@@ -215,7 +285,7 @@ class RunContext:
         except ArtifactError:
             return False
         if (
-            manifest.get("config_hash") != self.hash
+            manifest.get("config_hash") != self.stage_hash(stage)
             or manifest.get("seed") != self.seed
             or manifest.get("code_hash") != code_hash()
         ):

@@ -36,7 +36,10 @@ from .common import (
     load_trajectories,
 )
 
-__all__ = ["method_model", "run", "write_metrics", "DIVERGED", "DIVERGENCE_FACTOR"]
+__all__ = ["READS", "method_model", "run", "write_metrics", "DIVERGED", "DIVERGENCE_FACTOR"]
+
+#: the config fields this stage reads (its manifest records them; a test makes every other field unreadable)
+READS = ("system", "data", "cost", "refine", "evaluate")
 
 #: the ``status`` of a controller that destabilized the plant (its metrics are +inf); the others are ``ok``
 DIVERGED = "diverged"
@@ -307,7 +310,7 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
     todo = [
         m
         for m in methods
-        if not ctx.up_to_date([ctx.metrics_path(m), ctx.rollout_path(m)], base_inputs + sources[m][2])
+        if not ctx.up_to_date("evaluate", [ctx.metrics_path(m), ctx.rollout_path(m)], base_inputs + sources[m][2])
     ]
     for m in methods:
         if m not in todo:

@@ -10,12 +10,15 @@ from ..artifacts import write_npz
 from ..sysid import least_squares, prediction_mse
 from .common import RunContext, load_trajectories
 
-__all__ = ["run"]
+__all__ = ["READS", "run"]
+
+#: the config fields this stage reads (its manifest records them; a test makes every other field unreadable)
+READS = ("system", "data", "cost", "evaluate.closed_loop")
 
 
 def run(ctx: RunContext) -> dict:
     out, src = ctx.model_path, ctx.trajectories_path
-    if ctx.up_to_date([out], [src]):
+    if ctx.up_to_date("identify", [out], [src]):
         ctx.log(f"identify: up to date ({out})")
         return {}
     started = time.perf_counter()

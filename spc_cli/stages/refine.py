@@ -31,7 +31,10 @@ from .common import (
 )
 from .rounding import OtherRounding
 
-__all__ = ["method_inputs", "run"]
+__all__ = ["READS", "method_inputs", "run"]
+
+#: the config fields this stage reads (its manifest records them; a test makes every other field unreadable)
+READS = ("system", "data", "cost", "refine", "evaluate.n_deploy", "evaluate.closed_loop")
 
 
 def method_inputs(
@@ -125,7 +128,9 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
         extra = [ctx.trajectories_path] if METHODS[base_method(method)].needs_plant_data else []
         return [ctx.scenarios_path, *extra]
 
-    todo = [m for m in methods if not ctx.up_to_date([ctx.refined_model_path(m), ctx.trace_path(m)], inputs_of(m))]
+    todo = [
+        m for m in methods if not ctx.up_to_date("refine", [ctx.refined_model_path(m), ctx.trace_path(m)], inputs_of(m))
+    ]
     for m in methods:
         if m not in todo:
             ctx.log(f"refine {m}: up to date")

@@ -5,8 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..artifacts import MANIFEST, sha256_file
+from ..artifacts import MANIFEST, code_hash, sha256_file
 from ..errors import ArtifactError
+from ..systems.plugin import source_files_hash
 
 __all__ = ["describe", "describe_lines", "STAGE_ORDER"]
 
@@ -44,6 +45,9 @@ def _entry(path: Path) -> tuple[Path, dict]:
         status = "ok"
     else:
         status = "changed"
+    why = _why_stale(m)
+    if status == "ok" and why:
+        status = "stale"
     source = m.get("diagnostics", {})
     if stage == "evaluate" and (path.parent / "metrics.json").is_file():
         source = json.loads((path.parent / "metrics.json").read_text())
@@ -53,6 +57,7 @@ def _entry(path: Path) -> tuple[Path, dict]:
         "method": m.get("method"),
         "batch": m.get("update"),
         "status": status,
+        "why": why,
         "wall_time_s": m.get("wall_time_s"),
         "numbers": {k: v for k, v in numbers.items() if v is not None},
         "seed": m.get("seed"),
@@ -63,13 +68,26 @@ def _entry(path: Path) -> tuple[Path, dict]:
     return path.parents[DEPTH.get(stage, 1)], entry
 
 
+def _why_stale(manifest: dict) -> list[str]:
+    """What changed since a manifest was written that its stage reads, as far as the manifest alone tells: the
+    plugin's source (its files, hashed again), the package's code."""
+    why = []
+    source = manifest.get("source")
+    if source is not None and source_files_hash(Path(source["root"]), tuple(source["files"])) != source["hash"]:
+        why.append("system.target's source changed")
+    if manifest.get("code_hash") != code_hash():
+        why.append("the package's code changed")
+    return why
+
+
 def describe(root: Path) -> list[dict]:
     """Every run under ``root`` (``root`` itself, an experiment folder, a sweep): one record per run directory.
 
     Each record holds ``run_dir``, ``seed``, ``config_hash``, ``package_version``, ``overrides`` and
     ``stages``: one entry per stage output in pipeline order (refine and evaluate per method; the
     on-policy flights of a method as numbered batches), with its status (``ok``; ``changed`` when an output
-    no longer matches its manifest; ``missing`` when one is gone), wall time and headline numbers. Reads only.
+    no longer matches its manifest; ``missing`` when one is gone; ``stale`` when what it ran has changed since:
+    ``why`` says what), wall time and headline numbers. Reads only.
     """
     root = Path(root)
     if not root.is_dir():
@@ -102,7 +120,8 @@ def describe(root: Path) -> list[dict]:
                 "package_version": first["package_version"],
                 "overrides": first["overrides"],
                 "stages": [
-                    {k: e[k] for k in ("stage", "method", "batch", "status", "wall_time_s", "numbers")} for e in entries
+                    {k: e[k] for k in ("stage", "method", "batch", "status", "why", "wall_time_s", "numbers")}
+                    for e in entries
                 ],
             }
         )
@@ -133,7 +152,10 @@ def describe_lines(records: list[dict]) -> list[str]:
             if entry["batch"] is not None:
                 name = f"  on-policy flights {entry['batch']}/{batches[entry['method']]}"
             shown = ", ".join(f"{k}={_fmt(v)}" for k, v in entry["numbers"].items())
-            status = {"ok": "ok", "changed": "CHANGED", "missing": "MISSING"}[entry["status"]]
-            rerun = "  (an output no longer matches its manifest: rerun this stage)" if status != "ok" else ""
+            status = {"ok": "ok", "changed": "CHANGED", "missing": "MISSING", "stale": "STALE"}[entry["status"]]
+            rerun = {
+                "ok": "",
+                "stale": f"  ({'; '.join(entry['why'])}: rerun this stage)",
+            }.get(entry["status"], "  (an output no longer matches its manifest: rerun this stage)")
             lines.append(f"  {name:<34} {status:<7} {entry['wall_time_s'] or 0:>8.2f} s  {shown}{rerun}")
     return lines

@@ -4,6 +4,7 @@ interfaces are the core's, in :mod:`spc_cli.model`)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -187,6 +188,10 @@ class SystemKind:
     def source_hash(self, system) -> str:
         """A hash of code outside the package the results depend on (a plugin's source), else ''."""
         return ""
+
+    def source_files(self, system) -> tuple[Path, tuple[str, ...]] | None:
+        """(folder, file names in it) of that code, whose hash is :meth:`source_hash`; None where there is none."""
+        return None
 
     def check(self, cfg, source: str) -> None:
         """Kind-specific validation of a whole experiment config; ConfigError naming the field."""

@@ -50,6 +50,8 @@ __all__ = [
     "PluginKind",
     "PLUGIN",
     "plugin_source_hash",
+    "plugin_source_files",
+    "source_files_hash",
 ]
 
 _PLUGINS: dict[str, object] = {}
@@ -263,22 +265,35 @@ class PythonSystemConfig(Strict):
     params: dict[str, Any] = {}
 
 
-def plugin_source_hash(system: PythonSystemConfig) -> str:
-    """SHA-256 over the plugin's source files: its module, and every .py file of its top-level package."""
-    import hashlib
+def plugin_source_files(system: PythonSystemConfig) -> tuple[Path, tuple[str, ...]]:
+    """(the folder, the files in it) of the plugin's source: its module, and every .py file of its top-level package."""
     import inspect
 
     plugin = plugin_instance(system.target, system.params)
     module = sys.modules[type(plugin).__module__]
     path = Path(inspect.getfile(module)).resolve()
     top = module.__name__.split(".")[0]
-    root = Path(inspect.getfile(sys.modules[top])).resolve().parent if "." in module.__name__ else None
-    files = sorted(root.rglob("*.py")) if root is not None else [path]
+    if "." not in module.__name__:
+        return path.parent, (path.name,)
+    root = Path(inspect.getfile(sys.modules[top])).resolve().parent
+    return root, tuple(str(file.relative_to(root)) for file in sorted(root.rglob("*.py")))
+
+
+def source_files_hash(root: Path, files: tuple[str, ...]) -> str:
+    """SHA-256 over source files (names relative to ``root``, and contents); a file that is gone hashes as gone."""
+    import hashlib
+
     h = hashlib.sha256()
-    for file in files:
-        h.update(str(file.relative_to(root) if root is not None else file.name).encode())
-        h.update(file.read_bytes())
+    for name in files:
+        h.update(name.encode())
+        path = Path(root) / name
+        h.update(path.read_bytes() if path.is_file() else b"\0gone")
     return h.hexdigest()
+
+
+def plugin_source_hash(system: PythonSystemConfig) -> str:
+    """SHA-256 over the plugin's source files (:func:`plugin_source_files`)."""
+    return source_files_hash(*plugin_source_files(system))
 
 
 class PluginKind(SystemKind):
@@ -316,6 +331,9 @@ class PluginKind(SystemKind):
 
     def source_hash(self, system) -> str:
         return plugin_source_hash(system)
+
+    def source_files(self, system) -> tuple[Path, tuple[str, ...]] | None:
+        return plugin_source_files(system)
 
     def check(self, cfg, source: str) -> None:
         plugin = self.instance(cfg.system, source)

@@ -254,7 +254,7 @@ def test_set_overrides_a_field_on_every_command_and_the_manifest_records_it(tmp_
     # the changed run is a run of its own: without the override its outputs are stale, not silently reused
     stale = runner.invoke(app, ["build-scenarios", "--config", str(SMOKE), "--workdir", str(changed)])
     assert stale.exit_code == 2 and stale.stderr.count("\n") == 1
-    assert "different config (made with --set 'data.horizon=8'; this command has no --set)" in stale.stderr
+    assert "other settings (data.horizon: 8 -> 12); the earliest stage they change is collect" in stale.stderr
     # run and report take it too, and the report's regenerate command carries it
     root = tmp_path / "d"
     args = [

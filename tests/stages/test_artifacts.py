@@ -126,7 +126,11 @@ def test_stale_artifact_from_another_config(tmp_path):
     other = tmp_path / "other.yaml"
     other.write_text(yaml.safe_dump(cfg))
     before = tree_hashes(tmp_path / "run")
-    assert_user_error(stage("identify", tmp_path / "run", other), "different config")
+    assert_user_error(
+        stage("identify", tmp_path / "run", other),
+        "was made with other settings (data.policy.excitation_std: 0.3 -> 0.5); the earliest stage they change is "
+        "collect",
+    )
     assert tree_hashes(tmp_path / "run") == before
 
 
@@ -140,15 +144,16 @@ def test_tampered_artifact_is_refused(tmp_path):
 
 
 def test_nan_in_data_is_refused(tmp_path):
-    from spc_cli.artifacts import write_manifest
-    from spc_cli.config import config_hash, load_config
+    from spc_cli.config import load_config
+    from spc_cli.stages.common import RunContext
 
     assert stage("collect", tmp_path / "run").exit_code == 0
     path = tmp_path / "run" / "collect" / "trajectories.parquet"
     frame = pd.read_parquet(path)
     frame.loc[3, "x1"] = np.inf
     frame.to_parquet(path, index=False)
-    write_manifest(path.parent, "collect", config_hash(load_config(SMOKE)), 0, [], [path], 0.0)  # a "valid" manifest
+    ctx = RunContext.create(load_config(SMOKE), SMOKE, 0, tmp_path / "run")
+    ctx.write_manifest(path.parent, "collect", [], [path], 0.0)  # a "valid" manifest
     assert_user_error(stage("identify", tmp_path / "run"), "NaN or Inf")
     assert not (tmp_path / "run" / "identify").exists()
 

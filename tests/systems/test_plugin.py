@@ -155,6 +155,26 @@ def test_editing_a_plugin_makes_its_artifacts_stale(tmp_path, monkeypatch):
     assert (project / "run" / "collect" / "trajectories.parquet").read_bytes() != first
 
 
+def test_a_comment_added_to_a_plugin_is_reported_as_its_source_changing(tmp_path, monkeypatch):
+    """The outputs of a plugin's run depend on its source: after an edit (a comment), the next stage names the
+    source as what changed and collect as the stage to rerun, and `spc show` marks every stage that read it."""
+    project = plugin_project(tmp_path, GOOD_STEP)
+    monkeypatch.chdir(project)
+    args = ["--config", "plug.yaml", "--workdir", "run", "-q"]
+    for stage in ("collect", "identify"):
+        assert runner.invoke(app, [stage, *args]).exit_code == 0
+    shown = runner.invoke(app, ["show", "run"])
+    assert shown.exit_code == 0 and "STALE" not in shown.stdout, shown.stdout
+    source = project / "myplug" / "msd.py"
+    source.write_text(source.read_text() + "# a comment\n")
+    stale = runner.invoke(app, ["build-scenarios", *args])
+    assert stale.exit_code == 2 and stale.stderr.count("\n") == 1, stale.stderr
+    assert "(system.target's source changed); the earliest stage they change is collect" in stale.stderr
+    shown = runner.invoke(app, ["show", "run"])
+    marked = [line for line in shown.stdout.splitlines() if "STALE" in line]
+    assert len(marked) == 2 and all("system.target's source changed: rerun this stage" in line for line in marked)
+
+
 def test_a_plugin_step_of_the_wrong_shape_is_refused(tmp_path, monkeypatch):
     # returns (N, 1) for a 2-state system: broadcasting would make x1 = x0 silently
     project = plugin_project(tmp_path, "return x[:, :1] + self.dt\n")

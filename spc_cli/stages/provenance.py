@@ -1,0 +1,84 @@
+"""What a stage's outputs depend on: the config fields it reads, a plugin's source, and the package's code.
+
+Each stage declares the config fields it reads (``READS`` in its module: a top-level section such as ``data``, or
+a dotted field such as ``evaluate.closed_loop``); ``tests/stages/test_provenance.py`` runs every stage with every
+other field made unreadable. A stage's manifest records the values of those fields (``reads``), their hash
+(``config_hash``, with the plugin's source where the system is a plugin), the plugin's source hash on its own
+(``source_hash``), and the package's code hash. So ``--set refine.tau=3`` leaves collect, identify and
+build-scenarios up to date, and a stale input names the earliest stage that is really stale and why.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+__all__ = ["STAGES", "MANIFEST_STAGES", "stage_reads", "read_values", "reads_hash", "changed_fields"]
+
+#: the stages of a run, in order (each reads the outputs of those before it)
+STAGES = ("collect", "identify", "build-scenarios", "refine", "evaluate")
+#: the stage whose reads a manifest's stage name shares: a refine method's on-policy flights are refine's
+MANIFEST_STAGES = {**{stage: stage for stage in STAGES}, "onpolicy-collect": "refine"}
+
+
+def stage_reads(stage: str) -> tuple[str, ...]:
+    """The config fields a stage (or a manifest's stage name, :data:`MANIFEST_STAGES`) reads, as it declares them."""
+    from . import build_scenarios, collect, evaluate, identify, refine
+
+    modules = {
+        "collect": collect,
+        "identify": identify,
+        "build-scenarios": build_scenarios,
+        "refine": refine,
+        "evaluate": evaluate,
+    }
+    return modules[MANIFEST_STAGES[stage]].READS
+
+
+def read_values(config, fields: tuple[str, ...]) -> dict[str, Any]:
+    """{field: its value as JSON} for the dotted ``fields`` of a validated config."""
+    dumped = config.model_dump(mode="json")
+    values = {}
+    for path in fields:
+        node = dumped
+        for part in path.split("."):
+            node = node[part]
+        values[path] = node
+    return values
+
+
+def reads_hash(values: dict[str, Any], source_hash: str) -> str:
+    """SHA-256 of the canonical JSON of the fields a stage read, and of the plugin source it ran ('' for none)."""
+    h = hashlib.sha256(json.dumps(values, sort_keys=True, separators=(",", ":")).encode())
+    h.update(source_hash.encode())
+    return h.hexdigest()
+
+
+def _leaves(value: Any, prefix: str) -> dict[str, Any]:
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            out.update(_leaves(item, f"{prefix}.{key}"))
+        return out
+    return {prefix: value}
+
+
+def changed_fields(recorded: dict[str, Any], current: dict[str, Any]) -> list[str]:
+    """The fields whose values differ between a manifest's ``reads`` and the config's, as ``field: old -> new``
+    (a field one side lacks reads ``(none)``), in the config's order."""
+    old, new = {}, {}
+    for path, value in recorded.items():
+        old.update(_leaves(value, path))
+    for path, value in current.items():
+        new.update(_leaves(value, path))
+    out = []
+    for path in [*new, *(p for p in old if p not in new)]:
+        if old.get(path, "(none)") != new.get(path, "(none)"):
+            out.append(f"{path}: {_shown(old.get(path, '(none)'))} -> {_shown(new.get(path, '(none)'))}")
+    return out
+
+
+def _shown(value: Any) -> str:
+    text = value if isinstance(value, str) and value == "(none)" else json.dumps(value)
+    return text if len(text) <= 40 else text[:37] + "..."

@@ -1,0 +1,138 @@
+"""Each stage depends only on what it reads (spc_cli/stages/provenance.py): every stage runs with every config field
+it does not declare made unreadable; a refine setting reruns refine and evaluate only; a data setting makes every
+stage stale, and the message names the field and the earliest stage it changes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from spc_cli.cli import app
+from spc_cli.config import load_config
+from spc_cli.stages import build_scenarios, collect, evaluate, identify, refine
+from spc_cli.stages.common import RunContext
+from spc_cli.stages.provenance import STAGES, changed_fields, stage_reads
+from tests.support.common import PLUGINS, SMOKE, SMOKE_QUAD
+
+runner = CliRunner()
+STAGE_MODULES = dict(zip(STAGES, (collect, identify, build_scenarios, refine, evaluate), strict=True))
+#: the rounding probe's worker gets a pickled config; the fields it reads are the stage's own
+NO_PROBE = ("refine.rounding_probe=false",)
+
+
+class Unreadable:
+    """A config field a stage must not read: any use of it raises."""
+
+    def __init__(self, field: str) -> None:
+        object.__setattr__(self, "field", field)
+
+    def _refuse(self, *_args):
+        raise LookupError(f"read {object.__getattribute__(self, 'field')}, which the stage does not declare")
+
+    __getattr__ = __getitem__ = __eq__ = __iter__ = __bool__ = __len__ = __float__ = __int__ = __index__ = _refuse
+    __hash__ = None  # type: ignore[assignment]
+
+
+def _without(cfg, field: str):
+    """The config with ``field`` (a section, or ``section.field``) made unreadable."""
+    top, _, sub = field.partition(".")
+    section = Unreadable(field) if not sub else getattr(cfg, top).model_copy(update={sub: Unreadable(field)})
+    return cfg.model_copy(update={top: section})
+
+
+def _undeclared(cfg, stage: str) -> list[str]:
+    """Every top-level section and section field the stage does not declare (labels aside: experiment, description)."""
+    declared = stage_reads(stage)
+    fields = []
+    for top in ("system", "data", "cost", "refine", "evaluate", "report"):
+        if top in declared:
+            continue
+        subs = [f"{top}.{f}" for f in type(getattr(cfg, top)).model_fields]
+        if any(d.startswith(f"{top}.") for d in declared):
+            fields += [f for f in subs if f not in declared]
+        else:
+            fields.append(top)
+    return fields
+
+
+@pytest.mark.parametrize("config", [SMOKE, SMOKE_QUAD, PLUGINS / "msd.yaml"], ids=["linear", "quadrotor", "plugin"])
+def test_each_stage_reads_only_the_config_fields_it_declares(tmp_path, config):
+    cfg = load_config(config, NO_PROBE)
+    made = RunContext.create(cfg, config, 0, tmp_path, quiet=True, overrides=NO_PROBE)
+    for stage in STAGES:
+        STAGE_MODULES[stage].run(made)
+    for stage in STAGES:
+        fields = _undeclared(cfg, stage)
+        assert fields, stage
+        for field in fields:
+            ctx = RunContext.create(cfg, config, 0, tmp_path, quiet=True, force=True, overrides=NO_PROBE)
+            for each in STAGES:  # what the manifests record (the declared fields) is read before the stage runs
+                ctx.stage_hash(each)
+            ctx.config = _without(cfg, field)
+            STAGE_MODULES[stage].run(ctx)
+
+
+def test_a_field_a_stage_reads_is_caught_when_it_is_not_declared(tmp_path):
+    """The check above can fail: collect reads data, and made unreadable it stops at once."""
+    cfg = load_config(SMOKE)
+    ctx = RunContext.create(cfg, SMOKE, 0, tmp_path, quiet=True)
+    ctx.config = _without(cfg, "data")
+    with pytest.raises(LookupError, match="read data, which the stage does not declare"):
+        collect.run(ctx)
+
+
+#: a quick run of the smoke config: two refine methods, three controllers
+QUICK = ("refine.methods=[f-spc,iter-ls]", "evaluate.methods=[tpc,f-spc,iter-ls]", "report.seeds=[0]")
+
+
+def _run(workdir, *sets: str, command: str = "run"):
+    args = [command, "--config", str(SMOKE), "--seed", "0", "--workdir", str(workdir), "-q"]
+    if command == "run":
+        args += ["--out", str(workdir.parent / "report"), "--no-figures"]
+    return runner.invoke(app, [*args, *(a for item in (*QUICK, *sets) for a in ("--set", item))])
+
+
+def _manifests(workdir) -> dict[str, bytes]:
+    return {str(p.relative_to(workdir)): p.read_bytes() for p in sorted(workdir.rglob("manifest.json"))}
+
+
+@pytest.mark.end_to_end
+def test_a_refine_setting_reruns_refine_and_evaluate_only(tmp_path):
+    run = tmp_path / "run"
+    assert _run(run).exit_code == 0
+    before = _manifests(run)
+    res = _run(run, "refine.tau=3")
+    assert res.exit_code == 0, res.stderr
+    after = _manifests(run)
+    assert set(after) == set(before)
+    for name in before:
+        upstream = name.split("/")[0] in ("collect", "identify", "scenarios")
+        assert (after[name] == before[name]) == upstream, name
+    assert json.loads(after["refine/f-spc/manifest.json"])["reads"]["refine"]["tau"] == 3
+    assert "refine" not in json.loads(after["collect/manifest.json"])["reads"]
+
+
+@pytest.mark.end_to_end
+def test_a_data_setting_makes_every_stage_stale_and_names_the_field_and_the_earliest_stage(tmp_path):
+    run = tmp_path / "run"
+    assert _run(run).exit_code == 0
+    before = _manifests(run)
+    stale = _run(run, "data.n_trajectories=11", command="refine")
+    assert stale.exit_code == 2 and stale.stderr.count("\n") == 1, stale.stderr
+    assert (
+        "(data.n_trajectories: 10 -> 11); the earliest stage they change is collect: rerun `spc collect" in stale.stderr
+    )
+    assert _manifests(run) == before  # refused: nothing written
+    assert _run(run, "data.n_trajectories=11").exit_code == 0
+    after = _manifests(run)
+    assert all(after[name] != before[name] for name in before)
+
+
+def test_changed_fields_name_each_leaf_that_differs():
+    recorded = {"data": {"n_trajectories": 10, "policy": {"excitation_std": 0.5}}, "cost": {"Q": [1, 2]}}
+    current = {"data": {"n_trajectories": 10, "policy": {"excitation_std": 0.7}}, "cost": {"Q": [1, 3]}}
+    assert changed_fields(recorded, current) == ["data.policy.excitation_std: 0.5 -> 0.7", "cost.Q: [1, 2] -> [1, 3]"]
+    assert changed_fields({"refine": {"tau": 5}}, {"refine": {"tau": 5, "rho": 1.0}}) == ["refine.rho: (none) -> 1.0"]
+    assert changed_fields(current, current) == []
