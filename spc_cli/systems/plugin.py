@@ -171,9 +171,15 @@ class PluginPlant:
     A ``step`` that returns NaN or Inf from a finite state is a plugin error (DataError), except for a run
     already destabilized: inside evaluate's :func:`~spc_cli.mpc.watching_divergence`, a run whose state is not
     finite or left the bound is no longer stepped (its later states are NaN), so the plugin never sees it.
+
+    ``input_bounds`` (lower (m,), upper (m,)), the plugin's own: an actuator saturates, so a policy's inputs are
+    clipped to them before the plant receives them (data collection, on-policy flights, the closed loop), and
+    the flights record the applied input. :meth:`apply_inputs` applies a plan as it is (V of eq. (3) scores the
+    plan's own inputs).
     """
 
     system: Any
+    input_bounds: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def state_dim(self) -> int:
@@ -215,7 +221,7 @@ class PluginPlant:
     def sample_disturbances(self, rng: np.random.Generator, count: int, horizon: int) -> np.ndarray:
         return rng.standard_normal((count, horizon, self.state_dim))
 
-    def simulate(self, x0: np.ndarray, policy: Policy, disturbances: np.ndarray):
+    def simulate(self, x0: np.ndarray, policy: Policy, disturbances: np.ndarray, clip: bool = True):
         N, T, n = disturbances.shape
         X = np.empty((N, T + 1, n))
         U = np.empty((N, T, self.input_dim))
@@ -223,6 +229,8 @@ class PluginPlant:
         bound = active_divergence_bound()
         for t in range(T):
             U[:, t] = policy(t, X[:, t])
+            if self.input_bounds is not None and clip:
+                U[:, t] = np.clip(U[:, t], *self.input_bounds)  # the input the actuator delivers
             live = np.ones(N, dtype=bool) if bound is None else ~beyond_bound(X[:, t], bound)
             if live.all():
                 X[:, t + 1] = self._step(t, X[:, t], U[:, t], disturbances[:, t], bound)
@@ -250,7 +258,7 @@ class PluginPlant:
         return self._checked("step", x_next, x.shape, where)
 
     def apply_inputs(self, x0: np.ndarray, U: np.ndarray, disturbances: np.ndarray) -> np.ndarray:
-        return self.simulate(x0, lambda t, _x: U[:, t], disturbances)[0]
+        return self.simulate(x0, lambda t, _x: U[:, t], disturbances, clip=False)[0]
 
 
 # -- the kind: config section, validation, task ---------------------------------------------------------
@@ -371,7 +379,7 @@ class PluginKind(SystemKind):
         truth = getattr(system, "theta_true", None)
         return regulation_task(
             cfg,
-            PluginPlant(system),
+            PluginPlant(system, self.input_bounds(cfg.system)),
             task_cost(cfg, model.matrices(nominal), model, theta_tpc),
             model=model,
             policy_theta=nominal,

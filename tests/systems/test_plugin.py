@@ -261,3 +261,25 @@ def test_a_plugins_model_fields_reach_its_regulation_task(raw):
     prior = np.arange(6.0)
     task = regulation_task(cfg, plant, QuadraticCost(np.eye(2), np.eye(1), np.eye(2)), model=model, prior=prior)
     assert task.model is model and task.theta_nominal is prior
+
+
+def test_a_plugins_input_bounds_clip_what_its_plant_receives_in_collect_and_on_policy_flights(tmp_path):
+    """The actuator saturates: with an excitation far beyond ±5 N, the recorded (applied) inputs of collect and of
+    iter-LS's own flights lie within the plugin's bounds and reach them; a plan applied for V is not clipped."""
+    sets = ["data.policy.excitation_std=40", "refine.methods=[iter-ls]", "evaluate.methods=[tpc]"]
+    args = ["--config", str(PLUGIN), "--seed", "0", "--workdir", str(tmp_path / "run"), "-q"]
+    args += [a for item in sets for a in ("--set", item)]
+    for stage in ("collect", "identify", "build-scenarios", "refine"):
+        res = runner.invoke(app, [stage, *args])
+        assert res.exit_code == 0, res.stderr
+    flights = [tmp_path / "run" / "collect" / "trajectories.parquet"]
+    flights += sorted((tmp_path / "run" / "refine" / "iter-ls" / "flights").rglob("trajectories.parquet"))
+    assert len(flights) > 1
+    for path in flights:
+        u = pd.read_parquet(path)["u0"].dropna().to_numpy()
+        assert np.abs(u).max() == 5.0, path  # saturated, never beyond
+    plant = build_task(parse_config(yaml.safe_load(PLUGIN.read_text()), str(PLUGIN))).plant
+    x0, W = np.zeros((1, 2)), np.zeros((1, 3, 2))
+    assert not np.array_equal(
+        plant.apply_inputs(x0, np.full((1, 3, 1), 50.0), W), plant.apply_inputs(x0, np.full((1, 3, 1), 5.0), W)
+    )
