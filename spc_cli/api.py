@@ -40,9 +40,11 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> ExperimentCo
 
 def _context(config: str | Path, seed: int, workdir, data_root, overrides, force: bool, quiet: bool):
     from .stages.common import RunContext
+    from .stages.provenance import experiment_folder
 
     cfg = load_config(config, overrides)
-    workdir = Path(workdir) if workdir is not None else Path(data_root) / cfg.experiment / f"seed-{seed}"
+    folder = experiment_folder(data_root, cfg.experiment, overrides)
+    workdir = Path(workdir) if workdir is not None else folder / f"seed-{seed}"
     return RunContext.create(cfg, Path(config), seed, workdir, force=force, quiet=quiet, overrides=tuple(overrides))
 
 
@@ -60,7 +62,8 @@ def run_stage(
 ) -> dict:
     """Run one stage (``collect``, ``identify``, ``build-scenarios``, ``refine`` or ``evaluate``) for one seed.
 
-    Writes the stage's artifacts into ``workdir`` (default ``<data_root>/<experiment>/seed-<seed>``), skipping
+    Writes the stage's artifacts into ``workdir`` (default ``<data_root>/<experiment>/seed-<seed>``, with ``overrides``
+    a stage reads ``<data_root>/<experiment>/<their label>/seed-<seed>``), skipping
     it when they are up to date; ``methods`` restricts refine or evaluate. Returns the stage's summary.
     """
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
@@ -88,7 +91,7 @@ def run(
 ) -> Path:
     """Every stage for every seed (default: the config's ``report.seeds``), then the report; its folder.
 
-    The report goes to ``out`` (default ``<data_root>/<experiment>/report``), as with ``spc run``.
+    The report goes to ``out`` (default ``report/`` beside the seeds' folders), as with ``spc run``.
     """
     from .stages import run_experiment
 
@@ -96,8 +99,11 @@ def run(
     seed_list = list(cfg.report.seeds if seeds is None else seeds)
     if not seed_list or any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seed_list):
         raise ConfigError(f"seeds: got {seeds!r}; expected a non-empty list of non-negative integers, e.g. [0, 1]")
-    runs = {seed: Path(data_root) / cfg.experiment / f"seed-{seed}" for seed in seed_list}
-    folder = Path(out) if out is not None else Path(data_root) / cfg.experiment / "report"
+    from .stages.provenance import experiment_folder
+
+    experiment = experiment_folder(data_root, cfg.experiment, overrides)
+    runs = {seed: experiment / f"seed-{seed}" for seed in seed_list}
+    folder = Path(out) if out is not None else experiment / "report"
     run_experiment(cfg, config, runs, folder, force=force, quiet=quiet, overrides=overrides, figures=figures)
     return folder
 

@@ -23,7 +23,8 @@ app = typer.Typer(
     help=(
         "Smart Predict-Then-Control experiment pipeline.\n\n"
         "Stages, each reading the previous one's artifacts under the run directory "
-        "(default data/<experiment>/seed-<seed>):\n\n"
+        "(default data/<experiment>/seed-<seed>; a run with --set items a stage reads: "
+        "data/<experiment>/<item,...>/seed-<seed>):\n\n"
         "collect -> identify -> build-scenarios -> refine -> evaluate, then report over seeds.\n\n"
         "Exit codes: 0 ok, 2 user error (config, missing or stale input), 3 numerical failure."
     ),
@@ -72,7 +73,12 @@ SeedsOpt = Annotated[
 ]
 WorkdirOpt = Annotated[
     Path | None,
-    typer.Option("--workdir", "-w", help="The run directory of one seed. Default: <data-root>/<experiment>/seed-<s>."),
+    typer.Option(
+        "--workdir",
+        "-w",
+        help="The run directory of one seed. Default: <data-root>/<experiment>/seed-<s>, and "
+        "<data-root>/<experiment>/<the --set items>/seed-<s> with --set items a stage reads (never the plain run's).",
+    ),
 ]
 DataRootOpt = Annotated[Path, typer.Option("--data-root", help="The folder of run directories <experiment>/seed-<s>.")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Recompute even if the outputs are up to date.")]
@@ -102,8 +108,10 @@ def run_directories(
     workdir: Path | None,
     data_root: Path,
     default_seeds: list[int],
+    overrides: tuple[str, ...] | list[str] = (),
 ) -> dict[int, Path]:
-    """{seed: run directory} from the options every command shares (--seed, --seeds, --workdir, --data-root).
+    """{seed: run directory} from the options every command shares (--seed, --seeds, --workdir, --data-root), in the
+    experiment's folder for ``overrides`` (:func:`~spc_cli.stages.provenance.experiment_folder`).
 
     Raises ConfigError when --seed and --seeds are both given, or --workdir names one run for several seeds.
     """
@@ -119,7 +127,10 @@ def run_directories(
                 "or drop --workdir (each seed then uses <data-root>/<experiment>/seed-<s>)"
             )
         return {seed_list[0]: Path(workdir)}
-    return {s: Path(data_root) / experiment / f"seed-{s}" for s in seed_list}
+    from .stages.provenance import experiment_folder
+
+    folder = experiment_folder(data_root, experiment, overrides)
+    return {s: folder / f"seed-{s}" for s in seed_list}
 
 
 def _stage(module: str, config, overrides, seed, seeds, workdir, data_root, force, quiet, debug, **kw):
@@ -132,7 +143,8 @@ def _stage(module: str, config, overrides, seed, seeds, workdir, data_root, forc
 
     def go():
         cfg = load_config(config, overrides or ())
-        for s, run_dir in run_directories(cfg.experiment, seed, seeds, workdir, data_root, [0]).items():
+        runs = run_directories(cfg.experiment, seed, seeds, workdir, data_root, [0], overrides or ())
+        for s, run_dir in runs.items():
             ctx = RunContext.create(cfg, config, s, run_dir, force=force, quiet=quiet, overrides=tuple(overrides or ()))
             stage.run(ctx, **kw)
 
@@ -280,8 +292,10 @@ def _report_runs(config, overrides, seed, seeds, workdir, data_root, out, force,
     from .stages import run_experiment
 
     cfg = load_config(config, overrides or ())
-    runs = run_directories(cfg.experiment, seed, seeds, workdir, data_root, cfg.report.seeds)
-    out = out if out is not None else Path(data_root) / cfg.experiment / "report"
+    from .stages.provenance import experiment_folder
+
+    runs = run_directories(cfg.experiment, seed, seeds, workdir, data_root, cfg.report.seeds, overrides or ())
+    out = out if out is not None else experiment_folder(data_root, cfg.experiment, overrides or ()) / "report"
     return run_experiment(
         cfg,
         config,

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import sys
 import time
 import zlib
@@ -20,6 +22,7 @@ from ..artifacts import (
     read_parquet,
     require_artifact,
     sha256_file,
+    write_json,
     write_manifest,
 )
 from ..config import ExperimentConfig, set_options
@@ -27,7 +30,15 @@ from ..errors import ArtifactError, ConfigError, DataError, StaleArtifactError
 from ..progress import Progress
 from ..surrogates import ScenarioSet
 from ..systems import Task, build_task
-from .provenance import MANIFEST_STAGES, STAGES, changed_fields, read_values, reads_hash, stage_reads
+from .provenance import (
+    MANIFEST_STAGES,
+    STAGES,
+    changed_fields,
+    experiment_folder,
+    read_values,
+    reads_hash,
+    stage_reads,
+)
 
 __all__ = [
     "RunContext",
@@ -164,7 +175,7 @@ class RunContext:
     @classmethod
     def create(cls, config: ExperimentConfig, config_path: Path, seed: int, workdir: Path | None, **kw) -> RunContext:
         if workdir is None:
-            workdir = Path("data") / config.experiment / f"seed-{seed}"
+            workdir = experiment_folder("data", config.experiment, kw.get("overrides", ())) / f"seed-{seed}"
         return cls(config=config, config_path=Path(config_path), seed=seed, workdir=Path(workdir), **kw)
 
     # -- paths --------------------------------------------------------------
@@ -276,12 +287,26 @@ class RunContext:
     # -- up-to-date check ---------------------------------------------------
     def up_to_date(self, stage: str, outputs: list[Path], inputs: list[Path]) -> bool:
         """True when every output of ``stage`` exists and its manifest matches the config fields the stage reads,
-        the plugin's source, the package's code and these inputs."""
-        if self.force or not all(p.is_file() for p in outputs):
+        the plugin's source, the package's code and these inputs; or when another run of this seed in the
+        experiment's folder made the same outputs from the same inputs (they are copied here, :meth:`_reuse`)."""
+        if self.force:
             return False
-        directory = outputs[0].parent
+        if self._made_in(self.workdir, stage, outputs, inputs):
+            now = time.time()
+            for p in [*outputs, outputs[0].parent / MANIFEST]:
+                os.utime(p, (now, now))  # so make sees the skipped stage as fresh
+            return True
+        return self._reuse(stage, outputs, inputs)
+
+    def _made_in(self, run_dir: Path, stage: str, outputs: list[Path], inputs: list[Path]) -> bool:
+        """Whether ``run_dir``'s copy of this run's ``outputs`` is what ``stage`` makes from this config and
+        inputs with the content of this run's ``inputs`` (``run_dir`` this run, or another run of this seed)."""
+        here = run_dir == self.workdir
+        mine = outputs if here else [run_dir / _in_run(p, self.workdir) for p in outputs]
+        if not all(p.is_file() for p in mine):
+            return False
         try:
-            manifest = read_manifest(directory)
+            manifest = read_manifest(mine[0].parent)
         except ArtifactError:
             return False
         if (
@@ -291,19 +316,67 @@ class RunContext:
         ):
             return False
         recorded_in = manifest.get("inputs", {})
-        if set(recorded_in) != {str(p) for p in inputs}:
+        if here:
+            if set(recorded_in) != {str(p) for p in inputs}:
+                return False
+            if any(sha256_file(p) != recorded_in[str(p)] for p in inputs):
+                return False
+        else:  # the same inputs: each at the same place in its run, with the same content
+            try:
+                theirs = {_in_run(Path(key), run_dir): digest for key, digest in recorded_in.items()}
+                ours = {_in_run(p, self.workdir): sha256_file(p) for p in inputs}
+            except ValueError:  # an input outside its run folder: not comparable
+                return False
+            if theirs != ours:
+                return False
+        return all(manifest.get("outputs", {}).get(p.name) == sha256_file(p) for p in mine)
+
+    def _other_runs(self) -> list[Path]:
+        """The other run folders of this seed in the experiment's folder: the config as written, its ``--set``
+        runs and its sweeps' tasks (``<experiment>/**/seed-<s>``)."""
+        here = Path(os.path.abspath(self.workdir))
+        top = next((p for p in here.parents if p.name == self.config.experiment), None)
+        if top is None:
+            return []
+        return [p for p in sorted(top.rglob(f"seed-{self.seed}")) if p.is_dir() and p != here]
+
+    def _reuse(self, stage: str, outputs: list[Path], inputs: list[Path]) -> bool:
+        """Copy ``stage``'s outputs from another run of this seed that made them from the same config fields and
+        inputs (a ``--set`` of a later stage's field, a sweep's other tasks): a stage is never computed twice.
+        The copy's manifests name this run's inputs, its ``--set`` items, and where they were made (``reused_from``)."""
+        directory = outputs[0].parent
+        try:
+            where = _in_run(directory, self.workdir)
+        except ValueError:
             return False
-        if any(sha256_file(p) != recorded_in[str(p)] for p in inputs):
-            return False
-        if any(manifest.get("outputs", {}).get(p.name) != sha256_file(p) for p in outputs):
-            return False
-        now = time.time()
-        for p in [*outputs, directory / MANIFEST]:
-            os.utime(p, (now, now))  # so make sees the skipped stage as fresh
-        return True
+        for other in self._other_runs():
+            if not self._made_in(other, stage, outputs, inputs):
+                continue
+            twin = other / where
+            staging = directory.with_name(f".{directory.name}.reused")
+            shutil.rmtree(staging, ignore_errors=True)
+            shutil.copytree(twin, staging)
+            for path in sorted(staging.rglob(MANIFEST)):
+                manifest = json.loads(path.read_text())
+                manifest["inputs"] = {
+                    str(self.workdir / _in_run(Path(key), other)): digest for key, digest in manifest["inputs"].items()
+                }
+                manifest["overrides"] = list(self.overrides)
+                manifest["reused_from"] = str(twin / path.parent.relative_to(staging))
+                write_json(path, manifest)
+            shutil.rmtree(directory, ignore_errors=True)
+            os.replace(staging, directory)
+            self.log(f"{stage}: made as in {twin}, reused")
+            return True
+        return False
 
     def rng(self, stream: str) -> np.random.Generator:
         return rng_stream(self.seed, stream)
+
+
+def _in_run(path: Path, run_dir: Path) -> Path:
+    """``path``'s place in its run folder ``run_dir`` (ValueError where it is not in it)."""
+    return Path(os.path.abspath(path)).relative_to(os.path.abspath(run_dir))
 
 
 def check_method_names(requested: list[str], known: list[str], field: str) -> None:

@@ -12,9 +12,21 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
-__all__ = ["STAGES", "MANIFEST_STAGES", "stage_reads", "read_values", "reads_hash", "changed_fields"]
+__all__ = [
+    "STAGES",
+    "MANIFEST_STAGES",
+    "stage_reads",
+    "read_values",
+    "reads_hash",
+    "changed_fields",
+    "compact",
+    "run_label",
+    "experiment_folder",
+]
 
 #: the stages of a run, in order (each reads the outputs of those before it)
 STAGES = ("collect", "identify", "build-scenarios", "refine", "evaluate")
@@ -82,3 +94,31 @@ def changed_fields(recorded: dict[str, Any], current: dict[str, Any]) -> list[st
 def _shown(value: Any) -> str:
     text = value if isinstance(value, str) and value == "(none)" else json.dumps(value)
     return text if len(text) <= 40 else text[:37] + "..."
+
+
+def compact(value: Any) -> str:
+    """A value as it is written in ``--set`` (and in a run folder's name): ``5``, ``abc``, ``[10,1]``."""
+    return value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+
+
+def run_label(overrides: Sequence[str]) -> str:
+    """The name of the folder a run with these ``--set`` items has of its own, ``refine.tau=3,cost.Q=[10,1]`` (the
+    items that change a field some stage reads, as written); '' where none does (``report.*``)."""
+    from ..config import parse_override
+
+    read = {field.split(".")[0] for stage in STAGES for field in stage_reads(stage)}
+    items = []
+    for item in overrides:
+        key, _values = parse_override(item)  # a malformed item is refused here, naming it
+        if key.split(".")[0] in read:
+            items.append(f"{key}={''.join(item.partition('=')[2].split())}")  # as written, without spaces
+    return ",".join(items)
+
+
+def experiment_folder(data_root: str | Path, experiment: str, overrides: Sequence[str] = ()) -> Path:
+    """Where the runs of an experiment live: ``<data-root>/<experiment>``, and ``<data-root>/<experiment>/<label>``
+    for a run with ``--set`` items that change what a stage reads (:func:`run_label`): such a run never replaces
+    the runs of the config as written. Its seeds are ``seed-<s>`` in it, its report ``report/``."""
+    label = run_label(overrides)
+    base = Path(data_root) / experiment
+    return base / label if label else base

@@ -19,6 +19,7 @@ import pandas as pd
 from ..artifacts import atomic_write_bytes
 from ..config import parse_config, parse_override, read_raw_config, set_field
 from ..errors import SpcError
+from .provenance import compact
 
 __all__ = ["parse_overrides", "sweep_tasks", "run_task", "run_sweep"]
 
@@ -31,11 +32,6 @@ def parse_overrides(items: list[str]) -> dict[str, list]:
     return dict(parse_override(item) for item in items)
 
 
-def _compact(value) -> str:
-    """A value as it is written in ``--set`` (and in the task's folder name): ``5``, ``abc``, ``[10,1]``."""
-    return value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
-
-
 def sweep_tasks(raw: dict, source: str, seeds: list[int], overrides: dict[str, list]) -> list[dict]:
     """Every (override combination, seed): its label, seed and validated raw config."""
     keys = list(overrides)
@@ -45,7 +41,7 @@ def sweep_tasks(raw: dict, source: str, seeds: list[int], overrides: dict[str, l
         variant = copy.deepcopy(raw)
         for key, value in zip(keys, combo, strict=True):
             set_field(variant, key, value, source)
-        items = [f"{k}={_compact(v)}" for k, v in zip(keys, combo, strict=True)]
+        items = [f"{k}={compact(v)}" for k, v in zip(keys, combo, strict=True)]
         label = ",".join(items) or "base"
         parse_config(copy.deepcopy(variant), f"{source} [{label}]")  # every variant is valid before any runs
         tasks += [{"label": label, "seed": seed, "raw": variant, "overrides": items} for seed in seeds]
@@ -111,13 +107,17 @@ def run_sweep(
         client = Client(scheduler)
     try:
         log(f"sweep: {len(tasks)} tasks on {scheduler or f'a local cluster of {workers} processes'}")
-        futures = [client.submit(run_task, task, source, str(data_root), force, pure=False) for task in tasks]
-        rows = []
-        for done, future in enumerate(as_completed(futures), start=1):
-            row = future.result()
-            rows.append(row)
-            state = "ok" if row["status"] == "ok" else f"FAILED: {row['error'].splitlines()[0]}"
-            log(f"sweep: {done}/{len(tasks)} [{row['label']}] seed {row['seed']}: {state}")
+        # one task per seed first: the others then reuse the stages they share with it (the same config fields and
+        # inputs, RunContext.up_to_date) instead of computing them at the same time
+        first = list({task["seed"]: task for task in reversed(tasks)}.values())[::-1]
+        rows: list[dict] = []
+        for wave in (first, [task for task in tasks if task not in first]):
+            futures = [client.submit(run_task, task, source, str(data_root), force, pure=False) for task in wave]
+            for future in as_completed(futures):
+                row = future.result()
+                rows.append(row)
+                state = "ok" if row["status"] == "ok" else f"FAILED: {row['error'].splitlines()[0]}"
+                log(f"sweep: {len(rows)}/{len(tasks)} [{row['label']}] seed {row['seed']}: {state}")
     finally:
         client.close()
         if cluster is not None:

@@ -271,10 +271,12 @@ def test_set_overrides_a_field_on_every_command_and_the_manifest_records_it(tmp_
     ]
     assert runner.invoke(app, ["run", *args]).exit_code == 0
     assert runner.invoke(app, ["report", *args]).exit_code == 0
-    assert "--set 'refine.tau=3'" in (root / "smoke" / "report" / "results.md").read_text()
-    assert json.loads((root / "smoke" / "seed-0" / "refine" / "f-spc" / "manifest.json").read_text())["overrides"] == [
+    own = root / "smoke" / "refine.tau=3"  # a run with a --set item a stage reads has its own folder
+    assert "--set 'refine.tau=3'" in (own / "report" / "results.md").read_text()
+    assert json.loads((own / "seed-0" / "refine" / "f-spc" / "manifest.json").read_text())["overrides"] == [
         "refine.tau=3"
     ]
+    assert not (root / "smoke" / "seed-0").exists()
 
 
 @pytest.mark.parametrize(

@@ -136,3 +136,56 @@ def test_changed_fields_name_each_leaf_that_differs():
     assert changed_fields(recorded, current) == ["data.policy.excitation_std: 0.5 -> 0.7", "cost.Q: [1, 2] -> [1, 3]"]
     assert changed_fields({"refine": {"tau": 5}}, {"refine": {"tau": 5, "rho": 1.0}}) == ["refine.rho: (none) -> 1.0"]
     assert changed_fields(current, current) == []
+
+
+@pytest.mark.end_to_end
+def test_a_run_with_a_set_item_has_its_own_folder_and_reuses_the_stages_it_shares(tmp_path):
+    """`spc run --set refine.tau=3` never replaces the config's own run: it goes to <experiment>/<item>/seed-0,
+    and copies collect, identify and build-scenarios from the run that made them from the same fields and inputs."""
+    quick = [a for item in QUICK for a in ("--set", item)]
+    args = ["run", "--config", str(SMOKE), "--seeds", "0", "--data-root", str(tmp_path), "-q", "--no-figures", *quick]
+    assert runner.invoke(app, args).exit_code == 0
+    plain = next(p for p in (tmp_path / "smoke").iterdir() if p.name.startswith("refine.methods"))
+    before = _manifests(plain / "seed-0")
+    res = runner.invoke(app, [*args, "--set", "refine.tau=3"])
+    assert res.exit_code == 0, res.stderr
+    assert _manifests(plain / "seed-0") == before  # the run without the item is untouched
+    own = plain.with_name(plain.name + ",refine.tau=3") / "seed-0"
+    for stage, artifact in (
+        ("collect", "trajectories.parquet"),
+        ("identify", "model.npz"),
+        ("scenarios", "scenarios.npz"),
+    ):
+        manifest = json.loads((own / stage / "manifest.json").read_text())
+        assert manifest["reused_from"] == str(plain / "seed-0" / stage)
+        assert manifest["overrides"][-1] == "refine.tau=3"
+        assert (own / stage / artifact).read_bytes() == (plain / "seed-0" / stage / artifact).read_bytes()
+    refined = json.loads((own / "refine" / "f-spc" / "manifest.json").read_text())
+    assert "reused_from" not in refined and refined["reads"]["refine"]["tau"] == 3
+    assert (own.parent / "report" / "results.md").is_file()
+
+
+@pytest.mark.end_to_end
+def test_a_sweep_over_a_refine_setting_collects_once_per_seed(tmp_path):
+    """3 values of refine.tau × 2 seeds: 6 tasks, and collect (identify, build-scenarios) runs once per seed."""
+    raw = SMOKE.read_text()
+    config = tmp_path / "quick.yaml"
+    cfg = load_config(SMOKE, QUICK)
+    import yaml
+
+    quick = yaml.safe_load(raw)
+    quick["refine"]["methods"], quick["evaluate"]["methods"] = cfg.refine.methods, cfg.evaluate.methods
+    config.write_text(yaml.safe_dump(quick))
+    res = runner.invoke(
+        app,
+        ["sweep", "--config", str(config), "--seeds", "0,1", "--set", "refine.tau=3,4,5", "--data-root", str(tmp_path)],
+    )
+    assert res.exit_code == 0, res.stderr
+    made = {}
+    for path in (tmp_path / "smoke" / "sweep").rglob("manifest.json"):
+        manifest = json.loads(path.read_text())
+        if "reused_from" not in manifest:
+            made.setdefault((manifest["stage"], manifest["seed"]), []).append(path)
+    for stage in ("collect", "identify", "build-scenarios"):
+        assert [len(made[(stage, seed)]) for seed in (0, 1)] == [1, 1], stage
+    assert [len(made[("refine", seed)]) for seed in (0, 1)] == [3 * len(cfg.refine.all_methods)] * 2
