@@ -370,7 +370,8 @@ def sweep(
     quiet: QuietOpt = False,
     debug: DebugOpt = False,
 ):
-    """Run the grid (seeds × overrides) on Dask. Writes each task's run directory and sweep/summary.csv.
+    """Run the grid (seeds × overrides) on Dask. Writes each task's run directory, sweep/summary.csv (a row per task,
+    controller and metric) and sweep/results.md (a table per metric: median and interquartile range over seeds).
 
     Each task is the stage chain collect → evaluate for one seed with one override combination, with the
     same artifacts as the CLI, in <data-root>/<experiment>/sweep/<label>/seed-<s> (so there is no --workdir);
@@ -396,7 +397,10 @@ def sweep(
 def show(
     run_dir: Annotated[
         Path,
-        typer.Argument(help="A run directory (data/<experiment>/seed-0), or a folder of runs (data/<experiment>)."),
+        typer.Argument(
+            help="A run directory (data/<experiment>/seed-0), a folder of runs (data/<experiment>), or a sweep's "
+            "folder (data/<experiment>/sweep: one line per task)."
+        ),
     ],
     as_json: Annotated[bool, typer.Option("--json", help="Print the description as JSON on stdout.")] = False,
     debug: DebugOpt = False,
@@ -408,13 +412,13 @@ def show(
     """
     import json
 
-    from .stages.show import describe, describe_lines
+    from .stages.show import describe, describe_lines, is_sweep, task_lines
 
     records = _guard(debug, describe, run_dir)
     if as_json:
         print(json.dumps(records, indent=2))
     else:
-        for line in describe_lines(records):
+        for line in task_lines(records, run_dir) if is_sweep(run_dir) else describe_lines(records):
             print(line)
 
 

@@ -9,7 +9,7 @@ from ..artifacts import MANIFEST, code_hash, sha256_file
 from ..errors import ArtifactError
 from ..systems.plugin import source_files_hash
 
-__all__ = ["describe", "describe_lines", "STAGE_ORDER"]
+__all__ = ["describe", "describe_lines", "task_lines", "is_sweep", "STAGE_ORDER"]
 
 STAGE_ORDER = ("collect", "identify", "build-scenarios", "refine", "evaluate")
 #: the headline numbers of each stage's manifest (or metrics.json for evaluate)
@@ -132,6 +132,35 @@ def _seed_key(path: Path) -> tuple[int, str]:
     """seed-2 before seed-10."""
     name = path.name
     return (int(name[5:]), name) if name.startswith("seed-") and name[5:].isdigit() else (-1, name)
+
+
+def task_lines(records: list[dict], root: Path) -> list[str]:
+    """The records of a sweep's folder as text: one line per task (its folder under ``root``, its seed, how many
+    stage outputs it holds and how many are not ok, its wall time)."""
+    lines = []
+    for record in records:
+        stages = record["stages"]
+        bad = [e for e in stages if e["status"] != "ok"]
+        state = (
+            "ok"
+            if not bad
+            else ", ".join(
+                f"{sum(e['status'] == s for e in bad)} {s.upper()}" for s in sorted({e["status"] for e in bad})
+            )
+        )
+        wall = sum(e["wall_time_s"] or 0 for e in stages)
+        where = (
+            Path(record["run_dir"]).relative_to(root)
+            if Path(record["run_dir"]).is_relative_to(root)
+            else record["run_dir"]
+        )
+        lines.append(f"{str(where):<60} seed {record['seed']}: {len(stages)} outputs, {state}, {wall:.1f} s")
+    return lines
+
+
+def is_sweep(root: Path) -> bool:
+    """Whether ``root`` is a sweep's folder (``<experiment>/sweep``, with its summary.csv)."""
+    return (Path(root) / "summary.csv").is_file()
 
 
 def describe_lines(records: list[dict]) -> list[str]:

@@ -19,6 +19,7 @@ import pandas as pd
 from ..artifacts import atomic_write_bytes
 from ..config import parse_config, parse_override, read_raw_config, set_field
 from ..errors import SpcError
+from ..report.sweep import SWEEP_METRICS, long_form, sweep_results
 from .provenance import compact
 
 __all__ = ["parse_overrides", "sweep_tasks", "run_task", "run_sweep"]
@@ -54,6 +55,8 @@ def run_task(task: dict, source: str, data_root: str, force: bool = False) -> di
     from .common import RunContext
 
     label, seed = task["label"], task["seed"]
+    values = dict(item.split("=", 1) for item in task.get("overrides", ()))
+    task_row = {"label": label, "seed": seed, "values": values}
     try:
         cfg = parse_config(copy.deepcopy(task["raw"]), f"{source} [{label}]")
         workdir = Path(data_root) / cfg.experiment / "sweep" / label / f"seed-{seed}"
@@ -61,19 +64,16 @@ def run_task(task: dict, source: str, data_root: str, force: bool = False) -> di
             cfg, Path(source), seed, workdir, force=force, quiet=True, overrides=tuple(task.get("overrides", ()))
         )
         run_chain(ctx)  # exactly the CLI's chain (refine and evaluate pin BLAS themselves)
-        row = {"label": label, "seed": seed, "status": "ok", "error": "", "workdir": str(workdir)}
+        row = {**task_row, "status": "ok", "error": "", "workdir": str(workdir), "metrics": []}
         for method in cfg.evaluate.methods:
             metrics = json.loads(ctx.metrics_path(method).read_text())
-            for key in ("deployment_cost", "rmse", "cl_cost"):
-                if metrics.get(key) is not None:
-                    row[f"{method}:{key}"] = metrics[key]
+            row["metrics"] += [(method, key, metrics[key]) for key in SWEEP_METRICS if metrics.get(key) is not None]
         return row
     except SpcError as exc:
-        return {"label": label, "seed": seed, "status": "failed", "error": str(exc)}
+        return {**task_row, "status": "failed", "error": str(exc)}
     except Exception as exc:  # a bug must not take the other tasks down; keep its traceback
         return {
-            "label": label,
-            "seed": seed,
+            **task_row,
             "status": "failed",
             "error": f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}",
         }
@@ -122,9 +122,10 @@ def run_sweep(
         client.close()
         if cluster is not None:
             cluster.close()
-    summary = pd.DataFrame(rows).sort_values(["label", "seed"]).reset_index(drop=True)
-    out = Path(data_root) / cfg.experiment / "sweep" / "summary.csv"
-    atomic_write_bytes(out, summary.to_csv(index=False, float_format="%.10g").encode())
-    failed = summary[summary.status != "ok"]
-    log(f"sweep: wrote {out} ({len(summary) - len(failed)} ok, {len(failed)} failed)")
+    summary = long_form(rows, list(overrides))
+    out = Path(data_root) / cfg.experiment / "sweep"
+    atomic_write_bytes(out / "summary.csv", summary.to_csv(index=False, float_format="%.10g").encode())
+    atomic_write_bytes(out / "results.md", sweep_results(summary, list(overrides), cfg.experiment).encode())
+    failed = sum(row["status"] != "ok" for row in rows)
+    log(f"sweep: wrote {out / 'summary.csv'} and results.md ({len(rows) - failed} tasks ok, {failed} failed)")
     return summary

@@ -175,20 +175,29 @@ def test_sweep_on_a_local_cluster_equals_sequential_runs(tmp_path):
         ],
     )
     assert result.exit_code == 3  # one combination's plant breaks down: reported, the rest finish
-    summary = pd.read_csv(tmp_path / "d" / "msd-plugin" / "sweep" / "summary.csv")
-    assert len(summary) == 4
-    failed = summary[summary.status == "failed"]
+    sweep = tmp_path / "d" / "msd-plugin" / "sweep"
+    summary = pd.read_csv(sweep / "summary.csv")  # long form: a row per task, controller and metric
+    assert list(summary.columns[:4]) == ["label", "refine.tau", "system.params.fail_at_step", "seed"]
+    tasks = summary.drop_duplicates(["label", "seed"])
+    assert len(tasks) == 4
+    failed = tasks[tasks.status == "failed"]
     assert set(failed.label.str.contains("fail_at_step=5")) == {True} and len(failed) == 2
     assert failed.error.str.contains("plant broke down at step 5").all()
+    ok = summary[summary.status == "ok"]
+    assert set(ok.metric) == {"deployment_cost", "rmse", "cl_cost"} and ok.groupby("label").size().nunique() == 1
+    results = (sweep / "results.md").read_text()
+    assert "Failed: 2 tasks" in results and results.count("\n| 2 | null | ") == 3  # a row in each metric's table
+    shown = runner.invoke(app, ["show", str(sweep)]).stdout.splitlines()  # one line per task that wrote anything
+    assert len(shown) == len({p.parents[1] for p in sweep.rglob("seed-0/*/manifest.json")}) >= 2
+    assert all(" seed 0: " in line and " outputs, " in line for line in shown), shown
     assert "seed 0: FAILED" in result.stderr
     # the ok tasks equal the same chains run sequentially in this process
     for task in sweep_tasks(raw, str(config), [0], {"refine.tau": [2, 4]}):
         seq = run_task(task, str(config), str(tmp_path / "seq"))
         assert seq["status"] == "ok"
         label = f"{task['label']},system.params.fail_at_step=null"
-        row = summary[(summary.label == label) & (summary.seed == 0)].iloc[0]
         for method in ("tpc", "f-spc", "u-spc"):
-            swept = json.loads((Path(row.workdir) / "evaluate" / method / "metrics.json").read_text())
+            swept = json.loads((sweep / label / "seed-0" / "evaluate" / method / "metrics.json").read_text())
             sequential = json.loads((Path(seq["workdir"]) / "evaluate" / method / "metrics.json").read_text())
             for key in ("deployment_cost", "rmse", "cl_cost", "control_effort", "pred_mse"):
                 assert swept[key] == sequential[key], (method, key)

@@ -269,3 +269,24 @@ def test_results_md_links_only_the_figures_drawn_and_drops_a_figure_section_left
     assert _linking_drawn_figures(lines, {"a.png": None}) == [
         "## A", "![a](figures/a.png)", "", "text ![not a link](x)", "## After", "![other](elsewhere/d.png)",
     ]  # fmt: skip
+
+
+def test_a_sweeps_results_are_the_median_and_interquartile_range_over_seeds_per_override_value():
+    from spc_cli.report.sweep import long_form, sweep_results
+
+    rows = [
+        {"label": f"refine.tau={tau}", "seed": seed, "status": "ok", "error": "", "values": {"refine.tau": str(tau)},
+         "metrics": [("tpc", "deployment_cost", float(v)), ("f-spc", "deployment_cost", 10.0 * v)]}
+        for tau, values in ((3, (1, 2, 3, 4)), (5, (1, 1, 1, np.inf)))
+        for seed, v in enumerate(values)
+    ]  # fmt: skip
+    rows.append(
+        {"label": "refine.tau=7", "seed": 0, "status": "failed", "error": "boom", "values": {"refine.tau": "7"}}
+    )
+    summary = long_form(rows, ["refine.tau"])
+    assert list(summary.columns) == ["label", "refine.tau", "seed", "status", "method", "metric", "value", "error"]
+    assert len(summary) == 2 * 4 * 2 + 1 and summary[summary.status == "failed"].error.tolist() == ["boom"]
+    text = sweep_results(summary, ["refine.tau"], "x")
+    assert "| 3 | 2.5 [1.75, 3.25] (4) | 25 [17.5, 32.5] (4) |" in text
+    assert "| 5 | 1 [1, diverged] (4) |" in text  # a diverged seed is the worst value, in the spread
+    assert "Failed: 1 tasks (refine.tau=7 seed 0)" in text and "| 7 |" not in text
