@@ -363,6 +363,22 @@ def sweep(
         str | None, typer.Option(help="Address of an existing Dask scheduler, e.g. tcp://host:8786.")
     ] = None,
     workers: Annotated[int, typer.Option(min=1, help="Processes of the local cluster (without --scheduler).")] = 2,
+    shared_disk: Annotated[
+        bool | None,
+        typer.Option(
+            "--shared-disk/--no-shared-disk",
+            help="Whether the workers write into --data-root (a disk they share with this machine). Default: yes on "
+            "the local cluster, no with --scheduler: each worker then computes in a private scratch folder and sends "
+            "its files back, and they are written here, checked.",
+        ),
+    ] = None,
+    store: Annotated[
+        str | None,
+        typer.Option(
+            help="An fsspec URL (file:///tmp/store, s3://bucket/sweep) through which workers without a shared disk "
+            "send their files back, instead of through the scheduler."
+        ),
+    ] = None,
     data_root: Annotated[
         Path, typer.Option("--data-root", help="Folder for <experiment>/sweep/<label>/seed-<s>.")
     ] = DATA,
@@ -383,8 +399,18 @@ def sweep(
         cfg = load_config(config)
         seed_list = list(run_directories(cfg.experiment, seed, seeds, None, data_root, cfg.report.seeds))
         log = (lambda _m: None) if quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+        shared = shared_disk if shared_disk is not None else scheduler is None
         summary = run_sweep(
-            config, seed_list, parse_overrides(set_ or []), data_root, scheduler, workers, log, force=force
+            config,
+            seed_list,
+            parse_overrides(set_ or []),
+            data_root,
+            scheduler,
+            workers,
+            log,
+            force=force,
+            shared_disk=shared and store is None,
+            store=store,
         )
         return summary
 

@@ -189,3 +189,75 @@ def test_a_sweep_over_a_refine_setting_collects_once_per_seed(tmp_path):
     for stage in ("collect", "identify", "build-scenarios"):
         assert [len(made[(stage, seed)]) for seed in (0, 1)] == [1, 1], stage
     assert [len(made[("refine", seed)]) for seed in (0, 1)] == [3 * len(cfg.refine.all_methods)] * 2
+
+
+def _quick_config(tmp_path):
+    import yaml
+
+    cfg = load_config(SMOKE, QUICK)
+    quick = yaml.safe_load(SMOKE.read_text())
+    quick["refine"]["methods"], quick["evaluate"]["methods"] = cfg.refine.methods, cfg.evaluate.methods
+    config = tmp_path / "quick.yaml"
+    config.write_text(yaml.safe_dump(quick))
+    return config
+
+
+def _sweep(config, root, *extra: str):
+    args = ["sweep", "--config", str(config), "--seeds", "0,1", "--set", "refine.tau=3,4", "--data-root", str(root)]
+    return runner.invoke(app, [*args, *extra])
+
+
+def _files(root) -> dict[str, object]:
+    """Every file of a sweep's tasks: its bytes; a JSON file (a manifest, metrics.json) without the times it
+    measured (``*time_s``, which no two runs share) and with its root spelled <root>."""
+    out: dict[str, object] = {}
+    for path in sorted((root / "smoke" / "sweep").rglob("*")):
+        if not path.is_file() or path.parent.name == "sweep":
+            continue
+        name = str(path.relative_to(root))
+        if path.suffix == ".json":
+            values = json.loads(path.read_text().replace(str(root), "<root>"))
+            if "outputs" in values:  # a JSON output's hash covers its times
+                values["outputs"] = {k: v for k, v in values["outputs"].items() if not k.endswith(".json")}
+            out[name] = {k: v for k, v in values.items() if not k.endswith("time_s")}
+        else:
+            out[name] = path.read_bytes()
+    return out
+
+
+@pytest.mark.end_to_end
+def test_a_sweep_without_a_shared_disk_writes_what_one_with_a_shared_disk_writes(tmp_path):
+    """Workers that compute in private scratch folders and send their files back (through the scheduler, or a
+    store) leave the same artifacts and manifests as workers writing into the data root; the tasks of a seed still
+    share its data; a resubmitted sweep skips the tasks already complete."""
+    config = _quick_config(tmp_path)
+    assert _sweep(config, tmp_path / "shared").exit_code == 0
+    res = _sweep(config, tmp_path / "sent", "--no-shared-disk")
+    assert res.exit_code == 0, res.stderr
+    stored = _sweep(config, tmp_path / "stored", "--store", (tmp_path / "store").as_uri())
+    assert stored.exit_code == 0, stored.stderr
+    shared = _files(tmp_path / "shared")
+    assert len(shared) > 20 and _files(tmp_path / "sent") == shared and _files(tmp_path / "stored") == shared
+    reused = [name for name, m in shared.items() if name.endswith("collect/manifest.json") and "reused_from" in m]
+    assert len(reused) == 2  # the second task of each seed
+    again = _sweep(config, tmp_path / "sent", "--no-shared-disk")
+    assert again.exit_code == 0 and again.stderr.count("already complete") == 4, again.stderr
+    assert _files(tmp_path / "sent") == shared
+
+
+@pytest.mark.parametrize(
+    ("extra", "pattern"),
+    [
+        (("--store", "nosuch://bucket/x"), "--store nosuch://bucket/x: "),
+        (("--set", "report.seeds=[0],[1]"), "--set report.seeds: no stage of a sweep's task reads it"),
+        (("--scheduler", "tcp://127.0.0.1:9"), "--scheduler tcp://127.0.0.1:9: no Dask scheduler answered within 1 s"),
+    ],
+)
+def test_a_bad_sweep_option_is_one_line_and_writes_nothing(tmp_path, monkeypatch, extra, pattern):
+    import spc_cli.stages.sweep as sweep
+
+    monkeypatch.setattr(sweep, "SCHEDULER_TIMEOUT_S", 1)
+    args = ["sweep", "--config", str(SMOKE), "--seeds", "0", "--data-root", str(tmp_path / "d"), *extra]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1 and pattern in res.stderr, res.stderr
+    assert not (tmp_path / "d").exists()
