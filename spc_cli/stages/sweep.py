@@ -97,7 +97,7 @@ def run_task(
             cfg, Path(source), seed, workdir, force=force, quiet=True, overrides=tuple(task.get("overrides", ()))
         )
         run_chain(ctx)  # exactly the CLI's chain (refine and evaluate pin BLAS themselves)
-        row.update(status="ok", error="", metrics=[])
+        row.update(status="ok", error="", metrics=[], workdir=str(workdir))
         for method in cfg.evaluate.methods:
             metrics = json.loads(ctx.metrics_path(method).read_text())
             row["metrics"] += [(method, key, metrics[key]) for key in SWEEP_METRICS if metrics.get(key) is not None]
@@ -158,9 +158,11 @@ def _written(row: dict, data_root: Path, store: str | None) -> dict:
     files = row.pop("files", None)
     if files is None and "stored" in row:
         files = get_files(store or "", f"{row['label']}/seed-{row['seed']}", row.pop("stored"))
+    root = row.pop("root", None)
     if files:
-        unpack(files, row.pop("root"), data_root)
-    row.pop("root", None)
+        unpack(files, root, data_root)
+    if "workdir" in row:  # where the task's folder is now
+        row["workdir"] = str(data_root / Path(row["workdir"]).relative_to(root))
     return row
 
 

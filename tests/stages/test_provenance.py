@@ -231,7 +231,8 @@ def test_a_sweep_without_a_shared_disk_writes_what_one_with_a_shared_disk_writes
     store) leave the same artifacts and manifests as workers writing into the data root; the tasks of a seed still
     share its data; a resubmitted sweep skips the tasks already complete."""
     config = _quick_config(tmp_path)
-    assert _sweep(config, tmp_path / "shared").exit_code == 0
+    res = _sweep(config, tmp_path / "shared")
+    assert res.exit_code == 0, res.stderr
     res = _sweep(config, tmp_path / "sent", "--no-shared-disk")
     assert res.exit_code == 0, res.stderr
     stored = _sweep(config, tmp_path / "stored", "--store", (tmp_path / "store").as_uri())
