@@ -395,6 +395,8 @@ def _candidate_section(costs: pd.DataFrame) -> list[str]:
 
 
 LINEAR_LAG_CONFIG = Path("configs/linear-lag.yaml")
+#: the sweep benchmark's config (tiny: the stages' cost, not the methods', is what sharing saves)
+SMOKE_CONFIG = Path("configs/smoke.yaml")
 #: max_evaluations of each step-rule run (the same for both rules). Linear-lag: above what every run that stops by
 #: its own test needs (about 2100 at most); the runs past it are Armijo's on DiffCtrl and the ceiling, which 5000
 #: iterations do not stop either (the ceiling's would cost a minute). Quadrotor (30-45 ms an evaluation): 500,
@@ -743,6 +745,46 @@ def measure(
     return pd.DataFrame(rows)
 
 
+def bench_sweep_sharing(config_path: Path, log=print) -> list[dict]:
+    """A sweep over refine.tau (3 values × 2 seeds) on a local cluster of 2 processes, as it runs (the tasks of a
+    seed copy the stages they share) and with --force (every task computes every stage, as before stages were
+    shared): wall time, and how many times collect ran (its manifests without ``reused_from``)."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    import time
+
+    rows = []
+    for variant, extra in (("shared stages", []), ("every stage per task (--force)", ["--force"])):
+        with tempfile.TemporaryDirectory() as root:
+            command = [sys.executable, "-m", "spc_cli", "sweep", "--config", str(config_path), "--seeds", "0,1"]
+            command += ["--set", "refine.tau=3,4,5", "--data-root", root, "-q", *extra]
+            started = time.perf_counter()
+            subprocess.run(command, check=True)
+            wall = time.perf_counter() - started
+            made = [
+                m
+                for m in (json.loads(p.read_text()) for p in Path(root).rglob("collect/manifest.json"))
+                if "reused_from" not in m
+            ]
+            rows.append({"benchmark": "sweep_sharing", "variant": variant, "fast_s": wall, "collect_runs": len(made)})
+            log(f"bench: sweep ({variant}): {wall:.1f} s, collect ran {len(made)} times")
+    return rows
+
+
+def _sweep_section(rows: list[dict]) -> list[str]:
+    """The sweep benchmark's table."""
+    return [
+        "## A sweep over refine.tau (3 values × 2 seeds): stages shared, and every stage per task",
+        "",
+        "| sweep | wall time (s) | collect runs |",
+        "|---|---|---|",
+        *[f"| {r['variant']} | {r['fast_s']:.1f} | {r['collect_runs']} |" for r in rows],
+        "",
+    ]
+
+
 def run_benchmarks(
     out: Path,
     config_path: Path,
@@ -756,12 +798,15 @@ def run_benchmarks(
 
     repeats = 2 if quick else 5
     frame = measure(config_path, quick, repeats, log, linear_config)
+    sweep = bench_sweep_sharing(SMOKE_CONFIG, log)
+    frame = pd.concat([frame, pd.DataFrame(sweep)], ignore_index=True)
     atomic_write_bytes(out / "bench.csv", frame.to_csv(index=False, float_format="%.6g").encode())
     md = [
         *_timing_sections(frame, machine(), repeats),
         *_step_rule_section(frame),
         *_rule_section(refine_rule_costs(data_root)),
         *_candidate_section(candidate_costs(data_root)),
+        *_sweep_section(sweep),
         *_stage_section(stage_times(data_root), data_root),
     ]
     atomic_write_bytes(out / "bench.md", ("\n".join(md) + "\n").encode())
