@@ -156,6 +156,23 @@ def _condition_metrics(batch, task, bound: float) -> dict:
     return {**metrics, "status": OK, "diverged_runs": 0, "diverged_step": None}
 
 
+def _infeasible_at_start(data: _EvaluationData) -> str:
+    """The likely cause of a QP with no solution at the first time step, from how the training flights grew."""
+    X = data.X_tr
+    start = float(np.max(np.abs(X[:, 0])))
+    growth = float(np.max(np.abs(X[:, -1]))) / max(start, 1e-300)
+    if growth > 10.0:
+        return (
+            f"; likely cause: the plant or the model is unstable under the data policy (the training flights grew "
+            f"{growth:.3g} x from their start), so the model's plan from the first state cannot meet the input "
+            "bounds; stabilize the data policy (data.policy) or widen the bounds"
+        )
+    return (
+        "; likely cause: the model's plan from the first state cannot meet the input bounds (the system's, or "
+        "evaluate.closed_loop.u_max): the model is unstable where the plant is not, or the bounds are too tight"
+    )
+
+
 def _closed_loops(ctx: RunContext, method: str, data: _EvaluationData, theta, ctrl, mode: str, preview):
     """The controller's MPC flights under each evaluation condition: (metrics by condition, QP statuses, solve
     time, the nominal batch, the unsolved QPs)."""
@@ -178,8 +195,9 @@ def _closed_loops(ctx: RunContext, method: str, data: _EvaluationData, theta, ct
                     condition=None if condition.is_nominal else condition,
                 )
         except SolverError as exc:
+            hint = _infeasible_at_start(data) if exc.step == 0 and "Infeasible" in exc.status else ""
             raise SolverError(
-                f"evaluate {method}, seed {ctx.seed}, condition {condition.name}: {exc}", exc.status, exc.step
+                f"evaluate {method}, seed {ctx.seed}, condition {condition.name}: {exc}{hint}", exc.status, exc.step
             ) from None
         by_condition[condition.name] = _condition_metrics(batch, task, data.divergence_bound)
         solve_time += batch.solve_time_s

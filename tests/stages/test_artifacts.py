@@ -176,6 +176,23 @@ def test_solver_failure_exits_3_and_writes_no_evaluation(tmp_path, monkeypatch):
     assert debug.exit_code == 3 and "Traceback" in debug.stderr
 
 
+def test_a_qp_infeasible_at_the_first_step_names_its_likely_cause(tmp_path, monkeypatch):
+    for name in ("collect", "identify", "build-scenarios", "refine"):
+        assert stage(name, tmp_path / "run").exit_code == 0
+    from spc_cli import mpc
+    from spc_cli.errors import SolverError
+
+    def infeasible(self, *a, **k):
+        raise SolverError("MPC QP not solved: status PrimalInfeasible", status="PrimalInfeasible")
+
+    monkeypatch.setattr(mpc.LinearMPC, "solve_qp", infeasible)
+    result = stage("evaluate", tmp_path / "run")
+    assert_user_error(result, "status PrimalInfeasible at time step 0", code=3)
+    # the smoke plant is stable under its data policy: the model's plan and the bounds are named, not the plant
+    assert "likely cause: the model's plan from the first state cannot meet the input bounds" in result.stderr
+    assert not (tmp_path / "run" / "evaluate").exists()
+
+
 def test_force_recomputes_identically(tmp_path):
     assert stage("collect", tmp_path / "run").exit_code == 0
     first = (tmp_path / "run" / "collect" / "trajectories.parquet").read_bytes()
@@ -424,3 +441,16 @@ def test_more_bad_configs_exit_2_and_change_nothing(tmp_path, edit, message):
         assert result.exit_code == 2 and message in result.stderr and "Traceback" not in result.stderr
     after = {p: hashlib.sha256(p.read_bytes()).hexdigest() for p in run.rglob("*") if p.is_file()}
     assert after == before
+
+
+def test_the_likely_cause_of_an_infeasible_first_qp_reads_how_the_training_flights_grew():
+    from types import SimpleNamespace
+
+    from spc_cli.stages.evaluate import _infeasible_at_start
+
+    grew = np.ones((3, 11, 2)) * np.linspace(1.0, 50.0, 11)[None, :, None]  # 50 x from start to end
+    assert "unstable under the data policy (the training flights grew 50 x" in _infeasible_at_start(
+        SimpleNamespace(X_tr=grew)
+    )
+    steady = np.ones((3, 11, 2))
+    assert "the model's plan from the first state cannot meet" in _infeasible_at_start(SimpleNamespace(X_tr=steady))
