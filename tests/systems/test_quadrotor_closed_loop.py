@@ -387,9 +387,11 @@ def test_tpc_under_the_papers_conditions_is_within_the_papers_range_on_every_see
     for stage in ("collect", "identify", "build-scenarios", "refine", "evaluate"):
         result = runner.invoke(app, [stage, *common])
         assert result.exit_code == 0, result.output
+    from spc_cli.stages.provenance import experiment_folder
+
+    sets = [item for flag, item in zip(TPC_ONLY[::2], TPC_ONLY[1::2], strict=True) if flag == "--set"]
+    folder = experiment_folder(tmp_path, "quadrotor-paper", sets)  # a run with --set items has its own folder
     for seed in (0, 1, 2):
-        metrics = json.loads(
-            (tmp_path / "quadrotor-paper" / f"seed-{seed}" / "evaluate" / "tpc" / "metrics.json").read_text()
-        )
+        metrics = json.loads((folder / f"seed-{seed}" / "evaluate" / "tpc" / "metrics.json").read_text())
         assert PAPER_PRED_MSE / 3 <= metrics["pred_mse"] <= PAPER_PRED_MSE * 3, (seed, metrics["pred_mse"])
         assert PAPER_RMSE / 1.5 <= metrics["rmse"] <= PAPER_RMSE * 1.5, (seed, metrics["rmse"])
