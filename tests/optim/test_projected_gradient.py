@@ -588,3 +588,60 @@ def test_each_rule_records_its_step_size_and_armijo_none_without_an_accepted_ste
     assert STEP_RULES["armijo"].step_size(run) == 0.125  # α_min, the form of Theorem 5's bound
     assert STEP_RULES["lipschitz"].step_size(run) == STEP_RULES["fixed"].step_size(run) == 0.3
     assert STEP_RULES["adam"].step_size(run) == 0.05
+
+
+# ---- Rounds as one result.
+
+
+def _round(loss, evaluations, thetas, step_size, reason, detail="", steps=1, scale=None):
+    from spc_cli.optim import RefineResult
+
+    thetas = np.asarray(thetas, dtype=float)
+    trace = {"loss": np.asarray(loss, dtype=float), "evaluations": np.asarray(evaluations)}
+    return RefineResult(thetas[-1], step_size, 7.0, reason, int(evaluations[-1]), trace, thetas, scale, steps=steps,
+                        stop_detail=detail)  # fmt: skip
+
+
+def test_rounds_concatenate_end_to_end_with_their_evaluations_summed_and_their_reasons_counted():
+    from spc_cli.optim import Box, concatenate_rounds
+
+    first = _round([3.0, 2.0], [1, 4], [[0.0, 0.0], [1.0, 0.0]], 0.5, "converged", "a", steps=1, scale=np.ones(2))
+    second = _round([2.0, 1.0, 0.5], [1, 2, 5], [[1.0, 0.0], [1.0, 1.0], [2.0, 1.0]], 0.25, "stationary", steps=2)
+    box = Box(np.array([-2.0, -4.0]), np.array([2.0, 4.0]))  # half-widths 2 and 4
+    res = concatenate_rounds([first, second], np.array([0.5, 0.0]), box)
+    np.testing.assert_array_equal(res.trace["evaluations"], [1, 4, 5, 6, 9])
+    np.testing.assert_array_equal(res.trace["iter"], np.arange(5))
+    np.testing.assert_array_equal(res.trace["round"], [0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(res.trace["loss"], [3.0, 2.0, 2.0, 1.0, 0.5])
+    np.testing.assert_allclose(res.trace["displacement_box"], [0.25, 0.25, 0.25, 0.25, 0.75], rtol=0, atol=0)
+    assert (res.evaluations, res.steps, res.step_size) == (9, 3, 0.25)
+    assert np.isnan(res.lipschitz_estimate) and res.scale is first.scale
+    assert res.stop_reason == "2 rounds: converged ×1, stationary ×1" and res.stop_detail == "round 1: a"
+    assert res.inner_reasons == ("converged", "stationary")
+    np.testing.assert_array_equal(res.theta, [2.0, 1.0])
+    np.testing.assert_array_equal(res.thetas[[0, 4]], [[0.0, 0.0], [2.0, 1.0]])
+    # the same reason twice is counted; a round without a finite step leaves the others' smallest
+    again = concatenate_rounds(
+        [
+            _round([1.0], [2], [[0.0, 0.0]], np.nan, "converged"),
+            _round([1.0], [3], [[0.0, 0.0]], 0.5, "converged", "b"),
+        ],
+        np.zeros(2),
+        box,
+    )
+    assert (
+        again.stop_reason == "2 rounds: converged ×2" and again.stop_detail == "round 2: b" and again.step_size == 0.5
+    )
+    assert np.isnan(
+        concatenate_rounds([_round([1.0], [2], [[0.0, 0.0]], np.nan, "converged")], np.zeros(2), box).step_size
+    )
+
+
+def test_the_paired_test_refuses_costs_that_are_not_two_flights_each():
+    for candidate, incumbent in (
+        (np.ones(3), np.ones(4)),
+        (np.ones((2, 2)), np.ones((2, 2))),
+        (np.ones(1), np.ones(1)),
+    ):
+        with pytest.raises(ValueError, match="two \\(K,\\) cost arrays with K ≥ 2"):
+            paired_improvement_p_value(candidate, incumbent)
