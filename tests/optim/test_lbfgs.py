@@ -137,10 +137,46 @@ def test_a_failed_line_search_restarts_the_solver_until_a_restart_makes_no_progr
         value = float(np.sum(np.abs(d)) + 1e-3 * d @ d)
         return SurrogateEvaluation(value=value, gradient=np.sign(d) + 2e-3 * d, self_cost=value)
 
-    res = run(l1, np.full(6, 0.9), Box(-np.ones(6), np.ones(6)), max_iterations=5000, tol=1e-12)
-    assert "restart" in res.stop_detail
+    import re
+
+    import scipy.optimize
+
+    calls = []
+    original = scipy.optimize.minimize
+
+    def counted(*args, **kwargs):  # each L-BFGS-B run: the first, and one per restart
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(scipy.optimize, "minimize", counted)
+        res = run(l1, np.full(6, 0.9), Box(-np.ones(6), np.ones(6)), max_iterations=5000, tol=1e-12)
+    restarts = re.search(r"\(after (\d+) restarts? of L-BFGS-B\)", res.stop_detail)
+    assert restarts is not None, res.stop_detail
+    assert int(restarts.group(1)) == len(calls) - 1 >= 1  # the detail counts the restarts the solver made
     assert np.abs(res.theta - c).max() < 1e-6
     assert res.trace["loss"][-1] < 1e-5
+
+
+def test_stationary_or_names_the_fall_of_the_projected_gradient_against_its_factor():
+    from spc_cli.optim.projected_gradient import _Optimization
+
+    opt = object.__new__(_Optimization)  # only its settings: the rule is a function of the two gradient norms
+    opt.s = OptimizerSettings(stationary_factor=0.1)
+    assert opt.stationary_or("no-decrease", 0.01, 1.0, "w") == (
+        "stationary",
+        "w; projected gradient 1.0e-02 × its start (≤ 0.1)",
+    )
+    assert opt.stationary_or("no-decrease", 0.1, 1.0, "w")[0] == "stationary"  # the factor itself counts
+    assert opt.stationary_or("no-decrease", 0.5, 1.0, "w") == (
+        "no-decrease",
+        "w; projected gradient 5.0e-01 × its start (> 0.1)",
+    )
+    assert opt.stationary_or("no-decrease", 0.0, 0.0, "w")[0] == "stationary"  # a start with no gradient at all
+    assert opt.stationary_or("no-decrease", 0.5, 1.0, "w", at_start=True) == (
+        "stationary",
+        "w, from the start: the start is stationary to rounding",
+    )
 
 
 @pytest.mark.parametrize(
