@@ -322,3 +322,15 @@ def test_first_inputs_skips_stopped_runs():
     assert sum(statuses.values()) == 2 and statuses[UNCONSTRAINED] == 2
     same, _ = first_inputs(mpc, X0[[0, 2]], None, lo, hi, {})
     np.testing.assert_array_equal(U0[[0, 2]], same)
+
+
+def test_a_failed_qp_inside_the_divergence_watch_says_how_far_out_the_runs_were():
+    from spc_cli.mpc import DIVERGENCE_FACTOR, _how_far
+
+    X = np.array([[0.5, -3.0], [40.0, 1.0], [2.0, 2.0]])
+    skip = np.array([False, True, False])  # the second run has left the bound already: not counted
+    assert _how_far(X, skip, 1e3) == (
+        f" (|x - r| up to 3 then; the divergence bound is 1e+03 = {DIVERGENCE_FACTOR:.0e} x (1 + the training data's "
+        "largest |state|))"
+    )
+    assert _how_far(X, skip, None) == "" and _how_far(X, None, 1e3) == "" and _how_far(X, np.ones(3, bool), 1e3) == ""

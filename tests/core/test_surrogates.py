@@ -197,6 +197,7 @@ def test_the_regret_is_the_cost_under_theta_emp_minus_its_floor(small_problem):
         assert ev.emp_cost >= ev.self_cost - 1e-9 * floor
     at = regret_objective(model, theta_emp, theta_emp, scenarios, cost, theta0, rho=0.5)
     assert at.emp_cost == pytest.approx(at.self_cost, rel=1e-10)  # θ_emp's own plans are optimal under θ_emp
+    assert at.floor == 0.0 and ev.floor == 0.0  # R ≥ 0, attained at θ_emp: the optimizer's known lower bound
 
 
 def test_the_deployment_objectives_self_cost_is_v():
