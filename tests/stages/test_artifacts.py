@@ -158,39 +158,32 @@ def test_nan_in_data_is_refused(tmp_path):
     assert not (tmp_path / "run" / "identify").exists()
 
 
-def test_solver_failure_exits_3_and_writes_no_evaluation(tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    ("status", "cause"),
+    [
+        ("MaxIterations", None),  # a QP the solver gave up on: no cause guessed
+        # infeasible at the first step; the smoke plant is stable under its data policy, so the model's plan and
+        # the bounds are named, not the plant
+        ("PrimalInfeasible", "likely cause: the model's plan from the first state cannot meet the input bounds"),
+    ],
+)
+def test_solver_failure_exits_3_and_writes_no_evaluation(tmp_path, monkeypatch, status, cause):
     for name in ("collect", "identify", "build-scenarios", "refine"):
         assert stage(name, tmp_path / "run").exit_code == 0
     from spc_cli import mpc
     from spc_cli.errors import SolverError
 
     def failing(self, *a, **k):
-        raise SolverError("MPC QP not solved: status MaxIterations", status="MaxIterations")
+        raise SolverError(f"MPC QP not solved: status {status}", status=status)
 
     monkeypatch.setattr(mpc.LinearMPC, "solve_qp", failing)
     result = stage("evaluate", tmp_path / "run")
-    assert_user_error(result, "status MaxIterations at time step 0", code=3)
+    assert_user_error(result, f"status {status} at time step 0", code=3)
     assert "evaluate tpc, seed 0, condition nominal: run " in result.stderr
+    assert (cause in result.stderr) if cause else "likely cause" not in result.stderr
     assert not (tmp_path / "run" / "evaluate").exists()
     debug = stage("evaluate", tmp_path / "run", SMOKE, "--debug")
     assert debug.exit_code == 3 and "Traceback" in debug.stderr
-
-
-def test_a_qp_infeasible_at_the_first_step_names_its_likely_cause(tmp_path, monkeypatch):
-    for name in ("collect", "identify", "build-scenarios", "refine"):
-        assert stage(name, tmp_path / "run").exit_code == 0
-    from spc_cli import mpc
-    from spc_cli.errors import SolverError
-
-    def infeasible(self, *a, **k):
-        raise SolverError("MPC QP not solved: status PrimalInfeasible", status="PrimalInfeasible")
-
-    monkeypatch.setattr(mpc.LinearMPC, "solve_qp", infeasible)
-    result = stage("evaluate", tmp_path / "run")
-    assert_user_error(result, "status PrimalInfeasible at time step 0", code=3)
-    # the smoke plant is stable under its data policy: the model's plan and the bounds are named, not the plant
-    assert "likely cause: the model's plan from the first state cannot meet the input bounds" in result.stderr
-    assert not (tmp_path / "run" / "evaluate").exists()
 
 
 def test_force_recomputes_identically(tmp_path):
