@@ -208,33 +208,44 @@ def run_sweep(
             ) from None
     try:
         log(f"sweep: {len(tasks)} tasks on {scheduler or f'a local cluster of {workers} processes'}")
-        # one task per seed first: the others then reuse the stages they share with it (the same config fields and
-        # inputs, RunContext.up_to_date) instead of computing them at the same time
+        # one task per seed first, the seed's others as soon as it is done: they reuse the stages they share with it
+        # (the same config fields and inputs, RunContext.up_to_date) instead of computing them at the same time
         first = list({task["seed"]: task for task in reversed(tasks)}.values())[::-1]
         rows: list[dict] = []
-        carried: dict[int, tuple[str, dict[str, bytes]] | None] = {}
-        for wave in (first, [task for task in tasks if task not in first]):
-            futures = []
-            for task in wave:
-                done = None if force else completed_row(task, source, Path(data_root))
-                if done is not None:
-                    rows.append(done)
-                    log(f"sweep: {len(rows)}/{len(tasks)} [{task['label']}] seed {task['seed']}: already complete")
-                elif shared_disk:
-                    futures.append(client.submit(run_task, task, source, str(data_root), force, pure=False))
-                else:
-                    futures.append(
-                        client.submit(run_task, task, source, None, force, carried.get(task["seed"]), store, pure=False)
-                    )
-            for future in as_completed(futures):
-                row = future.result() if shared_disk else _written(future.result(), Path(data_root), store)
-                rows.append(row)
-                state = "ok" if row["status"] == "ok" else f"FAILED: {row['error'].splitlines()[0]}"
-                log(f"sweep: {len(rows)}/{len(tasks)} [{row['label']}] seed {row['seed']}: {state}")
-            if not shared_disk and not carried:  # the first wave's files go with the seed's other tasks
-                for task in first:
-                    folder = Path(data_root) / cfg.experiment / "sweep" / task["label"] / f"seed-{task['seed']}"
-                    carried[task["seed"]] = (str(Path(data_root)), pack(Path(data_root), folder))
+        pending = as_completed()
+
+        def submit(task: dict, carried=None) -> None:
+            done = None if force else completed_row(task, source, Path(data_root))
+            if done is not None:
+                rows.append(done)
+                log(f"sweep: {len(rows)}/{len(tasks)} [{task['label']}] seed {task['seed']}: already complete")
+                if task in first:
+                    submit_rest(task)
+            elif shared_disk:
+                pending.add(client.submit(run_task, task, source, str(data_root), force, pure=False))
+            else:
+                pending.add(client.submit(run_task, task, source, None, force, carried, store, pure=False))
+
+        def submit_rest(task: dict) -> None:
+            """The seed's other tasks, once its first is done (with its files, where there is no shared disk)."""
+            carried = None
+            if not shared_disk:
+                folder = Path(data_root) / cfg.experiment / "sweep" / task["label"] / f"seed-{task['seed']}"
+                carried = (str(Path(data_root)), pack(Path(data_root), folder))
+            for other in tasks:
+                if other["seed"] == task["seed"] and other is not task:
+                    submit(other, carried)
+
+        for task in first:
+            submit(task)
+        for future in pending:
+            row = future.result() if shared_disk else _written(future.result(), Path(data_root), store)
+            rows.append(row)
+            state = "ok" if row["status"] == "ok" else f"FAILED: {row['error'].splitlines()[0]}"
+            log(f"sweep: {len(rows)}/{len(tasks)} [{row['label']}] seed {row['seed']}: {state}")
+            task = next((t for t in first if (t["label"], t["seed"]) == (row["label"], row["seed"])), None)
+            if task is not None:
+                submit_rest(task)
     finally:
         client.close()
         if cluster is not None:
