@@ -166,6 +166,23 @@ def _written(row: dict, data_root: Path, store: str | None) -> dict:
     return row
 
 
+def _client(scheduler: str | None, workers: int):
+    """(a Dask client, its local cluster or None): a local cluster of ``workers`` processes, or the scheduler at
+    ``scheduler`` (ConfigError naming it where none answers within :data:`SCHEDULER_TIMEOUT_S`)."""
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        return Client(cluster), cluster
+    try:
+        return Client(scheduler, timeout=SCHEDULER_TIMEOUT_S), None
+    except OSError as exc:  # a timeout too
+        raise ConfigError(
+            f"--scheduler {scheduler}: no Dask scheduler answered within {SCHEDULER_TIMEOUT_S} s ({exc}); check "
+            "the address, or start one (`dask scheduler`)"
+        ) from None
+
+
 def run_sweep(
     config_path: Path,
     seeds: list[int],
@@ -185,7 +202,7 @@ def run_sweep(
     into ``data_root`` (a disk they share with the client); else they compute in private scratch folders and send
     their files back (through ``store``, an fsspec URL, where given), and the client writes them, checked.
     """
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import as_completed
 
     source = str(config_path)
     raw = read_raw_config(config_path)
@@ -194,18 +211,7 @@ def run_sweep(
     if store is not None:
         open_store(store)  # an unknown scheme is a one-line error before anything runs
         shared_disk = False
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(cluster)
-    else:
-        try:
-            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
-        except OSError as exc:  # a timeout too
-            raise ConfigError(
-                f"--scheduler {scheduler}: no Dask scheduler answered within {SCHEDULER_TIMEOUT_S} s ({exc}); check "
-                "the address, or start one (`dask scheduler`)"
-            ) from None
+    client, cluster = _client(scheduler, workers)
     try:
         log(f"sweep: {len(tasks)} tasks on {scheduler or f'a local cluster of {workers} processes'}")
         # one task per seed first, the seed's others as soon as it is done: they reuse the stages they share with it
