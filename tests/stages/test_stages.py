@@ -119,15 +119,22 @@ HEADLINE = ("deployment_cost", "rmse", "cl_cost")
 
 def wrong_refined_model(run, theta_sign: float = -1.0) -> np.ndarray:
     """Replace refine/f-spc/model.npz by θ_TPC with its input gain of the wrong sign (a refined θ gone wrong),
-    with the manifest a refine run would write; return that θ."""
+    with the manifest a refine run would write (keeping the diagnostics and trace of a refine run that was made,
+    for the report); return that θ."""
     cfg = load_config(CONFIG)
     ctx = RunContext.create(cfg, CONFIG, 0, run)
     identified = dict(np.load(ctx.model_path))
     theta = identified["theta"].copy()
     theta[2] *= theta_sign
     path = ctx.refined_model_path("f-spc")
+    made = path.parent / "manifest.json"
+    recorded = json.loads(made.read_text()) if made.is_file() else {}
+    extra = {k: recorded[k] for k in ("box", "diagnostics", "optimizer", "terminal_weight") if k in recorded}
+    outputs = [path] + ([path.parent / "trace.parquet"] if recorded else [])
     write_npz(path, theta=theta, names=identified["names"])
-    ctx.write_manifest(path.parent, "refine", [ctx.model_path, ctx.scenarios_path], [path], 0.0, {"method": "f-spc"})
+    ctx.write_manifest(
+        path.parent, "refine", [ctx.model_path, ctx.scenarios_path], outputs, 0.0, {"method": "f-spc", **extra}
+    )
     return theta
 
 
@@ -173,6 +180,38 @@ def test_a_destabilizing_controller_is_recorded_as_diverged_and_the_others_go_on
     assert shown.exit_code == 0
     row = next(x for x in shown.stdout.splitlines() if "evaluate f-spc " in x)
     assert "rmse=inf" in row and "cl_cost=inf" in row
+
+
+@pytest.mark.end_to_end
+def test_a_diverged_controller_is_a_diverged_row_of_the_report_with_exit_0_and_no_warning(tmp_path):
+    """The report of a run whose refined model destabilizes the plant: its rows print ``diverged`` (never a number
+    such as 1.975e+240), the report exits 0, and nothing but its one line reaches stderr (no leaked RuntimeWarning)."""
+    root = tmp_path / "data"
+    run = root / "cubic-plugin" / "seed-0"
+    args = ["--config", str(CONFIG), "--data-root", str(root)]
+    for stage in ("collect", "identify", "build-scenarios", "refine"):
+        res = runner.invoke(app, [stage, *args, "-q"])
+        assert res.exit_code == 0, (stage, res.stderr)
+    wrong_refined_model(run)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        evaluated = runner.invoke(app, ["evaluate", *args, "-q"])
+        reported = runner.invoke(app, ["report", *args])
+    assert evaluated.exit_code == 0 and reported.exit_code == 0, (evaluated.stderr, reported.stderr)
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in caught]
+    said = [line for line in reported.stderr.splitlines() if line.strip()]
+    assert len(said) == 1 and "report: wrote" in said[0], said  # its one line, no warning
+    assert "Warning" not in evaluated.stderr, evaluated.stderr
+    text = (root / "cubic-plugin" / "report" / "results.md").read_text()
+    lines = text.splitlines()
+    header = next(i for i, line in enumerate(lines) if line.startswith("| method | V (deployment cost) |"))
+    table = lines[header : header + next(k for k, line in enumerate(lines[header:]) if not line.startswith("|"))]
+    rows = {line.split("|")[1].strip(): line for line in table}
+    for label in ("F-SPC", "F-SPC+DOB"):
+        cells = [c.strip() for c in rows[label].split("|")[2:-1]]
+        assert cells[0] == "diverged", rows[label]  # the headline column: V
+    assert "e+2" not in text and "inf |" not in text  # no overflowed number and no raw inf in any table
+    assert "diverged" not in rows["TPC"]
 
 
 def test_the_same_plant_and_a_good_refined_model_are_not_diverged(tmp_path):
