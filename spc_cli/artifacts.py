@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
@@ -32,7 +33,10 @@ __all__ = [
     "write_parquet",
     "write_manifest",
     "read_manifest",
+    "read_manifests",
     "require_artifact",
+    "place_in_run",
+    "first_made",
     "read_npz",
     "read_parquet",
 ]
@@ -173,6 +177,17 @@ def read_manifest(directory: Path) -> dict:
         raise ArtifactError(f"{path}: unreadable manifest ({exc})") from None
 
 
+def read_manifests(directories: Iterable[Path]) -> list[dict | None]:
+    """The manifest of each folder, None where it is missing or unreadable (a reader that checks reports why)."""
+    out: list[dict | None] = []
+    for directory in directories:
+        try:
+            out.append(read_manifest(directory))
+        except ArtifactError:
+            out.append(None)
+    return out
+
+
 def require_artifact(path: Path, config_hash: str, rerun: str) -> dict:
     """Check an upstream artifact and return its manifest.
 
@@ -192,6 +207,74 @@ def require_artifact(path: Path, config_hash: str, rerun: str) -> dict:
     if recorded != sha256_file(path):
         raise StaleArtifactError(f"{path}: changed since its manifest was written; rerun `{rerun}`")
     return manifest
+
+
+def place_in_run(path: Path, run_dir: Path) -> Path:
+    """``path``'s place in its run folder ``run_dir`` (ValueError where it is not in it)."""
+    return Path(os.path.abspath(path)).relative_to(os.path.abspath(run_dir))
+
+
+def _made_as_recorded(outputs: list[Path], record: dict, inputs: dict[Path, Path], run_dir: Path) -> bool:
+    """Whether a stage's ``outputs`` (files of one folder of the run folder ``run_dir``) are what their manifest says
+    was made from ``record`` and ``inputs``: every output exists with the content the manifest records, the
+    manifest records each of ``record``'s keys with its value (the stage's config hash, the seed, the code's
+    hash), and the inputs it names are, by their place in ``run_dir``, ``inputs``' keys with the content of
+    ``inputs``' files (``{place in the run: the file to compare}``, the files of this run or of another)."""
+    if not all(p.is_file() for p in outputs):
+        return False
+    try:
+        manifest = read_manifest(outputs[0].parent)
+    except ArtifactError:
+        return False
+    if any(manifest.get(key) != value for key, value in record.items()):
+        return False
+    try:
+        recorded = {place_in_run(Path(key), run_dir): digest for key, digest in manifest.get("inputs", {}).items()}
+    except ValueError:  # an input outside its run folder: not comparable
+        return False
+    if recorded != {place: sha256_file(p) for place, p in inputs.items()}:
+        return False
+    return all(manifest.get("outputs", {}).get(p.name) == sha256_file(p) for p in outputs)
+
+
+def _adopt_outputs(made: Path, made_in: Path, directory: Path, run_dir: Path, overrides: list[str]) -> None:
+    """Copy the stage folder ``made`` of the run folder ``made_in`` to ``directory`` of ``run_dir`` (atomically: a
+    staging copy renamed into place). Each copied manifest names the inputs at their place in ``run_dir``, records
+    ``overrides`` (this run's ``--set`` items) and where it was made (``reused_from``)."""
+    staging = directory.with_name(f".{directory.name}.reused")
+    shutil.rmtree(staging, ignore_errors=True)
+    shutil.copytree(made, staging)
+    for path in sorted(staging.rglob(MANIFEST)):
+        manifest = json.loads(path.read_text())
+        manifest["inputs"] = {
+            str(run_dir / place_in_run(Path(key), made_in)): digest for key, digest in manifest["inputs"].items()
+        }
+        manifest["overrides"] = list(overrides)
+        manifest["reused_from"] = str(made / path.parent.relative_to(staging))
+        write_json(path, manifest)
+    shutil.rmtree(directory, ignore_errors=True)
+    os.replace(staging, directory)
+
+
+def first_made(
+    runs: list[Path], run_dir: Path, outputs: list[Path], record: dict, inputs: list[Path], overrides: list[str]
+) -> Path | None:
+    """The first run folder of ``runs`` whose copy of ``outputs`` (files of one stage folder of the run folder
+    ``run_dir``) was made from ``record`` and from inputs with the content of ``inputs`` (:func:`_made_as_recorded`,
+    each file compared at its place in its run); None when none was. A copy made in another run than ``run_dir``
+    is adopted into ``run_dir`` first (:func:`_adopt_outputs`, with this run's ``overrides``)."""
+    try:
+        places = [place_in_run(p, run_dir) for p in outputs]
+        ours = {place_in_run(p, run_dir): p for p in inputs}
+    except ValueError:  # an output or input outside the run's folder: not comparable
+        return None
+    for run in runs:
+        if _made_as_recorded([run / place for place in places], record, ours, run):
+            if run != run_dir:
+                folder = places[0].parent
+                _adopt_outputs(run / folder, run, run_dir / folder, run_dir, overrides)
+            return run
+    return None
 
 
 #: arrays and columns that hold text; everything else an artifact holds must be numeric

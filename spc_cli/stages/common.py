@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
 import sys
 import time
 import zlib
@@ -17,12 +15,11 @@ import pandas as pd
 from ..artifacts import (
     MANIFEST,
     code_hash,
-    read_manifest,
+    first_made,
+    read_manifests,
     read_npz,
     read_parquet,
     require_artifact,
-    sha256_file,
-    write_json,
     write_manifest,
 )
 from ..config import ExperimentConfig, set_options
@@ -126,20 +123,18 @@ class RunContext:
             changed.append("system.target's source changed")
         return "; ".join(changed) or "its settings differ"
 
-    def earliest_changed(self, stage: str, path: Path) -> tuple[str, str]:
+    def earliest_changed(self, stage: str, manifests: list[dict | None]) -> tuple[str, str] | None:
         """(the earliest stage up to ``stage`` whose output was made from other settings than this config's, and
-        what changed); ``path``: ``stage``'s own output (refine's and evaluate's are per method)."""
-        made = {"collect": self.trajectories_path, "identify": self.model_path, "build-scenarios": self.scenarios_path}
-        for earlier in STAGES[: STAGES.index(MANIFEST_STAGES[stage]) + 1]:
-            output = made.get(earlier, path)
-            try:
-                manifest = read_manifest(output.parent)
-            except ArtifactError:
-                continue
-            why = self.why_changed(manifest, earlier)
+        what changed), or None when none was; ``manifests``: those of collect's, identify's and build-scenarios'
+        outputs and of ``stage``'s (refine's and evaluate's are per method), None where unreadable."""
+        upto = STAGES[: STAGES.index(MANIFEST_STAGES[stage]) + 1]
+        made = dict(zip(("collect", "identify", "build-scenarios"), manifests[:3], strict=True))
+        for earlier in upto:
+            manifest = made.get(earlier, manifests[3])
+            why = "" if manifest is None else self.why_changed(manifest, earlier)
             if why:
                 return earlier, why
-        return stage, self.why_changed(read_manifest(path.parent), stage)
+        return None
 
     def identified_theta(self) -> np.ndarray:
         """θ_TPC (p,): :attr:`theta_tpc` when given, else identify's model.npz (read once, checked like every
@@ -211,12 +206,11 @@ class RunContext:
         this run's ``--set`` items). An input made from another config names that command too.
         """
         if path.is_file():
-            try:
-                recorded = read_manifest(path.parent).get("config_hash")
-            except ArtifactError:
-                recorded = None  # require_artifact names the unreadable manifest
-            if recorded is not None and recorded != self.stage_hash(stage):
-                earliest, why = self.earliest_changed(stage, path)
+            made = [self.trajectories_path, self.model_path, self.scenarios_path, path]
+            manifests = read_manifests(p.parent for p in made)  # unreadable: require_artifact names it
+            own = manifests[3]
+            if own is not None and own.get("config_hash") != self.stage_hash(stage):
+                earliest, why = self.earliest_changed(stage, manifests) or (stage, self.why_changed(own, stage))
                 raise StaleArtifactError(
                     f"{path}: was made with other settings ({why}); the earliest stage they change is {earliest}: "
                     f"rerun `{self.command(earliest)}`, or `{self.run_command()}` for every stage"
@@ -288,48 +282,24 @@ class RunContext:
     def up_to_date(self, stage: str, outputs: list[Path], inputs: list[Path]) -> bool:
         """True when every output of ``stage`` exists and its manifest matches the config fields the stage reads,
         the plugin's source, the package's code and these inputs; or when another run of this seed in the
-        experiment's folder made the same outputs from the same inputs (they are copied here, :meth:`_reuse`)."""
+        experiment's folder made the same outputs from the same inputs (a ``--set`` of a later stage's field, a
+        sweep's other tasks): they are copied here, their manifests naming this run's inputs, its ``--set`` items
+        and where they were made (``reused_from``), so a stage is never computed twice."""
         if self.force:
             return False
-        if self._made_in(self.workdir, stage, outputs, inputs):
+        record = {"config_hash": self.stage_hash(stage), "seed": self.seed, "code_hash": code_hash()}
+        made_in = first_made(
+            [self.workdir, *self._other_runs()], self.workdir, outputs, record, inputs, list(self.overrides)
+        )
+        if made_in is None:
+            return False
+        if made_in == self.workdir:
             now = time.time()
             for p in [*outputs, outputs[0].parent / MANIFEST]:
                 os.utime(p, (now, now))  # so make sees the skipped stage as fresh
-            return True
-        return self._reuse(stage, outputs, inputs)
-
-    def _made_in(self, run_dir: Path, stage: str, outputs: list[Path], inputs: list[Path]) -> bool:
-        """Whether ``run_dir``'s copy of this run's ``outputs`` is what ``stage`` makes from this config and
-        inputs with the content of this run's ``inputs`` (``run_dir`` this run, or another run of this seed)."""
-        here = run_dir == self.workdir
-        mine = outputs if here else [run_dir / _in_run(p, self.workdir) for p in outputs]
-        if not all(p.is_file() for p in mine):
-            return False
-        try:
-            manifest = read_manifest(mine[0].parent)
-        except ArtifactError:
-            return False
-        if (
-            manifest.get("config_hash") != self.stage_hash(stage)
-            or manifest.get("seed") != self.seed
-            or manifest.get("code_hash") != code_hash()
-        ):
-            return False
-        recorded_in = manifest.get("inputs", {})
-        if here:
-            if set(recorded_in) != {str(p) for p in inputs}:
-                return False
-            if any(sha256_file(p) != recorded_in[str(p)] for p in inputs):
-                return False
-        else:  # the same inputs: each at the same place in its run, with the same content
-            try:
-                theirs = {_in_run(Path(key), run_dir): digest for key, digest in recorded_in.items()}
-                ours = {_in_run(p, self.workdir): sha256_file(p) for p in inputs}
-            except ValueError:  # an input outside its run folder: not comparable
-                return False
-            if theirs != ours:
-                return False
-        return all(manifest.get("outputs", {}).get(p.name) == sha256_file(p) for p in mine)
+        else:
+            self.log(f"{stage}: made as in {made_in}, reused")
+        return True
 
     def _other_runs(self) -> list[Path]:
         """The other run folders of this seed in the experiment's folder: the config as written, its ``--set``
@@ -340,43 +310,8 @@ class RunContext:
             return []
         return [p for p in sorted(top.rglob(f"seed-{self.seed}")) if p.is_dir() and p != here]
 
-    def _reuse(self, stage: str, outputs: list[Path], inputs: list[Path]) -> bool:
-        """Copy ``stage``'s outputs from another run of this seed that made them from the same config fields and
-        inputs (a ``--set`` of a later stage's field, a sweep's other tasks): a stage is never computed twice.
-        The copy's manifests name this run's inputs, its ``--set`` items, and where they were made (``reused_from``)."""
-        directory = outputs[0].parent
-        try:
-            where = _in_run(directory, self.workdir)
-        except ValueError:
-            return False
-        for other in self._other_runs():
-            if not self._made_in(other, stage, outputs, inputs):
-                continue
-            twin = other / where
-            staging = directory.with_name(f".{directory.name}.reused")
-            shutil.rmtree(staging, ignore_errors=True)
-            shutil.copytree(twin, staging)
-            for path in sorted(staging.rglob(MANIFEST)):
-                manifest = json.loads(path.read_text())
-                manifest["inputs"] = {
-                    str(self.workdir / _in_run(Path(key), other)): digest for key, digest in manifest["inputs"].items()
-                }
-                manifest["overrides"] = list(self.overrides)
-                manifest["reused_from"] = str(twin / path.parent.relative_to(staging))
-                write_json(path, manifest)
-            shutil.rmtree(directory, ignore_errors=True)
-            os.replace(staging, directory)
-            self.log(f"{stage}: made as in {twin}, reused")
-            return True
-        return False
-
     def rng(self, stream: str) -> np.random.Generator:
         return rng_stream(self.seed, stream)
-
-
-def _in_run(path: Path, run_dir: Path) -> Path:
-    """``path``'s place in its run folder ``run_dir`` (ValueError where it is not in it)."""
-    return Path(os.path.abspath(path)).relative_to(os.path.abspath(run_dir))
 
 
 def check_method_names(requested: list[str], known: list[str], field: str) -> None:

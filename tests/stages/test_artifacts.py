@@ -17,6 +17,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
+from spc_cli.artifacts import code_hash, first_made, write_manifest
 from spc_cli.cli import app
 from tests.support.cli import assert_user_error, invoke, stage, tree_hashes
 from tests.support.common import ROOT, SMOKE
@@ -447,3 +448,45 @@ def test_the_likely_cause_of_an_infeasible_first_qp_reads_how_the_training_fligh
     )
     steady = np.ones((3, 11, 2))
     assert "the model's plan from the first state cannot meet" in _infeasible_at_start(SimpleNamespace(X_tr=steady))
+
+
+# ---- Which run made a stage's outputs (artifacts.first_made): the check up_to_date and reuse rest on.
+
+
+def _made_run(run, payload: bytes, input_bytes: bytes):
+    """A run folder with one input (collect/x.bin) and one stage output (refine/m/out.bin) with its manifest."""
+    (run / "collect").mkdir(parents=True)
+    (run / "refine" / "m").mkdir(parents=True)
+    source, out = run / "collect" / "x.bin", run / "refine" / "m" / "out.bin"
+    source.write_bytes(input_bytes)
+    out.write_bytes(payload)
+    write_manifest(out.parent, "refine", "h", 0, [source], [out], 0.0, {"overrides": []})
+    return source, out
+
+
+def test_first_made_finds_the_run_whose_record_inputs_and_outputs_match_and_adopts_its_copy(tmp_path):
+    here, other = tmp_path / "exp" / "a" / "seed-0", tmp_path / "exp" / "b" / "seed-0"
+    source, out = _made_run(other, b"theirs", b"input")
+    (here / "collect").mkdir(parents=True)
+    mine = here / "collect" / "x.bin"
+    record = {"config_hash": "h", "seed": 0, "code_hash": code_hash()}
+    outputs = [here / "refine" / "m" / "out.bin"]
+
+    mine.write_bytes(b"other input")  # an input of other content: not the same stage output
+    assert first_made([here, other], here, outputs, record, [mine], ["refine.tau=3"]) is None
+    assert first_made([here, other], here, outputs, {**record, "config_hash": "g"}, [source], []) is None
+    mine.write_bytes(b"input")
+    assert first_made([here, other], here, outputs, record, [mine], ["refine.tau=3"]) == other
+    adopted = json.loads((here / "refine" / "m" / "manifest.json").read_text())
+    assert outputs[0].read_bytes() == b"theirs"
+    assert adopted["inputs"] == {
+        str(here / "collect" / "x.bin"): json.loads((other / "refine" / "m" / "manifest.json").read_text())["inputs"][
+            str(source)
+        ]
+    }
+    assert adopted["overrides"] == ["refine.tau=3"] and adopted["reused_from"] == str(out.parent)
+    assert first_made([here, other], here, outputs, record, [mine], []) == here  # now made here
+
+    out.write_bytes(b"tampered")  # an output changed since its manifest: not what was made
+    outputs[0].write_bytes(b"tampered too")
+    assert first_made([here, other], here, outputs, record, [mine], []) is None
