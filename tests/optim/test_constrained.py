@@ -242,3 +242,36 @@ def test_the_projected_gradient_norm_has_its_known_value_on_both_sides_of_the_bo
     assert projected_gradient_norm(-np.ones(2), theta, box, scale) == pytest.approx(0.25 * np.sqrt(2), rel=1e-15)
     # inside the reach the step is the whole unit step: ‖D∇f‖
     assert projected_gradient_norm(np.array([0.1, 0.0]), theta, box, scale) == pytest.approx(0.2, rel=1e-15)
+
+
+def test_the_kkt_stationarity_is_the_lagrangians_projected_gradient_in_the_optimizers_coordinates_over_the_starts():
+    """``stationarity`` = ‖P(∇f + λ∇g)‖ / ‖P∇f(θ⁰)‖ with P the unit-step projected gradient in z = D⁻¹θ, D the
+    optimizer's scaling (half-widths for ``box``, ones for ``none``), on a box that is not a cube (the two differ);
+    and a start gradient below 1 is divided by, not floored at 1."""
+    from spc_cli.optim.constrained import projected_gradient_norm
+
+    target = np.array([0.15, -0.1])  # outside the ball of radius 0.05: the constraint binds; ∇f(0) is below 1
+    objective, _ = ball_problem(target)
+
+    def constraint(theta):
+        return float(theta @ theta) - 0.0025, 2 * theta
+
+    box = Box(lower=np.array([-1.0, -0.5]), upper=np.array([1.0, 0.5]))
+    for scaling, scale in (("none", np.ones(2)), ("box", np.array([1.0, 0.5]))):
+        settings = OptimizerSettings(rule="armijo", scaling=scaling, max_iterations=500, tol=1e-10)
+        run = minimize_with_constraint(objective, constraint, np.zeros(2), box, settings, np.random.default_rng(0))
+        theta = run.rounds[-1].theta
+        lagrangian = objective(theta).gradient + run.multiplier * constraint(theta)[1]
+        start = projected_gradient_norm(objective(np.zeros(2)).gradient, np.zeros(2), box, scale)
+        assert start < 1.0
+        expected = projected_gradient_norm(lagrangian, theta, box, scale) / start
+        assert expected > 0 and run.stationarity == pytest.approx(expected, rel=1e-12, abs=0), scaling
+
+
+def test_feasible_means_g_at_most_the_tolerance_so_a_tolerance_equal_to_g_is_met():
+    target = np.array([2.4, -1.0])
+    first = solve(target)
+    assert first.met and first.constraint_value > 0  # approached from outside, within the tolerance
+    again = solve(target, feasibility_tol=first.constraint_value)  # the same rounds (g ≤ tol at the same last one)
+    assert again.constraint_value == first.constraint_value
+    assert again.met
