@@ -20,6 +20,7 @@ cost:
 refine:
   methods: [f-spc, u-spc, plan-only, cw-reg, diffctrl]
   optimizer: {max_iterations: 4, lipschitz_samples: 2}
+  lipschitz_ablation: true       # every method also as <method>@lipschitz (the paper's rule, Algorithm 1)
   tau: 2
   box: {relative: 0.5, center: nominal}
   cw_reg: {lambda: 1.0, sweep: [0.1]}

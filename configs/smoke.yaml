@@ -26,6 +26,7 @@ refine:
   onpolicy: {flights_per_update: 2, rho: 0.0, updates: 2}
   optimizer: {max_iterations: 500, lipschitz_samples: 2}
   lipschitz_iterations: 10
+  lipschitz_ablation: true       # every method also as <method>@lipschitz (the paper's rule, Algorithm 1)
   # 40 deployment scenarios: a second draw would differ from the reported one by more than the gaps, so the
   # ceiling here minimizes V on the reported draw itself (a true minimum there; the experiments use their own draw)
   ceiling: {separate_draw: false, random_starts: 1}

@@ -30,6 +30,7 @@ app = typer.Typer(
     ),
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
@@ -56,18 +57,21 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option(
         "--set",
+        metavar="<field=value>",
         help="Override one config field for this command: field.path=value, the value in YAML, e.g. "
         "--set refine.optimizer.max_iterations=20 or --set 'cost.Q=[10,1]' (repeatable). The effective config "
         "is what the stages hash, and every manifest records the overrides.",
     ),
 ]
 SeedOpt = Annotated[
-    int | None, typer.Option("--seed", "-s", min=0, help="One seed (noise, excitation, initial states).")
+    int | None,
+    typer.Option("--seed", "-s", min=0, metavar="<seed>", help="One seed (noise, excitation, initial states)."),
 ]
 SeedsOpt = Annotated[
     str | None,
     typer.Option(
         "--seeds",
+        metavar="<seeds>",
         help="Several seeds, as a comma list or range, e.g. 0,1,2 or 0-9, run in turn in one process.",
     ),
 ]
@@ -85,7 +89,10 @@ ForceOpt = Annotated[bool, typer.Option("--force", help="Recompute even if the o
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")]
 DebugOpt = Annotated[bool, typer.Option("--debug", help="Show the full traceback on errors.")]
 MethodOpt = Annotated[
-    list[str] | None, typer.Option("--method", "-m", help="Only this method (repeatable). Default: the config's list.")
+    list[str] | None,
+    typer.Option(
+        "--method", "-m", metavar="<controller>", help="Only this method (repeatable). Default: the config's list."
+    ),
 ]
 DATA = Path("data")
 
@@ -192,19 +199,50 @@ def _method_stage_command(name: str, module: str, help_text: str) -> None:
     app.command(name, help=help_text)(command)
 
 
-def _method_help() -> tuple[str, str]:
-    """The refine methods and the controller grammar, from the one place that defines them."""
-    from .methods import DISTURBANCE_TREATMENTS, LIPSCHITZ_SUFFIX, REFINE_METHODS
+def _listing(rows: list[tuple[str, str]], width: int = 78) -> str:
+    """Rows ``name  what it is`` (wrapped under its text to ``width``) as a block click prints as written
+    (``\\b``: not rewrapped)."""
+    import textwrap
 
-    methods = ", ".join(REFINE_METHODS)
-    treatments = ", ".join(f"+{t}" for t in DISTURBANCE_TREATMENTS)
-    refine_text = (
-        f"Methods: {methods}; cw-reg@<λ> is CW-Reg at weight λ, pc-diffctrl@<ε> PC-DiffCtrl at tolerance ε; "
-        f"<method>{LIPSCHITZ_SUFFIX} is the method under the paper's step rule η = 1/L̃."
+    indent = max(len(name) for name, _ in rows) + 4
+    lines = []
+    for name, text in rows:
+        wrapped = textwrap.wrap(text, width - indent, break_on_hyphens=False, break_long_words=False) or [""]
+        lines.append(f"  {name.ljust(indent - 2)}{wrapped[0]}")
+        lines += [" " * indent + more for more in wrapped[1:]]
+    return "\b\n" + "\n".join(lines)
+
+
+def _method_help() -> tuple[str, str]:
+    """The refine methods, the controller models and the suffixes, one line each in plain words, from the one
+    place that defines them (:mod:`spc_cli.methods`)."""
+    from .methods import LIPSCHITZ_SUFFIX, METHODS, REFINE_METHODS, TREATMENT_SUMMARIES
+
+    swept = ", ".join(METHODS[m].label for m in REFINE_METHODS if METHODS[m].has_sweep)
+    suffixes = [
+        ("<method>@<value>", f"one point of a method's sweep ({swept}; see each method)"),
+        (
+            f"<method>{LIPSCHITZ_SUFFIX}",
+            "the method under the paper's constant step η = 1/L̂_∇ (Algorithm 1 as written), beside its converged run",
+        ),
+    ]
+    refine_text = "\n\n".join(
+        [
+            "Methods (refine.methods):",
+            _listing([(m, METHODS[m].summary) for m in REFINE_METHODS]),
+            "Suffixes:",
+            _listing(suffixes),
+        ]
     )
-    evaluate_text = (
-        f"Controllers: <model>[{LIPSCHITZ_SUFFIX}][+treatment], the model one of tpc, nominal, oracle, {methods}; "
-        f"the disturbance treatment none, {treatments} (the wind rows of W̄, all rows of W̄, an online observer)."
+    models = [m for m in METHODS if not METHODS[m].refined]
+    evaluate_text = "\n\n".join(
+        [
+            "Controllers (evaluate.methods): <model>[@<value>][@lipschitz][+<treatment>], the model a refine method "
+            "(spc refine --help lists them) or one of:",
+            _listing([(m, METHODS[m].summary) for m in models]),
+            "Disturbance treatments (a plain name plans with no disturbance model):",
+            _listing([(f"+{t}", text) for t, text in TREATMENT_SUMMARIES.items()]),
+        ]
     )
     return refine_text, evaluate_text
 
@@ -214,12 +252,13 @@ _stage_command("collect", "collect", "Fly the plant under the data policy.\n\nWr
 _stage_command(
     "identify",
     "identify",
-    "θ_TPC by least squares, eq. (4).\n\nReads: collect/trajectories.parquet. Writes: identify/model.npz.",
+    "θ_TPC by least squares: the paper's equation (4).\n\n"
+    "Reads: collect/trajectories.parquet. Writes: identify/model.npz.",
 )
 _stage_command(
     "build-scenarios",
     "build_scenarios",
-    "Residual scenarios, eq. (5), and θ_emp, eq. (7).\n\n"
+    "Residual scenarios and θ_emp: the paper's equations (5) and (7).\n\n"
     "Reads: collect/trajectories.parquet, identify/model.npz. Writes: scenarios/scenarios.npz.",
 )
 _method_stage_command(
@@ -357,12 +396,19 @@ def sweep(
     seeds: SeedsOpt = None,
     set_: Annotated[
         list[str] | None,
-        typer.Option("--set", help="Override grid, e.g. refine.tau=5,10,20 (repeatable; values are YAML)."),
+        typer.Option(
+            "--set",
+            metavar="<field=values>",
+            help="Override grid, e.g. refine.tau=5,10,20 (repeatable; values are YAML).",
+        ),
     ] = None,
     scheduler: Annotated[
-        str | None, typer.Option(help="Address of an existing Dask scheduler, e.g. tcp://host:8786.")
+        str | None,
+        typer.Option(metavar="<address>", help="Address of an existing Dask scheduler, e.g. tcp://host:8786."),
     ] = None,
-    workers: Annotated[int, typer.Option(min=1, help="Processes of the local cluster (without --scheduler).")] = 2,
+    workers: Annotated[
+        int, typer.Option(min=1, metavar="<n>", help="Processes of the local cluster (without --scheduler).")
+    ] = 2,
     shared_disk: Annotated[
         bool | None,
         typer.Option(
@@ -375,8 +421,9 @@ def sweep(
     store: Annotated[
         str | None,
         typer.Option(
+            metavar="<url>",
             help="An fsspec URL (file:///tmp/store, s3://bucket/sweep) through which workers without a shared disk "
-            "send their files back, instead of through the scheduler."
+            "send their files back, instead of through the scheduler.",
         ),
     ] = None,
     data_root: Annotated[
@@ -457,6 +504,20 @@ def _interrupted_by(exc: BaseException | None) -> Interrupted | None:
         exc = exc.__cause__ or exc.__context__
         seen += 1
     return None
+
+
+def _short_helps() -> None:
+    """Each command's line in ``spc --help``: its help's first paragraph whole (click would cut it at the first
+    period, "eq.", or at 45 characters)."""
+    import inspect
+
+    for info in app.registered_commands:
+        if info.short_help is None:
+            text = info.help or inspect.getdoc(info.callback) or ""
+            info.short_help = " ".join(text.split("\n\n", 1)[0].split())
+
+
+_short_helps()
 
 
 def main() -> None:

@@ -139,8 +139,8 @@ class _RefineSettings(Strict):
     optimizer: OptimizerConfig = OptimizerConfig()
     optimizer_by_method: dict[str, dict[str, Any]] = {}
     #: also run every method (true), or the methods listed, with the paper's step rule η = 1/L̂_∇ (no scaling,
-    #: no early stop), as the ablation <method>@lipschitz beside the converged row
-    lipschitz_ablation: bool | list[RefineMethod] = True
+    #: no early stop), as the ablation <method>@lipschitz beside the converged row; off unless a config asks
+    lipschitz_ablation: bool | list[RefineMethod] = False
     #: K of Algorithm 1 in the @lipschitz reading: η = 1/L̂_∇ for this many steps (the paper states no K)
     lipschitz_iterations: Annotated[int, Field(ge=1)] = 100
     #: rerun a constant-step path that exceeded the stability limit (η·L_path > 2) from a start perturbed by

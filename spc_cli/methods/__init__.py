@@ -22,6 +22,7 @@ from . import ceiling, cw_reg, diffctrl, least_squares, onpolicy, pw_ls, referen
 from .base import (
     DISTURBANCE_TREATMENTS,
     LIPSCHITZ_SUFFIX,
+    TREATMENT_SUMMARIES,
     DescriptionInputs,
     Method,
     MethodInfo,
@@ -52,6 +53,7 @@ __all__ = [
     "REFERENCES",
     "LIPSCHITZ_SUFFIX",
     "DISTURBANCE_TREATMENTS",
+    "TREATMENT_SUMMARIES",
     "REFINE_SECTIONS",
     "parse_method",
     "split_method",

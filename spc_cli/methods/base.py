@@ -25,6 +25,7 @@ if TYPE_CHECKING:  # pandas is imported where a frame is made (the config import
 __all__ = [
     "LIPSCHITZ_SUFFIX",
     "DISTURBANCE_TREATMENTS",
+    "TREATMENT_SUMMARIES",
     "MethodInfo",
     "Method",
     "MethodInputs",
@@ -47,7 +48,14 @@ LIPSCHITZ_SUFFIX = "@lipschitz"
 #: the disturbance treatments of a controller, the suffix of its name (a plain name: none):
 #: ``+preview`` plans with the wind rows of the mean training residual W̄ (the rows the task's
 #: disturbance enters), ``+preview-full`` with all rows of W̄, ``+dob`` with an online observer
-DISTURBANCE_TREATMENTS = ("preview", "preview-full", "dob")
+#: how a controller's MPC treats the disturbance (a ``+<treatment>`` suffix; a plain name plans with none): each
+#: in plain words, for ``--help`` and the config reference
+TREATMENT_SUMMARIES = {
+    "preview": "plans with the mean training residual W̄ of its own model in the rows the disturbance enters",
+    "preview-full": "plans with every row of W̄",
+    "dob": "plans with an online disturbance observer's estimate (offset-free MPC)",
+}
+DISTURBANCE_TREATMENTS = tuple(TREATMENT_SUMMARIES)
 
 
 @dataclass(frozen=True)
@@ -57,6 +65,7 @@ class MethodInfo:
     Attributes
     ----------
     name : its name in configs and artifacts; label : its name in reports (the paper's where it has one).
+    summary : what it is, in one line of plain words (``--help`` lists it).
     refined : produced by ``spc refine`` (else: TPC, the prior, the truth).
     step_rule : refined by a step rule (so it also runs as ``<name>@lipschitz``); iter-LS is not.
     needs_plant_data : its objective reads the training trajectories (not only the scenarios).
@@ -75,6 +84,7 @@ class MethodInfo:
 
     name: str
     label: str
+    summary: str
     refined: bool = True
     step_rule: bool = True
     needs_plant_data: bool = False

@@ -95,7 +95,13 @@ def _describe(about: DescriptionInputs) -> str:
 
 
 CEILING = MethodUnit(
-    MethodInfo("ceiling", "ceiling (argmin_Θ V)", reference=True, needs_truth=True),
+    MethodInfo(
+        "ceiling",
+        "ceiling (argmin_Θ V)",
+        "the reference argmin_Θ V, found with the truth on deployment scenarios of its own",
+        reference=True,
+        needs_truth=True,
+    ),
     _describe,
     sections=(("ceiling", CeilingConfig, CeilingConfig()),),
     build=_build,

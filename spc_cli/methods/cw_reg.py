@@ -54,7 +54,13 @@ def _describe(about: DescriptionInputs) -> str:
 
 
 CW_REG = MethodUnit(
-    MethodInfo("cw-reg", "CW-Reg", needs_plant_data=True, has_sweep=True),
+    MethodInfo(
+        "cw-reg",
+        "CW-Reg",
+        "prediction loss plus λ × the plan's own cost, both normalized at θ_TPC (@<λ>: one weight)",
+        needs_plant_data=True,
+        has_sweep=True,
+    ),
     _describe,
     sections=(("cw_reg", CWRegConfig, CWRegConfig()),),
     build=_build,

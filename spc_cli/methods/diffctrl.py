@@ -501,7 +501,13 @@ def _describe_rollout(about: DescriptionInputs) -> str:
 
 
 DIFFCTRL = MethodUnit(
-    MethodInfo("diffctrl", "DiffCtrl", needs_plant_data=True, learns_weights=True),
+    MethodInfo(
+        "diffctrl",
+        "DiffCtrl",
+        "θ and the controller's diagonal weights learned through the MPC layer (Amos et al., 2018)",
+        needs_plant_data=True,
+        learns_weights=True,
+    ),
     _describe_diffctrl,
     sections=(_DIFFCTRL_SECTION,),
     build=_build_diffctrl,
@@ -510,6 +516,7 @@ PC_DIFFCTRL = MethodUnit(
     MethodInfo(
         "pc-diffctrl",
         "PC-DiffCtrl",
+        "DiffCtrl's loss subject to L_pred(θ) ≤ (1 + ε) L_pred(θ_TPC), by an augmented Lagrangian (@<ε>: one ε)",
         needs_plant_data=True,
         covered_by_theory=False,
         has_sweep=True,
@@ -526,6 +533,7 @@ ROLLOUT_DIFFCTRL = MethodUnit(
     MethodInfo(
         "rollout-diffctrl",
         "DiffCtrl (plant rollouts)",
+        "DiffCtrl on its own plant flights in trust-region rounds, each kept only if held-out flights say it is better",
         needs_plant_data=True,
         onpolicy=True,
         covered_by_theory=False,

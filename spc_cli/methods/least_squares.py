@@ -214,13 +214,28 @@ def _describe_ar_ls(about: DescriptionInputs) -> str:
 
 
 ITER_LS = MethodUnit(
-    MethodInfo("iter-ls", "iter-LS", step_rule=False, needs_plant_data=True, onpolicy=True, covered_by_theory=False),
+    MethodInfo(
+        "iter-ls",
+        "iter-LS",
+        "least squares refit on its own flights, flown with the LQR of its current θ",
+        step_rule=False,
+        needs_plant_data=True,
+        onpolicy=True,
+        covered_by_theory=False,
+    ),
     _describe_iter_ls,
     sections=(("onpolicy", OnPolicyConfig, OnPolicyConfig()),),
     solve=closed_form_solve(_iter_ls),
 )
 AR_LS = MethodUnit(
-    MethodInfo("ar-ls", "AR-LS", step_rule=False, needs_plant_data=True, candidate=True),
+    MethodInfo(
+        "ar-ls",
+        "AR-LS",
+        "least squares with an AR(1) noise model and an intercept",
+        step_rule=False,
+        needs_plant_data=True,
+        candidate=True,
+    ),
     _describe_ar_ls,
     solve=closed_form_solve(_ar_ls),
 )

@@ -170,13 +170,27 @@ def _describe_r_spc(about: DescriptionInputs) -> str:
 
 
 U_SPC_ONPOLICY = MethodUnit(
-    MethodInfo("u-spc-onpolicy", "U-SPC (on-policy)", needs_plant_data=True, onpolicy=True, covered_by_theory=False),
+    MethodInfo(
+        "u-spc-onpolicy",
+        "U-SPC (on-policy)",
+        "the paper's surrogate with θ_emp refit on new flights of its current θ",
+        needs_plant_data=True,
+        onpolicy=True,
+        covered_by_theory=False,
+    ),
     _describe_u_spc_onpolicy,
     sections=(("onpolicy", OnPolicyConfig, OnPolicyConfig()),),
     build=lambda inputs: _build(inputs, regret=False),
 )
 R_SPC = MethodUnit(
-    MethodInfo("r-spc", "R-SPC", needs_plant_data=True, onpolicy=True, covered_by_theory=False),
+    MethodInfo(
+        "r-spc",
+        "R-SPC",
+        "the regret of its plan under θ_emp, refit on new flights, plus ρ‖θ − θ_TPC‖²",
+        needs_plant_data=True,
+        onpolicy=True,
+        covered_by_theory=False,
+    ),
     _describe_r_spc,
     sections=(("onpolicy", OnPolicyConfig, OnPolicyConfig()),),
     build=lambda inputs: _build(inputs, regret=True),

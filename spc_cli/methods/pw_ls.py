@@ -52,7 +52,14 @@ def _describe_pw_ls(about: DescriptionInputs) -> str:
 
 
 PW_LS = MethodUnit(
-    MethodInfo("pw-ls", "P-weighted LS", step_rule=False, needs_plant_data=True, candidate=True),
+    MethodInfo(
+        "pw-ls",
+        "P-weighted LS",
+        "least squares, eq. (4), with each one-step error weighted by the terminal weight P",
+        step_rule=False,
+        needs_plant_data=True,
+        candidate=True,
+    ),
     _describe_pw_ls,
     solve=closed_form_solve(_pw_ls),
 )

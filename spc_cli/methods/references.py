@@ -20,11 +20,22 @@ def _oracle(about: DescriptionInputs) -> str:
     return "**oracle**† (a reference): θ_true, with the same scenarios W̄."
 
 
-TPC = MethodUnit(MethodInfo("tpc", "TPC", refined=False, step_rule=False, theta_source="identify"), _tpc)
+TPC = MethodUnit(
+    MethodInfo(
+        "tpc",
+        "TPC",
+        "least squares, eq. (4): the prediction-optimal model every method is judged against",
+        refined=False,
+        step_rule=False,
+        theta_source="identify",
+    ),
+    _tpc,
+)
 NOMINAL = MethodUnit(
     MethodInfo(
         "nominal",
         "nominal (physics prior)",
+        "the physics prior θ_nominal (a reference, on systems that have one)",
         refined=False,
         step_rule=False,
         reference=True,
@@ -37,6 +48,7 @@ ORACLE = MethodUnit(
     MethodInfo(
         "oracle",
         "oracle (θ_true)",
+        "the truth θ_true (a reference, where it is in the model class)",
         refined=False,
         step_rule=False,
         reference=True,

@@ -63,8 +63,26 @@ def _describe_plan_only(about: DescriptionInputs) -> str:
     return "**plan-only**: the ablation minimizing mean_i F_i(U_i*(θ), θ), the self-evaluation alone."
 
 
-F_SPC = MethodUnit(MethodInfo("f-spc", "F-SPC"), _describe_f_spc, build=_f_spc)
-U_SPC = MethodUnit(
-    MethodInfo("u-spc", "U-SPC", covered_by_theory=False, recomputes_theta_emp=True), _describe_u_spc, build=_u_spc
+F_SPC = MethodUnit(
+    MethodInfo("f-spc", "F-SPC", "the paper's surrogate, eq. (10), with θ_emp fixed at its least-squares value"),
+    _describe_f_spc,
+    build=_f_spc,
 )
-PLAN_ONLY = MethodUnit(MethodInfo("plan-only", "plan-only"), _describe_plan_only, build=_plan_only)
+U_SPC = MethodUnit(
+    MethodInfo(
+        "u-spc",
+        "U-SPC",
+        "the paper's surrogate, eq. (10), with θ_emp recomputed by eq. (7) every refine.tau iterations",
+        covered_by_theory=False,
+        recomputes_theta_emp=True,
+    ),
+    _describe_u_spc,
+    build=_u_spc,
+)
+PLAN_ONLY = MethodUnit(
+    MethodInfo(
+        "plan-only", "plan-only", "the scenario-optimal plan's own cost F alone (the surrogate without its θ_emp term)"
+    ),
+    _describe_plan_only,
+    build=_plan_only,
+)

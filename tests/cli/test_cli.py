@@ -353,3 +353,29 @@ def test_an_interrupt_at_start_up_or_while_compiling_is_one_line(tmp_path, delay
     assert "Traceback" not in err and "Exception ignored" not in err, err
     assert [line for line in err.splitlines() if line.startswith("spc:")] == [err.strip().splitlines()[-1]]
     assert err.strip().splitlines()[-1].startswith("spc: interrupted")
+
+
+def test_help_explains_each_method_suffix_and_treatment_from_the_registry_and_shows_flags_as_flags():
+    from spc_cli.methods import METHODS, REFINE_METHODS, TREATMENT_SUMMARIES
+
+    def flat(*args):
+        return " ".join(runner.invoke(app, [*args, "--help"]).stdout.split())
+
+    refine_help, evaluate_help = flat("refine"), flat("evaluate")
+    for m in REFINE_METHODS:  # each method by name with its one line, in plain words
+        assert METHODS[m].summary and f"{m} {METHODS[m].summary}" in refine_help, m
+    assert "<method>@lipschitz the method under the paper's constant step η = 1/L̂_∇" in refine_help
+    assert "<method>@<value> one point of a method's sweep (CW-Reg, PC-DiffCtrl" in refine_help
+    for m in ("tpc", "nominal", "oracle"):
+        assert f"{m} {METHODS[m].summary}" in evaluate_help, m
+    for t, text in TREATMENT_SUMMARIES.items():
+        assert f"+{t} {text}" in evaluate_help, t
+    top = runner.invoke(app, ["--help"]).stdout
+    commands = {c.name or c.callback.__name__ for c in app.registered_commands}
+    for name in commands:  # a flag is a flag, not a value of type <bool>; no help line is cut short
+        text = runner.invoke(app, [name, "--help"]).stdout
+        assert "<bool>" not in text and "…" not in text and "list[str]" not in text, name
+        assert "--force" not in text or "--force " in text
+    listed = top.split("Commands:")[1]  # each command's line: its help's first paragraph, whole
+    assert "<bool>" not in top and "..." not in listed and "…" not in listed
+    assert "θ_TPC by least squares: the paper's equation (4)." in " ".join(top.split())

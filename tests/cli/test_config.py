@@ -103,6 +103,20 @@ def test_a_lipschitz_ablation_list_reads_only_the_listed_methods(raw):
     expect_error(raw, r"evaluate\.methods.*plan-only@lipschitz.*lipschitz_ablation to list plan-only")
 
 
+def test_lipschitz_readings_run_only_where_a_config_asks_and_every_committed_experiment_asks(raw):
+    from tests.support.common import ROOT
+
+    del raw["refine"]["lipschitz_ablation"]
+    raw["evaluate"]["methods"] = [m for m in raw["evaluate"]["methods"] if "@lipschitz" not in m]
+    cfg = parse_config(copy.deepcopy(raw), "cfg.yaml")
+    assert cfg.refine.lipschitz_ablation is False
+    assert not [m for m in cfg.refine.all_methods if m.endswith("@lipschitz")]
+    for path in sorted((ROOT / "configs").glob("*.yaml")):  # the committed experiments ask for the ablation
+        committed = load_config(path)
+        assert committed.refine.lipschitz_ablation, path.name
+        assert any(m.endswith("@lipschitz") for m in committed.refine.all_methods), path.name
+
+
 def test_the_epsilon_sweep_names_its_points_and_candidates_have_no_step_rule_reading(raw):
     raw["refine"]["methods"] = [*raw["refine"]["methods"], "pc-diffctrl"]
     raw["refine"]["pc_diffctrl"] = {"epsilon": 0.1, "sweep": [0.01, 1.0]}
