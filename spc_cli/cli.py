@@ -26,6 +26,8 @@ app = typer.Typer(
         "(default data/<experiment>/seed-<seed>; a run with --set items a stage reads: "
         "data/<experiment>/<item,...>/seed-<seed>):\n\n"
         "collect -> identify -> build-scenarios -> refine -> evaluate, then report over seeds.\n\n"
+        "Every config key, its default and what it sets: docs/config.md (`spc config show --config C` prints a "
+        "config with every default filled in).\n\n"
         "Exit codes: 0 ok, 2 user error (config, missing or stale input), 3 numerical failure."
     ),
     no_args_is_help=True,
@@ -495,6 +497,30 @@ def show(
             print(line)
 
 
+config_app = typer.Typer(
+    name="config",
+    help="The experiment config: every key with its default filled in (docs/config.md explains each key).",
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+app.add_typer(config_app, short_help="The experiment config: every key with its default filled in.")
+
+
+@config_app.command("show")
+def config_show(config: ConfigOpt, set_: SetOpt = None, debug: DebugOpt = False):
+    """Print the effective config as YAML on stdout: the file with its --set items applied and every default
+    filled in, as the stages read it (docs/config.md explains each key).
+
+    A config that does not validate is the same one-line error as on any stage.
+    """
+    import yaml
+
+    cfg = _guard(debug, load_config, config, set_ or ())
+    shown = cfg.model_dump(mode="json", by_alias=True)
+    print(yaml.safe_dump(shown, sort_keys=False, allow_unicode=True, width=120), end="")
+
+
 def _interrupted_by(exc: BaseException | None) -> Interrupted | None:
     """The :class:`Interrupted` behind ``exc`` (itself, or in its chain: numba wraps it in a SystemError)."""
     seen = 0
@@ -511,7 +537,7 @@ def _short_helps() -> None:
     period, "eq.", or at 45 characters)."""
     import inspect
 
-    for info in app.registered_commands:
+    for info in [*app.registered_commands, *config_app.registered_commands]:
         if info.short_help is None:
             text = info.help or inspect.getdoc(info.callback) or ""
             info.short_help = " ".join(text.split("\n\n", 1)[0].split())

@@ -75,22 +75,37 @@ class PolicyConfig(Strict):
     model for the quadrotor) plus white excitation (a number, or one per input)."""
 
     kind: Literal["lqr"] = "lqr"
+    """The data policy's controller; ``lqr`` (an LQR gain plus white excitation) is the only one."""
     excitation_std: Annotated[float, Field(ge=0)] | list[Annotated[float, Field(ge=0)]] = 0.3
+    """Std of the white excitation added to the LQR input, in input units: one number, or one per input (the
+    linear and plugin systems apply the largest entry to every input)."""
 
 
 class DataConfig(Strict):
+    """The plant data: flights collected under the data policy, split into training and test flights."""
+
     n_trajectories: Annotated[int, Field(ge=2)] = 50
+    """N: flights of the plant collected under the data policy (train and test together)."""
     train_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.8
+    """Share of the flights drawn at random into the training split D_tr (round(N × fraction)); the rest are
+    the test split D_te. Each split keeps at least one flight."""
     horizon: Annotated[int, Field(ge=1)]
+    """T, in steps: the length of every collected flight, of the residual scenarios (eq. (5)) and of the cost
+    of eq. (2) (the quadrotor: at most its flight's steps)."""
     policy: PolicyConfig = PolicyConfig()
+    """The data-collection policy: an LQR plus white excitation."""
 
 
 class CostConfig(Strict):
     """Weights of eq. (2): a number (× identity), a list (diagonal) or a matrix; P may be ``dare``."""
 
     Q: Weight
+    """Q of eq. (2): the state weight, positive semidefinite (DiffCtrl's variants need a positive diagonal)."""
     R: Weight
+    """R of eq. (2): the input weight, positive definite (DiffCtrl's variants need a positive diagonal)."""
     P: Weight | Literal["dare"] = "dare"
+    """P of eq. (2): the terminal weight, positive semidefinite; ``dare``: the infinite-horizon Riccati solution
+    of the (A, B) at hand with Q and R."""
 
 
 class BoxConfig(Strict):
@@ -99,55 +114,100 @@ class BoxConfig(Strict):
     box intersected with each parameter's physically admissible range."""
 
     radius: Annotated[float, Field(gt=0)] | None = None
+    """Half-width of the box around the centre, the same for every parameter, in θ's own units (c ± radius)."""
     relative: Annotated[float, Field(gt=0)] | None = None
+    """Half-width of the box as a share of each centre entry's magnitude (c ± relative·|c|)."""
     lower: list[float] | None = None
+    """Explicit lower bounds, one per parameter (p of them); given with ``upper`` and no ``center``."""
     upper: list[float] | None = None
+    """Explicit upper bounds, one per parameter (p of them); given with ``lower`` and no ``center``."""
     center: Literal["tpc", "nominal"] = "tpc"
+    """The centre c of a ``radius`` or ``relative`` box: θ_TPC, or the physics prior θ_nominal (systems with a
+    prior only)."""
 
 
 class OptimizerConfig(Strict):
-    """The refine optimizer (:class:`spc_cli.optim.OptimizerSettings`; every field is documented there)."""
+    """The optimizer of every refine method with a step rule (read into :class:`spc_cli.optim.OptimizerSettings`)."""
 
     rule: Literal[tuple(STEP_RULES)] = next(iter(STEP_RULES))  # type: ignore[valid-type]  # the rules' names
+    """The step rule: ``lbfgs`` (scipy's L-BFGS-B, the default), ``armijo``, ``lipschitz`` (η = 1/L̂_∇, the
+    paper's rule of Algorithm 1), ``fixed`` or ``adam``."""
     scaling: Literal["box", "none"] = "box"
+    """The coordinates the optimizer steps in: ``box``, z = D⁻¹(θ − θ_start) with D the box half-widths, or
+    ``none``, z = θ − θ_start (θ's own units)."""
     max_iterations: Annotated[int, Field(ge=1)] = 5000
+    """K of Algorithm 1: accepted iterations at most (an on-policy method's count is per data round); reaching
+    it ends the run as ``iteration-limit``."""
     max_evaluations: Annotated[int, Field(ge=1)] = 100_000
+    """Objective evaluations at most (line-search trials and Lipschitz probes count); reaching it ends the run as
+    ``evaluation-limit``."""
     tol: Annotated[float, Field(gt=0)] = 1e-6
+    """``converged`` when the projected-gradient (gradient-mapping) norm in z is at most tol × its start value."""
     window: Annotated[int, Field(ge=0)] = 10
+    """Accepted iterations over which the decrease test looks back (with ``min_relative_decrease``); 0 turns the
+    test off."""
     min_relative_decrease: Annotated[float, Field(ge=0)] = 1e-12
+    """The objective fell by less than this share of its magnitude over ``window`` iterations: ``stationary`` if
+    the gradient test of ``stationary_factor`` holds too, else ``stalled``."""
     stationary_factor: Annotated[float, Field(gt=0, le=1)] = 1e-3
+    """The second half of ``stationary``: the projected-gradient norm in z has fallen to at most this × its start
+    value."""
     unbounded_factor: Annotated[float, Field(gt=0)] = 1e3
+    """M: the run ends as ``unbounded`` (no minimum in Θ) when the objective falls below −M·|f(θ⁰)|."""
     memory: Annotated[int, Field(ge=1)] = 30
+    """L-BFGS-B's number of stored correction pairs (rule ``lbfgs``)."""
     sigma: Annotated[float, Field(gt=0, lt=0.5)] = 1e-4
+    """Armijo's sufficient-decrease constant σ (rule ``armijo``); it also enters that rule's Theorem 5 bound."""
     beta: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    """Armijo's backtracking factor β: each rejected trial step is multiplied by it (rule ``armijo``)."""
     initial_step: Annotated[float, Field(gt=0)] = 1.0
+    """Armijo's first trial step, in z (rule ``armijo``); later iterations try the last accepted step / β first."""
     step_size: Annotated[float, Field(gt=0)] | None = None
+    """The fixed rule's step η, in z; required with rule ``fixed``."""
     learning_rate: Annotated[float, Field(gt=0)] = 0.05
+    """Adam's step size, in z (rule ``adam``)."""
     betas: Annotated[list[Annotated[float, Field(ge=0, lt=1)]], Field(min_length=2, max_length=2)] = [0.9, 0.999]
+    """Adam's decay rates of the first and second moment estimates (rule ``adam``)."""
     lipschitz_samples: Annotated[int, Field(ge=1)] = 8
+    """Random secant pairs in Θ whose largest gradient secant is L̂_∇ (rule ``lipschitz``; two evaluations
+    each)."""
     lipschitz_probe: Annotated[float, Field(gt=0, le=1)] = 1e-2
+    """Length of each secant of L̂_∇ as a fraction of the box width (rule ``lipschitz``)."""
     lipschitz_probe_mode: Literal["per-coordinate", "isotropic"] = "per-coordinate"
+    """``per-coordinate`` scales each coordinate's secant step by its own box width; ``isotropic`` uses the mean
+    width for all (the first builds' probe)."""
 
 
 class _RefineSettings(Strict):
     """The ``refine`` section's own fields; :class:`RefineConfig` adds the sections the methods define."""
 
     methods: list[RefineMethod] = PAPER_METHODS
-    #: where every refine method starts: θ_TPC, or the physics prior θ_nominal (systems with a prior)
+    """The methods ``spc refine`` runs (names from the method registry); by default the paper's three: f-spc,
+    u-spc and plan-only."""
     start: Literal["tpc", "nominal"] = "tpc"
-    #: the optimizer every method uses, and per-method overrides of its fields ({method: {field: value}})
+    """θ^(0), where every iterative refine method starts: θ_TPC, or the physics prior θ_nominal (systems with a
+    prior)."""
     optimizer: OptimizerConfig = OptimizerConfig()
+    """The optimizer every refine method with a step rule uses (the @lipschitz readings replace its rule,
+    scaling, window and max_iterations)."""
     optimizer_by_method: dict[str, dict[str, Any]] = {}
-    #: also run every method (true), or the methods listed, with the paper's step rule η = 1/L̂_∇ (no scaling,
-    #: no early stop), as the ablation <method>@lipschitz beside the converged row; off unless a config asks
+    """Per-method overrides of the optimizer's fields, {method: {field: value}}; each key must be one of
+    ``refine.methods``."""
     lipschitz_ablation: bool | list[RefineMethod] = False
-    #: K of Algorithm 1 in the @lipschitz reading: η = 1/L̂_∇ for this many steps (the paper states no K)
+    """Also run every method that has the reading (true), or the methods listed, with the paper's step rule
+    η = 1/L̂_∇ (no scaling, no window test), as the ablation <method>@lipschitz beside the converged row; off
+    unless a config asks."""
     lipschitz_iterations: Annotated[int, Field(ge=1)] = 100
-    #: rerun a constant-step path that exceeded the stability limit (η·L_path > 2) from a start perturbed by
-    #: 1e-12, to tell whether its per-seed numbers are reproducible beyond rounding (costs one more run)
+    """K of Algorithm 1 in the @lipschitz reading: η = 1/L̂_∇ for this many steps (the paper states no K)."""
     rounding_probe: bool = True
+    """Rerun every method with a step rule from a start (and θ_emp) perturbed by 1e-12, in a worker under another
+    BLAS kernel, to tell whether its per-seed numbers are reproducible beyond rounding (costs one more run)."""
     tau: Annotated[int, Field(ge=1)] = 10
+    """τ of Remark 2: U-SPC recomputes θ_emp by eq. (7) every τ accepted iterations (at most its
+    max_iterations)."""
     box: BoxConfig = BoxConfig(radius=0.2)
+    """The config box that, intersected with each parameter's admissible range, is Θ (by default θ_TPC ± 0.2 in
+    θ's units)."""
 
     @property
     def n_updates(self) -> int:
@@ -201,6 +261,7 @@ else:
         "RefineConfig",
         __base__=_RefineSettings,
         __module__=__name__,
+        __doc__="How every refine method is optimized, and the sections the methods define (one per method family).",
         **{field: (model, default) for field, (model, default) in REFINE_SECTIONS.items()},
     )
 
@@ -209,68 +270,95 @@ class ClosedLoopConfig(Strict):
     """Receding-horizon Clarabel MPC on the true plant from the first ``n_runs`` deployment scenarios."""
 
     n_runs: Annotated[int, Field(ge=1)] = 20
+    """Closed-loop runs per controller on the linear and plugin systems: the first n_runs deployment scenarios
+    (the quadrotor flies its test flights instead)."""
     horizon: Annotated[int, Field(ge=1)] = 10
-    #: take the unconstrained LQ solution when it satisfies the bounds (exact); solve the QP otherwise
+    """N, in steps: the MPC's prediction horizon (the quadrotor: shorter than data.horizon)."""
     fast_path: bool = True
-    #: with the fast path: when a bound binds, solve the QP exactly by an active-set method warm-started
-    #: from the previous step (Clarabel only if it does not settle). Faster where bounds bind often, but
-    #: the answers are exact instead of Clarabel's (tolerance 1e-9), which moves closed-loop metrics at
-    #: the 1e-7 level; the experiment configs turn it on.
+    """Take the unconstrained LQ solution when it satisfies the bounds (exact); solve the QP otherwise."""
     exact_active_set: bool = False
-    #: a QP Clarabel does not solve: abort the stage (exit 3), or apply the run's previous input
-    #: and record the failure (step, status) in metrics.json
+    """With the fast path: when a bound binds, solve the QP exactly by an active-set method warm-started from the
+    previous step (Clarabel only if it does not settle). Faster where bounds bind often, but the answers are
+    exact instead of Clarabel's (tolerance 1e-9), which moves closed-loop metrics at the 1e-7 level; the
+    experiment configs turn it on."""
     on_solver_failure: Literal["abort", "hold-last-input"] = "abort"
+    """A QP Clarabel does not solve: abort the stage (exit 3), or apply the run's previous input and record the
+    failure (step, status) in metrics.json."""
     u_max: Annotated[float, Field(gt=0)] | list[float] | None = None
+    """Symmetric input bounds ±u_max of the closed loop, in input units (a number, or one per input), for systems
+    without bounds of their own; none: unbounded."""
 
 
 class ConditionConfig(Strict):
     """An evaluation condition for the wind (quadrotor); the training data are unchanged."""
 
     name: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_.-]*$")]
+    """The condition's label in the tables; unique among the conditions."""
     wind_scale: Annotated[float, Field(ge=0)] = 1.0
+    """Factor on the plant wind's mean and gust amplitudes during evaluation."""
     random_phase: bool = False
+    """Draw the gust phases of each test flight (per axis) uniformly in [0, 2π), seeded by the run's seed."""
 
 
 class EvaluateConfig(Strict):
-    #: evaluated controllers: a model name (tpc, nominal, oracle, a refine method) with an optional
-    #: disturbance treatment +preview, +preview-full or +dob (a plain name: no disturbance model)
+    """The controllers evaluated on the true plant, and how: V on fresh deployment scenarios, the closed loop."""
+
     methods: list[str] = list(EVALUATE_METHODS)
+    """Evaluated controllers: a model name (tpc, nominal, oracle, a refine method) with an optional disturbance
+    treatment +preview, +preview-full or +dob (a plain name: no disturbance model). Left out: TPC,
+    refine.methods, and the prior and the truth where the system has them."""
     n_deploy: Annotated[int, Field(ge=1)] = 400
+    """N_dep of eq. (3): the deployment scenarios (x0, W_true) drawn for V on the linear and plugin systems (the
+    quadrotor has no V)."""
     closed_loop: ClosedLoopConfig = ClosedLoopConfig()
-    #: disturbance observer window of the +dob variants (steps)
+    """The receding-horizon MPC every evaluated controller flies on the true plant."""
     dob_window: Annotated[int, Field(ge=1)] = 10
-    #: evaluation conditions; the first must be the nominal one (the data's wind)
+    """Disturbance observer window of the +dob variants (steps): the mean of this many last one-step residuals."""
     conditions: list[ConditionConfig] = [ConditionConfig(name="nominal")]
+    """Evaluation conditions; the first must be the nominal one (the data's wind)."""
 
 
 class CandidateGoalConfig(Strict):
     """The goal the report's section *Beyond the paper* checks each candidate against (docs/design.md §6)."""
 
-    #: lower than TPC, iter-LS and (where there is one) the prior on at least this share of the seeds
     seeds_share: Annotated[float, Field(gt=0, le=1)] = 1.0
-    #: and, where given, at least this median share of the gap to the reference closed
+    """Lower than TPC, iter-LS and (where there is one) the prior on at least this share of the seeds."""
     gap_closed: Annotated[float, Field(le=1)] | None = None
-    #: and never worse than TPC beyond noise: V or RMSE at most this × TPC's on every seed, a result that counts
+    """And, where given, at least this median share of the gap to the reference closed."""
     never_worse_factor: Annotated[float, Field(ge=1)] = 1.01
+    """And never worse than TPC beyond noise: V or RMSE at most this × TPC's on every seed, a result that
+    counts."""
 
 
 class ReportConfig(Strict):
+    """What the report aggregates over, and the goal a control-aware candidate is held to."""
+
     seeds: list[Annotated[int, Field(ge=0)]] = [0, 1, 2]
+    """The seeds the commands run over when neither --seed nor --seeds is given (one run folder seed-<s> each;
+    every random stream derives from the seed)."""
     candidate_goal: CandidateGoalConfig = CandidateGoalConfig()
+    """The goal the section *Beyond the paper* checks each candidate against."""
 
 
 class ExperimentConfig(Strict):
     """A whole experiment. ``source`` is the file it was read from (not part of the hash)."""
 
     experiment: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]*$")]
+    """The experiment's name: its folder <data-root>/<experiment>, which holds its runs and its report."""
     description: str = ""
-    #: one section per registered system kind (:data:`spc_cli.systems.SYSTEM_KINDS`), chosen by its ``kind``
+    """Free text the report prints under its title (nothing when empty)."""
     system: Annotated[SystemConfig, Field(discriminator="kind")]
+    """One section per registered system kind (:data:`spc_cli.systems.SYSTEM_KINDS`), chosen by its ``kind``."""
     data: DataConfig
+    """The collected data: how many flights, their length, the train/test split and the data policy."""
     cost: CostConfig
+    """The weights Q, R, P of the cost of eq. (2)."""
     refine: RefineConfig = RefineConfig()
+    """The refine stage: its methods, their start, Θ, the optimizer and each method's own section."""
     evaluate: EvaluateConfig = EvaluateConfig()
+    """The evaluate stage: the controllers, V's deployment scenarios, the closed loop and the conditions."""
     report: ReportConfig = ReportConfig()
+    """The report: its seeds and the candidates' goal."""
 
     # -- resolved arrays -------------------------------------------------
     @property

@@ -23,7 +23,7 @@ Weight = float | list[float] | Matrix
 class Strict(BaseModel):
     """A frozen config section: unknown keys, NaN and Inf are errors."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, use_attribute_docstrings=True)
 
 
 def config_error(source: str, field: str, value: Any, expected: str) -> ConfigError:

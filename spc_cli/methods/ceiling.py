@@ -22,12 +22,14 @@ __all__ = ["CeilingConfig", "CEILING"]
 class CeilingConfig(Strict):
     """The reference argmin_Θ V: multi-start, optimized on a draw of deployment scenarios of its own."""
 
-    #: named starts: θ_TPC, and θ_true where it lies in the model class (projected onto Θ)
     starts: list[Literal["tpc", "truth"]] = ["tpc", "truth"]
-    #: further starts drawn uniformly in Θ (seeded per run)
+    """Named starts: θ_TPC (θ_nominal where refine.start is nominal), and θ_true where it lies in the model class
+    (projected onto Θ)."""
     random_starts: Annotated[int, Field(ge=0)] = 2
-    #: its own deployment scenarios (as many as evaluate.n_deploy), not the draw V is reported on
+    """Further starts drawn uniformly in Θ (seeded per run)."""
     separate_draw: bool = True
+    """Its own deployment scenarios (as many as evaluate.n_deploy), not the draw V is reported on (false: V is
+    optimized on the reported draw)."""
 
 
 def _multistart(problem: Problem, settings, emp0, V, rng, progress=None) -> RefineResult:

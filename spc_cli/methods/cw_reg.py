@@ -18,8 +18,10 @@ class CWRegConfig(Strict):
     """CW-Reg: ``L_pred(θ)/L_pred(θ_TPC) + λ F̄(θ)/F̄(θ_TPC)`` (both terms normalized at θ_TPC)."""
 
     lam: Annotated[float, Field(ge=0, alias="lambda")] = 1.0
-    #: extra λ values run for the report's appendix (each becomes method cw-reg@<λ>)
+    """λ (key ``lambda``), the dimensionless weight of the control term F̄(θ)/F̄(θ_TPC) beside L_pred(θ)/L_pred(θ_TPC)
+    (Remark 1); a sweep point cw-reg@<λ> runs with its own λ instead."""
     sweep: list[Annotated[float, Field(ge=0)]] = []
+    """Extra λ values run for the report's appendix (each becomes method cw-reg@<λ>)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, populate_by_name=True)
 

@@ -59,44 +59,44 @@ __all__ = [
 class DiffCtrlConfig(Strict):
     """DiffCtrl: learn θ and log diag(Q), log diag(R) through the MPC layer."""
 
-    #: what its controller plans with during training (evaluate it with the same suffix to match):
-    #: none, preview (the wind rows of W̄) or preview-full (all rows of W̄)
     disturbance: Literal["none", "preview", "preview-full"] = "none"
-    #: training windows start every ``window_stride`` steps of each training trajectory (tracking tasks)
+    """What its controller plans with during training (evaluate it with the same suffix to match):
+    none, preview (the wind rows of W̄) or preview-full (all rows of W̄)."""
     window_stride: Annotated[int, Field(ge=1)] = 100
-    #: the log weights may move this far from log diag of cost.Q / cost.R (2.3 = a factor 10)
+    """Training windows start every ``window_stride`` steps of each training trajectory (tracking tasks)."""
     log_weight_radius: Annotated[float, Field(gt=0)] = 2.3
+    """The log weights may move this far from log diag of cost.Q / cost.R (2.3 = a factor 10)."""
 
 
 class PCDiffCtrlConfig(Strict):
     """PC-DiffCtrl: DiffCtrl's loss subject to L_pred(θ) ≤ (1 + ε) L_pred(θ_TPC), by an augmented Lagrangian."""
 
-    #: the prediction loss may exceed θ_TPC's by this share (0: only θ_TPC's loss, which least squares minimizes)
     epsilon: Annotated[float, Field(ge=0)] = 0.1
-    #: extra ε values run for the report (each becomes method pc-diffctrl@<ε>)
+    """The prediction loss may exceed θ_TPC's by this share (0: only θ_TPC's loss, which least squares minimizes)."""
     sweep: list[Annotated[float, Field(ge=0)]] = []
-    #: μ of the augmented Lagrangian at the start; multiplied by 10 when a round does not cut the violation by 4
+    """Extra ε values run for the report (each becomes method pc-diffctrl@<ε>)."""
     penalty: Annotated[float, Field(gt=0)] = 10.0
-    #: multiplier rounds, each an inner solve to the optimizer's stopping rule
+    """μ of the augmented Lagrangian at the start; multiplied by 10 when a round does not cut the violation by 4."""
     max_rounds: Annotated[int, Field(ge=1)] = 6
-    #: the constraint counts as met when g(θ) = L_pred/L_pred(θ_TPC) − (1 + ε) ≤ this
+    """Multiplier rounds, each an inner solve to the optimizer's stopping rule."""
     feasibility_tol: Annotated[float, Field(gt=0)] = 1e-4
+    """The constraint counts as met when g(θ) = L_pred/L_pred(θ_TPC) − (1 + ε) ≤ this."""
 
 
 class RolloutDiffCtrlConfig(Strict):
     """DiffCtrl on plant rollouts: trust-region rounds between batches of its own flights, judged by held-out
     flights of the controller it deploys, with common random numbers and a paired test."""
 
-    #: each round stays within this many of Θ's half-widths of where it starts, entry by entry
     trust_radius: Annotated[float, Field(gt=0)] = 0.25
-    #: held-out flights that judge every round's controller (the deployed MPC): the same initial states and
-    #: noise every round (common random numbers), never trained on; they count in the flight budget
+    """Each round stays within this many of Θ's half-widths of where it starts, entry by entry."""
     judge_flights: Annotated[int, Field(ge=2)] = 8
-    #: a round's θ replaces the incumbent only if a one-sided paired t-test over the judge flights finds its
-    #: cost lower at this level
+    """Held-out flights that judge every round's controller (the deployed MPC): the same initial states and
+    noise every round (common random numbers), never trained on; they count in the flight budget."""
     test_level: Annotated[float, Field(gt=0, lt=1)] = 0.05
-    #: stop when this many rounds in a row have not replaced the incumbent
+    """A round's θ replaces the incumbent only if a one-sided paired t-test over the judge flights finds its
+    cost lower at this level."""
     patience: Annotated[int, Field(ge=1)] = 2
+    """Stop when this many rounds in a row have not replaced the incumbent."""
 
 
 _DIFFCTRL_SECTION = ("diffctrl", DiffCtrlConfig, DiffCtrlConfig())

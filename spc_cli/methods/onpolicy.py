@@ -26,13 +26,13 @@ __all__ = ["OnPolicyConfig", "OnPolicyData", "data_rounds", "U_SPC_ONPOLICY", "R
 class OnPolicyConfig(Strict):
     """On-policy evaluation model: ``updates`` times, fly the LQR of the current θ and refit θ_emp on the pool."""
 
-    #: new plant flights per update (same seeds policy as collect)
     flights_per_update: Annotated[int, Field(ge=1)] = 4
-    #: proximal weight ρ of r-spc: regret + ρ‖θ − θ_TPC‖²
+    """New plant flights per update (same seeds policy as collect), flown with the LQR of the current θ."""
     rho: Annotated[float, Field(ge=0)] = 0.0
-    #: data updates: each flies the new flights, refits θ_emp and the scenarios; between them the
-    #: method optimizes to its stopping rule (the @lipschitz ablation: max_iterations / updates steps)
+    """Proximal weight ρ of r-spc: regret + ρ‖θ − θ_TPC‖²."""
     updates: Annotated[int, Field(ge=1)] = 10
+    """Data updates: each flies the new flights, refits θ_emp and the scenarios; between them the
+    method optimizes to its stopping rule (the @lipschitz ablation: max_iterations / updates steps)."""
 
 
 class OnPolicyData:

@@ -399,19 +399,32 @@ class DisturbanceConfig(Strict):
     """AR(1) process noise ``w_t = mean + e_t`` (stationary std ``std``, coefficient ``correlation``)."""
 
     mean: list[float]
+    """The bias of w_t, one entry per state (length n): the mean of the true plant's process noise."""
     std: Annotated[float, Field(ge=0)]
+    """Stationary standard deviation σ of the AR(1) part e_t, the same in every state; 0: w_t is the bias alone."""
     correlation: Annotated[float, Field(ge=0, lt=1)]
+    """AR(1) coefficient ρ in [0, 1): ``e_{t+1} = ρ e_t + sqrt(1 − ρ²) σ ε_t``; 0 is white noise."""
 
 
 class LinearSystemConfig(Strict):
     """A linear plant with a known truth (θ_true = concat(A.ravel(), B.ravel()))."""
 
     kind: Literal["linear"]
+    """Selects this system kind: ``linear``, a linear plant whose truth is in the model class."""
     A: Matrix
+    """The true plant's state matrix (n × n, a list of rows) in x⁺ = A x + B u + w (eq. (1)). The simulator, the data
+    policy's LQR, the oracle and the ceiling read it."""
     B: Matrix
+    """The true plant's input matrix (n × m, a list of rows); θ_true = concat(A.ravel(), B.ravel()). Read like ``A``:
+    the simulator, the data policy, the oracle, the ceiling."""
     actuator_lag: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    """The true plant's unmodelled first-order input lag α in [0, 1): ``a_t = α a_{t−1} + (1 − α) u_t`` drives it; 0 for
+    none. The model x⁺ = A x + B u never has it."""
     x0_std: Annotated[float, Field(gt=0)] = 1.0
+    """Standard deviation of the true plant's Gaussian initial state, every component (data flights, deployment
+    scenarios of V, closed-loop runs)."""
     disturbance: DisturbanceConfig
+    """The true plant's process noise w_t of eq. (1): AR(1) around a bias."""
 
 
 def excitation_std(cfg, m: int) -> np.ndarray:

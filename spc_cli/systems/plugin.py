@@ -269,8 +269,12 @@ class PythonSystemConfig(Strict):
     (the protocol is in :mod:`spc_cli.systems.plugin`)."""
 
     kind: Literal["python"]
+    """Selects this system kind: ``python``, a user's plant and affine model (the plugin protocol)."""
     target: Annotated[str, Field(pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")]
+    """The plugin class as ``package.module:ClassName``, imported from the config file's folder, the working directory
+    or the installed environment."""
     params: dict[str, Any] = {}
+    """Keyword arguments the class is constructed with, ``ClassName(**params)``; default none."""
 
 
 def plugin_source_files(system: PythonSystemConfig) -> tuple[Path, tuple[str, ...]]:

@@ -4,6 +4,7 @@ load_config and through the CLI (exit 2, one line, nothing written)."""
 from __future__ import annotations
 
 import copy
+import typing
 
 import pytest
 import yaml
@@ -245,3 +246,41 @@ def test_default_controllers_follow_what_the_system_provides(tmp_path):
     del raw["evaluate"]["methods"]
     (tmp_path / "lin.yaml").write_text(yaml.safe_dump(raw))
     assert load_config(tmp_path / "lin.yaml").evaluate.methods[-1] == "oracle" and linear.evaluate.methods
+
+
+# ---- The config reference (docs/config.md) is the schema's, and `spc config show` prints the effective config.
+
+
+def test_docs_config_md_is_the_reference_the_schema_renders_with_every_key_documented():
+    from spc_cli.config_reference import COMMAND, UndocumentedError, render, tables, type_text
+    from spc_cli.schema import Strict
+    from tests.support.common import ROOT
+
+    text = render()  # refuses a field without a docstring
+    assert (ROOT / "docs" / "config.md").read_text() == text, f"docs/config.md is stale: regenerate it by `{COMMAND}`"
+    for key in ("`n_trajectories`", "`lipschitz_ablation`", "`exact_active_set`", "`mass_kg`", "`target`", "`lambda`"):
+        assert key in text, key  # the shared sections, each system kind's and each method's refine section
+    assert "| `horizon` | int (≥ 1) | required |" in text
+    assert type_text(typing.Literal["tpc", "nominal"]) == "`tpc` | `nominal`"
+
+    class Undocumented(Strict):
+        """A section whose field has no docstring."""
+
+        x: int = 1
+
+    with pytest.raises(UndocumentedError, match=r"demo\.x"):
+        tables([("demo", Undocumented)])
+
+
+def test_config_show_prints_the_effective_config_which_reads_back_the_same_and_a_broken_one_is_one_line(tmp_path):
+    shown = runner.invoke(app, ["config", "show", "--config", str(SMOKE), "--set", "refine.tau=3"])
+    assert shown.exit_code == 0, shown.stderr
+    back = parse_config(yaml.safe_load(shown.stdout), "shown.yaml")
+    assert back.model_dump() == load_config(SMOKE, ["refine.tau=3"]).model_dump()
+    assert "n_deploy:" in shown.stdout  # a default the file does not write, filled in
+    bad = runner.invoke(app, ["config", "show", "--config", str(SMOKE), "--set", "data.horizon=-1"])
+    stage_error = runner.invoke(app, ["collect", "--config", str(SMOKE), "--set", "data.horizon=-1",
+                                      "--workdir", str(tmp_path / "run")])  # fmt: skip
+    assert bad.exit_code == 2 and bad.stdout == "" and bad.stderr.count("\n") == 1
+    assert bad.stderr == stage_error.stderr and not (tmp_path / "run").exists()
+    assert "docs/config.md" in " ".join(runner.invoke(app, ["--help"]).stdout.split())
