@@ -16,7 +16,18 @@ import typer
 from .config import load_config
 from .errors import PENDING, Interrupted, SpcError
 
-__all__ = ["app", "main", "run_directories", "parse_seeds", "report", "run", "sweep", "show"]
+__all__ = [
+    "app",
+    "config_app",
+    "main",
+    "run_directories",
+    "parse_seeds",
+    "report",
+    "run",
+    "sweep",
+    "show",
+    "config_show",
+]
 
 app = typer.Typer(
     name="spc",

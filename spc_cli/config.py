@@ -61,10 +61,9 @@ __all__ = [
 SYSTEM_CONFIG_MODELS = tuple(kind.config_model for kind in SYSTEM_KINDS.values())
 SystemConfig = Union[SYSTEM_CONFIG_MODELS]  # type: ignore[valid-type]  # noqa: UP007 (built from the registry)
 
-#: the schema's placeholder for evaluate.methods; a config without the list gets _default_controllers (what
-#: the system provides: TPC, the refine methods, the prior where there is one, the oracle where there is a truth)
 #: refine.methods when a config lists none: the paper's three
 PAPER_METHODS = ["f-spc", "u-spc", "plan-only"]
+#: the schema's placeholder for evaluate.methods; a config without the list gets what its system provides
 EVALUATE_METHODS = tuple(default_controllers(PAPER_METHODS, has_prior=False, has_truth=True))
 #: refine.methods entries: the registry's refine methods (:mod:`spc_cli.methods`)
 RefineMethod = Literal[REFINE_METHODS]  # type: ignore[valid-type]
@@ -169,8 +168,7 @@ class OptimizerConfig(Strict):
     betas: Annotated[list[Annotated[float, Field(ge=0, lt=1)]], Field(min_length=2, max_length=2)] = [0.9, 0.999]
     """Adam's decay rates of the first and second moment estimates (rule ``adam``)."""
     lipschitz_samples: Annotated[int, Field(ge=1)] = 8
-    """Random secant pairs in Θ whose largest gradient secant is L̂_∇ (rule ``lipschitz``; two evaluations
-    each)."""
+    """Random secant pairs in Θ whose largest gradient secant is L̂_∇ (rule ``lipschitz``; two evaluations each)."""
     lipschitz_probe: Annotated[float, Field(gt=0, le=1)] = 1e-2
     """Length of each secant of L̂_∇ as a fraction of the box width (rule ``lipschitz``)."""
     lipschitz_probe_mode: Literal["per-coordinate", "isotropic"] = "per-coordinate"
@@ -203,8 +201,7 @@ class _RefineSettings(Strict):
     """Rerun every method with a step rule from a start (and θ_emp) perturbed by 1e-12, in a worker under another
     BLAS kernel, to tell whether its per-seed numbers are reproducible beyond rounding (costs one more run)."""
     tau: Annotated[int, Field(ge=1)] = 10
-    """τ of Remark 2: U-SPC recomputes θ_emp by eq. (7) every τ accepted iterations (at most its
-    max_iterations)."""
+    """τ of Remark 2: U-SPC recomputes θ_emp by eq. (7) every τ accepted iterations (at most its max_iterations)."""
     box: BoxConfig = BoxConfig(radius=0.2)
     """The config box that, intersected with each parameter's admissible range, is Θ (by default θ_TPC ± 0.2 in
     θ's units)."""
@@ -326,8 +323,7 @@ class CandidateGoalConfig(Strict):
     gap_closed: Annotated[float, Field(le=1)] | None = None
     """And, where given, at least this median share of the gap to the reference closed."""
     never_worse_factor: Annotated[float, Field(ge=1)] = 1.01
-    """And never worse than TPC beyond noise: V or RMSE at most this × TPC's on every seed, a result that
-    counts."""
+    """And never worse than TPC beyond noise: V or RMSE at most this × TPC's on every seed, a result that counts."""
 
 
 class ReportConfig(Strict):

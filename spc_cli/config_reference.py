@@ -22,7 +22,7 @@ from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined, to_jsonable_python
 
-__all__ = ["render", "tables", "type_text", "default_text", "UndocumentedError"]
+__all__ = ["render", "tables", "type_text", "field_type_text", "default_text", "UndocumentedError"]
 
 #: the command that regenerates the reference (named in its header and in the test that compares it)
 COMMAND = "python -m spc_cli.config_reference > docs/config.md"
