@@ -61,7 +61,9 @@ def report_text(ctx: ReportContext) -> list[str]:
     # Theorem 5's check per method at its converged rule (iter-LS has no surrogate path)
     gradient_paths = {m: t for m, t in ctx.data.traces.items() if has_path(m) and not m.endswith(LIPSCHITZ_SUFFIX)}
     if gradient_paths:  # a run of least-squares methods only has no step-rule path to draw
-        ctx.figures["surrogate_and_bound.png"] = partial(figure_surrogate_and_bound, gradient_paths)
+        ctx.figures["surrogate_and_bound.png"] = partial(
+            figure_surrogate_and_bound, gradient_paths, list(ctx.run_seeds)
+        )
     opening, body = LAYOUT_SECTIONS[ctx.facts.layout]
     seeds = ctx.run_seeds
     header = [

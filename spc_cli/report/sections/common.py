@@ -9,7 +9,16 @@ from ...methods import METHODS, base_method
 from ..counting import lower, stop_summary
 from ..data import paired
 
-__all__ = ["VISIBLE_CHANGE", "has_path", "is_set", "ratio_summary", "mean_ratio", "mean_of", "stop_counts"]
+__all__ = [
+    "VISIBLE_CHANGE",
+    "has_path",
+    "is_set",
+    "ratio_summary",
+    "mean_ratio",
+    "mean_of",
+    "stop_counts",
+    "path_stops",
+]
 
 #: A relative change a reader would see in the tables (they print 3-4 significant digits).
 VISIBLE_CHANGE = 1e-3
@@ -55,3 +64,8 @@ def mean_of(results: pd.DataFrame, method: str, metric: str) -> float:
 def stop_counts(dm: pd.DataFrame) -> str:
     """How a method's runs ended over the seeds (:func:`spc_cli.report.stop_summary`)."""
     return stop_summary(dm.stop_reason) if "stop_reason" in dm and len(dm) else "n/a"
+
+
+def path_stops(diag: pd.DataFrame, methods) -> dict[str, str]:
+    """{method: how its runs ended over the seeds} for the methods of a figure (its legend says it)."""
+    return {m: stop_counts(diag[diag.method == m]) for m in methods}

@@ -18,7 +18,7 @@ from ..formatting import count_flags, format_number, format_ratio, format_value,
 from ..labels import METRIC_LABELS, NOT_COUNTED_MARK, REFERENCE_NOTE, method_label
 from ..tables import diagnostics_table, metrics_table
 from .candidates import candidates_section
-from .common import has_path
+from .common import has_path, path_stops
 from .methods import short_name
 from .onpolicy import onpolicy_section
 from .probe import rounding_probe_lines
@@ -63,14 +63,20 @@ def regulation_sections(ctx: ReportContext) -> list[str]:
     paths = {m: t for m, t in data.traces.items() if has_path(m)}
     converged = {m: t for m, t in paths.items() if not m.endswith(LIPSCHITZ_SUFFIX)}
     if paths:  # a run of least-squares methods only has no step-rule path to draw
+        stops = path_stops(data.diag, paths)
         ctx.figures["deployment_path.png"] = partial(
-            figure_paths, paths, "deployment_cost", "V(θ^(k)) / V(θ^(0))", "Deployment cost V along the refine paths"
+            figure_paths,
+            paths,
+            "deployment_cost",
+            "V(θ^(k)) / V(θ^(0))",
+            "Deployment cost V along the refine paths",
+            stops,
         )
         ctx.figures["surrogate_path.png"] = partial(
-            figure_paths, paths, "loss", "L̃(θ^(k)) / |L̃(θ^(0))|", "The refine objective along the paths"
+            figure_paths, paths, "loss", "L̃(θ^(k)) / |L̃(θ^(0))|", "The refine objective along the paths", stops
         )
     if converged:
-        ctx.figures["bias_decomposition.png"] = partial(figure_bias_decomposition, converged)
+        ctx.figures["bias_decomposition.png"] = partial(figure_bias_decomposition, converged, list(ctx.run_seeds))
     sweep_metrics = ["deployment_cost", "V_rel_tpc", "pred_mse"]
     return [
         *_metrics_section(ctx),

@@ -15,7 +15,7 @@ from ..figures import figure_paths, figure_position_error, figure_trajectories
 from ..labels import REFERENCE_NOTE, method_label
 from ..tables import TABLE_I_METHODS, TABLE_I_METRICS, condition_table, diagnostics_table, paper_table_one, table_one
 from .candidates import candidates_section
-from .common import has_path
+from .common import has_path, path_stops
 from .onpolicy import onpolicy_section
 from .step_rule import step_rule_section
 from .sweep import sweep_section
@@ -42,12 +42,20 @@ def tracking_sections(ctx: ReportContext) -> list[str]:
     conditions, the on-policy methods, the candidates, the sweeps, the paper's table, the findings, the
     diagnostics and the figures."""
     data = ctx.data
-    ctx.figures["trajectories.png"] = partial(figure_trajectories, {m: runs[0] for m, runs in data.rollouts.items()})
-    ctx.figures["position_error.png"] = partial(figure_position_error, data.rollouts, ctx.tracking.dt_s)
+    first = ctx.run_seeds[0]  # the rollouts are the first run's
+    ctx.figures["trajectories.png"] = partial(
+        figure_trajectories, {m: runs[0] for m, runs in data.rollouts.items()}, first
+    )
+    ctx.figures["position_error.png"] = partial(figure_position_error, data.rollouts, ctx.tracking.dt_s, first)
     paths = {m: t for m, t in data.traces.items() if has_path(m)}
     if paths:  # a run of least-squares methods only has no step-rule path to draw
         ctx.figures["surrogate_path.png"] = partial(
-            figure_paths, paths, "loss", "L̃(θ^(k)) / |L̃(θ^(0))|", "The refine objective along the paths"
+            figure_paths,
+            paths,
+            "loss",
+            "L̃(θ^(k)) / |L̃(θ^(0))|",
+            "The refine objective along the paths",
+            path_stops(data.diag, paths),
         )
     sweep_metrics = ["rmse", "cl_cost", "pred_mse"]
     return [
