@@ -321,3 +321,5 @@ spc_cli.diffctrl.x_box_qp_solution__mutmut_51: "Equivalent in value: Clarabel's 
 spc_cli.diffctrl.x_box_qp_solution__mutmut_65: "Equivalent in value: as above (Clarabel without the bounds only changes the polish's first guess)."
 spc_cli.diffctrl.x_box_qp_solution__mutmut_70: "Equivalent in value: as above."
 spc_cli.diffctrl.x_box_qp_solution__mutmut_71: "Equivalent in value: as above."
+spc_cli.surrogates.x_regret_objective__mutmut_57: "Equivalent: the name only keys the scenario set's cache of fixed terms; None is as distinct from the other term's name ('plan under θ_emp') as 'regret floor' is."
+spc_cli.surrogates.x_regret_objective__mutmut_73: "Equivalent: as above, for the other term's name."

@@ -227,3 +227,17 @@ def test_the_vocabulary_says_which_results_count():
     assert not rounds.counts
     rounds.inner_reasons = ("converged", "stationary", "diverged")
     assert rounds.counts
+
+
+def test_a_start_no_step_lowers_is_stationary_from_the_start_and_the_detail_gives_scipys_message():
+    """f constant with a gradient that says otherwise: L-BFGS-B's line search finds no lower point from the very
+    start, whatever the gradient's size, so the start is stationary to rounding (not ``no-decrease``), in words
+    naming L-BFGS-B's own message."""
+
+    def flat(theta, _emp):
+        return SurrogateEvaluation(value=1.0, gradient=np.ones_like(theta), self_cost=1.0)
+
+    res = run(flat, np.zeros(3), Box(-np.ones(3), np.ones(3)), max_iterations=50)
+    assert res.stop_reason == "stationary" and res.counts and res.steps == 0
+    assert res.stop_detail.startswith("L-BFGS-B: ") and "from the start" in res.stop_detail, res.stop_detail
+    np.testing.assert_array_equal(res.theta, np.zeros(3))
