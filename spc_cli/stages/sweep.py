@@ -172,7 +172,9 @@ def _client(scheduler: str | None, workers: int):
     from dask.distributed import Client, LocalCluster
 
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        # no dashboard is wanted, but dashboard_address=None still binds 8787 and warns when it is taken
+        # (dask/distributed#8136): ":0" binds a free port, as distributed's own tests do
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
         return Client(cluster), cluster
     try:
         return Client(scheduler, timeout=SCHEDULER_TIMEOUT_S), None
