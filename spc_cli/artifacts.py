@@ -14,7 +14,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -214,12 +214,12 @@ def place_in_run(path: Path, run_dir: Path) -> Path:
     return Path(os.path.abspath(path)).relative_to(os.path.abspath(run_dir))
 
 
-def _made_as_recorded(outputs: list[Path], record: dict, inputs: dict[Path, Path], run_dir: Path) -> bool:
+def _made_as_recorded(outputs: list[Path], record: dict, inputs: Callable[[], dict[Path, str]], run_dir: Path) -> bool:
     """Whether a stage's ``outputs`` (files of one folder of the run folder ``run_dir``) are what their manifest says
     was made from ``record`` and ``inputs``: every output exists with the content the manifest records, the
     manifest records each of ``record``'s keys with its value (the stage's config hash, the seed, the code's
-    hash), and the inputs it names are, by their place in ``run_dir``, ``inputs``' keys with the content of
-    ``inputs``' files (``{place in the run: the file to compare}``, the files of this run or of another)."""
+    hash), and the inputs it names are, by their place in ``run_dir``, those of ``inputs()`` (``{place in the run:
+    the content's SHA-256}``, asked for only when the rest matches)."""
     if not all(p.is_file() for p in outputs):
         return False
     try:
@@ -232,7 +232,7 @@ def _made_as_recorded(outputs: list[Path], record: dict, inputs: dict[Path, Path
         recorded = {place_in_run(Path(key), run_dir): digest for key, digest in manifest.get("inputs", {}).items()}
     except ValueError:  # an input outside its run folder: not comparable
         return False
-    if recorded != {place: sha256_file(p) for place, p in inputs.items()}:
+    if recorded != inputs():
         return False
     return all(manifest.get("outputs", {}).get(p.name) == sha256_file(p) for p in outputs)
 
@@ -257,19 +257,27 @@ def _adopt_outputs(made: Path, made_in: Path, directory: Path, run_dir: Path, ov
 
 
 def first_made(
-    runs: list[Path], run_dir: Path, outputs: list[Path], record: dict, inputs: list[Path], overrides: list[str]
+    runs: Iterable[Path], run_dir: Path, outputs: list[Path], record: dict, inputs: list[Path], overrides: list[str]
 ) -> Path | None:
     """The first run folder of ``runs`` whose copy of ``outputs`` (files of one stage folder of the run folder
     ``run_dir``) was made from ``record`` and from inputs with the content of ``inputs`` (:func:`_made_as_recorded`,
-    each file compared at its place in its run); None when none was. A copy made in another run than ``run_dir``
-    is adopted into ``run_dir`` first (:func:`_adopt_outputs`, with this run's ``overrides``)."""
+    each file compared at its place in its run); None when none was. ``runs`` is read only as far as the first
+    that made them, and ``inputs`` are hashed at most once. A copy made in another run than ``run_dir`` is adopted
+    into ``run_dir`` first (:func:`_adopt_outputs`, with this run's ``overrides``)."""
     try:
         places = [place_in_run(p, run_dir) for p in outputs]
         ours = {place_in_run(p, run_dir): p for p in inputs}
     except ValueError:  # an output or input outside the run's folder: not comparable
         return None
+    digests: dict[Path, str] = {}
+
+    def hashed() -> dict[Path, str]:
+        if len(digests) < len(ours):
+            digests.update({place: sha256_file(p) for place, p in ours.items()})
+        return digests
+
     for run in runs:
-        if _made_as_recorded([run / place for place in places], record, ours, run):
+        if _made_as_recorded([run / place for place in places], record, hashed, run):
             if run != run_dir:
                 folder = places[0].parent
                 _adopt_outputs(run / folder, run, run_dir / folder, run_dir, overrides)

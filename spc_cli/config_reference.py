@@ -81,17 +81,27 @@ def default_text(field: FieldInfo) -> str:
     return "`" + json.dumps(to_jsonable_python(value), ensure_ascii=False) + "`"
 
 
-def _cell(text: str) -> str:
-    """One table cell: one line, ``|`` escaped, reST markup as Markdown (:func:`x` and ``x`` as `x`)."""
+def _markdown(text: str) -> str:
+    """One line, reST markup as Markdown (:func:`x` and ``x`` as `x`)."""
     text = re.sub(r":[a-z]+:`~?([^`]+)`", r"`\1`", " ".join(text.split()))
-    return text.replace("``", "`").replace("|", "\\|")
+    return text.replace("``", "`")
+
+
+def _cell(text: str) -> str:
+    """One table cell: :func:`_markdown`, with ``|`` escaped."""
+    return _markdown(text).replace("|", "\\|")
+
+
+def _section_models(field: FieldInfo) -> list[type[BaseModel]]:
+    """The section models a field holds (one, a list of one, or a kind's union of several); [] for a plain value."""
+    options = typing.get_args(field.annotation) or (field.annotation,)
+    return [a for a in options if isinstance(a, type) and issubclass(a, BaseModel)]
 
 
 def field_type_text(field: FieldInfo) -> str:
     """A field's type with its own bounds (pydantic keeps a field's top-level constraints beside its annotation);
     a union of sections (``system``) is the section its ``kind`` chooses."""
-    options = typing.get_args(field.annotation)
-    if len(options) > 1 and all(isinstance(a, type) and issubclass(a, BaseModel) for a in options):
+    if len(_section_models(field)) > 1:
         return "section, chosen by its `kind`"
     bounds = _constraint_text(field.metadata)
     return type_text(field.annotation) + (f" ({bounds})" if bounds else "")
@@ -101,9 +111,8 @@ def _sections(model: type[BaseModel], path: str) -> list[tuple[str, type[BaseMod
     """``(dotted path, model)`` of ``model`` and of every section below it, depth first in field order."""
     out = [(path, model)]
     for name, field in model.model_fields.items():
-        for option in typing.get_args(field.annotation) or (field.annotation,):
-            if isinstance(option, type) and issubclass(option, BaseModel):
-                out += _sections(option, f"{path}.{name}" if path else name)
+        for section in _section_models(field):
+            out += _sections(section, f"{path}.{name}" if path else name)
     return out
 
 
@@ -117,8 +126,7 @@ def _meaning(field: FieldInfo) -> str:
     """A field's docstring; for a section without one (a method's ``refine`` section), its model's docstring."""
     if field.description:
         return field.description
-    sections = [a for a in typing.get_args(field.annotation) or (field.annotation,) if isinstance(a, type)]
-    models = [a for a in sections if issubclass(a, BaseModel)]
+    models = _section_models(field)
     return _model_doc(models[0]) if len(models) == 1 else ""
 
 
@@ -126,7 +134,7 @@ def _table(path: str, model: type[BaseModel], missing: list[str]) -> list[str]:
     doc = _model_doc(model)
     lines = [f"### `{path}`" if path else "### top level", ""]
     if doc:
-        lines += [_cell(doc).replace("\\|", "|"), ""]
+        lines += [_markdown(doc), ""]
     lines += ["| key | type | default | meaning |", "|---|---|---|---|"]
     for name, field in model.model_fields.items():
         key = field.alias or name

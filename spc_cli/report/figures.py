@@ -11,7 +11,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.ticker import FuncFormatter, NullFormatter  # noqa: E402
 
-from ..methods import METHODS, base_method  # noqa: E402
+from ..methods import METHODS, base_method, split_method  # noqa: E402
 from .labels import method_label  # noqa: E402
 
 __all__ = [
@@ -50,7 +50,7 @@ def method_style(name: str, points: int) -> dict:
     """Line keywords of a controller's bold line of ``points`` points: its model's colour and marker (about eight
     markers along the line) and its treatment's line style."""
     color, marker = _MODEL_STYLE[base_method(name)]
-    treatment = name.partition("+")[2] or "none"
+    treatment = split_method(name)[1]
     return {
         "color": color,
         "marker": marker,

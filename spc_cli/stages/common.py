@@ -6,6 +6,7 @@ import os
 import sys
 import time
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -206,11 +207,12 @@ class RunContext:
         this run's ``--set`` items). An input made from another config names that command too.
         """
         if path.is_file():
-            made = [self.trajectories_path, self.model_path, self.scenarios_path, path]
-            manifests = read_manifests(p.parent for p in made)  # unreadable: require_artifact names it
-            own = manifests[3]
+            (own,) = read_manifests([path.parent])  # unreadable: require_artifact names it
             if own is not None and own.get("config_hash") != self.stage_hash(stage):
-                earliest, why = self.earliest_changed(stage, manifests) or (stage, self.why_changed(own, stage))
+                upstream = read_manifests(
+                    p.parent for p in (self.trajectories_path, self.model_path, self.scenarios_path)
+                )
+                earliest, why = self.earliest_changed(stage, [*upstream, own]) or (stage, self.why_changed(own, stage))
                 raise StaleArtifactError(
                     f"{path}: was made with other settings ({why}); the earliest stage they change is {earliest}: "
                     f"rerun `{self.command(earliest)}`, or `{self.run_command()}` for every stage"
@@ -288,9 +290,7 @@ class RunContext:
         if self.force:
             return False
         record = {"config_hash": self.stage_hash(stage), "seed": self.seed, "code_hash": code_hash()}
-        made_in = first_made(
-            [self.workdir, *self._other_runs()], self.workdir, outputs, record, inputs, list(self.overrides)
-        )
+        made_in = first_made(self._runs_of_seed(), self.workdir, outputs, record, inputs, list(self.overrides))
         if made_in is None:
             return False
         if made_in == self.workdir:
@@ -301,14 +301,15 @@ class RunContext:
             self.log(f"{stage}: made as in {made_in}, reused")
         return True
 
-    def _other_runs(self) -> list[Path]:
-        """The other run folders of this seed in the experiment's folder: the config as written, its ``--set``
-        runs and its sweeps' tasks (``<experiment>/**/seed-<s>``)."""
+    def _runs_of_seed(self) -> Iterator[Path]:
+        """This run folder, then the other run folders of this seed in the experiment's folder: the config as
+        written, its ``--set`` runs and its sweeps' tasks (``<experiment>/**/seed-<s>``), searched for only when
+        the caller reads past this run."""
+        yield self.workdir
         here = Path(os.path.abspath(self.workdir))
         top = next((p for p in here.parents if p.name == self.config.experiment), None)
-        if top is None:
-            return []
-        return [p for p in sorted(top.rglob(f"seed-{self.seed}")) if p.is_dir() and p != here]
+        if top is not None:
+            yield from (p for p in sorted(top.rglob(f"seed-{self.seed}")) if p.is_dir() and p != here)
 
     def rng(self, stream: str) -> np.random.Generator:
         return rng_stream(self.seed, stream)
