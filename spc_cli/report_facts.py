@@ -75,7 +75,7 @@ class ReportFacts:
     gap_reference: str = "ceiling"
     summary_reference: str = "ceiling"
     candidate_rivals: tuple[str, ...] = ("tpc", "iter-ls")
-    preview_rows: str = "every row (the disturbance enters every state)"
+    preview_rows: str = "every row of the model"
     preview_note: str = ""
     observer_note: str = ""
     prior: str = ""

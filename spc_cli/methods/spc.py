@@ -42,11 +42,15 @@ def _plan_only(inputs: MethodInputs) -> Problem:
 
 def _describe_f_spc(about: DescriptionInputs) -> str:
     opt = about.config.refine.optimizer
+    reading = (
+        "; its @lipschitz reading: Algorithm 1's projected gradient with η = 1/L̂_∇"
+        if about.config.refine.reads_lipschitz("f-spc")
+        else ""
+    )
     how = (
         "projected gradient on Θ"
         if opt.rule in ("armijo", "lipschitz", "fixed")
-        else f"minimized over Θ by refine.optimizer ({opt.rule}; its @lipschitz reading: Algorithm 1's projected "
-        "gradient with η = 1/L̂_∇)"
+        else f"minimized over Θ by refine.optimizer ({opt.rule}{reading})"
     )
     return f"**F-SPC**: Algorithm 1's surrogate from {about.start}, {how}, θ_emp of eq. (7) held fixed."
 

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from ..methods import split_method
-from .aggregation import GAP_MIN_SHARE, aggregate, gap_closed
+from .aggregation import GAP_MIN_SHARE, aggregate, gap_closed, quantile
 from .counting import counted_mask, is_refined, not_counted_reason
 from .formatting import format_gap_summary, format_value
 from .labels import NOT_COUNTED_MARK, method_label
@@ -146,7 +146,7 @@ def gap_text(facts: pd.DataFrame, method: str) -> str:
         return "n/a"
     values = rows.value.dropna()
     if len(values):
-        return format_gap_summary(float(values.median()), float(values.mean()), len(values))
+        return format_gap_summary(quantile(values, 0.5), quantile(values, 0.25), quantile(values, 0.75), len(values))
     why = Counter(rows.why)
     return "n/a (" + ", ".join(f"{reason} {count}/{len(rows)}" for reason, count in why.items()) + ")"
 
@@ -230,7 +230,7 @@ class ReportData:
 
     @cached_property
     def cells(self) -> dict[tuple[str, str], str]:
-        """The tables' cells computed here rather than from results.csv's mean ± std: each gap closed with its seed
+        """The tables' cells computed here rather than from results.csv's quartiles: each gap closed with its seed
         count (or why it is n/a), and every metric where a seed diverged (+inf): ``diverged on 1/3 seeds``."""
         cells: dict[tuple[str, str], str] = {}
         values = self.per_seed[self.per_seed.metric != "gap_closed"]
@@ -278,8 +278,11 @@ class ReportData:
         reasons = self.not_counted_reasons([controller])
         return "; ".join(reasons) if reasons else "not counted"
 
-    def mark_note(self, marks: Mapping[str, str], shown: Iterable[str]) -> list[str]:
-        """The footnote of a table whose rows include controllers marked ‡ (none where no row is marked)."""
+    def mark_note(
+        self, marks: Mapping[str, str], shown: Iterable[str], where: str = "section What counts"
+    ) -> list[str]:
+        """The footnote of a table whose rows include controllers marked ‡ (none where no row is marked);
+        ``where``: where the counted seeds are listed."""
         marked = [c for c in dict.fromkeys(shown) if c in marks]
         if not marked:
             return []
@@ -287,5 +290,5 @@ class ReportData:
         return [
             "",
             f"{NOT_COUNTED_MARK} not counted on at least one seed ({'; '.join(reasons)}): the row shows every seed, "
-            "the win counts, gaps closed and verdicts only the seeds whose result counts (section What counts).",
+            f"the win counts, gaps closed and verdicts only the seeds whose result counts ({where}).",
         ]

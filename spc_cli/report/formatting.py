@@ -11,7 +11,7 @@ __all__ = [
     "format_value",
     "format_ratio",
     "format_change",
-    "format_mean_std",
+    "format_median_iqr",
     "format_gap",
     "format_gap_summary",
     "times",
@@ -72,21 +72,16 @@ def format_change(ratio: float) -> str:
     return _signed(f"{change:+.1%}")
 
 
-def _format_spread(std: float) -> str:
-    """A std in the notation of its size: ``0.0044``, ``1.1``, ``230`` (not ``2.3e+02``), ``1.2e+06``."""
-    return f"{std:.0f}" if 10 <= std < 1e5 else f"{std:.2g}"
-
-
-def format_mean_std(mean: float, std: float, n_seeds: int = 2) -> str:
-    """``mean ± std`` over seeds; the mean alone for one seed or where every seed gave the same value (a std
-    below 1e-6 of the mean is rounding, not spread)."""
-    if np.isposinf(mean):
+def format_median_iqr(median: float, q1: float, q3: float, n_seeds: int = 2) -> str:
+    """``median [q1, q3]`` over seeds (the report's one statistic); the median alone for one seed or where the
+    quartiles agree to 1e-6 of the median (rounding, not spread); ``diverged`` where the median is +inf."""
+    if np.isposinf(median):
         return DIVERGED
-    if not np.isfinite(mean):
+    if not np.isfinite(median):
         return "n/a"
-    if n_seeds <= 1 or not np.isfinite(std) or std <= 1e-6 * abs(mean):
-        return format_number(mean)
-    return f"{format_number(mean)} ± {_format_spread(std)}"
+    if n_seeds <= 1 or (np.isfinite(q3 - q1) and abs(q3 - q1) <= 1e-6 * abs(median)):
+        return format_number(median)
+    return f"{format_number(median)} [{format_value(q1)}, {format_value(q3)}]"
 
 
 def format_gap(share: float) -> str:
@@ -99,13 +94,14 @@ def format_gap(share: float) -> str:
     return _signed(f"{share:.0%}" if abs(share) <= 10 else f"{share:.3g}×")
 
 
-def format_gap_summary(median: float, mean: float, n: int) -> str:
-    """A gap closed over seeds with its seed count: ``29% (mean 31%, n = 10)``; ``n/a (n = 0)`` without one."""
+def format_gap_summary(median: float, q1: float, q3: float, n: int) -> str:
+    """A gap closed over seeds with its quartiles and seed count: ``29% [12%, 40%] (n = 10)``; ``n/a (n = 0)``
+    without one."""
     if not n:
         return "n/a (n = 0)"
-    if n == 1 or format_gap(mean) == format_gap(median) == DIVERGED:
+    if n == 1 or format_gap(q1) == format_gap(q3):
         return f"{format_gap(median)} (n = {n})"
-    return f"{format_gap(median)} (mean {format_gap(mean)}, n = {n})"
+    return f"{format_gap(median)} [{format_gap(q1)}, {format_gap(q3)}] (n = {n})"
 
 
 def times(ratio: float) -> str:

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 import pandas as pd
 
 from ..methods import parse_method
-from .formatting import format_gap_summary, format_mean_std, format_number
+from .formatting import format_gap_summary, format_median_iqr, format_number
 from .labels import DIAGNOSTIC_LABELS, METHOD_LABELS, METRIC_LABELS, method_label
 
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "OUR_TABLE_METRICS",
     "TABLE_I_METHODS",
     "metrics_table",
+    "summary_cell",
     "paper_column",
     "table_one",
     "paper_table_one",
@@ -37,7 +38,7 @@ def metrics_table(
     marks: Mapping[str, str] | None = None,
     cells: Cells | None = None,
 ) -> str:
-    """Markdown table: methods as rows, metrics as columns, mean ± std.
+    """Markdown table: methods as rows, metrics as columns, the median [interquartile range] over seeds.
 
     ``marks``: a suffix of a method's label (:data:`NOT_COUNTED_MARK`); ``cells``: text in place of a cell.
     """
@@ -49,18 +50,20 @@ def metrics_table(
         row = []
         for metric in metrics:
             r = results[(results.method == method) & (results.metric == metric)]
-            row.append(cells.get((method, metric)) or _cell(r, metric))
+            row.append(cells.get((method, metric)) or summary_cell(r, metric))
         rows.append(f"| {method_label(method)}{marks.get(method, '')} | " + " | ".join(row) + " |")
     return "\n".join(rows)
 
 
-def _cell(r: pd.DataFrame, metric: str) -> str:
-    """One table cell: mean ± std, or for the gap closed its median and mean over the seeds where it is defined."""
+def summary_cell(r: pd.DataFrame, metric: str = "") -> str:
+    """One table cell from a results.csv row: the median [interquartile range] over seeds, the gap closed's with
+    its seed count; ``n/a`` without a row."""
     if not len(r):
         return "n/a"
+    median, q1, q3, n = (float(r[c].iloc[0]) for c in ("median", "q1", "q3", "n_seeds"))
     if metric == "gap_closed":
-        return format_gap_summary(float(r["median"].iloc[0]), float(r["mean"].iloc[0]), int(r["n_seeds"].iloc[0]))
-    return format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
+        return format_gap_summary(median, q1, q3, int(n))
+    return format_median_iqr(median, q1, q3, int(n))
 
 
 #: Table I of the paper (mean, std over 3 seeds), quoted for comparison only; never used as a result.
@@ -116,7 +119,7 @@ def table_one(
     marks: Mapping[str, str] | None = None,
     cells: Cells | None = None,
 ) -> str:
-    """Markdown table shaped like Table I: metrics as rows, methods as columns, mean ± std ('not run' if absent);
+    """Markdown table shaped like Table I: metrics as rows, methods as columns, median [interquartile range] ('not run' if absent);
     ``marks`` and ``cells`` as in :func:`metrics_table`."""
     marks, overrides = marks or {}, cells or {}
     head = "| metric | " + " | ".join(method_label(m) + marks.get(m, "") for m in methods) + " |"
@@ -129,7 +132,7 @@ def table_one(
             r = results[(results.method == method) & (results.metric == metric)]
             row.append(
                 overrides.get((method, metric))
-                or (_cell(r, metric) if len(r) else ("n/a" if metric == "gap_closed" else "not run"))
+                or (summary_cell(r, metric) if len(r) else ("n/a" if metric == "gap_closed" else "not run"))
             )
         rows.append(f"| {label} | " + " | ".join(row) + " |")
     return "\n".join(rows)
@@ -171,14 +174,7 @@ def condition_table(
         for k, cond in enumerate(conditions):
             name = metric if k == 0 else f"{metric}@{cond}"
             r = results[(results.method == method) & (results.metric == name)]
-            row.append(
-                overrides.get((method, name))
-                or (
-                    format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
-                    if len(r)
-                    else "n/a"
-                )
-            )
+            row.append(overrides.get((method, name)) or (summary_cell(r)))
         rows.append(f"| {method_label(method)}{marks.get(method, '')} | " + " | ".join(row) + " |")
     return "\n".join(rows)
 

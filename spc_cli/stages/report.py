@@ -1,8 +1,9 @@
 """Stage report: every seed's evaluate/ and refine/ artifacts -> reports/<experiment>/.
 
 Collects the runs' artifacts through the checked reads, builds the report (:mod:`spc_cli.report.sections`,
-pure), and writes results.csv (docs/design.md §3 contract), per_seed.csv, diagnostics.csv, results.md and
-figures/*.png; with ``index``, also reports/index.md.
+pure), and writes results.csv (docs/design.md §3 contract), per_seed.csv, diagnostics.csv, headline.csv (the
+facts of the first screen), results.md (the first screen), details.md and figures/*.png; with ``index``, also
+reports/index.md.
 """
 
 from __future__ import annotations
@@ -23,11 +24,14 @@ from ..errors import ArtifactError, ConfigError
 from ..methods import BASELINE, TRUTH
 from ..report import TABLE_I_METHODS
 from ..report.sections import (
+    DETAILS,
     FIGURE_METHODS,
+    INDEX_HEADER,
     METRICS,
     TRACKING_METRICS,
     build_report,
     evaluated,
+    index_row,
     refine_names,
     table_one_claims,
 )
@@ -172,17 +176,19 @@ def run(
     collected = collect(cfg, Path(config_path), run_dirs, overrides)
     command = {"config_path": str(config_path), "run_seeds": tuple(run_dirs), "overrides": tuple(overrides)}
     facts = cfg.system_kind.report_facts(cfg.system)  # what the report says differently on this kind
-    text, builders, per_seed, results = build_report(cfg, facts, collected, command, figures)
+    report = build_report(cfg, facts, collected, command, figures)
 
     def csv(frame: pd.DataFrame) -> bytes:
         return frame.to_csv(index=False, float_format="%.10g").encode()
 
-    atomic_write_bytes(out / "results.csv", csv(results))
-    atomic_write_bytes(out / "per_seed.csv", csv(per_seed))
+    atomic_write_bytes(out / "results.csv", csv(report.summary))
+    atomic_write_bytes(out / "per_seed.csv", csv(report.per_seed))
     atomic_write_bytes(out / "diagnostics.csv", csv(collected[1]))
-    for name, build in builders.items():
+    atomic_write_bytes(out / "headline.csv", csv(report.headline))
+    for name, build in report.figures.items():
         _save_figure(build, out / "figures" / name)
-    atomic_write_bytes(out / "results.md", text.encode())
+    atomic_write_bytes(out / DETAILS, report.details.encode())
+    atomic_write_bytes(out / "results.md", report.results.encode())
     if index:
         _write_index(out.parent)
     if not quiet:
@@ -191,7 +197,7 @@ def run(
             f"({time.perf_counter() - started:.1f} s)",
             file=sys.stderr,
         )
-    return {"results": results}
+    return {"results": report.summary}
 
 
 def _write_index(root: Path) -> None:
@@ -203,9 +209,40 @@ def _write_index(root: Path) -> None:
     lines += [f"- [{name}]({name}/results.md)" for name in entries]
     if (root / "bench" / "bench.md").exists():
         lines += ["", "Speed: [benchmarks](bench/bench.md) (`make bench`)."]
+    lines += _headlines_by_experiment(root, entries)
     lines += _counts_by_experiment(root, entries)
     lines += _claims_by_experiment(root, entries)
     atomic_write_bytes(root / "index.md", ("\n".join(lines) + "\n").encode())
+
+
+def _headlines_by_experiment(root: Path, entries: list[str]) -> list[str]:
+    """Each experiment's headline numbers, from its headline.csv (the facts of its first screen)."""
+    rows = []
+    for name in entries:
+        path = root / name / "headline.csv"
+        if not path.exists():
+            continue
+        frame = pd.read_csv(path, dtype={"seeds": str})
+        missing = sorted({"controller", "baseline", "metric", "seeds", "symbol"} - set(frame.columns))
+        if missing or not len(frame):
+            raise ArtifactError(
+                f"{path}: {'no column ' + ', '.join(missing) if missing else 'no rows'}; it was written by another "
+                f"version of spc: rerun its report (spc report --config <its config>)"
+            )
+        rows.append(index_row(name, frame))
+    if not rows:
+        return []
+    return [
+        "",
+        "## Headline numbers, experiment by experiment",
+        "",
+        "Each cell: the per-seed ratio of the headline metric to TPC's with the same disturbance treatment, "
+        "median [interquartile range] over the seeds where both numbers count, the seeds where it is lower, and "
+        "the one-sided Wilcoxon signed-rank p of *lower* (each report's first screen says more).",
+        "",
+        *INDEX_HEADER,
+        *rows,
+    ]
 
 
 def _counts_by_experiment(root: Path, entries: list[str]) -> list[str]:
@@ -232,7 +269,7 @@ def _counts_by_experiment(root: Path, entries: list[str]) -> list[str]:
         "The methods' and references' refine runs (method × seed; their @lipschitz readings and sweep points left "
         "out) whose result counts (it ended by a test that counts: converged, stationary, unbounded, diverged, a "
         "closed form or a held-out choice), and whose numbers count too (the rounding probe reproduced them): only "
-        "these enter a verdict. Each report's section *What counts* gives them method by method.",
+        "these enter a verdict. Each report's details (section *What counts*) give them method by method.",
         "",
         "| experiment | results that count | numbers that count (in the verdicts) |",
         "|---|---|---|",
@@ -259,8 +296,8 @@ def _claims_by_experiment(root: Path, entries: list[str]) -> list[str]:
         "## The paper's Table I claims, experiment by experiment",
         "",
         "A claim holds in an experiment when it holds on every seed where both results' numbers count (each "
-        "report's section *Table I beside the paper's*); the cells give the seeds where it holds of those where "
-        "both count.",
+        "report's details, section *The paper's claims from Table I*); the cells give the seeds where it holds of "
+        "those where both count.",
         "",
         "| claim | " + " | ".join(names) + " | holds in |",
         "|---|" + "---|" * (len(names) + 1),

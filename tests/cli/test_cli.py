@@ -110,7 +110,7 @@ def test_show_groups_an_experiment_folder_by_run_numbers_batches_and_speaks_json
 
 
 def _findings(text: str) -> list[str]:
-    block = text.split("**In short**", 1)[1].split("\n\n", 2)[1]
+    block = text.split("**Findings**", 1)[1].split("\n\n", 2)[1]
     return [line for line in block.splitlines() if line.startswith("- ")]
 
 
@@ -122,7 +122,9 @@ def test_reports_read_at_a_glance(smoke_run, tmp_path):
 
     text = (smoke_run / "reports" / "smoke" / "results.md").read_text()
     findings = _findings(text)
-    assert 1 <= len(findings) <= 5 and text.index("**In short**") < text.index("## Methods")
+    assert 1 <= len(findings) <= 5 and text.index("**Findings**") < text.index("[details.md](details.md)")
+    assert len(text.splitlines()) <= 60 and "## Methods" not in text  # one screen; the rest in details.md
+    text += (smoke_run / "reports" / "smoke" / "details.md").read_text()
     assert not re.search(r"\d{6,}\.\d", text)  # no unformatted floats
     for line in text.splitlines():
         if line.startswith("| ") and not line.startswith("|---"):
@@ -130,7 +132,7 @@ def test_reports_read_at_a_glance(smoke_run, tmp_path):
             # plain words, not snake_case (parameter names are set as `code`)
             assert not any(re.fullmatch(r"[a-z]+(_[a-z0-9]+)+", c) for c in header_cells), line
     assert "−" in rp.format_change(0.5) and rp.format_change(1.25) == "+25.0%" and rp.format_change(50.0) == "×50"
-    assert rp.format_mean_std(3.0, 0.0, 1) == "3" and "±" in rp.format_mean_std(3.0, 0.1, 3)
+    assert rp.format_median_iqr(3.0, 3.0, 3.0, 1) == "3" and rp.format_median_iqr(3.0, 2.5, 3.5, 3) == "3 [2.5, 3.5]"
     assert rp.format_number(13175055.4) == "1.318e+07"
     one = invoke(
         "report",
@@ -146,9 +148,9 @@ def test_reports_read_at_a_glance(smoke_run, tmp_path):
         "-q",
     )
     assert one.exit_code == 0, one.stderr
-    single = (tmp_path / "one" / "results.md").read_text()
+    single = (tmp_path / "one" / "details.md").read_text()
     table = single[single.index("| method |") : single.index("\n\n", single.index("| method |"))]
-    assert "±" not in table  # one seed: a value, not "± 0"
+    assert "[" not in table  # one seed: a value, not an interquartile range of one
 
 
 # ---- Nothing is wrong silently: a mistyped method, seed lists, overrides, the run options every command takes, an

@@ -65,7 +65,8 @@ def test_the_plugin_walkthrough_runs_as_written_outside_the_repo(tmp_path):
                 result = run_shell_line(line.split("#")[0].strip(), tmp_path)
                 assert result.returncode == 0, (line, result.stderr)
                 assert "Traceback" not in result.stderr
-    report = (tmp_path / "data" / "my-system" / "report" / "results.md").read_text()
+    folder = tmp_path / "data" / "my-system" / "report"
+    report = (folder / "results.md").read_text() + (folder / "details.md").read_text()
     assert "nominal (physics prior)" in report and "F-SPC" in report
     assert "seed-1: seed 1" in result.stdout  # `spc show` of the experiment folder: both seeds, one heading each
     # editing the plugin makes the next run recompute instead of reusing the old trajectories

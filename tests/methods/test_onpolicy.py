@@ -77,7 +77,7 @@ def test_onpolicy_methods_write_their_flights_as_artifacts(tmp_path):
         json.loads((run / "refine" / "r-spc" / "manifest.json").read_text())["diagnostics"]["n_plant_flights"] == budget
     )
     assert json.loads((run / "evaluate" / "tpc" / "metrics.json").read_text())["n_plant_flights"] == cfg.n_train
-    assert "On-policy refinement at an equal flight budget" in (tmp_path / "rep" / "results.md").read_text()
+    assert "On-policy refinement at an equal flight budget" in (tmp_path / "rep" / "details.md").read_text()
 
 
 @pytest.mark.parametrize(

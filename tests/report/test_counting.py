@@ -12,10 +12,11 @@ import yaml
 
 from spc_cli import report as rp
 from spc_cli.config import parse_config
-from spc_cli.report import ReportContext, aggregate, format_mean_std, gap_closed
+from spc_cli.report import ReportContext, aggregate, format_median_iqr, gap_closed
+from spc_cli.report.comparisons import compare
 from spc_cli.report.sections.candidates import candidates_section
 from spc_cli.report.sections.regulation import findings
-from spc_cli.report.sections.summary import AgainstTPC, summary_section
+from spc_cli.report.sections.summary import first_screen, versus
 from spc_cli.report.sections.what_counts import ceiling_lines, what_counts_section
 from tests.support.common import SMOKE
 
@@ -76,6 +77,16 @@ def context(cfg, per_seed, diag) -> ReportContext:
     return ReportContext.create(cfg, cfg.system_kind.report_facts(cfg.system), per_seed, diag)
 
 
+def summary_section(ctx: ReportContext) -> list[str]:
+    """The first screen's lines (the regulation layout's: no Table I)."""
+    return first_screen(ctx, []).lines
+
+
+def against_tpc(ctx: ReportContext, controller: str) -> str:
+    """A controller against TPC in V, as the first screen words it."""
+    return versus(ctx, compare(ctx.data, "deployment_cost", controller, "tpc"))
+
+
 def with_gaps(cfg, per_seed, diag):
     return context(cfg, per_seed, diag).data.per_seed
 
@@ -111,11 +122,11 @@ def test_a_result_that_does_not_count_is_no_best_refinement_no_win_and_marked_in
     table = rp.metrics_table(
         rp.aggregate(with_gaps(cfg, per_seed, diag)), CONTROLLERS, ["deployment_cost"], marks=marks
     )
-    assert "| F-SPC‡ | 5 |" in table and "| CW-Reg | 9.667 ± 1.2 |" in table
+    assert "| F-SPC‡ | 5 |" in table and "| CW-Reg | 9 [9, 10] |" in table
     # counted, the same F-SPC is the best refinement
     per_seed, diag = frames(BASE)
     summary = "\n".join(summary_section(context(cfg, per_seed, diag)))
-    assert "best refinement of θ, against TPC with the same disturbance treatment: **F-SPC**" in summary
+    assert "**F-SPC** (also the best refinement of θ)" in summary
 
 
 def test_a_candidates_win_needs_a_result_that_counts():
@@ -158,9 +169,9 @@ def test_one_tie_tolerance_for_every_lower_than():
     per_seed, diag = frames(tied)
     assert rp.lower_count(*(per_seed[(per_seed.method == m) & (per_seed.metric == "deployment_cost")]
                             .set_index("seed").value for m in ("cw-reg", "tpc"))) == (0, 3)  # fmt: skip
-    summary = AgainstTPC(context(cfg, per_seed, diag))
-    assert "lower on 0/3 seeds" in summary.versus("cw-reg")
-    assert "lower on 3/3 seeds" in summary.versus("ar-ls")
+    ctx = context(cfg, per_seed, diag)
+    assert "lower on 0/3 seeds" in against_tpc(ctx, "cw-reg")
+    assert "lower on 3/3 seeds" in against_tpc(ctx, "ar-ls")
 
 
 def test_the_gap_closed_is_na_over_a_tiny_denominator_and_states_its_seed_count():
@@ -177,12 +188,12 @@ def test_the_gap_closed_is_na_over_a_tiny_denominator_and_states_its_seed_count(
     assert cells[("f-spc", "gap_closed")] == "n/a (gap below 0.1% of TPC's 3/3)"
     per_seed, diag = frames(BASE, {"cw-reg": [True, True, False]})
     cells = context(cfg, per_seed, diag).data.cells
-    assert cells[("cw-reg", "gap_closed")] == "17% (mean 17%, n = 2)"  # seed 2 (−17%) does not count
-    assert cells[("ar-ls", "gap_closed")] == "33% (mean 33%, n = 3)"
+    assert cells[("cw-reg", "gap_closed")] == "17% (n = 2)"  # seed 2 (−17%) does not count
+    assert cells[("ar-ls", "gap_closed")] == "33% (n = 3)"
     per_seed, diag = frames(BASE, {"ceiling": [True, True, False]})
     cells = context(cfg, per_seed, diag).data.cells
-    assert cells[("cw-reg", "gap_closed")] == "17% (mean 17%, n = 2)"  # nor does a reference that does not count
-    assert cells[("ar-ls", "gap_closed")] == "33% (mean 33%, n = 2)"
+    assert cells[("cw-reg", "gap_closed")] == "17% (n = 2)"  # nor does a reference that does not count
+    assert cells[("ar-ls", "gap_closed")] == "33% (n = 2)"
 
 
 def test_the_ceiling_is_called_local_exactly_where_a_model_in_theta_beats_it():
@@ -227,7 +238,7 @@ def test_an_oracle_below_a_ceiling_of_another_draw_is_said_with_its_reasons():
 
 
 def test_a_diverged_evaluation_prints_as_diverged_and_is_the_worst_value():
-    assert rp.format_mean_std(np.inf, np.nan, 3) == "diverged" and rp.format_value(np.inf) == "diverged"
+    assert rp.format_median_iqr(np.inf, 1.0, np.inf, 3) == "diverged" and rp.format_value(np.inf) == "diverged"
     assert rp.format_change(np.inf) == "diverged" and rp.format_gap(-np.inf) == "diverged"
     assert rp.format_ratio(np.inf) == "diverged" and rp.format_number(np.inf) == "n/a"
     cfg = config()
@@ -243,7 +254,7 @@ def test_a_diverged_evaluation_prints_as_diverged_and_is_the_worst_value():
     table = rp.metrics_table(ctx.data.results, CONTROLLERS, ["deployment_cost"], cells=cells)
     assert "inf" not in table and "| iter-LS | diverged |" in table
     # a diverged seed is a valid worst value: never lower than TPC
-    assert "lower on 2/3 seeds" in AgainstTPC(ctx).versus("cw-reg")
+    assert "lower on 2/3 seeds" in against_tpc(ctx, "cw-reg")
     assert "printed `diverged`" in "\n".join(what_counts_section(ctx))
 
 
@@ -353,7 +364,10 @@ def test_aggregation_over_seeds_on_a_hand_made_table():
     # a seed without a value is not counted: mean and sample std over the seeds that have one
     assert rows.loc["b", "n_seeds"] == 2 and rows.loc["b", "mean"] == 4.0
     assert rows.loc["b", "std"] == pytest.approx(np.sqrt(2.0))
-    assert rows.loc["c", "std"] == 0.0 and format_mean_std(7.0, 0.0, 1) == "7"
+    assert rows.loc["c", "std"] == 0.0 and format_median_iqr(7.0, 7.0, 7.0, 1) == "7"
+    # the quartiles the tables print, numpy's linear interpolation over the seeds with a value
+    assert (rows.loc["a", "q1"], rows.loc["a", "q3"]) == pytest.approx((1.5, 3.0))
+    assert (rows.loc["b", "q1"], rows.loc["b", "q3"]) == pytest.approx((3.5, 4.5))
     # the gap closed: 1 at the reference, 0 at the baseline, negative when worse, undefined without a gap
     share = gap_closed(pd.Series([10.0, 10.0, 10.0, 3.0]), pd.Series([4.0, 10.0, 13.0, 6.0]), pd.Series([4.0] * 4))
     np.testing.assert_allclose(share.to_numpy()[:3], [1.0, 0.0, -0.5])

@@ -185,20 +185,23 @@ def test_a_layout_has_exactly_its_own_facts():
 
 def test_the_methods_section_reads_the_system_from_its_facts():
     # the same frames under other facts: the preview's rows, the prior and the model's note are the facts'
-    cfg = load_config(CONFIGS["python"])
-    with_prior = [*cfg.evaluate.methods, "nominal"]  # the plugin's prior, evaluated
-    cfg = cfg.model_copy(update={"evaluate": cfg.evaluate.model_copy(update={"methods": with_prior})})
+    plain = load_config(CONFIGS["python"])
+    with_prior = [*plain.evaluate.methods, "nominal", "tpc+preview"]  # the plugin's prior and a preview, evaluated
+    cfg = plain.model_copy(update={"evaluate": plain.evaluate.model_copy(update={"methods": with_prior})})
     per_seed = pd.DataFrame([(0, "tpc", "deployment_cost", 1.0)], columns=["seed", "method", "metric", "value"])
     diag = pd.DataFrame({"seed": [0], "method": [cfg.refine.methods[0]]})
     own = "\n".join(
         methods_section(ReportContext.create(cfg, cfg.system_kind.report_facts(cfg.system), per_seed, diag))
     )
-    assert "W̄ in every row (the disturbance enters every state) (a preview" in own
+    assert "W̄ in every row of the model (a preview" in own  # a plugin's noise may enter only some states
     assert "the physics prior θ_nominal, the plugin's `nominal_theta`." in own
     other = ReportFacts(preview_rows="the rows of a test", prior="a prior of a test.", model_note="A note of a test.")
     text = "\n".join(methods_section(ReportContext.create(cfg, other, per_seed, diag)))
     assert "W̄ in the rows of a test (a preview" in text and "θ_nominal, a prior of a test." in text
     assert text.endswith("A note of a test.\n")
+    # with no +preview evaluated, no sentence on the preview
+    none = "\n".join(methods_section(ReportContext.create(plain, other, per_seed, diag)))
+    assert "+preview" not in none and "W̄ in the rows of a test" not in none
 
 
 # ---- The rounding probe's lines: a reproducible result, a flat valley, two minima, and a reproduced finding of no

@@ -81,9 +81,9 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
         assert {"t", "x0", "u0", "r0"} <= set(pd.read_parquet(run / "evaluate" / method / "rollout.parquet").columns)
     report = smoke_run / "reports" / "smoke"
     results = pd.read_csv(report / "results.csv")
-    assert list(results.columns) == ["method", "metric", "mean", "std", "n_seeds", "median"]
+    assert list(results.columns) == ["method", "metric", "mean", "std", "n_seeds", "median", "q1", "q3"]
     assert (results[results.metric != "gap_closed"].n_seeds == 2).all()
-    assert (report / "results.md").read_text().count("![") == 5
+    assert (report / "details.md").read_text().count("![") == 5
     for fig in (
         "surrogate_and_bound",
         "deployment_path",

@@ -202,14 +202,15 @@ def test_a_diverged_controller_is_a_diverged_row_of_the_report_with_exit_0_and_n
     said = [line for line in reported.stderr.splitlines() if line.strip()]
     assert len(said) == 1 and "report: wrote" in said[0], said  # its one line, no warning
     assert "Warning" not in evaluated.stderr, evaluated.stderr
-    text = (root / "cubic-plugin" / "report" / "results.md").read_text()
+    text = (root / "cubic-plugin" / "report" / "details.md").read_text()
     lines = text.splitlines()
     header = next(i for i, line in enumerate(lines) if line.startswith("| method | V (deployment cost) |"))
     table = lines[header : header + next(k for k, line in enumerate(lines[header:]) if not line.startswith("|"))]
     rows = {line.split("|")[1].strip(): line for line in table}
-    for label in ("F-SPC", "F-SPC+DOB"):
-        cells = [c.strip() for c in rows[label].split("|")[2:-1]]
-        assert cells[0] == "diverged", rows[label]  # the headline column: V
+    cells = {label: [c.strip() for c in rows[label].split("|")[2:-1]] for label in ("F-SPC", "F-SPC+DOB")}
+    assert cells["F-SPC"][0] == "diverged", rows["F-SPC"]  # the headline column: V
+    assert cells["F-SPC+DOB"][0] == "as F-SPC", rows["F-SPC+DOB"]  # V does not depend on the treatment
+    assert cells["F-SPC+DOB"][2] == "diverged", rows["F-SPC+DOB"]  # its own closed loop diverged too
     assert "e+2" not in text and "inf |" not in text  # no overflowed number and no raw inf in any table
     assert "diverged" not in rows["TPC"]
 
@@ -323,7 +324,7 @@ def test_a_run_of_closed_forms_only_reports_without_path_figures_and_links_only_
         ],
     )
     assert res.exit_code == 0, res.stderr
-    text = (out / "results.md").read_text()
+    text = (out / "details.md").read_text()
     linked = [line.split("](", 1)[1][:-1] for line in text.splitlines() if line.startswith("![")]
     assert all((out / path).is_file() for path in linked), linked
     assert "figures/surrogate_path.png" not in text and not (out / "figures" / "surrogate_path.png").exists()

@@ -55,7 +55,8 @@ def test_plugin_system_runs_through_the_whole_cli(tmp_path):
         assert np.isfinite(metrics["deployment_cost"]) and np.isfinite(metrics["rmse"])
         U = pd.read_parquet(run / "evaluate" / method / "rollout.parquet")["u0"].dropna()
         assert U.abs().max() <= 5.0 + 1e-9  # the plugin's input bounds
-    assert "V (deployment cost)" in (tmp_path / "rep" / "results.md").read_text()
+    assert "V (deployment cost)" in (tmp_path / "rep" / "details.md").read_text()
+    assert "| controller | V, median [IQR] |" in (tmp_path / "rep" / "results.md").read_text()
 
 
 @pytest.mark.parametrize(

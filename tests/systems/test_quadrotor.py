@@ -206,7 +206,7 @@ def test_smoke_quadrotor_runs_through_the_cli(tmp_path):
         assert roll["run"].nunique() == metrics["n_closed_loop_runs"]
         at_bound = np.isclose(U, lo, atol=1e-6) | np.isclose(U, hi, atol=1e-6)
         np.testing.assert_allclose(metrics["input_bound_active_fraction"], at_bound.mean(), rtol=1e-12)
-    md = (tmp_path / "rep" / "results.md").read_text()
+    md = (tmp_path / "rep" / "details.md").read_text()
     assert "Table I: ours" in md and "the paper's numbers" in md
     for fig in ("trajectories", "position_error", "surrogate_and_bound"):
         assert (tmp_path / "rep" / "figures" / f"{fig}.png").stat().st_size > 1000

@@ -10,14 +10,16 @@ from __future__ import annotations
 
 from ..context import ReportContext, gap_reference
 from ..data import FIGURE_METHODS, METRICS, TRACKING_METRICS, evaluated, refine_names
-from .build import build_report, report_text
+from .build import DETAILS, BuiltReport, build_report
 from .methods import describe
 from .paper import TABLE_I_CLAIMS, table_one_claims
 from .probe import rounding_probe_lines
+from .summary import INDEX_HEADER, index_row
 
 __all__ = [
     "build_report",
-    "report_text",
+    "BuiltReport",
+    "DETAILS",
     "ReportContext",
     "gap_reference",
     "METRICS",
@@ -29,4 +31,6 @@ __all__ = [
     "TABLE_I_CLAIMS",
     "table_one_claims",
     "rounding_probe_lines",
+    "INDEX_HEADER",
+    "index_row",
 ]

@@ -8,20 +8,29 @@ import pandas as pd
 from ...methods import METHODS, base_method
 from ..counting import lower, stop_summary
 from ..data import paired
+from ..labels import REFERENCE_NOTE
 
 __all__ = [
     "VISIBLE_CHANGE",
     "has_path",
+    "reference_note",
     "is_set",
     "ratio_summary",
-    "mean_ratio",
-    "mean_of",
+    "median_of",
     "stop_counts",
+    "falling_at_budget",
     "path_stops",
 ]
 
 #: A relative change a reader would see in the tables (they print 3-4 significant digits).
 VISIBLE_CHANGE = 1e-3
+
+
+def reference_note(controllers) -> list[str]:
+    """The † note and a blank line where one of ``controllers`` is a reference (nothing elsewhere)."""
+    if any(METHODS[base_method(m)].reference for m in controllers if base_method(m) in METHODS):
+        return [REFERENCE_NOTE, ""]
+    return []
 
 
 def has_path(method: str) -> bool:
@@ -40,25 +49,28 @@ def ratio_summary(piv: pd.DataFrame, method: str, baseline: str) -> tuple[float,
     both = paired(piv, method, baseline)
     if not len(both):
         return np.nan, 0, 0
-    ratio = both[method] / both[baseline]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = both[method] / both[baseline]
     return float(ratio.median()), int(lower(both[method], both[baseline]).sum()), len(both)
 
 
-def mean_ratio(piv: pd.DataFrame, a: str, b: str) -> tuple[float, int, int]:
-    """(mean of a over mean of b, seeds where a is lower, seeds) over the seeds where both have a value (in a
-    counted pivot: where both results count); NaN and 0 seeds where they share none."""
-    both = paired(piv, a, b)
-    if not len(both):
-        return np.nan, 0, 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = float(both[a].mean() / both[b].mean())
-    return ratio, int(lower(both[a], both[b]).sum()), len(both)
-
-
-def mean_of(results: pd.DataFrame, method: str, metric: str) -> float:
-    """A controller's mean over seeds of one metric (results.csv), NaN where it has none."""
+def median_of(results: pd.DataFrame, method: str, metric: str) -> float:
+    """A controller's median over seeds of one metric (results.csv), NaN where it has none."""
     r = results[(results.method == method) & (results.metric == metric)]
-    return float(r["mean"].iloc[0]) if len(r) else np.nan
+    return float(r["median"].iloc[0]) if len(r) else np.nan
+
+
+#: the stops at a budget: a path that was still falling there would have gone further
+BUDGET_STOPS = ("iteration-limit", "evaluation-limit")
+
+
+def falling_at_budget(dm: pd.DataFrame) -> int:
+    """The runs of a method that stopped at a budget while its objective was still falling (a converged or
+    stationary run is never one, whatever its last iterations did)."""
+    if "surrogate_still_falling" not in dm or "stop_reason" not in dm:
+        return 0
+    falling = dm.surrogate_still_falling.map(is_set).astype(bool)
+    return int((falling & dm.stop_reason.astype(str).isin(BUDGET_STOPS)).sum())
 
 
 def stop_counts(dm: pd.DataFrame) -> str:

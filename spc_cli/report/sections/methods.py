@@ -23,10 +23,12 @@ from ...methods import (
     TRUTH,
     DescriptionInputs,
     base_method,
+    split_method,
 )
 from ..context import ReportContext
-from ..labels import REFERENCE_NOTE, method_label
-from .common import mean_of
+from ..formatting import and_join
+from ..labels import method_label
+from .common import median_of, reference_note
 from .rules import optimizer_field, optimizer_text
 
 __all__ = [
@@ -55,7 +57,7 @@ def short_name(method: str) -> str:
 def flight_budget(ctx: ReportContext) -> int:
     """The on-policy methods' flight budget: iter-LS's plant flights (mean over seeds), else the config's."""
     cfg = ctx.cfg
-    flights = mean_of(ctx.data.results, SAME_BUDGET_LS, "n_plant_flights")
+    flights = median_of(ctx.data.results, SAME_BUDGET_LS, "n_plant_flights")
     return (
         int(flights)
         if np.isfinite(flights)
@@ -99,8 +101,10 @@ def methods_section(ctx: ReportContext) -> list[str]:
         )
         + _lipschitz_text(cfg)
     )
+    truth_users = [method_label(m) for m in (TRUTH, CEILING) if _in_the_run(ctx, m)]
     P_text = (
-        "P is the DARE of θ_TPC, held fixed for every model (only the oracle and the ceiling use the truth)"
+        "P is the DARE of θ_TPC, held fixed for every model"
+        + (f" (only {and_join(truth_users)} use the truth)" if truth_users else "")
         if cfg.cost.P == "dare"
         else "P as given in cost.P"
     )
@@ -113,7 +117,7 @@ def methods_section(ctx: ReportContext) -> list[str]:
         f"- {_treatment_text(ctx)}",
         f"- Θ: {_box_text(cfg)}; optimizer: {step_text}.",
         f"- Terminal weight: {P_text}.",
-        f"- {REFERENCE_NOTE}",
+        *[f"- {line}" for line in reference_note(described)[:1]],
         "",
     ]
     if ctx.facts.model_note:
@@ -135,16 +139,31 @@ def _box_text(cfg) -> str:
 
 
 def _treatment_text(ctx: ReportContext) -> str:
-    """How the evaluated controllers treat the disturbance, from their names (the rows: the system's)."""
+    """How the evaluated controllers treat the disturbance: only the treatments evaluated (the rows: the system's)."""
     facts = ctx.facts
+    treatments = {split_method(m)[1] for m in ctx.cfg.evaluated_methods}
+    clauses = []
+    if treatments & {"preview", "preview-full"}:
+        clauses.append(
+            f"**+preview** with the time-aligned mean training residual W̄ in {facts.preview_rows}"
+            + facts.preview_note
+            + " (a preview is the mean training residual of the controller's own model, eq. (5) with its θ)"
+        )
+    if "dob" in treatments:
+        clauses.append(
+            "**+DOB** with an online disturbance observer (offset-free MPC: the mean of the last "
+            f"{ctx.cfg.evaluate.dob_window} one-step residuals, held over the horizon" + facts.observer_note + ")"
+        )
+    training = (
+        "the SPC surrogates and DiffCtrl's training plan with θ_TPC's W̄, as eq. (5) defines the scenarios"
+        if any(m in ctx.cfg.refine.methods for m in ("f-spc", "u-spc", "diffctrl"))
+        else ""
+    )
+    if not clauses:
+        return "Every controller plans with no disturbance model" + (f"; {training}." if training else ".")
     return (
         "A controller's name is its model plus its disturbance treatment: a plain name plans with no disturbance "
-        f"model; **+preview** with the time-aligned mean training residual W̄ in {facts.preview_rows}"
-        + facts.preview_note
-        + " (a preview is the mean training residual of the controller's own model, eq. (5) with its θ; the "
-        "SPC surrogates and DiffCtrl's training plan with θ_TPC's W̄, as eq. (5) defines the scenarios)"
-        + f"; **+DOB** with an online disturbance observer (offset-free MPC: the mean of the last "
-        f"{ctx.cfg.evaluate.dob_window} one-step residuals, held over the horizon" + facts.observer_note + ")."
+        "model; " + "; ".join(clauses) + (f"; {training}." if training else ".")
     )
 
 

@@ -14,7 +14,7 @@ from ..data import paired
 from ..figures import figure_deployment_vs_flights
 from ..formatting import format_change, on_seeds
 from ..labels import method_label
-from .common import mean_of, mean_ratio
+from .common import median_of, ratio_summary
 from .methods import flight_budget, onpolicy_prose
 
 __all__ = ["onpolicy_section"]
@@ -52,14 +52,14 @@ def onpolicy_section(ctx: ReportContext, with_figure: bool = True) -> list[str]:
 
 
 def _against_iter_ls(ctx: ReportContext, m: str) -> str:
-    """One on-policy method against iter-LS and both against TPC: the verdict needs the mean and the majority."""
+    """One on-policy method against iter-LS and both against TPC: the verdict needs the median and the majority."""
     data, name = ctx.data, ctx.symbol
     piv = data.counted(ctx.metric)
-    ratio, wins, n = mean_ratio(piv, m, "iter-ls")
+    ratio, wins, n = ratio_summary(piv, m, "iter-ls")
     if not n:
         return f"- **{method_label(m)}** against iter-LS: no result that counts ({data.no_count_text(m)})."
     diff = ratio - 1
-    # a verdict needs the mean and the per-seed majority to agree
+    # a verdict needs the median ratio and the per-seed majority to agree
     if diff < -TIE_TOLERANCE and wins > n / 2:
         verdict = "beats"
     elif diff >= -TIE_TOLERANCE and wins < n / 2:
@@ -69,12 +69,12 @@ def _against_iter_ls(ctx: ReportContext, m: str) -> str:
     with_tpc = paired(piv, m, "tpc")
     ls_tpc = paired(piv, "iter-ls", "tpc")
     return (
-        f"- **{method_label(m)} {verdict} iter-LS**: {name} {format_change(ratio)} on average (lower "
-        f"on {on_seeds(wins, n, len(data.seeds))}), with {mean_of(data.results, m, 'n_plant_flights'):.3g} plant "
-        f"flights on average against iter-LS's {flight_budget(ctx)}; against TPC: "
-        f"{format_change(float((with_tpc[m] / with_tpc['tpc']).mean()))} and iter-LS "
-        f"{format_change(float((ls_tpc['iter-ls'] / ls_tpc['tpc']).mean()))} (means over the seeds that count "
-        "of the per-seed ratios, as in the tables)."
+        f"- **{method_label(m)} {verdict} iter-LS**: {name} {format_change(ratio)} (median; lower "
+        f"on {on_seeds(wins, n, len(data.seeds))}), with {median_of(data.results, m, 'n_plant_flights'):.3g} plant "
+        f"flights (median) against iter-LS's {flight_budget(ctx)}; against TPC: "
+        f"{format_change(float((with_tpc[m] / with_tpc['tpc']).median()))} and iter-LS "
+        f"{format_change(float((ls_tpc['iter-ls'] / ls_tpc['tpc']).median()))} (medians over the seeds that count "
+        "of the per-seed ratios)."
     )
 
 

@@ -11,9 +11,9 @@ from ..data import counted_pivot, paired
 from ..formatting import format_value, on_seeds
 from ..labels import method_label
 from ..tables import PAPER_TABLE_I, TABLE_I_METHODS, paper_column
-from .common import mean_of
+from .common import median_of
 
-__all__ = ["TABLE_I_CLAIMS", "table_one_claims", "opening_table_one"]
+__all__ = ["TABLE_I_CLAIMS", "table_one_claims", "table_one_beside_the_paper", "table_one_claims_section"]
 
 #: the paper's Table I claims, each (claim, a, relation, b, metric): ``a`` below (or above) ``b`` on that metric
 TABLE_I_CLAIMS = (
@@ -66,30 +66,40 @@ def _beside_the_paper(results: pd.DataFrame) -> list[str]:
     ]
     for m in TABLE_I_METHODS:
         column = paper_column(m)
-        ours, theirs = mean_of(results, m, "rmse"), paper["rmse"][column][0]
+        ours, theirs = median_of(results, m, "rmse"), paper["rmse"][column][0]
         lines.append(
-            f"| {method_label(m)} | {format_value(ours)} | {theirs:g} | {ours / mean_of(results, 'tpc', 'rmse'):.3g} | "
-            f"{theirs / paper['rmse']['tpc'][0]:.3g} | {format_value(mean_of(results, m, 'pred_mse'))} | "
+            f"| {method_label(m)} | {format_value(ours)} | {theirs:g} | {ours / median_of(results, 'tpc', 'rmse'):.3g} | "
+            f"{theirs / paper['rmse']['tpc'][0]:.3g} | {format_value(median_of(results, m, 'pred_mse'))} | "
             f"{paper['pred_mse'][column][0]:g} |"
         )
     return lines
 
 
-def opening_table_one(ctx: ReportContext) -> list[str]:
-    """A tracking report with Table I's methods opens with its Table I beside the paper's, and the paper's claims."""
+def table_one_beside_the_paper(ctx: ReportContext) -> list[str]:
+    """The headline of a tracking report with Table I's methods: our Table I beside the paper's (none without
+    them)."""
+    if not all(m in ctx.cfg.evaluate.methods for m in TABLE_I_METHODS):
+        return []
+    return [
+        "**Table I beside the paper's.** Ours: medians over seeds, every seed (the marks and the counted seeds: "
+        "details, section Table I: ours). The paper's F-SPC and U-SPC columns are ours with the wind preview, as "
+        "the paper describes them. Absolute scales differ where the tasks differ; the ratios to each table's own "
+        "TPC compare.",
+        "",
+        *_beside_the_paper(ctx.data.results),
+    ]
+
+
+def table_one_claims_section(ctx: ReportContext) -> list[str]:
+    """The paper's claims from Table I, on the seeds where both results count (none without Table I's methods)."""
     if not all(m in ctx.cfg.evaluate.methods for m in TABLE_I_METHODS):
         return []
     data = ctx.data
     return [
-        "## Table I beside the paper's",
+        "## The paper's claims from Table I",
         "",
-        "Means over seeds, every seed (the marks and the counted seeds: section Table I: ours). The paper's F-SPC and "
-        "U-SPC columns are ours with the wind preview, as the paper describes them. Absolute scales differ where the "
-        "tasks differ; the ratios to each table's own TPC compare.",
-        "",
-        *_beside_the_paper(data.results),
-        "",
-        "The paper's claims from Table I, on the seeds where both results count:",
+        "Each claim on the seeds where both results' numbers count (Table I beside the paper's: the first screen "
+        "of [the results](results.md)):",
         "",
         *_claims_lines(data.per_seed, data.diag),
         "",

@@ -8,17 +8,17 @@ from functools import partial
 import numpy as np
 import pandas as pd
 
-from ...methods import LIPSCHITZ_SUFFIX, REFINE_METHODS, TRUTH
+from ...methods import LIPSCHITZ_SUFFIX, REFINE_METHODS, TRUTH, split_method
 from ..aggregation import GAP_MIN_SHARE
 from ..context import ReportContext
 from ..counting import TIE_TOLERANCE, lower
 from ..data import METRICS, paired, refine_names
 from ..figures import figure_bias_decomposition, figure_paths
 from ..formatting import count_flags, format_number, format_ratio, format_value, on_seeds
-from ..labels import METRIC_LABELS, NOT_COUNTED_MARK, REFERENCE_NOTE, method_label
+from ..labels import METRIC_LABELS, NOT_COUNTED_MARK, method_label
 from ..tables import diagnostics_table, metrics_table
 from .candidates import candidates_section
-from .common import has_path, path_stops
+from .common import falling_at_budget, has_path, path_stops, reference_note
 from .methods import short_name
 from .onpolicy import onpolicy_section
 from .probe import rounding_probe_lines
@@ -109,36 +109,57 @@ def regulation_sections(ctx: ReportContext) -> list[str]:
     ]
 
 
+#: the metrics that do not depend on the disturbance treatment (eq. (3) plans every model with θ_TPC's W̄;
+#: the prediction error is the model's): a treated controller's cell says whose value it is
+TREATMENT_FREE_METRICS = ("deployment_cost", "V_rel_tpc", "V_rel_oracle", "pred_mse", "gap_closed")
+
+
 def _metrics_section(ctx: ReportContext) -> list[str]:
-    """Section *Metrics*: what V and the closed-loop metrics are, and their table over every evaluated controller."""
+    """Section *Metrics*: what V and the closed-loop metrics are, and their table over every evaluated controller
+    (a column only where some controller has it: V / V(oracle) with the oracle, the gap closed with the ceiling)."""
     cfg, data = ctx.cfg, ctx.data
     methods = list(cfg.evaluate.methods)
     marks = data.marks(methods)
+    oracle, gaps = TRUTH in methods, bool(len(data.gaps))
+    metrics = [m for m in METRICS if m != "V_rel_oracle" or oracle] + (["gap_closed"] if gaps else [])
+    cells = dict(data.cells)
+    for method in methods:  # V once per model: a treatment changes only the closed-loop metrics
+        model, treatment = split_method(method)
+        if treatment != "none" and model in methods:
+            cells.update({(method, m): f"as {method_label(model)}" for m in TREATMENT_FREE_METRICS})
     return [
         "## Metrics",
         "",
         "- **V**: the deployment metric of Definition 1, eq. (3): the scenario-optimal open-loop inputs of each "
         f"model (horizon T = {cfg.data.horizon}, training W̄) applied to the true plant from "
-        f"{cfg.evaluate.n_deploy} fresh (x0, W) deployment scenarios; exact, no approximation.",
-        "- **V / V(TPC)**, **V / V(oracle)**: the same, per seed relative to TPC and to θ_true.",
+        f"{cfg.evaluate.n_deploy} fresh (x0, W) deployment scenarios; exact, no approximation. It does not depend "
+        "on the disturbance treatment (a treated controller's row says whose V it is).",
+        "- **V / V(TPC)**"
+        + (", **V / V(oracle)**" if oracle else "")
+        + ": the same, per seed relative to TPC"
+        + (" and to θ_true." if oracle else "."),
         f"- **closed-loop cost**: eq. (2) along a receding-horizon Clarabel MPC (horizon "
         f"{cfg.evaluate.closed_loop.horizon}, {_bounds_text(cfg)}) on the true plant, "
         f"mean over {cfg.evaluate.closed_loop.n_runs} deployment scenarios.",
         "- **closed-loop RMS ‖x‖**: root mean square of the state norm along those runs (the reference is 0).",
         "- **control effort**: Σ_t ‖u_t‖² along those runs, mean over runs.",
         "- **test one-step MSE**: one-step prediction error of the model on the test trajectories.",
+        *(
+            [
+                "- **gap closed**: per seed (V(TPC) − V(method)) / (V(TPC) − V(ceiling)), the share of the gap to "
+                "the best model in Θ the method closes (1: it reached the ceiling; negative: worse than TPC); the "
+                "median over the seeds where it is defined, its interquartile range and their number n beside it. "
+                f"It is n/a on a seed where V(TPC) − V(ceiling) < {GAP_MIN_SHARE:g} × V(TPC) (no gap, or one too "
+                "small to divide by), or where the method's or the ceiling's result does not count."
+            ]
+            if gaps
+            else []
+        ),
         "",
-        "- **gap closed**: per seed (V(TPC) − V(method)) / (V(TPC) − V(ceiling)), the share of the gap to the best "
-        "model in Θ the method closes (1: it reached the ceiling; negative: worse than TPC); the median over the "
-        "seeds where it is defined, the mean and their number n beside it. It is n/a on a seed where V(TPC) − "
-        f"V(ceiling) < {GAP_MIN_SHARE:g} × V(TPC) (no gap, or one too small to divide by), or where the method's "
-        "or the ceiling's result does not count.",
-        "",
-        metrics_table(data.results, methods, [*METRICS, "gap_closed"], marks=marks, cells=data.cells),
+        metrics_table(data.results, methods, metrics, marks=marks, cells=cells),
         *data.mark_note(marks, methods),
         "",
-        REFERENCE_NOTE,
-        "",
+        *reference_note(methods),
     ]
 
 
@@ -148,10 +169,11 @@ def findings(ctx: ReportContext) -> list[str]:
     out = [_against_tpc(ctx, method) for method in cfg.evaluate.methods if method in REFINE_METHODS]
     V = ctx.data.counted("deployment_cost")
     if TRUTH in V:
-        gap = (V["tpc"] - V["oracle"]).mean()
+        gap = (V["tpc"] - V["oracle"]).median()
         out.append(
-            f"The oracle (θ_true, same scenarios) has V/V_TPC = {format_ratio(float((V['oracle'] / V['tpc']).mean()))}; "
-            f"the room for improvement over TPC is {format_value(gap)} in V on average."
+            "The oracle (θ_true, same scenarios) has V/V_TPC = "
+            f"{format_ratio(float((V['oracle'] / V['tpc']).median()))} (median); the room for improvement over TPC "
+            f"is {format_value(gap)} in V (median)."
         )
     d0 = diag.drop_duplicates("seed")
     share = diag[diag.method == cfg.refine.methods[0]].spread_share_initial
@@ -171,7 +193,7 @@ def findings(ctx: ReportContext) -> list[str]:
 
 
 def _against_tpc(ctx: ReportContext, method: str) -> str:
-    """A refine method's V against TPC's: its mean ratio, the seeds where it is lower, and who made V worse."""
+    """A refine method's V against TPC's: its median ratio, the seeds where it is lower, and who made V worse."""
     V, seeds = ctx.data.counted("deployment_cost"), ctx.data.seeds
     both = paired(V, method, "tpc")
     if not len(both):
@@ -180,7 +202,7 @@ def _against_tpc(ctx: ReportContext, method: str) -> str:
             f"({ctx.data.no_count_text(method)}); its V is in the tables ({NOT_COUNTED_MARK})."
         )
     per_seed_ratio = both[method] / both["tpc"]
-    rel = float(per_seed_ratio.mean())
+    rel = float(per_seed_ratio.median())
     better = int(lower(both[method], both["tpc"]).sum())
     n = len(both)
     worse_seeds = n - better
@@ -196,7 +218,7 @@ def _against_tpc(ctx: ReportContext, method: str) -> str:
         tail = (
             f" {who} made V worse here."
             if worse_seeds > n / 2
-            else f" {who} made V worse on average, carried by {worse_seeds} seed(s) of {n}."
+            else f" {who} made V worse in the median, carried by {worse_seeds} seed(s) of {n}."
         )
     else:
         tail = ""
@@ -207,7 +229,7 @@ def _against_tpc(ctx: ReportContext, method: str) -> str:
     else:
         size = f"{rel:.3g}× TPC's"
     return (
-        f"**{method_label(method)}**: V is {size} on average (V/V_TPC = {rel:.4g}); V fell below TPC's on "
+        f"**{method_label(method)}**: V is {size} (median V/V_TPC = {rel:.4g}); V fell below TPC's on "
         f"{on_seeds(better, n, len(seeds))}." + tail
     )
 
@@ -218,8 +240,8 @@ def _path_diagnostics(dm: pd.DataFrame, method: str) -> str:
     neg = int((dm.surrogate_final < 0).sum())
     eta_l = pd.to_numeric(dm.get("eta_times_path_lipschitz"), errors="coerce")
     return (
-        f"**{method_label(method)} diagnostics**: surrogate still falling at the end on "
-        f"{count_flags(dm.surrogate_still_falling)} seeds; final box-boundary fraction "
+        f"**{method_label(method)} diagnostics**: stopped at its budget with the objective still falling on "
+        f"{falling_at_budget(dm)}/{len(dm)} seeds; final box-boundary fraction "
         f"{dm.boundary_fraction_final.mean():.0%}; L̃ ended below zero (so it cannot be a cost bound) on "
         f"{neg}/{len(dm)}; "
         + _theorem_text(dm)

@@ -3,6 +3,8 @@ rule beside its @lipschitz reading. Pure: a report context in, lines out."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from ...methods import BASELINE, LIPSCHITZ_SUFFIX, METHODS, PAPER_SURROGATE, controller_name, split_method
 from ..aggregation import GAP_MIN_SHARE
 from ..context import ReportContext
@@ -10,10 +12,10 @@ from ..counting import TIE_TOLERANCE
 from ..data import paired
 from ..formatting import format_ratio, on_seeds, times, win_cell
 from ..labels import method_label
-from .common import VISIBLE_CHANGE, ratio_summary, stop_counts
+from .common import VISIBLE_CHANGE, falling_at_budget, ratio_summary, stop_counts
 from .rules import optimizer_text, stop_rules_text
 
-__all__ = ["step_rule_section", "GAP_REFERENCE_TEXT"]
+__all__ = ["step_rule_section", "GAP_REFERENCE_TEXT", "early_improvement_lost"]
 
 #: what the gap closed is measured to, by the system's reference (:attr:`ReportFacts.gap_reference`)
 GAP_REFERENCE_TEXT = {
@@ -26,17 +28,24 @@ GAP_REFERENCE_TEXT = {
 def step_rule_section(ctx: ReportContext) -> list[str]:
     """Every refine method at its optimizer's stopping rule beside its @lipschitz reading, with the diagnosis."""
     name = ctx.symbol
-    lines = [
-        "## Optimized to convergence, and the paper's step rule",
-        "",
-        _rules_paragraph(ctx),
-        "",
-        f"| method | optimized: {name}/{name}(TPC) | lower than TPC | gap closed | stopped | @lipschitz: "
-        f"{name}/{name}(TPC) | lower than TPC | gap closed |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
     rows, notes, shown = _rows_and_notes(ctx)
-    lines += rows
+    readings = any(LIPSCHITZ_SUFFIX in m for m in shown)
+    gaps = bool(len(ctx.data.gaps))
+    columns = [f"{name}/{name}(TPC)", "lower than TPC", *(["gap closed"] if gaps else [])]
+    head = ["method", *[f"optimized: {c}" if k == 0 else c for k, c in enumerate(columns)], "stopped"]
+    head += [f"@lipschitz: {c}" if k == 0 else c for k, c in enumerate(columns)] if readings else []
+    lines = [
+        "## Optimized to convergence" + (", and the paper's step rule" if readings else ""),
+        "",
+        _rules_paragraph(ctx, readings),
+        "",
+        "| " + " | ".join(head) + " |",
+        "|---|" + "---|" * (len(head) - 1),
+    ]
+    for row in rows:  # method, optimized cells (3), stopped, reading cells (3)
+        cells = [row[0], *row[1:3], *(row[3:4] if gaps else []), row[4]]
+        cells += [*row[5:7], *(row[7:8] if gaps else [])] if readings else []
+        lines.append("| " + " | ".join(cells) + " |")
     marks = ctx.data.marks(ctx.data.pivot(ctx.metric).columns)
     lines += ctx.data.mark_note({m: marks[m] for m in shown if m in marks}, shown)
     lines += ["", *[f"- {note}" for note in notes], ""]
@@ -44,8 +53,8 @@ def step_rule_section(ctx: ReportContext) -> list[str]:
     return [*lines, ""]
 
 
-def _rules_paragraph(ctx: ReportContext) -> str:
-    """The two runs of every method in words: the optimizer and its stops, and the paper's step rule."""
+def _rules_paragraph(ctx: ReportContext, readings: bool) -> str:
+    """The runs of every method in words: the optimizer and its stops, and (``readings``) the paper's step rule."""
     cfg = ctx.cfg
     opt = cfg.refine.optimizer
     overrides = (
@@ -54,21 +63,33 @@ def _rules_paragraph(ctx: ReportContext) -> str:
         else ""
     )
     lipschitz_k = getattr(cfg.refine, "lipschitz_iterations", opt.max_iterations)
+    reading = (
+        f" **@lipschitz**: η = 1/L̂_∇ (Theorem 5's premise), L̂_∇ the largest of {opt.lipschitz_samples} random "
+        f"gradient secants of length {opt.lipschitz_probe:g} × each coordinate's width, {lipschitz_k} steps "
+        "(`refine.lipschitz_iterations`) with no window test, stopping early only at the convergence test: the "
+        "reading of the first builds, where a tiny η leaves θ where it started."
+        if readings
+        else ""
+    )
+    gap = (
+        "; gap closed is the median share of the gap to the " + GAP_REFERENCE_TEXT[ctx.facts.gap_reference]
+        if len(ctx.data.gaps)
+        else ". Per-seed numbers: `per_seed.csv`, `diagnostics.csv`."
+    )
     return (
-        f"Each method runs twice. **Optimized**: `refine.optimizer`, rule {opt.rule}: {optimizer_text(opt)}"
-        f"{overrides}. It stops {stop_rules_text(opt)} **@lipschitz**: "
-        f"η = 1/L̂_∇ (Theorem 5's premise), L̂_∇ the largest of {opt.lipschitz_samples} random gradient secants of "
-        f"length {opt.lipschitz_probe:g} × each coordinate's width, {lipschitz_k} steps (`refine.lipschitz_iterations`) "
-        "with no window test, stopping early only at the convergence test: the reading of the first builds, where a "
-        f"tiny η leaves θ where it started. {ctx.symbol} ratios are medians over all seeds of the per-seed ratio to "
-        "TPC with the same disturbance treatment; the win counts (lower by more than "
-        f"{TIE_TOLERANCE:g} relative) and the gap closed take only the seeds whose result counts; gap closed is the "
-        "median share of the gap to the " + GAP_REFERENCE_TEXT[ctx.facts.gap_reference]
+        f"Each method runs {'twice' if readings else 'once'}. **Optimized**: `refine.optimizer`, rule {opt.rule}: "
+        f"{optimizer_text(opt)}{overrides}. It stops {stop_rules_text(opt)}{reading} {ctx.symbol} ratios are "
+        "medians over all seeds of the per-seed ratio to TPC with the same disturbance treatment; the win counts "
+        f"(lower by more than {TIE_TOLERANCE:g} relative)"
+        + (" and the gap closed" if len(ctx.data.gaps) else "")
+        + " take only the seeds whose result counts"
+        + gap
     )
 
 
-def _rows_and_notes(ctx: ReportContext) -> tuple[list[str], list[str], list[str]]:
-    """(the table's rows, each method's diagnosis note, the controllers shown) of the step-rule table."""
+def _rows_and_notes(ctx: ReportContext) -> tuple[list[list[str]], list[str], list[str]]:
+    """(the table's rows as cells: method, optimized ratio, wins, gap, stopped, the reading's ratio, wins, gap;
+    each method's diagnosis note; the controllers shown) of the step-rule table."""
     data = ctx.data
     piv, counted = data.pivot(ctx.metric), data.counted(ctx.metric)
     marks = data.marks(piv.columns)
@@ -92,10 +113,7 @@ def _rows_and_notes(ctx: ReportContext) -> tuple[list[str], list[str], list[str]
             total = len(paired(piv, m, baseline))
             cells += [format_ratio(ratio) + marks.get(m, ""), win_cell(lower, n, total), data.gap_text(m)]
         dm, dl = data.diag_of(model), data.diag_of(model + LIPSCHITZ_SUFFIX)
-        rows.append(
-            f"| {method_label(controller)} | {cells[0]} | {cells[1]} | {cells[2]} | {stop_counts(dm)} | "
-            f"{cells[3]} | {cells[4]} | {cells[5]} |"
-        )
+        rows.append([method_label(controller), *cells[:3], stop_counts(dm), *cells[3:]])
         if len(dm) and model not in noted:
             noted.add(model)
             notes.append(_diagnosis_note(model, dm, dl))
@@ -119,6 +137,22 @@ def _diagnosis_note(model: str, dm, dl) -> str:
     if not bool(first.get("covered_by_theory", True)):
         text += " (its objective changes during the run: outside Theorem 5)"
     return text + "."
+
+
+def early_improvement_lost(traces: list, metric: str) -> int:
+    """The seeds whose refine path (a trace per seed) had a value of ``metric`` below its start by more than
+    VISIBLE_CHANGE and ended above that low point by more than VISIBLE_CHANGE: an early improvement the run lost.
+    0 where the paths do not record the metric (a tracking task's paths have no RMSE)."""
+    lost = 0
+    for trace in traces:
+        if metric not in trace:
+            continue
+        values = trace[metric].dropna().to_numpy(dtype=float)
+        if values.size < 2 or not np.isfinite(values[0]):
+            continue
+        low = float(np.nanmin(values))
+        lost += bool(low < values[0] * (1 - VISIBLE_CHANGE) and values[-1] > low * (1 + VISIBLE_CHANGE))
+    return lost
 
 
 def _convergence_findings(ctx: ReportContext) -> list[str]:
@@ -154,20 +188,23 @@ def _convergence_findings(ctx: ReportContext) -> list[str]:
                 f"the paper's surrogate, {how}, {verb} {name} {'to' if verb == 'lowers' else 'at'} a median "
                 f"{times(ratio)} TPC's (lower on {on_seeds(lower, n, total)})"
             )
-        falling = (
-            int(dm.surrogate_still_falling.fillna(False).astype(bool).sum()) if "surrogate_still_falling" in dm else 0
-        )
+        falling = falling_at_budget(dm)
         if falling:
-            verdict += f"; it was still falling when it stopped on {falling}/{len(dm)} seeds, so it would go further"
+            verdict += (
+                f"; it was still falling when it stopped at its budget on {falling}/{len(dm)} seeds, so it would go "
+                "further"
+            )
         if n_l:
             reading_text = (
                 f"Under η = 1/L̂_∇ the same surrogate ends at {times(ratio_l)} TPC's (lower on "
                 f"{on_seeds(lower_l, n_l, total)})"
             )
-            if n and abs(ratio / ratio_l - 1) > VISIBLE_CHANGE:
+            early = early_improvement_lost(data.traces.get(model, []), ctx.metric)
+            if n and abs(ratio / ratio_l - 1) > VISIBLE_CHANGE and early:
                 reading_text += (
-                    ": where the two differ, the @lipschitz row shows where the step rule stopped the method, not "
-                    "what its objective rewards"
+                    f"; on {early}/{len(data.traces[model])} seeds the optimized run's own path had a lower "
+                    f"{name} early on and lost it, so where the two differ the @lipschitz row shows where the step "
+                    "rule stopped the method, not what its objective rewards"
                 )
         else:
             reading_text = (

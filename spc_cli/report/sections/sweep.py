@@ -6,8 +6,8 @@ from collections.abc import Mapping
 
 from ...methods import parse_method
 from ..context import ReportContext
-from ..formatting import format_mean_std
 from ..labels import method_label
+from ..tables import summary_cell
 
 __all__ = ["sweep_section"]
 
@@ -36,14 +36,7 @@ def sweep_section(ctx: ReportContext, metrics: Mapping[str, str]) -> list[str]:
             cells = []
             for metric in metrics:
                 r = results[(results.method == name) & (results.metric == metric)]
-                cells.append(
-                    overrides.get((name, metric))
-                    or (
-                        format_mean_std(float(r["mean"].iloc[0]), float(r["std"].iloc[0]), int(r["n_seeds"].iloc[0]))
-                        if len(r)
-                        else "n/a"
-                    )
-                )
+                cells.append(overrides.get((name, metric)) or summary_cell(r))
             out.append(f"| {point:g}{marks.get(name, '')} | " + " | ".join(cells) + " |")
         out += data.mark_note(marks, [name for _, name in rows])
         out.append("")

@@ -12,10 +12,10 @@ import pandas as pd
 from ...methods import BASELINE, METHODS, base_method
 from ..context import ReportContext
 from ..figures import figure_paths, figure_position_error, figure_trajectories
-from ..labels import REFERENCE_NOTE, method_label
+from ..labels import method_label
 from ..tables import TABLE_I_METHODS, TABLE_I_METRICS, condition_table, diagnostics_table, paper_table_one, table_one
 from .candidates import candidates_section
-from .common import has_path, path_stops
+from .common import has_path, path_stops, reference_note
 from .onpolicy import onpolicy_section
 from .step_rule import step_rule_section
 from .sweep import sweep_section
@@ -145,8 +145,7 @@ def _tables(ctx: ReportContext) -> list[str]:
         table_one(results, ablations, marks=marks, cells=cells) if ablations else "none configured",
         *data.mark_note(marks, ablations),
         "",
-        REFERENCE_NOTE,
-        "",
+        *reference_note(ablations),
         *step_rule_section(ctx),
         "## Where the change from TPC comes from",
         "",

@@ -16,7 +16,7 @@ from ..data import paired
 from ..formatting import count_flags, format_change, format_gap, format_value, on_seeds
 from ..labels import method_label
 from ..tables import PAPER_TABLE_I, TABLE_I_METHODS, paper_column
-from .common import has_path, mean_ratio, stop_counts
+from .common import falling_at_budget, has_path, ratio_summary, stop_counts
 from .probe import rounding_probe_lines
 
 __all__ = ["tracking_findings", "attribution_lines", "reference_lines"]
@@ -28,7 +28,7 @@ def tracking_findings(ctx: ReportContext) -> list[str]:
     data = ctx.data
     out = [_against_the_paper(ctx, m) for m in ctx.cfg.evaluate.methods if m in TABLE_I_METHODS and m != BASELINE]
     pred = data.counted("pred_mse")
-    means = {m: float(pred[m].mean()) for m in TABLE_I_METHODS if m in pred and pred[m].notna().any()}
+    means = {m: float(pred[m].median()) for m in TABLE_I_METHODS if m in pred and pred[m].notna().any()}
     if means:
         best_pred = min(means, key=lambda m: means[m])
         out.append(
@@ -49,7 +49,7 @@ def tracking_findings(ctx: ReportContext) -> list[str]:
         out.append(
             f"**{method_label(method)} path**: L̃ {dm.surrogate_initial.mean():.4g} → "
             f"{dm.surrogate_final.mean():.4g} (below zero on {int((dm.surrogate_final < 0).sum())}/{len(dm)} seeds, "
-            f"still falling at the end on {count_flags(dm.surrogate_still_falling)}; stopped: {stop_counts(dm)}); "
+            f"stopped at its budget still falling on {falling_at_budget(dm)}/{len(dm)}; stopped: {stop_counts(dm)}); "
             f"box-boundary fraction at the end {dm.boundary_fraction_final.mean():.0%}; ‖θ_K − θ_TPC‖/‖θ_TPC‖ = "
             f"{moved.get(method, np.nan):.2e} (seed {data.seeds[0]}); c(A) is {dm.spread_share_initial.mean():.0%} of "
             "the self-evaluation at θ_TPC."
@@ -64,11 +64,11 @@ def tracking_findings(ctx: ReportContext) -> list[str]:
 def _against_the_paper(ctx: ReportContext, method: str) -> str:
     """A Table I method's RMSE and cost change against TPC, beside the paper's (the results that count)."""
     data = ctx.data
-    ratio, lower_seeds, n = mean_ratio(data.counted("rmse"), method, "tpc")
+    ratio, lower_seeds, n = ratio_summary(data.counted("rmse"), method, "tpc")
     if not n:
         return f"**{method_label(method)}** vs TPC: no result that counts ({data.no_count_text(method)})."
     ours = ratio - 1
-    ours_cost = mean_ratio(data.counted("cl_cost"), method, "tpc")[0] - 1
+    ours_cost = ratio_summary(data.counted("cl_cost"), method, "tpc")[0] - 1
     line = (
         f"**{method_label(method)}** vs TPC: RMSE {format_change(ours + 1)}, closed-loop cost "
         f"{format_change(ours_cost + 1)} (lower RMSE on {on_seeds(lower_seeds, n, len(data.seeds))})"
@@ -112,13 +112,13 @@ class _Ablations:
         return self.ctx.data.counted("rmse" if cond is None else f"rmse@{cond}")
 
     def ratio(self, a, b, cond=None) -> float:
-        return mean_ratio(self.piv(cond), a, b)[0]
+        return ratio_summary(self.piv(cond), a, b)[0]
 
     def compare(self, label: str, a: str, b: str) -> None:
         """One line: a's RMSE change against b's, where both are evaluated."""
         if {a, b} <= self.methods:
             data = self.ctx.data
-            r, lower_seeds, n = mean_ratio(self.piv(), a, b)
+            r, lower_seeds, n = ratio_summary(self.piv(), a, b)
             text = (
                 f"RMSE {format_change(r)} (lower on {on_seeds(lower_seeds, n, len(data.seeds))})"
                 if n
@@ -141,15 +141,15 @@ def attribution_lines(ctx: ReportContext) -> list[str]:
         ab.compare(f"Refining θ by {method_label(spc)}, without a disturbance model", spc, "tpc")
         if {with_preview, BASELINE, controller_name(BASELINE, "preview")} <= ab.methods:
             three = ab.piv()[[with_preview, "tpc", "tpc+preview"]].dropna()
-            tpc_mean = float(three["tpc"].mean()) if len(three) else np.nan
-            gain = tpc_mean - float(three[with_preview].mean()) if len(three) else np.nan
+            tpc_mean = float(three["tpc"].median()) if len(three) else np.nan  # medians over the seeds
+            gain = tpc_mean - float(three[with_preview].median()) if len(three) else np.nan
             if (
                 np.isfinite(gain) and gain > 0
             ):  # a share of a decrease; where refining made it worse the lines above say so
                 ab.out.append(
                     f"Of {method_label(with_preview)}'s RMSE change against TPC "
-                    f"({format_change(1 - gain / tpc_mean)}, {len(three)} seeds that count), the preview accounts "
-                    f"for {(tpc_mean - float(three['tpc+preview'].mean())) / gain:.0%}."
+                    f"({format_change(1 - gain / tpc_mean)} in the medians over {len(three)} seeds that count), the "
+                    f"preview accounts for {(tpc_mean - float(three['tpc+preview'].median())) / gain:.0%}."
                 )
     for treatment in ("", "+preview", "+dob"):
         ab.compare(
@@ -168,8 +168,8 @@ def _condition_lines(ctx: ReportContext, ab: _Ablations) -> list[str]:
     if (
         random
         and spc in ab.methods
-        and mean_ratio(ab.piv(), spc, "tpc")[2]
-        and mean_ratio(ab.piv(random), spc, "tpc")[2]
+        and ratio_summary(ab.piv(), spc, "tpc")[2]
+        and ratio_summary(ab.piv(random), spc, "tpc")[2]
     ):
         nominal_gain = 1 - ab.ratio(spc, "tpc")
         random_gain = 1 - ab.ratio(spc, "tpc", random)
@@ -192,12 +192,12 @@ def _condition_lines(ctx: ReportContext, ab: _Ablations) -> list[str]:
         if cond == random:
             continue
         table = ab.piv(cond)
-        means = {m: float(table[m].mean()) for m in cfg.evaluate.methods if m in table and table[m].notna().any()}
+        means = {m: float(table[m].median()) for m in cfg.evaluate.methods if m in table and table[m].notna().any()}
         if not means or BASELINE not in means:
             continue
         best = min(means, key=lambda m: means[m])
         out.append(
-            f"Wind condition **{cond}**: lowest RMSE {method_label(best)} ({format_value(means[best])} m); "
+            f"Wind condition **{cond}**: lowest RMSE {method_label(best)} ({format_value(means[best])} m, median); "
             f"TPC {format_value(means['tpc'])} m."
         )
     return out
@@ -223,9 +223,9 @@ def reference_lines(ctx: ReportContext) -> list[str]:
         ]
         if not rivals:
             continue
-        best = min(rivals, key=lambda m: float(rmse[m].mean()))
+        best = min(rivals, key=lambda m: float(rmse[m].median()))
         both = paired(rmse, best, ref)
-        ref_rmse, best_rmse = float(both[ref].mean()), float(both[best].mean())
+        ref_rmse, best_rmse = float(both[ref].median()), float(both[best].median())
         lower_seeds = int(lower(both[best], both[ref]).sum())
         tpc_s = controller_name(BASELINE, treatment)
         rows = data.gaps[data.gaps.method == best]
@@ -242,7 +242,7 @@ def reference_lines(ctx: ReportContext) -> list[str]:
                 closed = f"; the gap from {method_label(tpc_s)} to it is n/a ({why})"
         verdict = "beats" if bool(lower(best_rmse, ref_rmse)) else "does not beat"
         out.append(
-            f"**{method_label(ref)}** (RMSE {format_value(ref_rmse)} m): the best identified controller with the "
+            f"**{method_label(ref)}** (RMSE {format_value(ref_rmse)} m, median): the best identified controller with the "
             f"same treatment, {method_label(best)} ({format_value(best_rmse)} m, lower on "
             f"{on_seeds(lower_seeds, len(both), len(data.seeds))}), {verdict} it{closed}."
         )
