@@ -186,15 +186,15 @@ class _RefineSettings(Strict):
     """θ^(0), where every iterative refine method starts: θ_TPC, or the physics prior θ_nominal (systems with a
     prior)."""
     optimizer: OptimizerConfig = OptimizerConfig()
-    """The optimizer every refine method with a step rule uses (the @lipschitz readings replace its rule,
-    scaling, window and max_iterations)."""
+    """The optimizer every refine method with a step rule uses (the @lipschitz readings replace its rule, window
+    and max_iterations, and keep its coordinates)."""
     optimizer_by_method: dict[str, dict[str, Any]] = {}
     """Per-method overrides of the optimizer's fields, {method: {field: value}}; each key must be one of
     ``refine.methods``."""
     lipschitz_ablation: bool | list[RefineMethod] = False
     """Also run every method that has the reading (true), or the methods listed, with the paper's step rule
-    η = 1/L̂_∇ (no scaling, no window test), as the ablation <method>@lipschitz beside the converged row; off
-    unless a config asks."""
+    η = 1/L̂_∇ (in the optimizer's coordinates, no window test), as the ablation <method>@lipschitz beside the
+    converged row; off unless a config asks."""
     lipschitz_iterations: Annotated[int, Field(ge=1)] = 100
     """K of Algorithm 1 in the @lipschitz reading: η = 1/L̂_∇ for this many steps (the paper states no K)."""
     rounding_probe: bool = True
@@ -233,16 +233,17 @@ class _RefineSettings(Strict):
     def optimizer_for(self, method: str) -> OptimizerConfig:
         """The optimizer of a refine method: the block with the method's overrides; @lipschitz: the paper's rule.
 
-        The @lipschitz reading is Algorithm 1 as written: η = 1/L̂_∇ in θ's own units for ``lipschitz_iterations``
-        steps (its K) with no window test (the premise of Theorem 5, as the first builds ran it); it stops early only
-        at the convergence test. An on-policy method's ``max_iterations`` counts per data round; its @lipschitz
+        The @lipschitz reading is Algorithm 1 as written: η = 1/L̂_∇ for ``lipschitz_iterations`` steps (its K)
+        with no window test (the premise of Theorem 5); it stops early only at the convergence test. It keeps the
+        optimizer's coordinates (``scaling``: box-scaled z by default, L̂_∇ measured in them), so the reading
+        changes the step rule and nothing else. An on-policy method's ``max_iterations`` counts per data round; its @lipschitz
         reading takes ``lipschitz_iterations`` in all, updating its data every ``lipschitz_iterations / updates``
         steps (the first builds' schedule).
         """
         parsed = parse_method(method)
         fields = {**self.optimizer.model_dump(), **self.optimizer_by_method.get(parsed.base, {})}
         if parsed.lipschitz:
-            fields.update(rule=PAPER_RULE, scaling="none", window=0, max_iterations=self.lipschitz_iterations)
+            fields.update(rule=PAPER_RULE, window=0, max_iterations=self.lipschitz_iterations)
         return OptimizerConfig.model_validate(fields)
 
 

@@ -118,6 +118,19 @@ def test_lipschitz_readings_run_only_where_a_config_asks_and_every_committed_exp
         assert any(m.endswith("@lipschitz") for m in committed.refine.all_methods), path.name
 
 
+def test_a_lipschitz_reading_changes_only_the_step_rule_and_keeps_the_optimizers_coordinates(raw):
+    """Issue 28 item 5: the reading is the paper's rule for Algorithm 1's K steps with no window test, in the
+    coordinates the optimized run steps in (box-scaled by default, or θ's units where the config says so)."""
+    for scaling in ("box", "none"):
+        raw["refine"]["optimizer"] = {**raw["refine"].get("optimizer", {}), "scaling": scaling}
+        cfg = parse_config(copy.deepcopy(raw), "cfg.yaml")
+        optimized, reading = cfg.refine.optimizer_for("f-spc"), cfg.refine.optimizer_for("f-spc@lipschitz")
+        changed = {k for k, v in reading.model_dump().items() if optimized.model_dump()[k] != v}
+        assert reading.scaling == scaling and reading.rule == "lipschitz" and reading.window == 0
+        assert reading.max_iterations == cfg.refine.lipschitz_iterations
+        assert changed <= {"rule", "window", "max_iterations"}, changed
+
+
 def test_the_epsilon_sweep_names_its_points_and_candidates_have_no_step_rule_reading(raw):
     raw["refine"]["methods"] = [*raw["refine"]["methods"], "pc-diffctrl"]
     raw["refine"]["pc_diffctrl"] = {"epsilon": 0.1, "sweep": [0.01, 1.0]}

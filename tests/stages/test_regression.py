@@ -129,9 +129,9 @@ def test_quadrotor_seed0_reproduces_committed_report(tmp_path):
 @pytest.mark.parametrize("experiment", ["linear-biased", "linear-lag"])
 def test_the_lipschitz_reading_reproduces_the_first_builds_rows(experiment, tmp_path):
     # tests/reference/: seed 0 of the reports as the NumPy-loop code wrote them (commit 60157d2), before the
-    # compiled kernels and before the converged optimizer. Then every method ran η = 1/L̂_∇ with an isotropic
-    # probe, and cost.P: dare meant the DARE of the true (A, B). With those two settings given explicitly, each
-    # <method>@lipschitz row must give the V and the prediction error its plain row had then.
+    # compiled kernels and before the converged optimizer. Then every method ran η = 1/L̂_∇ in θ's own units with
+    # an isotropic probe, and cost.P: dare meant the DARE of the true (A, B). With those three settings given
+    # explicitly, each <method>@lipschitz row must give the V and the prediction error its plain row had then.
     import numpy as np
     import scipy.linalg
     import yaml
@@ -142,6 +142,7 @@ def test_the_lipschitz_reading_reproduces_the_first_builds_rows(experiment, tmp_
     P = scipy.linalg.solve_discrete_are(A, B, raw["cost"]["Q"] * np.eye(n), raw["cost"]["R"] * np.eye(m))
     raw["cost"]["P"] = (0.5 * (P + P.T)).tolist()
     raw["refine"]["optimizer"]["lipschitz_probe_mode"] = "isotropic"
+    raw["refine"]["optimizer"]["scaling"] = "none"  # a reading keeps the optimizer's coordinates; then: θ's
     raw["refine"]["methods"].remove("ceiling")
     raw["evaluate"]["methods"].remove("ceiling")
     raw["refine"]["rounding_probe"] = False  # it adds diagnostics only

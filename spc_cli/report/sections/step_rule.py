@@ -63,11 +63,15 @@ def _rules_paragraph(ctx: ReportContext, readings: bool) -> str:
         else ""
     )
     lipschitz_k = getattr(cfg.refine, "lipschitz_iterations", opt.max_iterations)
+    coordinates = (
+        "the box-scaled z of the optimized run" if opt.scaling == "box" else "θ's own units, as the optimized run"
+    )
     reading = (
-        f" **@lipschitz**: η = 1/L̂_∇ (Theorem 5's premise), L̂_∇ the largest of {opt.lipschitz_samples} random "
-        f"gradient secants of length {opt.lipschitz_probe:g} × each coordinate's width, {lipschitz_k} steps "
-        "(`refine.lipschitz_iterations`) with no window test, stopping early only at the convergence test: the "
-        "reading of the first builds, where a tiny η leaves θ where it started."
+        f" **@lipschitz**: the same objective and coordinates ({coordinates}) with only the step rule changed: "
+        f"η = 1/L̂_∇ (Theorem 5's premise), L̂_∇ the largest of {opt.lipschitz_samples} random secants of the "
+        f"gradient in those coordinates, of length {opt.lipschitz_probe:g} × each coordinate's width, {lipschitz_k} "
+        "steps (`refine.lipschitz_iterations`, Algorithm 1's K) with no window test, stopping early only at the "
+        "convergence test."
         if readings
         else ""
     )
