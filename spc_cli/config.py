@@ -234,11 +234,10 @@ class _RefineSettings(Strict):
         """The optimizer of a refine method: the block with the method's overrides; @lipschitz: the paper's rule.
 
         The @lipschitz reading is Algorithm 1 as written: η = 1/L̂_∇ for ``lipschitz_iterations`` steps (its K)
-        with no window test (the premise of Theorem 5); it stops early only at the convergence test. It keeps the
-        optimizer's coordinates (``scaling``: box-scaled z by default, L̂_∇ measured in them), so the reading
-        changes the step rule and nothing else. An on-policy method's ``max_iterations`` counts per data round; its @lipschitz
-        reading takes ``lipschitz_iterations`` in all, updating its data every ``lipschitz_iterations / updates``
-        steps (the first builds' schedule).
+        with no window test, stopping early only at the convergence test, in the optimizer's own coordinates
+        (``scaling``; L̂_∇ measured in them): only the step rule changes. An on-policy method's ``max_iterations``
+        counts per data round; its reading takes ``lipschitz_iterations`` in all, updating its data every
+        ``lipschitz_iterations / updates`` steps (the first builds' schedule).
         """
         parsed = parse_method(method)
         fields = {**self.optimizer.model_dump(), **self.optimizer_by_method.get(parsed.base, {})}

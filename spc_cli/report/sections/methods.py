@@ -147,23 +147,19 @@ def _treatment_text(ctx: ReportContext) -> str:
         clauses.append(
             f"**+preview** with the time-aligned mean training residual W̄ in {facts.preview_rows}"
             + facts.preview_note
-            + " (a preview is the mean training residual of the controller's own model, eq. (5) with its θ)"
+            + " (a preview is the mean training residual of the controller's own model, eq. (5) with its θ; the "
+            "objectives that plan over scenarios plan with θ_TPC's W̄, as eq. (5) defines them)"
         )
     if "dob" in treatments:
         clauses.append(
             "**+DOB** with an online disturbance observer (offset-free MPC: the mean of the last "
             f"{ctx.cfg.evaluate.dob_window} one-step residuals, held over the horizon" + facts.observer_note + ")"
         )
-    training = (
-        "the SPC surrogates and DiffCtrl's training plan with θ_TPC's W̄, as eq. (5) defines the scenarios"
-        if any(m in ctx.cfg.refine.methods for m in ("f-spc", "u-spc", "diffctrl"))
-        else ""
-    )
     if not clauses:
-        return "Every controller plans with no disturbance model" + (f"; {training}." if training else ".")
+        return "Every controller plans with no disturbance model."
     return (
         "A controller's name is its model plus its disturbance treatment: a plain name plans with no disturbance "
-        "model; " + "; ".join(clauses) + (f"; {training}." if training else ".")
+        "model; " + "; ".join(clauses) + "."
     )
 
 
