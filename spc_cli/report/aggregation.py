@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["aggregate", "quantile", "gap_closed", "GAP_MIN_SHARE"]
+__all__ = ["aggregate", "quantile", "quartiles", "gap_closed", "GAP_MIN_SHARE"]
 
 #: the gap closed is undefined (NaN, "n/a") where M_base − M_ref is below this share of |M_base|: dividing by a
 #: gap the tables cannot show would print any change as a huge multiple of it
@@ -36,6 +36,11 @@ def quantile(values, q: float) -> float:
     if np.isposinf(above) or np.isneginf(below):
         return float(above if np.isposinf(above) else below)
     return float(below + (position - np.floor(position)) * (above - below))
+
+
+def quartiles(values) -> tuple[float, float, float]:
+    """(median, first quartile, third quartile) of the values that are not NaN (:func:`quantile`)."""
+    return quantile(values, 0.5), quantile(values, 0.25), quantile(values, 0.75)
 
 
 def aggregate(per_seed: pd.DataFrame) -> pd.DataFrame:

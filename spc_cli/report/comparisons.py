@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import wilcoxon
 
-from .aggregation import quantile
+from .aggregation import quartiles
 from .counting import lower
 from .data import ReportData, paired
 
@@ -96,12 +96,6 @@ def wilcoxon_lower_p(values: np.ndarray, baseline: np.ndarray) -> float:
         return float(wilcoxon(differences, alternative="less", zero_method="wilcox").pvalue)
 
 
-def _quartiles(series: pd.Series) -> tuple[float, float, float]:
-    """(median, first quartile, third quartile) of a series (:func:`~spc_cli.report.aggregation.quantile`)."""
-    values = series.to_numpy(dtype=float)
-    return quantile(values, 0.5), quantile(values, 0.25), quantile(values, 0.75)
-
-
 def compare(data: ReportData, metric: str, controller: str, baseline: str) -> Comparison:
     """The facts of ``controller`` against ``baseline`` in ``metric`` over the seeds where both numbers count."""
     both = paired(data.counted(metric), controller, baseline)
@@ -109,9 +103,9 @@ def compare(data: ReportData, metric: str, controller: str, baseline: str) -> Co
         ratio = both[controller] / both[baseline]
     gaps = data.gaps
     gap = gaps.loc[gaps.method == controller, "value"].dropna() if controller != baseline else pd.Series([])
-    gap_median, gap_q1, gap_q3 = _quartiles(gap)
-    median, q1, q3 = _quartiles(ratio)
-    value_median, value_q1, value_q3 = _quartiles(both[controller])
+    gap_median, gap_q1, gap_q3 = quartiles(gap)
+    median, q1, q3 = quartiles(ratio)
+    value_median, value_q1, value_q3 = quartiles(both[controller])
     return Comparison(
         controller=controller,
         baseline=baseline,

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from ..methods import split_method
-from .aggregation import GAP_MIN_SHARE, aggregate, gap_closed, quantile
+from .aggregation import GAP_MIN_SHARE, aggregate, gap_closed, quartiles
 from .counting import counted_mask, is_refined, not_counted_reason
 from .formatting import format_gap_summary, format_value
 from .labels import NOT_COUNTED_MARK, method_label
@@ -146,7 +146,7 @@ def gap_text(facts: pd.DataFrame, method: str) -> str:
         return "n/a"
     values = rows.value.dropna()
     if len(values):
-        return format_gap_summary(quantile(values, 0.5), quantile(values, 0.25), quantile(values, 0.75), len(values))
+        return format_gap_summary(*quartiles(values), len(values))
     why = Counter(rows.why)
     return "n/a (" + ", ".join(f"{reason} {count}/{len(rows)}" for reason, count in why.items()) + ")"
 

@@ -174,7 +174,7 @@ def condition_table(
         for k, cond in enumerate(conditions):
             name = metric if k == 0 else f"{metric}@{cond}"
             r = results[(results.method == method) & (results.metric == name)]
-            row.append(overrides.get((method, name)) or (summary_cell(r)))
+            row.append(overrides.get((method, name)) or summary_cell(r))
         rows.append(f"| {method_label(method)}{marks.get(method, '')} | " + " | ".join(row) + " |")
     return "\n".join(rows)
 

@@ -8,11 +8,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...methods import BASELINE, LIPSCHITZ_SUFFIX, METHODS, base_method, controller_name, split_method
+from ...methods import (
+    BASELINE,
+    LIPSCHITZ_SUFFIX,
+    METHODS,
+    PAPER_SURROGATE,
+    base_method,
+    controller_name,
+    split_method,
+)
 from ...methods import uses_lipschitz_rule as is_reading
 from ..comparisons import NOISE_LEVEL, Comparison, compare
 from ..context import ReportContext
-from ..formatting import count_flags, format_gap, format_median_iqr, win_cell
+from ..formatting import count_flags, format_gap_summary, format_median_iqr, win_cell
 from ..labels import METRIC_LABELS, REFERENCE_NOTE, method_label
 
 __all__ = [
@@ -20,11 +28,16 @@ __all__ = [
     "first_screen",
     "headline_controllers",
     "STATISTIC_NOTE",
+    "PAPER_CONTROLLERS",
     "CLOSED_LOOP_METRIC",
     "INDEX_HEADER",
     "index_row",
     "versus",
 ]
+
+#: the paper's surrogate as a report names it, the evaluated one first: with the preview (as the paper runs it),
+#: else plain
+PAPER_CONTROLLERS = (controller_name(PAPER_SURROGATE, "preview"), PAPER_SURROGATE)
 
 #: the closed-loop metric the disturbance treatments are compared on where the headline (V) does not see them
 CLOSED_LOOP_METRIC = "cl_cost"
@@ -83,13 +96,7 @@ def _ratio_cell(c: Comparison) -> str:
 
 
 def _gap_cell(c: Comparison) -> str:
-    if not c.gap_n:
-        return "n/a"
-    return (
-        f"{format_gap(c.gap_median)} (n = {c.gap_n})"
-        if c.gap_n == 1 or format_gap(c.gap_q1) == format_gap(c.gap_q3)
-        else f"{format_gap(c.gap_median)} [{format_gap(c.gap_q1)}, {format_gap(c.gap_q3)}] (n = {c.gap_n})"
-    )
+    return format_gap_summary(c.gap_median, c.gap_q1, c.gap_q3, c.gap_n) if c.gap_n else "n/a"
 
 
 def versus(ctx: ReportContext, c: Comparison, with_gap: bool = True) -> str:
@@ -181,7 +188,7 @@ def first_screen(ctx: ReportContext, table_one: list[str]) -> FirstScreen:
 
 def _paper(ctx: ReportContext) -> str | None:
     """The paper's surrogate as evaluated: F-SPC with the preview where the config has it, else plain."""
-    return next((m for m in ("f-spc+preview", "f-spc") if m in ctx.cfg.evaluate.methods), None)
+    return next((m for m in PAPER_CONTROLLERS if m in ctx.cfg.evaluate.methods), None)
 
 
 def _paper_reading(ctx: ReportContext) -> str | None:
@@ -289,7 +296,7 @@ def index_row(experiment: str, headline) -> str:
     info = [METHODS[base_method(m)] for m in rows.controller]
     refined = rows[np.array([i.refined and not i.reference for i in info], dtype=bool) & (rows.seeds != "").to_numpy()]
     best = _index_cell(refined.loc[refined["median"].idxmin()]) if len(refined) else "none counts"
-    paper = rows[rows.controller.isin(["f-spc+preview", "f-spc"])]
+    paper = rows[rows.controller.isin(PAPER_CONTROLLERS)]
     references = rows[[i.reference for i in info]]
     cells = [
         best,
