@@ -19,6 +19,7 @@ from tests.support.mutation import (
     module_of,
     parse_modules,
     require_clean_tree,
+    unjudged_in,
 )
 
 # ---- The benchmark's references compute the same numbers as the fast paths (timings live in `make bench`).
@@ -150,6 +151,18 @@ def test_the_command_line_gives_one_line_and_exit_2_on_bad_input():
     )
     assert run.returncode == 2
     assert run.stdout == "" and run.stderr.count("\n") == 1 and "nope" in run.stderr
+
+
+def test_a_subset_resumes_with_the_mutants_of_its_modules_that_have_no_verdict():
+    verdicts = {
+        "spc_cli.lq.a__mutmut_1": ("spc_cli/lq.py", None),
+        "spc_cli.lq.a__mutmut_2": ("spc_cli/lq.py", 1),
+        "spc_cli.optim.box.b__mutmut_1": ("spc_cli/optim/box.py", None),
+        "spc_cli.optim.rules.c__mutmut_1": ("spc_cli/optim/rules.py", 0),
+        "spc_cli.mpc.d__mutmut_1": ("spc_cli/mpc.py", None),
+    }
+    assert unjudged_in(["lq", "optim"], verdicts) == ["spc_cli.lq.a__mutmut_1", "spc_cli.optim.box.b__mutmut_1"]
+    assert unjudged_in(["box_qp"], verdicts) == []
 
 
 def test_each_source_path_belongs_to_one_core_module():

@@ -114,23 +114,46 @@ def require_clean_tree(root: Path = ROOT) -> str:
     return head.stdout.strip()
 
 
-def run_mutmut(modules: list[str], budget_s: float, children: int) -> tuple[float, bool]:
-    """``mutmut run`` on the modules' mutants until done or the budget; (seconds, whether the budget stopped it)."""
-    # the whole core: no names, so mutmut keeps the verdicts of functions unchanged since its last run (given
-    # names it reruns every mutant they match); a subset: the subset's names
-    everything = modules == list(CORE_MODULES)
-    patterns = [] if everything else [_module_prefix(path) + "*" for name in modules for path in _paths(name)]
-    command = [str(Path(sys.executable).parent / "mutmut"), "run", "--max-children", str(children), *patterns]
-    started = time.monotonic()
+def unjudged_in(modules: list[str], verdicts: dict[str, tuple[str, int | None]]) -> list[str]:
+    """The names of the modules' mutants that mutmut has no verdict for yet (in its order)."""
+    wanted = {path for name in modules for path in _paths(name)}
+    return [name for name, (source, code) in verdicts.items() if source in wanted and code is None]
+
+
+def _mutmut(arguments: list[str], children: int, budget_s: float) -> bool:
+    """One ``mutmut run``; whether the budget stopped it."""
+    command = [str(Path(sys.executable).parent / "mutmut"), "run", "--max-children", str(children), *arguments]
     with subprocess.Popen(command, cwd=ROOT, start_new_session=True) as proc:
         try:
             proc.wait(timeout=budget_s)
-            stopped = False
+            return False
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGTERM)
             proc.wait()
-            stopped = True
-    return time.monotonic() - started, stopped
+            return True
+
+
+def run_mutmut(modules: list[str], budget_s: float, children: int) -> tuple[float, bool]:
+    """``mutmut run`` on the modules' mutants until done or the budget; (seconds, whether the budget stopped it).
+
+    The whole core: no names, so mutmut keeps the verdicts of functions unchanged since its last run. A subset
+    resumes as well: mutmut reruns every mutant it is given by name, so it is given the subset's mutants that have no
+    verdict yet (every mutant of the subset on a first run); verdicts mutmut drops on the way (a test file or a
+    function changed since its last run) are run in a second pass."""
+    started = time.monotonic()
+    if modules == list(CORE_MODULES):
+        return time.monotonic() - started, _mutmut([], children, budget_s)
+    subset = {path for name in modules for path in _paths(name)}
+    known = any(source in subset for source, _ in read_verdicts().values())
+    names = unjudged_in(modules, read_verdicts()) if known else [_module_prefix(path) + "*" for path in subset]
+    for _ in range(2):  # the second pass: verdicts dropped during the first
+        if not names:
+            return time.monotonic() - started, False
+        left = budget_s - (time.monotonic() - started)
+        if left <= 0 or _mutmut(names, children, left):
+            return time.monotonic() - started, True
+        names = unjudged_in(modules, read_verdicts())
+    return time.monotonic() - started, bool(names)
 
 
 def read_verdicts() -> dict[str, tuple[str, int | None]]:
