@@ -212,6 +212,7 @@ def test_a_flight_budget_smaller_than_one_round_is_one_line_naming_the_field_and
     assert not (tmp_path / "d").exists()
 
 
+@pytest.mark.end_to_end
 def test_rollout_diffctrl_never_reads_the_test_flights(tmp_path):
     """The held-out flights are the method's own: corrupting the test split of the collected flights (which only
     evaluate reads) leaves its refined θ and its trace exactly as they were."""

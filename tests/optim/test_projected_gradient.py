@@ -181,6 +181,38 @@ def test_the_stopping_rules_say_why_they_stopped():
     assert stalled.stop_reason == "stalled" and len(stalled.trace["loss"]) == 6
 
 
+def plateau(theta, _emp):
+    """1 − min(θ₀, ½): falls along θ₀ up to ½ and is flat beyond, while its gradient keeps saying −1 in θ₁."""
+    value = 1.0 - min(float(theta[0]), 0.5)
+    gradient = np.array([-1.0 if theta[0] < 0.5 else 0.0, -1.0])
+    return SurrogateEvaluation(value=value, gradient=gradient, self_cost=value)
+
+
+def test_a_trial_that_lowers_nothing_after_accepted_steps_is_no_decrease_with_its_gradient_mapping():
+    """Armijo's steps reach the flat part; from there no trial lowers f while the projected gradient is 1/√2 of its
+    start (far above stationary_factor), so the run ends ``no-decrease``, in words naming the failed trials."""
+    box = Box.around(np.zeros(2), 10.0)
+    res = run(plateau, np.zeros(2), box, rule="armijo", scaling="none", initial_step=0.3, max_iterations=100, window=0)
+    assert res.steps >= 1 and res.theta[0] >= 0.5 and res.stop_reason == "no-decrease", (res.steps, res.stop_reason)
+    assert res.stop_detail.startswith("no trial step lowered the objective; projected gradient "), res.stop_detail
+    assert "from the start" not in res.stop_detail
+
+
+def test_a_start_no_trial_lowers_is_stationary_from_the_start_under_a_projected_gradient_rule():
+    """f constant with a gradient that says otherwise: no Armijo trial lowers it from the very start, whatever the
+    gradient's size, so the start is stationary to rounding (not ``no-decrease``), and θ does not move."""
+
+    def flat(theta, _emp):
+        return SurrogateEvaluation(value=1.0, gradient=np.ones_like(theta), self_cost=1.0)
+
+    res = run(flat, np.zeros(3), Box(-np.ones(3), np.ones(3)), rule="armijo", max_iterations=50, window=0)
+    assert res.stop_reason == "stationary" and res.steps == 0
+    assert res.stop_detail == (
+        "no trial step lowered the objective, from the start: the start is stationary to rounding"
+    ), res.stop_detail
+    np.testing.assert_array_equal(res.theta, np.zeros(3))
+
+
 def test_theta_emp_update_schedule_counts_accepted_iterations():
     calls = []
 

@@ -160,6 +160,34 @@ def test_a_failed_line_search_restarts_the_solver_until_a_restart_makes_no_progr
     assert res.trace["loss"][-1] < 1e-5
 
 
+def test_every_restart_starts_from_the_last_iterate_and_the_detail_counts_them_all():
+    """scipy's L-BFGS-B stubbed: each call takes one step of 0.1 down a linear objective and then reports a failed
+    line search (status 2); the third call takes none. Two restarts made progress, the third did not: the run ends
+    ``no-decrease`` after 2 restarts, each call starting from the iterate the previous one reached."""
+    import scipy.optimize
+
+    starts = []
+
+    def stub(fun, x0, jac, method, bounds, callback, options):
+        starts.append(np.array(x0, dtype=float))
+        x = np.array(x0, dtype=float)
+        if len(starts) < 3:
+            x = x - 0.1
+            fun(x)
+            callback(scipy.optimize.OptimizeResult(x=x))
+        return scipy.optimize.OptimizeResult(x=x, status=2, message="ABNORMAL: stub")
+
+    def linear(theta, _emp):
+        return SurrogateEvaluation(value=10.0 + theta.sum(), gradient=np.ones_like(theta), self_cost=10.0)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(scipy.optimize, "minimize", stub)
+        res = run(linear, np.zeros(2), Box(-np.ones(2), np.ones(2)), scaling="none", max_iterations=50)
+    assert res.stop_reason == "no-decrease" and res.steps == 2
+    assert res.stop_detail.endswith("(after 2 restarts of L-BFGS-B)"), res.stop_detail
+    np.testing.assert_allclose(np.array(starts), [[0.0, 0.0], [-0.1, -0.1], [-0.2, -0.2]], atol=1e-15)
+
+
 def test_stationary_or_names_the_fall_of_the_projected_gradient_against_its_factor():
     from spc_cli.optim.projected_gradient import _Optimization
 

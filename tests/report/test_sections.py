@@ -520,6 +520,7 @@ def test_a_plugins_report_says_nothing_that_does_not_apply_and_opens_with_one_sh
     assert "iteration-limit 1/1" in details and "converged 1/1" in details
 
 
+@pytest.mark.end_to_end
 def test_a_treatment_is_compared_on_the_closed_loop_and_its_v_is_its_models(tmp_path):
     """V does not depend on the disturbance treatment: the headline shows it once per model, and the treatment
     on the closed-loop cost against the same model without one."""

@@ -168,6 +168,7 @@ def test_nan_in_data_is_refused(tmp_path):
         ("PrimalInfeasible", "likely cause: the model's plan from the first state cannot meet the input bounds"),
     ],
 )
+@pytest.mark.end_to_end
 def test_solver_failure_exits_3_and_writes_no_evaluation(tmp_path, monkeypatch, status, cause):
     for name in ("collect", "identify", "build-scenarios", "refine"):
         assert stage(name, tmp_path / "run").exit_code == 0

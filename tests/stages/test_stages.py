@@ -82,6 +82,7 @@ def test_before_identify_a_run_has_its_data_task_and_no_task(tmp_path):
     assert not hasattr(ctx, "bind_terminal_weight")  # nothing to call first
 
 
+@pytest.mark.end_to_end
 def test_no_stage_after_identify_sees_a_task_without_the_terminal_weight(tmp_path, monkeypatch):
     built: list[tuple[str, np.ndarray | None]] = []
     stage = ["?"]
