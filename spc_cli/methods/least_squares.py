@@ -188,7 +188,6 @@ def closed_form_solve(fit: Callable) -> Callable[[MethodInputs], MethodResult]:
             theta, frame, diag, pool = fit(inputs, E_tr, U_tr, V)
         except (NumericalError, DataError) as exc:
             raise NumericalError(f"refine {method}, seed {inputs.seed}: {exc}") from None
-        diag["spread_share_initial"] = np.nan
         diag["theta_relative_change"] = float(np.linalg.norm(theta - inputs.theta0) / np.linalg.norm(inputs.theta0))
         inputs.log(
             f"refine {method}: {diag['n_plant_flights']} flights, {diag['stop_reason']}, "

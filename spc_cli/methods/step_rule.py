@@ -21,7 +21,6 @@ from ..optim import (
     RefineResult,
     optimize,
 )
-from ..surrogates import spread_share
 from ..theory import gradient_mapping_bound, path_diagnostics
 from .base import MethodInputs, MethodResult, Problem, stream_of
 
@@ -212,10 +211,9 @@ def _frame(res: RefineResult, bound: tuple[np.ndarray, np.ndarray], diag: dict) 
 
 
 def _result_facts(inputs: MethodInputs, problem: Problem, theta_final: np.ndarray, diag: dict) -> None:
-    """The spread term's share of F at θ_TPC and at the result (docs/design.md §4.2), and how far θ moved."""
-    model, cost, scenarios, theta0 = inputs.task.model, inputs.task.cost, inputs.scenarios, inputs.theta0
-    for label, th in (("initial", theta0), ("final", theta_final)):
-        diag[f"spread_share_{label}"] = spread_share(model, th, scenarios, cost)
+    """How far θ moved, from θ_TPC and from Θ (the spread term's share of F at either end is a fact of the model,
+    which the report stage computes from the artifacts)."""
+    theta0 = inputs.theta0
     # a start outside Θ (e.g. a physically inadmissible θ_TPC): refine starts from its projection
     start = problem.start[: theta0.size]  # θ's part (DiffCtrl's start also holds its log weights)
     diag["theta0_projection_distance"] = float(np.linalg.norm(inputs.box.project(start) - start))

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from threadpoolctl import threadpool_limits
 
 from .. import report as rp
 from ..artifacts import atomic_write_bytes, read_manifest, read_parquet
 from ..config import ExperimentConfig
 from ..errors import ArtifactError, ConfigError
-from ..methods import BASELINE, TRUTH
+from ..methods import BASELINE, TRUTH, unit_of
 from ..report import TABLE_I_METHODS
 from ..report.sections import (
     DETAILS,
@@ -35,7 +36,8 @@ from ..report.sections import (
     refine_names,
     table_one_claims,
 )
-from .common import RunContext, load_theta
+from ..surrogates import spread_share
+from .common import RunContext, load_scenarios, load_theta
 
 __all__ = ["check_reportable", "collect", "run"]
 
@@ -65,8 +67,35 @@ def _metric_value(metrics: dict, metric: str) -> float:
     return float(value)
 
 
-def _diagnostics(seed: int, method: str, tpath: Path, scen: dict) -> dict:
-    """One refine run's diagnostics row (its manifest's, without the wall time) with the scenarios' θ_emp facts."""
+class _SpreadShares:
+    """The disturbance spread's share of F (:func:`~spc_cli.surrogates.spread_share`, docs/design.md §4.2) at θ_TPC
+    and at each refined θ of one seed, on its training scenarios and task: a fact of a model, computed here where
+    it is read (refine records what a method did)."""
+
+    def __init__(self, ctx: RunContext) -> None:
+        self.ctx = ctx
+        self._read: tuple | None = None
+
+    def __call__(self, method: str) -> dict[str, float]:
+        """``spread_share_initial`` and ``_final`` of a method with a step rule; a closed form's initial is NaN
+        (its run never evaluates F)."""
+        if not unit_of(method).info.step_rule:
+            return {"spread_share_initial": np.nan}
+        if self._read is None:
+            scenarios, theta0, _ = load_scenarios(self.ctx)
+            self._read = (self.ctx.task, scenarios, theta0)
+        task, scenarios, theta0 = self._read
+        theta = load_theta(self.ctx, self.ctx.refined_model_path(method), "refine")
+        with threadpool_limits(limits=1):  # as refine computed it: one BLAS thread
+            return {
+                f"spread_share_{label}": spread_share(task.model, th, scenarios, task.cost)
+                for label, th in (("initial", theta0), ("final", theta))
+            }
+
+
+def _diagnostics(seed: int, method: str, tpath: Path, scen: dict, shares: _SpreadShares) -> dict:
+    """One refine run's diagnostics row (its manifest's, without the wall time, with its spread shares) and the
+    scenarios' θ_emp facts."""
     d = dict(read_manifest(tpath.parent)["diagnostics"])
     d.pop("elapsed_s", None)  # wall time: in the manifest, not in a reproducible report
     return {
@@ -74,7 +103,7 @@ def _diagnostics(seed: int, method: str, tpath: Path, scen: dict) -> dict:
         "method": method,
         "theta_emp_distance": scen["theta_emp_distance"],
         "theta_emp_at_rounding_level": scen["theta_emp_at_rounding_level"],
-        **d,
+        **dict(sorted({**d, **shares(method)}.items())),  # the manifest's order: its keys sorted
     }
 
 
@@ -122,6 +151,7 @@ def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path],
             for method in cfg.refine.methods:
                 thetas[method] = load_theta(ctx, ctx.refined_model_path(method), "refine")
         scen = read_manifest(ctx.scenarios_path.parent)
+        shares = _SpreadShares(ctx)
         residual_rows[seed] = scen.get("mean_residual_max_by_row")
         for method in refine_names(cfg):
             tpath = ctx.trace_path(method)
@@ -132,11 +162,11 @@ def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path],
             if "flights" not in trace:
                 trace["flights"] = np.nan
             traces[method].append(trace)
-            diag_rows.append(_diagnostics(seed, method, tpath, scen))
+            diag_rows.append(_diagnostics(seed, method, tpath, scen, shares))
         for method in cfg.sweep_points:  # what counts is decided for the sweep's runs too
             tpath = ctx.trace_path(method)
             ctx.require(tpath, "refine")
-            diag_rows.append(_diagnostics(seed, method, tpath, scen))
+            diag_rows.append(_diagnostics(seed, method, tpath, scen, shares))
     return pd.DataFrame(rows), pd.DataFrame(diag_rows), traces, rollouts, thetas, residual_rows
 
 

@@ -19,6 +19,9 @@ from typer.testing import CliRunner
 
 from spc_cli.artifacts import code_hash, first_made, write_manifest
 from spc_cli.cli import app
+from spc_cli.config import load_config
+from spc_cli.stages.common import RunContext, load_scenarios, load_theta
+from spc_cli.surrogates import spread_share
 from tests.support.cli import assert_user_error, invoke, stage, tree_hashes
 from tests.support.common import ROOT, SMOKE
 
@@ -92,6 +95,28 @@ def test_smoke_pipeline_writes_the_artifact_contract(smoke_run):
         "deployment_vs_flights",
     ):
         assert (report / "figures" / f"{fig}.png").stat().st_size > 1000
+
+
+@pytest.mark.end_to_end
+def test_the_spread_shares_in_the_diagnostics_are_those_of_the_written_models(smoke_run):
+    """The report stage computes the spread's share of F at θ_TPC and at each refined θ from the artifacts (the
+    refine manifests record none): spread_share of the task's model on the training scenarios, for every method
+    with a step rule; a closed form (iter-LS) has neither."""
+    cfg = load_config(SMOKE)
+    ctx = RunContext.create(cfg, SMOKE, 1, smoke_run / "data" / "smoke" / "seed-1", quiet=True)
+    scenarios, theta_tpc, _ = load_scenarios(ctx)
+    diag = pd.read_csv(smoke_run / "reports" / "smoke" / "diagnostics.csv").query("seed == 1").set_index("method")
+    at_tpc = spread_share(ctx.task.model, theta_tpc, scenarios, ctx.task.cost)
+    assert 0.0 < at_tpc < 1.0
+    for method in cfg.refine.all_methods:
+        manifest = json.loads((ctx.trace_path(method).parent / "manifest.json").read_text())
+        assert not [k for k in manifest["diagnostics"] if k.startswith("spread_share")], method
+        if method == "iter-ls":
+            assert np.isnan(diag.at[method, "spread_share_initial"]) and np.isnan(diag.at[method, "spread_share_final"])
+            continue
+        theta = load_theta(ctx, ctx.refined_model_path(method), "refine")
+        final = spread_share(ctx.task.model, theta, scenarios, ctx.task.cost)
+        np.testing.assert_allclose(diag.loc[method, ["spread_share_initial", "spread_share_final"]], [at_tpc, final])
 
 
 @pytest.mark.end_to_end
