@@ -142,6 +142,7 @@ def smoke_reports(smoke_run):
     return pd.read_csv(smoke_run / "reports" / "smoke" / "per_seed.csv")
 
 
+@pytest.mark.end_to_end
 def test_the_ceiling_is_at_or_below_every_method_on_the_smoke_config(smoke_reports):
     V = smoke_reports[smoke_reports.metric == "deployment_cost"].pivot(index="seed", columns="method", values="value")
     methods = [m for m in V.columns if m != "ceiling"]

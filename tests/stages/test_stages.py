@@ -302,6 +302,7 @@ def _fails():
     return math.log(-1.0)
 
 
+@pytest.mark.end_to_end
 @pytest.mark.parametrize("config", [SMOKE, SMOKE_QUAD], ids=["regulation", "tracking"])
 def test_a_run_of_closed_forms_only_reports_without_path_figures_and_links_only_what_it_drew(tmp_path, config):
     """Least squares alone has no step-rule path: the report draws no path figure and links none (it once failed
