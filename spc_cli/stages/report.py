@@ -81,15 +81,16 @@ class _SpreadShares:
         (its run never evaluates F)."""
         if not unit_of(method).info.step_rule:
             return {"spread_share_initial": np.nan}
-        if self._read is None:
-            scenarios, theta0, _ = load_scenarios(self.ctx)
-            self._read = (self.ctx.task, scenarios, theta0)
-        task, scenarios, theta0 = self._read
-        theta = load_theta(self.ctx, self.ctx.refined_model_path(method), "refine")
         with threadpool_limits(limits=1):  # as refine computed it: one BLAS thread
+            if self._read is None:  # θ_TPC's share: once per seed, the same for every method
+                scenarios, theta0, _ = load_scenarios(self.ctx)
+                task = self.ctx.task
+                self._read = (task, scenarios, spread_share(task.model, theta0, scenarios, task.cost))
+            task, scenarios, initial = self._read
+            theta = load_theta(self.ctx, self.ctx.refined_model_path(method), "refine")
             return {
-                f"spread_share_{label}": spread_share(task.model, th, scenarios, task.cost)
-                for label, th in (("initial", theta0), ("final", theta))
+                "spread_share_initial": initial,
+                "spread_share_final": spread_share(task.model, theta, scenarios, task.cost),
             }
 
 

@@ -114,9 +114,14 @@ def require_clean_tree(root: Path = ROOT) -> str:
     return head.stdout.strip()
 
 
+def _sources(modules: list[str]) -> set[str]:
+    """The source paths of the modules."""
+    return {path for name in modules for path in _paths(name)}
+
+
 def unjudged_in(modules: list[str], verdicts: dict[str, tuple[str, int | None]]) -> list[str]:
     """The names of the modules' mutants that mutmut has no verdict for yet (in its order)."""
-    wanted = {path for name in modules for path in _paths(name)}
+    wanted = _sources(modules)
     return [name for name, (source, code) in verdicts.items() if source in wanted and code is None]
 
 
@@ -143,9 +148,9 @@ def run_mutmut(modules: list[str], budget_s: float, children: int) -> tuple[floa
     started = time.monotonic()
     if modules == list(CORE_MODULES):
         return time.monotonic() - started, _mutmut([], children, budget_s)
-    subset = {path for name in modules for path in _paths(name)}
-    known = any(source in subset for source, _ in read_verdicts().values())
-    names = unjudged_in(modules, read_verdicts()) if known else [_module_prefix(path) + "*" for path in subset]
+    verdicts, subset = read_verdicts(), _sources(modules)
+    known = any(source in subset for source, _ in verdicts.values())
+    names = unjudged_in(modules, verdicts) if known else [_module_prefix(path) + "*" for path in subset]
     for _ in range(2):  # the second pass: verdicts dropped during the first
         if not names:
             return time.monotonic() - started, False
