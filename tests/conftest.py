@@ -10,6 +10,7 @@ import pytest
 from spc_cli.lq import QuadraticCost
 from spc_cli.surrogates import ScenarioSet
 from tests.support.common import SMOKE, smoke_raw
+from tests.support.mutation import order_for_mutant
 from tests.support.shards import SHARD
 
 #: the session fixture of one smoke run (below)
@@ -24,6 +25,7 @@ def pytest_collection_modifyitems(config, items):
     fixture runs once in each shard that needs it); in exchange shard 0 takes a smaller share of the rest
     (:data:`FIRST_SHARD_WEIGHT`).
     """
+    items[:] = order_for_mutant(items)  # under make mutate, a mutant's fastest tests first
     shard = os.environ.get(SHARD)
     if not shard:
         return

@@ -16,6 +16,7 @@ from tests.support.mutation import (
     CORE_MODULES,
     MutantSources,
     MutateError,
+    fastest_first,
     module_of,
     parse_modules,
     require_clean_tree,
@@ -163,6 +164,19 @@ def test_a_subset_resumes_with_the_mutants_of_its_modules_that_have_no_verdict()
     }
     assert unjudged_in(["lq", "optim"], verdicts) == ["spc_cli.lq.a__mutmut_1", "spc_cli.optim.box.b__mutmut_1"]
     assert unjudged_in(["box_qp"], verdicts) == []
+
+
+def test_a_mutants_tests_run_module_by_module_the_cheapest_first():
+    class Item:
+        def __init__(self, nodeid):
+            self.nodeid = nodeid
+
+    durations = {"a.py::slow": 40.0, "a.py::fast": 0.2, "b.py::x": 1.0, "b.py::y": 2.0, "c.py::z": 5.0}
+    items = [Item(n) for n in ("a.py::slow", "c.py::new", "b.py::y", "a.py::fast", "b.py::x", "c.py::z")]
+    order = [item.nodeid for item in fastest_first(items, durations)]
+    # b (mean 1.5 s) before a (20.1 s) before c (z and an unrecorded test, costed above the slowest: 23 s)
+    assert order == ["b.py::x", "b.py::y", "a.py::fast", "a.py::slow", "c.py::z", "c.py::new"]
+    assert sorted(order) == sorted(item.nodeid for item in items)
 
 
 def test_each_source_path_belongs_to_one_core_module():

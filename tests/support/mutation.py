@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import ast
 import difflib
+import functools
 import json
 import os
 import signal
@@ -64,6 +65,11 @@ CORE_MODULES = {
 }
 
 #: mutmut's exit codes, read as verdicts: a timeout, a crash or a type-check failure detects the mutant too
+#: mutmut's record of every test's duration, in the folder its tests run in (``mutants/``)
+STATS = "mutmut-stats.json"
+#: set to the mutant's name while mutmut runs a mutant's tests
+MUTANT_UNDER_TEST = "MUTANT_UNDER_TEST"
+
 KILLED = {1, 3, 36, 24, -24, 152, 255, -11, -9, 37}
 SURVIVED = {0}
 NO_TESTS = {5, 33}
@@ -123,6 +129,36 @@ def unjudged_in(modules: list[str], verdicts: dict[str, tuple[str, int | None]])
     """The names of the modules' mutants that mutmut has no verdict for yet (in its order)."""
     wanted = _sources(modules)
     return [name for name, (source, code) in verdicts.items() if source in wanted and code is None]
+
+
+def fastest_first(items: list, durations: dict[str, float]) -> list:
+    """A mutant's tests in the order that reaches a failing one soonest: mutmut hands pytest the tests that call the
+    mutated function as a set, in no order, and stops at the first failure, so a mutant killed by a 0.3 s test may
+    first pay for a 40 s pipeline test. Module by module (a module's fixtures are made once), the modules by the
+    mean duration of their tests, each module's tests by their own duration; a test mutmut has no duration for
+    last. ``items``: pytest's items (anything with a ``nodeid``); ``durations``: seconds by node id."""
+    unknown = max(durations.values(), default=0.0) + 1.0
+    cost = {item.nodeid: durations.get(item.nodeid, unknown) for item in items}
+    modules: dict[str, list] = {}
+    for item in items:
+        modules.setdefault(item.nodeid.split("::", 1)[0], []).append(item)
+    mean = {name: sum(cost[i.nodeid] for i in group) / len(group) for name, group in modules.items()}
+    return [
+        item for name in sorted(modules, key=mean.get) for item in sorted(modules[name], key=lambda i: cost[i.nodeid])
+    ]
+
+
+def order_for_mutant(items: list) -> list:
+    """``items`` by :func:`fastest_first` while mutmut runs a mutant's tests (in ``mutants/``, where it records the
+    durations), else as they are."""
+    if not os.environ.get(MUTANT_UNDER_TEST) or not Path(STATS).is_file():
+        return items
+    return fastest_first(items, _recorded_durations(Path(STATS).resolve()))
+
+
+@functools.cache
+def _recorded_durations(path: Path) -> dict[str, float]:
+    return json.loads(path.read_text()).get("duration_by_test", {})
 
 
 def _mutmut(arguments: list[str], children: int, budget_s: float) -> bool:
