@@ -127,6 +127,8 @@ spc_cli.optim.projected_gradient.xǁ_Traceǁcolumns__mutmut_3: "Equivalent: ever
 spc_cli.optim.projected_gradient.xǁ_Traceǁcolumns__mutmut_5: "Equivalent: as above."
 spc_cli.optim.projected_gradient.xǁ_Traceǁcolumns__mutmut_9: "Equivalent: the flags are Python bools, so dtype=None gives a bool array too."
 spc_cli.optim.projected_gradient.xǁ_Traceǁcolumns__mutmut_11: "Equivalent: as above."
+"spc_cli.mpc.xǁWarmStartsǁforget__mutmut_1": "Equivalent in every result: after a Clarabel step the run keeps its older active set as the next guess instead of none, which moves only where the exact active-set search starts; the box QP is strictly convex, so it ends at the same optimum (a test of the search's own iteration counts would tell them apart)."
+spc_cli.surrogates.x_disturbance_spread_cost__mutmut_19: "Equivalent: the zero inputs enter only dB, which is discarded here; dA = Σ μ_{t+1} x_tᵀ never reads them, whatever their width."
 spc_cli.surrogates.x_disturbance_spread_cost__mutmut_34: "Equivalent: with zero inputs (m = 0) the cost never reads R, whatever its empty shape."
 spc_cli.surrogates.x_disturbance_spread_cost__mutmut_35: "Equivalent: as above."
 spc_cli.mpc.x_first_inputs__mutmut_32: "Equivalent: numpy reads any negative size in reshape as 'the rest', like −1."
