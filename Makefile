@@ -46,6 +46,7 @@ include pipelines/experiment.mk
 # longest experiment first, so the short linear jobs fill the second core at the end
 include pipelines/quadrotor.mk
 include pipelines/linear.mk
+include pipelines/gym.mk
 
 # two seeds at a time on two cores; --output-sync keeps each stage's log lines together
 JOBS ?= 2

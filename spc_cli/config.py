@@ -1,8 +1,7 @@
 """Load and validate an experiment YAML into frozen, typed settings.
 
-Every error is a :class:`~spc_cli.errors.ConfigError` that names the file,
-the dotted field path, the value given and what was expected; malformed YAML
-gives the line and column.
+Every error is a :class:`~spc_cli.errors.ConfigError` that names the file, the dotted field path, the value given and
+what was expected; malformed YAML gives the line and column.
 """
 
 from __future__ import annotations
@@ -143,8 +142,7 @@ class OptimizerConfig(Strict):
     tol: Annotated[float, Field(gt=0)] = 1e-6
     """``converged`` when the projected-gradient (gradient-mapping) norm in z is at most tol × its start value."""
     window: Annotated[int, Field(ge=0)] = 10
-    """Accepted iterations over which the decrease test looks back (with ``min_relative_decrease``); 0 turns the
-    test off."""
+    """Accepted iterations over which the decrease test looks back (with ``min_relative_decrease``); 0 turns it off."""
     min_relative_decrease: Annotated[float, Field(ge=0)] = 1e-12
     """The objective fell by less than this share of its magnitude over ``window`` iterations: ``stationary`` if
     the gradient test of ``stationary_factor`` holds too, else ``stalled``."""
@@ -197,6 +195,8 @@ class _RefineSettings(Strict):
     converged row; off unless a config asks."""
     lipschitz_iterations: Annotated[int, Field(ge=1)] = 100
     """K of Algorithm 1 in the @lipschitz reading: η = 1/L̂_∇ for this many steps (the paper states no K)."""
+    deployment_trace_every: Annotated[int, Field(ge=1)] = 1
+    """k: V (eq. (3)) along a refine path, a reference no method reads, is flown at every k-th iterate and the last."""
     rounding_probe: bool = True
     """Rerun every method with a step rule from a start (and θ_emp) perturbed by 1e-12, in a worker under another
     BLAS kernel, to tell whether its per-seed numbers are reproducible beyond rounding (costs one more run)."""

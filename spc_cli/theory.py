@@ -137,16 +137,27 @@ def path_diagnostics(
         "boundary_fraction_final": float(trace["on_boundary_fraction"][K]),
         "theta_displacement": float(displacement[K]),
     }
-    V = trace.get("deployment_cost")
-    if V is not None and np.all(np.isfinite(V)):
-        out.update(_transfer_condition(V, trace["bias"], loss, displacement))
+    out.update(_traced_transfer_condition(trace, displacement))
     return out
+
+
+def _traced_transfer_condition(trace: dict, displacement: np.ndarray) -> dict:
+    """:func:`_transfer_condition` over the rows where V was recorded (every row, or every k-th and the last: NaN
+    between), when the first and the last are among them and V is finite there; else nothing (no V)."""
+    V = trace.get("deployment_cost")
+    if V is None:
+        return {}
+    traced = ~np.isnan(V)
+    if not (traced[0] and traced[-1] and np.all(np.isfinite(V[traced]))):
+        return {}
+    return _transfer_condition(V[traced], trace["bias"][traced], trace["loss"][traced], displacement[traced])
 
 
 def _transfer_condition(V: np.ndarray, B: np.ndarray, loss: np.ndarray, displacement: np.ndarray) -> dict:
     """V along the path and Theorem 8's transfer condition: the surrogate's decrease beats L_B ‖θ_K − θ_0‖, L_B the
-    bias's Lipschitz constant measured a posteriori on this very path (Assumption 7 needs it on all of Θ).
-    V, B (the bias V − L̃), loss, displacement: (K+1,)."""
+    bias's Lipschitz constant measured a posteriori on this very path (Assumption 7 needs it on all of Θ), at the
+    rows where V was recorded (all of them, or every k-th and the last: then L_B is measured on fewer points).
+    V, B (the bias V − L̃), loss, displacement: (R,), the recorded rows, the first and the last among them."""
     K = loss.size - 1
     with np.errstate(divide="ignore", invalid="ignore"):
         ratios = np.abs(B[1:] - B[0]) / displacement[1:]

@@ -50,7 +50,7 @@ def optimizer_settings(inputs: MethodInputs, problem: Problem) -> OptimizerSetti
         tau = opt.max_iterations // refine.n_updates
     fields = opt.model_dump()
     fields["betas"] = tuple(fields["betas"])
-    return OptimizerSettings(**fields, tau=tau)
+    return OptimizerSettings(**fields, tau=tau, deployment_trace_every=refine.deployment_trace_every)
 
 
 def optimize_problem(

@@ -60,6 +60,9 @@ class OptimizerSettings:
         coordinate's displacement by its own width, ``isotropic`` uses the mean width for all (the
         first builds' probe).
     tau : θ_emp update period of U-SPC, in accepted iterations (0: never).
+    deployment_trace_every : k: the analytical reference V (``deployment_cost`` of :func:`optimize`) is recorded at
+        every k-th accepted iterate and at the last one; the trace's other rows hold NaN (a plant stepped in Python
+        pays for every flight of V; the algorithm never reads V).
     """
 
     rule: str = "lbfgs"
@@ -83,6 +86,7 @@ class OptimizerSettings:
     lipschitz_probe: float = 1e-2
     lipschitz_probe_mode: str = "per-coordinate"
     tau: int = 0
+    deployment_trace_every: int = 1
 
     def __post_init__(self) -> None:
         if self.rule not in STEP_RULES:
@@ -93,6 +97,8 @@ class OptimizerSettings:
             raise ValueError(f"max_evaluations must be at least 1, not {self.max_evaluations}")
         if not self.unbounded_factor > 0:
             raise ValueError(f"unbounded_factor (M) must be positive, not {self.unbounded_factor}")
+        if self.deployment_trace_every < 1:
+            raise ValueError(f"deployment_trace_every must be at least 1, not {self.deployment_trace_every}")
 
 
 _COLUMNS = (
@@ -172,7 +178,8 @@ def optimize(
     update_theta_emp : for U-SPC, ``θ -> (θ_emp_new, ‖θ_emp_new − θ‖)``, called after every
         τ accepted iterations.
     deployment_cost : optional ``θ -> V(θ)`` (Definition 1); an analytical reference the
-        algorithm never uses, recorded for the theory diagnostics.
+        algorithm never uses, recorded for the theory diagnostics (at every ``settings.deployment_trace_every``-th
+        accepted iterate and at the last; NaN in the other rows).
     progress : optional ``(k, K)`` callback.
 
     Returns
@@ -283,8 +290,15 @@ class _Optimization:
             self_cost=ev.self_cost,
             emp_cost=ev.emp_cost,
             local_lipschitz=local,
-            deployment_cost=self.deployment_cost(theta) if self.deployment_cost is not None else np.nan,
+            deployment_cost=self.traced_deployment_cost(theta, len(self.trace.updated)),
         )
+
+    def traced_deployment_cost(self, theta: np.ndarray, row: int) -> float:
+        """V(θ) at trace row ``row`` when it is on the cadence (every ``deployment_trace_every``-th), else NaN
+        (:meth:`result` fills in the last row)."""
+        if self.deployment_cost is None or row % self.s.deployment_trace_every:
+            return np.nan
+        return self.deployment_cost(theta)
 
     def stalled(self, accepted: int, last_update: int) -> float | None:
         """The objective's relative decrease over the window when it is ≤ min_relative_decrease, else None (within
@@ -491,6 +505,8 @@ class _Optimization:
         alphas = self.alphas
         rule_step = STEP_RULES[self.s.rule].step_size(self)
         thetas = np.array(self.trace.thetas)
+        if self.deployment_cost is not None and np.isnan(self.trace.rows["deployment_cost"][-1]):
+            self.trace.set_last("deployment_cost", self.deployment_cost(thetas[-1]))  # the result's V, always
         return RefineResult(
             theta=thetas[-1],
             step_size=rule_step,

@@ -228,7 +228,8 @@ def figure_paths(
                     if relative_to_start:
                         y = y / abs(y[0]) if y[0] != 0 else y
                     signed = signed or bool(np.nanmin(y) <= 0)
-                    curve = pd.Series(y, index=tr[x].to_numpy(dtype=float)).groupby(level=0).last()
+                    # dropna: V traced every k-th iterate (refine.deployment_trace_every) is NaN between
+                    curve = pd.Series(y, index=tr[x].to_numpy(dtype=float)).dropna().groupby(level=0).last()
                     curves.append(curve)
                     ax.plot(curve.index, curve.to_numpy(), color=color, lw=0.7, alpha=0.25)
                 median = _carried(curves).median(axis=1)
@@ -262,9 +263,10 @@ def figure_bias_decomposition(traces: dict[str, list[pd.DataFrame]], seeds: list
         dV = tr["deployment_cost"] - tr["deployment_cost"].iloc[0]
         dL = tr["loss"] - tr["loss"].iloc[0]
         dB = tr["bias"] - tr["bias"].iloc[0]
-        ax.plot(k, dV, color="k", lw=1.6, label="ΔV")
+        traced = tr["deployment_cost"].notna().to_numpy()  # V is recorded every k-th iterate and at the last
+        ax.plot(k[traced], dV[traced], color="k", lw=1.6, label="ΔV")
         ax.plot(k, dL, color=method_color(method), lw=1.2, label="ΔL̃ (surrogate)")
-        ax.plot(k, dB, color="tab:purple", lw=1.2, ls="--", label="ΔB (bias)")
+        ax.plot(k[traced], dB[traced], color="tab:purple", lw=1.2, ls="--", label="ΔB (bias)")
         ax.axhline(0, color="0.6", lw=0.8)
         ax.set_title(f"{method_label(method)} (seed {seeds[0]})")
         ax.set_xlabel("iteration k")
@@ -346,7 +348,7 @@ def figure_deployment_vs_flights(traces: dict[str, list[pd.DataFrame]]) -> plt.F
         for tr in trs:
             # the iterate in force when each batch of flights arrives (and at the start)
             at = tr.groupby("flights", sort=True).tail(1) if METHODS[base_method(method)].step_rule else tr
-            curve = at.set_index("flights")["deployment_cost"] / tr["deployment_cost"].iloc[0]
+            curve = (at.set_index("flights")["deployment_cost"] / tr["deployment_cost"].iloc[0]).dropna()
             curves.append(curve)
             ax.plot(curve.index, curve.to_numpy(), color=color, lw=0.7, alpha=0.25)
         median = pd.concat(curves, axis=1).median(axis=1)

@@ -21,6 +21,7 @@ __all__ = [
     "MANIFEST_STAGES",
     "stage_reads",
     "read_values",
+    "ADDED_SINCE_RECORDED",
     "reads_hash",
     "changed_fields",
     "compact",
@@ -48,9 +49,23 @@ def stage_reads(stage: str) -> tuple[str, ...]:
     return modules[MANIFEST_STAGES[stage]].READS
 
 
+#: settings added after runs had recorded what they read, each with the value that reproduces those runs: at that
+#: value a setting is left out of the record, so a run made before it existed stays up to date (any other value is
+#: recorded, and makes such a run stale)
+ADDED_SINCE_RECORDED: dict[str, Any] = {"refine.deployment_trace_every": 1}
+
+
 def read_values(config, fields: tuple[str, ...]) -> dict[str, Any]:
-    """{field: its value as JSON} for the dotted ``fields`` of a validated config."""
+    """{field: its value as JSON} for the dotted ``fields`` of a validated config, less the settings of
+    :data:`ADDED_SINCE_RECORDED` that hold their old runs' value."""
     dumped = config.model_dump(mode="json")
+    for added, old_value in ADDED_SINCE_RECORDED.items():
+        *parents, leaf = added.split(".")
+        section = dumped
+        for part in parents:
+            section = section.get(part, {})
+        if section.get(leaf, old_value) == old_value:
+            section.pop(leaf, None)
     values = {}
     for path in fields:
         node = dumped

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import AffineParametricModel, Flight, Plant, SystemKind, Task
+from .gymnasium_env import GYMNASIUM
 from .linear import LINEAR, AR1Disturbance, LinearBenchmark, LinearPlant, full_linear_model
 from .plugin import PLUGIN
 from .quadrotor import (
@@ -47,7 +48,7 @@ __all__ = [
 ]
 
 #: every system kind, by its ``system.kind`` name (one line per kind)
-SYSTEM_KINDS: dict[str, SystemKind] = {kind.name: kind for kind in (LINEAR, QUADROTOR, PLUGIN)}
+SYSTEM_KINDS: dict[str, SystemKind] = {kind.name: kind for kind in (LINEAR, QUADROTOR, PLUGIN, GYMNASIUM)}
 
 
 def system_kind(name: str) -> SystemKind:

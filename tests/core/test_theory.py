@@ -82,6 +82,18 @@ def test_a_violated_bound_and_a_failed_transfer_are_reported():
     assert path_diagnostics(rows, thetas, 0.5, 7.0, True)["deployment_cost_fell"] is False
 
 
+def test_the_transfer_condition_of_a_path_with_v_traced_every_kth_row_reads_those_rows():
+    rows, thetas = trace()
+    off = np.setdiff1d(np.arange(11), [0, 3, 6, 9, 10])  # V traced every 3rd row and at the last
+    rows["deployment_cost"][off] = rows["bias"][off] = np.nan
+    d = path_diagnostics(rows, thetas, 0.5, 7.0, True, "lipschitz")
+    assert (d["deployment_cost_initial"], d["deployment_cost_final"]) == (8.0, pytest.approx(7.0))
+    assert d["bias_lipschitz_empirical"] == pytest.approx(0.4 / 5.0, rel=1e-12)  # the traced rows only
+    assert d["transfer_condition_holds"] is True
+    rows["deployment_cost"][10] = np.nan  # the last row untraced: no transfer condition, not a wrong one
+    assert "transfer_condition_holds" not in path_diagnostics(rows, thetas, 0.5, 7.0, True, "lipschitz")
+
+
 def test_armijo_adam_flat_and_empty_paths():
     rows, thetas = trace(with_deployment=False)
     armijo = path_diagnostics(rows, thetas, 0.25, np.nan, True, "armijo", sigma=0.1, stop_reason="converged")

@@ -347,6 +347,38 @@ def test_the_bias_column_is_v_minus_the_surrogate():
     np.testing.assert_allclose(res.trace["deployment_cost"], [V(t) for t in res.thetas], rtol=1e-15)
 
 
+@pytest.mark.parametrize("rule", ["armijo", "lbfgs"])
+def test_v_traced_every_kth_iterate_is_flown_there_and_at_the_last_only_and_changes_nothing_else(rule):
+    flown = []
+
+    def V(theta):
+        flown.append(theta.copy())
+        return float(np.sum(theta**2)) + 1.0
+
+    def solve(every):
+        flown.clear()
+        settings = OptimizerSettings(rule=rule, scaling="box", max_iterations=11, tol=0.0, deployment_trace_every=every)
+        return optimize(Counted(), np.zeros(3), None, BOX, settings, np.random.default_rng(0), deployment_cost=V)
+
+    every = solve(1)
+    assert len(flown) == every.thetas.shape[0]
+    third = solve(3)
+    K = third.thetas.shape[0] - 1
+    rows = sorted({*range(0, K + 1, 3), K})
+    assert K >= 4 and len(flown) == len(rows)  # V flown at rows 0, 3, 6, ... and the last: no more
+    np.testing.assert_array_equal(third.thetas, every.thetas)  # the path never reads V
+    np.testing.assert_array_equal(third.trace["deployment_cost"][rows], every.trace["deployment_cost"][rows])
+    off = np.setdiff1d(np.arange(K + 1), rows)
+    assert np.isnan(third.trace["deployment_cost"][off]).all() and np.isnan(third.trace["bias"][off]).all()
+    for name in set(every.trace) - {"deployment_cost", "bias"}:
+        np.testing.assert_array_equal(third.trace[name], every.trace[name])
+
+
+def test_a_trace_cadence_below_one_is_refused():
+    with pytest.raises(ValueError, match="deployment_trace_every must be at least 1, not 0"):
+        OptimizerSettings(deployment_trace_every=0)
+
+
 def test_a_trial_with_a_non_finite_gradient_is_rejected_not_taken():
     def partly_defined(theta, _emp):
         d = theta - TARGET

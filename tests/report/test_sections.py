@@ -157,6 +157,7 @@ CONFIGS = {
     "linear": SMOKE,
     "quadrotor": ROOT / "configs" / "smoke-quadrotor.yaml",
     "python": PLUGINS / "msd.yaml",
+    "gymnasium": ROOT / "configs" / "smoke-gym.yaml",
 }
 
 

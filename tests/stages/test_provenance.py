@@ -13,7 +13,7 @@ from spc_cli.cli import app
 from spc_cli.config import load_config
 from spc_cli.stages import build_scenarios, collect, evaluate, identify, refine
 from spc_cli.stages.common import RunContext
-from spc_cli.stages.provenance import STAGES, changed_fields, stage_reads
+from spc_cli.stages.provenance import ADDED_SINCE_RECORDED, STAGES, changed_fields, read_values, stage_reads
 from tests.support.common import PLUGINS, SMOKE, SMOKE_QUAD
 
 runner = CliRunner()
@@ -262,3 +262,19 @@ def test_a_bad_sweep_option_is_one_line_and_writes_nothing(tmp_path, monkeypatch
     res = runner.invoke(app, args)
     assert res.exit_code == 2 and res.stderr.count("\n") == 1 and pattern in res.stderr, res.stderr
     assert not (tmp_path / "d").exists()
+
+
+def test_a_setting_added_since_runs_recorded_their_reads_is_left_out_of_the_record_at_its_old_value():
+    plain = load_config(SMOKE)
+    dumped = plain.model_dump(mode="json")
+    for added, old_value in ADDED_SINCE_RECORDED.items():
+        section, leaf = added.rsplit(".", 1)
+        node = dumped
+        for part in section.split("."):
+            node = node[part]
+        assert node[leaf] == old_value, added  # a real setting, whose default is the old runs' value
+        recorded = read_values(plain, (section,))[section]
+        assert leaf not in recorded  # a run made before the setting existed recorded the same
+        other = 5 if isinstance(old_value, int) else None
+        changed = read_values(load_config(SMOKE, [f"{added}={other}"]), (section,))[section]
+        assert changed[leaf] == other and {k: v for k, v in changed.items() if k != leaf} == recorded

@@ -30,6 +30,7 @@ from spc_cli.systems.quadrotor import nominal_theta, quadrotor_error_model
 
 __all__ = ["run_benchmarks", "main"]
 
+from .bench_gym import bench_gym_plant_steps, bench_trace_cadence, gym_section
 from .reference_implementations import dense_reference_gradient, numpy_loop_gradient, numpy_rk4_step
 
 
@@ -397,6 +398,8 @@ def _candidate_section(costs: pd.DataFrame) -> list[str]:
 LINEAR_LAG_CONFIG = Path("configs/linear-lag.yaml")
 #: the sweep benchmark's config (tiny: the stages' cost, not the methods', is what sharing saves)
 SMOKE_CONFIG = Path("configs/smoke.yaml")
+#: the Gymnasium section's system (Pendulum-v1; its plant-step rows replace the environment)
+GYM_SMOKE_CONFIG = Path("configs/smoke-gym.yaml")
 #: max_evaluations of each step-rule run (the same for both rules). Linear-lag: above what every run that stops by
 #: its own test needs (about 2100 at most); the runs past it are Armijo's on DiffCtrl and the ceiling, which 5000
 #: iterations do not stop either (the ceiling's would cost a minute). Quadrotor (30-45 ms an evaluation): 500,
@@ -745,6 +748,21 @@ def measure(
     return pd.DataFrame(rows)
 
 
+def measure_gym(quick: bool, repeats: int, log=print) -> list[dict]:
+    """The Gymnasium section's rows (:mod:`tests.support.bench_gym`; none without the optional extra gym)."""
+    try:
+        import gymnasium  # noqa: F401
+    except ImportError:
+        log("bench: no Gymnasium section (the optional extra gym is not installed)")
+        return []
+    with threadpool_limits(limits=1):
+        log("bench: Gymnasium plant steps (the kind's batch vs SyncVectorEnv)")
+        rows = bench_gym_plant_steps(GYM_SMOKE_CONFIG, 20 if quick else 100, 20 if quick else 50, repeats)
+        # 400 deployment scenarios, as the issue measured: each V is 400 × 20 steps of the environment
+        rows += bench_trace_cadence(GYM_SMOKE_CONFIG, 10, ["evaluate.n_deploy=400"], log)
+    return rows
+
+
 def bench_sweep_sharing(config_path: Path, log=print) -> list[dict]:
     """A sweep over refine.tau (3 values × 2 seeds) on a local cluster of 2 processes, as it runs (the tasks of a
     seed copy the stages they share) and with --force (every task computes every stage, as before stages were
@@ -799,7 +817,7 @@ def run_benchmarks(
     repeats = 2 if quick else 5
     frame = measure(config_path, quick, repeats, log, linear_config)
     sweep = bench_sweep_sharing(SMOKE_CONFIG, log)
-    frame = pd.concat([frame, pd.DataFrame(sweep)], ignore_index=True)
+    frame = pd.concat([frame, pd.DataFrame(sweep), pd.DataFrame(measure_gym(quick, repeats, log))], ignore_index=True)
     atomic_write_bytes(out / "bench.csv", frame.to_csv(index=False, float_format="%.6g").encode())
     md = [
         *_timing_sections(frame, machine(), repeats),
@@ -807,6 +825,7 @@ def run_benchmarks(
         *_rule_section(refine_rule_costs(data_root)),
         *_candidate_section(candidate_costs(data_root)),
         *_sweep_section(sweep),
+        *gym_section(frame),
         *_stage_section(stage_times(data_root), data_root),
     ]
     atomic_write_bytes(out / "bench.md", ("\n".join(md) + "\n").encode())
