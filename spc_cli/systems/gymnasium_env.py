@@ -42,6 +42,8 @@ __all__ = [
     "Linearization",
     "central_difference_jacobians",
     "environment",
+    "read_state",
+    "write_state",
     "GymnasiumKind",
     "GYMNASIUM",
     "KNOWN_EQUILIBRIA",
@@ -176,14 +178,15 @@ class EnvironmentDynamics:
         self.source = source
         self.system = system
         self.unwrapped = env.unwrapped
-        self.settable = _settable_state(self.unwrapped)
-        if self.settable is None:
+        settable = _settable_state(self.unwrapped)
+        if settable is None:
             raise config_error(
                 source,
                 "system.env",
                 system.env,
                 "an environment whose state can be set (classic control's `state`, or MuJoCo's set_state)",
             )
+        self.settable: str = settable
         self.action_low = np.asarray(space.low, dtype=float).ravel()
         self.action_high = np.asarray(space.high, dtype=float).ravel()
         self.state_dim = self._read_state().size
@@ -193,16 +196,10 @@ class EnvironmentDynamics:
     # -- the environment's state ---------------------------------------------------------------------------
 
     def _read_state(self) -> np.ndarray:
-        if self.settable == "mujoco":
-            return np.concatenate([self.unwrapped.data.qpos, self.unwrapped.data.qvel]).astype(float)
-        return np.asarray(self.unwrapped.state, dtype=float).ravel().copy()
+        return read_state(self.unwrapped, self.settable)
 
     def _write_state(self, x: np.ndarray) -> None:
-        if self.settable == "mujoco":
-            nq = self.unwrapped.model.nq
-            self.unwrapped.set_state(x[:nq].copy(), x[nq:].copy())
-        else:
-            self.unwrapped.state = np.array(x, dtype=float)
+        write_state(self.unwrapped, self.settable, x)
 
     def env_step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One step of the environment from state x (n,) with input u (m,), both in its own coordinates; the input
@@ -309,6 +306,22 @@ class EnvironmentDynamics:
         for row in range(x.shape[0]):
             x_next[row] = self.env_step(self.x_star + x[row], self.u_star + u[row]) - self.x_star
         return x_next + self.system.process_noise_std * noise
+
+
+def read_state(unwrapped, settable: str) -> np.ndarray:
+    """The environment's state (n,): MuJoCo's (qpos, qvel) where ``settable`` is ``mujoco``, else its ``state``."""
+    if settable == "mujoco":
+        return np.concatenate([unwrapped.data.qpos, unwrapped.data.qvel]).astype(float)
+    return np.asarray(unwrapped.state, dtype=float).ravel().copy()
+
+
+def write_state(unwrapped, settable: str, x: np.ndarray) -> None:
+    """Set the environment's state to x (n,), as :func:`read_state` reads it."""
+    if settable == "mujoco":
+        nq = unwrapped.model.nq
+        unwrapped.set_state(x[:nq].copy(), x[nq:].copy())
+    else:
+        unwrapped.state = np.array(x, dtype=float)
 
 
 def _settable_state(unwrapped) -> str | None:

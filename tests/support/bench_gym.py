@@ -35,7 +35,16 @@ def bench_gym_plant_steps(config_path: Path, flights: int, steps: int, repeats: 
     ``SyncVectorEnv``, for each of :data:`GYM_ENVIRONMENTS`; the ratio is the vector API's time over the kind's."""
     import gymnasium
 
+    from spc_cli.systems.gymnasium_env import read_state, write_state
+
     from .benchmarks import _median_time  # here: benchmarks imports this module
+
+    class NeverEnds(gymnasium.Wrapper):
+        """An environment whose episodes never end (the pipeline sets its state at every step, as the kind does)."""
+
+        def step(self, action):
+            observation, reward, _terminated, _truncated, info = self.env.step(action)
+            return observation, reward, False, False, info
 
     rows = []
     for env_id in GYM_ENVIRONMENTS:
@@ -52,7 +61,7 @@ def bench_gym_plant_steps(config_path: Path, flights: int, steps: int, repeats: 
             return x
 
         vector = gymnasium.vector.SyncVectorEnv(
-            [lambda env_id=env_id: _NeverEnds(gymnasium.make(env_id))] * flights,
+            [lambda env_id=env_id: NeverEnds(gymnasium.make(env_id))] * flights,
             autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED,  # the pipeline sets every state: never reset
         )
         vector.reset(seed=0)
@@ -61,9 +70,9 @@ def bench_gym_plant_steps(config_path: Path, flights: int, steps: int, repeats: 
             x = x0 + env.x_star
             for t in range(steps):
                 for sub, row in zip(vector.envs, x, strict=True):
-                    _set_state(sub.unwrapped, row)
+                    write_state(sub.unwrapped, env.settable, row)
                 vector.step(U[t] + env.u_star)
-                x = np.stack([_state(sub.unwrapped) for sub in vector.envs])
+                x = np.stack([read_state(sub.unwrapped, env.settable) for sub in vector.envs])
             return x - env.x_star
 
         kind_s, sync_s = (_median_time(fn, repeats) * 1000.0 / (flights * steps) for fn in (kind, sync))
@@ -80,37 +89,6 @@ def bench_gym_plant_steps(config_path: Path, flights: int, steps: int, repeats: 
         )
         vector.close()
     return rows
-
-
-def _never_ends():
-    import gymnasium
-
-    class NeverEnds(gymnasium.Wrapper):
-        """An environment whose episodes never end (the pipeline sets its state at every step, as the kind does)."""
-
-        def step(self, action):
-            observation, reward, _terminated, _truncated, info = self.env.step(action)
-            return observation, reward, False, False, info
-
-    return NeverEnds
-
-
-def _NeverEnds(env):  # noqa: N802 (a class made where gymnasium is importable)
-    return _never_ends()(env)
-
-
-def _set_state(unwrapped, x: np.ndarray) -> None:
-    if hasattr(unwrapped, "set_state"):
-        nq = unwrapped.model.nq
-        unwrapped.set_state(x[:nq].copy(), x[nq:].copy())
-    else:
-        unwrapped.state = np.array(x, dtype=float)
-
-
-def _state(unwrapped) -> np.ndarray:
-    if hasattr(unwrapped, "set_state"):
-        return np.concatenate([unwrapped.data.qpos, unwrapped.data.qvel])
-    return np.asarray(unwrapped.state, dtype=float)
 
 
 def bench_trace_cadence(config_path: Path, every: int, overrides=(), log=print) -> list[dict]:
