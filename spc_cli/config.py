@@ -198,8 +198,8 @@ class _RefineSettings(Strict):
     deployment_trace_every: Annotated[int, Field(ge=1)] = 1
     """k: V (eq. (3)) along a refine path, a reference no method reads, is flown at every k-th iterate and the last."""
     rounding_probe: bool = True
-    """Rerun every method with a step rule from a start (and θ_emp) perturbed by 1e-12, in a worker under another
-    BLAS kernel, to tell whether its per-seed numbers are reproducible beyond rounding (costs one more run)."""
+    """Rerun every method with a step rule from a start (and θ_emp) perturbed by 1e-12 in a worker under another BLAS
+    kernel, and evaluate every controller there again at it: are the per-seed numbers reproducible beyond rounding?"""
     tau: Annotated[int, Field(ge=1)] = 10
     """τ of Remark 2: U-SPC recomputes θ_emp by eq. (7) every τ accepted iterations (at most its max_iterations)."""
     box: BoxConfig = BoxConfig(radius=0.2)

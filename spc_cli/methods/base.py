@@ -327,6 +327,8 @@ class MethodResult:
     theta : (p,) the refined θ; controller_cost : the learned weights (a QuadraticCost) or None.
     trace : the trace frame (one row per accepted iterate, or per update); diagnostics : the manifest's facts.
     batches : an on-policy method's flights, one (X, U, R, policy θ) per update, written beside its model.
+    probe : the rounding probe's rerun result, (θ, learned weights or None), where the probe ran and its rerun
+        finished: the evaluate stage evaluates it too, to tell whether the reported numbers reproduce.
     """
 
     theta: np.ndarray
@@ -334,6 +336,7 @@ class MethodResult:
     trace: pd.DataFrame
     diagnostics: dict
     batches: list = field(default_factory=list)
+    probe: tuple[np.ndarray, Any] | None = None
 
 
 @dataclass(frozen=True)

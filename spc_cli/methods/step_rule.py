@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import NumericalError
 from ..optim import (
-    REPRODUCIBLE_RELATIVE,
+    ROUNDING_CHAOTIC_ABOVE,
     ROUNDING_PROBE_SIZE,
     OptimizerSettings,
     RefineDiverged,
@@ -113,7 +113,7 @@ def rounding_probe(inputs: MethodInputs, res: RefineResult, problem: Problem, V,
     ``rerun(kept_start)`` is :func:`rerun_perturbed` on the path ``path``: in a refine run, a worker process
     under another BLAS kernel. Returns the relative change of the final parameters and, where the task has V, of
     the final V, the path, and ``rounding_chaotic``: the reported number (V where the task has it, else θ) moved
-    by more than :data:`~spc_cli.optim.REPRODUCIBLE_RELATIVE`. A result that is the finding "no minimum in Θ"
+    by more than :data:`~spc_cli.optim.ROUNDING_CHAOTIC_ABOVE` (a tenth of the 1e-6 a number is held to). A result that is the finding "no minimum in Θ"
     (:attr:`~spc_cli.optim.RefineResult.no_minimum`) is ``no_minimum_reproduced`` when the rerun found it too:
     the finding reproduces, though the θ at the crossing need not. With ``objective`` (:func:`fixed_objective`)
     the relative change of the objective between the two results is recorded too: a result that moved at an
@@ -136,12 +136,13 @@ def rounding_probe(inputs: MethodInputs, res: RefineResult, problem: Problem, V,
         "rounding_probe_parameter_change": change,
         "rounding_probe_deployment_change": np.nan,
         "rounding_probe_path": path,
+        "rounding_probe_params": outcome,
     }
     measured = change
     if V is not None:
         v, v_probe = V(res.theta), V(outcome)
         out["rounding_probe_deployment_change"] = measured = float(abs(v_probe - v) / max(abs(v), 1e-300))
-    out["rounding_chaotic"] = bool(not measured <= REPRODUCIBLE_RELATIVE)
+    out["rounding_chaotic"] = bool(not measured <= ROUNDING_CHAOTIC_ABOVE)
     out["no_minimum_reproduced"] = bool(res.no_minimum and rerun_no_minimum)
     if objective is not None:
         f, f_probe = objective(res.theta), objective(outcome)
@@ -255,6 +256,7 @@ def solve(inputs: MethodInputs, problem: Problem) -> MethodResult:
         raise
     except NumericalError as exc:
         raise NumericalError(f"refine {method}, seed {inputs.seed}: {exc}") from None
+    probe_params = diag.pop("rounding_probe_params", None)
     frame = _frame(res, bound, diag)
     theta_final, ctrl_final = problem.split(res.theta)
     _result_facts(inputs, problem, theta_final, diag)
@@ -270,4 +272,5 @@ def solve(inputs: MethodInputs, problem: Problem) -> MethodResult:
         + f"{diag['diagnosis']}"
     )
     batches = problem.onpolicy.batches if problem.onpolicy is not None else []
-    return MethodResult(theta_final, ctrl_final, frame, diag, batches)
+    probe = problem.split(probe_params) if probe_params is not None else None
+    return MethodResult(theta_final, ctrl_final, frame, diag, batches, probe)

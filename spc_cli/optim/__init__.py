@@ -15,7 +15,9 @@ from .constrained import (
 from .projected_gradient import OptimizerSettings, optimize
 from .results import (
     AT_FLOOR_RELATIVE,
+    PROBE_MARGIN,
     REPRODUCIBLE_RELATIVE,
+    ROUNDING_CHAOTIC_ABOVE,
     ROUNDING_PROBE_SIZE,
     ROUNDING_PROBE_TRIGGER,
     STOP_REASONS,
@@ -37,6 +39,8 @@ __all__ = [
     "projected_gradient_norm",
     "AT_FLOOR_RELATIVE",
     "REPRODUCIBLE_RELATIVE",
+    "PROBE_MARGIN",
+    "ROUNDING_CHAOTIC_ABOVE",
     "ROUNDING_PROBE_SIZE",
     "ROUNDING_PROBE_TRIGGER",
     "STOP_REASONS",

@@ -28,6 +28,8 @@ __all__ = [
     "ROUNDING_PROBE_TRIGGER",
     "ROUNDING_PROBE_SIZE",
     "REPRODUCIBLE_RELATIVE",
+    "PROBE_MARGIN",
+    "ROUNDING_CHAOTIC_ABOVE",
     "AT_FLOOR_RELATIVE",
     "RefineResult",
     "RefineDiverged",
@@ -61,6 +63,12 @@ ROUNDING_PROBE_SIZE = 1e-12
 #: A number reproduces beyond rounding when the rounding probe moves it by at most this (relative); beyond it the
 #: result is rounding-chaotic: reported, marked, and kept out of every verdict.
 REPRODUCIBLE_RELATIVE = 1e-6
+#: The probe's one rerun estimates how far another machine's rounding moves a number only to within a few times
+#: (the Gymnasium cart-pole, seed 0, its whole run under the Prescott kernel against this one: up to 2.8× the
+#: probe's change), so a number is marked rounding-chaotic when the probe moved it by more than this share of
+#: REPRODUCIBLE_RELATIVE: a number that counts then stays within REPRODUCIBLE_RELATIVE on another machine.
+PROBE_MARGIN = 10.0
+ROUNDING_CHAOTIC_ABOVE = REPRODUCIBLE_RELATIVE / PROBE_MARGIN
 #: An objective within this share of its magnitude (the larger of |f| and its self cost) above its known floor
 #: is at the floor: a minimizer, ``converged`` (the regret near θ_emp, whose gradient there is rounding). Near a
 #: floor that a smooth objective attains, θ is fixed only to about √(this) relative, so it is far below

@@ -22,6 +22,7 @@ from .counting import (
     not_counted_reason,
     numbers_count,
     stop_summary,
+    with_evaluation_probe,
 )
 from .data import ReportData
 from .figures import (
@@ -84,6 +85,7 @@ __all__ = [
     "lower_count",
     "not_counted_reason",
     "numbers_count",
+    "with_evaluation_probe",
     "stop_summary",
     "DIVERGED",
     "format_median_iqr",

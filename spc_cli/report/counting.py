@@ -7,8 +7,11 @@ found no minimum either (``no_minimum_reproduced``): that finding is then its re
 the oracle are not refined: they count by construction. :func:`counts` is the rule.
 
 Its **numbers** (θ, V, RMSE) enter the win counts, gaps closed and verdicts only when, besides, the rounding
-probe did not find them rounding-chaotic (``rounding_chaotic``; :func:`numbers_count`). Every mask here is of
-the numbers.
+probe did not find them rounding-chaotic (``rounding_chaotic``; :func:`numbers_count`): neither the refine stage's
+rerun (V, else θ) nor the evaluate stage's second evaluation of each of its model's controllers at that rerun's θ
+(every number a report shows; folded in by :func:`with_evaluation_probe`). A given model (TPC, the prior, the
+oracle) counts by construction unless that second evaluation moved one of its numbers. Every mask here is of the
+numbers.
 
 A value is **lower** than another only when it is below it by more than :data:`TIE_TOLERANCE` of the other's
 magnitude (:func:`lower`); a diverged evaluation (+inf) is a valid worst value: never lower, and lower is any
@@ -25,11 +28,14 @@ import numpy as np
 import pandas as pd
 
 from ..methods import METHODS, base_method, split_method
+from ..optim import ROUNDING_CHAOTIC_ABOVE
 
 __all__ = [
     "TIE_TOLERANCE",
     "counts",
     "numbers_count",
+    "with_evaluation_probe",
+    "given_counted_seeds",
     "counted",
     "counted_mask",
     "counted_values",
@@ -66,6 +72,61 @@ def _flag(value) -> bool | None:
     if isinstance(value, float | np.floating) and np.isnan(value):
         return None
     return bool(value)
+
+
+def with_evaluation_probe(diag: pd.DataFrame, probes: pd.DataFrame) -> pd.DataFrame:
+    """The diagnostics with the evaluate stage's rounding probe folded in.
+
+    ``probes`` has one row per (seed, controller): ``change``, the largest relative change of a number of its
+    metrics.json when evaluated again under the probe, and ``metric``, which. Per refine run (a row of ``diag``):
+    ``evaluation_probe_change`` and ``evaluation_probe_metric`` (``controller: metric``) of the largest change over
+    its model's controllers, ``evaluation_rounding_chaotic`` where that exceeds :data:`ROUNDING_CHAOTIC_ABOVE`, and
+    ``rounding_chaotic`` set there too; on every row of a seed, ``given_rounding_chaotic``, the given models'
+    controllers whose numbers moved beyond it there (comma-separated, '' for none) and ``given_probe_change``, the
+    largest change of a given model's number there. Without probes (a run without
+    the evaluation probe), ``diag`` unchanged.
+    """
+    if not len(diag) or probes is None or not len(probes):
+        return diag
+    out = diag.copy()
+    probes = probes.assign(model=[split_method(c)[0] for c in probes.controller])
+    refined = probes[[is_refined(c) for c in probes.controller]]
+    given = probes[[not is_refined(c) for c in probes.controller]]
+    worst = refined.sort_values("change", ascending=False, kind="stable").drop_duplicates(["seed", "model"])
+    by_run = {(int(r.seed), r.model): r for r in worst.itertuples()}
+    change, metric = [], []
+    for seed, model in zip(out.seed, out.method, strict=True):
+        r = by_run.get((int(seed), str(model)))
+        change.append(np.nan if r is None else float(r.change))
+        metric.append(None if r is None else f"{r.controller}: {r.metric}")
+    out["evaluation_probe_change"], out["evaluation_probe_metric"] = change, metric
+    moved = pd.Series(change, index=out.index) > ROUNDING_CHAOTIC_ABOVE
+    out["evaluation_rounding_chaotic"] = moved.where(pd.Series(change, index=out.index).notna())
+    refine_flag = [_flag(v) is True for v in out.get("rounding_chaotic", pd.Series([None] * len(out)))]
+    out["rounding_chaotic"] = [a or bool(b) for a, b in zip(refine_flag, moved, strict=True)]
+    chaotic_given = given[given.change > ROUNDING_CHAOTIC_ABOVE]
+    names = {int(s): ", ".join(sorted(g.controller)) for s, g in chaotic_given.groupby("seed")}
+    out["given_rounding_chaotic"] = [names.get(int(s), "") for s in out.seed]
+    largest = given.groupby("seed").change.max() if len(given) else pd.Series(dtype=float)
+    out["given_probe_change"] = [float(largest.get(int(s), np.nan)) for s in out.seed]
+    return out
+
+
+def _given_chaotic(diag: pd.DataFrame | None) -> dict[int, set[str]]:
+    """{seed: the given models' controllers whose numbers the evaluation probe moved beyond rounding}."""
+    if diag is None or not len(diag) or "given_rounding_chaotic" not in diag:
+        return {}
+    out: dict[int, set[str]] = {}
+    for seed, names in zip(diag.seed, diag.given_rounding_chaotic, strict=True):
+        out.setdefault(int(seed), set()).update(n for n in str(names or "").split(", ") if n and n != "nan")
+    return out
+
+
+def given_counted_seeds(diag: pd.DataFrame, model: str, seeds: Iterable[int]) -> int:
+    """On how many of ``seeds`` a given model's numbers count: none of its controllers' evaluations moved beyond
+    rounding under the probe."""
+    chaotic = _given_chaotic(diag)
+    return sum(not any(split_method(c)[0] == model for c in chaotic.get(int(s), ())) for s in seeds)
 
 
 def counts(row: Mapping | None) -> bool:
@@ -114,19 +175,21 @@ def _rows(diag: pd.DataFrame) -> dict[tuple[int, str], Mapping]:
 def counted(diag: pd.DataFrame, controller: str, seed: int) -> bool:
     """Whether a controller's numbers on a seed count (its model's refine run by :func:`numbers_count`)."""
     if not is_refined(controller):
-        return True
+        return controller not in _given_chaotic(diag).get(int(seed), set())
     return numbers_count(_rows(diag).get((int(seed), split_method(controller)[0])))
 
 
 def counted_mask(diag: pd.DataFrame, controllers: Iterable[str], seeds: Iterable[int]) -> pd.DataFrame:
     """A (seed × controller) frame of bools: :func:`numbers_count` of each controller's refine run on each seed."""
-    rows = _rows(diag)
+    rows, given = _rows(diag), _given_chaotic(diag)
     seeds = [int(s) for s in seeds]
     columns = {}
     for controller in dict.fromkeys(controllers):
         model = split_method(controller)[0]
-        refined = is_refined(controller)
-        columns[controller] = [(not refined) or numbers_count(rows.get((seed, model))) for seed in seeds]
+        if is_refined(controller):
+            columns[controller] = [numbers_count(rows.get((seed, model))) for seed in seeds]
+        else:
+            columns[controller] = [controller not in given.get(seed, set()) for seed in seeds]
     return pd.DataFrame(columns, index=pd.Index(seeds, name="seed"), dtype=bool)
 
 
@@ -171,6 +234,9 @@ def not_counted_reason(row: Mapping | None) -> str | None:
     if row is None:
         return "no refine diagnostics"
     if counts(row):
+        if _flag(row.get("evaluation_rounding_chaotic")) is True:
+            moved = row.get("evaluation_probe_metric")
+            return f"its numbers rounding-chaotic in its evaluation ({moved} moved; the result counts)"
         return NUMBERS_CHAOTIC
     reasons = []
     flag = _flag(row.get("result_counts"))
@@ -187,6 +253,8 @@ def _chaotic_words(row: Mapping) -> str:
     """Why a rounding-chaotic result is so, in words: its probe's rerun failed, or (an unbounded run that counts
     by its stop) the rerun found a minimum, or plainly rounding-chaotic."""
     change = pd.to_numeric(pd.Series([row.get("rounding_probe_parameter_change")]), errors="coerce").iloc[0]
+    if _flag(row.get("evaluation_rounding_chaotic")) is True:
+        return f"rounding-chaotic in its evaluation ({row.get('evaluation_probe_metric')} moved)"
     if np.isposinf(change):
         return "rounding-chaotic (the probe's rerun failed)"
     reproduced = _flag(row.get("no_minimum_reproduced"))

@@ -49,6 +49,7 @@ __all__ = [
     "load_theta",
     "load_scenarios",
     "deployment_scenarios",
+    "worker_context",
 ]
 
 
@@ -313,6 +314,18 @@ class RunContext:
 
     def rng(self, stream: str) -> np.random.Generator:
         return rng_stream(self.seed, stream)
+
+
+def worker_context(ctx: RunContext) -> RunContext:
+    """A copy of the run's context for the rounding probe's worker process (no task built yet, nothing printed)."""
+    return RunContext(
+        config=ctx.config,
+        config_path=ctx.config_path,
+        seed=ctx.seed,
+        workdir=ctx.workdir,
+        quiet=True,
+        overrides=ctx.overrides,
+    )
 
 
 def check_method_names(requested: list[str], known: list[str], field: str) -> None:

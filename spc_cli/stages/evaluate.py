@@ -8,6 +8,14 @@ metrics.json has ``"status": "diverged"``, +inf in each metric whose own flights
 deployment; ``rmse``, ``cl_cost``: the closed loop; written as JSON ``Infinity``, which ``json.loads`` reads back
 as inf), the step and the number of runs that diverged; the other controllers go on.
 Every other controller has ``"status": "ok"``.
+
+With ``refine.rounding_probe`` (the default) every controller is evaluated a second time in a worker process under
+another BLAS kernel (:mod:`.rounding`), at its model's rerun θ where the refine stage's probe reran the method: the
+relative change of each number a report shows (``rounding_probe_changes``) and the largest
+(``rounding_probe_change``, ``rounding_probe_metric``; +inf where the second evaluation failed). A number that
+moved more than :data:`~spc_cli.optim.ROUNDING_CHAOTIC_ABOVE` is not reproducible beyond rounding: a closed loop
+can amplify a change of θ in its last digits, or its own rounding, far beyond what θ or V shows. The report
+marks it and keeps it out of every verdict.
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from ..artifacts import write_json, write_parquet
-from ..errors import SolverError, raise_if_interrupted
+from ..errors import ArtifactError, NumericalError, SolverError, raise_if_interrupted
 from ..lq import QuadraticCost
 from ..methods import METHODS, base_method, split_method
 from ..metrics import closed_loop_metrics
@@ -34,9 +42,20 @@ from .common import (
     load_scenarios,
     load_theta,
     load_trajectories,
+    worker_context,
 )
+from .rounding import OtherRounding
 
-__all__ = ["READS", "method_model", "run", "write_metrics", "DIVERGED", "DIVERGENCE_FACTOR"]
+__all__ = [
+    "READS",
+    "method_model",
+    "run",
+    "write_metrics",
+    "relative_changes",
+    "DIVERGED",
+    "DIVERGENCE_FACTOR",
+    "PROBED_METRICS",
+]
 
 #: the config fields this stage reads (its manifest records them; a test makes every other field unreadable)
 READS = ("system", "data", "cost", "refine", "evaluate")
@@ -310,12 +329,126 @@ def _summary_line(method: str, metrics: dict, failures: list, runs: int, elapsed
         + f"RMSE {metrics['rmse']:.4g}, closed-loop cost {metrics['cl_cost']:.4g}, "
         f"pred MSE {metrics['pred_mse']:.3g} ({runs} runs x {len(metrics['conditions'])} conditions, "
         f"{elapsed:.1f} s){unsolved}"
+        + (
+            f"; rounding probe: largest change {metrics['rounding_probe_change']:.1e} "
+            f"({metrics['rounding_probe_metric']})"
+            if metrics.get("rounding_probe_metric")
+            else ""
+        )
     )
 
 
 def write_metrics(path, metrics: dict) -> None:
     """metrics.json, atomically; a diverged controller's +inf metrics stay inf (JSON ``Infinity``)."""
     write_json(path, metrics, keep_infinite=True)
+
+
+#: the numbers of a controller's metrics.json a report shows, which the rounding probe evaluates again (the
+#: closed-loop ones per condition too)
+PROBED_METRICS = ("deployment_cost", "pred_mse", "rmse", "cl_cost", "control_effort")
+_PROBED_CONDITION_METRICS = ("rmse", "cl_cost", "control_effort")
+
+
+def _evaluation_data(ctx: RunContext) -> _EvaluationData:
+    """What every controller of the run is evaluated on (read once per run, or once per worker process)."""
+    task, cfg = ctx.task, ctx.config
+    trajectories = load_trajectories(ctx)
+    scenarios, _, _ = load_scenarios(ctx)
+    deploy = deployment_scenarios(ctx)
+    data = _EvaluationData(
+        *task.model_coordinates(*trajectories.split("test")),
+        *task.model_coordinates(*trajectories.split("train")),
+        w_bar=scenarios.w_bar,
+        deploy=deploy,
+        cases=task.closed_loop_cases(trajectories.split("test")[0], deploy, ctx.rng("closed-loop")),
+        bounds=cfg.input_bounds(),
+        conditions=_conditions(cfg, ctx.seed),
+    )
+    data.divergence_bound = divergence_bound(data.X_tr)
+    return data
+
+
+def _probed_numbers(metrics: dict) -> dict[str, float]:
+    """{name: value} of the numbers of a metrics.json the rounding probe compares (``rmse@<condition>`` for the
+    conditions after the first; None, where a number does not exist, left out)."""
+    numbers = {k: metrics[k] for k in PROBED_METRICS if metrics.get(k) is not None}
+    for cond, cm in list((metrics.get("conditions") or {}).items())[1:]:
+        numbers.update({f"{k}@{cond}": cm[k] for k in _PROBED_CONDITION_METRICS if cm.get(k) is not None})
+    return {k: float(v) for k, v in numbers.items()}
+
+
+#: the worker process's evaluation data, per run directory (read on its first controller)
+_WORKER_DATA: dict[str, tuple[RunContext, _EvaluationData]] = {}
+
+
+def _evaluate_in_worker(ctx: RunContext, method: str, theta: np.ndarray, ctrl) -> dict[str, float]:
+    """The rounding probe's evaluation of one controller in its worker process (:mod:`.rounding`): the numbers
+    :func:`_probed_numbers` compares, at the given θ and weights."""
+    key = f"{ctx.workdir}:{ctx.seed}"
+    if key not in _WORKER_DATA:
+        _WORKER_DATA.clear()
+        _WORKER_DATA[key] = (ctx, _evaluation_data(ctx))
+    ctx, data = _WORKER_DATA[key]
+    with threadpool_limits(limits=1):
+        metrics, _, _ = _evaluate(ctx, method, (theta, ctrl, []), data, time.perf_counter())
+    return _probed_numbers(metrics)
+
+
+def relative_changes(numbers: dict[str, float], again: dict[str, float]) -> dict[str, float]:
+    """{name: |again − value| / |value|} over the numbers both have: 0 where both are equal (two +inf: the same
+    divergence), +inf where only one is infinite or one is missing."""
+    out = {}
+    for name, value in numbers.items():
+        other = again.get(name)
+        if other is None or value == other:
+            out[name] = 0.0 if other is not None else INF
+        elif not (np.isfinite(value) and np.isfinite(other)):
+            out[name] = INF
+        else:
+            out[name] = abs(other - value) / max(abs(value), 1e-300)
+    return out
+
+
+def _probe_model(ctx: RunContext, method: str, theta, ctrl) -> tuple[np.ndarray, object, str]:
+    """(θ, weights, what they are) the rounding probe evaluates a controller at: its model's rerun result where
+    the refine stage's probe reran it (model.npz ``theta_probe``), else its own θ (a closed form, a given model)."""
+    base, _ = split_method(method)
+    if not METHODS[base_method(base)].refined:
+        return theta, ctrl, "its own θ"
+    path = ctx.refined_model_path(base)
+    arrays = load_model(ctx, path, "refine")
+    if "theta_probe" not in arrays:
+        return theta, ctrl, "its own θ"
+    theta_probe = arrays["theta_probe"]
+    if theta_probe.shape != theta.shape or not np.all(np.isfinite(theta_probe)):
+        raise ArtifactError(f"{path}: array 'theta_probe' has shape {theta_probe.shape} or non-finite entries")
+    ctrl_probe = ctrl
+    if "q_diag_probe" in arrays:
+        ctrl_probe = QuadraticCost(np.diag(arrays["q_diag_probe"]), np.diag(arrays["r_diag_probe"]), ctx.task.cost.P)
+    return theta_probe, ctrl_probe, "its refine run's rerun θ"
+
+
+def _rounding_probe(ctx: RunContext, method: str, source, metrics: dict, other: OtherRounding) -> dict:
+    """The rounding probe of a controller's numbers: evaluated again in the worker under another BLAS kernel, at
+    its model's rerun θ (:func:`_probe_model`); the largest relative change of a reported number, and which."""
+    theta, ctrl, _ = source
+    theta_probe, ctrl_probe, at = _probe_model(ctx, method, theta, ctrl)
+    numbers = _probed_numbers(metrics)
+    failed: str | None = None
+    try:
+        again = other.run(_evaluate_in_worker, worker_context(ctx), method, theta_probe, ctrl_probe)
+    except NumericalError as exc:  # e.g. a QP the rerun's θ cannot solve: nothing of this controller reproduced
+        ctx.detail(f"evaluate {method}: the rounding probe's evaluation failed: {exc}")
+        again, failed = {}, str(exc)
+    changes = relative_changes(numbers, again)
+    largest = max(changes, key=lambda k: changes[k]) if changes else None
+    return {
+        "rounding_probe_change": changes[largest] if largest else 0.0,
+        "rounding_probe_metric": f"the probe's evaluation failed: {failed}" if failed else largest,
+        "rounding_probe_at": at,
+        "rounding_probe_path": other.path,
+        "rounding_probe_changes": changes,
+    }
 
 
 def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
@@ -335,42 +468,33 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
             ctx.log(f"evaluate {m}: up to date")
     if not todo:
         return {}
-    task = ctx.task
-    trajectories = load_trajectories(ctx)
-    scenarios, _, _ = load_scenarios(ctx)
-    deploy = deployment_scenarios(ctx)
-    data = _EvaluationData(
-        *task.model_coordinates(*trajectories.split("test")),
-        *task.model_coordinates(*trajectories.split("train")),
-        w_bar=scenarios.w_bar,
-        deploy=deploy,
-        cases=task.closed_loop_cases(trajectories.split("test")[0], deploy, ctx.rng("closed-loop")),
-        bounds=cfg.input_bounds(),
-        conditions=_conditions(cfg, ctx.seed),
-    )
-    data.divergence_bound = divergence_bound(data.X_tr)
+    data = _evaluation_data(ctx)
     results = {}
     bar = ctx.progress("evaluate: methods", len(todo))
-    with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
-        for done, method in enumerate(todo, start=1):
-            raise_if_interrupted()
-            started = time.perf_counter()
-            metrics, nominal, failures = _evaluate(ctx, method, sources[method], data, started)
-            elapsed = time.perf_counter() - started
-            # written as soon as it is done, before it is reported: an interrupted run keeps every controller
-            # it reported
-            mp, rp = ctx.metrics_path(method), ctx.rollout_path(method)
-            write_metrics(mp, metrics)
-            write_parquet(rp, _rollout_frame(nominal.flights, task.state_names))
-            ctx.write_manifest(
-                mp.parent,
-                "evaluate",
-                base_inputs + sources[method][2],
-                [mp, rp],
-                elapsed,  # the manifest's wall time is this method's own
-                {"method": method},
-            )
-            ctx.log(_summary_line(method, metrics, failures, len(data.cases), elapsed))
-            results[method] = metrics
-            bar.update(done)
+    other = OtherRounding() if cfg.refine.rounding_probe else None
+    try:
+        with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
+            for done, method in enumerate(todo, start=1):
+                raise_if_interrupted()
+                started = time.perf_counter()
+                metrics, nominal, failures = _evaluate(ctx, method, sources[method], data, started)
+                elapsed = time.perf_counter() - started
+                if other is not None:
+                    metrics.update(_rounding_probe(ctx, method, sources[method], metrics, other))
+                _write_one(ctx, method, metrics, nominal, base_inputs + sources[method][2], elapsed)
+                ctx.log(_summary_line(method, metrics, failures, len(data.cases), elapsed))
+                results[method] = metrics
+                bar.update(done)
+    finally:
+        if other is not None:
+            other.close()
     return results
+
+
+def _write_one(ctx: RunContext, method: str, metrics: dict, nominal, inputs: list, elapsed: float) -> None:
+    """One controller's metrics.json, rollout.parquet and manifest (the manifest last)."""
+    # written as soon as it is done, before it is reported: an interrupted run keeps every controller it reported
+    mp, rp = ctx.metrics_path(method), ctx.rollout_path(method)
+    write_metrics(mp, metrics)
+    write_parquet(rp, _rollout_frame(nominal.flights, ctx.task.state_names))
+    ctx.write_manifest(mp.parent, "evaluate", inputs, [mp, rp], elapsed, {"method": method})

@@ -28,6 +28,7 @@ from .common import (
     load_scenarios,
     load_trajectories,
     trajectories_frame,
+    worker_context,
 )
 from .rounding import OtherRounding
 
@@ -81,18 +82,6 @@ def method_inputs(
     )
 
 
-def _probe_context(ctx: RunContext) -> RunContext:
-    """A copy of the run's context for the probe's worker process (no task built yet, nothing printed)."""
-    return RunContext(
-        config=ctx.config,
-        config_path=ctx.config_path,
-        seed=ctx.seed,
-        workdir=ctx.workdir,
-        quiet=True,
-        overrides=ctx.overrides,
-    )
-
-
 def _rerun_in_worker(ctx: RunContext, method: str, kept_start: np.ndarray | None) -> tuple[str, object]:
     """The rounding probe's rerun (:func:`~spc_cli.methods.run.rerun_method`) in its worker process
     (:mod:`.rounding`), the run's inputs read again."""
@@ -105,7 +94,7 @@ def _run_one(ctx: RunContext, method: str, other: OtherRounding | None, like: Me
     became non-finite keeps its trace."""
     rerun, path = None, ""
     if other is not None and unit_of(method).info.step_rule:
-        rerun, path = partial(other.run, _rerun_in_worker, _probe_context(ctx), method), other.path
+        rerun, path = partial(other.run, _rerun_in_worker, worker_context(ctx), method), other.path
     inputs = method_inputs(ctx, method, rerun, path, like)
     try:
         return run_method(inputs), inputs
@@ -181,6 +170,11 @@ def _write_method(ctx: RunContext, method: str, result: MethodResult, inputs: li
     arrays = {"theta": result.theta, "names": np.array(ctx.task.model.names)}
     if (ctrl := result.controller_cost) is not None:
         arrays.update(q_diag=np.diag(ctrl.Q), r_diag=np.diag(ctrl.R))
+    if result.probe is not None:  # the rounding probe's rerun result: the evaluate stage evaluates it too
+        theta_probe, ctrl_probe = result.probe
+        arrays["theta_probe"] = theta_probe
+        if ctrl_probe is not None:
+            arrays.update(q_diag_probe=np.diag(ctrl_probe.Q), r_diag_probe=np.diag(ctrl_probe.R))
     write_npz(mp, **arrays)
     write_parquet(tp, result.trace)
     ctx.write_manifest(

@@ -122,6 +122,7 @@ def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path],
     rollouts: dict[str, list[pd.DataFrame]] = {}
     thetas: dict[str, np.ndarray] = {}
     residual_rows: dict[int, list[float] | None] = {}
+    probe_rows: list[dict] = []
     for seed, workdir in run_dirs.items():
         ctx = RunContext.create(cfg, config_path, seed, workdir, overrides=overrides)
         metrics = {}
@@ -132,6 +133,15 @@ def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path],
         V_tpc = _metric_value(metrics[BASELINE], "deployment_cost") if BASELINE in metrics else np.nan
         V_orc = _metric_value(metrics[TRUTH], "deployment_cost") if TRUTH in metrics else np.nan
         for method, m in metrics.items():
+            if m.get("rounding_probe_change") is not None:  # the evaluate stage's probe (folded into diag below)
+                probe_rows.append(
+                    {
+                        "seed": seed,
+                        "controller": method,
+                        "change": float(m["rounding_probe_change"]),
+                        "metric": m.get("rounding_probe_metric"),
+                    }
+                )
             values = {metric: _metric_value(m, metric) for metric in metric_names}
             if has_truth:  # (a zero V of a baseline leaves the ratio undefined, as a missing one does)
                 values["V_rel_tpc"] = values["deployment_cost"] / (V_tpc or np.nan)
@@ -168,7 +178,8 @@ def collect(cfg: ExperimentConfig, config_path: Path, run_dirs: dict[int, Path],
             tpath = ctx.trace_path(method)
             ctx.require(tpath, "refine")
             diag_rows.append(_diagnostics(seed, method, tpath, scen, shares))
-    return pd.DataFrame(rows), pd.DataFrame(diag_rows), traces, rollouts, thetas, residual_rows
+    diag = rp.with_evaluation_probe(pd.DataFrame(diag_rows), pd.DataFrame(probe_rows))
+    return pd.DataFrame(rows), diag, traces, rollouts, thetas, residual_rows
 
 
 def check_reportable(cfg: ExperimentConfig, config_path, overrides=()) -> None:

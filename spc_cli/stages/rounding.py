@@ -3,8 +3,9 @@
 A result reproduces on another machine only if it does not depend on the rounding of this one. The refine
 stage reruns every method from a start perturbed by 1e-12 (relative) *and* under another OpenBLAS kernel
 (``OPENBLAS_CORETYPE``, read when the library loads, hence a process of its own): every matrix product of the
-rerun rounds differently, at every evaluation, as it would on another CPU or BLAS build. This module only
-starts, feeds and stops that process; what it runs is the refine stage's own probe.
+rerun rounds differently, at every evaluation, as it would on another CPU or BLAS build; the evaluate stage
+evaluates every controller again there, at that rerun's θ. This module only starts, feeds and stops that process;
+what it runs is the stages' own probes.
 """
 
 from __future__ import annotations

@@ -372,3 +372,44 @@ def test_aggregation_over_seeds_on_a_hand_made_table():
     share = gap_closed(pd.Series([10.0, 10.0, 10.0, 3.0]), pd.Series([4.0, 10.0, 13.0, 6.0]), pd.Series([4.0] * 4))
     np.testing.assert_allclose(share.to_numpy()[:3], [1.0, 0.0, -0.5])
     assert np.isnan(share.iloc[3])
+
+
+def test_a_number_the_evaluation_probe_moved_keeps_its_model_and_a_given_model_out_of_the_numbers():
+    """The evaluate stage's probe folded into the diagnostics: a refine run whose controller (its +preview one
+    too) moved a number beyond 1e-7 (a tenth of the 1e-6 standard) is rounding-chaotic in its evaluation (its
+    result still counts), one below it is not; a given model that moved is out of the numbers on that seed only;
+    the report says which, and why."""
+    cfg = config()
+    per_seed, diag = frames(BASE)
+    probes = pd.DataFrame(
+        [
+            (0, "cw-reg", 3e-8, "rmse"),
+            (1, "cw-reg", 2e-8, "rmse"),
+            (1, "cw-reg+preview", 4e-5, "cl_cost"),  # the model's other controller moved
+            (2, "f-spc", 5e-8, "deployment_cost"),
+            (0, "f-spc", 2e-7, "deployment_cost"),  # within the 1e-6 standard, beyond its 1e-7 probe threshold
+            (0, "tpc", 2e-6, "rmse"),  # a given model moved on seed 0
+            (1, "tpc", 1e-15, "rmse"),
+            (2, "tpc", 1e-15, "rmse"),
+        ],
+        columns=["seed", "controller", "change", "metric"],
+    )
+    folded = rp.with_evaluation_probe(diag, probes)
+    rows = {(int(r["seed"]), r["method"]): r for r in folded.to_dict("records")}
+    assert [rp.numbers_count(rows[(s, "cw-reg")]) for s in SEEDS] == [True, False, True]
+    assert all(rp.counts(rows[(s, "cw-reg")]) for s in SEEDS)  # the result counts; its numbers do not
+    assert rows[(1, "cw-reg")]["evaluation_probe_metric"] == "cw-reg+preview: cl_cost"
+    assert rows[(1, "cw-reg")]["evaluation_probe_change"] == 4e-5
+    assert rp.numbers_count(rows[(2, "f-spc")]) and not rp.numbers_count(rows[(0, "f-spc")])
+    mask = rp.counted_mask(folded, ["tpc", "oracle", "cw-reg"], SEEDS)
+    assert mask["tpc"].tolist() == [False, True, True] and mask["oracle"].all()
+    assert rp.counted(folded, "tpc", 0) is False and rp.counted(folded, "tpc", 1) is True
+    assert rp.not_counted_reason(rows[(1, "cw-reg")]) == (
+        "its numbers rounding-chaotic in its evaluation (cw-reg+preview: cl_cost moved; the result counts)"
+    )
+    text = "\n".join(what_counts_section(context(cfg, per_seed, folded)))
+    assert "| TPC | 3/3 | 2/3 |" in text and "its evaluation rounding-chaotic 1/3" in text
+    assert "evaluated again there at the rerun's θ" in text and "by at most 1e-07" in text
+    # without the probe's record nothing changes, and the rule does not mention it
+    assert rp.with_evaluation_probe(diag, probes.iloc[:0]).equals(diag)
+    assert "evaluated again" not in "\n".join(what_counts_section(context(cfg, per_seed, diag)))

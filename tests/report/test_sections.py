@@ -262,7 +262,7 @@ def test_the_report_tells_a_flat_valley_from_two_minima_and_from_a_reproduced_fi
         }
     )
     (line,) = rounding_probe_lines(diag)
-    assert "On seeds 0, 1, 2 the result moved by more than 1e-06" in line
+    assert "On seeds 0, 1, 2 the result moved by more than 1e-07" in line
     # seeds 0 and 1 moved at an equal objective (≤ 1e-6): a flat valley, with the largest of their changes
     assert (
         "On seeds 0, 1 the objective at the two results agrees to 2.0e-09 (relative) while θ moved by up to 1.0e-01"

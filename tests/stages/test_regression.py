@@ -16,7 +16,8 @@ pytestmark = pytest.mark.end_to_end
 
 # Same code, same seeds: every number that counts agrees to this on any CPU and BLAS build (the promise of the
 # reports), far below any effect a report discusses. The ones the rounding probe found chaotic (a rerun under
-# another BLAS kernel, from a start perturbed by 1e-12, moved them by more than REPRODUCIBLE_RELATIVE) are
+# another BLAS kernel, from a start perturbed by 1e-12, or the second evaluation of a controller there at the
+# rerun's θ, moved them by more than REPRODUCIBLE_RELATIVE) are
 # marked in the committed diagnostics.csv and left out of this strict comparison, as they are left out of every
 # verdict. CI runs this test a second time under OPENBLAS_CORETYPE=Prescott.
 RTOL = 1e-6
@@ -36,7 +37,14 @@ ROUNDING_SENSITIVE = {"r-spc"}
 FAST_METHODS = ["plan-only", "cw-reg", "diffctrl", "r-spc", "pw-ls", "ceiling"]
 
 
-def run_seeds(experiment: str, seeds: str, tmp_path, methods: list[str] | None = None) -> pd.DataFrame:
+#: the Gymnasium pendulum's share: the same kinds but the ceiling (a plant of steps has no exact gradient of V),
+#: beside TPC and the prior (no oracle either)
+GYM_FAST_METHODS = ["plan-only", "cw-reg", "diffctrl", "r-spc", "pw-ls"]
+
+
+def run_seeds(
+    experiment: str, seeds: str, tmp_path, methods: list[str] | None = None, given: tuple[str, ...] = ("tpc", "oracle")
+) -> pd.DataFrame:
     # the rounding probe only adds diagnostics (it reruns each method and writes nothing of the rerun): the
     # per-seed numbers compared here are the same without it, at half the cost
     out = tmp_path / "report"
@@ -44,7 +52,7 @@ def run_seeds(experiment: str, seeds: str, tmp_path, methods: list[str] | None =
     if methods is not None:
         subset = [
             *("--set", f"refine.methods=[{','.join(methods)}]"),
-            *("--set", f"evaluate.methods=[tpc,{','.join(methods)},oracle]"),
+            *("--set", f"evaluate.methods=[{given[0]},{','.join(methods)},{','.join(given[1:])}]"),
             *("--set", "refine.lipschitz_ablation=false"),
             *("--set", "refine.cw_reg.sweep=[]"),
             *("--set", "refine.pc_diffctrl.sweep=[]"),
@@ -78,7 +86,11 @@ def chaotic_rows(experiment: str) -> set[tuple[int, str]]:
     if "rounding_chaotic" not in diag:
         return set()
     flagged = diag[diag.rounding_chaotic.fillna(False).astype(bool)]
-    return {(int(seed), str(method)) for seed, method in zip(flagged.seed, flagged.method, strict=True)}
+    rows = {(int(seed), str(method)) for seed, method in zip(flagged.seed, flagged.method, strict=True)}
+    # the given models (TPC, the prior, the oracle) whose second evaluation moved a number on a seed
+    for seed, names in zip(diag.seed, diag.get("given_rounding_chaotic", pd.Series(dtype=object)), strict=False):
+        rows.update((int(seed), n.split("+")[0]) for n in str(names).split(", ") if n and n != "nan")
+    return rows
 
 
 def compare(fresh: pd.DataFrame, stored: pd.DataFrame, seeds: list[int], chaotic: set[tuple[int, str]]) -> None:
@@ -111,6 +123,13 @@ def seed0_run(request, tmp_path_factory):
 def test_seed0_reproduces_committed_report(seed0_run):
     experiment, fresh = seed0_run
     compare(fresh, pd.read_csv(ROOT / "reports" / experiment / "per_seed.csv"), [0], chaotic_rows(experiment))
+
+
+def test_a_gymnasium_seed_reproduces_its_committed_report(tmp_path):
+    """Gymnasium's pendulum, seed 0, one method of each kind: the plant is the environment's own steps (a
+    MuJoCo or classic-control loop, not a matrix), the rest as on the linear benchmarks."""
+    fresh = run_seeds("gym-pendulum", "0", tmp_path, GYM_FAST_METHODS, given=("tpc", "nominal"))
+    compare(fresh, pd.read_csv(ROOT / "reports" / "gym-pendulum" / "per_seed.csv"), [0], chaotic_rows("gym-pendulum"))
 
 
 @pytest.mark.slow

@@ -22,6 +22,7 @@ from spc_cli.cli import app
 from spc_cli.config import load_config
 from spc_cli.errors import ArtifactError, NumericalError
 from spc_cli.lq import dare_terminal_weight
+from spc_cli.methods import METHODS, base_method
 from spc_cli.mpc import DIVERGENCE_FACTOR
 from spc_cli.stages.common import RunContext, load_theta
 from spc_cli.stages.evaluate import write_metrics
@@ -330,3 +331,92 @@ def test_a_run_of_closed_forms_only_reports_without_path_figures_and_links_only_
     linked = [line.split("](", 1)[1][:-1] for line in text.splitlines() if line.startswith("![")]
     assert all((out / path).is_file() for path in linked), linked
     assert "figures/surrogate_path.png" not in text and not (out / "figures" / "surrogate_path.png").exists()
+
+
+class _InProcess:
+    """A stand-in for the probe's worker that calls the function here (same kernel, same rounding)."""
+
+    path = "in process"
+
+    def run(self, fn, *args):
+        return fn(*args)
+
+
+def test_every_controller_of_a_run_is_evaluated_again_at_its_refine_reruns_theta(smoke_run):
+    """Each metrics.json has the evaluation probe's record; a method with a step rule was evaluated at its
+    model.npz's ``theta_probe`` (written by the refine stage's rerun), a given model at its own θ."""
+    from spc_cli.stages.evaluate import PROBED_METRICS
+
+    cfg = load_config(SMOKE)
+    ctx = RunContext.create(cfg, SMOKE, 0, smoke_run / "data" / "smoke" / "seed-0")
+    for method in cfg.evaluated_methods:
+        metrics = json.loads(ctx.metrics_path(method).read_text())
+        assert set(PROBED_METRICS) <= set(metrics["rounding_probe_changes"]), method
+        assert metrics["rounding_probe_change"] == max(metrics["rounding_probe_changes"].values())
+        model = method.partition("+")[0]
+        if not METHODS[base_method(model)].step_rule:
+            assert metrics["rounding_probe_at"] == "its own θ", method
+        else:
+            arrays = np.load(ctx.refined_model_path(model))
+            assert "theta_probe" in arrays.files and metrics["rounding_probe_at"] == "its refine run's rerun θ"
+            # the rerun started from a start perturbed by 1e-12: θ's last digits differ, its leading ones do not
+            assert np.allclose(arrays["theta_probe"], arrays["theta"], rtol=1e-4, atol=1e-9)
+
+
+def test_the_evaluation_probe_compares_every_number_at_the_rerun_theta_and_names_the_one_that_moved(
+    smoke_run, monkeypatch
+):
+    """In process (one rounding), a rerun θ equal to θ moves no number at all, and a rerun θ 1e-3 away moves the
+    numbers, the largest named: the probe evaluates the rerun's θ, not the run's, and compares all of them."""
+    import spc_cli.stages.evaluate as evaluate
+
+    cfg = load_config(SMOKE)
+    ctx = RunContext.create(cfg, SMOKE, 0, smoke_run / "data" / "smoke" / "seed-0")
+    method = "f-spc"
+    metrics = json.loads(ctx.metrics_path(method).read_text())
+    arrays = dict(np.load(ctx.refined_model_path(method)))
+    for theta_probe, moved in ((arrays["theta"], False), (arrays["theta"] * (1 + 1e-3), True)):
+        read = {**arrays, "theta_probe": theta_probe}
+        monkeypatch.setattr(evaluate, "load_model", lambda *_, read=read: read)
+        record = evaluate._rounding_probe(ctx, method, evaluate.method_model(ctx, method), metrics, _InProcess())
+        assert record["rounding_probe_at"] == "its refine run's rerun θ"
+        changes = record["rounding_probe_changes"]
+        if moved:
+            assert record["rounding_probe_change"] > 1e-6
+            assert changes[record["rounding_probe_metric"]] == record["rounding_probe_change"]
+            assert all(c > 0 for c in changes.values())
+        else:
+            assert record["rounding_probe_change"] == 0.0 and set(changes.values()) == {0.0}
+
+
+def test_a_failed_second_evaluation_marks_every_number_of_the_controller_and_says_why(smoke_run):
+    import spc_cli.stages.evaluate as evaluate
+
+    class Failing:
+        path = "in process"
+
+        def run(self, fn, *args):
+            raise NumericalError("the rounding probe's worker process failed: SolverError: infeasible")
+
+    ctx = RunContext.create(load_config(SMOKE), SMOKE, 0, smoke_run / "data" / "smoke" / "seed-0")
+    metrics = json.loads(ctx.metrics_path("tpc").read_text())
+    record = evaluate._rounding_probe(ctx, "tpc", evaluate.method_model(ctx, "tpc"), metrics, Failing())
+    assert math.isinf(record["rounding_probe_change"])
+    assert set(record["rounding_probe_changes"].values()) == {math.inf}
+    assert (
+        record["rounding_probe_metric"].startswith("the probe's evaluation failed: ")
+        and "infeasible" in (record["rounding_probe_metric"])
+    )
+
+
+def test_a_changed_number_is_relative_and_a_divergence_on_one_side_only_is_infinite():
+    from spc_cli.stages.evaluate import relative_changes
+
+    got = relative_changes(
+        {"a": 2.0, "b": math.inf, "c": math.inf, "d": 1.0, "e": -4.0},
+        {"a": 2.0 + 2e-6, "b": math.inf, "c": 3.0, "e": -4.0},
+    )
+    assert got["a"] == pytest.approx(1e-6, rel=1e-9)
+    assert got["b"] == 0.0  # the same divergence on both sides
+    assert math.isinf(got["c"]) and math.isinf(got["d"])  # diverged on one side only; missing on the other
+    assert got["e"] == 0.0

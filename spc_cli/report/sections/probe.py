@@ -6,12 +6,19 @@ import numpy as np
 import pandas as pd
 
 from ... import optim as refine_core
-from ...optim import ROUNDING_PROBE_SIZE, ROUNDING_PROBE_TRIGGER
+from ...optim import PROBE_MARGIN, ROUNDING_CHAOTIC_ABOVE, ROUNDING_PROBE_SIZE, ROUNDING_PROBE_TRIGGER
 from ..formatting import seed_list
 from ..labels import method_label
 from .common import VISIBLE_CHANGE, has_path, is_set
 
-__all__ = ["REPRODUCIBLE_RELATIVE", "ROUNDING_PROBE_SIZE", "probe_path", "rounding_probe_lines"]
+__all__ = [
+    "REPRODUCIBLE_RELATIVE",
+    "ROUNDING_CHAOTIC_ABOVE",
+    "PROBE_MARGIN",
+    "ROUNDING_PROBE_SIZE",
+    "probe_path",
+    "rounding_probe_lines",
+]
 
 #: the relative change of V (else θ) beyond which the rounding probe calls a result rounding-chaotic (the
 #: refine stage decides; the report states it)
@@ -58,15 +65,59 @@ def rounding_probe_lines(diag: pd.DataFrame) -> list[str]:
                 largest = (float(changes.iloc[k]), method, seeds[k])
             continue
         out.append(text)
+    out.extend(_evaluation_probe_lines(diag, path))
     if quiet_runs:
         out.append(
             f"**Rounding probe**: {'the other' if out else 'the'} {quiet_runs} runs with a step rule "
             f"({', '.join(method_label(m) for m in quiet_methods)}) were rerun{path} from a start perturbed by "
-            f"{ROUNDING_PROBE_SIZE:g} (relative); none moved by more than {REPRODUCIBLE_RELATIVE:g} (the largest "
+            f"{ROUNDING_PROBE_SIZE:g} (relative); none moved by more than {ROUNDING_CHAOTIC_ABOVE:g} (the largest "
             f"change, {largest[0]:.1e}, {method_label(largest[1])} on seed {largest[2]}): their per-seed numbers "
             "reproduce beyond rounding."
         )
     return out
+
+
+def _evaluation_probe_lines(diag: pd.DataFrame, path: str) -> list[str]:
+    """What the evaluate stage's probe found: the largest change of a number of the tables over the refine runs
+    and over the given models, and the runs it marked rounding-chaotic ([] where it did not run)."""
+    if "evaluation_probe_change" not in diag:
+        return []
+    change = pd.to_numeric(diag.evaluation_probe_change, errors="coerce")
+    runs = diag[change.notna().to_numpy()]
+    if runs.empty:
+        return []
+    change = change[change.notna()]
+    k = int(np.argmax(change.to_numpy()))
+    worst = runs.iloc[k]
+    text = (
+        f"**Evaluation probe**: every controller was evaluated again{path} at its refine run's rerun θ (a closed "
+        "form and a given model at its own θ), each number of the tables compared. Over the "
+        f"{len(runs)} refine runs the largest change was {change.iloc[k]:.1e} ({worst.evaluation_probe_metric}, "
+        f"seed {int(worst.seed)})"
+    )
+    given = pd.to_numeric(diag.get("given_probe_change", pd.Series(dtype=float)), errors="coerce").dropna()
+    if len(given):
+        text += f"; over the given models {given.max():.1e}"
+    marked = runs[(change > ROUNDING_CHAOTIC_ABOVE).to_numpy()]
+    if marked.empty:
+        return [text + f": none beyond {ROUNDING_CHAOTIC_ABOVE:g}, so every number reproduces beyond rounding."]
+    by_method = {m: g.seed.astype(int).tolist() for m, g in marked.groupby("method", sort=False)}
+    listed = "; ".join(f"{method_label(m)} on {seed_list(s)}" for m, s in by_method.items())
+    text += (
+        f". {len(marked)} run{'s' if len(marked) > 1 else ''} moved a number beyond {ROUNDING_CHAOTIC_ABOVE:g} and "
+        f"{'are' if len(marked) > 1 else 'is'} marked rounding-chaotic "
+        f"({listed}): there a closed loop amplified a change of θ in its last digits, or its own rounding, beyond "
+        "what θ and V show; their numbers are shown and kept out of the verdicts."
+    )
+    given_names = sorted(
+        {n for v in diag.get("given_rounding_chaotic", []) for n in str(v or "").split(", ") if n and n != "nan"}
+    )
+    if given_names:
+        text += (
+            f" The given models' {', '.join(method_label(n) for n in given_names)} moved beyond it too: on those "
+            "seeds their numbers do not count."
+        )
+    return [text]
 
 
 def _changes(probed: pd.DataFrame) -> pd.Series:
@@ -106,7 +157,7 @@ def _probed_method_text(method: str, dm: pd.DataFrame, probed: pd.DataFrame, pat
     )
     if chaotic_seeds:
         text += (
-            f"On {seed_list(chaotic_seeds)} the result moved by more than {REPRODUCIBLE_RELATIVE:g} (relative): "
+            f"On {seed_list(chaotic_seeds)} the result moved by more than {ROUNDING_CHAOTIC_ABOVE:g} (relative): "
             "rounding-chaotic, so its numbers do not count. " + _chaos_kind_text(probed, chaotic_seeds)
         )
     visible = len(visible_seeds)

@@ -11,11 +11,19 @@ import pandas as pd
 
 from ...methods import CEILING, METHODS, TRUTH, base_method, parse_method, split_method, uses_lipschitz_rule
 from ..context import ReportContext
-from ..counting import TIE_TOLERANCE, counts, lower, not_counted_reason, numbers_count, stop_summary
+from ..counting import (
+    TIE_TOLERANCE,
+    counts,
+    given_counted_seeds,
+    lower,
+    not_counted_reason,
+    numbers_count,
+    stop_summary,
+)
 from ..formatting import and_join, format_value, share
 from ..labels import NOT_COUNTED_MARK, method_label
 from .methods import GIVEN_NAMES, GIVEN_TEXT
-from .probe import REPRODUCIBLE_RELATIVE, ROUNDING_PROBE_SIZE, probe_path
+from .probe import PROBE_MARGIN, REPRODUCIBLE_RELATIVE, ROUNDING_CHAOTIC_ABOVE, ROUNDING_PROBE_SIZE, probe_path
 
 __all__ = ["what_counts_section", "ceiling_lines"]
 
@@ -76,8 +84,11 @@ def _runs_table(ctx: ReportContext, given: list[str]) -> tuple[list[str], dict[s
         "|---|---|---|---|---|",
     ]
     for model in given:
-        n = len(seeds)
-        table.append(f"| {method_label(model)} | {n}/{n} | {n}/{n} | {GIVEN_TEXT[model]} | |")
+        n, k = len(seeds), given_counted_seeds(ctx.data.diag, model, seeds)
+        moved = f"its evaluation rounding-chaotic {n - k}/{n}" if k < n else ""
+        table.append(
+            f"| {method_label(model)} | {n}/{n} | {k}/{n} | {GIVEN_TEXT[model]} | {moved} |".replace("|  |", "| |")
+        )
     tally = {"all": [0, 0, 0], "core": [0, 0, 0]}  # results that count, numbers that count, runs
     for m in cfg.refine.all_methods:
         k = sum(counts(rows.get((s, m))) for s in seeds)
@@ -102,13 +113,26 @@ def _rule_text(diag: pd.DataFrame, given: list[str], diverged: bool) -> str:
         "A result **counts** when its refine run ended converged, stationary, unbounded or diverged, in a closed "
         "form, or by its own held-out rule over inner solves that count (`result_counts` in `diagnostics.csv`). Its "
         f"**numbers** (θ, V, RMSE) count when, besides, the rounding probe reproduced them: a rerun{probe_path(diag)} "
-        f"from a start perturbed by {ROUNDING_PROBE_SIZE:g} moved V, else θ, by at most {REPRODUCIBLE_RELATIVE:g} "
-        "relative (else `rounding_chaotic`). An unbounded run's result is the finding that its objective has no "
+        f"from a start perturbed by {ROUNDING_PROBE_SIZE:g} moved V, else θ, by at most {ROUNDING_CHAOTIC_ABOVE:g} "
+        + (
+            "relative, and every controller of its model, evaluated again there at the rerun's θ, moved no number "
+            f"of the tables by more than {ROUNDING_CHAOTIC_ABOVE:g} (else `rounding_chaotic`)"
+            if "evaluation_probe_change" in diag
+            else "relative (else `rounding_chaotic`)"
+        )
+        + f": 1/{PROBE_MARGIN:g} of the {REPRODUCIBLE_RELATIVE:g} a number that counts is held to on another machine, "
+        "as one rerun estimates another machine's change only to within a few times. "
+        + "An unbounded run's result is the finding that its objective has no "
         "minimum in Θ; where its θ is rounding-chaotic, it counts only if the rerun found no minimum either "
         "(`no_minimum_reproduced`). "
         + (
             f"{and_join([GIVEN_NAMES[m] for m in given])} {'is' if len(given) == 1 else 'are'} not refined: "
-            f"{'it counts' if len(given) == 1 else 'they count'} by construction (not in the shares). "
+            f"{'it counts' if len(given) == 1 else 'they count'} by construction (not in the shares)"
+            + (
+                ", their numbers where their second evaluation reproduced them. "
+                if "evaluation_probe_change" in diag
+                else ". "
+            )
             if given
             else ""
         )
