@@ -555,3 +555,30 @@ def test_the_early_stopping_sentence_needs_a_path_that_improved_early_and_lost_i
     assert (
         early_improvement_lost([no_metric], "deployment_cost") == 0 and early_improvement_lost([kept_it], "rmse") == 0
     )
+
+
+def test_the_evaluation_probe_line_names_the_marked_runs_and_why_each_moved():
+    from spc_cli.report.sections import rounding_probe_lines
+
+    diag = pd.DataFrame(
+        {
+            "seed": [0, 1, 0, 1],
+            "method": ["r-spc", "r-spc", "cw-reg", "cw-reg"],
+            "eta_times_path_lipschitz": [np.nan] * 4,
+            "rounding_probe_parameter_change": [1e-12, 3e-5, 1e-12, 1e-12],
+            "rounding_probe_deployment_change": [1e-12, 1e-8, 1e-12, 1e-12],
+            "rounding_chaotic": [True, True, False, False],
+            "evaluation_probe_change": [2.9e-5, 4e-6, 5e-8, 1e-12],
+            "evaluation_probe_metric": ["r-spc: rmse", "r-spc: cl_cost", "cw-reg: rmse", "cw-reg: rmse"],
+            "given_probe_change": [3e-15] * 4,
+            "given_rounding_chaotic": [""] * 4,
+        }
+    )
+    line = next(x for x in rounding_probe_lines(diag) if x.startswith("**Evaluation probe**"))
+    assert "the largest change was 2.9e-05 (r-spc: rmse, seed 0); over the given models 3.0e-15" in line
+    assert "2 runs moved a number beyond 1e-07 and are marked rounding-chaotic (R-SPC on seeds 0, 1)" in line
+    assert "On 1 of them the rerun reproduced θ to 1e-07: there a closed loop amplified" in line
+    assert "on 1 the rerun's θ itself moved by more than 1e-07." in line
+    quiet = diag.assign(evaluation_probe_change=1e-9, rounding_chaotic=False)
+    line = next(x for x in rounding_probe_lines(quiet) if x.startswith("**Evaluation probe**"))
+    assert line.endswith("none beyond 1e-07, so every number reproduces beyond rounding.") and "amplified" not in line

@@ -105,9 +105,8 @@ def _evaluation_probe_lines(diag: pd.DataFrame, path: str) -> list[str]:
     listed = "; ".join(f"{method_label(m)} on {seed_list(s)}" for m, s in by_method.items())
     text += (
         f". {len(marked)} run{'s' if len(marked) > 1 else ''} moved a number beyond {ROUNDING_CHAOTIC_ABOVE:g} and "
-        f"{'are' if len(marked) > 1 else 'is'} marked rounding-chaotic "
-        f"({listed}): there a closed loop amplified a change of θ in its last digits, or its own rounding, beyond "
-        "what θ and V show; their numbers are shown and kept out of the verdicts."
+        f"{'are' if len(marked) > 1 else 'is'} marked rounding-chaotic ({listed}); their numbers are shown and kept "
+        "out of the verdicts. " + _evaluation_cause_text(marked)
     )
     given_names = sorted(
         {n for v in diag.get("given_rounding_chaotic", []) for n in str(v or "").split(", ") if n and n != "nan"}
@@ -118,6 +117,28 @@ def _evaluation_probe_lines(diag: pd.DataFrame, path: str) -> list[str]:
             "seeds their numbers do not count."
         )
     return [text]
+
+
+def _evaluation_cause_text(marked: pd.DataFrame) -> str:
+    """Why the marked runs' numbers moved, split by whether the refine probe's rerun reproduced θ itself (then a
+    closed loop amplified θ's last digits, or its own rounding) or not (the rerun's θ moved)."""
+    dtheta = pd.to_numeric(marked.get("rounding_probe_parameter_change", pd.Series(dtype=float)), errors="coerce")
+    kept = int((dtheta <= ROUNDING_CHAOTIC_ABOVE).sum())
+    moved = int((dtheta > ROUNDING_CHAOTIC_ABOVE).sum())
+    parts = []
+    if kept:
+        parts.append(
+            f"On {kept} of them the rerun reproduced θ to {ROUNDING_CHAOTIC_ABOVE:g}: there a closed loop amplified "
+            "a change of θ in its last digits, or its own rounding, beyond what θ and V show"
+        )
+    if moved:
+        parts.append(f"on {moved} the rerun's θ itself moved by more than {ROUNDING_CHAOTIC_ABOVE:g}")
+    if own := int(dtheta.isna().sum()):
+        parts.append(f"on {own} (evaluated at their own θ: no rerun) the evaluation's own rounding")
+    if not parts:
+        return ""
+    text = "; ".join(parts)
+    return text[0].upper() + text[1:] + "."
 
 
 def _changes(probed: pd.DataFrame) -> pd.Series:
