@@ -51,6 +51,9 @@ TIE_TOLERANCE = 1e-6
 
 #: why a result that counts has numbers that do not
 NUMBERS_CHAOTIC = "its numbers rounding-chaotic (the result counts)"
+#: the same, where the evaluate stage's probe moved them (the number that moved most is in diagnostics.csv's
+#: ``evaluation_probe_metric``); a reason is one phrase, without "; " (reasons are joined and split on it)
+NUMBERS_CHAOTIC_IN_EVALUATION = "its numbers rounding-chaotic in its evaluation (the result counts)"
 
 #: a single run's stop reasons that do not count, in words (the refine stage decides; this only names them)
 _NOT_COUNTED_STOPS = {
@@ -234,9 +237,8 @@ def not_counted_reason(row: Mapping | None) -> str | None:
     if row is None:
         return "no refine diagnostics"
     if counts(row):
-        if _flag(row.get("evaluation_rounding_chaotic")) is True:
-            moved = row.get("evaluation_probe_metric")
-            return f"its numbers rounding-chaotic in its evaluation ({moved} moved; the result counts)"
+        if _flag(row.get("evaluation_rounding_chaotic")) is True:  # which number moved: diagnostics.csv
+            return NUMBERS_CHAOTIC_IN_EVALUATION
         return NUMBERS_CHAOTIC
     reasons = []
     flag = _flag(row.get("result_counts"))
@@ -254,7 +256,7 @@ def _chaotic_words(row: Mapping) -> str:
     by its stop) the rerun found a minimum, or plainly rounding-chaotic."""
     change = pd.to_numeric(pd.Series([row.get("rounding_probe_parameter_change")]), errors="coerce").iloc[0]
     if _flag(row.get("evaluation_rounding_chaotic")) is True:
-        return f"rounding-chaotic in its evaluation ({row.get('evaluation_probe_metric')} moved)"
+        return "rounding-chaotic in its evaluation"
     if np.isposinf(change):
         return "rounding-chaotic (the probe's rerun failed)"
     reproduced = _flag(row.get("no_minimum_reproduced"))

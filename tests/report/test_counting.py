@@ -404,9 +404,14 @@ def test_a_number_the_evaluation_probe_moved_keeps_its_model_and_a_given_model_o
     mask = rp.counted_mask(folded, ["tpc", "oracle", "cw-reg"], SEEDS)
     assert mask["tpc"].tolist() == [False, True, True] and mask["oracle"].all()
     assert rp.counted(folded, "tpc", 0) is False and rp.counted(folded, "tpc", 1) is True
-    assert rp.not_counted_reason(rows[(1, "cw-reg")]) == (
-        "its numbers rounding-chaotic in its evaluation (cw-reg+preview: cl_cost moved; the result counts)"
+    assert (
+        rp.not_counted_reason(rows[(1, "cw-reg")])
+        == "its numbers rounding-chaotic in its evaluation (the result counts)"
     )
+    # one phrase per reason (the report joins reasons with "; " and splits them on it)
+    assert "rounding-chaotic in its evaluation" in rp.not_counted_reason(
+        {**rows[(1, "cw-reg")], "result_counts": False}
+    ).split("; ")
     text = "\n".join(what_counts_section(context(cfg, per_seed, folded)))
     assert "| TPC | 3/3 | 2/3 |" in text and "its evaluation rounding-chaotic 1/3" in text
     assert "evaluated again there at the rerun's θ" in text and "by at most 1e-07" in text
