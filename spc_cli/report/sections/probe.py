@@ -1,12 +1,18 @@
-"""What the refine stage's rounding probe found (see methods/step_rule.py), in words. Pure: the diagnostics in, text out."""
+"""What the rounding probe found, in words: the refine stage's rerun (methods/step_rule.py) and the evaluate stage's
+second evaluation (stages/evaluate.py). Pure: the diagnostics in, text out."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
-from ... import optim as refine_core
-from ...optim import PROBE_MARGIN, ROUNDING_CHAOTIC_ABOVE, ROUNDING_PROBE_SIZE, ROUNDING_PROBE_TRIGGER
+from ...optim import (
+    PROBE_MARGIN,
+    REPRODUCIBLE_RELATIVE,
+    ROUNDING_CHAOTIC_ABOVE,
+    ROUNDING_PROBE_SIZE,
+    ROUNDING_PROBE_TRIGGER,
+)
 from ..formatting import seed_list
 from ..labels import method_label
 from .common import VISIBLE_CHANGE, has_path, is_set
@@ -19,10 +25,6 @@ __all__ = [
     "probe_path",
     "rounding_probe_lines",
 ]
-
-#: the relative change of V (else θ) beyond which the rounding probe calls a result rounding-chaotic (the
-#: refine stage decides; the report states it)
-REPRODUCIBLE_RELATIVE = getattr(refine_core, "REPRODUCIBLE_RELATIVE", 1e-6)
 
 
 def probe_path(diag: pd.DataFrame) -> str:
