@@ -40,6 +40,8 @@ __all__ = [
     "GymnasiumSystemConfig",
     "EnvironmentDynamics",
     "Linearization",
+    "MujocoBatchStep",
+    "batch_step",
     "central_difference_jacobians",
     "environment",
     "read_state",
@@ -131,6 +133,61 @@ class Linearization:
     error_estimate: float
 
 
+class MujocoBatchStep:
+    """One step of every row at once by MuJoCo's own batched simulator, ``mujoco.rollout`` (C, one call per time step).
+
+    ``__call__(X (N, nq + nv), U (N, m)) -> (N, nq + nv)``: each row's (qpos, qvel) and control, ``frame_skip``
+    physics steps on, as the environment's ``step`` does them (``do_simulation``: ctrl = u, then ``mj_step``
+    ``frame_skip`` times). Each row starts from a zero constraint warm start, so no row depends on the rows simulated
+    before it (the environment's ``step`` carries the warm start over from the previous row, which changes a step only
+    where a constraint, a joint limit or a contact, is active). :func:`batch_step` uses it only where it reproduces the
+    environment's step bit for bit on probe states.
+    """
+
+    def __init__(self, unwrapped):
+        import mujoco
+        from mujoco import rollout
+
+        self._rollout = rollout.rollout
+        self.model = unwrapped.model
+        self.data = mujoco.MjData(self.model)
+        self.frame_skip = int(unwrapped.frame_skip)
+        full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.template = np.empty(mujoco.mj_stateSize(self.model, full))
+        mujoco.mj_getState(self.model, unwrapped.data, self.template, full)
+        # the full physics state is its components in the order of their bits: time, qpos, qvel, ...
+        start = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_TIME)
+        self.columns = slice(start, start + self.model.nq + self.model.nv)
+
+    def __call__(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        initial = np.tile(self.template, (X.shape[0], 1))
+        initial[:, self.columns] = X
+        control = np.repeat(U[:, None, :], self.frame_skip, axis=1)
+        warmstart = np.zeros((X.shape[0], self.model.nv))
+        state, _ = self._rollout(self.model, self.data, initial, control, initial_warmstart=warmstart)
+        return state[:, -1, self.columns].copy()
+
+
+#: probe states of the batched step's check: the equilibrium moved by this times a standard normal, and inputs
+#: moved likewise (one row's input beyond the action space, to check the clipping too)
+BATCH_CHECK_SCALE = 1e-2
+
+
+def batch_step(dynamics: EnvironmentDynamics) -> MujocoBatchStep | None:
+    """The batched MuJoCo step of ``dynamics`` when it reproduces the environment's ``step`` bit for bit on probe
+    states around the equilibrium (seeded), else None (the environment is stepped row by row)."""
+    if dynamics.settable != "mujoco" or not hasattr(dynamics.unwrapped, "frame_skip"):
+        return None
+    batch = MujocoBatchStep(dynamics.unwrapped)
+    rng = np.random.default_rng(0)
+    X = dynamics.x_star + BATCH_CHECK_SCALE * rng.standard_normal((4, dynamics.state_dim))
+    U = dynamics.u_star + BATCH_CHECK_SCALE * rng.standard_normal((4, dynamics.input_dim))
+    U[-1] = dynamics.action_high + 1.0  # clipped
+    expected = np.array([dynamics.env_step(x, u) for x, u in zip(X, U, strict=True)])
+    got = batch(X, np.clip(U, dynamics.action_low, dynamics.action_high))
+    return batch if np.array_equal(got, expected) else None
+
+
 def _make_environment(system: GymnasiumSystemConfig, source: str):
     """``gymnasium.make(env, **make_kwargs)``, reset once; a one-line ConfigError naming ``system.env`` (or the
     extra to install) when it cannot be made."""
@@ -149,6 +206,10 @@ def _make_environment(system: GymnasiumSystemConfig, source: str):
         ) from None
     except gymnasium.error.Error as exc:
         raise config_error(source, "system.env", system.env, f"a registered Gymnasium id ({exc})") from None
+    except ImportError as exc:  # the module of a "module:id" that registers it cannot be imported
+        raise config_error(
+            source, "system.env", system.env, f"a registered id, or module:id with an importable module ({exc})"
+        ) from None
     except TypeError as exc:
         raise config_error(
             source, "system.make_kwargs", system.make_kwargs, f"arguments {system.env} takes ({exc})"
@@ -163,7 +224,8 @@ class EnvironmentDynamics:
     ``step(x (N, n), u (N, m), t, noise (N, n))`` sets each row's state x* + x, steps the environment with
     u* + u clipped to the action space, reads the next state and returns it minus x*, plus
     ``process_noise_std · noise``. The environment's own termination and reward are ignored: the pipeline sets
-    the state of every step.
+    the state of every step. A MuJoCo environment whose step :func:`batch_step` reproduces is stepped every row at
+    once (:class:`MujocoBatchStep`, ``mujoco.rollout``); any other row by row.
     """
 
     def __init__(self, system: GymnasiumSystemConfig, source: str = "<config>"):
@@ -192,6 +254,7 @@ class EnvironmentDynamics:
         self.state_dim = self._read_state().size
         self.input_dim = self.action_low.size
         self.x_star, self.u_star = self._equilibrium()
+        self.batch: MujocoBatchStep | None = batch_step(self)
 
     # -- the environment's state ---------------------------------------------------------------------------
 
@@ -302,9 +365,13 @@ class EnvironmentDynamics:
         return rng.standard_normal((count, self.state_dim)) * std
 
     def step(self, x: np.ndarray, u: np.ndarray, t: int, noise: np.ndarray) -> np.ndarray:
-        x_next = np.empty_like(x)
-        for row in range(x.shape[0]):
-            x_next[row] = self.env_step(self.x_star + x[row], self.u_star + u[row]) - self.x_star
+        if self.batch is not None:
+            clipped = np.clip(self.u_star + u, self.action_low, self.action_high)
+            x_next = self.batch(self.x_star + x, clipped) - self.x_star
+        else:
+            x_next = np.empty_like(x)
+            for row in range(x.shape[0]):
+                x_next[row] = self.env_step(self.x_star + x[row], self.u_star + u[row]) - self.x_star
         return x_next + self.system.process_noise_std * noise
 
 
@@ -384,12 +451,16 @@ class GymnasiumKind(SystemKind):
             if system.structure == "full"
             else "the entries of A and B that are nonzero in the linearization"
         )
+        clipped = (
+            f"inputs are clipped to the action space [{env.action_low.tolist()}, {env.action_high.tolist()}]"
+            if np.isfinite(np.concatenate([env.action_low, env.action_high])).any()
+            else "the action space is unbounded (no input is clipped)"
+        )
         return ReportFacts(
             summary_reference="nominal",
             model_note=f"The model is x⁺ = A(θ) x + B(θ) u in deviation coordinates around the equilibrium "
             f"x* = {np.round(env.x_star, 6).tolist()}, u* = {np.round(env.u_star, 6).tolist()}, with {structure} "
-            f"({env.model.n_params} parameters); inputs are clipped to the action space "
-            f"[{env.action_low.tolist()}, {env.action_high.tolist()}]. {system.env} is nonlinear, so no θ is its "
+            f"({env.model.n_params} parameters); {clipped}. {system.env} is nonlinear, so no θ is its "
             "truth (no oracle), and there is no ceiling argmin_Θ V: it needs V's exact gradient through the plant, "
             "and the environment gives its steps, not their derivatives.",
             prior=f"the central-difference linearization of {system.env} at its equilibrium (step h = {lin.step:g}; "

@@ -1,7 +1,8 @@
 """`make bench`'s Gymnasium section: what a plant stepped in Python costs, and what tracing V every k-th iterate saves.
 
 Two measurements, each side by side in one run: seconds per 1000 plant steps (one state of one flight one step on)
-for each environment, as the kind steps a batch of flights (one loop per time step, row by row inside it) beside
+for each environment, as the kind steps a batch of flights (one loop per time step: inside it MuJoCo's batched
+``mujoco.rollout`` where it reproduces the environment's step, else the environment row by row) beside
 gymnasium's own vector API (``SyncVectorEnv``: one environment per flight, each one's state set before its step);
 and the refine stage of one seed with V (eq. (3)) traced at every iterate against every k-th
 (``refine.deployment_trace_every``), with the θ each method ends at compared bit for bit.
@@ -30,9 +31,21 @@ def _environment(env_id: str, config_path: Path):
     return environment(load_config(config_path, [f"system.env={env_id}"]).system)
 
 
+def _stabilizing_gain(env) -> np.ndarray:
+    """The LQR gain K (m, n) of the environment's linearization (Q = I, R = I): u = −K x holds it upright."""
+    from scipy.linalg import solve_discrete_are
+
+    A, B = env.linearization.A, env.linearization.B
+    P = solve_discrete_are(A, B, np.eye(A.shape[0]), np.eye(B.shape[1]))
+    return np.linalg.solve(np.eye(B.shape[1]) + B.T @ P @ B, B.T @ P @ A)
+
+
 def bench_gym_plant_steps(config_path: Path, flights: int, steps: int, repeats: int) -> list[dict]:
-    """Seconds per 1000 plant steps of ``flights`` flights stepped ``steps`` times, by the kind and by
-    ``SyncVectorEnv``, for each of :data:`GYM_ENVIRONMENTS`; the ratio is the vector API's time over the kind's."""
+    """Seconds per 1000 plant steps of ``flights`` flights stepped ``steps`` times under the linearization's LQR plus
+    a small random input, by the kind and by ``SyncVectorEnv``, for each of :data:`GYM_ENVIRONMENTS`; the ratio is
+    the vector API's time over the kind's. (Held upright, no MuJoCo joint reaches its limit, where the constraint
+    solver's warm start, each flight's own previous step's in the vector API and zero in the kind's batch, moves a
+    step at the solver's tolerance.)"""
     import gymnasium
 
     from spc_cli.systems.gymnasium_env import read_state, write_state
@@ -53,11 +66,12 @@ def bench_gym_plant_steps(config_path: Path, flights: int, steps: int, repeats: 
         x0 = env.sample_initial_states(rng, flights) * 0.1
         U = 0.01 * rng.standard_normal((steps, flights, env.input_dim))
         noise = np.zeros((flights, env.state_dim))
+        K = _stabilizing_gain(env)  # flights held near the equilibrium, as the pipeline's are (no joint at a limit)
 
-        def kind(env=env, x0=x0, U=U, noise=noise):
+        def kind(env=env, x0=x0, U=U, noise=noise, K=K):
             x = x0
             for t in range(steps):
-                x = env.step(x, U[t], t, noise)
+                x = env.step(x, U[t] - x @ K.T, t, noise)
             return x
 
         vector = gymnasium.vector.SyncVectorEnv(
@@ -66,12 +80,12 @@ def bench_gym_plant_steps(config_path: Path, flights: int, steps: int, repeats: 
         )
         vector.reset(seed=0)
 
-        def sync(env=env, vector=vector, x0=x0, U=U):
+        def sync(env=env, vector=vector, x0=x0, U=U, K=K):
             x = x0 + env.x_star
             for t in range(steps):
                 for sub, row in zip(vector.envs, x, strict=True):
                     write_state(sub.unwrapped, env.settable, row)
-                vector.step(U[t] + env.u_star)
+                vector.step(U[t] - (x - env.x_star) @ K.T + env.u_star)
                 x = np.stack([read_state(sub.unwrapped, env.settable) for sub in vector.envs])
             return x - env.x_star
 
@@ -85,6 +99,7 @@ def bench_gym_plant_steps(config_path: Path, flights: int, steps: int, repeats: 
                 "fast_s": kind_s,
                 "reference_s": sync_s,
                 "ratio": sync_s / kind_s,
+                "path": "mujoco.rollout, every row at once" if env.batch is not None else "env.step, row by row",
             }  # fmt: skip
         )
         vector.close()
@@ -137,13 +152,17 @@ def gym_section(frame: pd.DataFrame) -> list[str]:
     if not steps.empty:
         md += [
             f"Seconds per 1000 plant steps ({int(steps['size'].iloc[0])} steps: flights × time steps), the kind's "
-            "batch (one loop per time step, the environment stepped row by row from the states the pipeline sets) "
-            "beside gymnasium's `SyncVectorEnv` (one environment per flight, its state set before each step); "
-            "both end at the same states.",
+            "batch (one loop per time step, from the states the pipeline sets; inside it the path named) beside "
+            "gymnasium's `SyncVectorEnv` (one environment per flight, its state set before each step); both end at "
+            "the same states.",
             "",
-            "| environment | the kind (s / 1000 steps) | SyncVectorEnv (s / 1000 steps) | SyncVectorEnv / the kind |",
-            "|---|---|---|---|",
-            *[f"| {r.variant} | {r.fast_s:.4g} | {r.reference_s:.4g} | {r.ratio:.2f}× |" for r in steps.itertuples()],
+            "| environment | the kind's path | the kind (s / 1000 steps) | SyncVectorEnv (s / 1000 steps) | "
+            "SyncVectorEnv / the kind |",
+            "|---|---|---|---|---|",
+            *[
+                f"| {r.variant} | {r.path} | {r.fast_s:.4g} | {r.reference_s:.4g} | {r.ratio:.2f}× |"
+                for r in steps.itertuples()
+            ],
             "",
         ]
     for r in cadence.itertuples():

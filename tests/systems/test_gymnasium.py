@@ -19,6 +19,7 @@ from spc_cli.systems import build_task
 from spc_cli.systems.gymnasium_env import environment
 from tests.support.cli import assert_user_error, invoke
 from tests.support.common import ROOT
+from tests.support.gym_envs import UNBOUNDED_PENDULUM
 
 pytest.importorskip("gymnasium")
 
@@ -114,10 +115,52 @@ def test_mujocos_state_is_qpos_then_qvel_and_its_linearization_predicts_a_small_
         assert np.max(np.abs(moved - predicted)) < 100 * scale**2  # a first-order model of the step
 
 
+def mujoco_cartpole():
+    pytest.importorskip("mujoco")
+    return environment(parse_config(raw_config(env="InvertedPendulum-v5", initial_std=0.01)).system)
+
+
+def rowwise_steps(env, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The environment's own ``step``, one row after another (deviation coordinates, inputs clipped)."""
+    return np.array([env.env_step(env.x_star + xr, env.u_star + ur) - env.x_star for xr, ur in zip(x, u, strict=True)])
+
+
+def test_mujocos_batched_step_is_the_environments_step_bit_for_bit_inputs_clipped():
+    env = mujoco_cartpole()
+    assert env.batch is not None  # InvertedPendulum-v5 passes the check, so flights use it
+    rng = np.random.default_rng(3)
+    x = 0.05 * rng.standard_normal((50, 4))
+    u = 4.0 * rng.standard_normal((50, 1))  # a third of them beyond the action space [-3, 3]
+    assert np.mean(np.abs(u) > 3.0) > 0.2
+    np.testing.assert_array_equal(env.step(x, u, 0, np.zeros_like(x)), rowwise_steps(env, x, u))
+
+
+def test_mujocos_batched_step_of_a_row_does_not_depend_on_the_other_rows():
+    env = mujoco_cartpole()
+    rng = np.random.default_rng(4)
+    x = 2.0 * rng.standard_normal((40, 4))  # far enough out that joint limits are active on some rows
+    u = 3.0 * rng.standard_normal((40, 1))
+    noise = np.zeros_like(x)
+    whole = env.step(x, u, 0, noise)
+    order = rng.permutation(40)
+    np.testing.assert_array_equal(env.step(x[order], u[order], 0, noise), whole[order])
+    alone = np.concatenate([env.step(x[r : r + 1], u[r : r + 1], 0, noise[:1]) for r in range(40)])
+    np.testing.assert_array_equal(alone, whole)
+
+
+def test_classic_control_has_no_batched_step_and_is_stepped_row_by_row():
+    env = environment(parse_config(raw_config()).system)  # Pendulum-v1
+    assert env.batch is None
+    rng = np.random.default_rng(5)
+    x, u = 0.1 * rng.standard_normal((5, 2)), rng.standard_normal((5, 1))
+    np.testing.assert_array_equal(env.step(x, u, 0, np.zeros_like(x)), rowwise_steps(env, x, u))
+
+
 @pytest.mark.parametrize(
     "system, field",
     [
         ({"env": "NoSuchEnv-v0"}, "system.env"),
+        ({"env": "no_such_module:NoSuchEnv-v0"}, "system.env"),
         ({"env": "CartPole-v1"}, "system.env"),
         ({"equilibrium": {"state": [0.0], "input": [0.0]}}, "system.equilibrium.state"),
         ({"equilibrium": {"state": [0.5, 0.0], "input": [0.0]}}, "system.equilibrium"),
@@ -128,6 +171,7 @@ def test_mujocos_state_is_qpos_then_qvel_and_its_linearization_predicts_a_small_
     ],
     ids=[
         "unknown-id",
+        "unimportable-module",
         "discrete",
         "equilibrium-length",
         "not-a-rest-point",
@@ -155,6 +199,31 @@ def test_the_pendulum_runs_the_whole_cli(tmp_path):
     results = (tmp_path / "r" / "results.md").read_text()
     assert "| nominal (physics prior)† |" in results and "| TPC |" in results
     assert "central-difference linearization of Pendulum-v1" in (tmp_path / "r" / "details.md").read_text()
+
+
+UNBOUNDED = {"env": UNBOUNDED_PENDULUM, "equilibrium": {"state": [0.0, 0.0], "input": [0.0]}}
+
+
+def test_an_unbounded_action_space_gives_unbounded_inputs_none_clipped():
+    env = environment(parse_config(raw_config(**UNBOUNDED)).system)
+    lower, upper = env.input_bounds
+    assert np.all(np.isneginf(lower)) and np.all(np.isposinf(upper))
+    x_next = env.step(np.zeros((1, 2)), np.array([[50.0]]), 0, np.zeros((1, 2)))  # 25× Pendulum-v1's torque limit
+    a, b = pendulum_linearization(10.0)  # from upright at rest, one step is exactly B u (sin 0 = 0)
+    np.testing.assert_allclose(x_next[0], (b * 50.0).ravel(), rtol=1e-12)
+
+
+def test_an_unbounded_action_space_runs_the_whole_cli_and_says_the_inputs_are_unbounded(tmp_path):
+    overrides = [f"system.env={UNBOUNDED_PENDULUM}", "system.equilibrium={state: [0.0, 0.0], input: [0.0]}"]
+    sets = [arg for item in overrides for arg in ("--set", item)]
+    result = invoke(
+        "run", "--config", SMOKE_GYM, "--data-root", tmp_path / "d", "--out", tmp_path / "r", "-q", "--no-figures",
+        *sets,
+    )  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    details = (tmp_path / "r" / "details.md").read_text()
+    assert "the action space is unbounded (no input is clipped)" in details and "-inf" not in details
+    assert "MPC (horizon 5, no input bounds)" in details and "≤ inf" not in details
 
 
 def test_without_the_extra_a_gymnasium_config_is_one_line_naming_the_extra(monkeypatch):

@@ -48,12 +48,16 @@ DIAGNOSTIC_COLUMNS = [
 def _bounds_text(cfg) -> str:
     """The closed loop's input bounds in words."""
     bounds = cfg.input_bounds()
-    if bounds is None:
+    if bounds is None or not np.isfinite(np.concatenate(bounds)).any():  # an unbounded action space too
         return "no input bounds"
     lo, hi = bounds
+
+    def number(v: float) -> str:
+        return f"{v:g}" if np.isfinite(v) else ("∞" if v > 0 else "−∞")
+
     if np.allclose(lo, -hi) and np.allclose(hi, hi[0]):
-        return f"|u| ≤ {hi[0]:g}"
-    return "u within [" + ", ".join(f"{a:g}" for a in lo) + "] to [" + ", ".join(f"{b:g}" for b in hi) + "]"
+        return f"|u| ≤ {number(hi[0])}"
+    return "u within [" + ", ".join(map(number, lo)) + "] to [" + ", ".join(map(number, hi)) + "]"
 
 
 def regulation_sections(ctx: ReportContext) -> list[str]:
