@@ -82,8 +82,9 @@ class GymnasiumSystemConfig(Strict):
     kind: Literal["gymnasium"]
     """Selects this system kind: ``gymnasium``, an environment of Gymnasium (classic control or MuJoCo) as the plant."""
     env: Annotated[str, Field(min_length=1)]
-    """The environment's id, as ``gymnasium.make`` takes it (``Pendulum-v1``, ``InvertedPendulum-v5``). Its action
-    space must be a continuous ``Box`` and its state settable."""
+    """The environment's id, as ``gymnasium.make`` takes it (``Pendulum-v1``, ``InvertedPendulum-v5``, or an
+    environment of your own as ``module:id``, the module imported first to register it). Its action space must be a
+    continuous ``Box`` (unbounded: no input bounds) and its state settable."""
     make_kwargs: dict[str, Any] = {}
     """Keyword arguments of ``gymnasium.make`` (e.g. ``{g: 9.81}`` for ``Pendulum-v1``); default none."""
     equilibrium: EquilibriumConfig | None = None
