@@ -120,6 +120,25 @@ def test_step_rule_ratio_texts_mark_the_bounds_of_budget_stops():
     assert _fewer_text("evaluations", "1×", 1.002) == "about as many evaluations"
 
 
+def test_the_stage_times_say_when_their_manifests_are_not_one_runs(tmp_path):
+    import json
+
+    from tests.support.benchmarks import _stage_section, stage_times
+
+    def manifest(experiment: str, stage: str, code: str, seconds: float) -> None:
+        path = tmp_path / experiment / "seed-0" / stage / "manifest.json"
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps({"stage": stage, "wall_time_s": seconds, "code_hash": code * 64}))
+
+    manifest("a", "collect", "1", 2.0)
+    manifest("b", "collect", "1", 3.0)
+    one_run = "\n".join(_stage_section(stage_times(tmp_path), tmp_path))
+    assert "Sum of stage times: 5 s" in one_run and "not one run's" not in one_run
+    manifest("b", "refine", "2", 4.0)
+    mixed = "\n".join(_stage_section(stage_times(tmp_path), tmp_path))
+    assert f"not one run's: by the code hash each records, a by {'1' * 12}; b by {'1' * 12},{'2' * 12}." in mixed
+
+
 # ---- make mutate refuses bad input with one line (issue 17): an unknown module, a dirty tree, a bad budget.
 
 

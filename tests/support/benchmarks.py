@@ -297,10 +297,19 @@ def stage_times(data_root: Path) -> list[dict]:
     for manifest in sorted(data_root.glob("*/seed-*/**/manifest.json")):
         d = json.loads(manifest.read_text())
         experiment = manifest.relative_to(data_root).parts[0]
-        rows.append({"experiment": experiment, "stage": d["stage"], "wall_time_s": d["wall_time_s"]})
+        rows.append(
+            {
+                "experiment": experiment,
+                "stage": d["stage"],
+                "wall_time_s": d["wall_time_s"],
+                "code": d["code_hash"][:12],
+            }
+        )
     if not rows:
         return []
-    frame = pd.DataFrame(rows).groupby(["experiment", "stage"], sort=False)["wall_time_s"].sum().reset_index()
+    grouped = pd.DataFrame(rows).groupby(["experiment", "stage"], sort=False)
+    frame = grouped["wall_time_s"].sum().reset_index()
+    frame["code"] = grouped["code"].agg(lambda codes: ",".join(sorted(set(codes)))).to_numpy()
     return frame.to_dict("records")
 
 
@@ -978,6 +987,19 @@ def _stage_section(stages: list[dict], data_root: Path) -> list[str]:
         md += [f"| {s['experiment']} | {s['stage']} | {s['wall_time_s']:.1f} |" for s in stages]
         total = sum(s["wall_time_s"] for s in stages)
         md += ["", f"Sum of stage times: {total:.0f} s (make reproduce runs two jobs at a time)."]
+        per_experiment: dict[str, set[str]] = {}
+        for s in stages:
+            per_experiment.setdefault(s["experiment"], set()).update(s["code"].split(","))
+        codes = {experiment: ",".join(sorted(hashes)) for experiment, hashes in per_experiment.items()}
+        if len(set().union(*per_experiment.values())) > 1:  # not one run's manifests: say whose are whose
+            by_code: dict[str, list[str]] = {}
+            for experiment, code in codes.items():
+                by_code.setdefault(code, []).append(experiment)
+            md.append(
+                "These manifests are not one run's: by the code hash each records, "
+                + "; ".join(f"{', '.join(names)} by {code}" for code, names in by_code.items())
+                + ". The sum mixes runs made under different loads, and the wall time below is the last full run's."
+            )
         wall = data_root / "reproduce_wall_s.txt"
         if wall.exists():
             md.append(
