@@ -19,9 +19,10 @@ from spc_cli.systems import build_task
 from spc_cli.systems.gymnasium_env import environment
 from tests.support.cli import assert_user_error, invoke
 from tests.support.common import ROOT
-from tests.support.gym_envs import UNBOUNDED_PENDULUM
 
 pytest.importorskip("gymnasium")
+
+from tests.support.gym_envs import UNBOUNDED_PENDULUM  # noqa: E402 (it registers an environment: gymnasium first)
 
 SMOKE_GYM = ROOT / "configs" / "smoke-gym.yaml"
 
