@@ -78,10 +78,15 @@ def method_model(ctx: RunContext, method: str):
         return load_theta(ctx, ctx.model_path, "identify"), None, [ctx.model_path]
     path = ctx.refined_model_path(base)
     arrays = load_model(ctx, path, "refine")
-    ctrl = None
-    if "q_diag" in arrays:
-        ctrl = QuadraticCost(np.diag(arrays["q_diag"]), np.diag(arrays["r_diag"]), ctx.task.cost.P)
-    return arrays["theta"], ctrl, [path]
+    return arrays["theta"], _learned_weights(ctx, arrays, ""), [path]
+
+
+def _learned_weights(ctx: RunContext, arrays, suffix: str) -> QuadraticCost | None:
+    """The controller's learned diagonal weights kept in model.npz (``q_diag<suffix>``, ``r_diag<suffix>``), with
+    the task's terminal weight; None where the method learns none."""
+    if f"q_diag{suffix}" not in arrays:
+        return None
+    return QuadraticCost(np.diag(arrays[f"q_diag{suffix}"]), np.diag(arrays[f"r_diag{suffix}"]), ctx.task.cost.P)
 
 
 def _rollout_frame(flights, state_names) -> pd.DataFrame:
@@ -422,10 +427,8 @@ def _probe_model(ctx: RunContext, method: str, theta, ctrl) -> tuple[np.ndarray,
     theta_probe = arrays["theta_probe"]
     if theta_probe.shape != theta.shape or not np.all(np.isfinite(theta_probe)):
         raise ArtifactError(f"{path}: array 'theta_probe' has shape {theta_probe.shape} or non-finite entries")
-    ctrl_probe = ctrl
-    if "q_diag_probe" in arrays:
-        ctrl_probe = QuadraticCost(np.diag(arrays["q_diag_probe"]), np.diag(arrays["r_diag_probe"]), ctx.task.cost.P)
-    return theta_probe, ctrl_probe, "its refine run's rerun θ"
+    ctrl_probe = _learned_weights(ctx, arrays, "_probe")
+    return theta_probe, ctrl if ctrl_probe is None else ctrl_probe, "its refine run's rerun θ"
 
 
 def _rounding_probe(ctx: RunContext, method: str, source, metrics: dict, other: OtherRounding) -> dict:

@@ -33,11 +33,10 @@ def _environment(env_id: str, config_path: Path):
 
 def _stabilizing_gain(env) -> np.ndarray:
     """The LQR gain K (m, n) of the environment's linearization (Q = I, R = I): u = −K x holds it upright."""
-    from scipy.linalg import solve_discrete_are
+    from spc_cli.lq import lqr_gain
 
     A, B = env.linearization.A, env.linearization.B
-    P = solve_discrete_are(A, B, np.eye(A.shape[0]), np.eye(B.shape[1]))
-    return np.linalg.solve(np.eye(B.shape[1]) + B.T @ P @ B, B.T @ P @ A)
+    return lqr_gain(A, B, np.eye(A.shape[0]), np.eye(B.shape[1]))
 
 
 def bench_gym_plant_steps(config_path: Path, flights: int, steps: int, repeats: int) -> list[dict]:
