@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -14,11 +15,14 @@ from tests.support.benchmarks import _quadrotor_problem, bench_mpc_step, dense_r
 from tests.support.common import ROOT
 from tests.support.mutation import (
     CORE_MODULES,
+    STATS,
     MutantSources,
     MutateError,
     fastest_first,
+    forget_kills_by,
     module_of,
     parse_modules,
+    prune_copies,
     require_clean_tree,
     unjudged_in,
 )
@@ -183,6 +187,54 @@ def test_a_subset_resumes_with_the_mutants_of_its_modules_that_have_no_verdict()
     }
     assert unjudged_in(["lq", "optim"], verdicts) == ["spc_cli.lq.a__mutmut_1", "spc_cli.optim.box.b__mutmut_1"]
     assert unjudged_in(["box_qp"], verdicts) == []
+
+
+def test_a_test_file_gone_from_the_repo_leaves_mutants_and_the_kills_its_tests_may_have_made_are_judged_again(
+    tmp_path,
+):
+    root, mutants = tmp_path / "repo", tmp_path / "repo" / "mutants"
+    for path in ("tests/core/test_kept.py", "configs/a.yaml"):
+        (root / path).parent.mkdir(parents=True, exist_ok=True)
+        (root / path).write_text("")
+    for path in (
+        "tests/core/test_kept.py",
+        "tests/core/test_merged.py",
+        "tests/core/__pycache__/x.pyc",
+        "configs/a.yaml",
+        "configs/old.yaml",
+    ):
+        (mutants / path).parent.mkdir(parents=True, exist_ok=True)
+        (mutants / path).write_text("")
+    assert prune_copies(root, mutants) == ["tests/core/test_merged.py", "configs/old.yaml"]
+    assert (mutants / "tests/core/test_kept.py").exists() and (mutants / "tests/core/__pycache__/x.pyc").exists()
+    assert not (mutants / "tests/core/test_merged.py").exists() and not (mutants / "configs/old.yaml").exists()
+
+    kept, merged = "tests/core/test_kept.py::test_a", "tests/core/test_merged.py::test_b"
+    (mutants / STATS).write_text(
+        json.dumps(
+            {
+                "tests_by_mangled_function_name": {"spc_cli.mpc.f": [kept, merged], "spc_cli.mpc.xǁCǁg": [kept]},
+                "duration_by_test": {kept: 0.1, merged: 40.0},
+            }
+        )
+    )
+    meta = mutants / "spc_cli" / "mpc.py.meta"
+    meta.parent.mkdir(parents=True)
+    codes = {
+        "spc_cli.mpc.f__mutmut_1": 1,
+        "spc_cli.mpc.f__mutmut_2": 0,
+        "spc_cli.mpc.f__mutmut_3": None,
+        "spc_cli.mpc.xǁCǁg__mutmut_1": 1,
+    }
+    meta.write_text(json.dumps({"exit_code_by_key": codes, "durations_by_key": {}}))
+    assert forget_kills_by(["tests/core/test_merged.py"], mutants) == 1
+    after = json.loads(meta.read_text())
+    # f's kill may have been the merged file's test: judged again; its survivor stays one, g never ran that test
+    assert after["exit_code_by_key"] == {**codes, "spc_cli.mpc.f__mutmut_1": None}
+    assert after["durations_by_key"] == {}
+    stats = json.loads((mutants / STATS).read_text())
+    assert stats["tests_by_mangled_function_name"] == {"spc_cli.mpc.f": [kept], "spc_cli.mpc.xǁCǁg": [kept]}
+    assert stats["duration_by_test"] == {kept: 0.1}
 
 
 def test_a_mutants_tests_run_module_by_module_the_cheapest_first():

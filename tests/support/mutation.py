@@ -7,9 +7,11 @@ makes every small change its operators know (a number, an operator, a name, an a
 assignment to None, ...), and runs, for each change, only the tests that call the changed function
 (its test selection, recorded in a first run of the suite). A mutant is *killed* when one of them
 fails. The run stops at the time budget and resumes where it stopped on the next ``make mutate``
-(mutmut keeps its verdicts in ``mutants/``). The summary, ``reports/mutation/summary.md``, gives the
-mutants per module, killed and survived, and every survivor with its one-line reason, read from
-``tests/mutation_survivors.yaml`` (a survivor without a reason is listed as not yet reviewed).
+(mutmut keeps its verdicts in ``mutants/``). A file removed from the repo since mutmut copied it into
+``mutants/`` is removed there too, and the kills its tests may have made are judged again. The summary,
+``reports/mutation/summary.md``, gives the mutants per module, killed and survived, and every survivor with
+its one-line reason, read from ``tests/mutation_survivors.yaml`` (a survivor without a reason is listed as
+not yet reviewed).
 
 Not part of CI: the whole core takes about an hour on 2 cores.
 """
@@ -172,6 +174,66 @@ def _mutmut(arguments: list[str], children: int, budget_s: float) -> bool:
             os.killpg(proc.pid, signal.SIGTERM)
             proc.wait()
             return True
+
+
+#: the folders mutmut copies into ``mutants/`` beside the mutated source (its default ``tests/`` and ``also_copy``
+#: of ``[tool.mutmut]``): it copies them over what is there and deletes nothing, so a file removed from the repo (a
+#: test file merged into another) stays in ``mutants/`` and goes on running among a mutant's tests
+COPIED_FOLDERS = ("tests", "configs", "pipelines", "reports", "docs")
+
+
+def prune_copies(root: Path = ROOT, mutants: Path = MUTANTS) -> list[str]:
+    """Delete the files of ``mutants/``'s copied folders that the repo no longer has; their paths, relative."""
+    removed = []
+    for folder in COPIED_FOLDERS:
+        for path in sorted((mutants / folder).rglob("*")):
+            relative = path.relative_to(mutants)
+            if path.is_file() and "__pycache__" not in relative.parts and not (root / relative).exists():
+                path.unlink()
+                removed.append(relative.as_posix())
+    return removed
+
+
+def _function_of(mutant: str) -> str:
+    """The function a mutant's name belongs to, as mutmut's test records name it."""
+    return mutant.replace("__init__.", "").rsplit("__mutmut_", 1)[0]
+
+
+def forget_kills_by(files: list[str], mutants: Path = MUTANTS) -> int:
+    """Forget every kill a test in one of ``files`` (paths relative to the repo) may have made, and those tests.
+
+    mutmut does not record which test killed a mutant: every killed mutant whose function's tests include one of
+    them goes back to no verdict (the next run judges it again, by the tests there are), and the tests leave
+    mutmut's records (which tests call each function, their durations). A survivor stays one: fewer tests kill no
+    more. Returns how many verdicts were dropped.
+    """
+    stats_path = mutants / STATS
+    gone = set(files)
+    if not gone or not stats_path.is_file():
+        return 0
+    stats = json.loads(stats_path.read_text())
+
+    def removed(test: str) -> bool:
+        return test.split("::", 1)[0] in gone
+
+    by_function = stats.get("tests_by_mangled_function_name", {})
+    touched = {function for function, tests in by_function.items() if any(map(removed, tests))}
+    dropped = 0
+    for meta in sorted(mutants.glob("spc_cli/**/*.py.meta")):
+        record = json.loads(meta.read_text())
+        codes = record["exit_code_by_key"]
+        mine = [name for name, code in codes.items() if code in KILLED and _function_of(name) in touched]
+        for name in mine:
+            codes[name] = None
+        if mine:
+            meta.write_text(json.dumps(record))
+            dropped += len(mine)
+    stats["tests_by_mangled_function_name"] = {
+        function: [test for test in tests if not removed(test)] for function, tests in by_function.items()
+    }
+    stats["duration_by_test"] = {t: d for t, d in stats.get("duration_by_test", {}).items() if not removed(t)}
+    stats_path.write_text(json.dumps(stats))
+    return dropped
 
 
 def run_mutmut(modules: list[str], budget_s: float, children: int) -> tuple[float, bool]:
@@ -339,6 +401,14 @@ def main(argv: list[str] | None = None) -> int:
     log = MUTANTS / "make-mutate.json"  # the run time over resumed runs, kept beside mutmut's verdicts
     spent = json.loads(log.read_text()) if log.exists() else {"seconds": 0.0, "stopped": False}
     if not args.summary_only:
+        removed = prune_copies()
+        if removed:
+            dropped = forget_kills_by([path for path in removed if path.endswith(".py")])
+            print(
+                f"make mutate: {len(removed)} files gone from the repo removed from mutants/ "
+                f"({', '.join(removed[:3])}{', …' if len(removed) > 3 else ''}); {dropped} kills their tests may "
+                "have made are judged again"
+            )
         seconds, stopped = run_mutmut(modules, args.budget_s, args.children)
         spent = {"seconds": spent["seconds"] + seconds, "stopped": stopped}
         log.write_text(json.dumps(spent))
