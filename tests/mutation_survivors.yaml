@@ -333,3 +333,4 @@ spc_cli.surrogates.x__evaluation_sensitivity__mutmut_23: "Equivalent: the name o
 "spc_cli.mpc.xǁLinearMPCǁbounded_plan__mutmut_8": "Equivalent: as bounded_plan 6 (np.asarray without a dtype)."
 "spc_cli.box_qp.x_solve_box_qp__mutmut_40": "Equivalent in every result: the starting guess then also holds inputs whose unconstrained plan sits at a lower bound to the last bit, where that bound is active with a zero multiplier or free alike; only where the exact active-set search starts moves, and the strictly convex QP has one optimum."
 "spc_cli.box_qp.x_solve_box_qp__mutmut_41": "Equivalent in every result: as solve_box_qp 40, at an upper bound."
+"spc_cli.box_qp.x_solve_box_qp__mutmut_9": "Equivalent: a bound given without the other is refused just above, so the two None tests are both true or both false, and 'or' and 'and' between them agree."
