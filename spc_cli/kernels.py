@@ -1,24 +1,20 @@
-"""Compiled inner loops of the LQ core and the quadrotor plant (numba, no I/O).
+"""Compiled inner loops of the LQ core, the quadrotor plant and the box QP (numba, no I/O).
 
-The numerics of :mod:`spc_cli.lq` and of the quadrotor RK4 are sequential
-recursions over time with tiny matrices (n ≤ 8, m ≤ 3) and a batch of ~30
-scenarios. In NumPy every step costs several ~1 µs library calls whose
-arithmetic is a few hundred flops, so the Python/NumPy call overhead, not
-arithmetic, set the run time (a quadrotor gradient: ~12 000 NumPy calls).
-These kernels run the same recursions as plain loops compiled once by numba
-and cached on disk (``cache=True``), without BLAS, so they need no thread
-pinning either.
+The numerics of :mod:`spc_cli.lq` and of the quadrotor RK4 are sequential recursions over time with tiny matrices
+(n ≤ 8, m ≤ 3) and a batch of ~30 scenarios. In NumPy every step costs several ~1 µs library calls whose arithmetic
+is a few hundred flops, so the call overhead, not arithmetic, set the run time (a quadrotor gradient: ~12 000 NumPy
+calls). These kernels run the same recursions as plain loops compiled once by numba and cached on disk
+(``cache=True``), without BLAS, so they need no thread pinning either.
 
-Each kernel keeps the arithmetic of the NumPy code it replaced, term by term
-and in the same order where the order is visible; the results agree with the
-earlier NumPy loops to rounding (the regression test holds them to the
-committed reports at rtol 1e-7). ``fastmath`` stays off: IEEE semantics, no
-reassociation.
+Each kernel keeps the arithmetic of the NumPy code it replaced, term by term and in the same order where the order
+is visible; the results agree with the earlier NumPy loops to rounding (the regression test holds them to the
+committed reports at rtol 1e-7). ``fastmath`` stays off: IEEE semantics, no reassociation, no fused multiply-add.
+numba vectorizes a loop over a zero-based range (``range(n)`` over a view), not one from an offset
+(``range(b, n)``): the box QP's loops over independent entries are written that way.
 
-Shapes follow :mod:`spc_cli.lq`: a leading batch axis ``N``; a batch axis of
-length 1 broadcasts (a disturbance shared by every scenario); a batch axis of
-length 0 means "absent" (no disturbance, no linear input term), which keeps
-every kernel to one compiled signature per dtype layout.
+Shapes follow :mod:`spc_cli.lq`: a leading batch axis ``N``; a batch axis of length 1 broadcasts (a disturbance
+shared by every scenario); a batch axis of length 0 means "absent" (no disturbance, no linear input term), which
+keeps every kernel to one compiled signature per dtype layout.
 """
 
 from __future__ import annotations
@@ -84,14 +80,11 @@ def riccati_recursion(A, B, Q, R, P, horizon):  # pragma: no cover - compiled
     G_inv = np.empty((T, m, m))
     SB = np.empty((T, n, m))
     S[T] = P
-    AT = np.ascontiguousarray(A.T)
-    BT = np.ascontiguousarray(B.T)
+    AT, BT = np.ascontiguousarray(A.T), np.ascontiguousarray(B.T)
     G = np.empty((m, m))
     L_inv = np.zeros((m, m))
-    SBT = np.empty((m, n))
-    SBtA = np.empty((m, n))
-    ABK = np.empty((n, n))
-    AtS = np.empty((n, n))
+    SBT, SBtA = np.empty((m, n)), np.empty((m, n))
+    ABK, AtS = np.empty((n, n)), np.empty((n, n))
     for t in range(T - 1, -1, -1):
         Sn = S[t + 1]
         _matmul(Sn, B, SB[t])
@@ -181,14 +174,10 @@ def affine_lq_solve(A, B, S, K, G_inv, SB, x0, w, r):  # pragma: no cover - comp
     U : (N, T, m), X : (N, T+1, n).
     """
     T, m, n = K.shape
-    N = x0.shape[0]
-    Nw = w.shape[0]
-    Nr = r.shape[0]
+    N, Nw, Nr = x0.shape[0], w.shape[0], r.shape[0]
     width = N if (Nw > 1 or Nr > 0) else 1
     k = np.empty((width, T, m))
-    s = np.empty(n)
-    Sws = np.empty(n)
-    rhs = np.empty(m)
+    s, Sws, rhs = np.empty(n), np.empty(n), np.empty(m)
     for b in range(width):
         iw = b if Nw > 1 else 0
         s[:] = 0.0
@@ -222,12 +211,9 @@ def affine_lq_solve(A, B, S, K, G_inv, SB, x0, w, r):  # pragma: no cover - comp
                 for i in range(n):
                     acc += Sws[i] * A[i, j]
                 s[j] = acc
-    X = np.empty((N, T + 1, n))
-    U = np.empty((N, T, m))
-    AT = np.ascontiguousarray(A.T)
-    BT = np.ascontiguousarray(B.T)
-    ax = np.empty(n)
-    bu = np.empty(n)
+    X, U = np.empty((N, T + 1, n)), np.empty((N, T, m))
+    AT, BT = np.ascontiguousarray(A.T), np.ascontiguousarray(B.T)
+    ax, bu = np.empty(n), np.empty(n)
     for b in range(N):
         kb = b if width > 1 else 0
         iw = b if Nw > 1 else 0
@@ -259,10 +245,8 @@ def linear_rollout(A, B, x0, U, W):  # pragma: no cover - compiled
     Nu, T, m = U.shape
     Nw = W.shape[0]
     X = np.empty((N, T + 1, n))
-    AT = np.ascontiguousarray(A.T)
-    BT = np.ascontiguousarray(B.T)
-    ax = np.empty(n)
-    bu = np.empty(n)
+    AT, BT = np.ascontiguousarray(A.T), np.ascontiguousarray(B.T)
+    ax, bu = np.empty(n), np.empty(n)
     for b in range(N):
         iu = b if Nu > 1 else 0
         iw = b if Nw > 1 else 0
@@ -290,10 +274,8 @@ def lagged_input_rollout(A, B, lag, x0, U, W):  # pragma: no cover - compiled
     N, n = x0.shape
     T, m = U.shape[1], U.shape[2]
     X = np.empty((N, T + 1, n))
-    AT = np.ascontiguousarray(A.T)
-    BT = np.ascontiguousarray(B.T)
-    ax = np.empty(n)
-    bu = np.empty(n)
+    AT, BT = np.ascontiguousarray(A.T), np.ascontiguousarray(B.T)
+    ax, bu = np.empty(n), np.empty(n)
     applied = np.empty(m)
     for b in range(N):
         applied[:] = 0.0
@@ -494,58 +476,74 @@ def _fix_active(lo, hi, at_lo, at_hi, u, free):  # pragma: no cover - compiled
 
 
 @_inline_kernel
-def _solve_free(H, g, at_lo, at_hi, u, free, nf):  # pragma: no cover - compiled
+def _sum_columns(HT, u, use, out):  # pragma: no cover - compiled
+    """``out[i] = Σ_{j: use[j]} H[i, j] u[j]`` for every row i, over j in order from 0.0 (``HT`` = Hᵀ, contiguous:
+    j outside, each row's sum inside, from one row of Hᵀ; it vectorizes, each sum's additions in their order)."""
+    for i in range(out.shape[0]):
+        out[i] = 0.0
+    for j in range(HT.shape[0]):
+        if use[j]:
+            uj = u[j]
+            row = HT[j]
+            for i in range(out.shape[0]):
+                out[i] += row[i] * uj
+
+
+@_inline_kernel
+def _solve_free(H, HT, g, at_lo, at_hi, u, free, nf, active, acc):  # pragma: no cover - compiled
     """The free inputs of u from the reduced system ``H_ff u_f = −(g_f + H_fa u_a)`` by a Cholesky factorization
-    ``H_ff = L Lᵀ``; False (u unchanged) when H_ff is not positive definite to rounding."""
+    ``H_ff = L Lᵀ``; False (u unchanged) when H_ff is not positive definite to rounding. Each entry is the sum of
+    the column-by-column Cholesky and substitutions, term for term in order, with the independent entries
+    innermost over zero-based views (the loops numba vectorizes) of Lᵀ's contiguous rows."""
     d = g.shape[0]
-    L = np.zeros((nf, nf))
+    LT = np.empty((nf, nf))  # Lᵀ: row k is column k of L
     rhs = np.empty(nf)
+    col = np.empty(nf)
+    for j in range(d):
+        active[j] = at_lo[j] or at_hi[j]
+    _sum_columns(HT, u, active, acc)  # H_fa u_a, every row
     for a in range(nf):
-        i = free[a]
-        acc = 0.0
-        for j in range(d):
-            if at_lo[j] or at_hi[j]:
-                acc += H[i, j] * u[j]
-        rhs[a] = -(g[i] + acc)
-    # Cholesky H_ff = L Lᵀ, column by column (d ≤ a few hundred: the loops cost less than a LAPACK call)
+        rhs[a] = -(g[free[a]] + acc[free[a]])
+    # Cholesky H_ff = L Lᵀ, column by column: column b is H_ff's, less L[:, k] L[b, k] for k < b in order
     for b in range(nf):
-        s = H[free[b], free[b]]
+        c, rows = col[b:nf], free[b:nf]
+        for a in range(c.shape[0]):
+            c[a] = H[rows[a], free[b]]
         for k in range(b):
-            s -= L[b, k] * L[b, k]
-        if not s > 0.0:
+            lbk, lk = LT[k, b], LT[k, b:nf]
+            for a in range(c.shape[0]):
+                c[a] -= lk[a] * lbk
+        if not c[0] > 0.0:
             return False
-        L[b, b] = math.sqrt(s)
-        for a in range(b + 1, nf):
-            s = H[free[a], free[b]]
-            for k in range(b):
-                s -= L[a, k] * L[b, k]
-            L[a, b] = s / L[b, b]
-    for a in range(nf):  # L y = rhs
-        s = rhs[a]
-        for k in range(a):
-            s -= L[a, k] * rhs[k]
-        rhs[a] = s / L[a, a]
+        diagonal, lb = math.sqrt(c[0]), LT[b, b:nf]
+        lb[0] = diagonal
+        for a in range(1, c.shape[0]):
+            lb[a] = c[a] / diagonal
+    for k in range(nf):  # L y = rhs: y_k, then its term out of every later row
+        yk = rhs[k] / LT[k, k]
+        rhs[k] = yk
+        later, lk = rhs[k + 1 : nf], LT[k, k + 1 : nf]
+        for a in range(later.shape[0]):
+            later[a] -= lk[a] * yk
     for a in range(nf - 1, -1, -1):  # Lᵀ u_f = y
         s = rhs[a]
         for k in range(a + 1, nf):
-            s -= L[k, a] * rhs[k]
-        rhs[a] = s / L[a, a]
+            s -= LT[a, k] * rhs[k]
+        rhs[a] = s / LT[a, a]
     for a in range(nf):
         u[free[a]] = rhs[a]
     return True
 
 
 @_inline_kernel
-def _update_active_set(H, g, lo, hi, u, at_lo, at_hi, grad):  # pragma: no cover - compiled
+def _update_active_set(HT, g, lo, hi, u, at_lo, at_hi, grad, every):  # pragma: no cover - compiled
     """Release the bounds whose multiplier (a component of ``H u + g``, kept in ``grad``) has the wrong sign and fix
     the free inputs that left their box; returns whether the active set changed."""
     d = g.shape[0]
+    _sum_columns(HT, u, every, grad)  # H u + g: the bound multipliers on the active set (their sign: which side)
     largest = 0.0
-    for i in range(d):  # H u + g: the bound multipliers on the active set (their sign says which side holds)
-        acc = 0.0
-        for j in range(d):
-            acc += H[i, j] * u[j]
-        grad[i] = acc + g[i]
+    for i in range(d):
+        grad[i] = grad[i] + g[i]
         largest = max(largest, abs(grad[i]))
     scale = 1e-9 * max(1.0, largest)
     changed = False
@@ -568,12 +566,10 @@ def _update_active_set(H, g, lo, hi, u, at_lo, at_hi, grad):  # pragma: no cover
 
 @_kernel
 def box_qp_active_set(H, g, lo, hi, at_lo_start, at_hi_start, iterations):  # pragma: no cover - compiled
-    """The primal-dual active-set method of :func:`spc_cli.box_qp.box_qp_active_set`, compiled.
-
-    Each iteration fixes the guessed active inputs at their bounds (:func:`_fix_active`) and solves the free
-    inputs' reduced system ``H_ff u_f = −(g_f + H_fa u_a)`` by a Cholesky factorization (:func:`_solve_free`; H
-    is positive definite, so is H_ff), then releases bounds whose multiplier has the wrong sign and fixes free
-    inputs that left their box (:func:`_update_active_set`).
+    """The primal-dual active-set method of :func:`spc_cli.box_qp.box_qp_active_set`, compiled: each iteration fixes
+    the guessed active inputs at their bounds (:func:`_fix_active`), solves the free ones (:func:`_solve_free`; H is
+    positive definite, so is H_ff), then releases bounds whose multiplier has the wrong sign and fixes free inputs
+    that left their box (:func:`_update_active_set`).
 
     Parameters
     ----------
@@ -582,19 +578,21 @@ def box_qp_active_set(H, g, lo, hi, at_lo_start, at_hi_start, iterations):  # pr
 
     Returns
     -------
-    (settled, u (d,), at_lo (d,), at_hi (d,)); ``settled`` is False when the active set did not settle within
-    ``iterations`` or the reduced system was not positive definite to rounding.
+    (settled, u (d,), at_lo (d,), at_hi (d,)); ``settled``: the active set settled within ``iterations`` and every
+    reduced system was positive definite to rounding.
     """
     d = g.shape[0]
+    HT = np.ascontiguousarray(H.T)
     at_lo = at_lo_start.copy()
     at_hi = at_hi_start & ~at_lo
     u = np.empty(d)
     grad = np.empty(d)
     free = np.empty(d, dtype=np.int64)
+    active, every, acc = np.empty(d, dtype=np.bool_), np.ones(d, dtype=np.bool_), np.empty(d)
     for _ in range(iterations):
         nf = _fix_active(lo, hi, at_lo, at_hi, u, free)
-        if nf > 0 and not _solve_free(H, g, at_lo, at_hi, u, free, nf):
+        if nf > 0 and not _solve_free(H, HT, g, at_lo, at_hi, u, free, nf, active, acc):
             return False, u, at_lo, at_hi
-        if not _update_active_set(H, g, lo, hi, u, at_lo, at_hi, grad):
+        if not _update_active_set(HT, g, lo, hi, u, at_lo, at_hi, grad, every):
             return True, u, at_lo, at_hi
     return False, u, at_lo, at_hi

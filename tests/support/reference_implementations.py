@@ -7,9 +7,13 @@ baselines. Test support only: nothing in the runtime package imports this.
 - :func:`numpy_rk4_step`: the quadrotor sample by NumPy RK4 over ``plant.derivative``.
 - :func:`numpy_box_qp_active_set`: the box-QP active-set method with per-iteration NumPy calls (LU solves), as
   :func:`spc_cli.box_qp.box_qp_active_set` was before its loop was compiled.
+- :func:`python_box_qp_active_set`: the compiled loop's arithmetic in plain Python floats, in its textbook order:
+  the reference the compiled loop equals bit for bit.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import scipy.linalg
@@ -17,7 +21,13 @@ import scipy.linalg
 from spc_cli.lq import QuadraticCost, costate, dense_lq_matrices, input_gradient_sensitivity, rollout
 from spc_cli.surrogates import _self_cost_and_gradient
 
-__all__ = ["dense_reference_gradient", "numpy_loop_gradient", "numpy_rk4_step", "numpy_box_qp_active_set"]
+__all__ = [
+    "dense_reference_gradient",
+    "numpy_loop_gradient",
+    "numpy_rk4_step",
+    "numpy_box_qp_active_set",
+    "python_box_qp_active_set",
+]
 
 
 def dense_reference_gradient(model, theta, theta_emp, scenarios, cost) -> np.ndarray:
@@ -175,3 +185,79 @@ def numpy_box_qp_active_set(H, g, lo, hi, at_lo, at_hi, iterations):
         at_lo = (at_lo & ~wrong_lo) | under
         at_hi = (at_hi & ~wrong_hi) | over
     return None
+
+
+def python_box_qp_active_set(H, g, lo, hi, at_lo, at_hi, iterations):
+    """The compiled active-set method's arithmetic in plain Python floats (IEEE doubles, no fused multiply-add):
+    every dot product summed in index order from 0.0, the Cholesky factor column by column, forward then back
+    substitution, each as the textbook row-by-row loop. The reference of its order, bit for bit; d of a few dozen.
+
+    Returns (settled, u, at_lo, at_hi) as :func:`spc_cli.kernels.box_qp_active_set` does.
+    """
+    d = len(g)
+    H, g, lo, hi = H.tolist(), g.tolist(), lo.tolist(), hi.tolist()
+    at_lo = [bool(a) for a in at_lo]
+    at_hi = [bool(high) and not low for high, low in zip(at_hi, at_lo, strict=True)]
+    u = [0.0] * d
+
+    def result(settled):
+        return settled, np.array(u), np.array(at_lo), np.array(at_hi)
+
+    for _ in range(iterations):
+        u = [lo[i] if at_lo[i] else hi[i] if at_hi[i] else 0.0 for i in range(d)]
+        free = [i for i in range(d) if not (at_lo[i] or at_hi[i])]
+        nf = len(free)
+        if nf:
+            rhs = []
+            for i in free:
+                acc = 0.0
+                for j in range(d):
+                    if at_lo[j] or at_hi[j]:
+                        acc += H[i][j] * u[j]
+                rhs.append(-(g[i] + acc))
+            L = [[0.0] * nf for _ in range(nf)]
+            for b in range(nf):
+                s = H[free[b]][free[b]]
+                for k in range(b):
+                    s -= L[b][k] * L[b][k]
+                if not s > 0.0:
+                    return result(False)
+                L[b][b] = math.sqrt(s)
+                for a in range(b + 1, nf):
+                    s = H[free[a]][free[b]]
+                    for k in range(b):
+                        s -= L[a][k] * L[b][k]
+                    L[a][b] = s / L[b][b]
+            for a in range(nf):
+                s = rhs[a]
+                for k in range(a):
+                    s -= L[a][k] * rhs[k]
+                rhs[a] = s / L[a][a]
+            for a in range(nf - 1, -1, -1):
+                s = rhs[a]
+                for k in range(a + 1, nf):
+                    s -= L[k][a] * rhs[k]
+                rhs[a] = s / L[a][a]
+            for a, i in enumerate(free):
+                u[i] = rhs[a]
+        grad = []
+        for i in range(d):
+            acc = 0.0
+            for j in range(d):
+                acc += H[i][j] * u[j]
+            grad.append(acc + g[i])
+        scale = 1e-9 * max(1.0, max(abs(x) for x in grad))
+        changed = False
+        for i in range(d):
+            if at_lo[i] and grad[i] < -scale:
+                at_lo[i], changed = False, True
+            elif at_hi[i] and grad[i] > scale:
+                at_hi[i], changed = False, True
+            elif not (at_lo[i] or at_hi[i]):
+                if u[i] > hi[i] + 1e-12:
+                    at_hi[i], changed = True, True
+                elif u[i] < lo[i] - 1e-12:
+                    at_lo[i], changed = True, True
+        if not changed:
+            return result(True)
+    return result(False)
