@@ -70,8 +70,8 @@ def box_qp_active_set(
     -------
     (u (d,), at_lo, at_hi) at the optimum, or None if the active set did not settle (or H_ff was not
     positive definite to rounding). The loop is compiled (:func:`spc_cli.kernels.box_qp_active_set`; the
-    reduced systems by Cholesky): 2.1× faster than its NumPy loop on the quadrotor's binding QPs (d = 150;
-    ``make bench``).
+    reduced systems by Cholesky, bit for bit the textbook order); ``make bench`` times it against its NumPy loop
+    on the quadrotor's binding QPs (d = 150).
     """
     settled, u, at_lo, at_hi = kernels.box_qp_active_set(
         kernels.f64(H),
