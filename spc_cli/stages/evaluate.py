@@ -20,8 +20,9 @@ marks it and keeps it out of every verdict.
 
 from __future__ import annotations
 
+import functools
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -150,6 +151,11 @@ class _EvaluationData:
     conditions: list
     #: |x − r| beyond which a run has diverged (:func:`~spc_cli.mpc.divergence_bound` of the training states)
     divergence_bound: float = INF
+    #: what the run's controllers computed, by :func:`_controller_key` (V) and by (that key, condition name)
+    #: (a batch of flights), each with the method it was computed for: a method with the same controller as one
+    #: before it (θ_f-spc = θ_u-spc, a rollout-diffctrl that kept θ_TPC) reads them instead of flying the same
+    #: flights again; the numbers are the same to the last bit
+    computed: dict = field(default_factory=dict)
 
 
 def _divergence(flights, bound: float) -> tuple[int, int | None]:
@@ -197,20 +203,35 @@ def _infeasible_at_start(data: _EvaluationData) -> str:
     )
 
 
+def _controller_key(theta: np.ndarray, ctrl: QuadraticCost | None, mode: str) -> tuple:
+    """What a controller's V and flights depend on besides the run's data: its θ and weights to the last bit, and
+    its disturbance treatment (its preview is its θ's)."""
+    weights = None if ctrl is None else tuple(np.ascontiguousarray(a).tobytes() for a in (ctrl.Q, ctrl.R, ctrl.P))
+    return np.ascontiguousarray(theta, dtype=np.float64).tobytes(), weights, mode
+
+
+def _once(data: _EvaluationData, key: tuple, method: str, compute):
+    """``(compute(), method)`` the first time ``key`` is asked for in the run, then what it gave and for whom."""
+    if key not in data.computed:
+        data.computed[key] = (compute(), method)
+    return data.computed[key]
+
+
 def _closed_loops(ctx: RunContext, method: str, data: _EvaluationData, theta, ctrl, mode: str, preview):
     """The controller's MPC flights under each evaluation condition: (metrics by condition, QP statuses, solve
-    time, the nominal batch, the unsolved QPs)."""
+    time, the nominal batch, the unsolved QPs, the method whose nominal flights these are)."""
     task, cfg = ctx.task, ctx.config
     by_condition: dict[str, dict] = {}
     statuses: dict[str, int] = {}
     failures: list[dict] = []
-    solve_time, nominal = 0.0, None
-    # the λ-sweep points and the @lipschitz readings are an appendix: nominal condition only
-    for condition in data.conditions[:1] if cfg.nominal_condition_only(method) else data.conditions:
+    solve_time, nominal, flown_for = 0.0, None, method
+    controller = _controller_key(theta, ctrl, mode)
+
+    def fly(condition):
         try:
             # a run the controller destabilizes is stopped where it leaves the bound, not stepped on to overflow
             with watching_divergence(data.divergence_bound):
-                batch = task.closed_loop(
+                return task.closed_loop(
                     theta,
                     data.cases,
                     mode=mode,
@@ -223,18 +244,26 @@ def _closed_loops(ctx: RunContext, method: str, data: _EvaluationData, theta, ct
             raise SolverError(
                 f"evaluate {method}, seed {ctx.seed}, condition {condition.name}: {exc}{hint}", exc.status, exc.step
             ) from None
+
+    # the λ-sweep points and the @lipschitz readings are an appendix: nominal condition only
+    for condition in data.conditions[:1] if cfg.nominal_condition_only(method) else data.conditions:
+        batch, first = _once(data, (controller, condition.name), method, functools.partial(fly, condition))
         by_condition[condition.name] = _condition_metrics(batch, task, data.divergence_bound)
         solve_time += batch.solve_time_s
         failures.extend({**f, "condition": condition.name} for f in batch.failures)
         for k, v in batch.statuses.items():
             statuses[k] = statuses.get(k, 0) + v
         if nominal is None:
-            nominal = batch
-    return by_condition, statuses, solve_time, nominal, failures
+            nominal, flown_for = batch, first
+    return by_condition, statuses, solve_time, nominal, failures, flown_for
 
 
 def _evaluate(ctx: RunContext, method: str, source, data: _EvaluationData, started: float):
-    """metrics.json of one controller, and its nominal batch of flights (the rollout artifact)."""
+    """metrics.json of one controller, and its nominal batch of flights (the rollout artifact).
+
+    A controller the run has flown already under another method's name (the same θ, weights and treatment) takes
+    those flights and V, and names that method (``same_controller_as``); its QP solve time is theirs.
+    """
     task, cfg = ctx.task, ctx.config
     theta, ctrl, _ = source
     mode = cfg.disturbance_mode(method)
@@ -243,16 +272,23 @@ def _evaluate(ctx: RunContext, method: str, source, data: _EvaluationData, start
     preview = controller_preview(task.model, mode, theta, data.X_tr, data.U_tr, data.w_bar)
     V = None
     if data.deploy is not None:
-        with watching_divergence(data.divergence_bound):  # V = +inf where the plant diverges under U*(θ)
-            V = task.deployment_cost(theta, data.w_bar, data.deploy, controller_cost=ctrl)
+
+        def deployment_cost():
+            with watching_divergence(data.divergence_bound):  # V = +inf where the plant diverges under U*(θ)
+                return task.deployment_cost(theta, data.w_bar, data.deploy, controller_cost=ctrl)
+
+        V, _ = _once(data, _controller_key(theta, ctrl, mode), method, deployment_cost)
+    by_condition, statuses, solve_time, nominal, failures, flown_for = _closed_loops(
+        ctx, method, data, theta, ctrl, mode, preview
+    )
     metrics = {
         "method": method,
         "disturbance_mode": mode,
         "deployment_cost": V,
         "pred_mse": prediction_mse(task.model, theta, data.X_te, data.U_te),
         "n_plant_flights": _flights(ctx, method),
+        "same_controller_as": None if flown_for == method else flown_for,
     }
-    by_condition, statuses, solve_time, nominal, failures = _closed_loops(ctx, method, data, theta, ctrl, mode, preview)
     first = by_condition[data.conditions[0].name]
     metrics.update({k: first[k] for k in ("rmse", "cl_cost", "control_effort")})
     # each metric is +inf where its own flights diverged (V: the open-loop deployment; the closed-loop metrics:
