@@ -7,7 +7,9 @@ A controller that destabilizes the true plant (a run's |x − r| leaves ``DIVERG
 metrics.json has ``"status": "diverged"``, +inf in each metric whose own flights diverged (V: the open-loop
 deployment; ``rmse``, ``cl_cost``: the closed loop; written as JSON ``Infinity``, which ``json.loads`` reads back
 as inf), the step and the number of runs that diverged; the other controllers go on.
-Every other controller has ``"status": "ok"``.
+Every other controller has ``"status": "ok"``. Each controller is flown once per run: a method whose θ, learned
+weights and disturbance treatment equal, to the last bit, those of a method evaluated before it takes that one's V
+and flights (the same numbers as flying them again) and names it (``"same_controller_as"``).
 
 With ``refine.rounding_probe`` (the default) every controller is evaluated a second time in a worker process under
 another BLAS kernel (:mod:`.rounding`), at its model's rerun θ where the refine stage's probe reran the method: the
