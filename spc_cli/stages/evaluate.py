@@ -155,8 +155,8 @@ class _EvaluationData:
     divergence_bound: float = INF
     #: what the run's controllers computed, by :func:`_controller_key` (V) and by (that key, condition name)
     #: (a batch of flights), each with the method it was computed for: a method with the same controller as one
-    #: before it (θ_f-spc = θ_u-spc, a rollout-diffctrl that kept θ_TPC) reads them instead of flying the same
-    #: flights again; the numbers are the same to the last bit
+    #: before it (u-spc where θ_u-spc = θ_f-spc to the last bit) reads them instead of flying the same flights
+    #: again; the numbers are the same to the last bit
     computed: dict = field(default_factory=dict)
 
 
