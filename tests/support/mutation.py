@@ -13,7 +13,7 @@ fails. The run stops at the time budget and resumes where it stopped on the next
 its one-line reason, read from ``tests/mutation_survivors.yaml`` (a survivor without a reason is listed as
 not yet reviewed).
 
-Not part of CI: the whole core takes about an hour on 2 cores.
+Not part of CI: the whole core takes hours on 2 cores from scratch (a rerun only what a change can affect).
 """
 
 from __future__ import annotations
