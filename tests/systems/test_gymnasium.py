@@ -192,6 +192,7 @@ def test_bad_gymnasium_input_is_one_line_naming_the_field_and_writes_nothing(tmp
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml"]  # nothing written
 
 
+@pytest.mark.end_to_end
 def test_the_pendulum_runs_the_whole_cli(tmp_path):
     result = invoke(
         "run", "--config", SMOKE_GYM, "--data-root", tmp_path / "d", "--out", tmp_path / "r", "-q", "--no-figures"
@@ -214,6 +215,7 @@ def test_an_unbounded_action_space_gives_unbounded_inputs_none_clipped():
     np.testing.assert_allclose(x_next[0], (b * 50.0).ravel(), rtol=1e-12)
 
 
+@pytest.mark.end_to_end
 def test_an_unbounded_action_space_runs_the_whole_cli_and_says_the_inputs_are_unbounded(tmp_path):
     overrides = [f"system.env={UNBOUNDED_PENDULUM}", "system.equilibrium={state: [0.0, 0.0], input: [0.0]}"]
     sets = [arg for item in overrides for arg in ("--set", item)]
