@@ -348,8 +348,6 @@ spc_cli.surrogates.x__evaluation_sensitivity__mutmut_23: "Equivalent: the name o
 "spc_cli.mpc.x_run_closed_loop__mutmut_24": "Equivalent: a run stopped at an earlier step has NaN inputs from then on, so its state is not finite and beyond_bound stops it again without the record of stopped runs."
 "spc_cli.mpc.x_run_closed_loop__mutmut_42": "Equivalent in value: as run_closed_loop 10 (no warm starts passed to first_inputs)."
 "spc_cli.mpc.x_run_closed_loop__mutmut_51": "Equivalent in value: as run_closed_loop 10 (the warm starts left out of first_inputs' call)."
-"spc_cli.mpc.x_run_closed_loop__mutmut_58": "Not equivalent, untested: a QP that fails inside the divergence watch would raise a TypeError instead of its one-line SolverError (how far out the runs were); no test fails a QP inside the watch (a test to add)."
-"spc_cli.mpc.x_run_closed_loop__mutmut_59": "Not equivalent, untested: as run_closed_loop 58, the failure's message then lacks how far out the runs were."
 "spc_cli.mpc.x_run_closed_loop__mutmut_83": "Equivalent in value for every run that is flown: a stopped run's row goes through to_input as NaN instead of 0 and its plant input is set NaN right after; the observer and the feedforward keep per-run state, so no other run sees it."
 "spc_cli.mpc.x_run_closed_loop__mutmut_84": "Equivalent in value: as run_closed_loop 83, a stopped run's row through to_input is 1 instead of 0, and its plant input is NaN right after."
 "spc_cli.mpc.x_run_closed_loop__mutmut_97": "Equivalent: to_input returns float inputs, so np.array without a dtype is the same float copy."
