@@ -191,7 +191,8 @@ class MethodInputs:
     log, detail : a summary line, and a line shown only on a terminal.
     divergence_bound : () -> |x − r| past which the plant has diverged (evaluate's bound, of the training data).
     progress : (label, total) -> a progress bar (a context manager with ``update(k)``).
-    rerun : the rounding probe's rerun on another numeric path (kept start -> (status, outcome)), or None.
+    rerun : starts the rounding probe's rerun on another numeric path (kept start or None -> a handle whose
+        ``result()`` waits for its (status, outcome)), or None.
     rerun_path : the name of that path.
     box : Θ, by default the config's ``refine.box`` (around θ_TPC or θ_nominal) intersected with the model's
         admissible range (a box that leaves some parameter no admissible value is a ConfigError naming it).

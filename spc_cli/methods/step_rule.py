@@ -110,11 +110,12 @@ def fixed_objective(problem: Problem, emp0: np.ndarray, paper_reading: bool) -> 
 def rounding_probe(inputs: MethodInputs, res: RefineResult, problem: Problem, V, rerun, path: str, objective=None):
     """Is this method's result reproducible beyond rounding? Rerun it on another numeric path.
 
-    ``rerun(kept_start)`` is :func:`rerun_perturbed` on the path ``path``: in a refine run, a worker process
-    under another BLAS kernel. Returns the relative change of the final parameters and, where the task has V, of
-    the final V, the path, and ``rounding_chaotic``: the reported number (V where the task has it, else θ) moved
-    by more than :data:`~spc_cli.optim.ROUNDING_CHAOTIC_ABOVE` (a tenth of the 1e-6 a number is held to). A result that is the finding "no minimum in Θ"
-    (:attr:`~spc_cli.optim.RefineResult.no_minimum`) is ``no_minimum_reproduced`` when the rerun found it too:
+    ``rerun(kept_start)`` is the outcome of :func:`rerun_perturbed` on the path ``path``: in a refine run, a worker
+    process under another BLAS kernel (started before the run where it can be, :func:`started_rerun`). Returns the
+    relative change of the final parameters and, where the task has V, of the final V, the path, and
+    ``rounding_chaotic``: the reported number (V where the task has it, else θ) moved by more than
+    :data:`~spc_cli.optim.ROUNDING_CHAOTIC_ABOVE` (a tenth of the 1e-6 a number is held to). A result that is the
+    finding "no minimum in Θ" (:attr:`~spc_cli.optim.RefineResult.no_minimum`) is ``no_minimum_reproduced`` when the rerun found it too:
     the finding reproduces, though the θ at the crossing need not. With ``objective`` (:func:`fixed_objective`)
     the relative change of the objective between the two results is recorded too: a result that moved at an
     equal objective sits in a valley the objective does not resolve.
@@ -154,6 +155,16 @@ def rounding_probe(inputs: MethodInputs, res: RefineResult, problem: Problem, V,
     return out
 
 
+def started_rerun(inputs: MethodInputs, problem: Problem):
+    """The rounding probe's rerun, started before the run where it starts where the run does (one start): it then
+    computes on the other path while this process runs the method, and the probe costs the longer of the two runs,
+    not their sum. None where there is no probe, and where the problem has several starts (the rerun starts from
+    the one the run keeps, known only after it)."""
+    if inputs.rerun is None or problem.starts is not None:
+        return None
+    return inputs.rerun(None)
+
+
 def _theta_emp0(inputs: MethodInputs, problem: Problem) -> np.ndarray:
     """θ_emp at the start: the scenarios' (eq. (7)) where the parameters are θ, else the start itself."""
     return inputs.theta_emp0 if problem.start.size == inputs.theta0.size else problem.start
@@ -169,6 +180,7 @@ def _optimized(inputs: MethodInputs, problem: Problem, settings, emp0, V) -> tup
     """The run and its diagnostics: Theorem 5's (and its bound along the path), whether it counts (and the method's
     own facts), the probe."""
     paper_reading = inputs.method.lipschitz
+    early = started_rerun(inputs, problem)
     bar = _progress_bar(inputs, problem, settings)
     with bar:
         res = optimize_problem(inputs, problem, settings, emp0, V, lambda k, _total: bar.update(k))
@@ -193,7 +205,9 @@ def _optimized(inputs: MethodInputs, problem: Problem, settings, emp0, V) -> tup
         diag.update(problem.diagnostics(problem, res))
     if inputs.rerun is not None:
         objective = fixed_objective(problem, emp0, paper_reading)
-        diag.update(rounding_probe(inputs, res, problem, V, inputs.rerun, inputs.rerun_path, objective))
+        start_rerun = inputs.rerun
+        rerun = (lambda _start: early.result()) if early is not None else (lambda kept: start_rerun(kept).result())
+        diag.update(rounding_probe(inputs, res, problem, V, rerun, inputs.rerun_path, objective))
     return res, diag, bound
 
 

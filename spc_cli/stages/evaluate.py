@@ -47,7 +47,7 @@ from .common import (
     load_trajectories,
     worker_context,
 )
-from .rounding import OtherRounding
+from .rounding import OtherRounding, Pending
 
 __all__ = [
     "READS",
@@ -469,15 +469,42 @@ def _probe_model(ctx: RunContext, method: str, theta, ctrl) -> tuple[np.ndarray,
     return theta_probe, ctrl if ctrl_probe is None else ctrl_probe, "its refine run's rerun θ"
 
 
-def _rounding_probe(ctx: RunContext, method: str, source, metrics: dict, other: OtherRounding) -> dict:
-    """The rounding probe of a controller's numbers: evaluated again in the worker under another BLAS kernel, at
-    its model's rerun θ (:func:`_probe_model`); the largest relative change of a reported number, and which."""
+@dataclass(frozen=True)
+class _StartedProbe:
+    """A controller's second evaluation, started in the worker before its first one here: the call in flight, and
+    the θ it is at (:func:`_probe_model`)."""
+
+    pending: Pending
+    at: str
+
+
+def _start_probe(ctx: RunContext, method: str, source, other: OtherRounding) -> _StartedProbe:
+    """Start the rounding probe's evaluation of a controller in the worker: it evaluates while this process does
+    (the probe costs the longer of the two evaluations, not their sum)."""
     theta, ctrl, _ = source
     theta_probe, ctrl_probe, at = _probe_model(ctx, method, theta, ctrl)
+    return _StartedProbe(other.submit(_evaluate_in_worker, worker_context(ctx), method, theta_probe, ctrl_probe), at)
+
+
+def _rounding_probe(
+    ctx: RunContext, method: str, source, metrics: dict, other: OtherRounding, started: _StartedProbe | None = None
+) -> dict:
+    """The rounding probe of a controller's numbers: evaluated again in the worker under another BLAS kernel, at
+    its model's rerun θ (:func:`_probe_model`); the largest relative change of a reported number, and which.
+    ``started``: that evaluation, started before this process's (:func:`_start_probe`); else it runs now."""
+    if started is None:
+        theta, ctrl, _ = source
+        theta_probe, ctrl_probe, at = _probe_model(ctx, method, theta, ctrl)
+
+        def second_evaluation():
+            return other.run(_evaluate_in_worker, worker_context(ctx), method, theta_probe, ctrl_probe)
+
+    else:
+        second_evaluation, at = started.pending.result, started.at
     numbers = _probed_numbers(metrics)
     failed: str | None = None
     try:
-        again = other.run(_evaluate_in_worker, worker_context(ctx), method, theta_probe, ctrl_probe)
+        again = second_evaluation()
     except NumericalError as exc:  # e.g. a QP the rerun's θ cannot solve: nothing of this controller reproduced
         ctx.detail(f"evaluate {method}: the rounding probe's evaluation failed: {exc}")
         again, failed = {}, str(exc)
@@ -517,11 +544,12 @@ def run(ctx: RunContext, methods: list[str] | None = None) -> dict:
         with threadpool_limits(limits=1), bar:  # small dense solves: one BLAS thread is fastest (see refine)
             for done, method in enumerate(todo, start=1):
                 raise_if_interrupted()
+                probe = _start_probe(ctx, method, sources[method], other) if other is not None else None
                 started = time.perf_counter()
                 metrics, nominal, failures = _evaluate(ctx, method, sources[method], data, started)
                 elapsed = time.perf_counter() - started
                 if other is not None:
-                    metrics.update(_rounding_probe(ctx, method, sources[method], metrics, other))
+                    metrics.update(_rounding_probe(ctx, method, sources[method], metrics, other, probe))
                 _write_one(ctx, method, metrics, nominal, base_inputs + sources[method][2], elapsed)
                 ctx.log(_summary_line(method, metrics, failures, len(data.cases), elapsed))
                 results[method] = metrics

@@ -94,7 +94,7 @@ def _run_one(ctx: RunContext, method: str, other: OtherRounding | None, like: Me
     became non-finite keeps its trace."""
     rerun, path = None, ""
     if other is not None and unit_of(method).info.step_rule:
-        rerun, path = partial(other.run, _rerun_in_worker, worker_context(ctx), method), other.path
+        rerun, path = partial(other.submit, _rerun_in_worker, worker_context(ctx), method), other.path
     inputs = method_inputs(ctx, method, rerun, path, like)
     try:
         return run_method(inputs), inputs

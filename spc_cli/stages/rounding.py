@@ -23,7 +23,7 @@ from threadpoolctl import threadpool_info
 
 from ..errors import NumericalError
 
-__all__ = ["OtherRounding", "blas_kernels", "other_kernel", "serve"]
+__all__ = ["OtherRounding", "Pending", "blas_kernels", "other_kernel", "serve"]
 
 #: OpenBLAS kernels every CPU of an architecture runs, in order of preference: the probe takes the first one
 #: that is not this process's own (x86-64: SSE3 and SSE4.2 kernels; 64-bit ARM: the generic ARMv8 one)
@@ -88,10 +88,29 @@ def _import_path() -> list[str]:
     return [p for p in sys.path if isinstance(p, str)]
 
 
+class Pending:
+    """A call :meth:`OtherRounding.submit` started in the worker: :meth:`result` waits for its value (once)."""
+
+    def __init__(self, owner: OtherRounding):
+        self._owner = owner
+        self.broken = False  # the request could not be sent: the worker had stopped
+        self._taken = False
+        self._value: object = None
+
+    def result(self):
+        """The call's value, waited for (once: kept after); NumericalError where the worker failed."""
+        if not self._taken:
+            self._value = self._owner._reply(self)
+            self._taken = True
+        return self._value
+
+
 class OtherRounding:
     """One worker process under another BLAS kernel, started on first use and stopped with :meth:`close`.
 
-    ``run(fn, *args)`` calls the module-level function ``fn`` there and returns its result. The worker is a
+    ``run(fn, *args)`` calls the module-level function ``fn`` there and returns its result; ``submit(fn, *args)``
+    starts that call and returns at once (:class:`Pending`), so that the worker computes while this process does
+    its own run of the same work (the probe then costs the longer of the two, not their sum). The worker is a
     fresh interpreter (``python -P -c``) on this process's import path, running :func:`serve` (not a
     multiprocessing child, which re-imports the caller's main script and cannot start from a daemon process such
     as a Dask worker); a signal to this process ends the wait at once, and ``close`` then stops the worker. :attr:`path` says how the worker's rounding differs (the
@@ -103,6 +122,7 @@ class OtherRounding:
         self._process: subprocess.Popen | None = None
         self._errors: IO[bytes] | None = None
         self._path = ""
+        self._pending: Pending | None = None
 
     @property
     def path(self) -> str:
@@ -132,26 +152,52 @@ class OtherRounding:
         else:
             self._path = f"the same BLAS kernel ({'/'.join(own) or 'unnamed'}): no other one on this machine"
 
-    def run(self, fn, *args):
+    def submit(self, fn, *args) -> Pending:
+        """Start ``fn(*args)`` in the worker and return at once: the worker computes while this process goes on,
+        and :meth:`Pending.result` waits for its reply. One call at a time: a second before the first's result
+        was taken is an error (the worker answers in order, and each reply must reach the call that asked)."""
+        if self._pending is not None:
+            raise RuntimeError("the rounding probe's worker is still computing the previous call")
         if self._process is None:
             self._start()
-        process = self._process
+        pending = Pending(self)
         try:
-            _write_message(process.stdin, (_import_path(), fn, args))
-            reply = _read_message(process.stdout)
+            _write_message(self._worker().stdin, (_import_path(), fn, args))
         except BrokenPipeError:
-            reply = None
+            pending.broken = True
+        self._pending = pending
+        return pending
+
+    def run(self, fn, *args):
+        """``fn(*args)`` in the worker, waited for: :meth:`submit` and its result."""
+        return self.submit(fn, *args).result()
+
+    def _reply(self, pending: Pending):
+        """The reply to ``pending`` (the one call in flight), or NumericalError with the worker's last words."""
+        if pending is not self._pending:
+            raise RuntimeError("this call's worker was stopped, or its reply was taken already")
+        self._pending = None
+        reply = None if pending.broken else _read_message(self._worker().stdout)
         if reply is None:
             errors = self._errors
-            errors.seek(0)
-            last = errors.read().decode(errors="replace").strip().splitlines()[-1:] or ["no message"]
+            last = ["no message"]
+            if errors is not None:
+                errors.seek(0)
+                last = errors.read().decode(errors="replace").strip().splitlines()[-1:] or last
             raise NumericalError(f"the rounding probe's worker process stopped: {last[0]}")
         status, value = reply
         if status != "ok":
             raise NumericalError(f"the rounding probe's worker process failed: {value}")
         return value
 
+    def _worker(self) -> subprocess.Popen:
+        if self._process is None:  # a bug, not data: every call starts the worker first
+            raise RuntimeError("the rounding probe's worker is not running")
+        return self._process
+
     def close(self) -> None:
+        """Stop the worker (a call in flight is abandoned: its result is never read)."""
+        self._pending = None
         if self._process is not None:
             self._process.kill()
             self._process.wait()

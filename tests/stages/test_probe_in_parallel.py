@@ -1,0 +1,82 @@
+"""The rounding probe computes beside the run it probes (``OtherRounding.submit``): the worker works while this
+process does, one call at a time, and starting the probe early changes none of its numbers."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import spc_cli.methods.step_rule as step_rule
+from spc_cli.cli import app
+from spc_cli.errors import NumericalError
+from spc_cli.stages.rounding import OtherRounding
+from tests.support.common import SMOKE
+
+#: how long the worker's call waits for the parent's sign before it gives up (only a broken submit reaches it)
+PATIENCE_S = 60.0
+
+
+def _wait_for(path: str) -> str:
+    """In the worker: wait until ``path`` exists (the parent writes it after ``submit`` returned)."""
+    deadline = time.monotonic() + PATIENCE_S
+    while time.monotonic() < deadline:
+        if Path(path).exists():
+            return "seen"
+        time.sleep(0.01)
+    return "never seen"
+
+
+def test_submit_returns_while_the_worker_computes_and_the_result_waits_for_it(tmp_path):
+    sign = tmp_path / "sign"
+    other = OtherRounding()
+    try:
+        pending = other.submit(_wait_for, str(sign))  # returns at once: the worker waits for the sign
+        sign.write_text("go")  # written by this process after submit returned, while the worker waits
+        assert pending.result() == "seen" and pending.result() == "seen"  # kept after the first wait
+        assert other.run(int, "7") == 7  # the next call goes through once the first was taken
+    finally:
+        other.close()
+
+
+def test_one_call_at_a_time_and_a_failure_reaches_its_result(tmp_path):
+    other = OtherRounding()
+    try:
+        pending = other.submit(int, "8")
+        with pytest.raises(RuntimeError, match="still computing the previous call"):
+            other.submit(int, "9")
+        assert pending.result() == 8
+        failing = other.submit(int, "not a number")
+        with pytest.raises(NumericalError, match="ValueError"):
+            failing.result()
+        assert other.run(int, "10") == 10  # the worker goes on serving
+    finally:
+        other.close()
+
+
+def _refine(root: Path, monkeypatch, early: bool) -> Path:
+    if not early:  # the probe run after the method, as before it computed beside it
+        monkeypatch.setattr(step_rule, "started_rerun", lambda inputs, problem: None)
+    data = root / ("early" if early else "late")
+    for stage in ("collect", "identify", "build-scenarios", "refine"):
+        args = [stage, "--config", str(SMOKE), "--seed", "0", "--data-root", str(data), "--quiet"]
+        if stage == "refine":
+            args += ["--method", "f-spc", "--method", "ceiling"]  # one start, and several (rerun from the kept one)
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, result.stderr
+    monkeypatch.undo()
+    return data / "smoke" / "seed-0" / "refine"
+
+
+def test_the_probe_started_beside_the_run_gives_the_same_numbers_as_after_it(tmp_path, monkeypatch):
+    early, late = _refine(tmp_path, monkeypatch, True), _refine(tmp_path, monkeypatch, False)
+    for method in ("f-spc", "ceiling"):
+        ours, theirs = (json.loads((d / method / "manifest.json").read_text())["diagnostics"] for d in (early, late))
+        probed = {k: v for k, v in ours.items() if k.startswith("rounding_probe_")}
+        assert probed and probed == {k: theirs[k] for k in probed}, method
+        a, b = (np.load(d / method / "model.npz") for d in (early, late))
+        assert np.array_equal(a["theta_probe"], b["theta_probe"]) and np.array_equal(a["theta"], b["theta"])
