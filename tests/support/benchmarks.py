@@ -31,6 +31,7 @@ from spc_cli.systems.quadrotor import nominal_theta, quadrotor_error_model
 __all__ = ["run_benchmarks", "main"]
 
 from .bench_gym import bench_gym_plant_steps, bench_trace_cadence, gym_section
+from .bench_probe import bench_probe_beside, probe_section
 from .reference_implementations import dense_reference_gradient, numpy_loop_gradient, numpy_rk4_step
 
 
@@ -417,6 +418,9 @@ STEP_RULE_EVALUATIONS = {"linear": 2500, "quadrotor": 500, "quick": 500}
 #: the refine methods with a step rule that one optimize() call runs (the on-policy ones, u-spc-onpolicy, r-spc,
 #: rollout-diffctrl, and the constrained pc-diffctrl, need the stage's round logic between calls: not here)
 STEP_RULE_METHODS = ("f-spc", "u-spc", "plan-only", "cw-reg", "diffctrl", "ceiling")
+#: the methods of the rounding-probe benchmark: one of each kind of run the probe reruns (a fixed objective, θ_emp
+#: updates, a learned weight, on-policy rounds)
+PROBE_METHODS = ["f-spc", "u-spc", "cw-reg", "diffctrl", "r-spc"]
 #: the quadrotor's methods in this comparison (its objectives are some 40× dearer than the linear ones)
 QUADROTOR_STEP_RULE_METHODS = ("plan-only", "cw-reg", "diffctrl")
 #: both rules stop here by their own tests, not by this cap (generous: Armijo may well run into it)
@@ -745,6 +749,8 @@ def measure(
         rows += bench_box_qp_loop(config_path, 20 if quick else 100, repeats)
         log("bench: compiled kernels vs the NumPy loops they replaced")
         rows += bench_kernels(config_path, horizons[-1], 40, repeats)
+        log("bench: the rounding probe beside the run against after it (linear-lag)")
+        rows += bench_probe_beside(linear_config, PROBE_METHODS, log)
         log("bench: refine step rules, L-BFGS-B beside Armijo (linear-lag)")
         budget = STEP_RULE_EVALUATIONS["quick" if quick else "linear"]
         rows += bench_step_rules(linear_config, STEP_RULE_METHODS, budget, repeats, log=log)
@@ -830,6 +836,7 @@ def run_benchmarks(
     atomic_write_bytes(out / "bench.csv", frame.to_csv(index=False, float_format="%.6g").encode())
     md = [
         *_timing_sections(frame, machine(), repeats),
+        *probe_section(frame),
         *_step_rule_section(frame),
         *_rule_section(refine_rule_costs(data_root)),
         *_candidate_section(candidate_costs(data_root)),
