@@ -96,12 +96,18 @@ class Pending:
         self.broken = False  # the request could not be sent: the worker had stopped
         self._taken = False
         self._value: object = None
+        self._error: NumericalError | None = None
 
     def result(self):
-        """The call's value, waited for (once: kept after); NumericalError where the worker failed."""
+        """The call's value, waited for (once: kept after, as is a failure); NumericalError where the worker failed."""
         if not self._taken:
-            self._value = self._owner._reply(self)
             self._taken = True
+            try:
+                self._value = self._owner._reply(self)
+            except NumericalError as exc:
+                self._error = exc
+        if self._error is not None:
+            raise self._error
         return self._value
 
 
@@ -160,12 +166,11 @@ class OtherRounding:
             raise RuntimeError("the rounding probe's worker is still computing the previous call")
         if self._process is None:
             self._start()
-        pending = Pending(self)
+        pending = self._pending = Pending(self)  # in flight from here: a reply, if any, is this call's
         try:
             _write_message(self._worker().stdin, (_import_path(), fn, args))
         except BrokenPipeError:
             pending.broken = True
-        self._pending = pending
         return pending
 
     def run(self, fn, *args):

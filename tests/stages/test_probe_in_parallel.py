@@ -12,9 +12,11 @@ import pytest
 from typer.testing import CliRunner
 
 import spc_cli.methods.step_rule as step_rule
+import spc_cli.stages.evaluate as evaluate
+import spc_cli.stages.rounding as rounding
 from spc_cli.cli import app
 from spc_cli.errors import NumericalError
-from spc_cli.stages.rounding import OtherRounding
+from spc_cli.stages.rounding import OtherRounding, Pending
 from tests.support.common import SMOKE
 
 #: how long the worker's call waits for the parent's sign before it gives up (only a broken submit reaches it)
@@ -53,30 +55,75 @@ def test_one_call_at_a_time_and_a_failure_reaches_its_result(tmp_path):
         failing = other.submit(int, "not a number")
         with pytest.raises(NumericalError, match="ValueError"):
             failing.result()
+        with pytest.raises(NumericalError, match="ValueError"):  # kept: asked again, the same failure
+            failing.result()
         assert other.run(int, "10") == 10  # the worker goes on serving
     finally:
         other.close()
 
 
-def _refine(root: Path, monkeypatch, early: bool) -> Path:
-    if not early:  # the probe run after the method, as before it computed beside it
+def _run(root: Path, monkeypatch, early: bool) -> tuple[Path, dict[str, list]]:
+    """Refine f-spc (one start) and the ceiling (several), then evaluate both, with the probe started before each
+    run (as the stages do: which calls started early is recorded) or after it (the early start switched off)."""
+    started: dict[str, list] = {"refine": [], "evaluate": []}
+    if early:  # spy on the early starts, as they are
+        start_rerun, start_probe = step_rule.started_rerun, evaluate._start_probe
+
+        def spy_rerun(inputs, problem):
+            handle = start_rerun(inputs, problem)
+            started["refine"].append((inputs.method.model, handle))
+            return handle
+
+        def spy_probe(ctx, method, source, other):
+            handle = start_probe(ctx, method, source, other)
+            started["evaluate"].append((method, handle))
+            return handle
+
+        monkeypatch.setattr(step_rule, "started_rerun", spy_rerun)
+        monkeypatch.setattr(evaluate, "_start_probe", spy_probe)
+    else:  # the probe after the run, as before it computed beside it
         monkeypatch.setattr(step_rule, "started_rerun", lambda inputs, problem: None)
+        monkeypatch.setattr(evaluate, "_start_probe", lambda *args: None)
     data = root / ("early" if early else "late")
-    for stage in ("collect", "identify", "build-scenarios", "refine"):
+    for stage in ("collect", "identify", "build-scenarios", "refine", "evaluate"):
         args = [stage, "--config", str(SMOKE), "--seed", "0", "--data-root", str(data), "--quiet"]
-        if stage == "refine":
+        if stage in ("refine", "evaluate"):
             args += ["--method", "f-spc", "--method", "ceiling"]  # one start, and several (rerun from the kept one)
         result = CliRunner().invoke(app, args)
         assert result.exit_code == 0, result.stderr
     monkeypatch.undo()
-    return data / "smoke" / "seed-0" / "refine"
+    return data / "smoke" / "seed-0", started
 
 
 def test_the_probe_started_beside_the_run_gives_the_same_numbers_as_after_it(tmp_path, monkeypatch):
-    early, late = _refine(tmp_path, monkeypatch, True), _refine(tmp_path, monkeypatch, False)
+    (early, started), (late, none) = _run(tmp_path, monkeypatch, True), _run(tmp_path, monkeypatch, False)
+    # refine started f-spc's rerun before its run and not the ceiling's (from the start it keeps, after it);
+    # evaluate started both controllers' second evaluations before their first
+    assert [(m, isinstance(h, Pending)) for m, h in started["refine"]] == [("f-spc", True), ("ceiling", False)]
+    assert [(m, isinstance(h.pending, Pending)) for m, h in started["evaluate"]] == [("f-spc", True), ("ceiling", True)]
+    assert none == {"refine": [], "evaluate": []}
     for method in ("f-spc", "ceiling"):
-        ours, theirs = (json.loads((d / method / "manifest.json").read_text())["diagnostics"] for d in (early, late))
+        ours, theirs = (
+            json.loads((d / "refine" / method / "manifest.json").read_text())["diagnostics"] for d in (early, late)
+        )
         probed = {k: v for k, v in ours.items() if k.startswith("rounding_probe_")}
         assert probed and probed == {k: theirs[k] for k in probed}, method
-        a, b = (np.load(d / method / "model.npz") for d in (early, late))
+        a, b = (np.load(d / "refine" / method / "model.npz") for d in (early, late))
         assert np.array_equal(a["theta_probe"], b["theta_probe"]) and np.array_equal(a["theta"], b["theta"])
+        ours, theirs = (json.loads((d / "evaluate" / method / "metrics.json").read_text()) for d in (early, late))
+        probed = {k: v for k, v in ours.items() if k.startswith("rounding_probe_")}
+        assert probed and probed == {k: theirs[k] for k in probed}, method
+
+
+def test_a_worker_that_cannot_start_marks_each_controllers_probe_failed_and_the_stage_finishes(tmp_path, monkeypatch):
+    data = tmp_path / "data"
+    for stage in ("collect", "identify", "build-scenarios", "refine"):
+        args = [stage, "--config", str(SMOKE), "--seed", "0", "--data-root", str(data), "--quiet"]
+        assert CliRunner().invoke(app, args + (["--method", "f-spc"] if stage == "refine" else [])).exit_code == 0
+    monkeypatch.setattr(rounding, "_import_path", lambda: ["/nonexistent"])  # the worker cannot import its loop
+    args = ["evaluate", "--config", str(SMOKE), "--seed", "0", "--data-root", str(data), "--quiet", "--method", "f-spc"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.stderr
+    metrics = json.loads((data / "smoke" / "seed-0" / "evaluate" / "f-spc" / "metrics.json").read_text())
+    assert metrics["rounding_probe_metric"].startswith("the probe's evaluation failed: ")
+    assert metrics["rounding_probe_change"] == float("inf")

@@ -59,6 +59,8 @@ def bench_probe_beside(config_path: Path, methods: list[str], log=print) -> list
         work = Path(tmp) / "run"
         for stage in ("collect", "identify", "build-scenarios"):
             run_stage(stage, config_path, 0, workdir=work)
+        for stage in ("refine", "evaluate"):  # untimed, once: the compiled kernels and files loaded for both ways
+            run_stage(stage, config_path, 0, workdir=work, methods=methods[:1], force=True)
         for way in ("after", "beside"):
             with _probe_after_the_run() if way == "after" else nullcontext():
                 for stage in ("refine", "evaluate"):
