@@ -4,6 +4,7 @@ process does, one call at a time, and starting the probe early changes none of i
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -62,7 +63,27 @@ def test_one_call_at_a_time_and_a_failure_reaches_its_result(tmp_path):
         other.close()
 
 
-def _run(root: Path, monkeypatch, early: bool) -> tuple[Path, dict[str, list]]:
+def _stage(stage: str, data: Path, *methods: str) -> None:
+    args = [stage, "--config", str(SMOKE), "--seed", "0", "--data-root", str(data), "--quiet"]
+    result = CliRunner().invoke(app, args + [a for m in methods for a in ("--method", m)])
+    assert result.exit_code == 0, result.stderr
+
+
+@pytest.fixture(scope="module")
+def upstream(tmp_path_factory) -> Path:
+    """The smoke config's seed 0 up to its scenarios (each test copies it: the stages it runs are its own)."""
+    data = tmp_path_factory.mktemp("upstream")
+    for stage in ("collect", "identify", "build-scenarios"):
+        _stage(stage, data)
+    return data
+
+
+def _copy(upstream: Path, data: Path) -> Path:
+    shutil.copytree(upstream, data)
+    return data
+
+
+def _run(upstream: Path, root: Path, monkeypatch, early: bool) -> tuple[Path, dict[str, list]]:
     """Refine f-spc (one start) and the ceiling (several), then evaluate both, with the probe started before each
     run (as the stages do: which calls started early is recorded) or after it (the early start switched off)."""
     started: dict[str, list] = {"refine": [], "evaluate": []}
@@ -84,19 +105,16 @@ def _run(root: Path, monkeypatch, early: bool) -> tuple[Path, dict[str, list]]:
     else:  # the probe after the run, as before it computed beside it
         monkeypatch.setattr(step_rule, "started_rerun", lambda inputs, problem: None)
         monkeypatch.setattr(evaluate, "_start_probe", lambda *args: None)
-    data = root / ("early" if early else "late")
-    for stage in ("collect", "identify", "build-scenarios", "refine", "evaluate"):
-        args = [stage, "--config", str(SMOKE), "--seed", "0", "--data-root", str(data), "--quiet"]
-        if stage in ("refine", "evaluate"):
-            args += ["--method", "f-spc", "--method", "ceiling"]  # one start, and several (rerun from the kept one)
-        result = CliRunner().invoke(app, args)
-        assert result.exit_code == 0, result.stderr
+    data = _copy(upstream, root / ("early" if early else "late"))
+    for stage in ("refine", "evaluate"):
+        _stage(stage, data, "f-spc", "ceiling")  # one start, and several (rerun from the kept one)
     monkeypatch.undo()
     return data / "smoke" / "seed-0", started
 
 
-def test_the_probe_started_beside_the_run_gives_the_same_numbers_as_after_it(tmp_path, monkeypatch):
-    (early, started), (late, none) = _run(tmp_path, monkeypatch, True), _run(tmp_path, monkeypatch, False)
+def test_the_probe_started_beside_the_run_gives_the_same_numbers_as_after_it(upstream, tmp_path, monkeypatch):
+    (early, started) = _run(upstream, tmp_path, monkeypatch, True)
+    (late, none) = _run(upstream, tmp_path, monkeypatch, False)
     # refine started f-spc's rerun before its run and not the ceiling's (from the start it keeps, after it);
     # evaluate started both controllers' second evaluations before their first
     assert [(m, isinstance(h, Pending)) for m, h in started["refine"]] == [("f-spc", True), ("ceiling", False)]
@@ -115,15 +133,12 @@ def test_the_probe_started_beside_the_run_gives_the_same_numbers_as_after_it(tmp
         assert probed and probed == {k: theirs[k] for k in probed}, method
 
 
-def test_a_worker_that_cannot_start_marks_each_controllers_probe_failed_and_the_stage_finishes(tmp_path, monkeypatch):
-    data = tmp_path / "data"
-    for stage in ("collect", "identify", "build-scenarios", "refine"):
-        args = [stage, "--config", str(SMOKE), "--seed", "0", "--data-root", str(data), "--quiet"]
-        assert CliRunner().invoke(app, args + (["--method", "f-spc"] if stage == "refine" else [])).exit_code == 0
+def test_a_worker_that_cannot_start_marks_each_controllers_probe_failed_and_the_stage_finishes(
+    upstream, tmp_path, monkeypatch
+):
+    data = _copy(upstream, tmp_path / "data")
     monkeypatch.setattr(rounding, "_import_path", lambda: ["/nonexistent"])  # the worker cannot import its loop
-    args = ["evaluate", "--config", str(SMOKE), "--seed", "0", "--data-root", str(data), "--quiet", "--method", "f-spc"]
-    result = CliRunner().invoke(app, args)
-    assert result.exit_code == 0, result.stderr
-    metrics = json.loads((data / "smoke" / "seed-0" / "evaluate" / "f-spc" / "metrics.json").read_text())
+    _stage("evaluate", data, "tpc")
+    metrics = json.loads((data / "smoke" / "seed-0" / "evaluate" / "tpc" / "metrics.json").read_text())
     assert metrics["rounding_probe_metric"].startswith("the probe's evaluation failed: ")
     assert metrics["rounding_probe_change"] == float("inf")
