@@ -34,6 +34,7 @@ __all__ = [
     "rerun_perturbed",
     "fixed_objective",
     "rounding_probe",
+    "started_rerun",
 ]
 
 
