@@ -353,3 +353,4 @@ spc_cli.surrogates.x__evaluation_sensitivity__mutmut_23: "Equivalent: the name o
 "spc_cli.mpc.x_run_closed_loop__mutmut_97": "Equivalent: to_input returns float inputs, so np.array without a dtype is the same float copy."
 "spc_cli.mpc.x_run_closed_loop__mutmut_99": "Equivalent: as run_closed_loop 97 (the dtype argument dropped)."
 "spc_cli.mpc.x_run_closed_loop__mutmut_100": "Equivalent: None assigned into a float array is NaN."
+"spc_cli.mpc.x_run_closed_loop__mutmut_107": "Equivalent: as run_closed_loop 97, U is a float array (the first inputs, or to_input's float inputs, NaN rows included), so np.array without a dtype is the same float copy."
