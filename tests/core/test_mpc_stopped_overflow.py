@@ -56,3 +56,18 @@ def test_a_stopped_runs_huge_preview_reaches_no_product():
     assert np.isnan(U0[1]).all()
     alone = np.array([first_inputs(_mpc(), X0[[r]], previews[[r]], lo, hi, {})[0][0] for r in (0, 2)])
     np.testing.assert_allclose(U0[[0, 2]], alone, rtol=1e-12, atol=1e-15)  # one batch against one run: rounding
+
+
+def test_with_two_runs_too_the_stopped_ones_preview_reaches_no_product():
+    # two runs: per-run previews (2, N, n) are the runs' own, as with more (one run's (1, N, n) may be shared)
+    X0 = np.array([[0.5, -0.2], [0.1, 0.1]])
+    previews = np.zeros((2, HORIZON, 2))
+    previews[0] = 0.01
+    previews[1, :, 0], previews[1, :, 1] = np.inf, -np.inf
+    lo, hi = _bounds()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        U0, _ = first_inputs(_mpc(), X0, previews, lo, hi, {}, skip=np.array([False, True]))
+    assert np.isnan(U0[1]).all() and np.isfinite(U0[0]).all()
+    alone = first_inputs(_mpc(), X0[[0]], previews[[0]], lo, hi, {})[0][0]
+    np.testing.assert_allclose(U0[0], alone, rtol=1e-12, atol=1e-15)
