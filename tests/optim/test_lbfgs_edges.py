@@ -42,3 +42,24 @@ def test_a_budget_of_one_iteration_takes_one_step():
     res = _run(bowl, 3.0, max_iterations=1)
     assert res.steps == 1 and res.stop_reason == "iteration-limit" and len(res.trace["loss"]) == 2
     assert res.trace["loss"][1] < res.trace["loss"][0]
+
+
+def test_an_accepted_iterate_is_not_evaluated_again():
+    # scipy's last trial of a line search is the iterate it accepts: the callback reuses that evaluation (each
+    # objective evaluation is one whole surrogate solve), so the one point evaluated twice in a row is the start
+    # (by the optimizer for its first trace row, then by scipy's first call)
+    calls: list[np.ndarray] = []
+    scale = np.array([30.0, 1.0, 4.0])
+
+    def bowl(theta, _emp):
+        calls.append(theta.copy())
+        r = theta - 0.3
+        return SurrogateEvaluation(value=float(r @ (scale * r)), gradient=2.0 * scale * r, self_cost=0.0)
+
+    box = Box(-np.ones(3), np.ones(3))
+    settings = OptimizerSettings(rule="lbfgs", scaling="none", max_iterations=200, tol=1e-10)
+    res = optimize(bowl, np.zeros(3), np.zeros(3), box, settings, np.random.default_rng(0))
+    assert res.stop_reason == "converged" and res.steps >= 3
+    assert res.evaluations == len(calls)
+    again = [k for k, (a, b) in enumerate(zip(calls, calls[1:], strict=False)) if np.array_equal(a, b)]
+    assert again == [0] and "restart" not in res.stop_detail
