@@ -207,7 +207,10 @@ def _optimized(inputs: MethodInputs, problem: Problem, settings, emp0, V) -> tup
     if inputs.rerun is not None:
         objective = fixed_objective(problem, emp0, paper_reading)
         start_rerun = inputs.rerun
-        rerun = (lambda _start: early.result()) if early is not None else (lambda kept: start_rerun(kept).result())
+
+        def rerun(kept_start):  # the rerun started before the run, or now from the start the run kept
+            return (early if early is not None else start_rerun(kept_start)).result()
+
         diag.update(rounding_probe(inputs, res, problem, V, rerun, inputs.rerun_path, objective))
     return res, diag, bound
 

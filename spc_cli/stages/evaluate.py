@@ -478,17 +478,13 @@ class _StartedProbe:
     at: str
 
 
-def _start_probe(ctx: RunContext, method: str, source, other: OtherRounding) -> _StartedProbe | None:
+def _start_probe(ctx: RunContext, method: str, source, other: OtherRounding) -> _StartedProbe:
     """Start the rounding probe's evaluation of a controller in the worker: it evaluates while this process does
-    (the probe costs the longer of the two evaluations, not their sum). None where the worker cannot start: the
-    probe then tries again after the evaluation, and fails there as a probe does (the controller's numbers marked)."""
+    (the probe costs the longer of the two evaluations, not their sum). A worker that cannot start fails the call
+    where its result is taken, as a probe fails (the controller's numbers marked)."""
     theta, ctrl, _ = source
     theta_probe, ctrl_probe, at = _probe_model(ctx, method, theta, ctrl)
-    try:
-        pending = other.submit(_evaluate_in_worker, worker_context(ctx), method, theta_probe, ctrl_probe)
-    except NumericalError:  # the worker stopped as it started
-        return None
-    return _StartedProbe(pending, at)
+    return _StartedProbe(other.submit(_evaluate_in_worker, worker_context(ctx), method, theta_probe, ctrl_probe), at)
 
 
 def _rounding_probe(

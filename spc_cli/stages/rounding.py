@@ -89,14 +89,15 @@ def _import_path() -> list[str]:
 
 
 class Pending:
-    """A call :meth:`OtherRounding.submit` started in the worker: :meth:`result` waits for its value (once)."""
+    """A call :meth:`OtherRounding.submit` started in the worker: :meth:`result` waits for its value (once).
+    ``failed``: the call could not start (the worker stopped as it started); ``result`` raises it."""
 
-    def __init__(self, owner: OtherRounding):
+    def __init__(self, owner: OtherRounding, failed: NumericalError | None = None):
         self._owner = owner
         self.broken = False  # the request could not be sent: the worker had stopped
-        self._taken = False
+        self._taken = failed is not None
         self._value: object = None
-        self._error: NumericalError | None = None
+        self._error = failed
 
     def result(self):
         """The call's value, waited for (once: kept after, as is a failure); NumericalError where the worker failed."""
@@ -160,12 +161,16 @@ class OtherRounding:
 
     def submit(self, fn, *args) -> Pending:
         """Start ``fn(*args)`` in the worker and return at once: the worker computes while this process goes on,
-        and :meth:`Pending.result` waits for its reply. One call at a time: a second before the first's result
+        and :meth:`Pending.result` waits for its reply (or raises the worker's failure, its start's included). One
+        call at a time: a second before the first's result
         was taken is an error (the worker answers in order, and each reply must reach the call that asked)."""
         if self._pending is not None:
             raise RuntimeError("the rounding probe's worker is still computing the previous call")
         if self._process is None:
-            self._start()
+            try:
+                self._start()
+            except NumericalError as exc:  # the worker stopped as it started: the call fails where it is taken
+                return Pending(self, failed=exc)
         pending = self._pending = Pending(self)  # in flight from here: a reply, if any, is this call's
         try:
             _write_message(self._worker().stdin, (_import_path(), fn, args))
