@@ -8,9 +8,11 @@ import subprocess
 import sys
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from spc_cli.surrogates import spc_surrogate
+from tests.support.bench_probe import probe_section
 from tests.support.benchmarks import _quadrotor_problem, bench_mpc_step, dense_reference_gradient, numpy_loop_gradient
 from tests.support.common import ROOT
 from tests.support.mutation import (
@@ -266,3 +268,48 @@ def test_a_survivors_line_shows_the_changed_code_against_the_original(tmp_path):
     )
     diff = MutantSources(tmp_path).diff("pkg.core.x_gain__mutmut_3", "pkg/core.py")
     assert diff == "- b = 2 * a / + b = 2 / a"
+
+
+# ---- make bench's rounding-probe section (tests/support/bench_probe.py): its table and its sentence on whether the
+# two ways wrote the same numbers, from the rows
+
+
+def _probe_rows(same: bool) -> pd.DataFrame:
+    return pd.DataFrame(
+        [
+            {
+                "benchmark": "probe_beside",
+                "variant": "linear-lag refine",
+                "fast_s": 20.0,
+                "reference_s": 34.0,
+                "ratio": 1.7,
+                "same_numbers": same,
+                "methods": 5,
+            },
+            {
+                "benchmark": "probe_beside",
+                "variant": "linear-lag evaluate",
+                "fast_s": 5.0,
+                "reference_s": 8.0,
+                "ratio": 1.6,
+                "same_numbers": True,
+                "methods": 5,
+            },
+            {"benchmark": "kernels", "variant": "refine gradient", "fast_s": 1.0},
+        ]  # fmt: skip
+    )
+
+
+def test_the_section_tabulates_both_stages_and_says_the_numbers_are_the_same():
+    md = "\n".join(probe_section(_probe_rows(same=True)))
+    assert "| linear-lag refine | 20.0 | 34.0 | 1.70× |" in md and "| linear-lag evaluate | 5.0 | 8.0 | 1.60× |" in md
+    assert "(5 methods)" in md and "is the same." in md and "NOT" not in md
+    assert "refine gradient" not in md  # another benchmark's row is not this section's
+
+
+def test_the_section_says_so_when_one_stage_wrote_other_numbers():
+    assert "is NOT the same." in "\n".join(probe_section(_probe_rows(same=False)))
+
+
+def test_no_probe_section_without_its_rows():
+    assert probe_section(_probe_rows(True)[lambda f: f.benchmark == "kernels"]) == []

@@ -1,6 +1,6 @@
 """The MPC (spc_cli/mpc.py) and the metrics of its runs (spc_cli/metrics.py): Clarabel's QP against known
 answers and LQ, the fast path and the exact active-set path, one QP per run (``first_inputs``), the closed loop,
-its reported quantities and refusals, the divergence watch, and the deployment and closed-loop metrics on
+its reported quantities and refusals (its solver quiet), the divergence watch (a QP failing inside it), and the deployment and closed-loop metrics on
 hand-made runs and a diverging plant."""
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from spc_cli.lq import QuadraticCost, riccati_factor, rollout, solve_affine_lq
 from spc_cli.metrics import closed_loop_metrics, deployment_cost
 from spc_cli.mpc import (
     ACTIVE_SET,
+    DIVERGENCE_FACTOR,
     UNCONSTRAINED,
     LinearMPC,
     beyond_bound,
@@ -174,6 +175,16 @@ def test_clarabels_reported_times_and_iterations_are_measured():
     around = time.perf_counter() - before
     assert isinstance(sol.iterations, int) and sol.iterations >= 1
     assert 0.0 < sol.solver_wall_s <= around and sol.solve_time_s > 0.0  # (Clarabel's own clock is its own)
+
+
+def test_a_clarabel_solve_writes_nothing_to_stdout_or_stderr(capfd):
+    mpc = LinearMPC(A, B, COST, 4, with_bounds=True)  # every step by Clarabel, built quiet
+    lo, hi = -0.2 * np.ones((4, 1)), 0.2 * np.ones((4, 1))
+    capfd.readouterr()  # whatever building it printed is the next assertion's
+    sol = mpc.solve_qp(np.array([3.0, -1.0]), None, lo, hi)  # the bounds bind: a real interior-point solve
+    assert sol.status == "Solved" and sol.iterations > 0
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
 
 
 def test_a_bounded_solve_refuses_a_missing_bound_and_a_wrong_preview():
@@ -337,6 +348,72 @@ def test_a_failed_qp_inside_the_divergence_watch_says_how_far_out_the_runs_were(
         "largest |state|))"
     )
     assert _how_far(X, skip, None) == "" and _how_far(X, None, 1e3) == "" and _how_far(X, np.ones(3, bool), 1e3) == ""
+
+
+# a QP failing inside the watch: the error names the step and how far out the runs still flown were, against the
+# bound, with the QP's status (a stopped run not counted); outside the watch, the step only
+A_WATCH, B_WATCH = np.array([[1.2, 0.1], [0.0, 0.9]]), np.array([[0.0], [1.0]])
+COST_WATCH = QuadraticCost(np.eye(2), 0.1 * np.eye(1), np.eye(2))
+HORIZON_WATCH = 4
+BOUND = 100.0
+FAILING_STEP = 2
+
+
+def _fly(x0: np.ndarray, steps: int):
+    """The plant x⁺ = A x + B u flown with the closed loop's policy (states (R, steps+1, 2), inputs (R, steps, 1))."""
+
+    def simulate(policy):
+        X = np.empty((x0.shape[0], steps + 1, 2))
+        U = np.empty((x0.shape[0], steps, 1))
+        X[:, 0] = x0
+        for t in range(steps):
+            U[:, t] = policy(t, X[:, t])
+            X[:, t + 1] = X[:, t] @ A_WATCH.T + U[:, t] @ B_WATCH.T
+        return X, U
+
+    return simulate
+
+
+def test_a_qp_failing_inside_the_watch_says_the_step_and_how_far_out_the_flown_runs_were(monkeypatch):
+    seen: dict[int, np.ndarray] = {}
+    solve = LinearMPC.solve_qp
+
+    def fail_at_one_step(self, x0, *args, **kwargs):
+        if len(seen) == FAILING_STEP + 1:  # the problem of step FAILING_STEP was posed
+            raise SolverError("MPC QP not solved: status NumericalError", status="NumericalError")
+        return solve(self, x0, *args, **kwargs)
+
+    def problem(t, X):
+        seen.setdefault(t, X.copy())
+        return X, None, lo, hi
+
+    monkeypatch.setattr(LinearMPC, "solve_qp", fail_at_one_step)
+    mpc = LinearMPC(A_WATCH, B_WATCH, COST_WATCH, HORIZON_WATCH, with_bounds=True)
+    lo, hi = -1e3 * np.ones((HORIZON_WATCH, 1)), 1e3 * np.ones((HORIZON_WATCH, 1))
+    # run 1 starts beyond the bound (stopped from step 0); runs 0 and 2 are flown
+    x0 = np.array([[1.0, -0.5], [5.0 * BOUND, 0.0], [-2.0, 3.0]])
+    with watching_divergence(BOUND), pytest.raises(SolverError) as error:
+        run_closed_loop(_fly(x0, 6), mpc, problem)
+    flown = seen[FAILING_STEP][[0, 2]]
+    assert np.isfinite(flown).all() and np.abs(flown).max() < BOUND  # the stopped run alone is beyond it
+    assert str(error.value) == (
+        f"run 0: MPC QP not solved: status NumericalError at time step {FAILING_STEP} "
+        f"(|x - r| up to {np.abs(flown).max():.3g} then; the divergence bound is {BOUND:.3g} = "
+        f"{DIVERGENCE_FACTOR:.0e} x (1 + the training data's largest |state|))"
+    )
+    assert error.value.status == "NumericalError" and error.value.step == FAILING_STEP
+
+
+def test_the_same_failure_outside_the_watch_names_the_step_only(monkeypatch):
+    def fail(self, *args, **kwargs):
+        raise SolverError("MPC QP not solved: status NumericalError", status="NumericalError")
+
+    monkeypatch.setattr(LinearMPC, "solve_qp", fail)
+    mpc = LinearMPC(A_WATCH, B_WATCH, COST_WATCH, HORIZON_WATCH, with_bounds=True)
+    lo, hi = -np.ones((HORIZON_WATCH, 1)), np.ones((HORIZON_WATCH, 1))
+    with pytest.raises(SolverError) as error:
+        run_closed_loop(_fly(np.array([[1.0, -0.5]]), 3), mpc, lambda t, X: (X, None, lo, hi))
+    assert str(error.value) == "run 0: MPC QP not solved: status NumericalError at time step 0"
 
 
 # ---- The metrics of a run (spc_cli/metrics.py) on hand-made runs and a diverging plant
